@@ -1,0 +1,23 @@
+//! gltf exporter (to be written).
+
+use std::path::Path;
+
+use super::ExportReport;
+use crate::error::{Error, Result};
+use crate::store::{Generation, Store};
+use crate::util::Progress;
+
+/// Write `generation` of `store` to `out`.
+pub fn export(
+    store: &Store,
+    _generation: &Generation,
+    out: &Path,
+    _binary: bool,
+    _progress: &Progress,
+) -> Result<ExportReport> {
+    let _ = store;
+    Err(Error::unsupported(
+        out,
+        "gltf export is not implemented yet",
+    ))
+}

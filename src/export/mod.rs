@@ -1,0 +1,119 @@
+//! Exporters that stream a generation out of the store: GLB, `.gltf` + `.bin` (for scenes over the 4 GiB
+//! GLB limit), OBJ + MTL, binary PLY.
+//!
+//! Exporters read one mesh at a time, chunk by chunk, and write it out; sizes that a format needs up front
+//! (glTF buffer views) come from the geometry metadata, so nothing is buffered whole. Output is written
+//! under a temporary name and renamed into place when complete, so a failed export never leaves a
+//! half-written file under the name the user asked for.
+
+pub mod gltf;
+pub mod obj;
+pub mod ply;
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::error::{IoContext, Result};
+use crate::ingest::Format;
+use crate::store::Store;
+use crate::util::Progress;
+
+/// Options of an export.
+#[derive(Clone, Debug, Default)]
+pub struct ExportOptions {
+    /// Generation to write; the latest when `None`.
+    pub generation: Option<u32>,
+    /// No progress bar.
+    pub quiet: bool,
+}
+
+/// What an export wrote.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ExportReport {
+    /// The files written (the scene file first).
+    pub files: Vec<PathBuf>,
+    pub generation: u32,
+    pub meshes: u64,
+    pub instances: u64,
+    pub vertices: u64,
+    pub triangles: u64,
+    pub bytes: u64,
+    pub warnings: Vec<String>,
+}
+
+/// Export a generation of `store` to `out`; the format follows the extension of `out`.
+pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportReport> {
+    let format = Format::of(out)?;
+    let generation = store.generation(opts.generation)?;
+    let total: u64 = generation.meshes.iter().map(|m| m.file_bytes).sum();
+    let progress = Progress::new("export", total, true, opts.quiet);
+    let mut report = match format {
+        Format::Glb => gltf::export(store, generation, out, true, &progress)?,
+        Format::Gltf => gltf::export(store, generation, out, false, &progress)?,
+        Format::Obj => obj::export(store, generation, out, &progress)?,
+        Format::Ply => ply::export(store, generation, out, &progress)?,
+    };
+    progress.finish();
+    report.generation = generation.id;
+    report.bytes = report
+        .files
+        .iter()
+        .map(|f| std::fs::metadata(f).map(|m| m.len()).at(f))
+        .sum::<Result<u64>>()?;
+    Ok(report)
+}
+
+/// A file written under a temporary name in the same directory and renamed into place by `commit`.
+/// Dropped without `commit`, the temporary file is removed.
+pub struct OutFile {
+    tmp: PathBuf,
+    dst: PathBuf,
+    file: Option<std::io::BufWriter<std::fs::File>>,
+}
+
+impl OutFile {
+    /// Create the temporary file for `dst`.
+    pub fn create(dst: &Path) -> Result<OutFile> {
+        let name = dst
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let tmp = dst.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+        let f = std::fs::File::create(&tmp).at(&tmp)?;
+        Ok(OutFile {
+            tmp,
+            dst: dst.to_path_buf(),
+            file: Some(std::io::BufWriter::with_capacity(1 << 20, f)),
+        })
+    }
+
+    /// The writer.
+    pub fn writer(&mut self) -> &mut std::io::BufWriter<std::fs::File> {
+        self.file.as_mut().expect("OutFile used after commit")
+    }
+
+    /// The final path.
+    pub fn path(&self) -> &Path {
+        &self.dst
+    }
+
+    /// Flush, fsync and rename into place.
+    pub fn commit(mut self) -> Result<PathBuf> {
+        let w = self.file.take().expect("OutFile committed twice");
+        let f = w
+            .into_inner()
+            .map_err(|e| crate::Error::io(&self.tmp, e.into_error()))?;
+        f.sync_all().at(&self.tmp)?;
+        std::fs::rename(&self.tmp, &self.dst).at(&self.dst)?;
+        Ok(self.dst.clone())
+    }
+}
+
+impl Drop for OutFile {
+    fn drop(&mut self) {
+        if self.file.is_some() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}

@@ -1,0 +1,622 @@
+//! The container: the one file layout that every store file uses (normative spec: `format/container.md`).
+//!
+//! ```text
+//! header (16 B) | chunk payloads (zstd frames, back to back) | TOC (32 B per chunk) | metadata | footer (40 B)
+//! ```
+//! Bulk data is raw little-endian POD cut into chunks of at most [`CHUNK_ELEMENTS`] elements, each compressed
+//! on its own and checksummed (CRC-32 of the compressed bytes), so a reader maps the file, checks one chunk
+//! and decodes it without touching the others. Small metadata is bincode (see [`super::meta`]). The fixed
+//! footer at the end makes truncation visible at once: a file whose footer does not describe its own length
+//! is rejected before anything else is read.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use bytemuck::Pod;
+use memmap2::Mmap;
+
+use crate::error::{Error, IoContext, Result};
+
+/// Magic at the start of every store file.
+pub const MAGIC: [u8; 8] = *b"MSHLIGHT";
+/// Magic at the very end of every store file.
+pub const FOOTER_MAGIC: [u8; 8] = *b"MLFOOTER";
+/// The container layout version this build writes and reads.
+pub const CONTAINER_VERSION: u16 = 1;
+/// Size of the header.
+pub const HEADER_LEN: usize = 16;
+/// Size of one table-of-contents entry.
+pub const TOC_ENTRY_LEN: usize = 32;
+/// Size of the footer.
+pub const FOOTER_LEN: usize = 40;
+/// Elements per chunk: element `i` of a stream lives in chunk `i / CHUNK_ELEMENTS` of that stream.
+pub const CHUNK_ELEMENTS: usize = 1 << 16;
+/// Largest element size any stream may declare (bounds what a reader may allocate for one chunk).
+pub const MAX_ELEMENT_SIZE: usize = 64;
+/// zstd level for bulk chunks: level 1 keeps import close to disk speed; geometry compresses little more at
+/// higher levels.
+pub const ZSTD_LEVEL: i32 = 1;
+
+/// What a file holds; stored in its header and footer.
+#[repr(u16)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FileKind {
+    Manifest = 1,
+    Scene = 2,
+    Geometry = 3,
+    History = 4,
+    Importance = 5,
+}
+
+impl FileKind {
+    fn from_u16(v: u16) -> Option<FileKind> {
+        Some(match v {
+            1 => FileKind::Manifest,
+            2 => FileKind::Scene,
+            3 => FileKind::Geometry,
+            4 => FileKind::History,
+            5 => FileKind::Importance,
+            _ => return None,
+        })
+    }
+}
+
+/// One entry of the table of contents: where a chunk is and how to check it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TocEntry {
+    /// Stream id (per file kind; geometry: [`super::mesh::Stream`]).
+    pub stream: u32,
+    /// Number of elements in this chunk.
+    pub elements: u32,
+    /// Byte offset of the compressed payload in the file.
+    pub offset: u64,
+    /// Compressed length in bytes.
+    pub comp_len: u32,
+    /// Raw (decompressed) length in bytes: `elements * element size of the stream`.
+    pub raw_len: u32,
+    /// CRC-32 (IEEE) of the compressed payload.
+    pub crc: u32,
+    /// Size in bytes of one element of the stream.
+    pub elem_size: u32,
+}
+
+impl TocEntry {
+    fn encode(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.stream.to_le_bytes());
+        out.extend_from_slice(&self.elements.to_le_bytes());
+        out.extend_from_slice(&self.offset.to_le_bytes());
+        out.extend_from_slice(&self.comp_len.to_le_bytes());
+        out.extend_from_slice(&self.raw_len.to_le_bytes());
+        out.extend_from_slice(&self.crc.to_le_bytes());
+        out.extend_from_slice(&self.elem_size.to_le_bytes());
+    }
+
+    fn decode(b: &[u8]) -> TocEntry {
+        TocEntry {
+            stream: le_u32(b, 0),
+            elements: le_u32(b, 4),
+            offset: le_u64(b, 8),
+            comp_len: le_u32(b, 16),
+            raw_len: le_u32(b, 20),
+            crc: le_u32(b, 24),
+            elem_size: le_u32(b, 28),
+        }
+    }
+}
+
+fn le_u16(b: &[u8], at: usize) -> u16 {
+    u16::from_le_bytes([b[at], b[at + 1]])
+}
+fn le_u32(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes(b[at..at + 4].try_into().expect("4 bytes"))
+}
+fn le_u64(b: &[u8], at: usize) -> u64 {
+    u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"))
+}
+
+/// Writes one container file. Streams are appended to chunk by chunk; `finish` writes TOC, metadata and
+/// footer and fsyncs. The file is written under its final name but only becomes part of the store when a
+/// manifest that lists it is committed.
+pub struct ContainerWriter {
+    path: PathBuf,
+    out: BufWriter<File>,
+    pos: u64,
+    kind: FileKind,
+    toc: Vec<TocEntry>,
+    zstd: zstd::bulk::Compressor<'static>,
+    scratch: Vec<u8>,
+}
+
+impl ContainerWriter {
+    /// Create `path` (truncating any leftover of an earlier, uncommitted attempt).
+    pub fn create(path: &Path, kind: FileKind) -> Result<ContainerWriter> {
+        let file = File::create(path).at(path)?;
+        let mut out = BufWriter::with_capacity(1 << 20, file);
+        let mut header = [0u8; HEADER_LEN];
+        header[..8].copy_from_slice(&MAGIC);
+        header[8..10].copy_from_slice(&CONTAINER_VERSION.to_le_bytes());
+        header[10..12].copy_from_slice(&(kind as u16).to_le_bytes());
+        out.write_all(&header).at(path)?;
+        let zstd = zstd::bulk::Compressor::new(ZSTD_LEVEL).at(path)?;
+        Ok(ContainerWriter {
+            path: path.to_path_buf(),
+            out,
+            pos: HEADER_LEN as u64,
+            kind,
+            toc: Vec::new(),
+            zstd,
+            scratch: Vec::new(),
+        })
+    }
+
+    /// Append one chunk of `stream` holding `data` (at most [`CHUNK_ELEMENTS`] elements).
+    pub fn write_chunk<T: Pod>(&mut self, stream: u32, data: &[T]) -> Result<()> {
+        debug_assert!(data.len() <= CHUNK_ELEMENTS);
+        let raw: &[u8] = bytemuck::cast_slice(data);
+        self.write_raw_chunk(
+            stream,
+            std::mem::size_of::<T>() as u32,
+            data.len() as u32,
+            raw,
+        )
+    }
+
+    /// Append one chunk of raw bytes: `elements` elements of `elem_size` bytes.
+    pub fn write_raw_chunk(
+        &mut self,
+        stream: u32,
+        elem_size: u32,
+        elements: u32,
+        raw: &[u8],
+    ) -> Result<()> {
+        debug_assert_eq!(raw.len(), elem_size as usize * elements as usize);
+        let bound = zstd::zstd_safe::compress_bound(raw.len());
+        self.scratch.resize(bound, 0);
+        let n = self
+            .zstd
+            .compress_to_buffer(raw, &mut self.scratch[..])
+            .at(&self.path)?;
+        let comp = &self.scratch[..n];
+        self.out.write_all(comp).at(&self.path)?;
+        self.toc.push(TocEntry {
+            stream,
+            elements,
+            offset: self.pos,
+            comp_len: n as u32,
+            raw_len: raw.len() as u32,
+            crc: crc32fast::hash(comp),
+            elem_size,
+        });
+        self.pos += n as u64;
+        Ok(())
+    }
+
+    /// Append a whole stream, cutting it into chunks.
+    pub fn write_stream<T: Pod>(&mut self, stream: u32, data: &[T]) -> Result<()> {
+        for c in data.chunks(CHUNK_ELEMENTS) {
+            self.write_chunk(stream, c)?;
+        }
+        Ok(())
+    }
+
+    /// Write TOC, metadata and footer, flush and fsync. Returns the file's length.
+    pub fn finish(mut self, meta: &[u8]) -> Result<u64> {
+        // Chunks of one stream are listed together and in order, whatever order they were written in.
+        self.toc.sort_by_key(|e| e.stream);
+        let toc_offset = self.pos;
+        let mut tail = Vec::with_capacity(self.toc.len() * TOC_ENTRY_LEN + meta.len() + FOOTER_LEN);
+        for e in &self.toc {
+            e.encode(&mut tail);
+        }
+        tail.extend_from_slice(meta);
+        let crc = crc32fast::hash(&tail);
+        let file_len = toc_offset + tail.len() as u64 + FOOTER_LEN as u64;
+        let meta_len = u32::try_from(meta.len())
+            .map_err(|_| Error::corrupt(&self.path, "metadata over 4 GiB"))?;
+        tail.extend_from_slice(&toc_offset.to_le_bytes());
+        tail.extend_from_slice(&(self.toc.len() as u32).to_le_bytes());
+        tail.extend_from_slice(&meta_len.to_le_bytes());
+        tail.extend_from_slice(&crc.to_le_bytes());
+        tail.extend_from_slice(&CONTAINER_VERSION.to_le_bytes());
+        tail.extend_from_slice(&(self.kind as u16).to_le_bytes());
+        tail.extend_from_slice(&file_len.to_le_bytes());
+        tail.extend_from_slice(&FOOTER_MAGIC);
+        self.out.write_all(&tail).at(&self.path)?;
+        let file = self
+            .out
+            .into_inner()
+            .map_err(|e| Error::io(&self.path, e.into_error()))?;
+        file.sync_all().at(&self.path)?;
+        Ok(file_len)
+    }
+
+    /// Bytes written so far.
+    pub fn position(&self) -> u64 {
+        self.pos
+    }
+}
+
+/// A container file opened for reading through a memory map. Opening checks the header, the footer, the
+/// table of contents and the metadata checksum; chunks are checked one by one as they are read.
+pub struct ContainerReader {
+    path: PathBuf,
+    map: Mmap,
+    kind: FileKind,
+    toc: Vec<TocEntry>,
+    meta: std::ops::Range<usize>,
+}
+
+impl ContainerReader {
+    /// Open and check `path`, which must hold a file of `kind`.
+    pub fn open(path: &Path, kind: FileKind) -> Result<ContainerReader> {
+        let file = File::open(path).at(path)?;
+        // SAFETY: store files are written once, fsynced, and only then listed by a manifest; nothing
+        // writes to a listed file afterwards (a new generation writes new files), so the mapped bytes do
+        // not change while mapped. A file changed behind our back by another program would at worst give
+        // wrong bytes, which the checksums catch before they are decoded.
+        let map = unsafe { Mmap::map(&file) }.at(path)?;
+        Self::from_map(path, map, kind)
+    }
+
+    fn from_map(path: &Path, map: Mmap, kind: FileKind) -> Result<ContainerReader> {
+        let b: &[u8] = &map;
+        let len = b.len();
+        if len < HEADER_LEN + FOOTER_LEN {
+            return Err(Error::corrupt(
+                path,
+                format!("file is {len} bytes, too short for a store file (truncated?)"),
+            ));
+        }
+        if b[..8] != MAGIC {
+            return Err(Error::corrupt(
+                path,
+                "not a meshlight store file (bad magic)",
+            ));
+        }
+        let f = &b[len - FOOTER_LEN..];
+        if f[32..40] != FOOTER_MAGIC {
+            return Err(Error::corrupt(
+                path,
+                "footer magic missing (file truncated or damaged)",
+            ));
+        }
+        let version = le_u16(b, 8);
+        if version != CONTAINER_VERSION || le_u16(f, 20) != version {
+            return Err(Error::Version {
+                path: path.to_path_buf(),
+                found: version.max(le_u16(f, 20)) as u32,
+                supported: CONTAINER_VERSION as u32,
+            });
+        }
+        if b[12..16] != [0, 0, 0, 0] {
+            return Err(Error::corrupt(
+                path,
+                "unknown header flags (written by a newer meshlight?)",
+            ));
+        }
+        let hkind = le_u16(b, 10);
+        if hkind != le_u16(f, 22) {
+            return Err(Error::corrupt(
+                path,
+                "header and footer disagree on the file kind",
+            ));
+        }
+        match FileKind::from_u16(hkind) {
+            Some(k) if k == kind => {}
+            Some(k) => {
+                return Err(Error::corrupt(
+                    path,
+                    format!("holds {k:?}, expected {kind:?}"),
+                ))
+            }
+            None => return Err(Error::corrupt(path, format!("unknown file kind {hkind}"))),
+        }
+        let file_len = le_u64(f, 24);
+        if file_len != len as u64 {
+            return Err(Error::corrupt(
+                path,
+                format!("footer says {file_len} bytes, file has {len} (truncated or extended)"),
+            ));
+        }
+        let toc_offset = le_u64(f, 0);
+        let toc_count = le_u32(f, 8) as u64;
+        let meta_len = le_u32(f, 12) as u64;
+        let tail_end = (len - FOOTER_LEN) as u64;
+        let toc_bytes = toc_count * TOC_ENTRY_LEN as u64;
+        if toc_offset < HEADER_LEN as u64
+            || toc_offset.checked_add(toc_bytes + meta_len) != Some(tail_end)
+        {
+            return Err(Error::corrupt(
+                path,
+                "table of contents does not fit the file",
+            ));
+        }
+        let tail = &b[toc_offset as usize..tail_end as usize];
+        if crc32fast::hash(tail) != le_u32(f, 16) {
+            return Err(Error::Corrupt {
+                path: path.to_path_buf(),
+                chunk: None,
+                offset: Some(toc_offset),
+                msg: "table of contents or metadata checksum mismatch".into(),
+            });
+        }
+        let mut toc = Vec::with_capacity(toc_count as usize);
+        let mut prev_stream = 0u32;
+        for i in 0..toc_count as usize {
+            let e = TocEntry::decode(&tail[i * TOC_ENTRY_LEN..(i + 1) * TOC_ENTRY_LEN]);
+            let ok_range = e.offset >= HEADER_LEN as u64
+                && e.offset
+                    .checked_add(e.comp_len as u64)
+                    .is_some_and(|end| end <= toc_offset);
+            let ok_size = e.elem_size >= 1
+                && e.elem_size as usize <= MAX_ELEMENT_SIZE
+                && e.elements as usize <= CHUNK_ELEMENTS
+                && e.raw_len as u64 == e.elements as u64 * e.elem_size as u64;
+            if !ok_range || !ok_size || e.stream < prev_stream {
+                return Err(Error::corrupt_chunk(
+                    path,
+                    i as u64,
+                    e.offset,
+                    "table-of-contents entry is inconsistent",
+                ));
+            }
+            prev_stream = e.stream;
+            toc.push(e);
+        }
+        let meta_start = (toc_offset + toc_bytes) as usize;
+        let meta = meta_start..meta_start + meta_len as usize;
+        Ok(ContainerReader {
+            path: path.to_path_buf(),
+            map,
+            kind,
+            toc,
+            meta,
+        })
+    }
+
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The file kind.
+    pub fn kind(&self) -> FileKind {
+        self.kind
+    }
+
+    /// The metadata bytes (already checksummed).
+    pub fn meta(&self) -> &[u8] {
+        &self.map[self.meta.clone()]
+    }
+
+    /// The table of contents.
+    pub fn toc(&self) -> &[TocEntry] {
+        &self.toc
+    }
+
+    /// The file's length.
+    pub fn len(&self) -> u64 {
+        self.map.len() as u64
+    }
+
+    /// Whether the file is empty (never true for a valid container).
+    pub fn is_empty(&self) -> bool {
+        self.map.is_empty()
+    }
+
+    /// Indices into the TOC of the chunks of `stream`, in order.
+    pub fn stream_chunks(&self, stream: u32) -> std::ops::Range<usize> {
+        let start = self.toc.partition_point(|e| e.stream < stream);
+        let end = self.toc.partition_point(|e| e.stream <= stream);
+        start..end
+    }
+
+    /// Number of elements in `stream`.
+    pub fn stream_len(&self, stream: u32) -> u64 {
+        self.toc[self.stream_chunks(stream)]
+            .iter()
+            .map(|e| e.elements as u64)
+            .sum()
+    }
+
+    /// Check and decode chunk `index` (of the TOC) into `out` (resized to the raw length).
+    pub fn read_chunk_into(&self, index: usize, out: &mut Vec<u8>) -> Result<()> {
+        let e = self.toc[index];
+        let start = e.offset as usize;
+        let comp = &self.map[start..start + e.comp_len as usize];
+        if crc32fast::hash(comp) != e.crc {
+            return Err(Error::corrupt_chunk(
+                &self.path,
+                index as u64,
+                e.offset,
+                "chunk checksum mismatch",
+            ));
+        }
+        out.clear();
+        out.resize(e.raw_len as usize, 0);
+        let n = zstd::bulk::decompress_to_buffer(comp, &mut out[..]).map_err(|err| {
+            Error::corrupt_chunk(
+                &self.path,
+                index as u64,
+                e.offset,
+                format!("chunk does not decode: {err}"),
+            )
+        })?;
+        if n != e.raw_len as usize {
+            return Err(Error::corrupt_chunk(
+                &self.path,
+                index as u64,
+                e.offset,
+                format!("chunk decodes to {n} bytes, expected {}", e.raw_len),
+            ));
+        }
+        self.release(start, e.comp_len as usize);
+        Ok(())
+    }
+
+    /// Read the whole of `stream` as elements of `T`, checking every chunk.
+    pub fn read_stream<T: Pod>(&self, stream: u32) -> Result<Vec<T>> {
+        let mut out: Vec<T> = Vec::new();
+        self.for_each_chunk(stream, |_, chunk: &[T]| {
+            out.extend_from_slice(chunk);
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// Call `f(first_element, chunk)` for every chunk of `stream` in order; only one decoded chunk is in
+    /// memory at a time.
+    pub fn for_each_chunk<T: Pod>(
+        &self,
+        stream: u32,
+        mut f: impl FnMut(u64, &[T]) -> Result<()>,
+    ) -> Result<()> {
+        let size = std::mem::size_of::<T>() as u32;
+        let mut buf: Vec<u8> = Vec::new();
+        let mut typed: Vec<T> = Vec::new();
+        let mut first = 0u64;
+        for i in self.stream_chunks(stream) {
+            let e = self.toc[i];
+            if e.elem_size != size {
+                return Err(Error::corrupt_chunk(
+                    &self.path,
+                    i as u64,
+                    e.offset,
+                    format!(
+                        "stream {stream} has {}-byte elements, expected {size}",
+                        e.elem_size
+                    ),
+                ));
+            }
+            self.read_chunk_into(i, &mut buf)?;
+            // The decoded bytes are not necessarily aligned for T: copy into a typed buffer.
+            typed.clear();
+            typed.resize(e.elements as usize, T::zeroed());
+            bytemuck::cast_slice_mut::<T, u8>(&mut typed).copy_from_slice(&buf);
+            f(first, &typed)?;
+            first += e.elements as u64;
+        }
+        Ok(())
+    }
+
+    /// Check every chunk's checksum and that it decodes to its declared length.
+    pub fn verify(&self) -> Result<()> {
+        let mut buf = Vec::new();
+        for i in 0..self.toc.len() {
+            self.read_chunk_into(i, &mut buf)?;
+        }
+        Ok(())
+    }
+
+    /// Tell the kernel the mapped pages of a chunk already read are not needed, so that streaming a large
+    /// file does not grow the resident set.
+    fn release(&self, start: usize, len: usize) {
+        let page = 4096;
+        let a = start.div_ceil(page) * page;
+        let b = (start + len) / page * page;
+        if b > a {
+            // SAFETY: DontNeed on a read-only, file-backed shared mapping only drops the page-table
+            // entries; the next access faults the same bytes back in from the file.
+            let _ = unsafe {
+                self.map
+                    .unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, a, b - a)
+            };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(dir: &Path) -> PathBuf {
+        let p = dir.join("x.bin");
+        let mut w = ContainerWriter::create(&p, FileKind::Geometry).unwrap();
+        let data: Vec<[f32; 3]> = (0..100_000).map(|i| [i as f32, 0.5, -(i as f32)]).collect();
+        w.write_stream(0, &data).unwrap();
+        w.write_stream(3, &[[1u32, 2, 3]]).unwrap();
+        w.finish(b"hello").unwrap();
+        p
+    }
+
+    #[test]
+    fn layout_sizes_match_the_spec() {
+        let mut v = Vec::new();
+        TocEntry {
+            stream: 1,
+            elements: 2,
+            offset: 3,
+            comp_len: 4,
+            raw_len: 5,
+            crc: 6,
+            elem_size: 7,
+        }
+        .encode(&mut v);
+        assert_eq!(v.len(), TOC_ENTRY_LEN);
+        assert_eq!(
+            TocEntry::decode(&v),
+            TocEntry {
+                stream: 1,
+                elements: 2,
+                offset: 3,
+                comp_len: 4,
+                raw_len: 5,
+                crc: 6,
+                elem_size: 7
+            }
+        );
+        // format/container.md: stream@0 elements@4 offset@8 comp_len@16 raw_len@20 crc@24 elem_size@28.
+        assert_eq!(&v[8..16], &3u64.to_le_bytes());
+        assert_eq!(&v[28..32], &7u32.to_le_bytes());
+    }
+
+    #[test]
+    fn round_trip_and_footer_layout() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = sample(dir.path());
+        let r = ContainerReader::open(&p, FileKind::Geometry).unwrap();
+        assert_eq!(r.meta(), b"hello");
+        assert_eq!(r.stream_len(0), 100_000);
+        assert_eq!(r.stream_chunks(0).len(), 2);
+        let back: Vec<[f32; 3]> = r.read_stream(0).unwrap();
+        assert_eq!(back[99_999], [99_999.0, 0.5, -99_999.0]);
+        assert_eq!(r.read_stream::<[u32; 3]>(3).unwrap(), vec![[1, 2, 3]]);
+        assert!(r.read_stream::<[u32; 3]>(1).unwrap().is_empty());
+        let bytes = std::fs::read(&p).unwrap();
+        let f = &bytes[bytes.len() - FOOTER_LEN..];
+        assert_eq!(&f[32..], b"MLFOOTER");
+        assert_eq!(le_u64(f, 24), bytes.len() as u64);
+        assert_eq!(&bytes[..8], b"MSHLIGHT");
+        assert!(ContainerReader::open(&p, FileKind::Scene).is_err());
+    }
+
+    #[test]
+    fn every_truncation_and_every_flipped_byte_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("small.bin");
+        let mut w = ContainerWriter::create(&p, FileKind::History).unwrap();
+        w.write_stream(0, &[1u32, 2, 3, 4, 5, 6, 7]).unwrap();
+        w.write_stream(2, &[[0.25f32, 9.0]]).unwrap();
+        w.finish(b"meta").unwrap();
+        let good = std::fs::read(&p).unwrap();
+        let q = dir.path().join("bad.bin");
+        let check = |bytes: &[u8]| -> bool {
+            std::fs::write(&q, bytes).unwrap();
+            match ContainerReader::open(&q, FileKind::History) {
+                Err(_) => true,
+                Ok(r) => r.verify().is_err(),
+            }
+        };
+        for n in 0..good.len() {
+            assert!(check(&good[..n]), "prefix of {n} bytes accepted");
+        }
+        for i in 0..good.len() {
+            for bit in [0x01u8, 0x80] {
+                let mut b = good.clone();
+                b[i] ^= bit;
+                assert!(check(&b), "flip of byte {i} accepted");
+            }
+        }
+    }
+}

@@ -1,0 +1,202 @@
+//! The manifest: the store's one commit point (spec: `format/manifest.md`), and the scene file.
+
+use std::collections::HashSet;
+use std::fs;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::container::{ContainerReader, ContainerWriter, FileKind};
+use super::{meta, sync_dir, MANIFEST};
+use crate::error::{Error, IoContext, Result};
+use crate::scene::Scene;
+
+/// Version of the store layout (manifest, scene and geometry metadata). Bumped on any change of a
+/// metadata struct or of what a file holds; readers reject other versions.
+pub const STORE_VERSION: u32 = 1;
+
+/// The manifest's metadata.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub store_version: u32,
+    /// Incremented by every commit.
+    pub commit: u64,
+    /// Relative name of the scene file.
+    pub scene: String,
+    /// Generations in the order they were made; ids increase.
+    pub generations: Vec<Generation>,
+}
+
+/// One generation: the geometry of every mesh after one stage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Generation {
+    pub id: u32,
+    /// The stage that made it: `import`, `predecimate`, `reduce`, `refine`.
+    pub stage: String,
+    /// The generation it was made from.
+    pub parent: Option<u32>,
+    /// The stage's parameters as JSON, so a later run can tell whether finished work still fits.
+    pub params: String,
+    /// One entry per mesh of the scene, in mesh order.
+    pub meshes: Vec<MeshEntry>,
+}
+
+/// One mesh in one generation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MeshEntry {
+    pub mesh: u32,
+    /// Relative name of the geometry file (none if the mesh failed or was culled).
+    pub geometry: Option<String>,
+    pub vertex_count: u64,
+    pub triangle_count: u64,
+    pub file_bytes: u64,
+    pub status: MeshStatus,
+}
+
+/// What happened to a mesh in a generation.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum MeshStatus {
+    Ok,
+    /// Dropped on purpose (e.g. `--cull-invisible`).
+    Culled,
+    /// Failed; the message says why. The batch went on without it.
+    Failed(String),
+}
+
+impl Manifest {
+    /// An empty manifest.
+    pub fn new(scene: &str) -> Manifest {
+        Manifest {
+            store_version: STORE_VERSION,
+            commit: 0,
+            scene: scene.to_string(),
+            generations: Vec::new(),
+        }
+    }
+
+    /// Read and check a manifest file.
+    pub fn read(path: &Path) -> Result<Manifest> {
+        let r = ContainerReader::open(path, FileKind::Manifest)?;
+        let version = read_version(path, r.meta())?;
+        if version != STORE_VERSION {
+            return Err(Error::Version {
+                path: path.to_path_buf(),
+                found: version,
+                supported: STORE_VERSION,
+            });
+        }
+        let m: Manifest = meta::decode(path, r.meta())?;
+        Ok(m)
+    }
+
+    /// Every file name (relative to the store) the manifest lists.
+    pub fn listed_files(&self) -> HashSet<String> {
+        let mut s: HashSet<String> = self
+            .generations
+            .iter()
+            .flat_map(|g| g.meshes.iter())
+            .filter_map(|m| m.geometry.clone())
+            .collect();
+        s.insert(self.scene.clone());
+        s
+    }
+
+    /// Check that the manifest is consistent with itself and the scene (ids increase, one entry per mesh,
+    /// file names stay inside the store).
+    pub fn check_against(&self, scene: &Scene, path: &Path) -> Result<()> {
+        let bad = |msg: String| Err(Error::corrupt(path, msg));
+        let mut last = None;
+        for g in &self.generations {
+            if last.is_some_and(|l| g.id <= l) {
+                return bad(format!("generation ids do not increase at {}", g.id));
+            }
+            last = Some(g.id);
+            if g.meshes.len() != scene.meshes.len()
+                || g.meshes
+                    .iter()
+                    .enumerate()
+                    .any(|(i, m)| m.mesh as usize != i)
+            {
+                return bad(format!(
+                    "generation {} does not list each of the {} meshes once",
+                    g.id,
+                    scene.meshes.len()
+                ));
+            }
+            for m in &g.meshes {
+                if let Some(f) = &m.geometry {
+                    if !safe_name(f) {
+                        return bad(format!("file name '{f}' leaves the store"));
+                    }
+                }
+            }
+        }
+        if !safe_name(&self.scene) {
+            return bad(format!("file name '{}' leaves the store", self.scene));
+        }
+        Ok(())
+    }
+
+    /// Write the manifest atomically: temporary file, fsync, rename over the old one, fsync the directory.
+    pub fn write_atomic(&self, dir: &Path) -> Result<()> {
+        let tmp = dir.join(format!("{MANIFEST}.tmp"));
+        let w = ContainerWriter::create(&tmp, FileKind::Manifest)?;
+        w.finish(&meta::encode(self))?;
+        let dst = dir.join(MANIFEST);
+        fs::rename(&tmp, &dst).at(&dst)?;
+        sync_dir(dir)
+    }
+}
+
+/// The version is the first field of every metadata struct that carries one: read it alone first, so an
+/// unknown version is reported as such instead of as a decoding failure.
+fn read_version(path: &Path, meta_bytes: &[u8]) -> Result<u32> {
+    if meta_bytes.len() < 4 {
+        return Err(Error::corrupt(path, "metadata too short"));
+    }
+    Ok(u32::from_le_bytes(
+        meta_bytes[..4].try_into().expect("4 bytes"),
+    ))
+}
+
+fn safe_name(name: &str) -> bool {
+    !name.is_empty()
+        && !name.starts_with('/')
+        && name
+            .split('/')
+            .all(|c| !c.is_empty() && c != "." && c != "..")
+        && !name.contains('\\')
+}
+
+#[derive(Serialize, Deserialize)]
+struct SceneFile {
+    store_version: u32,
+    scene: Scene,
+}
+
+/// Write the scene file.
+pub fn write_scene(path: &Path, scene: &Scene) -> Result<()> {
+    let w = ContainerWriter::create(path, FileKind::Scene)?;
+    let bytes = meta::encode(&SceneFile {
+        store_version: STORE_VERSION,
+        scene: scene.clone(),
+    });
+    w.finish(&bytes)?;
+    Ok(())
+}
+
+/// Read and check the scene file.
+pub fn read_scene(path: &Path) -> Result<Scene> {
+    let r = ContainerReader::open(path, FileKind::Scene)?;
+    let version = read_version(path, r.meta())?;
+    if version != STORE_VERSION {
+        return Err(Error::Version {
+            path: path.to_path_buf(),
+            found: version,
+            supported: STORE_VERSION,
+        });
+    }
+    let f: SceneFile = meta::decode(path, r.meta())?;
+    f.scene.validate().map_err(|m| Error::corrupt(path, m))?;
+    Ok(f.scene)
+}

@@ -1,0 +1,517 @@
+//! Mesh geometry files (kind [`FileKind::Geometry`], spec `format/geometry.md`): one mesh of one
+//! generation. Streams: positions `[f32; 3]`, normals `[f32; 3]`, first texture coordinates `[f32; 2]`,
+//! triangles `[u32; 3]`; the metadata lists the primitives (a triangle range and its material).
+//!
+//! [`MeshWriter`] is fed in pieces of any size and keeps one chunk per stream in memory, so an importer can
+//! stream a mesh of any size into the store. It checks what it is given: non-finite positions are an
+//! error, triangles that repeat a vertex are dropped and counted, and at the end every index must name a
+//! vertex that exists.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::container::{ContainerReader, ContainerWriter, FileKind, CHUNK_ELEMENTS};
+use super::meta;
+use crate::error::{Error, Result};
+
+/// Stream ids of a geometry file.
+#[repr(u32)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stream {
+    Positions = 0,
+    Normals = 1,
+    Uvs = 2,
+    Triangles = 3,
+}
+
+/// A run of triangles sharing one material.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Primitive {
+    /// Material index into the scene's materials.
+    pub material: Option<u32>,
+    pub first_triangle: u64,
+    pub triangle_count: u64,
+}
+
+/// Metadata of a geometry file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GeometryMeta {
+    /// The mesh's name (also in the scene; repeated so a file explains itself).
+    pub name: String,
+    pub vertex_count: u64,
+    pub triangle_count: u64,
+    pub has_normals: bool,
+    pub has_uvs: bool,
+    pub primitives: Vec<Primitive>,
+    /// Exact component-wise bounds of the positions (zero for an empty mesh).
+    pub bounds_min: [f32; 3],
+    pub bounds_max: [f32; 3],
+}
+
+/// What a writer dropped or repaired, for the import report.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WriteStats {
+    /// Triangles dropped because they repeat a vertex.
+    pub degenerate_triangles: u64,
+    /// Normals that were zero or not finite, replaced by +Z.
+    pub repaired_normals: u64,
+}
+
+/// Streams one mesh into a geometry file.
+pub struct MeshWriter {
+    name: String,
+    file: ContainerWriter,
+    positions: Vec<[f32; 3]>,
+    normals: Vec<[f32; 3]>,
+    uvs: Vec<[f32; 2]>,
+    triangles: Vec<[u32; 3]>,
+    counts: [u64; 4],
+    max_index: Option<u32>,
+    primitives: Vec<Primitive>,
+    bounds_min: [f32; 3],
+    bounds_max: [f32; 3],
+    stats: WriteStats,
+}
+
+impl MeshWriter {
+    /// Start writing mesh `name` to `path`.
+    pub fn create(path: &Path, name: &str) -> Result<MeshWriter> {
+        Ok(MeshWriter {
+            name: name.to_string(),
+            file: ContainerWriter::create(path, FileKind::Geometry)?,
+            positions: Vec::with_capacity(CHUNK_ELEMENTS),
+            normals: Vec::new(),
+            uvs: Vec::new(),
+            triangles: Vec::with_capacity(CHUNK_ELEMENTS),
+            counts: [0; 4],
+            max_index: None,
+            primitives: Vec::new(),
+            bounds_min: [f32::INFINITY; 3],
+            bounds_max: [f32::NEG_INFINITY; 3],
+            stats: WriteStats::default(),
+        })
+    }
+
+    /// The mesh's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Vertices pushed so far.
+    pub fn vertex_count(&self) -> u64 {
+        self.counts[Stream::Positions as usize] + self.positions.len() as u64
+    }
+
+    /// Triangles pushed so far (after dropping degenerate ones).
+    pub fn triangle_count(&self) -> u64 {
+        self.counts[Stream::Triangles as usize] + self.triangles.len() as u64
+    }
+
+    /// Append positions. A position that is NaN or infinite is an error naming the vertex.
+    pub fn push_positions(&mut self, ps: &[[f32; 3]]) -> Result<()> {
+        for (i, p) in ps.iter().enumerate() {
+            if !p.iter().all(|c| c.is_finite()) {
+                let v = self.vertex_count() + i as u64;
+                return Err(Error::mesh(
+                    &self.name,
+                    format!("vertex {v} has a non-finite position {p:?}"),
+                ));
+            }
+            for k in 0..3 {
+                self.bounds_min[k] = self.bounds_min[k].min(p[k]);
+                self.bounds_max[k] = self.bounds_max[k].max(p[k]);
+            }
+        }
+        push(
+            &mut self.file,
+            &mut self.counts,
+            Stream::Positions,
+            &mut self.positions,
+            ps,
+        )
+    }
+
+    /// Append normals. They are stored unit length: zero or non-finite ones become +Z (counted), others are
+    /// normalised unless they already are to within rounding, so a round trip keeps them bit-identical.
+    pub fn push_normals(&mut self, ns: &[[f32; 3]]) -> Result<()> {
+        for n in ns {
+            let v = glam::Vec3::from_array(*n);
+            let len = v.length();
+            let fixed = if !len.is_finite() || len < 1e-20 {
+                self.stats.repaired_normals += 1;
+                [0.0, 0.0, 1.0]
+            } else if (len - 1.0).abs() > 1e-6 {
+                (v / len).to_array()
+            } else {
+                *n
+            };
+            self.normals.push(fixed);
+            if self.normals.len() == CHUNK_ELEMENTS {
+                flush(
+                    &mut self.file,
+                    &mut self.counts,
+                    Stream::Normals,
+                    &mut self.normals,
+                )?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Append texture coordinates. Non-finite ones are an error.
+    pub fn push_uvs(&mut self, uvs: &[[f32; 2]]) -> Result<()> {
+        if let Some(i) = uvs.iter().position(|t| !t.iter().all(|c| c.is_finite())) {
+            let v = self.counts[Stream::Uvs as usize] + self.uvs.len() as u64 + i as u64;
+            return Err(Error::mesh(
+                &self.name,
+                format!("vertex {v} has non-finite texture coordinates"),
+            ));
+        }
+        push(
+            &mut self.file,
+            &mut self.counts,
+            Stream::Uvs,
+            &mut self.uvs,
+            uvs,
+        )
+    }
+
+    /// Start a new primitive with `material`; the triangles pushed from now on belong to it. Triangles
+    /// pushed before any call belong to an implicit first primitive without material.
+    pub fn begin_primitive(&mut self, material: Option<u32>) {
+        let first = self.triangle_count();
+        self.close_primitive(first);
+        self.primitives.push(Primitive {
+            material,
+            first_triangle: first,
+            triangle_count: 0,
+        });
+    }
+
+    fn close_primitive(&mut self, end: u64) {
+        if let Some(p) = self.primitives.last_mut() {
+            p.triangle_count = end - p.first_triangle;
+        }
+    }
+
+    /// Append triangles (vertex indices into this mesh). Triangles repeating a vertex are dropped and counted.
+    pub fn push_triangles(&mut self, ts: &[[u32; 3]]) -> Result<()> {
+        if self.primitives.is_empty() {
+            self.begin_primitive(None);
+        }
+        for t in ts {
+            if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
+                self.stats.degenerate_triangles += 1;
+                continue;
+            }
+            let m = t[0].max(t[1]).max(t[2]);
+            self.max_index = Some(self.max_index.map_or(m, |x| x.max(m)));
+            self.triangles.push(*t);
+            if self.triangles.len() == CHUNK_ELEMENTS {
+                flush(
+                    &mut self.file,
+                    &mut self.counts,
+                    Stream::Triangles,
+                    &mut self.triangles,
+                )?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Record that a triangle was dropped by the importer as degenerate (e.g. zero area).
+    pub fn count_degenerate(&mut self, n: u64) {
+        self.stats.degenerate_triangles += n;
+    }
+
+    /// Finish the file: check counts and indices, write the metadata. Returns the metadata, the stats and
+    /// the file's length.
+    pub fn finish(mut self) -> Result<(GeometryMeta, WriteStats, u64)> {
+        flush(
+            &mut self.file,
+            &mut self.counts,
+            Stream::Positions,
+            &mut self.positions,
+        )?;
+        flush(
+            &mut self.file,
+            &mut self.counts,
+            Stream::Normals,
+            &mut self.normals,
+        )?;
+        flush(&mut self.file, &mut self.counts, Stream::Uvs, &mut self.uvs)?;
+        flush(
+            &mut self.file,
+            &mut self.counts,
+            Stream::Triangles,
+            &mut self.triangles,
+        )?;
+        let v = self.counts[Stream::Positions as usize];
+        for (s, label) in [
+            (Stream::Normals, "normals"),
+            (Stream::Uvs, "texture coordinates"),
+        ] {
+            let n = self.counts[s as usize];
+            if n != 0 && n != v {
+                return Err(Error::mesh(
+                    &self.name,
+                    format!("{n} {label} for {v} vertices"),
+                ));
+            }
+        }
+        if let Some(m) = self.max_index {
+            if m as u64 >= v {
+                return Err(Error::mesh(
+                    &self.name,
+                    format!("a triangle uses vertex {m}, but the mesh has {v} vertices"),
+                ));
+            }
+        }
+        let t = self.counts[Stream::Triangles as usize];
+        self.close_primitive(t);
+        self.primitives.retain(|p| p.triangle_count > 0);
+        if v == 0 {
+            self.bounds_min = [0.0; 3];
+            self.bounds_max = [0.0; 3];
+        }
+        let meta = GeometryMeta {
+            name: self.name.clone(),
+            vertex_count: v,
+            triangle_count: t,
+            has_normals: self.counts[Stream::Normals as usize] == v && v > 0,
+            has_uvs: self.counts[Stream::Uvs as usize] == v && v > 0,
+            primitives: self.primitives,
+            bounds_min: self.bounds_min,
+            bounds_max: self.bounds_max,
+        };
+        let len = self.file.finish(&meta::encode(&meta))?;
+        Ok((meta, self.stats, len))
+    }
+}
+
+fn push<T: bytemuck::Pod>(
+    file: &mut ContainerWriter,
+    counts: &mut [u64; 4],
+    s: Stream,
+    buf: &mut Vec<T>,
+    mut data: &[T],
+) -> Result<()> {
+    while !data.is_empty() {
+        let take = (CHUNK_ELEMENTS - buf.len()).min(data.len());
+        buf.extend_from_slice(&data[..take]);
+        data = &data[take..];
+        if buf.len() == CHUNK_ELEMENTS {
+            flush(file, counts, s, buf)?;
+        }
+    }
+    Ok(())
+}
+
+fn flush<T: bytemuck::Pod>(
+    file: &mut ContainerWriter,
+    counts: &mut [u64; 4],
+    s: Stream,
+    buf: &mut Vec<T>,
+) -> Result<()> {
+    if !buf.is_empty() {
+        file.write_chunk(s as u32, buf)?;
+        counts[s as usize] += buf.len() as u64;
+        buf.clear();
+    }
+    Ok(())
+}
+
+/// A geometry file opened for reading.
+pub struct MeshReader {
+    file: ContainerReader,
+    meta: GeometryMeta,
+}
+
+impl MeshReader {
+    /// Open and check a geometry file (header, footer, table, metadata; chunks are checked when read).
+    pub fn open(path: &Path) -> Result<MeshReader> {
+        let file = ContainerReader::open(path, FileKind::Geometry)?;
+        let meta: GeometryMeta = meta::decode(path, file.meta())?;
+        let v = meta.vertex_count;
+        let checks = [
+            (Stream::Positions, v),
+            (Stream::Normals, if meta.has_normals { v } else { 0 }),
+            (Stream::Uvs, if meta.has_uvs { v } else { 0 }),
+            (Stream::Triangles, meta.triangle_count),
+        ];
+        for (s, want) in checks {
+            let have = file.stream_len(s as u32);
+            if have != want {
+                return Err(Error::corrupt(
+                    path,
+                    format!("stream {s:?} has {have} elements, metadata says {want}"),
+                ));
+            }
+        }
+        let mut end = 0u64;
+        for p in &meta.primitives {
+            if p.first_triangle != end {
+                return Err(Error::corrupt(
+                    path,
+                    "primitive ranges do not tile the triangles",
+                ));
+            }
+            end = p.first_triangle.saturating_add(p.triangle_count);
+        }
+        if end != meta.triangle_count {
+            return Err(Error::corrupt(
+                path,
+                "primitive ranges do not cover the triangles",
+            ));
+        }
+        Ok(MeshReader { file, meta })
+    }
+
+    /// The metadata.
+    pub fn meta(&self) -> &GeometryMeta {
+        &self.meta
+    }
+
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        self.file.path()
+    }
+
+    /// The file's length in bytes.
+    pub fn file_len(&self) -> u64 {
+        self.file.len()
+    }
+
+    /// All positions.
+    pub fn positions(&self) -> Result<Vec<[f32; 3]>> {
+        self.file.read_stream(Stream::Positions as u32)
+    }
+
+    /// All normals (empty if the mesh has none).
+    pub fn normals(&self) -> Result<Vec<[f32; 3]>> {
+        self.file.read_stream(Stream::Normals as u32)
+    }
+
+    /// All texture coordinates (empty if the mesh has none).
+    pub fn uvs(&self) -> Result<Vec<[f32; 2]>> {
+        self.file.read_stream(Stream::Uvs as u32)
+    }
+
+    /// All triangles. Every index is checked against the vertex count, so a caller may index with them.
+    pub fn triangles(&self) -> Result<Vec<[u32; 3]>> {
+        let mut out = Vec::with_capacity(self.meta.triangle_count.min(1 << 28) as usize);
+        self.for_each_triangle_chunk(|_, ts| {
+            out.extend_from_slice(ts);
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// Stream the positions chunk by chunk: `f(first vertex, chunk)`.
+    pub fn for_each_position_chunk(
+        &self,
+        f: impl FnMut(u64, &[[f32; 3]]) -> Result<()>,
+    ) -> Result<()> {
+        self.file.for_each_chunk(Stream::Positions as u32, f)
+    }
+
+    /// Stream the normals chunk by chunk.
+    pub fn for_each_normal_chunk(
+        &self,
+        f: impl FnMut(u64, &[[f32; 3]]) -> Result<()>,
+    ) -> Result<()> {
+        self.file.for_each_chunk(Stream::Normals as u32, f)
+    }
+
+    /// Stream the texture coordinates chunk by chunk.
+    pub fn for_each_uv_chunk(&self, f: impl FnMut(u64, &[[f32; 2]]) -> Result<()>) -> Result<()> {
+        self.file.for_each_chunk(Stream::Uvs as u32, f)
+    }
+
+    /// Stream the triangles chunk by chunk; indices are checked against the vertex count.
+    pub fn for_each_triangle_chunk(
+        &self,
+        mut f: impl FnMut(u64, &[[u32; 3]]) -> Result<()>,
+    ) -> Result<()> {
+        let v = self.meta.vertex_count;
+        let path: PathBuf = self.path().to_path_buf();
+        self.file
+            .for_each_chunk(Stream::Triangles as u32, |first, ts: &[[u32; 3]]| {
+                if let Some(i) = ts.iter().position(|t| t.iter().any(|&x| x as u64 >= v)) {
+                    return Err(Error::corrupt(
+                        path.clone(),
+                        format!("triangle {} names a vertex past {v}", first + i as u64),
+                    ));
+                }
+                f(first, ts)
+            })
+    }
+
+    /// Check every chunk.
+    pub fn verify(&self) -> Result<()> {
+        self.file.verify()?;
+        self.for_each_triangle_chunk(|_, _| Ok(()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writes_and_reads_a_mesh_in_pieces() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.geom");
+        let mut w = MeshWriter::create(&p, "quad").unwrap();
+        w.push_positions(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+            .unwrap();
+        w.push_positions(&[[1.0, 1.0, 0.0], [0.0, 1.0, -2.0]])
+            .unwrap();
+        w.push_normals(&[[0.0, 0.0, 2.0], [0.0, 0.0, 1.0], [0.0; 3], [0.0, 0.0, 1.0]])
+            .unwrap();
+        w.begin_primitive(Some(3));
+        w.push_triangles(&[[0, 1, 2], [1, 1, 2]]).unwrap();
+        w.begin_primitive(None);
+        w.push_triangles(&[[0, 2, 3]]).unwrap();
+        let (meta, stats, _) = w.finish().unwrap();
+        assert_eq!(stats.degenerate_triangles, 1);
+        assert_eq!(stats.repaired_normals, 1);
+        assert_eq!(meta.bounds_min, [0.0, 0.0, -2.0]);
+        assert_eq!(meta.bounds_max, [1.0, 1.0, 0.0]);
+        assert_eq!(
+            meta.primitives,
+            vec![
+                Primitive {
+                    material: Some(3),
+                    first_triangle: 0,
+                    triangle_count: 1
+                },
+                Primitive {
+                    material: None,
+                    first_triangle: 1,
+                    triangle_count: 1
+                }
+            ]
+        );
+        let r = MeshReader::open(&p).unwrap();
+        assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
+        assert_eq!(r.normals().unwrap()[0], [0.0, 0.0, 1.0]);
+        assert!(!r.meta().has_uvs);
+        r.verify().unwrap();
+    }
+
+    #[test]
+    fn rejects_bad_data() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.geom");
+        let mut w = MeshWriter::create(&p, "bad").unwrap();
+        assert!(w.push_positions(&[[f32::NAN, 0.0, 0.0]]).is_err());
+        let mut w = MeshWriter::create(&p, "bad").unwrap();
+        w.push_positions(&[[0.0; 3], [1.0; 3], [2.0, 0.0, 0.0]])
+            .unwrap();
+        w.push_triangles(&[[0, 1, 3]]).unwrap();
+        let e = w.finish().unwrap_err().to_string();
+        assert!(e.contains("'bad'") && e.contains("vertex 3"), "{e}");
+    }
+}
