@@ -28,11 +28,7 @@ pub enum Error {
     },
     /// A store file written by a format version this build does not read.
     #[error("{}: unsupported format version {found} (this build reads version {supported})", path.display())]
-    Version {
-        path: PathBuf,
-        found: u32,
-        supported: u32,
-    },
+    Version { path: PathBuf, found: u32, supported: u32 },
     /// A scene file that cannot be parsed: the file, the line (text formats) or byte offset, and what is wrong.
     #[error("{}{}: {msg}", path.display(), line_or_offset(line, offset))]
     Parse {
@@ -49,11 +45,7 @@ pub enum Error {
     Mesh { mesh: String, msg: String },
     /// Work that cannot fit in the memory limit.
     #[error("{what} needs {needed} bytes of memory, more than --memory-limit {limit} bytes")]
-    Memory {
-        what: String,
-        needed: u64,
-        limit: u64,
-    },
+    Memory { what: String, needed: u64, limit: u64 },
     /// A bad request from the user: options, arguments, a store in the wrong state.
     #[error("{0}")]
     Usage(String),
@@ -96,12 +88,7 @@ impl Error {
     }
 
     /// A corrupt chunk of a store file.
-    pub fn corrupt_chunk(
-        path: impl AsRef<Path>,
-        chunk: u64,
-        offset: u64,
-        msg: impl Into<String>,
-    ) -> Self {
+    pub fn corrupt_chunk(path: impl AsRef<Path>, chunk: u64, offset: u64, msg: impl Into<String>) -> Self {
         Error::Corrupt {
             path: path.as_ref().to_path_buf(),
             chunk: Some(chunk),

@@ -16,8 +16,5 @@ pub fn export(
     _progress: &Progress,
 ) -> Result<ExportReport> {
     let _ = store;
-    Err(Error::unsupported(
-        out,
-        "gltf export is not implemented yet",
-    ))
+    Err(Error::unsupported(out, "gltf export is not implemented yet"))
 }

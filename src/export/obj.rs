@@ -8,12 +8,7 @@ use crate::store::{Generation, Store};
 use crate::util::Progress;
 
 /// Write `generation` of `store` to `out`.
-pub fn export(
-    store: &Store,
-    _generation: &Generation,
-    out: &Path,
-    _progress: &Progress,
-) -> Result<ExportReport> {
+pub fn export(store: &Store, _generation: &Generation, out: &Path, _progress: &Progress) -> Result<ExportReport> {
     let _ = store;
     Err(Error::unsupported(out, "obj export is not implemented yet"))
 }

@@ -7,8 +7,5 @@ use crate::error::{Error, Result};
 
 /// Import `path` into `sink`.
 pub fn import(path: &Path, _sink: &mut Sink) -> Result<()> {
-    Err(Error::unsupported(
-        path,
-        "gltf import is not implemented yet",
-    ))
+    Err(Error::unsupported(path, "gltf import is not implemented yet"))
 }

@@ -84,9 +84,7 @@ impl Sink {
     /// Add a mesh named `name` to the scene and open a writer for its geometry.
     pub fn begin_mesh(&mut self, name: &str) -> Result<(u32, MeshWriter)> {
         let idx = self.scene.meshes.len() as u32;
-        self.scene.meshes.push(Mesh {
-            name: name.to_string(),
-        });
+        self.scene.meshes.push(Mesh { name: name.to_string() });
         let w = self.generation.mesh_writer(idx, name)?;
         Ok((idx, w))
     }

@@ -207,12 +207,7 @@ impl Scene {
     /// Call `f(node, world matrix)` for every node reachable from the roots, each node once.
     pub fn walk(&self, mut f: impl FnMut(u32, glam::Mat4)) {
         let mut seen = vec![false; self.nodes.len()];
-        let mut stack: Vec<(u32, glam::Mat4)> = self
-            .roots
-            .iter()
-            .rev()
-            .map(|&r| (r, glam::Mat4::IDENTITY))
-            .collect();
+        let mut stack: Vec<(u32, glam::Mat4)> = self.roots.iter().rev().map(|&r| (r, glam::Mat4::IDENTITY)).collect();
         while let Some((n, parent)) = stack.pop() {
             let Some(node) = self.nodes.get(n as usize) else {
                 continue;
@@ -233,25 +228,13 @@ impl Scene {
         let n = self.nodes.len();
         for (i, node) in self.nodes.iter().enumerate() {
             if node.mesh.is_some_and(|m| m as usize >= self.meshes.len()) {
-                return Err(format!(
-                    "node {i} instances mesh {:?}, which does not exist",
-                    node.mesh
-                ));
+                return Err(format!("node {i} instances mesh {:?}, which does not exist", node.mesh));
             }
-            if node
-                .camera
-                .is_some_and(|c| c as usize >= self.cameras.len())
-            {
-                return Err(format!(
-                    "node {i} has camera {:?}, which does not exist",
-                    node.camera
-                ));
+            if node.camera.is_some_and(|c| c as usize >= self.cameras.len()) {
+                return Err(format!("node {i} has camera {:?}, which does not exist", node.camera));
             }
             if node.light.is_some_and(|l| l as usize >= self.lights.len()) {
-                return Err(format!(
-                    "node {i} has light {:?}, which does not exist",
-                    node.light
-                ));
+                return Err(format!("node {i} has light {:?}, which does not exist", node.light));
             }
             if let Some(c) = node.children.iter().find(|&&c| c as usize >= n) {
                 return Err(format!("node {i} has child {c}, which does not exist"));

@@ -154,22 +154,11 @@ impl ContainerWriter {
     pub fn write_chunk<T: Pod>(&mut self, stream: u32, data: &[T]) -> Result<()> {
         debug_assert!(data.len() <= CHUNK_ELEMENTS);
         let raw: &[u8] = bytemuck::cast_slice(data);
-        self.write_raw_chunk(
-            stream,
-            std::mem::size_of::<T>() as u32,
-            data.len() as u32,
-            raw,
-        )
+        self.write_raw_chunk(stream, std::mem::size_of::<T>() as u32, data.len() as u32, raw)
     }
 
     /// Append one chunk of raw bytes: `elements` elements of `elem_size` bytes.
-    pub fn write_raw_chunk(
-        &mut self,
-        stream: u32,
-        elem_size: u32,
-        elements: u32,
-        raw: &[u8],
-    ) -> Result<()> {
+    pub fn write_raw_chunk(&mut self, stream: u32, elem_size: u32, elements: u32, raw: &[u8]) -> Result<()> {
         debug_assert_eq!(raw.len(), elem_size as usize * elements as usize);
         let bound = zstd::zstd_safe::compress_bound(raw.len());
         self.scratch.resize(bound, 0);
@@ -212,8 +201,7 @@ impl ContainerWriter {
         tail.extend_from_slice(meta);
         let crc = crc32fast::hash(&tail);
         let file_len = toc_offset + tail.len() as u64 + FOOTER_LEN as u64;
-        let meta_len = u32::try_from(meta.len())
-            .map_err(|_| Error::corrupt(&self.path, "metadata over 4 GiB"))?;
+        let meta_len = u32::try_from(meta.len()).map_err(|_| Error::corrupt(&self.path, "metadata over 4 GiB"))?;
         tail.extend_from_slice(&toc_offset.to_le_bytes());
         tail.extend_from_slice(&(self.toc.len() as u32).to_le_bytes());
         tail.extend_from_slice(&meta_len.to_le_bytes());
@@ -269,17 +257,11 @@ impl ContainerReader {
             ));
         }
         if b[..8] != MAGIC {
-            return Err(Error::corrupt(
-                path,
-                "not a meshlight store file (bad magic)",
-            ));
+            return Err(Error::corrupt(path, "not a meshlight store file (bad magic)"));
         }
         let f = &b[len - FOOTER_LEN..];
         if f[32..40] != FOOTER_MAGIC {
-            return Err(Error::corrupt(
-                path,
-                "footer magic missing (file truncated or damaged)",
-            ));
+            return Err(Error::corrupt(path, "footer magic missing (file truncated or damaged)"));
         }
         let version = le_u16(b, 8);
         if version != CONTAINER_VERSION || le_u16(f, 20) != version {
@@ -297,19 +279,11 @@ impl ContainerReader {
         }
         let hkind = le_u16(b, 10);
         if hkind != le_u16(f, 22) {
-            return Err(Error::corrupt(
-                path,
-                "header and footer disagree on the file kind",
-            ));
+            return Err(Error::corrupt(path, "header and footer disagree on the file kind"));
         }
         match FileKind::from_u16(hkind) {
             Some(k) if k == kind => {}
-            Some(k) => {
-                return Err(Error::corrupt(
-                    path,
-                    format!("holds {k:?}, expected {kind:?}"),
-                ))
-            }
+            Some(k) => return Err(Error::corrupt(path, format!("holds {k:?}, expected {kind:?}"))),
             None => return Err(Error::corrupt(path, format!("unknown file kind {hkind}"))),
         }
         let file_len = le_u64(f, 24);
@@ -324,13 +298,8 @@ impl ContainerReader {
         let meta_len = le_u32(f, 12) as u64;
         let tail_end = (len - FOOTER_LEN) as u64;
         let toc_bytes = toc_count * TOC_ENTRY_LEN as u64;
-        if toc_offset < HEADER_LEN as u64
-            || toc_offset.checked_add(toc_bytes + meta_len) != Some(tail_end)
-        {
-            return Err(Error::corrupt(
-                path,
-                "table of contents does not fit the file",
-            ));
+        if toc_offset < HEADER_LEN as u64 || toc_offset.checked_add(toc_bytes + meta_len) != Some(tail_end) {
+            return Err(Error::corrupt(path, "table of contents does not fit the file"));
         }
         let tail = &b[toc_offset as usize..tail_end as usize];
         if crc32fast::hash(tail) != le_u32(f, 16) {
@@ -467,11 +436,7 @@ impl ContainerReader {
 
     /// Call `f(first_element, chunk)` for every chunk of `stream` in order; only one decoded chunk is in
     /// memory at a time.
-    pub fn for_each_chunk<T: Pod>(
-        &self,
-        stream: u32,
-        mut f: impl FnMut(u64, &[T]) -> Result<()>,
-    ) -> Result<()> {
+    pub fn for_each_chunk<T: Pod>(&self, stream: u32, mut f: impl FnMut(u64, &[T]) -> Result<()>) -> Result<()> {
         let size = std::mem::size_of::<T>() as u32;
         let mut buf: Vec<u8> = Vec::new();
         let mut typed: Vec<T> = Vec::new();
@@ -483,10 +448,7 @@ impl ContainerReader {
                     &self.path,
                     i as u64,
                     e.offset,
-                    format!(
-                        "stream {stream} has {}-byte elements, expected {size}",
-                        e.elem_size
-                    ),
+                    format!("stream {stream} has {}-byte elements, expected {size}", e.elem_size),
                 ));
             }
             self.read_chunk_into(i, &mut buf)?;

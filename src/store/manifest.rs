@@ -111,12 +111,7 @@ impl Manifest {
                 return bad(format!("generation ids do not increase at {}", g.id));
             }
             last = Some(g.id);
-            if g.meshes.len() != scene.meshes.len()
-                || g.meshes
-                    .iter()
-                    .enumerate()
-                    .any(|(i, m)| m.mesh as usize != i)
-            {
+            if g.meshes.len() != scene.meshes.len() || g.meshes.iter().enumerate().any(|(i, m)| m.mesh as usize != i) {
                 return bad(format!(
                     "generation {} does not list each of the {} meshes once",
                     g.id,
@@ -154,17 +149,13 @@ fn read_version(path: &Path, meta_bytes: &[u8]) -> Result<u32> {
     if meta_bytes.len() < 4 {
         return Err(Error::corrupt(path, "metadata too short"));
     }
-    Ok(u32::from_le_bytes(
-        meta_bytes[..4].try_into().expect("4 bytes"),
-    ))
+    Ok(u32::from_le_bytes(meta_bytes[..4].try_into().expect("4 bytes")))
 }
 
 fn safe_name(name: &str) -> bool {
     !name.is_empty()
         && !name.starts_with('/')
-        && name
-            .split('/')
-            .all(|c| !c.is_empty() && c != "." && c != "..")
+        && name.split('/').all(|c| !c.is_empty() && c != "." && c != "..")
         && !name.contains('\\')
 }
 

@@ -148,12 +148,7 @@ impl MeshWriter {
             };
             self.normals.push(fixed);
             if self.normals.len() == CHUNK_ELEMENTS {
-                flush(
-                    &mut self.file,
-                    &mut self.counts,
-                    Stream::Normals,
-                    &mut self.normals,
-                )?;
+                flush(&mut self.file, &mut self.counts, Stream::Normals, &mut self.normals)?;
             }
         }
         Ok(())
@@ -168,13 +163,7 @@ impl MeshWriter {
                 format!("vertex {v} has non-finite texture coordinates"),
             ));
         }
-        push(
-            &mut self.file,
-            &mut self.counts,
-            Stream::Uvs,
-            &mut self.uvs,
-            uvs,
-        )
+        push(&mut self.file, &mut self.counts, Stream::Uvs, &mut self.uvs, uvs)
     }
 
     /// Start a new primitive with `material`; the triangles pushed from now on belong to it. Triangles
@@ -209,12 +198,7 @@ impl MeshWriter {
             self.max_index = Some(self.max_index.map_or(m, |x| x.max(m)));
             self.triangles.push(*t);
             if self.triangles.len() == CHUNK_ELEMENTS {
-                flush(
-                    &mut self.file,
-                    &mut self.counts,
-                    Stream::Triangles,
-                    &mut self.triangles,
-                )?;
+                flush(&mut self.file, &mut self.counts, Stream::Triangles, &mut self.triangles)?;
             }
         }
         Ok(())
@@ -228,36 +212,15 @@ impl MeshWriter {
     /// Finish the file: check counts and indices, write the metadata. Returns the metadata, the stats and
     /// the file's length.
     pub fn finish(mut self) -> Result<(GeometryMeta, WriteStats, u64)> {
-        flush(
-            &mut self.file,
-            &mut self.counts,
-            Stream::Positions,
-            &mut self.positions,
-        )?;
-        flush(
-            &mut self.file,
-            &mut self.counts,
-            Stream::Normals,
-            &mut self.normals,
-        )?;
+        flush(&mut self.file, &mut self.counts, Stream::Positions, &mut self.positions)?;
+        flush(&mut self.file, &mut self.counts, Stream::Normals, &mut self.normals)?;
         flush(&mut self.file, &mut self.counts, Stream::Uvs, &mut self.uvs)?;
-        flush(
-            &mut self.file,
-            &mut self.counts,
-            Stream::Triangles,
-            &mut self.triangles,
-        )?;
+        flush(&mut self.file, &mut self.counts, Stream::Triangles, &mut self.triangles)?;
         let v = self.counts[Stream::Positions as usize];
-        for (s, label) in [
-            (Stream::Normals, "normals"),
-            (Stream::Uvs, "texture coordinates"),
-        ] {
+        for (s, label) in [(Stream::Normals, "normals"), (Stream::Uvs, "texture coordinates")] {
             let n = self.counts[s as usize];
             if n != 0 && n != v {
-                return Err(Error::mesh(
-                    &self.name,
-                    format!("{n} {label} for {v} vertices"),
-                ));
+                return Err(Error::mesh(&self.name, format!("{n} {label} for {v} vertices")));
             }
         }
         if let Some(m) = self.max_index {
@@ -352,18 +315,12 @@ impl MeshReader {
         let mut end = 0u64;
         for p in &meta.primitives {
             if p.first_triangle != end {
-                return Err(Error::corrupt(
-                    path,
-                    "primitive ranges do not tile the triangles",
-                ));
+                return Err(Error::corrupt(path, "primitive ranges do not tile the triangles"));
             }
             end = p.first_triangle.saturating_add(p.triangle_count);
         }
         if end != meta.triangle_count {
-            return Err(Error::corrupt(
-                path,
-                "primitive ranges do not cover the triangles",
-            ));
+            return Err(Error::corrupt(path, "primitive ranges do not cover the triangles"));
         }
         Ok(MeshReader { file, meta })
     }
@@ -409,18 +366,12 @@ impl MeshReader {
     }
 
     /// Stream the positions chunk by chunk: `f(first vertex, chunk)`.
-    pub fn for_each_position_chunk(
-        &self,
-        f: impl FnMut(u64, &[[f32; 3]]) -> Result<()>,
-    ) -> Result<()> {
+    pub fn for_each_position_chunk(&self, f: impl FnMut(u64, &[[f32; 3]]) -> Result<()>) -> Result<()> {
         self.file.for_each_chunk(Stream::Positions as u32, f)
     }
 
     /// Stream the normals chunk by chunk.
-    pub fn for_each_normal_chunk(
-        &self,
-        f: impl FnMut(u64, &[[f32; 3]]) -> Result<()>,
-    ) -> Result<()> {
+    pub fn for_each_normal_chunk(&self, f: impl FnMut(u64, &[[f32; 3]]) -> Result<()>) -> Result<()> {
         self.file.for_each_chunk(Stream::Normals as u32, f)
     }
 
@@ -430,10 +381,7 @@ impl MeshReader {
     }
 
     /// Stream the triangles chunk by chunk; indices are checked against the vertex count.
-    pub fn for_each_triangle_chunk(
-        &self,
-        mut f: impl FnMut(u64, &[[u32; 3]]) -> Result<()>,
-    ) -> Result<()> {
+    pub fn for_each_triangle_chunk(&self, mut f: impl FnMut(u64, &[[u32; 3]]) -> Result<()>) -> Result<()> {
         let v = self.meta.vertex_count;
         let path: PathBuf = self.path().to_path_buf();
         self.file
@@ -464,10 +412,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("m.geom");
         let mut w = MeshWriter::create(&p, "quad").unwrap();
-        w.push_positions(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
-            .unwrap();
-        w.push_positions(&[[1.0, 1.0, 0.0], [0.0, 1.0, -2.0]])
-            .unwrap();
+        w.push_positions(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]).unwrap();
+        w.push_positions(&[[1.0, 1.0, 0.0], [0.0, 1.0, -2.0]]).unwrap();
         w.push_normals(&[[0.0, 0.0, 2.0], [0.0, 0.0, 1.0], [0.0; 3], [0.0, 0.0, 1.0]])
             .unwrap();
         w.begin_primitive(Some(3));
@@ -508,8 +454,7 @@ mod tests {
         let mut w = MeshWriter::create(&p, "bad").unwrap();
         assert!(w.push_positions(&[[f32::NAN, 0.0, 0.0]]).is_err());
         let mut w = MeshWriter::create(&p, "bad").unwrap();
-        w.push_positions(&[[0.0; 3], [1.0; 3], [2.0, 0.0, 0.0]])
-            .unwrap();
+        w.push_positions(&[[0.0; 3], [1.0; 3], [2.0, 0.0, 0.0]]).unwrap();
         w.push_triangles(&[[0, 1, 3]]).unwrap();
         let e = w.finish().unwrap_err().to_string();
         assert!(e.contains("'bad'") && e.contains("vertex 3"), "{e}");

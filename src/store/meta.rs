@@ -24,8 +24,7 @@ fn config() -> impl bincode::config::Config {
 pub fn encode<T: Serialize>(value: &T) -> Vec<u8> {
     // Encoding plain serde structs into a Vec cannot fail short of the size limit, which our metadata
     // never approaches; an error here is a bug, so it is reported rather than hidden.
-    bincode::serde::encode_to_vec(value, config())
-        .unwrap_or_else(|e| panic!("metadata does not encode: {e}"))
+    bincode::serde::encode_to_vec(value, config()).unwrap_or_else(|e| panic!("metadata does not encode: {e}"))
 }
 
 /// Decode metadata read from `path`; the whole block must be consumed.

@@ -147,17 +147,14 @@ impl Store {
     pub fn generation(&self, id: Option<u32>) -> Result<&Generation> {
         let gens = &self.manifest.generations;
         match id {
-            None => gens.last().ok_or_else(|| {
-                Error::usage(format!("{}: store has no generation", self.dir.display()))
-            }),
+            None => gens
+                .last()
+                .ok_or_else(|| Error::usage(format!("{}: store has no generation", self.dir.display()))),
             Some(g) => gens.iter().find(|x| x.id == g).ok_or_else(|| {
                 Error::usage(format!(
                     "{}: no generation {g} (the store has {})",
                     self.dir.display(),
-                    gens.iter()
-                        .map(|x| x.id.to_string())
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                    gens.iter().map(|x| x.id.to_string()).collect::<Vec<_>>().join(", ")
                 ))
             }),
         }
@@ -165,22 +162,15 @@ impl Store {
 
     /// Open the geometry of one mesh entry.
     pub fn mesh_reader(&self, entry: &MeshEntry) -> Result<MeshReader> {
-        let name = entry.geometry.as_ref().ok_or_else(|| {
-            Error::usage(format!(
-                "mesh {} has no geometry in this generation",
-                entry.mesh
-            ))
-        })?;
+        let name = entry
+            .geometry
+            .as_ref()
+            .ok_or_else(|| Error::usage(format!("mesh {} has no geometry in this generation", entry.mesh)))?;
         MeshReader::open(&self.dir.join(name))
     }
 
     /// Start a new generation; its files go into their own directory.
-    pub fn begin_generation(
-        &self,
-        stage: &str,
-        parent: Option<u32>,
-        params: &str,
-    ) -> Result<GenerationWriter> {
+    pub fn begin_generation(&self, stage: &str, parent: Option<u32>, params: &str) -> Result<GenerationWriter> {
         self.writable()?;
         let id = self.manifest.generations.last().map_or(0, |g| g.id + 1);
         let rel = format!("g{id:04}");
