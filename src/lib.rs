@@ -7,9 +7,11 @@
 //!
 //! Pipeline: `import -> predecimate -> importance -> reduce -> (refine) -> export`.
 
+pub mod demo;
 pub mod error;
 pub mod export;
 pub mod generate;
+pub mod info;
 pub mod ingest;
 pub mod scene;
 pub mod store;
