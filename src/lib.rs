@@ -10,9 +10,12 @@
 pub mod demo;
 pub mod error;
 pub mod export;
+pub mod decimate;
 pub mod generate;
+pub mod history;
 pub mod info;
 pub mod ingest;
+pub mod mesh;
 pub mod scene;
 pub mod store;
 pub mod util;

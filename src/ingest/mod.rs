@@ -177,10 +177,60 @@ impl Format {
 }
 
 /// Import the scene file `src` into a new store at `dst`.
+///
+/// The store is built in a sibling directory and moved into place when complete, so a failed import leaves
+/// nothing behind, and a `--force` import that fails leaves the old store as it was.
 pub fn import(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportReport> {
+    if dst.exists() {
+        if !dst.join(crate::store::MANIFEST).exists() {
+            let empty = std::fs::read_dir(dst).map(|mut d| d.next().is_none()).unwrap_or(false);
+            if !empty {
+                return Err(Error::usage(format!(
+                    "{}: exists and is not a meshlight store; refusing to replace it",
+                    dst.display()
+                )));
+            }
+        } else if !opts.force {
+            return Err(Error::usage(format!(
+                "{}: already holds a store (use --force to replace it)",
+                dst.display()
+            )));
+        }
+    }
+    let name = dst.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "store".into());
+    let staging = dst.with_file_name(format!(".{name}.importing"));
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging).map_err(|e| Error::io(&staging, e))?;
+    }
+    let mut report = match import_into(src, &staging, opts) {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&staging);
+            return Err(e);
+        }
+    };
+    if dst.exists() {
+        let old = dst.with_file_name(format!(".{name}.replaced"));
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+        }
+        std::fs::rename(dst, &old).map_err(|e| Error::io(dst, e))?;
+        std::fs::rename(&staging, dst).map_err(|e| Error::io(dst, e))?;
+        std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+    } else {
+        std::fs::rename(&staging, dst).map_err(|e| Error::io(dst, e))?;
+    }
+    if let Some(parent) = dst.parent().filter(|p| !p.as_os_str().is_empty()) {
+        crate::store::sync_dir(parent)?;
+    }
+    report.store = dst.to_path_buf();
+    Ok(report)
+}
+
+fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportReport> {
     let format = Format::of(src)?;
     let len = std::fs::metadata(src).map_err(|e| Error::io(src, e))?.len();
-    let mut store = Store::create(dst, Scene::default(), opts.force)?;
+    let mut store = Store::create(dst, Scene::default(), false)?;
     let generation = store.begin_generation(
         "import",
         None,

@@ -1,0 +1,1 @@
+//! Quadric decimation with a pluggable priority (to be written).

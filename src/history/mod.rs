@@ -1,0 +1,1 @@
+//! Collapse histories (to be written).

@@ -1,0 +1,1 @@
+//! One mesh in memory as flat arrays (to be written).

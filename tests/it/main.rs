@@ -1,0 +1,4 @@
+//! The one integration-test binary: store behaviour, the CLI, and round trips through every format.
+
+mod cli;
+mod store;

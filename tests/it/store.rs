@@ -1,0 +1,157 @@
+//! Store integration tests: commit protocol, crash leftovers, and every truncated or corrupted store file
+//! rejected with the file named.
+
+use std::path::Path;
+
+use meshlight::scene::{Mesh, Node, Scene};
+use meshlight::store::{MeshStatus, Store, MANIFEST};
+
+fn tiny_scene() -> Scene {
+    Scene {
+        meshes: vec![Mesh { name: "tri".into() }, Mesh { name: "quad".into() }],
+        nodes: vec![
+            Node {
+                mesh: Some(0),
+                ..Default::default()
+            },
+            Node {
+                mesh: Some(1),
+                children: vec![2],
+                ..Default::default()
+            },
+            Node {
+                mesh: Some(1),
+                ..Default::default()
+            },
+        ],
+        roots: vec![0, 1],
+        ..Default::default()
+    }
+}
+
+fn make_store(dir: &Path) -> Store {
+    let mut s = Store::create(dir, tiny_scene(), false).unwrap();
+    let mut g = s.begin_generation("import", None, "{}").unwrap();
+    let mut w = g.mesh_writer(0, "tri").unwrap();
+    w.push_positions(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]).unwrap();
+    w.push_triangles(&[[0, 1, 2]]).unwrap();
+    g.add_geometry(0, w).unwrap();
+    let mut w = g.mesh_writer(1, "quad").unwrap();
+    w.push_positions(&[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 1.0, 1.0], [0.0, 1.0, 1.0]]).unwrap();
+    w.push_uvs(&[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]).unwrap();
+    w.push_triangles(&[[0, 1, 2], [0, 2, 3]]).unwrap();
+    g.add_geometry(1, w).unwrap();
+    s.commit(g).unwrap();
+    s
+}
+
+fn open_and_read_all(dir: &Path) -> meshlight::Result<()> {
+    let s = Store::open(dir)?;
+    for g in &s.manifest().generations {
+        for m in &g.meshes {
+            let r = s.mesh_reader(m)?;
+            r.verify()?;
+            r.positions()?;
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn a_store_reopens_with_what_was_committed() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("s");
+    make_store(&d);
+    let s = Store::open(&d).unwrap();
+    assert_eq!(s.scene(), &tiny_scene());
+    let g = s.generation(None).unwrap();
+    assert_eq!(g.id, 0);
+    assert_eq!(g.meshes[1].vertex_count, 4);
+    assert_eq!(g.meshes[1].triangle_count, 2);
+    assert_eq!(g.meshes[1].status, MeshStatus::Ok);
+    let r = s.mesh_reader(&g.meshes[1]).unwrap();
+    assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
+    assert_eq!(r.uvs().unwrap()[2], [1.0, 1.0]);
+    assert_eq!(s.scene().mesh_instances().len(), 3);
+}
+
+#[test]
+fn a_second_writer_is_refused_and_an_existing_store_is_not_overwritten() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("s");
+    let s = make_store(&d);
+    let e = Store::open_for_write(&d).err().unwrap().to_string();
+    assert!(e.contains("another meshlight process"), "{e}");
+    drop(s);
+    let e = Store::create(&d, tiny_scene(), false).err().unwrap().to_string();
+    assert!(e.contains("--force"), "{e}");
+    let foreign = dir.path().join("f");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("thesis.tex"), "x").unwrap();
+    let e = Store::create(&foreign, tiny_scene(), true).err().unwrap().to_string();
+    assert!(e.contains("thesis.tex"), "{e}");
+    assert!(foreign.join("thesis.tex").exists());
+}
+
+#[test]
+fn an_uncommitted_generation_leaves_nothing_behind() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("s");
+    let s = make_store(&d);
+    // A crash in the middle of a stage: files written, manifest not replaced.
+    let g = s.begin_generation("predecimate", Some(0), "{}").unwrap();
+    let mut w = g.mesh_writer(0, "tri").unwrap();
+    w.push_positions(&[[0.0; 3]]).unwrap();
+    drop(w);
+    std::fs::write(d.join("MANIFEST.tmp"), b"half").unwrap();
+    drop(g);
+    drop(s);
+    assert!(d.join("g0001").exists());
+    let before = std::fs::read(d.join(MANIFEST)).unwrap();
+    let s = Store::open_for_write(&d).unwrap();
+    assert!(!d.join("g0001").exists());
+    assert!(!d.join("MANIFEST.tmp").exists());
+    assert_eq!(s.manifest().generations.len(), 1);
+    assert_eq!(std::fs::read(d.join(MANIFEST)).unwrap(), before);
+}
+
+#[test]
+fn every_truncated_or_flipped_store_file_is_rejected_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("s");
+    drop(make_store(&d));
+    let files = ["MANIFEST", "scene.mls", "g0000/m000000.geom", "g0000/m000001.geom"];
+    for f in files {
+        let p = d.join(f);
+        let good = std::fs::read(&p).unwrap();
+        for n in 0..good.len() {
+            std::fs::write(&p, &good[..n]).unwrap();
+            let e = open_and_read_all(&d).expect_err(&format!("{f} truncated to {n} bytes accepted"));
+            assert!(e.to_string().contains(f.rsplit('/').next().unwrap()), "{e}");
+        }
+        for i in 0..good.len() {
+            let mut b = good.clone();
+            b[i] ^= 0x10;
+            std::fs::write(&p, &b).unwrap();
+            let e = open_and_read_all(&d).expect_err(&format!("{f} with byte {i} flipped accepted"));
+            assert!(e.to_string().contains(f.rsplit('/').next().unwrap()), "{e}");
+        }
+        std::fs::write(&p, &good).unwrap();
+        open_and_read_all(&d).unwrap();
+    }
+}
+
+#[test]
+fn an_unknown_version_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("s");
+    drop(make_store(&d));
+    let p = d.join("g0000/m000000.geom");
+    let mut b = std::fs::read(&p).unwrap();
+    b[8] = 9;
+    let n = b.len();
+    b[n - 20] = 9;
+    std::fs::write(&p, &b).unwrap();
+    let e = open_and_read_all(&d).unwrap_err().to_string();
+    assert!(e.contains("m000000.geom") && e.contains("version 9"), "{e}");
+}
