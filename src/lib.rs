@@ -7,10 +7,11 @@
 //!
 //! Pipeline: `import -> predecimate -> importance -> reduce -> (refine) -> export`.
 
+pub mod budget;
+pub mod decimate;
 pub mod demo;
 pub mod error;
 pub mod export;
-pub mod decimate;
 pub mod generate;
 pub mod history;
 pub mod info;

@@ -111,6 +111,8 @@ impl Sink {
                     triangle_count: 0,
                     file_bytes: 0,
                     status: MeshStatus::Failed(msg),
+                    history: None,
+                    importance: None,
                 });
                 Ok(())
             }
@@ -197,7 +199,10 @@ pub fn import(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportRepo
             )));
         }
     }
-    let name = dst.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "store".into());
+    let name = dst
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "store".into());
     let staging = dst.with_file_name(format!(".{name}.importing"));
     if staging.exists() {
         std::fs::remove_dir_all(&staging).map_err(|e| Error::io(&staging, e))?;

@@ -51,6 +51,11 @@ pub struct MeshEntry {
     pub triangle_count: u64,
     pub file_bytes: u64,
     pub status: MeshStatus,
+    /// Relative name of the collapse history that made this geometry from the original (none for the
+    /// import, and for meshes that were not reduced).
+    pub history: Option<String>,
+    /// Relative name of the importance gathered on this geometry, if any.
+    pub importance: Option<String>,
 }
 
 /// What happened to a mesh in a generation.
@@ -95,7 +100,8 @@ impl Manifest {
             .generations
             .iter()
             .flat_map(|g| g.meshes.iter())
-            .filter_map(|m| m.geometry.clone())
+            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
+            .filter_map(|f| f.clone())
             .collect();
         s.insert(self.scene.clone());
         s
@@ -118,11 +124,14 @@ impl Manifest {
                     scene.meshes.len()
                 ));
             }
-            for m in &g.meshes {
-                if let Some(f) = &m.geometry {
-                    if !safe_name(f) {
-                        return bad(format!("file name '{f}' leaves the store"));
-                    }
+            for f in g
+                .meshes
+                .iter()
+                .flat_map(|m| [&m.geometry, &m.history, &m.importance])
+                .flatten()
+            {
+                if !safe_name(f) {
+                    return bad(format!("file name '{f}' leaves the store"));
                 }
             }
         }

@@ -294,6 +294,8 @@ impl GenerationWriter {
             triangle_count: meta.triangle_count,
             file_bytes: bytes,
             status: MeshStatus::Ok,
+            history: None,
+            importance: None,
         });
         Ok((meta, stats))
     }
