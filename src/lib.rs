@@ -19,6 +19,7 @@ pub mod ingest;
 pub mod mesh;
 pub mod scene;
 pub mod store;
+pub mod trace;
 pub mod util;
 
 pub use error::{Error, Result};

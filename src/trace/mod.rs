@@ -1,0 +1,1 @@
+//! Path tracer on the in-memory proxy scene (to be written).
