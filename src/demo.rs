@@ -27,5 +27,8 @@ impl DemoReport {
 
 /// Run the demo into `dir`.
 pub fn run(dir: &Path, _memory_limit: u64, _quiet: bool) -> Result<DemoReport> {
-    Err(crate::Error::usage(format!("{}: the demo is not built yet", dir.display())))
+    Err(crate::Error::usage(format!(
+        "{}: the demo is not built yet",
+        dir.display()
+    )))
 }

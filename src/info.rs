@@ -155,7 +155,11 @@ impl InfoReport {
     /// The report as text.
     pub fn text(&self) -> String {
         let mut s = String::new();
-        let _ = writeln!(s, "store {} (format version {}, commit {})", self.store, self.store_version, self.commit);
+        let _ = writeln!(
+            s,
+            "store {} (format version {}, commit {})",
+            self.store, self.store_version, self.commit
+        );
         let _ = writeln!(
             s,
             "scene: {} meshes, {} instances, {} nodes, {} materials, {} lights, {} cameras",

@@ -22,7 +22,10 @@ fn usage_errors_exit_2() {
     assert_eq!(out.status.code(), Some(2));
     let out = meshlight().args(["frobnicate"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
-    let out = meshlight().args(["info", "x", "--memory-limit", "lots"]).output().unwrap();
+    let out = meshlight()
+        .args(["info", "x", "--memory-limit", "lots"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("lots"));
 }

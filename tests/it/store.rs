@@ -33,11 +33,13 @@ fn make_store(dir: &Path) -> Store {
     let mut s = Store::create(dir, tiny_scene(), false).unwrap();
     let mut g = s.begin_generation("import", None, "{}").unwrap();
     let mut w = g.mesh_writer(0, "tri").unwrap();
-    w.push_positions(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]).unwrap();
+    w.push_positions(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        .unwrap();
     w.push_triangles(&[[0, 1, 2]]).unwrap();
     g.add_geometry(0, w).unwrap();
     let mut w = g.mesh_writer(1, "quad").unwrap();
-    w.push_positions(&[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 1.0, 1.0], [0.0, 1.0, 1.0]]).unwrap();
+    w.push_positions(&[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 1.0, 1.0], [0.0, 1.0, 1.0]])
+        .unwrap();
     w.push_uvs(&[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]).unwrap();
     w.push_triangles(&[[0, 1, 2], [0, 2, 3]]).unwrap();
     g.add_geometry(1, w).unwrap();
