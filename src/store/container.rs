@@ -116,50 +116,54 @@ fn le_u64(b: &[u8], at: usize) -> u64 {
 }
 
 /// Writes one container file. Streams are appended to chunk by chunk; `finish` writes TOC, metadata and
-/// footer and fsyncs. The file is written under its final name but only becomes part of the store when a
-/// manifest that lists it is committed.
+/// footer. The file is written under its final name but only becomes part of the store when a manifest
+/// that lists it is committed; the commit fsyncs it then ([`super::Store::commit`]), which lets the kernel
+/// write it back in the meantime instead of stalling the writer on every file.
+///
+/// After the first few chunks, compression and writing move to a worker thread fed through a small
+/// bounded queue, so that the producer (an importer parsing its input, a decimator) and zstd run on two
+/// cores. Small files never start a thread. The bytes written are the same either way.
 pub struct ContainerWriter {
+    path: PathBuf,
+    kind: FileKind,
+    chunks: u64,
+    state: WriterState,
+}
+
+enum WriterState {
+    Direct(Box<ChunkSink>),
+    Piped {
+        jobs: Option<std::sync::mpsc::SyncSender<Job>>,
+        free: std::sync::mpsc::Receiver<Vec<u8>>,
+        worker: Option<std::thread::JoinHandle<Result<Box<ChunkSink>>>>,
+    },
+    Done,
+}
+
+struct Job {
+    stream: u32,
+    elem_size: u32,
+    elements: u32,
+    raw: Vec<u8>,
+}
+
+/// Chunks written directly before the writer hands compression to a worker thread.
+const DIRECT_CHUNKS: u64 = 2;
+/// Raw chunks that may wait in the queue (bounds the writer's memory: 4 MiB a chunk at most).
+const QUEUE_DEPTH: usize = 4;
+
+/// Compresses chunks and appends them to the file.
+struct ChunkSink {
     path: PathBuf,
     out: BufWriter<File>,
     pos: u64,
-    kind: FileKind,
     toc: Vec<TocEntry>,
     zstd: zstd::bulk::Compressor<'static>,
     scratch: Vec<u8>,
 }
 
-impl ContainerWriter {
-    /// Create `path` (truncating any leftover of an earlier, uncommitted attempt).
-    pub fn create(path: &Path, kind: FileKind) -> Result<ContainerWriter> {
-        let file = File::create(path).at(path)?;
-        let mut out = BufWriter::with_capacity(1 << 20, file);
-        let mut header = [0u8; HEADER_LEN];
-        header[..8].copy_from_slice(&MAGIC);
-        header[8..10].copy_from_slice(&CONTAINER_VERSION.to_le_bytes());
-        header[10..12].copy_from_slice(&(kind as u16).to_le_bytes());
-        out.write_all(&header).at(path)?;
-        let zstd = zstd::bulk::Compressor::new(ZSTD_LEVEL).at(path)?;
-        Ok(ContainerWriter {
-            path: path.to_path_buf(),
-            out,
-            pos: HEADER_LEN as u64,
-            kind,
-            toc: Vec::new(),
-            zstd,
-            scratch: Vec::new(),
-        })
-    }
-
-    /// Append one chunk of `stream` holding `data` (at most [`CHUNK_ELEMENTS`] elements).
-    pub fn write_chunk<T: Pod>(&mut self, stream: u32, data: &[T]) -> Result<()> {
-        debug_assert!(data.len() <= CHUNK_ELEMENTS);
-        let raw: &[u8] = bytemuck::cast_slice(data);
-        self.write_raw_chunk(stream, std::mem::size_of::<T>() as u32, data.len() as u32, raw)
-    }
-
-    /// Append one chunk of raw bytes: `elements` elements of `elem_size` bytes.
-    pub fn write_raw_chunk(&mut self, stream: u32, elem_size: u32, elements: u32, raw: &[u8]) -> Result<()> {
-        debug_assert_eq!(raw.len(), elem_size as usize * elements as usize);
+impl ChunkSink {
+    fn put(&mut self, stream: u32, elem_size: u32, elements: u32, raw: &[u8]) -> Result<()> {
         let bound = zstd::zstd_safe::compress_bound(raw.len());
         self.scratch.resize(bound, 0);
         let n = self
@@ -180,6 +184,107 @@ impl ContainerWriter {
         self.pos += n as u64;
         Ok(())
     }
+}
+
+impl ContainerWriter {
+    /// Create `path` (truncating any leftover of an earlier, uncommitted attempt).
+    pub fn create(path: &Path, kind: FileKind) -> Result<ContainerWriter> {
+        let file = File::create(path).at(path)?;
+        let mut out = BufWriter::with_capacity(1 << 20, file);
+        let mut header = [0u8; HEADER_LEN];
+        header[..8].copy_from_slice(&MAGIC);
+        header[8..10].copy_from_slice(&CONTAINER_VERSION.to_le_bytes());
+        header[10..12].copy_from_slice(&(kind as u16).to_le_bytes());
+        out.write_all(&header).at(path)?;
+        let zstd = zstd::bulk::Compressor::new(ZSTD_LEVEL).at(path)?;
+        Ok(ContainerWriter {
+            path: path.to_path_buf(),
+            kind,
+            chunks: 0,
+            state: WriterState::Direct(Box::new(ChunkSink {
+                path: path.to_path_buf(),
+                out,
+                pos: HEADER_LEN as u64,
+                toc: Vec::new(),
+                zstd,
+                scratch: Vec::new(),
+            })),
+        })
+    }
+
+    /// Append one chunk of `stream` holding `data` (at most [`CHUNK_ELEMENTS`] elements).
+    pub fn write_chunk<T: Pod>(&mut self, stream: u32, data: &[T]) -> Result<()> {
+        debug_assert!(data.len() <= CHUNK_ELEMENTS);
+        let raw: &[u8] = bytemuck::cast_slice(data);
+        self.write_raw_chunk(stream, std::mem::size_of::<T>() as u32, data.len() as u32, raw)
+    }
+
+    /// Append one chunk of raw bytes: `elements` elements of `elem_size` bytes.
+    pub fn write_raw_chunk(&mut self, stream: u32, elem_size: u32, elements: u32, raw: &[u8]) -> Result<()> {
+        debug_assert_eq!(raw.len(), elem_size as usize * elements as usize);
+        self.chunks += 1;
+        if self.chunks > DIRECT_CHUNKS {
+            self.start_worker();
+        }
+        match &mut self.state {
+            WriterState::Direct(sink) => sink.put(stream, elem_size, elements, raw),
+            WriterState::Piped { jobs, free, worker } => {
+                let mut buf = free.try_recv().unwrap_or_default();
+                buf.clear();
+                buf.extend_from_slice(raw);
+                let job = Job {
+                    stream,
+                    elem_size,
+                    elements,
+                    raw: buf,
+                };
+                if jobs.as_ref().is_some_and(|j| j.send(job).is_ok()) {
+                    return Ok(());
+                }
+                // The worker stopped: it failed, and its error says why.
+                jobs.take();
+                match worker.take().map(|w| w.join()) {
+                    Some(Ok(Err(e))) => Err(e),
+                    _ => Err(Error::io(
+                        &self.path,
+                        std::io::Error::other("chunk writer thread stopped"),
+                    )),
+                }
+            }
+            WriterState::Done => Err(Error::io(&self.path, std::io::Error::other("writer already failed"))),
+        }
+    }
+
+    fn start_worker(&mut self) {
+        if !matches!(self.state, WriterState::Direct(_)) {
+            return;
+        }
+        let WriterState::Direct(mut sink) = std::mem::replace(&mut self.state, WriterState::Done) else {
+            return;
+        };
+        let (jobs, rx) = std::sync::mpsc::sync_channel::<Job>(QUEUE_DEPTH);
+        let (free_tx, free) = std::sync::mpsc::channel::<Vec<u8>>();
+        let worker = std::thread::Builder::new()
+            .name("meshlight-chunks".into())
+            .spawn(move || {
+                for job in rx {
+                    sink.put(job.stream, job.elem_size, job.elements, &job.raw)?;
+                    let _ = free_tx.send(job.raw);
+                }
+                Ok(sink)
+            });
+        match worker {
+            Ok(w) => {
+                self.state = WriterState::Piped {
+                    jobs: Some(jobs),
+                    free,
+                    worker: Some(w),
+                }
+            }
+            // No thread to be had: the sink went with the failed closure, so the writer fails cleanly.
+            Err(_) => self.state = WriterState::Done,
+        }
+    }
 
     /// Append a whole stream, cutting it into chunks.
     pub fn write_stream<T: Pod>(&mut self, stream: u32, data: &[T]) -> Result<()> {
@@ -189,13 +294,40 @@ impl ContainerWriter {
         Ok(())
     }
 
-    /// Write TOC, metadata and footer, flush and fsync. Returns the file's length.
-    pub fn finish(mut self, meta: &[u8]) -> Result<u64> {
+    /// Write TOC, metadata and footer and flush (no fsync: the commit does it). Returns the file's length.
+    pub fn finish(self, meta: &[u8]) -> Result<u64> {
+        self.finish_inner(meta, false)
+    }
+
+    /// As [`Self::finish`], and fsync the file.
+    pub fn finish_synced(self, meta: &[u8]) -> Result<u64> {
+        self.finish_inner(meta, true)
+    }
+
+    fn finish_inner(mut self, meta: &[u8], sync: bool) -> Result<u64> {
+        let mut sink = match std::mem::replace(&mut self.state, WriterState::Done) {
+            WriterState::Direct(sink) => sink,
+            WriterState::Piped { jobs, worker, .. } => {
+                drop(jobs);
+                match worker.map(|w| w.join()) {
+                    Some(Ok(r)) => r?,
+                    _ => {
+                        return Err(Error::io(
+                            &self.path,
+                            std::io::Error::other("chunk writer thread stopped"),
+                        ))
+                    }
+                }
+            }
+            WriterState::Done => {
+                return Err(Error::io(&self.path, std::io::Error::other("writer already failed")));
+            }
+        };
         // Chunks of one stream are listed together and in order, whatever order they were written in.
-        self.toc.sort_by_key(|e| e.stream);
-        let toc_offset = self.pos;
-        let mut tail = Vec::with_capacity(self.toc.len() * TOC_ENTRY_LEN + meta.len() + FOOTER_LEN);
-        for e in &self.toc {
+        sink.toc.sort_by_key(|e| e.stream);
+        let toc_offset = sink.pos;
+        let mut tail = Vec::with_capacity(sink.toc.len() * TOC_ENTRY_LEN + meta.len() + FOOTER_LEN);
+        for e in &sink.toc {
             e.encode(&mut tail);
         }
         tail.extend_from_slice(meta);
@@ -203,25 +335,22 @@ impl ContainerWriter {
         let file_len = toc_offset + tail.len() as u64 + FOOTER_LEN as u64;
         let meta_len = u32::try_from(meta.len()).map_err(|_| Error::corrupt(&self.path, "metadata over 4 GiB"))?;
         tail.extend_from_slice(&toc_offset.to_le_bytes());
-        tail.extend_from_slice(&(self.toc.len() as u32).to_le_bytes());
+        tail.extend_from_slice(&(sink.toc.len() as u32).to_le_bytes());
         tail.extend_from_slice(&meta_len.to_le_bytes());
         tail.extend_from_slice(&crc.to_le_bytes());
         tail.extend_from_slice(&CONTAINER_VERSION.to_le_bytes());
         tail.extend_from_slice(&(self.kind as u16).to_le_bytes());
         tail.extend_from_slice(&file_len.to_le_bytes());
         tail.extend_from_slice(&FOOTER_MAGIC);
-        self.out.write_all(&tail).at(&self.path)?;
-        let file = self
+        sink.out.write_all(&tail).at(&self.path)?;
+        let file = sink
             .out
             .into_inner()
             .map_err(|e| Error::io(&self.path, e.into_error()))?;
-        file.sync_all().at(&self.path)?;
+        if sync {
+            file.sync_all().at(&self.path)?;
+        }
         Ok(file_len)
-    }
-
-    /// Bytes written so far.
-    pub fn position(&self) -> u64 {
-        self.pos
     }
 }
 

@@ -145,7 +145,7 @@ impl Manifest {
     pub fn write_atomic(&self, dir: &Path) -> Result<()> {
         let tmp = dir.join(format!("{MANIFEST}.tmp"));
         let w = ContainerWriter::create(&tmp, FileKind::Manifest)?;
-        w.finish(&meta::encode(self))?;
+        w.finish_synced(&meta::encode(self))?;
         let dst = dir.join(MANIFEST);
         fs::rename(&tmp, &dst).at(&dst)?;
         sync_dir(dir)
@@ -181,7 +181,7 @@ pub fn write_scene(path: &Path, scene: &Scene) -> Result<()> {
         store_version: STORE_VERSION,
         scene: scene.clone(),
     });
-    w.finish(&bytes)?;
+    w.finish_synced(&bytes)?;
     Ok(())
 }
 

@@ -20,6 +20,8 @@ pub mod meta;
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
 
+use rayon::prelude::*;
+
 pub use container::{ContainerReader, ContainerWriter, FileKind, CHUNK_ELEMENTS};
 pub use manifest::{Generation, Manifest, MeshEntry, MeshStatus, STORE_VERSION};
 pub use mesh::{GeometryMeta, MeshReader, MeshWriter, Primitive, WriteStats};
@@ -194,6 +196,19 @@ impl Store {
     pub fn commit(&mut self, mut g: GenerationWriter) -> Result<u32> {
         self.writable()?;
         g.generation.meshes.sort_by_key(|m| m.mesh);
+        // Writers do not fsync their files one by one (that would stall every file on the disk); all of
+        // the generation's files are made durable here, before the manifest that lists them.
+        let files: Vec<&String> = g
+            .generation
+            .meshes
+            .iter()
+            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
+            .flatten()
+            .collect();
+        files.par_iter().try_for_each(|f| {
+            let p = self.dir.join(f);
+            File::open(&p).and_then(|f| f.sync_all()).at(&p)
+        })?;
         sync_dir(&g.dir)?;
         if self.manifest.generations.is_empty() {
             manifest::write_scene(&self.dir.join(&self.manifest.scene), &self.scene)?;
