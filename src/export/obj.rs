@@ -1,14 +1,252 @@
-//! obj exporter (to be written).
+//! Wavefront OBJ exporter, with an MTL material library beside it (the formats of the Wavefront "Advanced
+//! Visualizer" manual, Appendix B1 and B2; copies at paulbourke.net/dataformats/obj and /mtl).
+//!
+//! `OUT.obj` names `OUT.mtl` in a `mtllib` line. Each mesh instance of the generation becomes one object,
+//! `o <mesh name>` (made unique by appending `.1`, `.2`, ...), flattened into world space: its `v` lines,
+//! then `vt` and `vn` when the mesh has them, then its faces `f a/b/c` with 1-based indices global to the
+//! file, and a `usemtl` wherever the material changes (`usemtl (null)` returns to no material, which the
+//! OBJ importer reads back as none). Where the world matrix is the identity, positions and normals are
+//! written exactly as stored; otherwise positions are transformed by the matrix and normals by its inverse
+//! transpose and renormalised. Floats are written in the shortest form that parses back to the same `f32`
+//! (ryu), so an import of the file gives bit-identical values.
+//!
+//! The MTL file holds every material of the scene, the inverse of the importer's mapping: `Kd` = base
+//! colour, `d` = alpha, `Ns` = 2 / roughness^4 - 2 (the inverse of roughness = (2 / (Ns + 2))^(1/4)),
+//! `Ks` = black for roughness 1, else the dielectric 0.04 blended towards the base colour by metallic,
+//! `Ni` = index of refraction, `Ke` = emissive times emissive strength.
+//!
+//! Everything is streamed chunk by chunk from the store; both files are written under temporary names and
+//! renamed into place when complete.
 
+use std::collections::HashSet;
+use std::io::Write;
 use std::path::Path;
 
-use super::ExportReport;
-use crate::error::{Error, Result};
-use crate::store::{Generation, Store};
+use glam::{Mat4, Vec3};
+
+use super::ply::{instances, normal_matrix, transform_normal};
+use super::{ExportReport, OutFile};
+use crate::error::{Error, IoContext, Result};
+use crate::scene::Material;
+use crate::store::{Generation, MeshReader, Store};
 use crate::util::Progress;
 
-/// Write `generation` of `store` to `out`.
-pub fn export(store: &Store, _generation: &Generation, out: &Path, _progress: &Progress) -> Result<ExportReport> {
-    let _ = store;
-    Err(Error::unsupported(out, "obj export is not implemented yet"))
+/// Names in use, for making object and material names unique.
+#[derive(Default)]
+struct Names(HashSet<String>);
+
+impl Names {
+    fn unique(&mut self, base: &str) -> String {
+        // A name is the rest of its line: no line breaks.
+        let base: String = base
+            .chars()
+            .map(|c| if c == '\n' || c == '\r' { '_' } else { c })
+            .collect();
+        let base = base.trim();
+        if self.0.insert(base.to_string()) {
+            return base.to_string();
+        }
+        (1u64..)
+            .map(|k| format!("{base}.{k}"))
+            .find(|c| self.0.insert(c.clone()))
+            .unwrap_or_default()
+    }
+}
+
+/// Append a float in its shortest round-trip form.
+#[inline]
+fn push_f32(buf: &mut Vec<u8>, x: f32) {
+    let mut b = ryu::Buffer::new();
+    buf.extend_from_slice(b.format(x).as_bytes());
+}
+
+/// Append a decimal integer.
+#[inline]
+fn push_u64(buf: &mut Vec<u8>, mut x: u64) {
+    let mut d = [0u8; 20];
+    let mut i = d.len();
+    loop {
+        i -= 1;
+        d[i] = b'0' + (x % 10) as u8;
+        x /= 10;
+        if x == 0 {
+            break;
+        }
+    }
+    buf.extend_from_slice(&d[i..]);
+}
+
+fn push_vec(buf: &mut Vec<u8>, key: &[u8], v: &[f32]) {
+    buf.extend_from_slice(key);
+    for &x in v {
+        buf.push(b' ');
+        push_f32(buf, x);
+    }
+    buf.push(b'\n');
+}
+
+fn mtl_text(name: &str, m: &Material) -> Vec<u8> {
+    let mut b = Vec::new();
+    b.extend_from_slice(format!("newmtl {name}\n").as_bytes());
+    push_vec(&mut b, b"Kd", &m.base_color[..3]);
+    push_vec(&mut b, b"d", &m.base_color[3..4]);
+    let r = m.roughness.clamp(0.0, 1.0);
+    if r >= 1.0 {
+        push_vec(&mut b, b"Ks", &[0.0; 3]);
+        push_vec(&mut b, b"Ns", &[0.0]);
+    } else {
+        let ks: Vec<f32> = m.base_color[..3]
+            .iter()
+            .map(|&c| 0.04 + (c - 0.04) * m.metallic.clamp(0.0, 1.0))
+            .collect();
+        push_vec(&mut b, b"Ks", &ks);
+        push_vec(&mut b, b"Ns", &[(2.0 / (r * r * r * r).max(1e-6) - 2.0).min(1e6)]);
+    }
+    push_vec(&mut b, b"Ni", &[m.ior]);
+    if m.emissive != [0.0; 3] {
+        let ke: Vec<f32> = m.emissive.iter().map(|&e| e * m.emissive_strength).collect();
+        push_vec(&mut b, b"Ke", &ke);
+    }
+    b.extend_from_slice(b"illum 2\n\n");
+    b
+}
+
+/// Write `generation` of `store` to `out` (and the MTL file beside it).
+pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Progress) -> Result<ExportReport> {
+    let items = instances(store, generation)?;
+    let mtl_path = out.with_extension("mtl");
+    let mtl_name = mtl_path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| Error::usage(format!("{}: not a file name", out.display())))?;
+    let mut report = ExportReport::default();
+
+    let mut mat_names = Names::default();
+    mat_names.0.insert("(null)".into());
+    let mut mtl = OutFile::create(&mtl_path)?;
+    mtl.writer().write_all(b"# written by meshlight\n\n").at(&mtl_path)?;
+    let mut names: Vec<String> = Vec::new();
+    for (i, m) in store.scene().materials.iter().enumerate() {
+        let n = mat_names.unique(
+            m.name
+                .as_deref()
+                .filter(|n| !n.trim().is_empty())
+                .unwrap_or(&format!("material_{i}")),
+        );
+        mtl.writer().write_all(&mtl_text(&n, m)).at(&mtl_path)?;
+        names.push(n);
+    }
+
+    let mut obj = OutFile::create(out)?;
+    obj.writer()
+        .write_all(format!("# written by meshlight\nmtllib {mtl_name}\n").as_bytes())
+        .at(out)?;
+    let mut obj_names = Names::default();
+    // Indices of the first vertex, texture coordinate and normal of the next object (1-based).
+    let mut base = [1u64; 3];
+    let mut state: Option<u32> = None;
+    let mut buf: Vec<u8> = Vec::with_capacity(1 << 20);
+    let mut meshes = HashSet::new();
+    for it in &items {
+        let r = MeshReader::open(&it.path)?;
+        let scene_name = store
+            .scene()
+            .meshes
+            .get(it.mesh as usize)
+            .map_or(it.meta.name.as_str(), |m| &m.name);
+        let name = obj_names.unique(if scene_name.trim().is_empty() {
+            "mesh"
+        } else {
+            scene_name
+        });
+        let w = obj.writer();
+        w.write_all(format!("o {name}\n").as_bytes()).at(out)?;
+        let identity = it.world == Mat4::IDENTITY;
+        r.for_each_position_chunk(|_, ps| {
+            buf.clear();
+            for p in ps {
+                let p = if identity {
+                    *p
+                } else {
+                    it.world.transform_point3(Vec3::from_array(*p)).to_array()
+                };
+                push_vec(&mut buf, b"v", &p);
+            }
+            obj.writer().write_all(&buf).at(out)
+        })?;
+        let (uv, nrm) = (it.meta.has_uvs, it.meta.has_normals);
+        if uv {
+            r.for_each_uv_chunk(|_, ts| {
+                buf.clear();
+                for t in ts {
+                    push_vec(&mut buf, b"vt", t);
+                }
+                obj.writer().write_all(&buf).at(out)
+            })?;
+        }
+        if nrm {
+            let nm = normal_matrix(&it.world);
+            r.for_each_normal_chunk(|_, ns| {
+                buf.clear();
+                for n in ns {
+                    let n = nm.as_ref().map_or(*n, |m| transform_normal(m, *n));
+                    push_vec(&mut buf, b"vn", &n);
+                }
+                obj.writer().write_all(&buf).at(out)
+            })?;
+        }
+        let prims = &it.meta.primitives;
+        let mut p = 0usize;
+        r.for_each_triangle_chunk(|first, ts| {
+            buf.clear();
+            for (k, t) in ts.iter().enumerate() {
+                let tri = first + k as u64;
+                while p < prims.len() && prims[p].first_triangle <= tri {
+                    let m = prims[p].material;
+                    if m != state {
+                        buf.extend_from_slice(b"usemtl ");
+                        let n = m.and_then(|m| names.get(m as usize)).map_or("(null)", |s| s.as_str());
+                        buf.extend_from_slice(n.as_bytes());
+                        buf.push(b'\n');
+                        state = m;
+                    }
+                    p += 1;
+                }
+                buf.push(b'f');
+                for &i in t {
+                    buf.push(b' ');
+                    push_u64(&mut buf, base[0] + i as u64);
+                    if uv || nrm {
+                        buf.push(b'/');
+                    }
+                    if uv {
+                        push_u64(&mut buf, base[1] + i as u64);
+                    }
+                    if nrm {
+                        buf.push(b'/');
+                        push_u64(&mut buf, base[2] + i as u64);
+                    }
+                }
+                buf.push(b'\n');
+            }
+            obj.writer().write_all(&buf).at(out)
+        })?;
+        let v = it.meta.vertex_count;
+        base[0] += v;
+        if uv {
+            base[1] += v;
+        }
+        if nrm {
+            base[2] += v;
+        }
+        meshes.insert(it.mesh);
+        report.vertices += v;
+        report.triangles += it.meta.triangle_count;
+        progress.inc(it.progress_bytes);
+    }
+    report.files.push(obj.commit()?);
+    report.files.push(mtl.commit()?);
+    report.meshes = meshes.len() as u64;
+    report.instances = items.len() as u64;
+    Ok(report)
 }

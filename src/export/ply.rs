@@ -1,14 +1,358 @@
-//! ply exporter (to be written).
+//! PLY exporter: one `binary_little_endian` PLY file (format: Greg Turk, "The PLY Polygon File Format";
+//! paulbourke.net/dataformats/ply) holding every mesh instance of a generation, flattened into world space.
+//!
+//! Layout: `element vertex` with `float x y z`, then `float nx ny nz` and `float s t` when every exported
+//! mesh has normals (texture coordinates); `element face` with `list uchar uint vertex_indices`, three per
+//! face. Instances are written in node order; the vertex indices of each are offset by the vertices
+//! written before it. Where an instance's world matrix is the identity, positions and normals are copied
+//! bit for bit; otherwise positions are transformed by the matrix and normals by its inverse transpose and
+//! renormalised. PLY has no materials, so primitives' materials are dropped (with a warning).
+//!
+//! The header's counts come from the geometry metadata, so the file is streamed: header, then each
+//! instance's vertices chunk by chunk, then each instance's faces chunk by chunk.
 
-use std::path::Path;
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 
-use super::ExportReport;
-use crate::error::{Error, Result};
-use crate::store::{Generation, Store};
+use glam::{Mat3, Mat4, Vec3};
+
+use super::{ExportReport, OutFile};
+use crate::error::{Error, IoContext, Result};
+use crate::store::mesh::Stream;
+use crate::store::{ContainerReader, FileKind, Generation, GeometryMeta, MeshReader, Store};
 use crate::util::Progress;
 
+/// One mesh instance to write.
+pub(super) struct Instance {
+    pub mesh: u32,
+    pub world: Mat4,
+    pub path: PathBuf,
+    pub meta: GeometryMeta,
+    /// Bytes of the mesh's geometry file, for progress (zero for repeated instances of a mesh).
+    pub progress_bytes: u64,
+}
+
+/// The instances of `generation` that have geometry, in node order, with their metadata.
+pub(super) fn instances(store: &Store, generation: &Generation) -> Result<Vec<Instance>> {
+    let mut metas: HashMap<u32, Option<(PathBuf, GeometryMeta, u64)>> = HashMap::new();
+    let mut out = Vec::new();
+    for (_, mesh, world) in store.scene().mesh_instances() {
+        let first = !metas.contains_key(&mesh);
+        if first {
+            let entry = generation
+                .meshes
+                .get(mesh as usize)
+                .filter(|e| e.mesh == mesh)
+                .or_else(|| generation.meshes.iter().find(|e| e.mesh == mesh));
+            let found = match entry {
+                Some(e) if e.geometry.is_some() => {
+                    let r = store.mesh_reader(e)?;
+                    Some((r.path().to_path_buf(), r.meta().clone(), e.file_bytes))
+                }
+                _ => None,
+            };
+            metas.insert(mesh, found);
+        }
+        if let Some(Some((path, meta, bytes))) = metas.get(&mesh) {
+            out.push(Instance {
+                mesh,
+                world,
+                path: path.clone(),
+                meta: meta.clone(),
+                progress_bytes: if first { *bytes } else { 0 },
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// The matrix for normals (inverse transpose of the upper 3x3), or `None` for the identity.
+pub(super) fn normal_matrix(world: &Mat4) -> Option<Mat3> {
+    (*world != Mat4::IDENTITY).then(|| Mat3::from_mat4(*world).inverse().transpose())
+}
+
+/// Transform a normal and renormalise it; a degenerate matrix keeps the normal as it was.
+#[inline]
+pub(super) fn transform_normal(m: &Mat3, n: [f32; 3]) -> [f32; 3] {
+    let v = Vec3::from_array(n);
+    let t = (*m * v).normalize_or(v);
+    t.to_array()
+}
+
 /// Write `generation` of `store` to `out`.
-pub fn export(store: &Store, _generation: &Generation, out: &Path, _progress: &Progress) -> Result<ExportReport> {
-    let _ = store;
-    Err(Error::unsupported(out, "ply export is not implemented yet"))
+pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Progress) -> Result<ExportReport> {
+    let items = instances(store, generation)?;
+    let mut report = ExportReport::default();
+    let nonempty = || items.iter().filter(|i| i.meta.vertex_count > 0);
+    let any = nonempty().next().is_some();
+    let normals = any && nonempty().all(|i| i.meta.has_normals);
+    let uvs = any && nonempty().all(|i| i.meta.has_uvs);
+    let vertices: u64 = items.iter().map(|i| i.meta.vertex_count).sum();
+    let triangles: u64 = items.iter().map(|i| i.meta.triangle_count).sum();
+    if vertices > u32::MAX as u64 + 1 {
+        return Err(Error::unsupported(
+            out,
+            format!("{vertices} vertices: a PLY file with 32-bit indices holds at most 2^32"),
+        ));
+    }
+    let with_material = items
+        .iter()
+        .filter(|i| i.meta.primitives.iter().any(|p| p.material.is_some()))
+        .count();
+    if with_material > 0 {
+        report.warnings.push(format!(
+            "{}: PLY has no materials; the materials of {with_material} mesh instances are not written",
+            out.display()
+        ));
+    }
+
+    let mut f = OutFile::create(out)?;
+    let mut header = String::new();
+    header.push_str("ply\nformat binary_little_endian 1.0\ncomment written by meshlight\n");
+    header.push_str(&format!("element vertex {vertices}\n"));
+    header.push_str("property float x\nproperty float y\nproperty float z\n");
+    if normals {
+        header.push_str("property float nx\nproperty float ny\nproperty float nz\n");
+    }
+    if uvs {
+        header.push_str("property float s\nproperty float t\n");
+    }
+    header.push_str(&format!("element face {triangles}\n"));
+    header.push_str("property list uchar uint vertex_indices\nend_header\n");
+    f.writer().write_all(header.as_bytes()).at(out)?;
+
+    let mut buf: Vec<u8> = Vec::new();
+    for it in &items {
+        write_vertices(it, normals, uvs, &mut buf, &mut f, out)?;
+        progress.inc(it.progress_bytes / 2);
+    }
+    let mut base = 0u32;
+    let mut meshes = std::collections::HashSet::new();
+    for it in &items {
+        let r = MeshReader::open(&it.path)?;
+        r.for_each_triangle_chunk(|_, ts| {
+            buf.clear();
+            for t in ts {
+                buf.push(3);
+                for &i in t {
+                    buf.extend_from_slice(&i.wrapping_add(base).to_le_bytes());
+                }
+            }
+            f.writer().write_all(&buf).at(out)
+        })?;
+        // Checked above: the total vertex count fits the index type.
+        base = base.wrapping_add(it.meta.vertex_count as u32);
+        meshes.insert(it.mesh);
+        progress.inc(it.progress_bytes - it.progress_bytes / 2);
+    }
+    report.files.push(f.commit()?);
+    report.meshes = meshes.len() as u64;
+    report.instances = items.len() as u64;
+    report.vertices = vertices;
+    report.triangles = triangles;
+    Ok(report)
+}
+
+/// Write one instance's vertices: positions, then (per vertex) normals and texture coordinates, read
+/// chunk by chunk in step from the geometry file's streams.
+fn write_vertices(
+    it: &Instance,
+    normals: bool,
+    uvs: bool,
+    buf: &mut Vec<u8>,
+    f: &mut OutFile,
+    out: &Path,
+) -> Result<()> {
+    let path = &it.path;
+    let c = ContainerReader::open(path, FileKind::Geometry)?;
+    let pc = c.stream_chunks(Stream::Positions as u32);
+    let nc = c.stream_chunks(Stream::Normals as u32);
+    let uc = c.stream_chunks(Stream::Uvs as u32);
+    let identity = it.world == Mat4::IDENTITY;
+    let nm = normal_matrix(&it.world);
+    let (mut pb, mut nb, mut ub) = (Vec::new(), Vec::new(), Vec::new());
+    let mut seen = 0u64;
+    for (k, ci) in pc.clone().enumerate() {
+        let elements = c.toc()[ci].elements as usize;
+        let read = |range: &std::ops::Range<usize>, want: bool, size: usize, into: &mut Vec<u8>| -> Result<()> {
+            if !want {
+                return Ok(());
+            }
+            let idx = range.start + k;
+            let e = (idx < range.end).then(|| c.toc()[idx]);
+            match e {
+                Some(e) if e.elements as usize == elements && e.elem_size as usize == size => {
+                    c.read_chunk_into(idx, into)
+                }
+                _ => Err(Error::corrupt(path, "vertex streams are not chunked alike")),
+            }
+        };
+        read(&pc, true, 12, &mut pb)?;
+        read(&nc, normals, 12, &mut nb)?;
+        read(&uc, uvs, 8, &mut ub)?;
+        buf.clear();
+        for v in 0..elements {
+            let p = &pb[v * 12..v * 12 + 12];
+            if identity {
+                buf.extend_from_slice(p);
+            } else {
+                let q = it.world.transform_point3(Vec3::from_array(f32x3(p)));
+                for x in q.to_array() {
+                    buf.extend_from_slice(&x.to_le_bytes());
+                }
+            }
+            if normals {
+                let n = &nb[v * 12..v * 12 + 12];
+                match &nm {
+                    None => buf.extend_from_slice(n),
+                    Some(m) => {
+                        for x in transform_normal(m, f32x3(n)) {
+                            buf.extend_from_slice(&x.to_le_bytes());
+                        }
+                    }
+                }
+            }
+            if uvs {
+                buf.extend_from_slice(&ub[v * 8..v * 8 + 8]);
+            }
+        }
+        f.writer().write_all(buf).at(out)?;
+        seen += elements as u64;
+    }
+    if seen != it.meta.vertex_count {
+        return Err(Error::corrupt(
+            path,
+            format!("{seen} positions, metadata says {}", it.meta.vertex_count),
+        ));
+    }
+    Ok(())
+}
+
+fn f32x3(b: &[u8]) -> [f32; 3] {
+    let g = |i: usize| f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+    [g(0), g(4), g(8)]
+}
+
+#[cfg(test)]
+mod tests {
+    use glam::{Mat4, Quat, Vec3};
+
+    use super::{normal_matrix, transform_normal};
+    use crate::ingest::ply::tests::{export, import, read_store};
+    use crate::scene::{Material, Mesh, Node, Scene, Transform};
+    use crate::store::Store;
+
+    const P: [[f32; 3]; 3] = [[0.1, 0.2, 0.3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+    const N: [[f32; 3]; 3] = [[0.0, 0.0, 1.0], [0.6, 0.8, 0.0], [0.0, 0.6, 0.8]];
+
+    /// A store with one triangle instanced twice: as is, and moved, rotated and stretched; and an empty mesh
+    /// whose instance is skipped.
+    fn instanced_store(dir: &std::path::Path) -> (std::path::PathBuf, Mat4) {
+        let trs = Transform::Trs {
+            translation: [1.0, 2.0, 3.0],
+            rotation: Quat::from_rotation_z(0.5).to_array(),
+            scale: [2.0, 1.0, 0.5],
+        };
+        let scene = Scene {
+            meshes: vec![Mesh { name: "tri".into() }, Mesh { name: "gone".into() }],
+            nodes: vec![
+                Node {
+                    mesh: Some(0),
+                    ..Default::default()
+                },
+                Node {
+                    mesh: Some(0),
+                    transform: trs,
+                    ..Default::default()
+                },
+                Node {
+                    mesh: Some(1),
+                    ..Default::default()
+                },
+            ],
+            roots: vec![0, 1, 2],
+            materials: vec![Material {
+                name: Some("m".into()),
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        let sd = dir.join("store");
+        let mut store = Store::create(&sd, scene, false).unwrap();
+        let mut g = store.begin_generation("import", None, "{}").unwrap();
+        let mut w = g.mesh_writer(0, "tri").unwrap();
+        w.push_positions(&P).unwrap();
+        w.push_normals(&N).unwrap();
+        w.push_uvs(&[[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]).unwrap();
+        w.begin_primitive(Some(0));
+        w.push_triangles(&[[0, 1, 2]]).unwrap();
+        g.add_geometry(0, w).unwrap();
+        g.add(crate::store::MeshEntry {
+            mesh: 1,
+            geometry: None,
+            vertex_count: 0,
+            triangle_count: 0,
+            file_bytes: 0,
+            status: crate::store::MeshStatus::Failed("test".into()),
+            history: None,
+            importance: None,
+        });
+        store.commit(g).unwrap();
+        (sd, trs.matrix())
+    }
+
+    #[test]
+    fn instances_are_flattened_with_their_world_matrix() {
+        let dir = tempfile::tempdir().unwrap();
+        let (sd, m) = instanced_store(dir.path());
+        let nm = normal_matrix(&m).unwrap();
+        let moved: Vec<[u32; 3]> = P
+            .iter()
+            .map(|p| m.transform_point3(Vec3::from(*p)).to_array().map(f32::to_bits))
+            .collect();
+        let turned: Vec<[u32; 3]> = N.iter().map(|n| transform_normal(&nm, *n).map(f32::to_bits)).collect();
+        let orig: Vec<[u32; 3]> = P.iter().map(|p| p.map(f32::to_bits)).collect();
+        let n0: Vec<[u32; 3]> = N.iter().map(|n| n.map(f32::to_bits)).collect();
+
+        let ply = dir.path().join("flat.ply");
+        let rep = export(&sd, &ply);
+        assert_eq!((rep.meshes, rep.instances, rep.vertices, rep.triangles), (1, 2, 6, 2));
+        assert_eq!(rep.warnings.len(), 1, "{:?}", rep.warnings);
+        let (s, _) = import(&ply, dir.path()).unwrap();
+        let got = read_store(&s);
+        assert_eq!(got.len(), 1);
+        let tris = &got[0].1;
+        assert_eq!(tris.len(), 2);
+        for k in 0..3 {
+            assert_eq!(tris[0][k].0, orig[k]);
+            assert_eq!(tris[0][k].1, Some(n0[k]));
+            assert_eq!(tris[1][k].0, moved[k]);
+            assert_eq!(tris[1][k].1, Some(turned[k]));
+            assert_eq!(tris[0][k].2, tris[1][k].2);
+        }
+        // The stretched normal is the inverse transpose's, unit length.
+        let n = Vec3::from(tris[1][1].1.unwrap().map(f32::from_bits));
+        assert!((n.length() - 1.0).abs() < 1e-6);
+        let e = (m.inverse().transpose().transform_vector3(Vec3::from(N[1]))).normalize();
+        assert!((n - e).length() < 1e-6);
+
+        let obj = dir.path().join("flat.obj");
+        let rep = export(&sd, &obj);
+        assert_eq!((rep.meshes, rep.instances, rep.vertices, rep.triangles), (1, 2, 6, 2));
+        let (s, r) = import(&obj, dir.path()).unwrap();
+        assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+        let got = read_store(&s);
+        let names: Vec<&str> = got.iter().map(|g| g.0.as_str()).collect();
+        assert_eq!(names, ["tri", "tri.1"]);
+        for k in 0..3 {
+            assert_eq!(got[0].1[0][k].0, orig[k]);
+            assert_eq!(got[1].1[0][k].0, moved[k]);
+            assert_eq!(got[1].1[0][k].1, Some(turned[k]));
+        }
+        let st = Store::open(&s).unwrap();
+        assert_eq!(st.scene().materials.len(), 1);
+        let e = &st.generation(None).unwrap().meshes[1];
+        assert_eq!(st.mesh_reader(e).unwrap().meta().primitives[0].material, Some(0));
+    }
 }

@@ -1,4 +1,5 @@
 //! The one integration-test binary: store behaviour, the CLI, and round trips through every format.
 
 mod cli;
+mod roundtrip;
 mod store;

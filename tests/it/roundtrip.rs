@@ -1,0 +1,77 @@
+//! Round trips: import, export to every format, import again gives the same triangles with bit-identical
+//! positions (and identical normals and texture coordinates where the format carries them).
+
+use std::path::Path;
+
+use meshlight::export::{export, ExportOptions};
+use meshlight::ingest::{import, ImportOptions};
+use meshlight::store::Store;
+
+/// Every triangle corner of every mesh instance, in instance order, as bit patterns:
+/// (position, normal, uv), so that comparisons are exact.
+pub type Corners = Vec<([u32; 3], Option<[u32; 3]>, Option<[u32; 2]>)>;
+
+pub fn corners(store: &Store) -> Corners {
+    let g = store.generation(None).unwrap();
+    let mut out = Corners::new();
+    for (_, mesh, _) in store.scene().mesh_instances() {
+        let e = &g.meshes[mesh as usize];
+        if e.geometry.is_none() {
+            continue;
+        }
+        let r = store.mesh_reader(e).unwrap();
+        let p = r.positions().unwrap();
+        let n = r.normals().unwrap();
+        let t = r.uvs().unwrap();
+        for tri in r.triangles().unwrap() {
+            for v in tri {
+                let v = v as usize;
+                out.push((
+                    p[v].map(f32::to_bits),
+                    n.get(v).map(|x| x.map(f32::to_bits)),
+                    t.get(v).map(|x| x.map(f32::to_bits)),
+                ));
+            }
+        }
+    }
+    out
+}
+
+fn import_to(src: &Path, dir: &Path) -> Store {
+    import(src, dir, &ImportOptions::default()).unwrap_or_else(|e| panic!("import {}: {e}", src.display()));
+    Store::open(dir).unwrap()
+}
+
+/// Import `src`, export it as every format, re-import each, and compare.
+pub fn round_trip_every_format(src: &Path) {
+    let tmp = tempfile::tempdir().unwrap();
+    let first = import_to(src, &tmp.path().join("first"));
+    let want = corners(&first);
+    assert!(!want.is_empty());
+    for ext in ["glb", "gltf", "obj", "ply"] {
+        let out = tmp.path().join(format!("out.{ext}"));
+        export(&first, &out, &ExportOptions::default()).unwrap_or_else(|e| panic!("export {ext}: {e}"));
+        let again = import_to(&out, &tmp.path().join(format!("again-{ext}")));
+        let got = corners(&again);
+        assert_eq!(got.len(), want.len(), "{ext}: triangle count changed");
+        let mismatch = got.iter().zip(&want).position(|(a, b)| a != b);
+        assert!(mismatch.is_none(), "{ext}: corner {mismatch:?} differs: {:?} vs {:?}", got[mismatch.unwrap()], want[mismatch.unwrap()]);
+        if matches!(ext, "glb" | "gltf") {
+            assert_eq!(again.scene(), first.scene(), "{ext}: scene graph changed");
+        }
+    }
+}
+
+fn data(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
+}
+
+#[test]
+fn spot_survives_every_format() {
+    round_trip_every_format(&data("obj-spot.obj"));
+}
+
+#[test]
+fn fandisk_survives_every_format() {
+    round_trip_every_format(&data("fandisk.obj"));
+}
