@@ -552,28 +552,7 @@ fn check_sizes(path: &Path, h: &Header, remaining: u64) -> Result<()> {
     Ok(())
 }
 
-/// Memory-map `path` for reading.
-pub(super) fn map_file(path: &Path) -> Result<Mmap> {
-    let file = File::open(path).at(path)?;
-    // SAFETY: the mapping is only ever read. The file is the user's input, which meshlight never writes;
-    // if another program truncated it while mapped, reading the lost pages would raise SIGBUS, the
-    // accepted risk of memory-mapping an input file.
-    unsafe { Mmap::map(&file) }.at(path)
-}
-
-/// Drop the pages of `map[start..end]` from the resident set once they have been processed, so that
-/// streaming a large mapped file does not grow memory (the bytes fault back in from the file if read again).
-pub(super) fn release(map: &Mmap, start: usize, end: usize) {
-    let page = 4096;
-    let a = start.div_ceil(page) * page;
-    let b = end.min(map.len()) / page * page;
-    if b > a {
-        // SAFETY: DontNeed on a read-only, file-backed shared mapping only drops page-table entries; the
-        // next access reads the same bytes from the file again. Nothing holds a reference that relies on
-        // the pages staying resident.
-        let _ = unsafe { map.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, a, b - a) };
-    }
-}
+pub(super) use crate::util::mmap::{map_file, release};
 
 /// Buffers one piece of vertices for the mesh writer.
 struct VertexBuf {

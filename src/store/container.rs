@@ -367,12 +367,7 @@ pub struct ContainerReader {
 impl ContainerReader {
     /// Open and check `path`, which must hold a file of `kind`.
     pub fn open(path: &Path, kind: FileKind) -> Result<ContainerReader> {
-        let file = File::open(path).at(path)?;
-        // SAFETY: store files are written once, fsynced, and only then listed by a manifest; nothing
-        // writes to a listed file afterwards (a new generation writes new files), so the mapped bytes do
-        // not change while mapped. A file changed behind our back by another program would at worst give
-        // wrong bytes, which the checksums catch before they are decoded.
-        let map = unsafe { Mmap::map(&file) }.at(path)?;
+        let map = crate::util::mmap::map_file(path)?;
         Self::from_map(path, map, kind)
     }
 
@@ -600,20 +595,10 @@ impl ContainerReader {
         Ok(())
     }
 
-    /// Tell the kernel the mapped pages of a chunk already read are not needed, so that streaming a large
-    /// file does not grow the resident set.
+    /// Drop the mapped pages of a chunk already read, so that streaming a large file does not grow the
+    /// resident set.
     fn release(&self, start: usize, len: usize) {
-        let page = 4096;
-        let a = start.div_ceil(page) * page;
-        let b = (start + len) / page * page;
-        if b > a {
-            // SAFETY: DontNeed on a read-only, file-backed shared mapping only drops the page-table
-            // entries; the next access faults the same bytes back in from the file.
-            let _ = unsafe {
-                self.map
-                    .unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, a, b - a)
-            };
-        }
+        crate::util::mmap::release(&self.map, start, start + len);
     }
 }
 

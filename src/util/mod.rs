@@ -1,4 +1,6 @@
-//! Small shared helpers: progress reporting and memory sizes.
+//! Small shared helpers: progress reporting, memory sizes, memory maps.
+
+pub mod mmap;
 
 use std::io::IsTerminal;
 

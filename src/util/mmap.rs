@@ -1,0 +1,37 @@
+//! Memory maps: the one place with `unsafe` for them.
+//!
+//! Store files and scene files are read through read-only maps, and pages already processed are dropped
+//! from the resident set so that streaming a file of any size keeps memory flat.
+
+use std::fs::File;
+use std::path::Path;
+
+pub use memmap2::Mmap;
+
+use crate::error::{IoContext, Result};
+
+/// Memory-map `path` for reading.
+pub fn map_file(path: &Path) -> Result<Mmap> {
+    let file = File::open(path).at(path)?;
+    // SAFETY: the mapping is only ever read. Store files are written once, fsynced, and only then listed
+    // by a manifest; nothing writes to a listed file afterwards, so their bytes do not change while
+    // mapped (and checksums catch a file changed behind our back before it is decoded). Input scene files
+    // are the user's, which meshlight never writes; if another program truncated one while mapped, reading
+    // the lost pages would raise SIGBUS, the accepted risk of mapping an input file.
+    unsafe { Mmap::map(&file) }.at(path)
+}
+
+/// Drop the pages of `map[start..end]` from the resident set once they have been processed, so that
+/// streaming a large mapped file does not grow memory (the bytes fault back in from the file if read again).
+/// Only whole pages inside the range are dropped.
+pub fn release(map: &Mmap, start: usize, end: usize) {
+    let page = 4096;
+    let a = start.div_ceil(page) * page;
+    let b = end.min(map.len()) / page * page;
+    if b > a {
+        // SAFETY: DontNeed on a read-only, file-backed shared mapping only drops page-table entries; the
+        // next access reads the same bytes from the file again. Nothing holds a reference that relies on
+        // the pages staying resident.
+        let _ = unsafe { map.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, a, b - a) };
+    }
+}
