@@ -1,11 +1,753 @@
-//! gltf importer (to be written).
+//! glTF 2.0 importer: `.gltf` (JSON with external or base64 `data:` buffers) and `.glb` (binary container).
+//!
+//! Follows the Khronos glTF 2.0 specification (<https://registry.khronos.org/glTF/specs/2.0/glTF-2.0.html>)
+//! and the ratified extensions KHR_lights_punctual, KHR_materials_transmission, KHR_materials_ior and
+//! KHR_materials_emissive_strength. Any other extension the file lists in `extensionsRequired` (Draco,
+//! meshopt compression, KHR_mesh_quantization, ...) is an unsupported-feature error naming it.
+//!
+//! The JSON is parsed with the `gltf` crate's serde types, but not validated by it: every index and byte
+//! range is checked here, where a bad one gives a message that says what points where. Geometry is
+//! streamed: accessors are decoded in pieces straight from the memory-mapped file ([`accessor`]) into the
+//! store's [`MeshWriter`], and pages already read are released, so a GLB of many GiB imports in bounded
+//! memory.
+//!
+//! Mapping to the scene model: each glTF mesh is one scene mesh and its triangle primitives are the mesh's
+//! primitives. Primitives that share their POSITION/NORMAL/TEXCOORD_0 accessors share one vertex range,
+//! written once; others append their own. Strips and fans are triangulated as the spec's section 3.7.2.1
+//! ("Topology Types") defines; point and line primitives are skipped and counted. Textures, skins, morph
+//! targets and animations are not imported (the last three with a warning).
 
+mod accessor;
+mod source;
+#[cfg(test)]
+pub(crate) mod tests;
+#[cfg(test)]
+pub(crate) mod testutil;
+
+use std::collections::HashMap;
 use std::path::Path;
 
+use gltf::json;
+use json::mesh::{Mode, Semantic};
+use json::validation::Checked;
+
+use self::accessor::{Accessor, PIECE};
+use self::source::{Input, Source};
 use super::Sink;
 use crate::error::{Error, Result};
+use crate::scene::{AlphaMode, Camera, Light, LightKind, Material, Node, Projection, Transform};
+use crate::store::MeshWriter;
 
-/// Import `path` into `sink`.
-pub fn import(path: &Path, _sink: &mut Sink) -> Result<()> {
-    Err(Error::unsupported(path, "gltf import is not implemented yet"))
+/// The extensions meshlight reads, and so accepts in `extensionsRequired`.
+pub const SUPPORTED_EXTENSIONS: &[&str] = &[
+    "KHR_lights_punctual",
+    "KHR_materials_transmission",
+    "KHR_materials_ior",
+    "KHR_materials_emissive_strength",
+];
+
+/// Import `path` (`.gltf` or `.glb`) into `sink`.
+pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
+    let source = Source::open(path)?;
+    let root: json::Root = serde_json::from_slice(source.json()).map_err(|e| {
+        if source.is_glb() {
+            Error::parse(path, None, format!("JSON chunk is not valid glTF: {e}"))
+        } else {
+            Error::parse_line(path, e.line() as u64, format!("not valid glTF JSON: {e}"))
+        }
+    })?;
+    check_version(path, &root)?;
+    check_extensions(path, &root)?;
+    let input = Input::new(source, &root, sink.memory_limit())?;
+    let mut imp = Importer {
+        path,
+        root: &root,
+        input: &input,
+        notes: Notes::default(),
+        p3: Vec::with_capacity(PIECE),
+        p2: Vec::with_capacity(PIECE),
+        idx: Vec::with_capacity(PIECE),
+        tris: Vec::with_capacity(PIECE),
+    };
+    imp.scene(sink)?;
+    for (i, mesh) in root.meshes.iter().enumerate() {
+        imp.mesh(sink, i, mesh)?;
+    }
+    sink.progress(input.source().len().max(input.bytes_read()));
+    imp.notes.report(sink);
+    Ok(())
+}
+
+fn check_version(path: &Path, root: &json::Root) -> Result<()> {
+    let major = |v: &str| v.split('.').next().and_then(|m| m.trim().parse::<u32>().ok());
+    let version = &root.asset.version;
+    if major(version) != Some(2) {
+        return Err(Error::unsupported(
+            path,
+            format!("glTF version '{version}' (meshlight reads glTF 2.x)"),
+        ));
+    }
+    if let Some(min) = &root.asset.min_version {
+        let minor = min.split('.').nth(1).and_then(|m| m.trim().parse::<u32>().ok());
+        if major(min) != Some(2) || minor.is_none_or(|m| m > 0) {
+            return Err(Error::unsupported(
+                path,
+                format!("the file needs glTF {min} (meshlight reads glTF 2.0)"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn check_extensions(path: &Path, root: &json::Root) -> Result<()> {
+    let missing: Vec<&str> = root
+        .extensions_required
+        .iter()
+        .map(String::as_str)
+        .filter(|e| !SUPPORTED_EXTENSIONS.contains(e))
+        .collect();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    Err(Error::unsupported(
+        path,
+        format!(
+            "required extension{} {} (meshlight supports {})",
+            if missing.len() > 1 { "s" } else { "" },
+            missing.join(", "),
+            SUPPORTED_EXTENSIONS.join(", ")
+        ),
+    ))
+}
+
+/// Things to warn about once, at the end, with counts.
+#[derive(Default)]
+struct Notes {
+    points: u64,
+    lines: u64,
+    no_position: u64,
+    morph_targets: u64,
+    skins: u64,
+    matrix_and_trs: u64,
+    mixed_attributes: u64,
+    first_mixed: Option<String>,
+}
+
+impl Notes {
+    fn report(self, sink: &mut Sink) {
+        if self.points + self.lines > 0 {
+            sink.warn(format!(
+                "skipped {} point and {} line primitive(s): meshlight keeps triangle geometry only",
+                self.points, self.lines
+            ));
+        }
+        if self.no_position > 0 {
+            sink.warn(format!("skipped {} primitive(s) without POSITION", self.no_position));
+        }
+        if let Some(first) = self.first_mixed {
+            sink.warn(format!(
+                "{} mesh(es) (first: '{first}') mix primitives with and without normals or texture coordinates; \
+                 the missing ones were filled with +Z normals and (0, 0) texture coordinates",
+                self.mixed_attributes
+            ));
+        }
+        if self.morph_targets > 0 {
+            sink.warn(format!(
+                "morph targets of {} primitive(s) are ignored (the base geometry is imported)",
+                self.morph_targets
+            ));
+        }
+        if self.skins > 0 {
+            sink.warn(format!(
+                "skins of {} node(s) are ignored (their meshes are imported in the bind pose)",
+                self.skins
+            ));
+        }
+        if self.matrix_and_trs > 0 {
+            sink.warn(format!(
+                "{} node(s) have both a matrix and translation/rotation/scale; the matrix is used",
+                self.matrix_and_trs
+            ));
+        }
+    }
+}
+
+/// Check an index read from the file against the length of what it indexes.
+fn index(path: &Path, i: usize, len: usize, what: &str, from: impl FnOnce() -> String) -> Result<u32> {
+    if i < len {
+        Ok(i as u32)
+    } else {
+        Err(Error::parse(
+            path,
+            None,
+            format!("{} refers to {what} {i}, but the file has {len}", from()),
+        ))
+    }
+}
+
+/// How a triangle primitive's indices form triangles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Topology {
+    List,
+    Strip,
+    Fan,
+}
+
+/// Accessor indices that decide whether two primitives share their vertices.
+type VertexKey = (usize, Option<usize>, Option<usize>);
+
+/// A triangle primitive with its accessors opened (all byte ranges checked).
+struct Prim<'a> {
+    index: usize,
+    material: Option<u32>,
+    topology: Topology,
+    key: VertexKey,
+    position: Accessor<'a>,
+    normal: Option<Accessor<'a>>,
+    uv: Option<Accessor<'a>>,
+    indices: Option<Accessor<'a>>,
+}
+
+struct Importer<'a> {
+    path: &'a Path,
+    root: &'a json::Root,
+    input: &'a Input,
+    notes: Notes,
+    // Reused piece buffers, so streaming allocates nothing per piece.
+    p3: Vec<[f32; 3]>,
+    p2: Vec<[f32; 2]>,
+    idx: Vec<u32>,
+    tris: Vec<[u32; 3]>,
+}
+
+impl<'a> Importer<'a> {
+    /// Materials, cameras, lights, nodes and roots.
+    fn scene(&mut self, sink: &mut Sink) -> Result<()> {
+        let path = self.path;
+        let root = self.root;
+        let materials = root
+            .materials
+            .iter()
+            .enumerate()
+            .map(|(i, m)| material(path, i, m))
+            .collect::<Result<Vec<_>>>()?;
+        let cameras = root
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(i, c)| camera(path, i, c))
+            .collect::<Result<Vec<_>>>()?;
+        let json_lights = root
+            .extensions
+            .as_ref()
+            .and_then(|e| e.khr_lights_punctual.as_ref())
+            .map_or(&[][..], |l| &l.lights[..]);
+        let lights = json_lights
+            .iter()
+            .enumerate()
+            .map(|(i, l)| light(path, i, l))
+            .collect::<Result<Vec<_>>>()?;
+        let mut nodes = Vec::with_capacity(root.nodes.len());
+        for (i, n) in root.nodes.iter().enumerate() {
+            nodes.push(self.node(i, n, lights.len())?);
+        }
+        let roots = roots(path, root, &nodes)?;
+        if !root.animations.is_empty() {
+            sink.warn(format!("{} animation(s) are ignored", root.animations.len()));
+        }
+        let scene = sink.scene_mut();
+        scene.materials = materials;
+        scene.cameras = cameras;
+        scene.lights = lights;
+        scene.nodes = nodes;
+        scene.roots = roots;
+        Ok(())
+    }
+
+    fn node(&mut self, i: usize, n: &json::Node, light_count: usize) -> Result<Node> {
+        let path = self.path;
+        let root = self.root;
+        let from = || format!("node {i}");
+        let has_trs = n.translation.is_some() || n.rotation.is_some() || n.scale.is_some();
+        let transform = match n.matrix {
+            Some(m) => {
+                if has_trs {
+                    self.notes.matrix_and_trs += 1;
+                }
+                Transform::Matrix(m)
+            }
+            None if has_trs => Transform::Trs {
+                translation: n.translation.unwrap_or([0.0; 3]),
+                rotation: n.rotation.map_or([0.0, 0.0, 0.0, 1.0], |q| q.0),
+                scale: n.scale.unwrap_or([1.0; 3]),
+            },
+            None => Transform::IDENTITY,
+        };
+        if n.skin.is_some() {
+            self.notes.skins += 1;
+        }
+        let light = n
+            .extensions
+            .as_ref()
+            .and_then(|e| e.khr_lights_punctual.as_ref())
+            .map(|l| index(path, l.light.value(), light_count, "light", from))
+            .transpose()?;
+        Ok(Node {
+            name: n.name.clone(),
+            transform,
+            mesh: n
+                .mesh
+                .map(|m| index(path, m.value(), root.meshes.len(), "mesh", from))
+                .transpose()?,
+            camera: n
+                .camera
+                .map(|c| index(path, c.value(), root.cameras.len(), "camera", from))
+                .transpose()?,
+            light,
+            children: n
+                .children
+                .iter()
+                .flatten()
+                .map(|c| index(path, c.value(), root.nodes.len(), "child node", from))
+                .collect::<Result<Vec<_>>>()?,
+        })
+    }
+
+    /// Import mesh `mi`: its primitives are opened and checked first (a bad accessor aborts the import),
+    /// then streamed; a data error (NaN, index out of range) fails only this mesh.
+    fn mesh(&mut self, sink: &mut Sink, mi: usize, mesh: &json::Mesh) -> Result<()> {
+        let name = mesh.name.clone().unwrap_or_else(|| format!("mesh{mi}"));
+        let prims = self.primitives(sink, mi, mesh, &name)?;
+        let (idx, mut w) = sink.begin_mesh(&name)?;
+        let outcome = self.fill(sink, &name, &prims, &mut w);
+        sink.end_mesh(idx, w, outcome)
+    }
+
+    fn primitives(&mut self, sink: &mut Sink, mi: usize, mesh: &json::Mesh, name: &str) -> Result<Vec<Prim<'a>>> {
+        let (path, root, input) = (self.path, self.root, self.input);
+        let mut out = Vec::with_capacity(mesh.primitives.len());
+        for (j, p) in mesh.primitives.iter().enumerate() {
+            let what = |attr: &str| format!("{attr} of mesh {mi} '{name}' primitive {j}");
+            let topology = match p.mode {
+                Checked::Valid(Mode::Triangles) => Topology::List,
+                Checked::Valid(Mode::TriangleStrip) => Topology::Strip,
+                Checked::Valid(Mode::TriangleFan) => Topology::Fan,
+                Checked::Valid(Mode::Points) => {
+                    sink.skip_points(1);
+                    self.notes.points += 1;
+                    continue;
+                }
+                Checked::Valid(Mode::Lines | Mode::LineLoop | Mode::LineStrip) => {
+                    sink.skip_lines(1);
+                    self.notes.lines += 1;
+                    continue;
+                }
+                Checked::Invalid => {
+                    return Err(Error::parse(path, None, format!("{}: unknown mode", what("mode"))));
+                }
+            };
+            let attr = |s: Semantic| p.attributes.get(&Checked::Valid(s)).map(|a| a.value());
+            let Some(pos) = attr(Semantic::Positions) else {
+                self.notes.no_position += 1;
+                continue;
+            };
+            if p.targets.as_ref().is_some_and(|t| !t.is_empty()) {
+                self.notes.morph_targets += 1;
+            }
+            let (n, uv) = (attr(Semantic::Normals), attr(Semantic::TexCoords(0)));
+            let open = |a: usize, label: &str, layouts, expect| {
+                Accessor::open(path, root, input, a, &what(label), layouts, expect)
+            };
+            out.push(Prim {
+                index: j,
+                material: p
+                    .material
+                    .map(|m| index(path, m.value(), root.materials.len(), "material", || what("material")))
+                    .transpose()?,
+                topology,
+                key: (pos, n, uv),
+                position: open(pos, "POSITION", accessor::VEC3_F32, "VEC3 FLOAT")?,
+                normal: n
+                    .map(|a| open(a, "NORMAL", accessor::VEC3_F32, "VEC3 FLOAT"))
+                    .transpose()?,
+                uv: uv
+                    .map(|a| {
+                        open(
+                            a,
+                            "TEXCOORD_0",
+                            accessor::UV,
+                            "VEC2 FLOAT or normalized UNSIGNED_BYTE/UNSIGNED_SHORT",
+                        )
+                    })
+                    .transpose()?,
+                indices: p
+                    .indices
+                    .map(|a| {
+                        open(
+                            a.value(),
+                            "indices",
+                            accessor::INDEX,
+                            "SCALAR UNSIGNED_BYTE, UNSIGNED_SHORT or UNSIGNED_INT",
+                        )
+                    })
+                    .transpose()?,
+            });
+        }
+        Ok(out)
+    }
+
+    /// Stream a mesh's primitives into `w`.
+    fn fill(&mut self, sink: &Sink, name: &str, prims: &[Prim<'a>], w: &mut MeshWriter) -> Result<()> {
+        let any_normals = prims.iter().any(|p| p.normal.is_some());
+        let any_uvs = prims.iter().any(|p| p.uv.is_some());
+        let mixed = (any_normals && prims.iter().any(|p| p.normal.is_none()))
+            || (any_uvs && prims.iter().any(|p| p.uv.is_none()));
+        if mixed {
+            self.notes.mixed_attributes += 1;
+            self.notes.first_mixed.get_or_insert_with(|| name.to_string());
+        }
+        let mut ranges: HashMap<VertexKey, (u32, u64)> = HashMap::new();
+        for p in prims {
+            let range = match ranges.get(&p.key) {
+                Some(&r) => r,
+                None => {
+                    let r = self.vertices(sink, name, p, any_normals, any_uvs, w)?;
+                    ranges.insert(p.key, r);
+                    r
+                }
+            };
+            w.begin_primitive(p.material);
+            self.triangles(sink, name, p, range, w)?;
+        }
+        Ok(())
+    }
+
+    /// Append the vertices of `p`; returns their first index in the mesh and their count.
+    fn vertices(
+        &mut self,
+        sink: &Sink,
+        name: &str,
+        p: &Prim<'a>,
+        fill_normals: bool,
+        fill_uvs: bool,
+        w: &mut MeshWriter,
+    ) -> Result<(u32, u64)> {
+        let input = self.input;
+        let count = p.position.count() as u64;
+        let base = w.vertex_count();
+        if base + count > u32::MAX as u64 + 1 {
+            return Err(Error::mesh(
+                name,
+                format!(
+                    "has more than 2^32 vertices (primitive {} brings it to {})",
+                    p.index,
+                    base + count
+                ),
+            ));
+        }
+        for a in [&p.normal, &p.uv].into_iter().flatten() {
+            if a.count() as u64 != count {
+                return Err(Error::mesh(
+                    name,
+                    format!(
+                        "primitive {}: {} has {} elements, but POSITION has {count}",
+                        p.index,
+                        a.what(),
+                        a.count()
+                    ),
+                ));
+            }
+        }
+        let mut cur = p.position.cursor();
+        while cur.next(input, &mut self.p3)? > 0 {
+            w.push_positions(&self.p3)?;
+            sink.progress(input.bytes_read());
+        }
+        if let Some(a) = &p.normal {
+            let mut cur = a.cursor();
+            while cur.next(input, &mut self.p3)? > 0 {
+                w.push_normals(&self.p3)?;
+            }
+        } else if fill_normals {
+            self.p3.clear();
+            self.p3.resize(PIECE, [0.0, 0.0, 1.0]);
+            for_each_piece(count, |n| w.push_normals(&self.p3[..n]))?;
+        }
+        if let Some(a) = &p.uv {
+            let mut cur = a.cursor();
+            while cur.next(input, &mut self.p2)? > 0 {
+                w.push_uvs(&self.p2)?;
+            }
+        } else if fill_uvs {
+            self.p2.clear();
+            self.p2.resize(PIECE, [0.0; 2]);
+            for_each_piece(count, |n| w.push_uvs(&self.p2[..n]))?;
+        }
+        sink.progress(input.bytes_read());
+        Ok((base as u32, count))
+    }
+
+    /// Append the triangles of `p`, whose vertices start at `base` and number `count`.
+    fn triangles(
+        &mut self,
+        sink: &Sink,
+        name: &str,
+        p: &Prim<'a>,
+        (base, count): (u32, u64),
+        w: &mut MeshWriter,
+    ) -> Result<()> {
+        let input = self.input;
+        let mut tri = Triangulator::new(p.topology);
+        let mut feed = |idx: &[u32], tris: &mut Vec<[u32; 3]>| -> Result<()> {
+            if let Some(m) = idx.iter().copied().max().filter(|&m| m as u64 >= count) {
+                return Err(Error::mesh(
+                    name,
+                    format!(
+                        "primitive {}: index {m} is out of range (its POSITION accessor has {count} vertices)",
+                        p.index
+                    ),
+                ));
+            }
+            tris.clear();
+            tri.feed(idx, base, tris);
+            w.push_triangles(tris)
+        };
+        match &p.indices {
+            Some(a) => {
+                let mut cur = a.cursor();
+                while cur.next(input, &mut self.idx)? > 0 {
+                    feed(&self.idx, &mut self.tris)?;
+                    sink.progress(input.bytes_read());
+                }
+            }
+            None => {
+                let mut start = 0u64;
+                while start < count {
+                    let end = (start + PIECE as u64).min(count);
+                    self.idx.clear();
+                    // `count` is at most 2^32, so every vertex number fits in u32.
+                    self.idx.extend((start..end).map(|v| v as u32));
+                    feed(&self.idx, &mut self.tris)?;
+                    start = end;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Call `f(n)` for pieces of at most [`PIECE`] that add up to `count`.
+fn for_each_piece(count: u64, mut f: impl FnMut(usize) -> Result<()>) -> Result<()> {
+    let mut left = count;
+    while left > 0 {
+        let n = left.min(PIECE as u64);
+        f(n as usize)?;
+        left -= n;
+    }
+    Ok(())
+}
+
+/// Turns a stream of vertex indices into triangles (spec section 3.7.2.1: strip triangle `i` is
+/// `{v_i, v_{i+1+i%2}, v_{i+2-i%2}}`, fan triangle `i` is `{v_{i+1}, v_{i+2}, v_0}`). State carries across
+/// pieces.
+struct Triangulator {
+    topology: Topology,
+    seen: u64,
+    a: u32,
+    b: u32,
+}
+
+impl Triangulator {
+    fn new(topology: Topology) -> Triangulator {
+        Triangulator {
+            topology,
+            seen: 0,
+            a: 0,
+            b: 0,
+        }
+    }
+
+    /// Push the indices `idx`, each offset by `base` (the caller checked that this does not overflow).
+    fn feed(&mut self, idx: &[u32], base: u32, out: &mut Vec<[u32; 3]>) {
+        let mut rest = idx;
+        if self.topology == Topology::List {
+            // Finish a triangle begun in the previous piece, then take whole triangles at once.
+            while self.seen % 3 != 0 {
+                let Some((&v, r)) = rest.split_first() else {
+                    return;
+                };
+                self.push(base + v, out);
+                rest = r;
+            }
+            let whole = rest.chunks_exact(3);
+            let tail = whole.remainder();
+            out.extend(whole.map(|c| [base + c[0], base + c[1], base + c[2]]));
+            self.seen += (rest.len() - tail.len()) as u64;
+            rest = tail;
+        }
+        for &v in rest {
+            self.push(base + v, out);
+        }
+    }
+
+    #[inline]
+    fn push(&mut self, v: u32, out: &mut Vec<[u32; 3]>) {
+        match self.topology {
+            Topology::List => match self.seen % 3 {
+                0 => self.a = v,
+                1 => self.b = v,
+                _ => out.push([self.a, self.b, v]),
+            },
+            Topology::Strip => {
+                if self.seen >= 2 {
+                    out.push(if self.seen % 2 == 0 {
+                        [self.a, self.b, v]
+                    } else {
+                        [self.a, v, self.b]
+                    });
+                }
+                self.a = self.b;
+                self.b = v;
+            }
+            Topology::Fan => {
+                if self.seen == 0 {
+                    self.a = v;
+                } else {
+                    if self.seen >= 2 {
+                        out.push([self.b, v, self.a]);
+                    }
+                    self.b = v;
+                }
+            }
+        }
+        self.seen += 1;
+    }
+}
+
+/// The roots: the default scene's, else scene 0's, else every node that is nobody's child.
+fn roots(path: &Path, root: &json::Root, nodes: &[Node]) -> Result<Vec<u32>> {
+    let chosen = root.scene.map(|s| s.value()).or((!root.scenes.is_empty()).then_some(0));
+    match chosen {
+        Some(s) => {
+            let scene = root.scenes.get(s).ok_or_else(|| {
+                Error::parse(
+                    path,
+                    None,
+                    format!(
+                        "the default scene is {s}, but the file has {} scenes",
+                        root.scenes.len()
+                    ),
+                )
+            })?;
+            scene
+                .nodes
+                .iter()
+                .map(|n| index(path, n.value(), nodes.len(), "node", || format!("scene {s}")))
+                .collect()
+        }
+        None => {
+            let mut is_child = vec![false; nodes.len()];
+            for c in nodes.iter().flat_map(|n| &n.children) {
+                if let Some(x) = is_child.get_mut(*c as usize) {
+                    *x = true;
+                }
+            }
+            Ok((0..nodes.len() as u32).filter(|&i| !is_child[i as usize]).collect())
+        }
+    }
+}
+
+fn material(path: &Path, i: usize, m: &json::Material) -> Result<Material> {
+    let pbr = &m.pbr_metallic_roughness;
+    let ext = m.extensions.as_ref();
+    let alpha_mode = match m.alpha_mode {
+        Checked::Valid(json::material::AlphaMode::Opaque) => AlphaMode::Opaque,
+        Checked::Valid(json::material::AlphaMode::Mask) => AlphaMode::Mask,
+        Checked::Valid(json::material::AlphaMode::Blend) => AlphaMode::Blend,
+        Checked::Invalid => {
+            return Err(Error::parse(path, None, format!("material {i}: unknown alphaMode")));
+        }
+    };
+    let defaults = Material::default();
+    Ok(Material {
+        name: m.name.clone(),
+        base_color: pbr.base_color_factor.0,
+        metallic: pbr.metallic_factor.0,
+        roughness: pbr.roughness_factor.0,
+        emissive: m.emissive_factor.0,
+        emissive_strength: ext
+            .and_then(|e| e.emissive_strength.as_ref())
+            .map_or(defaults.emissive_strength, |s| s.emissive_strength.0),
+        transmission: ext
+            .and_then(|e| e.transmission.as_ref())
+            .map_or(defaults.transmission, |t| t.transmission_factor.0),
+        ior: ext.and_then(|e| e.ior.as_ref()).map_or(defaults.ior, |x| x.ior.0),
+        double_sided: m.double_sided,
+        alpha_mode,
+        alpha_cutoff: m.alpha_cutoff.map(|a| a.0),
+    })
+}
+
+fn camera(path: &Path, i: usize, c: &json::Camera) -> Result<Camera> {
+    use json::camera::Type;
+    let projection = match (&c.type_, &c.perspective, &c.orthographic) {
+        (Checked::Valid(Type::Perspective), Some(p), _) => Projection::Perspective {
+            yfov: p.yfov,
+            aspect_ratio: p.aspect_ratio,
+            znear: p.znear,
+            zfar: p.zfar,
+        },
+        (Checked::Valid(Type::Orthographic), _, Some(o)) => Projection::Orthographic {
+            xmag: o.xmag,
+            ymag: o.ymag,
+            znear: o.znear,
+            zfar: o.zfar,
+        },
+        _ => {
+            return Err(Error::parse(
+                path,
+                None,
+                format!("camera {i}: its type is unknown or has no matching perspective/orthographic object"),
+            ))
+        }
+    };
+    Ok(Camera {
+        name: c.name.clone(),
+        projection,
+    })
+}
+
+fn light(path: &Path, i: usize, l: &json::extensions::scene::khr_lights_punctual::Light) -> Result<Light> {
+    use json::extensions::scene::khr_lights_punctual::Type;
+    let kind = match l.type_ {
+        Checked::Valid(Type::Point) => LightKind::Point,
+        Checked::Valid(Type::Directional) => LightKind::Directional,
+        Checked::Valid(Type::Spot) => {
+            let spot = l.spot.clone().unwrap_or_default();
+            // A missing `spot` object means the defaults (0 and pi/4), as for missing members.
+            let outer = if l.spot.is_some() {
+                spot.outer_cone_angle
+            } else {
+                std::f32::consts::FRAC_PI_4
+            };
+            LightKind::Spot {
+                inner_cone_angle: spot.inner_cone_angle,
+                outer_cone_angle: outer,
+            }
+        }
+        Checked::Invalid => {
+            return Err(Error::parse(
+                path,
+                None,
+                format!("KHR_lights_punctual light {i}: unknown type"),
+            ))
+        }
+    };
+    Ok(Light {
+        name: l.name.clone(),
+        color: l.color,
+        intensity: l.intensity,
+        range: l.range,
+        kind,
+    })
 }

@@ -118,9 +118,9 @@ impl MeshWriter {
                     format!("vertex {v} has a non-finite position {p:?}"),
                 ));
             }
-            for k in 0..3 {
-                self.bounds_min[k] = self.bounds_min[k].min(p[k]);
-                self.bounds_max[k] = self.bounds_max[k].max(p[k]);
+            for ((lo, hi), &c) in self.bounds_min.iter_mut().zip(&mut self.bounds_max).zip(p) {
+                *lo = lo.min(c);
+                *hi = hi.max(c);
             }
         }
         push(

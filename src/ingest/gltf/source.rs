@@ -1,0 +1,399 @@
+//! The bytes behind a glTF asset: the GLB container (glTF 2.0 spec, section 4.4 "Binary glTF Layout") or a
+//! `.gltf` JSON file, and the buffers it names (section 3.6.1 "Buffers": the GLB `BIN` chunk, external files
+//! by relative URI, or base64 `data:` URIs).
+//!
+//! Files are memory-mapped and never copied: the GLB `BIN` chunk is borrowed from the map of the whole
+//! file. Every length a header or the JSON declares is checked against the bytes that exist before any
+//! slice is taken, and pages already streamed can be dropped from the resident set ([`Input::release`]), so
+//! importing a file of many GiB keeps memory bounded.
+
+use std::fs::File;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use base64::Engine as _;
+use gltf::json;
+use memmap2::Mmap;
+
+use crate::error::{Error, IoContext, Result};
+
+/// `glTF` magic at the start of a GLB file.
+const GLB_MAGIC: &[u8; 4] = b"glTF";
+/// Chunk type of the JSON chunk (`JSON` in ASCII, little-endian).
+const CHUNK_JSON: u32 = 0x4E4F_534A;
+/// Chunk type of the binary chunk (`BIN\0`).
+const CHUNK_BIN: u32 = 0x004E_4942;
+const GLB_HEADER_LEN: usize = 12;
+const CHUNK_HEADER_LEN: usize = 8;
+
+/// The asset file, mapped, with where its JSON and (for GLB) its binary chunk are.
+pub(super) struct Source {
+    path: PathBuf,
+    map: Mmap,
+    json: Range<usize>,
+    bin: Option<Range<usize>>,
+    glb: bool,
+}
+
+/// Where a buffer's bytes live.
+enum Backing {
+    /// In the asset file's own map (the GLB `BIN` chunk).
+    Main,
+    /// A mapped external file.
+    File(Mmap),
+    /// Decoded from a `data:` URI.
+    Owned(Vec<u8>),
+}
+
+struct Buffer {
+    backing: Backing,
+    /// The buffer's bytes within its backing (exactly the declared `byteLength`).
+    range: Range<usize>,
+}
+
+/// The asset file and every buffer it declares, each checked to hold at least its declared length.
+pub(super) struct Input {
+    source: Source,
+    buffers: Vec<Buffer>,
+    /// Bytes released so far: what the import has read, for progress.
+    read: std::cell::Cell<u64>,
+}
+
+fn map_file(path: &Path) -> Result<Mmap> {
+    let file = File::open(path).at(path)?;
+    // SAFETY: the map is only read. Scene files are inputs that nothing in meshlight writes; if another
+    // program changed one while it is mapped we would read changed bytes, which every read checks against
+    // the lengths taken at open time, so at worst the import gives wrong geometry or an error. (Truncating
+    // a mapped file under a running import can raise SIGBUS, as for any memory-mapped reader.)
+    let map = unsafe { Mmap::map(&file) }.at(path)?;
+    // Geometry is streamed front to back: let the kernel read ahead.
+    let _ = map.advise(memmap2::Advice::Sequential);
+    Ok(map)
+}
+
+fn le_u32(b: &[u8], at: usize) -> Option<u32> {
+    let s = b.get(at..at.checked_add(4)?)?;
+    Some(u32::from_le_bytes(s.try_into().ok()?))
+}
+
+impl Source {
+    /// Map `path` and find its JSON (and binary chunk, for GLB). A file that starts with the GLB magic is
+    /// read as GLB whatever its extension; a `.glb` that does not is an error.
+    pub(super) fn open(path: &Path) -> Result<Source> {
+        let map = map_file(path)?;
+        let is_glb_name = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("glb"));
+        let glb = map.starts_with(GLB_MAGIC);
+        let (json, bin) = if glb {
+            parse_glb(path, &map)?
+        } else if is_glb_name {
+            return Err(Error::parse(
+                path,
+                Some(0),
+                "not a GLB file: it does not start with the magic 'glTF'",
+            ));
+        } else {
+            (0..map.len(), None)
+        };
+        Ok(Source {
+            path: path.to_path_buf(),
+            map,
+            json,
+            bin,
+            glb,
+        })
+    }
+
+    /// Whether the file is a GLB container.
+    pub(super) fn is_glb(&self) -> bool {
+        self.glb
+    }
+
+    /// The JSON text (for GLB, the JSON chunk without its trailing padding).
+    pub(super) fn json(&self) -> &[u8] {
+        let b = self.map.get(self.json.clone()).unwrap_or_default();
+        // The spec forbids a byte order mark but lets readers skip one.
+        let b = b.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(b);
+        // The spec pads the JSON chunk with spaces; some writers pad with zeros, which a JSON parser rejects.
+        let end = b.iter().rposition(|&c| c != b' ' && c != 0).map_or(0, |i| i + 1);
+        &b[..end]
+    }
+
+    /// Length of the asset file in bytes.
+    pub(super) fn len(&self) -> u64 {
+        self.map.len() as u64
+    }
+}
+
+/// Parse the GLB header and chunk headers. Returns the byte ranges of the JSON chunk and of the first `BIN`
+/// chunk; chunks of unknown type are skipped, as the spec asks.
+fn parse_glb(path: &Path, b: &[u8]) -> Result<(Range<usize>, Option<Range<usize>>)> {
+    let file_len = b.len();
+    if file_len < GLB_HEADER_LEN {
+        return Err(Error::parse(
+            path,
+            Some(0),
+            format!("GLB header truncated: the file has {file_len} bytes, the header needs {GLB_HEADER_LEN}"),
+        ));
+    }
+    let version = le_u32(b, 4).unwrap_or(0);
+    if version != 2 {
+        return Err(Error::unsupported(
+            path,
+            format!("GLB container version {version} (meshlight reads glTF 2.0, GLB version 2)"),
+        ));
+    }
+    let declared = le_u32(b, 8).unwrap_or(0) as usize;
+    if declared > file_len {
+        return Err(Error::parse(
+            path,
+            Some(8),
+            format!("GLB header says the file has {declared} bytes, but it has {file_len} (truncated?)"),
+        ));
+    }
+    if declared < GLB_HEADER_LEN {
+        return Err(Error::parse(
+            path,
+            Some(8),
+            format!("GLB header declares a length of {declared} bytes, less than the header itself"),
+        ));
+    }
+    // Bytes past the declared length are not part of the container.
+    let end = declared;
+    let mut at = GLB_HEADER_LEN;
+    let mut json = None;
+    let mut bin = None;
+    while at < end {
+        if end - at < CHUNK_HEADER_LEN {
+            return Err(Error::parse(
+                path,
+                Some(at as u64),
+                format!(
+                    "GLB chunk header truncated: {} bytes left, a chunk header needs 8",
+                    end - at
+                ),
+            ));
+        }
+        let (Some(len), Some(kind)) = (le_u32(b, at), le_u32(b, at + 4)) else {
+            return Err(Error::parse(path, Some(at as u64), "GLB chunk header truncated"));
+        };
+        let start = at + CHUNK_HEADER_LEN;
+        let chunk_end = start.checked_add(len as usize).filter(|&e| e <= end).ok_or_else(|| {
+            Error::parse(
+                path,
+                Some(at as u64),
+                format!("GLB chunk of {len} bytes at byte {start} runs past the end of the container ({end} bytes)"),
+            )
+        })?;
+        match kind {
+            _ if json.is_none() && kind != CHUNK_JSON => {
+                return Err(Error::parse(
+                    path,
+                    Some(at as u64),
+                    format!("the first GLB chunk must be JSON, found chunk type 0x{kind:08x}"),
+                ));
+            }
+            CHUNK_JSON if json.is_some() => {
+                return Err(Error::parse(path, Some(at as u64), "GLB has a second JSON chunk"));
+            }
+            CHUNK_JSON => json = Some(start..chunk_end),
+            CHUNK_BIN if bin.is_none() => bin = Some(start..chunk_end),
+            _ => {}
+        }
+        at = chunk_end;
+    }
+    let json = json.ok_or_else(|| Error::parse(path, Some(GLB_HEADER_LEN as u64), "GLB has no JSON chunk"))?;
+    Ok((json, bin))
+}
+
+impl Input {
+    /// Resolve every buffer of `root` and check that it holds its declared `byteLength`. A `data:` URI is
+    /// decoded into memory, so its size is checked against `memory_limit` first.
+    pub(super) fn new(source: Source, root: &json::Root, memory_limit: u64) -> Result<Input> {
+        let path = source.path.clone();
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let mut buffers = Vec::with_capacity(root.buffers.len());
+        for (i, b) in root.buffers.iter().enumerate() {
+            let declared = b.byte_length.0;
+            let (backing, have, what): (Backing, usize, String) = match &b.uri {
+                None => match &source.bin {
+                    Some(r) => (Backing::Main, r.len(), "the GLB BIN chunk".into()),
+                    None => {
+                        return Err(Error::parse(
+                            &path,
+                            None,
+                            format!("buffer {i} has no uri, and the file has no GLB BIN chunk for it"),
+                        ))
+                    }
+                },
+                Some(uri) if uri.starts_with("data:") => {
+                    let bytes = decode_data_uri(&path, i, uri, memory_limit)?;
+                    let n = bytes.len();
+                    (Backing::Owned(bytes), n, "its data URI".into())
+                }
+                Some(uri) => {
+                    let file = resolve_uri(&path, &dir, i, uri)?;
+                    let map = map_file(&file)?;
+                    let n = map.len();
+                    (Backing::File(map), n, format!("'{}'", file.display()))
+                }
+            };
+            if declared > have as u64 {
+                return Err(Error::parse(
+                    &path,
+                    None,
+                    format!("buffer {i} declares {declared} bytes, but {what} holds only {have}"),
+                ));
+            }
+            let base = match backing {
+                Backing::Main => source.bin.as_ref().map_or(0, |r| r.start),
+                _ => 0,
+            };
+            buffers.push(Buffer {
+                backing,
+                range: base..base + declared as usize,
+            });
+        }
+        Ok(Input {
+            source,
+            buffers,
+            read: std::cell::Cell::new(0),
+        })
+    }
+
+    /// Bytes of buffer data read so far.
+    pub(super) fn bytes_read(&self) -> u64 {
+        self.read.get()
+    }
+
+    /// The asset file.
+    pub(super) fn source(&self) -> &Source {
+        &self.source
+    }
+
+    /// The bytes of buffer `i` (its declared length), or `None` if there is no such buffer.
+    pub(super) fn buffer(&self, i: usize) -> Option<&[u8]> {
+        let b = self.buffers.get(i)?;
+        let all: &[u8] = match &b.backing {
+            Backing::Main => &self.source.map,
+            Backing::File(m) => m,
+            Backing::Owned(v) => v,
+        };
+        all.get(b.range.clone())
+    }
+
+    /// Tell the kernel that `range` of buffer `i` has been read, so its mapped pages can leave the resident
+    /// set. Only whole pages inside the range are dropped.
+    pub(super) fn release(&self, i: usize, range: Range<usize>) {
+        self.read.set(self.read.get() + range.len() as u64);
+        let Some(b) = self.buffers.get(i) else { return };
+        let map = match &b.backing {
+            Backing::Main => &self.source.map,
+            Backing::File(m) => m,
+            Backing::Owned(_) => return,
+        };
+        let (Some(start), Some(end)) = (
+            b.range.start.checked_add(range.start),
+            b.range.start.checked_add(range.end),
+        ) else {
+            return;
+        };
+        const PAGE: usize = 4096;
+        let a = start.div_ceil(PAGE) * PAGE;
+        let z = end.min(map.len()) / PAGE * PAGE;
+        if z > a {
+            // SAFETY: DontNeed on a read-only, file-backed mapping only drops page-table entries; the next
+            // access faults the same bytes back in from the file. No reference into the dropped pages is
+            // invalidated: they read the same bytes afterwards.
+            let _ = unsafe { map.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, a, z - a) };
+        }
+    }
+}
+
+/// Decode a base64 `data:` URI (RFC 2397).
+fn decode_data_uri(path: &Path, i: usize, uri: &str, memory_limit: u64) -> Result<Vec<u8>> {
+    let Some((header, payload)) = uri.split_once(',') else {
+        return Err(Error::parse(path, None, format!("buffer {i}: data URI has no ','")));
+    };
+    if !header.ends_with(";base64") {
+        return Err(Error::unsupported(
+            path,
+            format!("buffer {i}: data URI '{header},...' is not base64-encoded"),
+        ));
+    }
+    let needed = payload.len() as u64 / 4 * 3 + 3;
+    if needed > memory_limit {
+        return Err(Error::Memory {
+            what: format!("{}: buffer {i} (data URI)", path.display()),
+            needed,
+            limit: memory_limit,
+        });
+    }
+    let engine = base64::engine::GeneralPurpose::new(
+        &base64::alphabet::STANDARD,
+        base64::engine::GeneralPurposeConfig::new()
+            .with_decode_padding_mode(base64::engine::DecodePaddingMode::Indifferent),
+    );
+    engine
+        .decode(payload.trim_end())
+        .map_err(|e| Error::parse(path, None, format!("buffer {i}: data URI is not valid base64: {e}")))
+}
+
+/// The file a relative buffer URI names (RFC 3986 relative reference, percent-decoded).
+fn resolve_uri(path: &Path, dir: &Path, i: usize, uri: &str) -> Result<PathBuf> {
+    // A scheme is letters, digits, '+', '-', '.' before the first ':', and comes before any '/'.
+    let scheme = uri.split_once(':').map(|(s, _)| s).filter(|s| {
+        !s.is_empty()
+            && !s.contains('/')
+            && s.starts_with(|c: char| c.is_ascii_alphabetic())
+            && s.chars().all(|c| c.is_ascii_alphanumeric() || "+-.".contains(c))
+    });
+    if let Some(s) = scheme {
+        return Err(Error::unsupported(
+            path,
+            format!("buffer {i}: URI '{uri}' has scheme '{s}:'; meshlight reads relative file paths and data URIs"),
+        ));
+    }
+    let bytes = percent_decode(uri);
+    let rel = bytes_to_path(bytes).ok_or_else(|| {
+        Error::parse(
+            path,
+            None,
+            format!("buffer {i}: URI '{uri}' does not decode to a valid file name"),
+        )
+    })?;
+    Ok(dir.join(rel))
+}
+
+/// Decode `%XX` escapes; a `%` not followed by two hex digits is kept as it is.
+pub(super) fn percent_decode(s: &str) -> Vec<u8> {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'%' {
+            let hex = b.get(i + 1..i + 3).and_then(|h| std::str::from_utf8(h).ok());
+            if let Some(v) = hex.and_then(|h| u8::from_str_radix(h, 16).ok()) {
+                out.push(v);
+                i += 3;
+                continue;
+            }
+        }
+        out.push(b[i]);
+        i += 1;
+    }
+    out
+}
+
+#[cfg(unix)]
+fn bytes_to_path(b: Vec<u8>) -> Option<PathBuf> {
+    use std::os::unix::ffi::OsStringExt;
+    Some(PathBuf::from(std::ffi::OsString::from_vec(b)))
+}
+
+#[cfg(not(unix))]
+fn bytes_to_path(b: Vec<u8>) -> Option<PathBuf> {
+    String::from_utf8(b).ok().map(PathBuf::from)
+}
