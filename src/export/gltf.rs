@@ -22,7 +22,7 @@ use json::Index;
 use super::{ExportReport, OutFile};
 use crate::error::{Error, IoContext, Result};
 use crate::scene::{self, AlphaMode, LightKind, Projection, Scene, Transform};
-use crate::store::{Generation, GeometryMeta, MeshEntry, Primitive, Store};
+use crate::store::{Generation, GeometryMeta, MeshEntry, Primitive, Store, UvOrigin};
 use crate::util::Progress;
 
 /// Write `generation` of `store` to `out`: a GLB when `binary`, else `out` (`.gltf`) and `out` with the
@@ -364,7 +364,7 @@ impl<'a> Plan<'a> {
                 r.for_each_normal_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
             }
             if m.meta.has_uvs {
-                r.for_each_uv_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
+                r.for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| out.f32s(bytemuck::cast_slice(c)))?;
             }
             let mut p = 0usize;
             let mut scratch: Vec<u16> = Vec::new();

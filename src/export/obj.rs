@@ -28,7 +28,7 @@ use super::ply::{instances, normal_matrix, transform_normal};
 use super::{ExportReport, OutFile};
 use crate::error::{Error, IoContext, Result};
 use crate::scene::Material;
-use crate::store::{Generation, MeshReader, Store};
+use crate::store::{Generation, MeshReader, Store, UvOrigin};
 use crate::util::Progress;
 
 /// Names in use, for making object and material names unique.
@@ -176,7 +176,7 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
         })?;
         let (uv, nrm) = (it.meta.has_uvs, it.meta.has_normals);
         if uv {
-            r.for_each_uv_chunk(|_, ts| {
+            r.for_each_uv_chunk_as(UvOrigin::BottomLeft, |_, ts| {
                 buf.clear();
                 for t in ts {
                     push_vec(&mut buf, b"vt", t);

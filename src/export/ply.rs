@@ -19,8 +19,7 @@ use glam::{Mat3, Mat4, Vec3};
 
 use super::{ExportReport, OutFile};
 use crate::error::{Error, IoContext, Result};
-use crate::store::mesh::Stream;
-use crate::store::{ContainerReader, FileKind, Generation, GeometryMeta, MeshReader, Store};
+use crate::store::{Generation, GeometryMeta, MeshReader, Store, UvOrigin};
 use crate::util::Progress;
 
 /// One mesh instance to write.
@@ -154,8 +153,8 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
     Ok(report)
 }
 
-/// Write one instance's vertices: positions, then (per vertex) normals and texture coordinates, read
-/// chunk by chunk in step from the geometry file's streams.
+/// Write one instance's vertices: positions, then (per vertex) normals and texture coordinates (PLY's
+/// bottom-left convention), read chunk by chunk in step from the geometry file's streams.
 fn write_vertices(
     it: &Instance,
     normals: bool,
@@ -164,74 +163,40 @@ fn write_vertices(
     f: &mut OutFile,
     out: &Path,
 ) -> Result<()> {
-    let path = &it.path;
-    let c = ContainerReader::open(path, FileKind::Geometry)?;
-    let pc = c.stream_chunks(Stream::Positions as u32);
-    let nc = c.stream_chunks(Stream::Normals as u32);
-    let uc = c.stream_chunks(Stream::Uvs as u32);
+    let r = MeshReader::open(&it.path)?;
     let identity = it.world == Mat4::IDENTITY;
     let nm = normal_matrix(&it.world);
-    let (mut pb, mut nb, mut ub) = (Vec::new(), Vec::new(), Vec::new());
     let mut seen = 0u64;
-    for (k, ci) in pc.clone().enumerate() {
-        let elements = c.toc()[ci].elements as usize;
-        let read = |range: &std::ops::Range<usize>, want: bool, size: usize, into: &mut Vec<u8>| -> Result<()> {
-            if !want {
-                return Ok(());
-            }
-            let idx = range.start + k;
-            let e = (idx < range.end).then(|| c.toc()[idx]);
-            match e {
-                Some(e) if e.elements as usize == elements && e.elem_size as usize == size => {
-                    c.read_chunk_into(idx, into)
-                }
-                _ => Err(Error::corrupt(path, "vertex streams are not chunked alike")),
-            }
-        };
-        read(&pc, true, 12, &mut pb)?;
-        read(&nc, normals, 12, &mut nb)?;
-        read(&uc, uvs, 8, &mut ub)?;
+    r.for_each_vertex_chunk(UvOrigin::BottomLeft, |_, ps, ns, ts| {
         buf.clear();
-        for v in 0..elements {
-            let p = &pb[v * 12..v * 12 + 12];
-            if identity {
-                buf.extend_from_slice(p);
+        for (v, p) in ps.iter().enumerate() {
+            let p = if identity {
+                *p
             } else {
-                let q = it.world.transform_point3(Vec3::from_array(f32x3(p)));
-                for x in q.to_array() {
-                    buf.extend_from_slice(&x.to_le_bytes());
-                }
-            }
+                it.world.transform_point3(Vec3::from_array(*p)).to_array()
+            };
+            p.iter().for_each(|x| buf.extend_from_slice(&x.to_le_bytes()));
             if normals {
-                let n = &nb[v * 12..v * 12 + 12];
-                match &nm {
-                    None => buf.extend_from_slice(n),
-                    Some(m) => {
-                        for x in transform_normal(m, f32x3(n)) {
-                            buf.extend_from_slice(&x.to_le_bytes());
-                        }
-                    }
-                }
+                let n = match &nm {
+                    None => ns[v],
+                    Some(m) => transform_normal(m, ns[v]),
+                };
+                n.iter().for_each(|x| buf.extend_from_slice(&x.to_le_bytes()));
             }
             if uvs {
-                buf.extend_from_slice(&ub[v * 8..v * 8 + 8]);
+                ts[v].iter().for_each(|x| buf.extend_from_slice(&x.to_le_bytes()));
             }
         }
-        f.writer().write_all(buf).at(out)?;
-        seen += elements as u64;
-    }
+        seen += ps.len() as u64;
+        f.writer().write_all(buf).at(out)
+    })?;
     if seen != it.meta.vertex_count {
         return Err(Error::corrupt(
-            path,
+            &it.path,
             format!("{seen} positions, metadata says {}", it.meta.vertex_count),
         ));
     }
     Ok(())
-}
-
-fn f32x3(b: &[u8]) -> [f32; 3] {
-    let g = |i: usize| f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
-    [g(0), g(4), g(8)]
 }
 
 #[cfg(test)]

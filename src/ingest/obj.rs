@@ -794,6 +794,7 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     let limit = sink.memory_limit();
     for m in &p.meshes {
         let (idx, mut w) = sink.begin_mesh(&m.name)?;
+        w.set_uv_origin(crate::store::UvOrigin::BottomLeft);
         let outcome = match mesh_error(m, &counts) {
             Some(e) => Err(Error::mesh(&m.name, e)),
             None => build(m, &arrays, &mtl, limit, &mut w, sink),

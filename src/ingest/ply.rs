@@ -492,6 +492,7 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         .filter(|s| !s.is_empty())
         .unwrap_or_else(|| "mesh".to_string());
     let (idx, mut w) = sink.begin_mesh(&name)?;
+    w.set_uv_origin(crate::store::UvOrigin::BottomLeft);
     let outcome = match header.encoding {
         Encoding::Ascii => {
             let mut t = Tokens {

@@ -47,6 +47,33 @@ pub struct GeometryMeta {
     /// Exact component-wise bounds of the positions (zero for an empty mesh).
     pub bounds_min: [f32; 3],
     pub bounds_max: [f32; 3],
+    /// Where the texture coordinates have their origin, as the source file gave them.
+    pub uv_origin: UvOrigin,
+}
+
+/// The convention of texture coordinates. The store keeps them exactly as the source gave them, with its
+/// convention; readers ask for the convention they write ([`MeshReader::for_each_uv_chunk_as`]), and
+/// `v' = 1 - v` converts between the two. Keeping the source's values rather than converting on import
+/// means a round trip through formats of the same convention is exact, and one through the other
+/// convention writes exactly the values that come back.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum UvOrigin {
+    /// glTF: (0, 0) is the top-left corner of the image, v grows downwards.
+    #[default]
+    TopLeft,
+    /// OBJ, PLY: (0, 0) is the bottom-left corner, v grows upwards.
+    BottomLeft,
+}
+
+impl UvOrigin {
+    /// Texture coordinates `uv` given in `self`'s convention, in `to`'s.
+    pub fn convert(self, uv: [f32; 2], to: UvOrigin) -> [f32; 2] {
+        if self == to {
+            uv
+        } else {
+            [uv[0], 1.0 - uv[1]]
+        }
+    }
 }
 
 /// What a writer dropped or repaired, for the import report.
@@ -71,6 +98,7 @@ pub struct MeshWriter {
     primitives: Vec<Primitive>,
     bounds_min: [f32; 3],
     bounds_max: [f32; 3],
+    uv_origin: UvOrigin,
     stats: WriteStats,
 }
 
@@ -89,8 +117,14 @@ impl MeshWriter {
             primitives: Vec::new(),
             bounds_min: [f32::INFINITY; 3],
             bounds_max: [f32::NEG_INFINITY; 3],
+            uv_origin: UvOrigin::TopLeft,
             stats: WriteStats::default(),
         })
+    }
+
+    /// Declare the convention of the texture coordinates pushed (glTF's top-left unless told).
+    pub fn set_uv_origin(&mut self, origin: UvOrigin) {
+        self.uv_origin = origin;
     }
 
     /// The mesh's name.
@@ -247,6 +281,7 @@ impl MeshWriter {
             primitives: self.primitives,
             bounds_min: self.bounds_min,
             bounds_max: self.bounds_max,
+            uv_origin: self.uv_origin,
         };
         let len = self.file.finish(&meta::encode(&meta))?;
         Ok((meta, self.stats, len))
@@ -283,6 +318,14 @@ fn flush<T: bytemuck::Pod>(
         buf.clear();
     }
     Ok(())
+}
+
+fn f32_at(b: &[u8], at: usize) -> f32 {
+    f32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+fn f32x3(b: &[u8]) -> [f32; 3] {
+    [f32_at(b, 0), f32_at(b, 4), f32_at(b, 8)]
 }
 
 /// A geometry file opened for reading.
@@ -378,6 +421,73 @@ impl MeshReader {
     /// Stream the texture coordinates chunk by chunk.
     pub fn for_each_uv_chunk(&self, f: impl FnMut(u64, &[[f32; 2]]) -> Result<()>) -> Result<()> {
         self.file.for_each_chunk(Stream::Uvs as u32, f)
+    }
+
+    /// Stream the texture coordinates chunk by chunk in the convention `origin`.
+    pub fn for_each_uv_chunk_as(
+        &self,
+        origin: UvOrigin,
+        mut f: impl FnMut(u64, &[[f32; 2]]) -> Result<()>,
+    ) -> Result<()> {
+        let from = self.meta.uv_origin;
+        if from == origin {
+            return self.for_each_uv_chunk(f);
+        }
+        let mut buf = Vec::new();
+        self.for_each_uv_chunk(|first, ts| {
+            buf.clear();
+            buf.extend(ts.iter().map(|&t| from.convert(t, origin)));
+            f(first, &buf)
+        })
+    }
+
+    /// Stream the vertices chunk by chunk with their attributes in step: `f(first vertex, positions,
+    /// normals, uvs)`, where normals and uvs are empty when the mesh has none and uvs are in the convention
+    /// `origin`. Only one chunk of each stream is decoded at a time.
+    pub fn for_each_vertex_chunk(
+        &self,
+        origin: UvOrigin,
+        mut f: impl FnMut(u64, &[[f32; 3]], &[[f32; 3]], &[[f32; 2]]) -> Result<()>,
+    ) -> Result<()> {
+        let pc = self.file.stream_chunks(Stream::Positions as u32);
+        let nc = self.file.stream_chunks(Stream::Normals as u32);
+        let uc = self.file.stream_chunks(Stream::Uvs as u32);
+        let (mut raw, mut p, mut n, mut t) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let from = self.meta.uv_origin;
+        let mut first = 0u64;
+        for (k, ci) in pc.clone().enumerate() {
+            let elements = self.file.toc()[ci].elements as usize;
+            let read = |range: &std::ops::Range<usize>, size: usize, raw: &mut Vec<u8>| -> Result<bool> {
+                if range.is_empty() {
+                    return Ok(false);
+                }
+                let idx = range.start + k;
+                match (idx < range.end).then(|| self.file.toc()[idx]) {
+                    Some(e) if e.elements as usize == elements && e.elem_size as usize == size => {
+                        self.file.read_chunk_into(idx, raw)?;
+                        Ok(true)
+                    }
+                    _ => Err(Error::corrupt(self.path(), "vertex streams are not chunked alike")),
+                }
+            };
+            read(&pc, 12, &mut raw)?;
+            p.clear();
+            p.extend(raw.chunks_exact(12).map(f32x3));
+            n.clear();
+            if read(&nc, 12, &mut raw)? {
+                n.extend(raw.chunks_exact(12).map(f32x3));
+            }
+            t.clear();
+            if read(&uc, 8, &mut raw)? {
+                t.extend(
+                    raw.chunks_exact(8)
+                        .map(|b| from.convert([f32_at(b, 0), f32_at(b, 4)], origin)),
+                );
+            }
+            f(first, &p, &n, &t)?;
+            first += elements as u64;
+        }
+        Ok(())
     }
 
     /// Stream the triangles chunk by chunk; indices are checked against the vertex count.

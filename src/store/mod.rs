@@ -24,7 +24,7 @@ use rayon::prelude::*;
 
 pub use container::{ContainerReader, ContainerWriter, FileKind, CHUNK_ELEMENTS};
 pub use manifest::{Generation, Manifest, MeshEntry, MeshStatus, STORE_VERSION};
-pub use mesh::{GeometryMeta, MeshReader, MeshWriter, Primitive, WriteStats};
+pub use mesh::{GeometryMeta, MeshReader, MeshWriter, Primitive, UvOrigin, WriteStats};
 
 use crate::error::{Error, IoContext, Result};
 use crate::scene::Scene;

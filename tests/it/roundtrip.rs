@@ -1,17 +1,19 @@
 //! Round trips: import, export to every format, import again gives the same triangles with bit-identical
-//! positions (and identical normals and texture coordinates where the format carries them).
+//! positions (and identical normals and texture coordinates where the format carries them). Texture
+//! coordinates are compared in the convention of the format they went through (glTF's origin is top-left,
+//! OBJ's and PLY's bottom-left): the values a format wrote must be exactly the values that come back.
 
 use std::path::Path;
 
 use meshlight::export::{export, ExportOptions};
 use meshlight::ingest::{import, ImportOptions};
-use meshlight::store::Store;
+use meshlight::store::{Store, UvOrigin};
 
 /// Every triangle corner of every mesh instance, in instance order, as bit patterns:
-/// (position, normal, uv), so that comparisons are exact.
+/// (position, normal, uv in the convention asked for), so that comparisons are exact.
 pub type Corners = Vec<([u32; 3], Option<[u32; 3]>, Option<[u32; 2]>)>;
 
-pub fn corners(store: &Store) -> Corners {
+pub fn corners(store: &Store, origin: UvOrigin) -> Corners {
     let g = store.generation(None).unwrap();
     let mut out = Corners::new();
     for (_, mesh, _) in store.scene().mesh_instances() {
@@ -22,7 +24,8 @@ pub fn corners(store: &Store) -> Corners {
         let r = store.mesh_reader(e).unwrap();
         let p = r.positions().unwrap();
         let n = r.normals().unwrap();
-        let t = r.uvs().unwrap();
+        let from = r.meta().uv_origin;
+        let t: Vec<[f32; 2]> = r.uvs().unwrap().into_iter().map(|t| from.convert(t, origin)).collect();
         for tri in r.triangles().unwrap() {
             for v in tri {
                 let v = v as usize;
@@ -46,16 +49,26 @@ fn import_to(src: &Path, dir: &Path) -> Store {
 pub fn round_trip_every_format(src: &Path) {
     let tmp = tempfile::tempdir().unwrap();
     let first = import_to(src, &tmp.path().join("first"));
-    let want = corners(&first);
-    assert!(!want.is_empty());
+    assert!(!corners(&first, UvOrigin::TopLeft).is_empty());
     for ext in ["glb", "gltf", "obj", "ply"] {
+        let origin = if ext.starts_with("gl") {
+            UvOrigin::TopLeft
+        } else {
+            UvOrigin::BottomLeft
+        };
+        let want = corners(&first, origin);
         let out = tmp.path().join(format!("out.{ext}"));
         export(&first, &out, &ExportOptions::default()).unwrap_or_else(|e| panic!("export {ext}: {e}"));
         let again = import_to(&out, &tmp.path().join(format!("again-{ext}")));
-        let got = corners(&again);
+        let got = corners(&again, origin);
         assert_eq!(got.len(), want.len(), "{ext}: triangle count changed");
         let mismatch = got.iter().zip(&want).position(|(a, b)| a != b);
-        assert!(mismatch.is_none(), "{ext}: corner {mismatch:?} differs: {:?} vs {:?}", got[mismatch.unwrap()], want[mismatch.unwrap()]);
+        assert!(
+            mismatch.is_none(),
+            "{ext}: corner {mismatch:?} differs: {:?} vs {:?}",
+            got[mismatch.unwrap()],
+            want[mismatch.unwrap()]
+        );
         if matches!(ext, "glb" | "gltf") {
             assert_eq!(again.scene(), first.scene(), "{ext}: scene graph changed");
         }
