@@ -50,6 +50,15 @@ for _ in 1 2; do
     cat_s=$(awk -v a="$t0" -v b="$t1" 'BEGIN { printf "%.3f", b - a }')
 done
 
+# A second peer that also writes: copy the file into the work dir and fsync it, the I/O floor of any
+# tool that reads the scene and writes as many bytes back.
+echo "== cp + sync (read and write the same bytes)" >&2
+t0=$(now)
+cp "$file" "$work/copy.tmp" && sync "$work/copy.tmp"
+t1=$(now)
+cp_s=$(awk -v a="$t0" -v b="$t1" 'BEGIN { printf "%.3f", b - a }')
+rm -f "$work/copy.tmp"
+
 echo "== meshlight import --memory-limit $limit" >&2
 timing="$work/import.time"
 set +e
@@ -79,15 +88,17 @@ limit_bytes=$(awk -v s="$limit" 'BEGIN {
     if (!(u in m)) { print "bad"; exit } printf "%.0f", n * m[u] }')
 [[ $limit_bytes == bad ]] && { echo "bench_import: cannot read BENCH_MEMORY_LIMIT=$limit" >&2; exit 2; }
 
-awk -v fb="$file_bytes" -v cs="$cat_s" -v is="$import_s" -v cpu="$cpu_s" -v rss="$rss_kib" \
+awk -v fb="$file_bytes" -v cs="$cat_s" -v cps="$cp_s" -v is="$import_s" -v cpu="$cpu_s" -v rss="$rss_kib" \
     -v lb="$limit_bytes" -v lim="$limit" -v sb="$store_bytes" -v f="$file" 'BEGIN {
     mb = 1e6; mib = 1048576
     cat_rate = fb / mb / cs; imp_rate = fb / mb / is; rss_b = rss * 1024
     printf "\nimport benchmark: %s\n", f
     printf "  %-22s %12.1f MB\n", "file size", fb / mb
     printf "  %-22s %12.3f s   %8.0f MB/s\n", "cat (warm)", cs, cat_rate
+    printf "  %-22s %12.3f s   %8.0f MB/s\n", "cp + sync", cps, fb / mb / cps
     printf "  %-22s %12.3f s   %8.0f MB/s   (cpu %.2f s)\n", "meshlight import", is, imp_rate, cpu
     printf "  %-22s %12.2f     (import / cat)\n", "throughput ratio", imp_rate / cat_rate
+    printf "  %-22s %12.2f     (import / cp + sync)\n", "throughput ratio", imp_rate / (fb / mb / cps)
     printf "  %-22s %12.1f MiB  of %s limit (%.0f%%) %s\n", "peak RSS", rss_b / mib, lim, 100 * rss_b / lb, \
         (rss_b <= lb ? "ok" : "OVER THE LIMIT")
     printf "  %-22s %12.1f MB   (%.2f of the file)\n", "store size", sb / mb, sb / fb
