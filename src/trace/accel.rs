@@ -1,0 +1,609 @@
+//! Two-level ray queries: one compressed wide BVH (obvhs CWBVH, Ylitie, Karras, Laine, "Efficient
+//! Incoherent Ray Traversal on GPUs Using Compressed Wide BVHs", HPG 2017) per mesh in object space, and one
+//! over the instances in world space. Instanced geometry is not flattened: a ray is carried into each
+//! instance's object space, with its direction left unnormalised so that the ray parameter `t` is the
+//! same in both spaces and one `tmax` serves the whole traversal.
+//!
+//! Triangles are intersected with the watertight test of Woop, Benthin, Wald, "Watertight Ray/Triangle
+//! Intersection" (JCGT 2013): a ray through a shared edge hits at least one of the two faces (both when it
+//! passes exactly through the edge), so closed meshes do not leak. The node test is our own (obvhs's
+//! clamps the entry distance to 1e-4 and ignores `tmin`); it widens the exit distance by `1 + 2 gamma_3`
+//! as pbrt's robust box test does, so a box is never missed by rounding.
+//!
+//! Three queries, each in world space: the closest hit, any hit (shadow rays), and the two nearest
+//! distinct faces on a segment in one traversal (the silhouette test of ALGORITHM.md section 3.4).
+
+use std::time::Duration;
+
+use glam::{Mat3A, UVec2, Vec3, Vec3A, Vec4};
+use obvhs::cwbvh::node::CwBvhNode;
+use obvhs::cwbvh::CwBvh;
+use obvhs::triangle::Triangle;
+use obvhs::BvhBuildParams;
+
+/// A ray in world space: points `origin + t * dir`. `dir` need not be unit length; `t` is in units of it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    pub origin: Vec3,
+    pub dir: Vec3,
+}
+
+impl Ray {
+    /// A ray from `origin` along `dir`.
+    pub fn new(origin: Vec3, dir: Vec3) -> Ray {
+        Ray { origin, dir }
+    }
+
+    /// The point at parameter `t`.
+    pub fn at(&self, t: f32) -> Vec3 {
+        self.origin + self.dir * t
+    }
+}
+
+/// A ray-triangle intersection.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Ray parameter of the hit.
+    pub t: f32,
+    /// Index into [`super::ProxyScene::instances`].
+    pub instance: u32,
+    /// The scene's mesh index (what the instance instances).
+    pub mesh: u32,
+    /// Triangle index in the mesh.
+    pub face: u32,
+    /// Barycentric weights of the triangle's second and third vertex (the first has `1 - u - v`).
+    pub u: f32,
+    pub v: f32,
+}
+
+impl Hit {
+    /// The three barycentric weights, in the triangle's vertex order.
+    pub fn barycentrics(&self) -> [f32; 3] {
+        [1.0 - self.u - self.v, self.u, self.v]
+    }
+
+    /// The (instance, face) pair that names a face of the scene.
+    pub fn key(&self) -> (u32, u32) {
+        (self.instance, self.face)
+    }
+}
+
+/// The two nearest distinct faces along a segment, nearest first.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TwoHits {
+    pub first: Option<Hit>,
+    pub second: Option<Hit>,
+}
+
+/// One triangle as the traversal reads it, in BVH leaf order: its vertices and its face index.
+#[derive(Clone, Copy, Debug)]
+#[repr(C)]
+pub(crate) struct BvhTri {
+    v: [[f32; 3]; 3],
+    face: u32,
+}
+
+impl BvhTri {
+    #[cfg(test)]
+    pub(crate) fn new(v: [[f32; 3]; 3], face: u32) -> BvhTri {
+        BvhTri { v, face }
+    }
+}
+
+/// The BVH of one mesh (object space).
+pub(crate) struct Blas {
+    nodes: Vec<CwBvhNode>,
+    tris: Vec<BvhTri>,
+    depth: u32,
+}
+
+/// CWBVH traversal keeps one stack entry per level in a fixed-size stack of 32 (obvhs).
+const MAX_DEPTH: u32 = 30;
+
+impl Blas {
+    /// Build over a mesh's triangles (indices already checked against `positions`).
+    pub(crate) fn build(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Blas {
+        if triangles.is_empty() {
+            return Blas {
+                nodes: Vec::new(),
+                tris: Vec::new(),
+                depth: 0,
+            };
+        }
+        let tris: Vec<Triangle> = triangles
+            .iter()
+            .map(|t| Triangle {
+                v0: positions[t[0] as usize].into(),
+                v1: positions[t[1] as usize].into(),
+                v2: positions[t[2] as usize].into(),
+            })
+            .collect();
+        let bvh = obvhs::cwbvh::builder::build_cwbvh_from_tris(
+            &tris,
+            BvhBuildParams::medium_build(),
+            &mut Duration::default(),
+        );
+        drop(tris);
+        let tris = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| {
+                let t = triangles[i as usize];
+                BvhTri {
+                    v: [
+                        positions[t[0] as usize],
+                        positions[t[1] as usize],
+                        positions[t[2] as usize],
+                    ],
+                    face: i,
+                }
+            })
+            .collect();
+        let depth = tree_depth(&bvh);
+        // The converter reserves one node per primitive; a CWBVH needs far fewer.
+        let mut nodes = bvh.nodes;
+        nodes.shrink_to_fit();
+        Blas { nodes, tris, depth }
+    }
+
+    /// Whether traversal's fixed stack can hold this tree.
+    pub(crate) fn depth_ok(&self) -> bool {
+        self.depth <= MAX_DEPTH
+    }
+
+    pub(crate) fn memory_bytes(&self) -> u64 {
+        (self.nodes.capacity() * std::mem::size_of::<CwBvhNode>()
+            + self.tris.capacity() * std::mem::size_of::<BvhTri>()) as u64
+    }
+}
+
+/// Depth of a CWBVH (root = 1).
+fn tree_depth(bvh: &CwBvh) -> u32 {
+    if bvh.nodes.is_empty() {
+        return 0;
+    }
+    let mut max = 0;
+    let mut stack = vec![(0usize, 1u32)];
+    while let Some((i, d)) = stack.pop() {
+        max = max.max(d);
+        let Some(node) = bvh.nodes.get(i) else {
+            continue;
+        };
+        for ch in 0..8 {
+            if !node.is_child_empty(ch) && !node.is_leaf(ch) {
+                stack.push((node.child_node_index(ch) as usize, d + 1));
+            }
+        }
+    }
+    max
+}
+
+/// The BVH over instances (world space); leaves are instance indices.
+pub(crate) struct Tlas {
+    bvh: CwBvh,
+}
+
+impl Tlas {
+    /// Build over world bounds `(min, max)` of the instances.
+    pub(crate) fn build(bounds: &[(Vec3, Vec3)]) -> Tlas {
+        if bounds.is_empty() {
+            return Tlas { bvh: CwBvh::default() };
+        }
+        let aabbs: Vec<obvhs::aabb::Aabb> = bounds
+            .iter()
+            .map(|&(lo, hi)| obvhs::aabb::Aabb::new(lo.into(), hi.into()))
+            .collect();
+        let mut bvh =
+            obvhs::cwbvh::builder::build_cwbvh(&aabbs, BvhBuildParams::medium_build(), &mut Duration::default());
+        bvh.nodes.shrink_to_fit();
+        bvh.primitive_indices.shrink_to_fit();
+        Tlas { bvh }
+    }
+
+    pub(crate) fn depth_ok(&self) -> bool {
+        tree_depth(&self.bvh) <= MAX_DEPTH
+    }
+
+    pub(crate) fn memory_bytes(&self) -> u64 {
+        (self.bvh.nodes.capacity() * std::mem::size_of::<CwBvhNode>() + self.bvh.primitive_indices.capacity() * 4)
+            as u64
+    }
+}
+
+/// A ray prepared for traversal in one space: reciprocal direction for the box test, and the shear of the
+/// watertight triangle test (which maps `p - origin` so that the ray runs along +z with `z = t`).
+pub(crate) struct LocalRay {
+    org: Vec3A,
+    dir: Vec3A,
+    inv: Vec3A,
+    neg: [bool; 3],
+    shear: Mat3A,
+    tmin: f32,
+}
+
+impl LocalRay {
+    /// `None` for a zero or non-finite direction or origin.
+    #[inline]
+    pub(crate) fn new(org: Vec3A, dir: Vec3A, tmin: f32) -> Option<LocalRay> {
+        if !org.is_finite() || !dir.is_finite() {
+            return None;
+        }
+        let a = dir.abs();
+        let kz = if a.x >= a.y && a.x >= a.z {
+            0
+        } else if a.y >= a.z {
+            1
+        } else {
+            2
+        };
+        let dz = dir[kz];
+        if dz == 0.0 {
+            return None;
+        }
+        let mut kx = (kz + 1) % 3;
+        let mut ky = (kx + 1) % 3;
+        if dz < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        let sx = dir[kx] / dz;
+        let sy = dir[ky] / dz;
+        let sz = 1.0 / dz;
+        let e = [Vec3A::X, Vec3A::Y, Vec3A::Z];
+        let rows = [e[kx] - sx * e[kz], e[ky] - sy * e[kz], sz * e[kz]];
+        let shear = Mat3A::from_cols(rows[0], rows[1], rows[2]).transpose();
+        // A zero component would give 0 * inf = NaN in the box test; a huge finite reciprocal cannot.
+        let inv = Vec3A::new(safe_rcp(dir.x), safe_rcp(dir.y), safe_rcp(dir.z));
+        Some(LocalRay {
+            org,
+            dir,
+            inv,
+            neg: [inv.x < 0.0, inv.y < 0.0, inv.z < 0.0],
+            shear,
+            tmin,
+        })
+    }
+
+    /// Watertight ray-triangle test: `(t, u, v)` with `u`, `v` the weights of the second and third vertex.
+    #[inline(always)]
+    pub(crate) fn intersect(&self, tri: &BvhTri, tmax: f32) -> Option<(f32, f32, f32)> {
+        let a = self.shear * (Vec3A::from(tri.v[0]) - self.org);
+        let b = self.shear * (Vec3A::from(tri.v[1]) - self.org);
+        let c = self.shear * (Vec3A::from(tri.v[2]) - self.org);
+        let u = c.x * b.y - c.y * b.x;
+        let v = a.x * c.y - a.y * c.x;
+        let w = b.x * a.y - b.y * a.x;
+        if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
+            return None;
+        }
+        let det = u + v + w;
+        if det == 0.0 {
+            return None;
+        }
+        let inv_det = 1.0 / det;
+        let t = (u * a.z + v * b.z + w * c.z) * inv_det;
+        if t >= self.tmin && t <= tmax {
+            Some((t, v * inv_det, w * inv_det))
+        } else {
+            None
+        }
+    }
+
+    /// Which of a node's children the ray enters within `[tmin, tmax]`, as obvhs's traversal expects.
+    #[inline(always)]
+    fn intersect_node(&self, node: &CwBvhNode, oct_inv4: u32, tmax: f32) -> u32 {
+        let adj_inv = node.compute_extent() * self.inv;
+        let adj_org = (Vec3A::from(node.p) - self.org) * self.inv;
+        let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
+        let lo_t = Vec4::splat(self.tmin);
+        let hi_t = Vec4::splat(tmax * ROBUST_BOX);
+        let mut hit_mask = 0u32;
+        for i in 0..2 {
+            let q = |v: &[u8; 8]| {
+                Vec4::new(
+                    v[i * 4] as f32,
+                    v[i * 4 + 1] as f32,
+                    v[i * 4 + 2] as f32,
+                    v[i * 4 + 3] as f32,
+                )
+            };
+            let (lx, hx) = (q(&node.child_min_x), q(&node.child_max_x));
+            let (lx, hx) = if self.neg[0] { (hx, lx) } else { (lx, hx) };
+            let (ly, hy) = (q(&node.child_min_y), q(&node.child_max_y));
+            let (ly, hy) = if self.neg[1] { (hy, ly) } else { (ly, hy) };
+            let (lz, hz) = (q(&node.child_min_z), q(&node.child_max_z));
+            let (lz, hz) = if self.neg[2] { (hz, lz) } else { (lz, hz) };
+            let t0x = lx * adj_inv.x + adj_org.x;
+            let t1x = hx * adj_inv.x + adj_org.x;
+            let t0y = ly * adj_inv.y + adj_org.y;
+            let t1y = hy * adj_inv.y + adj_org.y;
+            let t0z = lz * adj_inv.z + adj_org.z;
+            let t1z = hz * adj_inv.z + adj_org.z;
+            let t0 = t0x.max(t0y).max(t0z).max(lo_t);
+            let t1 = t1x.min(t1y).min(t1z).min(hi_t);
+            let mask = t0.cmple(t1).bitmask();
+            for j in 0..4 {
+                if mask & (1 << j) != 0 {
+                    let off = i * 4 + j;
+                    let child_bits = ((child_bits8 >> (off * 8)) as u32) & 0xff;
+                    let bit_index = ((bit_index8 >> (off * 8)) as u32) & 0xff;
+                    hit_mask |= child_bits << bit_index;
+                }
+            }
+        }
+        hit_mask
+    }
+
+    #[inline(always)]
+    fn octant(&self) -> Vec3A {
+        self.dir
+    }
+}
+
+/// `1 + 2 gamma_3` (pbrt-v4, section 6.8.2): widens a box's exit distance past its rounding error.
+const ROBUST_BOX: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
+
+#[inline(always)]
+fn safe_rcp(x: f32) -> f32 {
+    if x.abs() < f32::MIN_POSITIVE {
+        (1.0 / f32::MIN_POSITIVE).copysign(x)
+    } else {
+        1.0 / x
+    }
+}
+
+/// What a traversal collects; monomorphised per query so the closest-hit loop stays tight.
+pub(crate) trait Collector {
+    /// The current end of the segment.
+    fn tmax(&self) -> f32;
+    /// Offer a hit; return `true` to stop the traversal.
+    fn add(&mut self, t: f32, instance: u32, face: u32, u: f32, v: f32) -> bool;
+}
+
+/// Traverse one mesh; returns `true` when the collector asked to stop.
+#[inline]
+pub(crate) fn traverse_blas<C: Collector>(blas: &Blas, ray: &LocalRay, instance: u32, c: &mut C) -> bool {
+    if blas.nodes.is_empty() {
+        return false;
+    }
+    let mut state = obvhs::cwbvh::Traversal::default();
+    state.reinit(ray.octant());
+    let mut node: &CwBvhNode;
+    let mut stop = false;
+    'outer: {
+        obvhs::traverse!(blas, node, state, ray.intersect_node(node, state.oct_inv4, c.tmax()), {
+            let tri = &blas.tris[state.primitive_id as usize];
+            if let Some((t, u, v)) = ray.intersect(tri, c.tmax()) {
+                if c.add(t, instance, tri.face, u, v) {
+                    stop = true;
+                    break 'outer;
+                }
+            }
+        });
+    }
+    stop
+}
+
+/// Traverse the instances: `visit(instance index, collector)` is called for every instance whose box the
+/// ray enters; it returns `true` to stop.
+#[inline]
+pub(crate) fn traverse_tlas<C: Collector>(
+    tlas: &Tlas,
+    ray: &LocalRay,
+    c: &mut C,
+    mut visit: impl FnMut(u32, &mut C) -> bool,
+) {
+    let bvh = &tlas.bvh;
+    if bvh.nodes.is_empty() {
+        return;
+    }
+    let mut state = obvhs::cwbvh::Traversal::default();
+    state.reinit(ray.octant());
+    let mut node: &CwBvhNode;
+    'outer: {
+        obvhs::traverse!(bvh, node, state, ray.intersect_node(node, state.oct_inv4, c.tmax()), {
+            let inst = bvh.primitive_indices[state.primitive_id as usize];
+            if visit(inst, c) {
+                break 'outer;
+            }
+        });
+    }
+}
+
+/// A hit before it is named: `(t, instance, face, u, v)`.
+pub(crate) type RawHit = (f32, u32, u32, f32, f32);
+
+/// Closest hit.
+pub(crate) struct Closest {
+    pub tmax: f32,
+    pub hit: Option<RawHit>,
+}
+
+impl Collector for Closest {
+    #[inline(always)]
+    fn tmax(&self) -> f32 {
+        self.tmax
+    }
+    #[inline(always)]
+    fn add(&mut self, t: f32, instance: u32, face: u32, u: f32, v: f32) -> bool {
+        if t < self.tmax || self.hit.is_none() {
+            self.tmax = t;
+            self.hit = Some((t, instance, face, u, v));
+        }
+        false
+    }
+}
+
+/// Any hit.
+pub(crate) struct AnyHit {
+    pub tmax: f32,
+    pub found: bool,
+}
+
+impl Collector for AnyHit {
+    #[inline(always)]
+    fn tmax(&self) -> f32 {
+        self.tmax
+    }
+    #[inline(always)]
+    fn add(&mut self, _t: f32, _instance: u32, _face: u32, _u: f32, _v: f32) -> bool {
+        self.found = true;
+        true
+    }
+}
+
+/// The two nearest distinct (instance, face) hits; the segment shrinks to the second once there are two.
+pub(crate) struct TwoNearest {
+    pub tmax: f32,
+    pub hits: [Option<RawHit>; 2],
+}
+
+impl Collector for TwoNearest {
+    #[inline(always)]
+    fn tmax(&self) -> f32 {
+        match self.hits[1] {
+            Some(h) => h.0.min(self.tmax),
+            None => self.tmax,
+        }
+    }
+    #[inline(always)]
+    fn add(&mut self, t: f32, instance: u32, face: u32, u: f32, v: f32) -> bool {
+        let same = |h: &Option<RawHit>| h.is_some_and(|h| h.1 == instance && h.2 == face);
+        if same(&self.hits[0]) || same(&self.hits[1]) {
+            return false;
+        }
+        let cand = Some((t, instance, face, u, v));
+        match self.hits[0] {
+            None => self.hits[0] = cand,
+            Some(h0) if t < h0.0 => {
+                self.hits[1] = self.hits[0];
+                self.hits[0] = cand;
+            }
+            _ => match self.hits[1] {
+                Some(h1) if t >= h1.0 => {}
+                _ => self.hits[1] = cand,
+            },
+        }
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trace::sampling::Rng;
+
+    fn tri(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> BvhTri {
+        BvhTri { v: [a, b, c], face: 0 }
+    }
+
+    /// f64 Möller-Trumbore reference.
+    fn reference(o: [f64; 3], d: [f64; 3], t: &BvhTri) -> Option<(f64, f64, f64)> {
+        let v = |i: usize| [t.v[i][0] as f64, t.v[i][1] as f64, t.v[i][2] as f64];
+        let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+        let cross = |a: [f64; 3], b: [f64; 3]| {
+            [
+                a[1] * b[2] - a[2] * b[1],
+                a[2] * b[0] - a[0] * b[2],
+                a[0] * b[1] - a[1] * b[0],
+            ]
+        };
+        let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        let (v0, v1, v2) = (v(0), v(1), v(2));
+        let e1 = sub(v1, v0);
+        let e2 = sub(v2, v0);
+        let p = cross(d, e2);
+        let det = dot(e1, p);
+        if det.abs() < 1e-300 {
+            return None;
+        }
+        let s = sub(o, v0);
+        let u = dot(s, p) / det;
+        let q = cross(s, e1);
+        let w = dot(d, q) / det;
+        let t = dot(e2, q) / det;
+        if u < 0.0 || w < 0.0 || u + w > 1.0 {
+            return None;
+        }
+        Some((t, u, w))
+    }
+
+    #[test]
+    fn watertight_test_matches_a_reference_away_from_edges() {
+        let mut r = Rng::new(11);
+        let mut rnd = |s: f32| (r.next_f32() * 2.0 - 1.0) * s;
+        let mut hits = 0;
+        for _ in 0..20_000 {
+            let t = tri(
+                [rnd(1.0), rnd(1.0), rnd(1.0)],
+                [rnd(1.0), rnd(1.0), rnd(1.0)],
+                [rnd(1.0), rnd(1.0), rnd(1.0)],
+            );
+            let o = Vec3A::new(rnd(3.0), rnd(3.0), rnd(3.0));
+            // Aim most rays at a point near the triangle so that many hit.
+            let (b1, b2) = (rnd(0.7) + 0.35, rnd(0.7) + 0.35);
+            let target = Vec3A::from(t.v[0]) * (1.0 - b1 - b2) + Vec3A::from(t.v[1]) * b1 + Vec3A::from(t.v[2]) * b2;
+            let d = if rnd(1.0) < 0.0 {
+                Vec3A::new(rnd(1.0), rnd(1.0), rnd(1.0))
+            } else {
+                target - o
+            };
+            let ray = LocalRay::new(o, d, 0.0).unwrap();
+            let got = ray.intersect(&t, f32::INFINITY);
+            let want = reference(
+                [o.x as f64, o.y as f64, o.z as f64],
+                [d.x as f64, d.y as f64, d.z as f64],
+                &t,
+            )
+            .filter(|h| h.0 >= 0.0);
+            match (got, want) {
+                (Some(g), Some(w)) => {
+                    hits += 1;
+                    assert!((g.0 as f64 - w.0).abs() <= 1e-4 * w.0.abs().max(1e-3), "{g:?} {w:?}");
+                    assert!(
+                        (g.1 as f64 - w.1).abs() < 1e-3 && (g.2 as f64 - w.2).abs() < 1e-3,
+                        "{g:?} {w:?}"
+                    );
+                }
+                (None, None) => {}
+                (g, w) => {
+                    // Only a ray within rounding of an edge may disagree.
+                    let w = w.or_else(|| g.map(|g| (g.0 as f64, g.1 as f64, g.2 as f64))).unwrap();
+                    let m = w.1.min(w.2).min(1.0 - w.1 - w.2).abs();
+                    assert!(m < 1e-5, "disagreement away from an edge: {g:?} {w:?}");
+                }
+            }
+        }
+        assert!(hits > 1000);
+    }
+
+    #[test]
+    fn a_ray_through_a_shared_edge_or_vertex_hits() {
+        // A fan of triangles around the origin in the z = 0 plane; rays through the shared edges and the
+        // shared vertex must hit at least one face.
+        let n = 7;
+        let ring: Vec<[f32; 3]> = (0..n)
+            .map(|i| {
+                let a = i as f32 / n as f32 * std::f32::consts::TAU;
+                [a.cos(), a.sin(), 0.0]
+            })
+            .collect();
+        let fan: Vec<BvhTri> = (0..n).map(|i| tri([0.0; 3], ring[i], ring[(i + 1) % n])).collect();
+        let mut r = Rng::new(5);
+        for k in 0..2000 {
+            let e = k % n;
+            let s = if k % 3 == 0 { 0.0 } else { r.next_f32() };
+            let target = Vec3A::from(ring[e]) * s;
+            let o = Vec3A::new(r.next_f32() - 0.5, r.next_f32() - 0.5, 1.0 + r.next_f32());
+            let ray = LocalRay::new(o, target - o, 0.0).unwrap();
+            let any = fan.iter().any(|t| ray.intersect(t, f32::INFINITY).is_some());
+            assert!(any, "ray through edge {e} at {s} leaked");
+        }
+    }
+
+    #[test]
+    fn degenerate_rays_are_refused() {
+        assert!(LocalRay::new(Vec3A::ZERO, Vec3A::ZERO, 0.0).is_none());
+        assert!(LocalRay::new(Vec3A::ZERO, Vec3A::new(f32::NAN, 0.0, 1.0), 0.0).is_none());
+        assert!(LocalRay::new(Vec3A::splat(f32::INFINITY), Vec3A::Z, 0.0).is_none());
+    }
+}

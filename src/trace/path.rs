@@ -1,0 +1,351 @@
+//! The path tracer: unidirectional path tracing with next-event estimation, multiple importance sampling
+//! (power heuristic) between BSDF and light sampling for area lights (punctual lights by next-event
+//! estimation only), and Russian roulette (Veach 1997; pbrt-v4, section 13.3).
+//!
+//! The loop reports every event to a [`PathObserver`], so that importance gathering (ALGORITHM.md section
+//! 3) can watch paths without a second tracer:
+//! - [`PathObserver::on_hit`] at every path vertex (the camera's first hit included), with the arriving
+//!   direction, the shading normal, the throughput and the path's sharpness `s` (paper eq. 5);
+//! - [`PathObserver::on_nee`] after each next-event estimate, visible or not, with the light sample (point
+//!   `y`, light primitive), the differential irradiance `dE`, the radiance it sends back, the visibility,
+//!   the BSDF (for further light samples) and the random stream;
+//! - [`PathObserver::on_path_end`] with the whole path: per vertex what it added (emission, next-event
+//!   estimate) and the sampled direction with its BSDF weight, so indirect irradiance can be found walking
+//!   back ([`PathRecord::walk_back`]).
+//!
+//! Depth counts bounces: vertex `i` is reached after `i` bounces; at `max_depth` a vertex adds its emission
+//! but neither estimates direct light nor scatters (so `max_depth = 1` is direct lighting). Russian
+//! roulette starts at the vertex of depth `rr_depth`, with survival probability
+//! `min(1, max component of throughput * eta_scale)` (the `eta^2` of refraction taken out, as pbrt does).
+
+use glam::Vec3;
+
+use super::accel::{Hit, Ray};
+use super::bsdf::Bsdf;
+use super::sampling::{luminance, power_heuristic, Rng};
+use super::scene::{offset_origin, DirectSample, ProxyScene, Visibility};
+
+/// What the path loop needs beyond the scene.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TraceSettings {
+    pub max_depth: u32,
+    pub rr_depth: u32,
+    /// Radiance of rays that leave the scene (constant in every direction).
+    pub background: Vec3,
+}
+
+impl Default for TraceSettings {
+    fn default() -> Self {
+        TraceSettings {
+            max_depth: 16,
+            rr_depth: 3,
+            background: Vec3::ZERO,
+        }
+    }
+}
+
+/// The direction sampled at a vertex.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Scatter {
+    /// Unit direction the path left in.
+    pub wi: Vec3,
+    /// BSDF value times `|cos|` (for a delta lobe the branch's discrete mass).
+    pub f_cos: Vec3,
+    /// Density of `wi` (for a delta lobe the branch's discrete probability).
+    pub pdf: f32,
+    pub delta: bool,
+    pub transmission: bool,
+    /// `rho = lum(f_cos)` (infinite for a delta lobe): the input of the sharpness update (paper eq. 5).
+    pub rho: f32,
+    /// Russian roulette survival probability applied to this bounce (1 if none).
+    pub survival: f32,
+    /// `f_cos / (pdf * survival)`: the factor from the radiance arriving along `wi` to the radiance this
+    /// vertex sends back.
+    pub weight: Vec3,
+}
+
+/// One vertex of a camera path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PathVertex {
+    pub hit: Hit,
+    pub position: Vec3,
+    /// Unit shading normal turned towards the arriving path.
+    pub normal: Vec3,
+    /// Unit geometric normal turned towards the arriving path.
+    pub geometric_normal: Vec3,
+    /// Index into [`ProxyScene::materials`].
+    pub material: u32,
+    /// Unit direction the path arrived along (from the previous vertex to this one).
+    pub w_in: Vec3,
+    /// Throughput from the camera to this vertex: what radiance sent back from here is multiplied by.
+    pub beta: Vec3,
+    /// Sharpness `s(z_i)` of the path up to here (1 at the camera's hit; paper eq. 5).
+    pub sharpness: f32,
+    /// Emission sent back towards the previous vertex, MIS-weighted as it entered the estimate.
+    pub emitted: Vec3,
+    /// Radiance sent back by this vertex's visible next-event estimate (zero if occluded or none).
+    pub direct: Vec3,
+    /// The sampled continuation; `None` at the path's end.
+    pub scatter: Option<Scatter>,
+}
+
+/// How a path ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PathEnd {
+    /// The last ray left the scene (the background was added).
+    Escaped,
+    /// The BSDF sample was absorbed (zero weight or below the surface).
+    Absorbed,
+    RussianRoulette,
+    MaxDepth,
+}
+
+/// A traced camera path (scratch that the loop reuses; no allocation per path once it has grown).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PathRecord {
+    pub pixel: (u32, u32),
+    pub iteration: u32,
+    pub vertices: Vec<PathVertex>,
+    /// Radiance arriving at the last vertex along its `scatter.wi` from outside the scene (or, with no
+    /// vertices, the radiance the camera ray saw).
+    pub escaped: Vec3,
+    /// The sample's radiance estimate.
+    pub radiance: Vec3,
+    pub end: PathEnd,
+}
+
+impl Default for PathRecord {
+    fn default() -> Self {
+        PathRecord {
+            pixel: (0, 0),
+            iteration: 0,
+            vertices: Vec::with_capacity(32),
+            escaped: Vec3::ZERO,
+            radiance: Vec3::ZERO,
+            end: PathEnd::Absorbed,
+        }
+    }
+}
+
+impl PathRecord {
+    /// Walk back from the last vertex: `f(j, vertex j, L_in)` with `L_in` the radiance the path found
+    /// arriving at vertex `j` along its sampled direction (emission, next-event estimates and further
+    /// bounces behind it, through the BSDF weights). Vertices without a continuation get zero.
+    /// The estimate of the sample is `emitted_0 + direct_0 + weight_0 * L_in(0)`.
+    pub fn walk_back(&self, mut f: impl FnMut(usize, &PathVertex, Vec3)) {
+        let n = self.vertices.len();
+        let mut l_in = Vec3::ZERO;
+        for j in (0..n).rev() {
+            let v = &self.vertices[j];
+            if j + 1 == n {
+                l_in = if v.scatter.is_some() && self.end == PathEnd::Escaped {
+                    self.escaped
+                } else {
+                    Vec3::ZERO
+                };
+            } else {
+                let next = &self.vertices[j + 1];
+                let beyond = next.scatter.map_or(Vec3::ZERO, |s| s.weight * l_in);
+                l_in = next.emitted + next.direct + beyond;
+            }
+            f(j, v, l_in);
+        }
+    }
+}
+
+/// A next-event estimate as the observer sees it.
+pub struct NeeEvent<'a> {
+    pub scene: &'a ProxyScene,
+    /// The vertex (its `direct` not yet updated with this estimate).
+    pub depth: u32,
+    pub vertex: &'a PathVertex,
+    /// The BSDF at the vertex, for further light samples ([`ProxyScene::sample_direct`]).
+    pub bsdf: &'a Bsdf,
+    /// Unit direction back towards the previous vertex.
+    pub wo: Vec3,
+    pub sample: &'a DirectSample,
+}
+
+/// Watches the events of the path loop. Every method has a no-op default.
+pub trait PathObserver {
+    /// Whether the loop should fill [`PathRecord::vertices`] (off for plain rendering).
+    const RECORD_PATH: bool = true;
+    /// A new path starts.
+    fn begin_path(&mut self, _pixel: (u32, u32), _iteration: u32) {}
+    /// A vertex was reached (its emission known, its next-event estimate and scatter not yet).
+    fn on_hit(&mut self, _depth: u32, _vertex: &PathVertex) {}
+    /// A next-event estimate was made at a vertex (visible, occluded or not worth a shadow ray).
+    fn on_nee(&mut self, _event: &NeeEvent<'_>, _rng: &mut Rng) {}
+    /// The path ended.
+    fn on_path_end(&mut self, _path: &PathRecord) {}
+}
+
+/// The observer of plain rendering.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoObserver;
+
+impl PathObserver for NoObserver {
+    const RECORD_PATH: bool = false;
+}
+
+/// Trace one camera sample of pixel `(x, y)` for `iteration`: jitter inside the pixel, trace, and return
+/// the radiance estimate (non-finite estimates are dropped to zero).
+#[allow(clippy::too_many_arguments)]
+pub fn trace_pixel_sample<O: PathObserver>(
+    scene: &ProxyScene,
+    camera: &super::camera::Camera,
+    width: u32,
+    height: u32,
+    (x, y): (u32, u32),
+    iteration: u32,
+    seed: u64,
+    settings: &TraceSettings,
+    record: &mut PathRecord,
+    observer: &mut O,
+) -> Vec3 {
+    let mut rng = Rng::for_sample(seed, iteration, y as u64 * width as u64 + x as u64);
+    let j = rng.next_2d();
+    let ray = camera.generate_ray(width, height, x as f32 + j.x, y as f32 + j.y);
+    record.pixel = (x, y);
+    record.iteration = iteration;
+    trace_path(scene, ray, settings, &mut rng, record, observer)
+}
+
+/// Trace one path from `ray` (unit direction) and return its radiance estimate.
+pub fn trace_path<O: PathObserver>(
+    scene: &ProxyScene,
+    mut ray: Ray,
+    settings: &TraceSettings,
+    rng: &mut Rng,
+    record: &mut PathRecord,
+    observer: &mut O,
+) -> Vec3 {
+    record.vertices.clear();
+    record.escaped = Vec3::ZERO;
+    observer.begin_path(record.pixel, record.iteration);
+    let mut radiance = Vec3::ZERO;
+    let mut beta = Vec3::ONE;
+    let mut eta_scale = 1.0f32;
+    let mut sharpness = 1.0f32;
+    // Density and delta-ness of the bounce that produced `ray` (None: the camera).
+    let mut prev: Option<(f32, bool)> = None;
+    let mut prev_pos = ray.origin;
+    let has_lights = !scene.light_sampler().is_empty();
+    let mut depth = 0u32;
+    let end = loop {
+        let Some(hit) = scene.closest_hit(&ray, 0.0, f32::INFINITY) else {
+            radiance += beta * settings.background;
+            record.escaped = settings.background;
+            break PathEnd::Escaped;
+        };
+        let sh = scene.surface(&hit);
+        let material = &scene.materials()[sh.material as usize];
+        let wo = -ray.dir.normalize();
+        let mut emitted = Vec3::ZERO;
+        if material.is_emissive() {
+            let le = material.emitted(sh.ng, wo);
+            if le.max_element() > 0.0 {
+                let w = match prev {
+                    Some((pdf, false)) => {
+                        let pl = scene.light_pdf(&hit, prev_pos, sh.position);
+                        power_heuristic(pdf, pl)
+                    }
+                    _ => 1.0,
+                };
+                emitted = le * w;
+                radiance += beta * emitted;
+            }
+        }
+        let bsdf = Bsdf::new(material, sh.ng, sh.ns, wo, rng.next_f32());
+        let mut vertex = PathVertex {
+            hit,
+            position: sh.position,
+            normal: bsdf.normal(),
+            geometric_normal: bsdf.geometric_normal(),
+            material: sh.material,
+            w_in: -wo,
+            beta,
+            sharpness,
+            emitted,
+            direct: Vec3::ZERO,
+            scatter: None,
+        };
+        observer.on_hit(depth, &vertex);
+        if depth >= settings.max_depth {
+            push(record, vertex, O::RECORD_PATH);
+            break PathEnd::MaxDepth;
+        }
+        if has_lights && !bsdf.is_delta() {
+            if let Some(ds) = scene.sample_direct(sh.position, &bsdf, wo, rng, None) {
+                let event = NeeEvent {
+                    scene,
+                    depth,
+                    vertex: &vertex,
+                    bsdf: &bsdf,
+                    wo,
+                    sample: &ds,
+                };
+                observer.on_nee(&event, rng);
+                if ds.visibility == Visibility::Visible {
+                    vertex.direct = ds.radiance;
+                    radiance += beta * ds.radiance;
+                }
+            }
+        }
+        let Some(bs) = bsdf.sample(wo, rng.next_2d()) else {
+            push(record, vertex, O::RECORD_PATH);
+            break PathEnd::Absorbed;
+        };
+        let rho = if bs.delta { f32::INFINITY } else { luminance(bs.f_cos) };
+        let mut weight = bs.weight;
+        let mut survival = 1.0;
+        let mut next_beta = beta * weight;
+        let next_eta = if bs.transmission {
+            eta_scale * bs.eta * bs.eta
+        } else {
+            eta_scale
+        };
+        if depth >= settings.rr_depth {
+            let q = (next_beta * next_eta).max_element().min(1.0);
+            if q.is_nan() || q <= 0.0 || rng.next_f32() >= q {
+                push(record, vertex, O::RECORD_PATH);
+                break PathEnd::RussianRoulette;
+            }
+            survival = q;
+            weight /= q;
+            next_beta /= q;
+        }
+        vertex.scatter = Some(Scatter {
+            wi: bs.wi,
+            f_cos: bs.f_cos,
+            pdf: bs.pdf,
+            delta: bs.delta,
+            transmission: bs.transmission,
+            rho,
+            survival,
+            weight,
+        });
+        push(record, vertex, O::RECORD_PATH);
+        beta = next_beta;
+        eta_scale = next_eta;
+        sharpness *= 2.0 / (1.0 + (-0.1 * rho).exp()) - 1.0;
+        prev = Some((bs.pdf, bs.delta));
+        prev_pos = sh.position;
+        ray = Ray::new(offset_origin(sh.position, bsdf.geometric_normal(), bs.wi), bs.wi);
+        depth += 1;
+    };
+    record.end = end;
+    if !radiance.is_finite() {
+        radiance = Vec3::ZERO;
+    }
+    record.radiance = radiance;
+    observer.on_path_end(record);
+    radiance
+}
+
+#[inline(always)]
+fn push(record: &mut PathRecord, v: PathVertex, on: bool) {
+    if on {
+        record.vertices.push(v);
+    }
+}

@@ -1,0 +1,319 @@
+//! Rendering an image of the proxy scene, the display tone mapping, and PNG / EXR output.
+//!
+//! Rows are traced in parallel in fixed bands; every pixel accumulates its samples in iteration order in
+//! f64, so the image is bit-identical for a seed whatever the thread count.
+//!
+//! Tone mapping ([`tone_map`]) is a pure function of radiance, so the importance's outshining test
+//! (ALGORITHM.md section 3.4) can use the same curve as the display: per channel, the radiance times
+//! `exposure` goes through Narkowicz's fit of the ACES filmic curve ("ACES Filmic Tone Mapping Curve",
+//! 2016, with its 0.6 input scale), is clamped to [0, 1], and is encoded with the sRGB transfer function
+//! (IEC 61966-2-1). PNG files hold that (8-bit sRGB); EXR files hold the linear radiance.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use super::camera::Camera;
+use super::path::{trace_pixel_sample, NoObserver, PathObserver, PathRecord, TraceSettings};
+use super::scene::ProxyScene;
+use crate::error::{Error, Result};
+
+/// Rows per band of parallel work (fixed, so that band boundaries do not depend on the thread count).
+pub const BAND_ROWS: u32 = 4;
+
+/// What to render.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderOptions {
+    pub width: u32,
+    pub height: u32,
+    /// Samples (iterations) per pixel.
+    pub spp: u32,
+    pub seed: u64,
+    /// Bounces (see [`super::path`]).
+    pub max_depth: u32,
+    /// Russian roulette starts at this depth.
+    pub rr_depth: u32,
+    /// Radiance of rays leaving the scene.
+    pub background: [f32; 3],
+    /// A camera other than the scene's.
+    pub camera: Option<Camera>,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            width: 800,
+            height: 600,
+            spp: 16,
+            seed: 0,
+            max_depth: 16,
+            rr_depth: 3,
+            background: [0.0; 3],
+            camera: None,
+        }
+    }
+}
+
+impl RenderOptions {
+    /// The path loop's settings.
+    pub fn settings(&self) -> TraceSettings {
+        TraceSettings {
+            max_depth: self.max_depth,
+            rr_depth: self.rr_depth,
+            background: Vec3::from(self.background).max(Vec3::ZERO),
+        }
+    }
+
+    /// The camera: the given one, the scene's, or one framing the scene.
+    pub fn camera_for(&self, scene: &ProxyScene) -> Camera {
+        self.camera
+            .unwrap_or_else(|| scene.camera(self.width.max(1) as f32 / self.height.max(1) as f32))
+    }
+}
+
+/// A linear RGB image, row-major from the top left.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Vec<[f32; 3]>,
+}
+
+impl Image {
+    /// A black image.
+    pub fn new(width: u32, height: u32) -> Image {
+        Image {
+            width,
+            height,
+            pixels: vec![[0.0; 3]; width as usize * height as usize],
+        }
+    }
+
+    /// The pixel at `(x, y)`.
+    pub fn get(&self, x: u32, y: u32) -> [f32; 3] {
+        self.pixels
+            .get(y as usize * self.width as usize + x as usize)
+            .copied()
+            .unwrap_or([0.0; 3])
+    }
+
+    /// Tone-mapped 8-bit sRGB bytes (RGB, row-major).
+    pub fn to_srgb8(&self, exposure: f32) -> Vec<u8> {
+        let mut out = Vec::with_capacity(self.pixels.len() * 3);
+        for p in &self.pixels {
+            let t = tone_map_exposure(*p, exposure);
+            out.extend(t.iter().map(|c| (c * 255.0 + 0.5).clamp(0.0, 255.0) as u8));
+        }
+        out
+    }
+
+    /// Write a tone-mapped 8-bit sRGB PNG.
+    pub fn write_png(&self, path: &Path, exposure: f32) -> Result<()> {
+        let bytes = self.to_srgb8(exposure);
+        image::save_buffer_with_format(
+            path,
+            &bytes,
+            self.width,
+            self.height,
+            image::ExtendedColorType::Rgb8,
+            image::ImageFormat::Png,
+        )
+        .map_err(|e| match e {
+            image::ImageError::IoError(io) => Error::io(path, io),
+            other => Error::io(path, std::io::Error::other(other.to_string())),
+        })
+    }
+
+    /// Write the linear radiance as a 32-bit float RGB OpenEXR file.
+    pub fn write_exr(&self, path: &Path) -> Result<()> {
+        let w = self.width as usize;
+        exr::prelude::write_rgb_file(path, w, self.height as usize, |x, y| {
+            let p = self.pixels.get(y * w + x).copied().unwrap_or([0.0; 3]);
+            (p[0], p[1], p[2])
+        })
+        .map_err(|e| match e {
+            exr::error::Error::Io(io) => Error::io(path, io),
+            other => Error::io(path, std::io::Error::other(other.to_string())),
+        })
+    }
+
+    /// Mean of every pixel.
+    pub fn mean(&self) -> [f64; 3] {
+        let mut s = [0.0f64; 3];
+        for p in &self.pixels {
+            for k in 0..3 {
+                s[k] += p[k] as f64;
+            }
+        }
+        let n = self.pixels.len().max(1) as f64;
+        s.map(|x| x / n)
+    }
+}
+
+/// Narkowicz's ACES filmic fit.
+#[inline]
+fn aces(x: f32) -> f32 {
+    let (a, b, c, d, e) = (2.51, 0.03, 2.43, 0.59, 0.14);
+    (x * (a * x + b)) / (x * (c * x + d) + e)
+}
+
+/// The sRGB transfer function (linear [0, 1] to encoded [0, 1]).
+#[inline]
+pub fn srgb_oetf(x: f32) -> f32 {
+    if x <= 0.003_130_8 {
+        12.92 * x
+    } else if x >= 1.0 {
+        1.0
+    } else {
+        (1.055 * x.powf(1.0 / 2.4) - 0.055).min(1.0)
+    }
+}
+
+/// The display tone mapping with exposure 1: radiance to encoded sRGB in [0, 1].
+pub fn tone_map(rgb: [f32; 3]) -> [f32; 3] {
+    tone_map_exposure(rgb, 1.0)
+}
+
+/// The display tone mapping: `srgb(clamp(aces(0.6 * exposure * c)))` per channel; NaN and negative
+/// values map to 0.
+pub fn tone_map_exposure(rgb: [f32; 3], exposure: f32) -> [f32; 3] {
+    rgb.map(|c| {
+        let x = c * exposure * 0.6;
+        if x > 0.0 {
+            let y = if x.is_finite() { aces(x) } else { 1.0 };
+            srgb_oetf(y.clamp(0.0, 1.0))
+        } else {
+            0.0
+        }
+    })
+}
+
+/// Render an image of the scene.
+pub fn render(scene: &ProxyScene, opts: &RenderOptions) -> Image {
+    render_observed(scene, opts, |_| NoObserver, None).0
+}
+
+/// Render with a progress callback `progress(rows done, rows total)`, called from worker threads.
+pub fn render_with_progress(scene: &ProxyScene, opts: &RenderOptions, progress: &(dyn Fn(u64, u64) + Sync)) -> Image {
+    render_observed(scene, opts, |_| NoObserver, Some(progress)).0
+}
+
+/// Render while observers watch the paths: `make(band)` creates the observer of one band of
+/// [`BAND_ROWS`] rows; the observers come back in band order, so whatever they gathered can be merged in
+/// a fixed order.
+pub fn render_observed<O, F>(
+    scene: &ProxyScene,
+    opts: &RenderOptions,
+    make: F,
+    progress: Option<&(dyn Fn(u64, u64) + Sync)>,
+) -> (Image, Vec<O>)
+where
+    O: PathObserver + Send,
+    F: Fn(u32) -> O + Sync,
+{
+    let (w, h) = (opts.width, opts.height);
+    let camera = opts.camera_for(scene);
+    let settings = opts.settings();
+    let bands = h.div_ceil(BAND_ROWS);
+    let done = AtomicU64::new(0);
+    let results: Vec<(Vec<[f32; 3]>, O)> = (0..bands)
+        .into_par_iter()
+        .map(|b| {
+            let mut obs = make(b);
+            let y0 = b * BAND_ROWS;
+            let y1 = (y0 + BAND_ROWS).min(h);
+            let mut out = Vec::with_capacity(((y1 - y0) * w) as usize);
+            let mut record = PathRecord::default();
+            for y in y0..y1 {
+                for x in 0..w {
+                    let mut acc = [0.0f64; 3];
+                    for it in 0..opts.spp {
+                        let l = trace_pixel_sample(
+                            scene,
+                            &camera,
+                            w,
+                            h,
+                            (x, y),
+                            it,
+                            opts.seed,
+                            &settings,
+                            &mut record,
+                            &mut obs,
+                        );
+                        acc[0] += l.x as f64;
+                        acc[1] += l.y as f64;
+                        acc[2] += l.z as f64;
+                    }
+                    let n = opts.spp.max(1) as f64;
+                    out.push(acc.map(|c| (c / n) as f32));
+                }
+                let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+                if let Some(p) = progress {
+                    p(d, h as u64);
+                }
+            }
+            (out, obs)
+        })
+        .collect();
+    let mut img = Image {
+        width: w,
+        height: h,
+        pixels: Vec::with_capacity(w as usize * h as usize),
+    };
+    let mut observers = Vec::with_capacity(results.len());
+    for (px, o) in results {
+        img.pixels.extend_from_slice(&px);
+        observers.push(o);
+    }
+    (img, observers)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tone_mapping_is_monotonic_and_bounded() {
+        assert_eq!(tone_map([0.0, -1.0, f32::NAN]), [0.0, 0.0, 0.0]);
+        assert_eq!(tone_map([f32::INFINITY; 3]), [1.0; 3]);
+        let mut last = 0.0;
+        for i in 1..2000 {
+            let x = i as f32 * 0.01;
+            let y = tone_map([x; 3])[0];
+            assert!(y >= last && y <= 1.0, "{x} -> {y}");
+            last = y;
+        }
+        // Mid grey 0.18 at exposure 1 lands in the lower middle of the display range.
+        let g = tone_map([0.18; 3])[0];
+        assert!(g > 0.25 && g < 0.5, "{g}");
+        assert!((srgb_oetf(1.0) - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn png_and_exr_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut img = Image::new(3, 2);
+        img.pixels[0] = [1.0, 0.5, 0.25];
+        img.pixels[5] = [10.0, 0.0, 2.0];
+        let png = dir.path().join("a.png");
+        img.write_png(&png, 1.0).unwrap();
+        let back = image::open(&png).unwrap().to_rgb8();
+        assert_eq!(back.dimensions(), (3, 2));
+        assert_eq!(back.as_raw(), &img.to_srgb8(1.0));
+        let exr_path = dir.path().join("a.exr");
+        img.write_exr(&exr_path).unwrap();
+        let read = exr::prelude::read_first_rgba_layer_from_file(
+            &exr_path,
+            |res, _| vec![[0.0f32; 3]; res.width() * res.height()],
+            |px: &mut Vec<[f32; 3]>, pos, (r, g, b, _a): (f32, f32, f32, f32)| {
+                px[pos.y() * 3 + pos.x()] = [r, g, b];
+            },
+        )
+        .unwrap();
+        assert_eq!(read.layer_data.channel_data.pixels, img.pixels);
+        let e = img.write_png(&dir.path().join("missing/dir/a.png"), 1.0).unwrap_err();
+        assert!(e.to_string().contains("a.png"), "{e}");
+    }
+}

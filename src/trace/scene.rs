@@ -1,0 +1,832 @@
+//! The proxy scene in memory: per mesh its geometry and object-space BVH, the instances with their
+//! transforms over a top-level BVH, materials, lights and the camera (ARCHITECTURE.md, "Memory": the proxy
+//! is the one whole scene ever in memory).
+//!
+//! Front faces are counter-clockwise in object space; the world front normal is `M^-T n`, which keeps the
+//! glTF rule that a node with a negative determinant flips the winding (glTF 2.0, section 3.7.4).
+//! Ray origins leaving a surface are offset with Wächter and Binder, "A Fast and Robust Method for Avoiding
+//! Self-Intersection" (Ray Tracing Gems, 2019, ch. 6), so rays start at `t = 0` without an epsilon.
+
+use glam::{Affine3A, Mat3A, Vec3, Vec3A};
+use rayon::prelude::*;
+
+use super::accel::{
+    traverse_blas, traverse_tlas, AnyHit, Blas, Closest, Collector, Hit, LocalRay, Ray, Tlas, TwoHits, TwoNearest,
+};
+use super::bsdf::{Bsdf, Material};
+use super::camera::Camera;
+use super::light::{power_of, Light, LightKind, LightSample, LightSampler};
+use super::sampling::{power_heuristic, Rng};
+use crate::error::{Error, Result};
+use crate::scene::{LightKind as SceneLightKind, Scene};
+use crate::store::{Primitive, Store};
+
+/// One mesh's geometry as it goes into the proxy.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MeshData {
+    pub name: String,
+    pub positions: Vec<[f32; 3]>,
+    /// Empty, or one per position.
+    pub normals: Vec<[f32; 3]>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Triangle ranges and their materials; empty means one range without material.
+    pub primitives: Vec<Primitive>,
+}
+
+/// One mesh of the proxy scene.
+pub struct ProxyMesh {
+    /// The scene's mesh index.
+    pub mesh: u32,
+    pub name: String,
+    pub positions: Vec<[f32; 3]>,
+    pub normals: Vec<[f32; 3]>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Material index (into [`ProxyScene::materials`]) of every triangle's primitive, by range.
+    pub primitives: Vec<Primitive>,
+    /// Object-space bounds.
+    pub bounds: (Vec3, Vec3),
+    blas: Blas,
+    /// Per face, its index among the mesh's emissive faces (`u32::MAX` if it does not emit); empty when
+    /// no face emits.
+    emissive_local: Vec<u32>,
+    emissive_count: u32,
+}
+
+impl ProxyMesh {
+    /// Number of triangles.
+    pub fn face_count(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// The material index of a face (the scene's; `None` for a primitive without one).
+    pub fn face_material(&self, face: u32) -> Option<u32> {
+        let f = face as u64;
+        let i = self
+            .primitives
+            .partition_point(|p| p.first_triangle + p.triangle_count <= f);
+        self.primitives.get(i).and_then(|p| p.material)
+    }
+
+    /// Object-space vertices of a face.
+    pub fn face_vertices(&self, face: u32) -> [Vec3; 3] {
+        match self.triangles.get(face as usize) {
+            Some(t) => t.map(|i| Vec3::from(self.positions[i as usize])),
+            None => [Vec3::ZERO; 3],
+        }
+    }
+
+    fn memory_bytes(&self) -> u64 {
+        let b = self.positions.capacity() * 12
+            + self.normals.capacity() * 12
+            + self.triangles.capacity() * 12
+            + self.primitives.capacity() * std::mem::size_of::<Primitive>()
+            + self.emissive_local.capacity() * 4
+            + self.name.capacity();
+        b as u64 + self.blas.memory_bytes()
+    }
+}
+
+/// One placed mesh.
+#[derive(Clone, Debug)]
+pub struct Instance {
+    /// The node that instances the mesh.
+    pub node: u32,
+    pub mesh: u32,
+    pub to_world: Affine3A,
+    pub to_object: Affine3A,
+    /// Inverse transpose of the linear part: object normals to world normals (not normalised).
+    pub normal_to_world: Mat3A,
+    /// World-space bounds.
+    pub bounds: (Vec3, Vec3),
+    /// Index of the instance's first emissive triangle among [`ProxyScene::lights`].
+    emitter_base: u32,
+}
+
+/// What a hit looks like: position and normals in world space, and the material.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceHit {
+    pub hit: Hit,
+    pub position: Vec3,
+    /// Unit geometric front normal (the counter-clockwise side).
+    pub ng: Vec3,
+    /// Unit shading normal (interpolated vertex normals, or `ng`); not turned to any side.
+    pub ns: Vec3,
+    /// Index into [`ProxyScene::materials`].
+    pub material: u32,
+}
+
+/// Whether the shadow ray of a light sample was traced, and what it found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Visibility {
+    Visible,
+    Occluded,
+    /// The sample could contribute nothing (back of a one-sided emitter, outside a spot cone, below the
+    /// surface), so no shadow ray was traced.
+    NotTested,
+}
+
+/// One next-event estimate at a surface point. `irradiance` and `radiance` carry the MIS weight, as they
+/// enter the renderer's estimate; dividing by `mis` gives the light-sampling estimate alone (for an
+/// estimate of the direct light that does not rely on BSDF sampling, such as the outshining test's
+/// `L_rest`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DirectSample {
+    pub light: LightSample,
+    /// `|cos|` between the shading normal and `light.wi`.
+    pub cos: f32,
+    /// MIS weight against BSDF sampling (power heuristic; 1 for punctual lights).
+    pub mis: f32,
+    /// The differential irradiance `dE = Le G / pdf * mis` (without visibility or path throughput).
+    pub irradiance: Vec3,
+    /// BSDF value for `(wo, light.wi)`.
+    pub f: Vec3,
+    /// `f * irradiance`: the radiance this estimate sends back towards `wo` if the light is visible.
+    pub radiance: Vec3,
+    pub visibility: Visibility,
+}
+
+/// The proxy scene.
+pub struct ProxyScene {
+    meshes: Vec<Option<ProxyMesh>>,
+    instances: Vec<Instance>,
+    tlas: Tlas,
+    /// The scene's materials, then the default for primitives without one.
+    materials: Vec<Material>,
+    lights: Vec<Light>,
+    light_sampler: LightSampler,
+    camera: Option<Camera>,
+    bounds: (Vec3, Vec3),
+}
+
+/// Offset a point leaving a surface so that a ray from it does not hit that surface again (Wächter and
+/// Binder 2019). `n` is the geometric normal; the offset goes to the side of `dir`.
+pub fn offset_origin(p: Vec3, n: Vec3, dir: Vec3) -> Vec3 {
+    const ORIGIN: f32 = 1.0 / 32.0;
+    const FLOAT_SCALE: f32 = 1.0 / 65536.0;
+    const INT_SCALE: f32 = 256.0;
+    let n = if n.dot(dir) < 0.0 { -n } else { n };
+    let of = |p: f32, n: f32| -> f32 {
+        if p.abs() < ORIGIN {
+            return p + FLOAT_SCALE * n;
+        }
+        let oi = (INT_SCALE * n) as i32;
+        let bits = p.to_bits() as i32;
+        let moved = if p < 0.0 {
+            bits.wrapping_sub(oi)
+        } else {
+            bits.wrapping_add(oi)
+        };
+        let q = f32::from_bits(moved as u32);
+        if q.is_finite() {
+            q
+        } else {
+            p
+        }
+    };
+    Vec3::new(of(p.x, n.x), of(p.y, n.y), of(p.z, n.z))
+}
+
+fn check_mesh(name: &str, d: &MeshData, n_materials: usize) -> Result<()> {
+    let nv = d.positions.len();
+    if !d.normals.is_empty() && d.normals.len() != nv {
+        return Err(Error::mesh(
+            name,
+            format!("{} normals for {nv} vertices", d.normals.len()),
+        ));
+    }
+    if let Some(p) = d.positions.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(Error::mesh(name, format!("vertex {p} has a non-finite position")));
+    }
+    if let Some(t) = d.triangles.iter().position(|t| t.iter().any(|&i| i as usize >= nv)) {
+        return Err(Error::mesh(name, format!("triangle {t} names a vertex past {nv}")));
+    }
+    let mut end = 0u64;
+    for p in &d.primitives {
+        if p.first_triangle != end {
+            return Err(Error::mesh(name, "primitive ranges do not tile the triangles"));
+        }
+        if p.material.is_some_and(|m| m as usize >= n_materials) {
+            return Err(Error::mesh(name, format!("material {:?} does not exist", p.material)));
+        }
+        end = p.first_triangle.saturating_add(p.triangle_count);
+    }
+    if !d.primitives.is_empty() && end != d.triangles.len() as u64 {
+        return Err(Error::mesh(name, "primitive ranges do not cover the triangles"));
+    }
+    Ok(())
+}
+
+fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material]) -> Result<ProxyMesh> {
+    let name = std::mem::take(&mut d.name);
+    check_mesh(&name, &d, materials.len() - 1)?;
+    if d.primitives.is_empty() {
+        d.primitives.push(Primitive {
+            material: None,
+            first_triangle: 0,
+            triangle_count: d.triangles.len() as u64,
+        });
+    }
+    let mut lo = Vec3::splat(f32::INFINITY);
+    let mut hi = Vec3::splat(f32::NEG_INFINITY);
+    for p in &d.positions {
+        lo = lo.min(Vec3::from(*p));
+        hi = hi.max(Vec3::from(*p));
+    }
+    let blas = Blas::build(&d.positions, &d.triangles);
+    if !blas.depth_ok() {
+        return Err(Error::mesh(
+            &name,
+            "its BVH is too deep to traverse (degenerate geometry)",
+        ));
+    }
+    let default = (materials.len() - 1) as u32;
+    let mut emissive_local = Vec::new();
+    let mut emissive_count = 0u32;
+    if d.primitives
+        .iter()
+        .any(|p| materials[p.material.unwrap_or(default) as usize].is_emissive())
+    {
+        emissive_local = vec![u32::MAX; d.triangles.len()];
+        for p in &d.primitives {
+            if materials[p.material.unwrap_or(default) as usize].is_emissive() {
+                let (a, b) = (
+                    p.first_triangle as usize,
+                    (p.first_triangle + p.triangle_count) as usize,
+                );
+                for slot in &mut emissive_local[a..b] {
+                    *slot = emissive_count;
+                    emissive_count += 1;
+                }
+            }
+        }
+    }
+    Ok(ProxyMesh {
+        mesh,
+        name,
+        positions: d.positions,
+        normals: d.normals,
+        triangles: d.triangles,
+        primitives: d.primitives,
+        bounds: if lo.cmple(hi).all() {
+            (lo, hi)
+        } else {
+            (Vec3::ZERO, Vec3::ZERO)
+        },
+        blas,
+        emissive_local,
+        emissive_count,
+    })
+}
+
+fn transform_bounds(m: &Affine3A, (lo, hi): (Vec3, Vec3)) -> (Vec3, Vec3) {
+    let mut a = Vec3::splat(f32::INFINITY);
+    let mut b = Vec3::splat(f32::NEG_INFINITY);
+    for i in 0..8 {
+        let c = Vec3::new(
+            if i & 1 == 0 { lo.x } else { hi.x },
+            if i & 2 == 0 { lo.y } else { hi.y },
+            if i & 4 == 0 { lo.z } else { hi.z },
+        );
+        let w = m.transform_point3(c);
+        a = a.min(w);
+        b = b.max(w);
+    }
+    (a, b)
+}
+
+impl ProxyScene {
+    /// Load the proxy from a store generation (the latest when `None`): every mesh with geometry in that
+    /// generation, read and given its BVH in parallel.
+    pub fn load(store: &Store, generation: Option<u32>) -> Result<ProxyScene> {
+        let g = store.generation(generation)?;
+        let scene = store.scene();
+        let materials = Self::materials_of(scene);
+        let loaded: Vec<ProxyMesh> = g
+            .meshes
+            .par_iter()
+            .filter(|e| e.geometry.is_some() && (e.mesh as usize) < scene.meshes.len())
+            .map(|e| {
+                let r = store.mesh_reader(e)?;
+                let d = MeshData {
+                    name: r.meta().name.clone(),
+                    positions: r.positions()?,
+                    normals: r.normals()?,
+                    triangles: r.triangles()?,
+                    primitives: r.meta().primitives.clone(),
+                };
+                build_mesh(e.mesh, d, &materials).map_err(|err| match err {
+                    Error::Mesh { mesh, msg } => Error::mesh(mesh, format!("{msg} ({})", r.path().display())),
+                    other => other,
+                })
+            })
+            .collect::<Result<_>>()?;
+        Self::assemble(scene, materials, loaded)
+    }
+
+    /// Build the proxy from geometry in memory: `(scene mesh index, data)` pairs; meshes not given have no
+    /// geometry (their instances are left out).
+    pub fn from_meshes(scene: &Scene, meshes: Vec<(u32, MeshData)>) -> Result<ProxyScene> {
+        scene.validate().map_err(Error::usage)?;
+        let materials = Self::materials_of(scene);
+        let built: Vec<ProxyMesh> = meshes
+            .into_par_iter()
+            .map(|(i, d)| {
+                if i as usize >= scene.meshes.len() {
+                    return Err(Error::mesh(&d.name, format!("mesh index {i} is not in the scene")));
+                }
+                build_mesh(i, d, &materials)
+            })
+            .collect::<Result<_>>()?;
+        Self::assemble(scene, materials, built)
+    }
+
+    fn materials_of(scene: &Scene) -> Vec<Material> {
+        let mut m: Vec<Material> = scene.materials.iter().map(Material::from_scene).collect();
+        m.push(Material::default_diffuse());
+        m
+    }
+
+    fn assemble(scene: &Scene, materials: Vec<Material>, built: Vec<ProxyMesh>) -> Result<ProxyScene> {
+        let mut meshes: Vec<Option<ProxyMesh>> = (0..scene.meshes.len()).map(|_| None).collect();
+        for m in built {
+            let i = m.mesh as usize;
+            if meshes[i].is_some() {
+                return Err(Error::mesh(&m.name, format!("mesh index {i} given twice")));
+            }
+            meshes[i] = Some(m);
+        }
+        let mut instances = Vec::new();
+        for (node, mesh, world) in scene.mesh_instances() {
+            let Some(Some(pm)) = meshes.get(mesh as usize) else {
+                continue;
+            };
+            if pm.triangles.is_empty() {
+                continue;
+            }
+            let to_world = Affine3A::from_mat4(world);
+            let det = to_world.matrix3.determinant();
+            if !det.is_finite() || det.abs() < 1e-30 || !to_world.translation.is_finite() {
+                continue;
+            }
+            let to_object = to_world.inverse();
+            let normal_to_world = to_world.matrix3.inverse().transpose();
+            let bounds = transform_bounds(&to_world, pm.bounds);
+            if !bounds.0.is_finite() || !bounds.1.is_finite() || !to_object.matrix3.is_finite() {
+                continue;
+            }
+            instances.push(Instance {
+                node,
+                mesh,
+                to_world,
+                to_object,
+                normal_to_world,
+                bounds,
+                emitter_base: 0,
+            });
+        }
+        let tlas = Tlas::build(&instances.iter().map(|i| i.bounds).collect::<Vec<_>>());
+        if !tlas.depth_ok() {
+            return Err(Error::usage(
+                "the instance BVH is too deep to traverse (degenerate instance bounds)",
+            ));
+        }
+        let mut bounds = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+        for i in &instances {
+            bounds.0 = bounds.0.min(i.bounds.0);
+            bounds.1 = bounds.1.max(i.bounds.1);
+        }
+        if instances.is_empty() {
+            bounds = (Vec3::ZERO, Vec3::ZERO);
+        }
+        let radius = (0.5 * (bounds.1 - bounds.0).length()).max(1e-6);
+
+        let mut lights = Vec::new();
+        let mut camera = None;
+        scene.walk(|n, world| {
+            let node = &scene.nodes[n as usize];
+            if let Some(l) = node.light.and_then(|l| scene.lights.get(l as usize)) {
+                if let Some(kind) = punctual(l, world) {
+                    let power = power_of(&kind, radius);
+                    lights.push(Light {
+                        kind,
+                        node: Some(n),
+                        power,
+                    });
+                }
+            }
+            if camera.is_none() {
+                if let Some(c) = node.camera.and_then(|c| scene.cameras.get(c as usize)) {
+                    camera = Camera::from_node(world, &c.projection, Some(n));
+                }
+            }
+        });
+        let default = (materials.len() - 1) as u32;
+        for (ii, inst) in instances.iter_mut().enumerate() {
+            let Some(Some(pm)) = meshes.get(inst.mesh as usize) else {
+                continue;
+            };
+            inst.emitter_base = lights.len() as u32;
+            if pm.emissive_count == 0 {
+                continue;
+            }
+            let flip = inst.to_world.matrix3.determinant() < 0.0;
+            for (f, &local) in pm.emissive_local.iter().enumerate() {
+                if local == u32::MAX {
+                    continue;
+                }
+                let m = &materials[pm.face_material(f as u32).unwrap_or(default) as usize];
+                let v = pm.face_vertices(f as u32).map(|p| inst.to_world.transform_point3(p));
+                let c = (v[1] - v[0]).cross(v[2] - v[0]);
+                let len = c.length();
+                let area = 0.5 * len;
+                let normal = if len > 0.0 && len.is_finite() {
+                    if flip {
+                        -c / len
+                    } else {
+                        c / len
+                    }
+                } else {
+                    Vec3::Z
+                };
+                let kind = LightKind::Triangle {
+                    instance: ii as u32,
+                    face: f as u32,
+                    vertices: v,
+                    normal,
+                    area: if area.is_finite() { area } else { 0.0 },
+                    radiance: m.emission,
+                    two_sided: m.double_sided,
+                };
+                let power = power_of(&kind, radius);
+                lights.push(Light {
+                    kind,
+                    node: None,
+                    power,
+                });
+            }
+        }
+        let light_sampler = LightSampler::new(&lights);
+        Ok(ProxyScene {
+            meshes,
+            instances,
+            tlas,
+            materials,
+            lights,
+            light_sampler,
+            camera,
+            bounds,
+        })
+    }
+
+    /// A mesh by the scene's mesh index (`None` if it has no geometry in the proxy).
+    pub fn mesh(&self, mesh: u32) -> Option<&ProxyMesh> {
+        self.meshes.get(mesh as usize).and_then(|m| m.as_ref())
+    }
+
+    /// All meshes, indexed by the scene's mesh index.
+    pub fn meshes(&self) -> &[Option<ProxyMesh>] {
+        &self.meshes
+    }
+
+    /// The instances; [`Hit::instance`] indexes this.
+    pub fn instances(&self) -> &[Instance] {
+        &self.instances
+    }
+
+    /// Materials: the scene's, then the default one.
+    pub fn materials(&self) -> &[Material] {
+        &self.materials
+    }
+
+    /// Every light: punctual lights first, then each instance's emissive triangles.
+    pub fn lights(&self) -> &[Light] {
+        &self.lights
+    }
+
+    /// The light selection distribution.
+    pub fn light_sampler(&self) -> &LightSampler {
+        &self.light_sampler
+    }
+
+    /// World bounds of all instances.
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        self.bounds
+    }
+
+    /// The scene's first camera, if it has one.
+    pub fn scene_camera(&self) -> Option<Camera> {
+        self.camera
+    }
+
+    /// The scene's camera, or one framing the bounds for an image of `aspect` (width / height).
+    pub fn camera(&self, aspect: f32) -> Camera {
+        self.camera
+            .unwrap_or_else(|| Camera::framing(self.bounds.0, self.bounds.1, aspect))
+    }
+
+    /// Total number of triangles over all meshes (each mesh once).
+    pub fn triangle_count(&self) -> u64 {
+        self.meshes.iter().flatten().map(|m| m.triangles.len() as u64).sum()
+    }
+
+    /// Bytes held by the proxy: geometry, BVHs, instances, lights.
+    pub fn memory_bytes(&self) -> u64 {
+        let meshes: u64 = self.meshes.iter().flatten().map(|m| m.memory_bytes()).sum();
+        meshes
+            + (self.meshes.capacity() * std::mem::size_of::<Option<ProxyMesh>>()) as u64
+            + (self.instances.capacity() * std::mem::size_of::<Instance>()) as u64
+            + self.tlas.memory_bytes()
+            + (self.materials.capacity() * std::mem::size_of::<Material>()) as u64
+            + (self.lights.capacity() * std::mem::size_of::<Light>()) as u64
+            + ((self.lights.len() + 1) * 8) as u64
+    }
+
+    /// World-space vertices of a face of an instance.
+    pub fn face_vertices_world(&self, instance: u32, face: u32) -> [Vec3; 3] {
+        let Some(inst) = self.instances.get(instance as usize) else {
+            return [Vec3::ZERO; 3];
+        };
+        match self.mesh(inst.mesh) {
+            Some(m) => m.face_vertices(face).map(|p| inst.to_world.transform_point3(p)),
+            None => [Vec3::ZERO; 3],
+        }
+    }
+
+    fn query<C: Collector>(&self, ray: &Ray, tmin: f32, c: &mut C) {
+        let o = Vec3A::from(ray.origin);
+        let d = Vec3A::from(ray.dir);
+        let Some(world) = LocalRay::new(o, d, tmin) else {
+            return;
+        };
+        traverse_tlas(&self.tlas, &world, c, |ii, c| {
+            let Some(inst) = self.instances.get(ii as usize) else {
+                return false;
+            };
+            let Some(Some(mesh)) = self.meshes.get(inst.mesh as usize) else {
+                return false;
+            };
+            let Some(local) = LocalRay::new(
+                inst.to_object.transform_point3a(o),
+                inst.to_object.transform_vector3a(d),
+                tmin,
+            ) else {
+                return false;
+            };
+            traverse_blas(mesh_blas(mesh), &local, ii, c)
+        });
+    }
+
+    fn make_hit(&self, (t, instance, face, u, v): super::accel::RawHit) -> Hit {
+        let mesh = self.instances.get(instance as usize).map_or(u32::MAX, |i| i.mesh);
+        Hit {
+            t,
+            instance,
+            mesh,
+            face,
+            u,
+            v,
+        }
+    }
+
+    /// The nearest hit with `t` in `[tmin, tmax]`.
+    pub fn closest_hit(&self, ray: &Ray, tmin: f32, tmax: f32) -> Option<Hit> {
+        let mut c = Closest { tmax, hit: None };
+        self.query(ray, tmin, &mut c);
+        c.hit.map(|h| self.make_hit(h))
+    }
+
+    /// Whether anything is hit with `t` in `[tmin, tmax]` (stops at the first hit found).
+    pub fn any_hit(&self, ray: &Ray, tmin: f32, tmax: f32) -> bool {
+        let mut c = AnyHit { tmax, found: false };
+        self.query(ray, tmin, &mut c);
+        c.found
+    }
+
+    /// The two nearest distinct faces (by instance and face) with `t` in `[tmin, tmax]`, nearest first, in
+    /// one traversal: once two are known the segment ends at the second.
+    pub fn first_two_hits(&self, ray: &Ray, tmin: f32, tmax: f32) -> TwoHits {
+        let mut c = TwoNearest { tmax, hits: [None; 2] };
+        self.query(ray, tmin, &mut c);
+        TwoHits {
+            first: c.hits[0].map(|h| self.make_hit(h)),
+            second: c.hits[1].map(|h| self.make_hit(h)),
+        }
+    }
+
+    /// Position, normals and material at a hit.
+    pub fn surface(&self, hit: &Hit) -> SurfaceHit {
+        let default = (self.materials.len() - 1) as u32;
+        let none = SurfaceHit {
+            hit: *hit,
+            position: Vec3::ZERO,
+            ng: Vec3::Z,
+            ns: Vec3::Z,
+            material: default,
+        };
+        let Some(inst) = self.instances.get(hit.instance as usize) else {
+            return none;
+        };
+        let Some(mesh) = self.mesh(inst.mesh) else {
+            return none;
+        };
+        let Some(tri) = mesh.triangles.get(hit.face as usize) else {
+            return none;
+        };
+        let [a, b, c] = tri.map(|i| Vec3::from(mesh.positions[i as usize]));
+        let [w0, w1, w2] = hit.barycentrics();
+        let p_obj = a * w0 + b * w1 + c * w2;
+        let position = inst.to_world.transform_point3(p_obj);
+        let n_obj = (b - a).cross(c - a);
+        let ng = Vec3::from(inst.normal_to_world * Vec3A::from(n_obj)).normalize_or(Vec3::Z);
+        let ns = if mesh.normals.is_empty() {
+            ng
+        } else {
+            let [n0, n1, n2] = tri.map(|i| Vec3::from(mesh.normals[i as usize]));
+            let n = n0 * w0 + n1 * w1 + n2 * w2;
+            Vec3::from(inst.normal_to_world * Vec3A::from(n)).normalize_or(ng)
+        };
+        SurfaceHit {
+            hit: *hit,
+            position,
+            ng,
+            ns,
+            material: mesh.face_material(hit.face).unwrap_or(default),
+        }
+    }
+
+    /// The light index of an emissive face of an instance.
+    pub fn emitter_of(&self, instance: u32, face: u32) -> Option<u32> {
+        let inst = self.instances.get(instance as usize)?;
+        let mesh = self.mesh(inst.mesh)?;
+        let local = *mesh.emissive_local.get(face as usize)?;
+        (local != u32::MAX).then(|| inst.emitter_base.saturating_add(local))
+    }
+
+    /// Solid-angle density with which next-event estimation would have sampled the emitter point `y` of
+    /// the face in `hit`, seen from `p` (selection probability included). Zero if the face is no light.
+    pub fn light_pdf(&self, hit: &Hit, p: Vec3, y: Vec3) -> f32 {
+        let Some(l) = self.emitter_of(hit.instance, hit.face) else {
+            return 0.0;
+        };
+        let pmf = self.light_sampler.pmf(l, None);
+        match self.lights.get(l as usize) {
+            Some(light) if pmf > 0.0 => pmf * light.pdf_area_point(p, y),
+            _ => 0.0,
+        }
+    }
+
+    /// A distance beyond which no geometry lies, from any point inside the bounds.
+    fn far(&self, p: Vec3) -> f32 {
+        let c = 0.5 * (self.bounds.0 + self.bounds.1);
+        let r = 0.5 * (self.bounds.1 - self.bounds.0).length();
+        (2.0 * r + (p - c).length()).max(1.0) * 2.0
+    }
+
+    /// Whether the segment between two surface points is free. Each end is offset off its surface along its
+    /// geometric normal (`n_from`, `n_to`; zero for a point with no surface, such as a punctual light).
+    pub fn segment_clear(&self, from: Vec3, n_from: Vec3, to: Vec3, n_to: Vec3) -> bool {
+        let (ray, tmax) = segment_ray(from, n_from, to, n_to);
+        !self.any_hit(&ray, 0.0, tmax)
+    }
+
+    /// One next-event estimate at `p` (a point on a surface whose BSDF is `bsdf`, seen from `wo`): pick a
+    /// light (leaving out `exclude`), sample a point on it, weight it against BSDF sampling with the power
+    /// heuristic (area lights), and trace the shadow ray when the estimate could be non-zero. `None` when
+    /// the scene has no lights (other than `exclude`) or the chosen light gave no sample.
+    pub fn sample_direct(
+        &self,
+        p: Vec3,
+        bsdf: &Bsdf,
+        wo: Vec3,
+        rng: &mut Rng,
+        exclude: Option<u32>,
+    ) -> Option<DirectSample> {
+        let u_sel = rng.next_f32();
+        let u = rng.next_2d();
+        let (li, pmf) = self.light_sampler.sample(u_sel, exclude)?;
+        let light = self.lights.get(li as usize)?;
+        let ls = light.sample(li, p, u, pmf, self.far(p))?;
+        Some(self.direct_from(p, bsdf, wo, ls))
+    }
+
+    /// Evaluate a light sample at `p` (MIS weight, BSDF, shadow ray).
+    fn direct_from(&self, p: Vec3, bsdf: &Bsdf, wo: Vec3, ls: LightSample) -> DirectSample {
+        let (f, pdf_bsdf) = bsdf.eval(wo, ls.wi);
+        let cos = bsdf.normal().dot(ls.wi).abs();
+        let mis = if ls.delta {
+            1.0
+        } else {
+            power_heuristic(ls.pdf, pdf_bsdf)
+        };
+        let irradiance = ls.incident * (cos * mis);
+        let radiance = f * irradiance;
+        let visibility = if radiance.max_element() > 0.0 && radiance.is_finite() {
+            let clear = if ls.dist.is_infinite() {
+                let o = offset_origin(p, bsdf.geometric_normal(), ls.wi);
+                !self.any_hit(&Ray::new(o, ls.wi), 0.0, f32::INFINITY)
+            } else {
+                self.segment_clear(p, bsdf.geometric_normal(), ls.point, ls.normal)
+            };
+            if clear {
+                Visibility::Visible
+            } else {
+                Visibility::Occluded
+            }
+        } else {
+            Visibility::NotTested
+        };
+        DirectSample {
+            light: ls,
+            cos,
+            mis,
+            irradiance,
+            f,
+            radiance,
+            visibility,
+        }
+    }
+
+    /// Draw two numbers for an emitter point (for tests of the light sampling).
+    #[cfg(test)]
+    pub(crate) fn sample_light_point(&self, p: Vec3, u_sel: f32, u: glam::Vec2) -> Option<LightSample> {
+        let (li, pmf) = self.light_sampler.sample(u_sel, None)?;
+        self.lights.get(li as usize)?.sample(li, p, u, pmf, self.far(p))
+    }
+}
+
+#[inline(always)]
+fn mesh_blas(m: &ProxyMesh) -> &Blas {
+    &m.blas
+}
+
+/// The ray of a segment between two points, each end offset off its surface (normal zero: not offset), and
+/// the ray's `tmax` (the segment ends at `t = 1`, the direction is not normalised).
+pub fn segment_ray(from: Vec3, n_from: Vec3, to: Vec3, n_to: Vec3) -> (Ray, f32) {
+    let d = to - from;
+    let o = if n_from == Vec3::ZERO {
+        from
+    } else {
+        offset_origin(from, n_from, d)
+    };
+    let e = if n_to == Vec3::ZERO {
+        to
+    } else {
+        offset_origin(to, n_to, -d)
+    };
+    (Ray::new(o, e - o), 1.0)
+}
+
+/// A punctual light placed by its node's world matrix.
+fn punctual(l: &crate::scene::Light, world: glam::Mat4) -> Option<LightKind> {
+    let position = world.transform_point3(Vec3::ZERO);
+    let direction = (-world.transform_vector3(Vec3::Z)).normalize_or_zero();
+    let ok = |x: f32| if x.is_finite() { x.max(0.0) } else { 0.0 };
+    let color = Vec3::new(ok(l.color[0]), ok(l.color[1]), ok(l.color[2])) * ok(l.intensity);
+    let range = l.range.filter(|r| r.is_finite() && *r > 0.0);
+    if !position.is_finite() {
+        return None;
+    }
+    match l.kind {
+        SceneLightKind::Point => Some(LightKind::Point {
+            position,
+            intensity: color,
+            range,
+        }),
+        SceneLightKind::Spot {
+            inner_cone_angle,
+            outer_cone_angle,
+        } => {
+            if direction == Vec3::ZERO {
+                return None;
+            }
+            let half_pi = std::f32::consts::FRAC_PI_2;
+            let outer = if outer_cone_angle.is_finite() {
+                outer_cone_angle.clamp(1e-4, half_pi)
+            } else {
+                std::f32::consts::FRAC_PI_4
+            };
+            let inner = if inner_cone_angle.is_finite() {
+                inner_cone_angle.clamp(0.0, outer)
+            } else {
+                0.0
+            };
+            Some(LightKind::Spot {
+                position,
+                direction,
+                intensity: color,
+                range,
+                cos_inner: inner.cos(),
+                cos_outer: outer.cos(),
+            })
+        }
+        SceneLightKind::Directional => {
+            if direction == Vec3::ZERO {
+                return None;
+            }
+            Some(LightKind::Directional {
+                direction,
+                irradiance: color,
+            })
+        }
+    }
+}

@@ -1,0 +1,1300 @@
+//! Tests of the tracer on scenes with known answers: ray queries against brute force, a white furnace, a
+//! point, spot and directional light over a diffuse plane, a mirror and glass that create no energy, a
+//! glass slab's transmittance, determinism across thread counts, and the observer's view of paths.
+
+use std::path::Path;
+
+use glam::{Mat4, Quat, Vec3, Vec3A};
+
+use super::accel::{BvhTri, LocalRay};
+use super::light::spot_falloff;
+use super::*;
+use crate::scene::{
+    Camera as SceneCamera, Light as SceneLight, LightKind as SceneLightKind, Material as SceneMaterial, Mesh, Node,
+    Projection, Scene, Transform,
+};
+use crate::store::{Primitive, Store};
+
+// ---------------------------------------------------------------------------------------------------
+// Scene building
+
+struct TestScene {
+    scene: Scene,
+    meshes: Vec<MeshData>,
+}
+
+impl TestScene {
+    fn new() -> TestScene {
+        TestScene {
+            scene: Scene::default(),
+            meshes: Vec::new(),
+        }
+    }
+
+    fn material(&mut self, m: SceneMaterial) -> u32 {
+        self.scene.materials.push(m);
+        (self.scene.materials.len() - 1) as u32
+    }
+
+    fn mesh(&mut self, d: MeshData) -> u32 {
+        self.scene.meshes.push(Mesh { name: d.name.clone() });
+        self.meshes.push(d);
+        (self.meshes.len() - 1) as u32
+    }
+
+    fn node(&mut self, n: Node) -> u32 {
+        self.scene.nodes.push(n);
+        let i = (self.scene.nodes.len() - 1) as u32;
+        self.scene.roots.push(i);
+        i
+    }
+
+    fn instance(&mut self, mesh: u32, m: Mat4) -> u32 {
+        self.node(Node {
+            transform: Transform::Matrix(m.to_cols_array()),
+            mesh: Some(mesh),
+            ..Default::default()
+        })
+    }
+
+    fn camera(&mut self, m: Mat4, yfov_deg: f32) {
+        self.scene.cameras.push(SceneCamera {
+            name: None,
+            projection: Projection::Perspective {
+                yfov: yfov_deg.to_radians(),
+                aspect_ratio: None,
+                znear: 0.01,
+                zfar: None,
+            },
+        });
+        let c = (self.scene.cameras.len() - 1) as u32;
+        self.node(Node {
+            transform: Transform::Matrix(m.to_cols_array()),
+            camera: Some(c),
+            ..Default::default()
+        });
+    }
+
+    fn light(&mut self, kind: SceneLightKind, intensity: f32, m: Mat4) {
+        self.scene.lights.push(SceneLight {
+            name: None,
+            color: [1.0; 3],
+            intensity,
+            range: None,
+            kind,
+        });
+        let l = (self.scene.lights.len() - 1) as u32;
+        self.node(Node {
+            transform: Transform::Matrix(m.to_cols_array()),
+            light: Some(l),
+            ..Default::default()
+        });
+    }
+
+    /// Through a store, as the pipeline loads it.
+    fn load(self, dir: &Path) -> ProxyScene {
+        let store = write_store(dir, self.scene, &self.meshes);
+        ProxyScene::load(&store, None).unwrap()
+    }
+
+    fn in_memory(self) -> ProxyScene {
+        let meshes = self
+            .meshes
+            .into_iter()
+            .enumerate()
+            .map(|(i, d)| (i as u32, d))
+            .collect();
+        ProxyScene::from_meshes(&self.scene, meshes).unwrap()
+    }
+}
+
+fn write_store(dir: &Path, scene: Scene, meshes: &[MeshData]) -> Store {
+    let mut s = Store::create(dir, scene, false).unwrap();
+    let mut g = s.begin_generation("import", None, "{}").unwrap();
+    for (i, m) in meshes.iter().enumerate() {
+        let mut w = g.mesh_writer(i as u32, &m.name).unwrap();
+        w.push_positions(&m.positions).unwrap();
+        if !m.normals.is_empty() {
+            w.push_normals(&m.normals).unwrap();
+        }
+        if m.primitives.is_empty() {
+            w.push_triangles(&m.triangles).unwrap();
+        }
+        for p in &m.primitives {
+            w.begin_primitive(p.material);
+            let a = p.first_triangle as usize;
+            w.push_triangles(&m.triangles[a..a + p.triangle_count as usize])
+                .unwrap();
+        }
+        g.add_geometry(i as u32, w).unwrap();
+    }
+    s.commit(g).unwrap();
+    s
+}
+
+fn one_primitive(n: usize, material: Option<u32>) -> Vec<Primitive> {
+    vec![Primitive {
+        material,
+        first_triangle: 0,
+        triangle_count: n as u64,
+    }]
+}
+
+/// Turn every triangle so that its front normal points away from (`out`) or towards `center`.
+fn orient(d: &mut MeshData, center: Vec3, out: bool) {
+    for t in &mut d.triangles {
+        let [a, b, c] = t.map(|i| Vec3::from(d.positions[i as usize]));
+        let n = (b - a).cross(c - a);
+        let away = n.dot((a + b + c) / 3.0 - center) > 0.0;
+        if away != out {
+            t.swap(1, 2);
+        }
+    }
+}
+
+/// A UV sphere without vertex normals (flat facets), facing outwards or inwards.
+fn sphere(radius: f32, n_lat: u32, n_lon: u32, out: bool, material: Option<u32>) -> MeshData {
+    let mut p = vec![[0.0, 0.0, radius]];
+    for i in 1..n_lat {
+        let th = std::f32::consts::PI * i as f32 / n_lat as f32;
+        for j in 0..n_lon {
+            let ph = std::f32::consts::TAU * j as f32 / n_lon as f32;
+            p.push([
+                radius * th.sin() * ph.cos(),
+                radius * th.sin() * ph.sin(),
+                radius * th.cos(),
+            ]);
+        }
+    }
+    p.push([0.0, 0.0, -radius]);
+    let ring = |i: u32, j: u32| 1 + (i - 1) * n_lon + j % n_lon;
+    let south = p.len() as u32 - 1;
+    let mut t = Vec::new();
+    for j in 0..n_lon {
+        t.push([0, ring(1, j), ring(1, j + 1)]);
+        t.push([south, ring(n_lat - 1, j + 1), ring(n_lat - 1, j)]);
+    }
+    for i in 1..n_lat - 1 {
+        for j in 0..n_lon {
+            t.push([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1)]);
+            t.push([ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)]);
+        }
+    }
+    let n = t.len();
+    let mut d = MeshData {
+        name: "sphere".into(),
+        positions: p,
+        normals: Vec::new(),
+        triangles: t,
+        primitives: one_primitive(n, material),
+    };
+    orient(&mut d, Vec3::ZERO, out);
+    d
+}
+
+/// A parallelogram `c, c + u, c + u + v, c + v`; its front normal is `u x v`.
+fn quad(c: Vec3, u: Vec3, v: Vec3, material: Option<u32>) -> MeshData {
+    MeshData {
+        name: "quad".into(),
+        positions: vec![c.into(), (c + u).into(), (c + u + v).into(), (c + v).into()],
+        normals: Vec::new(),
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+        primitives: one_primitive(2, material),
+    }
+}
+
+/// An axis-aligned box facing outwards.
+fn cuboid(lo: Vec3, hi: Vec3, material: Option<u32>) -> MeshData {
+    let mut p = Vec::new();
+    for i in 0..8 {
+        p.push([
+            if i & 1 == 0 { lo.x } else { hi.x },
+            if i & 2 == 0 { lo.y } else { hi.y },
+            if i & 4 == 0 { lo.z } else { hi.z },
+        ]);
+    }
+    let faces = [
+        [0, 2, 6, 4],
+        [1, 3, 7, 5],
+        [0, 1, 5, 4],
+        [2, 3, 7, 6],
+        [0, 1, 3, 2],
+        [4, 5, 7, 6],
+    ];
+    let mut t = Vec::new();
+    for f in faces {
+        t.push([f[0], f[1], f[2]]);
+        t.push([f[0], f[2], f[3]]);
+    }
+    let mut d = MeshData {
+        name: "box".into(),
+        positions: p,
+        normals: Vec::new(),
+        triangles: t,
+        primitives: one_primitive(12, material),
+    };
+    orient(&mut d, 0.5 * (lo + hi), true);
+    d
+}
+
+/// A flat `n x n` grid in the z = 0 plane (flat BVH boxes, shared edges).
+fn grid(n: u32, size: f32) -> MeshData {
+    let mut p = Vec::new();
+    for i in 0..=n {
+        for j in 0..=n {
+            p.push([
+                size * (j as f32 / n as f32 - 0.5),
+                size * (i as f32 / n as f32 - 0.5),
+                0.0,
+            ]);
+        }
+    }
+    let idx = |i: u32, j: u32| i * (n + 1) + j;
+    let mut t = Vec::new();
+    for i in 0..n {
+        for j in 0..n {
+            t.push([idx(i, j), idx(i, j + 1), idx(i + 1, j + 1)]);
+            t.push([idx(i, j), idx(i + 1, j + 1), idx(i + 1, j)]);
+        }
+    }
+    let k = t.len();
+    MeshData {
+        name: "grid".into(),
+        positions: p,
+        normals: Vec::new(),
+        triangles: t,
+        primitives: one_primitive(k, None),
+    }
+}
+
+fn soup(rng: &mut Rng, n: usize) -> MeshData {
+    let mut p = Vec::new();
+    let mut t = Vec::new();
+    for i in 0..n {
+        let c = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0;
+        for _ in 0..3 {
+            let o = (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5) * 0.6;
+            p.push((c + o).into());
+        }
+        let b = 3 * i as u32;
+        t.push([b, b + 1, b + 2]);
+    }
+    MeshData {
+        name: "soup".into(),
+        positions: p,
+        normals: Vec::new(),
+        triangles: t,
+        primitives: one_primitive(n, None),
+    }
+}
+
+fn diffuse(a: f32) -> SceneMaterial {
+    SceneMaterial {
+        base_color: [a, a, a, 1.0],
+        metallic: 0.0,
+        roughness: 1.0,
+        ior: 1.0,
+        ..Default::default()
+    }
+}
+
+fn emitter(le: f32) -> SceneMaterial {
+    SceneMaterial {
+        base_color: [0.0, 0.0, 0.0, 1.0],
+        metallic: 0.0,
+        roughness: 1.0,
+        ior: 1.0,
+        emissive: [1.0; 3],
+        emissive_strength: le,
+        ..Default::default()
+    }
+}
+
+fn glass(ior: f32) -> SceneMaterial {
+    SceneMaterial {
+        base_color: [1.0; 4],
+        metallic: 0.0,
+        roughness: 0.0,
+        transmission: 1.0,
+        ior,
+        ..Default::default()
+    }
+}
+
+/// The world matrix of a glTF camera at `eye` looking at `target` (the camera looks down its -Z).
+fn look_at(eye: Vec3, target: Vec3, up: Vec3) -> Mat4 {
+    let f = (target - eye).normalize();
+    let x = f.cross(up).normalize();
+    let y = x.cross(f);
+    Mat4::from_cols(x.extend(0.0), y.extend(0.0), (-f).extend(0.0), eye.extend(1.0))
+}
+
+fn random_transform(r: &mut Rng) -> Mat4 {
+    let q = Quat::from_xyzw(
+        r.next_f32() - 0.5,
+        r.next_f32() - 0.5,
+        r.next_f32() - 0.5,
+        r.next_f32() - 0.5,
+    )
+    .normalize();
+    let mut s = Vec3::new(
+        0.3 + 1.7 * r.next_f32(),
+        0.3 + 1.7 * r.next_f32(),
+        0.3 + 1.7 * r.next_f32(),
+    );
+    if r.next_f32() < 0.3 {
+        s.x = -s.x;
+    }
+    let t = (Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5) * 6.0;
+    Mat4::from_scale_rotation_translation(s, q, t)
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Ray queries
+
+/// Every hit on the segment, by intersecting every triangle of every instance (same triangle test, so the
+/// traversal is what is being checked), sorted by distance.
+fn brute_force(s: &ProxyScene, ray: &Ray, tmin: f32, tmax: f32) -> Vec<Hit> {
+    let mut out = Vec::new();
+    let o = Vec3A::from(ray.origin);
+    let d = Vec3A::from(ray.dir);
+    if LocalRay::new(o, d, tmin).is_none() {
+        return out;
+    }
+    for (ii, inst) in s.instances().iter().enumerate() {
+        let m = s.mesh(inst.mesh).unwrap();
+        let Some(lr) = LocalRay::new(
+            inst.to_object.transform_point3a(o),
+            inst.to_object.transform_vector3a(d),
+            tmin,
+        ) else {
+            continue;
+        };
+        for (f, t) in m.triangles.iter().enumerate() {
+            let tri = BvhTri::new(t.map(|i| m.positions[i as usize]), f as u32);
+            if let Some((t, u, v)) = lr.intersect(&tri, tmax) {
+                out.push(Hit {
+                    t,
+                    instance: ii as u32,
+                    mesh: inst.mesh,
+                    face: f as u32,
+                    u,
+                    v,
+                });
+            }
+        }
+    }
+    out.sort_by(|a, b| a.t.total_cmp(&b.t));
+    out
+}
+
+fn same_t(a: f32, b: f32) -> bool {
+    (a - b).abs() <= 1e-4 * a.abs().max(b.abs()).max(1e-6)
+}
+
+/// `got` is the hit `want` or one at the same distance (a tie the traversal may break either way).
+fn agrees(got: &Hit, want: &Hit, all: &[Hit]) -> bool {
+    if got.key() == want.key() {
+        return same_t(got.t, want.t);
+    }
+    got.t == want.t && all.iter().any(|h| h.key() == got.key() && h.t == got.t)
+}
+
+#[test]
+fn ray_queries_agree_with_brute_force_on_random_scenes() {
+    for seed in 0..4u64 {
+        let mut r = Rng::new(100 + seed);
+        let mut ts = TestScene::new();
+        let m_soup = ts.mesh(soup(&mut r, 300));
+        let m_sphere = ts.mesh(sphere(0.8, 10, 20, true, None));
+        let m_grid = ts.mesh(grid(12, 2.0));
+        let m_box = ts.mesh(cuboid(Vec3::splat(-0.5), Vec3::new(0.5, 0.2, 0.5), None));
+        let _unused = ts.mesh(soup(&mut r, 5));
+        let m_single = ts.mesh(soup(&mut r, 1));
+        for m in [m_soup, m_sphere, m_grid, m_box, m_soup, m_sphere, m_grid, m_single] {
+            let t = random_transform(&mut r);
+            ts.instance(m, t);
+        }
+        // One axis-aligned instance, so that axis-parallel rays meet flat boxes.
+        ts.instance(m_grid, Mat4::IDENTITY);
+        let s = ts.in_memory();
+        assert_eq!(s.instances().len(), 9);
+        let (lo, hi) = s.bounds();
+        let pick = |r: &mut Rng| lo + (hi - lo) * Vec3::new(r.next_f32(), r.next_f32(), r.next_f32());
+        let (mut n_hit, mut n_two) = (0, 0);
+        let n_rays = if cfg!(debug_assertions) { 700 } else { 1500 };
+        for k in 0..n_rays {
+            let o = (pick(&mut r) - 0.5 * (lo + hi)) * 1.4 + 0.5 * (lo + hi);
+            // Aim at a random point of a random face of a random instance, or anywhere in the bounds.
+            let ii = (r.next_u64() % s.instances().len() as u64) as u32;
+            let nf = s.mesh(s.instances()[ii as usize].mesh).unwrap().face_count() as u64;
+            let [a, b, c] = s.face_vertices_world(ii, (r.next_u64() % nf) as u32);
+            let (u, v) = super::sampling::uniform_triangle(r.next_2d());
+            let target = if k % 4 == 3 {
+                pick(&mut r)
+            } else {
+                a + (b - a) * u + (c - a) * v
+            };
+            let mut d = target - o;
+            match k % 7 {
+                0 => d = Vec3::new(0.0, 0.0, if d.z < 0.0 { -1.0 } else { 1.0 }),
+                1 => d.x = 0.0,
+                2 => d = Vec3::new(r.next_f32() - 0.5, r.next_f32() - 0.5, r.next_f32() - 0.5),
+                _ => {}
+            }
+            if d == Vec3::ZERO {
+                continue;
+            }
+            if k % 5 == 0 {
+                d = d.normalize();
+            }
+            let ray = Ray::new(o, d);
+            let tmin = if k % 3 == 0 { r.next_f32() * 0.5 } else { 0.0 };
+            let tmax = if k % 4 == 0 { 0.2 + r.next_f32() } else { f32::INFINITY };
+            let all = brute_force(&s, &ray, tmin, tmax);
+            let closest = s.closest_hit(&ray, tmin, tmax);
+            match (closest, all.first()) {
+                (Some(g), Some(w)) => {
+                    n_hit += 1;
+                    assert!(
+                        agrees(&g, w, &all),
+                        "seed {seed} ray {k}: closest {g:?}, brute force {w:?}"
+                    );
+                    assert_eq!(g.mesh, s.instances()[g.instance as usize].mesh);
+                }
+                (None, None) => {}
+                (g, w) => panic!("seed {seed} ray {k}: closest {g:?}, brute force {w:?}"),
+            }
+            assert_eq!(s.any_hit(&ray, tmin, tmax), !all.is_empty(), "seed {seed} ray {k}");
+            let two = s.first_two_hits(&ray, tmin, tmax);
+            let mut distinct: Vec<Hit> = Vec::new();
+            for h in &all {
+                if !distinct.iter().any(|x| x.key() == h.key()) {
+                    distinct.push(*h);
+                }
+            }
+            match (two.first, distinct.first()) {
+                (Some(g), Some(w)) => assert!(agrees(&g, w, &all), "seed {seed} ray {k}: first {g:?} vs {w:?}"),
+                (None, None) => {}
+                (g, w) => panic!("seed {seed} ray {k}: first {g:?}, brute force {w:?}"),
+            }
+            match (two.second, distinct.get(1)) {
+                (Some(g), Some(w)) => {
+                    n_two += 1;
+                    assert!(agrees(&g, w, &all), "seed {seed} ray {k}: second {g:?} vs {w:?}");
+                    assert_ne!(two.first.unwrap().key(), g.key());
+                    assert!(two.first.unwrap().t <= g.t);
+                }
+                (None, None) => {}
+                (g, w) => panic!("seed {seed} ray {k}: second {g:?}, brute force {w:?}"),
+            }
+        }
+        assert!(
+            n_hit > n_rays / 3 && n_two > n_rays / 5,
+            "too few hits to test anything: {n_hit} {n_two}"
+        );
+    }
+}
+
+#[test]
+fn first_two_hits_find_both_sides_of_an_occluder() {
+    let mut ts = TestScene::new();
+    let b = ts.mesh(cuboid(Vec3::splat(-0.5), Vec3::splat(0.5), None));
+    let floor = ts.mesh(quad(Vec3::new(-5.0, -5.0, -2.0), Vec3::X * 10.0, Vec3::Y * 10.0, None));
+    ts.instance(b, Mat4::IDENTITY);
+    ts.instance(floor, Mat4::IDENTITY);
+    let s = ts.in_memory();
+    let two = s.first_two_hits(&Ray::new(Vec3::new(0.1, 0.2, 3.0), -Vec3::Z), 0.0, f32::INFINITY);
+    let (h1, h2) = (two.first.unwrap(), two.second.unwrap());
+    assert_eq!((h1.instance, h2.instance), (0, 0));
+    assert!((h1.t - 2.5).abs() < 1e-6 && (h2.t - 3.5).abs() < 1e-6);
+    let s1 = s.surface(&h1);
+    let s2 = s.surface(&h2);
+    assert!((s1.ng - Vec3::Z).length() < 1e-6 && (s2.ng + Vec3::Z).length() < 1e-6);
+    // Through the box's top diagonal: both faces of the top are hit at the same distance, the two hits are
+    // those two distinct faces.
+    let two = s.first_two_hits(&Ray::new(Vec3::new(0.0, 0.0, 3.0), -Vec3::Z), 0.0, f32::INFINITY);
+    let (h1, h2) = (two.first.unwrap(), two.second.unwrap());
+    assert_ne!(h1.face, h2.face);
+    assert_eq!(h1.t, h2.t);
+    // A segment that ends inside the box sees one face only.
+    let two = s.first_two_hits(&Ray::new(Vec3::new(0.1, 0.2, 3.0), -Vec3::Z), 0.0, 3.0);
+    assert!(two.first.is_some() && two.second.is_none());
+    assert!(s.any_hit(&Ray::new(Vec3::new(0.1, 0.2, 3.0), -Vec3::Z), 0.0, 2.6));
+    assert!(!s.any_hit(&Ray::new(Vec3::new(0.1, 0.2, 3.0), -Vec3::Z), 0.0, 2.4));
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Loading
+
+#[test]
+fn a_store_loads_into_a_proxy_with_instances_materials_lights_and_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut ts = TestScene::new();
+    let red = ts.material(diffuse(0.5));
+    let glow = ts.material(emitter(3.0));
+    let mut q = quad(Vec3::ZERO, Vec3::X, Vec3::Y, None);
+    q.triangles.push([0, 1, 3]);
+    q.primitives = vec![
+        Primitive {
+            material: Some(red),
+            first_triangle: 0,
+            triangle_count: 2,
+        },
+        Primitive {
+            material: Some(glow),
+            first_triangle: 2,
+            triangle_count: 1,
+        },
+    ];
+    q.normals = vec![[0.0, 0.0, 1.0]; 4];
+    let m = ts.mesh(q);
+    let culled = ts.mesh(quad(Vec3::ZERO, Vec3::X, Vec3::Y, None));
+    ts.instance(m, Mat4::from_translation(Vec3::new(0.0, 0.0, 1.0)));
+    ts.instance(m, Mat4::from_scale(Vec3::new(-2.0, 1.0, 1.0)));
+    ts.instance(culled, Mat4::ZERO);
+    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 5.0)), 40.0);
+    ts.light(
+        SceneLightKind::Point,
+        7.0,
+        Mat4::from_translation(Vec3::new(1.0, 2.0, 3.0)),
+    );
+    ts.light(
+        SceneLightKind::Spot {
+            inner_cone_angle: 0.1,
+            outer_cone_angle: 0.3,
+        },
+        5.0,
+        Mat4::from_rotation_x(std::f32::consts::FRAC_PI_2),
+    );
+    ts.light(SceneLightKind::Directional, 2.0, Mat4::IDENTITY);
+    let s = ts.load(dir.path());
+
+    // The zero-scale instance is left out; the others keep their own transforms (not flattened).
+    assert_eq!(s.instances().len(), 2);
+    assert_eq!(s.triangle_count(), 3 + 2);
+    assert!(s.memory_bytes() > 0);
+    let pm = s.mesh(m).unwrap();
+    assert_eq!(pm.face_material(0), Some(red));
+    assert_eq!(pm.face_material(2), Some(glow));
+    assert_eq!(s.materials().len(), 3);
+
+    // Lights: three punctual, then one emissive triangle per instance.
+    assert_eq!(s.lights().len(), 5);
+    match &s.lights()[0].kind {
+        LightKind::Point {
+            position, intensity, ..
+        } => {
+            assert_eq!(*position, Vec3::new(1.0, 2.0, 3.0));
+            assert_eq!(*intensity, Vec3::splat(7.0));
+        }
+        k => panic!("{k:?}"),
+    }
+    match &s.lights()[1].kind {
+        LightKind::Spot {
+            direction,
+            cos_inner,
+            cos_outer,
+            ..
+        } => {
+            // -Z rotated by +90 degrees about X points along +Y.
+            assert!((*direction - Vec3::Y).length() < 1e-6, "{direction}");
+            assert!((*cos_inner - 0.1f32.cos()).abs() < 1e-6 && (*cos_outer - 0.3f32.cos()).abs() < 1e-6);
+        }
+        k => panic!("{k:?}"),
+    }
+    assert!(matches!(s.lights()[2].kind, LightKind::Directional { direction, .. } if direction == -Vec3::Z));
+    for (k, inst) in [(3usize, 0u32), (4, 1)] {
+        match &s.lights()[k].kind {
+            LightKind::Triangle {
+                instance,
+                face,
+                normal,
+                area,
+                radiance,
+                ..
+            } => {
+                assert_eq!((*instance, *face), (inst, 2));
+                assert_eq!(s.emitter_of(inst, 2), Some(k as u32));
+                assert_eq!(*radiance, Vec3::splat(3.0));
+                // The mirrored instance keeps its front side (glTF: a negative determinant flips winding).
+                assert!((*normal - Vec3::Z).length() < 1e-6, "{normal}");
+                assert!((*area - if inst == 0 { 0.5 } else { 1.0 }).abs() < 1e-6);
+            }
+            k => panic!("{k:?}"),
+        }
+    }
+    assert_eq!(s.emitter_of(0, 0), None);
+
+    // The camera comes from its node.
+    let c = s.camera(1.0);
+    assert_eq!(c.position, Vec3::new(0.0, 0.0, 5.0));
+    assert!(matches!(c.projection, CameraProjection::Perspective { yfov } if (yfov - 40f32.to_radians()).abs() < 1e-6));
+
+    // A ray down onto the first instance hits the red face at z = 1, with the stored shading normal.
+    let h = s
+        .closest_hit(&Ray::new(Vec3::new(0.7, 0.2, 3.0), -Vec3::Z), 0.0, f32::INFINITY)
+        .unwrap();
+    assert_eq!((h.instance, h.mesh), (0, m));
+    assert!((h.t - 2.0).abs() < 1e-6);
+    let sh = s.surface(&h);
+    assert!((sh.position - Vec3::new(0.7, 0.2, 1.0)).length() < 1e-6);
+    assert_eq!(sh.material, red);
+    assert!((sh.ns - Vec3::Z).length() < 1e-6);
+    // The mirrored instance spans x in [-2, 0].
+    let h = s
+        .closest_hit(&Ray::new(Vec3::new(-1.5, 0.9, -3.0), Vec3::Z), 0.0, f32::INFINITY)
+        .unwrap();
+    assert_eq!(h.instance, 1);
+    let sh = s.surface(&h);
+    assert!((sh.position - Vec3::new(-1.5, 0.9, 0.0)).length() < 1e-6);
+    assert!((sh.ng - Vec3::Z).length() < 1e-6);
+}
+
+#[test]
+fn a_damaged_store_file_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut ts = TestScene::new();
+    let m = ts.mesh(sphere(1.0, 6, 8, true, None));
+    ts.instance(m, Mat4::IDENTITY);
+    let store = write_store(dir.path(), ts.scene, &ts.meshes);
+    let entry = store.generation(None).unwrap().meshes[0].clone();
+    let path = dir.path().join(entry.geometry.as_ref().unwrap());
+    let good = std::fs::read(&path).unwrap();
+    for i in (0..good.len()).step_by(7) {
+        let mut bad = good.clone();
+        bad[i] ^= 0x55;
+        std::fs::write(&path, &bad).unwrap();
+        if let Err(e) = ProxyScene::load(&store, None) {
+            assert!(e.to_string().contains("m000000.geom"), "{e}");
+        }
+    }
+    std::fs::write(&path, &good[..good.len() / 2]).unwrap();
+    assert!(ProxyScene::load(&store, None).is_err());
+    std::fs::write(&path, &good).unwrap();
+    assert_eq!(
+        ProxyScene::load(&store, None).unwrap().triangle_count(),
+        2 * 8 + 2 * 8 * 4
+    );
+    assert!(ProxyScene::load(&store, Some(9)).is_err());
+}
+
+#[test]
+fn bad_mesh_data_is_an_error_not_a_panic() {
+    let mut ts = TestScene::new();
+    let mut q = quad(Vec3::ZERO, Vec3::X, Vec3::Y, Some(5));
+    let m = ts.mesh(q.clone());
+    ts.instance(m, Mat4::IDENTITY);
+    let scene = ts.scene.clone();
+    let e = ProxyScene::from_meshes(&scene, vec![(0, q.clone())])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("material"), "{e}");
+    q.primitives[0].material = None;
+    q.triangles.push([0, 1, 9]);
+    let e = ProxyScene::from_meshes(&scene, vec![(0, q.clone())])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("past 4"), "{e}");
+    q.triangles.pop();
+    q.normals = vec![[0.0; 3]];
+    assert!(ProxyScene::from_meshes(&scene, vec![(0, q.clone())]).is_err());
+    q.normals.clear();
+    q.positions[0][1] = f32::NAN;
+    assert!(ProxyScene::from_meshes(&scene, vec![(0, q.clone())]).is_err());
+    q.positions[0][1] = 0.0;
+    q.primitives[0].triangle_count = 1;
+    assert!(ProxyScene::from_meshes(&scene, vec![(0, q.clone())]).is_err());
+    assert!(ProxyScene::from_meshes(&scene, vec![(3, quad(Vec3::ZERO, Vec3::X, Vec3::Y, None))]).is_err());
+    // An empty scene is fine and renders the background.
+    let s = ProxyScene::from_meshes(&Scene::default(), Vec::new()).unwrap();
+    let img = render(
+        &s,
+        &RenderOptions {
+            width: 4,
+            height: 3,
+            spp: 2,
+            background: [0.5, 0.25, 1.0],
+            ..Default::default()
+        },
+    );
+    assert!(img.pixels.iter().all(|p| *p == [0.5, 0.25, 1.0]));
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Analytic renders
+
+fn opts(w: u32, h: u32, spp: u32, max_depth: u32) -> RenderOptions {
+    RenderOptions {
+        width: w,
+        height: h,
+        spp,
+        seed: 7,
+        max_depth,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn white_furnace_converges_to_emission_over_one_minus_albedo() {
+    // A closed diffuse sphere of albedo a emitting Le inwards: the radiance everywhere inside is
+    // Le / (1 - a), whatever the tessellation (with flat facets the BSDF is exactly Lambertian).
+    let dir = tempfile::tempdir().unwrap();
+    for &(a, le, tol) in &[(0.5f32, 1.0f32, 0.06f32), (0.8, 0.5, 0.12)] {
+        let mut ts = TestScene::new();
+        let mut m = diffuse(a);
+        m.emissive = [1.0; 3];
+        m.emissive_strength = le;
+        let mat = ts.material(m);
+        let sph = ts.mesh(sphere(1.0, 10, 20, false, Some(mat)));
+        ts.instance(sph, Mat4::IDENTITY);
+        ts.camera(Mat4::from_translation(Vec3::new(0.1, -0.2, 0.3)), 90.0);
+        let s = ts.load(&dir.path().join(format!("f{a}")));
+        let img = render(&s, &opts(8, 8, 384, 1000));
+        let want = le / (1.0 - a);
+        let mean = img.mean();
+        for k in 0..3 {
+            assert!(
+                (mean[k] as f32 - want).abs() < 0.01 * want,
+                "albedo {a}: mean {mean:?}, want {want}"
+            );
+        }
+        // Each pixel alone, within its noise (longer paths at higher albedo are noisier).
+        for p in &img.pixels {
+            assert!((p[1] - want).abs() < tol * want, "albedo {a}: pixel {p:?}, want {want}");
+        }
+    }
+}
+
+/// The expected radiance of a pixel and its spread over the pixel: the mean and standard deviation of `f`
+/// over a 16 x 16 grid of rays through the pixel.
+fn pixel_stats(c: &Camera, w: u32, h: u32, x: u32, y: u32, f: impl Fn(Ray) -> f32) -> (f32, f32) {
+    let (mut s, mut s2) = (0.0f64, 0.0f64);
+    for i in 0..16 {
+        for j in 0..16 {
+            let r = c.generate_ray(
+                w,
+                h,
+                x as f32 + (i as f32 + 0.5) / 16.0,
+                y as f32 + (j as f32 + 0.5) / 16.0,
+            );
+            let v = f(r) as f64;
+            s += v;
+            s2 += v * v;
+        }
+    }
+    let m = s / 256.0;
+    (m as f32, (s2 / 256.0 - m * m).max(0.0).sqrt() as f32)
+}
+
+fn plane_under_light(kind: SceneLightKind, intensity: f32, light: Mat4, albedo: f32) -> ProxyScene {
+    let mut ts = TestScene::new();
+    let m = ts.material(diffuse(albedo));
+    let plane = ts.mesh(quad(
+        Vec3::new(-100.0, -100.0, 0.0),
+        Vec3::X * 200.0,
+        Vec3::Y * 200.0,
+        Some(m),
+    ));
+    ts.instance(plane, Mat4::IDENTITY);
+    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 3.0)), 60.0);
+    ts.light(kind, intensity, light);
+    ts.in_memory()
+}
+
+#[test]
+fn point_and_spot_lights_over_a_diffuse_plane_match_the_inverse_square_law() {
+    let (a, i, h) = (0.5f32, 10.0f32, 1.0f32);
+    let light_pos = Vec3::new(0.2, -0.1, h);
+    let (inner, outer) = (15f32.to_radians(), 40f32.to_radians());
+    for spot in [false, true] {
+        let kind = if spot {
+            SceneLightKind::Spot {
+                inner_cone_angle: inner,
+                outer_cone_angle: outer,
+            }
+        } else {
+            SceneLightKind::Point
+        };
+        let s = plane_under_light(kind, i, Mat4::from_translation(light_pos), a);
+        let (n, spp) = (24, 256);
+        let img = render(&s, &opts(n, n, spp, 4));
+        let cam = s.camera(1.0);
+        let analytic = |r: Ray| {
+            let t = -r.origin.z / r.dir.z;
+            let q = r.at(t);
+            let d = light_pos - q;
+            let r2 = d.length_squared();
+            let cos = h / r2.sqrt();
+            let cone = if spot {
+                spot_falloff((-d.normalize()).dot(-Vec3::Z), inner.cos(), outer.cos())
+            } else {
+                1.0
+            };
+            a / std::f32::consts::PI * i * cos / r2 * cone
+        };
+        let peak = a / std::f32::consts::PI * i / (h * h);
+        let mut worst = 0.0f32;
+        let mut bias = 0.0f64;
+        for y in 0..n {
+            for x in 0..n {
+                let (want, spread) = pixel_stats(&cam, n, n, x, y, analytic);
+                let got = img.get(x, y)[0];
+                let err = (got - want).abs();
+                worst = worst.max(err / want.max(1e-6));
+                bias += ((got - want) / want.max(1e-6)) as f64;
+                // Jittered samples of the pixel: the error is noise of standard deviation spread / sqrt(spp).
+                assert!(
+                    err <= 5.0 * spread / (spp as f32).sqrt() + 2e-3 * want + 1e-5 * peak,
+                    "spot {spot} pixel ({x}, {y}): got {got}, want {want}"
+                );
+            }
+        }
+        // No bias: the per-pixel errors are jitter noise around the footprint average.
+        let bias = bias / (n * n) as f64;
+        assert!(bias.abs() < 3e-3, "spot {spot}: mean relative error {bias}");
+        assert!(spot || worst < 0.02, "worst relative error {worst}");
+    }
+}
+
+#[test]
+fn a_directional_light_lights_a_plane_uniformly() {
+    let (a, e) = (0.7f32, 3.0f32);
+    let tilt = 30f32.to_radians();
+    let s = plane_under_light(SceneLightKind::Directional, e, Mat4::from_rotation_x(tilt), a);
+    let img = render(&s, &opts(8, 8, 2, 3));
+    let want = a / std::f32::consts::PI * e * tilt.cos();
+    for p in &img.pixels {
+        assert!((p[0] - want).abs() < 1e-4 * want, "{p:?} vs {want}");
+    }
+}
+
+#[test]
+fn a_mirror_creates_no_energy() {
+    // A mirror ball inside a black sphere that emits Le: every pixel sees Le, directly or in the mirror.
+    let mut ts = TestScene::new();
+    let em = ts.material(emitter(1.0));
+    let mirror = ts.material(SceneMaterial {
+        base_color: [1.0; 4],
+        metallic: 1.0,
+        roughness: 0.0,
+        ..Default::default()
+    });
+    let enclosure = ts.mesh(sphere(5.0, 12, 24, false, Some(em)));
+    let ball = ts.mesh(sphere(1.0, 12, 24, true, Some(mirror)));
+    ts.instance(enclosure, Mat4::IDENTITY);
+    ts.instance(ball, Mat4::IDENTITY);
+    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 3.0)), 50.0);
+    let s = ts.in_memory();
+    let img = render(&s, &opts(16, 16, 8, 16));
+    for p in &img.pixels {
+        assert!(p[0] <= 1.0 + 1e-5 && p[0] >= 1.0 - 1e-3, "{p:?}");
+    }
+    // The centre pixel really is the mirror.
+    let c = s.camera(1.0);
+    let h = s
+        .closest_hit(&c.generate_ray(16, 16, 8.0, 8.0), 0.0, f32::INFINITY)
+        .unwrap();
+    assert_eq!(h.instance, 1);
+}
+
+#[test]
+fn glass_creates_no_energy_and_a_slab_transmits_what_fresnel_leaves() {
+    // A glass ball in a uniform environment: a lossless dielectric returns the environment everywhere.
+    let mut ts = TestScene::new();
+    let g = ts.material(glass(1.5));
+    let ball = ts.mesh(sphere(1.0, 10, 20, true, Some(g)));
+    ts.instance(ball, Mat4::IDENTITY);
+    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 3.0)), 45.0);
+    let s = ts.in_memory();
+    let mut o = opts(12, 12, 16, 64);
+    o.background = [1.0; 3];
+    let img = render(&s, &o);
+    for p in &img.pixels {
+        assert!(p[0] <= 1.0 + 1e-4, "{p:?}");
+    }
+    // Only a path trapped by total internal reflection between the facets until `max_depth` loses light.
+    assert!(img.mean()[0] > 0.99, "{:?}", img.mean());
+
+    // A slab in front of an emitter, seen at normal incidence: T = (1 - R) / (1 + R) with the multiple
+    // reflections inside the slab, R = ((n - 1) / (n + 1))^2.
+    for ior in [1.5f32, 2.4] {
+        let mut ts = TestScene::new();
+        let g = ts.material(glass(ior));
+        let em = ts.material(emitter(1.0));
+        let slab = ts.mesh(cuboid(
+            Vec3::new(-50.0, -50.0, -0.1),
+            Vec3::new(50.0, 50.0, 0.1),
+            Some(g),
+        ));
+        let wall = ts.mesh(quad(
+            Vec3::new(-100.0, -100.0, -1.0),
+            Vec3::X * 200.0,
+            Vec3::Y * 200.0,
+            Some(em),
+        ));
+        ts.instance(slab, Mat4::IDENTITY);
+        ts.instance(wall, Mat4::IDENTITY);
+        ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 2.0)), 5.0);
+        let s = ts.in_memory();
+        let img = render(&s, &opts(16, 16, 64, 64));
+        let r = ((ior - 1.0) / (ior + 1.0)).powi(2);
+        let want = (1.0 - r) / (1.0 + r);
+        let mean = img.mean()[0] as f32;
+        assert!(
+            (mean - want).abs() < 0.01 * want,
+            "ior {ior}: transmitted {mean}, want {want}"
+        );
+        assert!(img.pixels.iter().all(|p| p[0] <= 1.0 + 1e-5));
+    }
+}
+
+fn mixed_scene() -> ProxyScene {
+    let mut ts = TestScene::new();
+    let white = ts.material(diffuse(0.7));
+    let glossy = ts.material(SceneMaterial {
+        base_color: [0.9, 0.6, 0.3, 1.0],
+        metallic: 0.6,
+        roughness: 0.3,
+        ..Default::default()
+    });
+    let g = ts.material(glass(1.5));
+    let em = ts.material(emitter(4.0));
+    let floor = ts.mesh(quad(
+        Vec3::new(-3.0, -3.0, 0.0),
+        Vec3::X * 6.0,
+        Vec3::Y * 6.0,
+        Some(white),
+    ));
+    let back = ts.mesh(quad(
+        Vec3::new(-3.0, 3.0, 0.0),
+        Vec3::X * 6.0,
+        Vec3::Z * 4.0,
+        Some(white),
+    ));
+    let lamp = ts.mesh(quad(Vec3::new(-0.5, -0.5, 3.0), Vec3::Y, Vec3::X, Some(em)));
+    let ball = ts.mesh(sphere(0.6, 8, 16, true, Some(glossy)));
+    let gball = ts.mesh(sphere(0.5, 8, 16, true, Some(g)));
+    for m in [floor, back, lamp] {
+        ts.instance(m, Mat4::IDENTITY);
+    }
+    ts.instance(ball, Mat4::from_translation(Vec3::new(-0.8, 0.5, 0.6)));
+    ts.instance(gball, Mat4::from_translation(Vec3::new(0.9, -0.2, 0.5)));
+    ts.light(
+        SceneLightKind::Point,
+        3.0,
+        Mat4::from_translation(Vec3::new(2.0, -1.0, 2.5)),
+    );
+    ts.camera(
+        look_at(Vec3::new(0.0, -5.0, 2.0), Vec3::new(0.0, 0.0, 0.7), Vec3::Z),
+        50.0,
+    );
+    ts.in_memory()
+}
+
+#[test]
+fn renders_are_bit_identical_across_thread_counts() {
+    let s = mixed_scene();
+    let o = opts(24, 17, 4, 8);
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| render(&s, &o));
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap()
+        .install(|| render(&s, &o));
+    let bits = |i: &Image| i.pixels.iter().flat_map(|p| p.map(f32::to_bits)).collect::<Vec<_>>();
+    assert_eq!(bits(&one), bits(&two));
+    assert!(one.mean()[0] > 0.0);
+    let mut o2 = o.clone();
+    o2.seed += 1;
+    assert_ne!(bits(&render(&s, &o2)), bits(&one));
+}
+
+/// Checks, at every event, what the importance gathering relies on.
+#[derive(Default)]
+struct Checker {
+    hits: u64,
+    nee: u64,
+    occluded: u64,
+    paths: u64,
+    pending: Vec<(u32, Vec3)>,
+}
+
+impl PathObserver for Checker {
+    fn on_hit(&mut self, depth: u32, v: &PathVertex) {
+        self.hits += 1;
+        assert!(v.sharpness > 0.0 && v.sharpness <= 1.0);
+        assert!(v.w_in.dot(v.normal) <= 1e-5, "shading normal faces the arriving path");
+        if depth == 0 {
+            assert_eq!(v.sharpness, 1.0);
+            assert_eq!(v.beta, Vec3::ONE);
+        }
+    }
+
+    fn on_nee(&mut self, e: &NeeEvent<'_>, rng: &mut Rng) {
+        self.nee += 1;
+        let d = e.sample;
+        assert!((d.radiance - d.f * d.irradiance).abs().max_element() <= 1e-6 * d.radiance.max_element().max(1.0));
+        if d.visibility == Visibility::Occluded {
+            self.occluded += 1;
+            // The occluder is on the segment from the light sample to the vertex.
+            let (ray, tmax) = segment_ray(
+                d.light.point,
+                d.light.normal,
+                e.vertex.position,
+                e.vertex.geometric_normal,
+            );
+            assert!(e.scene.first_two_hits(&ray, 0.0, tmax).first.is_some());
+        }
+        if d.visibility == Visibility::Visible {
+            self.pending.push((e.depth, d.radiance));
+        }
+        // Another light sample at the same vertex, leaving the sampled light out, is possible.
+        if let Some(other) = e
+            .scene
+            .sample_direct(e.vertex.position, e.bsdf, e.wo, rng, Some(d.light.light))
+        {
+            assert_ne!(other.light.light, d.light.light);
+        }
+        if let Some(edges) = d.light.shape.edges() {
+            assert!(edges.iter().all(|x| x.length() > 0.0));
+        }
+    }
+
+    fn on_path_end(&mut self, p: &PathRecord) {
+        self.paths += 1;
+        for (depth, r) in self.pending.drain(..) {
+            assert_eq!(p.vertices[depth as usize].direct, r);
+        }
+        let mut s = 1.0f32;
+        for (j, v) in p.vertices.iter().enumerate() {
+            assert!((v.sharpness - s).abs() < 1e-6, "vertex {j}");
+            if let Some(sc) = v.scatter {
+                s *= 2.0 / (1.0 + (-0.1 * sc.rho).exp()) - 1.0;
+                if j + 1 < p.vertices.len() {
+                    let b = v.beta * sc.weight;
+                    let nb = p.vertices[j + 1].beta;
+                    assert!((b - nb).abs().max_element() <= 1e-5 * nb.max_element().max(1.0));
+                }
+            }
+        }
+        let mut first = None;
+        p.walk_back(|j, v, l_in| {
+            if j == 0 {
+                first = Some(v.emitted + v.direct + v.scatter.map_or(Vec3::ZERO, |s| s.weight * l_in));
+            }
+        });
+        let est = first.unwrap_or(p.escaped);
+        let tol = 1e-4 * p.radiance.max_element().max(1.0);
+        assert!((est - p.radiance).abs().max_element() <= tol, "{est} vs {}", p.radiance);
+    }
+}
+
+struct Counter(u64);
+
+impl PathObserver for Counter {
+    fn on_hit(&mut self, _depth: u32, _v: &PathVertex) {
+        self.0 += 1;
+    }
+}
+
+#[test]
+fn the_observer_sees_every_event_and_paths_add_up() {
+    let s = mixed_scene();
+    let (img, obs) = render_observed(&s, &opts(16, 12, 4, 8), |_| Checker::default(), None);
+    assert_eq!(obs.len(), 3);
+    let hits: u64 = obs.iter().map(|o| o.hits).sum();
+    let nee: u64 = obs.iter().map(|o| o.nee).sum();
+    let occ: u64 = obs.iter().map(|o| o.occluded).sum();
+    let paths: u64 = obs.iter().map(|o| o.paths).sum();
+    assert_eq!(paths, 16 * 12 * 4);
+    assert!(hits > paths && nee > paths / 2 && occ > 0, "{hits} {nee} {occ}");
+    // The extra light samples drew from the paths' streams; an observer that draws nothing sees the
+    // plain render.
+    assert_ne!(img, render(&s, &opts(16, 12, 4, 8)));
+    let (quiet, _) = render_observed(&s, &opts(16, 12, 4, 8), |_| Counter(0), None);
+    assert_eq!(quiet, render(&s, &opts(16, 12, 4, 8)));
+    // Progress reaches every row.
+    let done = std::sync::atomic::AtomicU64::new(0);
+    render_with_progress(&s, &opts(8, 6, 1, 2), &|d, t| {
+        assert_eq!(t, 6);
+        done.fetch_max(d, std::sync::atomic::Ordering::Relaxed);
+    });
+    assert_eq!(done.into_inner(), 6);
+}
+
+#[test]
+fn light_sampling_and_bsdf_sampling_agree_on_an_area_light() {
+    // Direct light from an emitter over a diffuse plane with MIS equals a brute-force estimate: below a
+    // square emitter of radiance Le and half size b at height h, the irradiance at the centre is
+    // 4 Le * F(b, h) with the form factor of a rectangle; compare with the renderer's pixel at the centre.
+    let (le, h, b, a) = (2.0f32, 1.0f32, 0.5f32, 0.6f32);
+    let mut ts = TestScene::new();
+    let white = ts.material(diffuse(a));
+    let em = ts.material(emitter(le));
+    let plane = ts.mesh(quad(
+        Vec3::new(-50.0, -50.0, 0.0),
+        Vec3::X * 100.0,
+        Vec3::Y * 100.0,
+        Some(white),
+    ));
+    let lamp = ts.mesh(quad(
+        Vec3::new(-b, -b, h),
+        Vec3::Y * (2.0 * b),
+        Vec3::X * (2.0 * b),
+        Some(em),
+    ));
+    ts.instance(plane, Mat4::IDENTITY);
+    ts.instance(lamp, Mat4::IDENTITY);
+    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 0.5)), 0.5);
+    let s = ts.in_memory();
+    // Emitter faces down.
+    let ls = s.sample_light_point(Vec3::ZERO, 0.5, glam::Vec2::splat(0.5)).unwrap();
+    assert!(ls.normal.z < 0.0 && ls.incident.x > 0.0);
+    let img = render(&s, &opts(2, 2, 4000, 1));
+    // Irradiance under the centre of a square of side 2b at height h: pi Le times four corner form factors
+    // of a b x b rectangle, F = (1 / pi) s atan(s) with s = x / sqrt(1 + x^2), x = b / h.
+    let x = b / h;
+    let sx = x / (1.0 + x * x).sqrt();
+    let e = 4.0 * le * sx * sx.atan();
+    let want = a / std::f32::consts::PI * e;
+    let got = img.mean()[0] as f32;
+    assert!((got - want).abs() < 0.02 * want, "got {got}, want {want}");
+}
+
+/// A closed, bumpy sphere of about `2 n^2` triangles with smooth normals.
+fn bumpy_sphere(n: u32) -> MeshData {
+    let mut d = sphere(1.0, n, n, true, None);
+    for p in &mut d.positions {
+        let v = Vec3::from(*p);
+        let th = v.z.clamp(-1.0, 1.0).acos();
+        let ph = v.y.atan2(v.x);
+        let r = 1.0 + 0.05 * (13.0 * th).sin() * (17.0 * ph).sin();
+        *p = (v * r).into();
+    }
+    d.normals = d.positions.iter().map(|p| Vec3::from(*p).normalize().into()).collect();
+    d
+}
+
+/// Ray throughput on a ~1M-triangle mesh (run with `cargo test --release -- --ignored --nocapture
+/// trace::tests::bench`). Not a test: timings belong in benchmarks; this only prints.
+#[test]
+#[ignore]
+fn bench_ray_queries_on_a_million_triangles() {
+    use rayon::prelude::*;
+    use std::time::Instant;
+    let mut ts = TestScene::new();
+    let m = ts.mesh(bumpy_sphere(708));
+    ts.instance(m, Mat4::IDENTITY);
+    let t0 = Instant::now();
+    let s = ts.in_memory();
+    eprintln!(
+        "build: {} triangles in {:.2} s, proxy memory {:.1} MiB",
+        s.triangle_count(),
+        t0.elapsed().as_secs_f64(),
+        s.memory_bytes() as f64 / (1 << 20) as f64
+    );
+    let n = 1 << 19;
+    let cam = Camera::framing(Vec3::splat(-0.75), Vec3::splat(0.75), 1.0);
+    let side = (n as f32).sqrt() as u32;
+    let primary: Vec<Ray> = (0..side * side)
+        .map(|i| cam.generate_ray(side, side, (i % side) as f32 + 0.5, (i / side) as f32 + 0.5))
+        .collect();
+    let mut r = Rng::new(5);
+    let random: Vec<Ray> = (0..n)
+        .map(|_| {
+            let o = (Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5) * 2.4;
+            let d = super::sampling::cosine_hemisphere(r.next_2d());
+            let f = super::sampling::Frame::from_normal(
+                (Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5).normalize_or(Vec3::Z),
+            );
+            Ray::new(o, f.to_world(d))
+        })
+        .collect();
+    {
+        // Baseline: obvhs's own traversal and Möller-Trumbore test on the same mesh (one thread).
+        let d = bumpy_sphere(708);
+        let tris: Vec<obvhs::triangle::Triangle> = d
+            .triangles
+            .iter()
+            .map(|t| obvhs::triangle::Triangle {
+                v0: d.positions[t[0] as usize].into(),
+                v1: d.positions[t[1] as usize].into(),
+                v2: d.positions[t[2] as usize].into(),
+            })
+            .collect();
+        let bvh = obvhs::cwbvh::builder::build_cwbvh_from_tris(
+            &tris,
+            obvhs::BvhBuildParams::medium_build(),
+            &mut std::time::Duration::default(),
+        );
+        let bt: Vec<_> = bvh.primitive_indices.iter().map(|&i| tris[i as usize]).collect();
+        let t = Instant::now();
+        let mut hits = 0;
+        for ray in &random {
+            let r = obvhs::ray::Ray::new_inf(ray.origin.into(), ray.dir.into());
+            let mut h = obvhs::ray::RayHit::none();
+            if bvh.ray_traverse(r, &mut h, |r, id| bt[id].intersect(r)) {
+                hits += 1;
+            }
+        }
+        eprintln!(
+            "obvhs baseline closest random: {:.2} Mrays/s ({hits})",
+            random.len() as f64 / t.elapsed().as_secs_f64() / 1e6
+        );
+    }
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let run = |name: &str, rays: &[Ray], any: bool| {
+                let t = Instant::now();
+                let hits: usize = rays
+                    .par_chunks(4096)
+                    .map(|c| {
+                        c.iter()
+                            .filter(|ray| {
+                                if any {
+                                    s.any_hit(ray, 0.0, f32::INFINITY)
+                                } else {
+                                    s.closest_hit(ray, 0.0, f32::INFINITY).is_some()
+                                }
+                            })
+                            .count()
+                    })
+                    .sum();
+                let secs = t.elapsed().as_secs_f64();
+                eprintln!(
+                    "{threads} thread(s) {name}: {:.2} Mrays/s ({hits} of {} hit)",
+                    rays.len() as f64 / secs / 1e6,
+                    rays.len()
+                );
+            };
+            let t = Instant::now();
+            let o = RenderOptions {
+                width: 128,
+                height: 128,
+                spp: 4,
+                max_depth: 8,
+                background: [1.0; 3],
+                camera: Some(cam),
+                ..Default::default()
+            };
+            let img = render(&s, &o);
+            eprintln!(
+                "{threads} thread(s) render 128x128x4 (sky light, no NEE lights): {:.3} s, mean {:?}",
+                t.elapsed().as_secs_f64(),
+                img.mean()
+            );
+            run("closest_hit primary", &primary, false);
+            run("any_hit primary", &primary, true);
+            run("closest_hit random", &random, false);
+            run("any_hit random", &random, true);
+        });
+    }
+}
