@@ -1,0 +1,1 @@
+//! Importance gathering (to be written).
