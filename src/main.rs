@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use meshlight::export::{self, ExportOptions};
 use meshlight::ingest::{self, ImportOptions};
+use meshlight::job::predecimate;
 use meshlight::store::Store;
 use meshlight::util::{default_memory_limit, human_bytes, parse_size};
 use meshlight::{info, Error};
@@ -59,6 +60,53 @@ enum Command {
         #[arg(long, default_value = "latest", value_name = "N|latest")]
         generation: String,
     },
+    /// Reduce every mesh of the imported scene by quadric decimation into the proxy generation, with the
+    /// collapse histories that map it back to the originals.
+    Predecimate {
+        /// The store directory.
+        store: PathBuf,
+        /// Fraction of the vertices removed from every mesh above the threshold, e.g. 0.9.
+        #[arg(
+            long,
+            value_name = "R",
+            conflicts_with = "target_vertices",
+            required_unless_present = "target_vertices"
+        )]
+        reduction: Option<f64>,
+        /// Vertices to keep in the whole scene (over the meshes above the threshold) instead of --reduction.
+        #[arg(long, value_name = "N")]
+        target_vertices: Option<u64>,
+        /// Meshes with at most this many vertices are not reduced.
+        #[arg(long, value_name = "N", default_value_t = predecimate::DEFAULT_VERTEX_THRESHOLD)]
+        vertex_threshold: u64,
+    },
+    /// Path-trace a generation of a store from the scene camera: PNG (tone-mapped) or EXR (linear).
+    Render {
+        /// The store directory.
+        store: PathBuf,
+        /// The image to write (.png or .exr).
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Generation to render: a number or `latest`.
+        #[arg(long, default_value = "latest", value_name = "N|latest")]
+        generation: String,
+        /// Samples per pixel.
+        #[arg(long, default_value_t = 64)]
+        spp: u32,
+        #[arg(long, default_value_t = 800)]
+        width: u32,
+        #[arg(long, default_value_t = 600)]
+        height: u32,
+        /// Seed of the random streams (the image depends only on it, not on --threads).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Longest path, in bounces.
+        #[arg(long, default_value_t = 16)]
+        max_depth: u32,
+        /// Constant background radiance (grey).
+        #[arg(long, default_value_t = 0.0)]
+        background: f32,
+    },
     /// Describe a store: meshes, instances, vertices, triangles, bytes, generations.
     Info {
         /// The store directory.
@@ -93,6 +141,16 @@ fn main() -> ExitCode {
             eprintln!("meshlight: error: {e}");
             ExitCode::from(2)
         }
+    }
+}
+
+fn parse_generation(s: &str) -> Result<Option<u32>, Error> {
+    match s {
+        "latest" => Ok(None),
+        n => n
+            .parse::<u32>()
+            .map(Some)
+            .map_err(|_| Error::usage(format!("--generation takes a number or 'latest', not '{n}'"))),
     }
 }
 
@@ -140,13 +198,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             Ok(if r.failed_meshes.is_empty() { 0 } else { 1 })
         }
         Command::Export { store, out, generation } => {
-            let generation = match generation.as_str() {
-                "latest" => None,
-                n => Some(
-                    n.parse::<u32>()
-                        .map_err(|_| Error::usage(format!("--generation takes a number or 'latest', not '{n}'")))?,
-                ),
-            };
+            let generation = parse_generation(generation)?;
             let s = Store::open(store)?;
             let r = export::export(
                 &s,
@@ -172,6 +224,95 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 for w in &r.warnings {
                     eprintln!("warning: {w}");
                 }
+            }
+            Ok(0)
+        }
+        Command::Predecimate {
+            store,
+            reduction,
+            target_vertices,
+            vertex_threshold,
+        } => {
+            let target = match (reduction, target_vertices) {
+                (Some(r), _) => predecimate::Target::Reduction(*r),
+                (None, Some(n)) => predecimate::Target::SceneVertices(*n),
+                (None, None) => return Err(Error::usage("give --reduction R or --target-vertices N")),
+            };
+            let r = predecimate::run(
+                store,
+                &predecimate::Options {
+                    target,
+                    vertex_threshold: *vertex_threshold,
+                    memory_limit,
+                    quiet: g.quiet,
+                },
+            )?;
+            if g.json {
+                print_json(&r)?;
+            } else {
+                print!("{}", r.text());
+            }
+            Ok(if r.failed == 0 { 0 } else { 1 })
+        }
+        Command::Render {
+            store,
+            out,
+            generation,
+            spp,
+            width,
+            height,
+            seed,
+            max_depth,
+            background,
+        } => {
+            let ext = out
+                .extension()
+                .and_then(|e| e.to_str())
+                .unwrap_or("")
+                .to_ascii_lowercase();
+            if ext != "png" && ext != "exr" {
+                return Err(Error::usage(format!("{}: write .png or .exr", out.display())));
+            }
+            if *width == 0 || *height == 0 || *spp == 0 {
+                return Err(Error::usage("--width, --height and --spp must be at least 1"));
+            }
+            let s = Store::open(store)?;
+            let generation = parse_generation(generation)?;
+            let t0 = std::time::Instant::now();
+            let scene = meshlight::trace::ProxyScene::load(&s, generation)?;
+            let load_s = t0.elapsed().as_secs_f64();
+            let opts = meshlight::trace::RenderOptions {
+                width: *width,
+                height: *height,
+                spp: *spp,
+                seed: *seed,
+                max_depth: *max_depth,
+                background: [*background; 3],
+                ..Default::default()
+            };
+            let progress = meshlight::util::Progress::new("render", (*width as u64) * (*height as u64), false, g.quiet);
+            let image = meshlight::trace::render_with_progress(&scene, &opts, &|done, _| progress.set(done));
+            progress.finish();
+            let render_s = t0.elapsed().as_secs_f64() - load_s;
+            if ext == "png" {
+                image.write_png(out, 1.0)?;
+            } else {
+                image.write_exr(out)?;
+            }
+            let report = serde_json::json!({
+                "image": out,
+                "width": width, "height": height, "spp": spp, "seed": seed,
+                "proxy_memory_bytes": scene.memory_bytes(),
+                "timings": { "load_seconds": load_s, "render_seconds": render_s },
+            });
+            if g.json {
+                print_json(&report)?;
+            } else {
+                println!(
+                    "rendered {} ({width}x{height}, {spp} spp) in {render_s:.2} s; proxy scene {} in memory",
+                    out.display(),
+                    human_bytes(scene.memory_bytes())
+                );
             }
             Ok(0)
         }

@@ -1,1 +1,226 @@
-//! Quadric decimation with a pluggable priority (to be written).
+//! Quadric-error half-edge decimation with a pluggable priority (ALGORITHM.md sections 2 and 7;
+//! quadrics after Garland & Heckbert 1997).
+//!
+//! A collapse `v0 -> v1` removes topological vertex `v0` and moves its faces onto its neighbour `v1`;
+//! no position is ever created, so every vertex of the result is an original vertex with its exact
+//! attributes. The engine ([`simplify`]) runs in named phases over flat arrays:
+//!
+//! 1. **merge duplicates**: vertices whose position, normal and uv are all bit-identical become one
+//!    (recorded as the first pairs of the history), so that such splits are not mistaken for seams;
+//! 2. **topology** ([`crate::mesh::Topology`]): position welding, vertex-to-face lists, vertex kinds;
+//! 3. **quadrics**: area-weighted face planes per topological vertex plus constraint planes along open
+//!    edges;
+//! 4. **rank**: every movable vertex offers its cheapest outgoing collapse (so both directions of every
+//!    edge are candidates) to an indexed min-heap, ordered by [`Priority::cost`];
+//! 5. **collapse**: the cheapest candidate is checked for legality; a legal one is applied and the
+//!    neighbourhood of the kept vertex re-ranked, an illegal one makes its vertex look for its cheapest
+//!    legal collapse instead (legality is only ever checked for candidates that reach the top);
+//! 6. **compact**: surviving vertices in original order, surviving triangles in original order.
+//!
+//! Legality (all must hold): the removed vertex is Manifold, Border or Seam and may move onto the kept
+//! vertex's kind ([`crate::mesh::VertexKind::can_collapse_onto`]); a Border vertex moves along an open
+//! edge, a Seam vertex along a seam edge, with each of its wedges mapped to the wedge of the kept vertex
+//! on the same side of the edge (consistent and one-to-one, so seams slide but never tear or close);
+//! the link condition holds (the common neighbours of the two vertices are exactly the opposite vertices
+//! of the edge's faces, and the edge's link is not closed, which stops a tetrahedron and a lone
+//! triangle); no wedge of a surviving vertex loses all its faces; no moved face gets zero area or turns
+//! its normal by more than 90 degrees ([`Options::min_normal_cos`]).
+
+mod engine;
+mod heap;
+mod quadric;
+#[cfg(test)]
+mod tests;
+
+pub use quadric::Quadric;
+
+use crate::history::History;
+use crate::mesh::Mesh;
+
+/// The order in which collapses are made: lower cost first.
+///
+/// Vertex ids are topological vertices, named by their representative original vertex (the first
+/// referenced vertex of each position, [`crate::mesh::Topology::remap`]); when `v0` goes, all its wedges go.
+pub trait Priority {
+    /// Cost of collapsing `v0` onto its neighbour `v1`. `quadric_error` is `Q(v0)` evaluated at `v1`'s
+    /// position (the accumulated quadric of `v0`), and `ring` lists `v0`'s current neighbours (it holds
+    /// `v1`), so a cost may depend on the neighbourhood, e.g. a ring importance. Called often: it should
+    /// not allocate.
+    fn cost(&self, v0: u32, v1: u32, quadric_error: f64, ring: &[u32]) -> f64;
+
+    /// Called after `v0` was collapsed onto `v1` (before any cost of the new neighbourhood is asked).
+    fn on_collapse(&mut self, _v0: u32, _v1: u32) {}
+
+    /// Whether [`Priority::cost`] reads `ring` or other state that a collapse elsewhere in the
+    /// neighbourhood changes. Return false only if `cost(v0, v1, e)` depends on nothing but its
+    /// arguments and state that [`Priority::on_collapse`] changes for `v1` alone: the engine then
+    /// re-ranks only the vertices whose candidates a collapse can change (much faster) and passes an
+    /// empty `ring`.
+    fn uses_ring(&self) -> bool {
+        true
+    }
+}
+
+/// Plain quadric error metric: the cost is the quadric error.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct QuadricPriority;
+
+impl Priority for QuadricPriority {
+    #[inline]
+    fn cost(&self, _v0: u32, _v1: u32, quadric_error: f64, _ring: &[u32]) -> f64 {
+        quadric_error
+    }
+
+    fn uses_ring(&self) -> bool {
+        false
+    }
+}
+
+/// The importance-driven priority of ALGORITHM.md section 7:
+/// `P = sqrt(quadric_error * R(v0))` with ring importance `R(v0) = D(v0) + sum over neighbours of D`,
+/// and mass kept, `D(v1) += D(v0)`, after each collapse.
+#[derive(Clone, Debug)]
+pub struct ImportancePriority {
+    d: Vec<f64>,
+}
+
+impl ImportancePriority {
+    /// From `D` per topological vertex (indexed by vertex id; only representatives are read), floored at
+    /// `floor_fraction` (ALGORITHM.md: `1e-3`) times the mean `D` over `representatives` so zero-importance
+    /// regions are still ordered by geometric error.
+    pub fn new(mut d: Vec<f64>, representatives: &[u32], floor_fraction: f64) -> ImportancePriority {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for &v in representatives {
+            if let Some(x) = d.get(v as usize) {
+                if x.is_finite() && *x > 0.0 {
+                    sum += x;
+                }
+                n += 1;
+            }
+        }
+        let floor = if n > 0 { floor_fraction * sum / n as f64 } else { 0.0 };
+        for x in d.iter_mut() {
+            if !x.is_finite() || *x < floor {
+                *x = floor;
+            }
+        }
+        ImportancePriority { d }
+    }
+
+    /// Current `D` per vertex.
+    pub fn importance(&self) -> &[f64] {
+        &self.d
+    }
+}
+
+impl Priority for ImportancePriority {
+    #[inline]
+    fn cost(&self, v0: u32, _v1: u32, quadric_error: f64, ring: &[u32]) -> f64 {
+        let d = |v: u32| self.d.get(v as usize).copied().unwrap_or(0.0);
+        let r = d(v0) + ring.iter().map(|&u| d(u)).sum::<f64>();
+        (quadric_error * r).sqrt()
+    }
+
+    fn on_collapse(&mut self, v0: u32, v1: u32) {
+        let m = self.d.get(v0 as usize).copied().unwrap_or(0.0);
+        if let Some(x) = self.d.get_mut(v1 as usize) {
+            *x += m;
+        }
+    }
+}
+
+/// Tuning of the engine; the defaults are what ALGORITHM.md prescribes.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Weight of the open-edge constraint planes relative to the face planes (per squared edge length).
+    pub border_weight: f64,
+    /// A moved face must keep `cos(angle between old and new normal) > min_normal_cos`; 0 = 90 degrees.
+    pub min_normal_cos: f64,
+    /// Merge vertices whose position, normal and uv are all bit-identical before anything else.
+    pub merge_duplicates: bool,
+    /// Rank by the weighted mean squared distance `Q(p) / sum of weights` instead of the plain sum
+    /// `Q(p)`. The plain sum makes finely tessellated thin parts cheap (small faces, small weights).
+    pub mean_error: bool,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            border_weight: 10.0,
+            min_normal_cos: 0.0,
+            merge_duplicates: true,
+            mean_error: false,
+        }
+    }
+}
+
+/// Why the engine stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum StopReason {
+    /// The vertex count reached the target.
+    TargetReached,
+    /// No legal collapse is left (the mesh is as small as its topology and the rules allow).
+    NoLegalCollapse,
+}
+
+/// What a decimation did.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Report {
+    /// Vertices of the result (wedge level: what the output mesh has).
+    pub vertices: usize,
+    /// Triangles of the result.
+    pub triangles: usize,
+    /// Topological collapses made (a seam collapse removes two vertices in one).
+    pub collapses: usize,
+    /// Vertices merged as exact duplicates before decimating.
+    pub merged_duplicates: usize,
+    /// Largest quadric error of any collapse made.
+    pub max_error: f64,
+    /// Quadric error of the last collapse.
+    pub last_error: f64,
+    /// Priority cost of the last collapse.
+    pub last_cost: f64,
+    pub stop: StopReason,
+    /// Topological vertices per kind at the start: Manifold, Border, Seam, Complex, Locked.
+    pub kinds: [usize; 5],
+}
+
+/// The result of [`simplify`].
+#[derive(Clone, Debug)]
+pub struct Simplified {
+    /// The reduced mesh: surviving vertices in original order with exact attributes, surviving
+    /// triangles in original order.
+    pub mesh: Mesh,
+    /// The collapses, in original vertex ids; `history.replay(original)` gives `mesh` again.
+    pub history: History,
+    /// Per output triangle, its index in the input (increasing), e.g. for
+    /// [`crate::mesh::surviving_primitives`].
+    pub triangle_source: Vec<u32>,
+    pub report: Report,
+}
+
+/// Reduce `mesh` to at most `target_vertices` vertices (or as far as legal collapses go) with the
+/// default [`Options`]. Vertices are counted as the output has them: every wedge of a seam, and
+/// vertices no triangle uses (they never move), count. A seam collapse removes two vertices at once, so
+/// the result may be one below the target. A closed genus-0 mesh goes down to a tetrahedron; an open
+/// one keeps at least one triangle.
+pub fn simplify<P: Priority + ?Sized>(mesh: &Mesh, target_vertices: usize, priority: &mut P) -> Simplified {
+    simplify_with(mesh, target_vertices, priority, &Options::default())
+}
+
+/// [`simplify`] with explicit options.
+pub fn simplify_with<P: Priority + ?Sized>(
+    mesh: &Mesh,
+    target_vertices: usize,
+    priority: &mut P,
+    options: &Options,
+) -> Simplified {
+    engine::run(mesh, target_vertices, priority, options)
+}
+
+/// The accumulated quadric of every topological vertex of `mesh` before any collapse (face planes and
+/// open-edge planes, as the engine builds them), indexed by vertex id; non-representatives hold zero.
+pub fn vertex_quadrics(mesh: &Mesh, options: &Options) -> Vec<Quadric> {
+    let topo = crate::mesh::Topology::of(mesh);
+    engine::initial_quadrics(mesh.positions(), mesh.triangles(), &topo, options.border_weight)
+}

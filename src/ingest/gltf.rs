@@ -572,7 +572,7 @@ impl Triangulator {
         let mut rest = idx;
         if self.topology == Topology::List {
             // Finish a triangle begun in the previous piece, then take whole triangles at once.
-            while self.seen % 3 != 0 {
+            while !self.seen.is_multiple_of(3) {
                 let Some((&v, r)) = rest.split_first() else {
                     return;
                 };
@@ -600,7 +600,7 @@ impl Triangulator {
             },
             Topology::Strip => {
                 if self.seen >= 2 {
-                    out.push(if self.seen % 2 == 0 {
+                    out.push(if self.seen.is_multiple_of(2) {
                         [self.a, self.b, v]
                     } else {
                         [self.a, v, self.b]

@@ -1,1 +1,285 @@
-//! One mesh in memory as flat arrays (to be written).
+//! One mesh in memory as flat arrays, and the topology the decimator reads from it
+//! (design: `/work/shared/design/ALGORITHM.md` sections 2 and 7).
+//!
+//! [`Mesh`] holds what a geometry file holds (`format/geometry.md`): positions, optional normals and
+//! texture coordinates, and triangles, all as flat arrays. It is valid by construction: [`Mesh::new`]
+//! checks every index and every position once, so later stages may index without checks and cannot panic
+//! on data that came from a file.
+//!
+//! [`Topology`] is derived from a mesh in named phases over flat arrays (the layout of meshoptimizer's
+//! simplifier, not its code):
+//! 1. **weld** ([`weld`]): vertices with bit-identical positions (+0 and -0 are one) are one topological
+//!    vertex. `remap[v]` is the first referenced vertex of v's position; the vertices of one position are
+//!    its *wedges*, linked in a ring (`wedge[v]` is the next wedge of v's position, `wedge[v] == v` for a
+//!    position with one vertex).
+//! 2. **adjacency**: vertex-to-face lists in CSR form (`offsets`, `faces`) per topological vertex.
+//! 3. **classify**: one [`VertexKind`] per topological vertex, decided once from the topology.
+//!
+//! There is no half-edge object graph: the decimator keeps its own flat working copies.
+
+mod topology;
+pub mod weld;
+
+pub use topology::{Topology, VertexKind};
+
+use crate::error::{Error, Result};
+use crate::store::{MeshReader, Primitive};
+
+/// One triangle mesh. Every index is below the vertex count, the three indices of a triangle differ,
+/// positions are finite, and normals and texture coordinates, when present, have one entry per vertex.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    name: String,
+    positions: Vec<[f32; 3]>,
+    normals: Option<Vec<[f32; 3]>>,
+    uvs: Option<Vec<[f32; 2]>>,
+    triangles: Vec<[u32; 3]>,
+}
+
+impl Mesh {
+    /// Check and build a mesh. A bad index, a triangle repeating a vertex, a non-finite position or an
+    /// attribute array of the wrong length is an [`Error::Mesh`] naming `name` and the first culprit.
+    pub fn new(
+        name: &str,
+        positions: Vec<[f32; 3]>,
+        normals: Option<Vec<[f32; 3]>>,
+        uvs: Option<Vec<[f32; 2]>>,
+        triangles: Vec<[u32; 3]>,
+    ) -> Result<Mesh> {
+        let v = positions.len();
+        if u32::try_from(v).is_err() {
+            return Err(Error::mesh(
+                name,
+                format!("{v} vertices, more than 32-bit indices can name"),
+            ));
+        }
+        if let Some(i) = positions.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(Error::mesh(name, format!("vertex {i} has a non-finite position")));
+        }
+        if let Some(n) = &normals {
+            if n.len() != v {
+                return Err(Error::mesh(name, format!("{} normals for {v} vertices", n.len())));
+            }
+        }
+        if let Some(t) = &uvs {
+            if t.len() != v {
+                return Err(Error::mesh(
+                    name,
+                    format!("{} texture coordinates for {v} vertices", t.len()),
+                ));
+            }
+        }
+        for (i, t) in triangles.iter().enumerate() {
+            if t.iter().any(|&x| x as usize >= v) {
+                return Err(Error::mesh(
+                    name,
+                    format!("triangle {i} {t:?} names a vertex past the {v} vertices"),
+                ));
+            }
+            if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
+                return Err(Error::mesh(name, format!("triangle {i} {t:?} repeats a vertex")));
+            }
+        }
+        Ok(Mesh {
+            name: name.to_string(),
+            positions,
+            normals,
+            uvs,
+            triangles,
+        })
+    }
+
+    /// Read a whole geometry file of the store (every chunk is checked as it is read).
+    pub fn read(reader: &MeshReader) -> Result<Mesh> {
+        let meta = reader.meta();
+        let normals = if meta.has_normals {
+            Some(reader.normals()?)
+        } else {
+            None
+        };
+        let uvs = if meta.has_uvs { Some(reader.uvs()?) } else { None };
+        Mesh::new(&meta.name, reader.positions()?, normals, uvs, reader.triangles()?)
+    }
+
+    /// The mesh's name (used in error messages).
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Number of vertices.
+    pub fn vertex_count(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// Number of triangles.
+    pub fn triangle_count(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// Positions, one per vertex.
+    pub fn positions(&self) -> &[[f32; 3]] {
+        &self.positions
+    }
+
+    /// Normals, one per vertex, if the mesh has them.
+    pub fn normals(&self) -> Option<&[[f32; 3]]> {
+        self.normals.as_deref()
+    }
+
+    /// Texture coordinates, one per vertex, if the mesh has them.
+    pub fn uvs(&self) -> Option<&[[f32; 2]]> {
+        self.uvs.as_deref()
+    }
+
+    /// Triangles (vertex indices, counter-clockwise front faces).
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+
+    /// Take the arrays apart: `(positions, normals, uvs, triangles)`.
+    #[allow(clippy::type_complexity)]
+    pub fn into_parts(
+        self,
+    ) -> (
+        Vec<[f32; 3]>,
+        Option<Vec<[f32; 3]>>,
+        Option<Vec<[f32; 2]>>,
+        Vec<[u32; 3]>,
+    ) {
+        (self.positions, self.normals, self.uvs, self.triangles)
+    }
+
+    /// The sub-mesh of the vertices in `survivors` (strictly increasing original vertex ids) and the given
+    /// triangles, written in original vertex ids and renumbered here. Vertex `i` of the result is
+    /// `survivors[i]` with its exact attributes. Used by the decimator and by history replay, so that
+    /// both produce the same compact layout.
+    pub(crate) fn compact(&self, survivors: &[u32], triangles: &[[u32; 3]]) -> Mesh {
+        let mut index = vec![u32::MAX; self.positions.len()];
+        for (i, &v) in survivors.iter().enumerate() {
+            index[v as usize] = i as u32;
+        }
+        let pick3 = |src: &[[f32; 3]]| survivors.iter().map(|&v| src[v as usize]).collect::<Vec<_>>();
+        Mesh {
+            name: self.name.clone(),
+            positions: pick3(&self.positions),
+            normals: self.normals.as_deref().map(pick3),
+            uvs: self
+                .uvs
+                .as_deref()
+                .map(|src| survivors.iter().map(|&v| src[v as usize]).collect()),
+            triangles: triangles
+                .iter()
+                .map(|t| [index[t[0] as usize], index[t[1] as usize], index[t[2] as usize]])
+                .collect(),
+        }
+    }
+
+    /// Exact component-wise bounds of the positions (zero for an empty mesh).
+    pub fn bounds(&self) -> ([f32; 3], [f32; 3]) {
+        if self.positions.is_empty() {
+            return ([0.0; 3], [0.0; 3]);
+        }
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for p in &self.positions {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        (lo, hi)
+    }
+}
+
+/// The primitives (material ranges) of a mesh after some of its triangles were dropped with the order of
+/// the rest kept: `triangle_source[i]` is the original index of output triangle `i` (increasing).
+/// Primitives left without triangles are dropped, as [`crate::store::MeshWriter`] does.
+pub fn surviving_primitives(primitives: &[Primitive], triangle_source: &[u32]) -> Vec<Primitive> {
+    let mut out = Vec::with_capacity(primitives.len());
+    let mut at = 0usize;
+    for p in primitives {
+        let end = p.first_triangle.saturating_add(p.triangle_count);
+        let first = at;
+        while at < triangle_source.len() && (triangle_source[at] as u64) < end {
+            at += 1;
+        }
+        if at > first {
+            out.push(Primitive {
+                material: p.material,
+                first_triangle: first as u64,
+                triangle_count: (at - first) as u64,
+            });
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn new_checks_everything() {
+        let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        assert!(Mesh::new("ok", p.clone(), None, None, vec![[0, 1, 2]]).is_ok());
+        let e = Mesh::new("m", p.clone(), None, None, vec![[0, 1, 3]])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("'m'") && e.contains("triangle 0"), "{e}");
+        assert!(Mesh::new("m", p.clone(), None, None, vec![[0, 1, 1]]).is_err());
+        assert!(Mesh::new("m", p.clone(), Some(vec![[0.0; 3]]), None, vec![]).is_err());
+        assert!(Mesh::new("m", p.clone(), None, Some(vec![[0.0; 2]; 4]), vec![]).is_err());
+        let mut bad = p;
+        bad[1][2] = f32::NAN;
+        assert!(Mesh::new("m", bad, None, None, vec![]).is_err());
+    }
+
+    #[test]
+    fn compact_renumbers_and_keeps_attributes() {
+        let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]];
+        let uv = vec![[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.3, 0.0]];
+        let m = Mesh::new("q", p, None, Some(uv), vec![[0, 1, 2], [1, 3, 2]]).unwrap();
+        let c = m.compact(&[1, 2, 3], &[[1, 3, 2]]);
+        assert_eq!(c.positions(), &[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]);
+        assert_eq!(c.uvs().unwrap(), &[[0.1, 0.0], [0.2, 0.0], [0.3, 0.0]]);
+        assert_eq!(c.triangles(), &[[0, 2, 1]]);
+        assert_eq!(m.bounds(), ([0.0; 3], [1.0, 1.0, 0.0]));
+    }
+
+    #[test]
+    fn primitives_follow_surviving_triangles() {
+        let prims = vec![
+            Primitive {
+                material: Some(0),
+                first_triangle: 0,
+                triangle_count: 3,
+            },
+            Primitive {
+                material: Some(1),
+                first_triangle: 3,
+                triangle_count: 2,
+            },
+            Primitive {
+                material: Some(2),
+                first_triangle: 5,
+                triangle_count: 4,
+            },
+        ];
+        let out = surviving_primitives(&prims, &[0, 2, 6, 8]);
+        assert_eq!(
+            out,
+            vec![
+                Primitive {
+                    material: Some(0),
+                    first_triangle: 0,
+                    triangle_count: 2
+                },
+                Primitive {
+                    material: Some(2),
+                    first_triangle: 2,
+                    triangle_count: 2
+                }
+            ]
+        );
+    }
+}

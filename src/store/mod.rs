@@ -301,18 +301,32 @@ impl GenerationWriter {
 
     /// Finish a geometry writer and add its entry. Returns the metadata and stats.
     pub fn add_geometry(&mut self, mesh: u32, w: MeshWriter) -> Result<(GeometryMeta, WriteStats)> {
+        let (entry, meta, stats) = self.finish_geometry(mesh, w, None)?;
+        self.add(entry);
+        Ok((meta, stats))
+    }
+
+    /// Finish a geometry writer made by [`Self::mesh_writer`] and make its entry (with the relative name
+    /// of its collapse history, if any) without adding it, so that parallel tasks can finish meshes and
+    /// the entries be added afterwards.
+    pub fn finish_geometry(
+        &self,
+        mesh: u32,
+        w: MeshWriter,
+        history: Option<String>,
+    ) -> Result<(MeshEntry, GeometryMeta, WriteStats)> {
         let (meta, stats, bytes) = w.finish()?;
-        self.add(MeshEntry {
+        let entry = MeshEntry {
             mesh,
             geometry: Some(self.file(mesh, "geom").1),
             vertex_count: meta.vertex_count,
             triangle_count: meta.triangle_count,
             file_bytes: bytes,
             status: MeshStatus::Ok,
-            history: None,
+            history,
             importance: None,
-        });
-        Ok((meta, stats))
+        };
+        Ok((entry, meta, stats))
     }
 }
 

@@ -1,5 +1,6 @@
 //! The one integration-test binary: store behaviour, the CLI, and round trips through every format.
 
 mod cli;
+mod predecimate;
 mod roundtrip;
 mod store;

@@ -33,7 +33,7 @@ impl Builder {
             v["byteStride"] = json!(s);
         }
         self.bin.extend_from_slice(bytes);
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         self.views.push(v);
@@ -145,7 +145,7 @@ impl Builder {
     /// A `.glb` with the buffer in its BIN chunk.
     pub(crate) fn glb(&self, rest: Value) -> Vec<u8> {
         let mut json = serde_json::to_vec(&self.document(&rest, None)).unwrap();
-        while json.len() % 4 != 0 {
+        while !json.len().is_multiple_of(4) {
             json.push(b' ');
         }
         let mut out = Vec::new();

@@ -1,0 +1,1040 @@
+//! The collapse engine behind [`super::simplify`]; the phases and rules are in the parent module's docs.
+//!
+//! Working state is flat arrays indexed by vertex or face id. Each topological vertex owns a range of
+//! `adj`: one incidence record per live face around it, holding the face and the two other corners in
+//! fan order (as meshoptimizer's edge adjacency does), so walking a fan never touches the face array.
+//! A collapse writes the kept vertex's merged range at the end of `adj` (compacted when dead ranges make
+//! up half of it, so there is no allocation per collapse) and leaves the records of other vertices that
+//! name the removed vertex alone: every vertex has a forward link (`fwd`, itself while alive), records
+//! are resolved through it when read and healed on the way. Wedges have forward links too (`wfwd`):
+//! the face array keeps its input wedge ids, is read only for vertices with several wedges, and the
+//! output's corners are resolved at the end. Neighbour sets are gathered with a stamp (a vertex is "in
+//! the set" when its stamp equals the current epoch), so no set is ever cleared. The per-vertex words
+//! touched for every neighbour (stamp, slot, both links) share one 16-byte record, one cache line.
+
+use super::heap::{self, Heap};
+use super::quadric::{cross, dot, f64x3, sub, Quadric};
+use super::{Options, Priority, Report, Simplified, StopReason};
+use crate::history::History;
+use crate::mesh::{weld, Mesh, Topology, VertexKind};
+
+const NEXT: [usize; 3] = [1, 2, 0];
+const PREV: [usize; 3] = [2, 0, 1];
+
+/// A moved face must keep `|n|^2 > DEGENERATE * |e1|^2 |e2|^2`, i.e. the sine of its angle at the moved
+/// corner above 1e-6: zero-area faces and numerically zero slivers are both refused.
+const DEGENERATE: f64 = 1e-12;
+
+#[inline]
+fn corner_of(t: &[u32; 3], v: u32) -> usize {
+    if t[0] == v {
+        0
+    } else if t[1] == v {
+        1
+    } else {
+        2
+    }
+}
+
+/// Face planes (area-weighted) and open-edge planes, accumulated per topological vertex.
+pub(super) fn initial_quadrics(
+    pos: &[[f32; 3]],
+    tris: &[[u32; 3]],
+    topo: &Topology,
+    border_weight: f64,
+) -> Vec<Quadric> {
+    let mut q = vec![Quadric::default(); pos.len()];
+    let reps = |t: &[u32; 3]| {
+        [
+            topo.remap[t[0] as usize],
+            topo.remap[t[1] as usize],
+            topo.remap[t[2] as usize],
+        ]
+    };
+    for t in tris {
+        let r = reps(t);
+        if r[0] == r[1] || r[1] == r[2] || r[0] == r[2] {
+            continue;
+        }
+        let fq = Quadric::from_triangle(
+            f64x3(pos[r[0] as usize]),
+            f64x3(pos[r[1] as usize]),
+            f64x3(pos[r[2] as usize]),
+        );
+        for &v in &r {
+            q[v as usize].add(&fq);
+        }
+    }
+    for &(f, c) in &topo.border_edges {
+        let r = reps(&tris[f as usize]);
+        let c = c as usize;
+        let (i0, i1, i2) = (r[c], r[NEXT[c]], r[PREV[c]]);
+        let eq = Quadric::from_border_edge(
+            f64x3(pos[i0 as usize]),
+            f64x3(pos[i1 as usize]),
+            f64x3(pos[i2 as usize]),
+            border_weight,
+        );
+        q[i0 as usize].add(&eq);
+        q[i1 as usize].add(&eq);
+    }
+    q
+}
+
+/// Everything the engine keeps per vertex id that is read whenever the vertex is visited, in one
+/// 128-byte record (two adjacent cache lines, which processors fetch together): the decimator jumps
+/// around the mesh in cost order, so each line it touches is most likely a miss, and one record per
+/// vertex instead of one line per array is what makes it fast. The same id space serves topological
+/// vertices (`pos` .. `kind`, `q`) and wedges (`wfwd`, `uses`).
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(128))]
+struct Vert {
+    pos: [f32; 3],
+    stamp: u32,
+    slot: u32,
+    /// The vertex this one collapsed onto (itself while alive).
+    fwd: u32,
+    /// The wedge this wedge was mapped onto (itself while alive).
+    wfwd: u32,
+    /// Cheapest known collapse target, and its cost.
+    target: u32,
+    best_cost: f64,
+    /// This vertex's range of `adj`.
+    start: u32,
+    len: u32,
+    /// Position in the heap ([`heap::NONE`] when absent).
+    heap_pos: u32,
+    /// Corners referencing this wedge; a surviving wedge must keep at least one.
+    uses: u32,
+    kind: VertexKind,
+    /// Whether the position has several wedges.
+    multi: bool,
+    in_stuck: bool,
+    /// The heap key is only a lower bound of the cheapest collapse (and `target` may be stale): the
+    /// vertex is evaluated again when it reaches the top ([`Engine::rerank_fast`]).
+    dirty: bool,
+    /// The accumulated quadric, centred on `pos`.
+    q: QLocal,
+}
+
+/// A vertex's quadric in f32, in a frame centred on the vertex itself: `Q(o + d) = d^T A d + 2 b.d + c`.
+/// Centred, the coefficients stay the size of the errors they describe (c is the vertex's own error,
+/// b nearly zero), so f32 loses nothing that matters, where a global f32 quadric would cancel away the
+/// small errors of a dense mesh. Half the size of the f64 [`Quadric`], it fits in the vertex record.
+#[derive(Clone, Copy, Debug, Default)]
+struct QLocal {
+    a: [f32; 6],
+    b: [f32; 3],
+    c: f32,
+    w: f32,
+}
+
+impl QLocal {
+    /// Re-centre a global quadric on `o`.
+    fn from_global(q: &Quadric, o: [f64; 3]) -> QLocal {
+        let a = q.a;
+        let ao = sym_mul(&a, o);
+        QLocal {
+            a: a.map(|x| x as f32),
+            b: [
+                (ao[0] + q.b[0]) as f32,
+                (ao[1] + q.b[1]) as f32,
+                (ao[2] + q.b[2]) as f32,
+            ],
+            c: q.eval(o) as f32,
+            w: q.w as f32,
+        }
+    }
+
+    fn wide(&self) -> ([f64; 6], [f64; 3], f64) {
+        (self.a.map(|x| x as f64), self.b.map(|x| x as f64), self.c as f64)
+    }
+
+    /// `Q(p)` for this quadric centred on `o`, clamped at zero.
+    #[inline]
+    fn eval(&self, o: [f64; 3], p: [f64; 3]) -> f64 {
+        let (a, b, c) = self.wide();
+        let d = sub(p, o);
+        let ad = sym_mul(&a, d);
+        (dot(d, ad) + 2.0 * dot(b, d) + c).max(0.0)
+    }
+
+    /// Add `other` (centred on `oo`) to this quadric (centred on `o`).
+    fn add_shifted(&mut self, o: [f64; 3], other: &QLocal, oo: [f64; 3]) {
+        // other(o + d) = d^T A d + 2 (b + A delta).d + other(o), delta = o - oo.
+        let (a2, b2, _) = other.wide();
+        let delta = sub(o, oo);
+        let ad = sym_mul(&a2, delta);
+        let c2 = other.eval(oo, o);
+        let (a1, b1, c1) = self.wide();
+        for i in 0..6 {
+            self.a[i] = (a1[i] + a2[i]) as f32;
+        }
+        for i in 0..3 {
+            self.b[i] = (b1[i] + b2[i] + ad[i]) as f32;
+        }
+        self.c = (c1 + c2) as f32;
+        self.w += other.w;
+    }
+}
+
+/// `A x` for the symmetric A stored as (xx, xy, xz, yy, yz, zz).
+#[inline]
+fn sym_mul(a: &[f64; 6], x: [f64; 3]) -> [f64; 3] {
+    [
+        a[0] * x[0] + a[1] * x[1] + a[2] * x[2],
+        a[1] * x[0] + a[3] * x[1] + a[4] * x[2],
+        a[2] * x[0] + a[4] * x[1] + a[5] * x[2],
+    ]
+}
+
+/// The heap positions live in the vertex records.
+struct VertSlots<'v>(&'v mut [Vert]);
+
+impl heap::Slots for VertSlots<'_> {
+    #[inline]
+    fn get(&self, v: u32) -> u32 {
+        self.0[v as usize].heap_pos
+    }
+    #[inline]
+    fn put(&mut self, v: u32, at: u32) {
+        self.0[v as usize].heap_pos = at;
+    }
+}
+
+/// One face around a vertex v: the face and its corners after v, in order (`x` = next, `y` = previous).
+#[derive(Clone, Copy, Debug)]
+struct Inc {
+    f: u32,
+    x: u32,
+    y: u32,
+}
+
+/// One neighbour of a gathered vertex v.
+#[derive(Clone, Copy)]
+struct RingEntry {
+    v: u32,
+    /// Faces shared with v.
+    faces: u32,
+    /// Wedge of v in the first shared face, and whether v's wedge differs between the shared faces.
+    wedge: u32,
+    wedge_differs: bool,
+}
+
+/// What a legality check found out about a collapse `a -> b`, for applying it.
+#[derive(Clone, Copy, Default)]
+struct Plan {
+    /// Faces on the edge (1 on a border, 2 inside).
+    ne: usize,
+    edge_faces: [u32; 2],
+    /// Opposite vertex of each edge face.
+    opp: [u32; 2],
+    /// Wedge of `a` and of `b` in each edge face: `wa[j]` maps onto `wb[j]`.
+    wa: [u32; 2],
+    wb: [u32; 2],
+}
+
+struct Engine<'a, P: Priority + ?Sized> {
+    priority: &'a mut P,
+    min_cos: f64,
+    vs: Vec<Vert>,
+    /// Faces in input wedge ids; current wedges are these resolved through `wfwd`.
+    tris: Vec<[u32; 3]>,
+    face_alive: Vec<bool>,
+    remap: Vec<u32>,
+    adj: Vec<Inc>,
+    live_refs: usize,
+    heap: Heap,
+    epoch: u32,
+    /// Neighbours of the last gathered vertex, and `ring_ids` the same ids alone (what a priority sees).
+    ring: Vec<RingEntry>,
+    ring_ids: Vec<u32>,
+    /// Whether the priority ignores the ring, so re-ranking can be narrow ([`Engine::rerank_fast`]).
+    fast: bool,
+    mean_error: bool,
+    cands: Vec<(f64, u32)>,
+    touched: Vec<u32>,
+    stuck: Vec<u32>,
+    plan: Plan,
+    /// `(a, b, collapses)` of the last legal check: the plan is valid while no collapse happened since.
+    plan_for: (u32, u32, usize),
+    /// Scratch of [`Engine::check`]: the faces of the removed vertex off the edge.
+    around: Vec<[u32; 3]>,
+    history: History,
+    vertices: usize,
+    collapses: usize,
+    max_error: f64,
+    last_error: f64,
+    last_cost: f64,
+}
+
+/// Phases merge, topology and quadrics: the engine ready to rank, the source face of each working face,
+/// the number of merged duplicates and the kind counts.
+fn setup<'a, P: Priority + ?Sized>(
+    mesh: &'a Mesh,
+    priority: &'a mut P,
+    opts: &Options,
+) -> (Engine<'a, P>, Vec<u32>, usize, [usize; 5]) {
+    let pos = mesh.positions();
+    let n = pos.len();
+    let mut history = History::new(n);
+    let mut vertices = n;
+
+    // Phase: merge exact duplicates (recorded as the first pairs).
+    let mut work: Vec<[u32; 3]> = Vec::with_capacity(mesh.triangle_count());
+    let mut face_src: Vec<u32> = Vec::with_capacity(mesh.triangle_count());
+    let mut merged = 0usize;
+    if opts.merge_duplicates {
+        let dup = weld::duplicate_remap(pos, mesh.normals(), mesh.uvs(), mesh.triangles());
+        for (v, &d) in dup.iter().enumerate() {
+            if d != v as u32 {
+                history.push(v as u32, d);
+                merged += 1;
+            }
+        }
+        vertices -= merged;
+        for (i, t) in mesh.triangles().iter().enumerate() {
+            let m = [dup[t[0] as usize], dup[t[1] as usize], dup[t[2] as usize]];
+            if m[0] != m[1] && m[1] != m[2] && m[0] != m[2] {
+                work.push(m);
+                face_src.push(i as u32);
+            }
+        }
+    } else {
+        work.extend_from_slice(mesh.triangles());
+        face_src.extend(0..mesh.triangle_count() as u32);
+    }
+
+    // Phase: topology and quadrics.
+    let topo = Topology::new(pos, &work);
+    let q = initial_quadrics(pos, &work, &topo, opts.border_weight);
+    let kinds = topo.kind_counts();
+    let mut adj = Vec::with_capacity(2 * topo.faces.len() + 8192);
+    for v in 0..n {
+        for &f in topo.faces_of(v as u32) {
+            let t = work[f as usize];
+            let r = [
+                topo.remap[t[0] as usize],
+                topo.remap[t[1] as usize],
+                topo.remap[t[2] as usize],
+            ];
+            let k = corner_of(&r, v as u32);
+            adj.push(Inc {
+                f,
+                x: r[NEXT[k]],
+                y: r[PREV[k]],
+            });
+        }
+    }
+    let mut uses = vec![0u32; n];
+    for t in &work {
+        for &w in t {
+            uses[w as usize] += 1;
+        }
+    }
+    let vs: Vec<Vert> = (0..n)
+        .map(|v| Vert {
+            pos: pos[v],
+            stamp: 0,
+            slot: 0,
+            fwd: v as u32,
+            wfwd: v as u32,
+            target: u32::MAX,
+            best_cost: 0.0,
+            start: topo.offsets[v],
+            len: topo.offsets[v + 1] - topo.offsets[v],
+            heap_pos: heap::NONE,
+            uses: uses[v],
+            kind: topo.kind[v],
+            multi: topo.wedge[v] != v as u32,
+            in_stuck: false,
+            dirty: false,
+            q: QLocal::from_global(&q[v], f64x3(pos[v])),
+        })
+        .collect();
+    let Topology { remap, .. } = topo;
+    let live_refs = adj.len();
+    let fast = !priority.uses_ring();
+    let e = Engine {
+        priority,
+        min_cos: opts.min_normal_cos,
+        vs,
+        face_alive: vec![true; work.len()],
+        tris: work,
+        remap,
+        adj,
+        live_refs,
+        heap: Heap::new(n),
+        epoch: 0,
+        ring: Vec::new(),
+        ring_ids: Vec::new(),
+        fast,
+        mean_error: opts.mean_error,
+        cands: Vec::new(),
+        touched: Vec::new(),
+        stuck: Vec::new(),
+        plan: Plan::default(),
+        plan_for: (u32::MAX, u32::MAX, usize::MAX),
+        around: Vec::new(),
+        history,
+        vertices,
+        collapses: 0,
+        max_error: 0.0,
+        last_error: 0.0,
+        last_cost: 0.0,
+    };
+    (e, face_src, merged, kinds)
+}
+
+pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &mut P, opts: &Options) -> Simplified {
+    let n = mesh.vertex_count();
+    let (mut e, face_src, merged, kinds) = setup(mesh, priority, opts);
+
+    // Phase: rank.
+    for v in 0..n as u32 {
+        if e.vs[v as usize].kind.can_move() && e.vs[v as usize].len > 0 {
+            e.evaluate(v);
+        }
+    }
+
+    // Phase: collapse.
+    let stop = loop {
+        if e.vertices <= target {
+            break StopReason::TargetReached;
+        }
+        let Some((a, _)) = e.heap.peek() else {
+            if e.rescan() {
+                continue;
+            }
+            break StopReason::NoLegalCollapse;
+        };
+        if e.vs[a as usize].dirty {
+            e.evaluate(a);
+            continue;
+        }
+        let b = e.vs[a as usize].target;
+        if e.plan_for == (a, b, e.collapses) || e.check(a, b) {
+            e.collapse(a, b);
+        } else {
+            e.evaluate_full(a);
+        }
+    };
+
+    // Phase: compact.
+    let survivors = e.history.survivors();
+    let mut out_tris = Vec::with_capacity(e.live_faces());
+    let mut triangle_source = Vec::with_capacity(out_tris.capacity());
+    for (f, &src) in face_src.iter().enumerate() {
+        if e.face_alive[f] {
+            let t = e.tris[f];
+            out_tris.push([e.resolve_wedge(t[0]), e.resolve_wedge(t[1]), e.resolve_wedge(t[2])]);
+            triangle_source.push(src);
+        }
+    }
+    let out = mesh.compact(&survivors, &out_tris);
+    let report = Report {
+        vertices: out.vertex_count(),
+        triangles: out.triangle_count(),
+        collapses: e.collapses,
+        merged_duplicates: merged,
+        max_error: e.max_error,
+        last_error: e.last_error,
+        last_cost: e.last_cost,
+        stop,
+        kinds,
+    };
+    Simplified {
+        mesh: out,
+        history: e.history,
+        triangle_source,
+        report,
+    }
+}
+
+/// Whether the collapse `a -> b` of topological vertices is legal on the unreduced mesh (for tests).
+#[cfg(test)]
+pub(super) fn legal(mesh: &Mesh, a: u32, b: u32) -> bool {
+    let mut p = super::QuadricPriority;
+    let (mut e, ..) = setup(mesh, &mut p, &Options::default());
+    e.check(a, b)
+}
+
+impl<P: Priority + ?Sized> Engine<'_, P> {
+    /// The quadric error of moving `v` onto `b`: plain, or the weighted mean ([`Options::mean_error`]).
+    #[inline]
+    fn error(&self, v: u32, b: u32) -> f64 {
+        let r = &self.vs[v as usize];
+        let e = r.q.eval(f64x3(r.pos), self.p(b));
+        if !self.mean_error {
+            e
+        } else if r.q.w > 0.0 {
+            e / r.q.w as f64
+        } else {
+            0.0
+        }
+    }
+
+    #[inline]
+    fn in_heap(&self, v: u32) -> bool {
+        self.vs[v as usize].heap_pos != heap::NONE
+    }
+
+    #[inline]
+    fn p(&self, v: u32) -> [f64; 3] {
+        f64x3(self.vs[v as usize].pos)
+    }
+
+    fn live_faces(&self) -> usize {
+        self.face_alive.iter().filter(|&&a| a).count()
+    }
+
+    /// A fresh stamp epoch; `epoch + 1` is free for a second mark within the same query.
+    fn bump(&mut self) -> u32 {
+        if self.epoch >= u32::MAX - 4 {
+            self.vs.iter_mut().for_each(|h| h.stamp = 0);
+            self.epoch = 0;
+        }
+        self.epoch += 2;
+        self.epoch
+    }
+
+    /// The live vertex `v` collapsed into (v itself if alive), halving the path on the way.
+    #[inline]
+    fn resolve(&mut self, mut v: u32) -> u32 {
+        loop {
+            let f = self.vs[v as usize].fwd;
+            if f == v {
+                return v;
+            }
+            let ff = self.vs[f as usize].fwd;
+            self.vs[v as usize].fwd = ff;
+            v = ff;
+        }
+    }
+
+    /// The live wedge wedge `w` was mapped onto.
+    #[inline]
+    fn resolve_wedge(&mut self, mut w: u32) -> u32 {
+        loop {
+            let f = self.vs[w as usize].wfwd;
+            if f == w {
+                return w;
+            }
+            let ff = self.vs[f as usize].wfwd;
+            self.vs[w as usize].wfwd = ff;
+            w = ff;
+        }
+    }
+
+    /// Record `i` of `adj` with its corners resolved (and healed in place).
+    #[inline]
+    fn inc(&mut self, i: usize) -> Inc {
+        let mut r = self.adj[i];
+        let (x, y) = (self.resolve(r.x), self.resolve(r.y));
+        if x != r.x || y != r.y {
+            r.x = x;
+            r.y = y;
+            self.adj[i] = r;
+        }
+        r
+    }
+
+    /// The wedge of topological vertex `v` in face `f` (v itself when it has one wedge).
+    #[inline]
+    fn wedge_of(&mut self, v: u32, f: u32) -> u32 {
+        if !self.vs[v as usize].multi {
+            return v;
+        }
+        let t = self.tris[f as usize];
+        for w in t {
+            let w = self.resolve_wedge(w);
+            if self.remap[w as usize] == v {
+                return w;
+            }
+        }
+        v
+    }
+
+    /// The ring a priority sees: empty for a priority that does not read it.
+    #[inline]
+    fn ring_arg(&self) -> &[u32] {
+        if self.fast {
+            &[]
+        } else {
+            &self.ring_ids
+        }
+    }
+
+    #[inline]
+    fn range(&self, v: u32) -> std::ops::Range<usize> {
+        let s = self.vs[v as usize].start as usize;
+        s..s + self.vs[v as usize].len as usize
+    }
+
+    /// The distinct neighbours of `v` into `ring`, with per neighbour the number of shared faces, the
+    /// wedge of `v` in the first of them, and whether `v`'s wedge differs between them.
+    fn gather(&mut self, v: u32) {
+        let e = self.bump();
+        self.ring.clear();
+        self.ring_ids.clear();
+        let multi = self.vs[v as usize].multi;
+        for i in self.range(v) {
+            let inc = self.inc(i);
+            let w = if multi { self.wedge_of(v, inc.f) } else { v };
+            for u in [inc.x, inc.y] {
+                let ui = u as usize;
+                if self.vs[ui].stamp != e {
+                    self.vs[ui].stamp = e;
+                    self.vs[ui].slot = self.ring.len() as u32;
+                    self.ring.push(RingEntry {
+                        v: u,
+                        faces: 1,
+                        wedge: w,
+                        wedge_differs: false,
+                    });
+                    self.ring_ids.push(u);
+                } else if let Some(r) = self.ring.get_mut(self.vs[ui].slot as usize) {
+                    r.faces += 1;
+                    r.wedge_differs |= r.wedge != w;
+                }
+            }
+        }
+    }
+
+    /// Whether ring entry `s` of `v` (after [`Self::gather`]) passes the cheap topological filter: kinds,
+    /// and the edge being interior (Manifold), open (Border) or a seam edge (Seam).
+    #[inline]
+    fn candidate_ok(&self, v: u32, s: usize) -> bool {
+        let r = self.ring[s];
+        let kv = self.vs[v as usize].kind;
+        if !kv.can_collapse_onto(self.vs[r.v as usize].kind) {
+            return false;
+        }
+        match kv {
+            VertexKind::Manifold => r.faces == 2,
+            VertexKind::Border => r.faces == 1,
+            VertexKind::Seam => r.faces == 2 && r.wedge_differs,
+            _ => false,
+        }
+    }
+
+    /// Offer `v`'s cheapest candidate to the heap, legality unchecked (it is checked when it reaches the top).
+    fn evaluate(&mut self, v: u32) {
+        if !self.vs[v as usize].kind.can_move() {
+            return;
+        }
+        self.gather(v);
+        let mut best = (f64::INFINITY, u32::MAX);
+        for s in 0..self.ring.len() {
+            if !self.candidate_ok(v, s) {
+                continue;
+            }
+            let b = self.ring[s].v;
+            let err = self.error(v, b);
+            let cost = self.priority.cost(v, b, err, self.ring_arg());
+            if cost < best.0 || best.1 == u32::MAX {
+                best = (cost, b);
+            }
+        }
+        if best.1 == u32::MAX {
+            self.heap.remove(&mut VertSlots(&mut self.vs), v);
+        } else {
+            self.heap.set(&mut VertSlots(&mut self.vs), v, best.0);
+            self.vs[v as usize].target = best.1;
+            self.vs[v as usize].best_cost = best.0;
+            self.vs[v as usize].dirty = false;
+        }
+    }
+
+    /// Find `v`'s cheapest legal candidate; without one, `v` leaves the heap until its neighbourhood
+    /// changes (or the final rescan).
+    fn evaluate_full(&mut self, v: u32) {
+        self.gather(v);
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.clear();
+        for s in 0..self.ring.len() {
+            if self.candidate_ok(v, s) {
+                let b = self.ring[s].v;
+                let err = self.error(v, b);
+                cands.push((self.priority.cost(v, b, err, self.ring_arg()), b));
+            }
+        }
+        cands.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+        let mut found = None;
+        for &(cost, b) in &cands {
+            if self.check(v, b) {
+                found = Some((cost, b));
+                break;
+            }
+        }
+        self.cands = cands;
+        match found {
+            Some((cost, b)) => {
+                self.heap.set(&mut VertSlots(&mut self.vs), v, cost);
+                self.vs[v as usize].target = b;
+                self.vs[v as usize].best_cost = cost;
+                self.vs[v as usize].dirty = false;
+            }
+            None => {
+                self.heap.remove(&mut VertSlots(&mut self.vs), v);
+                if !self.vs[v as usize].in_stuck {
+                    self.vs[v as usize].in_stuck = true;
+                    self.stuck.push(v);
+                }
+            }
+        }
+    }
+
+    /// Give every vertex that had no legal collapse another look; true if one now has.
+    fn rescan(&mut self) -> bool {
+        let list = std::mem::take(&mut self.stuck);
+        for &v in &list {
+            self.vs[v as usize].in_stuck = false;
+        }
+        let mut any = false;
+        for &v in &list {
+            if self.vs[v as usize].kind.can_move() && self.vs[v as usize].len > 0 && !self.in_heap(v) {
+                self.evaluate_full(v);
+                any |= self.in_heap(v);
+            }
+        }
+        any
+    }
+
+    /// All legality rules for `a -> b` (module docs of [`super`]); fills `self.plan` when legal.
+    /// One pass over a's faces (edge faces, neighbour marks, geometry of the moved faces), one over b's
+    /// (link condition), then the edge link and wedge counts from what the passes kept.
+    fn check(&mut self, a: u32, b: u32) -> bool {
+        self.plan_for = (u32::MAX, u32::MAX, usize::MAX);
+        let ka = self.vs[a as usize].kind;
+        if !ka.can_move() || !ka.can_collapse_onto(self.vs[b as usize].kind) || a == b {
+            return false;
+        }
+        let e = self.bump();
+        let multi_a = self.vs[a as usize].multi;
+        let multi_b = self.vs[b as usize].multi;
+        let pa = self.p(a);
+        let pb = self.p(b);
+        let mut plan = Plan::default();
+        let mut around = std::mem::take(&mut self.around);
+        around.clear();
+        for i in self.range(a) {
+            let Inc { f, x, y } = self.inc(i);
+            self.vs[x as usize].stamp = e;
+            self.vs[y as usize].stamp = e;
+            let w = if multi_a { self.wedge_of(a, f) } else { a };
+            if x == b || y == b {
+                if plan.ne == 2 {
+                    self.around = around;
+                    return false;
+                }
+                let j = plan.ne;
+                plan.edge_faces[j] = f;
+                plan.opp[j] = if x == b { y } else { x };
+                plan.wa[j] = w;
+                plan.wb[j] = if multi_b { self.wedge_of(b, f) } else { b };
+                plan.ne += 1;
+                continue;
+            }
+            around.push([x, y, w]);
+            let (px, py) = (self.p(x), self.p(y));
+            let (ex, ey) = (sub(px, pb), sub(py, pb));
+            let n_new = cross(ex, ey);
+            let nn = dot(n_new, n_new);
+            let n_old = cross(sub(px, pa), sub(py, pa));
+            let no = dot(n_old, n_old);
+            if nn <= DEGENERATE * dot(ex, ex) * dot(ey, ey)
+                || (no > 0.0 && dot(n_old, n_new) <= self.min_cos * (no * nn).sqrt())
+            {
+                self.around = around;
+                return false;
+            }
+        }
+        let ok = self.check_rest(a, b, ka, &mut plan, &around);
+        self.around = around;
+        if ok {
+            self.plan = plan;
+            self.plan_for = (a, b, self.collapses);
+        }
+        ok
+    }
+
+    /// The part of [`Self::check`] after the pass over a's faces; `around` holds `[x, y, wedge of a]` of
+    /// every face of a off the edge.
+    fn check_rest(&mut self, a: u32, b: u32, ka: VertexKind, plan: &mut Plan, around: &[[u32; 3]]) -> bool {
+        let e = self.epoch;
+        let ne = plan.ne;
+        let edge_ok = match ka {
+            VertexKind::Border => ne == 1,
+            _ => ne == 2,
+        };
+        if !edge_ok || (ne == 2 && plan.opp[0] == plan.opp[1]) {
+            return false;
+        }
+        // Wedges: consistent (a wedge goes to one wedge) and one-to-one (two go to two).
+        if ne == 2 {
+            let seam_edge = plan.wa[0] != plan.wa[1];
+            if seam_edge != (ka == VertexKind::Seam) || seam_edge == (plan.wb[0] == plan.wb[1]) {
+                return false;
+            }
+        }
+        // Link condition: common neighbours are exactly the opposite vertices.
+        let (c, d) = (plan.opp[0], if ne == 2 { plan.opp[1] } else { u32::MAX });
+        let mut common = 0;
+        let mut b_has_cd = false;
+        let mut b_c_faces = 0;
+        for i in self.range(b) {
+            let Inc { x, y, .. } = self.inc(i);
+            for u in [x, y] {
+                if u != a && self.vs[u as usize].stamp == e {
+                    self.vs[u as usize].stamp = e + 1;
+                    common += 1;
+                }
+            }
+            if ne == 2 {
+                b_has_cd |= (x == c && y == d) || (x == d && y == c);
+            } else if x == c || y == c {
+                b_c_faces += 1;
+            }
+        }
+        if common != ne {
+            return false;
+        }
+        // Edge link: a face (a, c, d) and a face (b, c, d) would fold onto each other; on a border,
+        // open edges a-c and b-c would leave c hanging.
+        if ne == 2 {
+            if b_has_cd
+                && around
+                    .iter()
+                    .any(|r| (r[0] == c && r[1] == d) || (r[0] == d && r[1] == c))
+            {
+                return false;
+            }
+        } else if b_c_faces == 1 && !around.iter().any(|r| r[0] == c || r[1] == c) {
+            return false;
+        }
+        // No surviving wedge may lose its last corner.
+        for j in 0..ne {
+            let wc = self.wedge_of(plan.opp[j], plan.edge_faces[j]);
+            if self.vs[wc as usize].uses <= 1 {
+                return false;
+            }
+            let (wa, wb) = (plan.wa[j], plan.wb[j]);
+            let lost = (0..ne).filter(|&i| plan.wb[i] == wb).count() as u32;
+            let gained = around.iter().filter(|r| r[2] == wa).count() as u32;
+            if self.vs[wb as usize].uses + gained <= lost {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Apply the collapse `a -> b` checked by the last [`Self::check`], then re-rank b's neighbourhood.
+    fn collapse(&mut self, a: u32, b: u32) {
+        let plan = self.plan;
+        if self.fast {
+            // The old neighbours of a (but b) are the vertices that gain a candidate or lose their
+            // target; the check left them in `around` and `plan.opp`.
+            let e = self.bump();
+            self.vs[b as usize].stamp = e;
+            let mut touched = std::mem::take(&mut self.touched);
+            touched.clear();
+            let opp = &plan.opp[..plan.ne];
+            for &u in self.around.iter().flat_map(|r| &r[..2]).chain(opp) {
+                if self.vs[u as usize].stamp != e {
+                    self.vs[u as usize].stamp = e;
+                    touched.push(u);
+                }
+            }
+            self.touched = touched;
+        }
+        let err = self.error(a, b);
+        let (qa, pa, pb) = (self.vs[a as usize].q, self.p(a), self.p(b));
+        self.vs[b as usize].q.add_shifted(pb, &qa, pa);
+        let cost = self.vs[a as usize].best_cost;
+        self.priority.on_collapse(a, b);
+        self.collapses += 1;
+        self.max_error = self.max_error.max(err);
+        self.last_error = err;
+        self.last_cost = cost;
+
+        self.history.push(plan.wa[0], plan.wb[0]);
+        self.vertices -= 1;
+        if plan.ne == 2 && plan.wa[1] != plan.wa[0] {
+            self.history.push(plan.wa[1], plan.wb[1]);
+            self.vertices -= 1;
+        }
+
+        for j in 0..plan.ne {
+            let f = plan.edge_faces[j];
+            self.face_alive[f as usize] = false;
+            for w in self.tris[f as usize] {
+                let w = self.resolve_wedge(w);
+                self.vs[w as usize].uses -= 1;
+            }
+            let c = plan.opp[j];
+            let r = self.range(c);
+            if let Some(i) = self.adj[r.clone()].iter().position(|g| g.f == f) {
+                self.adj.swap(r.start + i, r.end - 1);
+                self.vs[c as usize].len -= 1;
+                self.live_refs -= 1;
+            }
+        }
+
+        // b's new fan: its own faces and a's, less the edge faces. The two other corners of each moved
+        // face name a in their records; they now name b.
+        let is_edge = |f: u32| f == plan.edge_faces[0] || (plan.ne == 2 && f == plan.edge_faces[1]);
+        let start = self.adj.len();
+        for i in self.range(b) {
+            let inc = self.adj[i];
+            if !is_edge(inc.f) {
+                self.adj.push(inc);
+            }
+        }
+        let multi_a = self.vs[a as usize].multi;
+        for i in self.range(a) {
+            let inc = self.adj[i];
+            if is_edge(inc.f) {
+                continue;
+            }
+            let w = if multi_a { self.wedge_of(a, inc.f) } else { a };
+            let nw = if w == plan.wa[0] { plan.wb[0] } else { plan.wb[1] };
+            self.vs[w as usize].uses -= 1;
+            self.vs[nw as usize].uses += 1;
+            self.adj.push(inc);
+        }
+        // Records elsewhere that name a (or a's wedges) now resolve to b (b's wedges).
+        self.vs[a as usize].fwd = b;
+        for j in 0..plan.ne {
+            self.vs[plan.wa[j] as usize].wfwd = plan.wb[j];
+        }
+        let new_len = self.adj.len() - start;
+        self.live_refs = self.live_refs + new_len - self.vs[a as usize].len as usize - self.vs[b as usize].len as usize;
+        self.vs[b as usize].start = start as u32;
+        self.vs[b as usize].len = new_len as u32;
+        self.vs[a as usize].len = 0;
+        self.vs[a as usize].kind = VertexKind::Locked;
+        self.heap.remove(&mut VertSlots(&mut self.vs), a);
+
+        if self.fast {
+            self.rerank_fast(a, b);
+        } else {
+            if self.vs[b as usize].kind.can_move() {
+                self.evaluate(b);
+            } else {
+                self.gather(b);
+            }
+            let mut touched = std::mem::take(&mut self.touched);
+            touched.clear();
+            touched.extend(self.ring.iter().map(|r| r.v));
+            for &u in &touched {
+                self.evaluate(u);
+            }
+            self.touched = touched;
+        }
+
+        if self.adj.len() > 2 * self.live_refs + 4096 {
+            self.compact_lists();
+        }
+    }
+
+    /// Re-rank after `a -> b` for a priority whose costs do not read the ring ([`Priority::uses_ring`]):
+    /// b is evaluated again (its quadric changed); an old neighbour u of a whose target was a is
+    /// evaluated again; any other gains one candidate, u -> b, which replaces its target if cheaper.
+    /// Nothing else can change: other costs depend only on their own quadric and target position.
+    fn rerank_fast(&mut self, a: u32, b: u32) {
+        let touched = std::mem::take(&mut self.touched);
+        // b: its quadric grew, so every old candidate got dearer and its old key is a lower bound;
+        // its new candidates are a's old neighbours. A new candidate cheaper than that bound is b's
+        // best; otherwise b keeps the bound and is evaluated when it reaches the top.
+        let kb = self.vs[b as usize].kind;
+        if kb.can_move() {
+            // (A mean error can fall when quadrics merge, so then b is simply evaluated again.)
+            if self.in_heap(b) && !self.mean_error {
+                let mut best = (self.vs[b as usize].best_cost, u32::MAX);
+                for &u in &touched {
+                    if kb.can_collapse_onto(self.vs[u as usize].kind) {
+                        let c = self.priority.cost(b, u, self.error(b, u), &[]);
+                        if c < best.0 {
+                            best = (c, u);
+                        }
+                    }
+                }
+                let vb = &mut self.vs[b as usize];
+                if best.1 == u32::MAX {
+                    vb.dirty = true;
+                } else {
+                    vb.target = best.1;
+                    vb.best_cost = best.0;
+                    vb.dirty = false;
+                    self.heap.set(&mut VertSlots(&mut self.vs), b, best.0);
+                }
+            } else {
+                self.evaluate(b);
+            }
+        }
+        // a's other old neighbours: their costs are unchanged; they gain the candidate u -> b, which is
+        // their best if it beats their key, and those whose target was a keep their key as a bound.
+        for &u in &touched {
+            let ku = self.vs[u as usize].kind;
+            if !ku.can_move() {
+                continue;
+            }
+            if !self.in_heap(u) {
+                self.evaluate(u);
+                continue;
+            }
+            let cost = if ku.can_collapse_onto(kb) && self.edge_ok(u, b) {
+                self.priority.cost(u, b, self.error(u, b), &[])
+            } else {
+                f64::INFINITY
+            };
+            let vu = &mut self.vs[u as usize];
+            if cost < vu.best_cost {
+                vu.target = b;
+                vu.best_cost = cost;
+                vu.dirty = false;
+                self.heap.set(&mut VertSlots(&mut self.vs), u, cost);
+            } else if vu.target == a {
+                vu.dirty = true;
+            }
+        }
+        self.touched = touched;
+    }
+
+    /// The cheap edge filter of [`Self::candidate_ok`] for one edge `u - b`, without gathering u's ring.
+    fn edge_ok(&mut self, u: u32, b: u32) -> bool {
+        let ku = self.vs[u as usize].kind;
+        if ku == VertexKind::Manifold {
+            return true;
+        }
+        let mut n = 0;
+        let mut w = [u32::MAX; 2];
+        for i in self.range(u) {
+            let inc = self.inc(i);
+            if inc.x == b || inc.y == b {
+                if n < 2 {
+                    w[n] = self.wedge_of(u, inc.f);
+                }
+                n += 1;
+            }
+        }
+        match ku {
+            VertexKind::Border => n == 1,
+            VertexKind::Seam => n == 2 && w[0] != w[1],
+            _ => false,
+        }
+    }
+
+    /// Rewrite `adj` with only the live ranges.
+    fn compact_lists(&mut self) {
+        // Room for the ranges collapses append until the next compaction, so `adj` never reallocates.
+        let mut out = Vec::with_capacity(2 * self.live_refs + 8192);
+        for v in 0..self.vs.len() {
+            let r = self.range(v as u32);
+            self.vs[v].start = out.len() as u32;
+            out.extend_from_slice(&self.adj[r]);
+        }
+        self.adj = out;
+    }
+}

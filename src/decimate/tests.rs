@@ -1,0 +1,532 @@
+//! Engine tests: exact outcomes on tiny drawn meshes, and properties on generated grids, spheres, tori
+//! and seamed cubes.
+
+use std::collections::HashMap;
+
+use proptest::prelude::*;
+
+use super::*;
+use crate::mesh::{weld, Mesh, Topology, VertexKind};
+
+fn mesh(p: Vec<[f32; 3]>, t: Vec<[u32; 3]>) -> Mesh {
+    Mesh::new("test", p, None, None, t).unwrap()
+}
+
+/// xorshift; tests must not depend on a random crate's stream.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+/// An nx x ny quad grid in [0, nx] x [0, ny], split into triangles, z = amplitude * noise.
+pub(crate) fn grid(nx: u32, ny: u32, amplitude: f32, seed: u64) -> Mesh {
+    let mut r = Rng(seed | 1);
+    let mut p = Vec::new();
+    for y in 0..=ny {
+        for x in 0..=nx {
+            p.push([x as f32, y as f32, amplitude * r.next()]);
+        }
+    }
+    let mut t = Vec::new();
+    let w = nx + 1;
+    for y in 0..ny {
+        for x in 0..nx {
+            let a = y * w + x;
+            if (x + y) % 2 == 0 {
+                t.push([a, a + 1, a + w + 1]);
+                t.push([a, a + w + 1, a + w]);
+            } else {
+                t.push([a, a + 1, a + w]);
+                t.push([a + 1, a + w + 1, a + w]);
+            }
+        }
+    }
+    mesh(p, t)
+}
+
+/// An icosahedron subdivided `levels` times, on the unit sphere (10 * 4^levels + 2 vertices).
+pub(crate) fn icosphere(levels: u32, noise: f32, seed: u64) -> Mesh {
+    let g = (1.0 + 5f64.sqrt()) / 2.0;
+    let mut p: Vec<[f64; 3]> = vec![
+        [-1.0, g, 0.0],
+        [1.0, g, 0.0],
+        [-1.0, -g, 0.0],
+        [1.0, -g, 0.0],
+        [0.0, -1.0, g],
+        [0.0, 1.0, g],
+        [0.0, -1.0, -g],
+        [0.0, 1.0, -g],
+        [g, 0.0, -1.0],
+        [g, 0.0, 1.0],
+        [-g, 0.0, -1.0],
+        [-g, 0.0, 1.0],
+    ];
+    let mut t: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..levels {
+        let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+        let mut nt = Vec::new();
+        for tri in &t {
+            let mut m = [0u32; 3];
+            for k in 0..3 {
+                let (a, b) = (tri[k], tri[(k + 1) % 3]);
+                let key = (a.min(b), a.max(b));
+                m[k] = *mid.entry(key).or_insert_with(|| {
+                    let (pa, pb) = (p[a as usize], p[b as usize]);
+                    p.push([(pa[0] + pb[0]) / 2.0, (pa[1] + pb[1]) / 2.0, (pa[2] + pb[2]) / 2.0]);
+                    (p.len() - 1) as u32
+                });
+            }
+            nt.push([tri[0], m[0], m[2]]);
+            nt.push([tri[1], m[1], m[0]]);
+            nt.push([tri[2], m[2], m[1]]);
+            nt.push([m[0], m[1], m[2]]);
+        }
+        t = nt;
+    }
+    let mut r = Rng(seed | 1);
+    let p = p
+        .iter()
+        .map(|q| {
+            let l = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+            let s = (1.0 + noise as f64 * (r.next() as f64 - 0.5)) / l;
+            [(q[0] * s) as f32, (q[1] * s) as f32, (q[2] * s) as f32]
+        })
+        .collect();
+    mesh(p, t)
+}
+
+/// A torus with `n` segments around the ring and `m` around the tube (closed, genus 1, welded).
+pub(crate) fn torus(n: u32, m: u32, noise: f32, seed: u64) -> Mesh {
+    let mut r = Rng(seed | 1);
+    let mut p = Vec::new();
+    for i in 0..n {
+        for j in 0..m {
+            let u = i as f32 / n as f32 * std::f32::consts::TAU;
+            let v = j as f32 / m as f32 * std::f32::consts::TAU;
+            let rr = 0.35 * (1.0 + noise * (r.next() - 0.5));
+            p.push([
+                (1.0 + rr * v.cos()) * u.cos(),
+                (1.0 + rr * v.cos()) * u.sin(),
+                rr * v.sin(),
+            ]);
+        }
+    }
+    let id = |i: u32, j: u32| (i % n) * m + (j % m);
+    let mut t = Vec::new();
+    for i in 0..n {
+        for j in 0..m {
+            t.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+            t.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+        }
+    }
+    mesh(p, t)
+}
+
+/// A cube [0,1]^3 whose six faces are separate n x n charts with their own vertices and texture
+/// coordinates: every cube edge is an attribute seam, every cube corner has three wedges. Vertex
+/// positions on shared edges are computed by the same expression, so they are bit-identical.
+pub(crate) fn seamed_cube(n: u32, bulge: f32) -> (Mesh, Vec<u32>) {
+    let mut p = Vec::new();
+    let mut uv = Vec::new();
+    let mut chart = Vec::new();
+    let mut t = Vec::new();
+    let c = |i: u32| i as f32 / n as f32;
+    for face in 0..6u32 {
+        let base = p.len() as u32;
+        for j in 0..=n {
+            for i in 0..=n {
+                let (a, b) = (c(i), c(j));
+                // A bump in the middle of each face so decimation has something to keep.
+                let h = bulge * (a * (1.0 - a) * b * (1.0 - b)) * 16.0;
+                let q = match face {
+                    0 => [a, b, -h],
+                    1 => [b, a, 1.0 + h],
+                    2 => [-h, a, b],
+                    3 => [1.0 + h, b, a],
+                    4 => [b, -h, a],
+                    _ => [a, 1.0 + h, b],
+                };
+                p.push(q);
+                uv.push([face as f32 + a, b]);
+                chart.push(face);
+            }
+        }
+        let w = n + 1;
+        for j in 0..n {
+            for i in 0..n {
+                let v = base + j * w + i;
+                // Each face's (a, b) -> xyz map is chosen so that this winding faces outwards.
+                t.push([v, v + w, v + w + 1]);
+                t.push([v, v + w + 1, v + 1]);
+            }
+        }
+    }
+    (Mesh::new("cube", p, None, Some(uv), t).unwrap(), chart)
+}
+
+fn tetrahedron() -> Mesh {
+    mesh(
+        vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        vec![[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]],
+    )
+}
+
+/// Directed position-level edges of a mesh and how often each occurs.
+fn directed_edges(m: &Mesh) -> HashMap<(u32, u32), u32> {
+    let remap = weld::position_remap(m.positions(), m.triangles());
+    let mut e = HashMap::new();
+    for t in m.triangles() {
+        for k in 0..3 {
+            let a = remap[t[k] as usize];
+            let b = remap[t[(k + 1) % 3] as usize];
+            *e.entry((a, b)).or_insert(0) += 1;
+        }
+    }
+    e
+}
+
+fn is_closed_manifold(m: &Mesh) -> bool {
+    let e = directed_edges(m);
+    e.iter().all(|(&(a, b), &n)| n == 1 && e.get(&(b, a)) == Some(&1))
+}
+
+fn area2(m: &Mesh, t: &[u32; 3]) -> f64 {
+    let p = |i: u32| quadric::f64x3(m.positions()[i as usize]);
+    let n = quadric::cross(quadric::sub(p(t[1]), p(t[0])), quadric::sub(p(t[2]), p(t[0])));
+    quadric::dot(n, n).sqrt()
+}
+
+/// Everything that must hold for any result.
+fn check_result(orig: &Mesh, s: &Simplified, target: usize) {
+    let out = &s.mesh;
+    // Valid indices, distinct corners (Mesh::new checks both).
+    let (p, n, uv, t) = out.clone().into_parts();
+    Mesh::new("check", p, n, uv, t).unwrap();
+    assert_eq!(s.report.vertices, out.vertex_count());
+    assert_eq!(s.report.triangles, out.triangle_count());
+    for t in out.triangles() {
+        assert!(area2(out, t) > 0.0, "degenerate triangle {t:?}");
+    }
+    // Manifold stays manifold; closed stays closed.
+    let orig_edges = directed_edges(orig);
+    if orig_edges.values().all(|&c| c == 1) {
+        let e = directed_edges(out);
+        assert!(e.values().all(|&c| c == 1), "a directed edge occurs twice");
+        for (&(a, b), _) in e.iter() {
+            let undirected = 1 + e.contains_key(&(b, a)) as u32;
+            assert!(undirected <= 2);
+        }
+    }
+    if is_closed_manifold(orig) {
+        assert!(is_closed_manifold(out), "closed mesh opened");
+    }
+    // Target reached, or a reason why not.
+    match s.report.stop {
+        StopReason::TargetReached => assert!(out.vertex_count() <= target),
+        StopReason::NoLegalCollapse => assert!(out.vertex_count() > target),
+    }
+    // History: replay gives the proxy, chains end at proxy vertices, values map back.
+    let h = &s.history;
+    h.validate().unwrap();
+    assert_eq!(h.original_vertex_count(), orig.vertex_count());
+    assert_eq!(h.proxy_vertex_count(), out.vertex_count());
+    let (replayed, src) = h.replay(orig).unwrap();
+    assert_eq!(&replayed, out);
+    assert_eq!(src, s.triangle_source);
+    let survivors = h.survivors();
+    let reps = h.representatives();
+    let pmap = h.proxy_map();
+    for v in 0..orig.vertex_count() {
+        let pv = pmap[v] as usize;
+        assert_eq!(survivors[pv], reps[v]);
+        assert_eq!(out.positions()[pv], orig.positions()[reps[v] as usize]);
+    }
+    let values: Vec<f32> = (0..out.vertex_count()).map(|i| i as f32).collect();
+    let mapped = h.map_to_original(&values).unwrap();
+    for (v, &m) in mapped.iter().enumerate() {
+        assert_eq!(m, pmap[v] as f32);
+    }
+    for (i, &s) in survivors.iter().enumerate() {
+        assert_eq!(pmap[s as usize], i as u32, "a survivor maps to itself");
+    }
+}
+
+#[test]
+fn a_flipping_collapse_is_refused() {
+    // Centre 0 with a closed fan 1..5; moving 0 onto 1 would turn face (0, 2, 3) over.
+    let m = mesh(
+        vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.5, 0.1, 0.0],
+            [0.0, 1.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+        ],
+        vec![[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5], [0, 5, 1]],
+    );
+    assert_eq!(Topology::of(&m).kind[0], VertexKind::Manifold);
+    assert!(!engine::legal(&m, 0, 1));
+    assert!(engine::legal(&m, 0, 4));
+    // Border vertices only slide along the border: 1 -> 0 crosses the inside.
+    assert!(!engine::legal(&m, 1, 0));
+    // Sliding 4 along the border onto 5 would make face (0, 3, 4) a zero-area sliver.
+    assert!(!engine::legal(&m, 4, 5));
+}
+
+#[test]
+fn a_flat_grid_keeps_its_outline() {
+    let g = grid(8, 8, 0.0, 1);
+    let s = simplify(&g, 4, &mut QuadricPriority);
+    check_result(&g, &s, 4);
+    let out = &s.mesh;
+    for corner in [[0.0, 0.0, 0.0], [8.0, 0.0, 0.0], [0.0, 8.0, 0.0], [8.0, 8.0, 0.0]] {
+        assert!(out.positions().contains(&corner), "corner {corner:?} lost");
+    }
+    let area: f64 = out.triangles().iter().map(|t| area2(out, t) / 2.0).sum();
+    assert!((area - 64.0).abs() < 1e-9, "area {area}");
+    // The open edges still make up the square's perimeter.
+    let e = directed_edges(out);
+    let perimeter: f64 = e
+        .keys()
+        .filter(|&&(a, b)| !e.contains_key(&(b, a)))
+        .map(|&(a, b)| {
+            let (p, q) = (out.positions()[a as usize], out.positions()[b as usize]);
+            (((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)) as f64).sqrt()
+        })
+        .sum();
+    assert!((perimeter - 32.0).abs() < 1e-9, "perimeter {perimeter}");
+    assert_eq!(out.vertex_count(), 4, "{:?}", s.report);
+    assert_eq!(out.triangle_count(), 2);
+}
+
+#[test]
+fn seams_move_together_and_the_cube_stays_watertight() {
+    let (cube, chart) = seamed_cube(6, 0.3);
+    let topo = Topology::of(&cube);
+    let counts = topo.kind_counts();
+    assert_eq!(counts[VertexKind::Locked as usize], 8, "cube corners have three wedges");
+    assert_eq!(counts[VertexKind::Seam as usize], 12 * 5);
+    for target in [200, 60, 20, 0] {
+        let s = simplify(&cube, target, &mut QuadricPriority);
+        check_result(&cube, &s, target);
+        assert!(is_closed_manifold(&s.mesh), "cracked at target {target}");
+        // Every triangle stays inside one chart: the wedges of a seam vertex moved together.
+        let survivors = s.history.survivors();
+        for t in s.mesh.triangles() {
+            let c: Vec<u32> = t.iter().map(|&v| chart[survivors[v as usize] as usize]).collect();
+            assert!(c[0] == c[1] && c[1] == c[2], "triangle {t:?} spans charts {c:?}");
+        }
+        if target == 0 {
+            assert_eq!(s.report.stop, StopReason::NoLegalCollapse);
+            // The eight corners are locked and all 24 of their wedges survive.
+            assert!(s.mesh.vertex_count() >= 24);
+        }
+    }
+}
+
+#[test]
+fn a_tetrahedron_is_stuck() {
+    let t = tetrahedron();
+    let s = simplify(&t, 0, &mut QuadricPriority);
+    assert_eq!(s.report.stop, StopReason::NoLegalCollapse);
+    assert_eq!(s.mesh.vertex_count(), 4);
+    assert_eq!(s.mesh.triangle_count(), 4);
+    assert!(s.history.is_empty());
+    assert_eq!(s.report.collapses, 0);
+}
+
+#[test]
+fn an_icosphere_goes_down_to_a_tetrahedron() {
+    let ico = icosphere(3, 0.0, 1);
+    assert_eq!(ico.vertex_count(), 642);
+    let s = simplify(&ico, 4, &mut QuadricPriority);
+    check_result(&ico, &s, 4);
+    assert_eq!(s.report.stop, StopReason::TargetReached);
+    assert_eq!(s.mesh.vertex_count(), 4);
+    assert_eq!(s.mesh.triangle_count(), 4);
+    let s0 = simplify(&ico, 0, &mut QuadricPriority);
+    assert_eq!(s0.report.stop, StopReason::NoLegalCollapse);
+    assert_eq!(s0.mesh.vertex_count(), 4);
+}
+
+#[test]
+fn a_lone_triangle_and_a_quad_keep_a_face() {
+    let tri = mesh(vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], vec![[0, 1, 2]]);
+    let s = simplify(&tri, 0, &mut QuadricPriority);
+    assert_eq!((s.mesh.vertex_count(), s.mesh.triangle_count()), (3, 1));
+    let quad = mesh(
+        vec![[0.0; 3], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]],
+        vec![[0, 1, 2], [0, 2, 3]],
+    );
+    let s = simplify(&quad, 0, &mut QuadricPriority);
+    check_result(&quad, &s, 0);
+    assert_eq!((s.mesh.vertex_count(), s.mesh.triangle_count()), (3, 1));
+}
+
+#[test]
+fn exact_duplicates_merge_first_and_unreferenced_vertices_stay() {
+    // Two triangles of a quad that use separate but identical copies of the diagonal's vertices,
+    // plus an unreferenced vertex 6.
+    let m = mesh(
+        vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [5.0, 5.0, 5.0],
+        ],
+        vec![[0, 1, 2], [3, 4, 5]],
+    );
+    let s = simplify(&m, 100, &mut QuadricPriority);
+    assert_eq!(s.report.merged_duplicates, 2);
+    assert_eq!(s.history.pairs().collect::<Vec<_>>(), vec![(3, 0), (4, 2)]);
+    assert_eq!(s.mesh.vertex_count(), 5);
+    assert_eq!(s.mesh.triangles(), &[[0, 1, 2], [0, 2, 3]]);
+    check_result(&m, &s, 100);
+    let s = simplify(&m, 0, &mut QuadricPriority);
+    check_result(&m, &s, 0);
+    assert!(s.mesh.positions().contains(&[5.0, 5.0, 5.0]));
+}
+
+#[test]
+fn importance_priority_orders_and_keeps_mass() {
+    let g = grid(6, 6, 0.3, 7);
+    let reps: Vec<u32> = (0..g.vertex_count() as u32).collect();
+    let mut d = vec![1.0; g.vertex_count()];
+    d[0] = 0.0;
+    let mut pr = ImportancePriority::new(d, &reps, 1e-3);
+    assert!(pr.importance()[0] > 0.0, "floored");
+    let total: f64 = pr.importance().iter().sum();
+    let s = simplify(&g, 10, &mut pr);
+    check_result(&g, &s, 10);
+    let survivors = s.history.survivors();
+    let kept: f64 = survivors.iter().map(|&v| pr.importance()[v as usize]).sum();
+    assert!((kept - total).abs() < 1e-9, "mass {kept} of {total}");
+}
+
+#[test]
+fn history_file_of_a_real_run_round_trips() {
+    let ico = icosphere(3, 0.2, 3);
+    let s = simplify(&ico, 50, &mut QuadricPriority);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("h.hist");
+    let len = crate::history::write(&path, &s.history).unwrap();
+    assert!(len > 0);
+    let back = crate::history::read(&path).unwrap();
+    assert_eq!(back, s.history);
+    assert_eq!(back.replay(&ico).unwrap().0, s.mesh);
+}
+
+#[test]
+fn mean_error_and_wide_normal_limits_keep_the_rules() {
+    let opts = Options {
+        mean_error: true,
+        min_normal_cos: 0.5,
+        ..Options::default()
+    };
+    for m in [icosphere(2, 0.3, 5), torus(12, 8, 0.3, 5), seamed_cube(4, 0.3).0] {
+        for target in [m.vertex_count() / 2, 10, 0] {
+            let s = simplify_with(&m, target, &mut QuadricPriority, &opts);
+            check_result(&m, &s, target);
+        }
+    }
+    let q = Quadric::from_plane([0.0, 0.0, 1.0], 0.0, 4.0);
+    assert_eq!(q.mean([0.0, 0.0, 3.0]), 9.0);
+    assert_eq!(Quadric::default().mean([1.0; 3]), 0.0);
+}
+
+#[test]
+fn quadrics_are_exposed() {
+    let g = grid(2, 2, 0.0, 1);
+    let q = vertex_quadrics(&g, &Options::default());
+    // Flat: the centre's quadric vanishes on the plane and grows off it.
+    assert!(q[4].eval([0.3, 0.7, 0.0]).abs() < 1e-12);
+    assert!(q[4].eval([1.0, 1.0, 1.0]) > 0.0);
+}
+
+proptest! {
+    // 24 cases by default keeps the suite quick; PROPTEST_CASES=1000 for a deeper run.
+    #![proptest_config(ProptestConfig {
+        cases: std::env::var("PROPTEST_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(24),
+        ..ProptestConfig::default()
+    })]
+
+    #[test]
+    fn random_grids(nx in 1u32..12, ny in 1u32..12, amp in 0.0f32..2.0, seed in any::<u64>(), frac in 0.0f64..1.0) {
+        let g = grid(nx, ny, amp, seed);
+        let target = (g.vertex_count() as f64 * frac) as usize;
+        let s = simplify(&g, target, &mut QuadricPriority);
+        check_result(&g, &s, target);
+    }
+
+    #[test]
+    fn random_spheres(levels in 0u32..3, noise in 0.0f32..0.5, seed in any::<u64>(), frac in 0.0f64..1.0) {
+        let m = icosphere(levels, noise, seed);
+        let target = (m.vertex_count() as f64 * frac) as usize;
+        let s = simplify(&m, target, &mut QuadricPriority);
+        check_result(&m, &s, target);
+        if target <= 4 {
+            prop_assert_eq!(s.mesh.vertex_count(), 4);
+        }
+    }
+
+    #[test]
+    fn random_tori(n in 3u32..14, m in 3u32..10, noise in 0.0f32..0.5, seed in any::<u64>(), frac in 0.0f64..1.0) {
+        let t = torus(n, m, noise, seed);
+        let target = (t.vertex_count() as f64 * frac) as usize;
+        let s = simplify(&t, target, &mut QuadricPriority);
+        check_result(&t, &s, target);
+        // A torus cannot have fewer than 7 vertices.
+        prop_assert!(s.mesh.vertex_count() >= 7.min(t.vertex_count()));
+    }
+
+    #[test]
+    fn random_seamed_cubes(n in 1u32..6, bulge in 0.0f32..0.5, frac in 0.0f64..1.0) {
+        let (c, _) = seamed_cube(n, bulge);
+        let target = (c.vertex_count() as f64 * frac) as usize;
+        let s = simplify(&c, target, &mut QuadricPriority);
+        check_result(&c, &s, target);
+        prop_assert!(is_closed_manifold(&s.mesh));
+    }
+
+    #[test]
+    fn random_importance(levels in 1u32..3, seed in any::<u64>(), frac in 0.0f64..1.0) {
+        let m = icosphere(levels, 0.3, seed);
+        let mut r = Rng(seed | 1);
+        let d: Vec<f64> = (0..m.vertex_count()).map(|_| (r.next() as f64).powi(4)).collect();
+        let reps: Vec<u32> = (0..m.vertex_count() as u32).collect();
+        let mut pr = ImportancePriority::new(d, &reps, 1e-3);
+        let target = (m.vertex_count() as f64 * frac) as usize;
+        let s = simplify(&m, target, &mut pr);
+        check_result(&m, &s, target);
+    }
+}

@@ -1,0 +1,293 @@
+//! Pre-decimation (ALGORITHM.md section 2): every mesh of the imported scene above the vertex threshold is
+//! reduced by quadric-error half-edge collapses to `(1 - r) V` vertices, giving the small proxy that the
+//! importance is gathered on, and the collapse history that maps its values back to the originals.
+//!
+//! Meshes are streamed from and to the store one at a time per worker, and run in parallel only while
+//! their estimated working sets fit the memory limit ([`MemoryBudget`]). A mesh that fails is reported and
+//! skipped; the others go on. Meshes that are not reduced share the original's geometry file (files are
+//! never modified, so sharing is safe), which costs no space.
+
+use std::path::Path;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::budget::MemoryBudget;
+use crate::decimate::{simplify, QuadricPriority, StopReason};
+use crate::error::{Error, Result};
+use crate::history;
+use crate::mesh::{surviving_primitives, Mesh};
+use crate::store::{GenerationWriter, MeshEntry, MeshStatus, Store};
+use crate::util::Progress;
+
+/// Default `--vertex-threshold`: meshes with at most this many vertices are never reduced.
+pub const DEFAULT_VERTEX_THRESHOLD: u64 = 100;
+
+/// How much to reduce.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub enum Target {
+    /// Fraction of the vertices removed from every reducible mesh, in [0, 1).
+    Reduction(f64),
+    /// Vertices left in the whole scene's reducible meshes.
+    SceneVertices(u64),
+}
+
+/// Options of the stage.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub target: Target,
+    pub vertex_threshold: u64,
+    pub memory_limit: u64,
+    pub quiet: bool,
+}
+
+/// What happened to one mesh.
+#[derive(Clone, Debug, Serialize)]
+pub struct MeshReport {
+    pub mesh: u32,
+    pub name: String,
+    pub vertices_before: u64,
+    pub vertices_after: u64,
+    pub triangles_before: u64,
+    pub triangles_after: u64,
+    /// Largest quadric error of a collapse made.
+    pub error: f64,
+    /// `target`, `no-legal-collapse`, `below-threshold` or `failed: ...`.
+    pub stop: String,
+    /// Wall time of this mesh (not part of the result: it differs between runs).
+    pub seconds: f64,
+}
+
+/// What the stage did.
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub generation: u32,
+    pub parent: u32,
+    /// The reduction applied to every reducible mesh.
+    pub reduction: f64,
+    pub vertices_before: u64,
+    pub vertices_after: u64,
+    pub triangles_before: u64,
+    pub triangles_after: u64,
+    pub history_bytes: u64,
+    pub failed: u64,
+    pub meshes: Vec<MeshReport>,
+    pub seconds: f64,
+}
+
+/// Working set of decimating a mesh, in bytes: the mesh (32 B a vertex, 12 B a triangle), its adjacency,
+/// welding and kinds, quadrics (f64) and heap, and the output. Measured peaks stay below this.
+pub fn working_set(vertices: u64, triangles: u64) -> u64 {
+    vertices * 320 + triangles * 120 + (1 << 20)
+}
+
+/// Pre-decimate generation 0 of the store at `dir` into a new generation.
+pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
+    let started = Instant::now();
+    let mut store = Store::open_for_write(dir)?;
+    let source = store.generation(Some(0))?.clone();
+    let scene = store.scene().clone();
+    let reducible = |e: &MeshEntry| e.geometry.is_some() && e.vertex_count > opts.vertex_threshold;
+    let reducible_vertices: u64 = source
+        .meshes
+        .iter()
+        .filter(|e| reducible(e))
+        .map(|e| e.vertex_count)
+        .sum();
+    let reduction = match opts.target {
+        Target::Reduction(r) if (0.0..1.0).contains(&r) => r,
+        Target::Reduction(r) => return Err(Error::usage(format!("--reduction must be in [0, 1), not {r}"))),
+        Target::SceneVertices(_) if reducible_vertices == 0 => 0.0,
+        Target::SceneVertices(n) => (1.0 - n as f64 / reducible_vertices as f64).clamp(0.0, 1.0),
+    };
+    let params = serde_json::json!({
+        "reduction": reduction,
+        "vertex_threshold": opts.vertex_threshold,
+    })
+    .to_string();
+    let gw = store.begin_generation("predecimate", Some(source.id), &params)?;
+    let budget = MemoryBudget::new(opts.memory_limit);
+    let total: u64 = source.meshes.iter().map(|e| e.vertex_count).sum();
+    let progress = Progress::new("predecimate", total, false, opts.quiet);
+
+    let results: Vec<(MeshEntry, MeshReport, u64)> = source
+        .meshes
+        .par_iter()
+        .map(|e| {
+            let t0 = Instant::now();
+            let name = scene.meshes[e.mesh as usize].name.clone();
+            let mut report = MeshReport {
+                mesh: e.mesh,
+                name: name.clone(),
+                vertices_before: e.vertex_count,
+                vertices_after: e.vertex_count,
+                triangles_before: e.triangle_count,
+                triangles_after: e.triangle_count,
+                error: 0.0,
+                stop: "below-threshold".into(),
+                seconds: 0.0,
+            };
+            let outcome = if reducible(e) {
+                let target = ((1.0 - reduction) * e.vertex_count as f64).ceil() as u64;
+                reduce_one(&store, &gw, e, target.max(4), &budget, &mut report)
+            } else {
+                if e.geometry.is_none() {
+                    report.stop = "failed in an earlier stage".into();
+                }
+                // Not reduced: the proxy is the original itself.
+                Ok((
+                    MeshEntry {
+                        history: None,
+                        ..e.clone()
+                    },
+                    0,
+                ))
+            };
+            progress.inc(e.vertex_count);
+            report.seconds = t0.elapsed().as_secs_f64();
+            match outcome {
+                Ok((entry, hbytes)) => (entry, report, hbytes),
+                Err(err) => {
+                    report.stop = format!("failed: {err}");
+                    let entry = MeshEntry {
+                        mesh: e.mesh,
+                        geometry: None,
+                        vertex_count: 0,
+                        triangle_count: 0,
+                        file_bytes: 0,
+                        status: MeshStatus::Failed(err.to_string()),
+                        history: None,
+                        importance: None,
+                    };
+                    (entry, report, 0)
+                }
+            }
+        })
+        .collect();
+    progress.finish();
+
+    let mut gw = gw;
+    let mut report = Report {
+        generation: gw.id(),
+        parent: source.id,
+        reduction,
+        vertices_before: 0,
+        vertices_after: 0,
+        triangles_before: 0,
+        triangles_after: 0,
+        history_bytes: 0,
+        failed: 0,
+        meshes: Vec::with_capacity(results.len()),
+        seconds: 0.0,
+    };
+    for (entry, m, hbytes) in results {
+        report.vertices_before += m.vertices_before;
+        report.vertices_after += entry.vertex_count;
+        report.triangles_before += m.triangles_before;
+        report.triangles_after += entry.triangle_count;
+        report.history_bytes += hbytes;
+        report.failed += u64::from(matches!(entry.status, MeshStatus::Failed(_)));
+        gw.add(entry);
+        report.meshes.push(m);
+    }
+    store.commit(gw)?;
+    report.seconds = started.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// Reduce one mesh to `target` vertices and write its proxy geometry and history.
+fn reduce_one(
+    store: &Store,
+    gw: &GenerationWriter,
+    e: &MeshEntry,
+    target: u64,
+    budget: &MemoryBudget,
+    report: &mut MeshReport,
+) -> Result<(MeshEntry, u64)> {
+    let _grant = budget.acquire(
+        &format!("mesh '{}'", report.name),
+        working_set(e.vertex_count, e.triangle_count),
+    )?;
+    let reader = store.mesh_reader(e)?;
+    let meta = reader.meta().clone();
+    let mesh = Mesh::read(&reader)?;
+    drop(reader);
+    let out = simplify(&mesh, target as usize, &mut QuadricPriority);
+    drop(mesh);
+    let primitives = surviving_primitives(&meta.primitives, &out.triangle_source);
+
+    let (hpath, hrel) = gw.file(e.mesh, "hist");
+    let hbytes = history::write(&hpath, &out.history)?;
+
+    let mut w = gw.mesh_writer(e.mesh, &meta.name)?;
+    w.set_uv_origin(meta.uv_origin);
+    w.push_positions(out.mesh.positions())?;
+    if let Some(n) = out.mesh.normals() {
+        w.push_normals(n)?;
+    }
+    if let Some(t) = out.mesh.uvs() {
+        w.push_uvs(t)?;
+    }
+    let tris = out.mesh.triangles();
+    for p in &primitives {
+        w.begin_primitive(p.material);
+        w.push_triangles(&tris[p.first_triangle as usize..(p.first_triangle + p.triangle_count) as usize])?;
+    }
+    let (entry, _, _) = gw.finish_geometry(e.mesh, w, Some(hrel))?;
+    report.vertices_after = entry.vertex_count;
+    report.triangles_after = entry.triangle_count;
+    report.error = out.report.max_error;
+    report.stop = match out.report.stop {
+        StopReason::TargetReached => "target".into(),
+        StopReason::NoLegalCollapse => "no-legal-collapse".into(),
+    };
+    Ok((entry, hbytes))
+}
+
+impl Report {
+    /// The report as text: a line per mesh and the totals.
+    pub fn text(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "generation {} (predecimate from {}): reduction {:.3}",
+            self.generation, self.parent, self.reduction
+        );
+        let _ = writeln!(
+            s,
+            "  {:<24} {:>10} {:>10} {:>10} {:>10} {:>10} {:>8}  stop",
+            "mesh", "verts", "-> verts", "tris", "-> tris", "error", "seconds"
+        );
+        for m in self.meshes.iter().take(50) {
+            let _ = writeln!(
+                s,
+                "  {:<24} {:>10} {:>10} {:>10} {:>10} {:>10.3e} {:>8.3}  {}",
+                m.name.chars().take(24).collect::<String>(),
+                m.vertices_before,
+                m.vertices_after,
+                m.triangles_before,
+                m.triangles_after,
+                m.error,
+                m.seconds,
+                m.stop
+            );
+        }
+        if self.meshes.len() > 50 {
+            let _ = writeln!(s, "  ... and {} more (see --json)", self.meshes.len() - 50);
+        }
+        let _ = writeln!(
+            s,
+            "total: {} -> {} vertices, {} -> {} triangles, histories {} bytes, {} failed, {:.2} s",
+            self.vertices_before,
+            self.vertices_after,
+            self.triangles_before,
+            self.triangles_after,
+            self.history_bytes,
+            self.failed,
+            self.seconds
+        );
+        s
+    }
+}

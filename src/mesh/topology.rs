@@ -1,0 +1,469 @@
+//! Topology of a mesh: position welding, vertex-to-face adjacency (CSR) and the vertex-kind table.
+//!
+//! The kinds are decided once, from the welded (position-level) topology, and say how a vertex may move
+//! during decimation (ALGORITHM.md section 7):
+//!
+//! | kind | what it is | may collapse onto |
+//! |---|---|---|
+//! | Manifold | one closed fan of faces, one wedge | any neighbour |
+//! | Border | one open fan (two open edges), one wedge | a border neighbour, along a border edge |
+//! | Seam | one closed fan split into two attribute sectors (two wedges, two seam edges) | a neighbour along a seam edge |
+//! | Complex | non-manifold: an edge with more than two faces, faces of opposite orientation on one edge, several fans | never moves |
+//! | Locked | none of the above: seams meeting borders, three or more wedges, degenerate faces, unreferenced vertices | never moves |
+//!
+//! The reasoning follows meshoptimizer's classification: anything whose movement would need more than
+//! "slide along one line" bookkeeping is locked rather than handled approximately. Other vertices may
+//! still collapse onto Complex and Locked vertices.
+//!
+//! A mesh with inconsistently oriented faces therefore has Complex vertices along the flipped edges, and a
+//! double-sided sheet (each face repeated with opposite winding) is entirely Complex: neither is a
+//! 2-manifold, and a link-condition-based decimator has no safe move there.
+
+use super::weld;
+use super::Mesh;
+
+/// How a vertex may move during decimation (module docs).
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum VertexKind {
+    Manifold = 0,
+    Border = 1,
+    Seam = 2,
+    Complex = 3,
+    Locked = 4,
+}
+
+impl VertexKind {
+    /// Whether a vertex of this kind may be the removed vertex of a collapse.
+    pub fn can_move(self) -> bool {
+        matches!(self, VertexKind::Manifold | VertexKind::Border | VertexKind::Seam)
+    }
+
+    /// Whether a vertex of kind `self` may collapse onto a vertex of kind `to` (kinds only; the edge and
+    /// the neighbourhood are checked by the decimator). Collapsing A onto B must leave B of its kind.
+    pub fn can_collapse_onto(self, to: VertexKind) -> bool {
+        use VertexKind::*;
+        match self {
+            Manifold => true,
+            Border => matches!(to, Border | Complex | Locked),
+            Seam => matches!(to, Seam | Complex | Locked),
+            Complex | Locked => false,
+        }
+    }
+}
+
+/// The topology of one mesh (module docs). Topological vertices are named by their representative, the
+/// first referenced vertex of their position (`remap[v] == v`).
+#[derive(Clone, Debug)]
+pub struct Topology {
+    /// Representative of each vertex's position.
+    pub remap: Vec<u32>,
+    /// Next wedge of the same position, cyclically.
+    pub wedge: Vec<u32>,
+    /// CSR offsets into `faces`, one range per vertex; only representatives have faces.
+    pub offsets: Vec<u32>,
+    /// Faces incident to each topological vertex, increasing within each range.
+    pub faces: Vec<u32>,
+    /// Kind of each vertex (a wedge has the kind of its representative).
+    pub kind: Vec<VertexKind>,
+    /// Open edges as `(face, corner)`: the edge from corner `corner` to corner `corner + 1 (mod 3)` of
+    /// `face` has no face on its other side. Each open edge is listed once.
+    pub border_edges: Vec<(u32, u8)>,
+    /// Faces whose corners do not lie at three distinct positions (their vertices are Locked).
+    pub degenerate_faces: u64,
+}
+
+impl Topology {
+    /// The topology of a mesh.
+    pub fn of(mesh: &Mesh) -> Topology {
+        Topology::new(mesh.positions(), mesh.triangles())
+    }
+
+    /// The topology of `triangles` over `positions` (indices must be in range, as in a [`Mesh`]).
+    pub fn new(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Topology {
+        let n = positions.len();
+        let remap = weld::position_remap(positions, triangles);
+        let wedge = weld::wedge_ring(&remap);
+
+        // Phase: adjacency. Count, prefix-sum, fill; a face is listed once per distinct position.
+        let mut offsets = vec![0u32; n + 1];
+        let mut kind = vec![VertexKind::Manifold; n];
+        let used = weld::referenced(n, triangles);
+        for (v, u) in used.iter().enumerate() {
+            if !u {
+                kind[v] = VertexKind::Locked;
+            }
+        }
+        let mut degenerate_faces = 0u64;
+        let reps = |t: &[u32; 3]| [remap[t[0] as usize], remap[t[1] as usize], remap[t[2] as usize]];
+        for t in triangles {
+            let r = reps(t);
+            offsets[r[0] as usize + 1] += 1;
+            if r[1] != r[0] {
+                offsets[r[1] as usize + 1] += 1;
+            }
+            if r[2] != r[0] && r[2] != r[1] {
+                offsets[r[2] as usize + 1] += 1;
+            }
+            if r[0] == r[1] || r[1] == r[2] || r[0] == r[2] {
+                degenerate_faces += 1;
+                for &x in &r {
+                    kind[x as usize] = VertexKind::Locked;
+                }
+            }
+        }
+        for i in 0..n {
+            offsets[i + 1] += offsets[i];
+        }
+        let mut fill = offsets.clone();
+        let mut faces = vec![0u32; offsets[n] as usize];
+        for (f, t) in triangles.iter().enumerate() {
+            let r = reps(t);
+            for k in 0..3 {
+                if (k == 1 && r[1] == r[0]) || (k == 2 && (r[2] == r[0] || r[2] == r[1])) {
+                    continue;
+                }
+                let slot = &mut fill[r[k] as usize];
+                faces[*slot as usize] = f as u32;
+                *slot += 1;
+            }
+        }
+
+        // Phase: classify, one topological vertex at a time, with scratch arrays reused across vertices.
+        let mut c = Classifier::new(n);
+        let mut border_edges = Vec::new();
+        for p in 0..n as u32 {
+            if remap[p as usize] != p || !used[p as usize] {
+                continue;
+            }
+            let fs = &faces[offsets[p as usize] as usize..offsets[p as usize + 1] as usize];
+            let k = c.classify(p, fs, triangles, &remap, &mut border_edges);
+            if kind[p as usize] != VertexKind::Locked {
+                kind[p as usize] = k;
+            }
+        }
+        for v in 0..n {
+            let r = remap[v] as usize;
+            if r != v {
+                kind[v] = kind[r];
+            }
+        }
+        Topology {
+            remap,
+            wedge,
+            offsets,
+            faces,
+            kind,
+            border_edges,
+            degenerate_faces,
+        }
+    }
+
+    /// The faces incident to topological vertex `v` (empty unless `v` is a representative).
+    pub fn faces_of(&self, v: u32) -> &[u32] {
+        &self.faces[self.offsets[v as usize] as usize..self.offsets[v as usize + 1] as usize]
+    }
+
+    /// Number of vertices of each kind, indexed by `VertexKind as usize` (representatives only).
+    pub fn kind_counts(&self) -> [usize; 5] {
+        let mut c = [0; 5];
+        for (v, k) in self.kind.iter().enumerate() {
+            if self.remap[v] == v as u32 {
+                c[*k as usize] += 1;
+            }
+        }
+        c
+    }
+}
+
+/// Scratch state for classifying one vertex: its neighbours, found through a stamp array so each
+/// vertex costs time linear in its face count.
+struct Classifier {
+    stamp: Vec<u32>,
+    slot: Vec<u32>,
+    epoch: u32,
+    nb: Vec<u32>,
+    n_out: Vec<u32>,
+    n_in: Vec<u32>,
+    face_out: Vec<u32>,
+    out_: Vec<u32>,
+    in_: Vec<u32>,
+    wedge_: Vec<u32>,
+    corner_: Vec<u8>,
+    face_: Vec<u32>,
+}
+
+impl Classifier {
+    fn new(n: usize) -> Classifier {
+        Classifier {
+            stamp: vec![0; n],
+            slot: vec![0; n],
+            epoch: 0,
+            nb: Vec::new(),
+            n_out: Vec::new(),
+            n_in: Vec::new(),
+            face_out: Vec::new(),
+            out_: Vec::new(),
+            in_: Vec::new(),
+            wedge_: Vec::new(),
+            corner_: Vec::new(),
+            face_: Vec::new(),
+        }
+    }
+
+    fn slot_of(&mut self, x: u32) -> usize {
+        let xi = x as usize;
+        if self.stamp[xi] != self.epoch {
+            self.stamp[xi] = self.epoch;
+            self.slot[xi] = self.nb.len() as u32;
+            self.nb.push(x);
+            self.n_out.push(0);
+            self.n_in.push(0);
+            self.face_out.push(u32::MAX);
+        }
+        self.slot[xi] as usize
+    }
+
+    fn classify(
+        &mut self,
+        p: u32,
+        fs: &[u32],
+        tris: &[[u32; 3]],
+        remap: &[u32],
+        border_edges: &mut Vec<(u32, u8)>,
+    ) -> VertexKind {
+        self.epoch = self.epoch.wrapping_add(1);
+        if self.epoch == 0 {
+            self.stamp.iter_mut().for_each(|s| *s = u32::MAX);
+            self.epoch = 1;
+        }
+        self.nb.clear();
+        self.n_out.clear();
+        self.n_in.clear();
+        self.face_out.clear();
+        self.out_.clear();
+        self.in_.clear();
+        self.wedge_.clear();
+        self.corner_.clear();
+        self.face_.clear();
+        for &f in fs {
+            let t = &tris[f as usize];
+            let r = [remap[t[0] as usize], remap[t[1] as usize], remap[t[2] as usize]];
+            if r[0] == r[1] || r[1] == r[2] || r[0] == r[2] {
+                continue;
+            }
+            let k = (0..3).find(|&k| r[k] == p).unwrap_or(0);
+            let (x, y) = (r[(k + 1) % 3], r[(k + 2) % 3]);
+            let i = self.out_.len() as u32;
+            self.out_.push(x);
+            self.in_.push(y);
+            self.wedge_.push(t[k]);
+            self.corner_.push(k as u8);
+            self.face_.push(f);
+            let sx = self.slot_of(x);
+            self.n_out[sx] += 1;
+            self.face_out[sx] = i;
+            let sy = self.slot_of(y);
+            self.n_in[sy] += 1;
+        }
+        let k = self.out_.len();
+        let mut manifold_edges = true;
+        let (mut open_out, mut open_in) = (0, 0);
+        for s in 0..self.nb.len() {
+            match (self.n_out[s], self.n_in[s]) {
+                (1, 1) => {}
+                (1, 0) => {
+                    open_out += 1;
+                    let i = self.face_out[s] as usize;
+                    border_edges.push((self.face_[i], self.corner_[i]));
+                }
+                (0, 1) => open_in += 1,
+                _ => manifold_edges = false,
+            }
+        }
+        if k == 0 {
+            return VertexKind::Locked;
+        }
+        if !manifold_edges {
+            return VertexKind::Complex;
+        }
+        // Walk the fan: from face i (p -> out_i ... in_i -> p) the next face around p is the one whose
+        // outgoing edge is p -> in_i.
+        let closed = match (open_out, open_in) {
+            (0, 0) => true,
+            (1, 1) => false,
+            _ => return VertexKind::Complex,
+        };
+        let start = if closed {
+            0
+        } else {
+            match (0..k).find(|&i| self.n_in[self.slot[self.out_[i] as usize] as usize] == 0) {
+                Some(i) => i,
+                None => return VertexKind::Complex,
+            }
+        };
+        let mut i = start;
+        let mut visited = 0usize;
+        let mut wedge_changes = 0usize;
+        loop {
+            visited += 1;
+            let s = self.slot[self.in_[i] as usize] as usize;
+            let j = self.face_out[s];
+            if j == u32::MAX || visited > k {
+                break;
+            }
+            let j = j as usize;
+            if self.wedge_[j] != self.wedge_[i] {
+                wedge_changes += 1;
+            }
+            if j == start {
+                break;
+            }
+            i = j;
+        }
+        if visited != k {
+            // Several fans share this vertex (a bowtie).
+            return VertexKind::Complex;
+        }
+        let w0 = self.wedge_[0];
+        let mut wedges = 1;
+        let mut w1 = w0;
+        for &w in &self.wedge_ {
+            if w != w0 && w != w1 {
+                if w1 != w0 {
+                    wedges = 3;
+                    break;
+                }
+                w1 = w;
+                wedges = 2;
+            }
+        }
+        match (wedges, closed) {
+            (1, true) => VertexKind::Manifold,
+            (1, false) => VertexKind::Border,
+            (2, true) if wedge_changes == 2 => VertexKind::Seam,
+            _ => VertexKind::Locked,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use VertexKind::*;
+
+    /// A 3x3-vertex grid in the plane z = 0 (4 quads, 8 triangles); vertex 4 is the centre.
+    pub(crate) fn grid3() -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let mut p = Vec::new();
+        for y in 0..3 {
+            for x in 0..3 {
+                p.push([x as f32, y as f32, 0.0]);
+            }
+        }
+        let mut t = Vec::new();
+        for y in 0..2u32 {
+            for x in 0..2u32 {
+                let a = y * 3 + x;
+                t.push([a, a + 1, a + 4]);
+                t.push([a, a + 4, a + 3]);
+            }
+        }
+        (p, t)
+    }
+
+    #[test]
+    fn grid_kinds_and_border_edges() {
+        let (p, t) = grid3();
+        let topo = Topology::new(&p, &t);
+        assert_eq!(topo.kind[4], Manifold);
+        for v in [0, 1, 2, 3, 5, 6, 7, 8] {
+            assert_eq!(topo.kind[v], Border, "vertex {v}");
+        }
+        assert_eq!(topo.border_edges.len(), 8);
+        assert_eq!(topo.faces_of(4).len(), 6);
+        assert_eq!(topo.faces_of(0), &[0, 1]);
+    }
+
+    #[test]
+    fn tetrahedron_is_manifold() {
+        let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let t = vec![[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]];
+        let topo = Topology::new(&p, &t);
+        assert!(topo.kind.iter().all(|&k| k == Manifold));
+        assert!(topo.border_edges.is_empty());
+    }
+
+    #[test]
+    fn bowtie_and_non_manifold_edges_are_complex() {
+        // Two triangles sharing only vertex 0.
+        let p = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [-1.0, -1.0, 0.0],
+        ];
+        let topo = Topology::new(&p, &[[0, 1, 2], [0, 3, 4]]);
+        assert_eq!(topo.kind[0], Complex);
+        assert_eq!(topo.kind[1], Border);
+        // Three faces on edge 0-1.
+        let p = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [0.0, 0.0, 1.0],
+        ];
+        let topo = Topology::new(&p, &[[0, 1, 2], [1, 0, 3], [0, 1, 4]]);
+        assert_eq!(topo.kind[0], Complex);
+        assert_eq!(topo.kind[1], Complex);
+        assert_eq!(topo.kind[2], Border);
+    }
+
+    #[test]
+    fn seams_wedges_and_locks() {
+        // The 3x3 grid with its middle column of vertices (1, 4, 7) split into two wedges each: the left
+        // faces use 1, 4, 7 and the right faces use copies 9, 10, 11. Vertex 4 is a seam vertex; 1 and 7
+        // are on the border as well, so they are locked.
+        let (mut p, t) = grid3();
+        p.push(p[1]);
+        p.push(p[4]);
+        p.push(p[7]);
+        let copy = |v: u32| match v {
+            1 => 9,
+            4 => 10,
+            7 => 11,
+            v => v,
+        };
+        let t: Vec<[u32; 3]> = t
+            .iter()
+            .map(|tri| {
+                let right = tri.iter().any(|&v| v % 3 == 2);
+                if right {
+                    [copy(tri[0]), copy(tri[1]), copy(tri[2])]
+                } else {
+                    *tri
+                }
+            })
+            .collect();
+        let topo = Topology::new(&p, &t);
+        assert_eq!(topo.remap[10], 4);
+        assert_eq!(topo.wedge[4], 10);
+        assert_eq!(topo.kind[4], Seam);
+        assert_eq!(topo.kind[10], Seam);
+        assert_eq!(topo.kind[1], Locked);
+        assert_eq!(topo.kind[0], Border);
+        assert_eq!(topo.kind_counts()[Seam as usize], 1);
+    }
+
+    #[test]
+    fn degenerate_faces_lock_their_vertices() {
+        let p = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]];
+        let topo = Topology::new(&p, &[[0, 1, 2], [3, 1, 0]]);
+        assert_eq!(topo.degenerate_faces, 1);
+        assert_eq!(topo.kind[0], Locked);
+        assert_eq!(topo.kind[1], Locked);
+        assert_eq!(topo.kind[2], Border);
+        assert_eq!(topo.faces_of(0), &[0, 1]);
+    }
+}

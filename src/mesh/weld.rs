@@ -1,0 +1,180 @@
+//! Position welding: which vertices are one topological vertex, and the wedge rings linking them.
+//!
+//! Two vertices are one topological vertex when their positions are bit-identical, with `-0.0` taken as
+//! `+0.0` (the two compare equal, and a crack between them would be invisible). Only vertices that some
+//! triangle uses take part: an unreferenced vertex stays on its own, so that it can never become the
+//! representative of a position whose faces it does not touch.
+//!
+//! The lookup is an open-addressing hash table over vertex ids (linear in the vertex count, one
+//! allocation), not a map of keys.
+
+/// The bits of a float with negative zero folded onto positive zero.
+#[inline]
+fn bits(x: f32) -> u32 {
+    if x == 0.0 {
+        0
+    } else {
+        x.to_bits()
+    }
+}
+
+#[inline]
+fn mix(h: u64, x: u32) -> u64 {
+    // A multiply-xorshift step; ids of grid-like positions differ only in a few mantissa bits, so the
+    // high bits of the product are folded back down.
+    let h = (h ^ x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    h ^ (h >> 29)
+}
+
+/// Which vertices some triangle uses.
+pub fn referenced(vertex_count: usize, triangles: &[[u32; 3]]) -> Vec<bool> {
+    let mut used = vec![false; vertex_count];
+    for t in triangles {
+        for &v in t {
+            used[v as usize] = true;
+        }
+    }
+    used
+}
+
+/// Group vertices by a key: `out[v]` is the first vertex (smallest id) among the referenced vertices
+/// with the same key as v; unreferenced vertices map to themselves. `hash(v)` and `eq(a, b)` define the key.
+fn group(used: &[bool], hash: impl Fn(u32) -> u64, eq: impl Fn(u32, u32) -> bool) -> Vec<u32> {
+    let n = used.len();
+    let mut out: Vec<u32> = (0..n as u32).collect();
+    let buckets = (n + n / 4 + 1).next_power_of_two();
+    let mask = buckets - 1;
+    let mut table = vec![u32::MAX; buckets];
+    for v in 0..n as u32 {
+        if !used[v as usize] {
+            continue;
+        }
+        let mut b = (hash(v) as usize) & mask;
+        loop {
+            let e = table[b];
+            if e == u32::MAX {
+                table[b] = v;
+                break;
+            }
+            if eq(e, v) {
+                out[v as usize] = e;
+                break;
+            }
+            // Buckets outnumber vertices, so an empty bucket is always found.
+            b = (b + 1) & mask;
+        }
+    }
+    out
+}
+
+/// `remap[v]`: the first referenced vertex with v's position (v itself for unreferenced vertices).
+pub fn position_remap(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<u32> {
+    let used = referenced(positions.len(), triangles);
+    let key = |v: u32| {
+        let p = &positions[v as usize];
+        [bits(p[0]), bits(p[1]), bits(p[2])]
+    };
+    group(
+        &used,
+        |v| key(v).iter().fold(0x243F_6A88_85A3_08D3, |h, &x| mix(h, x)),
+        |a, b| key(a) == key(b),
+    )
+}
+
+/// `out[v]`: the first referenced vertex whose position, normal and texture coordinates are all
+/// bit-identical to v's (v itself for unreferenced vertices). Such vertices are indistinguishable, so
+/// the decimator merges them before anything else, which turns spurious seams into plain vertices.
+pub fn duplicate_remap(
+    positions: &[[f32; 3]],
+    normals: Option<&[[f32; 3]]>,
+    uvs: Option<&[[f32; 2]]>,
+    triangles: &[[u32; 3]],
+) -> Vec<u32> {
+    let used = referenced(positions.len(), triangles);
+    let key = |v: u32| {
+        let i = v as usize;
+        let p = &positions[i];
+        let n = normals.map_or([0.0; 3], |n| n[i]);
+        let t = uvs.map_or([0.0; 2], |t| t[i]);
+        [
+            bits(p[0]),
+            bits(p[1]),
+            bits(p[2]),
+            bits(n[0]),
+            bits(n[1]),
+            bits(n[2]),
+            bits(t[0]),
+            bits(t[1]),
+        ]
+    };
+    group(
+        &used,
+        |v| key(v).iter().fold(0x1319_8A2E_0370_7344, |h, &x| mix(h, x)),
+        |a, b| key(a) == key(b),
+    )
+}
+
+/// The wedge ring of a remap: `wedge[v]` is the next vertex of v's group, cyclically; `wedge[v] == v`
+/// for a vertex alone at its position.
+pub fn wedge_ring(remap: &[u32]) -> Vec<u32> {
+    let mut wedge: Vec<u32> = (0..remap.len() as u32).collect();
+    for v in 0..remap.len() {
+        let r = remap[v] as usize;
+        if r != v {
+            // Splice v in right after the representative.
+            wedge[v] = wedge[r];
+            wedge[r] = v as u32;
+        }
+    }
+    wedge
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn welds_identical_positions_and_folds_negative_zero() {
+        let p = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [-0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0], // unreferenced
+        ];
+        let t = [[0, 1, 4], [2, 4, 3]];
+        let r = position_remap(&p, &t);
+        assert_eq!(r, vec![0, 1, 0, 1, 4, 5]);
+        let w = wedge_ring(&r);
+        assert_eq!(w, vec![2, 3, 0, 1, 4, 5]);
+    }
+
+    #[test]
+    fn rings_of_three() {
+        let r = vec![0, 0, 2, 0];
+        let w = wedge_ring(&r);
+        // 0 -> 3 -> 1 -> 0
+        let mut v = 0;
+        let mut seen = vec![];
+        loop {
+            seen.push(v);
+            v = w[v as usize];
+            if v == 0 {
+                break;
+            }
+        }
+        seen.sort();
+        assert_eq!(seen, vec![0, 1, 3]);
+        assert_eq!(w[2], 2);
+    }
+
+    #[test]
+    fn duplicates_need_every_attribute_equal() {
+        let p = [[0.0; 3], [0.0; 3], [0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let uv = [[0.0, 0.0], [0.0, 0.0], [0.5, 0.0], [0.0, 0.0], [0.0, 0.0]];
+        let t = [[0, 3, 4], [1, 3, 4], [2, 3, 4]];
+        assert_eq!(duplicate_remap(&p, None, Some(&uv), &t), vec![0, 0, 2, 3, 4]);
+        assert_eq!(duplicate_remap(&p, None, None, &t), vec![0, 0, 0, 3, 4]);
+    }
+}

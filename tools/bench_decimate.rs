@@ -1,0 +1,555 @@
+//! Benchmark of meshlight's decimation engine against meshoptimizer's `simplify` (the `meshopt` crate).
+//!
+//! For every mesh and reduction (fraction of vertices removed) it reports, on one thread:
+//! - CPU time (best of 3) of `meshlight::decimate::simplify` plus writing the history file, and of
+//!   `meshopt::simplify` asked for the same number of triangles as ours produced (meshopt targets
+//!   indices, not vertices);
+//! - the symmetric Hausdorff distance between original and result, mean and max, relative to the
+//!   bounding-box diagonal, estimated from points sampled uniformly by area on both surfaces (plus the
+//!   original's vertices), with nearest-point queries through a uniform grid of triangles;
+//! - the peak resident memory our run added (Linux: VmHWM after resetting it through
+//!   /proc/self/clear_refs, minus VmRSS before).
+//!
+//! Usage: `cargo run --release --example bench_decimate -- [--sphere] [--samples N] [--reductions 0.9,0.99]
+//! [--min-cos C] [--border-weight W] MESH.obj|ply ...`
+//! Meshes are read with meshlight's own importer into a temporary store. `--sphere` adds a generated
+//! noisy sphere of about two million triangles. `tools/bench_decimate.sh` fetches the Stanford dragon
+//! and runs the whole table.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use meshlight::decimate::{self, QuadricPriority};
+use meshlight::history;
+use meshlight::ingest::{self, ImportOptions};
+use meshlight::mesh::Mesh;
+use meshlight::store::Store;
+
+fn main() {
+    let mut files: Vec<PathBuf> = Vec::new();
+    let mut sphere = false;
+    let mut samples = 200_000usize;
+    let mut reductions = vec![0.9, 0.99];
+    let mut opts = decimate::Options::default();
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--sphere" => sphere = true,
+            "--min-cos" => {
+                opts.min_normal_cos = args.next().and_then(|s| s.parse().ok()).unwrap_or(opts.min_normal_cos)
+            }
+            "--mean-error" => opts.mean_error = true,
+            "--border-weight" => {
+                opts.border_weight = args.next().and_then(|s| s.parse().ok()).unwrap_or(opts.border_weight)
+            }
+            "--samples" => samples = args.next().and_then(|s| s.parse().ok()).unwrap_or(samples),
+            "--reductions" => {
+                reductions = args
+                    .next()
+                    .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect())
+                    .unwrap_or(reductions)
+            }
+            _ => files.push(PathBuf::from(a)),
+        }
+    }
+    let mut meshes: Vec<(String, Mesh)> = Vec::new();
+    for f in &files {
+        match load(f) {
+            Ok(m) => meshes.push((f.file_name().unwrap_or_default().to_string_lossy().into_owned(), m)),
+            Err(e) => eprintln!("skipping {}: {e}", f.display()),
+        }
+    }
+    if sphere {
+        meshes.push(("noisy-sphere (generated)".into(), noisy_sphere(408)));
+    }
+    println!(
+        "| mesh | V | T | reduction | ours ms | meshopt ms | speed ours/meshopt | ours V / T | meshopt V / T | \
+         Hausdorff mean ours | meshopt | Hausdorff max ours | meshopt | our peak MiB |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let tmp = std::env::temp_dir().join(format!("bench_decimate_{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&tmp);
+    for (name, m) in &meshes {
+        let (lo, hi) = m.bounds();
+        let diag = ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt() as f64;
+        for &r in &reductions {
+            let target = ((1.0 - r) * m.vertex_count() as f64).round() as usize;
+            // Best of `REPEAT` runs of CPU time (the machine may be shared; CPU time of this thread is
+            // what a single-threaded comparison needs).
+            let (mut ours, mut engine, mut wall, mut peak) = (f64::INFINITY, f64::INFINITY, f64::INFINITY, 0.0f64);
+            let mut s = None;
+            let mut hist_bytes = 0;
+            for _ in 0..REPEAT {
+                drop(s.take());
+                let rss0 = status_kib("VmRSS");
+                reset_peak();
+                let (w0, c0) = (Instant::now(), cpu_s());
+                let out = decimate::simplify_with(m, target, &mut QuadricPriority, &opts);
+                let c1 = cpu_s();
+                hist_bytes = history::write(&tmp.join("h.hist"), &out.history).expect("history write");
+                let c2 = cpu_s();
+                wall = wall.min(w0.elapsed().as_secs_f64());
+                engine = engine.min(c1 - c0);
+                ours = ours.min(c2 - c0);
+                peak = peak.max(status_kib("VmHWM").saturating_sub(rss0) as f64 / 1024.0);
+                s = Some(out);
+            }
+            let Some(s) = s else { continue };
+
+            let flat: Vec<u32> = m.triangles().iter().flatten().copied().collect();
+            let bytes: &[u8] = bytemuck::cast_slice(m.positions());
+            let adapter = meshopt::VertexDataAdapter::new(bytes, 12, 0).expect("adapter");
+            let mut err = 0.0f32;
+            let mut theirs = f64::INFINITY;
+            let mut mo = Vec::new();
+            for _ in 0..REPEAT {
+                let c0 = cpu_s();
+                mo = meshopt::simplify(
+                    &flat,
+                    &adapter,
+                    s.mesh.triangle_count() * 3,
+                    1.0,
+                    meshopt::SimplifyOptions::None,
+                    Some(&mut err),
+                );
+                theirs = theirs.min(cpu_s() - c0);
+            }
+            let mo_tris: Vec<[u32; 3]> = mo.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+            let mo_verts = {
+                let mut seen = vec![false; m.vertex_count()];
+                mo.iter().for_each(|&i| seen[i as usize] = true);
+                seen.iter().filter(|&&x| x).count()
+            };
+
+            let (ours_mean, ours_max) = hausdorff(m, s.mesh.positions(), s.mesh.triangles(), samples);
+            let (mo_mean, mo_max) = hausdorff(m, m.positions(), &mo_tris, samples);
+            println!(
+                "| {name} | {} | {} | {:.0}% | {:.1} | {:.1} | {:.2}x | {} / {} | {} / {} | {:.2e} | {:.2e} | {:.2e} | {:.2e} | {:.1} |",
+                m.vertex_count(),
+                m.triangle_count(),
+                r * 100.0,
+                ours * 1e3,
+                theirs * 1e3,
+                theirs / ours,
+                s.mesh.vertex_count(),
+                s.mesh.triangle_count(),
+                mo_verts,
+                mo_tris.len(),
+                ours_mean / diag,
+                mo_mean / diag,
+                ours_max / diag,
+                mo_max / diag,
+                peak,
+            );
+            eprintln!(
+                "  {name} {:.0}%: engine {:.1} ms, history write {:.1} ms (CPU), ours wall {:.1} ms; {:?}, history {} bytes ({:.2} B/pair), meshopt error {err:.2e}",
+                r * 100.0,
+                engine * 1e3,
+                (ours - engine) * 1e3,
+                wall * 1e3,
+                s.report.stop,
+                hist_bytes,
+                hist_bytes as f64 / s.history.len().max(1) as f64
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
+/// Read a mesh file through meshlight's importer (a temporary store); all meshes of the file are
+/// concatenated into one.
+fn load(path: &Path) -> Result<Mesh, String> {
+    let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+    let store_dir = dir.path().join("store");
+    ingest::import(path, &store_dir, &ImportOptions::default()).map_err(|e| e.to_string())?;
+    let store = Store::open(&store_dir).map_err(|e| e.to_string())?;
+    let g = store.generation(Some(0)).map_err(|e| e.to_string())?;
+    let (mut p, mut t) = (Vec::new(), Vec::new());
+    for entry in &g.meshes {
+        if entry.geometry.is_none() {
+            continue;
+        }
+        let r = store.mesh_reader(entry).map_err(|e| e.to_string())?;
+        let base = p.len() as u32;
+        p.extend(r.positions().map_err(|e| e.to_string())?);
+        t.extend(
+            r.triangles()
+                .map_err(|e| e.to_string())?
+                .into_iter()
+                .map(|x| [x[0] + base, x[1] + base, x[2] + base]),
+        );
+    }
+    let name = path.display().to_string();
+    Mesh::new(&name, p, None, None, t).map_err(|e| e.to_string())
+}
+
+/// A cube subdivided `n` x `n` per face, welded, projected to a sphere with a bumpy, noisy radius:
+/// 6 n^2 + 2 vertices and 12 n^2 triangles (n = 408: 2.0 M triangles).
+fn noisy_sphere(n: i32) -> Mesh {
+    let mut index: HashMap<(i32, i32, i32), u32> = HashMap::new();
+    let mut p: Vec<[f32; 3]> = Vec::new();
+    let mut t: Vec<[u32; 3]> = Vec::new();
+    let mut rng = 0x9E37_79B9_7F4A_7C15u64;
+    let mut id = |c: (i32, i32, i32), p: &mut Vec<[f32; 3]>| -> u32 {
+        *index.entry(c).or_insert_with(|| {
+            let v = [
+                c.0 as f64 / n as f64 * 2.0 - 1.0,
+                c.1 as f64 / n as f64 * 2.0 - 1.0,
+                c.2 as f64 / n as f64 * 2.0 - 1.0,
+            ];
+            let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            let u = [v[0] / l, v[1] / l, v[2] / l];
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            let jitter = ((rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.002;
+            let bumps = 0.05 * (7.0 * u[0]).sin() * (5.0 * u[1]).cos() * (3.0 * u[2] + 1.0).sin()
+                + 0.02 * (23.0 * u[0] + 11.0 * u[2]).sin();
+            let r = 1.0 + bumps + jitter;
+            p.push([(u[0] * r) as f32, (u[1] * r) as f32, (u[2] * r) as f32]);
+            (p.len() - 1) as u32
+        })
+    };
+    // Each face: axis `a` fixed at 0 or n, the other two (u, v) run over the grid; the orientation is
+    // fixed per face so normals point outwards.
+    for axis in 0..3 {
+        for side in [0, n] {
+            for i in 0..n {
+                for j in 0..n {
+                    let c = |di: i32, dj: i32| -> (i32, i32, i32) {
+                        let (u, v) = (i + di, j + dj);
+                        match axis {
+                            0 => (side, u, v),
+                            1 => (v, side, u),
+                            _ => (u, v, side),
+                        }
+                    };
+                    let q = [
+                        id(c(0, 0), &mut p),
+                        id(c(1, 0), &mut p),
+                        id(c(1, 1), &mut p),
+                        id(c(0, 1), &mut p),
+                    ];
+                    if side == n {
+                        t.push([q[0], q[1], q[2]]);
+                        t.push([q[0], q[2], q[3]]);
+                    } else {
+                        t.push([q[0], q[2], q[1]]);
+                        t.push([q[0], q[3], q[2]]);
+                    }
+                }
+            }
+        }
+    }
+    Mesh::new("noisy-sphere", p, None, None, t).expect("generated sphere is valid")
+}
+
+const REPEAT: usize = 3;
+
+/// CPU time of this thread in seconds.
+fn cpu_s() -> f64 {
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer; no other memory is touched.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    if rc != 0 {
+        return 0.0;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+fn status_kib(field: &str) -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with(field))
+                .and_then(|l| l.split_whitespace().nth(1).and_then(|x| x.parse().ok()))
+        })
+        .unwrap_or(0)
+}
+
+fn reset_peak() {
+    // "5" resets the peak resident set size (VmHWM) to the current one (Linux 4.0+).
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+type V3 = [f64; 3];
+
+fn v(p: [f32; 3]) -> V3 {
+    [p[0] as f64, p[1] as f64, p[2] as f64]
+}
+fn sub(a: V3, b: V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot(a: V3, b: V3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn cross(a: V3, b: V3) -> V3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+fn madd(a: V3, b: V3, s: f64) -> V3 {
+    [a[0] + b[0] * s, a[1] + b[1] * s, a[2] + b[2] * s]
+}
+
+/// Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection, 5.1.5).
+fn dist2_triangle(p: V3, a: V3, b: V3, c: V3) -> f64 {
+    let ab = sub(b, a);
+    let ac = sub(c, a);
+    let ap = sub(p, a);
+    let d1 = dot(ab, ap);
+    let d2 = dot(ac, ap);
+    let q = if d1 <= 0.0 && d2 <= 0.0 {
+        a
+    } else {
+        let bp = sub(p, b);
+        let d3 = dot(ab, bp);
+        let d4 = dot(ac, bp);
+        if d3 >= 0.0 && d4 <= d3 {
+            b
+        } else {
+            let vc = d1 * d4 - d3 * d2;
+            if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+                madd(a, ab, d1 / (d1 - d3))
+            } else {
+                let cp = sub(p, c);
+                let d5 = dot(ab, cp);
+                let d6 = dot(ac, cp);
+                if d6 >= 0.0 && d5 <= d6 {
+                    c
+                } else {
+                    let vb = d5 * d2 - d1 * d6;
+                    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+                        madd(a, ac, d2 / (d2 - d6))
+                    } else {
+                        let va = d3 * d6 - d5 * d4;
+                        if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+                            madd(b, sub(c, b), (d4 - d3) / ((d4 - d3) + (d5 - d6)))
+                        } else {
+                            let denom = 1.0 / (va + vb + vc);
+                            madd(madd(a, ab, vb * denom), ac, vc * denom)
+                        }
+                    }
+                }
+            }
+        }
+    };
+    let d = sub(p, q);
+    dot(d, d)
+}
+
+/// A uniform grid of triangles for nearest-triangle queries.
+struct Grid<'a> {
+    pos: &'a [[f32; 3]],
+    tris: &'a [[u32; 3]],
+    lo: V3,
+    cell: f64,
+    dims: [i64; 3],
+    start: Vec<u32>,
+    items: Vec<u32>,
+    stamp: Vec<u32>,
+    epoch: u32,
+}
+
+impl<'a> Grid<'a> {
+    fn new(pos: &'a [[f32; 3]], tris: &'a [[u32; 3]], lo: V3, hi: V3) -> Grid<'a> {
+        let area: f64 = tris
+            .iter()
+            .map(|t| {
+                let n = cross(
+                    sub(v(pos[t[1] as usize]), v(pos[t[0] as usize])),
+                    sub(v(pos[t[2] as usize]), v(pos[t[0] as usize])),
+                );
+                dot(n, n).sqrt() / 2.0
+            })
+            .sum();
+        let ext = sub(hi, lo);
+        let mut cell = (area / tris.len().max(1) as f64).sqrt() * 1.5;
+        let max_ext = ext[0].max(ext[1]).max(ext[2]).max(1e-30);
+        cell = cell.max(max_ext / 400.0).max(1e-30);
+        let dims = [
+            ((ext[0] / cell) as i64 + 1).max(1),
+            ((ext[1] / cell) as i64 + 1).max(1),
+            ((ext[2] / cell) as i64 + 1).max(1),
+        ];
+        let ncell = (dims[0] * dims[1] * dims[2]) as usize;
+        let mut g = Grid {
+            pos,
+            tris,
+            lo,
+            cell,
+            dims,
+            start: vec![0; ncell + 1],
+            items: Vec::new(),
+            stamp: vec![0; tris.len()],
+            epoch: 0,
+        };
+        for pass in 0..2 {
+            if pass == 1 {
+                for i in 0..ncell {
+                    g.start[i + 1] += g.start[i];
+                }
+                g.items = vec![0; g.start[ncell] as usize];
+            }
+            let mut fill = g.start.clone();
+            for (ti, t) in tris.iter().enumerate() {
+                let (a, b) = g.tri_cells(t);
+                for x in a[0]..=b[0] {
+                    for y in a[1]..=b[1] {
+                        for z in a[2]..=b[2] {
+                            let c = g.index([x, y, z]);
+                            if pass == 0 {
+                                g.start[c + 1] += 1;
+                            } else {
+                                g.items[fill[c] as usize] = ti as u32;
+                                fill[c] += 1;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        g
+    }
+
+    fn cell_of(&self, p: V3) -> [i64; 3] {
+        let mut c = [0i64; 3];
+        for k in 0..3 {
+            c[k] = (((p[k] - self.lo[k]) / self.cell) as i64).clamp(0, self.dims[k] - 1);
+        }
+        c
+    }
+
+    fn tri_cells(&self, t: &[u32; 3]) -> ([i64; 3], [i64; 3]) {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for &i in t {
+            let p = v(self.pos[i as usize]);
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        (self.cell_of(lo), self.cell_of(hi))
+    }
+
+    fn index(&self, c: [i64; 3]) -> usize {
+        ((c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]) as usize
+    }
+
+    /// Distance from p (inside the grid's box) to the nearest triangle.
+    fn nearest(&mut self, p: V3) -> f64 {
+        self.epoch += 1;
+        let c = self.cell_of(p);
+        let mut best = f64::INFINITY;
+        let max_r = self.dims[0].max(self.dims[1]).max(self.dims[2]);
+        for r in 0..=max_r {
+            for x in (c[0] - r).max(0)..=(c[0] + r).min(self.dims[0] - 1) {
+                for y in (c[1] - r).max(0)..=(c[1] + r).min(self.dims[1] - 1) {
+                    for z in (c[2] - r).max(0)..=(c[2] + r).min(self.dims[2] - 1) {
+                        let shell = (x - c[0]).abs().max((y - c[1]).abs()).max((z - c[2]).abs());
+                        if shell != r {
+                            continue;
+                        }
+                        let ci = self.index([x, y, z]);
+                        for k in self.start[ci] as usize..self.start[ci + 1] as usize {
+                            let ti = self.items[k] as usize;
+                            if self.stamp[ti] == self.epoch {
+                                continue;
+                            }
+                            self.stamp[ti] = self.epoch;
+                            let t = self.tris[ti];
+                            let d = dist2_triangle(
+                                p,
+                                v(self.pos[t[0] as usize]),
+                                v(self.pos[t[1] as usize]),
+                                v(self.pos[t[2] as usize]),
+                            );
+                            best = best.min(d);
+                        }
+                    }
+                }
+            }
+            // Every cell of a later shell is at least r cells away from p's cell.
+            if best.is_finite() && best.sqrt() <= r as f64 * self.cell {
+                break;
+            }
+        }
+        best.sqrt()
+    }
+}
+
+/// Points uniformly distributed by area on a mesh (deterministic).
+fn sample(pos: &[[f32; 3]], tris: &[[u32; 3]], n: usize, seed: u64) -> Vec<V3> {
+    let mut cum = Vec::with_capacity(tris.len());
+    let mut total = 0.0;
+    for t in tris {
+        let n = cross(
+            sub(v(pos[t[1] as usize]), v(pos[t[0] as usize])),
+            sub(v(pos[t[2] as usize]), v(pos[t[0] as usize])),
+        );
+        total += dot(n, n).sqrt();
+        cum.push(total);
+    }
+    let mut s = seed | 1;
+    let mut rnd = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut out = Vec::with_capacity(n);
+    if tris.is_empty() {
+        return out;
+    }
+    for _ in 0..n {
+        let x = rnd() * total;
+        let i = cum.partition_point(|&c| c < x).min(tris.len() - 1);
+        let t = tris[i];
+        let (a, b, c) = (v(pos[t[0] as usize]), v(pos[t[1] as usize]), v(pos[t[2] as usize]));
+        let (r1, r2) = (rnd().sqrt(), rnd());
+        let p = madd(madd(a, sub(b, a), r1 * (1.0 - r2)), sub(c, a), r1 * r2);
+        out.push(p);
+    }
+    out
+}
+
+/// Symmetric Hausdorff distance between `orig` and the mesh (pos, tris): (mean, max) over both directions.
+fn hausdorff(orig: &Mesh, pos: &[[f32; 3]], tris: &[[u32; 3]], n: usize) -> (f64, f64) {
+    let (lo, hi) = orig.bounds();
+    let (mut lo, mut hi) = (v(lo), v(hi));
+    for t in tris {
+        for &i in t {
+            let p = v(pos[i as usize]);
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+    }
+    // Original -> result: area samples plus (up to a million of) the original's vertices.
+    let mut a = sample(orig.positions(), orig.triangles(), n, 1);
+    let step = (orig.vertex_count() / 1_000_000).max(1);
+    a.extend(orig.positions().iter().step_by(step).map(|&p| v(p)));
+    let mut g = Grid::new(pos, tris, lo, hi);
+    let (mut sum_a, mut max_a) = (0.0, 0.0f64);
+    for &p in &a {
+        let d = g.nearest(p);
+        sum_a += d;
+        max_a = max_a.max(d);
+    }
+    let b = sample(pos, tris, n, 2);
+    let mut g = Grid::new(orig.positions(), orig.triangles(), lo, hi);
+    let (mut sum_b, mut max_b) = (0.0, 0.0f64);
+    for &p in &b {
+        let d = g.nearest(p);
+        sum_b += d;
+        max_b = max_b.max(d);
+    }
+    let mean = 0.5 * (sum_a / a.len().max(1) as f64 + sum_b / b.len().max(1) as f64);
+    (mean, max_a.max(max_b))
+}
