@@ -82,12 +82,11 @@ pub(super) fn initial_quadrics(
 }
 
 /// Everything the engine keeps per vertex id that is read whenever the vertex is visited, in one
-/// 128-byte record (two adjacent cache lines, which processors fetch together): the decimator jumps
-/// around the mesh in cost order, so each line it touches is most likely a miss, and one record per
-/// vertex instead of one line per array is what makes it fast. The same id space serves topological
-/// vertices (`pos` .. `kind`, `q`) and wedges (`wfwd`, `uses`).
+/// 64-byte record (one cache line): the decimator jumps around the mesh in cost order, so each line it
+/// touches is most likely a miss, and one line per vertex instead of one per array is what makes it
+/// fast. The same id space serves topological vertices (`pos` .. `kind`) and wedges (`wfwd`, `uses`).
 #[derive(Clone, Copy, Debug)]
-#[repr(C, align(128))]
+#[repr(C, align(64))]
 struct Vert {
     pos: [f32; 3],
     stamp: u32,
@@ -113,79 +112,6 @@ struct Vert {
     /// The heap key is only a lower bound of the cheapest collapse (and `target` may be stale): the
     /// vertex is evaluated again when it reaches the top ([`Engine::rerank_fast`]).
     dirty: bool,
-    /// The accumulated quadric, centred on `pos`.
-    q: QLocal,
-}
-
-/// A vertex's quadric in f32, in a frame centred on the vertex itself: `Q(o + d) = d^T A d + 2 b.d + c`.
-/// Centred, the coefficients stay the size of the errors they describe (c is the vertex's own error,
-/// b nearly zero), so f32 loses nothing that matters, where a global f32 quadric would cancel away the
-/// small errors of a dense mesh. Half the size of the f64 [`Quadric`], it fits in the vertex record.
-#[derive(Clone, Copy, Debug, Default)]
-struct QLocal {
-    a: [f32; 6],
-    b: [f32; 3],
-    c: f32,
-    w: f32,
-}
-
-impl QLocal {
-    /// Re-centre a global quadric on `o`.
-    fn from_global(q: &Quadric, o: [f64; 3]) -> QLocal {
-        let a = q.a;
-        let ao = sym_mul(&a, o);
-        QLocal {
-            a: a.map(|x| x as f32),
-            b: [
-                (ao[0] + q.b[0]) as f32,
-                (ao[1] + q.b[1]) as f32,
-                (ao[2] + q.b[2]) as f32,
-            ],
-            c: q.eval(o) as f32,
-            w: q.w as f32,
-        }
-    }
-
-    fn wide(&self) -> ([f64; 6], [f64; 3], f64) {
-        (self.a.map(|x| x as f64), self.b.map(|x| x as f64), self.c as f64)
-    }
-
-    /// `Q(p)` for this quadric centred on `o`, clamped at zero.
-    #[inline]
-    fn eval(&self, o: [f64; 3], p: [f64; 3]) -> f64 {
-        let (a, b, c) = self.wide();
-        let d = sub(p, o);
-        let ad = sym_mul(&a, d);
-        (dot(d, ad) + 2.0 * dot(b, d) + c).max(0.0)
-    }
-
-    /// Add `other` (centred on `oo`) to this quadric (centred on `o`).
-    fn add_shifted(&mut self, o: [f64; 3], other: &QLocal, oo: [f64; 3]) {
-        // other(o + d) = d^T A d + 2 (b + A delta).d + other(o), delta = o - oo.
-        let (a2, b2, _) = other.wide();
-        let delta = sub(o, oo);
-        let ad = sym_mul(&a2, delta);
-        let c2 = other.eval(oo, o);
-        let (a1, b1, c1) = self.wide();
-        for i in 0..6 {
-            self.a[i] = (a1[i] + a2[i]) as f32;
-        }
-        for i in 0..3 {
-            self.b[i] = (b1[i] + b2[i] + ad[i]) as f32;
-        }
-        self.c = (c1 + c2) as f32;
-        self.w += other.w;
-    }
-}
-
-/// `A x` for the symmetric A stored as (xx, xy, xz, yy, yz, zz).
-#[inline]
-fn sym_mul(a: &[f64; 6], x: [f64; 3]) -> [f64; 3] {
-    [
-        a[0] * x[0] + a[1] * x[1] + a[2] * x[2],
-        a[1] * x[0] + a[3] * x[1] + a[4] * x[2],
-        a[2] * x[0] + a[4] * x[1] + a[5] * x[2],
-    ]
 }
 
 /// The heap positions live in the vertex records.
@@ -244,6 +170,7 @@ struct Engine<'a, P: Priority + ?Sized> {
     remap: Vec<u32>,
     adj: Vec<Inc>,
     live_refs: usize,
+    q: Vec<Quadric>,
     heap: Heap,
     epoch: u32,
     /// Neighbours of the last gathered vertex, and `ring_ids` the same ids alone (what a priority sees).
@@ -349,7 +276,6 @@ fn setup<'a, P: Priority + ?Sized>(
             multi: topo.wedge[v] != v as u32,
             in_stuck: false,
             dirty: false,
-            q: QLocal::from_global(&q[v], f64x3(pos[v])),
         })
         .collect();
     let Topology { remap, .. } = topo;
@@ -364,6 +290,7 @@ fn setup<'a, P: Priority + ?Sized>(
         remap,
         adj,
         live_refs,
+        q,
         heap: Heap::new(n),
         epoch: 0,
         ring: Vec::new(),
@@ -460,17 +387,13 @@ pub(super) fn legal(mesh: &Mesh, a: u32, b: u32) -> bool {
 }
 
 impl<P: Priority + ?Sized> Engine<'_, P> {
-    /// The quadric error of moving `v` onto `b`: plain, or the weighted mean ([`Options::mean_error`]).
+    /// The quadric error of moving onto `b`: plain, or the weighted mean ([`Options::mean_error`]).
     #[inline]
-    fn error(&self, v: u32, b: u32) -> f64 {
-        let r = &self.vs[v as usize];
-        let e = r.q.eval(f64x3(r.pos), self.p(b));
-        if !self.mean_error {
-            e
-        } else if r.q.w > 0.0 {
-            e / r.q.w as f64
+    fn error(&self, q: &Quadric, b: u32) -> f64 {
+        if self.mean_error {
+            q.mean(self.p(b))
         } else {
-            0.0
+            q.eval(self.p(b))
         }
     }
 
@@ -624,13 +547,14 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             return;
         }
         self.gather(v);
+        let qv = self.q[v as usize];
         let mut best = (f64::INFINITY, u32::MAX);
         for s in 0..self.ring.len() {
             if !self.candidate_ok(v, s) {
                 continue;
             }
             let b = self.ring[s].v;
-            let err = self.error(v, b);
+            let err = self.error(&qv, b);
             let cost = self.priority.cost(v, b, err, self.ring_arg());
             if cost < best.0 || best.1 == u32::MAX {
                 best = (cost, b);
@@ -650,12 +574,13 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
     /// changes (or the final rescan).
     fn evaluate_full(&mut self, v: u32) {
         self.gather(v);
+        let qv = self.q[v as usize];
         let mut cands = std::mem::take(&mut self.cands);
         cands.clear();
         for s in 0..self.ring.len() {
             if self.candidate_ok(v, s) {
                 let b = self.ring[s].v;
-                let err = self.error(v, b);
+                let err = self.error(&qv, b);
                 cands.push((self.priority.cost(v, b, err, self.ring_arg()), b));
             }
         }
@@ -848,9 +773,9 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             }
             self.touched = touched;
         }
-        let err = self.error(a, b);
-        let (qa, pa, pb) = (self.vs[a as usize].q, self.p(a), self.p(b));
-        self.vs[b as usize].q.add_shifted(pb, &qa, pa);
+        let qa = self.q[a as usize];
+        let err = self.error(&qa, b);
+        self.q[b as usize].add(&qa);
         let cost = self.vs[a as usize].best_cost;
         self.priority.on_collapse(a, b);
         self.collapses += 1;
@@ -951,10 +876,11 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         if kb.can_move() {
             // (A mean error can fall when quadrics merge, so then b is simply evaluated again.)
             if self.in_heap(b) && !self.mean_error {
+                let qb = self.q[b as usize];
                 let mut best = (self.vs[b as usize].best_cost, u32::MAX);
                 for &u in &touched {
                     if kb.can_collapse_onto(self.vs[u as usize].kind) {
-                        let c = self.priority.cost(b, u, self.error(b, u), &[]);
+                        let c = self.priority.cost(b, u, self.error(&qb, u), &[]);
                         if c < best.0 {
                             best = (c, u);
                         }
@@ -985,7 +911,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 continue;
             }
             let cost = if ku.can_collapse_onto(kb) && self.edge_ok(u, b) {
-                self.priority.cost(u, b, self.error(u, b), &[])
+                self.priority.cost(u, b, self.error(&self.q[u as usize], b), &[])
             } else {
                 f64::INFINITY
             };
