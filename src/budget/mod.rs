@@ -1,6 +1,8 @@
 //! Budgets: the memory budget that schedules parallel per-mesh work (ARCHITECTURE.md, "Memory"); the
-//! vertex budgets of ALGORITHM.md section 6 join it with the reduction.
+//! vertex budgets of ALGORITHM.md section 6 that split the scene's vertex target across meshes.
 
 pub mod memory;
+pub mod vertex;
 
 pub use memory::{MemoryBudget, MemoryGrant};
+pub use vertex::{split, BudgetOptions, Budgets, MeshDemand};

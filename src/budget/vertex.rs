@@ -1,0 +1,243 @@
+//! Vertex budgets (ALGORITHM.md section 6): the scene's vertex target split across meshes in proportion to
+//! their budget importance `B(M)`, capped at each mesh's own vertex count, with what capped meshes cannot
+//! use shared again among the others (water-filling), and never below a floor.
+//!
+//! The target `K` counts only reducible meshes (more than the vertex threshold); small meshes are kept
+//! whole and are not passed here. A mesh with `B(M) = 0` gets the floor, or nothing when invisible meshes
+//! are culled. Shares are rounded by largest remainder, so the budgets sum to `K` exactly unless caps or
+//! floors make that impossible, which the result says.
+
+use serde::Serialize;
+
+/// One reducible mesh: its vertex count and its budget importance `B(M)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeshDemand {
+    pub vertices: u64,
+    pub importance: f64,
+}
+
+/// Options of the split.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BudgetOptions {
+    /// No mesh gets fewer vertices than this (or than it has), `min_vertices` in ALGORITHM.md (4).
+    pub min_vertices: u64,
+    /// Meshes with zero importance get no vertices at all (they are dropped from the output).
+    pub cull_invisible: bool,
+}
+
+impl Default for BudgetOptions {
+    fn default() -> Self {
+        BudgetOptions {
+            min_vertices: 4,
+            cull_invisible: false,
+        }
+    }
+}
+
+/// The split.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Budgets {
+    /// Vertex budget per mesh, in input order; 0 means culled.
+    pub targets: Vec<u64>,
+    /// The target asked for.
+    pub requested: u64,
+    /// What the budgets add up to: equal to `requested` unless caps or floors forbid it.
+    pub total: u64,
+    /// Why the total differs from the target, when it does.
+    pub note: Option<String>,
+}
+
+/// Split `target` vertices over `meshes` by importance.
+pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budgets {
+    let n = meshes.len();
+    let mut targets = vec![0u64; n];
+    let mut fixed = vec![false; n];
+    let floor = |m: &MeshDemand| opts.min_vertices.min(m.vertices);
+    // What cannot take part in the proportional split: invisible meshes (floor or culled).
+    let mut left = target as f64;
+    for (i, m) in meshes.iter().enumerate() {
+        if m.importance.is_nan() || m.importance <= 0.0 || !m.importance.is_finite() {
+            fixed[i] = true;
+            targets[i] = if opts.cull_invisible { 0 } else { floor(m) };
+            left -= targets[i] as f64;
+        }
+    }
+    // Water-filling: give shares in proportion to importance; a mesh whose share passes its vertex count
+    // is capped there, one whose share is under the floor is raised to it, and the rest is split again
+    // among the others, until no share moves.
+    let mut shares = vec![0f64; n];
+    loop {
+        let sum_b: f64 = (0..n).filter(|&i| !fixed[i]).map(|i| meshes[i].importance).sum();
+        if sum_b <= 0.0 {
+            break;
+        }
+        let mut changed = false;
+        for i in (0..n).filter(|&i| !fixed[i]) {
+            shares[i] = left.max(0.0) * meshes[i].importance / sum_b;
+        }
+        // Caps first: capped vertices free budget for everyone else.
+        for i in 0..n {
+            if !fixed[i] && shares[i] >= meshes[i].vertices as f64 {
+                fixed[i] = true;
+                targets[i] = meshes[i].vertices;
+                left -= targets[i] as f64;
+                changed = true;
+            }
+        }
+        if changed {
+            continue;
+        }
+        for i in 0..n {
+            if !fixed[i] && shares[i] < floor(&meshes[i]) as f64 {
+                fixed[i] = true;
+                targets[i] = floor(&meshes[i]);
+                left -= targets[i] as f64;
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    // Largest-remainder rounding of the free shares, so that they sum to what is left.
+    let free: Vec<usize> = (0..n).filter(|&i| !fixed[i]).collect();
+    let left_int = left.max(0.0).round() as u64;
+    let mut given = 0u64;
+    for &i in &free {
+        targets[i] = shares[i].floor() as u64;
+        given += targets[i];
+    }
+    let mut order = free.clone();
+    order.sort_by(|&a, &b| {
+        let fa = shares[a] - shares[a].floor();
+        let fb = shares[b] - shares[b].floor();
+        fb.total_cmp(&fa).then(a.cmp(&b))
+    });
+    for &i in order.iter().take(left_int.saturating_sub(given) as usize) {
+        if targets[i] < meshes[i].vertices {
+            targets[i] += 1;
+        }
+    }
+    let total: u64 = targets.iter().sum();
+    let note = (total != target).then(|| {
+        if total > target {
+            format!(
+                "the floor of {} vertices per mesh needs {total} vertices, more than the target {target}",
+                opts.min_vertices
+            )
+        } else {
+            format!("every mesh is at its full vertex count: {total} vertices, less than the target {target}")
+        }
+    });
+    Budgets {
+        targets,
+        requested: target,
+        total,
+        note,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn d(vertices: u64, importance: f64) -> MeshDemand {
+        MeshDemand { vertices, importance }
+    }
+
+    #[test]
+    fn shares_follow_importance_and_sum_to_the_target() {
+        let b = split(&[d(1000, 1.0), d(1000, 3.0)], 400, &BudgetOptions::default());
+        assert_eq!(b.targets, vec![100, 300]);
+        assert_eq!(b.total, 400);
+        assert!(b.note.is_none());
+    }
+
+    #[test]
+    fn a_capped_mesh_gives_its_surplus_to_the_others() {
+        // The tiny, important mesh would get 900 of 1000 but has only 50 vertices.
+        let b = split(&[d(50, 9.0), d(10_000, 1.0)], 1000, &BudgetOptions::default());
+        assert_eq!(b.targets, vec![50, 950]);
+    }
+
+    #[test]
+    fn invisible_meshes_get_the_floor_or_are_culled() {
+        let meshes = [d(1000, 0.0), d(1000, 1.0), d(2, 0.0)];
+        let b = split(&meshes, 500, &BudgetOptions::default());
+        assert_eq!(b.targets, vec![4, 494, 2]);
+        assert_eq!(b.total, 500);
+        let b = split(
+            &meshes,
+            500,
+            &BudgetOptions {
+                cull_invisible: true,
+                ..Default::default()
+            },
+        );
+        assert_eq!(b.targets, vec![0, 500, 0]);
+    }
+
+    #[test]
+    fn a_share_below_the_floor_is_raised_and_the_rest_rebalanced() {
+        let b = split(&[d(1000, 1e-6), d(1000, 1.0)], 100, &BudgetOptions::default());
+        assert_eq!(b.targets, vec![4, 96]);
+    }
+
+    #[test]
+    fn impossible_targets_are_said() {
+        let b = split(&[d(10, 1.0), d(10, 1.0)], 100, &BudgetOptions::default());
+        assert_eq!(b.targets, vec![10, 10]);
+        assert!(b.note.as_deref().unwrap().contains("full vertex count"));
+        let b = split(&[d(100, 1.0), d(100, 1.0), d(100, 1.0)], 6, &BudgetOptions::default());
+        assert_eq!(b.targets, vec![4, 4, 4]);
+        assert!(b.note.as_deref().unwrap().contains("floor"));
+    }
+
+    #[test]
+    fn random_splits_respect_caps_floors_and_the_sum() {
+        let mut s = 0x9e3779b97f4a7c15u64;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        for _ in 0..500 {
+            let n = 1 + next() % 12;
+            let meshes: Vec<_> = (0..n)
+                .map(|_| {
+                    d(
+                        5 + next() % 5000,
+                        if next() % 5 == 0 {
+                            0.0
+                        } else {
+                            (next() % 1000) as f64 / 7.0
+                        },
+                    )
+                })
+                .collect();
+            let sum_v: u64 = meshes.iter().map(|m| m.vertices).sum();
+            let target = next() % (sum_v + 1);
+            let b = split(&meshes, target, &BudgetOptions::default());
+            for (m, &t) in meshes.iter().zip(&b.targets) {
+                assert!(t <= m.vertices, "cap");
+                assert!(t >= 4.min(m.vertices), "floor");
+            }
+            let floors: u64 = meshes.iter().map(|m| 4.min(m.vertices)).sum();
+            // The most the budgets can reach: every visible mesh whole, every invisible one at the floor.
+            let most: u64 = meshes
+                .iter()
+                .map(|m| {
+                    if m.importance > 0.0 {
+                        m.vertices
+                    } else {
+                        4.min(m.vertices)
+                    }
+                })
+                .sum();
+            if (floors..=most).contains(&target) && meshes.iter().any(|m| m.importance > 0.0) {
+                assert_eq!(b.total, target, "{meshes:?} {target} {:?}", b.targets);
+            }
+        }
+    }
+}
