@@ -58,3 +58,52 @@ fn a_missing_store_or_scene_is_named() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains(".fbx"));
 }
+
+#[test]
+fn render_writes_the_same_png_whatever_the_thread_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let store = tmp.path().join("s");
+    meshlight::generate::write_scene(
+        &meshlight::generate::Recipe::Figure1 {
+            light: meshlight::generate::Figure1Light::Point,
+            detail: 1,
+        },
+        &store,
+        &Default::default(),
+    )
+    .unwrap();
+    let mut images = Vec::new();
+    for threads in ["1", "2"] {
+        let png = tmp.path().join(format!("r{threads}.png"));
+        let out = meshlight()
+            .args([
+                "render",
+                "--spp",
+                "2",
+                "--width",
+                "32",
+                "--height",
+                "24",
+                "--seed",
+                "7",
+                "--threads",
+                threads,
+            ])
+            .arg(&store)
+            .arg("-o")
+            .arg(&png)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let bytes = std::fs::read(&png).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+        images.push(bytes);
+    }
+    assert!(images[0] == images[1], "the image depends on --threads");
+    let out = meshlight()
+        .args(["render", "-o", "x.jpg"])
+        .arg(&store)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}
