@@ -101,31 +101,12 @@ struct Vert {
     /// This vertex's range of `adj`.
     start: u32,
     len: u32,
-    /// Position in the heap ([`heap::NONE`] when absent).
-    heap_pos: u32,
     /// Corners referencing this wedge; a surviving wedge must keep at least one.
     uses: u32,
     kind: VertexKind,
     /// Whether the position has several wedges.
     multi: bool,
     in_stuck: bool,
-    /// The heap key is only a lower bound of the cheapest collapse (and `target` may be stale): the
-    /// vertex is evaluated again when it reaches the top ([`Engine::rerank_fast`]).
-    dirty: bool,
-}
-
-/// The heap positions live in the vertex records.
-struct VertSlots<'v>(&'v mut [Vert]);
-
-impl heap::Slots for VertSlots<'_> {
-    #[inline]
-    fn get(&self, v: u32) -> u32 {
-        self.0[v as usize].heap_pos
-    }
-    #[inline]
-    fn put(&mut self, v: u32, at: u32) {
-        self.0[v as usize].heap_pos = at;
-    }
 }
 
 /// One face around a vertex v: the face and its corners after v, in order (`x` = next, `y` = previous).
@@ -172,6 +153,10 @@ struct Engine<'a, P: Priority + ?Sized> {
     live_refs: usize,
     q: Vec<Quadric>,
     heap: Heap,
+    /// Heap position per vertex ([`heap::NONE`] when absent): a dense array of its own, because every
+    /// step of a sift writes the position of some other, random vertex, and those writes hit far more
+    /// often in 4 bytes per vertex than in the 64-byte vertex records.
+    hpos: Vec<u32>,
     epoch: u32,
     /// Neighbours of the last gathered vertex, and `ring_ids` the same ids alone (what a priority sees).
     ring: Vec<RingEntry>,
@@ -270,12 +255,10 @@ fn setup<'a, P: Priority + ?Sized>(
             best_cost: 0.0,
             start: topo.offsets[v],
             len: topo.offsets[v + 1] - topo.offsets[v],
-            heap_pos: heap::NONE,
             uses: uses[v],
             kind: topo.kind[v],
             multi: topo.wedge[v] != v as u32,
             in_stuck: false,
-            dirty: false,
         })
         .collect();
     let Topology { remap, .. } = topo;
@@ -292,6 +275,7 @@ fn setup<'a, P: Priority + ?Sized>(
         live_refs,
         q,
         heap: Heap::new(n),
+        hpos: vec![heap::NONE; n],
         epoch: 0,
         ring: Vec::new(),
         ring_ids: Vec::new(),
@@ -335,10 +319,7 @@ pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &m
             }
             break StopReason::NoLegalCollapse;
         };
-        if e.vs[a as usize].dirty {
-            e.evaluate(a);
-            continue;
-        }
+        // The collapse reads both quadrics; fetch them while the check walks the fans.
         let b = e.vs[a as usize].target;
         if e.plan_for == (a, b, e.collapses) || e.check(a, b) {
             e.collapse(a, b);
@@ -399,7 +380,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
 
     #[inline]
     fn in_heap(&self, v: u32) -> bool {
-        self.vs[v as usize].heap_pos != heap::NONE
+        self.hpos[v as usize] != heap::NONE
     }
 
     #[inline]
@@ -561,12 +542,11 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             }
         }
         if best.1 == u32::MAX {
-            self.heap.remove(&mut VertSlots(&mut self.vs), v);
+            self.heap.remove(&mut self.hpos, v);
         } else {
-            self.heap.set(&mut VertSlots(&mut self.vs), v, best.0);
+            self.heap.set(&mut self.hpos, v, best.0);
             self.vs[v as usize].target = best.1;
             self.vs[v as usize].best_cost = best.0;
-            self.vs[v as usize].dirty = false;
         }
     }
 
@@ -595,13 +575,12 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         self.cands = cands;
         match found {
             Some((cost, b)) => {
-                self.heap.set(&mut VertSlots(&mut self.vs), v, cost);
+                self.heap.set(&mut self.hpos, v, cost);
                 self.vs[v as usize].target = b;
                 self.vs[v as usize].best_cost = cost;
-                self.vs[v as usize].dirty = false;
             }
             None => {
-                self.heap.remove(&mut VertSlots(&mut self.vs), v);
+                self.heap.remove(&mut self.hpos, v);
                 if !self.vs[v as usize].in_stuck {
                     self.vs[v as usize].in_stuck = true;
                     self.stuck.push(v);
@@ -839,7 +818,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         self.vs[b as usize].len = new_len as u32;
         self.vs[a as usize].len = 0;
         self.vs[a as usize].kind = VertexKind::Locked;
-        self.heap.remove(&mut VertSlots(&mut self.vs), a);
+        self.heap.remove(&mut self.hpos, a);
 
         if self.fast {
             self.rerank_fast(a, b);
@@ -864,43 +843,22 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
     }
 
     /// Re-rank after `a -> b` for a priority whose costs do not read the ring ([`Priority::uses_ring`]):
-    /// b is evaluated again (its quadric changed); an old neighbour u of a whose target was a is
-    /// evaluated again; any other gains one candidate, u -> b, which replaces its target if cheaper.
+    /// b is evaluated again (its quadric and fan changed); an old neighbour u of a whose target was a
+    /// is evaluated again; any other gains one candidate, u -> b, which replaces its target if cheaper.
     /// Nothing else can change: other costs depend only on their own quadric and target position.
     fn rerank_fast(&mut self, a: u32, b: u32) {
         let touched = std::mem::take(&mut self.touched);
-        // b: its quadric grew, so every old candidate got dearer and its old key is a lower bound;
-        // its new candidates are a's old neighbours. A new candidate cheaper than that bound is b's
-        // best; otherwise b keeps the bound and is evaluated when it reaches the top.
+        // b: its quadric grew and it gained a's neighbours, so it is evaluated again, now: its fan was
+        // just walked by the check and merged, so it is in cache, while a key kept as a lower bound
+        // (evaluated when it reaches the top) nearly always is evaluated anyway, from a cold cache
+        // and with an extra heap pop.
         let kb = self.vs[b as usize].kind;
         if kb.can_move() {
-            // (A mean error can fall when quadrics merge, so then b is simply evaluated again.)
-            if self.in_heap(b) && !self.mean_error {
-                let qb = self.q[b as usize];
-                let mut best = (self.vs[b as usize].best_cost, u32::MAX);
-                for &u in &touched {
-                    if kb.can_collapse_onto(self.vs[u as usize].kind) {
-                        let c = self.priority.cost(b, u, self.error(&qb, u), &[]);
-                        if c < best.0 {
-                            best = (c, u);
-                        }
-                    }
-                }
-                let vb = &mut self.vs[b as usize];
-                if best.1 == u32::MAX {
-                    vb.dirty = true;
-                } else {
-                    vb.target = best.1;
-                    vb.best_cost = best.0;
-                    vb.dirty = false;
-                    self.heap.set(&mut VertSlots(&mut self.vs), b, best.0);
-                }
-            } else {
-                self.evaluate(b);
-            }
+            self.evaluate(b);
         }
         // a's other old neighbours: their costs are unchanged; they gain the candidate u -> b, which is
-        // their best if it beats their key, and those whose target was a keep their key as a bound.
+        // their best if it beats their key, and those whose target was a are evaluated again (now,
+        // while their neighbourhood is in cache, for the same reason as b).
         for &u in &touched {
             let ku = self.vs[u as usize].kind;
             if !ku.can_move() {
@@ -919,10 +877,9 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             if cost < vu.best_cost {
                 vu.target = b;
                 vu.best_cost = cost;
-                vu.dirty = false;
-                self.heap.set(&mut VertSlots(&mut self.vs), u, cost);
+                self.heap.set(&mut self.hpos, u, cost);
             } else if vu.target == a {
-                vu.dirty = true;
+                self.evaluate(u);
             }
         }
         self.touched = touched;

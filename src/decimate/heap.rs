@@ -4,8 +4,8 @@
 //! (no stale entries to skip, and the heap never grows past the vertex count). The key packs the cost's
 //! f32 bits above the vertex id: for non-negative floats the bit pattern orders like the value, and the
 //! id breaks ties, so the order is total and deterministic and one `u64` compare does it. Where each
-//! vertex sits in the heap is kept by the caller ([`Slots`]), so the engine can keep it in the same cache
-//! line as the rest of the vertex's hot state.
+//! vertex sits in the heap is kept by the caller ([`Slots`]); the engine keeps it in a dense array of its
+//! own, since every sift step writes the position of another, unrelated vertex.
 
 /// Heap position of a vertex that is not in the heap.
 pub const NONE: u32 = u32::MAX;
