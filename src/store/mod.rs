@@ -223,6 +223,54 @@ impl Store {
         Ok(id)
     }
 
+    /// Attach importance files to an existing generation: `(mesh, relative name)` of files already
+    /// written (by [`crate::importance::write`]) into the generation's directory. They are fsynced with
+    /// their directories, their names go into the generation's [`MeshEntry::importance`], and the manifest
+    /// is committed. A name that replaces an earlier one leaves the old file unlisted (the next writer
+    /// removes it); files are never overwritten once listed, so callers pick new names for a new gathering.
+    pub fn attach_importance(&mut self, generation: u32, files: Vec<(u32, String)>) -> Result<()> {
+        self.writable()?;
+        let mpath = self.dir.join(MANIFEST);
+        let mut next = self.manifest.clone();
+        let g = next
+            .generations
+            .iter_mut()
+            .find(|g| g.id == generation)
+            .ok_or_else(|| Error::usage(format!("{}: no generation {generation}", self.dir.display())))?;
+        for (mesh, name) in &files {
+            let e = g
+                .meshes
+                .iter_mut()
+                .find(|e| e.mesh == *mesh)
+                .ok_or_else(|| Error::usage(format!("generation {generation} has no mesh {mesh}")))?;
+            if e.geometry.is_none() {
+                return Err(Error::usage(format!(
+                    "mesh {mesh} has no geometry in generation {generation}; it can have no importance"
+                )));
+            }
+            e.importance = Some(name.clone());
+        }
+        // Names are checked (inside the store) before anything is opened by them.
+        next.check_against(&self.scene, &mpath)?;
+        files.par_iter().try_for_each(|(_, f)| {
+            let p = self.dir.join(f);
+            File::open(&p).and_then(|f| f.sync_all()).at(&p)
+        })?;
+        let mut dirs: Vec<PathBuf> = files
+            .iter()
+            .filter_map(|(_, f)| self.dir.join(f).parent().map(Path::to_path_buf))
+            .collect();
+        dirs.sort();
+        dirs.dedup();
+        for d in &dirs {
+            sync_dir(d)?;
+        }
+        next.commit += 1;
+        next.write_atomic(&self.dir)?;
+        self.manifest = next;
+        Ok(())
+    }
+
     /// Total bytes of the files a generation lists.
     pub fn generation_bytes(&self, g: &Generation) -> u64 {
         g.meshes.iter().map(|m| m.file_bytes).sum()

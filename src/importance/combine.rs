@@ -1,0 +1,166 @@
+//! Combining the raw accumulators (ALGORITHM.md section 4, paper eq. 3 with unit-free weights):
+//!
+//! ```text
+//! I(T) = ( gamma V_T / N  +  lambda (E_T / max(M_T, 1)) / E_mean  +  S_T / (N L_mean) ) / area(T)
+//! I(V) = mean of I(T) over the faces around V
+//! I(M) = sum_T area(T) I(T) without the S_T term
+//! B(M) = I(M) + delta ISS_M / (N E_mean)
+//! ```
+//! With [`Weights::shadows`] off, `S_T` and `ISS_M` are dropped (the `illumination` mode: RGG15 on a path
+//! tracer), so `B(M) = I(M)`.
+//!
+//! `area(T)` is the face's object-space area: the accumulators are per mesh (every instance adds into
+//! them) and the reduction works on the mesh in its own space, so the density is per unit of the mesh's
+//! own surface. A face of zero area has density 0, and a scene mean of zero (no light reached any view
+//! vertex) makes its term 0.
+
+use serde::{Deserialize, Serialize};
+
+use super::MeshImportance;
+use crate::error::{Error, Result};
+
+/// The weights of the combination.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Weights {
+    /// `gamma`: view importance.
+    pub gamma: f64,
+    /// `lambda`: irradiance.
+    pub lambda: f64,
+    /// `delta`: shadow importance in the budget.
+    pub delta: f64,
+    /// Whether the shadow terms (`S_T`, `ISS_M`) count.
+    pub shadows: bool,
+}
+
+impl Default for Weights {
+    /// Equal weights (balanced by the scene means) with shadows.
+    fn default() -> Self {
+        Weights {
+            gamma: 1.0,
+            lambda: 1.0,
+            delta: 1.0,
+            shadows: true,
+        }
+    }
+}
+
+impl Weights {
+    /// The same weights without the shadow terms.
+    pub fn without_shadows(self) -> Weights {
+        Weights { shadows: false, ..self }
+    }
+}
+
+/// Object-space area of every face (f64; 0 for a face naming a vertex that does not exist).
+pub fn face_areas(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<f64> {
+    triangles
+        .iter()
+        .map(|t| {
+            let p = |i: u32| positions.get(i as usize).map(|p| p.map(|c| c as f64));
+            let (Some(a), Some(b), Some(c)) = (p(t[0]), p(t[1]), p(t[2])) else {
+                return 0.0;
+            };
+            let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+            let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+            let x = [
+                u[1] * v[2] - u[2] * v[1],
+                u[2] * v[0] - u[0] * v[2],
+                u[0] * v[1] - u[1] * v[0],
+            ];
+            0.5 * (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt()
+        })
+        .collect()
+}
+
+/// `I(V)`: per vertex the mean density of the faces around it (0 for a vertex on no face).
+pub fn vertex_densities(densities: &[f64], triangles: &[[u32; 3]], vertex_count: usize) -> Vec<f64> {
+    let mut sum = vec![0.0f64; vertex_count];
+    let mut count = vec![0u32; vertex_count];
+    for (t, d) in triangles.iter().zip(densities) {
+        for &i in t {
+            if let (Some(s), Some(c)) = (sum.get_mut(i as usize), count.get_mut(i as usize)) {
+                *s += d;
+                *c += 1;
+            }
+        }
+    }
+    sum.iter()
+        .zip(&count)
+        .map(|(s, &c)| if c > 0 { s / c as f64 } else { 0.0 })
+        .collect()
+}
+
+impl MeshImportance {
+    /// `x / y`, or 0 when `y` is not positive.
+    fn per(x: f64, y: f64) -> f64 {
+        if y > 0.0 {
+            x / y
+        } else {
+            0.0
+        }
+    }
+
+    /// `area(T) I(T)` of face `i`, split into the view-and-irradiance part and the silhouette part.
+    fn face_mass(&self, i: usize, w: &Weights) -> (f64, f64) {
+        let n = self.iterations.max(1) as f64;
+        let v = self.view.get(i).copied().unwrap_or(0.0);
+        let e = self.irradiance.get(i).copied().unwrap_or(0.0);
+        let m = self.estimates.get(i).copied().unwrap_or(0).max(1) as f64;
+        let s = self.silhouette.get(i).copied().unwrap_or(0.0);
+        let base = w.gamma * v / n + w.lambda * Self::per(e / m, self.e_mean);
+        let sil = if w.shadows { Self::per(s / n, self.l_mean) } else { 0.0 };
+        (base, sil)
+    }
+
+    fn check_areas(&self, areas: &[f64]) -> Result<()> {
+        if areas.len() != self.face_count() {
+            return Err(Error::usage(format!(
+                "importance of mesh {} has {} faces, its geometry {}",
+                self.mesh,
+                self.face_count(),
+                areas.len()
+            )));
+        }
+        Ok(())
+    }
+
+    /// `I(T)` of face `i` with object-space area `area`.
+    pub fn face_density(&self, i: usize, area: f64, w: &Weights) -> f64 {
+        if !(area > 0.0 && area.is_finite()) {
+            return 0.0;
+        }
+        let (base, sil) = self.face_mass(i, w);
+        (base + sil) / area
+    }
+
+    /// `I(T)` of every face, given the faces' object-space areas ([`face_areas`]).
+    pub fn densities(&self, areas: &[f64], w: &Weights) -> Result<Vec<f64>> {
+        self.check_areas(areas)?;
+        Ok(areas
+            .iter()
+            .enumerate()
+            .map(|(i, &a)| self.face_density(i, a, w))
+            .collect())
+    }
+
+    /// `I(M) = sum_T area(T) I(T)` without the silhouette term (faces of zero area count nothing).
+    pub fn mass(&self, areas: &[f64], w: &Weights) -> Result<f64> {
+        self.check_areas(areas)?;
+        Ok(areas
+            .iter()
+            .enumerate()
+            .filter(|(_, &a)| a > 0.0 && a.is_finite())
+            .map(|(i, _)| self.face_mass(i, w).0)
+            .sum())
+    }
+
+    /// The budget importance `B(M) = I(M) + delta ISS_M / (N E_mean)` (just `I(M)` without shadows).
+    pub fn budget(&self, areas: &[f64], w: &Weights) -> Result<f64> {
+        let i_m = self.mass(areas, w)?;
+        if !w.shadows {
+            return Ok(i_m);
+        }
+        let n = self.iterations.max(1) as f64;
+        Ok(i_m + w.delta * Self::per(self.shadow / n, self.e_mean))
+    }
+}

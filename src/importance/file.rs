@@ -1,0 +1,104 @@
+//! Importance files: the raw accumulators of one mesh as a container of kind
+//! [`FileKind::Importance`] (normative spec: `format/importance.md`).
+
+use std::path::Path;
+
+use bytemuck::Pod;
+use serde::{Deserialize, Serialize};
+
+use super::MeshImportance;
+use crate::error::{Error, Result};
+use crate::store::{meta, ContainerReader, ContainerWriter, FileKind};
+
+/// Stream of `V_T` (f64 per face).
+pub const STREAM_VIEW: u32 = 0;
+/// Stream of `E_T` (f64 per face).
+pub const STREAM_IRRADIANCE: u32 = 1;
+/// Stream of `M_T` (u64 per face).
+pub const STREAM_ESTIMATES: u32 = 2;
+/// Stream of `S_T` (f64 per face).
+pub const STREAM_SILHOUETTE: u32 = 3;
+
+/// The metadata of an importance file (field order is the on-disk order).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImportanceMeta {
+    pub mesh: u32,
+    pub face_count: u64,
+    pub iterations: u32,
+    pub seed: u64,
+    pub width: u32,
+    pub height: u32,
+    pub max_depth: u32,
+    pub e_mean: f64,
+    pub l_mean: f64,
+    /// `ISS_M`.
+    pub shadow: f64,
+}
+
+/// Write `m` to `path` (not fsynced: the commit that lists it does that). Returns the file's length.
+pub fn write(path: &Path, m: &MeshImportance) -> Result<u64> {
+    m.check().map_err(|e| {
+        Error::usage(format!(
+            "{}: cannot write importance of mesh {}: {e}",
+            path.display(),
+            m.mesh
+        ))
+    })?;
+    let mut w = ContainerWriter::create(path, FileKind::Importance)?;
+    w.write_stream(STREAM_VIEW, &m.view)?;
+    w.write_stream(STREAM_IRRADIANCE, &m.irradiance)?;
+    w.write_stream(STREAM_ESTIMATES, &m.estimates)?;
+    w.write_stream(STREAM_SILHOUETTE, &m.silhouette)?;
+    let md = ImportanceMeta {
+        mesh: m.mesh,
+        face_count: m.face_count() as u64,
+        iterations: m.iterations,
+        seed: m.seed,
+        width: m.width,
+        height: m.height,
+        max_depth: m.max_depth,
+        e_mean: m.e_mean,
+        l_mean: m.l_mean,
+        shadow: m.shadow,
+    };
+    w.finish(&meta::encode(&md))
+}
+
+/// Read and check an importance file: the container, the metadata, exactly the four streams with
+/// `face_count` elements each, every value finite and not negative, at least one iteration.
+pub fn read(path: &Path) -> Result<MeshImportance> {
+    let file = ContainerReader::open(path, FileKind::Importance)?;
+    let md: ImportanceMeta = meta::decode(path, file.meta())?;
+    if let Some(e) = file.toc().iter().find(|e| e.stream > STREAM_SILHOUETTE) {
+        return Err(Error::corrupt(path, format!("unknown stream {}", e.stream)));
+    }
+    for s in [STREAM_VIEW, STREAM_IRRADIANCE, STREAM_ESTIMATES, STREAM_SILHOUETTE] {
+        let n = file.stream_len(s);
+        if n != md.face_count {
+            return Err(Error::corrupt(
+                path,
+                format!("stream {s} has {n} elements for {} faces", md.face_count),
+            ));
+        }
+    }
+    fn stream<T: Pod>(f: &ContainerReader, s: u32) -> Result<Vec<T>> {
+        f.read_stream(s)
+    }
+    let m = MeshImportance {
+        mesh: md.mesh,
+        iterations: md.iterations,
+        seed: md.seed,
+        width: md.width,
+        height: md.height,
+        max_depth: md.max_depth,
+        e_mean: md.e_mean,
+        l_mean: md.l_mean,
+        shadow: md.shadow,
+        view: stream(&file, STREAM_VIEW)?,
+        irradiance: stream(&file, STREAM_IRRADIANCE)?,
+        estimates: stream(&file, STREAM_ESTIMATES)?,
+        silhouette: stream(&file, STREAM_SILHOUETTE)?,
+    };
+    m.check().map_err(|e| Error::corrupt(path, e))?;
+    Ok(m)
+}

@@ -1,0 +1,576 @@
+//! The gathering pass (ALGORITHM.md section 3): camera paths of the path tracer, one per pixel and
+//! iteration with a jittered pixel position ([`crate::trace::trace_pixel_sample`]), watched by a
+//! [`PathObserver`] that adds each event to the raw accumulators.
+//!
+//! Events, for a view vertex `z_i` on face `T` with shading normal `n`, throughput `beta` and sharpness `s`:
+//! 1. every hit: `V_T += s (1 - |<n, w_in>|)`;
+//! 2. every next-event estimate: `J = lum(beta dE) (1 - |<n, w_light>|)` is added to `E_T` when the light
+//!    is visible (an occluded estimate is an estimate of zero);
+//! 3. the path's end: walking back, the radiance `L_in` that arrived along each sampled direction `w` gives
+//!    `dE = L_in |<n, w>| / (pdf survival)`, and `J = lum(beta dE) (1 - |<n, w>|)` goes to `E_T`; every
+//!    vertex that gathers light (all but one ended by the depth limit) counts one estimate in `M_T`, so an
+//!    estimate is counted whether its light was visible or not, and a path ended by Russian roulette keeps
+//!    what it gathered (the weights carry the survival probability);
+//! 4. an occluded estimate: the first two faces `h1`, `h2` from the light sample `y` towards `z_i` (one
+//!    traversal), the third check (`h2 -> z_i` free, else nothing), the penumbra weight
+//!    `W = (1 / (1 + d_pen))^2` with `d_pen = a |h1 - z_i| / |y - h1|`, the outshining test, then
+//!    `ISS_M(h1) += s lum(beta dE) W` and, when `h1` and `h2` are adjacent faces of one instance,
+//!    `S_T += s lum(beta L_NEE) W` on both.
+//!
+//! Choices ALGORITHM.md leaves to the implementation, fixed here:
+//! - `L_NEE` and `dE_NEE` are the estimate's values as they enter the renderer's estimate (MIS-weighted)
+//!   times the throughput `beta`: what the estimate would have added to the pixel. The same `beta`
+//!   weights `J`, as section 3.2 says.
+//! - The outshining test compares light-sampling estimates without MIS weights on both sides (the
+//!   shadowed light's `f Le G / pdf` and one more sample of the other lights, leaving the shadowed one out
+//!   of the distribution), plus the vertex's own emission in `L_rest`, all times `beta`, through
+//!   [`tone_map`]; the luminance of the tone-mapped colours gives the ratio. A ratio that is not a number
+//!   (nothing displayed at all) counts as outshone.
+//! - `E_mean = sum E_T / sum M_T` and `L_mean = sum lum(beta L_NEE) / sum M_T` over the whole scene, with
+//!   `L_NEE` taken for every next-event estimate, visible or not.
+//!
+//! Memory: per band the accumulators are sparse (only the faces its paths touched), and at most a few
+//! bands per thread are alive at a time, merged into the dense totals in band order as they finish. This
+//! is why the loop is here rather than [`crate::trace::render_observed`], which keeps every band's
+//! observer until the image is done (a dense copy of the accumulators per band would be bands x faces);
+//! the bands, the pixel order and the random streams are the same as the renderer's.
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use super::{Importance, MeshImportance, ShadowMasks};
+use crate::error::{Error, Result};
+use crate::trace::render::BAND_ROWS;
+use crate::trace::sampling::{luminance, mix64};
+use crate::trace::{
+    segment_ray, tone_map, trace_pixel_sample, Hit, LightShape, NeeEvent, PathEnd, PathObserver, PathRecord,
+    ProxyScene, RenderOptions, Rng, Visibility,
+};
+
+/// Weber-Fechner threshold of the outshining test (paper section 3.3): a shadow whose tone-mapped
+/// contrast `(T(L_lit) - T(L_rest)) / T(L_lit)` is below this is invisible.
+pub const OUTSHINE_RATIO: f32 = 0.02;
+
+/// What to gather.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GatherOptions {
+    /// `N`: camera paths per pixel.
+    pub iterations: u32,
+    pub width: u32,
+    pub height: u32,
+    pub seed: u64,
+    /// Bounces of a path (see [`crate::trace::path`]).
+    pub max_depth: u32,
+    /// Record the per-pixel [`ShadowMasks`].
+    pub masks: bool,
+    /// The outshining test (on by default; off only to measure what it removes).
+    pub outshining: bool,
+}
+
+impl Default for GatherOptions {
+    fn default() -> Self {
+        GatherOptions {
+            iterations: 100,
+            width: 800,
+            height: 600,
+            seed: 0,
+            max_depth: 16,
+            masks: false,
+            outshining: true,
+        }
+    }
+}
+
+impl GatherOptions {
+    fn check(&self) -> Result<()> {
+        if self.iterations == 0 {
+            return Err(Error::usage("importance gathering needs at least one iteration"));
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::usage(format!(
+                "importance image {}x{} is empty",
+                self.width, self.height
+            )));
+        }
+        Ok(())
+    }
+
+    fn render_options(&self) -> RenderOptions {
+        RenderOptions {
+            width: self.width,
+            height: self.height,
+            spp: self.iterations,
+            seed: self.seed,
+            max_depth: self.max_depth,
+            ..Default::default()
+        }
+    }
+}
+
+/// Gather importance on the proxy.
+pub fn gather(scene: &ProxyScene, opts: &GatherOptions) -> Result<Importance> {
+    gather_with_progress(scene, opts, None)
+}
+
+/// [`gather`] with a callback `progress(rows done, rows total)`, called from worker threads.
+pub fn gather_with_progress(
+    scene: &ProxyScene,
+    opts: &GatherOptions,
+    progress: Option<&(dyn Fn(u64, u64) + Sync)>,
+) -> Result<Importance> {
+    opts.check()?;
+    let ro = opts.render_options();
+    let camera = ro.camera_for(scene);
+    let settings = ro.settings();
+    let (w, h) = (opts.width, opts.height);
+    let bands = h.div_ceil(BAND_ROWS);
+    // Bands alive at once: enough to keep every thread busy, few enough to bound memory. The merge order
+    // is band order whatever this is, so it may depend on the thread count.
+    let batch = (4 * rayon::current_num_threads()).clamp(1, 1 << 16) as u32;
+    let done = AtomicU64::new(0);
+    let mut totals = Totals::new(scene, opts);
+    let mut start = 0;
+    while start < bands {
+        let end = (start + batch).min(bands);
+        let results: Vec<BandObserver> = (start..end)
+            .into_par_iter()
+            .map(|b| {
+                let mut obs = BandObserver::new(b, opts);
+                let mut record = PathRecord::default();
+                let y0 = b * BAND_ROWS;
+                for y in y0..(y0 + BAND_ROWS).min(h) {
+                    for x in 0..w {
+                        for it in 0..opts.iterations {
+                            trace_pixel_sample(
+                                scene,
+                                &camera,
+                                w,
+                                h,
+                                (x, y),
+                                it,
+                                opts.seed,
+                                &settings,
+                                &mut record,
+                                &mut obs,
+                            );
+                        }
+                    }
+                    let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+                    if let Some(p) = progress {
+                        p(d, h as u64);
+                    }
+                }
+                obs
+            })
+            .collect();
+        for r in results {
+            totals.merge(r);
+        }
+        start = end;
+    }
+    Ok(totals.finish(opts))
+}
+
+/// The shortest edge of the light's primitive projected onto the plane perpendicular to the unit ray
+/// direction `r`: `min |e - r (r . e)|` (ALGORITHM.md section 3.4). Zero for punctual lights.
+pub fn light_extent(shape: &LightShape, r: Vec3) -> f32 {
+    match shape.edges() {
+        None => 0.0,
+        Some(edges) => edges
+            .iter()
+            .map(|e| (*e - r * r.dot(*e)).length())
+            .fold(f32::INFINITY, f32::min),
+    }
+}
+
+/// `W(d_pen) = (1 / (1 + d_pen))^2` with `d_pen = a |h1 - z| / |y - h1|` (intercept theorem, paper
+/// figure 6): `y` the light sample, `h1` the first occluder hit, `z` the receiver, `a` the
+/// [`light_extent`]. A penumbra that cannot be measured (occluder on the light) weighs nothing.
+pub fn penumbra_weight(a: f32, y: Vec3, h1: Vec3, z: Vec3) -> f32 {
+    if a <= 0.0 {
+        return 1.0;
+    }
+    let d = a * (h1 - z).length() / (y - h1).length();
+    if d.is_finite() {
+        1.0 / ((1.0 + d) * (1.0 + d))
+    } else {
+        0.0
+    }
+}
+
+/// Luminance of the display colour of a radiance.
+fn display_luminance(l: Vec3) -> f32 {
+    luminance(Vec3::from(tone_map(l.to_array())))
+}
+
+/// Hashes the packed `(mesh, face)` keys (the SplitMix64 finaliser spreads them over all bits).
+#[derive(Default)]
+struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = mix64(self.0 ^ b as u64);
+        }
+    }
+    fn write_u32(&mut self, x: u32) {
+        self.0 = mix64(self.0 ^ x as u64);
+    }
+    fn write_u64(&mut self, x: u64) {
+        self.0 = mix64(self.0 ^ x);
+    }
+}
+
+type KeyMap<K> = HashMap<K, u32, BuildHasherDefault<KeyHasher>>;
+
+/// One face's accumulators within a band.
+#[derive(Clone, Copy, Debug, Default)]
+struct FaceAcc {
+    mesh: u32,
+    face: u32,
+    view: f64,
+    irradiance: f64,
+    silhouette: f64,
+    estimates: u64,
+}
+
+/// What the path observer of one band gathered: sparse face accumulators in order of first touch, the
+/// shadow importance of the meshes it touched, the `L_NEE` sum and its part of the masks.
+struct BandObserver {
+    index: KeyMap<u64>,
+    faces: Vec<FaceAcc>,
+    shadow_index: KeyMap<u32>,
+    shadow: Vec<(u32, f64)>,
+    l_sum: f64,
+    outshining: bool,
+    y0: u32,
+    width: u32,
+    pixel: usize,
+    /// Per pixel of the band: (shadow, silhouette, outshone) counts.
+    masks: Option<Vec<[u32; 3]>>,
+}
+
+impl BandObserver {
+    fn new(band: u32, opts: &GatherOptions) -> BandObserver {
+        let y0 = band * BAND_ROWS;
+        let rows = BAND_ROWS.min(opts.height - y0);
+        BandObserver {
+            index: KeyMap::default(),
+            faces: Vec::new(),
+            shadow_index: KeyMap::default(),
+            shadow: Vec::new(),
+            l_sum: 0.0,
+            outshining: opts.outshining,
+            y0,
+            width: opts.width,
+            pixel: 0,
+            masks: opts.masks.then(|| vec![[0u32; 3]; rows as usize * opts.width as usize]),
+        }
+    }
+
+    fn face(&mut self, hit: &Hit) -> &mut FaceAcc {
+        let key = (hit.mesh as u64) << 32 | hit.face as u64;
+        let next = self.faces.len() as u32;
+        let i = *self.index.entry(key).or_insert(next);
+        if i == next {
+            self.faces.push(FaceAcc {
+                mesh: hit.mesh,
+                face: hit.face,
+                ..Default::default()
+            });
+        }
+        &mut self.faces[i as usize]
+    }
+
+    fn add_shadow(&mut self, mesh: u32, x: f64) {
+        let next = self.shadow.len() as u32;
+        let i = *self.shadow_index.entry(mesh).or_insert(next);
+        if i == next {
+            self.shadow.push((mesh, 0.0));
+        }
+        self.shadow[i as usize].1 += x;
+    }
+
+    fn mark(&mut self, what: usize) {
+        if let Some(m) = self.masks.as_mut() {
+            if let Some(p) = m.get_mut(self.pixel) {
+                p[what] = p[what].saturating_add(1);
+            }
+        }
+    }
+
+    /// Event 4: an occluded next-event estimate with `de = lum(beta dE)` and `l_nee = lum(beta L_NEE)`.
+    fn occluded(&mut self, e: &NeeEvent<'_>, rng: &mut Rng, de: f64, l_nee: f64) {
+        let scene = e.scene;
+        let d = e.sample;
+        let v = e.vertex;
+        let (y, z) = (d.light.point, v.position);
+        let (ray, tmax) = segment_ray(y, d.light.normal, z, v.geometric_normal);
+        let two = scene.first_two_hits(&ray, 0.0, tmax);
+        let Some(h1) = two.first else {
+            return;
+        };
+        if let Some(h2) = &two.second {
+            // The third check: nothing between the back of the occluder and the receiver.
+            let s2 = scene.surface(h2);
+            if !scene.segment_clear(s2.position, s2.ng, z, v.geometric_normal) {
+                return;
+            }
+        }
+        let p1 = scene.surface(&h1).position;
+        let a = light_extent(&d.light.shape, (z - y).normalize_or_zero());
+        let w = penumbra_weight(a, y, p1, z) as f64;
+        if self.outshining && outshone(e, rng) {
+            self.mark(2);
+            return;
+        }
+        let s = v.sharpness as f64;
+        let iss = s * de * w;
+        if iss.is_finite() && iss > 0.0 {
+            self.add_shadow(h1.mesh, iss);
+        }
+        self.mark(0);
+        let Some(h2) = two.second else {
+            return;
+        };
+        if h1.instance == h2.instance && shares_edge(scene, &h1, &h2) {
+            let sil = s * l_nee * w;
+            if sil.is_finite() && sil > 0.0 {
+                self.face(&h1).silhouette += sil;
+                self.face(&h2).silhouette += sil;
+            }
+            self.mark(1);
+        }
+    }
+}
+
+/// Whether two faces of one mesh share an edge: two corners equal by index or by bit-identical
+/// object-space position (split vertices of a seam).
+pub(super) fn shares_edge(scene: &ProxyScene, h1: &Hit, h2: &Hit) -> bool {
+    let Some(m) = scene.mesh(h1.mesh) else {
+        return false;
+    };
+    let (Some(a), Some(b)) = (m.triangles.get(h1.face as usize), m.triangles.get(h2.face as usize)) else {
+        return false;
+    };
+    let bits = |i: u32| m.positions.get(i as usize).map(|p| p.map(f32::to_bits));
+    let shared = a
+        .iter()
+        .filter(|&&i| b.iter().any(|&j| i == j || (bits(i).is_some() && bits(i) == bits(j))))
+        .count();
+    shared >= 2
+}
+
+/// The outshining test (module docs): whether the shadow of this estimate is invisible next to the
+/// other light at the vertex. Draws one more light sample from `rng`.
+fn outshone(e: &NeeEvent<'_>, rng: &mut Rng) -> bool {
+    let d = e.sample;
+    let v = e.vertex;
+    let others = match e
+        .scene
+        .sample_direct(v.position, e.bsdf, e.wo, rng, Some(d.light.light))
+    {
+        Some(o) if o.visibility == Visibility::Visible => o.f * o.light.incident * o.cos,
+        _ => Vec3::ZERO,
+    };
+    let rest = v.beta * (v.emitted + others);
+    let lit = rest + v.beta * (d.f * d.light.incident * d.cos);
+    let (t_rest, t_lit) = (display_luminance(rest), display_luminance(lit));
+    let contrast = (t_lit - t_rest) / t_lit;
+    contrast.is_nan() || contrast < OUTSHINE_RATIO
+}
+
+/// The value if it is a finite positive number, else 0 (a degenerate sample adds nothing, and the
+/// accumulators stay what the files accept).
+fn finite_or_zero(x: f64) -> f64 {
+    if x.is_finite() && x > 0.0 {
+        x
+    } else {
+        0.0
+    }
+}
+
+impl PathObserver for BandObserver {
+    fn begin_path(&mut self, (x, y): (u32, u32), _iteration: u32) {
+        self.pixel = (y.saturating_sub(self.y0)) as usize * self.width as usize + x as usize;
+    }
+
+    fn on_hit(&mut self, _depth: u32, v: &crate::trace::PathVertex) {
+        let angle = (1.0 - v.normal.dot(v.w_in).abs()).max(0.0);
+        let x = finite_or_zero((v.sharpness * angle) as f64);
+        self.face(&v.hit).view += x;
+    }
+
+    fn on_nee(&mut self, e: &NeeEvent<'_>, rng: &mut Rng) {
+        let d = e.sample;
+        let v = e.vertex;
+        let de = finite_or_zero(luminance(v.beta * d.irradiance) as f64);
+        let l_nee = finite_or_zero(luminance(v.beta * d.radiance) as f64);
+        self.l_sum += l_nee;
+        match d.visibility {
+            Visibility::Visible => {
+                let angle = (1.0 - v.normal.dot(d.light.wi).abs()).max(0.0) as f64;
+                self.face(&v.hit).irradiance += de * angle;
+            }
+            Visibility::Occluded => self.occluded(e, rng, de, l_nee),
+            Visibility::NotTested => {}
+        }
+    }
+
+    fn on_path_end(&mut self, path: &PathRecord) {
+        let n = path.vertices.len();
+        path.walk_back(|j, v, l_in| {
+            let gathers = !(j + 1 == n && path.end == PathEnd::MaxDepth);
+            let mut j_ind = 0.0;
+            if let Some(sc) = v.scatter {
+                let c = v.normal.dot(sc.wi).abs();
+                let density = sc.pdf * sc.survival;
+                if density > 0.0 {
+                    let de = l_in * (c / density);
+                    j_ind = finite_or_zero((luminance(v.beta * de) * (1.0 - c).max(0.0)) as f64);
+                }
+            }
+            if gathers || j_ind > 0.0 {
+                let f = self.face(&v.hit);
+                f.irradiance += j_ind;
+                f.estimates += gathers as u64;
+            }
+        });
+    }
+}
+
+/// The dense totals every band is merged into, in band order.
+struct Totals {
+    meshes: Vec<Option<MeshImportance>>,
+    l_sum: f64,
+    masks: Option<ShadowMasks>,
+}
+
+impl Totals {
+    fn new(scene: &ProxyScene, opts: &GatherOptions) -> Totals {
+        let meshes = scene
+            .meshes()
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                m.as_ref().map(|m| MeshImportance {
+                    iterations: opts.iterations,
+                    seed: opts.seed,
+                    width: opts.width,
+                    height: opts.height,
+                    max_depth: opts.max_depth,
+                    ..MeshImportance::zeroed(i as u32, m.face_count())
+                })
+            })
+            .collect();
+        let px = opts.width as usize * opts.height as usize;
+        Totals {
+            meshes,
+            l_sum: 0.0,
+            masks: opts.masks.then(|| ShadowMasks {
+                width: opts.width,
+                height: opts.height,
+                shadow: Vec::with_capacity(px),
+                silhouette: Vec::with_capacity(px),
+                outshone: Vec::with_capacity(px),
+            }),
+        }
+    }
+
+    fn merge(&mut self, band: BandObserver) {
+        for f in &band.faces {
+            let Some(Some(m)) = self.meshes.get_mut(f.mesh as usize) else {
+                continue;
+            };
+            let i = f.face as usize;
+            if i >= m.view.len() {
+                continue;
+            }
+            m.view[i] += f.view;
+            m.irradiance[i] += f.irradiance;
+            m.silhouette[i] += f.silhouette;
+            m.estimates[i] += f.estimates;
+        }
+        for &(mesh, x) in &band.shadow {
+            if let Some(Some(m)) = self.meshes.get_mut(mesh as usize) {
+                m.shadow += x;
+            }
+        }
+        self.l_sum += band.l_sum;
+        if let (Some(total), Some(px)) = (self.masks.as_mut(), band.masks) {
+            for p in px {
+                total.shadow.push(p[0]);
+                total.silhouette.push(p[1]);
+                total.outshone.push(p[2]);
+            }
+        }
+    }
+
+    fn finish(mut self, opts: &GatherOptions) -> Importance {
+        let mut e_sum = 0.0f64;
+        let mut m_sum = 0u64;
+        for m in self.meshes.iter().flatten() {
+            e_sum += m.irradiance_sum();
+            m_sum += m.estimate_count();
+        }
+        let (e_mean, l_mean) = if m_sum > 0 {
+            (e_sum / m_sum as f64, self.l_sum / m_sum as f64)
+        } else {
+            (0.0, 0.0)
+        };
+        for m in self.meshes.iter_mut().flatten() {
+            m.e_mean = e_mean;
+            m.l_mean = l_mean;
+        }
+        Importance {
+            iterations: opts.iterations,
+            seed: opts.seed,
+            width: opts.width,
+            height: opts.height,
+            max_depth: opts.max_depth,
+            e_mean,
+            l_mean,
+            meshes: self.meshes,
+            masks: self.masks,
+        }
+    }
+}
+
+#[cfg(test)]
+pub(super) mod testing {
+    //! Access to the observer for tests that feed it hand-made events.
+    use super::*;
+
+    pub struct Probe(BandObserver);
+
+    impl Probe {
+        pub fn new() -> Probe {
+            let opts = GatherOptions {
+                width: 1,
+                height: 1,
+                ..Default::default()
+            };
+            Probe(BandObserver::new(0, &opts))
+        }
+
+        pub fn end_path(&mut self, p: &PathRecord) {
+            self.0.on_path_end(p);
+        }
+
+        /// `(view, irradiance, estimates)` of a face.
+        pub fn face(&self, mesh: u32, face: u32) -> Option<(f64, f64, u64)> {
+            self.0
+                .faces
+                .iter()
+                .find(|f| f.mesh == mesh && f.face == face)
+                .map(|f| (f.view, f.irradiance, f.estimates))
+        }
+    }
+}

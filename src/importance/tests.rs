@@ -1,0 +1,1094 @@
+//! Tests of importance gathering on scenes whose outcome is known: the out-of-view caster of the paper's
+//! figure 1 (shadow and silhouette importance, no view importance), the same shadow outshone by a brighter
+//! light, a mesh no path reaches, a shadow seen directly, in a mirror and through a diffuse bounce, a
+//! directional light over a plane (every estimate counted, exact irradiance), determinism across thread
+//! counts, the combination, the files and the stage on a store.
+
+use std::path::Path;
+
+use glam::{Quat, Vec3};
+
+use super::gather::{shares_edge, testing::Probe};
+use super::*;
+use crate::generate::{figure1_layout as layout, plan, write_scene, Figure1Light, Recipe, Shape};
+use crate::scene::{
+    Camera as SceneCamera, Light as SceneLight, LightKind as SceneLightKind, Material as SceneMaterial, Mesh, Node,
+    Projection, Scene, Transform,
+};
+use crate::store::{ContainerWriter, FileKind, Primitive, Store};
+use crate::trace::{Hit, MeshData, PathEnd, PathRecord, PathVertex, ProxyScene, Scatter};
+
+// ---------------------------------------------------------------------------------------------------
+// Scenes
+
+fn opts(w: u32, h: u32, n: u32) -> GatherOptions {
+    GatherOptions {
+        iterations: n,
+        width: w,
+        height: h,
+        seed: 7,
+        max_depth: 4,
+        masks: true,
+        outshining: true,
+    }
+}
+
+fn to_trace(name: &str, shape: &Shape, primitives: &[(u64, Option<u32>)]) -> MeshData {
+    let d = shape.to_mesh_data(primitives).unwrap();
+    let n = d.triangles.len() as u64;
+    let prims = d
+        .primitives
+        .iter()
+        .enumerate()
+        .map(|(i, &(first, material))| {
+            let end = d.primitives.get(i + 1).map_or(n, |p| p.0);
+            Primitive {
+                material,
+                first_triangle: first,
+                triangle_count: end - first,
+            }
+        })
+        .collect();
+    MeshData {
+        name: name.to_string(),
+        positions: d.positions,
+        normals: d.normals,
+        triangles: d.triangles,
+        primitives: prims,
+    }
+}
+
+/// The figure-1 scene in memory, to be changed before it becomes a proxy.
+fn figure1(light: Figure1Light) -> (Scene, Vec<(u32, MeshData)>) {
+    let p = plan(&Recipe::Figure1 { light, detail: 1 }).unwrap();
+    let meshes = p
+        .meshes
+        .iter()
+        .enumerate()
+        .map(|(i, m)| (i as u32, to_trace(&m.name, &m.shape, &m.primitives)))
+        .collect();
+    (p.scene, meshes)
+}
+
+fn mesh_index(scene: &ProxyScene, name: &str) -> u32 {
+    scene.meshes().iter().flatten().find(|m| m.name == name).unwrap().mesh
+}
+
+fn add_point_light(scene: &mut Scene, at: Vec3, intensity: f32) {
+    scene.lights.push(SceneLight {
+        name: Some("extra".into()),
+        color: [1.0; 3],
+        intensity,
+        range: None,
+        kind: SceneLightKind::Point,
+    });
+    let l = scene.lights.len() as u32 - 1;
+    scene.nodes.push(Node {
+        transform: Transform::Trs {
+            translation: at.to_array(),
+            rotation: [0.0, 0.0, 0.0, 1.0],
+            scale: [1.0; 3],
+        },
+        light: Some(l),
+        ..Default::default()
+    });
+    scene.roots.push(scene.nodes.len() as u32 - 1);
+}
+
+fn add_mesh(scene: &mut Scene, meshes: &mut Vec<(u32, MeshData)>, d: MeshData, at: Transform) -> u32 {
+    scene.meshes.push(Mesh { name: d.name.clone() });
+    let i = scene.meshes.len() as u32 - 1;
+    meshes.push((i, d));
+    scene.nodes.push(Node {
+        transform: at,
+        mesh: Some(i),
+        ..Default::default()
+    });
+    scene.roots.push(scene.nodes.len() as u32 - 1);
+    i
+}
+
+fn material(scene: &mut Scene, m: SceneMaterial) -> u32 {
+    scene.materials.push(m);
+    scene.materials.len() as u32 - 1
+}
+
+fn diffuse(a: f32) -> SceneMaterial {
+    SceneMaterial {
+        base_color: [a, a, a, 1.0],
+        metallic: 0.0,
+        roughness: 1.0,
+        ..Default::default()
+    }
+}
+
+fn whole(n: usize, material: u32) -> Vec<Primitive> {
+    vec![Primitive {
+        material: Some(material),
+        first_triangle: 0,
+        triangle_count: n as u64,
+    }]
+}
+
+/// A parallelogram `c, c + u, c + u + v, c + v` cut into `k x k` quads; front normal `u x v`.
+fn sheet(name: &str, c: Vec3, u: Vec3, v: Vec3, k: u32, material: u32) -> MeshData {
+    let mut positions = Vec::new();
+    for j in 0..=k {
+        for i in 0..=k {
+            positions.push((c + u * (i as f32 / k as f32) + v * (j as f32 / k as f32)).to_array());
+        }
+    }
+    let at = |i: u32, j: u32| j * (k + 1) + i;
+    let mut triangles = Vec::new();
+    for j in 0..k {
+        for i in 0..k {
+            triangles.push([at(i, j), at(i + 1, j), at(i + 1, j + 1)]);
+            triangles.push([at(i, j), at(i + 1, j + 1), at(i, j + 1)]);
+        }
+    }
+    let n = triangles.len();
+    MeshData {
+        name: name.into(),
+        positions,
+        normals: Vec::new(),
+        triangles,
+        primitives: whole(n, material),
+    }
+}
+
+/// A closed box with outward faces and shared corner vertices.
+fn cuboid(name: &str, lo: Vec3, hi: Vec3, material: u32) -> MeshData {
+    let p: Vec<[f32; 3]> = (0..8)
+        .map(|i| {
+            [
+                if i & 1 == 0 { lo.x } else { hi.x },
+                if i & 2 == 0 { lo.y } else { hi.y },
+                if i & 4 == 0 { lo.z } else { hi.z },
+            ]
+        })
+        .collect();
+    let quads = [
+        [0, 2, 3, 1],
+        [4, 5, 7, 6],
+        [0, 1, 5, 4],
+        [2, 6, 7, 3],
+        [0, 4, 6, 2],
+        [1, 3, 7, 5],
+    ];
+    let mut triangles: Vec<[u32; 3]> = Vec::new();
+    for q in quads {
+        triangles.push([q[0], q[1], q[2]]);
+        triangles.push([q[0], q[2], q[3]]);
+    }
+    let centre = (lo + hi) * 0.5;
+    for t in &mut triangles {
+        let [a, b, c] = t.map(|i| Vec3::from(p[i as usize]));
+        if (b - a).cross(c - a).dot((a + b + c) / 3.0 - centre) < 0.0 {
+            t.swap(1, 2);
+        }
+    }
+    let n = triangles.len();
+    MeshData {
+        name: name.into(),
+        positions: p,
+        normals: Vec::new(),
+        triangles,
+        primitives: whole(n, material),
+    }
+}
+
+fn camera_node(scene: &mut Scene, transform: Transform, yfov_deg: f32) {
+    scene.cameras.push(SceneCamera {
+        name: None,
+        projection: Projection::Perspective {
+            yfov: yfov_deg.to_radians(),
+            aspect_ratio: Some(4.0 / 3.0),
+            znear: 0.01,
+            zfar: None,
+        },
+    });
+    scene.nodes.push(Node {
+        transform,
+        camera: Some(scene.cameras.len() as u32 - 1),
+        ..Default::default()
+    });
+    scene.roots.push(scene.nodes.len() as u32 - 1);
+}
+
+fn proxy(scene: &Scene, meshes: Vec<(u32, MeshData)>) -> ProxyScene {
+    ProxyScene::from_meshes(scene, meshes).unwrap()
+}
+
+/// World-space normals of a mesh's faces through its first instance.
+fn world_normals(scene: &ProxyScene, mesh: u32) -> (Vec<Vec3>, Vec<Vec3>) {
+    let ii = scene.instances().iter().position(|i| i.mesh == mesh).unwrap() as u32;
+    let m = scene.mesh(mesh).unwrap();
+    (0..m.face_count() as u32)
+        .map(|f| {
+            let [a, b, c] = scene.face_vertices_world(ii, f);
+            ((b - a).cross(c - a).normalize_or_zero(), (a + b + c) / 3.0)
+        })
+        .unzip()
+}
+
+/// Whether any primary ray through a pixel centre hits `mesh`.
+fn seen_by_camera(scene: &ProxyScene, mesh: u32, w: u32, h: u32) -> bool {
+    let cam = scene.camera(w as f32 / h as f32);
+    (0..h).any(|y| {
+        (0..w).any(|x| {
+            let r = cam.generate_ray(w, h, x as f32 + 0.5, y as f32 + 0.5);
+            scene
+                .closest_hit(&r, 0.0, f32::INFINITY)
+                .is_some_and(|hit| hit.mesh == mesh)
+        })
+    })
+}
+
+fn bits(imp: &Importance) -> Vec<u64> {
+    let mut v = vec![imp.e_mean.to_bits(), imp.l_mean.to_bits()];
+    for m in imp.meshes.iter().flatten() {
+        v.push(m.shadow.to_bits());
+        v.extend(m.view.iter().map(|x| x.to_bits()));
+        v.extend(m.irradiance.iter().map(|x| x.to_bits()));
+        v.extend(m.silhouette.iter().map(|x| x.to_bits()));
+        v.extend(m.estimates.iter().copied());
+    }
+    v
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Figure 1: the out-of-view caster
+
+fn check_caster(light: Figure1Light) {
+    let dir = tempfile::tempdir().unwrap();
+    write_scene(&Recipe::Figure1 { light, detail: 1 }, dir.path(), &Default::default()).unwrap();
+    let store = Store::open(dir.path()).unwrap();
+    let scene = ProxyScene::load(&store, None).unwrap();
+    let o = opts(64, 48, 6);
+    let imp = gather(&scene, &o).unwrap();
+    let caster = mesh_index(&scene, "caster");
+    let visible = mesh_index(&scene, "visible");
+    let floor = mesh_index(&scene, "floor");
+    assert!(
+        !seen_by_camera(&scene, caster, 64, 48),
+        "the caster must be out of view"
+    );
+    let c = imp.mesh(caster).unwrap();
+    let v = imp.mesh(visible).unwrap();
+    assert!(c.shadow > 0.0, "{light:?}: the caster's shadow is seen");
+    assert!(c.silhouette_sum() > 0.0, "{light:?}: silhouette found");
+    // No camera ray sees the caster: what view importance it has comes from bounced paths, weighted down
+    // by the sharpness of a diffuse bounce (eq. 5).
+    assert!(
+        c.view_sum() < 5e-3 * v.view_sum(),
+        "{} vs {}",
+        c.view_sum(),
+        v.view_sum()
+    );
+    // The floor occludes nothing that is seen.
+    assert_eq!(imp.mesh(floor).unwrap().shadow, 0.0);
+    assert_eq!(imp.mesh(floor).unwrap().silhouette_sum(), 0.0);
+    // The silhouette as seen from the light: faces whose normals are near perpendicular to it.
+    let (normals, centres) = world_normals(&scene, caster);
+    let grazing = |f: usize| normals[f].dot((layout::LIGHT - centres[f]).normalize()).abs() < 0.5;
+    let (mut near, mut all) = (0.0, 0.0);
+    for (f, s) in c.silhouette.iter().enumerate() {
+        all += s;
+        if grazing(f) {
+            near += s;
+        }
+    }
+    // Faces next to a silhouette edge of a 16-sided tube are within 30 degrees of perpendicular to the light
+    // (the area light's extent included), and they are a minority of the faces.
+    let edge_faces = (0..normals.len()).filter(|&f| grazing(f)).count();
+    assert!(near > 0.95 * all, "{light:?}: {near} of {all} on silhouette faces");
+    assert!(
+        edge_faces < normals.len() / 2,
+        "{edge_faces} of {} faces",
+        normals.len()
+    );
+    let masks = imp.masks.as_ref().unwrap();
+    assert!(masks.silhouette.iter().any(|&n| n > 0));
+    assert!(masks.shadow.iter().filter(|&&n| n > 0).count() > 20);
+    assert_eq!(masks.outshone.iter().sum::<u32>(), 0, "one light: nothing outshines it");
+}
+
+#[test]
+fn an_out_of_view_caster_gets_shadow_and_silhouette_importance() {
+    check_caster(Figure1Light::Point);
+    check_caster(Figure1Light::Area);
+}
+
+#[test]
+fn a_shadow_outshone_by_a_brighter_light_gives_no_shadow_importance() {
+    let (mut sc, meshes) = figure1(Figure1Light::Point);
+    // 100 times the figure's light, near the shadow, where the caster blocks none of it.
+    add_point_light(
+        &mut sc,
+        layout::SHADOW + Vec3::new(0.0, 2.0, 2.5),
+        100.0 * layout::POINT_INTENSITY,
+    );
+    let scene = proxy(&sc, meshes);
+    let caster = mesh_index(&scene, "caster");
+    let o = opts(64, 48, 8);
+    let control = gather(
+        &scene,
+        &GatherOptions {
+            outshining: false,
+            ..o.clone()
+        },
+    )
+    .unwrap();
+    let imp = gather(&scene, &o).unwrap();
+    let before = control.mesh(caster).unwrap();
+    let after = imp.mesh(caster).unwrap();
+    // (The dim light is picked for 1 in 101 estimates, so the control finds few silhouettes.)
+    assert!(before.shadow > 0.0, "the control sees the shadow");
+    assert!(
+        after.shadow <= 1e-3 * before.shadow,
+        "{} vs {}",
+        after.shadow,
+        before.shadow
+    );
+    assert_eq!(after.silhouette_sum(), 0.0);
+    let masks = imp.masks.as_ref().unwrap();
+    assert!(masks.outshone.iter().any(|&n| n > 0));
+}
+
+#[test]
+fn a_mesh_no_path_reaches_gets_nothing() {
+    let (mut sc, mut meshes) = figure1(Figure1Light::Point);
+    let m = material(&mut sc, diffuse(0.7));
+    let ball = Shape::UvSphere {
+        radius: 0.5,
+        segments: 12,
+        rings: 6,
+    };
+    // Behind the camera and far below the floor: every line from above the floor to it crosses the
+    // floor, so no path can reach it, and it shadows nothing.
+    let at = Transform::Trs {
+        translation: [0.0, -200.0, 40.0],
+        rotation: [0.0, 0.0, 0.0, 1.0],
+        scale: [1.0; 3],
+    };
+    let i = add_mesh(&mut sc, &mut meshes, to_trace("ball", &ball, &[(0, Some(m))]), at);
+    let scene = proxy(&sc, meshes);
+    let imp = gather(&scene, &opts(48, 36, 4)).unwrap();
+    let b = imp.mesh(i).unwrap();
+    assert_eq!(b.face_count(), scene.mesh(i).unwrap().face_count());
+    assert!(b.view.iter().all(|&x| x == 0.0));
+    assert!(b.irradiance.iter().all(|&x| x == 0.0));
+    assert!(b.estimates.iter().all(|&x| x == 0));
+    assert!(b.silhouette.iter().all(|&x| x == 0.0));
+    assert_eq!(b.shadow, 0.0);
+    let areas = face_areas(&scene.mesh(i).unwrap().positions, &scene.mesh(i).unwrap().triangles);
+    assert_eq!(b.budget(&areas, &Weights::default()).unwrap(), 0.0);
+    // The rest of the scene did get importance.
+    let floor = mesh_index(&scene, "floor");
+    assert!(imp.mesh(floor).unwrap().view_sum() > 0.0);
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Sharpness: a shadow seen directly, in a mirror, through a diffuse bounce
+
+/// A box casting a shadow on the floor under a point light, and a wall at z = -6 that is a mirror or
+/// diffuse. With `direct` the camera looks at the shadow; otherwise it looks at the wall with the shadow
+/// behind it, so it sees the shadow only in the wall.
+fn shadow_scene(wall_mirror: bool, direct: bool) -> (ProxyScene, u32) {
+    let mut sc = Scene::default();
+    let grey = material(&mut sc, diffuse(0.8));
+    let wall_m = if wall_mirror {
+        material(
+            &mut sc,
+            SceneMaterial {
+                base_color: [0.9, 0.9, 0.9, 1.0],
+                metallic: 1.0,
+                roughness: 0.0,
+                ..Default::default()
+            },
+        )
+    } else {
+        grey
+    };
+    let mut meshes = Vec::new();
+    let floor = sheet(
+        "floor",
+        Vec3::new(-10.0, 0.0, 10.0),
+        Vec3::new(20.0, 0.0, 0.0),
+        Vec3::new(0.0, 0.0, -20.0),
+        4,
+        grey,
+    );
+    add_mesh(&mut sc, &mut meshes, floor, Transform::IDENTITY);
+    let b = cuboid("box", Vec3::new(-0.5, 2.5, -0.5), Vec3::new(0.5, 3.5, 0.5), grey);
+    let occluder = add_mesh(&mut sc, &mut meshes, b, Transform::IDENTITY);
+    let wall = sheet(
+        "wall",
+        Vec3::new(-4.0, 0.0, -6.0),
+        Vec3::new(8.0, 0.0, 0.0),
+        Vec3::new(0.0, 4.0, 0.0),
+        2,
+        wall_m,
+    );
+    add_mesh(&mut sc, &mut meshes, wall, Transform::IDENTITY);
+    add_point_light(&mut sc, Vec3::new(0.0, 6.0, 0.0), 60.0);
+    let (eye, target) = if direct {
+        (Vec3::new(0.0, 4.0, 5.0), Vec3::new(0.0, 0.0, 0.0))
+    } else {
+        (Vec3::new(0.0, 2.5, -3.0), Vec3::new(0.0, 1.3, -6.0))
+    };
+    camera_node(&mut sc, crate::generate::look_at(eye, target), 50.0);
+    (proxy(&sc, meshes), occluder)
+}
+
+#[test]
+fn a_shadow_seen_through_a_diffuse_bounce_counts_far_less_than_one_seen_directly_or_in_a_mirror() {
+    let o = GatherOptions {
+        max_depth: 3,
+        ..opts(64, 48, 6)
+    };
+    let run = |mirror: bool, direct: bool| {
+        let (s, occ) = shadow_scene(mirror, direct);
+        let imp = gather(&s, &o).unwrap();
+        let m = imp.mesh(occ).unwrap().clone();
+        (m.shadow, m.silhouette_sum())
+    };
+    let (iss_direct, sil_direct) = run(false, true);
+    let (iss_mirror, sil_mirror) = run(true, false);
+    let (iss_diffuse, sil_diffuse) = run(false, false);
+    assert!(iss_direct > 0.0 && iss_mirror > 0.0 && iss_diffuse > 0.0);
+    assert!(sil_direct > 0.0 && sil_mirror > 0.0);
+    assert!(iss_diffuse < 0.05 * iss_mirror, "{iss_diffuse} vs mirror {iss_mirror}");
+    assert!(iss_diffuse < 0.05 * iss_direct, "{iss_diffuse} vs direct {iss_direct}");
+    assert!(sil_diffuse < 0.05 * sil_mirror, "{sil_diffuse} vs mirror {sil_mirror}");
+}
+
+// ---------------------------------------------------------------------------------------------------
+// A directional light over a plane: exact irradiance, every estimate counted
+
+fn directional_scene(with_box: bool) -> (ProxyScene, u32, Option<u32>) {
+    let mut sc = Scene::default();
+    let grey = material(&mut sc, diffuse(0.5));
+    let mut meshes = Vec::new();
+    let plane = sheet(
+        "plane",
+        Vec3::new(-4.0, 0.0, 4.0),
+        Vec3::new(8.0, 0.0, 0.0),
+        Vec3::new(0.0, 0.0, -8.0),
+        4,
+        grey,
+    );
+    let p = add_mesh(&mut sc, &mut meshes, plane, Transform::IDENTITY);
+    let b = with_box.then(|| {
+        let b = cuboid("box", Vec3::new(-0.3, 0.5, -0.3), Vec3::new(0.3, 1.1, 0.3), grey);
+        add_mesh(&mut sc, &mut meshes, b, Transform::IDENTITY)
+    });
+    // Light travelling 60 degrees off the plane's normal: cos = 1/2, so J = E0 cos (1 - cos) = E0 / 4.
+    let travel = Vec3::new(60f32.to_radians().sin(), -0.5, 0.0);
+    sc.lights.push(SceneLight {
+        name: None,
+        color: [1.0; 3],
+        intensity: 2.0,
+        range: None,
+        kind: SceneLightKind::Directional,
+    });
+    sc.nodes.push(Node {
+        transform: Transform::Trs {
+            translation: [0.0, 5.0, 0.0],
+            rotation: Quat::from_rotation_arc(Vec3::NEG_Z, travel.normalize()).to_array(),
+            scale: [1.0; 3],
+        },
+        light: Some(0),
+        ..Default::default()
+    });
+    sc.roots.push(sc.nodes.len() as u32 - 1);
+    // Straight down from 3 m: every camera ray hits the plane (or the box).
+    let down = Transform::Trs {
+        translation: [0.0, 3.0, 0.0],
+        rotation: Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2).to_array(),
+        scale: [1.0; 3],
+    };
+    camera_node(&mut sc, down, 60.0);
+    (proxy(&sc, meshes), p, b)
+}
+
+#[test]
+fn a_directional_light_counts_every_estimate_and_shadows_only_where_occluded() {
+    let o = GatherOptions {
+        max_depth: 1,
+        ..opts(32, 24, 3)
+    };
+    let (s, plane, _) = directional_scene(false);
+    let imp = gather(&s, &o).unwrap();
+    let p = imp.mesh(plane).unwrap();
+    assert_eq!(p.estimate_count(), 32 * 24 * 3, "one estimate per camera hit");
+    assert_eq!(p.shadow, 0.0, "an unoccluded directional light shadows nothing");
+    for f in 0..p.face_count() {
+        if p.estimates[f] > 0 {
+            let mean = p.irradiance[f] / p.estimates[f] as f64;
+            assert!((mean - 0.5).abs() < 1e-5, "face {f}: {mean}");
+        }
+    }
+    assert!((imp.e_mean - 0.5).abs() < 1e-5);
+    // The camera looks straight down at the plane: the view angle term is small for every hit (at most
+    // 1 - cos of the image corner's angle, about 37 degrees).
+    let per_hit = p.view_sum() / (32 * 24 * 3) as f64;
+    assert!(per_hit > 0.0 && per_hit < 0.2, "{per_hit}");
+
+    let (s, plane, b) = directional_scene(true);
+    let imp = gather(&s, &o).unwrap();
+    let b = imp.mesh(b.unwrap()).unwrap();
+    let p = imp.mesh(plane).unwrap();
+    // Shadowed estimates are counted too: still one per camera hit.
+    assert_eq!(p.estimate_count() + b.estimate_count(), 32 * 24 * 3);
+    assert!(b.shadow > 0.0 && b.silhouette_sum() > 0.0);
+    assert_eq!(p.shadow, 0.0);
+    // Shadowed faces of the plane average below the unshadowed irradiance.
+    let lowest = (0..p.face_count())
+        .filter(|&f| p.estimates[f] > 0)
+        .map(|f| p.irradiance[f] / p.estimates[f] as f64)
+        .fold(f64::INFINITY, f64::min);
+    assert!(lowest < 0.45, "{lowest}");
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The observer on hand-made paths
+
+fn vertex(face: u32, beta: f32, scatter: Option<Scatter>) -> PathVertex {
+    PathVertex {
+        hit: Hit {
+            t: 1.0,
+            instance: 0,
+            mesh: 0,
+            face,
+            u: 0.2,
+            v: 0.3,
+        },
+        position: Vec3::ZERO,
+        normal: Vec3::Z,
+        geometric_normal: Vec3::Z,
+        material: 0,
+        w_in: -Vec3::Z,
+        beta: Vec3::splat(beta),
+        sharpness: 1.0,
+        emitted: Vec3::ZERO,
+        direct: Vec3::ZERO,
+        scatter,
+    }
+}
+
+fn scatter(wi: Vec3, pdf: f32, survival: f32, weight: f32) -> Scatter {
+    Scatter {
+        wi,
+        f_cos: Vec3::splat(weight * pdf * survival),
+        pdf,
+        delta: false,
+        transmission: false,
+        rho: 0.1,
+        survival,
+        weight: Vec3::splat(weight),
+    }
+}
+
+#[test]
+fn walking_back_finds_the_indirect_irradiance_and_roulette_loses_nothing() {
+    let w0 = Vec3::new(0.6, 0.0, 0.8);
+    let w1 = Vec3::new(0.0, 0.8, 0.6);
+    let mut v0 = vertex(0, 1.0, Some(scatter(w0, 0.5, 1.0, 0.7)));
+    let mut v1 = vertex(1, 0.7, Some(scatter(w1, 0.25, 0.5, 0.9)));
+    let mut v2 = vertex(2, 0.63, None);
+    v0.direct = Vec3::splat(0.1);
+    v1.emitted = Vec3::splat(0.2);
+    v1.direct = Vec3::splat(0.3);
+    v2.direct = Vec3::splat(0.4);
+    let mut path = PathRecord {
+        vertices: vec![v0, v1, v2],
+        end: PathEnd::RussianRoulette,
+        ..Default::default()
+    };
+    let mut p = Probe::new();
+    p.end_path(&path);
+    // Arriving at v1 along w1: what v2 sent back (its direct light); at v0 along w0: v1's emission, direct
+    // light and what it passed on from v2.
+    let l1 = 0.4f64;
+    let l0 = 0.2 + 0.3 + 0.9 * l1;
+    let j1 = 0.7 * l1 * (0.6 / (0.25 * 0.5)) * (1.0 - 0.6);
+    let j0 = 1.0 * l0 * (0.8 / 0.5) * (1.0 - 0.8);
+    let (_, e0, m0) = p.face(0, 0).unwrap();
+    let (_, e1, m1) = p.face(0, 1).unwrap();
+    assert!((e0 - j0).abs() < 1e-6 * j0, "{e0} vs {j0}");
+    assert!((e1 - j1).abs() < 1e-6 * j1, "{e1} vs {j1}");
+    // The vertex where roulette ended the path made an estimate (its direct light; zero indirect).
+    assert_eq!((m0, m1, p.face(0, 2).unwrap().2), (1, 1, 1));
+    // A vertex at the depth limit gathers nothing and counts no estimate.
+    path.end = PathEnd::MaxDepth;
+    let mut q = Probe::new();
+    q.end_path(&path);
+    assert!(q.face(0, 2).is_none());
+    assert_eq!(q.face(0, 1).unwrap().2, 1);
+}
+
+#[test]
+fn silhouettes_need_a_shared_edge_by_index_or_by_position() {
+    let mut sc = Scene::default();
+    let grey = material(&mut sc, diffuse(0.5));
+    // Faces 0 and 1 share the edge 1-2 by index; face 2 shares an edge with face 1 only through split
+    // vertices 4, 5 (copies of 2 and 3); face 3 touches face 0 at one corner.
+    let d = MeshData {
+        name: "m".into(),
+        positions: vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.5, 2.0, 0.0],
+            [-1.0, -1.0, 0.0],
+            [-1.0, 0.0, 0.0],
+        ],
+        normals: Vec::new(),
+        triangles: vec![[0, 1, 2], [1, 3, 2], [4, 5, 6], [0, 7, 8]],
+        primitives: whole(4, grey),
+    };
+    let mut meshes = Vec::new();
+    add_mesh(&mut sc, &mut meshes, d.clone(), Transform::IDENTITY);
+    let s = proxy(&sc, meshes);
+    let hit = |face| Hit {
+        t: 1.0,
+        instance: 0,
+        mesh: 0,
+        face,
+        u: 0.3,
+        v: 0.3,
+    };
+    assert!(shares_edge(&s, &hit(0), &hit(1)));
+    assert!(shares_edge(&s, &hit(1), &hit(2)));
+    assert!(!shares_edge(&s, &hit(0), &hit(3)));
+    assert!(
+        !shares_edge(&s, &hit(0), &hit(2)),
+        "one shared corner (2 = 4) is no edge"
+    );
+    assert!(!shares_edge(&s, &hit(0), &hit(9)), "a face that does not exist");
+}
+
+#[test]
+fn the_penumbra_projects_the_lights_edges() {
+    use crate::trace::LightShape;
+    // A right triangle with legs 2 and 1 in the XY plane.
+    let tri = LightShape::Triangle([Vec3::ZERO, Vec3::new(2.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0)]);
+    // Looking down its normal every edge keeps its length: the shortest is 1.
+    assert!((light_extent(&tri, Vec3::Z) - 1.0).abs() < 1e-6);
+    // Along the long leg that leg vanishes (an edge, not a point: the projection is e - r (r.e)).
+    assert!(light_extent(&tri, Vec3::X).abs() < 1e-6);
+    // Along Y the short leg vanishes, the long one keeps 2.
+    assert!(light_extent(&tri, Vec3::Y).abs() < 1e-6);
+    assert_eq!(light_extent(&LightShape::Point, Vec3::Z), 0.0);
+    assert_eq!(light_extent(&LightShape::Directional, Vec3::Z), 0.0);
+    // Intercept theorem: occluder 1 from the light, receiver 3 beyond it: d = a * 3 / 1.
+    let (y, h1, z) = (Vec3::ZERO, Vec3::new(0.0, 0.0, -1.0), Vec3::new(0.0, 0.0, -4.0));
+    assert!((penumbra_weight(0.5, y, h1, z) - 1.0 / (2.5 * 2.5)).abs() < 1e-6);
+    assert_eq!(penumbra_weight(0.0, y, h1, z), 1.0);
+    assert_eq!(penumbra_weight(0.5, y, y, z), 0.0, "occluder on the light");
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Determinism
+
+#[test]
+fn a_seed_gives_bit_identical_importance_for_any_thread_count() {
+    let (sc, meshes) = figure1(Figure1Light::Area);
+    let scene = proxy(&sc, meshes);
+    let o = opts(40, 30, 3);
+    let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+    let one = pool(1).install(|| gather(&scene, &o).unwrap());
+    let two = pool(2).install(|| gather(&scene, &o).unwrap());
+    assert_eq!(bits(&one), bits(&two));
+    assert_eq!(one.masks, two.masks);
+    assert_eq!(one, two);
+    let other = gather(&scene, &GatherOptions { seed: 8, ..o }).unwrap();
+    assert_ne!(bits(&one), bits(&other));
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Combination
+
+fn hand_made() -> MeshImportance {
+    MeshImportance {
+        iterations: 4,
+        e_mean: 2.0,
+        l_mean: 0.5,
+        shadow: 3.0,
+        view: vec![8.0, 0.0, 2.0],
+        irradiance: vec![6.0, 0.0, 1.0],
+        estimates: vec![3, 0, 2],
+        silhouette: vec![1.0, 0.0, 4.0],
+        ..MeshImportance::zeroed(0, 3)
+    }
+}
+
+#[test]
+fn the_combination_with_equal_weights_and_without_shadow_terms() {
+    let m = hand_made();
+    let areas = [2.0, 1.0, 0.5];
+    let w = Weights::default();
+    // Face 0: (8/4 + (6/3)/2 + 1/(4 * 0.5)) / 2 = (2 + 1 + 0.5) / 2.
+    // Face 1: nothing; face 2: (2/4 + (1/2)/2 + 4/(4 * 0.5)) / 0.5 = (0.5 + 0.25 + 2) / 0.5.
+    let d = m.densities(&areas, &w).unwrap();
+    assert_eq!(d, vec![1.75, 0.0, 5.5]);
+    // I(M) leaves out the silhouette term; B(M) adds delta ISS / (N E_mean) = 3 / 8.
+    assert_eq!(m.mass(&areas, &w).unwrap(), 3.0 + 0.75);
+    assert_eq!(m.budget(&areas, &w).unwrap(), 3.75 + 0.375);
+    // Without shadow terms: no S_T in I(T), and B(M) = I(M).
+    let ns = w.without_shadows();
+    assert_eq!(m.densities(&areas, &ns).unwrap(), vec![1.5, 0.0, 1.5]);
+    assert_eq!(m.budget(&areas, &ns).unwrap(), m.mass(&areas, &ns).unwrap());
+    assert_eq!(m.mass(&areas, &ns).unwrap(), m.mass(&areas, &w).unwrap());
+    // The weights scale their terms.
+    let g = Weights {
+        gamma: 2.0,
+        lambda: 0.0,
+        delta: 4.0,
+        shadows: true,
+    };
+    assert_eq!(m.mass(&areas, &g).unwrap(), 2.0 * (2.0 + 0.5));
+    assert_eq!(m.budget(&areas, &g).unwrap(), 5.0 + 4.0 * 0.375);
+    // Per vertex: the mean over the faces around it.
+    let tris = [[0, 1, 2], [1, 2, 3], [3, 4, 5]];
+    assert_eq!(
+        vertex_densities(&d, &tris, 7),
+        vec![1.75, 0.875, 0.875, 2.75, 5.5, 5.5, 0.0]
+    );
+    // Faces of zero area and scenes without light do not divide by zero.
+    assert_eq!(m.densities(&[0.0, 1.0, 1.0], &w).unwrap()[0], 0.0);
+    let dark = MeshImportance {
+        e_mean: 0.0,
+        l_mean: 0.0,
+        ..hand_made()
+    };
+    assert_eq!(dark.densities(&areas, &w).unwrap(), vec![1.0, 0.0, 1.0]);
+    assert_eq!(dark.budget(&areas, &w).unwrap(), 2.5);
+    assert!(m.densities(&[1.0], &w).is_err(), "areas of another mesh");
+    let sq = face_areas(
+        &[[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0]],
+        &[[0, 1, 2], [0, 1, 7]],
+    );
+    assert_eq!(sq, vec![3.0, 0.0]);
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Files
+
+#[test]
+fn importance_files_round_trip_and_reject_bad_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("m.imp");
+    let m = MeshImportance {
+        mesh: 3,
+        seed: 99,
+        width: 8,
+        height: 6,
+        max_depth: 5,
+        ..hand_made()
+    };
+    let len = write(&p, &m).unwrap();
+    assert_eq!(len, std::fs::metadata(&p).unwrap().len());
+    assert_eq!(read(&p).unwrap(), m);
+    // Large enough for several chunks per stream.
+    let mut big = MeshImportance::zeroed(1, 70_000);
+    big.iterations = 1;
+    big.view[69_999] = 1.5;
+    big.estimates[65_536] = u64::MAX;
+    write(&p, &big).unwrap();
+    assert_eq!(read(&p).unwrap(), big);
+    let empty = MeshImportance {
+        iterations: 2,
+        ..MeshImportance::zeroed(0, 0)
+    };
+    write(&p, &empty).unwrap();
+    assert_eq!(read(&p).unwrap(), empty);
+    // The writer refuses what the reader would refuse.
+    let mut bad = m.clone();
+    bad.view[1] = f64::NAN;
+    assert!(write(&p, &bad).is_err());
+    bad = m.clone();
+    bad.silhouette.pop();
+    assert!(write(&p, &bad).is_err());
+    // A file written around the checks: a negative value, a short stream, an unknown stream.
+    let forge = |f: &dyn Fn(&mut ContainerWriter), md: &ImportanceMeta| {
+        let mut w = ContainerWriter::create(&p, FileKind::Importance).unwrap();
+        f(&mut w);
+        w.finish(&crate::store::meta::encode(md)).unwrap();
+        read(&p).unwrap_err().to_string()
+    };
+    let md = ImportanceMeta {
+        mesh: 0,
+        face_count: 2,
+        iterations: 1,
+        seed: 0,
+        width: 1,
+        height: 1,
+        max_depth: 1,
+        e_mean: 1.0,
+        l_mean: 1.0,
+        shadow: 0.0,
+    };
+    let streams = |view: [f64; 2], n_est: usize, extra: bool| {
+        move |w: &mut ContainerWriter| {
+            w.write_stream(STREAM_VIEW, &view).unwrap();
+            w.write_stream(STREAM_IRRADIANCE, &[0.0f64; 2]).unwrap();
+            w.write_stream(STREAM_ESTIMATES, &vec![0u64; n_est]).unwrap();
+            w.write_stream(STREAM_SILHOUETTE, &[0.0f64; 2]).unwrap();
+            if extra {
+                w.write_stream(9, &[0u8]).unwrap();
+            }
+        }
+    };
+    assert!(forge(&streams([1.0, -1.0], 2, false), &md).contains("view importance of face 1"));
+    assert!(forge(&streams([1.0, 1.0], 1, false), &md).contains("stream 2 has 1 elements"));
+    assert!(forge(&streams([1.0, 1.0], 2, true), &md).contains("unknown stream 9"));
+    let md0 = ImportanceMeta {
+        iterations: 0,
+        ..md.clone()
+    };
+    assert!(forge(&streams([1.0, 1.0], 2, false), &md0).contains("no iterations"));
+    let mdn = ImportanceMeta {
+        e_mean: f64::INFINITY,
+        ..md.clone()
+    };
+    assert!(forge(&streams([1.0, 1.0], 2, false), &mdn).contains("E_mean"));
+    // Every message names the file.
+    assert!(forge(&streams([1.0, 1.0], 2, true), &md).contains("m.imp"));
+    // Elements of the wrong size.
+    let wrong = |w: &mut ContainerWriter| {
+        w.write_stream(STREAM_VIEW, &[0.0f32; 2]).unwrap();
+        w.write_stream(STREAM_IRRADIANCE, &[0.0f64; 2]).unwrap();
+        w.write_stream(STREAM_ESTIMATES, &[0u64; 2]).unwrap();
+        w.write_stream(STREAM_SILHOUETTE, &[0.0f64; 2]).unwrap();
+    };
+    assert!(forge(&wrong, &md).contains("elements"));
+}
+
+#[test]
+fn every_truncated_prefix_and_flipped_byte_of_an_importance_file_is_an_error_or_valid() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("m.imp");
+    write(&p, &hand_made()).unwrap();
+    let good = std::fs::read(&p).unwrap();
+    let q = dir.path().join("bad.imp");
+    let check = |bytes: &[u8]| {
+        std::fs::write(&q, bytes).unwrap();
+        if let Ok(m) = read(&q) {
+            // Whatever is accepted satisfies the reader's checks.
+            m.check().unwrap();
+        }
+    };
+    for n in 0..good.len() {
+        std::fs::write(&q, &good[..n]).unwrap();
+        assert!(read(&q).is_err(), "prefix of {n} bytes accepted");
+    }
+    for i in 0..good.len() {
+        for bit in [0x01u8, 0x10, 0x80] {
+            let mut b = good.clone();
+            b[i] ^= bit;
+            check(&b);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The stage on a store, and the pictures
+
+fn same_importance(a: &Report, b: &Report) -> bool {
+    let strip = |r: &Report| Report {
+        files: Vec::new(),
+        timings: Timings::default(),
+        ..r.clone()
+    };
+    strip(a) == strip(b)
+}
+
+#[test]
+fn the_stage_writes_importance_into_the_generation_and_commits_it() {
+    let dir = tempfile::tempdir().unwrap();
+    write_scene(
+        &Recipe::Figure1 {
+            light: Figure1Light::Point,
+            detail: 1,
+        },
+        dir.path(),
+        &Default::default(),
+    )
+    .unwrap();
+    let o = GatherOptions {
+        masks: false,
+        ..opts(32, 24, 2)
+    };
+    let r1 = run(dir.path(), None, &o).unwrap();
+    assert_eq!(r1.generation, 0);
+    assert_eq!(r1.meshes.len(), 3);
+    assert_eq!(r1.files[0], (0, "g0000/m000000.imp".to_string()));
+    let caster = r1.meshes.iter().find(|m| m.name == "caster").unwrap();
+    assert!(caster.shadow > 0.0 && caster.budget > caster.mass);
+    let store = Store::open(dir.path()).unwrap();
+    let scene = ProxyScene::load(&store, None).unwrap();
+    let want = gather(&scene, &o).unwrap();
+    for e in &store.generation(Some(0)).unwrap().meshes {
+        let name = e.importance.as_ref().unwrap();
+        let got = read(&store.dir().join(name)).unwrap();
+        assert_eq!(&got, want.mesh(e.mesh).unwrap());
+        assert_eq!(got.face_count() as u64, e.triangle_count);
+    }
+    drop(store);
+    // A second gathering on the same generation: the same importance under new names; the replaced files
+    // are removed by the next writer.
+    let r2 = run(dir.path(), Some(0), &o).unwrap();
+    assert!(same_importance(&r1, &r2));
+    assert_ne!(r1.files, r2.files);
+    assert!(r2.files[0].1.starts_with("g0000/m000000.c"));
+    assert!(dir.path().join(&r1.files[0].1).exists());
+    drop(Store::open_for_write(dir.path()).unwrap());
+    assert!(!dir.path().join(&r1.files[0].1).exists());
+    assert!(dir.path().join(&r2.files[0].1).exists());
+    // A different seed changes the importance.
+    let r3 = run(dir.path(), None, &GatherOptions { seed: 1, ..o.clone() }).unwrap();
+    assert!(!same_importance(&r1, &r3));
+    assert!(run(dir.path(), Some(5), &o)
+        .unwrap_err()
+        .to_string()
+        .contains("no generation 5"));
+    assert!(run(dir.path(), None, &GatherOptions { iterations: 0, ..o }).is_err());
+}
+
+#[test]
+fn pictures_of_importance_and_of_the_shadow_masks() {
+    let (sc, meshes) = figure1(Figure1Light::Point);
+    let scene = proxy(&sc, meshes);
+    let imp = gather(&scene, &opts(48, 36, 3)).unwrap();
+    let img = heatmap(&scene, &imp, &Weights::default(), 48, 36);
+    assert_eq!((img.width, img.height, img.pixels.len()), (48, 36, 48 * 36));
+    // The top rows look at the sky (black); every other pixel is on the ramp, some of it high (red).
+    assert!(img.pixels[..48].iter().all(|p| *p == [0.0; 3]));
+    let lit = img.pixels.iter().filter(|p| p.iter().any(|&c| c > 0.0)).count();
+    assert!(lit > 48 * 36 / 3, "{lit}");
+    assert!(img.pixels.iter().any(|p| p[0] > 0.6 && p[2] < 0.1));
+    assert!(img.pixels.iter().all(|p| p.iter().all(|&c| (0.0..=1.0).contains(&c))));
+    let mask = imp.masks.as_ref().unwrap().image();
+    assert!(mask.pixels.contains(&[1.0, 1.0, 1.0]), "silhouette pixels");
+    // The PNG holds the display colours.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("heat.png");
+    write_display_png(&img, &path).unwrap();
+    let back = image::open(&path).unwrap().to_rgb8();
+    for (p, q) in img.pixels.iter().zip(back.pixels()) {
+        for k in 0..3 {
+            assert!((p[k] * 255.0 - q.0[k] as f32).abs() <= 1.0, "{p:?} vs {:?}", q.0);
+        }
+    }
+    write_display_png(&mask, &dir.path().join("mask.png")).unwrap();
+    assert!(write_display_png(&mask, Path::new("/nonexistent/dir/mask.png")).is_err());
+}
+
+#[test]
+fn the_inverse_display_mapping_round_trips_every_8_bit_value() {
+    for i in 0..=255u32 {
+        let c = i as f32 / 255.0;
+        let t = crate::trace::tone_map([to_display_radiance(c); 3])[0];
+        assert!((t * 255.0 + 0.5).floor() as u32 == i, "{i}: {t}");
+    }
+}
+
+/// Gathering vs rendering the figure-1 scene, 100 iterations at 200x150 (run with `cargo test --release
+/// --lib importance::tests::bench -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn bench_gather_vs_render() {
+    for light in [Figure1Light::Point, Figure1Light::Area] {
+        let (sc, meshes) = figure1(light);
+        let scene = proxy(&sc, meshes);
+        let o = GatherOptions {
+            iterations: 100,
+            width: 200,
+            height: 150,
+            masks: false,
+            ..Default::default()
+        };
+        // Warm up (thread pool, page faults), then time each once.
+        gather(
+            &scene,
+            &GatherOptions {
+                iterations: 2,
+                ..o.clone()
+            },
+        )
+        .unwrap();
+        let t = std::time::Instant::now();
+        let imp = gather(&scene, &o).unwrap();
+        let g = t.elapsed().as_secs_f64();
+        let ro = crate::trace::RenderOptions {
+            width: 200,
+            height: 150,
+            spp: 100,
+            max_depth: 16,
+            ..Default::default()
+        };
+        let t = std::time::Instant::now();
+        let img = crate::trace::render(&scene, &ro);
+        let r = t.elapsed().as_secs_f64();
+        println!(
+            "{light:?}: gather {g:.3} s, render {r:.3} s, ratio {:.2} ({} threads; E_mean {:.4}, mean {:?})",
+            g / r,
+            rayon::current_num_threads(),
+            imp.e_mean,
+            img.mean()
+        );
+    }
+}
+
+/// Pictures of the figure-1 scene for a look (run with `cargo test --release --lib
+/// importance::tests::pictures_for_a_look -- --ignored`; written to `target/importance-pictures/`).
+#[test]
+#[ignore]
+fn pictures_for_a_look() {
+    let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/importance-pictures");
+    std::fs::create_dir_all(&out).unwrap();
+    for (name, light, extra) in [
+        ("point", Figure1Light::Point, false),
+        ("area", Figure1Light::Area, false),
+        ("outshone", Figure1Light::Point, true),
+    ] {
+        let (mut sc, meshes) = figure1(light);
+        if extra {
+            add_point_light(
+                &mut sc,
+                layout::SHADOW + Vec3::new(0.0, 2.0, 2.5),
+                100.0 * layout::POINT_INTENSITY,
+            );
+        }
+        let scene = proxy(&sc, meshes);
+        let o = GatherOptions {
+            iterations: 16,
+            width: 320,
+            height: 240,
+            masks: true,
+            ..Default::default()
+        };
+        let imp = gather(&scene, &o).unwrap();
+        let heat = heatmap(&scene, &imp, &Weights::default(), 320, 240);
+        write_display_png(&heat, &out.join(format!("{name}-heat.png"))).unwrap();
+        write_display_png(
+            &imp.masks.as_ref().unwrap().image(),
+            &out.join(format!("{name}-mask.png")),
+        )
+        .unwrap();
+        let ro = crate::trace::RenderOptions {
+            width: 320,
+            height: 240,
+            spp: 16,
+            ..Default::default()
+        };
+        crate::trace::render(&scene, &ro)
+            .write_png(&out.join(format!("{name}-render.png")), 1.0)
+            .unwrap();
+    }
+}
