@@ -107,6 +107,28 @@ enum Command {
         #[arg(long, default_value_t = 0.0)]
         background: f32,
     },
+    /// Gather importance on a generation (usually the proxy) by path tracing from the scene camera, and
+    /// store it with that generation.
+    Importance {
+        /// The store directory.
+        store: PathBuf,
+        /// Generation to gather on: a number or `latest`.
+        #[arg(long, default_value = "latest", value_name = "N|latest")]
+        generation: String,
+        /// Camera paths per pixel (the paper's importance iterations).
+        #[arg(long, default_value_t = 100)]
+        iterations: u32,
+        #[arg(long, default_value_t = 800)]
+        width: u32,
+        #[arg(long, default_value_t = 600)]
+        height: u32,
+        /// Seed of the random streams (the importance depends only on it, not on --threads).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Longest path, in bounces.
+        #[arg(long, default_value_t = 16)]
+        max_depth: u32,
+    },
     /// Describe a store: meshes, instances, vertices, triangles, bytes, generations.
     Info {
         /// The store directory.
@@ -312,6 +334,55 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     "rendered {} ({width}x{height}, {spp} spp) in {render_s:.2} s; proxy scene {} in memory",
                     out.display(),
                     human_bytes(scene.memory_bytes())
+                );
+            }
+            Ok(0)
+        }
+        Command::Importance {
+            store,
+            generation,
+            iterations,
+            width,
+            height,
+            seed,
+            max_depth,
+        } => {
+            if *width == 0 || *height == 0 || *iterations == 0 {
+                return Err(Error::usage("--width, --height and --iterations must be at least 1"));
+            }
+            let opts = meshlight::importance::GatherOptions {
+                iterations: *iterations,
+                width: *width,
+                height: *height,
+                seed: *seed,
+                max_depth: *max_depth,
+                ..Default::default()
+            };
+            let r = meshlight::importance::run(store, parse_generation(generation)?, &opts)?;
+            if g.json {
+                print_json(&r)?;
+            } else {
+                println!(
+                    "importance on generation {} ({} iterations at {}x{}, seed {}): E_mean {:.4e}, L_mean {:.4e}",
+                    r.generation, r.iterations, r.width, r.height, r.seed, r.e_mean, r.l_mean
+                );
+                println!(
+                    "  {:<24} {:>12} {:>12} {:>12} {:>12}",
+                    "mesh", "view", "irradiance", "silhouette", "shadow"
+                );
+                for m in &r.meshes {
+                    println!(
+                        "  {:<24} {:>12.4e} {:>12.4e} {:>12.4e} {:>12.4e}",
+                        m.name.chars().take(24).collect::<String>(),
+                        m.view,
+                        m.irradiance,
+                        m.silhouette,
+                        m.shadow
+                    );
+                }
+                println!(
+                    "  load {:.2} s, gather {:.2} s, write {:.2} s",
+                    r.timings.load, r.timings.gather, r.timings.write
                 );
             }
             Ok(0)

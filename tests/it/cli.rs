@@ -107,3 +107,48 @@ fn render_writes_the_same_png_whatever_the_thread_count() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn importance_prints_the_same_importance_whatever_the_thread_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut reports = Vec::new();
+    for threads in ["1", "2"] {
+        let store = tmp.path().join(format!("s{threads}"));
+        meshlight::generate::write_scene(
+            &meshlight::generate::Recipe::Figure1 {
+                light: meshlight::generate::Figure1Light::Point,
+                detail: 1,
+            },
+            &store,
+            &Default::default(),
+        )
+        .unwrap();
+        let out = meshlight()
+            .args([
+                "importance",
+                "--json",
+                "--iterations",
+                "4",
+                "--width",
+                "40",
+                "--height",
+                "30",
+            ])
+            .args(["--seed", "3", "--threads", threads])
+            .arg(&store)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let mut v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v.as_object_mut().unwrap().remove("timings");
+        reports.push(v);
+    }
+    assert_eq!(reports[0], reports[1]);
+    let caster = reports[0]["meshes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["name"] == "caster")
+        .unwrap();
+    assert!(caster["shadow"].as_f64().unwrap() > 0.0, "{caster}");
+}
