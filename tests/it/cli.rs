@@ -152,3 +152,31 @@ fn importance_prints_the_same_importance_whatever_the_thread_count() {
         .unwrap();
     assert!(caster["shadow"].as_f64().unwrap() > 0.0, "{caster}");
 }
+
+/// The README's main command, end to end.
+#[test]
+fn the_demo_writes_its_scene_store_pictures_and_proxy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("demo");
+    let out = meshlight().args(["demo", "--json"]).arg(&dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for f in [
+        "scene.glb",
+        "importance.png",
+        "shadow-mask.png",
+        "proxy.glb",
+        "store/MANIFEST",
+    ] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    let meshes = v["importance"]["meshes"].as_array().unwrap();
+    let shadow = |name: &str| {
+        meshes.iter().find(|m| m["name"] == name).unwrap()["shadow"]
+            .as_f64()
+            .unwrap()
+    };
+    // The caster is outside the view; only its shadow is seen.
+    assert!(shadow("caster") > shadow("floor"));
+    assert!(v["info"]["verify_errors"].as_array().unwrap().is_empty());
+}
