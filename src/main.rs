@@ -128,6 +128,13 @@ enum Command {
         /// Longest path, in bounces.
         #[arg(long, default_value_t = 16)]
         max_depth: u32,
+        /// Also draw the proxy coloured by importance density (red high, blue low) to this PNG.
+        #[arg(long, value_name = "PNG")]
+        heatmap: Option<PathBuf>,
+        /// Also draw where silhouette importance was recorded (white), shadow without silhouette (blue),
+        /// and where outshining suppressed it (red), to this PNG.
+        #[arg(long, value_name = "PNG")]
+        shadow_mask: Option<PathBuf>,
     },
     /// Describe a store: meshes, instances, vertices, triangles, bytes, generations.
     Info {
@@ -346,6 +353,8 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             height,
             seed,
             max_depth,
+            heatmap,
+            shadow_mask,
         } => {
             if *width == 0 || *height == 0 || *iterations == 0 {
                 return Err(Error::usage("--width, --height and --iterations must be at least 1"));
@@ -358,7 +367,25 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 max_depth: *max_depth,
                 ..Default::default()
             };
-            let r = meshlight::importance::run(store, parse_generation(generation)?, &opts)?;
+            let generation = parse_generation(generation)?;
+            let r = meshlight::importance::run(store, generation, &opts)?;
+            if heatmap.is_some() || shadow_mask.is_some() {
+                // The same seed gathers the same importance again, this time keeping the per-pixel masks.
+                let s = Store::open(store)?;
+                let proxy = meshlight::trace::ProxyScene::load(&s, Some(r.generation))?;
+                let imp = meshlight::importance::gather(
+                    &proxy,
+                    &meshlight::importance::GatherOptions { masks: true, ..opts },
+                )?;
+                if let Some(p) = heatmap {
+                    let w = meshlight::importance::Weights::default();
+                    let img = meshlight::importance::heatmap(&proxy, &imp, &w, *width, *height);
+                    meshlight::importance::write_display_png(&img, p)?;
+                }
+                if let (Some(p), Some(m)) = (shadow_mask, &imp.masks) {
+                    meshlight::importance::write_display_png(&m.image(), p)?;
+                }
+            }
             if g.json {
                 print_json(&r)?;
             } else {
