@@ -38,6 +38,24 @@ struct Global {
     json: bool,
 }
 
+/// What `render` and `importance` share: which generation is traced from the scene camera, and how.
+#[derive(Args, Clone)]
+struct CameraPass {
+    /// Generation to trace: a number or `latest`.
+    #[arg(long, default_value = "latest", value_name = "N|latest")]
+    generation: String,
+    #[arg(long, default_value_t = 800)]
+    width: u32,
+    #[arg(long, default_value_t = 600)]
+    height: u32,
+    /// Seed of the random streams (the result depends only on it, not on --threads).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Longest path, in bounces.
+    #[arg(long, default_value_t = 16)]
+    max_depth: u32,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Import a scene file (.glb, .gltf, .obj, .ply) into a new store.
@@ -87,22 +105,11 @@ enum Command {
         /// The image to write (.png or .exr).
         #[arg(long, short)]
         out: PathBuf,
-        /// Generation to render: a number or `latest`.
-        #[arg(long, default_value = "latest", value_name = "N|latest")]
-        generation: String,
         /// Samples per pixel.
         #[arg(long, default_value_t = 64)]
         spp: u32,
-        #[arg(long, default_value_t = 800)]
-        width: u32,
-        #[arg(long, default_value_t = 600)]
-        height: u32,
-        /// Seed of the random streams (the image depends only on it, not on --threads).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Longest path, in bounces.
-        #[arg(long, default_value_t = 16)]
-        max_depth: u32,
+        #[command(flatten)]
+        pass: CameraPass,
         /// Constant background radiance (grey).
         #[arg(long, default_value_t = 0.0)]
         background: f32,
@@ -112,22 +119,11 @@ enum Command {
     Importance {
         /// The store directory.
         store: PathBuf,
-        /// Generation to gather on: a number or `latest`.
-        #[arg(long, default_value = "latest", value_name = "N|latest")]
-        generation: String,
         /// Camera paths per pixel (the paper's importance iterations).
         #[arg(long, default_value_t = 100)]
         iterations: u32,
-        #[arg(long, default_value_t = 800)]
-        width: u32,
-        #[arg(long, default_value_t = 600)]
-        height: u32,
-        /// Seed of the random streams (the importance depends only on it, not on --threads).
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Longest path, in bounces.
-        #[arg(long, default_value_t = 16)]
-        max_depth: u32,
+        #[command(flatten)]
+        pass: CameraPass,
         /// Also draw the proxy coloured by importance density (red high, blue low) to this PNG.
         #[arg(long, value_name = "PNG")]
         heatmap: Option<PathBuf>,
@@ -286,12 +282,15 @@ fn run(cli: &Cli) -> Result<u8, Error> {
         Command::Render {
             store,
             out,
-            generation,
             spp,
-            width,
-            height,
-            seed,
-            max_depth,
+            pass:
+                CameraPass {
+                    generation,
+                    width,
+                    height,
+                    seed,
+                    max_depth,
+                },
             background,
         } => {
             let ext = out
@@ -347,12 +346,15 @@ fn run(cli: &Cli) -> Result<u8, Error> {
         }
         Command::Importance {
             store,
-            generation,
             iterations,
-            width,
-            height,
-            seed,
-            max_depth,
+            pass:
+                CameraPass {
+                    generation,
+                    width,
+                    height,
+                    seed,
+                    max_depth,
+                },
             heatmap,
             shadow_mask,
         } => {
