@@ -523,12 +523,12 @@ fn instanced(detail: u32) -> Plan {
 
 /// Raw bytes of a `many` blob with `rings` rings (and twice as many segments).
 fn blob_bytes(rings: u64) -> u64 {
-    raw_bytes((2 * rings + 1) * (rings + 1), 4 * rings * (rings - 1))
+    raw_bytes(2 + (2 * rings + 1) * (rings - 1), 4 * rings * (rings - 1))
 }
 
 /// The most rings whose blob fits `budget` bytes (at least 2).
 fn rings_for_bytes(budget: u64) -> u64 {
-    // blob_bytes(R) = 112 R² + 48 R + 32: start from the root of the quadratic, then step exactly.
+    // blob_bytes(R) = 112 R² - 80 R + 32: start from the root of the quadratic, then step exactly.
     let mut r = ((budget as f64 / 112.0).sqrt() as u64).max(2);
     while r > 2 && blob_bytes(r) > budget {
         r -= 1;

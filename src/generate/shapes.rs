@@ -115,7 +115,7 @@ impl Shape {
     pub fn vertex_count(&self) -> u64 {
         match *self {
             Shape::UvSphere { segments, rings, .. } | Shape::Blob { segments, rings, .. } => {
-                (segments as u64 + 1) * (rings as u64 + 1)
+                2 + (segments as u64 + 1) * (rings as u64 - 1)
             }
             Shape::Torus {
                 major_segments,
@@ -373,14 +373,17 @@ impl<'a> Emitter<'a> {
 
 /// A sphere-topology grid: `surface(direction)` gives the position and unit normal for a unit direction.
 fn sphere(e: &mut Emitter, segments: u32, rings: u32, surface: impl Fn(Vec3) -> (Vec3, Vec3)) -> Result<()> {
-    for iy in 0..=rings {
+    // One vertex per pole (texture u = 0.5), and the seam column doubled for the texture's wrap. Poles
+    // split into one wedge per segment, as some exporters write them, leave wedges that each lie on one
+    // triangle and can never collapse, which stalls any decimator long before its target.
+    let pole = |e: &mut Emitter, d: Vec3, v: f32| {
+        let (p, n) = surface(d);
+        e.vertex(p, n, [0.5, v])
+    };
+    pole(e, Vec3::Y, 0.0)?;
+    for iy in 1..rings {
         let v = iy as f32 / rings as f32;
-        // Exact poles: sin(PI) in f32 is not 0, and the repeated pole vertices should coincide exactly.
-        let (sin_t, cos_t) = match iy {
-            0 => (0.0, 1.0),
-            _ if iy == rings => (0.0, -1.0),
-            _ => (v * PI).sin_cos(),
-        };
+        let (sin_t, cos_t) = (v * PI).sin_cos();
         for ix in 0..=segments {
             let u = ix as f32 / segments as f32;
             let (sin_p, cos_p) = if ix == segments {
@@ -393,14 +396,22 @@ fn sphere(e: &mut Emitter, segments: u32, rings: u32, surface: impl Fn(Vec3) -> 
             e.vertex(p, n, [u, v])?;
         }
     }
+    pole(e, Vec3::NEG_Y, 1.0)?;
     e.end_vertices()?;
     let row = segments + 1;
+    let bottom = 1 + (rings - 1) * row;
+    // Vertex (iy, ix) of the full grid; the pole rows collapse to their one vertex.
+    let at = |iy: u32, ix: u32| match iy {
+        0 => 0,
+        _ if iy == rings => bottom,
+        _ => 1 + (iy - 1) * row + ix,
+    };
     for iy in 0..rings {
         for ix in 0..segments {
-            let a = iy * row + ix + 1;
-            let b = iy * row + ix;
-            let c = (iy + 1) * row + ix;
-            let d = (iy + 1) * row + ix + 1;
+            let a = at(iy, ix + 1);
+            let b = at(iy, ix);
+            let c = at(iy + 1, ix);
+            let d = at(iy + 1, ix + 1);
             if iy != 0 {
                 e.triangle(a, b, d)?;
             }
@@ -519,8 +530,8 @@ mod tests {
     #[test]
     fn exact_counts() {
         let want = [
-            (9 * 6, 2 * 8 * 4),
-            (9 * 6, 64),
+            (2 + 9 * 4, 2 * 8 * 4),
+            (2 + 9 * 4, 64),
             (7 * 5, 2 * 6 * 4),
             (6 * 9, 12 * 4),
             (16, 18),

@@ -290,7 +290,7 @@ fn many_plans_large_scenes_within_ten_percent() {
         mesh_vertices: DEFAULT_MESH_VERTICES,
     })
     .unwrap();
-    assert_eq!(p.meshes.len(), 309, "308 blobs and the floor");
+    assert_eq!(p.meshes.len(), 310, "309 blobs and the floor");
     // Asking for fewer vertices than the smallest blob, or for millions of meshes, is an error.
     for (t, v) in [(1_000_000, 10), (1 << 40, 100), (0, 1000)] {
         let r = plan(&Recipe::Many {
