@@ -3,9 +3,16 @@
 //! ```text
 //! I(T) = ( gamma V_T / N  +  lambda (E_T / max(M_T, 1)) / E_mean  +  S_T / (N L_mean) ) / area(T)
 //! I(V) = mean of I(T) over the faces around V
-//! I(M) = sum_T area(T) I(T) without the S_T term
+//! I(M) = sum_T ( gamma V_T / N  +  lambda E_T / (N E_mean) )
 //! B(M) = I(M) + delta ISS_M / (N E_mean)
 //! ```
+//! `I(M)` departs from ALGORITHM.md's `sum_T area(T) I(T)` in its irradiance term: there, every face
+//! that any path reached counts its *mean* irradiance once, so a face hit by one stray indirect path
+//! weighs as much as a face seen in a thousand pixels, and a finely tessellated mesh outweighs a coarse
+//! one of the same area. Summing the estimates instead (`E_T / (N E_mean)`, like `V_T / N` a count of
+//! camera paths per pixel, weighted by relative irradiance) makes the mass follow how often paths meet
+//! the mesh, independent of its tessellation, which is what the paper's `I(M) = sum_T I(T)` does with
+//! importance accrued per path vertex. The density `I(T)` keeps the mean, as the paper's eq. 3.
 //! With [`Weights::shadows`] off, `S_T` and `ISS_M` are dropped (the `illumination` mode: RGG15 on a path
 //! tracer), so `B(M) = I(M)`.
 //!
@@ -100,6 +107,14 @@ impl MeshImportance {
         }
     }
 
+    /// Face `i`'s share of the mass `I(M)`: `gamma V_T / N + lambda E_T / (N E_mean)`.
+    fn face_mass_term(&self, i: usize, w: &Weights) -> f64 {
+        let n = self.iterations.max(1) as f64;
+        let v = self.view.get(i).copied().unwrap_or(0.0);
+        let e = self.irradiance.get(i).copied().unwrap_or(0.0);
+        w.gamma * v / n + w.lambda * Self::per(e / n, self.e_mean)
+    }
+
     /// `area(T) I(T)` of face `i`, split into the view-and-irradiance part and the silhouette part.
     fn face_mass(&self, i: usize, w: &Weights) -> (f64, f64) {
         let n = self.iterations.max(1) as f64;
@@ -143,14 +158,14 @@ impl MeshImportance {
             .collect())
     }
 
-    /// `I(M) = sum_T area(T) I(T)` without the silhouette term (faces of zero area count nothing).
+    /// `I(M) = sum_T (gamma V_T / N + lambda E_T / (N E_mean))` (faces of zero area count nothing).
     pub fn mass(&self, areas: &[f64], w: &Weights) -> Result<f64> {
         self.check_areas(areas)?;
         Ok(areas
             .iter()
             .enumerate()
             .filter(|(_, &a)| a > 0.0 && a.is_finite())
-            .map(|(i, _)| self.face_mass(i, w).0)
+            .map(|(i, _)| self.face_mass_term(i, w))
             .sum())
     }
 

@@ -736,9 +736,10 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
     // Face 1: nothing; face 2: (2/4 + (1/2)/2 + 4/(4 * 0.5)) / 0.5 = (0.5 + 0.25 + 2) / 0.5.
     let d = m.densities(&areas, &w).unwrap();
     assert_eq!(d, vec![1.75, 0.0, 5.5]);
-    // I(M) leaves out the silhouette term; B(M) adds delta ISS / (N E_mean) = 3 / 8.
-    assert_eq!(m.mass(&areas, &w).unwrap(), 3.0 + 0.75);
-    assert_eq!(m.budget(&areas, &w).unwrap(), 3.75 + 0.375);
+    // I(M) sums view and irradiance estimates, V_T / N + E_T / (N E_mean): (2 + 6/8) + (0.5 + 1/8), and
+    // leaves out the silhouette term; B(M) adds delta ISS / (N E_mean) = 3 / 8.
+    assert_eq!(m.mass(&areas, &w).unwrap(), 2.75 + 0.625);
+    assert_eq!(m.budget(&areas, &w).unwrap(), 3.375 + 0.375);
     // Without shadow terms: no S_T in I(T), and B(M) = I(M).
     let ns = w.without_shadows();
     assert_eq!(m.densities(&areas, &ns).unwrap(), vec![1.5, 0.0, 1.5]);
