@@ -65,6 +65,18 @@ pub struct Report {
 
 /// Run the importance stage on `generation` (the latest when `None`) of the store at `store_dir`.
 pub fn run(store_dir: &Path, generation: Option<u32>, opts: &GatherOptions) -> Result<Report> {
+    run_with(store_dir, generation, opts, |_, _| Ok(()))
+}
+
+/// [`run`], calling `gathered` with the proxy scene and what was gathered (with the masks when
+/// `opts.masks`) after the importance files are written and before they are attached: what it writes
+/// (pictures, say) exists whenever the store lists the importance.
+pub fn run_with(
+    store_dir: &Path,
+    generation: Option<u32>,
+    opts: &GatherOptions,
+    gathered: impl FnOnce(&ProxyScene, &super::Importance) -> Result<()>,
+) -> Result<Report> {
     let t0 = Instant::now();
     let mut store = Store::open_for_write(store_dir)?;
     let g = store.generation(generation)?;
@@ -117,6 +129,7 @@ pub fn run(store_dir: &Path, generation: Option<u32>, opts: &GatherOptions) -> R
         })
         .collect::<Result<_>>()?;
     let files: Vec<(u32, String)> = jobs.into_iter().map(|(m, name)| (m.mesh, name)).collect();
+    gathered(&scene, &imp)?;
     store.attach_importance(id, files.clone())?;
     let write_s = t2.elapsed().as_secs_f64();
     Ok(Report {
