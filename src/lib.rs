@@ -47,6 +47,7 @@ pub mod info;
 pub mod ingest;
 pub mod job;
 pub mod mesh;
+pub mod report;
 pub mod scene;
 pub mod store;
 pub mod trace;

@@ -8,7 +8,8 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use meshlight::export::{self, ExportOptions};
 use meshlight::ingest::{self, ImportOptions};
-use meshlight::job::predecimate;
+use meshlight::job::reduce::Mode;
+use meshlight::job::{predecimate, reduce, refine};
 use meshlight::store::Store;
 use meshlight::util::{default_memory_limit, human_bytes, parse_size};
 use meshlight::{info, Error};
@@ -56,8 +57,109 @@ struct CameraPass {
     max_depth: u32,
 }
 
+/// How much to reduce: a fraction of the vertices, or a vertex total.
+#[derive(Args, Clone)]
+#[group(required = true, multiple = false)]
+struct Amount {
+    /// Fraction of the vertices removed from the meshes above the threshold, e.g. 0.9.
+    #[arg(long, value_name = "R")]
+    reduction: Option<f64>,
+    /// Vertices to keep in the whole scene (over the meshes above the threshold) instead of --reduction.
+    #[arg(long, value_name = "N")]
+    target_vertices: Option<u64>,
+}
+
+impl Amount {
+    fn target(&self) -> predecimate::Target {
+        match (self.reduction, self.target_vertices) {
+            (Some(r), _) => predecimate::Target::Reduction(r),
+            (None, Some(n)) => predecimate::Target::SceneVertices(n),
+            (None, None) => predecimate::Target::Reduction(0.0),
+        }
+    }
+}
+
+/// The weights of the importance combination (ALGORITHM.md section 4).
+#[derive(Args, Clone)]
+struct WeightArgs {
+    /// Weight of view importance.
+    #[arg(long, default_value_t = 1.0)]
+    gamma: f64,
+    /// Weight of irradiance importance.
+    #[arg(long, default_value_t = 1.0)]
+    lambda: f64,
+    /// Weight of shadow importance in the budgets.
+    #[arg(long, default_value_t = 1.0)]
+    delta: f64,
+}
+
+impl WeightArgs {
+    fn weights(&self) -> Result<meshlight::importance::Weights, Error> {
+        for (n, x) in [
+            ("--gamma", self.gamma),
+            ("--lambda", self.lambda),
+            ("--delta", self.delta),
+        ] {
+            if !(x.is_finite() && x >= 0.0) {
+                return Err(Error::usage(format!("{n} must be a finite number >= 0, not {x}")));
+            }
+        }
+        Ok(meshlight::importance::Weights {
+            gamma: self.gamma,
+            lambda: self.lambda,
+            delta: self.delta,
+            shadows: true,
+        })
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// The main job: import SCENE, pre-decimate, gather importance, reduce (and refine), export to OUT.
+    /// Resumable: run the same command again after an interruption and it goes on where it stopped.
+    Run {
+        /// The scene file (.glb, .gltf, .obj, .ply).
+        scene: PathBuf,
+        /// The reduced scene to write; the format follows the extension.
+        out: PathBuf,
+        /// Fraction of the vertices removed from the meshes above the threshold.
+        #[arg(long, default_value_t = 0.9, value_name = "R")]
+        reduction: f64,
+        /// Job directory holding the store and the plan (default: OUT.job beside OUT).
+        #[arg(long, value_name = "DIR")]
+        job: Option<PathBuf>,
+        /// Camera paths per pixel of each importance gathering.
+        #[arg(long, default_value_t = 100)]
+        iterations: u32,
+        /// Refinement passes after the first reduction.
+        #[arg(long, default_value_t = 0)]
+        passes: u32,
+        /// full (the paper), illumination (no shadow terms) or geometric (quadric error alone).
+        #[arg(long, value_enum, default_value_t = Mode::Full)]
+        mode: Mode,
+        #[command(flatten)]
+        weights: WeightArgs,
+        /// Image size of the importance gathering and of the report's renders.
+        #[arg(long, default_value_t = 800)]
+        width: u32,
+        #[arg(long, default_value_t = 600)]
+        height: u32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 16)]
+        max_depth: u32,
+        #[arg(long, value_name = "N", default_value_t = predecimate::DEFAULT_VERTEX_THRESHOLD)]
+        vertex_threshold: u64,
+        /// Drop meshes that no importance reached instead of keeping them at the floor.
+        #[arg(long)]
+        cull_invisible: bool,
+        /// Write an HTML report (renders before and after, difference, importance pictures, table) here.
+        #[arg(long, value_name = "DIR")]
+        report: Option<PathBuf>,
+        /// Samples per pixel of the report's renders.
+        #[arg(long, default_value_t = 64)]
+        report_spp: u32,
+    },
     /// Import a scene file (.glb, .gltf, .obj, .ply) into a new store.
     Import {
         /// The scene file.
@@ -83,20 +185,49 @@ enum Command {
     Predecimate {
         /// The store directory.
         store: PathBuf,
-        /// Fraction of the vertices removed from every mesh above the threshold, e.g. 0.9.
-        #[arg(
-            long,
-            value_name = "R",
-            conflicts_with = "target_vertices",
-            required_unless_present = "target_vertices"
-        )]
-        reduction: Option<f64>,
-        /// Vertices to keep in the whole scene (over the meshes above the threshold) instead of --reduction.
-        #[arg(long, value_name = "N")]
-        target_vertices: Option<u64>,
+        #[command(flatten)]
+        amount: Amount,
         /// Meshes with at most this many vertices are not reduced.
         #[arg(long, value_name = "N", default_value_t = predecimate::DEFAULT_VERTEX_THRESHOLD)]
         vertex_threshold: u64,
+    },
+    /// Reduce every original mesh again, with vertex budgets and collapse priorities from the importance
+    /// gathered on the proxy (or on a later generation), into a new generation.
+    Reduce {
+        /// The store directory.
+        store: PathBuf,
+        #[command(flatten)]
+        amount: Amount,
+        /// full (the paper), illumination (no shadow terms) or geometric (quadric error alone).
+        #[arg(long, value_enum, default_value_t = Mode::Full)]
+        mode: Mode,
+        #[command(flatten)]
+        weights: WeightArgs,
+        /// Generation whose importance drives the reduction: a number or `latest` (with importance).
+        #[arg(long, default_value = "latest", value_name = "N|latest")]
+        from: String,
+        /// Meshes with at most this many vertices are not reduced.
+        #[arg(long, value_name = "N", default_value_t = predecimate::DEFAULT_VERTEX_THRESHOLD)]
+        vertex_threshold: u64,
+        /// No reduced mesh gets fewer vertices than this.
+        #[arg(long, value_name = "N", default_value_t = 4)]
+        min_vertices: u64,
+        /// Drop meshes that no importance reached instead of keeping them at the floor.
+        #[arg(long)]
+        cull_invisible: bool,
+    },
+    /// Refinement passes: gather importance on the latest reduced generation and reduce from the
+    /// originals again with it, with the parameters of that reduction.
+    Refine {
+        /// The store directory.
+        store: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        passes: u32,
+        /// Camera paths per pixel of each gathering.
+        #[arg(long, default_value_t = 100)]
+        iterations: u32,
+        #[command(flatten)]
+        pass: CameraPass,
     },
     /// Path-trace a generation of a store from the scene camera: PNG (tone-mapped) or EXR (linear).
     Render {
@@ -254,15 +385,10 @@ fn run(cli: &Cli) -> Result<u8, Error> {
         }
         Command::Predecimate {
             store,
-            reduction,
-            target_vertices,
+            amount,
             vertex_threshold,
         } => {
-            let target = match (reduction, target_vertices) {
-                (Some(r), _) => predecimate::Target::Reduction(*r),
-                (None, Some(n)) => predecimate::Target::SceneVertices(*n),
-                (None, None) => return Err(Error::usage("give --reduction R or --target-vertices N")),
-            };
+            let target = amount.target();
             let r = predecimate::run(
                 store,
                 &predecimate::Options {
@@ -370,24 +496,22 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 ..Default::default()
             };
             let generation = parse_generation(generation)?;
-            let r = meshlight::importance::run(store, generation, &opts)?;
-            if heatmap.is_some() || shadow_mask.is_some() {
-                // The same seed gathers the same importance again, this time keeping the per-pixel masks.
-                let s = Store::open(store)?;
-                let proxy = meshlight::trace::ProxyScene::load(&s, Some(r.generation))?;
-                let imp = meshlight::importance::gather(
-                    &proxy,
-                    &meshlight::importance::GatherOptions { masks: true, ..opts },
-                )?;
+            let pictures = heatmap.is_some() || shadow_mask.is_some();
+            let opts = meshlight::importance::GatherOptions {
+                masks: pictures,
+                ..opts
+            };
+            let r = meshlight::importance::run_with(store, generation, &opts, |proxy, imp| {
                 if let Some(p) = heatmap {
                     let w = meshlight::importance::Weights::default();
-                    let img = meshlight::importance::heatmap(&proxy, &imp, &w, *width, *height);
+                    let img = meshlight::importance::heatmap(proxy, imp, &w, *width, *height);
                     meshlight::importance::write_display_png(&img, p)?;
                 }
                 if let (Some(p), Some(m)) = (shadow_mask, &imp.masks) {
                     meshlight::importance::write_display_png(&m.image(), p)?;
                 }
-            }
+                Ok(())
+            })?;
             if g.json {
                 print_json(&r)?;
             } else {
@@ -415,6 +539,123 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 );
             }
             Ok(0)
+        }
+        Command::Reduce {
+            store,
+            amount,
+            mode,
+            weights,
+            from,
+            vertex_threshold,
+            min_vertices,
+            cull_invisible,
+        } => {
+            let r = reduce::run(
+                store,
+                &reduce::Options {
+                    target: amount.target(),
+                    mode: *mode,
+                    weights: weights.weights()?,
+                    source: parse_generation(from)?,
+                    vertex_threshold: *vertex_threshold,
+                    min_vertices: *min_vertices,
+                    cull_invisible: *cull_invisible,
+                    memory_limit,
+                    quiet: g.quiet,
+                    stage: "reduce".into(),
+                },
+            )?;
+            if g.json {
+                print_json(&r)?;
+            } else {
+                print!("{}", r.text());
+            }
+            Ok(if r.failed == 0 { 0 } else { 1 })
+        }
+        Command::Refine {
+            store,
+            passes,
+            iterations,
+            pass,
+        } => {
+            if pass.generation != "latest" {
+                return Err(Error::usage(
+                    "refine always works on the latest generation; leave out --generation",
+                ));
+            }
+            if pass.width == 0 || pass.height == 0 || *iterations == 0 {
+                return Err(Error::usage("--width, --height and --iterations must be at least 1"));
+            }
+            let r = refine::run(
+                store,
+                &refine::Options {
+                    passes: *passes,
+                    gather: meshlight::importance::GatherOptions {
+                        iterations: *iterations,
+                        width: pass.width,
+                        height: pass.height,
+                        seed: pass.seed,
+                        max_depth: pass.max_depth,
+                        ..Default::default()
+                    },
+                    memory_limit,
+                    quiet: g.quiet,
+                },
+            )?;
+            if g.json {
+                print_json(&r)?;
+            } else {
+                for p in &r {
+                    print!("{}", p.reduce.text());
+                }
+            }
+            Ok(if r.iter().all(|p| p.reduce.failed == 0) { 0 } else { 1 })
+        }
+        Command::Run {
+            scene,
+            out,
+            reduction,
+            job,
+            iterations,
+            passes,
+            mode,
+            weights,
+            width,
+            height,
+            seed,
+            max_depth,
+            vertex_threshold,
+            cull_invisible,
+            report,
+            report_spp,
+        } => {
+            let r = meshlight::job::run::run(&meshlight::job::run::Options {
+                scene: scene.clone(),
+                out: out.clone(),
+                job: job.clone(),
+                reduction: *reduction,
+                mode: *mode,
+                weights: weights.weights()?,
+                iterations: *iterations,
+                passes: *passes,
+                width: *width,
+                height: *height,
+                seed: *seed,
+                max_depth: *max_depth,
+                vertex_threshold: *vertex_threshold,
+                cull_invisible: *cull_invisible,
+                report: report.clone(),
+                report_spp: *report_spp,
+                memory_limit,
+                quiet: g.quiet,
+            })?;
+            let failed = r.reduce.iter().chain(&r.refine).map(|x| x.failed).sum::<u64>();
+            if g.json {
+                print_json(&r)?;
+            } else {
+                print!("{}", r.text());
+            }
+            Ok(if failed == 0 { 0 } else { 1 })
         }
         Command::Info { store, verify } => {
             let s = Store::open(store)?;

@@ -1,4 +1,44 @@
-//! Pipeline stages over the store, each reading one generation and writing the next, mesh by mesh.
-//! (The resumable `run` job that chains them comes with the reduction.)
+//! Pipeline stages over the store, each reading one generation and writing the next, mesh by mesh, and
+//! the resumable main job that chains them ([`run`]).
 
 pub mod predecimate;
+pub mod reduce;
+pub mod refine;
+mod report;
+pub mod run;
+
+use crate::decimate::Simplified;
+use crate::error::Result;
+use crate::history;
+use crate::mesh::surviving_primitives;
+use crate::store::{GenerationWriter, GeometryMeta, MeshEntry};
+
+/// Write a decimated mesh (its geometry with the original's primitives and uv convention, and its
+/// collapse history) into the generation being written, as the entry of original mesh `e`; returns the
+/// entry and the history's size in bytes.
+pub(crate) fn write_reduced(
+    gw: &GenerationWriter,
+    e: &MeshEntry,
+    meta: &GeometryMeta,
+    out: &Simplified,
+) -> Result<(MeshEntry, u64)> {
+    let primitives = surviving_primitives(&meta.primitives, &out.triangle_source);
+    let (hpath, hrel) = gw.file(e.mesh, "hist");
+    let history_bytes = history::write(&hpath, &out.history)?;
+    let mut w = gw.mesh_writer(e.mesh, &meta.name)?;
+    w.set_uv_origin(meta.uv_origin);
+    w.push_positions(out.mesh.positions())?;
+    if let Some(n) = out.mesh.normals() {
+        w.push_normals(n)?;
+    }
+    if let Some(t) = out.mesh.uvs() {
+        w.push_uvs(t)?;
+    }
+    let tris = out.mesh.triangles();
+    for p in &primitives {
+        w.begin_primitive(p.material);
+        w.push_triangles(&tris[p.first_triangle as usize..(p.first_triangle + p.triangle_count) as usize])?;
+    }
+    let (entry, _, _) = gw.finish_geometry(e.mesh, w, Some(hrel))?;
+    Ok((entry, history_bytes))
+}

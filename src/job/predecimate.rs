@@ -16,13 +16,30 @@ use serde::Serialize;
 use crate::budget::MemoryBudget;
 use crate::decimate::{simplify, QuadricPriority, StopReason};
 use crate::error::{Error, Result};
-use crate::history;
-use crate::mesh::{surviving_primitives, Mesh};
+use crate::mesh::Mesh;
 use crate::store::{GenerationWriter, MeshEntry, MeshStatus, Store};
 use crate::util::Progress;
 
 /// Default `--vertex-threshold`: meshes with at most this many vertices are never reduced.
 pub const DEFAULT_VERTEX_THRESHOLD: u64 = 100;
+
+/// Largest quadric error of a collapse that still counts as exact (rounding of a plane through the
+/// vertices; real surface error is many orders above).
+pub const EXACT_ERROR: f64 = 1e-20;
+
+/// The meshes whose proxy in predecimate generation `g` is exact (see [`run`]).
+pub fn exact_proxies(g: &crate::store::Generation) -> Vec<u32> {
+    serde_json::from_str::<serde_json::Value>(&g.params)
+        .ok()
+        .and_then(|v| {
+            v.get("exact")?
+                .as_array()?
+                .iter()
+                .map(|x| x.as_u64().and_then(|x| u32::try_from(x).ok()))
+                .collect()
+        })
+        .unwrap_or_default()
+}
 
 /// How much to reduce.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -168,6 +185,21 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
     progress.finish();
 
     let mut gw = gw;
+    // Proxies as exact as their originals (every collapse had zero quadric error: flat or straight parts
+    // only) bound what their meshes need, which the reduction's budgets use as caps.
+    let exact: Vec<u32> = results
+        .iter()
+        .filter(|(entry, m, _)| entry.history.is_some() && m.stop == "target" && m.error <= EXACT_ERROR)
+        .map(|(entry, _, _)| entry.mesh)
+        .collect();
+    gw.set_params(
+        &serde_json::json!({
+            "reduction": reduction,
+            "vertex_threshold": opts.vertex_threshold,
+            "exact": exact,
+        })
+        .to_string(),
+    );
     let mut report = Report {
         generation: gw.id(),
         parent: source.id,
@@ -215,26 +247,7 @@ fn reduce_one(
     drop(reader);
     let out = simplify(&mesh, target as usize, &mut QuadricPriority);
     drop(mesh);
-    let primitives = surviving_primitives(&meta.primitives, &out.triangle_source);
-
-    let (hpath, hrel) = gw.file(e.mesh, "hist");
-    let hbytes = history::write(&hpath, &out.history)?;
-
-    let mut w = gw.mesh_writer(e.mesh, &meta.name)?;
-    w.set_uv_origin(meta.uv_origin);
-    w.push_positions(out.mesh.positions())?;
-    if let Some(n) = out.mesh.normals() {
-        w.push_normals(n)?;
-    }
-    if let Some(t) = out.mesh.uvs() {
-        w.push_uvs(t)?;
-    }
-    let tris = out.mesh.triangles();
-    for p in &primitives {
-        w.begin_primitive(p.material);
-        w.push_triangles(&tris[p.first_triangle as usize..(p.first_triangle + p.triangle_count) as usize])?;
-    }
-    let (entry, _, _) = gw.finish_geometry(e.mesh, w, Some(hrel))?;
+    let (entry, hbytes) = super::write_reduced(gw, e, &meta, &out)?;
     report.vertices_after = entry.vertex_count;
     report.triangles_after = entry.triangle_count;
     report.error = out.report.max_error;

@@ -337,6 +337,11 @@ impl GenerationWriter {
         (self.dir.join(&name), format!("{}/{name}", self.rel))
     }
 
+    /// Replace the stage's parameters (for what is known only once the meshes are done).
+    pub fn set_params(&mut self, params: &str) {
+        self.generation.params = params.to_string();
+    }
+
     /// Add a finished mesh.
     pub fn add(&mut self, entry: MeshEntry) {
         self.generation.meshes.push(entry);

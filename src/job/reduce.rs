@@ -1,0 +1,598 @@
+//! The importance-driven reduction (ALGORITHM.md sections 5 to 7; Bethe, Jendersie, Grosch 2020,
+//! sections 3.3 and 3.4; Reich, Günther, Grosch 2015, section 4).
+//!
+//! From a generation `G` with importance attached (the proxy, or a reduced generation in a refinement
+//! pass), every original mesh is reduced again, one mesh at a time:
+//!
+//! 1. **map** (section 5): the per-face accumulators of `G`'s mesh are combined into the density `I(T)`
+//!    and the per-vertex `I(V)` on `G`'s geometry, and every original vertex takes `I(V)` of the vertex of
+//!    `G` at the end of its collapse chain (`G`'s history maps the originals to `G`);
+//! 2. **budget** (section 6): the scene target `K = (1 - r) sum V_M` over reducible meshes is split in
+//!    proportion to `B(M)` ([`crate::budget::split`]); instances already added into one mesh's
+//!    accumulators, so a mesh is budgeted once with the importance of all its instances;
+//! 3. **reduce** (section 7): the original is streamed from the store and decimated to `K_M` with
+//!    [`ImportancePriority`] (`sqrt(error * R(v0))`, the importance floor, mass kept), and written with its
+//!    history (relative to the original) into the new generation.
+//!
+//! `mode = illumination` drops the shadow terms from the combination (RGG15 on a path tracer);
+//! `mode = geometric` is quadric error alone with the same reduction for every mesh (no importance read).
+//! Meshes run in parallel only while their estimated working sets fit the memory limit.
+
+use std::path::Path;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::predecimate::{working_set, Target};
+use super::write_reduced;
+use crate::budget::{split, BudgetOptions, MemoryBudget, MeshDemand};
+use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
+use crate::error::{Error, Result};
+use crate::history::{self, History};
+use crate::importance::{face_areas, vertex_densities, MeshImportance, Weights};
+use crate::mesh::Mesh;
+use crate::store::{Generation, GenerationWriter, MeshEntry, MeshStatus, Store};
+use crate::util::Progress;
+
+/// The floor of `D` as a fraction of the mesh's mean (ALGORITHM.md section 7).
+pub const IMPORTANCE_FLOOR: f64 = 1e-3;
+
+/// Which priority and budgets the reduction uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// View, irradiance and shadow importance (the paper).
+    Full,
+    /// View and irradiance importance only (RGG15 on a path tracer).
+    Illumination,
+    /// Quadric error alone, the same reduction for every mesh.
+    Geometric,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Full => "full",
+            Mode::Illumination => "illumination",
+            Mode::Geometric => "geometric",
+        }
+    }
+}
+
+/// Options of the stage.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub target: Target,
+    pub mode: Mode,
+    /// `gamma`, `lambda`, `delta`; `shadows` is set from the mode.
+    pub weights: Weights,
+    /// The generation whose importance drives the reduction (default: the latest with importance).
+    pub source: Option<u32>,
+    pub vertex_threshold: u64,
+    pub min_vertices: u64,
+    pub cull_invisible: bool,
+    pub memory_limit: u64,
+    pub quiet: bool,
+    /// Name of the stage in the manifest: `reduce`, or `refine` for a refinement pass.
+    pub stage: String,
+}
+
+impl Options {
+    /// The weights the mode combines with.
+    pub fn effective_weights(&self) -> Weights {
+        match self.mode {
+            Mode::Full => Weights {
+                shadows: true,
+                ..self.weights
+            },
+            Mode::Illumination | Mode::Geometric => self.weights.without_shadows(),
+        }
+    }
+}
+
+/// What happened to one mesh.
+#[derive(Clone, Debug, Serialize)]
+pub struct MeshReport {
+    pub mesh: u32,
+    pub name: String,
+    pub vertices_before: u64,
+    pub vertices_after: u64,
+    pub triangles_before: u64,
+    pub triangles_after: u64,
+    /// `B(M)` with the mode's weights (0 in geometric mode).
+    pub budget_importance: f64,
+    /// The vertex budget `K_M` (the original count for meshes not reduced).
+    pub budget: u64,
+    /// `K_M / K` for reducible meshes, 0 for the others.
+    pub budget_share: f64,
+    pub error: f64,
+    /// `target`, `no-legal-collapse`, `below-threshold`, `culled` or `failed: ...`.
+    pub stop: String,
+    /// Wall time (not part of the result).
+    pub seconds: f64,
+}
+
+/// What the stage did.
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub generation: u32,
+    /// The generation whose importance was used (none in geometric mode).
+    pub source: Option<u32>,
+    pub mode: Mode,
+    pub reduction: f64,
+    /// `K` and what the budgets add up to, and why they differ when they do.
+    pub target: u64,
+    pub budget_total: u64,
+    pub budget_note: Option<String>,
+    pub vertices_before: u64,
+    pub vertices_after: u64,
+    pub triangles_before: u64,
+    pub triangles_after: u64,
+    pub failed: u64,
+    pub culled: u64,
+    pub meshes: Vec<MeshReport>,
+    pub seconds: f64,
+}
+
+/// The parameters recorded with the generation, so that a resumed job can tell whether it still fits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Params {
+    pub mode: Mode,
+    pub reduction: f64,
+    pub target: u64,
+    pub source: Option<u32>,
+    pub weights: Weights,
+    pub vertex_threshold: u64,
+    pub min_vertices: u64,
+    pub cull_invisible: bool,
+}
+
+/// The latest generation that has importance attached.
+pub fn latest_with_importance(store: &Store) -> Option<&Generation> {
+    store
+        .manifest()
+        .generations
+        .iter()
+        .rev()
+        .find(|g| g.meshes.iter().any(|m| m.importance.is_some()))
+}
+
+/// Importance of one mesh of `G` as the reduction needs it.
+struct Mapped {
+    /// `D` per original vertex.
+    d: Vec<f64>,
+}
+
+/// Load `G`'s importance and geometry of one mesh: `B(M)`, and with `map`, `D` on the originals.
+fn load_importance(
+    store: &Store,
+    g: &MeshEntry,
+    original_vertices: u64,
+    w: &Weights,
+    map: bool,
+) -> Result<(f64, Option<Mapped>)> {
+    let (Some(imp_rel), Some(_)) = (&g.importance, &g.geometry) else {
+        return Err(Error::usage(format!(
+            "no importance was gathered on mesh {} of the source generation",
+            g.mesh
+        )));
+    };
+    let imp: MeshImportance = crate::importance::read(&store.dir().join(imp_rel))?;
+    let reader = store.mesh_reader(g)?;
+    let positions = reader.positions()?;
+    let triangles = reader.triangles()?;
+    drop(reader);
+    let areas = face_areas(&positions, &triangles);
+    let budget = imp.budget(&areas, w)?;
+    if !map {
+        return Ok((budget, None));
+    }
+    let densities = imp.densities(&areas, w)?;
+    let i_v = vertex_densities(&densities, &triangles, positions.len());
+    drop((positions, triangles, densities, areas));
+    let d = match &g.history {
+        None => {
+            if i_v.len() as u64 != original_vertices {
+                return Err(Error::usage(format!(
+                    "mesh {} of the source generation has {} vertices and no history, the original {}",
+                    g.mesh,
+                    i_v.len(),
+                    original_vertices
+                )));
+            }
+            i_v
+        }
+        Some(h) => {
+            let path = store.dir().join(h);
+            let hist: History = history::read(&path)?;
+            if hist.original_vertex_count() as u64 != original_vertices || hist.proxy_vertex_count() != i_v.len() {
+                return Err(Error::corrupt(
+                    &path,
+                    format!(
+                        "history maps {} to {} vertices, but the original has {} and the source generation {}",
+                        hist.original_vertex_count(),
+                        hist.proxy_vertex_count(),
+                        original_vertices,
+                        i_v.len()
+                    ),
+                ));
+            }
+            hist.proxy_map().iter().map(|&p| i_v[p as usize]).collect()
+        }
+    };
+    Ok((budget, Some(Mapped { d })))
+}
+
+/// Run the reduction on the store at `dir`, from generation 0 with the importance of `opts.source`.
+pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
+    let started = Instant::now();
+    let mut store = Store::open_for_write(dir)?;
+    let originals = store.generation(Some(0))?.clone();
+    let scene = store.scene().clone();
+    let w = opts.effective_weights();
+    let source: Option<Generation> = match (opts.mode, opts.source) {
+        (Mode::Geometric, _) => None,
+        (_, Some(id)) => Some(store.generation(Some(id))?.clone()),
+        (_, None) => Some(
+            latest_with_importance(&store)
+                .ok_or_else(|| {
+                    Error::usage(format!(
+                        "{}: no generation has importance; run `meshlight importance` first",
+                        dir.display()
+                    ))
+                })?
+                .clone(),
+        ),
+    };
+    if let Some(g) = &source {
+        if g.meshes.iter().all(|m| m.importance.is_none()) {
+            return Err(Error::usage(format!(
+                "generation {} has no importance; run `meshlight importance --generation {}` first",
+                g.id, g.id
+            )));
+        }
+        if g.meshes.len() != originals.meshes.len() {
+            return Err(Error::usage(format!(
+                "generation {} lists {} meshes, the scene {}",
+                g.id,
+                g.meshes.len(),
+                originals.meshes.len()
+            )));
+        }
+    }
+    let reducible = |e: &MeshEntry| e.geometry.is_some() && e.vertex_count > opts.vertex_threshold;
+    let reducible_vertices: u64 = originals
+        .meshes
+        .iter()
+        .filter(|e| reducible(e))
+        .map(|e| e.vertex_count)
+        .sum();
+    let reduction = match opts.target {
+        Target::Reduction(r) if (0.0..1.0).contains(&r) => r,
+        Target::Reduction(r) => return Err(Error::usage(format!("--reduction must be in [0, 1), not {r}"))),
+        Target::SceneVertices(_) if reducible_vertices == 0 => 0.0,
+        Target::SceneVertices(n) => (1.0 - n as f64 / reducible_vertices as f64).clamp(0.0, 1.0),
+    };
+    let target = match opts.target {
+        Target::SceneVertices(n) => n.min(reducible_vertices),
+        Target::Reduction(_) => ((1.0 - reduction) * reducible_vertices as f64).ceil() as u64,
+    };
+
+    // Budgets: B(M) of every reducible mesh (geometric: the same reduction for all).
+    let budget_memory = MemoryBudget::new(opts.memory_limit);
+    let reducible_ids: Vec<usize> = (0..originals.meshes.len())
+        .filter(|&i| reducible(&originals.meshes[i]))
+        .collect();
+    let importance: Vec<Result<f64>> = match &source {
+        None => reducible_ids.iter().map(|_| Ok(0.0)).collect(),
+        Some(g) => reducible_ids
+            .par_iter()
+            .map(|&i| {
+                let ge = &g.meshes[i];
+                let _grant = budget_memory.acquire(
+                    &format!("importance of mesh '{}'", scene.meshes[i].name),
+                    ge.vertex_count * 64 + ge.triangle_count * 64 + (1 << 20),
+                )?;
+                load_importance(&store, ge, originals.meshes[i].vertex_count, &w, false).map(|(b, _)| b)
+            })
+            .collect(),
+    };
+    let mut budget_of = vec![None::<u64>; originals.meshes.len()];
+    let mut importance_of = vec![0.0f64; originals.meshes.len()];
+    let (budget_total, budget_note) = if source.is_none() {
+        let mut total = 0;
+        for &i in &reducible_ids {
+            let v = originals.meshes[i].vertex_count;
+            let k = (((1.0 - reduction) * v as f64).ceil() as u64).max(opts.min_vertices.min(v));
+            budget_of[i] = Some(k);
+            total += k;
+        }
+        (total, None)
+    } else {
+        // A mesh whose importance cannot be read is reported as failed, and the others share the target.
+        // A mesh whose proxy is exact needs no more vertices than the proxy has (ALGORITHM.md deviation:
+        // importance alone would give a finely tessellated flat floor its whole vertex count).
+        let mut cap: Vec<u64> = originals.meshes.iter().map(|e| e.vertex_count).collect();
+        if let Some(p) = store.manifest().generations.iter().find(|g| g.stage == "predecimate") {
+            for m in super::predecimate::exact_proxies(p) {
+                if let (Some(c), Some(pe)) = (cap.get_mut(m as usize), p.meshes.get(m as usize)) {
+                    *c = (*c).min(pe.vertex_count.max(opts.min_vertices));
+                }
+            }
+        }
+        let demands: Vec<(usize, MeshDemand)> = reducible_ids
+            .iter()
+            .zip(&importance)
+            .filter_map(|(&i, b)| {
+                b.as_ref().ok().map(|&b| {
+                    importance_of[i] = b;
+                    (
+                        i,
+                        MeshDemand {
+                            vertices: cap[i],
+                            importance: b,
+                        },
+                    )
+                })
+            })
+            .collect();
+        let d: Vec<MeshDemand> = demands.iter().map(|(_, d)| *d).collect();
+        let b = split(
+            &d,
+            target,
+            &BudgetOptions {
+                min_vertices: opts.min_vertices,
+                cull_invisible: opts.cull_invisible,
+            },
+        );
+        for ((i, _), &k) in demands.iter().zip(&b.targets) {
+            budget_of[*i] = Some(k);
+        }
+        (b.total, b.note)
+    };
+    let load_errors: Vec<Option<String>> = {
+        let mut v = vec![None; originals.meshes.len()];
+        for (&i, b) in reducible_ids.iter().zip(&importance) {
+            if let Err(e) = b {
+                v[i] = Some(e.to_string());
+            }
+        }
+        v
+    };
+
+    let stage_params = Params {
+        mode: opts.mode,
+        reduction,
+        target,
+        source: source.as_ref().map(|g| g.id),
+        weights: w,
+        vertex_threshold: opts.vertex_threshold,
+        min_vertices: opts.min_vertices,
+        cull_invisible: opts.cull_invisible,
+    };
+    let params = serde_json::to_string(&stage_params).map_err(|e| Error::usage(e.to_string()))?;
+    let gw = store.begin_generation(&opts.stage, Some(0), &params)?;
+    let total: u64 = originals.meshes.iter().map(|e| e.vertex_count).sum();
+    let progress = Progress::new(&opts.stage, total, false, opts.quiet);
+
+    let results: Vec<(MeshEntry, MeshReport)> = originals
+        .meshes
+        .par_iter()
+        .enumerate()
+        .map(|(i, e)| {
+            let t0 = Instant::now();
+            let name = scene.meshes[e.mesh as usize].name.clone();
+            let budget = budget_of[i].unwrap_or(e.vertex_count);
+            let mut report = MeshReport {
+                mesh: e.mesh,
+                name: name.clone(),
+                vertices_before: e.vertex_count,
+                vertices_after: e.vertex_count,
+                triangles_before: e.triangle_count,
+                triangles_after: e.triangle_count,
+                budget_importance: importance_of[i],
+                budget,
+                budget_share: if budget_of[i].is_some() && target > 0 {
+                    budget as f64 / target as f64
+                } else {
+                    0.0
+                },
+                error: 0.0,
+                stop: "below-threshold".into(),
+                seconds: 0.0,
+            };
+            let failed = |err: String, report: &mut MeshReport| {
+                report.stop = format!("failed: {err}");
+                report.vertices_after = 0;
+                report.triangles_after = 0;
+                MeshEntry {
+                    mesh: e.mesh,
+                    geometry: None,
+                    vertex_count: 0,
+                    triangle_count: 0,
+                    file_bytes: 0,
+                    status: MeshStatus::Failed(err),
+                    history: None,
+                    importance: None,
+                }
+            };
+            let entry = if let Some(err) = &load_errors[i] {
+                failed(err.clone(), &mut report)
+            } else if budget_of[i] == Some(0) {
+                report.stop = "culled".into();
+                report.vertices_after = 0;
+                report.triangles_after = 0;
+                MeshEntry {
+                    mesh: e.mesh,
+                    geometry: None,
+                    vertex_count: 0,
+                    triangle_count: 0,
+                    file_bytes: 0,
+                    status: MeshStatus::Culled,
+                    history: None,
+                    importance: None,
+                }
+            } else if budget_of[i].is_some() {
+                let g = source.as_ref().map(|g| &g.meshes[i]);
+                match reduce_one(&store, &gw, e, g, budget, &w, &budget_memory, &mut report) {
+                    Ok(entry) => entry,
+                    Err(err) => failed(err.to_string(), &mut report),
+                }
+            } else {
+                if e.geometry.is_none() {
+                    report.stop = "failed in an earlier stage".into();
+                }
+                // Not reduced: the original itself, shared with generation 0.
+                MeshEntry {
+                    history: None,
+                    importance: None,
+                    ..e.clone()
+                }
+            };
+            progress.inc(e.vertex_count);
+            report.seconds = t0.elapsed().as_secs_f64();
+            (entry, report)
+        })
+        .collect();
+    progress.finish();
+
+    let mut gw = gw;
+    let mut report = Report {
+        generation: gw.id(),
+        source: source.as_ref().map(|g| g.id),
+        mode: opts.mode,
+        reduction,
+        target,
+        budget_total,
+        budget_note,
+        vertices_before: 0,
+        vertices_after: 0,
+        triangles_before: 0,
+        triangles_after: 0,
+        failed: 0,
+        culled: 0,
+        meshes: Vec::with_capacity(results.len()),
+        seconds: 0.0,
+    };
+    for (entry, m) in results {
+        report.vertices_before += m.vertices_before;
+        report.vertices_after += entry.vertex_count;
+        report.triangles_before += m.triangles_before;
+        report.triangles_after += entry.triangle_count;
+        report.failed += u64::from(matches!(entry.status, MeshStatus::Failed(_)));
+        report.culled += u64::from(matches!(entry.status, MeshStatus::Culled));
+        gw.add(entry);
+        report.meshes.push(m);
+    }
+    store.commit(gw)?;
+    report.seconds = started.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// Reduce one original mesh to `budget` vertices, driven by `g`'s importance (or by quadric error alone
+/// when `g` is `None`), and write it with its history.
+#[allow(clippy::too_many_arguments)]
+fn reduce_one(
+    store: &Store,
+    gw: &GenerationWriter,
+    e: &MeshEntry,
+    g: Option<&MeshEntry>,
+    budget: u64,
+    w: &Weights,
+    memory: &MemoryBudget,
+    report: &mut MeshReport,
+) -> Result<MeshEntry> {
+    // The mesh, its decimation state, `D` and the mapping (two u32 and one f64 a vertex), and the source
+    // generation's geometry and importance.
+    let extra = g.map_or(0, |g| e.vertex_count * 24 + g.vertex_count * 40 + g.triangle_count * 64);
+    let _grant = memory.acquire(
+        &format!("mesh '{}'", report.name),
+        working_set(e.vertex_count, e.triangle_count) + extra,
+    )?;
+    let mapped = match g {
+        Some(g) => load_importance(store, g, e.vertex_count, w, true)?.1,
+        None => None,
+    };
+    let reader = store.mesh_reader(e)?;
+    let meta = reader.meta().clone();
+    let mesh = Mesh::read(&reader)?;
+    drop(reader);
+    let out: Simplified = match mapped {
+        Some(Mapped { d }) => {
+            let all: Vec<u32> = (0..mesh.vertex_count() as u32).collect();
+            let mut priority = ImportancePriority::new(d, &all, IMPORTANCE_FLOOR);
+            drop(all);
+            simplify(&mesh, budget as usize, &mut priority)
+        }
+        None => simplify(&mesh, budget as usize, &mut QuadricPriority),
+    };
+    drop(mesh);
+    let (entry, _) = write_reduced(gw, e, &meta, &out)?;
+    report.vertices_after = entry.vertex_count;
+    report.triangles_after = entry.triangle_count;
+    report.error = out.report.max_error;
+    report.stop = match out.report.stop {
+        StopReason::TargetReached => "target".into(),
+        StopReason::NoLegalCollapse => "no-legal-collapse".into(),
+    };
+    Ok(entry)
+}
+
+impl Report {
+    /// The report as text: a line per mesh and the totals.
+    pub fn text(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let from = self.source.map_or("quadric error alone".to_string(), |g| {
+            format!("importance of generation {g}")
+        });
+        let _ = writeln!(
+            s,
+            "generation {} (reduce, mode {}, {from}): reduction {:.3}, target {} vertices, budgets {}",
+            self.generation,
+            self.mode.name(),
+            self.reduction,
+            self.target,
+            self.budget_total
+        );
+        if let Some(n) = &self.budget_note {
+            let _ = writeln!(s, "  note: {n}");
+        }
+        let _ = writeln!(
+            s,
+            "  {:<24} {:>10} {:>10} {:>10} {:>7} {:>10} {:>10} {:>8}  stop",
+            "mesh", "verts", "budget", "-> verts", "share", "B(M)", "error", "seconds"
+        );
+        for m in self.meshes.iter().take(50) {
+            let _ = writeln!(
+                s,
+                "  {:<24} {:>10} {:>10} {:>10} {:>6.1}% {:>10.3e} {:>10.3e} {:>8.3}  {}",
+                m.name.chars().take(24).collect::<String>(),
+                m.vertices_before,
+                m.budget,
+                m.vertices_after,
+                100.0 * m.budget_share,
+                m.budget_importance,
+                m.error,
+                m.seconds,
+                m.stop
+            );
+        }
+        if self.meshes.len() > 50 {
+            let _ = writeln!(s, "  ... and {} more (see --json)", self.meshes.len() - 50);
+        }
+        let _ = writeln!(
+            s,
+            "total: {} -> {} vertices, {} -> {} triangles, {} culled, {} failed, {:.2} s",
+            self.vertices_before,
+            self.vertices_after,
+            self.triangles_before,
+            self.triangles_after,
+            self.culled,
+            self.failed,
+            self.seconds
+        );
+        s
+    }
+}

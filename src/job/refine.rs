@@ -1,0 +1,95 @@
+//! Refinement passes (ALGORITHM.md section 8; Bethe, Jendersie, Grosch 2020, section 4, "iterative
+//! refinement"): a pass gathers importance on the latest reduced generation (it is the proxy now), maps it
+//! through that generation's collapse histories to the originals, and reduces from the originals again,
+//! with the parameters of the reduction it refines. Each pass is a new generation; earlier ones stay.
+//!
+//! A pass is two commits (importance attached, then the new generation), so a pass cut short resumes at
+//! the half it had not finished: importance already on the generation is not gathered again.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::predecimate::Target;
+use super::reduce::{self, Mode, Params};
+use crate::error::{Error, Result};
+use crate::importance::{self, GatherOptions};
+use crate::store::{Generation, Store};
+
+/// Options of [`run`].
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub passes: u32,
+    pub gather: GatherOptions,
+    pub memory_limit: u64,
+    pub quiet: bool,
+}
+
+/// One pass: the importance gathered (none when it was already there) and the reduction.
+#[derive(Clone, Debug, Serialize)]
+pub struct Pass {
+    pub importance: Option<importance::Report>,
+    pub reduce: reduce::Report,
+}
+
+/// The reduction parameters of a `reduce` or `refine` generation.
+pub fn reduce_params(g: &Generation) -> Result<Params> {
+    if g.stage != "reduce" && g.stage != "refine" {
+        return Err(Error::usage(format!(
+            "generation {} was made by '{}', not by a reduction; run `meshlight reduce` first",
+            g.id, g.stage
+        )));
+    }
+    serde_json::from_str(&g.params).map_err(|e| {
+        Error::usage(format!(
+            "generation {}: cannot read its reduction parameters: {e}",
+            g.id
+        ))
+    })
+}
+
+/// The reduction options that repeat `p` from the importance of generation `source`.
+pub fn options_like(p: &Params, source: u32, memory_limit: u64, quiet: bool) -> reduce::Options {
+    reduce::Options {
+        target: Target::SceneVertices(p.target),
+        mode: p.mode,
+        weights: p.weights,
+        source: Some(source),
+        vertex_threshold: p.vertex_threshold,
+        min_vertices: p.min_vertices,
+        cull_invisible: p.cull_invisible,
+        memory_limit,
+        quiet,
+        stage: "refine".into(),
+    }
+}
+
+/// One refinement pass on the latest generation of the store at `dir`.
+pub fn pass(dir: &Path, opts: &Options) -> Result<Pass> {
+    let store = Store::open(dir)?;
+    let latest = store.generation(None)?.clone();
+    drop(store);
+    let p = reduce_params(&latest)?;
+    if p.mode == Mode::Geometric {
+        return Err(Error::usage(format!(
+            "generation {} was reduced in geometric mode, which uses no importance: nothing to refine",
+            latest.id
+        )));
+    }
+    let has_importance = latest.meshes.iter().any(|m| m.importance.is_some());
+    let imp = if has_importance {
+        None
+    } else {
+        Some(importance::run(dir, Some(latest.id), &opts.gather)?)
+    };
+    let reduce = reduce::run(dir, &options_like(&p, latest.id, opts.memory_limit, opts.quiet))?;
+    Ok(Pass {
+        importance: imp,
+        reduce,
+    })
+}
+
+/// `passes` refinement passes, one after the other.
+pub fn run(dir: &Path, opts: &Options) -> Result<Vec<Pass>> {
+    (0..opts.passes).map(|_| pass(dir, opts)).collect()
+}

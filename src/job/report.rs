@@ -1,0 +1,176 @@
+//! The job's report (`meshlight run --report DIR`): the original and the reduced scene rendered from the
+//! scene camera with the same seed, the importance pictures of the gathering that drove the final
+//! reduction, and the per-mesh table, handed to [`crate::report::write`].
+//!
+//! Everything here is read back from the store and the job's pictures, so a resumed job writes the same
+//! report as an uninterrupted one.
+
+use std::path::Path;
+
+use super::reduce::Params;
+use super::run::{picture_paths, Options};
+use crate::error::{Error, Result};
+use crate::importance::MeshImportance;
+use crate::report::{MeshRow, ReportFiles, ReportInput};
+use crate::store::{MeshStatus, Store};
+use crate::trace::{render, Image, ProxyScene, RenderOptions};
+
+/// Bytes a loaded scene takes per triangle, for deciding whether the original fits in memory to render
+/// (positions, normals, uvs, indices and the BVH; `ProxyScene::memory_bytes` measures it after loading).
+const RENDER_BYTES_PER_TRIANGLE: u64 = 160;
+
+/// A display PNG read back as an image in [0, 1].
+fn read_png(path: &Path) -> Option<Image> {
+    let img = image::open(path).ok()?.to_rgb8();
+    Some(Image {
+        width: img.width(),
+        height: img.height(),
+        pixels: img.pixels().map(|p| p.0.map(|c| c as f32 / 255.0)).collect(),
+    })
+}
+
+/// Render generation `g` of `store` for the report.
+fn render_generation(store: &Store, g: u32, opts: &Options) -> Result<Image> {
+    let scene = ProxyScene::load(store, Some(g))?;
+    Ok(render(
+        &scene,
+        &RenderOptions {
+            width: opts.width,
+            height: opts.height,
+            spp: opts.report_spp,
+            seed: opts.seed,
+            max_depth: opts.max_depth,
+            ..Default::default()
+        },
+    ))
+}
+
+/// Write the report of the job whose final generation is `latest` into `dir`.
+pub(crate) fn write_job_report(
+    dir: &Path,
+    store: &Store,
+    latest: u32,
+    opts: &Options,
+    pictures: &Path,
+) -> Result<ReportFiles> {
+    let g0 = store.generation(Some(0))?;
+    let gl = store.generation(Some(latest))?;
+    let triangles: u64 = g0.meshes.iter().map(|m| m.triangle_count).sum();
+    let need = triangles * RENDER_BYTES_PER_TRIANGLE;
+    if need > opts.memory_limit {
+        return Err(Error::Memory {
+            what: "rendering the original scene for the report".into(),
+            needed: need,
+            limit: opts.memory_limit,
+        });
+    }
+    let original = render_generation(store, 0, opts)?;
+    let reduced = render_generation(store, latest, opts)?;
+
+    // The importance that drove the final reduction, and its pictures.
+    let params: Option<Params> = serde_json::from_str(&gl.params).ok();
+    let source = params.as_ref().and_then(|p| p.source);
+    let sums: Vec<Option<MeshImportance>> = match source.and_then(|s| store.generation(Some(s)).ok()) {
+        Some(gs) => gs
+            .meshes
+            .iter()
+            .map(|m| {
+                m.importance
+                    .as_ref()
+                    .and_then(|f| crate::importance::read(&store.dir().join(f)).ok())
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    let (heat, mask) = match source {
+        Some(s) => {
+            let (h, m) = picture_paths(pictures, s);
+            (read_png(&h), read_png(&m))
+        }
+        None => (None, None),
+    };
+
+    let target = params.as_ref().map_or(0, |p| p.target);
+    let threshold = params.as_ref().map_or(0, |p| p.vertex_threshold);
+    let scene = store.scene();
+    let meshes: Vec<MeshRow> = g0
+        .meshes
+        .iter()
+        .zip(&gl.meshes)
+        .map(|(a, b)| {
+            let imp = sums.get(a.mesh as usize).and_then(|m| m.as_ref());
+            let reducible = a.geometry.is_some() && a.vertex_count > threshold;
+            MeshRow {
+                name: scene
+                    .meshes
+                    .get(a.mesh as usize)
+                    .map_or_else(String::new, |m| m.name.clone()),
+                vertices_before: a.vertex_count,
+                vertices_after: b.vertex_count,
+                triangles_before: a.triangle_count,
+                triangles_after: b.triangle_count,
+                budget_share: if reducible && target > 0 {
+                    b.vertex_count as f64 / target as f64
+                } else {
+                    0.0
+                },
+                view: imp.map_or(0.0, |m| m.view_sum()),
+                irradiance: imp.map_or(0.0, |m| m.irradiance_sum()),
+                silhouette: imp.map_or(0.0, |m| m.silhouette_sum()),
+                shadow: imp.map_or(0.0, |m| m.shadow),
+                status: match &b.status {
+                    MeshStatus::Ok if !reducible => "kept (below the vertex threshold)".into(),
+                    MeshStatus::Ok => "reduced".into(),
+                    MeshStatus::Culled => "culled (no importance)".into(),
+                    MeshStatus::Failed(why) => format!("failed: {why}"),
+                },
+            }
+        })
+        .collect();
+    let count = |g: &crate::store::Generation| -> (u64, u64) {
+        (
+            g.meshes.iter().map(|m| m.vertex_count).sum(),
+            g.meshes.iter().map(|m| m.triangle_count).sum(),
+        )
+    };
+    let (v0, t0) = count(g0);
+    let (v1, t1) = count(gl);
+    let scene_name = opts
+        .scene
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let summary = vec![
+        ("scene".to_string(), opts.scene.display().to_string()),
+        ("output".to_string(), opts.out.display().to_string()),
+        ("mode".to_string(), opts.mode.name().to_string()),
+        ("reduction".to_string(), format!("{}", opts.reduction)),
+        (
+            "importance".to_string(),
+            format!(
+                "{} iterations at {}x{}, seed {}, {} refinement passes",
+                opts.iterations, opts.width, opts.height, opts.seed, opts.passes
+            ),
+        ),
+        ("vertices".to_string(), format!("{v0} -> {v1}")),
+        ("triangles".to_string(), format!("{t0} -> {t1}")),
+        (
+            "renders".to_string(),
+            format!(
+                "{} samples per pixel, seed {}, generation 0 and generation {latest}",
+                opts.report_spp, opts.seed
+            ),
+        ),
+    ];
+    crate::report::write(
+        dir,
+        &ReportInput {
+            title: format!("meshlight: {scene_name} reduced by {}%", opts.reduction * 100.0),
+            original: &original,
+            reduced: &reduced,
+            heatmap: heat.as_ref(),
+            shadow_mask: mask.as_ref(),
+            meshes,
+            summary,
+        },
+    )
+}

@@ -1,0 +1,545 @@
+//! The main job, `meshlight run SCENE OUT` (ALGORITHM.md section 1): import, predecimate, importance,
+//! reduce, refine and export as one resumable job, and the optional report.
+//!
+//! The job directory keeps the store and the plan (`plan.json`: every option that decides the result,
+//! and the scene file's size and modification time). Every task's result is a commit of the store (or the
+//! atomic rename of an output file), and a task is done exactly when its commit is in the manifest, so
+//! running the same command again after a crash, a `kill -9` or a power cut resumes at the first task
+//! whose commit is missing. Every task is deterministic (importance depends on the seed only, decimation
+//! on nothing but its input), so a resumed job writes the same bytes as an uninterrupted one. Options that
+//! would make finished work wrong are an error that names them.
+//!
+//! Tasks and what marks them done:
+//! - import: the store's manifest exists (import builds in a staging directory and renames it);
+//! - predecimate: a `predecimate` generation;
+//! - importance on generation `g`: `g` lists importance files (pictures for the report are written
+//!   before the importance is attached, so they exist whenever it is);
+//! - reduce: a `reduce` generation; refinement pass `i`: the `i`-th `refine` generation;
+//! - export: `done.json` names the output with its size, and the output is there with that size;
+//! - report: written again on every run that asks for it (it is cheap beside the job, and deterministic).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use super::predecimate::{self, Target};
+use super::reduce::{self, Mode};
+use super::refine;
+use crate::error::{Error, IoContext, Result};
+use crate::export::{export, ExportOptions, ExportReport};
+use crate::importance::{self, GatherOptions, Weights};
+use crate::ingest::{import, ImportOptions, ImportReport};
+use crate::store::{Store, MANIFEST};
+
+/// Options of the job.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub scene: PathBuf,
+    pub out: PathBuf,
+    /// Job directory (default: `OUT.job` beside OUT).
+    pub job: Option<PathBuf>,
+    pub reduction: f64,
+    pub mode: Mode,
+    pub weights: Weights,
+    pub iterations: u32,
+    pub passes: u32,
+    pub width: u32,
+    pub height: u32,
+    pub seed: u64,
+    pub max_depth: u32,
+    pub vertex_threshold: u64,
+    pub cull_invisible: bool,
+    /// Write the HTML report here.
+    pub report: Option<PathBuf>,
+    /// Samples per pixel of the report's renders.
+    pub report_spp: u32,
+    pub memory_limit: u64,
+    pub quiet: bool,
+}
+
+/// What decides the job's result; a job directory is only resumed with the same plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    pub meshlight: String,
+    pub scene: PathBuf,
+    pub scene_bytes: u64,
+    pub scene_modified_ns: u128,
+    pub reduction: f64,
+    pub mode: Mode,
+    pub gamma: f64,
+    pub lambda: f64,
+    pub delta: f64,
+    pub iterations: u32,
+    pub passes: u32,
+    pub width: u32,
+    pub height: u32,
+    pub seed: u64,
+    pub max_depth: u32,
+    pub vertex_threshold: u64,
+    pub cull_invisible: bool,
+}
+
+/// What the job did. Stages found done are listed in `resumed` and have no report of their own here.
+#[derive(Clone, Debug, Serialize)]
+pub struct JobReport {
+    pub job: PathBuf,
+    pub store: PathBuf,
+    pub out: PathBuf,
+    pub resumed: Vec<String>,
+    pub import: Option<ImportReport>,
+    pub predecimate: Option<predecimate::Report>,
+    pub importance: Vec<importance::Report>,
+    pub reduce: Option<reduce::Report>,
+    pub refine: Vec<reduce::Report>,
+    pub export: Option<ExportReport>,
+    pub report: Option<crate::report::ReportFiles>,
+    /// The generation exported.
+    pub generation: u32,
+    pub vertices_before: u64,
+    pub vertices_after: u64,
+    pub triangles_before: u64,
+    pub triangles_after: u64,
+    pub seconds: f64,
+}
+
+impl Options {
+    /// The job directory.
+    pub fn job_dir(&self) -> PathBuf {
+        self.job.clone().unwrap_or_else(|| {
+            let name = self
+                .out
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "out".into());
+            self.out.with_file_name(format!("{name}.job"))
+        })
+    }
+
+    fn gather(&self, masks: bool) -> GatherOptions {
+        GatherOptions {
+            iterations: self.iterations,
+            width: self.width,
+            height: self.height,
+            seed: self.seed,
+            max_depth: self.max_depth,
+            masks,
+            ..Default::default()
+        }
+    }
+
+    fn plan(&self) -> Result<Plan> {
+        let meta = std::fs::metadata(&self.scene).at(&self.scene)?;
+        let scene = std::fs::canonicalize(&self.scene).at(&self.scene)?;
+        let modified = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
+        Ok(Plan {
+            meshlight: env!("CARGO_PKG_VERSION").to_string(),
+            scene,
+            scene_bytes: meta.len(),
+            scene_modified_ns: modified,
+            reduction: self.reduction,
+            mode: self.mode,
+            gamma: self.weights.gamma,
+            lambda: self.weights.lambda,
+            delta: self.weights.delta,
+            iterations: self.iterations,
+            passes: self.passes,
+            width: self.width,
+            height: self.height,
+            seed: self.seed,
+            max_depth: self.max_depth,
+            vertex_threshold: self.vertex_threshold,
+            cull_invisible: self.cull_invisible,
+        })
+    }
+
+    fn check(&self) -> Result<()> {
+        if !(0.0..1.0).contains(&self.reduction) {
+            return Err(Error::usage(format!(
+                "--reduction must be in [0, 1), not {}",
+                self.reduction
+            )));
+        }
+        if self.iterations == 0 || self.width == 0 || self.height == 0 || self.report_spp == 0 {
+            return Err(Error::usage(
+                "--iterations, --width, --height and --report-spp must be at least 1",
+            ));
+        }
+        if self.mode == Mode::Geometric && self.passes > 0 {
+            return Err(Error::usage(
+                "--mode geometric uses no importance, so --passes has nothing to refine",
+            ));
+        }
+        crate::ingest::Format::of(&self.scene)?;
+        crate::ingest::Format::of(&self.out)?;
+        Ok(())
+    }
+}
+
+/// Write `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the directory).
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let mut f = crate::export::OutFile::create(path)?;
+    f.writer().write_all(bytes).at(path)?;
+    f.commit()?;
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        crate::store::sync_dir(dir)?;
+    }
+    Ok(())
+}
+
+/// The differences between the plan a job was started with and the one asked for now.
+fn plan_differences(old: &Plan, new: &Plan) -> Vec<String> {
+    let (a, b) = (serde_json::to_value(old), serde_json::to_value(new));
+    let (Ok(serde_json::Value::Object(a)), Ok(serde_json::Value::Object(b))) = (a, b) else {
+        return vec!["the plan".into()];
+    };
+    a.iter()
+        .filter(|(k, v)| b.get(*k) != Some(v))
+        .map(|(k, v)| format!("{k}: {v} then, {} now", b.get(k).cloned().unwrap_or_default()))
+        .collect()
+}
+
+/// Remove the temporary files that an interrupted write of `path` (an [`crate::export::OutFile`]) left.
+fn remove_stale_temporaries(path: &Path) {
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
+        return;
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let prefix = format!(".{}.tmp", name.to_string_lossy());
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(&prefix) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+/// Marks the export done: the output and its size.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Done {
+    out: PathBuf,
+    generation: u32,
+    bytes: u64,
+}
+
+/// Run (or resume) the job.
+pub fn run(opts: &Options) -> Result<JobReport> {
+    let started = Instant::now();
+    opts.check()?;
+    let job = opts.job_dir();
+    std::fs::create_dir_all(&job).at(&job)?;
+    let plan = opts.plan()?;
+    let plan_path = job.join("plan.json");
+    if plan_path.exists() {
+        let text = std::fs::read_to_string(&plan_path).at(&plan_path)?;
+        let old: Plan =
+            serde_json::from_str(&text).map_err(|e| Error::corrupt(&plan_path, format!("not a job plan: {e}")))?;
+        let diff = plan_differences(&old, &plan);
+        if !diff.is_empty() {
+            return Err(Error::usage(format!(
+                "job {} was started with other options, and its finished work would not fit these: {}. \
+                 Run with the same options, give another --job directory, or remove {} to start over",
+                job.display(),
+                diff.join("; "),
+                job.display()
+            )));
+        }
+    } else {
+        let text = serde_json::to_string_pretty(&plan).map_err(|e| Error::usage(e.to_string()))?;
+        write_atomic(&plan_path, text.as_bytes())?;
+    }
+    let store_dir = job.join("store");
+    let pictures = job.join("pictures");
+    std::fs::create_dir_all(&pictures).at(&pictures)?;
+    remove_stale_temporaries(&plan_path);
+    remove_stale_temporaries(&job.join("done.json"));
+    remove_stale_temporaries(&opts.out);
+
+    let mut report = JobReport {
+        job: job.clone(),
+        store: store_dir.clone(),
+        out: opts.out.clone(),
+        resumed: Vec::new(),
+        import: None,
+        predecimate: None,
+        importance: Vec::new(),
+        reduce: None,
+        refine: Vec::new(),
+        export: None,
+        report: None,
+        generation: 0,
+        vertices_before: 0,
+        vertices_after: 0,
+        triangles_before: 0,
+        triangles_after: 0,
+        seconds: 0.0,
+    };
+
+    // Import.
+    if store_dir.join(MANIFEST).exists() {
+        report.resumed.push("import".into());
+        // Opening for write removes what an interrupted stage left that the manifest does not list.
+        drop(Store::open_for_write(&store_dir)?);
+    } else {
+        let r = import(
+            &opts.scene,
+            &store_dir,
+            &ImportOptions {
+                memory_limit: opts.memory_limit,
+                force: true,
+                quiet: opts.quiet,
+            },
+        )?;
+        report.import = Some(r);
+    }
+
+    // Predecimate.
+    let find = |stage: &str| -> Result<Vec<u32>> {
+        let s = Store::open(&store_dir)?;
+        Ok(s.manifest()
+            .generations
+            .iter()
+            .filter(|g| g.stage == stage)
+            .map(|g| g.id)
+            .collect())
+    };
+    let proxy = match find("predecimate")?.first() {
+        Some(&id) => {
+            report.resumed.push("predecimate".into());
+            id
+        }
+        None => {
+            let r = predecimate::run(
+                &store_dir,
+                &predecimate::Options {
+                    target: Target::Reduction(opts.reduction),
+                    vertex_threshold: opts.vertex_threshold,
+                    memory_limit: opts.memory_limit,
+                    quiet: opts.quiet,
+                },
+            )?;
+            let id = r.generation;
+            report.predecimate = Some(r);
+            id
+        }
+    };
+
+    // Importance on the proxy, then reduce; each refinement pass gathers on the latest and reduces again.
+    let needs_importance = opts.mode != Mode::Geometric;
+    let reduce_opts = |source: Option<u32>, stage: &str| reduce::Options {
+        target: Target::Reduction(opts.reduction),
+        mode: opts.mode,
+        weights: opts.weights,
+        source,
+        vertex_threshold: opts.vertex_threshold,
+        min_vertices: 4,
+        cull_invisible: opts.cull_invisible,
+        memory_limit: opts.memory_limit,
+        quiet: opts.quiet,
+        stage: stage.into(),
+    };
+    let mut latest = proxy;
+    for pass in 0..=opts.passes {
+        let (stage, done) = if pass == 0 {
+            ("reduce", find("reduce")?.first().copied())
+        } else {
+            ("refine", find("refine")?.get(pass as usize - 1).copied())
+        };
+        if let Some(id) = done {
+            report.resumed.push(if pass == 0 {
+                "importance and reduce".into()
+            } else {
+                format!("refinement pass {pass}")
+            });
+            latest = id;
+            continue;
+        }
+        if needs_importance {
+            if has_importance(&store_dir, latest)? {
+                report.resumed.push(format!("importance on generation {latest}"));
+            } else {
+                report
+                    .importance
+                    .push(gather_with_pictures(&store_dir, latest, opts, &pictures)?);
+            }
+        }
+        let source = needs_importance.then_some(latest);
+        let r = if pass == 0 {
+            reduce::run(&store_dir, &reduce_opts(source, stage))?
+        } else {
+            // A pass repeats the reduction it refines, from the latest importance.
+            let s = Store::open(&store_dir)?;
+            let p = refine::reduce_params(s.generation(Some(latest))?)?;
+            drop(s);
+            reduce::run(
+                &store_dir,
+                &refine::options_like(&p, latest, opts.memory_limit, opts.quiet),
+            )?
+        };
+        latest = r.generation;
+        if pass == 0 {
+            report.reduce = Some(r);
+        } else {
+            report.refine.push(r);
+        }
+    }
+    report.generation = latest;
+
+    // Export.
+    let done_path = job.join("done.json");
+    let done = Done {
+        out: opts.out.clone(),
+        generation: latest,
+        bytes: 0,
+    };
+    let finished: Option<Done> = std::fs::read_to_string(&done_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let out_bytes = std::fs::metadata(&opts.out).map(|m| m.len()).ok();
+    let store = Store::open(&store_dir)?;
+    if finished
+        .as_ref()
+        .is_some_and(|d| d.out == done.out && d.generation == latest && Some(d.bytes) == out_bytes)
+    {
+        report.resumed.push("export".into());
+    } else {
+        let r = export(
+            &store,
+            &opts.out,
+            &ExportOptions {
+                generation: Some(latest),
+                quiet: opts.quiet,
+            },
+        )?;
+        let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();
+        let text = serde_json::to_string_pretty(&Done { bytes, ..done }).map_err(|e| Error::usage(e.to_string()))?;
+        write_atomic(&done_path, text.as_bytes())?;
+        report.export = Some(r);
+    }
+    let g0 = store.generation(Some(0))?;
+    let gl = store.generation(Some(latest))?;
+    report.vertices_before = g0.meshes.iter().map(|m| m.vertex_count).sum();
+    report.triangles_before = g0.meshes.iter().map(|m| m.triangle_count).sum();
+    report.vertices_after = gl.meshes.iter().map(|m| m.vertex_count).sum();
+    report.triangles_after = gl.meshes.iter().map(|m| m.triangle_count).sum();
+
+    if let Some(dir) = &opts.report {
+        report.report = Some(super::report::write_job_report(dir, &store, latest, opts, &pictures)?);
+    }
+    report.seconds = started.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+fn has_importance(store_dir: &Path, generation: u32) -> Result<bool> {
+    let s = Store::open(store_dir)?;
+    Ok(s.generation(Some(generation))?
+        .meshes
+        .iter()
+        .any(|m| m.importance.is_some()))
+}
+
+/// The heatmap and shadow-mask pictures of the importance gathered on `generation`.
+pub(crate) fn picture_paths(pictures: &Path, generation: u32) -> (PathBuf, PathBuf) {
+    (
+        pictures.join(format!("g{generation:04}-heatmap.png")),
+        pictures.join(format!("g{generation:04}-shadow-mask.png")),
+    )
+}
+
+/// Gather importance on `generation` and draw its pictures before the importance is attached.
+fn gather_with_pictures(
+    store_dir: &Path,
+    generation: u32,
+    opts: &Options,
+    pictures: &Path,
+) -> Result<importance::Report> {
+    let (heat, mask) = picture_paths(pictures, generation);
+    let weights = Weights {
+        shadows: opts.mode == Mode::Full,
+        ..opts.weights
+    };
+    importance::run_with(store_dir, Some(generation), &opts.gather(true), |proxy, imp| {
+        let img = importance::heatmap(proxy, imp, &weights, opts.width, opts.height);
+        importance::write_display_png(&img, &heat)?;
+        if let Some(m) = &imp.masks {
+            importance::write_display_png(&m.image(), &mask)?;
+        }
+        // Durable before the importance is attached: the store lists it only if the pictures exist.
+        for p in [&heat, &mask] {
+            if p.exists() {
+                std::fs::File::open(p).and_then(|f| f.sync_all()).at(p)?;
+            }
+        }
+        crate::store::sync_dir(pictures)
+    })
+}
+
+impl JobReport {
+    /// The report as text.
+    pub fn text(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        if let Some(r) = &self.import {
+            let _ = writeln!(
+                s,
+                "import: {} meshes, {} vertices, {} triangles",
+                r.meshes, r.vertices, r.triangles
+            );
+        }
+        if let Some(r) = &self.predecimate {
+            let _ = writeln!(
+                s,
+                "predecimate: {} -> {} vertices (proxy, generation {}), {:.2} s",
+                r.vertices_before, r.vertices_after, r.generation, r.seconds
+            );
+        }
+        for r in &self.importance {
+            let _ = writeln!(
+                s,
+                "importance on generation {}: {} iterations at {}x{}, {:.2} s",
+                r.generation, r.iterations, r.width, r.height, r.timings.gather
+            );
+        }
+        if let Some(r) = &self.reduce {
+            s += &r.text();
+        }
+        for r in &self.refine {
+            s += &r.text();
+        }
+        if !self.resumed.is_empty() {
+            let _ = writeln!(s, "already done: {}", self.resumed.join(", "));
+        }
+        let _ = writeln!(
+            s,
+            "wrote {} (generation {}): {} -> {} vertices, {} -> {} triangles, in {:.2} s; job in {}",
+            self.out.display(),
+            self.generation,
+            self.vertices_before,
+            self.vertices_after,
+            self.triangles_before,
+            self.triangles_after,
+            self.seconds,
+            self.job.display()
+        );
+        if let Some(r) = &self.report {
+            let _ = writeln!(
+                s,
+                "report {}: RMSE {:.4}, mean FLIP {:.4}",
+                r.index.display(),
+                r.error.rmse,
+                r.error.flip_mean
+            );
+        }
+        s
+    }
+}
