@@ -1,4 +1,9 @@
 //! `meshlight info`: what a store holds, and with `--verify` whether every chunk still checks.
+//!
+//! For a generation with importance attached (the manifest's `MeshEntry::importance`, written by
+//! [`crate::importance::run`]; `format/importance.md`), each mesh's importance sums are read back from its
+//! importance file: the same sums, under the same names, as `meshlight importance` reports
+//! ([`crate::importance::MeshReport`]), apart from `mass` and `budget`, which need the geometry.
 
 use std::fmt::Write;
 
@@ -6,6 +11,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::error::Result;
+use crate::importance::MeshImportance;
 use crate::store::{MeshReader, MeshStatus, Store};
 use crate::util::{human_bytes, Progress};
 
@@ -59,6 +65,49 @@ pub struct MeshInfo {
     pub triangles: u64,
     pub bytes_on_disk: u64,
     pub status: String,
+    /// The sums of the importance attached to this mesh's geometry; `None` if there is none (or its file
+    /// could not be read, see `importance_error`).
+    pub importance: Option<ImportanceSums>,
+    /// Why the attached importance file could not be read.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub importance_error: Option<String>,
+}
+
+/// The importance of one mesh: the sums of its raw accumulators (ALGORITHM.md section 3), named as in
+/// [`crate::importance::MeshReport`], with the gathering's parameters.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ImportanceSums {
+    /// The importance file, relative to the store.
+    pub file: String,
+    pub faces: u64,
+    /// Camera paths per pixel, and the image size, of the gathering.
+    pub iterations: u32,
+    pub width: u32,
+    pub height: u32,
+    /// `sum V_T`.
+    pub view: f64,
+    /// `sum E_T`.
+    pub irradiance: f64,
+    /// `sum S_T`.
+    pub silhouette: f64,
+    /// `ISS_M`.
+    pub shadow: f64,
+}
+
+impl ImportanceSums {
+    fn of(file: &str, m: &MeshImportance) -> ImportanceSums {
+        ImportanceSums {
+            file: file.to_string(),
+            faces: m.face_count() as u64,
+            iterations: m.iterations,
+            width: m.width,
+            height: m.height,
+            view: m.view_sum(),
+            irradiance: m.irradiance_sum(),
+            silhouette: m.silhouette_sum(),
+            shadow: m.shadow,
+        }
+    }
 }
 
 /// Describe `store`; with `verify`, read and check every chunk of every file (in parallel).
@@ -115,7 +164,36 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
                 triangles: e.triangle_count,
                 bytes_on_disk: e.file_bytes,
                 status,
+                importance: None,
+                importance_error: None,
             });
+        }
+        // Importance files are small (the proxy's faces), but one per mesh: read them in parallel.
+        let sums: Vec<(usize, std::result::Result<ImportanceSums, String>)> = g
+            .meshes
+            .par_iter()
+            .enumerate()
+            .filter_map(|(i, e)| {
+                let f = e.importance.as_deref()?;
+                let r = crate::importance::read(&store.dir().join(f))
+                    .map(|m| ImportanceSums::of(f, &m))
+                    .map_err(|err| err.to_string());
+                Some((i, r))
+            })
+            .collect();
+        for (i, r) in sums {
+            let Some(mi) = gi.per_mesh.get_mut(i) else {
+                continue;
+            };
+            match r {
+                Ok(sums) => mi.importance = Some(sums),
+                Err(why) => {
+                    if verify {
+                        verify_errors.push(why.clone());
+                    }
+                    mi.importance_error = Some(why);
+                }
+            }
         }
         if verify {
             let files: Vec<_> = g.meshes.iter().filter_map(|e| e.geometry.clone()).collect();
@@ -208,6 +286,9 @@ impl InfoReport {
                 let _ = writeln!(s, "  ... and {} more (see --json)", g.per_mesh.len() - shown);
             }
         }
+        for g in &self.generations {
+            importance_text(&mut s, g);
+        }
         if self.verified {
             if self.verify_errors.is_empty() {
                 let _ = writeln!(s, "verify: every chunk checks");
@@ -222,6 +303,71 @@ impl InfoReport {
     }
 }
 
+/// The importance table of a generation, if any of its meshes has importance attached.
+fn importance_text(s: &mut String, g: &GenerationInfo) {
+    let with: Vec<&MeshInfo> = g
+        .per_mesh
+        .iter()
+        .filter(|m| m.importance.is_some() || m.importance_error.is_some())
+        .collect();
+    let Some(first) = with.iter().find_map(|m| m.importance.as_ref()) else {
+        for m in &with {
+            let _ = writeln!(
+                s,
+                "importance of mesh {} of generation {}: {}",
+                m.mesh,
+                g.id,
+                m.importance_error.as_deref().unwrap_or("")
+            );
+        }
+        return;
+    };
+    let _ = writeln!(
+        s,
+        "importance of generation {} ({} meshes; {} iterations at {}x{}):",
+        g.id,
+        with.len(),
+        first.iterations,
+        first.width,
+        first.height
+    );
+    let _ = writeln!(
+        s,
+        "  {:>6}  {:<24} {:>10} {:>12} {:>12} {:>12} {:>12}",
+        "id", "name", "faces", "view", "irradiance", "silhouette", "shadow"
+    );
+    let shown = 50;
+    for m in with.iter().take(shown) {
+        match (&m.importance, &m.importance_error) {
+            (Some(i), _) => {
+                let _ = writeln!(
+                    s,
+                    "  {:>6}  {:<24} {:>10} {:>12.4e} {:>12.4e} {:>12.4e} {:>12.4e}",
+                    m.mesh,
+                    truncate(&m.name, 24),
+                    i.faces,
+                    i.view,
+                    i.irradiance,
+                    i.silhouette,
+                    i.shadow
+                );
+            }
+            (None, why) => {
+                let _ = writeln!(
+                    s,
+                    "  {:>6}  {:<24} unreadable: {}",
+                    m.mesh,
+                    truncate(&m.name, 24),
+                    why.as_deref().unwrap_or("")
+                );
+            }
+        }
+    }
+    if with.len() > shown {
+        let _ = writeln!(s, "  ... and {} more (see --json)", with.len() - shown);
+    }
+}
+
 fn truncate(s: &str, n: usize) -> String {
     if s.chars().count() <= n {
         s.to_string()
@@ -229,5 +375,119 @@ fn truncate(s: &str, n: usize) -> String {
         let mut t: String = s.chars().take(n - 1).collect();
         t.push('~');
         t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::generate::{write_scene, Figure1Light, Recipe};
+    use crate::importance::GatherOptions;
+
+    fn figure1(dir: &std::path::Path) -> std::path::PathBuf {
+        let store = dir.join("f1.store");
+        let recipe = Recipe::Figure1 {
+            light: Figure1Light::Point,
+            detail: 1,
+        };
+        write_scene(&recipe, &store, &Default::default()).unwrap();
+        store
+    }
+
+    fn gather(store: &std::path::Path) -> crate::importance::Report {
+        let opts = GatherOptions {
+            iterations: 2,
+            width: 24,
+            height: 18,
+            ..Default::default()
+        };
+        crate::importance::run(store, None, &opts).unwrap()
+    }
+
+    #[test]
+    fn info_reports_the_importance_sums_that_the_stage_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = figure1(dir.path());
+        let before = info(&Store::open(&store).unwrap(), false, true).unwrap();
+        assert!(before.generations[0].per_mesh.iter().all(|m| m.importance.is_none()));
+        assert!(!before.text().contains("importance of generation"));
+
+        let rep = gather(&store);
+        assert!(rep.meshes.iter().any(|m| m.view > 0.0 && m.irradiance > 0.0));
+        let r = info(&Store::open(&store).unwrap(), true, true).unwrap();
+        assert!(r.verify_errors.is_empty(), "{:?}", r.verify_errors);
+        let g = &r.generations[rep.generation as usize];
+        let with: Vec<&MeshInfo> = g.per_mesh.iter().filter(|m| m.importance.is_some()).collect();
+        assert_eq!(with.len(), rep.meshes.len());
+        for m in &rep.meshes {
+            let mi = g.per_mesh.iter().find(|x| x.mesh == m.mesh).unwrap();
+            let i = mi.importance.as_ref().unwrap();
+            assert_eq!(mi.name, m.name);
+            // The same f64 values summed in the same order: equal, not merely close.
+            assert_eq!(
+                (i.faces, i.view, i.irradiance, i.silhouette, i.shadow),
+                (m.faces, m.view, m.irradiance, m.silhouette, m.shadow),
+                "mesh {}",
+                m.name
+            );
+            assert_eq!((i.iterations, i.width, i.height), (2, 24, 18));
+            let file = &rep.files.iter().find(|f| f.0 == m.mesh).unwrap().1;
+            assert_eq!(&i.file, file);
+        }
+
+        let text = r.text();
+        assert!(text.contains(&format!(
+            "importance of generation {} ({} meshes; 2 iterations at 24x18):",
+            rep.generation,
+            rep.meshes.len()
+        )));
+        let table = &text[text.find("importance of generation").unwrap()..];
+        for m in &rep.meshes {
+            let line = table.lines().find(|l| l.contains(&m.name)).unwrap();
+            assert!(line.contains(&format!("{:.4e}", m.view)), "{line}");
+            assert!(line.contains(&format!("{:.4e}", m.shadow)), "{line}");
+        }
+
+        let json = serde_json::to_value(&r).unwrap();
+        let pm = &json["generations"][rep.generation as usize]["per_mesh"];
+        for m in &rep.meshes {
+            let j = pm.as_array().unwrap().iter().find(|x| x["mesh"] == m.mesh).unwrap();
+            assert_eq!(j["importance"]["view"].as_f64(), Some(m.view));
+            assert_eq!(j["importance"]["irradiance"].as_f64(), Some(m.irradiance));
+            assert_eq!(j["importance"]["silhouette"].as_f64(), Some(m.silhouette));
+            assert_eq!(j["importance"]["shadow"].as_f64(), Some(m.shadow));
+            assert!(j.get("importance_error").is_none());
+        }
+    }
+
+    #[test]
+    fn a_damaged_importance_file_is_reported_not_fatal() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = figure1(dir.path());
+        let rep = gather(&store);
+        let (mesh, file) = rep.files[0].clone();
+        let path = store.join(&file);
+        let mut bytes = std::fs::read(&path).unwrap();
+        let k = bytes.len() / 2;
+        bytes[k] ^= 0x5a;
+        std::fs::write(&path, &bytes).unwrap();
+
+        let s = Store::open(&store).unwrap();
+        let r = info(&s, false, true).unwrap();
+        let g = &r.generations[rep.generation as usize];
+        let mi = g.per_mesh.iter().find(|m| m.mesh == mesh).unwrap();
+        assert!(mi.importance.is_none());
+        let why = mi.importance_error.as_deref().unwrap();
+        assert!(why.contains(&file), "{why}");
+        assert!(r.text().contains("unreadable"));
+        // The others still report; --verify counts the damaged file as failed.
+        assert_eq!(
+            g.per_mesh.iter().filter(|m| m.importance.is_some()).count(),
+            rep.files.len() - 1
+        );
+        assert!(r.verify_errors.is_empty());
+        let v = info(&s, true, true).unwrap();
+        assert_eq!(v.verify_errors.len(), 1);
+        assert!(v.verify_errors[0].contains(&file));
     }
 }
