@@ -139,9 +139,14 @@ pub(crate) fn write_job_report(
         .scene
         .file_name()
         .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    // File names only: the page is the same wherever the job ran.
+    let file_name = |p: &Path| {
+        p.file_name()
+            .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())
+    };
     let summary = vec![
-        ("scene".to_string(), opts.scene.display().to_string()),
-        ("output".to_string(), opts.out.display().to_string()),
+        ("scene".to_string(), file_name(&opts.scene)),
+        ("output".to_string(), file_name(&opts.out)),
         ("mode".to_string(), opts.mode.name().to_string()),
         ("reduction".to_string(), format!("{}", opts.reduction)),
         (

@@ -180,6 +180,21 @@ impl Options {
     }
 }
 
+/// Name of the environment variable that makes the job stop at a task boundary and wait there, so that
+/// the crash tests can kill it at exactly that moment. Boundaries are named after the task just finished:
+/// `import`, `predecimate`, `importance-gN`, `reduce`, `refine-N`, `export`, `report`.
+pub const PAUSE_AT: &str = "MESHLIGHT_TEST_PAUSE_AT";
+
+/// A task boundary: with [`PAUSE_AT`] naming it, say so on stderr and wait to be killed.
+fn checkpoint(name: &str) {
+    if std::env::var(PAUSE_AT).is_ok_and(|v| v == name) {
+        eprintln!("meshlight: paused at {name}");
+        loop {
+            std::thread::sleep(std::time::Duration::from_secs(3600));
+        }
+    }
+}
+
 /// Write `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the directory).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     use std::io::Write;
@@ -264,6 +279,11 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     remove_stale_temporaries(&plan_path);
     remove_stale_temporaries(&job.join("done.json"));
     remove_stale_temporaries(&opts.out);
+    if let Some(dir) = &opts.report {
+        for name in crate::report::FILES {
+            remove_stale_temporaries(&dir.join(name));
+        }
+    }
 
     let mut report = JobReport {
         job: job.clone(),
@@ -302,6 +322,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
         )?;
         report.import = Some(r);
     }
+    checkpoint("import");
 
     // Predecimate.
     let find = |stage: &str| -> Result<Vec<u32>> {
@@ -333,6 +354,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
             id
         }
     };
+    checkpoint("predecimate");
 
     // Importance on the proxy, then reduce; each refinement pass gathers on the latest and reduces again.
     let needs_importance = opts.mode != Mode::Geometric;
@@ -372,6 +394,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
                     .importance
                     .push(gather_with_pictures(&store_dir, latest, opts, &pictures)?);
             }
+            checkpoint(&format!("importance-g{latest}"));
         }
         let source = needs_importance.then_some(latest);
         let r = if pass == 0 {
@@ -389,8 +412,10 @@ pub fn run(opts: &Options) -> Result<JobReport> {
         latest = r.generation;
         if pass == 0 {
             report.reduce = Some(r);
+            checkpoint("reduce");
         } else {
             report.refine.push(r);
+            checkpoint(&format!("refine-{pass}"));
         }
     }
     report.generation = latest;
@@ -426,6 +451,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
         write_atomic(&done_path, text.as_bytes())?;
         report.export = Some(r);
     }
+    checkpoint("export");
     let g0 = store.generation(Some(0))?;
     let gl = store.generation(Some(latest))?;
     report.vertices_before = g0.meshes.iter().map(|m| m.vertex_count).sum();
@@ -435,6 +461,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
 
     if let Some(dir) = &opts.report {
         report.report = Some(super::report::write_job_report(dir, &store, latest, opts, &pictures)?);
+        checkpoint("report");
     }
     report.seconds = started.elapsed().as_secs_f64();
     Ok(report)

@@ -30,6 +30,9 @@ pub fn ppd(dist: f32, resolution_x: f32, width: f32) -> f32 {
     dist * (resolution_x / width) * (std::f32::consts::PI / 180.0)
 }
 
+/// The largest pixels per degree accepted (the filters grow linearly with it).
+pub const MAX_PPD: f32 = 10_000.0;
+
 const PI: f32 = std::f32::consts::PI;
 const QC: f32 = 0.7;
 const PC: f32 = 0.4;
@@ -245,10 +248,11 @@ fn filter_cols<S: Sync, T: Send + Copy + Default>(
 
 /// The per-pixel ꟻLIP error map (values in [0, 1], row-major) between a reference and a test image of
 /// encoded sRGB colours, both `width × height`, at `ppd` pixels per degree. Values outside [0, 1] and NaN
-/// are clamped first. An empty or inconsistent input (pixel counts not `width × height`) gives an empty map.
+/// are clamped first. An empty or inconsistent input (pixel counts not `width × height`, `ppd` not in
+/// (0, [`MAX_PPD`]]) gives an empty map.
 pub fn flip_map(reference: &[[f32; 3]], test: &[[f32; 3]], width: usize, height: usize, ppd: f32) -> Vec<f32> {
     let n = width.checked_mul(height).unwrap_or(0);
-    if n == 0 || reference.len() != n || test.len() != n || !(ppd > 0.0 && ppd.is_finite()) {
+    if n == 0 || reference.len() != n || test.len() != n || !(ppd > 0.0 && ppd <= MAX_PPD) {
         return Vec::new();
     }
     let (w, h) = (width, height);

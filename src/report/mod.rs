@@ -40,6 +40,15 @@ pub const REDUCED_FILE: &str = "reduced.png";
 pub const DIFFERENCE_FILE: &str = "difference.png";
 pub const HEATMAP_FILE: &str = "heatmap.png";
 pub const SHADOW_MASK_FILE: &str = "shadow_mask.png";
+/// Every file a report may consist of.
+pub const FILES: [&str; 6] = [
+    INDEX_FILE,
+    ORIGINAL_FILE,
+    REDUCED_FILE,
+    DIFFERENCE_FILE,
+    HEATMAP_FILE,
+    SHADOW_MASK_FILE,
+];
 
 /// One line of the per-mesh table.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]

@@ -33,8 +33,8 @@ struct Case {
     h: usize,
     reference: Vec<[f32; 3]>,
     test: Vec<[f32; 3]>,
-    /// mean, max, pixel (0, 0), pixel (w / 2, h / 2) from `flip_evaluator` 1.7 (`evaluate(ref, test,
-    /// "LDR", applyMagma=False)` on float32 sRGB arrays).
+    /// mean, max, pixel (0, 0), pixel (w / 2, h / 2) printed by `flip_reference.py`: `flip_evaluator` 1.7
+    /// (`evaluate(ref, test, "LDR", applyMagma=False)` on float32 sRGB arrays).
     expected: [f64; 4],
 }
 
@@ -162,6 +162,8 @@ fn flip_handles_degenerate_input() {
     assert!(flip_map(&[], &[], 0, 0, ppd).is_empty());
     assert!(flip_map(&[[0.0; 3]; 3], &[[0.0; 3]; 4], 2, 2, ppd).is_empty());
     assert!(flip_map(&[[0.0; 3]; 4], &[[0.0; 3]; 4], 2, 2, 0.0).is_empty());
+    assert!(flip_map(&[[0.0; 3]; 4], &[[0.0; 3]; 4], 2, 2, f32::NAN).is_empty());
+    assert!(flip_map(&[[0.0; 3]; 4], &[[0.0; 3]; 4], 2, 2, 1e30).is_empty());
     assert!(flip_map(&[[0.0; 3]; 4], &[[0.0; 3]; 4], usize::MAX, 2, ppd).is_empty());
     // NaN, infinities and out-of-range values are clamped, never propagated.
     let odd = [[f32::NAN, f32::INFINITY, -1.0], [2.0, f32::NEG_INFINITY, 0.5]];

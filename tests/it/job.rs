@@ -1,0 +1,293 @@
+//! The main job, `meshlight run`: output bytes independent of interruptions (SIGKILL at every task
+//! boundary and at random moments), nothing left behind that the manifest does not list, changed options
+//! refused, and the paper's figure-1 claims on the generated scene.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use meshlight::generate::{write_scene, Figure1Light, GenOptions, Recipe};
+use meshlight::store::Store;
+
+fn meshlight() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_meshlight"))
+}
+
+/// A small figure-1 scene as GLB in `dir`.
+fn small_scene(dir: &Path, detail: u32) -> PathBuf {
+    let staging = dir.join("gen.store");
+    write_scene(
+        &Recipe::Figure1 {
+            light: Figure1Light::Point,
+            detail,
+        },
+        &staging,
+        &GenOptions {
+            overwrite: true,
+            quiet: true,
+        },
+    )
+    .unwrap();
+    let scene = dir.join("scene.glb");
+    meshlight::export::export(
+        &Store::open(&staging).unwrap(),
+        &scene,
+        &meshlight::export::ExportOptions {
+            generation: None,
+            quiet: true,
+        },
+    )
+    .unwrap();
+    std::fs::remove_dir_all(&staging).unwrap();
+    scene
+}
+
+/// The job's command line: small enough to run many times, with one refinement pass and a report.
+fn job_args(scene: &Path, out: &Path, job: &Path, report: &Path) -> Vec<String> {
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    vec![
+        "run".into(),
+        s(scene),
+        s(out),
+        "--job".into(),
+        s(job),
+        "--reduction".into(),
+        "0.9".into(),
+        "--iterations".into(),
+        "4".into(),
+        "--width".into(),
+        "64".into(),
+        "--height".into(),
+        "48".into(),
+        "--passes".into(),
+        "1".into(),
+        "--report".into(),
+        s(report),
+        "--report-spp".into(),
+        "4".into(),
+        "--quiet".into(),
+    ]
+}
+
+/// Output, job and report of one run, in a directory of its own, under the same names in every run.
+fn paths(dir: &Path, run: &str) -> (PathBuf, PathBuf, PathBuf) {
+    let d = dir.join(run);
+    std::fs::create_dir_all(&d).unwrap();
+    (d.join("out.glb"), d.join("out.job"), d.join("report"))
+}
+
+fn spawn(args: &[String], pause_at: Option<&str>) -> Child {
+    let mut c = meshlight();
+    c.args(args).stdout(Stdio::null()).stderr(Stdio::piped());
+    if let Some(p) = pause_at {
+        c.env(meshlight::job::run::PAUSE_AT, p);
+    }
+    c.spawn().unwrap()
+}
+
+fn kill9(child: &mut Child) {
+    // SIGKILL: no destructor, no flush, no cleanup runs.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGKILL);
+    }
+    let _ = child.wait();
+}
+
+/// Every file under `dir`, relative.
+fn files_under(dir: &Path) -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(rd) = std::fs::read_dir(&d) else { continue };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(p.strip_prefix(dir).unwrap().to_string_lossy().into_owned());
+            }
+        }
+    }
+    out
+}
+
+/// The store lists every file it holds (beside its manifest, lock and scene file).
+fn assert_no_unlisted_files(store: &Path) {
+    let s = Store::open(store).unwrap();
+    let listed = s.manifest().listed_files();
+    for f in files_under(store) {
+        let ok = listed.contains(&f) || f == "MANIFEST" || f == "LOCK" || f == s.manifest().scene;
+        assert!(ok, "{}: {f} is not listed in the manifest", store.display());
+    }
+}
+
+fn assert_no_temporaries(dirs: &[&Path]) {
+    for d in dirs {
+        for f in files_under(d) {
+            assert!(
+                !f.contains(".tmp") && !f.contains(".importing"),
+                "{}: left {f}",
+                d.display()
+            );
+        }
+    }
+}
+
+/// Run the job to the end from whatever state `job` is in.
+fn finish(args: &[String]) {
+    let out = meshlight().args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "resumed run failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+struct Outcome {
+    out: Vec<u8>,
+    report: Vec<(String, Vec<u8>)>,
+}
+
+fn outcome(out: &Path, report: &Path) -> Outcome {
+    Outcome {
+        out: std::fs::read(out).unwrap(),
+        report: files_under(report)
+            .into_iter()
+            .map(|f| {
+                let b = std::fs::read(report.join(&f)).unwrap();
+                (f, b)
+            })
+            .collect(),
+    }
+}
+
+fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
+    assert!(a.out == b.out, "{what}: the output differs from the uninterrupted run");
+    assert_eq!(
+        a.report.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        b.report.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        "{what}: report files"
+    );
+    for ((name, x), (_, y)) in a.report.iter().zip(&b.report) {
+        assert!(x == y, "{what}: report file {name} differs");
+    }
+}
+
+#[test]
+fn a_killed_job_resumes_to_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_scene(dir.path(), 1);
+    let reference = {
+        let (out, job, rep) = paths(dir.path(), "ref");
+        let args = job_args(&scene, &out, &job, &rep);
+        let t0 = Instant::now();
+        finish(&args);
+        let elapsed = t0.elapsed();
+        assert_no_unlisted_files(&job.join("store"));
+        // Running it again finds everything done and changes nothing.
+        let before = outcome(&out, &rep);
+        finish(&args);
+        assert_same(&before, &outcome(&out, &rep), "rerun of a finished job");
+        (before, elapsed)
+    };
+    let (reference, elapsed) = reference;
+
+    // At every task boundary: the job waits there, is killed, and is resumed.
+    let boundaries = [
+        "import",
+        "predecimate",
+        "importance-g1",
+        "reduce",
+        "importance-g2",
+        "refine-1",
+        "export",
+        "report",
+    ];
+    for (i, b) in boundaries.iter().enumerate() {
+        let (out, job, rep) = paths(dir.path(), &format!("b{i}"));
+        let args = job_args(&scene, &out, &job, &rep);
+        let mut child = spawn(&args, Some(b));
+        let mut stderr = child.stderr.take().unwrap();
+        // Wait for the pause message (the job stops there until killed).
+        let mut seen = String::new();
+        let t0 = Instant::now();
+        while !seen.contains("paused at") {
+            let mut buf = [0u8; 256];
+            let n = std::io::Read::read(&mut stderr, &mut buf).unwrap();
+            assert!(n > 0, "job ended before reaching boundary {b}: {seen}");
+            seen += &String::from_utf8_lossy(&buf[..n]);
+            assert!(t0.elapsed() < Duration::from_secs(300), "boundary {b} never reached");
+        }
+        kill9(&mut child);
+        finish(&args);
+        assert_same(&reference, &outcome(&out, &rep), &format!("killed at boundary {b}"));
+        assert_no_unlisted_files(&job.join("store"));
+        assert_no_temporaries(&[&job, &rep, dir.path()]);
+    }
+
+    // At random moments, repeatedly on the same job until it finishes on its own.
+    let mut rng = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move || {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        rng
+    };
+    let total_ms = elapsed.as_millis().max(50) as u64;
+    let mut all_kills = 0;
+    for round in 0..8 {
+        let (out, job, rep) = paths(dir.path(), &format!("r{round}"));
+        let args = job_args(&scene, &out, &job, &rep);
+        let mut kills = 0;
+        for _ in 0..6 {
+            let mut child = spawn(&args, None);
+            std::thread::sleep(Duration::from_millis(next() % total_ms));
+            if child.try_wait().unwrap().is_some() {
+                break;
+            }
+            kill9(&mut child);
+            kills += 1;
+        }
+        finish(&args);
+        all_kills += kills;
+        assert_same(
+            &reference,
+            &outcome(&out, &rep),
+            &format!("round {round}, {kills} kills"),
+        );
+        assert_no_unlisted_files(&job.join("store"));
+        assert_no_temporaries(&[&job, &rep, dir.path()]);
+    }
+    assert!(
+        all_kills >= 8,
+        "only {all_kills} random kills landed before the job finished"
+    );
+}
+
+#[test]
+fn changed_options_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_scene(dir.path(), 1);
+    let (out, job, rep) = (
+        dir.path().join("o.glb"),
+        dir.path().join("o.job"),
+        dir.path().join("rep"),
+    );
+    let mut args = job_args(&scene, &out, &job, &rep);
+    let mut child = spawn(&args, Some("predecimate"));
+    let mut stderr = child.stderr.take().unwrap();
+    let mut buf = [0u8; 64];
+    let _ = std::io::Read::read(&mut stderr, &mut buf).unwrap();
+    kill9(&mut child);
+    let r = args.iter().position(|a| a == "--reduction").unwrap();
+    args[r + 1] = "0.8".into();
+    let o = meshlight().args(&args).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("reduction") && err.contains("0.9") && err.contains("0.8"),
+        "{err}"
+    );
+    assert!(err.contains(&job.display().to_string()), "{err}");
+}
