@@ -1,18 +1,36 @@
 //! The built-in demo: the paper's figure 1 situation (a visible mesh, and a mesh outside the camera's view
-//! whose shadow falls into it) generated as a GLB scene, then run through the main job as far as it is
-//! built: import into a store, pre-decimate it into the proxy, gather importance on the proxy, draw the
-//! importance heatmap and the shadow mask, and export the proxy.
+//! whose shadow falls into it) generated as a GLB scene, then reduced by 95% with the main job
+//! ([`crate::job::run`]: import, predecimate, importance, reduce, export) and its report, and, for
+//! comparison, by the two baselines of the paper (`illumination`: no shadow terms; `geometric`: quadric
+//! error alone) at the same vertex total, with the image error of each against the original render.
 
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use crate::error::{Error, IoContext, Result};
+use crate::error::{IoContext, Result};
 use crate::export::{export, ExportOptions};
 use crate::generate::{write_scene, Figure1Light, GenOptions, Recipe, DEFAULT_DETAIL};
-use crate::info::{info, InfoReport};
-use crate::ingest::{import, ImportOptions, ImportReport};
+use crate::importance::Weights;
+use crate::job::reduce::Mode;
+use crate::job::run::{JobReport, Options};
 use crate::store::Store;
+
+/// The demo's reduction.
+pub const DEMO_REDUCTION: f64 = 0.95;
+
+/// One mode's result.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModeResult {
+    pub mode: Mode,
+    pub output: PathBuf,
+    pub report: PathBuf,
+    /// Vertices of the out-of-view caster, and of the whole scene, after the reduction.
+    pub caster_vertices: u64,
+    pub vertices: u64,
+    pub rmse: f64,
+    pub flip_mean: f64,
+}
 
 /// What the demo made.
 #[derive(Clone, Debug, Serialize)]
@@ -20,42 +38,33 @@ pub struct DemoReport {
     pub dir: PathBuf,
     /// The generated input scene.
     pub scene: PathBuf,
-    /// The store it was imported into.
-    pub store: PathBuf,
-    /// The exported result.
-    pub output: PathBuf,
-    pub import: ImportReport,
-    pub predecimate: crate::job::predecimate::Report,
-    pub importance: crate::importance::Report,
-    /// The importance heatmap (red high, blue low) and the shadow mask (white: silhouette importance
-    /// recorded; red: suppressed by outshining; blue: shadow without silhouette).
-    pub heatmap: PathBuf,
-    pub shadow_mask: PathBuf,
-    pub info: InfoReport,
+    /// The main job (mode full) with its report.
+    pub job: JobReport,
+    /// Full, illumination and geometric, in that order.
+    pub modes: Vec<ModeResult>,
 }
 
 impl DemoReport {
     /// The report as text.
     pub fn text(&self) -> String {
         let mut s = format!(
-            "demo in {dir}\n  scene       {scene} (figure 1: a visible mesh, a caster outside the view, a floor, a point light)\n  \
-             store       {store}: {m} meshes, {v0} vertices imported, {v1} in the proxy\n  \
-             importance  {heat} (heatmap), {mask} (shadow mask)\n  output      {out} (the proxy)\n",
+            "demo in {dir}: the figure-1 scene ({scene}: a visible mesh, a caster outside the view whose shadow \
+             is seen, a floor, a point light) reduced by {r}%\n",
             dir = self.dir.display(),
             scene = self.scene.display(),
-            store = self.store.display(),
-            heat = self.heatmap.display(),
-            mask = self.shadow_mask.display(),
-            out = self.output.display(),
-            m = self.info.meshes,
-            v0 = self.predecimate.vertices_before,
-            v1 = self.predecimate.vertices_after,
+            r = DEMO_REDUCTION * 100.0,
         );
-        s += "  mesh                 view   irradiance   silhouette       shadow\n";
-        for m in &self.importance.meshes {
+        s += &self.job.text();
+        s += "  mode           caster vertices   scene vertices     RMSE  mean FLIP  report\n";
+        for m in &self.modes {
             s += &format!(
-                "  {:<12} {:>12.3e} {:>12.3e} {:>12.3e} {:>12.3e}\n",
-                m.name, m.view, m.irradiance, m.silhouette, m.shadow
+                "  {:<14} {:>15} {:>16} {:>8.4} {:>10.4}  {}\n",
+                m.mode.name(),
+                m.caster_vertices,
+                m.vertices,
+                m.rmse,
+                m.flip_mean,
+                m.report.display()
             );
         }
         s
@@ -82,72 +91,60 @@ pub fn run(dir: &Path, memory_limit: u64, quiet: bool) -> Result<DemoReport> {
     )?;
     std::fs::remove_dir_all(&staging).at(&staging)?;
 
-    let store = dir.join("store");
-    let import = import(
-        &scene,
-        &store,
-        &ImportOptions {
-            memory_limit,
-            force: true,
-            quiet,
-        },
-    )?;
-    if !import.failed_meshes.is_empty() {
-        return Err(Error::usage(format!(
-            "demo scene has failed meshes: {:?}",
-            import.failed_meshes
-        )));
-    }
-    let predecimate = crate::job::predecimate::run(
-        &store,
-        &crate::job::predecimate::Options {
-            target: crate::job::predecimate::Target::Reduction(0.9),
+    let mut job = None;
+    let mut modes = Vec::new();
+    for mode in [Mode::Full, Mode::Illumination, Mode::Geometric] {
+        let name = mode.name();
+        let out = dir.join(format!("reduced-{name}.glb"));
+        let job_dir = dir.join(format!("job-{name}"));
+        // A new scene file: the old job's plan would not fit it.
+        if job_dir.exists() {
+            std::fs::remove_dir_all(&job_dir).at(&job_dir)?;
+        }
+        let report_dir = dir.join(format!("report-{name}"));
+        let r = crate::job::run::run(&Options {
+            scene: scene.clone(),
+            out: out.clone(),
+            job: Some(job_dir),
+            reduction: DEMO_REDUCTION,
+            mode,
+            weights: Weights::default(),
+            iterations: 32,
+            passes: 0,
+            width: 400,
+            height: 300,
+            seed: 0,
+            max_depth: 16,
             vertex_threshold: crate::job::predecimate::DEFAULT_VERTEX_THRESHOLD,
+            cull_invisible: false,
+            report: Some(report_dir.clone()),
+            report_spp: 64,
             memory_limit,
             quiet,
-        },
-    )?;
-    let gather = crate::importance::GatherOptions {
-        iterations: 32,
-        width: 400,
-        height: 300,
-        ..Default::default()
-    };
-    let importance = crate::importance::run(&store, None, &gather)?;
-    // The pictures come from the same gathering (same seed, so the same importance) with masks kept.
-    let s = Store::open(&store)?;
-    let proxy = crate::trace::ProxyScene::load(&s, None)?;
-    let imp = crate::importance::gather(&proxy, &crate::importance::GatherOptions { masks: true, ..gather })?;
-    let heatmap = dir.join("importance.png");
-    let shadow_mask = dir.join("shadow-mask.png");
-    let weights = crate::importance::Weights::default();
-    crate::importance::write_display_png(
-        &crate::importance::heatmap(&proxy, &imp, &weights, gather.width, gather.height),
-        &heatmap,
-    )?;
-    if let Some(m) = &imp.masks {
-        crate::importance::write_display_png(&m.image(), &shadow_mask)?;
+        })?;
+        let store = Store::open(&r.store)?;
+        let caster = store.scene().meshes.iter().position(|m| m.name == "caster");
+        let g = store.generation(Some(r.generation))?;
+        let caster_vertices = caster.and_then(|i| g.meshes.get(i)).map_or(0, |m| m.vertex_count);
+        let error = r.report.as_ref().map(|f| f.error).unwrap_or_default();
+        modes.push(ModeResult {
+            mode,
+            output: out,
+            report: report_dir.join(crate::report::INDEX_FILE),
+            caster_vertices,
+            vertices: r.vertices_after,
+            rmse: error.rmse,
+            flip_mean: error.flip_mean,
+        });
+        if job.is_none() {
+            job = Some(r);
+        }
     }
-    let info = info(&s, true, quiet)?;
-    let output = dir.join("proxy.glb");
-    export(
-        &s,
-        &output,
-        &ExportOptions {
-            generation: None,
-            quiet,
-        },
-    )?;
+    let job = job.ok_or_else(|| crate::Error::usage("the demo ran no job"))?;
     Ok(DemoReport {
         dir: dir.to_path_buf(),
         scene,
-        store,
-        output,
-        import,
-        predecimate,
-        importance,
-        heatmap,
-        shadow_mask,
-        info,
+        job,
+        modes,
     })
 }

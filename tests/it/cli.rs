@@ -8,7 +8,18 @@ pub fn meshlight() -> Command {
 
 #[test]
 fn every_command_has_help() {
-    for cmd in ["import", "export", "info", "demo"] {
+    for cmd in [
+        "import",
+        "export",
+        "info",
+        "demo",
+        "run",
+        "predecimate",
+        "importance",
+        "reduce",
+        "refine",
+        "render",
+    ] {
         let out = meshlight().args([cmd, "--help"]).output().unwrap();
         assert!(out.status.success(), "{cmd} --help failed");
         let text = String::from_utf8_lossy(&out.stdout);
@@ -155,7 +166,7 @@ fn importance_prints_the_same_importance_whatever_the_thread_count() {
 
 /// The README's main command, end to end.
 #[test]
-fn the_demo_writes_its_scene_store_pictures_and_proxy() {
+fn the_demo_reduces_the_figure_1_scene_in_three_modes_with_reports() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("demo");
     let out = meshlight().args(["demo", "--json"]).arg(&dir).output().unwrap();
@@ -163,20 +174,26 @@ fn the_demo_writes_its_scene_store_pictures_and_proxy() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for f in [
         "scene.glb",
-        "importance.png",
-        "shadow-mask.png",
-        "proxy.glb",
-        "store/MANIFEST",
+        "reduced-full.glb",
+        "reduced-illumination.glb",
+        "reduced-geometric.glb",
+        "report-full/index.html",
+        "report-full/heatmap.png",
+        "report-full/shadow_mask.png",
+        "report-full/difference.png",
+        "job-full/store/MANIFEST",
     ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
-    let meshes = v["importance"]["meshes"].as_array().unwrap();
-    let shadow = |name: &str| {
-        meshes.iter().find(|m| m["name"] == name).unwrap()["shadow"]
-            .as_f64()
-            .unwrap()
-    };
-    // The caster is outside the view; only its shadow is seen.
-    assert!(shadow("caster") > shadow("floor"));
-    assert!(v["info"]["verify_errors"].as_array().unwrap().is_empty());
+    let modes = v["modes"].as_array().unwrap();
+    let get = |mode: &str, key: &str| modes.iter().find(|m| m["mode"] == mode).unwrap()[key].as_f64().unwrap();
+    // The paper's figure 1: the caster outside the view keeps its shadow's silhouette only with the
+    // shadow terms, at the same vertex total.
+    assert_eq!(get("full", "vertices"), get("illumination", "vertices"));
+    assert!(
+        get("full", "caster_vertices") >= 2.0 * get("illumination", "caster_vertices"),
+        "{modes:?}"
+    );
+    assert!(get("full", "rmse") < get("illumination", "rmse"), "{modes:?}");
+    assert!(get("full", "flip_mean") < get("illumination", "flip_mean"), "{modes:?}");
 }
