@@ -10,7 +10,7 @@
 //! - the peak resident memory our run added (Linux: VmHWM after resetting it through
 //!   /proc/self/clear_refs, minus VmRSS before).
 //!
-//! Usage: `cargo run --release --example bench_decimate -- [--sphere] [--samples N] [--reductions 0.9,0.99]
+//! Usage: `cargo run --release --example bench_decimate -- [--sphere] [--ours-only] [--samples N] [--reductions 0.9,0.99]
 //! [--min-cos C] [--border-weight W] MESH.obj|ply ...`
 //! Meshes are read with meshlight's own importer into a temporary store. `--sphere` adds a generated
 //! noisy sphere of about two million triangles. `tools/bench_decimate.sh` fetches the Stanford dragon
@@ -29,6 +29,7 @@ use meshlight::store::Store;
 fn main() {
     let mut files: Vec<PathBuf> = Vec::new();
     let mut sphere = false;
+    let mut ours_only = false;
     let mut samples = 200_000usize;
     let mut reductions = vec![0.9, 0.99];
     let mut opts = decimate::Options::default();
@@ -36,6 +37,7 @@ fn main() {
     while let Some(a) = args.next() {
         match a.as_str() {
             "--sphere" => sphere = true,
+            "--ours-only" => ours_only = true,
             "--min-cos" => {
                 opts.min_normal_cos = args.next().and_then(|s| s.parse().ok()).unwrap_or(opts.min_normal_cos)
             }
@@ -96,6 +98,15 @@ fn main() {
                 s = Some(out);
             }
             let Some(s) = s else { continue };
+            if ours_only {
+                println!(
+                    "| {name} | {:.0}% | ours {:.1} ms (engine {:.1}) |",
+                    r * 100.0,
+                    ours * 1e3,
+                    engine * 1e3
+                );
+                continue;
+            }
 
             let flat: Vec<u32> = m.triangles().iter().flatten().copied().collect();
             let bytes: &[u8] = bytemuck::cast_slice(m.positions());
