@@ -496,6 +496,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 ..Default::default()
             };
             let generation = parse_generation(generation)?;
+            meshlight::importance::check_memory(store, generation, memory_limit)?;
             let pictures = heatmap.is_some() || shadow_mask.is_some();
             let opts = meshlight::importance::GatherOptions {
                 masks: pictures,

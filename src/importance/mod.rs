@@ -31,7 +31,7 @@ pub use combine::{face_areas, vertex_densities, Weights};
 pub use file::{read, write, ImportanceMeta, STREAM_ESTIMATES, STREAM_IRRADIANCE, STREAM_SILHOUETTE, STREAM_VIEW};
 pub use gather::{gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, OUTSHINE_RATIO};
 pub use picture::{heatmap, to_display_radiance, write_display_png, HEATMAP_DECADES};
-pub use stage::{run, run_with, MeshReport, Report, Timings};
+pub use stage::{check_memory, run, run_with, MeshReport, Report, Timings};
 
 /// The raw accumulators of one mesh (ALGORITHM.md section 3), with the gathering's parameters and the
 /// scene means that the combination (section 4) divides by. This is what an importance file holds.

@@ -63,6 +63,34 @@ pub struct Report {
     pub timings: Timings,
 }
 
+/// Peak memory of loading a generation as the in-memory proxy scene and gathering on it, per triangle
+/// and per vertex of its meshes (measured: 109 bytes a triangle all told on a 7.5M-triangle proxy).
+const PROXY_BYTES_PER_TRIANGLE: u64 = 96;
+const PROXY_BYTES_PER_VERTEX: u64 = 32;
+
+/// Check that `generation` fits in `memory_limit` as the in-memory proxy scene: the one stage that holds a
+/// whole scene in memory says so before it starts, rather than going past the limit.
+pub fn check_memory(store_dir: &Path, generation: Option<u32>, memory_limit: u64) -> Result<()> {
+    let store = Store::open(store_dir)?;
+    let g = store.generation(generation)?;
+    let need: u64 = g
+        .meshes
+        .iter()
+        .map(|m| m.triangle_count * PROXY_BYTES_PER_TRIANGLE + m.vertex_count * PROXY_BYTES_PER_VERTEX)
+        .sum();
+    if need > memory_limit {
+        return Err(crate::error::Error::Memory {
+            what: format!(
+                "generation {} as the in-memory proxy scene (pre-decimate further, or raise --memory-limit)",
+                g.id
+            ),
+            needed: need,
+            limit: memory_limit,
+        });
+    }
+    Ok(())
+}
+
 /// Run the importance stage on `generation` (the latest when `None`) of the store at `store_dir`.
 pub fn run(store_dir: &Path, generation: Option<u32>, opts: &GatherOptions) -> Result<Report> {
     run_with(store_dir, generation, opts, |_, _| Ok(()))

@@ -80,6 +80,7 @@ pub fn pass(dir: &Path, opts: &Options) -> Result<Pass> {
     let imp = if has_importance {
         None
     } else {
+        importance::check_memory(dir, Some(latest.id), opts.memory_limit)?;
         Some(importance::run(dir, Some(latest.id), &opts.gather)?)
     };
     let reduce = reduce::run(dir, &options_like(&p, latest.id, opts.memory_limit, opts.quiet))?;

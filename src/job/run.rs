@@ -490,6 +490,7 @@ fn gather_with_pictures(
     opts: &Options,
     pictures: &Path,
 ) -> Result<importance::Report> {
+    importance::check_memory(store_dir, Some(generation), opts.memory_limit)?;
     let (heat, mask) = picture_paths(pictures, generation);
     let weights = Weights {
         shadows: opts.mode == Mode::Full,

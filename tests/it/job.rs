@@ -291,3 +291,120 @@ fn changed_options_are_refused_by_name() {
     );
     assert!(err.contains(&job.display().to_string()), "{err}");
 }
+
+#[test]
+fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
+    use meshlight::job::{predecimate, reduce, refine};
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_scene(dir.path(), 1);
+    let store = dir.path().join("store");
+    meshlight::ingest::import(
+        &scene,
+        &store,
+        &meshlight::ingest::ImportOptions {
+            memory_limit: 1 << 30,
+            force: false,
+            quiet: true,
+        },
+    )
+    .unwrap();
+    predecimate::run(
+        &store,
+        &predecimate::Options {
+            target: predecimate::Target::Reduction(0.9),
+            vertex_threshold: 100,
+            memory_limit: 1 << 30,
+            quiet: true,
+        },
+    )
+    .unwrap();
+    let opts = |mode, source| reduce::Options {
+        target: predecimate::Target::Reduction(0.9),
+        mode,
+        weights: meshlight::importance::Weights::default(),
+        source,
+        vertex_threshold: 100,
+        min_vertices: 4,
+        cull_invisible: false,
+        memory_limit: 1 << 30,
+        quiet: true,
+        stage: "reduce".into(),
+    };
+    // Without importance there is nothing to drive the reduction: an error that says what to run.
+    let err = reduce::run(&store, &opts(reduce::Mode::Full, None))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("meshlight importance"), "{err}");
+
+    let gather = meshlight::importance::GatherOptions {
+        iterations: 4,
+        width: 64,
+        height: 48,
+        ..Default::default()
+    };
+    // The proxy is the one whole scene held in memory: a limit it cannot fit is refused up front.
+    let err = meshlight::importance::check_memory(&store, Some(1), 1000)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("generation 1") && err.contains("memory-limit"), "{err}");
+    meshlight::importance::check_memory(&store, Some(1), 1 << 30).unwrap();
+    meshlight::importance::run(&store, Some(1), &gather).unwrap();
+    let full = reduce::run(&store, &opts(reduce::Mode::Full, None)).unwrap();
+    assert_eq!(full.source, Some(1));
+    assert_eq!(full.failed, 0);
+    // Budgets sum to the target, and the meshes reach them (a seam collapse may land one below).
+    assert_eq!(full.budget_total, full.target, "{:?}", full.budget_note);
+    let reduced: u64 = full
+        .meshes
+        .iter()
+        .filter(|m| m.budget_share > 0.0)
+        .map(|m| m.vertices_after)
+        .sum();
+    assert!(
+        reduced <= full.target && reduced + 3 >= full.target,
+        "{reduced} of {}",
+        full.target
+    );
+    let share: f64 = full.meshes.iter().map(|m| m.budget_share).sum();
+    assert!((share - 1.0).abs() < 1e-9, "{share}");
+    let caster = |r: &reduce::Report| r.meshes.iter().find(|m| m.name == "caster").unwrap().vertices_after;
+
+    let illum = reduce::run(&store, &opts(reduce::Mode::Illumination, Some(1))).unwrap();
+    assert!(
+        caster(&full) >= 2 * caster(&illum),
+        "{} vs {}",
+        caster(&full),
+        caster(&illum)
+    );
+    // Geometric: the same reduction for every reducible mesh, no importance read.
+    let geo = reduce::run(&store, &opts(reduce::Mode::Geometric, None)).unwrap();
+    assert_eq!(geo.source, None);
+    for m in geo.meshes.iter().filter(|m| m.vertices_before > 100) {
+        assert_eq!(m.budget, (m.vertices_before as f64 * 0.1).ceil() as u64, "{}", m.name);
+    }
+
+    // A refinement pass on the latest generation (geometric) is refused; on a full one it gathers and
+    // reduces from the originals again, with the same target.
+    let ropts = refine::Options {
+        passes: 1,
+        gather,
+        memory_limit: 1 << 30,
+        quiet: true,
+    };
+    assert!(refine::run(&store, &ropts)
+        .unwrap_err()
+        .to_string()
+        .contains("geometric"));
+    let again = reduce::run(&store, &opts(reduce::Mode::Full, Some(1))).unwrap();
+    let passes = refine::run(&store, &ropts).unwrap();
+    assert_eq!(passes.len(), 1);
+    let p = &passes[0];
+    assert_eq!(p.importance.as_ref().unwrap().generation, again.generation);
+    assert_eq!(p.reduce.source, Some(again.generation));
+    assert_eq!(p.reduce.target, again.target);
+    let s = Store::open(&store).unwrap();
+    let g = s.generation(None).unwrap();
+    assert_eq!((g.stage.as_str(), g.parent), ("refine", Some(0)));
+    assert!(g.meshes.iter().all(|m| m.status == meshlight::store::MeshStatus::Ok));
+    assert_no_unlisted_files(&store);
+}
