@@ -343,7 +343,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
             let r = predecimate::run(
                 &store_dir,
                 &predecimate::Options {
-                    target: Target::Reduction(opts.reduction),
+                    target: proxy_target(&store_dir, opts)?,
                     vertex_threshold: opts.vertex_threshold,
                     memory_limit: opts.memory_limit,
                     quiet: opts.quiet,
@@ -465,6 +465,27 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     }
     report.seconds = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// The pre-decimation's target: the final reduction (ALGORITHM.md section 2), or more where the proxy at
+/// that reduction would not fit in memory, since importance is gathered on the whole proxy at once (half
+/// the limit, by the proxy's measured bytes per vertex: two triangles and one vertex each).
+fn proxy_target(store_dir: &Path, opts: &Options) -> Result<Target> {
+    let s = Store::open(store_dir)?;
+    let g = s.generation(Some(0))?;
+    let reducible: u64 = g
+        .meshes
+        .iter()
+        .filter(|m| m.geometry.is_some() && m.vertex_count > opts.vertex_threshold)
+        .map(|m| m.vertex_count)
+        .sum();
+    let fits = opts.memory_limit / 2 / (2 * 96 + 32);
+    let wanted = ((1.0 - opts.reduction) * reducible as f64).ceil() as u64;
+    Ok(if wanted > fits {
+        Target::SceneVertices(fits)
+    } else {
+        Target::Reduction(opts.reduction)
+    })
 }
 
 fn has_importance(store_dir: &Path, generation: u32) -> Result<bool> {
