@@ -10,6 +10,14 @@ use std::time::{Duration, Instant};
 use meshlight::generate::{write_scene, Figure1Light, GenOptions, Recipe};
 use meshlight::store::Store;
 
+/// The job tests run one at a time: a child spawned by one test inherits, between its fork and its exec,
+/// the store lock another test's thread holds, which makes that thread's next writer see the store busy.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 fn meshlight() -> Command {
     Command::new(env!("CARGO_BIN_EXE_meshlight"))
 }
@@ -176,6 +184,7 @@ fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
 
 #[test]
 fn a_killed_job_resumes_to_the_same_bytes() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let scene = small_scene(dir.path(), 1);
     let reference = {
@@ -242,7 +251,7 @@ fn a_killed_job_resumes_to_the_same_bytes() {
         let mut kills = 0;
         for _ in 0..6 {
             let mut child = spawn(&args, None);
-            std::thread::sleep(Duration::from_millis(next() % total_ms));
+            std::thread::sleep(Duration::from_millis(next() % (total_ms * 3 / 4).max(1)));
             if child.try_wait().unwrap().is_some() {
                 break;
             }
@@ -267,6 +276,7 @@ fn a_killed_job_resumes_to_the_same_bytes() {
 
 #[test]
 fn changed_options_are_refused_by_name() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let scene = small_scene(dir.path(), 1);
     let (out, job, rep) = (
@@ -294,6 +304,7 @@ fn changed_options_are_refused_by_name() {
 
 #[test]
 fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
+    let _serial = serial();
     use meshlight::job::{predecimate, reduce, refine};
     let dir = tempfile::tempdir().unwrap();
     let scene = small_scene(dir.path(), 1);
