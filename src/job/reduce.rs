@@ -117,6 +117,8 @@ pub struct MeshReport {
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
     pub generation: u32,
+    /// `reduce`, or `refine` for a refinement pass.
+    pub stage: String,
     /// The generation whose importance was used (none in geometric mode).
     pub source: Option<u32>,
     pub mode: Mode,
@@ -460,6 +462,7 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
     let mut gw = gw;
     let mut report = Report {
         generation: gw.id(),
+        stage: opts.stage.clone(),
         source: source.as_ref().map(|g| g.id),
         mode: opts.mode,
         reduction,
@@ -549,8 +552,9 @@ impl Report {
         });
         let _ = writeln!(
             s,
-            "generation {} (reduce, mode {}, {from}): reduction {:.3}, target {} vertices, budgets {}",
+            "generation {} ({}, mode {}, {from}): reduction {:.3}, target {} vertices, budgets {}",
             self.generation,
+            self.stage,
             self.mode.name(),
             self.reduction,
             self.target,
