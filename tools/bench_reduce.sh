@@ -11,12 +11,18 @@
 #        BENCH_ITERATIONS=4        importance iterations; BENCH_WIDTH=320, BENCH_HEIGHT=240 their image
 #        BENCH_REGEN=1             regenerate the scene even if WORKDIR already holds one of this size
 #        BENCH_REPORT_ONLY=1       run nothing; print the table again from the files of the last run
+#        BENCH_NO_BUILD=1          do not build; use the binaries already copied into WORKDIR/bin
 #
-# Steps: build release; generate WORKDIR/many-SIZE-sSEED.glb with meshlight-gen (shared with
+# Steps: build release once and copy meshlight and meshlight-gen to WORKDIR/bin (every stage runs those
+# copies, so a tree that others edit during the run cannot mix binaries; the commit is kept in
+# WORKDIR/bin/commit); generate WORKDIR/many-SIZE-sSEED.glb with meshlight-gen (shared with
 # bench_import.sh, reused when present); then, each under /usr/bin/time -v and with --memory-limit:
-# import into WORKDIR/reduce/store, predecimate, importance (on the proxy), reduce. Prints a markdown
-# table and keeps it in WORKDIR/reduce/table.md; every stage's stdout, stderr and GNU time output are
-# kept next to it (STAGE.out, STAGE.err, STAGE.time).
+# import into WORKDIR/reduce/store, predecimate (to the proxy target the main job would pick: the
+# reduction, or fewer vertices where that proxy would not fit in memory), importance (on the proxy),
+# reduce (from the originals, at the reduction); and last the whole main job, `meshlight run` from the
+# scene file into WORKDIR/reduce/run.glb with its job in WORKDIR/reduce/job. Prints a markdown table
+# and keeps it in WORKDIR/reduce/table.md; every stage's stdout, stderr and GNU time output are kept
+# next to it (STAGE.out, STAGE.err, STAGE.time).
 set -euo pipefail
 
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -40,18 +46,28 @@ limit_bytes=$(awk -v s="$limit" 'BEGIN {
     if (!(u in m)) { print "bad"; exit } printf "%.0f", n * m[u] }')
 [[ $limit_bytes == bad ]] && { echo "bench_reduce: cannot read BENCH_MEMORY_LIMIT=$limit" >&2; exit 2; }
 
-gen="$root/target/release/meshlight-gen"
-ml="$root/target/release/meshlight"
+bin="$work/bin"
+gen="$bin/meshlight-gen"
+ml="$bin/meshlight"
 file="$work/many-$size-s$seed.glb"
 out="$work/reduce"
 store="$out/store"
 report_only=${BENCH_REPORT_ONLY:-}
 if [[ -n $report_only ]]; then
-    [[ -f $out/reduce.time && -x $ml ]] || { echo "bench_reduce: no finished run in $out" >&2; exit 2; }
+    [[ -f $out/run.time && -x $ml ]] || { echo "bench_reduce: no finished run in $out" >&2; exit 2; }
+elif [[ -n ${BENCH_NO_BUILD:-} ]]; then
+    [[ -x $ml && -x $gen ]] || { echo "bench_reduce: BENCH_NO_BUILD: no binaries in $bin" >&2; exit 2; }
+    echo "== using the binaries in $bin ($(cat "$bin/commit" 2>/dev/null || echo 'commit unknown'))" >&2
+    mkdir -p "$out"
 else
     echo "== building release" >&2
     (cd "$root" && cargo build --release --bins --quiet)
-    mkdir -p "$out"
+    mkdir -p "$bin" "$out"
+    cp "$root/target/release/meshlight" "$root/target/release/meshlight-gen" "$bin/"
+    # The commit, and whether the tree had changes beside it when the binaries were built.
+    { git -C "$root" log -1 --oneline 2>/dev/null || echo 'not a git tree'
+      [[ -n $(git -C "$root" status --porcelain --untracked-files=no 2>/dev/null) ]] && echo '(plus uncommitted changes)'
+    } | paste -sd' ' >"$bin/commit"
 fi
 if [[ -n $report_only ]]; then
     :
@@ -85,11 +101,31 @@ stage() {
     fi
 }
 
+# The proxy target of the main job (src/job/run.rs, proxy_target): importance is gathered on the whole
+# proxy at once, so the proxy must fit in half the limit at 224 B per vertex (two triangles of 96 B and
+# one vertex of 32 B); where the reduction leaves more vertices than that over the reducible meshes
+# (above the vertex threshold, 100), pre-decimate to that many vertices instead.
+proxy_args() {
+    local reducible
+    reducible=$("$ml" info "$store" --json | jq '[.generations[] | select(.id == 0) | .per_mesh[]
+        | select(.status == "ok" and .vertices > 100) | .vertices] | add // 0')
+    awk -v lb="$limit_bytes" -v r="$reduction" -v n="$reducible" 'BEGIN {
+        fits = int(lb / 2 / 224); w = (1 - r) * n; wanted = (w == int(w)) ? w : int(w) + 1
+        if (wanted > fits) printf "--target-vertices %d\n", fits; else printf "--reduction %s\n", r }'
+}
+
 if [[ -z $report_only ]]; then
     stage import import "$file" "$store" --force
-    stage predecimate predecimate "$store" --reduction "$reduction"
+    proxy=$(proxy_args)
+    echo "$proxy" >"$out/proxy-args"
+    # shellcheck disable=SC2086 # two words, on purpose
+    stage predecimate predecimate "$store" $proxy
     stage importance importance "$store" --iterations "$iterations" --width "$width" --height "$height"
     stage reduce reduce "$store" --reduction "$reduction"
+    # The whole job from scratch: a job directory left from an earlier run would be resumed.
+    rm -rf "$out/job" "$out/run.glb"
+    stage run run "$file" "$out/run.glb" --reduction "$reduction" --iterations "$iterations" \
+        --width "$width" --height "$height" --job "$out/job"
     cut -d' ' -f1-3 /proc/loadavg >"$out/loadavg"
 fi
 
@@ -123,7 +159,7 @@ table="$out/table.md"
         printf "| raw geometry / limit | %.2fx |\n\n", rb / lb
     }'
     printf '| stage | wall (s) | cpu (s) | peak RSS (MiB) | peak < limit |\n|---|---:|---:|---:|---|\n'
-    for s in import predecimate importance reduce; do
+    for s in import predecimate importance reduce run; do
         awk -v s="$s" -v w="$(wall "$out/$s.time")" -v c="$(cpu "$out/$s.time")" \
             -v r="$(rss "$out/$s.time")" -v lb="$limit_bytes" 'BEGIN {
             printf "| %s | %.2f | %.2f | %.1f | %s (%.0f%%) |\n", s, w, c, r / 1048576,
@@ -136,12 +172,17 @@ table="$out/table.md"
     awk -v r="$(cpu "$out/reduce.time")" -v p="$(cpu "$out/predecimate.time")" 'BEGIN {
         printf "reduce / predecimate cpu time: %.2f (%+.0f%%)\n", r / p, 100 * (r / p - 1) }'
     printf '\n- generation 0 (import): %s\n' "$(gen_line 0)"
-    printf -- '- proxy (predecimate --reduction %s): %s\n' "$reduction" "$(gen_line 1)"
+    printf -- '- proxy (predecimate %s): %s\n' "$(cat "$out/proxy-args" 2>/dev/null || echo '?')" "$(gen_line 1)"
     printf -- '- importance: %s iterations at %sx%s on the proxy\n' "$iterations" "$width" "$height"
     printf -- '- reduced (reduce --reduction %s): %s\n' "$reduction" "$(gen_line 2)"
     total=$(grep -i '^ *total' "$out/reduce.out" | tail -n 1 || true)
     printf -- '- `meshlight reduce` total line: `%s`\n' "${total:-<none>}"
+    printf -- '- run (the whole job `run --reduction %s`, import to export, one process): output %s\n' \
+        "$reduction" "$(du -b "$out/run.glb" 2>/dev/null | awk '{ printf "%.1f MB", $1 / 1e6 }' || echo '<none>')"
+    [[ -f $out/job/store/store.json || -d $out/job/store ]] && "$ml" info "$out/job/store" --json 2>/dev/null |
+        jq -r '.generations[] | "  - job generation \(.id) (\(.stage)): \(.vertices) vertices, \(.triangles) triangles, \(.failed_meshes) failed meshes"' || true
     [[ -n $failed_stages ]] && printf -- '- stages with failed meshes:%s (see %s/STAGE.out)\n' "$failed_stages" "$out"
+    printf -- '- binaries: %s\n' "$(cat "$bin/commit" 2>/dev/null || echo '?')"
     printf -- '- machine: %s cores, load average %s at the end of the run\n' "$(nproc)" "$(cat "$out/loadavg" 2>/dev/null || echo '?')"
 } >"$table"
 cat "$table"
