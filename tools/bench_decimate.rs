@@ -10,17 +10,18 @@
 //! - the peak resident memory our run added (Linux: VmHWM after resetting it through
 //!   /proc/self/clear_refs, minus VmRSS before).
 //!
-//! Usage: `cargo run --release --example bench_decimate -- [--sphere] [--ours-only] [--samples N] [--reductions 0.9,0.99]
+//! Usage: `cargo run --release --example bench_decimate -- [--sphere] [--ours-only] [--importance] [--samples N] [--reductions 0.9,0.99]
 //! [--min-cos C] [--border-weight W] MESH.obj|ply ...`
 //! Meshes are read with meshlight's own importer into a temporary store. `--sphere` adds a generated
-//! noisy sphere of about two million triangles. `tools/bench_decimate.sh` fetches the Stanford dragon
+//! noisy sphere of about two million triangles. `--importance` adds per row the engine time with
+//! `ImportancePriority` over a smooth importance (the ring path) next to the quadric time. `tools/bench_decimate.sh` fetches the Stanford dragon
 //! and runs the whole table.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use meshlight::decimate::{self, QuadricPriority};
+use meshlight::decimate::{self, ImportancePriority, QuadricPriority};
 use meshlight::history;
 use meshlight::ingest::{self, ImportOptions};
 use meshlight::mesh::Mesh;
@@ -30,6 +31,7 @@ fn main() {
     let mut files: Vec<PathBuf> = Vec::new();
     let mut sphere = false;
     let mut ours_only = false;
+    let mut importance = false;
     let mut samples = 200_000usize;
     let mut reductions = vec![0.9, 0.99];
     let mut opts = decimate::Options::default();
@@ -38,6 +40,7 @@ fn main() {
         match a.as_str() {
             "--sphere" => sphere = true,
             "--ours-only" => ours_only = true,
+            "--importance" => importance = true,
             "--min-cos" => {
                 opts.min_normal_cos = args.next().and_then(|s| s.parse().ok()).unwrap_or(opts.min_normal_cos)
             }
@@ -98,6 +101,16 @@ fn main() {
                 s = Some(out);
             }
             let Some(s) = s else { continue };
+            if importance {
+                let imp = importance_ms(m, target, &opts);
+                println!(
+                    "| {name} | {:.0}% | importance (D = 1 + x^2) engine {:.1} ms vs quadric {:.1} ms: {:.2}x |",
+                    r * 100.0,
+                    imp,
+                    engine * 1e3,
+                    imp / (engine * 1e3)
+                );
+            }
             if ours_only {
                 println!(
                     "| {name} | {:.0}% | ours {:.1} ms (engine {:.1}) |",
@@ -166,6 +179,32 @@ fn main() {
         }
     }
     let _ = std::fs::remove_dir_all(&tmp);
+}
+
+/// Best-of-`REPEAT` CPU time (ms) of the engine with [`ImportancePriority`] over a smooth importance,
+/// `D = 1 + x^2` with `x` the position across the bounding box scaled to [-1, 1] (the ring path of the
+/// engine, [`decimate::Priority::uses_ring`]).
+fn importance_ms(m: &Mesh, target: usize, opts: &decimate::Options) -> f64 {
+    let (lo, hi) = m.bounds();
+    let (c, h) = (0.5 * (lo[0] + hi[0]) as f64, (0.5 * (hi[0] - lo[0]) as f64).max(1e-30));
+    let d: Vec<f64> = m
+        .positions()
+        .iter()
+        .map(|p| 1.0 + ((p[0] as f64 - c) / h).powi(2))
+        .collect();
+    let topo = meshlight::mesh::Topology::of(m);
+    let reps: Vec<u32> = (0..m.vertex_count() as u32)
+        .filter(|&v| topo.remap[v as usize] == v)
+        .collect();
+    let mut best = f64::INFINITY;
+    for _ in 0..REPEAT {
+        let mut p = ImportancePriority::new(d.clone(), &reps, 1e-3);
+        let c0 = cpu_s();
+        let out = decimate::simplify_with(m, target, &mut p, opts);
+        best = best.min(cpu_s() - c0);
+        drop(out);
+    }
+    best * 1e3
 }
 
 /// Read a mesh file through meshlight's importer (a temporary store); all meshes of the file are
