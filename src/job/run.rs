@@ -336,6 +336,21 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     };
     let proxy = match find("predecimate")?.first() {
         Some(&id) => {
+            // The proxy's size follows the memory limit when the final reduction would not fit it, and
+            // the limit is not part of the plan: a proxy made under another limit is refused, not mixed in.
+            let s = Store::open(&store_dir)?;
+            let made = serde_json::from_str::<serde_json::Value>(&s.generation(Some(id))?.params)
+                .ok()
+                .and_then(|v| v.get("reduction")?.as_f64());
+            let wanted = effective_reduction(&s, opts, proxy_target(&store_dir, opts)?);
+            if made.is_some_and(|m| (m - wanted).abs() > 1e-9) {
+                return Err(Error::usage(format!(
+                    "job {}: its proxy was pre-decimated by {:.6} under another --memory-limit, this limit \
+                     asks for {wanted:.6}; run with the earlier limit or remove the job directory",
+                    job.display(),
+                    made.unwrap_or_default()
+                )));
+            }
             report.resumed.push("predecimate".into());
             id
         }
@@ -486,6 +501,30 @@ fn proxy_target(store_dir: &Path, opts: &Options) -> Result<Target> {
     } else {
         Target::Reduction(opts.reduction)
     })
+}
+
+/// The reduction that pre-decimating with `target` applies (as [`predecimate::run`] computes it).
+fn effective_reduction(s: &Store, opts: &Options, target: Target) -> f64 {
+    match target {
+        Target::Reduction(r) => r,
+        Target::SceneVertices(n) => {
+            let reducible: u64 = s
+                .generation(Some(0))
+                .map(|g| {
+                    g.meshes
+                        .iter()
+                        .filter(|m| m.geometry.is_some() && m.vertex_count > opts.vertex_threshold)
+                        .map(|m| m.vertex_count)
+                        .sum()
+                })
+                .unwrap_or(0);
+            if reducible == 0 {
+                0.0
+            } else {
+                (1.0 - n as f64 / reducible as f64).clamp(0.0, 1.0)
+            }
+        }
+    }
 }
 
 fn has_importance(store_dir: &Path, generation: u32) -> Result<bool> {

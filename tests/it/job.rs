@@ -300,6 +300,20 @@ fn changed_options_are_refused_by_name() {
         "{err}"
     );
     assert!(err.contains(&job.display().to_string()), "{err}");
+
+    // The memory limit is not part of the plan, but it sizes the proxy when the reduction would not fit:
+    // a proxy made under another limit is refused too.
+    args[r + 1] = "0.9".into();
+    finish(&args);
+    let o = meshlight()
+        .args(&args)
+        .args(["--memory-limit", "100KiB"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--memory-limit"), "{err}");
+    finish(&args);
 }
 
 #[test]
