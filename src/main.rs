@@ -316,6 +316,16 @@ fn print_json(v: &impl serde::Serialize) -> Result<(), Error> {
     Ok(())
 }
 
+/// Print a command's result: as JSON with `--json`, else as its text.
+fn print_report<R: serde::Serialize>(json: bool, r: &R, text: impl FnOnce() -> String) -> Result<(), Error> {
+    if json {
+        print_json(r)
+    } else {
+        print!("{}", text());
+        Ok(())
+    }
+}
+
 fn run(cli: &Cli) -> Result<u8, Error> {
     let g = &cli.global;
     let memory_limit = g.memory_limit.unwrap_or_else(default_memory_limit);
@@ -398,11 +408,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     quiet: g.quiet,
                 },
             )?;
-            if g.json {
-                print_json(&r)?;
-            } else {
-                print!("{}", r.text());
-            }
+            print_report(g.json, &r, || r.text())?;
             Ok(if r.failed == 0 { 0 } else { 1 })
         }
         Command::Render {
@@ -566,11 +572,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     stage: "reduce".into(),
                 },
             )?;
-            if g.json {
-                print_json(&r)?;
-            } else {
-                print!("{}", r.text());
-            }
+            print_report(g.json, &r, || r.text())?;
             Ok(if r.failed == 0 { 0 } else { 1 })
         }
         Command::Refine {
@@ -651,30 +653,18 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 quiet: g.quiet,
             })?;
             let failed = r.reduce.iter().chain(&r.refine).map(|x| x.failed).sum::<u64>();
-            if g.json {
-                print_json(&r)?;
-            } else {
-                print!("{}", r.text());
-            }
+            print_report(g.json, &r, || r.text())?;
             Ok(if failed == 0 { 0 } else { 1 })
         }
         Command::Info { store, verify } => {
             let s = Store::open(store)?;
             let r = info::info(&s, *verify, g.quiet)?;
-            if g.json {
-                print_json(&r)?;
-            } else {
-                print!("{}", r.text());
-            }
+            print_report(g.json, &r, || r.text())?;
             Ok(if r.verify_errors.is_empty() { 0 } else { 1 })
         }
         Command::Demo { dir } => {
             let r = meshlight::demo::run(dir, memory_limit, g.quiet)?;
-            if g.json {
-                print_json(&r)?;
-            } else {
-                print!("{}", r.text());
-            }
+            print_report(g.json, &r, || r.text())?;
             Ok(0)
         }
     }

@@ -17,7 +17,7 @@ use crate::budget::MemoryBudget;
 use crate::decimate::{simplify, QuadricPriority, StopReason};
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
-use crate::store::{GenerationWriter, MeshEntry, MeshStatus, Store};
+use crate::store::{Generation, GenerationWriter, MeshEntry, MeshStatus, Store};
 use crate::util::Progress;
 
 /// Default `--vertex-threshold`: meshes with at most this many vertices are never reduced.
@@ -48,6 +48,34 @@ pub enum Target {
     Reduction(f64),
     /// Vertices left in the whole scene's reducible meshes.
     SceneVertices(u64),
+}
+
+impl Target {
+    /// The fraction of the vertices this target removes from reducible meshes holding `reducible_vertices`
+    /// in all; a reduction outside [0, 1) is a usage error.
+    pub fn reduction(self, reducible_vertices: u64) -> Result<f64> {
+        match self {
+            Target::Reduction(r) if (0.0..1.0).contains(&r) => Ok(r),
+            Target::Reduction(r) => Err(Error::usage(format!("--reduction must be in [0, 1), not {r}"))),
+            Target::SceneVertices(_) if reducible_vertices == 0 => Ok(0.0),
+            Target::SceneVertices(n) => Ok((1.0 - n as f64 / reducible_vertices as f64).clamp(0.0, 1.0)),
+        }
+    }
+}
+
+/// Whether a mesh takes part in reductions: it has geometry and more vertices than the threshold (the
+/// others are kept whole, here and in every later reduction).
+pub fn is_reducible(e: &MeshEntry, vertex_threshold: u64) -> bool {
+    e.geometry.is_some() && e.vertex_count > vertex_threshold
+}
+
+/// Vertices of the reducible meshes of `g`.
+pub fn reducible_vertices(g: &Generation, vertex_threshold: u64) -> u64 {
+    g.meshes
+        .iter()
+        .filter(|e| is_reducible(e, vertex_threshold))
+        .map(|e| e.vertex_count)
+        .sum()
 }
 
 /// Options of the stage.
@@ -105,19 +133,10 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
     let mut store = Store::open_for_write(dir)?;
     let source = store.generation(Some(0))?.clone();
     let scene = store.scene().clone();
-    let reducible = |e: &MeshEntry| e.geometry.is_some() && e.vertex_count > opts.vertex_threshold;
-    let reducible_vertices: u64 = source
-        .meshes
-        .iter()
-        .filter(|e| reducible(e))
-        .map(|e| e.vertex_count)
-        .sum();
-    let reduction = match opts.target {
-        Target::Reduction(r) if (0.0..1.0).contains(&r) => r,
-        Target::Reduction(r) => return Err(Error::usage(format!("--reduction must be in [0, 1), not {r}"))),
-        Target::SceneVertices(_) if reducible_vertices == 0 => 0.0,
-        Target::SceneVertices(n) => (1.0 - n as f64 / reducible_vertices as f64).clamp(0.0, 1.0),
-    };
+    let reducible = |e: &MeshEntry| is_reducible(e, opts.vertex_threshold);
+    let reduction = opts
+        .target
+        .reduction(reducible_vertices(&source, opts.vertex_threshold))?;
     let params = serde_json::json!({
         "reduction": reduction,
         "vertex_threshold": opts.vertex_threshold,
@@ -167,16 +186,7 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
                 Ok((entry, hbytes)) => (entry, report, hbytes),
                 Err(err) => {
                     report.stop = format!("failed: {err}");
-                    let entry = MeshEntry {
-                        mesh: e.mesh,
-                        geometry: None,
-                        vertex_count: 0,
-                        triangle_count: 0,
-                        file_bytes: 0,
-                        status: MeshStatus::Failed(err.to_string()),
-                        history: None,
-                        importance: None,
-                    };
+                    let entry = MeshEntry::without_geometry(e.mesh, MeshStatus::Failed(err.to_string()));
                     (entry, report, 0)
                 }
             }

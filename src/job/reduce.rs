@@ -24,7 +24,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::predecimate::{working_set, Target};
+use super::predecimate::{is_reducible, reducible_vertices, working_set, Target};
 use super::write_reduced;
 use crate::budget::{split, BudgetOptions, MemoryBudget, MeshDemand};
 use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
@@ -263,25 +263,17 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
             )));
         }
     }
-    let reducible = |e: &MeshEntry| e.geometry.is_some() && e.vertex_count > opts.vertex_threshold;
-    let reducible_vertices: u64 = originals
-        .meshes
-        .iter()
-        .filter(|e| reducible(e))
-        .map(|e| e.vertex_count)
-        .sum();
-    let reduction = match opts.target {
-        Target::Reduction(r) if (0.0..1.0).contains(&r) => r,
-        Target::Reduction(r) => return Err(Error::usage(format!("--reduction must be in [0, 1), not {r}"))),
-        Target::SceneVertices(_) if reducible_vertices == 0 => 0.0,
-        Target::SceneVertices(n) => (1.0 - n as f64 / reducible_vertices as f64).clamp(0.0, 1.0),
-    };
+    let reducible = |e: &MeshEntry| is_reducible(e, opts.vertex_threshold);
+    let reducible_vertices = reducible_vertices(&originals, opts.vertex_threshold);
+    let reduction = opts.target.reduction(reducible_vertices)?;
     let target = match opts.target {
         Target::SceneVertices(n) => n.min(reducible_vertices),
         Target::Reduction(_) => ((1.0 - reduction) * reducible_vertices as f64).ceil() as u64,
     };
 
-    // Budgets: B(M) of every reducible mesh (geometric: the same reduction for all).
+    // Budgets: B(M) of every reducible mesh (geometric: the same reduction for all). Each mesh's
+    // importance and proxy geometry are read here and again when the mesh is reduced: keeping `D` of every
+    // original vertex between the two would hold a value per vertex of the whole scene in memory.
     let budget_memory = MemoryBudget::new(opts.memory_limit);
     let reducible_ids: Vec<usize> = (0..originals.meshes.len())
         .filter(|&i| reducible(&originals.meshes[i]))
@@ -404,37 +396,20 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
                 stop: "below-threshold".into(),
                 seconds: 0.0,
             };
-            let failed = |err: String, report: &mut MeshReport| {
-                report.stop = format!("failed: {err}");
+            // A mesh left without geometry: failed, or culled for having no importance.
+            let without = |stop: String, status: MeshStatus, report: &mut MeshReport| {
+                report.stop = stop;
                 report.vertices_after = 0;
                 report.triangles_after = 0;
-                MeshEntry {
-                    mesh: e.mesh,
-                    geometry: None,
-                    vertex_count: 0,
-                    triangle_count: 0,
-                    file_bytes: 0,
-                    status: MeshStatus::Failed(err),
-                    history: None,
-                    importance: None,
-                }
+                MeshEntry::without_geometry(e.mesh, status)
+            };
+            let failed = |err: String, report: &mut MeshReport| {
+                without(format!("failed: {err}"), MeshStatus::Failed(err), report)
             };
             let entry = if let Some(err) = &load_errors[i] {
                 failed(err.clone(), &mut report)
             } else if budget_of[i] == Some(0) {
-                report.stop = "culled".into();
-                report.vertices_after = 0;
-                report.triangles_after = 0;
-                MeshEntry {
-                    mesh: e.mesh,
-                    geometry: None,
-                    vertex_count: 0,
-                    triangle_count: 0,
-                    file_bytes: 0,
-                    status: MeshStatus::Culled,
-                    history: None,
-                    importance: None,
-                }
+                without("culled".into(), MeshStatus::Culled, &mut report)
             } else if budget_of[i].is_some() {
                 let g = source.as_ref().map(|g| &g.meshes[i]);
                 match reduce_one(&store, &gw, e, g, budget, &w, &budget_memory, &mut report) {

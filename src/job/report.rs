@@ -99,7 +99,7 @@ pub(crate) fn write_job_report(
         .zip(&gl.meshes)
         .map(|(a, b)| {
             let imp = sums.get(a.mesh as usize).and_then(|m| m.as_ref());
-            let reducible = a.geometry.is_some() && a.vertex_count > threshold;
+            let reducible = super::predecimate::is_reducible(a, threshold);
             MeshRow {
                 name: scene
                     .meshes

@@ -342,7 +342,8 @@ pub fn run(opts: &Options) -> Result<JobReport> {
             let made = serde_json::from_str::<serde_json::Value>(&s.generation(Some(id))?.params)
                 .ok()
                 .and_then(|v| v.get("reduction")?.as_f64());
-            let wanted = effective_reduction(&s, opts, proxy_target(&store_dir, opts)?);
+            let reducible = predecimate::reducible_vertices(s.generation(Some(0))?, opts.vertex_threshold);
+            let wanted = proxy_target(&store_dir, opts)?.reduction(reducible)?;
             if made.is_some_and(|m| (m - wanted).abs() > 1e-9) {
                 return Err(Error::usage(format!(
                     "job {}: its proxy was pre-decimated by {:.6} under another --memory-limit, this limit \
@@ -488,12 +489,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
 fn proxy_target(store_dir: &Path, opts: &Options) -> Result<Target> {
     let s = Store::open(store_dir)?;
     let g = s.generation(Some(0))?;
-    let reducible: u64 = g
-        .meshes
-        .iter()
-        .filter(|m| m.geometry.is_some() && m.vertex_count > opts.vertex_threshold)
-        .map(|m| m.vertex_count)
-        .sum();
+    let reducible = predecimate::reducible_vertices(g, opts.vertex_threshold);
     let fits = opts.memory_limit / 2 / (2 * 96 + 32);
     let wanted = ((1.0 - opts.reduction) * reducible as f64).ceil() as u64;
     Ok(if wanted > fits {
@@ -501,30 +497,6 @@ fn proxy_target(store_dir: &Path, opts: &Options) -> Result<Target> {
     } else {
         Target::Reduction(opts.reduction)
     })
-}
-
-/// The reduction that pre-decimating with `target` applies (as [`predecimate::run`] computes it).
-fn effective_reduction(s: &Store, opts: &Options, target: Target) -> f64 {
-    match target {
-        Target::Reduction(r) => r,
-        Target::SceneVertices(n) => {
-            let reducible: u64 = s
-                .generation(Some(0))
-                .map(|g| {
-                    g.meshes
-                        .iter()
-                        .filter(|m| m.geometry.is_some() && m.vertex_count > opts.vertex_threshold)
-                        .map(|m| m.vertex_count)
-                        .sum()
-                })
-                .unwrap_or(0);
-            if reducible == 0 {
-                0.0
-            } else {
-                (1.0 - n as f64 / reducible as f64).clamp(0.0, 1.0)
-            }
-        }
-    }
 }
 
 fn has_importance(store_dir: &Path, generation: u32) -> Result<bool> {

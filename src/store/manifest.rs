@@ -58,6 +58,22 @@ pub struct MeshEntry {
     pub importance: Option<String>,
 }
 
+impl MeshEntry {
+    /// The entry of a mesh that has no geometry in this generation (it failed or was culled).
+    pub fn without_geometry(mesh: u32, status: MeshStatus) -> MeshEntry {
+        MeshEntry {
+            mesh,
+            geometry: None,
+            vertex_count: 0,
+            triangle_count: 0,
+            file_bytes: 0,
+            status,
+            history: None,
+            importance: None,
+        }
+    }
+}
+
 /// What happened to a mesh in a generation.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum MeshStatus {
