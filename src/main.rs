@@ -83,14 +83,23 @@ impl Amount {
 #[derive(Args, Clone)]
 struct WeightArgs {
     /// Weight of view importance.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1.0)]
     gamma: f64,
     /// Weight of irradiance importance.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1.0)]
     lambda: f64,
     /// Weight of shadow importance in the budgets.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1.0)]
     delta: f64,
+    /// Budgets split as K_M ~ B(M)^E V_M^(1-E): 1 is the paper's rule (in proportion to importance), 0 the
+    /// same reduction for every visible mesh; 0.5 minimises image error for errors falling like 1/K.
+    #[arg(
+        long,
+        value_name = "E",
+        allow_negative_numbers = true,
+        default_value_t = meshlight::budget::DEFAULT_BUDGET_EXPONENT
+    )]
+    budget_exponent: f64,
 }
 
 impl WeightArgs {
@@ -104,11 +113,18 @@ impl WeightArgs {
                 return Err(Error::usage(format!("{n} must be a finite number >= 0, not {x}")));
             }
         }
+        if !(0.0..=1.0).contains(&self.budget_exponent) {
+            return Err(Error::usage(format!(
+                "--budget-exponent must be in [0, 1], not {}",
+                self.budget_exponent
+            )));
+        }
         Ok(meshlight::importance::Weights {
             gamma: self.gamma,
             lambda: self.lambda,
             delta: self.delta,
             shadows: true,
+            budget_exponent: self.budget_exponent,
         })
     }
 }

@@ -5,4 +5,6 @@ pub mod memory;
 pub mod vertex;
 
 pub use memory::{MemoryBudget, MemoryGrant};
-pub use vertex::{split, BudgetOptions, Budgets, MeshDemand};
+pub use vertex::{
+    paper_exponent, split, BudgetOptions, Budgets, MeshDemand, DEFAULT_BUDGET_EXPONENT, PAPER_BUDGET_EXPONENT,
+};

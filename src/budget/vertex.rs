@@ -1,6 +1,19 @@
-//! Vertex budgets (ALGORITHM.md section 6): the scene's vertex target split across meshes in proportion to
-//! their budget importance `B(M)`, capped at each mesh's own vertex count, with what capped meshes cannot
-//! use shared again among the others (water-filling), and never below a floor.
+//! Vertex budgets (ALGORITHM.md section 6): the scene's vertex target split across meshes by their budget
+//! importance `B(M)`, capped at each mesh's own vertex count, with what capped meshes cannot use shared
+//! again among the others (water-filling), and never below a floor.
+//!
+//! **Budget exponent** (a documented deviation; [`BudgetOptions::exponent`]). ALGORITHM.md and the paper
+//! split `K_M ∝ B(M)`. meshlight splits `K_M ∝ B(M)^a V_M^(1-a)` with `a = 0.5` by default (`a = 1` is the
+//! paper's rule, `a = 0` the geometric baseline's uniform reduction). Why: a mesh's share of the image
+//! error is about `B(M) d_M(K_M)`, its importance times its geometric error at `K_M` vertices, and for a
+//! smooth surface the distance error falls like `d_M(K) = C_M / K` (edge length squared). Minimising
+//! `sum B(M) C_M / K_M` under `sum K_M = K` gives `K_M ∝ sqrt(B(M) C_M)` (the classic rate allocation),
+//! and taking the mesh's own tessellation as the measure of its detail, `C_M ∝ V_M`, gives `a = 0.5`.
+//! `K_M ∝ B(M)` is the optimum only for an error that falls like `log K`; it over-feeds the most important
+//! mesh, which the paper reports itself (figure 13(c): the shadow-casting hairball took 85% of the budget
+//! and the visible statue was over-reduced). Measured on the figure-1 scene (README, `tools/figure1_modes`):
+//! `a = 0.5` has the lowest image error of `a` in {0, 0.25, 0.5, 0.75, 1} and beats the geometric baseline.
+//! `V_M` here is the mesh's cap (its vertex count, or its exact proxy's).
 //!
 //! The target `K` counts only reducible meshes (more than the vertex threshold); small meshes are kept
 //! whole and are not passed here. A mesh with `B(M) = 0` gets the floor, or nothing when invisible meshes
@@ -23,6 +36,19 @@ pub struct BudgetOptions {
     pub min_vertices: u64,
     /// Meshes with zero importance get no vertices at all (they are dropped from the output).
     pub cull_invisible: bool,
+    /// `a` of `K_M ∝ B(M)^a V_M^(1-a)` (module docs): 1 = the paper, 0 = uniform reduction.
+    pub exponent: f64,
+}
+
+/// The default budget exponent (module docs).
+pub const DEFAULT_BUDGET_EXPONENT: f64 = 0.5;
+
+/// The paper's budget exponent: `K_M ∝ B(M)`.
+pub const PAPER_BUDGET_EXPONENT: f64 = 1.0;
+
+/// [`PAPER_BUDGET_EXPONENT`], for records written before the exponent existed (a serde default).
+pub fn paper_exponent() -> f64 {
+    PAPER_BUDGET_EXPONENT
 }
 
 impl Default for BudgetOptions {
@@ -30,6 +56,7 @@ impl Default for BudgetOptions {
         BudgetOptions {
             min_vertices: 4,
             cull_invisible: false,
+            exponent: DEFAULT_BUDGET_EXPONENT,
         }
     }
 }
@@ -47,16 +74,42 @@ pub struct Budgets {
     pub note: Option<String>,
 }
 
+/// The weight a mesh's share is proportional to: `B^a V^(1-a)`, of `B` and `V` as fractions of their sums
+/// over the visible meshes (so the powers do not depend on the units of `B`); 0 for invisible meshes.
+fn weights(meshes: &[MeshDemand], exponent: f64) -> Vec<f64> {
+    let visible = |m: &MeshDemand| m.importance.is_finite() && m.importance > 0.0;
+    let sum_b: f64 = meshes.iter().filter(|m| visible(m)).map(|m| m.importance).sum();
+    let sum_v: f64 = meshes.iter().filter(|m| visible(m)).map(|m| m.vertices as f64).sum();
+    let a = if exponent.is_finite() {
+        exponent.clamp(0.0, 1.0)
+    } else {
+        PAPER_BUDGET_EXPONENT
+    };
+    meshes
+        .iter()
+        .map(|m| {
+            if !visible(m) || sum_b <= 0.0 || !sum_b.is_finite() {
+                0.0
+            } else if a == 1.0 {
+                m.importance
+            } else {
+                (m.importance / sum_b).powf(a) * (m.vertices as f64 / sum_v.max(1.0)).powf(1.0 - a)
+            }
+        })
+        .collect()
+}
+
 /// Split `target` vertices over `meshes` by importance.
 pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budgets {
     let n = meshes.len();
+    let w = weights(meshes, opts.exponent);
     let mut targets = vec![0u64; n];
     let mut fixed = vec![false; n];
     let floor = |m: &MeshDemand| opts.min_vertices.min(m.vertices);
     // What cannot take part in the proportional split: invisible meshes (floor or culled).
     let mut left = target as f64;
     for (i, m) in meshes.iter().enumerate() {
-        if m.importance.is_nan() || m.importance <= 0.0 || !m.importance.is_finite() {
+        if w[i] <= 0.0 || !w[i].is_finite() {
             fixed[i] = true;
             targets[i] = if opts.cull_invisible { 0 } else { floor(m) };
             left -= targets[i] as f64;
@@ -67,13 +120,13 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
     // among the others, until no share moves.
     let mut shares = vec![0f64; n];
     loop {
-        let sum_b: f64 = (0..n).filter(|&i| !fixed[i]).map(|i| meshes[i].importance).sum();
+        let sum_b: f64 = (0..n).filter(|&i| !fixed[i]).map(|i| w[i]).sum();
         if sum_b <= 0.0 {
             break;
         }
         let mut changed = false;
         for i in (0..n).filter(|&i| !fixed[i]) {
-            shares[i] = left.max(0.0) * meshes[i].importance / sum_b;
+            shares[i] = left.max(0.0) * w[i] / sum_b;
         }
         // Caps first: capped vertices free budget for everyone else.
         for i in 0..n {
@@ -145,18 +198,62 @@ mod tests {
         MeshDemand { vertices, importance }
     }
 
+    fn paper() -> BudgetOptions {
+        BudgetOptions {
+            exponent: PAPER_BUDGET_EXPONENT,
+            ..Default::default()
+        }
+    }
+
     #[test]
     fn shares_follow_importance_and_sum_to_the_target() {
-        let b = split(&[d(1000, 1.0), d(1000, 3.0)], 400, &BudgetOptions::default());
+        let b = split(&[d(1000, 1.0), d(1000, 3.0)], 400, &paper());
         assert_eq!(b.targets, vec![100, 300]);
         assert_eq!(b.total, 400);
         assert!(b.note.is_none());
     }
 
     #[test]
+    fn the_exponent_blends_importance_with_vertex_counts() {
+        // a = 0.5: shares as sqrt(B V), 1 : sqrt(3) for equal V, so 400 / (1 + sqrt 3) = 146.4 and 253.6.
+        let b = split(&[d(1000, 1.0), d(1000, 3.0)], 400, &BudgetOptions::default());
+        assert_eq!(b.targets, vec![146, 254]);
+        // Importance in proportion to the vertex counts: sqrt(1 * 1000) : sqrt(4 * 4000) = 1 : 4, the
+        // uniform reduction, as for any a.
+        let b = split(&[d(1000, 1.0), d(4000, 4.0)], 500, &BudgetOptions::default());
+        assert_eq!(b.targets, vec![100, 400]);
+        // a = 0: the vertex counts alone (importance only decides who is visible).
+        let uniform = BudgetOptions {
+            exponent: 0.0,
+            ..Default::default()
+        };
+        let b = split(&[d(1000, 1.0), d(3000, 100.0), d(500, 0.0)], 404, &uniform);
+        assert_eq!(b.targets, vec![100, 300, 4]);
+        // Out of range or not a number: clamped, or the paper's rule.
+        let b = split(
+            &[d(1000, 1.0), d(1000, 3.0)],
+            400,
+            &BudgetOptions {
+                exponent: 7.0,
+                ..paper()
+            },
+        );
+        assert_eq!(b.targets, vec![100, 300]);
+        let b = split(
+            &[d(1000, 1.0), d(1000, 3.0)],
+            400,
+            &BudgetOptions {
+                exponent: f64::NAN,
+                ..paper()
+            },
+        );
+        assert_eq!(b.targets, vec![100, 300]);
+    }
+
+    #[test]
     fn a_capped_mesh_gives_its_surplus_to_the_others() {
         // The tiny, important mesh would get 900 of 1000 but has only 50 vertices.
-        let b = split(&[d(50, 9.0), d(10_000, 1.0)], 1000, &BudgetOptions::default());
+        let b = split(&[d(50, 9.0), d(10_000, 1.0)], 1000, &paper());
         assert_eq!(b.targets, vec![50, 950]);
     }
 
@@ -179,7 +276,7 @@ mod tests {
 
     #[test]
     fn a_share_below_the_floor_is_raised_and_the_rest_rebalanced() {
-        let b = split(&[d(1000, 1e-6), d(1000, 1.0)], 100, &BudgetOptions::default());
+        let b = split(&[d(1000, 1e-6), d(1000, 1.0)], 100, &paper());
         assert_eq!(b.targets, vec![4, 96]);
     }
 
@@ -218,7 +315,11 @@ mod tests {
                 .collect();
             let sum_v: u64 = meshes.iter().map(|m| m.vertices).sum();
             let target = next() % (sum_v + 1);
-            let b = split(&meshes, target, &BudgetOptions::default());
+            let opts = BudgetOptions {
+                exponent: [0.0, 0.5, 1.0][(next() % 3) as usize],
+                ..Default::default()
+            };
+            let b = split(&meshes, target, &opts);
             for (m, &t) in meshes.iter().zip(&b.targets) {
                 assert!(t <= m.vertices, "cap");
                 assert!(t >= 4.min(m.vertices), "floor");

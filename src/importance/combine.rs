@@ -37,16 +37,21 @@ pub struct Weights {
     pub delta: f64,
     /// Whether the shadow terms (`S_T`, `ISS_M`) count.
     pub shadows: bool,
+    /// `a` of the budget split `K_M ∝ B(M)^a V_M^(1-a)` ([`crate::budget`]: 1 is the paper's rule). Recorded
+    /// reductions from before it existed were made with 1, which is what reading them gives.
+    #[serde(default = "crate::budget::paper_exponent")]
+    pub budget_exponent: f64,
 }
 
 impl Default for Weights {
-    /// Equal weights (balanced by the scene means) with shadows.
+    /// Equal weights (balanced by the scene means) with shadows, and the default budget exponent.
     fn default() -> Self {
         Weights {
             gamma: 1.0,
             lambda: 1.0,
             delta: 1.0,
             shadows: true,
+            budget_exponent: crate::budget::DEFAULT_BUDGET_EXPONENT,
         }
     }
 }

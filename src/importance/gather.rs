@@ -4,10 +4,10 @@
 //!
 //! Events, for a view vertex `z_i` on face `T` with shading normal `n`, throughput `beta` and sharpness `s`:
 //! 1. every hit: `V_T += s (1 - |<n, w_in>|)`;
-//! 2. every next-event estimate: `J = lum(beta dE) (1 - |<n, w_light>|)` is added to `E_T` when the light
-//!    is visible (an occluded estimate is an estimate of zero);
+//! 2. every next-event estimate: `J = s lum(beta dE) (1 - |<n, w_light>|)` is added to `E_T` when the
+//!    light is visible (an occluded estimate is an estimate of zero);
 //! 3. the path's end: walking back, the radiance `L_in` that arrived along each sampled direction `w` gives
-//!    `dE = L_in |<n, w>| / (pdf survival)`, and `J = lum(beta dE) (1 - |<n, w>|)` goes to `E_T`; every
+//!    `dE = L_in |<n, w>| / (pdf survival)`, and `J = s lum(beta dE) (1 - |<n, w>|)` goes to `E_T`; every
 //!    vertex that gathers light (all but one ended by the depth limit) counts one estimate in `M_T`, so an
 //!    estimate is counted whether its light was visible or not, and a path ended by Russian roulette keeps
 //!    what it gathered (the weights carry the survival probability);
@@ -16,6 +16,16 @@
 //!    `W = (1 / (1 + d_pen))^2` with `d_pen = a |h1 - z_i| / |y - h1|`, the outshining test, then
 //!    `ISS_M(h1) += s lum(beta dE) W` and, when `h1` and `h2` are adjacent faces of one instance,
 //!    `S_T += s lum(beta L_NEE) W` on both.
+//!
+//! **Deviation: the sharpness `s` weights the irradiance term too.** ALGORITHM.md applies `s` to view and
+//! shadow importance only, so a surface reached only after a diffuse bounce (the underside of an
+//! out-of-view caster, lit by the floor below it) collected its full mean irradiance, `beta` being near
+//! the albedo after a diffuse bounce: on the figure-1 scene that gave the caster's dark underside 3022 of
+//! its 6322 faces and its shadow silhouette 511. Its detail does not show: diffuse interreflection blurs
+//! it away, which is what `s` measures (paper eq. 5, and figure 3: view-path vertices add importance
+//! directly *unless they bounced off a diffuse surface*; the light they pass back still counts, as the
+//! indirect estimate `J(dE_trace)` of the vertices before the bounce, whose `s` is unchanged). A surface
+//! seen in a mirror keeps its `s` and its importance. Measured in README (figure-1 table).
 //!
 //! Choices ALGORITHM.md leaves to the implementation, fixed here:
 //! - `L_NEE` and `dE_NEE` are the estimate's values as they enter the renderer's estimate (MIS-weighted)
@@ -417,7 +427,7 @@ impl PathObserver for BandObserver {
         match d.visibility {
             Visibility::Visible => {
                 let angle = (1.0 - v.normal.dot(d.light.wi).abs()).max(0.0) as f64;
-                self.face(&v.hit).irradiance += de * angle;
+                self.face(&v.hit).irradiance += v.sharpness as f64 * de * angle;
             }
             Visibility::Occluded => self.occluded(e, rng, de, l_nee),
             Visibility::NotTested => {}
@@ -434,7 +444,7 @@ impl PathObserver for BandObserver {
                 let density = sc.pdf * sc.survival;
                 if density > 0.0 {
                     let de = l_in * (c / density);
-                    j_ind = finite_or_zero((luminance(v.beta * de) * (1.0 - c).max(0.0)) as f64);
+                    j_ind = finite_or_zero((v.sharpness * luminance(v.beta * de) * (1.0 - c).max(0.0)) as f64);
                 }
             }
             if gathers || j_ind > 0.0 {

@@ -451,16 +451,21 @@ fn a_shadow_seen_through_a_diffuse_bounce_counts_far_less_than_one_seen_directly
         let (s, occ) = shadow_scene(mirror, direct);
         let imp = gather(&s, &o).unwrap();
         let m = imp.mesh(occ).unwrap().clone();
-        (m.shadow, m.silhouette_sum())
+        (m.shadow, m.silhouette_sum(), m.irradiance.iter().sum::<f64>())
     };
-    let (iss_direct, sil_direct) = run(false, true);
-    let (iss_mirror, sil_mirror) = run(true, false);
-    let (iss_diffuse, sil_diffuse) = run(false, false);
+    let (iss_direct, sil_direct, e_direct) = run(false, true);
+    let (iss_mirror, sil_mirror, e_mirror) = run(true, false);
+    let (iss_diffuse, sil_diffuse, e_diffuse) = run(false, false);
     assert!(iss_direct > 0.0 && iss_mirror > 0.0 && iss_diffuse > 0.0);
     assert!(sil_direct > 0.0 && sil_mirror > 0.0);
     assert!(iss_diffuse < 0.05 * iss_mirror, "{iss_diffuse} vs mirror {iss_mirror}");
     assert!(iss_diffuse < 0.05 * iss_direct, "{iss_diffuse} vs direct {iss_direct}");
     assert!(sil_diffuse < 0.05 * sil_mirror, "{sil_diffuse} vs mirror {sil_mirror}");
+    // The box's own irradiance importance too (sharpness weights it, gather.rs): its lit top, seen in the
+    // mirror, counts; reached only off the diffuse wall, it counts far less.
+    assert!(e_mirror > 0.0 && e_diffuse > 0.0, "{e_mirror} {e_diffuse}");
+    assert!(e_diffuse < 0.05 * e_mirror, "{e_diffuse} vs mirror {e_mirror}");
+    assert!(e_direct > 0.0);
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -596,6 +601,8 @@ fn walking_back_finds_the_indirect_irradiance_and_roulette_loses_nothing() {
     let w1 = Vec3::new(0.0, 0.8, 0.6);
     let mut v0 = vertex(0, 1.0, Some(scatter(w0, 0.5, 1.0, 0.7)));
     let mut v1 = vertex(1, 0.7, Some(scatter(w1, 0.25, 0.5, 0.9)));
+    // After a bounce the path's sharpness is lower; it scales the vertex's irradiance importance.
+    v1.sharpness = 0.25;
     let mut v2 = vertex(2, 0.63, None);
     v0.direct = Vec3::splat(0.1);
     v1.emitted = Vec3::splat(0.2);
@@ -612,7 +619,7 @@ fn walking_back_finds_the_indirect_irradiance_and_roulette_loses_nothing() {
     // light and what it passed on from v2.
     let l1 = 0.4f64;
     let l0 = 0.2 + 0.3 + 0.9 * l1;
-    let j1 = 0.7 * l1 * (0.6 / (0.25 * 0.5)) * (1.0 - 0.6);
+    let j1 = 0.25 * 0.7 * l1 * (0.6 / (0.25 * 0.5)) * (1.0 - 0.6);
     let j0 = 1.0 * l0 * (0.8 / 0.5) * (1.0 - 0.8);
     let (_, e0, m0) = p.face(0, 0).unwrap();
     let (_, e1, m1) = p.face(0, 1).unwrap();
@@ -751,6 +758,7 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
         lambda: 0.0,
         delta: 4.0,
         shadows: true,
+        ..Default::default()
     };
     assert_eq!(m.mass(&areas, &g).unwrap(), 2.0 * (2.0 + 0.5));
     assert_eq!(m.budget(&areas, &g).unwrap(), 5.0 + 4.0 * 0.375);

@@ -127,6 +127,8 @@ pub struct Report {
     pub target: u64,
     pub budget_total: u64,
     pub budget_note: Option<String>,
+    /// `a` of `K_M ∝ B(M)^a V_M^(1-a)` ([`crate::budget`]); none in geometric mode (uniform reduction).
+    pub budget_exponent: Option<f64>,
     pub vertices_before: u64,
     pub vertices_after: u64,
     pub triangles_before: u64,
@@ -338,6 +340,7 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
             &BudgetOptions {
                 min_vertices: opts.min_vertices,
                 cull_invisible: opts.cull_invisible,
+                exponent: w.budget_exponent,
             },
         );
         for ((i, _), &k) in demands.iter().zip(&b.targets) {
@@ -444,6 +447,7 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
         target,
         budget_total,
         budget_note,
+        budget_exponent: source.as_ref().map(|_| w.budget_exponent),
         vertices_before: 0,
         vertices_after: 0,
         triangles_before: 0,
@@ -527,13 +531,16 @@ impl Report {
         });
         let _ = writeln!(
             s,
-            "generation {} ({}, mode {}, {from}): reduction {:.3}, target {} vertices, budgets {}",
+            "generation {} ({}, mode {}, {from}): reduction {:.3}, target {} vertices, budgets {}{}",
             self.generation,
             self.stage,
             self.mode.name(),
             self.reduction,
             self.target,
-            self.budget_total
+            self.budget_total,
+            self.budget_exponent
+                .map(|a| format!(" (K_M ~ B(M)^{a} V_M^{})", 1.0 - a))
+                .unwrap_or_default()
         );
         if let Some(n) = &self.budget_note {
             let _ = writeln!(s, "  note: {n}");

@@ -70,6 +70,9 @@ pub struct Plan {
     pub gamma: f64,
     pub lambda: f64,
     pub delta: f64,
+    /// Absent in plans written before it existed, whose jobs split budgets by the paper's rule.
+    #[serde(default = "crate::budget::paper_exponent")]
+    pub budget_exponent: f64,
     pub iterations: u32,
     pub passes: u32,
     pub width: u32,
@@ -146,6 +149,7 @@ impl Options {
             gamma: self.weights.gamma,
             lambda: self.weights.lambda,
             delta: self.weights.delta,
+            budget_exponent: self.weights.budget_exponent,
             iterations: self.iterations,
             passes: self.passes,
             width: self.width,

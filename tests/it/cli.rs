@@ -39,6 +39,23 @@ fn usage_errors_exit_2() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("lots"));
+    for bad in ["1.5", "-0.1", "NaN"] {
+        let out = meshlight()
+            .args(["reduce", "x", "--reduction", "0.9", "--budget-exponent", bad])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{bad}");
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains("--budget-exponent"),
+            "{bad}"
+        );
+    }
+    let out = meshlight()
+        .args(["reduce", "x", "--reduction", "0.9", "--gamma", "-1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--gamma must be"));
 }
 
 #[test]
@@ -196,4 +213,12 @@ fn the_demo_reduces_the_figure_1_scene_in_three_modes_with_reports() {
     );
     assert!(get("full", "rmse") < get("illumination", "rmse"), "{modes:?}");
     assert!(get("full", "flip_mean") < get("illumination", "flip_mean"), "{modes:?}");
+    // ... and spends the vertices better than quadric error alone at (within rounding) the same total.
+    // These renders are 64 spp; tools/figure1_modes measures the same at 512 spp over seeds and depths.
+    assert!(
+        (get("full", "vertices") - get("geometric", "vertices")).abs() <= 3.0,
+        "{modes:?}"
+    );
+    assert!(get("full", "rmse") < get("geometric", "rmse"), "{modes:?}");
+    assert!(get("full", "flip_mean") < get("geometric", "flip_mean"), "{modes:?}");
 }
