@@ -73,11 +73,17 @@ impl DemoReport {
 
 /// Run the demo into `dir` (created if needed; earlier demo files in it are replaced).
 pub fn run(dir: &Path, memory_limit: u64, quiet: bool) -> Result<DemoReport> {
+    run_with(dir, Figure1Light::Point, memory_limit, quiet)
+}
+
+/// [`run`] with the figure-1 scene lit by `light` (the demo's is a point light; the area light gives the
+/// caster a penumbra).
+pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool) -> Result<DemoReport> {
     std::fs::create_dir_all(dir).at(dir)?;
     let scene = dir.join("scene.glb");
     let staging = dir.join("generated.store");
     let recipe = Recipe::Figure1 {
-        light: Figure1Light::Point,
+        light,
         detail: DEFAULT_DETAIL,
     };
     write_scene(&recipe, &staging, &GenOptions { overwrite: true, quiet })?;

@@ -11,13 +11,15 @@
 //! seeds of the RMSE (display values) and the mean FLIP, with the spread (max - min) over the seeds.
 //!
 //! Usage: `cargo run --release --example figure1_modes -- [--dir DIR] [--spp 512] [--seeds 0,1]
-//! [--depths 16,1] [--width 400] [--height 300] [--modes full,illumination,geometric] [--store STORE]`
+//! [--depths 16,1] [--width 400] [--height 300] [--modes full,illumination,geometric] [--store STORE]
+//! [--light point|area]`
 //! (`tools/README.md`). A mode may carry a budget exponent: `full@0.5`. `--store` reuses the store of an
 //! earlier run (its generation 0 and the importance of its proxy) instead of running the demo.
 
 use std::path::PathBuf;
 
 use meshlight::budget::DEFAULT_BUDGET_EXPONENT;
+use meshlight::generate::Figure1Light;
 use meshlight::importance::Weights;
 use meshlight::job::predecimate::Target;
 use meshlight::job::reduce::{self, Mode};
@@ -47,6 +49,7 @@ fn main() {
     let (mut width, mut height) = (400u32, 300u32);
     let mut modes = "full,illumination,geometric".to_string();
     let mut store: Option<PathBuf> = None;
+    let mut light = Figure1Light::Point;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let v = args.next().unwrap_or_default();
@@ -59,13 +62,23 @@ fn main() {
             "--height" => height = v.parse().unwrap_or(height),
             "--modes" => modes = v,
             "--store" => store = Some(PathBuf::from(v)),
+            "--light" => {
+                light = match v.as_str() {
+                    "point" => Figure1Light::Point,
+                    "area" => Figure1Light::Area,
+                    _ => {
+                        eprintln!("--light is point or area, not {v}");
+                        std::process::exit(2);
+                    }
+                }
+            }
             _ => {
                 eprintln!("unknown argument {a}");
                 std::process::exit(2);
             }
         }
     }
-    if let Err(e) = run(&dir, store, spp, &seeds, &depths, width, height, &modes) {
+    if let Err(e) = run(&dir, store, light, spp, &seeds, &depths, width, height, &modes) {
         eprintln!("figure1_modes: {e}");
         std::process::exit(1);
     }
@@ -75,6 +88,7 @@ fn main() {
 fn run(
     dir: &std::path::Path,
     store: Option<PathBuf>,
+    light: Figure1Light,
     spp: u32,
     seeds: &[u64],
     depths: &[u32],
@@ -87,7 +101,7 @@ fn run(
         Some(s) => s,
         None => {
             let t = std::time::Instant::now();
-            let demo = meshlight::demo::run(dir, memory_limit, true)?;
+            let demo = meshlight::demo::run_with(dir, light, memory_limit, true)?;
             eprintln!(
                 "demo in {:.1} s; store {}",
                 t.elapsed().as_secs_f64(),
@@ -161,7 +175,8 @@ fn run(
     }
 
     println!(
-        "figure-1 scene, {} reduction, {width}x{height}, {spp} spp, seeds {seeds:?}; mean over seeds (spread)\n",
+        "figure-1 scene ({light:?} light), {} reduction, {width}x{height}, {spp} spp, seeds {seeds:?}; mean over \
+         seeds (spread)\n",
         meshlight::demo::DEMO_REDUCTION
     );
     let mut head = "| mode | vertices per mesh | total |".to_string();
