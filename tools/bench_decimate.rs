@@ -1,16 +1,19 @@
 //! Benchmark of meshlight's decimation engine against meshoptimizer's `simplify` (the `meshopt` crate).
 //!
 //! For every mesh and reduction (fraction of vertices removed) it reports, on one thread:
-//! - CPU time (best of 3) of `meshlight::decimate::simplify` plus writing the history file, and of
+//! - CPU time (best of 3, `--repeat`) of `meshlight::decimate::simplify` plus writing the history file, and of
 //!   `meshopt::simplify` asked for the same number of triangles as ours produced (meshopt targets
 //!   indices, not vertices);
 //! - the symmetric Hausdorff distance between original and result, mean and max, relative to the
 //!   bounding-box diagonal, estimated from points sampled uniformly by area on both surfaces (plus the
 //!   original's vertices), with nearest-point queries through a uniform grid of triangles;
 //! - the peak resident memory our run added (Linux: VmHWM after resetting it through
-//!   /proc/self/clear_refs, minus VmRSS before).
+//!   /proc/self/clear_refs, minus VmRSS before);
 //!
-//! Usage: `cargo run --release --example bench_decimate -- [--sphere] [--ours-only] [--importance] [--samples N] [--reductions 0.9,0.99]
+//! and then, in a second table, the wall time of all those jobs as one batch on 1 thread and on all
+//! threads (a rayon pool; each job is single-threaded, the jobs run concurrently), per engine.
+//!
+//! Usage: `cargo run --release --example bench_decimate -- [--sphere] [--ours-only] [--importance] [--samples N] [--repeat N] [--reductions 0.9,0.99]
 //! [--min-cos C] [--border-weight W] MESH.obj|ply ...`
 //! Meshes are read with meshlight's own importer into a temporary store. `--sphere` adds a generated
 //! noisy sphere of about two million triangles. `--importance` adds per row the engine time with
@@ -33,6 +36,7 @@ fn main() {
     let mut ours_only = false;
     let mut importance = false;
     let mut samples = 200_000usize;
+    let mut repeat = 3usize;
     let mut reductions = vec![0.9, 0.99];
     let mut opts = decimate::Options::default();
     let mut args = std::env::args().skip(1);
@@ -48,6 +52,7 @@ fn main() {
             "--border-weight" => {
                 opts.border_weight = args.next().and_then(|s| s.parse().ok()).unwrap_or(opts.border_weight)
             }
+            "--repeat" => repeat = args.next().and_then(|s| s.parse().ok()).unwrap_or(repeat).max(1),
             "--samples" => samples = args.next().and_then(|s| s.parse().ok()).unwrap_or(samples),
             "--reductions" => {
                 reductions = args
@@ -85,7 +90,7 @@ fn main() {
             let (mut ours, mut engine, mut wall, mut peak) = (f64::INFINITY, f64::INFINITY, f64::INFINITY, 0.0f64);
             let mut s = None;
             let mut hist_bytes = 0;
-            for _ in 0..REPEAT {
+            for _ in 0..repeat {
                 drop(s.take());
                 let rss0 = status_kib("VmRSS");
                 reset_peak();
@@ -127,7 +132,7 @@ fn main() {
             let mut err = 0.0f32;
             let mut theirs = f64::INFINITY;
             let mut mo = Vec::new();
-            for _ in 0..REPEAT {
+            for _ in 0..repeat {
                 let c0 = cpu_s();
                 mo = meshopt::simplify(
                     &flat,
@@ -177,6 +182,89 @@ fn main() {
                 hist_bytes as f64 / s.history.len().max(1) as f64
             );
         }
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+    if !ours_only {
+        threads_table(&meshes, &reductions, &opts, repeat);
+    }
+}
+
+/// One thread and all threads in one run: every (mesh, reduction) job of the table as one batch on a
+/// rayon pool of 1 and of all cores, for each engine; wall time of the whole batch (best of `repeat`,
+/// the engines taking turns), and the ratio. Each job is one single-threaded call of either engine
+/// (neither parallelises one mesh), so the all-threads rows measure throughput when a machine reduces
+/// many meshes at once, memory bandwidth and shared caches included. meshopt is asked for the triangle
+/// count our run produced, as in the main table; our time includes the history write.
+fn threads_table(meshes: &[(String, Mesh)], reductions: &[f64], opts: &decimate::Options, repeat: usize) {
+    use rayon::prelude::*;
+    struct Job<'a> {
+        mesh: &'a Mesh,
+        target: usize,
+        flat: Vec<u32>,
+        index_target: usize,
+    }
+    let tmp = std::env::temp_dir().join(format!("bench_decimate_mt_{}", std::process::id()));
+    let _ = std::fs::create_dir_all(&tmp);
+    let mut jobs = Vec::new();
+    for (_, m) in meshes {
+        for &r in reductions {
+            let target = ((1.0 - r) * m.vertex_count() as f64).round() as usize;
+            let tris = decimate::simplify_with(m, target, &mut QuadricPriority, opts)
+                .mesh
+                .triangle_count();
+            jobs.push(Job {
+                mesh: m,
+                target,
+                flat: m.triangles().iter().flatten().copied().collect(),
+                index_target: tris * 3,
+            });
+        }
+    }
+    let ours = |(i, j): (usize, &Job)| {
+        let out = decimate::simplify_with(j.mesh, j.target, &mut QuadricPriority, opts);
+        history::write(&tmp.join(format!("h{i}.hist")), &out.history).expect("history write");
+    };
+    let theirs = |(_, j): (usize, &Job)| {
+        let bytes: &[u8] = bytemuck::cast_slice(j.mesh.positions());
+        let adapter = meshopt::VertexDataAdapter::new(bytes, 12, 0).expect("adapter");
+        let out = meshopt::simplify(
+            &j.flat,
+            &adapter,
+            j.index_target,
+            1.0,
+            meshopt::SimplifyOptions::None,
+            None,
+        );
+        std::hint::black_box(out);
+    };
+    let all = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!();
+    println!("| threads | jobs | ours batch wall ms | meshopt batch wall ms | speed ours/meshopt |");
+    println!("|---|---|---|---|---|");
+    let mut counts = vec![1];
+    if all > 1 {
+        counts.push(all);
+    }
+    for &n in &counts {
+        let Ok(pool) = rayon::ThreadPoolBuilder::new().num_threads(n).build() else {
+            continue;
+        };
+        let (mut best_ours, mut best_theirs) = (f64::INFINITY, f64::INFINITY);
+        for _ in 0..repeat {
+            let t = Instant::now();
+            pool.install(|| jobs.par_iter().enumerate().for_each(ours));
+            best_ours = best_ours.min(t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            pool.install(|| jobs.par_iter().enumerate().for_each(theirs));
+            best_theirs = best_theirs.min(t.elapsed().as_secs_f64());
+        }
+        println!(
+            "| {n} | {} | {:.1} | {:.1} | {:.2}x |",
+            jobs.len(),
+            best_ours * 1e3,
+            best_theirs * 1e3,
+            best_theirs / best_ours
+        );
     }
     let _ = std::fs::remove_dir_all(&tmp);
 }

@@ -10,10 +10,24 @@
 //! the face array keeps its input wedge ids, is read only for vertices with several wedges, and the
 //! output's corners are resolved at the end. Neighbour sets are gathered with a stamp (a vertex is "in
 //! the set" when its stamp equals the current epoch), so no set is ever cleared. The per-vertex words
-//! touched for every neighbour (stamp, slot, both links) share one 16-byte record, one cache line.
+//! touched for every neighbour (position, stamp, slot, links, kind, target) share one 64-byte record.
+//!
+//! Speed (issue #3), beyond the layout:
+//! - the queue ([`super::heap::Queue`]) keys the quadric priority by a coarse cost bucket and then the
+//!   vertex id ([`EARLY_SHIFT`]), so collapses sweep the mesh in memory order within a bucket and the
+//!   working set stays in cache; with a priority that reads the ring the order is exact (a heap);
+//! - quadrics are stored in f32 relative to their own vertex ([`LocalQuadric`]): half the bytes of the
+//!   f64 global form, and more precise than a global f32 form;
+//! - a Manifold vertex's candidates are the next corners of its records (one closed fan: each
+//!   neighbour once, every edge interior), so ranking it needs no neighbour set;
+//! - a vertex whose cheapest candidate was illegal has its other candidates screened by the geometric
+//!   rule on positions gathered once before the full check (vertices at sharp creases often have no
+//!   legal collapse at all, and refusing each candidate by a full check was most of the checks);
+//! - setup skips the second weld when the mesh has no attributes (merging duplicates is then the weld)
+//!   and fills the fans in one pass over the faces.
 
-use super::heap::{self, Heap};
-use super::quadric::{cross, dot, f64x3, sub, Quadric};
+use super::heap::Queue;
+use super::quadric::{cross, dot, f64x3, sub, LocalQuadric, Quadric};
 use super::{Options, Priority, Report, Simplified, StopReason};
 use crate::history::History;
 use crate::mesh::{weld, Mesh, Topology, VertexKind};
@@ -21,20 +35,23 @@ use crate::mesh::{weld, Mesh, Topology, VertexKind};
 const NEXT: [usize; 3] = [1, 2, 0];
 const PREV: [usize; 3] = [2, 0, 1];
 
+/// Heap key resolution for the quadric priority: the key keeps the cost's f32 bits above `shift`
+/// (sign, exponent and `23 - shift` mantissa bits), so costs within one bucket (a factor of 2^(2^(shift -
+/// 23)) wide: 16 for 25, 2 for 23) are taken in vertex-id order. Inputs number their vertices coherently,
+/// so within a bucket the engine sweeps the mesh in memory order instead of jumping to a random place
+/// for every collapse, and its working set stays in cache (the dragon's collapse loop runs about 1.9x
+/// faster). Order within a bucket does not matter much while the errors are far below the final ones,
+/// so the first [`EARLY_FRACTION`] of the collapses use wide buckets and the rest narrow ones (measured:
+/// mean Hausdorff error within 5% of the exact order, sometimes below it, on bunny, horse, fandisk and
+/// dragon at 90% and 99%; 27 bits, a factor of 256, costs 2-5x the error; 24 bits in the late phase
+/// costs 10% on the bunny at 99%).
+const EARLY_SHIFT: u32 = 25;
+const LATE_SHIFT: u32 = 23;
+const EARLY_FRACTION: f64 = 0.8;
+
 /// A moved face must keep `|n|^2 > DEGENERATE * |e1|^2 |e2|^2`, i.e. the sine of its angle at the moved
 /// corner above 1e-6: zero-area faces and numerically zero slivers are both refused.
 const DEGENERATE: f64 = 1e-12;
-
-#[inline]
-fn corner_of(t: &[u32; 3], v: u32) -> usize {
-    if t[0] == v {
-        0
-    } else if t[1] == v {
-        1
-    } else {
-        2
-    }
-}
 
 /// Face planes (area-weighted) and open-edge planes, accumulated per topological vertex.
 pub(super) fn initial_quadrics(
@@ -81,10 +98,65 @@ pub(super) fn initial_quadrics(
     q
 }
 
+/// [`initial_quadrics`] in the engine's local form: per topological vertex, based at its position,
+/// where its face and open-edge planes pass, so only `A` and `w` are non-zero. Into a compact array of
+/// its own (copied into the vertex records in order afterwards): the face pass reads and writes
+/// per-vertex data at random nearby ids, and 44-byte entries keep far more of it in cache than the
+/// 128-byte records.
+fn local_quadrics(pos: &[[f32; 3]], tris: &[[u32; 3]], topo: &Topology, border_weight: f64) -> Vec<LocalQuadric> {
+    let mut q = vec![LocalQuadric::default(); pos.len()];
+    let reps = |t: &[u32; 3]| {
+        [
+            topo.remap[t[0] as usize],
+            topo.remap[t[1] as usize],
+            topo.remap[t[2] as usize],
+        ]
+    };
+    for t in tris {
+        let r = reps(t);
+        if r[0] == r[1] || r[1] == r[2] || r[0] == r[2] {
+            continue;
+        }
+        let p0 = f64x3(pos[r[0] as usize]);
+        let n = cross(sub(f64x3(pos[r[1] as usize]), p0), sub(f64x3(pos[r[2] as usize]), p0));
+        let len = dot(n, n).sqrt();
+        if len == 0.0 || !len.is_finite() {
+            continue;
+        }
+        let n = [n[0] / len, n[1] / len, n[2] / len];
+        let fq = LocalQuadric::plane(n, 0.5 * len);
+        for &v in &r {
+            q[v as usize].add_a(&fq);
+        }
+    }
+    for &(f, c) in &topo.border_edges {
+        let r = reps(&tris[f as usize]);
+        let c = c as usize;
+        let (i0, i1, i2) = (r[c], r[NEXT[c]], r[PREV[c]]);
+        let (p0, p1, p2) = (
+            f64x3(pos[i0 as usize]),
+            f64x3(pos[i1 as usize]),
+            f64x3(pos[i2 as usize]),
+        );
+        let e = sub(p1, p0);
+        let m = cross(e, cross(e, sub(p2, p0)));
+        let len = dot(m, m).sqrt();
+        if len == 0.0 || !len.is_finite() {
+            continue;
+        }
+        let m = [m[0] / len, m[1] / len, m[2] / len];
+        let w = border_weight * dot(e, e);
+        q[i0 as usize].add_plane(m, w);
+        q[i1 as usize].add_plane(m, w);
+    }
+    q
+}
+
 /// Everything the engine keeps per vertex id that is read whenever the vertex is visited, in one
-/// 64-byte record (one cache line): the decimator jumps around the mesh in cost order, so each line it
-/// touches is most likely a miss, and one line per vertex instead of one per array is what makes it
-/// fast. The same id space serves topological vertices (`pos` .. `kind`) and wedges (`wfwd`, `uses`).
+/// 64-byte record (one cache line): the decimator jumps around the mesh, so each line it touches may be
+/// a miss, and one line per vertex instead of one per array is what makes it fast. (The quadric, read
+/// for the vertex itself and for the removed vertex's neighbours, is a separate 44-byte array: in a
+/// 128-byte record with it the collapse loop was 5-15% slower, more lines per neighbour visited.) The same id space serves topological vertices (`pos` .. `kind`) and wedges (`wfwd`, `uses`).
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(64))]
 struct Vert {
@@ -151,12 +223,9 @@ struct Engine<'a, P: Priority + ?Sized> {
     remap: Vec<u32>,
     adj: Vec<Inc>,
     live_refs: usize,
-    q: Vec<Quadric>,
-    heap: Heap,
-    /// Heap position per vertex ([`heap::NONE`] when absent): a dense array of its own, because every
-    /// step of a sift writes the position of some other, random vertex, and those writes hit far more
-    /// often in 4 bytes per vertex than in the 64-byte vertex records.
-    hpos: Vec<u32>,
+    /// Accumulated quadric per vertex, based at its position.
+    q: Vec<LocalQuadric>,
+    queue: Queue,
     epoch: u32,
     /// Neighbours of the last gathered vertex, and `ring_ids` the same ids alone (what a priority sees).
     ring: Vec<RingEntry>,
@@ -165,6 +234,8 @@ struct Engine<'a, P: Priority + ?Sized> {
     fast: bool,
     mean_error: bool,
     cands: Vec<(f64, u32)>,
+    /// Scratch of [`Engine::evaluate_full`]: the removed vertex's faces, corners and their positions.
+    geo: Vec<(u32, u32, [f64; 3], [f64; 3])>,
     touched: Vec<u32>,
     stuck: Vec<u32>,
     plan: Plan,
@@ -196,8 +267,17 @@ fn setup<'a, P: Priority + ?Sized>(
     let mut work: Vec<[u32; 3]> = Vec::with_capacity(mesh.triangle_count());
     let mut face_src: Vec<u32> = Vec::with_capacity(mesh.triangle_count());
     let mut merged = 0usize;
+    // Without attributes a duplicate is a vertex at the same position: the merge is the weld, and
+    // the merged mesh has one vertex per position, so its weld is the identity.
+    let position_only = mesh.normals().is_none() && mesh.uvs().is_none();
+    let mut welded = false;
     if opts.merge_duplicates {
-        let dup = weld::duplicate_remap(pos, mesh.normals(), mesh.uvs(), mesh.triangles());
+        let dup = if position_only {
+            welded = true;
+            weld::position_remap(pos, mesh.triangles())
+        } else {
+            weld::duplicate_remap(pos, mesh.normals(), mesh.uvs(), mesh.triangles())
+        };
         for (v, &d) in dup.iter().enumerate() {
             if d != v as u32 {
                 history.push(v as u32, d);
@@ -218,32 +298,42 @@ fn setup<'a, P: Priority + ?Sized>(
     }
 
     // Phase: topology and quadrics.
-    let topo = Topology::new(pos, &work);
-    let q = initial_quadrics(pos, &work, &topo, opts.border_weight);
+    let topo = if welded {
+        Topology::with_remap(pos, &work, (0..n as u32).collect())
+    } else {
+        Topology::new(pos, &work)
+    };
+    let q = local_quadrics(pos, &work, &topo, opts.border_weight);
     let kinds = topo.kind_counts();
-    let mut adj = Vec::with_capacity(2 * topo.faces.len() + 8192);
-    for v in 0..n {
-        for &f in topo.faces_of(v as u32) {
-            let t = work[f as usize];
-            let r = [
-                topo.remap[t[0] as usize],
-                topo.remap[t[1] as usize],
-                topo.remap[t[2] as usize],
-            ];
-            let k = corner_of(&r, v as u32);
-            adj.push(Inc {
-                f,
+    // The fans in `topo.faces` order (faces increasing within each vertex's range), filled face by
+    // face: one pass over the faces instead of a face lookup and corner search per record.
+    let total = topo.faces.len();
+    let mut adj = vec![Inc { f: 0, x: 0, y: 0 }; total];
+    adj.reserve(total + 8192);
+    let mut fill: Vec<u32> = topo.offsets[..n].to_vec();
+    let mut uses = vec![0u32; n];
+    for (f, t) in work.iter().enumerate() {
+        let r = [
+            topo.remap[t[0] as usize],
+            topo.remap[t[1] as usize],
+            topo.remap[t[2] as usize],
+        ];
+        for k in 0..3 {
+            uses[t[k] as usize] += 1;
+            // A face is listed once per distinct position, for its first corner there.
+            if (k == 1 && r[1] == r[0]) || (k == 2 && (r[2] == r[0] || r[2] == r[1])) {
+                continue;
+            }
+            let slot = &mut fill[r[k] as usize];
+            adj[*slot as usize] = Inc {
+                f: f as u32,
                 x: r[NEXT[k]],
                 y: r[PREV[k]],
-            });
+            };
+            *slot += 1;
         }
     }
-    let mut uses = vec![0u32; n];
-    for t in &work {
-        for &w in t {
-            uses[w as usize] += 1;
-        }
-    }
+    drop(fill);
     let vs: Vec<Vert> = (0..n)
         .map(|v| Vert {
             pos: pos[v],
@@ -274,14 +364,14 @@ fn setup<'a, P: Priority + ?Sized>(
         adj,
         live_refs,
         q,
-        heap: Heap::new(n),
-        hpos: vec![heap::NONE; n],
+        queue: Queue::new(n, if fast { EARLY_SHIFT } else { 0 }),
         epoch: 0,
         ring: Vec::new(),
         ring_ids: Vec::new(),
         fast,
         mean_error: opts.mean_error,
         cands: Vec::new(),
+        geo: Vec::new(),
         touched: Vec::new(),
         stuck: Vec::new(),
         plan: Plan::default(),
@@ -309,11 +399,26 @@ pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &m
     }
 
     // Phase: collapse.
+    // Key resolution (see [`EARLY_SHIFT`]): coarse for the first collapses, finer for the last ones,
+    // exact for a priority that reads the ring (its cost scale is its own).
+    let (early, late) = if e.fast { (EARLY_SHIFT, LATE_SHIFT) } else { (0, 0) };
+    let to_go = e.vertices.saturating_sub(target);
+    let switch_at = e.vertices - (to_go as f64 * EARLY_FRACTION) as usize;
+    let mut late_keys = early == late;
+    {
+        let vs = &e.vs;
+        e.queue.rekey(early, |v| vs[v as usize].best_cost);
+    }
     let stop = loop {
+        if !late_keys && e.vertices <= switch_at {
+            late_keys = true;
+            let vs = &e.vs;
+            e.queue.rekey(late, |v| vs[v as usize].best_cost);
+        }
         if e.vertices <= target {
             break StopReason::TargetReached;
         }
-        let Some((a, _)) = e.heap.peek() else {
+        let Some(a) = e.queue.peek() else {
             if e.rescan() {
                 continue;
             }
@@ -369,18 +474,21 @@ pub(super) fn legal(mesh: &Mesh, a: u32, b: u32) -> bool {
 
 impl<P: Priority + ?Sized> Engine<'_, P> {
     /// The quadric error of moving onto `b`: plain, or the weighted mean ([`Options::mean_error`]).
-    #[inline]
-    fn error(&self, q: &Quadric, b: u32) -> f64 {
+    #[inline(always)]
+    fn error(&self, v: u32, b: u32) -> f64 {
+        let (vv, vb) = (&self.vs[v as usize], &self.vs[b as usize]);
+        let d = sub(f64x3(vb.pos), f64x3(vv.pos));
+        let q = &self.q[v as usize];
         if self.mean_error {
-            q.mean(self.p(b))
+            q.mean(d)
         } else {
-            q.eval(self.p(b))
+            q.eval(d)
         }
     }
 
     #[inline]
     fn in_heap(&self, v: u32) -> bool {
-        self.hpos[v as usize] != heap::NONE
+        self.queue.contains(v)
     }
 
     #[inline]
@@ -431,7 +539,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
     }
 
     /// Record `i` of `adj` with its corners resolved (and healed in place).
-    #[inline]
+    #[inline(always)]
     fn inc(&mut self, i: usize) -> Inc {
         let mut r = self.adj[i];
         let (x, y) = (self.resolve(r.x), self.resolve(r.y));
@@ -524,27 +632,52 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
 
     /// Offer `v`'s cheapest candidate to the heap, legality unchecked (it is checked when it reaches the top).
     fn evaluate(&mut self, v: u32) {
-        if !self.vs[v as usize].kind.can_move() {
+        let kv = self.vs[v as usize].kind;
+        if !kv.can_move() {
+            return;
+        }
+        let mut best = (f64::INFINITY, u32::MAX);
+        if self.fast && kv == VertexKind::Manifold {
+            // One closed fan: every neighbour is the next corner of exactly one face, every edge is
+            // interior and a Manifold vertex may collapse onto any kind, so each record's `x` is a
+            // candidate and no neighbour set is needed.
+            let q = self.q[v as usize].widen();
+            let pv = self.p(v);
+            let mean = self.mean_error;
+            for i in self.range(v) {
+                let b = self.inc(i).x;
+                let d = sub(self.p(b), pv);
+                let err = if mean { q.mean(d) } else { q.eval(d) };
+                let cost = self.priority.cost(v, b, err, &[]);
+                if cost < best.0 || best.1 == u32::MAX {
+                    best = (cost, b);
+                }
+            }
+            self.offer(v, best);
             return;
         }
         self.gather(v);
-        let qv = self.q[v as usize];
-        let mut best = (f64::INFINITY, u32::MAX);
         for s in 0..self.ring.len() {
             if !self.candidate_ok(v, s) {
                 continue;
             }
             let b = self.ring[s].v;
-            let err = self.error(&qv, b);
+            let err = self.error(v, b);
             let cost = self.priority.cost(v, b, err, self.ring_arg());
             if cost < best.0 || best.1 == u32::MAX {
                 best = (cost, b);
             }
         }
+        self.offer(v, best);
+    }
+
+    /// Put `v` into the heap with its best candidate `(cost, target)`, or take it out without one.
+    #[inline]
+    fn offer(&mut self, v: u32, best: (f64, u32)) {
         if best.1 == u32::MAX {
-            self.heap.remove(&mut self.hpos, v);
+            self.queue.remove(v);
         } else {
-            self.heap.set(&mut self.hpos, v, best.0);
+            self.queue.set(v, best.0);
             self.vs[v as usize].target = best.1;
             self.vs[v as usize].best_cost = best.0;
         }
@@ -554,13 +687,31 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
     /// changes (or the final rescan).
     fn evaluate_full(&mut self, v: u32) {
         self.gather(v);
-        let qv = self.q[v as usize];
+        // The geometric rule alone first, on positions gathered once: a vertex that gets here often
+        // has no legal candidate at all (every collapse folds a face), and this refuses those
+        // candidates without a full check, an error or a sort each. The survivors are what the full
+        // check decides on, cheapest first.
+        let mut geo = std::mem::take(&mut self.geo);
+        geo.clear();
+        for i in self.range(v) {
+            let Inc { x, y, .. } = self.adj[i];
+            let (x, y) = (self.resolve(x), self.resolve(y));
+            geo.push((x, y, self.p(x), self.p(y)));
+        }
+        let pa = self.p(v);
         let mut cands = std::mem::take(&mut self.cands);
         cands.clear();
         for s in 0..self.ring.len() {
-            if self.candidate_ok(v, s) {
-                let b = self.ring[s].v;
-                let err = self.error(&qv, b);
+            if !self.candidate_ok(v, s) {
+                continue;
+            }
+            let b = self.ring[s].v;
+            let pb = self.p(b);
+            let folds = geo
+                .iter()
+                .any(|&(x, y, px, py)| x != b && y != b && !self.moved_face_ok(pa, pb, px, py));
+            if !folds {
+                let err = self.error(v, b);
                 cands.push((self.priority.cost(v, b, err, self.ring_arg()), b));
             }
         }
@@ -573,14 +724,15 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             }
         }
         self.cands = cands;
+        self.geo = geo;
         match found {
             Some((cost, b)) => {
-                self.heap.set(&mut self.hpos, v, cost);
+                self.queue.set(v, cost);
                 self.vs[v as usize].target = b;
                 self.vs[v as usize].best_cost = cost;
             }
             None => {
-                self.heap.remove(&mut self.hpos, v);
+                self.queue.remove(v);
                 if !self.vs[v as usize].in_stuck {
                     self.vs[v as usize].in_stuck = true;
                     self.stuck.push(v);
@@ -641,15 +793,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 continue;
             }
             around.push([x, y, w]);
-            let (px, py) = (self.p(x), self.p(y));
-            let (ex, ey) = (sub(px, pb), sub(py, pb));
-            let n_new = cross(ex, ey);
-            let nn = dot(n_new, n_new);
-            let n_old = cross(sub(px, pa), sub(py, pa));
-            let no = dot(n_old, n_old);
-            if nn <= DEGENERATE * dot(ex, ex) * dot(ey, ey)
-                || (no > 0.0 && dot(n_old, n_new) <= self.min_cos * (no * nn).sqrt())
-            {
+            if !self.moved_face_ok(pa, pb, self.p(x), self.p(y)) {
                 self.around = around;
                 return false;
             }
@@ -661,6 +805,30 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             self.plan_for = (a, b, self.collapses);
         }
         ok
+    }
+
+    /// The geometric rule for a face `a x y` moved to `b x y`: not (nearly) degenerate, normal turned by
+    /// less than the limit.
+    #[inline(always)]
+    fn moved_face_ok(&self, pa: [f64; 3], pb: [f64; 3], px: [f64; 3], py: [f64; 3]) -> bool {
+        let (ex, ey) = (sub(px, pb), sub(py, pb));
+        let n_new = cross(ex, ey);
+        let nn = dot(n_new, n_new);
+        if nn <= DEGENERATE * dot(ex, ex) * dot(ey, ey) {
+            return false;
+        }
+        let n_old = cross(sub(px, pa), sub(py, pa));
+        let no = dot(n_old, n_old);
+        if no <= 0.0 {
+            return true;
+        }
+        let c = dot(n_old, n_new);
+        // The default 90-degree limit needs no square root.
+        if self.min_cos == 0.0 {
+            c > 0.0
+        } else {
+            c > self.min_cos * (no * nn).sqrt()
+        }
     }
 
     /// The part of [`Self::check`] after the pass over a's faces; `around` holds `[x, y, wedge of a]` of
@@ -752,9 +920,10 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             }
             self.touched = touched;
         }
+        let err = self.error(a, b);
         let qa = self.q[a as usize];
-        let err = self.error(&qa, b);
-        self.q[b as usize].add(&qa);
+        let d = sub(self.p(b), self.p(a));
+        self.q[b as usize].add_moved(&qa, d);
         let cost = self.vs[a as usize].best_cost;
         self.priority.on_collapse(a, b);
         self.collapses += 1;
@@ -772,11 +941,13 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         for j in 0..plan.ne {
             let f = plan.edge_faces[j];
             self.face_alive[f as usize] = false;
-            for w in self.tris[f as usize] {
-                let w = self.resolve_wedge(w);
+            // The face's current wedges: a's and b's are in the plan, and the opposite vertex's is
+            // itself unless it has several (only then is the face array read).
+            let c = plan.opp[j];
+            let wc = self.wedge_of(c, f);
+            for w in [plan.wa[j], plan.wb[j], wc] {
                 self.vs[w as usize].uses -= 1;
             }
-            let c = plan.opp[j];
             let r = self.range(c);
             if let Some(i) = self.adj[r.clone()].iter().position(|g| g.f == f) {
                 self.adj.swap(r.start + i, r.end - 1);
@@ -818,7 +989,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         self.vs[b as usize].len = new_len as u32;
         self.vs[a as usize].len = 0;
         self.vs[a as usize].kind = VertexKind::Locked;
-        self.heap.remove(&mut self.hpos, a);
+        self.queue.remove(a);
 
         if self.fast {
             self.rerank_fast(a, b);
@@ -869,7 +1040,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 continue;
             }
             let cost = if ku.can_collapse_onto(kb) && self.edge_ok(u, b) {
-                self.priority.cost(u, b, self.error(&self.q[u as usize], b), &[])
+                self.priority.cost(u, b, self.error(u, b), &[])
             } else {
                 f64::INFINITY
             };
@@ -877,7 +1048,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             if cost < vu.best_cost {
                 vu.target = b;
                 vu.best_cost = cost;
-                self.heap.set(&mut self.hpos, u, cost);
+                self.queue.set(u, cost);
             } else if vu.target == a {
                 self.evaluate(u);
             }

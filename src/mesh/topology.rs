@@ -81,8 +81,15 @@ impl Topology {
 
     /// The topology of `triangles` over `positions` (indices must be in range, as in a [`Mesh`]).
     pub fn new(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Topology {
-        let n = positions.len();
         let remap = weld::position_remap(positions, triangles);
+        Topology::with_remap(positions, triangles, remap)
+    }
+
+    /// [`Topology::new`] with the weld already done: `remap` must equal
+    /// [`weld::position_remap`]`(positions, triangles)` (e.g. the identity when every position is
+    /// referenced by at most one vertex, as after merging position-only duplicates).
+    pub fn with_remap(positions: &[[f32; 3]], triangles: &[[u32; 3]], remap: Vec<u32>) -> Topology {
+        let n = positions.len();
         let wedge = weld::wedge_ring(&remap);
 
         // Phase: adjacency. Count, prefix-sum, fill; a face is listed once per distinct position.
@@ -130,14 +137,19 @@ impl Topology {
         }
 
         // Phase: classify, one topological vertex at a time, with scratch arrays reused across vertices.
-        let mut c = Classifier::new(n);
+        let mut c: Option<Classifier> = None;
         let mut border_edges = Vec::new();
         for p in 0..n as u32 {
             if remap[p as usize] != p || !used[p as usize] {
                 continue;
             }
             let fs = &faces[offsets[p as usize] as usize..offsets[p as usize + 1] as usize];
-            let k = c.classify(p, fs, triangles, &remap, &mut border_edges);
+            let k = if fs.len() <= SMALL {
+                classify_small(p, fs, triangles, &remap, &mut border_edges)
+            } else {
+                c.get_or_insert_with(|| Classifier::new(n))
+                    .classify(p, fs, triangles, &remap, &mut border_edges)
+            };
             if kind[p as usize] != VertexKind::Locked {
                 kind[p as usize] = k;
             }
@@ -174,6 +186,208 @@ impl Topology {
         }
         c
     }
+}
+
+/// Most faces around one vertex that [`classify_small`] takes.
+const SMALL: usize = 24;
+
+/// [`Classifier::classify`] for a vertex of at most [`SMALL`] faces, with the same result and the same
+/// open edges in the same order: the neighbour matching is done by comparisons within stack arrays
+/// (a handful of faces), without the stamped scratch arrays and their random accesses.
+fn classify_small(
+    p: u32,
+    fs: &[u32],
+    tris: &[[u32; 3]],
+    remap: &[u32],
+    border_edges: &mut Vec<(u32, u8)>,
+) -> VertexKind {
+    let mut out_ = [0u32; SMALL];
+    let mut in_ = [0u32; SMALL];
+    let mut wedge_ = [0u32; SMALL];
+    let mut corner_ = [0u8; SMALL];
+    let mut face_ = [0u32; SMALL];
+    let mut k = 0;
+    for &f in fs.iter().take(SMALL) {
+        let t = &tris[f as usize];
+        let r = [remap[t[0] as usize], remap[t[1] as usize], remap[t[2] as usize]];
+        if r[0] == r[1] || r[1] == r[2] || r[0] == r[2] {
+            continue;
+        }
+        let c = (0..3).find(|&c| r[c] == p).unwrap_or(0);
+        out_[k] = r[(c + 1) % 3];
+        in_[k] = r[(c + 2) % 3];
+        wedge_[k] = t[c];
+        corner_[k] = c as u8;
+        face_[k] = f;
+        k += 1;
+    }
+    let closed = match k {
+        1..=8 => classify_closed::<8>(&out_, &in_, &wedge_, k),
+        9..=16 => classify_closed::<16>(&out_, &in_, &wedge_, k),
+        _ => None,
+    };
+    if let Some(kind) = closed {
+        return kind;
+    }
+    let (out_, in_, wedge_) = (&out_[..k], &in_[..k], &wedge_[..k]);
+    // The last face whose next corner is u (as the stamped version keeps it).
+    let face_out = |u: u32| out_.iter().rposition(|&x| x == u);
+    // The common case first: the next corners are distinct, the previous corners are distinct and each
+    // is also a next corner, i.e. every neighbour is the next corner of one face and the previous corner
+    // of one face (a closed fan, or several): every edge is manifold and no edge is open.
+    let distinct = |a: &[u32]| (1..a.len()).all(|i| !a[..i].contains(&a[i]));
+    let simple = in_.iter().all(|y| out_.contains(y)) && distinct(out_) && distinct(in_);
+    let mut nb = [0u32; 2 * SMALL];
+    let mut m = 0;
+    if !simple {
+        for i in 0..k {
+            for u in [out_[i], in_[i]] {
+                if !nb[..m].contains(&u) {
+                    nb[m] = u;
+                    m += 1;
+                }
+            }
+        }
+    }
+    let mut manifold_edges = true;
+    let (mut open_out, mut open_in) = (0, 0);
+    for &u in &nb[..m] {
+        let n_out = out_.iter().filter(|&&x| x == u).count();
+        let n_in = in_.iter().filter(|&&y| y == u).count();
+        match (n_out, n_in) {
+            (1, 1) => {}
+            (1, 0) => {
+                open_out += 1;
+                if let Some(i) = face_out(u) {
+                    border_edges.push((face_[i], corner_[i]));
+                }
+            }
+            (0, 1) => open_in += 1,
+            _ => manifold_edges = false,
+        }
+    }
+    if k == 0 {
+        return VertexKind::Locked;
+    }
+    if !manifold_edges {
+        return VertexKind::Complex;
+    }
+    let closed = match (open_out, open_in) {
+        (0, 0) => true,
+        (1, 1) => false,
+        _ => return VertexKind::Complex,
+    };
+    let start = if closed {
+        0
+    } else {
+        match (0..k).find(|&i| !in_.contains(&out_[i])) {
+            Some(i) => i,
+            None => return VertexKind::Complex,
+        }
+    };
+    let mut i = start;
+    let mut visited = 0usize;
+    let mut wedge_changes = 0usize;
+    loop {
+        visited += 1;
+        let Some(j) = face_out(in_[i]) else { break };
+        if visited > k {
+            break;
+        }
+        if wedge_[j] != wedge_[i] {
+            wedge_changes += 1;
+        }
+        if j == start {
+            break;
+        }
+        i = j;
+    }
+    if visited != k {
+        return VertexKind::Complex;
+    }
+    let w0 = wedge_[0];
+    let mut wedges = 1;
+    let mut w1 = w0;
+    for &w in wedge_ {
+        if w != w0 && w != w1 {
+            if w1 != w0 {
+                wedges = 3;
+                break;
+            }
+            w1 = w;
+            wedges = 2;
+        }
+    }
+    match (wedges, closed) {
+        (1, true) => VertexKind::Manifold,
+        (1, false) => VertexKind::Border,
+        (2, true) if wedge_changes == 2 => VertexKind::Seam,
+        _ => VertexKind::Locked,
+    }
+}
+
+/// The usual vertex, branch-light: at most `N` (8 or 16) faces, each previous corner the next corner of exactly
+/// one face and no two previous corners equal (then every neighbour is the next corner of one face and
+/// the previous corner of one, so every edge is manifold and none is open). `None` when that does not
+/// hold (the general path decides). Same result as [`classify_small`].
+fn classify_closed<const N: usize>(out_: &[u32], in_: &[u32], wedge_: &[u32], k: usize) -> Option<VertexKind> {
+    let mut o = [u32::MAX; N];
+    let mut n = [u32::MAX - 1; N];
+    o[..k].copy_from_slice(&out_[..k]);
+    n[..k].copy_from_slice(&in_[..k]);
+    let mut next = [0u8; N];
+    let mut ok = true;
+    for i in 0..k {
+        let y = n[i];
+        let mut mo = 0u32;
+        let mut mi = 0u32;
+        for j in 0..N {
+            mo |= ((o[j] == y) as u32) << j;
+            mi |= ((n[j] == y) as u32) << j;
+        }
+        ok &= mo.count_ones() == 1 && mi.count_ones() == 1;
+        next[i] = (mo.trailing_zeros() as usize % N) as u8;
+    }
+    if !ok {
+        return None;
+    }
+    // One closed fan (or several, a bowtie); from face 0 around.
+    let mut i = 0usize;
+    let mut visited = 0usize;
+    let mut wedge_changes = 0usize;
+    loop {
+        visited += 1;
+        let j = next[i] as usize;
+        if visited > k {
+            break;
+        }
+        wedge_changes += (wedge_[j] != wedge_[i]) as usize;
+        if j == 0 {
+            break;
+        }
+        i = j;
+    }
+    if visited != k {
+        return Some(VertexKind::Complex);
+    }
+    let w0 = wedge_[0];
+    let mut w1 = w0;
+    let mut wedges = 1;
+    for &w in &wedge_[..k] {
+        if w != w0 && w != w1 {
+            if w1 != w0 {
+                wedges = 3;
+                break;
+            }
+            w1 = w;
+            wedges = 2;
+        }
+    }
+    Some(match wedges {
+        1 => VertexKind::Manifold,
+        2 if wedge_changes == 2 => VertexKind::Seam,
+        _ => VertexKind::Locked,
+    })
 }
 
 /// Scratch state for classifying one vertex: its neighbours, found through a stamp array so each
@@ -351,6 +565,51 @@ impl Classifier {
 mod tests {
     use super::*;
     use VertexKind::*;
+
+    /// Both classifiers agree (kinds and open edges, in order) on every vertex of `t`.
+    fn classifiers_agree(p: &[[f32; 3]], t: &[[u32; 3]]) {
+        let topo = Topology::new(p, t);
+        let mut c = Classifier::new(p.len());
+        for v in 0..p.len() as u32 {
+            if topo.remap[v as usize] != v || topo.faces_of(v).is_empty() {
+                continue;
+            }
+            let (mut e1, mut e2) = (Vec::new(), Vec::new());
+            let k1 = c.classify(v, topo.faces_of(v), t, &topo.remap, &mut e1);
+            let k2 = classify_small(v, topo.faces_of(v), t, &topo.remap, &mut e2);
+            assert_eq!((k1, &e1), (k2, &e2), "vertex {v}");
+        }
+    }
+
+    #[test]
+    fn small_classifier_matches_the_general_one() {
+        let (p, t) = grid3();
+        classifiers_agree(&p, &t);
+        // Bowtie, non-manifold edge, flipped face, duplicated face.
+        let p = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [-1.0, -1.0, 0.0],
+            [0.0, 0.0, 1.0],
+        ];
+        classifiers_agree(&p, &[[0, 1, 2], [0, 3, 4]]);
+        classifiers_agree(&p, &[[0, 1, 2], [1, 0, 3], [0, 1, 4]]);
+        classifiers_agree(&p, &[[0, 1, 2], [0, 2, 3], [0, 4, 3], [0, 4, 1]]);
+        classifiers_agree(&p, &[[0, 1, 2], [0, 2, 1], [0, 1, 5]]);
+        // A closed octahedron-like fan and two closed fans through one vertex.
+        let mut p = vec![[0.0f32; 3]; 9];
+        for (i, q) in p.iter_mut().enumerate() {
+            *q = [i as f32, (i * i) as f32, 0.5 * i as f32];
+        }
+        let fan =
+            |c: u32, r: &[u32]| -> Vec<[u32; 3]> { (0..r.len()).map(|i| [c, r[i], r[(i + 1) % r.len()]]).collect() };
+        classifiers_agree(&p, &fan(0, &[1, 2, 3, 4, 5]));
+        let mut two = fan(0, &[1, 2, 3]);
+        two.extend(fan(0, &[4, 5, 6, 7]));
+        classifiers_agree(&p, &two);
+    }
 
     /// A 3x3-vertex grid in the plane z = 0 (4 quads, 8 triangles); vertex 4 is the centre.
     pub(crate) fn grid3() -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {

@@ -5,8 +5,8 @@
 //! triangle uses take part: an unreferenced vertex stays on its own, so that it can never become the
 //! representative of a position whose faces it does not touch.
 //!
-//! The lookup is an open-addressing hash table over vertex ids (linear in the vertex count, one
-//! allocation), not a map of keys.
+//! The lookup is open addressing over vertex ids (linear in the vertex count), not a map of keys: the
+//! vertices are partitioned by hash first so that each part's table stays in cache.
 
 /// The bits of a float with negative zero folded onto positive zero.
 #[inline]
@@ -39,29 +39,62 @@ pub fn referenced(vertex_count: usize, triangles: &[[u32; 3]]) -> Vec<bool> {
 
 /// Group vertices by a key: `out[v]` is the first vertex (smallest id) among the referenced vertices
 /// with the same key as v; unreferenced vertices map to themselves. `hash(v)` and `eq(a, b)` define the key.
+///
+/// Two passes for cache locality: the referenced vertices are first partitioned by the top bits of
+/// their hash (a counting sort, stable, so ids stay increasing within a part), then each part is
+/// grouped through a small open-addressing table that stays in cache, instead of one table over all
+/// vertices where every lookup is a miss.
 fn group(used: &[bool], hash: impl Fn(u32) -> u64, eq: impl Fn(u32, u32) -> bool) -> Vec<u32> {
     let n = used.len();
     let mut out: Vec<u32> = (0..n as u32).collect();
-    let buckets = (n + n / 4 + 1).next_power_of_two();
-    let mask = buckets - 1;
-    let mut table = vec![u32::MAX; buckets];
-    for v in 0..n as u32 {
-        if !used[v as usize] {
-            continue;
+    let count = used.iter().filter(|&&u| u).count();
+    // About 2048 vertices per part.
+    let bits = (usize::BITS - (count / 2048).leading_zeros()).min(12);
+    let parts = 1usize << bits;
+    let part_of = |h: u64| if bits == 0 { 0 } else { (h >> (64 - bits)) as usize };
+    let mut hashes = vec![0u64; n];
+    let mut start = vec![0u32; parts + 1];
+    for v in 0..n {
+        if used[v] {
+            let h = hash(v as u32);
+            hashes[v] = h;
+            start[part_of(h) + 1] += 1;
         }
-        let mut b = (hash(v) as usize) & mask;
-        loop {
-            let e = table[b];
-            if e == u32::MAX {
-                table[b] = v;
-                break;
+    }
+    for i in 0..parts {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut order = vec![0u32; count];
+    for v in 0..n {
+        if used[v] {
+            let p = part_of(hashes[v]);
+            order[fill[p] as usize] = v as u32;
+            fill[p] += 1;
+        }
+    }
+    let mut table: Vec<u32> = Vec::new();
+    for p in 0..parts {
+        let members = &order[start[p] as usize..start[p + 1] as usize];
+        let buckets = (members.len() + members.len() / 4 + 1).next_power_of_two();
+        let mask = buckets - 1;
+        table.clear();
+        table.resize(buckets, u32::MAX);
+        for &v in members {
+            let mut b = (hashes[v as usize] as usize) & mask;
+            loop {
+                let e = table[b];
+                if e == u32::MAX {
+                    table[b] = v;
+                    break;
+                }
+                if hashes[e as usize] == hashes[v as usize] && eq(e, v) {
+                    out[v as usize] = e;
+                    break;
+                }
+                // Buckets outnumber the part's vertices, so an empty bucket is always found.
+                b = (b + 1) & mask;
             }
-            if eq(e, v) {
-                out[v as usize] = e;
-                break;
-            }
-            // Buckets outnumber vertices, so an empty bucket is always found.
-            b = (b + 1) & mask;
         }
     }
     out
@@ -167,6 +200,18 @@ mod tests {
         seen.sort();
         assert_eq!(seen, vec![0, 1, 3]);
         assert_eq!(w[2], 2);
+    }
+
+    #[test]
+    fn many_parts_group_like_one_table() {
+        // Enough vertices for several parts; every position used three times, ids interleaved.
+        let m = 20_000u32;
+        let p: Vec<[f32; 3]> = (0..3 * m).map(|i| [(i % m) as f32, 0.5, -((i % m) as f32)]).collect();
+        let t: Vec<[u32; 3]> = (0..m).map(|i| [i, i + m, i + 2 * m]).collect();
+        let r = position_remap(&p, &t);
+        for (v, &g) in r.iter().enumerate() {
+            assert_eq!(g, v as u32 % m);
+        }
     }
 
     #[test]
