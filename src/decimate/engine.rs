@@ -14,8 +14,9 @@
 //!
 //! Speed (issue #3), beyond the layout:
 //! - the queue ([`super::heap::Queue`]) keys the quadric priority by a coarse cost bucket and then the
-//!   vertex id ([`EARLY_SHIFT`]), so collapses sweep the mesh in memory order within a bucket and the
-//!   working set stays in cache; with a priority that reads the ring the order is exact (a heap);
+//!   vertex id ([`EARLY_SHIFT`]) for the first 80% of the collapses, so they sweep the mesh in memory
+//!   order within a bucket and the working set stays in cache, and in exact order (a heap) for the rest;
+//!   with a priority that reads the ring the order is exact throughout;
 //! - quadrics are stored in f32 relative to their own vertex ([`LocalQuadric`]): half the bytes of the
 //!   f64 global form, and more precise than a global f32 form;
 //! - a Manifold vertex's candidates are the next corners of its records (one closed fan: each
@@ -41,12 +42,16 @@ const PREV: [usize; 3] = [2, 0, 1];
 /// so within a bucket the engine sweeps the mesh in memory order instead of jumping to a random place
 /// for every collapse, and its working set stays in cache (the dragon's collapse loop runs about 1.9x
 /// faster). Order within a bucket does not matter much while the errors are far below the final ones,
-/// so the first [`EARLY_FRACTION`] of the collapses use wide buckets and the rest narrow ones (measured:
-/// mean Hausdorff error within 5% of the exact order, sometimes below it, on bunny, horse, fandisk and
-/// dragon at 90% and 99%; 27 bits, a factor of 256, costs 2-5x the error; 24 bits in the late phase
-/// costs 10% on the bunny at 99%).
+/// so the first [`EARLY_FRACTION`] of the collapses use wide buckets (measured: mean Hausdorff error
+/// within 5% of the exact order, sometimes below it, on bunny, horse, fandisk and dragon at 90% and 99%;
+/// 27 bits, a factor of 256, costs 2-5x the error) and the rest the exact order ([`LATE_SHIFT`] 0: the
+/// queue becomes the heap). Buckets in the late phase, even a factor of 1.19 narrow, swept a regular
+/// tessellation row by row where its costs are near-equal: on the figure-1 scene plain quadric
+/// decimation at 95% nearly doubled its image error (RMSE 0.0035 -> 0.0065), with the same mean
+/// Hausdorff error on the bench meshes; the exact late phase brings it back (0.0035) for about 5-10%
+/// of the time on the large meshes.
 const EARLY_SHIFT: u32 = 25;
-const LATE_SHIFT: u32 = 23;
+const LATE_SHIFT: u32 = 0;
 const EARLY_FRACTION: f64 = 0.8;
 
 /// A moved face must keep `|n|^2 > DEGENERATE * |e1|^2 |e2|^2`, i.e. the sine of its angle at the moved

@@ -361,10 +361,23 @@ impl Queue {
         }
     }
 
-    /// Change the key resolution of a bucket queue (an exact queue stays exact and as it is).
+    /// Change the key resolution of a bucket queue; shift 0 turns it into the exact heap, with the same
+    /// vertices (an exact queue stays exact and as it is).
     pub fn rekey(&mut self, shift: u32, cost: impl Fn(u32) -> f64) {
-        if let Queue::Buckets(b) = self {
-            b.rekey(shift, cost);
+        match self {
+            Queue::Buckets(b) if shift == 0 => {
+                let n = b.of.len();
+                let mut heap = Heap::new(n);
+                let mut pos = vec![NONE; n];
+                for v in 0..n as u32 {
+                    if b.contains(v) {
+                        heap.set(&mut pos, v, cost(v));
+                    }
+                }
+                *self = Queue::Exact { heap, pos };
+            }
+            Queue::Buckets(b) => b.rekey(shift, cost),
+            Queue::Exact { .. } => {}
         }
     }
 }
@@ -373,6 +386,27 @@ impl Queue {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn a_bucket_queue_rekeyed_to_shift_0_is_the_exact_heap_with_the_same_vertices() {
+        let cost = |v: u32| [3.0, 1.0, 2.0, 1.5, 0.25, 9.0][v as usize];
+        let mut q = Queue::new(6, 25);
+        for v in [0, 1, 2, 3, 5] {
+            q.set(v, cost(v));
+        }
+        q.remove(5);
+        q.rekey(0, cost);
+        assert!(matches!(q, Queue::Exact { .. }));
+        assert!(!q.contains(4) && !q.contains(5) && q.contains(3));
+        q.set(4, cost(4));
+        let mut order = vec![];
+        while let Some(v) = q.peek() {
+            order.push(v);
+            q.remove(v);
+        }
+        // Exact cost order now: 1.0 and 1.5 are one bucket of the coarse key, yet 1 comes before 3.
+        assert_eq!(order, vec![4, 1, 3, 2, 0]);
+    }
 
     #[test]
     fn orders_by_cost_then_id() {

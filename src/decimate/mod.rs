@@ -13,11 +13,10 @@
 //! 4. **rank**: every movable vertex offers its cheapest outgoing collapse (so both directions of every
 //!    edge are candidates) to a priority queue ordered by [`Priority::cost`]: an indexed min-heap in
 //!    exact cost order for a priority that reads the ring ([`Priority::uses_ring`], e.g. the importance
-//!    priority); for one that does not (the plain quadric error), a bucket queue keyed by the cost's
-//!    high bits (buckets a factor of 16 wide for the first 80% of the collapses, then a factor of 2) with
-//!    ties in vertex-id order, so that collapses sweep the mesh in memory order and stay in cache (the
-//!    mesh's own vertex order is spatially coherent); within a factor of 2 the order barely matters for
-//!    quality (`tools/bench_decimate`: mean error at or below meshoptimizer's), and it halved the time;
+//!    priority); for one that does not (the plain quadric error), for the first 80% of the collapses a
+//!    bucket queue keyed by the cost's high bits (buckets a factor of 16 wide) with ties in vertex-id
+//!    order, so that collapses sweep the mesh in memory order and stay in cache (the mesh's own vertex
+//!    order is spatially coherent), and exact order for the rest (where the order shows in the result);
 //! 5. **collapse**: the cheapest candidate is checked for legality; a legal one is applied and the
 //!    neighbourhood of the kept vertex re-ranked, an illegal one makes its vertex look for its cheapest
 //!    legal collapse instead (legality is only ever checked for candidates that reach the top);
