@@ -305,6 +305,13 @@ fn classify_small(
     if visited != k {
         return VertexKind::Complex;
     }
+    fan_kind(wedge_, wedge_changes, closed)
+}
+
+/// The kind of a vertex whose faces form one fan (closed or open), from the wedges of its faces in any
+/// order and the number of wedge changes walking around the fan: one wedge is Manifold (closed) or
+/// Border (open); two, changing twice around a closed fan, a Seam; anything else is Locked.
+fn fan_kind(wedge_: &[u32], wedge_changes: usize, closed: bool) -> VertexKind {
     let w0 = wedge_[0];
     let mut wedges = 1;
     let mut w1 = w0;
@@ -370,24 +377,7 @@ fn classify_closed<const N: usize>(out_: &[u32], in_: &[u32], wedge_: &[u32], k:
     if visited != k {
         return Some(VertexKind::Complex);
     }
-    let w0 = wedge_[0];
-    let mut w1 = w0;
-    let mut wedges = 1;
-    for &w in &wedge_[..k] {
-        if w != w0 && w != w1 {
-            if w1 != w0 {
-                wedges = 3;
-                break;
-            }
-            w1 = w;
-            wedges = 2;
-        }
-    }
-    Some(match wedges {
-        1 => VertexKind::Manifold,
-        2 if wedge_changes == 2 => VertexKind::Seam,
-        _ => VertexKind::Locked,
-    })
+    Some(fan_kind(&wedge_[..k], wedge_changes, true))
 }
 
 /// Scratch state for classifying one vertex: its neighbours, found through a stamp array so each
@@ -539,25 +529,7 @@ impl Classifier {
             // Several fans share this vertex (a bowtie).
             return VertexKind::Complex;
         }
-        let w0 = self.wedge_[0];
-        let mut wedges = 1;
-        let mut w1 = w0;
-        for &w in &self.wedge_ {
-            if w != w0 && w != w1 {
-                if w1 != w0 {
-                    wedges = 3;
-                    break;
-                }
-                w1 = w;
-                wedges = 2;
-            }
-        }
-        match (wedges, closed) {
-            (1, true) => VertexKind::Manifold,
-            (1, false) => VertexKind::Border,
-            (2, true) if wedge_changes == 2 => VertexKind::Seam,
-            _ => VertexKind::Locked,
-        }
+        fan_kind(&self.wedge_, wedge_changes, closed)
     }
 }
 
