@@ -58,14 +58,18 @@ const EARLY_FRACTION: f64 = 0.8;
 /// corner above 1e-6: zero-area faces and numerically zero slivers are both refused.
 const DEGENERATE: f64 = 1e-12;
 
-/// Face planes (area-weighted) and open-edge planes, accumulated per topological vertex.
-pub(super) fn initial_quadrics(
+/// Every plane the initial quadrics are made of, with the topological vertices it goes to: per
+/// non-degenerate face its unit normal through its first corner, weighted by its area (to its three
+/// corners); per open edge the constraint plane that contains the edge and is perpendicular to its face,
+/// through the edge's first end, weighted `border_weight |e|^2` (to both ends). Planes of zero or
+/// non-finite size are left out.
+fn for_each_plane(
     pos: &[[f32; 3]],
     tris: &[[u32; 3]],
     topo: &Topology,
     border_weight: f64,
-) -> Vec<Quadric> {
-    let mut q = vec![Quadric::default(); pos.len()];
+    mut add: impl FnMut(&[u32], [f64; 3], [f64; 3], f64),
+) {
     let reps = |t: &[u32; 3]| {
         [
             topo.remap[t[0] as usize],
@@ -73,49 +77,9 @@ pub(super) fn initial_quadrics(
             topo.remap[t[2] as usize],
         ]
     };
-    for t in tris {
-        let r = reps(t);
-        if r[0] == r[1] || r[1] == r[2] || r[0] == r[2] {
-            continue;
-        }
-        let fq = Quadric::from_triangle(
-            f64x3(pos[r[0] as usize]),
-            f64x3(pos[r[1] as usize]),
-            f64x3(pos[r[2] as usize]),
-        );
-        for &v in &r {
-            q[v as usize].add(&fq);
-        }
-    }
-    for &(f, c) in &topo.border_edges {
-        let r = reps(&tris[f as usize]);
-        let c = c as usize;
-        let (i0, i1, i2) = (r[c], r[NEXT[c]], r[PREV[c]]);
-        let eq = Quadric::from_border_edge(
-            f64x3(pos[i0 as usize]),
-            f64x3(pos[i1 as usize]),
-            f64x3(pos[i2 as usize]),
-            border_weight,
-        );
-        q[i0 as usize].add(&eq);
-        q[i1 as usize].add(&eq);
-    }
-    q
-}
-
-/// [`initial_quadrics`] in the engine's local form: per topological vertex, based at its position,
-/// where its face and open-edge planes pass, so only `A` and `w` are non-zero. Into a compact array of
-/// its own (copied into the vertex records in order afterwards): the face pass reads and writes
-/// per-vertex data at random nearby ids, and 44-byte entries keep far more of it in cache than the
-/// 128-byte records.
-fn local_quadrics(pos: &[[f32; 3]], tris: &[[u32; 3]], topo: &Topology, border_weight: f64) -> Vec<LocalQuadric> {
-    let mut q = vec![LocalQuadric::default(); pos.len()];
-    let reps = |t: &[u32; 3]| {
-        [
-            topo.remap[t[0] as usize],
-            topo.remap[t[1] as usize],
-            topo.remap[t[2] as usize],
-        ]
+    let unit = |n: [f64; 3]| {
+        let len = dot(n, n).sqrt();
+        (len != 0.0 && len.is_finite()).then(|| ([n[0] / len, n[1] / len, n[2] / len], len))
     };
     for t in tris {
         let r = reps(t);
@@ -124,14 +88,8 @@ fn local_quadrics(pos: &[[f32; 3]], tris: &[[u32; 3]], topo: &Topology, border_w
         }
         let p0 = f64x3(pos[r[0] as usize]);
         let n = cross(sub(f64x3(pos[r[1] as usize]), p0), sub(f64x3(pos[r[2] as usize]), p0));
-        let len = dot(n, n).sqrt();
-        if len == 0.0 || !len.is_finite() {
-            continue;
-        }
-        let n = [n[0] / len, n[1] / len, n[2] / len];
-        let fq = LocalQuadric::plane(n, 0.5 * len);
-        for &v in &r {
-            q[v as usize].add_a(&fq);
+        if let Some((n, len)) = unit(n) {
+            add(&r, n, p0, 0.5 * len);
         }
     }
     for &(f, c) in &topo.border_edges {
@@ -144,16 +102,43 @@ fn local_quadrics(pos: &[[f32; 3]], tris: &[[u32; 3]], topo: &Topology, border_w
             f64x3(pos[i2 as usize]),
         );
         let e = sub(p1, p0);
-        let m = cross(e, cross(e, sub(p2, p0)));
-        let len = dot(m, m).sqrt();
-        if len == 0.0 || !len.is_finite() {
-            continue;
+        if let Some((m, _)) = unit(cross(e, cross(e, sub(p2, p0)))) {
+            add(&[i0, i1], m, p0, border_weight * dot(e, e));
         }
-        let m = [m[0] / len, m[1] / len, m[2] / len];
-        let w = border_weight * dot(e, e);
-        q[i0 as usize].add_plane(m, w);
-        q[i1 as usize].add_plane(m, w);
     }
+}
+
+/// Face planes (area-weighted) and open-edge planes ([`for_each_plane`]), accumulated per topological
+/// vertex in the global f64 form.
+pub(super) fn initial_quadrics(
+    pos: &[[f32; 3]],
+    tris: &[[u32; 3]],
+    topo: &Topology,
+    border_weight: f64,
+) -> Vec<Quadric> {
+    let mut q = vec![Quadric::default(); pos.len()];
+    for_each_plane(pos, tris, topo, border_weight, |vs, n, p, w| {
+        let pq = Quadric::from_plane(n, -dot(n, p), w);
+        for &v in vs {
+            q[v as usize].add(&pq);
+        }
+    });
+    q
+}
+
+/// [`initial_quadrics`] in the engine's local form: per topological vertex, based at its position,
+/// where its face and open-edge planes pass, so only `A` and `w` are non-zero. Into a compact array of
+/// its own (copied into the vertex records in order afterwards): the face pass reads and writes
+/// per-vertex data at random nearby ids, and 44-byte entries keep far more of it in cache than the
+/// 128-byte records.
+fn local_quadrics(pos: &[[f32; 3]], tris: &[[u32; 3]], topo: &Topology, border_weight: f64) -> Vec<LocalQuadric> {
+    let mut q = vec![LocalQuadric::default(); pos.len()];
+    for_each_plane(pos, tris, topo, border_weight, |vs, n, _, w| {
+        let pq = LocalQuadric::plane(n, w);
+        for &v in vs {
+            q[v as usize].add_a(&pq);
+        }
+    });
     q
 }
 

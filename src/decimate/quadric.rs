@@ -104,12 +104,6 @@ pub(super) struct LocalQuadric {
 }
 
 impl LocalQuadric {
-    /// Add `w n n^T` (a plane through the base point, unit normal `n`).
-    #[inline]
-    pub fn add_plane(&mut self, n: [f64; 3], w: f64) {
-        self.add_a(&LocalQuadric::plane(n, w));
-    }
-
     /// `w n n^T` alone: a plane through the base point, unit normal `n`.
     #[inline]
     pub fn plane(n: [f64; 3], w: f64) -> LocalQuadric {
@@ -279,9 +273,9 @@ mod tests {
         let mut g = Quadric::from_plane(n1, -dot(n1, p), 2.0);
         g.add(&Quadric::from_plane(n2, -dot(n2, p2), 0.5));
         let mut l1 = LocalQuadric::default();
-        l1.add_plane(n1, 2.0);
+        l1.add_a(&LocalQuadric::plane(n1, 2.0));
         let mut l2 = LocalQuadric::default();
-        l2.add_plane(n2, 0.5);
+        l2.add_a(&LocalQuadric::plane(n2, 0.5));
         l2.add_moved(&l1, sub(p2, p));
         for x in [[0.0, 0.0, 0.0], [3.0, -1.0, 2.0], [1.5, 2.0, 2.5]] {
             let want = g.eval(x);
