@@ -118,10 +118,13 @@ fn main() {
             }
             if ours_only {
                 println!(
-                    "| {name} | {:.0}% | ours {:.1} ms (engine {:.1}) |",
+                    "| {name} | {:.0}% | ours {:.1} ms (engine {:.1}) | {} V / {} T | digest {:016x} |",
                     r * 100.0,
                     ours * 1e3,
-                    engine * 1e3
+                    engine * 1e3,
+                    s.mesh.vertex_count(),
+                    s.mesh.triangle_count(),
+                    digest(&s)
                 );
                 continue;
             }
@@ -384,6 +387,23 @@ fn noisy_sphere(n: i32) -> Mesh {
 }
 
 const REPEAT: usize = 3;
+
+/// FNV-1a over the result's triangles and history pairs: equal digests mean the same collapses (for
+/// checking that a speed change kept the result).
+fn digest(s: &decimate::Simplified) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |x: u32| {
+        for b in x.to_le_bytes() {
+            h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+        }
+    };
+    s.mesh.triangles().iter().flatten().for_each(|&i| eat(i));
+    s.history.pairs().for_each(|(a, b)| {
+        eat(a);
+        eat(b)
+    });
+    h
+}
 
 /// CPU time of this thread in seconds.
 fn cpu_s() -> f64 {

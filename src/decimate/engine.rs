@@ -4,13 +4,16 @@
 //! `adj`: one incidence record per live face around it, holding the face and the two other corners in
 //! fan order (as meshoptimizer's edge adjacency does), so walking a fan never touches the face array.
 //! A collapse writes the kept vertex's merged range at the end of `adj` (compacted when dead ranges make
-//! up half of it, so there is no allocation per collapse) and leaves the records of other vertices that
-//! name the removed vertex alone: every vertex has a forward link (`fwd`, itself while alive), records
-//! are resolved through it when read and healed on the way. Wedges have forward links too (`wfwd`):
-//! the face array keeps its input wedge ids, is read only for vertices with several wedges, and the
-//! output's corners are resolved at the end. Neighbour sets are gathered with a stamp (a vertex is "in
+//! up half of it, so there is no allocation per collapse) and rewrites the records that name the
+//! removed vertex, which are all in the ranges of its old neighbours: every record names live vertices,
+//! so a fan walk reads records and nothing else. (Forward links resolved on reading, as before,
+//! cost a data-dependent branch per corner read, and mispredicted branches were the larger part of
+//! the time on small meshes.) Wedges have forward links (`wfwd`): the face array keeps its input
+//! wedge ids, is read only for vertices with several wedges, and the output's corners are resolved at
+//! the end. Neighbour sets are gathered with a stamp (a vertex is "in
 //! the set" when its stamp equals the current epoch), so no set is ever cleared. The per-vertex words
-//! touched for every neighbour (position, stamp, slot, links, kind, target) share one 64-byte record.
+//! touched for every neighbour (position, stamp, slot, wedge link, kind, target) share one 64-byte
+//! record.
 //!
 //! Speed (issue #3), beyond the layout:
 //! - the queue ([`super::heap::Queue`]) keys the quadric priority by a coarse cost bucket and then the
@@ -31,7 +34,7 @@ use super::heap::Queue;
 use super::quadric::{cross, dot, f64x3, sub, LocalQuadric, Quadric};
 use super::{Options, Priority, Report, Simplified, StopReason};
 use crate::history::History;
-use crate::mesh::{weld, Mesh, Topology, VertexKind};
+use crate::mesh::{weld, FanFace, Mesh, Topology, VertexKind};
 
 const NEXT: [usize; 3] = [1, 2, 0];
 const PREV: [usize; 3] = [2, 0, 1];
@@ -153,8 +156,6 @@ struct Vert {
     pos: [f32; 3],
     stamp: u32,
     slot: u32,
-    /// The vertex this one collapsed onto (itself while alive).
-    fwd: u32,
     /// The wedge this wedge was mapped onto (itself while alive).
     wfwd: u32,
     /// Cheapest known collapse target, and its cost.
@@ -171,13 +172,9 @@ struct Vert {
     in_stuck: bool,
 }
 
-/// One face around a vertex v: the face and its corners after v, in order (`x` = next, `y` = previous).
-#[derive(Clone, Copy, Debug)]
-struct Inc {
-    f: u32,
-    x: u32,
-    y: u32,
-}
+/// One face around a vertex v: the face and its corners after v, in order (`x` = next, `y` = previous);
+/// the topology's fan records, taken over as they are.
+type Inc = FanFace;
 
 /// One neighbour of a gathered vertex v.
 #[derive(Clone, Copy)]
@@ -225,7 +222,7 @@ struct Engine<'a, P: Priority + ?Sized> {
     mean_error: bool,
     cands: Vec<(f64, u32)>,
     /// Scratch of [`Engine::evaluate_full`]: the removed vertex's faces, corners and their positions.
-    geo: Vec<(u32, u32, [f64; 3], [f64; 3])>,
+    geo: Vec<(u32, u32, [f64; 3], f64)>,
     touched: Vec<u32>,
     stuck: Vec<u32>,
     plan: Plan,
@@ -295,41 +292,16 @@ fn setup<'a, P: Priority + ?Sized>(
     };
     let q = local_quadrics(pos, &work, &topo, opts.border_weight);
     let kinds = topo.kind_counts();
-    // The fans in `topo.faces` order (faces increasing within each vertex's range), filled face by
-    // face: one pass over the faces instead of a face lookup and corner search per record.
-    let total = topo.faces.len();
-    let mut adj = vec![Inc { f: 0, x: 0, y: 0 }; total];
-    adj.reserve(total + 8192);
-    let mut fill: Vec<u32> = topo.offsets[..n].to_vec();
+    // The engine's fans are the topology's records (faces increasing within each vertex's range).
     let mut uses = vec![0u32; n];
-    for (f, t) in work.iter().enumerate() {
-        let r = [
-            topo.remap[t[0] as usize],
-            topo.remap[t[1] as usize],
-            topo.remap[t[2] as usize],
-        ];
-        for k in 0..3 {
-            uses[t[k] as usize] += 1;
-            // A face is listed once per distinct position, for its first corner there.
-            if (k == 1 && r[1] == r[0]) || (k == 2 && (r[2] == r[0] || r[2] == r[1])) {
-                continue;
-            }
-            let slot = &mut fill[r[k] as usize];
-            adj[*slot as usize] = Inc {
-                f: f as u32,
-                x: r[NEXT[k]],
-                y: r[PREV[k]],
-            };
-            *slot += 1;
-        }
+    for &w in work.iter().flatten() {
+        uses[w as usize] += 1;
     }
-    drop(fill);
     let vs: Vec<Vert> = (0..n)
         .map(|v| Vert {
             pos: pos[v],
             stamp: 0,
             slot: 0,
-            fwd: v as u32,
             wfwd: v as u32,
             target: u32::MAX,
             best_cost: 0.0,
@@ -341,7 +313,10 @@ fn setup<'a, P: Priority + ?Sized>(
             in_stuck: false,
         })
         .collect();
-    let Topology { remap, .. } = topo;
+    let Topology {
+        remap, fans: mut adj, ..
+    } = topo;
+    adj.reserve(adj.len() + 8192);
     let live_refs = adj.len();
     let fast = !priority.uses_ring();
     let e = Engine {
@@ -500,20 +475,6 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         self.epoch
     }
 
-    /// The live vertex `v` collapsed into (v itself if alive), halving the path on the way.
-    #[inline]
-    fn resolve(&mut self, mut v: u32) -> u32 {
-        loop {
-            let f = self.vs[v as usize].fwd;
-            if f == v {
-                return v;
-            }
-            let ff = self.vs[f as usize].fwd;
-            self.vs[v as usize].fwd = ff;
-            v = ff;
-        }
-    }
-
     /// The live wedge wedge `w` was mapped onto.
     #[inline]
     fn resolve_wedge(&mut self, mut w: u32) -> u32 {
@@ -526,19 +487,6 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             self.vs[w as usize].wfwd = ff;
             w = ff;
         }
-    }
-
-    /// Record `i` of `adj` with its corners resolved (and healed in place).
-    #[inline(always)]
-    fn inc(&mut self, i: usize) -> Inc {
-        let mut r = self.adj[i];
-        let (x, y) = (self.resolve(r.x), self.resolve(r.y));
-        if x != r.x || y != r.y {
-            r.x = x;
-            r.y = y;
-            self.adj[i] = r;
-        }
-        r
     }
 
     /// The wedge of topological vertex `v` in face `f` (v itself when it has one wedge).
@@ -581,7 +529,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         self.ring_ids.clear();
         let multi = self.vs[v as usize].multi;
         for i in self.range(v) {
-            let inc = self.inc(i);
+            let inc = self.adj[i];
             let w = if multi { self.wedge_of(v, inc.f) } else { v };
             for u in [inc.x, inc.y] {
                 let ui = u as usize;
@@ -635,7 +583,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             let pv = self.p(v);
             let mean = self.mean_error;
             for i in self.range(v) {
-                let b = self.inc(i).x;
+                let b = self.adj[i].x;
                 let d = sub(self.p(b), pv);
                 let err = if mean { q.mean(d) } else { q.eval(d) };
                 let cost = self.priority.cost(v, b, err, &[]);
@@ -677,18 +625,31 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
     /// changes (or the final rescan).
     fn evaluate_full(&mut self, v: u32) {
         self.gather(v);
-        // The geometric rule alone first, on positions gathered once: a vertex that gets here often
-        // has no legal candidate at all (every collapse folds a face), and this refuses those
-        // candidates without a full check, an error or a sort each. The survivors are what the full
-        // check decides on, cheapest first.
+        // The orientation rule alone first, in a form linear in the candidate: a vertex that gets here
+        // often has no legal candidate at all (every collapse folds a face), and this refuses those
+        // candidates without a full check, an error or a sort each. Relative to `a = v`, a face
+        // `a x y` has normal `n = x × y` and moved to `b` it has `(x - b) × (y - b) = n + b × (x - y)`,
+        // so `n · n_new = |n|^2 + b · ((x - y) × n)`: three products per candidate and face once
+        // `(x - y) × n` is known (fandisk's fans of 40-50 faces made the face-by-face test the
+        // biggest part of the engine there). It only screens: the survivors, cheapest first, get the
+        // full check, whose exact test decides.
         let mut geo = std::mem::take(&mut self.geo);
         geo.clear();
+        let pa = self.p(v);
+        let screen = self.min_cos >= 0.0;
         for i in self.range(v) {
             let Inc { x, y, .. } = self.adj[i];
-            let (x, y) = (self.resolve(x), self.resolve(y));
-            geo.push((x, y, self.p(x), self.p(y)));
+            let (px, py) = (sub(self.p(x), pa), sub(self.p(y), pa));
+            let n = cross(px, py);
+            let nn = dot(n, n);
+            // A degenerate face (no normal) and a limit beyond 90 degrees screen nothing.
+            let g = if nn > 0.0 && screen {
+                cross(sub(px, py), n)
+            } else {
+                [0.0; 3]
+            };
+            geo.push((x, y, g, if nn > 0.0 && screen { nn } else { f64::INFINITY }));
         }
-        let pa = self.p(v);
         let mut cands = std::mem::take(&mut self.cands);
         cands.clear();
         for s in 0..self.ring.len() {
@@ -696,10 +657,10 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 continue;
             }
             let b = self.ring[s].v;
-            let pb = self.p(b);
+            let pb = sub(self.p(b), pa);
             let folds = geo
                 .iter()
-                .any(|&(x, y, px, py)| x != b && y != b && !self.moved_face_ok(pa, pb, px, py));
+                .any(|&(x, y, g, nn)| x != b && y != b && nn + dot(pb, g) <= 0.0);
             if !folds {
                 let err = self.error(v, b);
                 cands.push((self.priority.cost(v, b, err, self.ring_arg()), b));
@@ -765,7 +726,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         let mut around = std::mem::take(&mut self.around);
         around.clear();
         for i in self.range(a) {
-            let Inc { f, x, y } = self.inc(i);
+            let Inc { f, x, y } = self.adj[i];
             self.vs[x as usize].stamp = e;
             self.vs[y as usize].stamp = e;
             let w = if multi_a { self.wedge_of(a, f) } else { a };
@@ -846,12 +807,14 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         let mut b_has_cd = false;
         let mut b_c_faces = 0;
         for i in self.range(b) {
-            let Inc { x, y, .. } = self.inc(i);
+            let Inc { x, y, .. } = self.adj[i];
             for u in [x, y] {
-                if u != a && self.vs[u as usize].stamp == e {
-                    self.vs[u as usize].stamp = e + 1;
-                    common += 1;
-                }
+                // Branch-free (a neighbour of b is a neighbour of a about twice in ten): counted once,
+                // its stamp moves on to `e + 1`.
+                let stamp = &mut self.vs[u as usize].stamp;
+                let hit = (u != a) & (*stamp == e);
+                *stamp += hit as u32;
+                common += hit as usize;
             }
             if ne == 2 {
                 b_has_cd |= (x == c && y == d) || (x == d && y == c);
@@ -894,13 +857,20 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
     /// Apply the collapse `a -> b` checked by the last [`Self::check`], then re-rank b's neighbourhood.
     fn collapse(&mut self, a: u32, b: u32) {
         let plan = self.plan;
-        if self.fast {
-            // The old neighbours of a (but b) are the vertices that gain a candidate or lose their
-            // target; the check left them in `around` and `plan.opp`.
+        // The old neighbours of a but b: the vertices whose records name a, and those that gain a
+        // candidate or lose their target; the check left them in `around` and `plan.opp`.
+        let mut touched = std::mem::take(&mut self.touched);
+        touched.clear();
+        if matches!(self.vs[a as usize].kind, VertexKind::Manifold | VertexKind::Seam) {
+            // One closed fan: every neighbour is the next corner of exactly one record.
+            let r = self.range(a);
+            touched.extend(self.adj[r].iter().map(|g| g.x));
+            if let Some(i) = touched.iter().position(|&u| u == b) {
+                touched.swap_remove(i);
+            }
+        } else {
             let e = self.bump();
             self.vs[b as usize].stamp = e;
-            let mut touched = std::mem::take(&mut self.touched);
-            touched.clear();
             let opp = &plan.opp[..plan.ne];
             for &u in self.around.iter().flat_map(|r| &r[..2]).chain(opp) {
                 if self.vs[u as usize].stamp != e {
@@ -908,7 +878,6 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                     touched.push(u);
                 }
             }
-            self.touched = touched;
         }
         let err = self.error(a, b);
         let qa = self.q[a as usize];
@@ -946,30 +915,51 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             }
         }
 
-        // b's new fan: its own faces and a's, less the edge faces. The two other corners of each moved
-        // face name a in their records; they now name b.
-        let is_edge = |f: u32| f == plan.edge_faces[0] || (plan.ne == 2 && f == plan.edge_faces[1]);
+        // The records that name a are those of a's faces in its neighbours' ranges; they now name b
+        // (b's own faces with a are the edge faces, just removed). Branch-free: most records do not
+        // name a, and which do is unpredictable.
+        for &u in &touched {
+            let r = self.range(u);
+            for g in &mut self.adj[r] {
+                g.x = if g.x == a { b } else { g.x };
+                g.y = if g.y == a { b } else { g.y };
+            }
+        }
+        self.touched = touched;
+
+        // b's new fan: its own records and a's, in order, less the edge faces (copied whole, then the
+        // edge faces taken out: a filter per record mispredicted on every edge face).
+        let edge = &plan.edge_faces[..plan.ne];
         let start = self.adj.len();
-        for i in self.range(b) {
-            let inc = self.adj[i];
-            if !is_edge(inc.f) {
-                self.adj.push(inc);
+        let rb = self.range(b);
+        self.adj.extend_from_within(rb);
+        for &f in edge {
+            if let Some(i) = self.adj[start..].iter().position(|g| g.f == f) {
+                self.adj.remove(start + i);
             }
         }
-        let multi_a = self.vs[a as usize].multi;
-        for i in self.range(a) {
-            let inc = self.adj[i];
-            if is_edge(inc.f) {
-                continue;
+        let from_a = self.adj.len();
+        let ra = self.range(a);
+        self.adj.extend_from_within(ra);
+        for &f in edge {
+            if let Some(i) = self.adj[from_a..].iter().position(|g| g.f == f) {
+                self.adj.remove(from_a + i);
             }
-            let w = if multi_a { self.wedge_of(a, inc.f) } else { a };
-            let nw = if w == plan.wa[0] { plan.wb[0] } else { plan.wb[1] };
-            self.vs[w as usize].uses -= 1;
-            self.vs[nw as usize].uses += 1;
-            self.adj.push(inc);
         }
-        // Records elsewhere that name a (or a's wedges) now resolve to b (b's wedges).
-        self.vs[a as usize].fwd = b;
+        // The moved faces' corners at a now use b's wedge on the same side.
+        if self.vs[a as usize].multi {
+            for i in from_a..self.adj.len() {
+                let w = self.wedge_of(a, self.adj[i].f);
+                let nw = if w == plan.wa[0] { plan.wb[0] } else { plan.wb[1] };
+                self.vs[w as usize].uses -= 1;
+                self.vs[nw as usize].uses += 1;
+            }
+        } else {
+            let moved = (self.adj.len() - from_a) as u32;
+            self.vs[a as usize].uses -= moved;
+            self.vs[plan.wb[0] as usize].uses += moved;
+        }
+        // Faces that name a's wedges now resolve to b's.
         for j in 0..plan.ne {
             self.vs[plan.wa[j] as usize].wfwd = plan.wb[j];
         }
@@ -1055,7 +1045,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         let mut n = 0;
         let mut w = [u32::MAX; 2];
         for i in self.range(u) {
-            let inc = self.inc(i);
+            let inc = self.adj[i];
             if inc.x == b || inc.y == b {
                 if n < 2 {
                     w[n] = self.wedge_of(u, inc.f);

@@ -20,7 +20,7 @@
 mod topology;
 pub mod weld;
 
-pub use topology::{Topology, VertexKind};
+pub use topology::{FanFace, Topology, VertexKind};
 
 use crate::error::{Error, Result};
 use crate::store::{MeshReader, Primitive};

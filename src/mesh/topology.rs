@@ -52,6 +52,24 @@ impl VertexKind {
     }
 }
 
+/// One face around a topological vertex `v`: the face and its corners after `v` in winding order,
+/// as representatives (`x` the next, `y` the previous; the face is `v x y`). This is what both the
+/// classification and the decimator's fan walks read, so neither looks up the face.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FanFace {
+    pub f: u32,
+    pub x: u32,
+    pub y: u32,
+}
+
+impl FanFace {
+    /// Whether the face has three distinct positions (`v` is the record's own vertex).
+    #[inline]
+    fn proper(&self, v: u32) -> bool {
+        self.x != v && self.y != v && self.x != self.y
+    }
+}
+
 /// The topology of one mesh (module docs). Topological vertices are named by their representative, the
 /// first referenced vertex of their position (`remap[v] == v`).
 #[derive(Clone, Debug)]
@@ -60,10 +78,11 @@ pub struct Topology {
     pub remap: Vec<u32>,
     /// Next wedge of the same position, cyclically.
     pub wedge: Vec<u32>,
-    /// CSR offsets into `faces`, one range per vertex; only representatives have faces.
+    /// CSR offsets into `fans`, one range per vertex; only representatives have faces.
     pub offsets: Vec<u32>,
-    /// Faces incident to each topological vertex, increasing within each range.
-    pub faces: Vec<u32>,
+    /// The faces incident to each topological vertex with their two other corners, faces increasing
+    /// within each range. A face is listed once per distinct position among its corners.
+    pub fans: Vec<FanFace>,
     /// Kind of each vertex (a wedge has the kind of its representative).
     pub kind: Vec<VertexKind>,
     /// Open edges as `(face, corner)`: the edge from corner `corner` to corner `corner + 1 (mod 3)` of
@@ -123,7 +142,7 @@ impl Topology {
             offsets[i + 1] += offsets[i];
         }
         let mut fill = offsets.clone();
-        let mut faces = vec![0u32; offsets[n] as usize];
+        let mut fans = vec![FanFace { f: 0, x: 0, y: 0 }; offsets[n] as usize];
         for (f, t) in triangles.iter().enumerate() {
             let r = reps(t);
             for k in 0..3 {
@@ -131,10 +150,15 @@ impl Topology {
                     continue;
                 }
                 let slot = &mut fill[r[k] as usize];
-                faces[*slot as usize] = f as u32;
+                fans[*slot as usize] = FanFace {
+                    f: f as u32,
+                    x: r[(k + 1) % 3],
+                    y: r[(k + 2) % 3],
+                };
                 *slot += 1;
             }
         }
+        drop(fill);
 
         // Phase: classify, one topological vertex at a time, with scratch arrays reused across vertices.
         let mut c: Option<Classifier> = None;
@@ -143,12 +167,18 @@ impl Topology {
             if remap[p as usize] != p || !used[p as usize] {
                 continue;
             }
-            let fs = &faces[offsets[p as usize] as usize..offsets[p as usize + 1] as usize];
+            let fs = &fans[offsets[p as usize] as usize..offsets[p as usize + 1] as usize];
+            let at = Corners {
+                p,
+                tris: triangles,
+                remap: &remap,
+                multi: wedge[p as usize] != p,
+            };
             let k = if fs.len() <= SMALL {
-                classify_small(p, fs, triangles, &remap, &mut border_edges)
+                classify_small(&at, fs, &mut border_edges)
             } else {
                 c.get_or_insert_with(|| Classifier::new(n))
-                    .classify(p, fs, triangles, &remap, &mut border_edges)
+                    .classify(&at, fs, &mut border_edges)
             };
             if kind[p as usize] != VertexKind::Locked {
                 kind[p as usize] = k;
@@ -164,16 +194,21 @@ impl Topology {
             remap,
             wedge,
             offsets,
-            faces,
+            fans,
             kind,
             border_edges,
             degenerate_faces,
         }
     }
 
-    /// The faces incident to topological vertex `v` (empty unless `v` is a representative).
-    pub fn faces_of(&self, v: u32) -> &[u32] {
-        &self.faces[self.offsets[v as usize] as usize..self.offsets[v as usize + 1] as usize]
+    /// The fan records of topological vertex `v` (empty unless `v` is a representative).
+    pub fn fan_of(&self, v: u32) -> &[FanFace] {
+        &self.fans[self.offsets[v as usize] as usize..self.offsets[v as usize + 1] as usize]
+    }
+
+    /// The faces incident to topological vertex `v`, increasing (empty unless `v` is a representative).
+    pub fn faces_of(&self, v: u32) -> impl Iterator<Item = u32> + '_ {
+        self.fan_of(v).iter().map(|r| r.f)
     }
 
     /// Number of vertices of each kind, indexed by `VertexKind as usize` (representatives only).
@@ -191,34 +226,51 @@ impl Topology {
 /// Most faces around one vertex that [`classify_small`] takes.
 const SMALL: usize = 24;
 
+/// What a classifier needs beyond a vertex's fan records: the vertex, and the faces and weld to find
+/// its wedge in a face (only read when the position has several wedges; otherwise the wedge is `p`)
+/// and the corner an open edge starts at (only read for open edges).
+struct Corners<'a> {
+    p: u32,
+    tris: &'a [[u32; 3]],
+    remap: &'a [u32],
+    multi: bool,
+}
+
+impl Corners<'_> {
+    /// The first corner of face `f` at `p`'s position.
+    fn corner(&self, f: u32) -> u8 {
+        let t = &self.tris[f as usize];
+        (0..3).find(|&c| self.remap[t[c] as usize] == self.p).unwrap_or(0) as u8
+    }
+
+    /// `p`'s wedge in face `f`.
+    #[inline]
+    fn wedge(&self, f: u32) -> u32 {
+        if self.multi {
+            self.tris[f as usize][self.corner(f) as usize]
+        } else {
+            self.p
+        }
+    }
+}
+
 /// [`Classifier::classify`] for a vertex of at most [`SMALL`] faces, with the same result and the same
 /// open edges in the same order: the neighbour matching is done by comparisons within stack arrays
 /// (a handful of faces), without the stamped scratch arrays and their random accesses.
-fn classify_small(
-    p: u32,
-    fs: &[u32],
-    tris: &[[u32; 3]],
-    remap: &[u32],
-    border_edges: &mut Vec<(u32, u8)>,
-) -> VertexKind {
+fn classify_small(at: &Corners, fs: &[FanFace], border_edges: &mut Vec<(u32, u8)>) -> VertexKind {
     let mut out_ = [0u32; SMALL];
     let mut in_ = [0u32; SMALL];
     let mut wedge_ = [0u32; SMALL];
-    let mut corner_ = [0u8; SMALL];
     let mut face_ = [0u32; SMALL];
     let mut k = 0;
-    for &f in fs.iter().take(SMALL) {
-        let t = &tris[f as usize];
-        let r = [remap[t[0] as usize], remap[t[1] as usize], remap[t[2] as usize]];
-        if r[0] == r[1] || r[1] == r[2] || r[0] == r[2] {
+    for r in fs.iter().take(SMALL) {
+        if !r.proper(at.p) {
             continue;
         }
-        let c = (0..3).find(|&c| r[c] == p).unwrap_or(0);
-        out_[k] = r[(c + 1) % 3];
-        in_[k] = r[(c + 2) % 3];
-        wedge_[k] = t[c];
-        corner_[k] = c as u8;
-        face_[k] = f;
+        out_[k] = r.x;
+        in_[k] = r.y;
+        wedge_[k] = at.wedge(r.f);
+        face_[k] = r.f;
         k += 1;
     }
     let closed = match k {
@@ -259,7 +311,7 @@ fn classify_small(
             (1, 0) => {
                 open_out += 1;
                 if let Some(i) = face_out(u) {
-                    border_edges.push((face_[i], corner_[i]));
+                    border_edges.push((face_[i], at.corner(face_[i])));
                 }
             }
             (0, 1) => open_in += 1,
@@ -393,7 +445,6 @@ struct Classifier {
     out_: Vec<u32>,
     in_: Vec<u32>,
     wedge_: Vec<u32>,
-    corner_: Vec<u8>,
     face_: Vec<u32>,
 }
 
@@ -410,7 +461,6 @@ impl Classifier {
             out_: Vec::new(),
             in_: Vec::new(),
             wedge_: Vec::new(),
-            corner_: Vec::new(),
             face_: Vec::new(),
         }
     }
@@ -428,14 +478,7 @@ impl Classifier {
         self.slot[xi] as usize
     }
 
-    fn classify(
-        &mut self,
-        p: u32,
-        fs: &[u32],
-        tris: &[[u32; 3]],
-        remap: &[u32],
-        border_edges: &mut Vec<(u32, u8)>,
-    ) -> VertexKind {
+    fn classify(&mut self, at: &Corners, fs: &[FanFace], border_edges: &mut Vec<(u32, u8)>) -> VertexKind {
         self.epoch = self.epoch.wrapping_add(1);
         if self.epoch == 0 {
             self.stamp.iter_mut().for_each(|s| *s = u32::MAX);
@@ -448,22 +491,17 @@ impl Classifier {
         self.out_.clear();
         self.in_.clear();
         self.wedge_.clear();
-        self.corner_.clear();
         self.face_.clear();
-        for &f in fs {
-            let t = &tris[f as usize];
-            let r = [remap[t[0] as usize], remap[t[1] as usize], remap[t[2] as usize]];
-            if r[0] == r[1] || r[1] == r[2] || r[0] == r[2] {
+        for r in fs {
+            if !r.proper(at.p) {
                 continue;
             }
-            let k = (0..3).find(|&k| r[k] == p).unwrap_or(0);
-            let (x, y) = (r[(k + 1) % 3], r[(k + 2) % 3]);
+            let (x, y) = (r.x, r.y);
             let i = self.out_.len() as u32;
             self.out_.push(x);
             self.in_.push(y);
-            self.wedge_.push(t[k]);
-            self.corner_.push(k as u8);
-            self.face_.push(f);
+            self.wedge_.push(at.wedge(r.f));
+            self.face_.push(r.f);
             let sx = self.slot_of(x);
             self.n_out[sx] += 1;
             self.face_out[sx] = i;
@@ -479,7 +517,7 @@ impl Classifier {
                 (1, 0) => {
                     open_out += 1;
                     let i = self.face_out[s] as usize;
-                    border_edges.push((self.face_[i], self.corner_[i]));
+                    border_edges.push((self.face_[i], at.corner(self.face_[i])));
                 }
                 (0, 1) => open_in += 1,
                 _ => manifold_edges = false,
@@ -543,12 +581,18 @@ mod tests {
         let topo = Topology::new(p, t);
         let mut c = Classifier::new(p.len());
         for v in 0..p.len() as u32 {
-            if topo.remap[v as usize] != v || topo.faces_of(v).is_empty() {
+            if topo.remap[v as usize] != v || topo.fan_of(v).is_empty() {
                 continue;
             }
+            let at = Corners {
+                p: v,
+                tris: t,
+                remap: &topo.remap,
+                multi: topo.wedge[v as usize] != v,
+            };
             let (mut e1, mut e2) = (Vec::new(), Vec::new());
-            let k1 = c.classify(v, topo.faces_of(v), t, &topo.remap, &mut e1);
-            let k2 = classify_small(v, topo.faces_of(v), t, &topo.remap, &mut e2);
+            let k1 = c.classify(&at, topo.fan_of(v), &mut e1);
+            let k2 = classify_small(&at, topo.fan_of(v), &mut e2);
             assert_eq!((k1, &e1), (k2, &e2), "vertex {v}");
         }
     }
@@ -611,8 +655,13 @@ mod tests {
             assert_eq!(topo.kind[v], Border, "vertex {v}");
         }
         assert_eq!(topo.border_edges.len(), 8);
-        assert_eq!(topo.faces_of(4).len(), 6);
-        assert_eq!(topo.faces_of(0), &[0, 1]);
+        assert_eq!(topo.faces_of(4).count(), 6);
+        assert_eq!(topo.faces_of(0).collect::<Vec<_>>(), [0, 1]);
+        // Vertex 0's faces are 0 1 4 and 0 4 3: corners after it in winding order.
+        assert_eq!(
+            topo.fan_of(0),
+            &[FanFace { f: 0, x: 1, y: 4 }, FanFace { f: 1, x: 4, y: 3 }]
+        );
     }
 
     #[test]
@@ -695,6 +744,6 @@ mod tests {
         assert_eq!(topo.kind[0], Locked);
         assert_eq!(topo.kind[1], Locked);
         assert_eq!(topo.kind[2], Border);
-        assert_eq!(topo.faces_of(0), &[0, 1]);
+        assert_eq!(topo.faces_of(0).collect::<Vec<_>>(), [0, 1]);
     }
 }
