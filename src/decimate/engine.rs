@@ -652,15 +652,26 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         }
         let mut cands = std::mem::take(&mut self.cands);
         cands.clear();
+        let mut hint = 0;
         for s in 0..self.ring.len() {
             if !self.candidate_ok(v, s) {
                 continue;
             }
             let b = self.ring[s].v;
             let pb = sub(self.p(b), pa);
-            let folds = geo
-                .iter()
-                .any(|&(x, y, g, nn)| x != b && y != b && nn + dot(pb, g) <= 0.0);
+            // From the face that refused the last candidate: the faces that fold for one neighbour
+            // tend to fold for the next (a dent in the fan), so a refusal is found after a face or
+            // two instead of half the fan.
+            let refuses = |&(x, y, g, nn): &(u32, u32, [f64; 3], f64)| x != b && y != b && nn + dot(pb, g) <= 0.0;
+            let folds = if let Some(i) = geo[hint..].iter().position(refuses) {
+                hint += i;
+                true
+            } else if let Some(i) = geo[..hint].iter().position(refuses) {
+                hint = i;
+                true
+            } else {
+                false
+            };
             if !folds {
                 let err = self.error(v, b);
                 cands.push((self.priority.cost(v, b, err, self.ring_arg()), b));
@@ -927,23 +938,28 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         }
         self.touched = touched;
 
-        // b's new fan: its own records and a's, in order, less the edge faces (copied whole, then the
-        // edge faces taken out: a filter per record mispredicted on every edge face).
-        let edge = &plan.edge_faces[..plan.ne];
+        // b's new fan: its own records and a's, in order, less the edge faces; copied, then compacted
+        // without a branch per record (a filter mispredicted on every edge face, and memmove calls
+        // for a handful of records cost more than the records).
+        let (e0, e1) = (plan.edge_faces[0], plan.edge_faces[plan.ne - 1]);
         let start = self.adj.len();
-        let rb = self.range(b);
-        self.adj.extend_from_within(rb);
-        for &f in edge {
-            if let Some(i) = self.adj[start..].iter().position(|g| g.f == f) {
-                self.adj.remove(start + i);
+        let mut from_a = start;
+        for v in [b, a] {
+            let r = self.range(v);
+            let at = self.adj.len();
+            for i in r {
+                let g = self.adj[i];
+                self.adj.push(g);
             }
-        }
-        let from_a = self.adj.len();
-        let ra = self.range(a);
-        self.adj.extend_from_within(ra);
-        for &f in edge {
-            if let Some(i) = self.adj[from_a..].iter().position(|g| g.f == f) {
-                self.adj.remove(from_a + i);
+            let mut k = at;
+            for i in at..self.adj.len() {
+                let g = self.adj[i];
+                self.adj[k] = g;
+                k += (g.f != e0 && g.f != e1) as usize;
+            }
+            self.adj.truncate(k);
+            if v == b {
+                from_a = k;
             }
         }
         // The moved faces' corners at a now use b's wedge on the same side.
