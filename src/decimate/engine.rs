@@ -285,11 +285,14 @@ fn setup<'a, P: Priority + ?Sized>(
     }
 
     // Phase: topology and quadrics.
-    let topo = if welded {
-        Topology::with_remap(pos, &work, (0..n as u32).collect())
+    // Room for the merged fans collapses append until the first compaction ([`Engine::compact_lists`]).
+    let spare = |records: usize| records + 8192;
+    let remap = if welded {
+        (0..n as u32).collect()
     } else {
-        Topology::new(pos, &work)
+        weld::position_remap(pos, &work)
     };
+    let topo = Topology::build(pos, &work, remap, spare);
     let q = local_quadrics(pos, &work, &topo, opts.border_weight);
     let kinds = topo.kind_counts();
     // The engine's fans are the topology's records (faces increasing within each vertex's range).
@@ -313,10 +316,7 @@ fn setup<'a, P: Priority + ?Sized>(
             in_stuck: false,
         })
         .collect();
-    let Topology {
-        remap, fans: mut adj, ..
-    } = topo;
-    adj.reserve(adj.len() + 8192);
+    let Topology { remap, fans: adj, .. } = topo;
     let live_refs = adj.len();
     let fast = !priority.uses_ring();
     let e = Engine {

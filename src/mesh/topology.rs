@@ -108,6 +108,17 @@ impl Topology {
     /// [`weld::position_remap`]`(positions, triangles)` (e.g. the identity when every position is
     /// referenced by at most one vertex, as after merging position-only duplicates).
     pub fn with_remap(positions: &[[f32; 3]], triangles: &[[u32; 3]], remap: Vec<u32>) -> Topology {
+        Topology::build(positions, triangles, remap, |_| 0)
+    }
+
+    /// [`Topology::with_remap`] with room in `fans` for `spare(records)` more records (the decimator
+    /// appends merged fans to it), so taking it over does not reallocate and copy it.
+    pub(crate) fn build(
+        positions: &[[f32; 3]],
+        triangles: &[[u32; 3]],
+        remap: Vec<u32>,
+        spare: impl Fn(usize) -> usize,
+    ) -> Topology {
         let n = positions.len();
         let wedge = weld::wedge_ring(&remap);
 
@@ -142,7 +153,9 @@ impl Topology {
             offsets[i + 1] += offsets[i];
         }
         let mut fill = offsets.clone();
-        let mut fans = vec![FanFace { f: 0, x: 0, y: 0 }; offsets[n] as usize];
+        let records = offsets[n] as usize;
+        let mut fans = Vec::with_capacity(records + spare(records));
+        fans.resize(records, FanFace { f: 0, x: 0, y: 0 });
         for (f, t) in triangles.iter().enumerate() {
             let r = reps(t);
             for k in 0..3 {
