@@ -90,15 +90,19 @@ fn main() {
             let (mut ours, mut engine, mut wall, mut peak) = (f64::INFINITY, f64::INFINITY, f64::INFINITY, 0.0f64);
             let mut s = None;
             let mut hist_bytes = 0;
-            for _ in 0..repeat {
+            for rep in 0..repeat {
                 drop(s.take());
+                // Each history goes to a new file, as in the store (rewriting one path made every
+                // repetition pay the file system's truncation of the last one, 0.2-0.5 ms here).
+                let hist = tmp.join(format!("h{rep}.hist"));
                 let rss0 = status_kib("VmRSS");
                 reset_peak();
                 let (w0, c0) = (Instant::now(), cpu_s());
                 let out = decimate::simplify_with(m, target, &mut QuadricPriority, &opts);
                 let c1 = cpu_s();
-                hist_bytes = history::write(&tmp.join("h.hist"), &out.history).expect("history write");
+                hist_bytes = history::write(&hist, &out.history).expect("history write");
                 let c2 = cpu_s();
+                let _ = std::fs::remove_file(&hist);
                 wall = wall.min(w0.elapsed().as_secs_f64());
                 engine = engine.min(c1 - c0);
                 ours = ours.min(c2 - c0);
@@ -223,9 +227,12 @@ fn threads_table(meshes: &[(String, Mesh)], reductions: &[f64], opts: &decimate:
             });
         }
     }
+    // New files each round (as in the store), removed between rounds.
+    let round = std::sync::atomic::AtomicUsize::new(0);
     let ours = |(i, j): (usize, &Job)| {
         let out = decimate::simplify_with(j.mesh, j.target, &mut QuadricPriority, opts);
-        history::write(&tmp.join(format!("h{i}.hist")), &out.history).expect("history write");
+        let r = round.load(std::sync::atomic::Ordering::Relaxed);
+        history::write(&tmp.join(format!("r{r}-h{i}.hist")), &out.history).expect("history write");
     };
     let theirs = |(_, j): (usize, &Job)| {
         let bytes: &[u8] = bytemuck::cast_slice(j.mesh.positions());
@@ -257,6 +264,10 @@ fn threads_table(meshes: &[(String, Mesh)], reductions: &[f64], opts: &decimate:
             let t = Instant::now();
             pool.install(|| jobs.par_iter().enumerate().for_each(ours));
             best_ours = best_ours.min(t.elapsed().as_secs_f64());
+            let r = round.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            for i in 0..jobs.len() {
+                let _ = std::fs::remove_file(tmp.join(format!("r{r}-h{i}.hist")));
+            }
             let t = Instant::now();
             pool.install(|| jobs.par_iter().enumerate().for_each(theirs));
             best_theirs = best_theirs.min(t.elapsed().as_secs_f64());
