@@ -624,15 +624,20 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
     /// Find `v`'s cheapest legal candidate; without one, `v` leaves the heap until its neighbourhood
     /// changes (or the final rescan).
     fn evaluate_full(&mut self, v: u32) {
-        self.gather(v);
+        // A Manifold vertex's candidates are its records' next corners (as in [`Self::evaluate`]), and
+        // a priority that ignores the ring needs no neighbour set; otherwise the ring is gathered.
+        let manifold = self.fast && self.vs[v as usize].kind == VertexKind::Manifold;
+        if !manifold {
+            self.gather(v);
+        }
         // The orientation rule alone first, in a form linear in the candidate: a vertex that gets here
         // often has no legal candidate at all (every collapse folds a face), and this refuses those
         // candidates without a full check, an error or a sort each. Relative to `a = v`, a face
         // `a x y` has normal `n = x × y` and moved to `b` it has `(x - b) × (y - b) = n + b × (x - y)`,
         // so `n · n_new = |n|^2 + b · ((x - y) × n)`: three products per candidate and face once
-        // `(x - y) × n` is known (fandisk's fans of 40-50 faces made the face-by-face test the
-        // biggest part of the engine there). It only screens: the survivors, cheapest first, get the
-        // full check, whose exact test decides.
+        // `(x - y) × n` is known (the face-by-face test was a tenth of the engine's instructions on
+        // fandisk, whose fans have up to 70 faces). It only screens: the survivors, cheapest first,
+        // get the full check, whose exact test decides.
         let mut geo = std::mem::take(&mut self.geo);
         geo.clear();
         let pa = self.p(v);
@@ -652,26 +657,19 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         }
         let mut cands = std::mem::take(&mut self.cands);
         cands.clear();
-        let mut hint = 0;
-        for s in 0..self.ring.len() {
-            if !self.candidate_ok(v, s) {
-                continue;
-            }
-            let b = self.ring[s].v;
-            let pb = sub(self.p(b), pa);
-            // From the face that refused the last candidate: the faces that fold for one neighbour
-            // tend to fold for the next (a dent in the fan), so a refusal is found after a face or
-            // two instead of half the fan.
-            let refuses = |&(x, y, g, nn): &(u32, u32, [f64; 3], f64)| x != b && y != b && nn + dot(pb, g) <= 0.0;
-            let folds = if let Some(i) = geo[hint..].iter().position(refuses) {
-                hint += i;
-                true
-            } else if let Some(i) = geo[..hint].iter().position(refuses) {
-                hint = i;
-                true
+        let count = if manifold { geo.len() } else { self.ring.len() };
+        for s in 0..count {
+            let b = if manifold {
+                geo[s].0
+            } else if self.candidate_ok(v, s) {
+                self.ring[s].v
             } else {
-                false
+                continue;
             };
+            let pb = sub(self.p(b), pa);
+            let folds = geo
+                .iter()
+                .any(|&(x, y, g, nn)| x != b && y != b && nn + dot(pb, g) <= 0.0);
             if !folds {
                 let err = self.error(v, b);
                 cands.push((self.priority.cost(v, b, err, self.ring_arg()), b));
@@ -736,10 +734,15 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         let mut plan = Plan::default();
         let mut around = std::mem::take(&mut self.around);
         around.clear();
+        // In a closed fan (Manifold, Seam) every neighbour is the next corner of a record, so marking
+        // the next corners marks them all; an open fan's last neighbour is only a previous corner.
+        let open = ka == VertexKind::Border;
         for i in self.range(a) {
             let Inc { f, x, y } = self.adj[i];
             self.vs[x as usize].stamp = e;
-            self.vs[y as usize].stamp = e;
+            if open {
+                self.vs[y as usize].stamp = e;
+            }
             let w = if multi_a { self.wedge_of(a, f) } else { a };
             if x == b || y == b {
                 if plan.ne == 2 {

@@ -417,7 +417,8 @@ fn classify_closed<const N: usize>(out_: &[u32], in_: &[u32], wedge_: &[u32], k:
             mo |= ((o[j] == y) as u32) << j;
             mi |= ((n[j] == y) as u32) << j;
         }
-        ok &= mo.count_ones() == 1 && mi.count_ones() == 1;
+        // Exactly one bit each (no popcnt instruction on baseline x86-64).
+        ok &= mo.is_power_of_two() & mi.is_power_of_two();
         next[i] = (mo.trailing_zeros() as usize % N) as u8;
     }
     if !ok {
