@@ -5,6 +5,7 @@
 # the whole run.
 #
 # Usage: tools/bench_decimate.sh [MESH_DIR]   (default: ../shared/meshes beside the repository)
+# BENCH_REPEAT=N: best of N runs per row (default 5; single runs on a shared machine can be 50% slow)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 meshes=${1:-$(cd .. && pwd)/shared/meshes}
@@ -24,7 +25,7 @@ for m in stanford-bunny.obj horse.ply fandisk.obj; do
     [ -f "$meshes/$m" ] && files+=("$meshes/$m")
 done
 files+=("$dragon")
-/usr/bin/time -v target/release/examples/bench_decimate --sphere "${files[@]}" 2>"$work/stderr.txt" |
+/usr/bin/time -v target/release/examples/bench_decimate --sphere --repeat "${BENCH_REPEAT:-5}" "${files[@]}" 2>"$work/stderr.txt" |
     tee "$work/table.md"
 grep -E '^  [^ ]' "$work/stderr.txt" || true
 grep -E '^\s+(Maximum resident set size|Elapsed)' "$work/stderr.txt"

@@ -6,14 +6,13 @@
 //! A collapse writes the kept vertex's merged range at the end of `adj` (compacted when dead ranges make
 //! up half of it, so there is no allocation per collapse) and rewrites the records that name the
 //! removed vertex, which are all in the ranges of its old neighbours: every record names live vertices,
-//! so a fan walk reads records and nothing else. (Forward links resolved on reading, as before,
-//! cost a data-dependent branch per corner read, and mispredicted branches were the larger part of
-//! the time on small meshes.) Wedges have forward links (`wfwd`): the face array keeps its input
-//! wedge ids, is read only for vertices with several wedges, and the output's corners are resolved at
-//! the end. Neighbour sets are gathered with a stamp (a vertex is "in
-//! the set" when its stamp equals the current epoch), so no set is ever cleared. The per-vertex words
-//! touched for every neighbour (position, stamp, slot, wedge link, kind, target) share one 64-byte
-//! record.
+//! so a fan walk reads records and nothing else. (Forward links resolved on reading, as before, cost
+//! a load and a data-dependent branch per corner read, every time; the rewrite is one branch-free pass
+//! over a few records per collapse.) Wedges have forward links (`wfwd`): the face array keeps its
+//! input wedge ids, is read only for vertices with several wedges, and the output's corners are
+//! resolved at the end. Neighbour sets are gathered with a stamp (a vertex is "in the set" when its
+//! stamp equals the current epoch), so no set is ever cleared. The per-vertex words touched for every
+//! neighbour (position, stamp, slot, wedge link, kind, target) share one 64-byte record.
 //!
 //! Speed (issue #3), beyond the layout:
 //! - the queue ([`super::heap::Queue`]) keys the quadric priority by a coarse cost bucket and then the
@@ -23,12 +22,18 @@
 //! - quadrics are stored in f32 relative to their own vertex ([`LocalQuadric`]): half the bytes of the
 //!   f64 global form, and more precise than a global f32 form;
 //! - a Manifold vertex's candidates are the next corners of its records (one closed fan: each
-//!   neighbour once, every edge interior), so ranking it needs no neighbour set;
-//! - a vertex whose cheapest candidate was illegal has its other candidates screened by the geometric
-//!   rule on positions gathered once before the full check (vertices at sharp creases often have no
-//!   legal collapse at all, and refusing each candidate by a full check was most of the checks);
-//! - setup skips the second weld when the mesh has no attributes (merging duplicates is then the weld)
-//!   and fills the fans in one pass over the faces.
+//!   neighbour once, every edge interior), so ranking it, or looking for its cheapest legal
+//!   candidate, needs no neighbour set;
+//! - a vertex whose cheapest candidate was illegal has its other candidates screened by the
+//!   orientation rule, in a form linear in the candidate, before the full check (vertices at sharp
+//!   creases often have no legal collapse at all, and refusing each candidate by a full check was
+//!   most of the checks);
+//! - branch-free where the outcome is data: the records' rewrite, the link condition's count, the
+//!   copy of the merged fan (callgrind's branch model counted 400k mispredictions in one 6 ms fandisk
+//!   run before, roughly a third of its time);
+//! - setup skips the second weld when the mesh has no attributes (merging duplicates is then the
+//!   weld), and the topology's fan records, allocated with room for the merged fans, are the engine's
+//!   fans.
 
 use super::heap::Queue;
 use super::quadric::{cross, dot, f64x3, sub, LocalQuadric, Quadric};
