@@ -226,7 +226,8 @@ struct Engine<'a, P: Priority + ?Sized> {
     fast: bool,
     mean_error: bool,
     cands: Vec<(f64, u32)>,
-    /// Scratch of [`Engine::evaluate_full`]: the removed vertex's faces, corners and their positions.
+    /// Scratch of [`Engine::evaluate_full`], per face `v x y` of the vertex: `x`, `y`, and the fold
+    /// screen's `(x - y) × n` and `|n|^2` (relative to `v`).
     geo: Vec<(u32, u32, [f64; 3], f64)>,
     touched: Vec<u32>,
     stuck: Vec<u32>,
