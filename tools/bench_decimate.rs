@@ -111,9 +111,9 @@ fn main() {
             }
             let Some(s) = s else { continue };
             if importance {
-                let imp = importance_ms(m, target, &opts);
+                let (imp, imp_digest) = importance_ms(m, target, &opts);
                 println!(
-                    "| {name} | {:.0}% | importance (D = 1 + x^2) engine {:.1} ms vs quadric {:.1} ms: {:.2}x |",
+                    "| {name} | {:.0}% | importance (D = 1 + x^2) engine {:.1} ms vs quadric {:.1} ms: {:.2}x | digest {imp_digest:016x} |",
                     r * 100.0,
                     imp,
                     engine * 1e3,
@@ -283,10 +283,10 @@ fn threads_table(meshes: &[(String, Mesh)], reductions: &[f64], opts: &decimate:
     let _ = std::fs::remove_dir_all(&tmp);
 }
 
-/// Best-of-`REPEAT` CPU time (ms) of the engine with [`ImportancePriority`] over a smooth importance,
+/// Best-of-`REPEAT` CPU time (ms) and result digest of the engine with [`ImportancePriority`] over a smooth importance,
 /// `D = 1 + x^2` with `x` the position across the bounding box scaled to [-1, 1] (the ring path of the
 /// engine, [`decimate::Priority::uses_ring`]).
-fn importance_ms(m: &Mesh, target: usize, opts: &decimate::Options) -> f64 {
+fn importance_ms(m: &Mesh, target: usize, opts: &decimate::Options) -> (f64, u64) {
     let (lo, hi) = m.bounds();
     let (c, h) = (0.5 * (lo[0] + hi[0]) as f64, (0.5 * (hi[0] - lo[0]) as f64).max(1e-30));
     let d: Vec<f64> = m
@@ -298,15 +298,15 @@ fn importance_ms(m: &Mesh, target: usize, opts: &decimate::Options) -> f64 {
     let reps: Vec<u32> = (0..m.vertex_count() as u32)
         .filter(|&v| topo.remap[v as usize] == v)
         .collect();
-    let mut best = f64::INFINITY;
+    let (mut best, mut h) = (f64::INFINITY, 0);
     for _ in 0..REPEAT {
         let mut p = ImportancePriority::new(d.clone(), &reps, 1e-3);
         let c0 = cpu_s();
         let out = decimate::simplify_with(m, target, &mut p, opts);
         best = best.min(cpu_s() - c0);
-        drop(out);
+        h = digest(&out);
     }
-    best * 1e3
+    (best * 1e3, h)
 }
 
 /// Read a mesh file through meshlight's importer (a temporary store); all meshes of the file are

@@ -36,7 +36,7 @@
 //!   fans.
 
 use super::heap::Queue;
-use super::quadric::{cross, dot, f64x3, sub, LocalQuadric, Quadric};
+use super::quadric::{cross, dot, f64x3, sub, LocalQuadric, Quadric, Wide};
 use super::{Options, Priority, Report, Simplified, StopReason};
 use crate::history::History;
 use crate::mesh::{weld, FanFace, Mesh, Topology, VertexKind};
@@ -457,6 +457,17 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         }
     }
 
+    /// [`Self::error`] with `v`'s quadric widened once for all its candidates (`pv` its position).
+    #[inline(always)]
+    fn error_with(&self, q: &Wide, pv: [f64; 3], b: u32) -> f64 {
+        let d = sub(self.p(b), pv);
+        if self.mean_error {
+            q.mean(d)
+        } else {
+            q.eval(d)
+        }
+    }
+
     #[inline]
     fn in_heap(&self, v: u32) -> bool {
         self.queue.contains(v)
@@ -588,11 +599,12 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             let q = self.q[v as usize].widen();
             let pv = self.p(v);
             let mean = self.mean_error;
+            let t = self.priority.ring_term(v, &[]);
             for i in self.range(v) {
                 let b = self.adj[i].x;
                 let d = sub(self.p(b), pv);
                 let err = if mean { q.mean(d) } else { q.eval(d) };
-                let cost = self.priority.cost(v, b, err, &[]);
+                let cost = self.priority.cost(v, b, err, t);
                 if cost < best.0 || best.1 == u32::MAX {
                     best = (cost, b);
                 }
@@ -601,13 +613,15 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             return;
         }
         self.gather(v);
+        let (q, pv) = (self.q[v as usize].widen(), self.p(v));
+        let t = self.priority.ring_term(v, self.ring_arg());
         for s in 0..self.ring.len() {
             if !self.candidate_ok(v, s) {
                 continue;
             }
             let b = self.ring[s].v;
-            let err = self.error(v, b);
-            let cost = self.priority.cost(v, b, err, self.ring_arg());
+            let err = self.error_with(&q, pv, b);
+            let cost = self.priority.cost(v, b, err, t);
             if cost < best.0 || best.1 == u32::MAX {
                 best = (cost, b);
             }
@@ -663,6 +677,8 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         }
         let mut cands = std::mem::take(&mut self.cands);
         cands.clear();
+        let q = self.q[v as usize].widen();
+        let t = self.priority.ring_term(v, self.ring_arg());
         let count = if manifold { geo.len() } else { self.ring.len() };
         for s in 0..count {
             let b = if manifold {
@@ -677,8 +693,8 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 .iter()
                 .any(|&(x, y, g, nn)| x != b && y != b && nn + dot(pb, g) <= 0.0);
             if !folds {
-                let err = self.error(v, b);
-                cands.push((self.priority.cost(v, b, err, self.ring_arg()), b));
+                let err = self.error_with(&q, pa, b);
+                cands.push((self.priority.cost(v, b, err, t), b));
             }
         }
         cands.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
@@ -1045,7 +1061,8 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 continue;
             }
             let cost = if ku.can_collapse_onto(kb) && self.edge_ok(u, b) {
-                self.priority.cost(u, b, self.error(u, b), &[])
+                self.priority
+                    .cost(u, b, self.error(u, b), self.priority.ring_term(u, &[]))
             } else {
                 f64::INFINITY
             };

@@ -47,17 +47,24 @@ use crate::mesh::Mesh;
 /// Vertex ids are topological vertices, named by their representative original vertex (the first
 /// referenced vertex of each position, [`crate::mesh::Topology::remap`]); when `v0` goes, all its wedges go.
 pub trait Priority {
+    /// What the cost of every collapse of `v0` needs of its neighbourhood, e.g. a ring importance:
+    /// `ring` lists `v0`'s current neighbours. The engine asks once per ranking of `v0` and passes the
+    /// value to [`Priority::cost`] for each candidate (a term that does not depend on the candidate
+    /// would otherwise be summed again for each). Called often: it should not allocate.
+    fn ring_term(&self, _v0: u32, _ring: &[u32]) -> f64 {
+        0.0
+    }
+
     /// Cost of collapsing `v0` onto its neighbour `v1`. `quadric_error` is `Q(v0)` evaluated at `v1`'s
-    /// position (the accumulated quadric of `v0`), and `ring` lists `v0`'s current neighbours (it holds
-    /// `v1`), so a cost may depend on the neighbourhood, e.g. a ring importance. Called often: it should
-    /// not allocate.
-    fn cost(&self, v0: u32, v1: u32, quadric_error: f64, ring: &[u32]) -> f64;
+    /// position (the accumulated quadric of `v0`), and `ring_term` is [`Priority::ring_term`] of `v0`
+    /// and its current ring. Called often: it should not allocate.
+    fn cost(&self, v0: u32, v1: u32, quadric_error: f64, ring_term: f64) -> f64;
 
     /// Called after `v0` was collapsed onto `v1` (before any cost of the new neighbourhood is asked).
     fn on_collapse(&mut self, _v0: u32, _v1: u32) {}
 
-    /// Whether [`Priority::cost`] reads `ring` or other state that a collapse elsewhere in the
-    /// neighbourhood changes. Return false only if `cost(v0, v1, e)` depends on nothing but its
+    /// Whether the cost reads the ring or other state that a collapse elsewhere in the neighbourhood
+    /// changes. Return false only if `cost(v0, v1, e, ring_term(v0, &[]))` depends on nothing but its
     /// arguments and state that [`Priority::on_collapse`] changes for `v1` alone: the engine then
     /// re-ranks only the vertices whose candidates a collapse can change (much faster) and passes an
     /// empty `ring`.
@@ -72,7 +79,7 @@ pub struct QuadricPriority;
 
 impl Priority for QuadricPriority {
     #[inline]
-    fn cost(&self, _v0: u32, _v1: u32, quadric_error: f64, _ring: &[u32]) -> f64 {
+    fn cost(&self, _v0: u32, _v1: u32, quadric_error: f64, _ring_term: f64) -> f64 {
         quadric_error
     }
 
@@ -119,11 +126,16 @@ impl ImportancePriority {
 }
 
 impl Priority for ImportancePriority {
+    /// `R(v0)`.
     #[inline]
-    fn cost(&self, v0: u32, _v1: u32, quadric_error: f64, ring: &[u32]) -> f64 {
+    fn ring_term(&self, v0: u32, ring: &[u32]) -> f64 {
         let d = |v: u32| self.d.get(v as usize).copied().unwrap_or(0.0);
-        let r = d(v0) + ring.iter().map(|&u| d(u)).sum::<f64>();
-        (quadric_error * r).sqrt()
+        d(v0) + ring.iter().map(|&u| d(u)).sum::<f64>()
+    }
+
+    #[inline]
+    fn cost(&self, _v0: u32, _v1: u32, quadric_error: f64, ring_term: f64) -> f64 {
+        (quadric_error * ring_term).sqrt()
     }
 
     fn on_collapse(&mut self, v0: u32, v1: u32) {
