@@ -66,7 +66,10 @@ else
     cp "$root/target/release/meshlight" "$root/target/release/meshlight-gen" "$bin/"
     # The commit, and whether the tree had changes beside it when the binaries were built.
     { git -C "$root" log -1 --oneline 2>/dev/null || echo 'not a git tree'
-      [[ -n $(git -C "$root" status --porcelain --untracked-files=no 2>/dev/null) ]] && echo '(plus uncommitted changes)'
+      # (an `if`: a bare `[[ ]] && echo` made the group fail on a clean tree, and set -e stop the run)
+      if [[ -n $(git -C "$root" status --porcelain --untracked-files=no 2>/dev/null) ]]; then
+          echo '(plus uncommitted changes)'
+      fi
     } | paste -sd' ' >"$bin/commit"
 fi
 if [[ -n $report_only ]]; then
