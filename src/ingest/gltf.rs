@@ -59,6 +59,8 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     check_version(path, &root)?;
     check_extensions(path, &root)?;
     let input = Input::new(source, &root, sink.memory_limit())?;
+    // The bar starts at the asset file's length; external buffers are read too.
+    sink.set_progress_total(input.progress_total());
     let mut imp = Importer {
         path,
         root: &root,
@@ -73,7 +75,7 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     for (i, mesh) in root.meshes.iter().enumerate() {
         imp.mesh(sink, i, mesh)?;
     }
-    sink.progress(input.source().len().max(input.bytes_read()));
+    sink.progress(input.progress_total().max(input.bytes_read()));
     imp.notes.report(sink);
     Ok(())
 }

@@ -146,6 +146,12 @@ impl Sink {
     pub fn progress(&self, bytes_read: u64) {
         self.progress.set(bytes_read);
     }
+
+    /// Set what [`Sink::progress`] counts up to (the source file's length until an importer knows
+    /// better, e.g. a `.gltf` whose buffers are other files).
+    pub fn set_progress_total(&self, total: u64) {
+        self.progress.set_total(total);
+    }
 }
 
 /// The scene formats meshlight reads and writes, by file extension.

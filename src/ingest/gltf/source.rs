@@ -263,14 +263,21 @@ impl Input {
         })
     }
 
+    /// What the import's progress counts up to: the asset file, plus the buffers outside it (external
+    /// files and data URIs), whose bytes [`Self::bytes_read`] counts as they are read.
+    pub(super) fn progress_total(&self) -> u64 {
+        let outside: usize = self
+            .buffers
+            .iter()
+            .filter(|b| !matches!(b.backing, Backing::Main))
+            .map(|b| b.range.len())
+            .sum();
+        self.source.len() + outside as u64
+    }
+
     /// Bytes of buffer data read so far.
     pub(super) fn bytes_read(&self) -> u64 {
         self.read.get()
-    }
-
-    /// The asset file.
-    pub(super) fn source(&self) -> &Source {
-        &self.source
     }
 
     /// The bytes of buffer `i` (its declared length), or `None` if there is no such buffer.

@@ -646,3 +646,24 @@ fn every_truncated_prefix_and_flipped_byte_of_a_gltf_is_an_error_or_an_import() 
         must_not_panic(dir.path(), "f.gltf", &m);
     }
 }
+
+#[test]
+fn progress_counts_the_buffers_outside_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let (b, rest) = sample_scene();
+    let open = |name: &str, bytes: &[u8]| {
+        let path = dir.path().join(name);
+        std::fs::write(&path, bytes).unwrap();
+        let source = super::source::Source::open(&path).unwrap();
+        let root: gltf::json::Root = serde_json::from_slice(source.json()).unwrap();
+        super::source::Input::new(source, &root, 1 << 30).unwrap()
+    };
+    // A .gltf: its own bytes and the external buffer's.
+    std::fs::write(dir.path().join("data.bin"), &b.bin).unwrap();
+    let text = b.gltf_external(rest.clone(), "data.bin");
+    let input = open("ext.gltf", text.as_bytes());
+    assert_eq!(input.progress_total(), (text.len() + b.bin.len()) as u64);
+    // A .glb: its BIN chunk is inside the file.
+    let glb = b.glb(rest);
+    assert_eq!(open("in.glb", &glb).progress_total(), glb.len() as u64);
+}
