@@ -83,14 +83,29 @@ fn bytes<const N: usize>(b: &[u8], at: usize) -> [u8; N] {
     a
 }
 
-/// A `$ty` from its `$n` bytes at `$b[$at..]` ([`bytes`]), big-endian if `$be`.
-macro_rules! rd {
-    ($b:expr, $at:expr, $be:expr, $ty:ty, $n:literal) => {{
-        let a = bytes::<$n>($b, $at);
-        if $be {
-            <$ty>::from_be_bytes(a)
-        } else {
-            <$ty>::from_le_bytes(a)
+/// The scalar of type `$t` at `$b[$at..]` ([`bytes`]; big-endian if `$be`), converted `as $out`: one
+/// body for the float and the integer reader.
+macro_rules! read_as {
+    ($b:expr, $at:expr, $t:expr, $be:expr, $out:ty) => {{
+        macro_rules! rd {
+            ($ty:ty, $n:literal) => {{
+                let a = bytes::<$n>($b, $at);
+                if $be {
+                    <$ty>::from_be_bytes(a)
+                } else {
+                    <$ty>::from_le_bytes(a)
+                }
+            }};
+        }
+        match $t {
+            Scalar::F32 => rd!(f32, 4) as $out,
+            Scalar::F64 => rd!(f64, 8) as $out,
+            Scalar::I8 => rd!(i8, 1) as $out,
+            Scalar::U8 => rd!(u8, 1) as $out,
+            Scalar::I16 => rd!(i16, 2) as $out,
+            Scalar::U16 => rd!(u16, 2) as $out,
+            Scalar::I32 => rd!(i32, 4) as $out,
+            Scalar::U32 => rd!(u32, 4) as $out,
         }
     }};
 }
@@ -98,32 +113,14 @@ macro_rules! rd {
 /// Read a scalar of type `t` at `b[at..]` as `f32` (floats exactly, doubles rounded, integers converted).
 #[inline(always)]
 fn read_f32(b: &[u8], at: usize, t: Scalar, be: bool) -> f32 {
-    match t {
-        Scalar::F32 => rd!(b, at, be, f32, 4),
-        Scalar::F64 => rd!(b, at, be, f64, 8) as f32,
-        Scalar::I8 => rd!(b, at, be, i8, 1) as f32,
-        Scalar::U8 => rd!(b, at, be, u8, 1) as f32,
-        Scalar::I16 => rd!(b, at, be, i16, 2) as f32,
-        Scalar::U16 => rd!(b, at, be, u16, 2) as f32,
-        Scalar::I32 => rd!(b, at, be, i32, 4) as f32,
-        Scalar::U32 => rd!(b, at, be, u32, 4) as f32,
-    }
+    read_as!(b, at, t, be, f32)
 }
 
 /// Read an integer scalar at `b[at..]`. Float types (refused by the header checks for counts and
 /// indices) read as their truncated value.
 #[inline(always)]
 fn read_int(b: &[u8], at: usize, t: Scalar, be: bool) -> i64 {
-    match t {
-        Scalar::I8 => rd!(b, at, be, i8, 1) as i64,
-        Scalar::U8 => rd!(b, at, be, u8, 1) as i64,
-        Scalar::I16 => rd!(b, at, be, i16, 2) as i64,
-        Scalar::U16 => rd!(b, at, be, u16, 2) as i64,
-        Scalar::I32 => rd!(b, at, be, i32, 4) as i64,
-        Scalar::U32 => rd!(b, at, be, u32, 4) as i64,
-        Scalar::F32 => rd!(b, at, be, f32, 4) as i64,
-        Scalar::F64 => rd!(b, at, be, f64, 8) as i64,
-    }
+    read_as!(b, at, t, be, i64)
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
