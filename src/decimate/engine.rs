@@ -444,20 +444,14 @@ pub(super) fn legal(mesh: &Mesh, a: u32, b: u32) -> bool {
 }
 
 impl<P: Priority + ?Sized> Engine<'_, P> {
-    /// The quadric error of moving onto `b`: plain, or the weighted mean ([`Options::mean_error`]).
+    /// The quadric error of moving `v` onto `b`: plain, or the weighted mean ([`Options::mean_error`]).
     #[inline(always)]
     fn error(&self, v: u32, b: u32) -> f64 {
-        let (vv, vb) = (&self.vs[v as usize], &self.vs[b as usize]);
-        let d = sub(f64x3(vb.pos), f64x3(vv.pos));
-        let q = &self.q[v as usize];
-        if self.mean_error {
-            q.mean(d)
-        } else {
-            q.eval(d)
-        }
+        self.error_with(&self.q[v as usize].widen(), self.p(v), b)
     }
 
-    /// [`Self::error`] with `v`'s quadric widened once for all its candidates (`pv` its position).
+    /// [`Self::error`] with `v`'s quadric widened once for all its candidates (`q`, and `pv` its
+    /// position).
     #[inline(always)]
     fn error_with(&self, q: &Wide, pv: [f64; 3], b: u32) -> f64 {
         let d = sub(self.p(b), pv);
@@ -596,14 +590,11 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             // One closed fan: every neighbour is the next corner of exactly one face, every edge is
             // interior and a Manifold vertex may collapse onto any kind, so each record's `x` is a
             // candidate and no neighbour set is needed.
-            let q = self.q[v as usize].widen();
-            let pv = self.p(v);
-            let mean = self.mean_error;
+            let (q, pv) = (self.q[v as usize].widen(), self.p(v));
             let t = self.priority.ring_term(v, &[]);
             for i in self.range(v) {
                 let b = self.adj[i].x;
-                let d = sub(self.p(b), pv);
-                let err = if mean { q.mean(d) } else { q.eval(d) };
+                let err = self.error_with(&q, pv, b);
                 let cost = self.priority.cost(v, b, err, t);
                 if cost < best.0 || best.1 == u32::MAX {
                     best = (cost, b);

@@ -131,8 +131,8 @@ impl LocalQuadric {
         self.widen().eval(d)
     }
 
-    /// `Q(base + d) / w` (zero for an empty quadric).
-    #[inline]
+    /// `Q(base + d) / w` (zero for an empty quadric); the engine uses [`Wide::mean`] of [`Self::widen`].
+    #[cfg(test)]
     pub fn mean(&self, d: [f64; 3]) -> f64 {
         self.widen().mean(d)
     }

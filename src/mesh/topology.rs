@@ -314,33 +314,14 @@ fn classify_small(at: &Corners, fs: &[FanFace], border_edges: &mut Vec<(u32, u8)
             }
         }
     }
-    let mut manifold_edges = true;
-    let (mut open_out, mut open_in) = (0, 0);
-    for &u in &nb[..m] {
+    let nb = &nb[..m];
+    let counts = nb.iter().map(|&u| {
         let n_out = out_.iter().filter(|&&x| x == u).count();
-        let n_in = in_.iter().filter(|&&y| y == u).count();
-        match (n_out, n_in) {
-            (1, 1) => {}
-            (1, 0) => {
-                open_out += 1;
-                if let Some(i) = face_out(u) {
-                    border_edges.push((face_[i], at.corner(face_[i])));
-                }
-            }
-            (0, 1) => open_in += 1,
-            _ => manifold_edges = false,
-        }
-    }
-    if k == 0 {
-        return VertexKind::Locked;
-    }
-    if !manifold_edges {
-        return VertexKind::Complex;
-    }
-    let closed = match (open_out, open_in) {
-        (0, 0) => true,
-        (1, 1) => false,
-        _ => return VertexKind::Complex,
+        (n_out, in_.iter().filter(|&&y| y == u).count())
+    });
+    let closed = match fan_edges(k, counts, |j| face_out(nb[j]), &face_, at, border_edges) {
+        Ok(closed) => closed,
+        Err(kind) => return kind,
     };
     let start = if closed {
         0
@@ -371,6 +352,47 @@ fn classify_small(at: &Corners, fs: &[FanFace], border_edges: &mut Vec<(u32, u8)
         return VertexKind::Complex;
     }
     fan_kind(wedge_, wedge_changes, closed)
+}
+
+/// The edge part of both classifiers, from each neighbour's `(n_out, n_in)`: how many of the vertex's
+/// `k` proper faces it is the next corner of, and the previous corner of. Every edge manifold and
+/// either no open edge (`Ok(true)`, closed) or one at each end (`Ok(false)`); otherwise the kind
+/// (`Err`: Locked without faces, Complex). Each outgoing open edge is recorded, from the face
+/// `open_face(j)` (an index into `face_`) whose next corner is neighbour `j`.
+fn fan_edges(
+    k: usize,
+    counts: impl Iterator<Item = (usize, usize)>,
+    open_face: impl Fn(usize) -> Option<usize>,
+    face_: &[u32],
+    at: &Corners,
+    border_edges: &mut Vec<(u32, u8)>,
+) -> Result<bool, VertexKind> {
+    let mut manifold_edges = true;
+    let (mut open_out, mut open_in) = (0, 0);
+    for (j, c) in counts.enumerate() {
+        match c {
+            (1, 1) => {}
+            (1, 0) => {
+                open_out += 1;
+                if let Some(i) = open_face(j) {
+                    border_edges.push((face_[i], at.corner(face_[i])));
+                }
+            }
+            (0, 1) => open_in += 1,
+            _ => manifold_edges = false,
+        }
+    }
+    if k == 0 {
+        return Err(VertexKind::Locked);
+    }
+    if !manifold_edges {
+        return Err(VertexKind::Complex);
+    }
+    match (open_out, open_in) {
+        (0, 0) => Ok(true),
+        (1, 1) => Ok(false),
+        _ => Err(VertexKind::Complex),
+    }
 }
 
 /// The kind of a vertex whose faces form one fan (closed or open), from the wedges of its faces in any
@@ -523,33 +545,14 @@ impl Classifier {
             self.n_in[sy] += 1;
         }
         let k = self.out_.len();
-        let mut manifold_edges = true;
-        let (mut open_out, mut open_in) = (0, 0);
-        for s in 0..self.nb.len() {
-            match (self.n_out[s], self.n_in[s]) {
-                (1, 1) => {}
-                (1, 0) => {
-                    open_out += 1;
-                    let i = self.face_out[s] as usize;
-                    border_edges.push((self.face_[i], at.corner(self.face_[i])));
-                }
-                (0, 1) => open_in += 1,
-                _ => manifold_edges = false,
-            }
-        }
-        if k == 0 {
-            return VertexKind::Locked;
-        }
-        if !manifold_edges {
-            return VertexKind::Complex;
-        }
+        let counts = (0..self.nb.len()).map(|s| (self.n_out[s] as usize, self.n_in[s] as usize));
+        let open_face = |s: usize| Some(self.face_out[s] as usize);
+        let closed = match fan_edges(k, counts, open_face, &self.face_, at, border_edges) {
+            Ok(closed) => closed,
+            Err(kind) => return kind,
+        };
         // Walk the fan: from face i (p -> out_i ... in_i -> p) the next face around p is the one whose
         // outgoing edge is p -> in_i.
-        let closed = match (open_out, open_in) {
-            (0, 0) => true,
-            (1, 1) => false,
-            _ => return VertexKind::Complex,
-        };
         let start = if closed {
             0
         } else {
