@@ -331,27 +331,10 @@ fn classify_small(at: &Corners, fs: &[FanFace], border_edges: &mut Vec<(u32, u8)
             None => return VertexKind::Complex,
         }
     };
-    let mut i = start;
-    let mut visited = 0usize;
-    let mut wedge_changes = 0usize;
-    loop {
-        visited += 1;
-        let Some(j) = face_out(in_[i]) else { break };
-        if visited > k {
-            break;
-        }
-        if wedge_[j] != wedge_[i] {
-            wedge_changes += 1;
-        }
-        if j == start {
-            break;
-        }
-        i = j;
+    match walk_fan(k, start, |i| face_out(in_[i]), wedge_) {
+        Some(wedge_changes) => fan_kind(wedge_, wedge_changes, closed),
+        None => VertexKind::Complex,
     }
-    if visited != k {
-        return VertexKind::Complex;
-    }
-    fan_kind(wedge_, wedge_changes, closed)
 }
 
 /// The edge part of both classifiers, from each neighbour's `(n_out, n_in)`: how many of the vertex's
@@ -393,6 +376,29 @@ fn fan_edges(
         (1, 1) => Ok(false),
         _ => Err(VertexKind::Complex),
     }
+}
+
+/// Walk a vertex's `k` faces from face `start`, `next(i)` being the face after face `i` around the
+/// vertex (`None` past an open end): the number of wedge changes on the way, or `None` when the walk
+/// does not visit exactly the `k` faces (several fans share the vertex: a bowtie).
+#[inline]
+fn walk_fan(k: usize, start: usize, next: impl Fn(usize) -> Option<usize>, wedge_: &[u32]) -> Option<usize> {
+    let mut i = start;
+    let mut visited = 0usize;
+    let mut wedge_changes = 0usize;
+    loop {
+        visited += 1;
+        let Some(j) = next(i) else { break };
+        if visited > k {
+            break;
+        }
+        wedge_changes += (wedge_[j] != wedge_[i]) as usize;
+        if j == start {
+            break;
+        }
+        i = j;
+    }
+    (visited == k).then_some(wedge_changes)
 }
 
 /// The kind of a vertex whose faces form one fan (closed or open), from the wedges of its faces in any
@@ -447,25 +453,10 @@ fn classify_closed<const N: usize>(out_: &[u32], in_: &[u32], wedge_: &[u32], k:
         return None;
     }
     // One closed fan (or several, a bowtie); from face 0 around.
-    let mut i = 0usize;
-    let mut visited = 0usize;
-    let mut wedge_changes = 0usize;
-    loop {
-        visited += 1;
-        let j = next[i] as usize;
-        if visited > k {
-            break;
-        }
-        wedge_changes += (wedge_[j] != wedge_[i]) as usize;
-        if j == 0 {
-            break;
-        }
-        i = j;
-    }
-    if visited != k {
-        return Some(VertexKind::Complex);
-    }
-    Some(fan_kind(&wedge_[..k], wedge_changes, true))
+    Some(match walk_fan(k, 0, |i| Some(next[i] as usize), wedge_) {
+        Some(wedge_changes) => fan_kind(&wedge_[..k], wedge_changes, true),
+        None => VertexKind::Complex,
+    })
 }
 
 /// Scratch state for classifying one vertex: its neighbours, found through a stamp array so each
@@ -561,30 +552,14 @@ impl Classifier {
                 None => return VertexKind::Complex,
             }
         };
-        let mut i = start;
-        let mut visited = 0usize;
-        let mut wedge_changes = 0usize;
-        loop {
-            visited += 1;
-            let s = self.slot[self.in_[i] as usize] as usize;
-            let j = self.face_out[s];
-            if j == u32::MAX || visited > k {
-                break;
-            }
-            let j = j as usize;
-            if self.wedge_[j] != self.wedge_[i] {
-                wedge_changes += 1;
-            }
-            if j == start {
-                break;
-            }
-            i = j;
+        let next = |i: usize| {
+            let j = self.face_out[self.slot[self.in_[i] as usize] as usize];
+            (j != u32::MAX).then_some(j as usize)
+        };
+        match walk_fan(k, start, next, &self.wedge_) {
+            Some(wedge_changes) => fan_kind(&self.wedge_, wedge_changes, closed),
+            None => VertexKind::Complex,
         }
-        if visited != k {
-            // Several fans share this vertex (a bowtie).
-            return VertexKind::Complex;
-        }
-        fan_kind(&self.wedge_, wedge_changes, closed)
     }
 }
 
