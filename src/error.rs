@@ -137,6 +137,32 @@ impl Error {
     pub fn usage(msg: impl Into<String>) -> Self {
         Error::Usage(msg.into())
     }
+
+    /// The kind of error as one word, for machine-readable reports (`--json`).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Error::Io { .. } => "io",
+            Error::Corrupt { .. } => "corrupt",
+            Error::Version { .. } => "version",
+            Error::Parse { .. } => "parse",
+            Error::Unsupported { .. } => "unsupported",
+            Error::Mesh { .. } => "mesh",
+            Error::Memory { .. } => "memory",
+            Error::Usage(_) => "usage",
+        }
+    }
+
+    /// The file the error is about, where it names one.
+    pub fn path(&self) -> Option<&Path> {
+        match self {
+            Error::Io { path, .. }
+            | Error::Corrupt { path, .. }
+            | Error::Version { path, .. }
+            | Error::Parse { path, .. }
+            | Error::Unsupported { path, .. } => Some(path),
+            _ => None,
+        }
+    }
 }
 
 /// Attach a path to an `std::io::Result`.

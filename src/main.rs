@@ -295,24 +295,86 @@ enum Command {
     },
 }
 
+/// More worker threads than this many per core only add memory and start-up time.
+const THREADS_PER_CORE_MAX: usize = 4;
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    if let Some(n) = cli.global.threads {
-        if n == 0 {
-            eprintln!("meshlight: --threads must be at least 1");
-            return ExitCode::from(2);
+    restore_sigpipe();
+    let json = std::env::args_os().any(|a| a == "--json");
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let usage = e.use_stderr();
+            if usage && json {
+                let text = e.to_string();
+                let first = text.lines().next().unwrap_or_default();
+                print_json_error("usage", first.trim_start_matches("error: "), None);
+            }
+            // Help and version go to stdout with exit 0, usage errors to stderr with exit 2.
+            let _ = e.print();
+            return ExitCode::from(if usage { 2 } else { 0 });
         }
-        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
-            eprintln!("meshlight: cannot start {n} threads: {e}");
-            return ExitCode::from(2);
-        }
+    };
+    if let Err(e) = meshlight::util::scratch::install_signal_handlers() {
+        eprintln!(
+            "meshlight: warning: cannot watch for Ctrl-C ({e}); an interrupted command may leave temporary files"
+        );
+    }
+    if let Err(e) = start_threads(&cli.global) {
+        return fail(&cli.global, &e);
     }
     match run(&cli) {
         Ok(code) => ExitCode::from(code),
-        Err(e) => {
-            eprintln!("meshlight: error: {e}");
-            ExitCode::from(2)
+        Err(e) => fail(&cli.global, &e),
+    }
+}
+
+/// A fatal error: text on stderr, and with `--json` also `{"error": {...}}` on stdout for scripts. Exit 2.
+fn fail(g: &Global, e: &Error) -> ExitCode {
+    eprintln!("meshlight: error: {e}");
+    if g.json {
+        print_json_error(e.kind(), &e.to_string(), e.path());
+    }
+    ExitCode::from(2)
+}
+
+fn print_json_error(kind: &str, message: &str, path: Option<&std::path::Path>) {
+    let v = serde_json::json!({ "error": { "kind": kind, "message": message, "path": path } });
+    println!("{v}");
+}
+
+/// The global thread pool, with `--threads` capped at a few per core.
+fn start_threads(g: &Global) -> Result<(), Error> {
+    let Some(mut n) = g.threads else {
+        return Ok(());
+    };
+    if n == 0 {
+        return Err(Error::usage("--threads must be at least 1"));
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    let max = cores * THREADS_PER_CORE_MAX;
+    if n > max {
+        if !g.quiet {
+            eprintln!(
+                "meshlight: warning: --threads {n} is more than {THREADS_PER_CORE_MAX} per core; using {max} ({cores} cores)"
+            );
         }
+        n = max;
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build_global()
+        .map_err(|e| Error::usage(format!("cannot start {n} threads: {e}")))
+}
+
+/// Rust ignores SIGPIPE, so a write to a closed pipe (`meshlight info --json | head`) is an error that
+/// `println!` turns into a panic. Restore the default action: the process ends quietly with status 141,
+/// as `cat` and every other Unix filter does.
+fn restore_sigpipe() {
+    // SAFETY: setting a signal's disposition to its default at the start of main, before any thread
+    // exists, has no memory-safety conditions.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

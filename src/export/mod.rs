@@ -14,10 +14,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use crate::error::{IoContext, Result};
+use crate::error::{Error, IoContext, Result};
 use crate::ingest::Format;
 use crate::store::Store;
-use crate::util::Progress;
+use crate::util::{scratch, Progress};
 
 /// Options of an export.
 #[derive(Clone, Debug, Default)]
@@ -46,6 +46,17 @@ pub struct ExportReport {
 pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportReport> {
     let format = Format::of(out)?;
     let generation = store.generation(opts.generation)?;
+    let missing = store.missing_meshes(generation);
+    if let Some((mesh, why)) = missing.first() {
+        let name = store.scene().meshes.get(*mesh as usize).map_or("", |m| m.name.as_str());
+        return Err(Error::usage(format!(
+            "{}: generation {} is incomplete: {} mesh(es) failed in it (mesh {mesh} '{name}': {why}); export \
+             an earlier generation or run its stage again",
+            store.dir().display(),
+            generation.id,
+            missing.len()
+        )));
+    }
     let total: u64 = generation.meshes.iter().map(|m| m.file_bytes).sum();
     let progress = Progress::new("export", total, true, opts.quiet);
     let mut report = match format {
@@ -65,24 +76,19 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
 }
 
 /// A file written under a temporary name in the same directory and renamed into place by `commit`.
-/// Dropped without `commit`, the temporary file is removed.
+/// Dropped without `commit`, or on SIGINT/SIGTERM, the temporary file is removed ([`scratch`]).
 pub struct OutFile {
-    tmp: PathBuf,
+    guard: Option<scratch::Guard>,
     dst: PathBuf,
     file: Option<std::io::BufWriter<std::fs::File>>,
 }
 
 impl OutFile {
-    /// Create the temporary file for `dst`.
+    /// Create the temporary file for `dst` (removing stale ones that earlier runs left beside it).
     pub fn create(dst: &Path) -> Result<OutFile> {
-        let name = dst
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let tmp = dst.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-        let f = std::fs::File::create(&tmp).at(&tmp)?;
+        let (guard, f) = scratch::create_file(dst)?;
         Ok(OutFile {
-            tmp,
+            guard: Some(guard),
             dst: dst.to_path_buf(),
             file: Some(std::io::BufWriter::with_capacity(1 << 20, f)),
         })
@@ -101,19 +107,12 @@ impl OutFile {
     /// Flush, fsync and rename into place.
     pub fn commit(mut self) -> Result<PathBuf> {
         let w = self.file.take().expect("OutFile committed twice");
-        let f = w
-            .into_inner()
-            .map_err(|e| crate::Error::io(&self.tmp, e.into_error()))?;
-        f.sync_all().at(&self.tmp)?;
-        std::fs::rename(&self.tmp, &self.dst).at(&self.dst)?;
+        let guard = self.guard.take().expect("OutFile committed twice");
+        let tmp = guard.path().to_path_buf();
+        let f = w.into_inner().map_err(|e| crate::Error::io(&tmp, e.into_error()))?;
+        f.sync_all().at(&tmp)?;
+        std::fs::rename(&tmp, &self.dst).at(&self.dst)?;
+        guard.disarm();
         Ok(self.dst.clone())
-    }
-}
-
-impl Drop for OutFile {
-    fn drop(&mut self) {
-        if self.file.is_some() {
-            let _ = std::fs::remove_file(&self.tmp);
-        }
     }
 }

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::{combine::face_areas, gather, write, GatherOptions, Weights};
-use crate::error::Result;
+use crate::error::{IoContext, Result};
 use crate::store::Store;
 use crate::trace::ProxyScene;
 
@@ -136,6 +136,10 @@ pub fn run_with(
             (m, name)
         })
         .collect();
+    // A generation whose meshes were all too small to reduce lists the files of its parent and has no
+    // folder of its own: its importance files still go under its own name.
+    let gen_dir = store.dir().join(format!("g{id:04}"));
+    std::fs::create_dir_all(&gen_dir).at(&gen_dir)?;
     let reports: Vec<MeshReport> = jobs
         .par_iter()
         .map(|&(m, ref name)| -> Result<MeshReport> {

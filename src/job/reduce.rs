@@ -472,6 +472,14 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
     Ok(report)
 }
 
+/// Working set of reducing the original mesh `e` (bytes), driven by the importance of a source mesh of
+/// `(vertices, triangles)`: the mesh and its decimation state, then `D` and the mapping (two u32 and one
+/// f64 a vertex), and the source generation's geometry and importance.
+pub(crate) fn mesh_working_set(e: &MeshEntry, source: Option<(u64, u64)>) -> u64 {
+    let extra = source.map_or(0, |(v, t)| e.vertex_count * 24 + v * 40 + t * 64);
+    working_set(e.vertex_count, e.triangle_count) + extra
+}
+
 /// Reduce one original mesh to `budget` vertices, driven by `g`'s importance (or by quadric error alone
 /// when `g` is `None`), and write it with its history.
 #[allow(clippy::too_many_arguments)]
@@ -485,12 +493,9 @@ fn reduce_one(
     memory: &MemoryBudget,
     report: &mut MeshReport,
 ) -> Result<MeshEntry> {
-    // The mesh, its decimation state, `D` and the mapping (two u32 and one f64 a vertex), and the source
-    // generation's geometry and importance.
-    let extra = g.map_or(0, |g| e.vertex_count * 24 + g.vertex_count * 40 + g.triangle_count * 64);
     let _grant = memory.acquire(
         &format!("mesh '{}'", report.name),
-        working_set(e.vertex_count, e.triangle_count) + extra,
+        mesh_working_set(e, g.map(|g| (g.vertex_count, g.triangle_count))),
     )?;
     let mapped = match g {
         Some(g) => load_importance(store, g, e.vertex_count, w, true)?.1,

@@ -223,26 +223,6 @@ fn plan_differences(old: &Plan, new: &Plan) -> Vec<String> {
         .collect()
 }
 
-/// Remove the temporary files that an interrupted write of `path` (an [`crate::export::OutFile`]) left.
-fn remove_stale_temporaries(path: &Path) {
-    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
-        return;
-    };
-    let dir = if dir.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        dir
-    };
-    let prefix = format!(".{}.tmp", name.to_string_lossy());
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        for e in entries.flatten() {
-            if e.file_name().to_string_lossy().starts_with(&prefix) {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    }
-}
-
 /// Marks the export done: the output and its size.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct Done {
@@ -280,12 +260,12 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     let store_dir = job.join("store");
     let pictures = job.join("pictures");
     std::fs::create_dir_all(&pictures).at(&pictures)?;
-    remove_stale_temporaries(&plan_path);
-    remove_stale_temporaries(&job.join("done.json"));
-    remove_stale_temporaries(&opts.out);
+    crate::util::scratch::remove_stale_files(&plan_path);
+    crate::util::scratch::remove_stale_files(&job.join("done.json"));
+    crate::util::scratch::remove_stale_files(&opts.out);
     if let Some(dir) = &opts.report {
         for name in crate::report::FILES {
-            remove_stale_temporaries(&dir.join(name));
+            crate::util::scratch::remove_stale_files(&dir.join(name));
         }
     }
 
@@ -328,16 +308,14 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     }
     checkpoint("import");
 
+    // Every mesh must fit the memory limit in every stage before any is run: a stage that failed a mesh
+    // for memory would leave a generation the job cannot build on, and the limit would decide results.
+    if find_stage(&store_dir, "reduce")?.is_empty() {
+        check_meshes_fit(&store_dir, opts)?;
+    }
+
     // Predecimate.
-    let find = |stage: &str| -> Result<Vec<u32>> {
-        let s = Store::open(&store_dir)?;
-        Ok(s.manifest()
-            .generations
-            .iter()
-            .filter(|g| g.stage == stage)
-            .map(|g| g.id)
-            .collect())
-    };
+    let find = |stage: &str| find_stage(&store_dir, stage);
     let proxy = match find("predecimate")?.first() {
         Some(&id) => {
             // The proxy's size follows the memory limit when the final reduction would not fit it, and
@@ -485,6 +463,57 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     }
     report.seconds = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// Ids of the generations a stage made, oldest first.
+fn find_stage(store_dir: &Path, stage: &str) -> Result<Vec<u32>> {
+    let s = Store::open(store_dir)?;
+    Ok(s.manifest()
+        .generations
+        .iter()
+        .filter(|g| g.stage == stage)
+        .map(|g| g.id)
+        .collect())
+}
+
+/// Refuse, before any stage runs, a scene whose meshes do not each fit the memory limit in the
+/// pre-decimation and in the reduction (with the proxy's importance), naming the mesh that needs the
+/// most. Nothing is committed, so a rerun with a larger limit goes on from the import.
+fn check_meshes_fit(store_dir: &Path, opts: &Options) -> Result<()> {
+    let s = Store::open(store_dir)?;
+    let g0 = s.generation(Some(0))?;
+    let proxy_reduction =
+        proxy_target(store_dir, opts)?.reduction(predecimate::reducible_vertices(g0, opts.vertex_threshold))?;
+    let keep = 1.0 - proxy_reduction;
+    let mut over: Vec<(u64, u32)> = Vec::new();
+    for e in g0
+        .meshes
+        .iter()
+        .filter(|e| predecimate::is_reducible(e, opts.vertex_threshold))
+    {
+        let source = (opts.mode != Mode::Geometric).then(|| {
+            let v = (e.vertex_count as f64 * keep).ceil() as u64;
+            (v, (e.triangle_count as f64 * keep).ceil() as u64)
+        });
+        let need = predecimate::working_set(e.vertex_count, e.triangle_count).max(reduce::mesh_working_set(e, source));
+        if need > opts.memory_limit {
+            over.push((need, e.mesh));
+        }
+    }
+    over.sort_unstable_by(|a, b| b.cmp(a));
+    let Some(&(needed, mesh)) = over.first() else {
+        return Ok(());
+    };
+    let name = s.scene().meshes.get(mesh as usize).map_or("", |m| m.name.as_str());
+    let more = match over.len() {
+        1 => String::new(),
+        n => format!(" (the largest of {n} meshes over the limit)"),
+    };
+    Err(Error::Memory {
+        what: format!("mesh {mesh} '{name}'{more}"),
+        needed,
+        limit: opts.memory_limit,
+    })
 }
 
 /// The pre-decimation's target: the final reduction (ALGORITHM.md section 2), or more where the proxy at

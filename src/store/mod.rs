@@ -145,13 +145,16 @@ impl Store {
         &mut self.scene
     }
 
-    /// A generation by id, or the latest when `None`.
+    /// A generation by id, or the latest complete one when `None`: a generation in which a mesh failed
+    /// ([`Store::missing_meshes`]) is never `latest`, so that nothing builds on or exports it by default.
     pub fn generation(&self, id: Option<u32>) -> Result<&Generation> {
         let gens = &self.manifest.generations;
         match id {
             None => gens
-                .last()
-                .ok_or_else(|| Error::usage(format!("{}: store has no generation", self.dir.display()))),
+                .iter()
+                .rev()
+                .find(|g| self.missing_meshes(g).is_empty())
+                .ok_or_else(|| Error::usage(format!("{}: store has no complete generation", self.dir.display()))),
             Some(g) => gens.iter().find(|x| x.id == g).ok_or_else(|| {
                 Error::usage(format!(
                     "{}: no generation {g} (the store has {})",
@@ -160,6 +163,25 @@ impl Store {
                 ))
             }),
         }
+    }
+
+    /// The meshes that failed in `g` although the import had them (the import's own failures are bad
+    /// data of the scene and missing from every generation): `(mesh, why)`. A generation with any is
+    /// incomplete.
+    pub fn missing_meshes(&self, g: &Generation) -> Vec<(u32, String)> {
+        let imported = self.manifest.generations.first();
+        g.meshes
+            .iter()
+            .filter_map(|e| match &e.status {
+                MeshStatus::Failed(why) => {
+                    let had = imported
+                        .and_then(|g0| g0.meshes.iter().find(|m| m.mesh == e.mesh))
+                        .is_some_and(|m| m.status == MeshStatus::Ok);
+                    had.then(|| (e.mesh, why.clone()))
+                }
+                _ => None,
+            })
+            .collect()
     }
 
     /// Open the geometry of one mesh entry.

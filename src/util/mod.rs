@@ -1,6 +1,7 @@
 //! Small shared helpers: progress reporting, memory sizes, memory maps.
 
 pub mod mmap;
+pub mod scratch;
 
 use std::io::IsTerminal;
 
