@@ -185,6 +185,10 @@ enum Command {
         /// Replace a store that already exists there.
         #[arg(long)]
         force: bool,
+        /// Read files the scene names outside its own folder (buffers, material libraries); refused by
+        /// default.
+        #[arg(long)]
+        allow_outside_paths: bool,
     },
     /// Export a generation of a store to a scene file; the format follows OUT's extension.
     Export {
@@ -408,11 +412,17 @@ fn run(cli: &Cli) -> Result<u8, Error> {
     let g = &cli.global;
     let memory_limit = g.memory_limit.unwrap_or_else(default_memory_limit);
     match &cli.command {
-        Command::Import { scene, store, force } => {
+        Command::Import {
+            scene,
+            store,
+            force,
+            allow_outside_paths,
+        } => {
             let opts = ImportOptions {
                 memory_limit,
                 force: *force,
                 quiet: g.quiet,
+                allow_outside_paths: *allow_outside_paths,
             };
             let r = ingest::import(scene, store, &opts)?;
             if g.json {

@@ -18,6 +18,7 @@
 //! targets and animations are not imported (the last three with a warning).
 
 mod accessor;
+mod census;
 mod source;
 #[cfg(test)]
 pub(crate) mod tests;
@@ -32,8 +33,9 @@ use json::mesh::{Mode, Semantic};
 use json::validation::Checked;
 
 use self::accessor::{Accessor, PIECE};
+use self::census::Census;
 use self::source::{Input, Source};
-use super::Sink;
+use super::{zero_area, Sink};
 use crate::error::{Error, Result};
 use crate::scene::{AlphaMode, Camera, Light, LightKind, Material, Node, Projection, Transform};
 use crate::store::MeshWriter;
@@ -49,6 +51,10 @@ pub const SUPPORTED_EXTENSIONS: &[&str] = &[
 /// Import `path` (`.gltf` or `.glb`) into `sink`.
 pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     let source = Source::open(path)?;
+    // What parsing builds is priced before it is built (an invalid document is left to the parse).
+    if let Some(c) = Census::of(source.json()) {
+        sink.charge(c.bytes(), |src| format!("{src}: the scene graph ({})", c.describe()))?;
+    }
     let root: json::Root = serde_json::from_slice(source.json()).map_err(|e| {
         if source.is_glb() {
             Error::parse(path, None, format!("JSON chunk is not valid glTF: {e}"))
@@ -58,7 +64,8 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     })?;
     check_version(path, &root)?;
     check_extensions(path, &root)?;
-    let input = Input::new(source, &root, sink.memory_limit())?;
+    let input = Input::new(source, &root, sink.memory_limit(), sink.allow_outside_paths())?;
+    sink.charge(input.owned_bytes(), |src| format!("{src}: the buffers in data URIs"))?;
     // The bar starts at the asset file's length; external buffers are read too.
     sink.set_progress_total(input.progress_total());
     let mut imp = Importer {
@@ -263,6 +270,10 @@ impl<'a> Importer<'a> {
         scene.lights = lights;
         scene.nodes = nodes;
         scene.roots = roots;
+        // The node hierarchy must be a forest with finite transforms before anything is placed by it.
+        scene
+            .for_each_world(|_, _| {})
+            .map_err(|m| Error::parse(path, None, format!("scene graph: {m}")))?;
         Ok(())
     }
 
@@ -512,6 +523,16 @@ impl<'a> Importer<'a> {
             }
             tris.clear();
             tri.feed(idx, base, tris);
+            // Zero-area triangles are dropped (and counted) here, where their positions can be read.
+            let at = |v: u32| p.position.get::<[f32; 3]>((v - base) as usize);
+            let before = tris.len();
+            tris.retain(|t| !zero_area(at(t[0]), at(t[1]), at(t[2])));
+            w.count_degenerate((before - tris.len()) as u64);
+            // The positions were released when they were streamed; let them go again.
+            let (lo, hi) = (idx.iter().min(), idx.iter().max());
+            if let (Some(&lo), Some(&hi)) = (lo, hi) {
+                p.position.drop_elements(input, lo as usize, hi as usize);
+            }
             w.push_triangles(tris)
         };
         match &p.indices {

@@ -6,6 +6,7 @@
 //! to one mesh (NaN positions, indices out of range) skip that mesh, which the report lists.
 
 pub mod gltf;
+pub mod input;
 pub mod obj;
 pub mod ply;
 
@@ -15,8 +16,10 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::scene::{Mesh, Node, Scene};
-use crate::store::{GenerationWriter, MeshEntry, MeshStatus, MeshWriter, Store};
+use crate::store::{GenerationWriter, GeometryMeta, MeshEntry, MeshStatus, MeshWriter, Store};
 use crate::util::Progress;
+
+pub use input::resolve_uri;
 
 /// Options of an import.
 #[derive(Clone, Debug)]
@@ -27,6 +30,9 @@ pub struct ImportOptions {
     pub force: bool,
     /// No progress bar.
     pub quiet: bool,
+    /// Read files the scene names outside its own folder (`--allow-outside-paths`); by default a URI that
+    /// leaves the folder is an error ([`resolve_uri`]).
+    pub allow_outside_paths: bool,
 }
 
 impl Default for ImportOptions {
@@ -35,6 +41,7 @@ impl Default for ImportOptions {
             memory_limit: crate::util::default_memory_limit(),
             force: false,
             quiet: true,
+            allow_outside_paths: false,
         }
     }
 }
@@ -61,6 +68,33 @@ pub struct ImportReport {
     pub bytes_on_disk: u64,
 }
 
+/// The largest magnitude a world-space coordinate of an imported mesh may have. Later stages square
+/// distances in `f32` (ray and bounding-box tests, quadric errors); within this bound any squared
+/// distance across the scene, `3 * (2e18)^2 = 1.2e37`, stays below `f32::MAX = 3.4e38`. A mesh placed
+/// beyond it is skipped and listed.
+pub const MAX_COORDINATE: f64 = 1e18;
+
+/// A node that instances a mesh: `(mesh, node, world transform as an affine 3x4, column-major)`.
+type Instance = (u32, u32, [f32; 12]);
+
+/// Every node that instances a mesh, sorted by mesh; an error for a scene graph that is not a forest or
+/// whose transforms overflow.
+fn instances(src: &Path, scene: &Scene) -> Result<Vec<Instance>> {
+    let mut out = Vec::new();
+    scene
+        .for_each_world(|i, w| {
+            if let Some(m) = scene.nodes[i as usize].mesh {
+                let a = glam::Affine3A::from_mat4(w);
+                let mut cols = [0f32; 12];
+                cols.copy_from_slice(&a.to_cols_array());
+                out.push((m, i, cols));
+            }
+        })
+        .map_err(|m| Error::parse(src, None, format!("scene graph: {m}")))?;
+    out.sort_by_key(|x| (x.0, x.1));
+    Ok(out)
+}
+
 /// Where an importer puts what it reads: the scene graph and the meshes of generation 0.
 pub struct Sink {
     scene: Scene,
@@ -68,6 +102,11 @@ pub struct Sink {
     report: ImportReport,
     memory_limit: u64,
     progress: Progress,
+    allow_outside_paths: bool,
+    /// Built from the scene graph at the first [`Sink::end_mesh`] (importers set the graph first).
+    instances: Option<Vec<Instance>>,
+    /// Bytes counted by [`Sink::charge`].
+    held: u64,
 }
 
 impl Sink {
@@ -81,8 +120,16 @@ impl Sink {
         &self.scene
     }
 
-    /// Add a mesh named `name` to the scene and open a writer for its geometry.
+    /// Add a mesh named `name` to the scene and open a writer for its geometry. What the mesh adds to the
+    /// scene graph (its name, entry, root node and instance record) is counted against the memory limit.
     pub fn begin_mesh(&mut self, name: &str) -> Result<(u32, MeshWriter)> {
+        use std::mem::size_of;
+        let bytes =
+            size_of::<Mesh>() + size_of::<MeshEntry>() + size_of::<Node>() + size_of::<Instance>() + 2 * name.len();
+        let count = self.scene.meshes.len() + 1;
+        self.charge(bytes as u64, |src| {
+            format!("{src}: the scene graph with {count} meshes")
+        })?;
         let idx = self.scene.meshes.len() as u32;
         self.scene.meshes.push(Mesh { name: name.to_string() });
         let w = self.generation.mesh_writer(idx, name)?;
@@ -90,15 +137,39 @@ impl Sink {
     }
 
     /// Finish mesh `idx`. `outcome` is the result of filling the writer: an [`Error::Mesh`] marks the mesh
-    /// as failed (the import goes on and the report lists it); any other error aborts the import.
+    /// as failed (the import goes on and the report lists it); any other error aborts the import. A mesh
+    /// is failed too when every triangle it had was degenerate, or when a node places it beyond
+    /// [`MAX_COORDINATE`] ([`Sink::check_placement`]).
     pub fn end_mesh(&mut self, idx: u32, writer: MeshWriter, outcome: Result<()>) -> Result<()> {
-        let result = outcome.and_then(|()| self.generation.add_geometry(idx, writer));
-        match result {
-            Ok((meta, stats)) => {
+        let finished = outcome.and_then(|()| self.generation.finish_geometry(idx, writer, None));
+        let mut dropped = 0;
+        let checked = finished.and_then(|(entry, meta, stats)| {
+            dropped = stats.degenerate_triangles;
+            let check = if meta.triangle_count == 0 && stats.degenerate_triangles > 0 {
+                Err(Error::mesh(
+                    &meta.name,
+                    format!(
+                        "all of its {} triangles are degenerate (zero area or a repeated vertex) and were \
+                         dropped; nothing is left to import",
+                        stats.degenerate_triangles
+                    ),
+                ))
+            } else {
+                self.check_placement(idx, &meta)
+            };
+            if check.is_err() {
+                // The file was written but is not listed: remove it now rather than leave it to a cleanup.
+                let _ = std::fs::remove_file(self.generation.file(idx, "geom").0);
+            }
+            check.map(|()| (entry, meta, stats))
+        });
+        self.report.degenerate_triangles += dropped;
+        match checked {
+            Ok((entry, meta, stats)) => {
+                self.generation.add(entry);
                 self.report.meshes += 1;
                 self.report.vertices += meta.vertex_count;
                 self.report.triangles += meta.triangle_count;
-                self.report.degenerate_triangles += stats.degenerate_triangles;
                 self.report.repaired_normals += stats.repaired_normals;
                 Ok(())
             }
@@ -120,6 +191,61 @@ impl Sink {
         }
     }
 
+    /// Check where the scene places mesh `idx`: under the world transform of every node that instances
+    /// it (or as it is, when no node does yet: OBJ and PLY place their meshes at the origin), its bounds
+    /// must stay within [`MAX_COORDINATE`]. A mesh beyond is an [`Error::Mesh`] naming the node.
+    fn check_placement(&mut self, idx: u32, meta: &GeometryMeta) -> Result<()> {
+        if meta.vertex_count == 0 {
+            return Ok(());
+        }
+        if self.instances.is_none() {
+            self.instances = Some(instances(&self.report.source, &self.scene)?);
+        }
+        let all = self.instances.as_deref().unwrap_or_default();
+        let from = all.partition_point(|x| x.0 < idx);
+        let to = all.partition_point(|x| x.0 <= idx);
+        let (lo, hi) = (glam::Vec3::from(meta.bounds_min), glam::Vec3::from(meta.bounds_max));
+        let reach = |m: glam::DMat4| {
+            (0..8)
+                .map(|k| {
+                    let c = glam::DVec3::new(
+                        if k & 1 == 0 { lo.x } else { hi.x } as f64,
+                        if k & 2 == 0 { lo.y } else { hi.y } as f64,
+                        if k & 4 == 0 { lo.z } else { hi.z } as f64,
+                    );
+                    m.transform_point3(c).abs().max_element()
+                })
+                .fold(
+                    0.0f64,
+                    |a, b| if b.is_nan() || a.is_nan() { f64::NAN } else { a.max(b) },
+                )
+        };
+        let beyond = |r: f64| r.is_nan() || r > MAX_COORDINATE;
+        let (placed, r) = if from == to {
+            (String::new(), reach(glam::DMat4::IDENTITY))
+        } else {
+            let world = |c: &[f32; 12]| glam::Mat4::from(glam::Affine3A::from_cols_array(c)).as_dmat4();
+            match all[from..to]
+                .iter()
+                .map(|x| (x.1, reach(world(&x.2))))
+                .find(|x| beyond(x.1))
+            {
+                Some((node, r)) => (format!("placed by {}, ", self.scene.node_label(node)), r),
+                None => return Ok(()),
+            }
+        };
+        if !beyond(r) {
+            return Ok(());
+        }
+        Err(Error::mesh(
+            &meta.name,
+            format!(
+                "{placed}its vertices reach {r:.3e} in world space, beyond meshlight's limit of \
+                 {MAX_COORDINATE:.0e} (squared distances must stay finite in f32)"
+            ),
+        ))
+    }
+
     /// Record a warning (also printed above the progress bar).
     pub fn warn(&mut self, msg: impl Into<String>) {
         let msg = msg.into();
@@ -137,9 +263,54 @@ impl Sink {
         self.report.skipped_lines += n;
     }
 
-    /// The memory an importer may use for its own working set (bytes).
+    /// The memory an importer may use for its own working set (bytes): the limit less what the scene
+    /// graph takes ([`Sink::charge`]).
     pub fn memory_limit(&self) -> u64 {
-        self.memory_limit
+        self.memory_limit.saturating_sub(self.held)
+    }
+
+    /// Count `bytes` more that the import holds until it ends (the scene graph: nodes, meshes, materials,
+    /// names; decoded buffers) against the memory limit. Past the limit, an [`Error::Memory`] for
+    /// `what(source file)`, with everything counted so far as the need.
+    pub fn charge(&mut self, bytes: u64, what: impl FnOnce(&str) -> String) -> Result<()> {
+        let held = self.held.saturating_add(bytes);
+        if held > self.memory_limit {
+            return Err(Error::Memory {
+                what: what(&self.report.source.display().to_string()),
+                needed: held,
+                limit: self.memory_limit,
+            });
+        }
+        self.held = held;
+        Ok(())
+    }
+
+    /// Whether files the scene names may lie outside its folder ([`ImportOptions::allow_outside_paths`]).
+    pub fn allow_outside_paths(&self) -> bool {
+        self.allow_outside_paths
+    }
+
+    /// A new scratch folder for an importer's temporary files (`prefix` then random letters), inside the
+    /// store being built: on the disk meant to hold data of this size, and in the import's own staging
+    /// folder, which a failed or interrupted import removes; never in the working directory. It is
+    /// removed when dropped; importers remove theirs before they return.
+    pub fn scratch_dir(&self, prefix: &str) -> Result<tempfile::TempDir> {
+        // The sink writes to STORE/gNNNN/m....geom.
+        let (geom, _) = self.generation.file(0, "geom");
+        let store = geom
+            .parent()
+            .and_then(Path::parent)
+            .filter(|p| !p.as_os_str().is_empty());
+        let Some(store) = store else {
+            return Err(Error::usage(format!(
+                "cannot tell the store's folder from '{}' for the importer's scratch files",
+                geom.display()
+            )));
+        };
+        tempfile::Builder::new()
+            .prefix(prefix)
+            .tempdir_in(store)
+            .map_err(|e| Error::io(store, e))
     }
 
     /// Report how many bytes of the source have been read.
@@ -152,6 +323,14 @@ impl Sink {
     pub fn set_progress_total(&self, total: u64) {
         self.progress.set_total(total);
     }
+}
+
+/// Whether the triangle `a b c` has zero area in `f32`: the cross product of two of its edges has length
+/// zero, because its corners coincide or are collinear, or because it is so small that the product
+/// underflows. Such a triangle has no normal, and every importer drops it (counted as degenerate).
+pub fn zero_area(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> bool {
+    let (a, b, c) = (glam::Vec3::from(a), glam::Vec3::from(b), glam::Vec3::from(c));
+    (b - a).cross(c - a).length_squared() == 0.0
 }
 
 /// The scene formats meshlight reads and writes, by file extension.
@@ -257,6 +436,9 @@ fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportRep
         },
         memory_limit: opts.memory_limit,
         progress: Progress::new("import", len, true, opts.quiet),
+        allow_outside_paths: opts.allow_outside_paths,
+        instances: None,
+        held: 0,
     };
     match format {
         Format::Glb | Format::Gltf => gltf::import(src, &mut sink)?,

@@ -16,8 +16,8 @@
 //!
 //! OBJ indices are global to the file, so the import takes two passes and holds neither the file nor its
 //! arrays in memory. Pass 1 streams the file line by line and writes every `v`/`vt`/`vn` value, and every
-//! face with its indices resolved to absolute ones, into scratch files in a temporary directory; it keeps
-//! only a small record per mesh. Pass 2 memory-maps the scratch files and builds each mesh in turn: a map
+//! face with its indices resolved to absolute ones, into scratch files in a folder inside the store being
+//! built; it keeps only a small record per mesh. Pass 2 memory-maps the scratch files and builds each mesh in turn: a map
 //! from the corner `(v, vt, vn)` to the mesh's own vertex index assigns vertices in first-use order, so the
 //! working set is bounded by the mesh, not the file; after each mesh its mapped pages are dropped. Where a
 //! mesh's faces mix corners with and without `vt` (or `vn`), the missing texture coordinates are `[0, 0]`
@@ -47,7 +47,7 @@ use std::path::{Path, PathBuf};
 use memmap2::Mmap;
 
 use super::ply::{map_file, release};
-use super::Sink;
+use super::{zero_area, Sink};
 use crate::error::{Error, IoContext, Result};
 use crate::scene::{AlphaMode, Material};
 use crate::store::{MeshWriter, CHUNK_ELEMENTS};
@@ -343,7 +343,16 @@ impl Pass1<'_> {
                 self.uv.put(bytemuck::bytes_of(&t))?;
                 self.counts[1] += 1;
             }
-            b"f" => self.face(line, rest)?,
+            b"f" => {
+                let before = self.meshes.len();
+                self.face(line, rest)?;
+                if let Some(m) = self.meshes.get(before) {
+                    // The record, its name, and the name's entries in `Names`.
+                    let bytes = std::mem::size_of::<MeshRec>() + 3 * (m.name.len() + 32);
+                    let n = self.meshes.len();
+                    sink.charge(bytes as u64, |src| format!("{src}: the records of its {n} meshes"))?;
+                }
+            }
             b"o" | b"g" => {
                 let name = String::from_utf8_lossy(trim(rest)).into_owned();
                 self.pending = Some(if name.is_empty() { self.stem.clone() } else { name });
@@ -353,6 +362,10 @@ impl Pass1<'_> {
                 let next = self.usemtl.len() as u32;
                 let id = *self.usemtl_ids.entry(name.clone()).or_insert(next);
                 if id == next {
+                    let bytes = 2 * (name.len() + 32) + 8;
+                    sink.charge(bytes as u64, |src| {
+                        format!("{src}: the names of its {} materials", next + 1)
+                    })?;
                     self.usemtl.push(name);
                 }
                 self.current_mtl = Some(id);
@@ -486,23 +499,30 @@ impl Pass1<'_> {
     }
 
     fn mtllib(&mut self, line: u64, rest: &[u8], sink: &mut Sink) -> Result<()> {
-        let dir = self.path.parent().unwrap_or(Path::new(""));
+        let dir = super::input::scene_dir(self.path);
+        let allow = sink.allow_outside_paths();
+        let obj = self.path;
+        let resolve = |name: &str| {
+            super::input::resolve_path(&dir, name, allow)
+                .map_err(|m| Error::parse_line(obj, line, format!("material library {m}")))
+        };
         let whole = String::from_utf8_lossy(rest).into_owned();
         // A library name may contain spaces; otherwise the line lists several libraries.
-        let files: Vec<String> = if dir.join(&whole).is_file() {
+        let files: Vec<String> = if resolve(&whole).is_ok_and(|p| p.is_file()) {
             vec![whole]
         } else {
             words(rest).map(|w| String::from_utf8_lossy(w).into_owned()).collect()
         };
         for f in files {
-            let p = dir.join(&f);
-            match File::open(&p) {
+            let p = resolve(&f)?;
+            match super::input::open_regular(&p) {
                 Ok(file) => load_mtl(&p, file, sink, &mut self.materials)?,
-                Err(e) => sink.warn(format!(
-                    "{}:{line}: material library '{f}' not found ({}: {e}); its materials are missing",
+                Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => sink.warn(format!(
+                    "{}:{line}: material library '{f}' not found ({}: {source}); its materials are missing",
                     self.path.display(),
                     p.display()
                 )),
+                Err(e) => return Err(e),
             }
         }
         Ok(())
@@ -621,6 +641,11 @@ fn load_mtl(path: &Path, file: File, sink: &mut Sink, table: &mut HashMap<String
         if table.contains_key(&d.name) {
             continue;
         }
+        let bytes = std::mem::size_of::<Material>() + 2 * (d.name.len() + 32);
+        let n = table.len() + 1;
+        sink.charge(bytes as u64, |_| {
+            format!("{}: the scene's {n} materials", path.display())
+        })?;
         let mats = &mut sink.scene_mut().materials;
         table.insert(d.name.clone(), mats.len() as u32);
         mats.push(d.material());
@@ -698,36 +723,15 @@ type CornerMap = HashMap<Corner, u32, BuildHasherDefault<CornerHasher>>;
 /// Bytes one corner-map entry takes, with the table's load factor (for the memory check).
 const MAP_ENTRY_BYTES: u64 = 24;
 
-/// A temporary directory for the scratch arrays: beside the store (on the disk that is meant to hold
-/// data of this size; never inside it, where it would be a foreign file), else in the system's temporary
-/// directory. It is removed when dropped.
-fn scratch_dir(sink: &Sink) -> Result<tempfile::TempDir> {
-    // The sink writes to STORE/gNNNN/m....geom.
-    let (geom, _) = sink.generation.file(0, "geom");
-    let beside = geom.parent().and_then(Path::parent).and_then(Path::parent).map(|p| {
-        if p.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            p
-        }
-    });
-    let mut b = tempfile::Builder::new();
-    b.prefix(".meshlight-obj-");
-    if let Some(Ok(t)) = beside.map(|d| b.tempdir_in(d)) {
-        return Ok(t);
-    }
-    b.tempdir().map_err(|e| Error::io(std::env::temp_dir(), e))
-}
-
 /// Import `path` into `sink`.
 pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
-    let file = File::open(path).at(path)?;
+    let file = super::input::open_regular(path)?;
     let stem = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .filter(|s| !s.is_empty())
         .unwrap_or_else(|| "mesh".to_string());
-    let tmp = scratch_dir(sink)?;
+    let tmp = sink.scratch_dir(".meshlight-obj-")?;
     let t = tmp.path();
     let mut p = Pass1 {
         path,
@@ -927,8 +931,10 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
         let corners = words.get(i + 1..i + 1 + 3 * n as usize).ok_or_else(damaged)?;
         i += 1 + 3 * n as usize;
         let (mut first, mut prev) = (0u32, 0u32);
+        let (mut first_p, mut prev_p) = ([0f32; 3], [0f32; 3]);
         for (k, c) in corners.chunks_exact(3).enumerate() {
             let key = [c[0], c[1], c[2]];
+            let p = *pos.get(key[0] as usize).ok_or_else(damaged)?;
             let (v, new) = match &mut remap {
                 Remap::Dense { base, table } => {
                     let s = table.get_mut(key[0].wrapping_sub(*base) as usize).ok_or_else(damaged)?;
@@ -952,7 +958,6 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
                     .checked_add(1)
                     .filter(|&x| x != NONE)
                     .ok_or_else(|| Error::mesh(&m.name, "more than 2^32 - 1 vertices"))?;
-                let p = *pos.get(key[0] as usize).ok_or_else(damaged)?;
                 vp.push(p);
                 if has_uv {
                     vt.push(if key[1] == NONE {
@@ -984,11 +989,12 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
                 }
             }
             match k {
-                0 => first = v,
+                0 => (first, first_p) = (v, p),
                 1 => {}
+                _ if zero_area(first_p, prev_p, p) => w.count_degenerate(1),
                 _ => tris.push([first, prev, v]),
             }
-            prev = v;
+            (prev, prev_p) = (v, p);
         }
         if tris.len() >= CHUNK_ELEMENTS {
             w.push_triangles(&tris)?;
@@ -1150,7 +1156,8 @@ usemtl red\nf 2 3 4\nusemtl (null)\nf 1 2 4\n";
             "t.mtl",
             b"newmtl a\nKd 0.1 0.2 0.3\nNs 10\nnewmtl b\nKd 1 1 1\n",
         );
-        let obj = "mtllib t.mtl\nv 0.1 0.2 0.3\nv 1e-7 -0 3.4028235e38\nv 1 1 0\nv 0 1 0\nvt 0.25 0.75\nvt 1 0\n\
+        // Coordinates as large as meshlight imports (within ±1e18, see ingest::MAX_COORDINATE), printed exactly.
+        let obj = "mtllib t.mtl\nv 0.1 0.2 0.3\nv 1e-7 -0 9.8765434e17\nv 1 1 0\nv 0 1 0\nvt 0.25 0.75\nvt 1 0\n\
 vn 0 0 1\nvn 0 0.6 0.8\no A\nusemtl a\nf 1/1/1 2/2/2 3/1/1\nusemtl b\nf 1/1/1 3/1/1 4/2/2\no B\nf 4 3 2 1\n";
         let src = write(dir.path(), "t.obj", obj.as_bytes());
         let (s0, _) = import(&src, dir.path()).unwrap();

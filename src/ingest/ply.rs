@@ -15,7 +15,6 @@
 //! may come before the `vertex` element: the store's mesh writer takes triangles and vertices in any
 //! order and checks the indices at the end.
 
-use std::fs::File;
 use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
 
@@ -466,7 +465,7 @@ fn plan(path: &Path, h: &Header, sink: &mut Sink) -> Result<Option<Plan>> {
 
 /// Import `path` into `sink`.
 pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
-    let file = File::open(path).at(path)?;
+    let file = super::input::open_regular(path)?;
     let file_len = file.metadata().at(path)?.len();
     let mut r = BufReader::with_capacity(1 << 16, file);
     let header = parse_header(path, &mut r)?;
@@ -482,6 +481,7 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         .unwrap_or_else(|| "mesh".to_string());
     let (idx, mut w) = sink.begin_mesh(&name)?;
     w.set_uv_origin(crate::store::UvOrigin::BottomLeft);
+    let faces_first = plan.face.is_some_and(|(f, _)| f < plan.vertex);
     let outcome = match header.encoding {
         Encoding::Ascii => {
             let mut t = Tokens {
@@ -491,11 +491,12 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
                 line_no: header.lines,
                 bytes: header.len,
             };
-            read_ascii(path, &header, &plan, &mut t, &mut w, sink)
+            let mut dg = Degenerate::new(sink, true, faces_first)?;
+            read_ascii(path, &header, &plan, &mut t, &mut w, &mut dg, sink).and_then(|()| dg.finish(&mut w))
         }
         Encoding::BinaryLe | Encoding::BinaryBe => {
             drop(r);
-            let map = map_file(path)?;
+            let map = super::input::map_regular(path)?;
             let be = header.encoding == Encoding::BinaryBe;
             let start = usize::try_from(header.len).unwrap_or(usize::MAX);
             let data = map.get(start..).unwrap_or(&[]);
@@ -505,10 +506,241 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
                 data,
                 be,
             };
-            b.read(path, &header, &plan, &mut w, sink)
+            // Fixed-size vertex records are read in place by the zero-area check; others are copied.
+            let copy = faces_first || header.elements[plan.vertex].fixed_size().is_none();
+            let mut dg = Degenerate::new(sink, copy, faces_first)?;
+            b.read(path, &header, &plan, &mut w, &mut dg, sink)
+                .and_then(|()| dg.finish(&mut w))
         }
     };
     sink.end_mesh(idx, w, outcome)
+}
+
+/// Drops zero-area triangles ([`super::zero_area`]), which needs the positions of each face's corners:
+/// read in place from fixed-size binary vertex records, or from a scratch copy (12 bytes per vertex)
+/// written as the vertex element is read. Faces that come before the vertex element are spilled to a
+/// scratch file (12 bytes per triangle) and checked once the positions are known. The scratch files are
+/// in the store being built ([`Sink::scratch_dir`]) and removed when the filter is dropped.
+struct Degenerate<'a> {
+    dir: Option<tempfile::TempDir>,
+    copy: Option<Spill>,
+    spill: Option<Spill>,
+    positions: Option<Positions<'a>>,
+}
+
+/// A scratch file being written.
+struct Spill {
+    path: std::path::PathBuf,
+    w: std::io::BufWriter<std::fs::File>,
+}
+
+impl Spill {
+    fn create(path: std::path::PathBuf) -> Result<Spill> {
+        let f = std::fs::File::create_new(&path).at(&path)?;
+        Ok(Spill {
+            w: std::io::BufWriter::with_capacity(1 << 20, f),
+            path,
+        })
+    }
+
+    fn put<T: bytemuck::Pod>(&mut self, xs: &[T]) -> Result<()> {
+        use std::io::Write;
+        self.w.write_all(bytemuck::cast_slice(xs)).at(&self.path)
+    }
+
+    /// Close the file and map it (`None` when empty).
+    fn finish(self) -> Result<Option<(std::path::PathBuf, Mmap)>> {
+        let f = self.w.into_inner().map_err(|e| Error::io(&self.path, e.into_error()))?;
+        let len = f.metadata().at(&self.path)?.len();
+        drop(f);
+        if len == 0 {
+            return Ok(None);
+        }
+        Ok(Some((self.path.clone(), map_file(&self.path)?)))
+    }
+}
+
+/// The smallest and the largest vertex the triangles use (`(u32::MAX, 0)` for none).
+fn span(ts: &[[u32; 3]]) -> (u32, u32) {
+    let (mut lo, mut hi) = (u32::MAX, 0);
+    for t in ts {
+        lo = lo.min(t[0]).min(t[1]).min(t[2]);
+        hi = hi.max(t[0]).max(t[1]).max(t[2]);
+    }
+    (lo, hi)
+}
+
+/// Where the zero-area check reads a vertex's position.
+enum Positions<'a> {
+    /// Binary fixed-size records: record `i` at `data[i * size..]`, with x, y, z at these offsets;
+    /// `data` starts at `at` in `map`.
+    Records {
+        map: &'a Mmap,
+        at: usize,
+        data: &'a [u8],
+        count: usize,
+        size: usize,
+        xyz: [(usize, Scalar); 3],
+        be: bool,
+        /// Offset of x when x, y, z are consecutive little-endian floats (the fast path).
+        packed: Option<usize>,
+    },
+    /// The scratch copy of the positions.
+    Copy(Mmap),
+    /// The mesh has no vertices.
+    None,
+}
+
+impl Positions<'_> {
+    #[inline]
+    fn get(&self, i: u32) -> Option<[f32; 3]> {
+        let i = i as usize;
+        match self {
+            Positions::Records {
+                data,
+                count,
+                size,
+                xyz,
+                be,
+                packed,
+                ..
+            } => {
+                if i >= *count {
+                    return None;
+                }
+                let rec = data.get(i * size..)?;
+                if let Some(x) = *packed {
+                    let b: &[u8; 12] = rec.get(x..x + 12)?.try_into().ok()?;
+                    let f = |k: usize| f32::from_le_bytes([b[k], b[k + 1], b[k + 2], b[k + 3]]);
+                    return Some([f(0), f(4), f(8)]);
+                }
+                Some(xyz.map(|(off, s)| read_f32(rec, off, s, *be)))
+            }
+            Positions::Copy(map) => {
+                let b = map.get(i.checked_mul(12)?..i.checked_mul(12)? + 12)?;
+                let f = |k: usize| f32::from_ne_bytes([b[k], b[k + 1], b[k + 2], b[k + 3]]);
+                Some([f(0), f(4), f(8)])
+            }
+            Positions::None => None,
+        }
+    }
+
+    /// Drop the pages of vertices `first..=last` from the resident set once read again.
+    fn release(&self, first: u32, last: u32) {
+        let (first, last) = (first as usize, last as usize + 1);
+        match self {
+            Positions::Records { map, at, size, .. } => {
+                release(map, at + first.saturating_mul(*size), at + last.saturating_mul(*size))
+            }
+            Positions::Copy(map) => release(map, first.saturating_mul(12), last.saturating_mul(12)),
+            Positions::None => {}
+        }
+    }
+
+    /// Whether the triangle has zero area; a corner past the vertices is left for the writer to report.
+    #[inline]
+    fn zero_area(&self, t: &[u32; 3]) -> bool {
+        match (self.get(t[0]), self.get(t[1]), self.get(t[2])) {
+            (Some(a), Some(b), Some(c)) => super::zero_area(a, b, c),
+            _ => false,
+        }
+    }
+}
+
+impl<'a> Degenerate<'a> {
+    /// `copy`: the positions are copied to scratch as they are read (else the reader hands over fixed-size
+    /// records); `spill`: the faces come before the vertices.
+    fn new(sink: &Sink, copy: bool, spill: bool) -> Result<Degenerate<'a>> {
+        let dir = if copy || spill {
+            Some(sink.scratch_dir(".meshlight-ply-")?)
+        } else {
+            None
+        };
+        let file = |name: &str, on: bool| -> Result<Option<Spill>> {
+            match (&dir, on) {
+                (Some(d), true) => Spill::create(d.path().join(name)).map(Some),
+                _ => Ok(None),
+            }
+        };
+        Ok(Degenerate {
+            copy: file("v", copy)?,
+            spill: file("f", spill)?,
+            dir,
+            positions: None,
+        })
+    }
+
+    /// A piece of vertices was read.
+    fn vertices(&mut self, ps: &[[f32; 3]]) -> Result<()> {
+        match &mut self.copy {
+            Some(c) => c.put(ps),
+            None => Ok(()),
+        }
+    }
+
+    /// The vertex element is read: `records` are its fixed-size binary records, when not copied.
+    fn vertices_done(&mut self, records: Option<Positions<'a>>) -> Result<()> {
+        self.positions = Some(match self.copy.take() {
+            Some(c) => c.finish()?.map_or(Positions::None, |(_, m)| Positions::Copy(m)),
+            None => records.unwrap_or(Positions::None),
+        });
+        Ok(())
+    }
+
+    /// A piece of triangles was read: push those with an area, or keep them all for later when the
+    /// positions are not known yet.
+    fn triangles(&mut self, ts: &mut Vec<[u32; 3]>, w: &mut MeshWriter) -> Result<()> {
+        match &self.positions {
+            Some(p) => {
+                let (lo, hi) = span(ts);
+                let before = ts.len();
+                ts.retain(|t| !p.zero_area(t));
+                w.count_degenerate((before - ts.len()) as u64);
+                w.push_triangles(ts)?;
+                if lo <= hi {
+                    p.release(lo, hi);
+                }
+            }
+            None => match &mut self.spill {
+                Some(s) => s.put(ts)?,
+                // The faces came first, but no spill was planned: keep the earlier behaviour.
+                None => w.push_triangles(ts)?,
+            },
+        }
+        ts.clear();
+        Ok(())
+    }
+
+    /// Push the spilled faces, checked against the positions now known.
+    fn finish(&mut self, w: &mut MeshWriter) -> Result<()> {
+        let Some(spill) = self.spill.take() else {
+            return Ok(());
+        };
+        let Some((path, map)) = spill.finish()? else {
+            return Ok(());
+        };
+        let all: &[[u32; 3]] = bytemuck::try_cast_slice(&map[..])
+            .map_err(|e| Error::corrupt(&path, format!("scratch file does not hold whole triangles: {e}")))?;
+        let p = self.positions.get_or_insert(Positions::None);
+        let mut piece = Vec::with_capacity(CHUNK_ELEMENTS.min(all.len()));
+        for (k, chunk) in all.chunks(CHUNK_ELEMENTS).enumerate() {
+            piece.clear();
+            piece.extend(chunk.iter().filter(|t| !p.zero_area(t)));
+            let (lo, hi) = span(chunk);
+            if lo <= hi {
+                p.release(lo, hi);
+            }
+            w.count_degenerate((chunk.len() - piece.len()) as u64);
+            w.push_triangles(&piece)?;
+            release(&map, k * CHUNK_ELEMENTS * 12, (k + 1) * CHUNK_ELEMENTS * 12);
+        }
+        drop(map);
+        if let Some(d) = self.dir.take() {
+            let at = d.path().to_path_buf();
+            d.close().map_err(|e| Error::io(at, e))?;
+        }
+        Ok(())
+    }
 }
 
 /// Check the declared element counts against the bytes after the header, before anything is allocated.
@@ -576,7 +808,8 @@ impl VertexBuf {
         }
     }
 
-    fn flush(&mut self, w: &mut MeshWriter) -> Result<()> {
+    fn flush(&mut self, w: &mut MeshWriter, dg: &mut Degenerate) -> Result<()> {
+        dg.vertices(&self.pos)?;
         w.push_positions(&self.pos)?;
         if self.has_normals {
             w.push_normals(&self.nrm)?;
@@ -603,10 +836,8 @@ impl FaceBuf {
         }
     }
 
-    fn flush(&mut self, w: &mut MeshWriter) -> Result<()> {
-        w.push_triangles(&self.tris)?;
-        self.tris.clear();
-        Ok(())
+    fn flush(&mut self, w: &mut MeshWriter, dg: &mut Degenerate) -> Result<()> {
+        dg.triangles(&mut self.tris, w)
     }
 }
 
@@ -644,14 +875,22 @@ struct Binary<'a> {
     be: bool,
 }
 
-impl Binary<'_> {
-    fn read(&mut self, path: &Path, h: &Header, plan: &Plan, w: &mut MeshWriter, sink: &mut Sink) -> Result<()> {
+impl<'a> Binary<'a> {
+    fn read(
+        &mut self,
+        path: &Path,
+        h: &Header,
+        plan: &Plan,
+        w: &mut MeshWriter,
+        dg: &mut Degenerate<'a>,
+        sink: &mut Sink,
+    ) -> Result<()> {
         let mut pos = 0usize;
         for (ei, e) in h.elements.iter().enumerate() {
             pos = if ei == plan.vertex {
-                self.vertices(path, e, plan, pos, w, sink)?
+                self.vertices(path, e, plan, pos, w, dg, sink)?
             } else if plan.face.is_some_and(|f| f.0 == ei) {
-                self.faces(path, e, plan, pos, w, sink)?
+                self.faces(path, e, plan, pos, w, dg, sink)?
             } else {
                 self.skip(path, e, pos, sink)?
             };
@@ -720,6 +959,7 @@ impl Binary<'_> {
         plan: &Plan,
         mut pos: usize,
         w: &mut MeshWriter,
+        dg: &mut Degenerate<'a>,
         sink: &Sink,
     ) -> Result<usize> {
         let be = self.be;
@@ -728,6 +968,7 @@ impl Binary<'_> {
         let mut fields: Vec<(usize, Scalar, Slot)> = Vec::new();
         let fixed = e.fixed_size();
         if let Some(size) = fixed {
+            let first = pos;
             let mut off = 0;
             for (p, slot) in e.props.iter().zip(&plan.slots) {
                 if let Kind::Scalar(s) = p.kind {
@@ -759,12 +1000,31 @@ impl Binary<'_> {
                     }
                     buf.push(v[0], v[1], [v[2][0], v[2][1]]);
                 }
-                buf.flush(w)?;
+                buf.flush(w, dg)?;
                 self.done_region(sink, pos, end);
                 pos = end;
                 left -= n as u64;
                 r += n as u64;
             }
+            let xyz = [0, 1, 2].map(|k| {
+                fields
+                    .iter()
+                    .find(|f| f.2 == Slot::Pos(k))
+                    .map_or((0, Scalar::F32), |f| (f.0, f.1))
+            });
+            let packed = (!be && xyz.iter().all(|f| f.1 == Scalar::F32))
+                .then_some(xyz[0].0)
+                .filter(|&x| xyz[1].0 == x + 4 && xyz[2].0 == x + 8 && x + 12 <= size);
+            dg.vertices_done(Some(Positions::Records {
+                packed,
+                map: self.map,
+                at: self.base + first,
+                data: self.data.get(first..).unwrap_or_default(),
+                count: e.count as usize,
+                size,
+                xyz,
+                be,
+            }))?;
             return Ok(pos);
         }
         let mut start = pos;
@@ -789,13 +1049,14 @@ impl Binary<'_> {
             }
             buf.push(v[0], v[1], [v[2][0], v[2][1]]);
             if buf.pos.len() == CHUNK_ELEMENTS {
-                buf.flush(w)?;
+                buf.flush(w, dg)?;
                 self.done_region(sink, start, pos);
                 start = pos;
             }
         }
-        buf.flush(w)?;
+        buf.flush(w, dg)?;
         self.done_region(sink, start, pos);
+        dg.vertices_done(None)?;
         Ok(pos)
     }
 
@@ -807,6 +1068,7 @@ impl Binary<'_> {
         plan: &Plan,
         mut pos: usize,
         w: &mut MeshWriter,
+        dg: &mut Degenerate<'a>,
         sink: &Sink,
     ) -> Result<usize> {
         let be = self.be;
@@ -864,12 +1126,12 @@ impl Binary<'_> {
                 }
             }
             if buf.tris.len() >= CHUNK_ELEMENTS {
-                buf.flush(w)?;
+                buf.flush(w, dg)?;
                 self.done_region(sink, start, pos);
                 start = pos;
             }
         }
-        buf.flush(w)?;
+        buf.flush(w, dg)?;
         self.done_region(sink, start, pos);
         Ok(pos)
     }
@@ -936,6 +1198,7 @@ fn read_ascii<R: BufRead>(
     plan: &Plan,
     t: &mut Tokens<R>,
     w: &mut MeshWriter,
+    dg: &mut Degenerate,
     sink: &mut Sink,
 ) -> Result<()> {
     let eof = |t: &Tokens<R>, e: &Element, r: u64| {
@@ -1026,22 +1289,23 @@ fn read_ascii<R: BufRead>(
             if let Some(vb) = vb.as_mut() {
                 vb.push(v[0], v[1], [v[2][0], v[2][1]]);
                 if vb.pos.len() == CHUNK_ELEMENTS {
-                    vb.flush(w)?;
+                    vb.flush(w, dg)?;
                     sink.progress(t.bytes);
                 }
             }
             if let Some(fb) = fb.as_mut() {
                 if fb.tris.len() >= CHUNK_ELEMENTS {
-                    fb.flush(w)?;
+                    fb.flush(w, dg)?;
                     sink.progress(t.bytes);
                 }
             }
         }
         if let Some(vb) = vb.as_mut() {
-            vb.flush(w)?;
+            vb.flush(w, dg)?;
+            dg.vertices_done(None)?;
         }
         if let Some(fb) = fb.as_mut() {
-            fb.flush(w)?;
+            fb.flush(w, dg)?;
         }
     }
     sink.progress(t.bytes);

@@ -302,6 +302,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
                 memory_limit: opts.memory_limit,
                 force: true,
                 quiet: opts.quiet,
+                allow_outside_paths: false,
             },
         )?;
         report.import = Some(r);

@@ -223,7 +223,151 @@ impl Scene {
         }
     }
 
-    /// Check that every index in the scene graph points at something that exists.
+    /// `node 3 'arm'` (or `node 3` for a node without a name), for messages.
+    pub fn node_label(&self, i: u32) -> String {
+        match self.nodes.get(i as usize).and_then(|n| n.name.as_deref()) {
+            Some(name) => format!("node {i} '{name}'"),
+            None => format!("node {i}"),
+        }
+    }
+
+    /// The parent of every node (`None` for a node that is nobody's child), checking that the graph is a
+    /// forest as glTF 2.0 requires (section 3.5.2, "the node hierarchy must be a set of disjoint strict
+    /// trees"): no node is its own child or its own ancestor, no node has two parents or is listed twice
+    /// as a child, and the roots are distinct nodes that have no parent. Indices must exist (see
+    /// [`Scene::validate`]).
+    pub fn parents(&self) -> Result<Vec<Option<u32>>, String> {
+        let n = self.nodes.len();
+        let mut parent: Vec<Option<u32>> = vec![None; n];
+        for (i, node) in self.nodes.iter().enumerate() {
+            let i = i as u32;
+            for &c in &node.children {
+                let slot = parent
+                    .get_mut(c as usize)
+                    .ok_or_else(|| format!("{} has child {c}, which does not exist", self.node_label(i)))?;
+                if c == i {
+                    return Err(format!("{} is its own child", self.node_label(i)));
+                }
+                match *slot {
+                    Some(p) if p == i => {
+                        return Err(format!(
+                            "{} lists {} twice as a child",
+                            self.node_label(i),
+                            self.node_label(c)
+                        ))
+                    }
+                    Some(p) => {
+                        return Err(format!(
+                            "{} is a child of both {} and {} (a node has at most one parent)",
+                            self.node_label(c),
+                            self.node_label(p),
+                            self.node_label(i)
+                        ))
+                    }
+                    None => *slot = Some(i),
+                }
+            }
+        }
+        // With at most one parent each, a cycle is a chain of parents that comes back to where it began.
+        // 0: not seen, 1: on the chain being followed, 2: known to reach a node without a parent.
+        let mut state = vec![0u8; n];
+        let mut chain = Vec::new();
+        for start in 0..n {
+            let mut at = start;
+            chain.clear();
+            while state[at] == 0 {
+                state[at] = 1;
+                chain.push(at as u32);
+                match parent[at] {
+                    Some(p) => at = p as usize,
+                    None => break,
+                }
+            }
+            if state[at] == 1 && parent[at].is_some() {
+                // `at` is on the current chain: the nodes from it on form the cycle, listed parent first.
+                let from = chain.iter().position(|&c| c as usize == at).unwrap_or(0);
+                let mut cycle: Vec<String> = chain[from..].iter().rev().map(|&c| self.node_label(c)).collect();
+                cycle.push(cycle[0].clone());
+                return Err(format!(
+                    "the nodes form a cycle, {} (a node cannot be its own ancestor)",
+                    cycle.join(" -> ")
+                ));
+            }
+            for &c in &chain {
+                state[c as usize] = 2;
+            }
+        }
+        let mut is_root = vec![false; n];
+        for &r in &self.roots {
+            let slot = is_root
+                .get_mut(r as usize)
+                .ok_or_else(|| format!("root node {r} does not exist"))?;
+            if std::mem::replace(slot, true) {
+                return Err(format!("root {} is listed twice", self.node_label(r)));
+            }
+            if let Some(p) = parent[r as usize] {
+                return Err(format!(
+                    "root {} is a child of {} (a root has no parent)",
+                    self.node_label(r),
+                    self.node_label(p)
+                ));
+            }
+        }
+        Ok(parent)
+    }
+
+    /// Call `f(node, world transform)` for every node (a node that is nobody's child is placed by its own
+    /// transform), checking that each transform is finite: one whose values, or whose product with its
+    /// ancestors', overflow `f32` is an error naming the node, as is a graph that is not a forest
+    /// ([`Scene::parents`]). Memory: the parents, and a stack as deep as the deepest node.
+    pub fn for_each_world(&self, mut f: impl FnMut(u32, glam::Mat4)) -> Result<(), String> {
+        let parent = self.parents()?;
+        // (node, its world transform, how many of its children are done)
+        let mut stack: Vec<(u32, glam::Mat4, usize)> = Vec::new();
+        for top in (0..self.nodes.len() as u32).filter(|&i| parent[i as usize].is_none()) {
+            let mut up = glam::Mat4::IDENTITY;
+            let mut next = Some(top);
+            loop {
+                if let Some(i) = next.take() {
+                    let node = &self.nodes[i as usize];
+                    let local = node.transform.matrix();
+                    if !local.is_finite() {
+                        return Err(format!(
+                            "{} has a transform that is not finite: {:?}",
+                            self.node_label(i),
+                            node.transform
+                        ));
+                    }
+                    let w = up * local;
+                    if !w.is_finite() {
+                        return Err(format!(
+                            "the world transform of {} is not finite: its transform times its ancestors' \
+                             overflows f32",
+                            self.node_label(i)
+                        ));
+                    }
+                    f(i, w);
+                    stack.push((i, w, 0));
+                }
+                let Some(top) = stack.last_mut() else { break };
+                let children = &self.nodes[top.0 as usize].children;
+                match children.get(top.2) {
+                    Some(&c) => {
+                        top.2 += 1;
+                        up = top.1;
+                        next = Some(c);
+                    }
+                    None => {
+                        stack.pop();
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Check that every index in the scene graph points at something that exists, and that the graph is
+    /// a forest ([`Scene::parents`]).
     pub fn validate(&self) -> Result<(), String> {
         let n = self.nodes.len();
         for (i, node) in self.nodes.iter().enumerate() {
@@ -243,6 +387,6 @@ impl Scene {
         if let Some(r) = self.roots.iter().find(|&&r| r as usize >= n) {
             return Err(format!("root node {r} does not exist"));
         }
-        Ok(())
+        self.parents().map(drop)
     }
 }

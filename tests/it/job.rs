@@ -330,6 +330,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
             memory_limit: 1 << 30,
             force: false,
             quiet: true,
+            allow_outside_paths: false,
         },
     )
     .unwrap();

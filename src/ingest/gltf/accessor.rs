@@ -311,6 +311,65 @@ impl<'a> Accessor<'a> {
         &self.what
     }
 
+    /// Element `i` with its sparse substitution, or zero past the end: random access, for the few
+    /// elements a check needs (a triangle's positions). The sparse entries are found by binary search;
+    /// that they strictly increase is checked where the accessor is streamed ([`Cursor::next`]).
+    #[inline]
+    pub(super) fn get<T: Element>(&self, i: usize) -> T {
+        match (&self.sparse, &self.data) {
+            (None, Some(d)) if i < self.count => match d.bytes.get(i * d.stride..) {
+                Some(b) => T::decode(self.comp, b),
+                None => T::ZERO,
+            },
+            (None, _) => T::ZERO,
+            (Some(_), _) => self.get_sparse(i),
+        }
+    }
+
+    fn get_sparse<T: Element>(&self, i: usize) -> T {
+        if let Some(s) = &self.sparse {
+            let isize = s.index_comp.size();
+            let index_at = |k: usize| {
+                s.indices
+                    .get(k * isize..)
+                    .map(|b| u32::decode(s.index_comp, b) as usize)
+            };
+            let (mut lo, mut hi) = (0, s.count);
+            while lo < hi {
+                let mid = lo + (hi - lo) / 2;
+                match index_at(mid) {
+                    Some(x) if x < i => lo = mid + 1,
+                    Some(x) if x == i => {
+                        let v = mid.checked_mul(self.elem).and_then(|at| s.values.get(at..));
+                        return v.map_or(T::ZERO, |v| T::decode(self.comp, v));
+                    }
+                    _ => hi = mid,
+                }
+            }
+        }
+        match &self.data {
+            Some(d) if i < self.count => {
+                let b = i.checked_mul(d.stride).and_then(|at| d.bytes.get(at..));
+                b.map_or(T::ZERO, |b| T::decode(self.comp, b))
+            }
+            _ => T::ZERO,
+        }
+    }
+
+    /// Drop the pages of elements `first..=last` from the resident set, after [`Self::get`] read them
+    /// again.
+    pub(super) fn drop_elements(&self, input: &Input, first: usize, last: usize) {
+        if let Some(d) = &self.data {
+            let (Some(a), Some(z)) = (
+                first.checked_mul(d.stride),
+                last.checked_mul(d.stride).and_then(|z| z.checked_add(self.elem)),
+            ) else {
+                return;
+            };
+            input.drop_pages(d.buffer, d.offset + a..d.offset + z);
+        }
+    }
+
     /// A cursor at element 0.
     pub(super) fn cursor(&self) -> Cursor<'_, 'a> {
         Cursor {
@@ -345,14 +404,19 @@ fn bytes4(b: &[u8], at: usize) -> [u8; 4] {
 fn decode_floats<const N: usize>(c: Comp, b: &[u8]) -> [f32; N] {
     // Integer components reach here only when `normalized` (see the layouts), converted as the spec's
     // table of normalized integers says: c / 255, c / 65535, max(c / 127, -1), max(c / 32767, -1).
-    std::array::from_fn(|k| match c {
-        Comp::F32 => f32::from_le_bytes(bytes4(b, 4 * k)),
-        Comp::U8 => b.get(k).map_or(0.0, |&v| v as f32 / 255.0),
-        Comp::U16 => u16::from_le_bytes(bytes2(b, 2 * k)) as f32 / 65535.0,
-        Comp::I8 => b.get(k).map_or(0.0, |&v| (v as i8 as f32 / 127.0).max(-1.0)),
-        Comp::I16 => (i16::from_le_bytes(bytes2(b, 2 * k)) as f32 / 32767.0).max(-1.0),
-        Comp::U32 => u32::from_le_bytes(bytes4(b, 4 * k)) as f32,
-    })
+    // A plain loop rather than `array::from_fn`, which is not always inlined into the per-element paths.
+    let mut out = [0.0; N];
+    for (k, x) in out.iter_mut().enumerate() {
+        *x = match c {
+            Comp::F32 => f32::from_le_bytes(bytes4(b, 4 * k)),
+            Comp::U8 => b.get(k).map_or(0.0, |&v| v as f32 / 255.0),
+            Comp::U16 => u16::from_le_bytes(bytes2(b, 2 * k)) as f32 / 65535.0,
+            Comp::I8 => b.get(k).map_or(0.0, |&v| (v as i8 as f32 / 127.0).max(-1.0)),
+            Comp::I16 => (i16::from_le_bytes(bytes2(b, 2 * k)) as f32 / 32767.0).max(-1.0),
+            Comp::U32 => u32::from_le_bytes(bytes4(b, 4 * k)) as f32,
+        };
+    }
+    out
 }
 
 macro_rules! float_element {

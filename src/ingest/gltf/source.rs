@@ -7,7 +7,6 @@
 //! slice is taken, and pages already streamed can be dropped from the resident set ([`Input::release`]), so
 //! importing a file of many GiB keeps memory bounded.
 
-use std::fs::File;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
@@ -15,7 +14,7 @@ use base64::Engine as _;
 use gltf::json;
 use memmap2::Mmap;
 
-use crate::error::{Error, IoContext, Result};
+use crate::error::{Error, Result};
 
 /// `glTF` magic at the start of a GLB file.
 const GLB_MAGIC: &[u8; 4] = b"glTF";
@@ -60,12 +59,7 @@ pub(super) struct Input {
 }
 
 fn map_file(path: &Path) -> Result<Mmap> {
-    let file = File::open(path).at(path)?;
-    // SAFETY: the map is only read. Scene files are inputs that nothing in meshlight writes; if another
-    // program changed one while it is mapped we would read changed bytes, which every read checks against
-    // the lengths taken at open time, so at worst the import gives wrong geometry or an error. (Truncating
-    // a mapped file under a running import can raise SIGBUS, as for any memory-mapped reader.)
-    let map = unsafe { Mmap::map(&file) }.at(path)?;
+    let map = crate::ingest::input::map_regular(path)?;
     // Geometry is streamed front to back: let the kernel read ahead.
     let _ = map.advise(memmap2::Advice::Sequential);
     Ok(map)
@@ -210,10 +204,11 @@ fn parse_glb(path: &Path, b: &[u8]) -> Result<(Range<usize>, Option<Range<usize>
 
 impl Input {
     /// Resolve every buffer of `root` and check that it holds its declared `byteLength`. A `data:` URI is
-    /// decoded into memory, so its size is checked against `memory_limit` first.
-    pub(super) fn new(source: Source, root: &json::Root, memory_limit: u64) -> Result<Input> {
+    /// decoded into memory, so its size is checked against `memory_limit` first. A URI is a file inside
+    /// the asset's folder unless `allow_outside` ([`crate::ingest::resolve_uri`]).
+    pub(super) fn new(source: Source, root: &json::Root, memory_limit: u64, allow_outside: bool) -> Result<Input> {
         let path = source.path.clone();
-        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let dir = crate::ingest::input::scene_dir(&path);
         let mut buffers = Vec::with_capacity(root.buffers.len());
         for (i, b) in root.buffers.iter().enumerate() {
             let declared = b.byte_length.0;
@@ -234,7 +229,8 @@ impl Input {
                     (Backing::Owned(bytes), n, "its data URI".into())
                 }
                 Some(uri) => {
-                    let file = resolve_uri(&path, &dir, i, uri)?;
+                    let file = crate::ingest::resolve_uri(&dir, uri, allow_outside)
+                        .map_err(|e| e.at(&path, &format!("buffer {i}")))?;
                     let map = map_file(&file)?;
                     let n = map.len();
                     (Backing::File(map), n, format!("'{}'", file.display()))
@@ -275,6 +271,15 @@ impl Input {
         self.source.len() + outside as u64
     }
 
+    /// Bytes of the buffers decoded into memory (data URIs).
+    pub(super) fn owned_bytes(&self) -> u64 {
+        let owned = |b: &Buffer| match &b.backing {
+            Backing::Owned(v) => v.capacity() as u64,
+            _ => 0,
+        };
+        self.buffers.iter().map(owned).sum()
+    }
+
     /// Bytes of buffer data read so far.
     pub(super) fn bytes_read(&self) -> u64 {
         self.read.get()
@@ -295,6 +300,12 @@ impl Input {
     /// set. Only whole pages inside the range are dropped.
     pub(super) fn release(&self, i: usize, range: Range<usize>) {
         self.read.set(self.read.get() + range.len() as u64);
+        self.drop_pages(i, range);
+    }
+
+    /// Drop the whole pages of `range` of buffer `i` from the resident set, as [`Self::release`] does,
+    /// for bytes read again (not counted as read).
+    pub(super) fn drop_pages(&self, i: usize, range: Range<usize>) {
         let Some(b) = self.buffers.get(i) else { return };
         let map = match &b.backing {
             Backing::Main => &self.source.map,
@@ -346,61 +357,4 @@ fn decode_data_uri(path: &Path, i: usize, uri: &str, memory_limit: u64) -> Resul
     engine
         .decode(payload.trim_end())
         .map_err(|e| Error::parse(path, None, format!("buffer {i}: data URI is not valid base64: {e}")))
-}
-
-/// The file a relative buffer URI names (RFC 3986 relative reference, percent-decoded).
-fn resolve_uri(path: &Path, dir: &Path, i: usize, uri: &str) -> Result<PathBuf> {
-    // A scheme is letters, digits, '+', '-', '.' before the first ':', and comes before any '/'.
-    let scheme = uri.split_once(':').map(|(s, _)| s).filter(|s| {
-        !s.is_empty()
-            && !s.contains('/')
-            && s.starts_with(|c: char| c.is_ascii_alphabetic())
-            && s.chars().all(|c| c.is_ascii_alphanumeric() || "+-.".contains(c))
-    });
-    if let Some(s) = scheme {
-        return Err(Error::unsupported(
-            path,
-            format!("buffer {i}: URI '{uri}' has scheme '{s}:'; meshlight reads relative file paths and data URIs"),
-        ));
-    }
-    let bytes = percent_decode(uri);
-    let rel = bytes_to_path(bytes).ok_or_else(|| {
-        Error::parse(
-            path,
-            None,
-            format!("buffer {i}: URI '{uri}' does not decode to a valid file name"),
-        )
-    })?;
-    Ok(dir.join(rel))
-}
-
-/// Decode `%XX` escapes; a `%` not followed by two hex digits is kept as it is.
-pub(super) fn percent_decode(s: &str) -> Vec<u8> {
-    let b = s.as_bytes();
-    let mut out = Vec::with_capacity(b.len());
-    let mut i = 0;
-    while i < b.len() {
-        if b[i] == b'%' {
-            let hex = b.get(i + 1..i + 3).and_then(|h| std::str::from_utf8(h).ok());
-            if let Some(v) = hex.and_then(|h| u8::from_str_radix(h, 16).ok()) {
-                out.push(v);
-                i += 3;
-                continue;
-            }
-        }
-        out.push(b[i]);
-        i += 1;
-    }
-    out
-}
-
-#[cfg(unix)]
-fn bytes_to_path(b: Vec<u8>) -> Option<PathBuf> {
-    use std::os::unix::ffi::OsStringExt;
-    Some(PathBuf::from(std::ffi::OsString::from_vec(b)))
-}
-
-#[cfg(not(unix))]
-fn bytes_to_path(b: Vec<u8>) -> Option<PathBuf> {
-    String::from_utf8(b).ok().map(PathBuf::from)
 }

@@ -656,7 +656,7 @@ fn progress_counts_the_buffers_outside_the_file() {
         std::fs::write(&path, bytes).unwrap();
         let source = super::source::Source::open(&path).unwrap();
         let root: gltf::json::Root = serde_json::from_slice(source.json()).unwrap();
-        super::source::Input::new(source, &root, 1 << 30).unwrap()
+        super::source::Input::new(source, &root, 1 << 30, false).unwrap()
     };
     // A .gltf: its own bytes and the external buffer's.
     std::fs::write(dir.path().join("data.bin"), &b.bin).unwrap();
