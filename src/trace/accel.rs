@@ -216,6 +216,8 @@ pub(crate) struct LocalRay {
     org: Vec3A,
     dir: Vec3A,
     inv: Vec3A,
+    /// `|inv| 2^-20`: the box test's padding per unit of distance.
+    pad_inv: Vec3A,
     neg: [bool; 3],
     shear: Mat3A,
     tmin: f32,
@@ -257,6 +259,7 @@ impl LocalRay {
             org,
             dir,
             inv,
+            pad_inv: inv.abs() * BOX_PAD,
             neg: [inv.x < 0.0, inv.y < 0.0, inv.z < 0.0],
             shear,
             tmin,
@@ -291,8 +294,16 @@ impl LocalRay {
     /// Which of a node's children the ray enters within `[tmin, tmax]`, as obvhs's traversal expects.
     #[inline(always)]
     fn intersect_node(&self, node: &CwBvhNode, oct_inv4: u32, tmax: f32) -> u32 {
-        let adj_inv = node.compute_extent() * self.inv;
-        let adj_org = (Vec3A::from(node.p) - self.org) * self.inv;
+        let e = node.compute_extent();
+        let adj_inv = e * self.inv;
+        let rel = Vec3A::from(node.p) - self.org;
+        let adj_org = rel * self.inv;
+        // obvhs quantizes a child's box from f32 differences to the node's origin, so a decoded box can
+        // fall short of its primitives by an ulp of the node's size; and this sum rounds by an ulp of the
+        // distance to the origin. Every slab is widened by 2^-20 of both, so that a ray along a box face
+        // (a direction component of zero, the origin on the face) is not lost.
+        let pad = (rel.abs() + e * 255.0) * self.pad_inv;
+        let (org0, org1) = (adj_org - pad, adj_org + pad);
         let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
         let lo_t = Vec4::splat(self.tmin);
         let hi_t = Vec4::splat(tmax * ROBUST_BOX);
@@ -312,12 +323,12 @@ impl LocalRay {
             let (ly, hy) = if self.neg[1] { (hy, ly) } else { (ly, hy) };
             let (lz, hz) = (q(&node.child_min_z), q(&node.child_max_z));
             let (lz, hz) = if self.neg[2] { (hz, lz) } else { (lz, hz) };
-            let t0x = lx * adj_inv.x + adj_org.x;
-            let t1x = hx * adj_inv.x + adj_org.x;
-            let t0y = ly * adj_inv.y + adj_org.y;
-            let t1y = hy * adj_inv.y + adj_org.y;
-            let t0z = lz * adj_inv.z + adj_org.z;
-            let t1z = hz * adj_inv.z + adj_org.z;
+            let t0x = lx * adj_inv.x + org0.x;
+            let t1x = hx * adj_inv.x + org1.x;
+            let t0y = ly * adj_inv.y + org0.y;
+            let t1y = hy * adj_inv.y + org1.y;
+            let t0z = lz * adj_inv.z + org0.z;
+            let t1z = hz * adj_inv.z + org1.z;
             let t0 = t0x.max(t0y).max(t0z).max(lo_t);
             let t1 = t1x.min(t1y).min(t1z).min(hi_t);
             let mask = t0.cmple(t1).bitmask();
@@ -341,6 +352,9 @@ impl LocalRay {
 
 /// `1 + 2 gamma_3` (pbrt-v4, section 6.8.2): widens a box's exit distance past its rounding error.
 const ROBUST_BOX: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
+
+/// Relative widening of every box slab (see [`LocalRay::intersect_node`]).
+const BOX_PAD: f32 = 1.0 / (1u32 << 20) as f32;
 
 #[inline(always)]
 fn safe_rcp(x: f32) -> f32 {

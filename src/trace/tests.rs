@@ -497,6 +497,44 @@ fn ray_queries_agree_with_brute_force_on_random_scenes() {
 }
 
 #[test]
+fn rays_along_an_axis_through_vertices_are_not_lost() {
+    // A ray with zero direction components lying on a box face was culled: obvhs's quantized boxes can
+    // fall short of their triangles by an ulp, and the ray through the sphere's vertex at (~0, -1, ~0)
+    // went through the near side to hit the far one (t = 5 instead of 3).
+    let mut ts = TestScene::new();
+    let m = ts.mesh(sphere(1.0, 8, 12, true, None));
+    ts.instance(m, Mat4::IDENTITY);
+    let mut r = Rng::new(2);
+    let g = ts.mesh(soup(&mut r, 300));
+    ts.instance(g, Mat4::from_translation(Vec3::new(0.0, 0.0, 5.0)));
+    let s = ts.in_memory();
+    let h = s
+        .closest_hit(&Ray::new(Vec3::new(0.0, -4.0, 0.0), Vec3::Y), 0.0, f32::INFINITY)
+        .unwrap();
+    assert_eq!(h.t, 3.0, "{h:?}");
+    // Along every axis, through every vertex of both meshes: the same nearest hit as brute force.
+    let mut checked = 0;
+    for (ii, inst) in s.instances().iter().enumerate() {
+        let pm = s.mesh(inst.mesh).unwrap();
+        for p in &pm.positions {
+            let p = inst.to_world.transform_point3(Vec3::from(*p));
+            for axis in [Vec3::X, Vec3::Y, Vec3::Z, -Vec3::X, -Vec3::Y, -Vec3::Z] {
+                let ray = Ray::new(p - axis * 10.0, axis);
+                let want = brute_force(&s, &ray, 0.0, f32::INFINITY);
+                let got = s.closest_hit(&ray, 0.0, f32::INFINITY);
+                match (got, want.first()) {
+                    (Some(h), Some(w)) => assert!(agrees(&h, w, &want), "instance {ii} {p} {axis}: {h:?} {w:?}"),
+                    (None, None) => {}
+                    (h, w) => panic!("instance {ii} {p} {axis}: {h:?} against {w:?}"),
+                }
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 5000);
+}
+
+#[test]
 fn first_two_hits_find_both_sides_of_an_occluder() {
     let mut ts = TestScene::new();
     let b = ts.mesh(cuboid(Vec3::splat(-0.5), Vec3::splat(0.5), None));
