@@ -13,13 +13,18 @@
 //! Three queries, each in world space: the closest hit, any hit (shadow rays), and the two nearest
 //! distinct faces on a segment in one traversal (the silhouette test of ALGORITHM.md section 3.4).
 
-use std::time::Duration;
-
 use glam::{Mat3A, UVec2, Vec3, Vec3A, Vec4};
+use obvhs::aabb::Aabb;
+use obvhs::bvh2::node::Bvh2Node;
+use obvhs::bvh2::reinsertion::ReinsertionOptimizer;
+use obvhs::bvh2::Bvh2;
+use obvhs::cwbvh::bvh2_to_cwbvh::bvh2_to_cwbvh;
 use obvhs::cwbvh::node::CwBvhNode;
 use obvhs::cwbvh::CwBvh;
+use obvhs::ploc::PlocBuilder;
 use obvhs::triangle::Triangle;
-use obvhs::BvhBuildParams;
+use obvhs::{Boundable, BvhBuildParams};
+use rayon::prelude::*;
 
 /// A ray in world space: points `origin + t * dir`. `dir` need not be unit length; `t` is in units of it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -94,71 +99,88 @@ impl BvhTri {
 pub(crate) struct Blas {
     nodes: Vec<CwBvhNode>,
     tris: Vec<BvhTri>,
-    depth: u32,
 }
 
 /// CWBVH traversal keeps one stack entry per level in a fixed-size stack of 32 (obvhs).
 const MAX_DEPTH: u32 = 30;
 
-impl Blas {
-    /// Build over a mesh's triangles (indices already checked against `positions`).
-    pub(crate) fn build(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Blas {
-        if triangles.is_empty() {
-            return Blas {
-                nodes: Vec::new(),
-                tris: Vec::new(),
-                depth: 0,
-            };
-        }
-        let tris: Vec<Triangle> = triangles
-            .iter()
-            .map(|t| Triangle {
-                v0: positions[t[0] as usize].into(),
-                v1: positions[t[1] as usize].into(),
-                v2: positions[t[2] as usize].into(),
-            })
-            .collect();
-        let bvh = obvhs::cwbvh::builder::build_cwbvh_from_tris(
-            &tris,
-            BvhBuildParams::medium_build(),
-            &mut Duration::default(),
+/// The largest coordinate magnitude the tracer takes, in object and in world space: 2^39 (about 5.5e11).
+/// A mesh with a vertex beyond it is not traced, nor an instance whose world bounds reach beyond it.
+///
+/// Why this bound: the watertight triangle test ([`LocalRay::intersect`]) is a cubic in coordinate
+/// differences. With every coordinate within `B`, a ray of unit direction starting inside the bounds has
+/// differences `d <= 2B`; the sheared x and y are at most `2d`, the edge functions at most `2 (2d)^2`, the
+/// sheared z at most `sqrt(3) d`, so the numerator of `t` is at most `3 * 32 B^2 * 2 sqrt(3) B < 2^8.4 B^3`,
+/// which is below `f32::MAX = 2^128` for `B = 2^39` (`2^125.4`). The BVH builders' surface areas (at most
+/// `3 (2B)^2 = 2^81.6`), their SAH costs (areas times counts below 2^32) and every squared distance of the
+/// path tracer are then finite too. Beyond it obvhs's builder gets infinite areas and NaN costs (`inf * 0`
+/// for a flat mesh) and panics, or builds a tree too deep to traverse.
+pub const MAX_COORDINATE: f32 = 549_755_813_888.0;
+
+/// A group of more than this many primitives with one and the same bounding box (coincident triangles,
+/// instances in one place) makes obvhs's PLOC builder pair them one by one, in a chain as deep as the
+/// group and in time quadratic in it; such input gets the median split instead.
+const MAX_IDENTICAL_BOXES: usize = 16;
+
+/// Deepest binary tree handed to obvhs's CWBVH conversion and reinsertion (both recurse or keep a stack per
+/// level). A wide node holds a cut of at most 8 binary nodes, so it spans at most 7 binary levels, and a
+/// binary tree deeper than this could not give a wide tree of [`MAX_DEPTH`] anyway.
+const MAX_BINARY_DEPTH: u32 = 8 * MAX_DEPTH;
+
+/// Build a CWBVH over primitives whose boxes are finite and within [`MAX_COORDINATE`]: obvhs's PLOC build
+/// with reinsertion (its `build_cwbvh` with the medium preset) when the input is one it handles, else, or
+/// when its tree comes out too deep, a median split (depth `log2 n + 1`). `None` when even that is too
+/// deep to traverse (more than 2^30 primitives).
+fn build_cwbvh<T: Boundable>(prims: &[T]) -> Option<CwBvh> {
+    if prims.is_empty() {
+        return Some(CwBvh::default());
+    }
+    let params = BvhBuildParams::medium_build();
+    let leaf = params.max_prims_per_leaf.clamp(1, 3);
+    if largest_identical_group(prims) <= MAX_IDENTICAL_BOXES {
+        let mut bvh2 = PlocBuilder::with_capacity(prims.len()).build(
+            params.ploc_search_distance,
+            prims,
+            (0..prims.len() as u32).collect(),
+            params.sort_precision,
+            params.search_depth_threshold,
         );
-        drop(tris);
-        let tris = bvh
-            .primitive_indices
-            .iter()
-            .map(|&i| {
-                let t = triangles[i as usize];
-                BvhTri {
-                    v: [
-                        positions[t[0] as usize],
-                        positions[t[1] as usize],
-                        positions[t[2] as usize],
-                    ],
-                    face: i,
+        let depth = binary_depth(&bvh2);
+        if depth <= MAX_BINARY_DEPTH {
+            // Reinsertion's search stack is sized by `max_depth`.
+            bvh2.max_depth = bvh2.max_depth.max(depth as usize + 1);
+            ReinsertionOptimizer::default().run(&mut bvh2, params.reinsertion_batch_ratio, None);
+            if binary_depth(&bvh2) <= MAX_BINARY_DEPTH {
+                let cw = bvh2_to_cwbvh(&bvh2, leaf, true, false);
+                if tree_depth(&cw) <= MAX_DEPTH {
+                    return Some(cw);
                 }
-            })
-            .collect();
-        let depth = tree_depth(&bvh);
-        // The converter reserves one node per primitive; a CWBVH needs far fewer.
-        let mut nodes = bvh.nodes;
-        nodes.shrink_to_fit();
-        Blas { nodes, tris, depth }
+            }
+        }
     }
-
-    /// Whether traversal's fixed stack can hold this tree.
-    pub(crate) fn depth_ok(&self) -> bool {
-        self.depth <= MAX_DEPTH
-    }
-
-    pub(crate) fn memory_bytes(&self) -> u64 {
-        (self.nodes.capacity() * std::mem::size_of::<CwBvhNode>()
-            + self.tris.capacity() * std::mem::size_of::<BvhTri>()) as u64
-    }
+    let cw = bvh2_to_cwbvh(&median_split(prims), leaf, true, false);
+    (tree_depth(&cw) <= MAX_DEPTH).then_some(cw)
 }
 
-/// Depth of a CWBVH (root = 1).
-fn tree_depth(bvh: &CwBvh) -> u32 {
+/// The size of the largest group of primitives with bit-identical boxes (by a 64-bit hash of the box, so
+/// a collision can only overstate it).
+fn largest_identical_group<T: Boundable>(prims: &[T]) -> usize {
+    let key = |p: &T| {
+        let b = p.aabb();
+        // `+ 0.0` makes -0 and +0 one key.
+        [b.min.x, b.min.y, b.min.z, b.max.x, b.max.y, b.max.z]
+            .iter()
+            .fold(0x9e37_79b9_7f4a_7c15u64, |h, &c| {
+                crate::trace::sampling::mix64(h ^ u64::from((c + 0.0).to_bits()))
+            })
+    };
+    let mut keys: Vec<u64> = prims.par_iter().map(key).collect();
+    keys.par_sort_unstable();
+    keys.chunk_by(|a, b| a == b).map(<[u64]>::len).max().unwrap_or(0)
+}
+
+/// Depth of a binary BVH (root = 1), without recursion.
+fn binary_depth(bvh: &Bvh2) -> u32 {
     if bvh.nodes.is_empty() {
         return 0;
     }
@@ -167,6 +189,204 @@ fn tree_depth(bvh: &CwBvh) -> u32 {
     while let Some((i, d)) = stack.pop() {
         max = max.max(d);
         let Some(node) = bvh.nodes.get(i) else {
+            continue;
+        };
+        if !node.is_leaf() {
+            let c = node.first_index as usize;
+            stack.push((c, d + 1));
+            stack.push((c + 1, d + 1));
+        }
+    }
+    max
+}
+
+/// Subtrees of more primitives than this are built on two threads.
+const PARALLEL_SPLIT: usize = 1 << 12;
+
+/// A binary BVH of one primitive per leaf, split at the median centroid along the longest axis of the
+/// centroids' bounds, or in two halves in order when the centroids coincide: balanced whatever the
+/// geometry, so its depth is `ceil(log2 n) + 1`. Ties are broken by primitive index, so the tree depends
+/// on the input alone.
+fn median_split<T: Boundable>(prims: &[T]) -> Bvh2 {
+    let boxes: Vec<Aabb> = prims.par_iter().map(Boundable::aabb).collect();
+    let n = boxes.len();
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    let mut nodes = vec![Bvh2Node::default(); 2 * n - 1];
+    let (root, rest) = nodes.split_first_mut().expect("at least one primitive");
+    *root = median_node(&boxes, &mut order, 0, rest, 1);
+    Bvh2 {
+        nodes,
+        primitive_indices: order,
+        ..Default::default()
+    }
+}
+
+/// The node over `items` (the primitives at `item_base..` of the final order), with its `2m - 2`
+/// descendants written to `region`, which starts at node index `region_base`: the two children first
+/// (obvhs keeps siblings side by side), then the left child's descendants, then the right child's.
+fn median_node(
+    boxes: &[Aabb],
+    items: &mut [u32],
+    item_base: u32,
+    region: &mut [Bvh2Node],
+    region_base: u32,
+) -> Bvh2Node {
+    let m = items.len();
+    if m == 1 {
+        return Bvh2Node::new(boxes[items[0] as usize], 1, item_base);
+    }
+    let mut lo = Vec3A::splat(f32::INFINITY);
+    let mut hi = Vec3A::splat(f32::NEG_INFINITY);
+    for &i in items.iter() {
+        let c = boxes[i as usize].center();
+        lo = lo.min(c);
+        hi = hi.max(c);
+    }
+    let ext = hi - lo;
+    let mid = m / 2;
+    if ext.max_element() > 0.0 {
+        let axis = if ext.x >= ext.y && ext.x >= ext.z {
+            0
+        } else if ext.y >= ext.z {
+            1
+        } else {
+            2
+        };
+        let key = |i: &u32| boxes[*i as usize].center_axis(axis);
+        items.select_nth_unstable_by(mid, |a, b| key(a).total_cmp(&key(b)).then(a.cmp(b)));
+    }
+    let (left_items, right_items) = items.split_at_mut(mid);
+    let (pair, rest) = region.split_at_mut(2);
+    let (left_region, right_region) = rest.split_at_mut(2 * mid - 2);
+    let left_base = region_base + 2;
+    let right_base = left_base + left_region.len() as u32;
+    let right_item_base = item_base + mid as u32;
+    let (l, r) = if m > PARALLEL_SPLIT {
+        rayon::join(
+            || median_node(boxes, left_items, item_base, left_region, left_base),
+            || median_node(boxes, right_items, right_item_base, right_region, right_base),
+        )
+    } else {
+        (
+            median_node(boxes, left_items, item_base, left_region, left_base),
+            median_node(boxes, right_items, right_item_base, right_region, right_base),
+        )
+    };
+    pair[0] = l;
+    pair[1] = r;
+    Bvh2Node::new(l.aabb().union(r.aabb()), 0, region_base)
+}
+
+/// Whether the tracer can hit a triangle at all: it has area (in f64, where the cross product of f32
+/// differences is nearly exact), and its box has an f32 surface area that is a normal number. A triangle
+/// of zero area is never hit by the watertight test (its edge functions sum to zero), and boxes of zero
+/// area tie every cost of the BVH builder.
+fn traceable(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> bool {
+    let d = |p: [f32; 3], q: [f32; 3]| {
+        [
+            p[0] as f64 - q[0] as f64,
+            p[1] as f64 - q[1] as f64,
+            p[2] as f64 - q[2] as f64,
+        ]
+    };
+    let (e1, e2) = (d(b, a), d(c, a));
+    let n = [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ];
+    let tri = Triangle {
+        v0: a.into(),
+        v1: b.into(),
+        v2: c.into(),
+    };
+    n.iter().any(|&x| x != 0.0) && tri.aabb().half_area() >= f32::MIN_POSITIVE
+}
+
+impl Blas {
+    /// Build over a mesh's triangles (indices already checked against `positions`, positions finite and
+    /// within [`MAX_COORDINATE`]). Triangles the tracer cannot hit (see [`traceable`]) are left out. The
+    /// error says why the mesh cannot be traced: no triangle it could hit, or a tree too deep.
+    pub(crate) fn build(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<Blas, String> {
+        if triangles.is_empty() {
+            return Ok(Blas {
+                nodes: Vec::new(),
+                tris: Vec::new(),
+            });
+        }
+        let corners = |t: &[u32; 3]| t.map(|i| positions[i as usize]);
+        let faces: Vec<u32> = (0..triangles.len() as u32)
+            .into_par_iter()
+            .filter(|&f| {
+                let [a, b, c] = corners(&triangles[f as usize]);
+                traceable(a, b, c)
+            })
+            .collect();
+        if faces.is_empty() {
+            return Err(format!(
+                "none of its {} triangles can be traced: all have zero area (or an extent too small for \
+                 f32 arithmetic)",
+                triangles.len()
+            ));
+        }
+        let tris: Vec<Triangle> = faces
+            .iter()
+            .map(|&f| {
+                let [a, b, c] = corners(&triangles[f as usize]);
+                Triangle {
+                    v0: a.into(),
+                    v1: b.into(),
+                    v2: c.into(),
+                }
+            })
+            .collect();
+        let Some(bvh) = build_cwbvh(&tris) else {
+            return Err(format!("its BVH over {} triangles is too deep to traverse", tris.len()));
+        };
+        drop(tris);
+        let tris = bvh
+            .primitive_indices
+            .iter()
+            .map(|&i| {
+                let face = faces[i as usize];
+                BvhTri {
+                    v: corners(&triangles[face as usize]),
+                    face,
+                }
+            })
+            .collect();
+        // The converter reserves one node per primitive; a CWBVH needs far fewer.
+        let mut nodes = bvh.nodes;
+        nodes.shrink_to_fit();
+        Ok(Blas { nodes, tris })
+    }
+
+    pub(crate) fn memory_bytes(&self) -> u64 {
+        (self.nodes.capacity() * std::mem::size_of::<CwBvhNode>()
+            + self.tris.capacity() * std::mem::size_of::<BvhTri>()) as u64
+    }
+
+    /// Depth of the tree (root = 1; 0 when empty).
+    #[cfg(test)]
+    pub(crate) fn depth(&self) -> u32 {
+        tree_depth_of(&self.nodes)
+    }
+}
+
+/// Depth of a CWBVH (root = 1).
+fn tree_depth(bvh: &CwBvh) -> u32 {
+    tree_depth_of(&bvh.nodes)
+}
+
+fn tree_depth_of(nodes: &[CwBvhNode]) -> u32 {
+    if nodes.is_empty() {
+        return 0;
+    }
+    let mut max = 0;
+    let mut stack = vec![(0usize, 1u32)];
+    while let Some((i, d)) = stack.pop() {
+        max = max.max(d);
+        let Some(node) = nodes.get(i) else {
             continue;
         };
         for ch in 0..8 {
@@ -184,24 +404,14 @@ pub(crate) struct Tlas {
 }
 
 impl Tlas {
-    /// Build over world bounds `(min, max)` of the instances.
-    pub(crate) fn build(bounds: &[(Vec3, Vec3)]) -> Tlas {
-        if bounds.is_empty() {
-            return Tlas { bvh: CwBvh::default() };
-        }
-        let aabbs: Vec<obvhs::aabb::Aabb> = bounds
-            .iter()
-            .map(|&(lo, hi)| obvhs::aabb::Aabb::new(lo.into(), hi.into()))
-            .collect();
-        let mut bvh =
-            obvhs::cwbvh::builder::build_cwbvh(&aabbs, BvhBuildParams::medium_build(), &mut Duration::default());
+    /// Build over world bounds `(min, max)` of the instances (finite, within [`MAX_COORDINATE`]); `None`
+    /// when the tree is too deep to traverse (more than 2^30 instances).
+    pub(crate) fn build(bounds: &[(Vec3, Vec3)]) -> Option<Tlas> {
+        let aabbs: Vec<Aabb> = bounds.iter().map(|&(lo, hi)| Aabb::new(lo.into(), hi.into())).collect();
+        let mut bvh = build_cwbvh(&aabbs)?;
         bvh.nodes.shrink_to_fit();
         bvh.primitive_indices.shrink_to_fit();
-        Tlas { bvh }
-    }
-
-    pub(crate) fn depth_ok(&self) -> bool {
-        tree_depth(&self.bvh) <= MAX_DEPTH
+        Some(Tlas { bvh })
     }
 
     pub(crate) fn memory_bytes(&self) -> u64 {

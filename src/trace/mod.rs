@@ -24,7 +24,7 @@ pub mod scene;
 #[cfg(test)]
 mod tests;
 
-pub use accel::{Hit, Ray, TwoHits};
+pub use accel::{Hit, Ray, TwoHits, MAX_COORDINATE};
 pub use bsdf::{Bsdf, BsdfSample, Material};
 pub use camera::{Camera, CameraProjection};
 pub use light::{Light, LightKind, LightSample, LightShape};
@@ -37,5 +37,6 @@ pub use render::{
 };
 pub use sampling::Rng;
 pub use scene::{
-    offset_origin, segment_ray, DirectSample, Instance, MeshData, ProxyMesh, ProxyScene, SurfaceHit, Visibility,
+    offset_origin, segment_ray, DirectSample, Instance, MeshData, ProxyMesh, ProxyScene, SkippedMesh, SurfaceHit,
+    Visibility,
 };

@@ -12,6 +12,7 @@ use rayon::prelude::*;
 
 use super::accel::{
     traverse_blas, traverse_tlas, AnyHit, Blas, Closest, Collector, Hit, LocalRay, Ray, Tlas, TwoHits, TwoNearest,
+    MAX_COORDINATE,
 };
 use super::bsdf::{Bsdf, Material};
 use super::camera::Camera;
@@ -145,6 +146,19 @@ pub struct DirectSample {
     pub visibility: Visibility,
 }
 
+/// A mesh the tracer left out, or some of whose instances it left out, and why. A mesh left out has no
+/// geometry in the proxy ([`ProxyScene::mesh`] is `None`), so the importance stage writes nothing for it;
+/// the rest of the scene is traced without it.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct SkippedMesh {
+    /// The scene's mesh index.
+    pub mesh: u32,
+    pub name: String,
+    /// `true` when the mesh is not traced at all; `false` when only some of its instances are left out.
+    pub whole: bool,
+    pub reason: String,
+}
+
 /// The proxy scene.
 pub struct ProxyScene {
     meshes: Vec<Option<ProxyMesh>>,
@@ -156,6 +170,7 @@ pub struct ProxyScene {
     light_sampler: LightSampler,
     camera: Option<Camera>,
     bounds: (Vec3, Vec3),
+    skipped: Vec<SkippedMesh>,
 }
 
 /// Offset a point leaving a surface so that a ray from it does not hit that surface again (Wächter and
@@ -186,6 +201,12 @@ pub fn offset_origin(p: Vec3, n: Vec3, dir: Vec3) -> Vec3 {
     Vec3::new(of(p.x, n.x), of(p.y, n.y), of(p.z, n.z))
 }
 
+/// What an instance left out does, for messages.
+const BEYOND: &str = "overflows f32 in its transform or reaches beyond ±";
+
+/// Why [`MAX_COORDINATE`] is a limit, for messages.
+const RANGE: &str = ", the largest coordinate the tracer's f32 arithmetic takes";
+
 fn check_mesh(name: &str, d: &MeshData, n_materials: usize) -> Result<()> {
     let nv = d.positions.len();
     if !d.normals.is_empty() && d.normals.len() != nv {
@@ -196,6 +217,17 @@ fn check_mesh(name: &str, d: &MeshData, n_materials: usize) -> Result<()> {
     }
     if let Some(p) = d.positions.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
         return Err(Error::mesh(name, format!("vertex {p} has a non-finite position")));
+    }
+    if let Some(i) = d
+        .positions
+        .iter()
+        .position(|p| !p.iter().all(|c| c.abs() <= MAX_COORDINATE))
+    {
+        let [x, y, z] = d.positions[i];
+        return Err(Error::mesh(
+            name,
+            format!("vertex {i} at ({x:e}, {y:e}, {z:e}) lies beyond ±{MAX_COORDINATE:e}{RANGE}"),
+        ));
     }
     if let Some(t) = d.triangles.iter().position(|t| t.iter().any(|&i| i as usize >= nv)) {
         return Err(Error::mesh(name, format!("triangle {t} names a vertex past {nv}")));
@@ -232,13 +264,7 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material]) -> Result<Prox
         lo = lo.min(Vec3::from(*p));
         hi = hi.max(Vec3::from(*p));
     }
-    let blas = Blas::build(&d.positions, &d.triangles);
-    if !blas.depth_ok() {
-        return Err(Error::mesh(
-            &name,
-            "its BVH is too deep to traverse (degenerate geometry)",
-        ));
-    }
+    let blas = Blas::build(&d.positions, &d.triangles).map_err(|msg| Error::mesh(&name, msg))?;
     let default = (materials.len() - 1) as u32;
     let mut emissive_local = Vec::new();
     let mut emissive_count = 0u32;
@@ -278,6 +304,19 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material]) -> Result<Prox
     })
 }
 
+/// The meshes built, and those that could not be.
+fn split_skipped(all: Vec<std::result::Result<ProxyMesh, SkippedMesh>>) -> (Vec<ProxyMesh>, Vec<SkippedMesh>) {
+    let mut built = Vec::with_capacity(all.len());
+    let mut skipped = Vec::new();
+    for r in all {
+        match r {
+            Ok(m) => built.push(m),
+            Err(s) => skipped.push(s),
+        }
+    }
+    (built, skipped)
+}
+
 fn transform_bounds(m: &Affine3A, (lo, hi): (Vec3, Vec3)) -> (Vec3, Vec3) {
     let mut a = Vec3::splat(f32::INFINITY);
     let mut b = Vec3::splat(f32::NEG_INFINITY);
@@ -301,26 +340,39 @@ impl ProxyScene {
         let g = store.generation(generation)?;
         let scene = store.scene();
         let materials = Self::materials_of(scene);
-        let loaded: Vec<ProxyMesh> = g
+        let loaded: Vec<std::result::Result<ProxyMesh, SkippedMesh>> = g
             .meshes
             .par_iter()
             .filter(|e| e.geometry.is_some() && (e.mesh as usize) < scene.meshes.len())
             .map(|e| {
-                let r = store.mesh_reader(e)?;
-                let d = MeshData {
-                    name: r.meta().name.clone(),
-                    positions: r.positions()?,
-                    normals: r.normals()?,
-                    triangles: r.triangles()?,
-                    primitives: r.meta().primitives.clone(),
+                let skip = |reason: String| SkippedMesh {
+                    mesh: e.mesh,
+                    name: scene.meshes[e.mesh as usize].name.clone(),
+                    whole: true,
+                    reason,
                 };
-                build_mesh(e.mesh, d, &materials).map_err(|err| match err {
-                    Error::Mesh { mesh, msg } => Error::mesh(mesh, format!("{msg} ({})", r.path().display())),
-                    other => other,
+                let read = || -> Result<(MeshData, std::path::PathBuf)> {
+                    let r = store.mesh_reader(e)?;
+                    let d = MeshData {
+                        name: r.meta().name.clone(),
+                        positions: r.positions()?,
+                        normals: r.normals()?,
+                        triangles: r.triangles()?,
+                        primitives: r.meta().primitives.clone(),
+                    };
+                    Ok((d, r.path().to_path_buf()))
+                };
+                let (d, path) = read().map_err(|err| skip(err.to_string()))?;
+                build_mesh(e.mesh, d, &materials).map_err(|err| {
+                    skip(match err {
+                        Error::Mesh { msg, .. } => format!("{msg} ({})", path.display()),
+                        other => other.to_string(),
+                    })
                 })
             })
-            .collect::<Result<_>>()?;
-        Self::assemble(scene, materials, loaded)
+            .collect();
+        let (built, skipped) = split_skipped(loaded);
+        Self::assemble(scene, materials, built, skipped)
     }
 
     /// Build the proxy from geometry in memory: `(scene mesh index, data)` pairs; meshes not given have no
@@ -328,16 +380,26 @@ impl ProxyScene {
     pub fn from_meshes(scene: &Scene, meshes: Vec<(u32, MeshData)>) -> Result<ProxyScene> {
         scene.validate().map_err(Error::usage)?;
         let materials = Self::materials_of(scene);
-        let built: Vec<ProxyMesh> = meshes
+        if let Some((i, d)) = meshes.iter().find(|(i, _)| *i as usize >= scene.meshes.len()) {
+            return Err(Error::mesh(&d.name, format!("mesh index {i} is not in the scene")));
+        }
+        let built: Vec<std::result::Result<ProxyMesh, SkippedMesh>> = meshes
             .into_par_iter()
             .map(|(i, d)| {
-                if i as usize >= scene.meshes.len() {
-                    return Err(Error::mesh(&d.name, format!("mesh index {i} is not in the scene")));
-                }
-                build_mesh(i, d, &materials)
+                let name = d.name.clone();
+                build_mesh(i, d, &materials).map_err(|err| SkippedMesh {
+                    mesh: i,
+                    name,
+                    whole: true,
+                    reason: match err {
+                        Error::Mesh { msg, .. } => msg,
+                        other => other.to_string(),
+                    },
+                })
             })
-            .collect::<Result<_>>()?;
-        Self::assemble(scene, materials, built)
+            .collect();
+        let (built, skipped) = split_skipped(built);
+        Self::assemble(scene, materials, built, skipped)
     }
 
     fn materials_of(scene: &Scene) -> Vec<Material> {
@@ -346,15 +408,28 @@ impl ProxyScene {
         m
     }
 
-    fn assemble(scene: &Scene, materials: Vec<Material>, built: Vec<ProxyMesh>) -> Result<ProxyScene> {
+    fn assemble(
+        scene: &Scene,
+        materials: Vec<Material>,
+        built: Vec<ProxyMesh>,
+        mut skipped: Vec<SkippedMesh>,
+    ) -> Result<ProxyScene> {
         let mut meshes: Vec<Option<ProxyMesh>> = (0..scene.meshes.len()).map(|_| None).collect();
+        let mut given = vec![false; scene.meshes.len()];
+        for i in built.iter().map(|m| m.mesh).chain(skipped.iter().map(|s| s.mesh)) {
+            if std::mem::replace(&mut given[i as usize], true) {
+                let name = scene.meshes[i as usize].name.as_str();
+                return Err(Error::mesh(name, format!("mesh index {i} given twice")));
+            }
+        }
         for m in built {
             let i = m.mesh as usize;
-            if meshes[i].is_some() {
-                return Err(Error::mesh(&m.name, format!("mesh index {i} given twice")));
-            }
             meshes[i] = Some(m);
         }
+        // Per mesh: instances placed, and those left out for a transform that overflows or for lying beyond
+        // the tracer's range.
+        let mut placed = vec![0u32; meshes.len()];
+        let mut too_far = vec![0u32; meshes.len()];
         let mut instances = Vec::new();
         for (node, mesh, world) in scene.mesh_instances() {
             let Some(Some(pm)) = meshes.get(mesh as usize) else {
@@ -365,15 +440,27 @@ impl ProxyScene {
             }
             let to_world = Affine3A::from_mat4(world);
             let det = to_world.matrix3.determinant();
-            if !det.is_finite() || det.abs() < 1e-30 || !to_world.translation.is_finite() {
+            if !det.is_finite() || !to_world.translation.is_finite() || !to_world.matrix3.is_finite() {
+                too_far[mesh as usize] += 1;
+                continue;
+            }
+            if det.abs() < 1e-30 {
+                // Collapsed to a plane or less: nothing to trace.
                 continue;
             }
             let to_object = to_world.inverse();
             let normal_to_world = to_world.matrix3.inverse().transpose();
             let bounds = transform_bounds(&to_world, pm.bounds);
-            if !bounds.0.is_finite() || !bounds.1.is_finite() || !to_object.matrix3.is_finite() {
+            if !to_object.matrix3.is_finite() {
+                too_far[mesh as usize] += 1;
                 continue;
             }
+            let within = |v: Vec3| v.abs().cmple(Vec3::splat(MAX_COORDINATE)).all();
+            if !within(bounds.0) || !within(bounds.1) {
+                too_far[mesh as usize] += 1;
+                continue;
+            }
+            placed[mesh as usize] += 1;
             instances.push(Instance {
                 node,
                 mesh,
@@ -384,12 +471,40 @@ impl ProxyScene {
                 emitter_base: 0,
             });
         }
-        let tlas = Tlas::build(&instances.iter().map(|i| i.bounds).collect::<Vec<_>>());
-        if !tlas.depth_ok() {
-            return Err(Error::usage(
-                "the instance BVH is too deep to traverse (degenerate instance bounds)",
-            ));
+        for (i, (&n, &far)) in placed.iter().zip(&too_far).enumerate() {
+            if far == 0 {
+                continue;
+            }
+            let whole = n == 0;
+            let Some(pm) = meshes[i].as_ref() else {
+                continue;
+            };
+            skipped.push(SkippedMesh {
+                mesh: i as u32,
+                name: pm.name.clone(),
+                whole,
+                reason: match (whole, far) {
+                    (true, 1) => format!("its instance {BEYOND}{MAX_COORDINATE:e} in world space{RANGE}"),
+                    (true, _) => format!("all {far} of its instances {BEYOND}{MAX_COORDINATE:e} in world space{RANGE}"),
+                    (false, _) => format!(
+                        "{far} of its {} instances {BEYOND}{MAX_COORDINATE:e} in world space{RANGE}; those are \
+                         not traced",
+                        far + n
+                    ),
+                },
+            });
+            if whole {
+                // Not traced at all: no importance either.
+                meshes[i] = None;
+            }
         }
+        skipped.sort_by_key(|s| s.mesh);
+        let tlas = Tlas::build(&instances.iter().map(|i| i.bounds).collect::<Vec<_>>()).ok_or_else(|| {
+            Error::usage(format!(
+                "the BVH over {} instances is too deep to traverse",
+                instances.len()
+            ))
+        })?;
         let mut bounds = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
         for i in &instances {
             bounds.0 = bounds.0.min(i.bounds.0);
@@ -475,7 +590,13 @@ impl ProxyScene {
             light_sampler,
             camera,
             bounds,
+            skipped,
         })
+    }
+
+    /// The meshes the tracer left out (or some of whose instances it left out), by mesh index, with why.
+    pub fn skipped(&self) -> &[SkippedMesh] {
+        &self.skipped
     }
 
     /// A mesh by the scene's mesh index (`None` if it has no geometry in the proxy).

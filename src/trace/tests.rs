@@ -690,7 +690,7 @@ fn a_store_loads_into_a_proxy_with_instances_materials_lights_and_camera() {
 }
 
 #[test]
-fn a_damaged_store_file_is_an_error_naming_it() {
+fn a_damaged_store_file_skips_its_mesh_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let mut ts = TestScene::new();
     let m = ts.mesh(sphere(1.0, 6, 8, true, None));
@@ -703,12 +703,20 @@ fn a_damaged_store_file_is_an_error_naming_it() {
         let mut bad = good.clone();
         bad[i] ^= 0x55;
         std::fs::write(&path, &bad).unwrap();
-        if let Err(e) = ProxyScene::load(&store, None) {
-            assert!(e.to_string().contains("m000000.geom"), "{e}");
+        match ProxyScene::load(&store, None) {
+            Err(e) => assert!(e.to_string().contains("m000000.geom"), "{e}"),
+            Ok(s) => {
+                for m in s.skipped() {
+                    assert!(m.whole && m.reason.contains("m000000.geom"), "{m:?}");
+                }
+            }
         }
     }
     std::fs::write(&path, &good[..good.len() / 2]).unwrap();
-    assert!(ProxyScene::load(&store, None).is_err());
+    let s = ProxyScene::load(&store, None).unwrap();
+    assert_eq!(s.skipped().len(), 1);
+    assert!(s.skipped()[0].reason.contains("m000000.geom"), "{:?}", s.skipped());
+    assert!(s.mesh(0).is_none() && s.instances().is_empty());
     std::fs::write(&path, &good).unwrap();
     assert_eq!(
         ProxyScene::load(&store, None).unwrap().triangle_count(),
@@ -718,34 +726,37 @@ fn a_damaged_store_file_is_an_error_naming_it() {
 }
 
 #[test]
-fn bad_mesh_data_is_an_error_not_a_panic() {
+fn bad_mesh_data_skips_the_mesh_not_a_panic() {
     let mut ts = TestScene::new();
     let mut q = quad(Vec3::ZERO, Vec3::X, Vec3::Y, Some(5));
     let m = ts.mesh(q.clone());
     ts.instance(m, Mat4::IDENTITY);
     let scene = ts.scene.clone();
-    let e = ProxyScene::from_meshes(&scene, vec![(0, q.clone())])
-        .err()
-        .unwrap()
-        .to_string();
+    let reason = |q: &MeshData| {
+        let s = ProxyScene::from_meshes(&scene, vec![(0, q.clone())]).unwrap();
+        assert!(s.mesh(0).is_none() && s.instances().is_empty());
+        assert_eq!(s.skipped().len(), 1);
+        s.skipped()[0].reason.clone()
+    };
+    let e = reason(&q);
     assert!(e.contains("material"), "{e}");
     q.primitives[0].material = None;
     q.triangles.push([0, 1, 9]);
-    let e = ProxyScene::from_meshes(&scene, vec![(0, q.clone())])
-        .err()
-        .unwrap()
-        .to_string();
+    let e = reason(&q);
     assert!(e.contains("past 4"), "{e}");
     q.triangles.pop();
     q.normals = vec![[0.0; 3]];
-    assert!(ProxyScene::from_meshes(&scene, vec![(0, q.clone())]).is_err());
+    assert!(reason(&q).contains("normals"));
     q.normals.clear();
     q.positions[0][1] = f32::NAN;
-    assert!(ProxyScene::from_meshes(&scene, vec![(0, q.clone())]).is_err());
+    assert!(reason(&q).contains("non-finite"));
     q.positions[0][1] = 0.0;
     q.primitives[0].triangle_count = 1;
-    assert!(ProxyScene::from_meshes(&scene, vec![(0, q.clone())]).is_err());
+    assert!(reason(&q).contains("primitive ranges"));
+    // The caller's mistakes are errors.
     assert!(ProxyScene::from_meshes(&scene, vec![(3, quad(Vec3::ZERO, Vec3::X, Vec3::Y, None))]).is_err());
+    let q = quad(Vec3::ZERO, Vec3::X, Vec3::Y, None);
+    assert!(ProxyScene::from_meshes(&scene, vec![(0, q.clone()), (0, q)]).is_err());
     // An empty scene is fine and renders the background.
     let s = ProxyScene::from_meshes(&Scene::default(), Vec::new()).unwrap();
     let img = render(
@@ -1334,5 +1345,327 @@ fn bench_ray_queries_on_a_million_triangles() {
             run("closest_hit random", &random, false);
             run("any_hit random", &random, true);
         });
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Input the tracer cannot take: skipped and listed, never a panic, never the whole scene
+
+/// `d` moved by `offset` and scaled by `scale` about the origin.
+fn placed(mut d: MeshData, name: &str, scale: f32, offset: f32) -> MeshData {
+    for p in &mut d.positions {
+        *p = p.map(|c| c * scale + offset);
+    }
+    d.name = name.into();
+    d
+}
+
+/// A scene of one good sphere (mesh 0) at the origin with a point light and a camera, and `others` after
+/// it, each instanced once with the identity.
+fn good_and(others: Vec<MeshData>) -> TestScene {
+    let mut ts = TestScene::new();
+    let m = ts.mesh(sphere(1.0, 8, 12, true, None));
+    ts.instance(m, Mat4::IDENTITY);
+    for d in others {
+        let m = ts.mesh(d);
+        ts.instance(m, Mat4::IDENTITY);
+    }
+    ts.light(
+        SceneLightKind::Point,
+        50.0,
+        Mat4::from_translation(Vec3::new(0.0, 0.0, 4.0)),
+    );
+    ts.camera(look_at(Vec3::new(0.0, -4.0, 0.5), Vec3::ZERO, Vec3::Z), 40.0);
+    ts
+}
+
+fn in_memory_with_skips(ts: TestScene) -> ProxyScene {
+    let meshes = ts.meshes.into_iter().enumerate().map(|(i, d)| (i as u32, d)).collect();
+    ProxyScene::from_meshes(&ts.scene, meshes).unwrap()
+}
+
+/// The good sphere is still there and traced: a ray from the camera side hits it.
+fn assert_sphere_traced(s: &ProxyScene) {
+    let h = s
+        .closest_hit(&Ray::new(Vec3::new(0.0, -4.0, 0.0), Vec3::Y), 0.0, f32::INFINITY)
+        .expect("the good sphere is hit");
+    assert_eq!(h.mesh, 0);
+    assert!((h.t - 3.0).abs() < 0.05, "{h:?}");
+    let img = render(s, &opts(8, 6, 2, 4));
+    assert!(img.pixels.iter().all(|p| p.iter().all(|c| c.is_finite())));
+    assert!(img.pixels.iter().any(|p| p[0] > 0.0), "the lit sphere shows");
+}
+
+#[test]
+fn coordinates_beyond_the_tracers_range_skip_that_mesh_and_keep_the_others() {
+    // 1e25 made obvhs's builder panic (index out of bounds), 1e20 gave "BVH is too deep" for the whole
+    // scene; f32::MAX / 2 and a mesh just past the bound fare the same.
+    let dir = tempfile::tempdir().unwrap();
+    let others: Vec<MeshData> = [1e25f32, 1e20, f32::MAX / 2.0, 2.0 * MAX_COORDINATE]
+        .iter()
+        .enumerate()
+        .map(|(i, &x)| placed(grid(6, 1.0), &format!("far{i}"), x, x * 0.5))
+        .collect();
+    for s in [
+        in_memory_with_skips(good_and(others.clone())),
+        good_and(others).load(dir.path()),
+    ] {
+        let skipped = s.skipped();
+        assert_eq!(
+            skipped.iter().map(|m| m.mesh).collect::<Vec<_>>(),
+            [1, 2, 3, 4],
+            "{skipped:?}"
+        );
+        for m in skipped {
+            assert!(m.whole, "{m:?}");
+            assert!(m.reason.contains("lies beyond") && m.reason.contains("f32"), "{m:?}");
+            assert!(s.mesh(m.mesh).is_none());
+            assert_eq!(m.name, format!("far{}", m.mesh - 1));
+        }
+        assert_eq!(s.instances().len(), 1);
+        assert_sphere_traced(&s);
+    }
+    // A store's reason names the file.
+    let s = good_and(vec![placed(grid(2, 1.0), "far", 1e25, 0.0)]).load(&dir.path().join("b"));
+    assert!(s.skipped()[0].reason.contains("m000001.geom"), "{:?}", s.skipped());
+}
+
+#[test]
+fn a_mesh_at_the_edge_of_the_range_is_traced() {
+    // Within the bound every product of the triangle test is finite: a grid at 2^38 of size 2^37 is hit
+    // where brute force says.
+    let x = MAX_COORDINATE / 2.0;
+    let mut ts = TestScene::new();
+    let m = ts.mesh(placed(grid(8, 1.0), "edge", x / 2.0, x));
+    ts.instance(m, Mat4::IDENTITY);
+    let s = in_memory_with_skips(ts);
+    assert!(s.skipped().is_empty(), "{:?}", s.skipped());
+    let ray = Ray::new(Vec3::new(x + 1.0, x - 3.0, -x), Vec3::Z);
+    let h = s.closest_hit(&ray, 0.0, f32::INFINITY).expect("hit");
+    assert!(same_t(h.t, 2.0 * x), "{h:?}");
+    let want = brute_force(&s, &ray, 0.0, f32::INFINITY);
+    assert!(agrees(&h, &want[0], &want));
+}
+
+#[test]
+fn a_mesh_of_one_point_or_of_zero_area_triangles_is_skipped() {
+    let mut point = grid(6, 1.0);
+    point.name = "point".into();
+    point.positions.iter_mut().for_each(|p| *p = [3.0, 1.0, 2.0]);
+    let mut line = grid(6, 1.0);
+    line.name = "line".into();
+    line.positions
+        .iter_mut()
+        .enumerate()
+        .for_each(|(i, p)| *p = [i as f32, 2.0 * i as f32, 0.0]);
+    // Triangles too small for f32: their boxes' areas underflow.
+    let tiny = placed(grid(6, 1.0), "tiny", 1e-25, 0.0);
+    let s = in_memory_with_skips(good_and(vec![point, line, tiny]));
+    let skipped = s.skipped();
+    assert_eq!(
+        skipped.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(),
+        ["point", "line", "tiny"]
+    );
+    for m in skipped {
+        assert!(m.reason.contains("none of its 72 triangles can be traced"), "{m:?}");
+    }
+    assert_sphere_traced(&s);
+}
+
+#[test]
+fn zero_area_triangles_of_a_good_mesh_are_left_out_of_its_bvh() {
+    let mut d = grid(4, 2.0);
+    let n = d.triangles.len() as u32;
+    // Degenerate faces first, so the good ones keep their face numbers shifted: hits must still name them.
+    let extra: Vec<[u32; 3]> = (0..200).map(|i| [i % 25, i % 25, (i + 1) % 25]).collect();
+    d.triangles.splice(0..0, extra);
+    d.primitives = one_primitive(d.triangles.len(), None);
+    let mut ts = TestScene::new();
+    let m = ts.mesh(d);
+    ts.instance(m, Mat4::IDENTITY);
+    let s = in_memory_with_skips(ts);
+    assert!(s.skipped().is_empty());
+    let mut r = Rng::new(3);
+    for _ in 0..200 {
+        let o = Vec3::new(r.next_f32() * 2.0 - 1.0, r.next_f32() * 2.0 - 1.0, 1.0);
+        let ray = Ray::new(o, -Vec3::Z);
+        let h = s.closest_hit(&ray, 0.0, f32::INFINITY).expect("the grid is hit");
+        assert!(h.face >= 200 && h.face < 200 + n, "{h:?}");
+        let want = brute_force(&s, &ray, 0.0, f32::INFINITY);
+        assert!(agrees(&h, &want[0], &want), "{h:?} {:?}", want[0]);
+    }
+}
+
+#[test]
+fn coincident_triangles_get_a_bvh_shallow_enough_to_traverse() {
+    // Thousands of copies of one triangle made a chain as deep as their number ("BVH is too deep"), in
+    // time quadratic in it. Now they get the median split, and every query still agrees with brute force.
+    for copies in [17usize, 1000, 40_000] {
+        let mut r = Rng::new(copies as u64);
+        let mut d = soup(&mut r, 64);
+        let n = d.positions.len() as u32;
+        d.positions
+            .extend([[-0.5, -0.5, 0.25], [0.5, -0.5, 0.25], [0.0, 0.5, 0.25]]);
+        d.triangles.extend(std::iter::repeat_n([n, n + 1, n + 2], copies));
+        d.primitives = one_primitive(d.triangles.len(), None);
+        let blas = super::accel::Blas::build(&d.positions, &d.triangles).unwrap();
+        assert!(blas.depth() <= 30, "{copies}: depth {}", blas.depth());
+        let mut ts = TestScene::new();
+        let m = ts.mesh(d);
+        ts.instance(m, Mat4::IDENTITY);
+        let s = in_memory_with_skips(ts);
+        assert!(s.skipped().is_empty());
+        for _ in 0..300 {
+            let o = Vec3::new(r.next_f32() - 0.5, r.next_f32() - 0.5, 2.0) * 2.0;
+            let ray = Ray::new(o, Vec3::new(r.next_f32() - 0.5, r.next_f32() - 0.5, -1.0));
+            let want = brute_force(&s, &ray, 0.0, f32::INFINITY);
+            match (s.closest_hit(&ray, 0.0, f32::INFINITY), want.first()) {
+                (Some(h), Some(w)) => assert!(agrees(&h, w, &want), "{h:?} {w:?}"),
+                (None, None) => {}
+                (h, w) => panic!("{copies}: {h:?} against {w:?}"),
+            }
+            let two = s.first_two_hits(&ray, 0.0, f32::INFINITY);
+            assert_eq!(two.first.is_some(), !want.is_empty());
+            assert_eq!(s.any_hit(&ray, 0.0, f32::INFINITY), !want.is_empty());
+        }
+    }
+}
+
+#[test]
+fn many_instances_in_one_place_get_an_instance_bvh_shallow_enough_to_traverse() {
+    // The instance BVH had the same chain: "the instance BVH is too deep" ended the whole load.
+    let mut ts = TestScene::new();
+    let m = ts.mesh(sphere(1.0, 6, 8, true, None));
+    for _ in 0..3000 {
+        ts.instance(m, Mat4::IDENTITY);
+    }
+    ts.instance(m, Mat4::from_translation(Vec3::new(5.0, 0.0, 0.0)));
+    let s = in_memory_with_skips(ts);
+    assert!(s.skipped().is_empty());
+    assert_eq!(s.instances().len(), 3001);
+    let h = s
+        .closest_hit(&Ray::new(Vec3::new(0.0, -4.0, 0.0), Vec3::Y), 0.0, f32::INFINITY)
+        .unwrap();
+    assert!((h.t - 3.0).abs() < 0.05);
+    let h = s
+        .closest_hit(&Ray::new(Vec3::new(5.0, -4.0, 0.0), Vec3::Y), 0.0, f32::INFINITY)
+        .unwrap();
+    assert_eq!(h.instance, 3000);
+}
+
+#[test]
+fn instances_placed_beyond_the_range_are_left_out_and_listed() {
+    let mut ts = TestScene::new();
+    let good = ts.mesh(sphere(1.0, 6, 8, true, None));
+    ts.instance(good, Mat4::IDENTITY);
+    let far = Mat4::from_translation(Vec3::splat(1e25));
+    ts.instance(good, far);
+    let lost = ts.mesh(sphere(1.0, 6, 8, true, None));
+    ts.instance(lost, far);
+    ts.instance(lost, Mat4::from_scale(Vec3::splat(1e30)));
+    let s = in_memory_with_skips(ts);
+    let skipped = s.skipped();
+    assert_eq!(skipped.len(), 2, "{skipped:?}");
+    assert!(
+        !skipped[0].whole && skipped[0].reason.starts_with("1 of its 2 instances"),
+        "{skipped:?}"
+    );
+    assert!(
+        skipped[1].whole && skipped[1].reason.starts_with("all 2 of its instances"),
+        "{skipped:?}"
+    );
+    assert!(s.mesh(good).is_some() && s.mesh(lost).is_none());
+    assert_eq!(s.instances().len(), 1);
+    assert!(s.bounds().1.max_element() < 2.0);
+}
+
+/// A finite f32 from any bit pattern (non-finite patterns fold onto a finite one).
+fn finite(bits: u32) -> f32 {
+    let x = f32::from_bits(bits);
+    if x.is_finite() {
+        x
+    } else {
+        f32::from_bits(bits & 0xbf7f_ffff)
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig {
+        cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(48),
+        ..Default::default()
+    })]
+
+    /// Any finite coordinates and transforms: the proxy loads (skipping what it must), and rendering and
+    /// every query run without a panic.
+    #[test]
+    fn any_finite_input_traces_without_a_panic(
+        coords in proptest::collection::vec(proptest::prelude::any::<u32>(), 9..60),
+        scale in proptest::prelude::any::<u32>(),
+        shift in proptest::prelude::any::<u32>(),
+        light_at in proptest::prelude::any::<u32>(),
+        eye_at in proptest::prelude::any::<u32>(),
+        copies in 1usize..40,
+    ) {
+        let positions: Vec<[f32; 3]> = coords.chunks_exact(3).map(|c| [finite(c[0]), finite(c[1]), finite(c[2])]).collect();
+        let n = positions.len() as u32;
+        let mut triangles: Vec<[u32; 3]> = (0..n).map(|i| [i, (i * 7 + 1) % n, (i * 13 + 2) % n]).collect();
+        for _ in 0..copies {
+            triangles.push(triangles[0]);
+        }
+        let k = triangles.len();
+        let mut ts = good_and(Vec::new());
+        let emissive = ts.material(emitter(2.0));
+        let m = ts.mesh(MeshData {
+            name: "wild".into(),
+            positions: positions.clone(),
+            normals: Vec::new(),
+            triangles: triangles.clone(),
+            primitives: one_primitive(k, Some(emissive)),
+        });
+        ts.instance(m, Mat4::IDENTITY);
+        let world = Mat4::from_scale_rotation_translation(
+            Vec3::splat(finite(scale)),
+            Quat::from_rotation_z(0.3),
+            Vec3::splat(finite(shift)),
+        );
+        ts.instance(m, world);
+        let tiny = ts.mesh(MeshData {
+            name: "scaled".into(),
+            positions,
+            normals: Vec::new(),
+            triangles,
+            primitives: one_primitive(k, None),
+        });
+        ts.instance(tiny, world);
+        // A light and a camera anywhere too (the scene's first camera is the one used: put this one first).
+        ts.light(SceneLightKind::Point, 10.0, Mat4::from_translation(Vec3::new(1.0, -1.0, 0.5) * finite(light_at)));
+        let eye = Vec3::new(0.5, -1.0, 0.25) * finite(eye_at);
+        if eye.is_finite() && eye != Vec3::ZERO {
+            ts.scene.cameras.clear();
+            ts.scene.nodes.retain(|n| n.camera.is_none());
+            ts.scene.roots = (0..ts.scene.nodes.len() as u32).collect();
+            ts.camera(look_at(eye, Vec3::ZERO, Vec3::Z), 40.0);
+        }
+        let s = in_memory_with_skips(ts);
+        let img = render(&s, &opts(6, 4, 2, 4));
+        proptest::prop_assert_eq!(img.pixels.len(), 24);
+        let imp = crate::importance::gather(
+            &s,
+            &crate::importance::GatherOptions { iterations: 2, width: 6, height: 4, masks: true, ..Default::default() },
+        )
+        .unwrap();
+        for m in imp.meshes.iter().flatten() {
+            proptest::prop_assert!(m.check().is_ok() || m.iterations == 0, "{:?}", m.check());
+        }
+        let mut r = Rng::new(scale as u64);
+        for _ in 0..50 {
+            let o = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 8.0 - 4.0;
+            let ray = Ray::new(o, Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) - 0.5);
+            if let Some(h) = s.closest_hit(&ray, 0.0, f32::INFINITY) {
+                let _ = s.surface(&h);
+            }
+            let _ = s.first_two_hits(&ray, 0.0, 10.0);
+            let _ = s.any_hit(&ray, 0.0, 10.0);
+        }
     }
 }
