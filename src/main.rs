@@ -316,6 +316,15 @@ fn main() -> ExitCode {
     }
 }
 
+/// List the meshes the tracer left out on stderr; the exit code: 1 if there are any.
+fn list_skipped(skipped: &[meshlight::trace::SkippedMesh]) -> u8 {
+    for m in skipped {
+        let what = if m.whole { "not traced" } else { "partly traced" };
+        eprintln!("meshlight: mesh '{}' {what}: {}", m.name, m.reason);
+    }
+    u8::from(!skipped.is_empty())
+}
+
 fn parse_generation(s: &str) -> Result<Option<u32>, Error> {
     match s {
         "latest" => Ok(None),
@@ -479,6 +488,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 "image": out,
                 "width": width, "height": height, "spp": spp, "seed": seed,
                 "proxy_memory_bytes": scene.memory_bytes(),
+                "skipped": scene.skipped(),
                 "timings": { "load_seconds": load_s, "render_seconds": render_s },
             });
             if g.json {
@@ -490,7 +500,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     human_bytes(scene.memory_bytes())
                 );
             }
-            Ok(0)
+            Ok(list_skipped(scene.skipped()))
         }
         Command::Importance {
             store,
@@ -561,7 +571,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     r.timings.load, r.timings.gather, r.timings.write
                 );
             }
-            Ok(0)
+            Ok(list_skipped(&r.skipped))
         }
         Command::Reduce {
             store,
@@ -628,7 +638,16 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     print!("{}", p.reduce.text());
                 }
             }
-            Ok(if r.iter().all(|p| p.reduce.failed == 0) { 0 } else { 1 })
+            let skipped = r
+                .iter()
+                .filter_map(|p| p.importance.as_ref())
+                .map(|i| list_skipped(&i.skipped))
+                .max();
+            Ok(if r.iter().all(|p| p.reduce.failed == 0) {
+                skipped.unwrap_or(0)
+            } else {
+                1
+            })
         }
         Command::Run {
             scene,
@@ -670,7 +689,8 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             })?;
             let failed = r.reduce.iter().chain(&r.refine).map(|x| x.failed).sum::<u64>();
             print_report(g.json, &r, || r.text())?;
-            Ok(if failed == 0 { 0 } else { 1 })
+            let skipped = r.importance.iter().map(|i| list_skipped(&i.skipped)).max().unwrap_or(0);
+            Ok(if failed == 0 { skipped } else { 1 })
         }
         Command::Info { store, verify } => {
             let s = Store::open(store)?;

@@ -2,6 +2,10 @@
 //! with geometry into that generation's directory, and attach them to the generation
 //! ([`Store::attach_importance`], one manifest commit).
 //!
+//! A mesh the tracer cannot take ([`crate::trace::SkippedMesh`]: coordinates beyond its range, no triangle
+//! with area, a damaged file) is left out of the proxy and listed in the report; it gets no importance
+//! file, and the stage goes on with the other meshes.
+//!
 //! Files are named `gNNNN/mMMMMMM.imp`; when the generation already lists importance under that name (a
 //! second gathering on the same generation), `gNNNN/mMMMMMM.cCCCC.imp` with `CCCC` the commit that
 //! attaches it, so no listed file is ever overwritten. The replaced file becomes unlisted and the next
@@ -16,7 +20,7 @@ use serde::Serialize;
 use super::{combine::face_areas, gather, write, GatherOptions, Weights};
 use crate::error::Result;
 use crate::store::Store;
-use crate::trace::ProxyScene;
+use crate::trace::{ProxyScene, SkippedMesh};
 
 /// Importance of one mesh as the stage reports it (sums of the raw accumulators, and the combination
 /// with equal weights).
@@ -58,6 +62,10 @@ pub struct Report {
     pub e_mean: f64,
     pub l_mean: f64,
     pub meshes: Vec<MeshReport>,
+    /// Meshes the tracer could not take (or some of whose instances it could not place), with why. A mesh
+    /// listed with `whole` was not traced and has no importance file; the others were gathered on without
+    /// it.
+    pub skipped: Vec<SkippedMesh>,
     /// `(mesh, file name relative to the store)` of every file written.
     pub files: Vec<(u32, String)>,
     pub timings: Timings,
@@ -169,6 +177,7 @@ pub fn run_with(
         e_mean: imp.e_mean,
         l_mean: imp.l_mean,
         meshes: reports,
+        skipped: scene.skipped().to_vec(),
         files,
         timings: Timings {
             load,

@@ -1101,3 +1101,92 @@ fn pictures_for_a_look() {
             .unwrap();
     }
 }
+
+/// Figure 1 with one more mesh, "far", at coordinates of 1e25 (the tracer cannot take it), in a store.
+fn figure1_with_a_far_mesh(dir: &Path) -> u32 {
+    let (mut scene, mut meshes) = figure1(Figure1Light::Point);
+    let far = scene.meshes.len() as u32;
+    let mut d = meshes[0].1.clone();
+    d.name = "far".into();
+    d.positions.iter_mut().for_each(|p| *p = p.map(|c| c * 1e25));
+    scene.meshes.push(Mesh { name: "far".into() });
+    scene.nodes.push(Node {
+        mesh: Some(far),
+        ..Default::default()
+    });
+    scene.roots.push(scene.nodes.len() as u32 - 1);
+    meshes.push((far, d));
+    let mut s = Store::create(dir, scene, false).unwrap();
+    let mut g = s.begin_generation("import", None, "{}").unwrap();
+    for (i, m) in &meshes {
+        let mut w = g.mesh_writer(*i, &m.name).unwrap();
+        w.push_positions(&m.positions).unwrap();
+        if !m.normals.is_empty() {
+            w.push_normals(&m.normals).unwrap();
+        }
+        for p in &m.primitives {
+            w.begin_primitive(p.material);
+            let a = p.first_triangle as usize;
+            w.push_triangles(&m.triangles[a..a + p.triangle_count as usize])
+                .unwrap();
+        }
+        g.add_geometry(*i, w).unwrap();
+    }
+    s.commit(g).unwrap();
+    far
+}
+
+#[test]
+fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
+    // A mesh of 1e25 coordinates made the stage panic in the BVH builder; now it is listed, gets no
+    // importance file, and the others get theirs as if it were not there.
+    let dir = tempfile::tempdir().unwrap();
+    let far = figure1_with_a_far_mesh(dir.path());
+    let o = GatherOptions {
+        masks: false,
+        ..opts(24, 18, 2)
+    };
+    let r = run(dir.path(), None, &o).unwrap();
+    assert_eq!(r.skipped.len(), 1, "{:?}", r.skipped);
+    let s = &r.skipped[0];
+    assert!(s.mesh == far && s.name == "far" && s.whole, "{s:?}");
+    assert!(
+        s.reason.contains("lies beyond") && s.reason.contains("m000003.geom"),
+        "{s:?}"
+    );
+    assert!(r.files.iter().all(|(m, _)| *m != far));
+    assert!(r.meshes.iter().all(|m| m.mesh != far));
+    assert_eq!(r.files.len(), 3);
+    let store = Store::open(dir.path()).unwrap();
+    let g = store.generation(Some(0)).unwrap();
+    assert!(g.meshes[far as usize].importance.is_none());
+    assert!(g.meshes[..far as usize].iter().all(|m| m.importance.is_some()));
+    let caster = r.meshes.iter().find(|m| m.name == "caster").unwrap();
+    assert!(caster.shadow > 0.0);
+    // The same importance as the scene without the far mesh.
+    let (scene, meshes) = figure1(Figure1Light::Point);
+    let want = gather(&proxy(&scene, meshes), &o).unwrap();
+    for m in &r.files {
+        let got = read(&store.dir().join(&m.1)).unwrap();
+        let w = want.mesh(m.0).unwrap();
+        assert_eq!((got.view.clone(), got.shadow), (w.view.clone(), w.shadow));
+    }
+    drop(store);
+    // The reduction that follows runs (the mesh without importance is its business, not a fatal error).
+    let red = crate::job::reduce::run(
+        dir.path(),
+        &crate::job::reduce::Options {
+            target: crate::job::predecimate::Target::Reduction(0.5),
+            mode: crate::job::reduce::Mode::Full,
+            weights: Weights::default(),
+            source: None,
+            vertex_threshold: 100,
+            min_vertices: 4,
+            cull_invisible: false,
+            memory_limit: 1 << 30,
+            quiet: true,
+            stage: "reduce".into(),
+        },
+    );
+    assert!(red.is_ok(), "{:?}", red.err());
+}

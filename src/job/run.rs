@@ -573,6 +573,10 @@ impl JobReport {
                 "importance on generation {}: {} iterations at {}x{}, {:.2} s",
                 r.generation, r.iterations, r.width, r.height, r.timings.gather
             );
+            for m in &r.skipped {
+                let what = if m.whole { "not traced" } else { "partly traced" };
+                let _ = writeln!(s, "  mesh '{}' {what}: {}", m.name, m.reason);
+            }
         }
         if let Some(r) = &self.reduce {
             s += &r.text();
