@@ -1,4 +1,5 @@
-//! `meshlight info`: what a store holds, and with `--verify` whether every chunk still checks.
+//! `meshlight info`: what a store holds, and with `--verify` whether every chunk of every file the
+//! manifest lists (geometry, collapse histories, importance) still checks.
 //!
 //! For a generation with importance attached (the manifest's `MeshEntry::importance`, written by
 //! [`crate::importance::run`]; `format/importance.md`), each mesh's importance sums are read back from its
@@ -12,7 +13,7 @@ use serde::Serialize;
 
 use crate::error::Result;
 use crate::importance::MeshImportance;
-use crate::store::{MeshReader, MeshStatus, Store};
+use crate::store::{ContainerReader, FileKind, MeshReader, MeshStatus, Store};
 use crate::util::{human_bytes, Progress};
 
 /// The description of a store.
@@ -196,13 +197,41 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
             }
         }
         if verify {
-            let files: Vec<_> = g.meshes.iter().filter_map(|e| e.geometry.clone()).collect();
+            // Every file the generation lists: geometry (every chunk, and its metadata), collapse
+            // histories and importance (every chunk and the footer; an importance file that did not read
+            // above is already counted).
+            let unreadable: std::collections::HashSet<&str> = g
+                .meshes
+                .iter()
+                .zip(&gi.per_mesh)
+                .filter(|(_, mi)| mi.importance_error.is_some())
+                .filter_map(|(e, _)| e.importance.as_deref())
+                .collect();
+            let files: Vec<(&str, FileKind)> = g
+                .meshes
+                .iter()
+                .flat_map(|e| {
+                    [
+                        e.geometry.as_deref().map(|f| (f, FileKind::Geometry)),
+                        e.history.as_deref().map(|f| (f, FileKind::History)),
+                        e.importance
+                            .as_deref()
+                            .filter(|f| !unreadable.contains(f))
+                            .map(|f| (f, FileKind::Importance)),
+                    ]
+                })
+                .flatten()
+                .collect();
             let progress = Progress::new(&format!("verify g{}", g.id), files.len() as u64, false, quiet);
             let mut errs: Vec<(usize, String)> = files
                 .par_iter()
                 .enumerate()
-                .filter_map(|(i, f)| {
-                    let r = MeshReader::open(&store.dir().join(f)).and_then(|r| r.verify());
+                .filter_map(|(i, &(f, kind))| {
+                    let p = store.dir().join(f);
+                    let r = match kind {
+                        FileKind::Geometry => MeshReader::open(&p).and_then(|r| r.verify()),
+                        _ => ContainerReader::open(&p, kind).and_then(|r| r.verify()),
+                    };
                     progress.inc(1);
                     r.err().map(|e| (i, e.to_string()))
                 })
