@@ -353,6 +353,11 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 quiet: g.quiet,
             };
             let r = ingest::import(scene, store, &opts)?;
+            // Failed meshes go to stderr too (whatever --quiet and --json say), so that a script reading
+            // stdout, or a user watching the terminal, cannot miss them.
+            for (m, why) in &r.failed_meshes {
+                eprintln!("meshlight: mesh '{m}' failed: {why}");
+            }
             if g.json {
                 print_json(&r)?;
             } else {

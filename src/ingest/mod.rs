@@ -187,7 +187,8 @@ impl Format {
 /// Import the scene file `src` into a new store at `dst`.
 ///
 /// The store is built in a sibling directory and moved into place when complete, so a failed import leaves
-/// nothing behind, and a `--force` import that fails leaves the old store as it was.
+/// nothing behind, and a `--force` import that fails leaves the old store as it was. A scene with no
+/// geometry is an error.
 pub fn import(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportReport> {
     if dst.exists() {
         if !dst.join(crate::store::MANIFEST).exists() {
@@ -270,6 +271,9 @@ fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportRep
         mut report,
         ..
     } = sink;
+    if report.triangles == 0 {
+        return Err(no_geometry(src, &scene, &report));
+    }
     add_root_nodes_for_unplaced_meshes(&mut scene);
     scene
         .validate()
@@ -278,6 +282,48 @@ fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportRep
     store.commit(generation)?;
     report.bytes_on_disk = store.generation_bytes(store.generation(Some(0))?);
     Ok(report)
+}
+
+/// The error for a scene that yields no triangle: an empty file, a file that is not a scene, a scene of
+/// only points, lines or failed meshes. A store of nothing would only fail later, in every stage.
+fn no_geometry(src: &Path, scene: &Scene, r: &ImportReport) -> Error {
+    let mut why = vec![format!("{} meshes read", scene.meshes.len())];
+    if !r.failed_meshes.is_empty() {
+        let list: Vec<String> = r
+            .failed_meshes
+            .iter()
+            .take(3)
+            .map(|(m, e)| format!("'{m}': {e}"))
+            .collect();
+        let more = r.failed_meshes.len().saturating_sub(3);
+        why.push(format!(
+            "{} failed ({}{})",
+            r.failed_meshes.len(),
+            list.join("; "),
+            if more > 0 {
+                format!("; and {more} more")
+            } else {
+                String::new()
+            }
+        ));
+    }
+    if r.skipped_points + r.skipped_lines > 0 {
+        why.push(format!(
+            "{} point and {} line primitives skipped",
+            r.skipped_points, r.skipped_lines
+        ));
+    }
+    if r.degenerate_triangles > 0 {
+        why.push(format!("{} degenerate triangles dropped", r.degenerate_triangles));
+    }
+    Error::parse(
+        src,
+        None,
+        format!(
+            "holds no geometry to import: no triangles ({}); nothing was written",
+            why.join(", ")
+        ),
+    )
 }
 
 /// OBJ and PLY have no scene graph: every mesh that no node instances gets a root node of its own with the

@@ -1295,10 +1295,12 @@ property float z\nelement face 1\nproperty list uchar int corners\nend_header\n0
 property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n";
         for (face, what) in [("3 0 -1 2\n", "-1"), ("3 0 1 3\n", "vertex 3")] {
             let src = write(dir.path(), "idx.ply", format!("{head}{face}").as_bytes());
-            let (_, r) = import(&src, dir.path()).unwrap();
-            assert_eq!(r.meshes, 0);
-            assert_eq!(r.failed_meshes.len(), 1);
-            assert!(r.failed_meshes[0].1.contains(what), "{:?}", r.failed_meshes);
+            // The one mesh fails, so the scene has no geometry: an error that says why.
+            let e = import(&src, dir.path()).unwrap_err().to_string();
+            assert!(
+                e.contains("no geometry") && e.contains("1 failed") && e.contains(what),
+                "{e}"
+            );
         }
         let src = write(dir.path(), "syn.ply", format!("{head}3 0 x 2\n").as_bytes());
         let e = import(&src, dir.path()).unwrap_err().to_string();
@@ -1320,13 +1322,13 @@ property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_he
     }
 
     #[test]
-    fn point_cloud_is_skipped_with_a_warning() {
+    fn a_point_cloud_is_refused_as_a_scene_without_geometry() {
         let dir = tempfile::tempdir().unwrap();
         let text = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n\
 property float z\nend_header\n0 0 0\n1 1 1\n";
         let src = write(dir.path(), "pts.ply", text.as_bytes());
-        let (_, r) = import(&src, dir.path()).unwrap();
-        assert_eq!((r.meshes, r.skipped_points, r.warnings.len()), (0, 2, 1));
+        let e = import(&src, dir.path()).unwrap_err().to_string();
+        assert!(e.contains("pts.ply") && e.contains("2 point"), "{e}");
     }
 
     #[test]

@@ -4,8 +4,13 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
+use std::process::Output;
 
 use crate::cli::meshlight;
+
+fn run(args: &[&std::ffi::OsStr]) -> Output {
+    meshlight().args(args).output().unwrap()
+}
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
@@ -75,4 +80,59 @@ fn info_verify_reads_collapse_histories_and_importance_files() {
             text(&out.stdout)
         );
     }
+}
+
+// ---- case 6: a scene without geometry is an error --------------------------------------------------------
+
+#[test]
+fn a_scene_without_geometry_is_an_error_that_leaves_no_store() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut noise = Vec::new();
+    let mut x: u32 = 12345;
+    for _ in 0..4096 {
+        x = x.wrapping_mul(1_103_515_245).wrapping_add(12345);
+        noise.push((x >> 16) as u8);
+    }
+    let scenes: Vec<(&str, Vec<u8>)> = vec![
+        ("empty.obj", Vec::new()),
+        ("noise.obj", noise),
+        ("comments.obj", b"# nothing here\nv 0 0 0\nv 1 0 0\n".to_vec()),
+        (
+            "nomesh.gltf",
+            br#"{"asset":{"version":"2.0"},"scenes":[{"nodes":[0]}],"nodes":[{}]}"#.to_vec(),
+        ),
+    ];
+    for (name, bytes) in scenes {
+        let scene = tmp.path().join(name);
+        fs::write(&scene, bytes).unwrap();
+        let st = tmp.path().join("st");
+        let out = run(&["import".as_ref(), scene.as_os_str(), st.as_os_str()]);
+        assert_eq!(out.status.code(), Some(2), "{name}: {}", text(&out.stdout));
+        let err = text(&out.stderr);
+        assert!(err.contains(name), "{name}: {err}");
+        assert!(!st.exists(), "{name}");
+        assert!(!tmp.path().join(".st.importing").exists(), "{name}");
+    }
+}
+
+#[test]
+fn a_failed_mesh_is_listed_on_stderr_and_in_the_summary() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("two.obj");
+    fs::write(
+        &scene,
+        "o good\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\no bad\nv nan 0 0\nv 1 0 1\nv 0 1 1\nf 4 5 6\n",
+    )
+    .unwrap();
+    let st = tmp.path().join("st");
+    let out = run(&["import".as_ref(), scene.as_os_str(), st.as_os_str()]);
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("bad"), "{}", text(&out.stdout));
+    assert!(text(&out.stderr).contains("bad"), "{}", text(&out.stderr));
+    let st2 = tmp.path().join("st2");
+    let out = run(&["import".as_ref(), "--json".as_ref(), scene.as_os_str(), st2.as_os_str()]);
+    assert_eq!(out.status.code(), Some(1));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["failed_meshes"][0][0], "bad");
+    assert!(text(&out.stderr).contains("bad"), "{}", text(&out.stderr));
 }

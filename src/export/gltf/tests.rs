@@ -279,16 +279,30 @@ fn a_glb_over_4_gib_is_refused_with_advice() {
 }
 
 #[test]
-fn an_empty_scene_exports_and_imports() {
+fn an_empty_store_exports_and_an_empty_scene_is_refused_on_import() {
     let dir = tempfile::tempdir().unwrap();
     let text = serde_json::json!({"asset": {"version": "2.0"}, "scenes": [{"nodes": [0]}],
                                   "nodes": [{"name": "alone"}]});
-    let (_, store) = import_bytes(dir.path(), "e.gltf", text.to_string().as_bytes()).unwrap();
+    let e = import_bytes(dir.path(), "e.gltf", text.to_string().as_bytes())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("e.gltf") && e.contains("no geometry"), "{e}");
+    // A store without geometry (only the library makes one) still exports, without a .bin.
+    let scene = Scene {
+        nodes: vec![Node {
+            name: Some("alone".into()),
+            ..Default::default()
+        }],
+        roots: vec![0],
+        ..Default::default()
+    };
+    let mut store = Store::create(&dir.path().join("empty"), scene, false).unwrap();
+    let g = store.begin_generation("import", None, "{}").unwrap();
+    store.commit(g).unwrap();
     for name in ["e_out.glb", "e_out.gltf"] {
-        let out = dir.path().join(name);
-        let report = export_to(&store, &out);
+        let report = export_to(&store, &dir.path().join(name));
         assert_eq!(report.files.len(), 1, "no .bin without geometry");
-        assert_eq!(reimport(&out).scene(), store.scene());
     }
 }
 

@@ -560,16 +560,17 @@ fn file_level_errors_name_the_file_and_what() {
 #[test]
 fn without_scenes_the_roots_are_the_nodes_nobody_parents() {
     let dir = tempfile::tempdir().unwrap();
-    let text = json!({
-        "asset": {"version": "2.0"},
-        "nodes": [{"children": [2]}, {"name": "b"}, {"name": "c"}, {"children": [1]}]
-    })
-    .to_string();
+    let mut b = Builder::new();
+    let pos = b.positions(&[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+    let text = b.gltf(json!({
+        "nodes": [{"children": [2]}, {"name": "b", "mesh": 0}, {"name": "c"}, {"children": [1]}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": pos}}]}]
+    }));
     // With a byte order mark, which readers may skip.
     let bytes = [&b"\xEF\xBB\xBF"[..], text.as_bytes()].concat();
     let (_, store) = import_bytes(dir.path(), "noscene.gltf", &bytes).unwrap();
     assert_eq!(store.scene().roots, vec![0, 3]);
-    assert!(store.scene().meshes.is_empty());
+    assert_eq!(store.scene().meshes.len(), 1);
 }
 
 #[test]
