@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::scene::{Mesh, Node, Scene};
-use crate::store::{GenerationWriter, MeshEntry, MeshStatus, MeshWriter, Store};
+use crate::store::{place, GenerationWriter, MeshEntry, MeshStatus, MeshWriter, Store};
 use crate::util::Progress;
 
 /// Options of an import.
@@ -186,63 +186,30 @@ impl Format {
 
 /// Import the scene file `src` into a new store at `dst`.
 ///
-/// The store is built in a sibling directory and moved into place when complete, so a failed import leaves
-/// nothing behind, and a `--force` import that fails leaves the old store as it was. A scene with no
-/// geometry is an error.
+/// The store is built in a sibling staging folder, locked while it is written, and moved into place when
+/// complete ([`crate::store::place`]), so a failed or killed import leaves `dst` as it was. `dst` may be
+/// missing or an empty folder; with `force` it may be a store (nothing in it but meshlight's files, and
+/// not holding `src`), which is replaced. A scene with no geometry is an error.
 pub fn import(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportReport> {
-    if dst.exists() {
-        if !dst.join(crate::store::MANIFEST).exists() {
-            let empty = std::fs::read_dir(dst).map(|mut d| d.next().is_none()).unwrap_or(false);
-            if !empty {
-                return Err(Error::usage(format!(
-                    "{}: exists and is not a meshlight store; refusing to replace it",
-                    dst.display()
-                )));
-            }
-        } else if !opts.force {
-            return Err(Error::usage(format!(
-                "{}: already holds a store (use --force to replace it)",
-                dst.display()
-            )));
-        }
-    }
-    let name = dst
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "store".into());
-    let staging = dst.with_file_name(format!(".{name}.importing"));
-    if staging.exists() {
-        std::fs::remove_dir_all(&staging).map_err(|e| Error::io(&staging, e))?;
-    }
+    place::recover(dst, true)?;
+    place::check_destination(src, dst, opts.force)?;
+    let staging = place::Staging::acquire(dst)?;
     let mut report = match import_into(src, &staging, opts) {
         Ok(r) => r,
         Err(e) => {
-            let _ = std::fs::remove_dir_all(&staging);
+            staging.discard();
             return Err(e);
         }
     };
-    if dst.exists() {
-        let old = dst.with_file_name(format!(".{name}.replaced"));
-        if old.exists() {
-            std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
-        }
-        std::fs::rename(dst, &old).map_err(|e| Error::io(dst, e))?;
-        std::fs::rename(&staging, dst).map_err(|e| Error::io(dst, e))?;
-        std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
-    } else {
-        std::fs::rename(&staging, dst).map_err(|e| Error::io(dst, e))?;
-    }
-    if let Some(parent) = dst.parent().filter(|p| !p.as_os_str().is_empty()) {
-        crate::store::sync_dir(parent)?;
-    }
+    staging.commit(src, dst, opts.force)?;
     report.store = dst.to_path_buf();
     Ok(report)
 }
 
-fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportReport> {
+fn import_into(src: &Path, staging: &place::Staging, opts: &ImportOptions) -> Result<ImportReport> {
     let format = Format::of(src)?;
     let len = std::fs::metadata(src).map_err(|e| Error::io(src, e))?.len();
-    let mut store = Store::create(dst, Scene::default(), false)?;
+    let mut store = Store::create_staged(staging, Scene::default())?;
     let generation = store.begin_generation(
         "import",
         None,
@@ -253,7 +220,7 @@ fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportRep
         generation,
         report: ImportReport {
             source: src.to_path_buf(),
-            store: dst.to_path_buf(),
+            store: staging.path().to_path_buf(),
             ..Default::default()
         },
         memory_limit: opts.memory_limit,

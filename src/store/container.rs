@@ -189,7 +189,7 @@ impl ChunkSink {
 impl ContainerWriter {
     /// Create `path` (truncating any leftover of an earlier, uncommitted attempt).
     pub fn create(path: &Path, kind: FileKind) -> Result<ContainerWriter> {
-        let file = File::create(path).at(path)?;
+        let file = super::safefs::create_write(path)?;
         let mut out = BufWriter::with_capacity(1 << 20, file);
         let mut header = [0u8; HEADER_LEN];
         header[..8].copy_from_slice(&MAGIC);
@@ -367,7 +367,9 @@ pub struct ContainerReader {
 impl ContainerReader {
     /// Open and check `path`, which must hold a file of `kind`.
     pub fn open(path: &Path, kind: FileKind) -> Result<ContainerReader> {
-        let map = crate::util::mmap::map_file(path)?;
+        // Store files are opened without following a link (and must be regular files).
+        let file = super::safefs::open_read(path)?;
+        let map = crate::util::mmap::map_open(&file, path)?;
         Self::from_map(path, map, kind)
     }
 

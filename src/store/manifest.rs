@@ -140,19 +140,23 @@ impl Manifest {
                     scene.meshes.len()
                 ));
             }
-            for f in g
-                .meshes
-                .iter()
-                .flat_map(|m| [&m.geometry, &m.history, &m.importance])
-                .flatten()
-            {
-                if !safe_name(f) {
-                    return bad(format!("file name '{f}' leaves the store"));
-                }
-            }
         }
-        if !safe_name(&self.scene) {
-            return bad(format!("file name '{}' leaves the store", self.scene));
+        self.check_names(path)
+    }
+
+    /// Check that every file name the manifest holds stays inside the store (before any is opened).
+    pub fn check_names(&self, path: &Path) -> Result<()> {
+        let names = self
+            .generations
+            .iter()
+            .flat_map(|g| g.meshes.iter())
+            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
+            .flatten()
+            .chain(std::iter::once(&self.scene));
+        for f in names {
+            if !safe_name(f) {
+                return Err(Error::corrupt(path, format!("file name '{f}' leaves the store")));
+            }
         }
         Ok(())
     }

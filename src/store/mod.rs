@@ -10,12 +10,17 @@
 //! Files are written once and never changed. A stage writes its new files, fsyncs them and their
 //! directory, then commits by replacing the manifest (write a temporary file, fsync, rename, fsync the
 //! directory). A crash therefore leaves at most files that the manifest does not list; the next writer
-//! removes them when it opens the store.
+//! removes them when it opens the store: only files with the store's own names, never a user's file, and
+//! never through a symbolic link. A store entry that is a link is refused by readers and writers alike
+//! ([`safefs`]). How an import builds a store beside its place and moves it in, safely at every instant,
+//! is [`place`].
 
 pub mod container;
 pub mod manifest;
 pub mod mesh;
 pub mod meta;
+pub mod place;
+pub mod safefs;
 
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
@@ -45,23 +50,39 @@ pub struct Store {
 }
 
 impl Store {
-    /// Open an existing store for reading. Nothing in the directory is changed.
+    /// Open an existing store for reading. Nothing in the directory is changed, except that a store left
+    /// beside its place by an interrupted `import --force` is put back first ([`place::recover`]). The
+    /// store's entries (manifest, scene file, generation folders, and each file as it is read) must not
+    /// be symbolic links.
     pub fn open(dir: &Path) -> Result<Store> {
+        place::recover(dir, false)?;
         let mpath = dir.join(MANIFEST);
-        if !mpath.exists() {
-            let what = if dir.is_dir() {
-                "has no MANIFEST"
-            } else {
-                "does not exist"
-            };
-            return Err(Error::usage(format!(
-                "{}: not a meshlight store ({what})",
-                dir.display()
-            )));
+        if safefs::kind(&mpath)?.is_none() {
+            return Err(not_a_store(dir));
         }
+        safefs::expect_file(&mpath)?;
         let manifest = Manifest::read(&mpath)?;
-        let scene = manifest::read_scene(&dir.join(&manifest.scene))?;
+        manifest.check_names(&mpath)?;
+        let spath = dir.join(&manifest.scene);
+        if let Some((folder, _)) = manifest.scene.rsplit_once('/') {
+            check_folders(dir, folder)?;
+        }
+        safefs::expect_file(&spath)?;
+        let scene = manifest::read_scene(&spath)?;
         manifest.check_against(&scene, &mpath)?;
+        let mut folders: Vec<&str> = manifest
+            .generations
+            .iter()
+            .flat_map(|g| g.meshes.iter())
+            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
+            .flatten()
+            .filter_map(|f| f.rsplit_once('/').map(|(d, _)| d))
+            .collect();
+        folders.sort_unstable();
+        folders.dedup();
+        for f in folders {
+            check_folders(dir, f)?;
+        }
         Ok(Store {
             dir: dir.to_path_buf(),
             manifest,
@@ -70,18 +91,24 @@ impl Store {
         })
     }
 
-    /// Open an existing store for writing: take the lock and remove what an interrupted writer left behind.
+    /// Open an existing store for writing: take the lock and remove what an interrupted writer left behind
+    /// (only meshlight's own files; a store entry that is a symbolic link is an error naming it).
     pub fn open_for_write(dir: &Path) -> Result<Store> {
-        let lock = take_lock(dir)?;
+        place::recover(dir, true)?;
+        if safefs::kind(&dir.join(MANIFEST))?.is_none() {
+            // No LOCK is created in a folder that is not a store.
+            return Err(not_a_store(dir));
+        }
+        let lock = place::lock(dir, "another meshlight process is writing this store")?;
         let mut s = Store::open(dir)?;
         s.lock = Some(lock);
         s.remove_unlisted()?;
         Ok(s)
     }
 
-    /// Create a new, empty store at `dir` for an import. The directory may not exist yet, or be empty, or
-    /// hold an earlier store when `overwrite` is set, or an import that never committed. Nothing is visible
-    /// as a store until the first generation is committed.
+    /// Create a new, empty store at `dir`. The directory may not exist yet, or be empty, or hold an
+    /// earlier store when `overwrite` is set (a valid manifest, and nothing that is not meshlight's), or an
+    /// import that never committed. Nothing is visible as a store until the first generation is committed.
     pub fn create(dir: &Path, scene: Scene, overwrite: bool) -> Result<Store> {
         if dir.exists() && !dir.is_dir() {
             return Err(Error::usage(format!(
@@ -90,39 +117,41 @@ impl Store {
             )));
         }
         fs::create_dir_all(dir).at(dir)?;
-        let lock = take_lock(dir)?;
-        let has_manifest = dir.join(MANIFEST).exists();
-        if has_manifest && !overwrite {
-            return Err(Error::usage(format!(
-                "{}: already holds a store (use --force to replace it)",
-                dir.display()
-            )));
+        let lock = place::lock(dir, "another meshlight process is writing this store")?;
+        Store::create_locked(dir, scene, overwrite, lock)
+    }
+
+    /// [`Store::create`] in an import's staging folder, under the staging's lock.
+    pub fn create_staged(staging: &place::Staging, scene: Scene) -> Result<Store> {
+        Store::create_locked(staging.path(), scene, false, staging.lock_handle()?)
+    }
+
+    fn create_locked(dir: &Path, scene: Scene, overwrite: bool, lock: File) -> Result<Store> {
+        let mpath = dir.join(MANIFEST);
+        if safefs::kind(&mpath)?.is_some() {
+            if !overwrite {
+                return Err(Error::usage(format!(
+                    "{}: already holds a store (use --force to replace it)",
+                    dir.display()
+                )));
+            }
+            if !place::is_store(dir) {
+                return Err(Error::usage(format!(
+                    "{}: is not empty and not a store (its MANIFEST is not meshlight's); refusing to write into it",
+                    dir.display()
+                )));
+            }
         }
-        let foreign: Vec<_> = fs::read_dir(dir)
-            .at(dir)?
-            .filter_map(|e| e.ok())
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| !is_store_name(n))
-            .collect();
-        if !foreign.is_empty() {
-            return Err(Error::usage(format!(
-                "{}: is not empty and not a store (found '{}'); refusing to write into it",
-                dir.display(),
-                foreign[0]
-            )));
-        }
-        if has_manifest {
-            fs::remove_file(dir.join(MANIFEST)).at(dir.join(MANIFEST))?;
-            sync_dir(dir)?;
-        }
-        let mut s = Store {
+        // Everything in the folder must be meshlight's (else nothing is removed). It is all removed but
+        // the lock, `MANIFEST` first (it sorts before every other name), so an interrupted clear-up
+        // leaves no store that lists missing files.
+        place::clear(dir)?;
+        Ok(Store {
             dir: dir.to_path_buf(),
             manifest: Manifest::new(SCENE_FILE),
             scene,
             lock: Some(lock),
-        };
-        s.remove_unlisted()?;
-        Ok(s)
+        })
     }
 
     /// The store's directory.
@@ -177,7 +206,13 @@ impl Store {
         let id = self.manifest.generations.last().map_or(0, |g| g.id + 1);
         let rel = format!("g{id:04}");
         let dir = self.dir.join(&rel);
-        fs::create_dir_all(&dir).at(&dir)?;
+        match fs::create_dir(&dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(Error::io(&dir, e)),
+        }
+        // Never write through a link (remove_unlisted refuses one at open; this closes the gap after it).
+        safefs::expect_dir(&dir)?;
         Ok(GenerationWriter {
             generation: Generation {
                 id,
@@ -207,7 +242,7 @@ impl Store {
             .collect();
         files.par_iter().try_for_each(|f| {
             let p = self.dir.join(f);
-            File::open(&p).and_then(|f| f.sync_all()).at(&p)
+            safefs::open_read(&p)?.sync_all().at(&p)
         })?;
         sync_dir(&g.dir)?;
         if self.manifest.generations.is_empty() {
@@ -254,7 +289,7 @@ impl Store {
         next.check_against(&self.scene, &mpath)?;
         files.par_iter().try_for_each(|(_, f)| {
             let p = self.dir.join(f);
-            File::open(&p).and_then(|f| f.sync_all()).at(&p)
+            safefs::open_read(&p)?.sync_all().at(&p)
         })?;
         let mut dirs: Vec<PathBuf> = files
             .iter()
@@ -286,32 +321,59 @@ impl Store {
         Ok(())
     }
 
-    /// Remove every file and generation directory the manifest does not list (what a crash left behind).
+    /// Remove what a crash left behind: every file of the store's own names that the manifest does not
+    /// list, and generation folders left empty. Nothing else is touched (a user's file in the store stays),
+    /// no link is followed, and an entry with a store name that is a link is an error naming it.
     fn remove_unlisted(&mut self) -> Result<()> {
         let listed = self.manifest.listed_files();
-        for e in fs::read_dir(&self.dir).at(&self.dir)? {
-            let e = e.at(&self.dir)?;
-            let name = e.file_name().to_string_lossy().into_owned();
-            let path = e.path();
-            if name == MANIFEST || name == LOCK || listed.contains(&name) {
+        let top = safefs::Dir::open_following(&self.dir)?;
+        let mut names: Vec<_> = fs::read_dir(&self.dir)
+            .at(&self.dir)?
+            .map(|e| e.map(|e| e.file_name()))
+            .collect::<std::io::Result<_>>()
+            .at(&self.dir)?;
+        names.sort();
+        for os in names {
+            let Some(name) = os.to_str() else { continue };
+            if !place::is_store_name(name) && !listed.contains(name) {
                 continue;
             }
-            if path.is_dir() && is_generation_dir(&name) {
-                let mut any = false;
-                for f in fs::read_dir(&path).at(&path)? {
-                    let f = f.at(&path)?;
-                    let rel = format!("{name}/{}", f.file_name().to_string_lossy());
-                    if listed.contains(&rel) {
-                        any = true;
+            let path = self.dir.join(name);
+            let Some(t) = safefs::kind(&path)? else { continue };
+            if t.is_symlink() {
+                return Err(safefs::link_error(&path));
+            }
+            if name == MANIFEST || name == LOCK || listed.contains(name) {
+                continue;
+            }
+            if place::is_generation_dir(name) && t.is_dir() {
+                let d = safefs::Dir::open(&path)?;
+                let mut keep = false;
+                let mut inner: Vec<_> = fs::read_dir(&path)
+                    .at(&path)?
+                    .map(|e| e.map(|e| e.file_name()))
+                    .collect::<std::io::Result<_>>()
+                    .at(&path)?;
+                inner.sort();
+                for f in inner {
+                    let fp = path.join(&f);
+                    let ft = safefs::kind(&fp)?;
+                    if ft.is_some_and(|t| t.is_symlink()) {
+                        return Err(safefs::link_error(&fp));
+                    }
+                    let fname = f.to_str().unwrap_or("");
+                    let ours = ft.is_some_and(|t| t.is_file()) && place::is_generation_file(fname);
+                    if ours && !listed.contains(&format!("{name}/{fname}")) {
+                        d.remove(&f, false)?;
                     } else {
-                        fs::remove_file(f.path()).at(f.path())?;
+                        keep = true;
                     }
                 }
-                if !any {
-                    fs::remove_dir(&path).at(&path)?;
+                if !keep {
+                    top.remove(&os, true)?;
                 }
-            } else if is_store_name(&name) && path.is_file() {
-                fs::remove_file(&path).at(&path)?;
+            } else if name.starts_with("MANIFEST.tmp") && t.is_file() {
+                top.remove(&os, false)?;
             }
         }
         Ok(())
@@ -383,35 +445,24 @@ impl GenerationWriter {
     }
 }
 
-fn is_generation_dir(name: &str) -> bool {
-    name.len() == 5 && name.starts_with('g') && name[1..].bytes().all(|b| b.is_ascii_digit())
+/// The error for a path that holds no store.
+fn not_a_store(dir: &Path) -> Error {
+    let what = if dir.is_dir() {
+        "has no MANIFEST"
+    } else {
+        "does not exist"
+    };
+    Error::usage(format!("{}: not a meshlight store ({what})", dir.display()))
 }
 
-/// Names a store may hold: what a writer is allowed to remove or replace.
-fn is_store_name(name: &str) -> bool {
-    name == MANIFEST
-        || name == LOCK
-        || name == SCENE_FILE
-        || name.starts_with("MANIFEST.tmp")
-        || is_generation_dir(name)
-}
-
-fn take_lock(dir: &Path) -> Result<File> {
-    let p = dir.join(LOCK);
-    let f = fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&p)
-        .at(&p)?;
-    match f.try_lock() {
-        Ok(()) => Ok(f),
-        Err(fs::TryLockError::WouldBlock) => Err(Error::usage(format!(
-            "{}: another meshlight process is writing this store",
-            dir.display()
-        ))),
-        Err(fs::TryLockError::Error(e)) => Err(Error::io(&p, e)),
+/// Check that each component of the relative folder `rel` under `dir` is a real folder, not a link.
+fn check_folders(dir: &Path, rel: &str) -> Result<()> {
+    let mut p = dir.to_path_buf();
+    for c in rel.split('/') {
+        p.push(c);
+        safefs::expect_dir(&p)?;
     }
+    Ok(())
 }
 
 /// fsync a directory so that the names created in it are durable.

@@ -12,13 +12,17 @@ use crate::error::{IoContext, Result};
 
 /// Memory-map `path` for reading.
 pub fn map_file(path: &Path) -> Result<Mmap> {
-    let file = File::open(path).at(path)?;
+    map_open(&File::open(path).at(path)?, path)
+}
+
+/// Memory-map the open file `file` (opened from `path`) for reading.
+pub fn map_open(file: &File, path: &Path) -> Result<Mmap> {
     // SAFETY: the mapping is only ever read. Store files are written once, fsynced, and only then listed
     // by a manifest; nothing writes to a listed file afterwards, so their bytes do not change while
     // mapped (and checksums catch a file changed behind our back before it is decoded). Input scene files
     // are the user's, which meshlight never writes; if another program truncated one while mapped, reading
     // the lost pages would raise SIGBUS, the accepted risk of mapping an input file.
-    unsafe { Mmap::map(&file) }.at(path)
+    unsafe { Mmap::map(file) }.at(path)
 }
 
 /// Drop the pages of `map[start..end]` from the resident set once they have been processed, so that
