@@ -71,6 +71,44 @@ impl DemoReport {
     }
 }
 
+/// The file that marks a folder as the demo's output: only such a folder (or a new or empty one) is
+/// written into, since the demo replaces its files there.
+pub const MARKER: &str = ".meshlight-demo";
+
+/// Make `dir` the demo's: create it, or take an empty one, or one an earlier demo marked; refuse any
+/// other folder, whose files are not ours to replace.
+fn claim_dir(dir: &Path) -> Result<()> {
+    let marker = dir.join(MARKER);
+    match std::fs::symlink_metadata(dir) {
+        Err(_) => std::fs::create_dir_all(dir).at(dir)?,
+        Ok(m) if !m.is_dir() => {
+            return Err(crate::Error::usage(format!(
+                "{}: exists and is not a folder; give the demo a new or empty folder",
+                dir.display()
+            )))
+        }
+        Ok(_) => {
+            let empty = std::fs::read_dir(dir).at(dir)?.next().is_none();
+            let marked = std::fs::symlink_metadata(&marker).is_ok_and(|m| m.is_file());
+            if !empty && !marked {
+                return Err(crate::Error::usage(format!(
+                    "{}: is not empty and not an earlier demo's output (no {MARKER}); give the demo a new or \
+                     empty folder",
+                    dir.display()
+                )));
+            }
+        }
+    }
+    if std::fs::symlink_metadata(&marker).is_err() {
+        std::fs::write(
+            &marker,
+            b"meshlight demo output: `meshlight demo` replaces the files in this folder\n",
+        )
+        .at(&marker)?;
+    }
+    Ok(())
+}
+
 /// Run the demo into `dir` (created if needed; earlier demo files in it are replaced).
 pub fn run(dir: &Path, memory_limit: u64, quiet: bool) -> Result<DemoReport> {
     run_with(dir, Figure1Light::Point, memory_limit, quiet)
@@ -79,7 +117,7 @@ pub fn run(dir: &Path, memory_limit: u64, quiet: bool) -> Result<DemoReport> {
 /// [`run`] with the figure-1 scene lit by `light` (the demo's is a point light; the area light gives the
 /// caster a penumbra).
 pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool) -> Result<DemoReport> {
-    std::fs::create_dir_all(dir).at(dir)?;
+    claim_dir(dir)?;
     let scene = dir.join("scene.glb");
     let staging = dir.join("generated.store");
     let recipe = Recipe::Figure1 {
@@ -93,6 +131,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
         &ExportOptions {
             generation: None,
             quiet,
+            force: false,
         },
     )?;
     std::fs::remove_dir_all(&staging).at(&staging)?;

@@ -195,6 +195,9 @@ enum Command {
         /// Generation to export: a number or `latest`.
         #[arg(long, default_value = "latest", value_name = "N|latest")]
         generation: String,
+        /// Replace a .bin or .mtl beside OUT that an export of meshlight did not write.
+        #[arg(long)]
+        force: bool,
     },
     /// Reduce every mesh of the imported scene by quadric decimation into the proxy generation, with the
     /// collapse histories that map it back to the originals.
@@ -441,7 +444,12 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             }
             Ok(if r.failed_meshes.is_empty() { 0 } else { 1 })
         }
-        Command::Export { store, out, generation } => {
+        Command::Export {
+            store,
+            out,
+            generation,
+            force,
+        } => {
             let generation = parse_generation(generation)?;
             let s = Store::open(store)?;
             let r = export::export(
@@ -450,6 +458,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 &ExportOptions {
                     generation,
                     quiet: g.quiet,
+                    force: *force,
                 },
             )?;
             if g.json {

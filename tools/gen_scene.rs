@@ -170,6 +170,7 @@ fn run(recipe: &Recipe, o: &Output) -> Result<()> {
         &ExportOptions {
             generation: None,
             quiet: o.quiet,
+            force: false,
         },
     )?;
     print(o, &summary, Some(&report))

@@ -50,6 +50,7 @@ pub fn export(
     report.vertices = plan.meshes.iter().map(|m| m.meta.vertex_count).sum();
     report.triangles = plan.meshes.iter().map(|m| m.meta.triangle_count).sum();
     report.instances = root.nodes.iter().filter(|n| n.mesh.is_some()).count() as u64;
+    super::check_disk(out, plan.bin_len)?;
     if binary {
         let json = serialize(out, &root, false)?;
         let json_len = json.len().next_multiple_of(4) as u64;
@@ -665,6 +666,32 @@ fn camera(c: &scene::Camera) -> json::Camera {
 }
 
 /// Percent-encode a file name for a relative URI (RFC 3986: everything but unreserved characters).
+/// Whether the `.gltf` at `gltf` was written by meshlight and names `bin` (a file beside it) as a buffer:
+/// then `bin` is an earlier export's, which a new export of the same name may replace.
+pub(crate) fn names_as_buffer(gltf: &Path, bin: &Path) -> bool {
+    /// Our `.gltf` files hold the scene graph only; a larger one is not ours.
+    const MAX_JSON: u64 = 256 << 20;
+    let Some(name) = bin.file_name().map(|n| percent_encode(&n.to_string_lossy())) else {
+        return false;
+    };
+    if !std::fs::metadata(gltf).is_ok_and(|m| m.is_file() && m.len() <= MAX_JSON) {
+        return false;
+    }
+    let Ok(v) = std::fs::read(gltf).map(|b| serde_json::from_slice::<serde_json::Value>(&b)) else {
+        return false;
+    };
+    let Ok(v) = v else {
+        return false;
+    };
+    let ours = v["asset"]["generator"]
+        .as_str()
+        .is_some_and(|g| g.starts_with("meshlight"));
+    let named = v["buffers"]
+        .as_array()
+        .is_some_and(|b| b.iter().any(|b| b["uri"].as_str() == Some(name.as_str())));
+    ours && named
+}
+
 fn percent_encode(name: &str) -> String {
     let mut s = String::with_capacity(name.len());
     for b in name.bytes() {

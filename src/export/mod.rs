@@ -26,6 +26,8 @@ pub struct ExportOptions {
     pub generation: Option<u32>,
     /// No progress bar.
     pub quiet: bool,
+    /// Replace a `.bin` or `.mtl` beside the output that meshlight did not write.
+    pub force: bool,
 }
 
 /// What an export wrote.
@@ -45,6 +47,14 @@ pub struct ExportReport {
 /// Export a generation of `store` to `out`; the format follows the extension of `out`.
 pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportReport> {
     let format = Format::of(out)?;
+    if crate::util::is_within(out, store.dir()) {
+        return Err(Error::usage(format!(
+            "{}: lies inside the store {}; export somewhere else",
+            out.display(),
+            store.dir().display()
+        )));
+    }
+    check_sidecar(out, opts.force)?;
     let generation = store.generation(opts.generation)?;
     let missing = store.missing_meshes(generation);
     if let Some((mesh, why)) = missing.first() {
@@ -73,6 +83,61 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
         .map(|f| std::fs::metadata(f).map(|m| m.len()).at(f))
         .sum::<Result<u64>>()?;
     Ok(report)
+}
+
+/// The file an export to `out` writes beside it: the `.bin` of a `.gltf`, the `.mtl` of an `.obj`.
+pub fn sidecar(out: &Path) -> Option<PathBuf> {
+    match Format::of(out).ok()? {
+        Format::Gltf => Some(out.with_extension("bin")),
+        Format::Obj => Some(out.with_extension("mtl")),
+        Format::Glb | Format::Ply => None,
+    }
+}
+
+/// Refuse to replace a sidecar file that an earlier export of meshlight did not write: the user named
+/// `out`, not the file beside it. Ours is an `.mtl` that starts with our header, or a `.bin` that the
+/// `.gltf` at `out`, written by meshlight, names as its buffer.
+fn check_sidecar(out: &Path, force: bool) -> Result<()> {
+    let Some(side) = sidecar(out) else {
+        return Ok(());
+    };
+    if force || std::fs::symlink_metadata(&side).is_err() {
+        return Ok(());
+    }
+    let ours = match side.extension().and_then(|e| e.to_str()) {
+        Some("mtl") => {
+            let mut head = [0u8; 64];
+            let n = std::fs::File::open(&side)
+                .and_then(|mut f| std::io::Read::read(&mut f, &mut head))
+                .unwrap_or(0);
+            head[..n].starts_with(obj::HEADER.as_bytes())
+        }
+        _ => gltf::names_as_buffer(out, &side),
+    };
+    if ours {
+        return Ok(());
+    }
+    Err(Error::usage(format!(
+        "{}: exists and was not written by an export of meshlight to {}; writing {} would replace it \
+         (move it away, choose another output name, or pass --force)",
+        side.display(),
+        out.display(),
+        out.display()
+    )))
+}
+
+/// Refuse an export that the disk cannot hold: `needed` bytes (an estimate) against the space free
+/// beside `out`, before anything is written.
+pub(crate) fn check_disk(out: &Path, needed: u64) -> Result<()> {
+    match crate::util::free_disk_bytes(out) {
+        Some(free) if needed > free => Err(Error::usage(format!(
+            "{}: the export needs about {} and the disk holding it has {} free",
+            out.display(),
+            crate::util::human_bytes(needed),
+            crate::util::human_bytes(free)
+        ))),
+        _ => Ok(()),
+    }
 }
 
 /// A file written under a temporary name in the same directory and renamed into place by `commit`.

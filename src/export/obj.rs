@@ -111,6 +111,14 @@ fn mtl_text(name: &str, m: &Material) -> Vec<u8> {
     b
 }
 
+/// The first line of every file this exporter writes: how an export knows an `.mtl` as its own.
+pub(crate) const HEADER: &str = "# written by meshlight\n";
+
+/// Bytes of an OBJ line of one position, normal or texture coordinate (three or two shortest-form floats
+/// of about 9 characters) and of one face line: an estimate for the disk check, not a bound.
+const OBJ_VERTEX_LINE_BYTES: u64 = 30;
+const OBJ_FACE_LINE_BYTES: u64 = 24;
+
 /// Write `generation` of `store` to `out` (and the MTL file beside it).
 pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Progress) -> Result<ExportReport> {
     let items = instances(store, generation)?;
@@ -120,11 +128,19 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
         .map(|n| n.to_string_lossy().into_owned())
         .ok_or_else(|| Error::usage(format!("{}: not a file name", out.display())))?;
     let mut report = ExportReport::default();
+    let lines: u64 = items
+        .iter()
+        .map(|i| {
+            let streams = 1 + u64::from(i.meta.has_normals) + u64::from(i.meta.has_uvs);
+            i.meta.vertex_count * streams * OBJ_VERTEX_LINE_BYTES + i.meta.triangle_count * OBJ_FACE_LINE_BYTES
+        })
+        .sum();
+    super::check_disk(out, lines)?;
 
     let mut mat_names = Names::default();
     mat_names.0.insert("(null)".into());
     let mut mtl = OutFile::create(&mtl_path)?;
-    mtl.writer().write_all(b"# written by meshlight\n\n").at(&mtl_path)?;
+    mtl.writer().write_all(format!("{HEADER}\n").as_bytes()).at(&mtl_path)?;
     let mut names: Vec<String> = Vec::new();
     for (i, m) in store.scene().materials.iter().enumerate() {
         let n = mat_names.unique(
@@ -139,7 +155,7 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
 
     let mut obj = OutFile::create(out)?;
     obj.writer()
-        .write_all(format!("# written by meshlight\nmtllib {mtl_name}\n").as_bytes())
+        .write_all(format!("{HEADER}mtllib {mtl_name}\n").as_bytes())
         .at(out)?;
     let mut obj_names = Names::default();
     // Indices of the first vertex, texture coordinate and normal of the next object (1-based).

@@ -106,6 +106,8 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
         ));
     }
 
+    let stride = 12 + if normals { 12 } else { 0 } + if uvs { 8 } else { 0 };
+    super::check_disk(out, vertices * stride + triangles * 13)?;
     let mut f = OutFile::create(out)?;
     let mut header = String::new();
     header.push_str("ply\nformat binary_little_endian 1.0\ncomment written by meshlight\n");

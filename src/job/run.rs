@@ -180,6 +180,49 @@ impl Options {
         }
         crate::ingest::Format::of(&self.scene)?;
         crate::ingest::Format::of(&self.out)?;
+        self.check_paths()
+    }
+
+    /// meshlight never writes over its input: no output file (nor the `.bin` or `.mtl` beside it), job
+    /// directory or report directory may be the scene or contain it, and no output may go into the store.
+    fn check_paths(&self) -> Result<()> {
+        use crate::util::{is_within, resolved};
+        let scene = std::fs::canonicalize(&self.scene).at(&self.scene)?;
+        let job = self.job_dir();
+        let store = job.join("store");
+        let refuse = |what: &str, p: &Path, why: &str| {
+            Err(Error::usage(format!(
+                "{}: the {what} {why}; meshlight never writes over its input or into its store",
+                p.display()
+            )))
+        };
+        for out in std::iter::once(self.out.clone()).chain(crate::export::sidecar(&self.out)) {
+            if resolved(&out) == scene {
+                return refuse("output", &out, &format!("is the scene {}", self.scene.display()));
+            }
+            if is_within(&out, &store) || is_within(&store, &out) {
+                return refuse(
+                    "output",
+                    &out,
+                    &format!("lies inside the job's store {}", store.display()),
+                );
+            }
+        }
+        let dirs = std::iter::once(("job directory", &job)).chain(self.report.iter().map(|r| ("report directory", r)));
+        for (what, dir) in dirs {
+            if is_within(&scene, dir) {
+                return refuse(what, dir, &format!("is or contains the scene {}", self.scene.display()));
+            }
+        }
+        if let Some(r) = &self.report {
+            if is_within(r, &store) || is_within(&store, r) {
+                return refuse(
+                    "report directory",
+                    r,
+                    &format!("overlaps the job's store {}", store.display()),
+                );
+            }
+        }
         Ok(())
     }
 }
@@ -236,9 +279,20 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     let started = Instant::now();
     opts.check()?;
     let job = opts.job_dir();
-    std::fs::create_dir_all(&job).at(&job)?;
-    let plan = opts.plan()?;
     let plan_path = job.join("plan.json");
+    if std::fs::symlink_metadata(&job).is_ok() && std::fs::symlink_metadata(&plan_path).is_err() {
+        let empty = std::fs::read_dir(&job).at(&job)?.next().is_none();
+        if !empty {
+            return Err(Error::usage(format!(
+                "{}: exists and is not a meshlight job (it has no plan.json); give a new or empty --job directory",
+                job.display()
+            )));
+        }
+    }
+    std::fs::create_dir_all(&job).at(&job)?;
+    // One process at a time runs a job: a second one would remove the first one's scratch files.
+    let _lock = take_job_lock(&job)?;
+    let plan = opts.plan()?;
     if plan_path.exists() {
         let text = std::fs::read_to_string(&plan_path).at(&plan_path)?;
         let old: Plan =
@@ -442,6 +496,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
             &ExportOptions {
                 generation: Some(latest),
                 quiet: opts.quiet,
+                force: false,
             },
         )?;
         let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();
@@ -463,6 +518,27 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     }
     report.seconds = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// Name of the job's lock file, held (advisory lock) by the one process that runs the job.
+pub const JOB_LOCK: &str = "LOCK";
+
+fn take_job_lock(job: &Path) -> Result<std::fs::File> {
+    let p = job.join(JOB_LOCK);
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&p)
+        .at(&p)?;
+    match f.try_lock() {
+        Ok(()) => Ok(f),
+        Err(std::fs::TryLockError::WouldBlock) => Err(Error::usage(format!(
+            "{}: busy: another meshlight process is running this job",
+            job.display()
+        ))),
+        Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&p, e)),
+    }
 }
 
 /// Ids of the generations a stage made, oldest first.

@@ -74,6 +74,57 @@ impl Progress {
     }
 }
 
+/// `path` made absolute with every existing part resolved (links followed, `..` applied), so that two
+/// spellings of one place compare equal even when the last parts do not exist yet.
+pub fn resolved(path: &std::path::Path) -> std::path::PathBuf {
+    use std::path::{Component, PathBuf};
+    let abs = if path.is_absolute() {
+        path.to_path_buf()
+    } else {
+        std::env::current_dir().unwrap_or_default().join(path)
+    };
+    // Canonicalise the longest prefix that exists, then apply the rest lexically.
+    let comps: Vec<Component> = abs.components().collect();
+    for split in (0..=comps.len()).rev() {
+        let head: PathBuf = comps[..split].iter().collect();
+        if let Ok(mut p) = std::fs::canonicalize(&head) {
+            for c in &comps[split..] {
+                match c {
+                    Component::ParentDir => {
+                        p.pop();
+                    }
+                    Component::CurDir => {}
+                    c => p.push(c),
+                }
+            }
+            return p;
+        }
+    }
+    abs
+}
+
+/// Whether `inner` is `outer` or lies inside it (both [`resolved`] first).
+pub fn is_within(inner: &std::path::Path, outer: &std::path::Path) -> bool {
+    resolved(inner).starts_with(resolved(outer))
+}
+
+/// Bytes free for an unprivileged writer on the file system holding `path` (its nearest existing
+/// ancestor), if the system says.
+pub fn free_disk_bytes(path: &std::path::Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let mut p = resolved(path);
+    while !p.exists() {
+        if !p.pop() {
+            return None;
+        }
+    }
+    let c = std::ffi::CString::new(p.as_os_str().as_bytes()).ok()?;
+    // SAFETY: `c` is a valid NUL-terminated path and `st` a properly sized, writable statvfs.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    (rc == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
+}
+
 /// Parse a memory size such as `512MiB`, `2GiB`, `1.5G`, `1000000` (bytes).
 pub fn parse_size(s: &str) -> Result<u64, String> {
     let t = s.trim();

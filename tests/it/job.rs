@@ -44,6 +44,7 @@ fn small_scene(dir: &Path, detail: u32) -> PathBuf {
         &meshlight::export::ExportOptions {
             generation: None,
             quiet: true,
+            force: false,
         },
     )
     .unwrap();

@@ -4,4 +4,5 @@ mod cli;
 mod job;
 mod predecimate;
 mod roundtrip;
+mod safety_cli;
 mod store;
