@@ -108,10 +108,17 @@ pub fn is_within(inner: &std::path::Path, outer: &std::path::Path) -> bool {
     resolved(inner).starts_with(resolved(outer))
 }
 
+/// Name of the environment variable that stands in for the free disk space (bytes), so that tests can
+/// see a full disk without filling one.
+pub const TEST_FREE_DISK: &str = "MESHLIGHT_TEST_FREE_DISK";
+
 /// Bytes free for an unprivileged writer on the file system holding `path` (its nearest existing
 /// ancestor), if the system says.
 pub fn free_disk_bytes(path: &std::path::Path) -> Option<u64> {
     use std::os::unix::ffi::OsStrExt;
+    if let Some(n) = std::env::var(TEST_FREE_DISK).ok().and_then(|v| v.parse().ok()) {
+        return Some(n);
+    }
     let mut p = resolved(path);
     while !p.exists() {
         if !p.pop() {

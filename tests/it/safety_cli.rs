@@ -398,3 +398,27 @@ fn an_interrupted_export_leaves_no_temporary_file() {
         .collect();
     assert!(left.is_empty(), "left behind: {left:?}");
 }
+
+#[test]
+fn an_export_the_disk_cannot_hold_is_refused_before_it_starts() {
+    let d = tempfile::tempdir().unwrap();
+    let store = d.path().join("st");
+    import(Path::new(FANDISK), &store);
+    for ext in ["ply", "obj", "glb", "gltf"] {
+        let out = d.path().join(format!("flat.{ext}"));
+        let o = meshlight()
+            .arg("export")
+            .arg(&store)
+            .arg(&out)
+            .env(meshlight::util::TEST_FREE_DISK, "100000")
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{ext}: {}", stderr(&o));
+        assert!(stderr(&o).contains("the export needs about"), "{}", stderr(&o));
+        let left: Vec<_> = std::fs::read_dir(d.path())
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name() != "st")
+            .collect();
+        assert!(left.is_empty(), "{ext}: {left:?}");
+    }
+}
