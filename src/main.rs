@@ -381,6 +381,16 @@ fn restore_sigpipe() {
     }
 }
 
+/// A batch goes on without a mesh that failed, and says so on stderr as well as in its report (which a
+/// script may send elsewhere): `(name, stop reason)` of each mesh, those that failed printed.
+fn list_failed<'a>(meshes: impl Iterator<Item = (&'a str, &'a str)>) {
+    for (name, stop) in meshes {
+        if let Some(why) = stop.strip_prefix("failed: ") {
+            eprintln!("meshlight: mesh '{name}' failed: {why}");
+        }
+    }
+}
+
 fn parse_generation(s: &str) -> Result<Option<u32>, Error> {
     match s {
         "latest" => Ok(None),
@@ -496,6 +506,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 },
             )?;
             print_report(g.json, &r, || r.text())?;
+            list_failed(r.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             Ok(if r.failed == 0 { 0 } else { 1 })
         }
         Command::Render {
@@ -660,6 +671,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 },
             )?;
             print_report(g.json, &r, || r.text())?;
+            list_failed(r.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             Ok(if r.failed == 0 { 0 } else { 1 })
         }
         Command::Refine {
@@ -698,6 +710,9 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 for p in &r {
                     print!("{}", p.reduce.text());
                 }
+            }
+            for p in &r {
+                list_failed(p.reduce.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             }
             Ok(if r.iter().all(|p| p.reduce.failed == 0) { 0 } else { 1 })
         }
@@ -741,6 +756,9 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             })?;
             let failed = r.reduce.iter().chain(&r.refine).map(|x| x.failed).sum::<u64>();
             print_report(g.json, &r, || r.text())?;
+            for x in r.reduce.iter().chain(&r.refine) {
+                list_failed(x.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
+            }
             Ok(if failed == 0 { 0 } else { 1 })
         }
         Command::Info { store, verify } => {

@@ -273,6 +273,12 @@ fn a_generation_with_failed_meshes_is_never_latest_nor_exported() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    // Listed on stderr as well as in the report.
+    assert!(
+        stderr(&o).contains("mesh 'fandisk' failed: mesh 'fandisk' needs"),
+        "{}",
+        stderr(&o)
+    );
     let out = d.path().join("x.glb");
     let o = meshlight()
         .arg("export")
