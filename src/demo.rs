@@ -193,3 +193,36 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
         modes,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_demo_claims_new_empty_and_its_own_folders_only() {
+        let d = tempfile::tempdir().unwrap();
+        let new = d.path().join("new");
+        claim_dir(&new).unwrap();
+        assert!(new.join(MARKER).is_file());
+        // Its own, with earlier outputs in it.
+        std::fs::write(new.join("scene.glb"), b"earlier demo").unwrap();
+        claim_dir(&new).unwrap();
+        let empty = d.path().join("empty");
+        std::fs::create_dir(&empty).unwrap();
+        claim_dir(&empty).unwrap();
+        let users = d.path().join("users");
+        std::fs::create_dir(&users).unwrap();
+        std::fs::write(users.join("scene.glb"), b"mine").unwrap();
+        assert!(claim_dir(&users).is_err());
+        assert!(!users.join(MARKER).exists());
+        let file = d.path().join("file");
+        std::fs::write(&file, b"x").unwrap();
+        assert!(claim_dir(&file).is_err());
+        // A marker that is a link is not a marker.
+        let linked = d.path().join("linked");
+        std::fs::create_dir(&linked).unwrap();
+        std::fs::write(linked.join("notes"), b"mine").unwrap();
+        std::os::unix::fs::symlink(new.join(MARKER), linked.join(MARKER)).unwrap();
+        assert!(claim_dir(&linked).is_err());
+    }
+}
