@@ -180,6 +180,49 @@ impl Options {
         }
         crate::ingest::Format::of(&self.scene)?;
         crate::ingest::Format::of(&self.out)?;
+        self.check_paths()
+    }
+
+    /// meshlight never writes over its input: no output file (nor the `.bin` or `.mtl` beside it), job
+    /// directory or report directory may be the scene or contain it, and no output may go into the store.
+    fn check_paths(&self) -> Result<()> {
+        use crate::util::{is_within, resolved};
+        let scene = std::fs::canonicalize(&self.scene).at(&self.scene)?;
+        let job = self.job_dir();
+        let store = job.join("store");
+        let refuse = |what: &str, p: &Path, why: &str| {
+            Err(Error::usage(format!(
+                "{}: the {what} {why}; meshlight never writes over its input or into its store",
+                p.display()
+            )))
+        };
+        for out in std::iter::once(self.out.clone()).chain(crate::export::sidecar(&self.out)) {
+            if resolved(&out) == scene {
+                return refuse("output", &out, &format!("is the scene {}", self.scene.display()));
+            }
+            if is_within(&out, &store) || is_within(&store, &out) {
+                return refuse(
+                    "output",
+                    &out,
+                    &format!("lies inside the job's store {}", store.display()),
+                );
+            }
+        }
+        let dirs = std::iter::once(("job directory", &job)).chain(self.report.iter().map(|r| ("report directory", r)));
+        for (what, dir) in dirs {
+            if is_within(&scene, dir) {
+                return refuse(what, dir, &format!("is or contains the scene {}", self.scene.display()));
+            }
+        }
+        if let Some(r) = &self.report {
+            if is_within(r, &store) || is_within(&store, r) {
+                return refuse(
+                    "report directory",
+                    r,
+                    &format!("overlaps the job's store {}", store.display()),
+                );
+            }
+        }
         Ok(())
     }
 }
@@ -223,26 +266,6 @@ fn plan_differences(old: &Plan, new: &Plan) -> Vec<String> {
         .collect()
 }
 
-/// Remove the temporary files that an interrupted write of `path` (an [`crate::export::OutFile`]) left.
-fn remove_stale_temporaries(path: &Path) {
-    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
-        return;
-    };
-    let dir = if dir.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        dir
-    };
-    let prefix = format!(".{}.tmp", name.to_string_lossy());
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        for e in entries.flatten() {
-            if e.file_name().to_string_lossy().starts_with(&prefix) {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    }
-}
-
 /// Marks the export done: the output and its size.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct Done {
@@ -256,9 +279,20 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     let started = Instant::now();
     opts.check()?;
     let job = opts.job_dir();
-    std::fs::create_dir_all(&job).at(&job)?;
-    let plan = opts.plan()?;
     let plan_path = job.join("plan.json");
+    if std::fs::symlink_metadata(&job).is_ok() && std::fs::symlink_metadata(&plan_path).is_err() {
+        let empty = std::fs::read_dir(&job).at(&job)?.next().is_none();
+        if !empty {
+            return Err(Error::usage(format!(
+                "{}: exists and is not a meshlight job (it has no plan.json); give a new or empty --job directory",
+                job.display()
+            )));
+        }
+    }
+    std::fs::create_dir_all(&job).at(&job)?;
+    // One process at a time runs a job: a second one would remove the first one's scratch files.
+    let _lock = take_job_lock(&job)?;
+    let plan = opts.plan()?;
     if plan_path.exists() {
         let text = std::fs::read_to_string(&plan_path).at(&plan_path)?;
         let old: Plan =
@@ -280,12 +314,12 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     let store_dir = job.join("store");
     let pictures = job.join("pictures");
     std::fs::create_dir_all(&pictures).at(&pictures)?;
-    remove_stale_temporaries(&plan_path);
-    remove_stale_temporaries(&job.join("done.json"));
-    remove_stale_temporaries(&opts.out);
+    crate::util::scratch::remove_stale_files(&plan_path);
+    crate::util::scratch::remove_stale_files(&job.join("done.json"));
+    crate::util::scratch::remove_stale_files(&opts.out);
     if let Some(dir) = &opts.report {
         for name in crate::report::FILES {
-            remove_stale_temporaries(&dir.join(name));
+            crate::util::scratch::remove_stale_files(&dir.join(name));
         }
     }
 
@@ -328,16 +362,14 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     }
     checkpoint("import");
 
+    // Every mesh must fit the memory limit in every stage before any is run: a stage that failed a mesh
+    // for memory would leave a generation the job cannot build on, and the limit would decide results.
+    if find_stage(&store_dir, "reduce")?.is_empty() {
+        check_meshes_fit(&store_dir, opts)?;
+    }
+
     // Predecimate.
-    let find = |stage: &str| -> Result<Vec<u32>> {
-        let s = Store::open(&store_dir)?;
-        Ok(s.manifest()
-            .generations
-            .iter()
-            .filter(|g| g.stage == stage)
-            .map(|g| g.id)
-            .collect())
-    };
+    let find = |stage: &str| find_stage(&store_dir, stage);
     let proxy = match find("predecimate")?.first() {
         Some(&id) => {
             // The proxy's size follows the memory limit when the final reduction would not fit it, and
@@ -464,6 +496,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
             &ExportOptions {
                 generation: Some(latest),
                 quiet: opts.quiet,
+                force: false,
             },
         )?;
         let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();
@@ -485,6 +518,78 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     }
     report.seconds = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// Name of the job's lock file, held (advisory lock) by the one process that runs the job.
+pub const JOB_LOCK: &str = "LOCK";
+
+fn take_job_lock(job: &Path) -> Result<std::fs::File> {
+    let p = job.join(JOB_LOCK);
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&p)
+        .at(&p)?;
+    match f.try_lock() {
+        Ok(()) => Ok(f),
+        Err(std::fs::TryLockError::WouldBlock) => Err(Error::usage(format!(
+            "{}: busy: another meshlight process is running this job",
+            job.display()
+        ))),
+        Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&p, e)),
+    }
+}
+
+/// Ids of the generations a stage made, oldest first.
+fn find_stage(store_dir: &Path, stage: &str) -> Result<Vec<u32>> {
+    let s = Store::open(store_dir)?;
+    Ok(s.manifest()
+        .generations
+        .iter()
+        .filter(|g| g.stage == stage)
+        .map(|g| g.id)
+        .collect())
+}
+
+/// Refuse, before any stage runs, a scene whose meshes do not each fit the memory limit in the
+/// pre-decimation and in the reduction (with the proxy's importance), naming the mesh that needs the
+/// most. Nothing is committed, so a rerun with a larger limit goes on from the import.
+fn check_meshes_fit(store_dir: &Path, opts: &Options) -> Result<()> {
+    let s = Store::open(store_dir)?;
+    let g0 = s.generation(Some(0))?;
+    let proxy_reduction =
+        proxy_target(store_dir, opts)?.reduction(predecimate::reducible_vertices(g0, opts.vertex_threshold))?;
+    let keep = 1.0 - proxy_reduction;
+    let mut over: Vec<(u64, u32)> = Vec::new();
+    for e in g0
+        .meshes
+        .iter()
+        .filter(|e| predecimate::is_reducible(e, opts.vertex_threshold))
+    {
+        let source = (opts.mode != Mode::Geometric).then(|| {
+            let v = (e.vertex_count as f64 * keep).ceil() as u64;
+            (v, (e.triangle_count as f64 * keep).ceil() as u64)
+        });
+        let need = predecimate::working_set(e.vertex_count, e.triangle_count).max(reduce::mesh_working_set(e, source));
+        if need > opts.memory_limit {
+            over.push((need, e.mesh));
+        }
+    }
+    over.sort_unstable_by(|a, b| b.cmp(a));
+    let Some(&(needed, mesh)) = over.first() else {
+        return Ok(());
+    };
+    let name = s.scene().meshes.get(mesh as usize).map_or("", |m| m.name.as_str());
+    let more = match over.len() {
+        1 => String::new(),
+        n => format!(" (the largest of {n} meshes over the limit)"),
+    };
+    Err(Error::Memory {
+        what: format!("mesh {mesh} '{name}'{more}"),
+        needed,
+        limit: opts.memory_limit,
+    })
 }
 
 /// The pre-decimation's target: the final reduction (ALGORITHM.md section 2), or more where the proxy at

@@ -4,5 +4,6 @@ mod cli;
 mod job;
 mod predecimate;
 mod roundtrip;
+mod safety_cli;
 mod safety_store;
 mod store;
