@@ -13,6 +13,8 @@
 //! fallback's gap between its two renames, where `X` is missing and the old store is whole at
 //! `.X.replaced`; the next command that opens `X` (reader or writer) renames it back ([`recover`]). What
 //! is left beside `X` (a staging or a `.replaced` whose lock nobody holds) is removed by the next writer.
+//! An import stopped by SIGINT, SIGTERM or SIGHUP removes its staging on the way out
+//! ([`crate::util::scratch`]).
 //!
 //! Nothing is ever removed that is not provably meshlight's: only regular files and folders with the
 //! store's own names (see [`our_entries`]), never through a link, and a folder holding anything else
@@ -27,6 +29,7 @@ use super::manifest::Manifest;
 use super::safefs::{self as sfs, Dir, LockError};
 use super::{LOCK, MANIFEST, SCENE_FILE};
 use crate::error::{Error, IoContext, Result};
+use crate::util::scratch;
 
 /// Whether `name` is a generation folder's: `g` and at least four digits.
 pub fn is_generation_dir(name: &str) -> bool {
@@ -347,6 +350,9 @@ pub fn check_destination(scene: &Path, dst: &Path, force: bool) -> Result<Destin
 pub struct Staging {
     path: PathBuf,
     lock: File,
+    /// Removes the staging on SIGINT/SIGTERM/SIGHUP or if it is dropped unfinished (an unwinding panic);
+    /// disarmed once the staging is moved into place or discarded.
+    guard: Option<scratch::Guard>,
 }
 
 impl Staging {
@@ -400,7 +406,8 @@ impl Staging {
                 )),
                 e => e,
             })?;
-            return Ok(Staging { path, lock });
+            let guard = Some(scratch::Guard::dir(&path));
+            return Ok(Staging { path, lock, guard });
         }
         Err(busy(dst, "other imports keep replacing its staging"))
     }
@@ -417,14 +424,21 @@ impl Staging {
 
     /// Remove the staging (after a failed import). Best effort: what is left is stale, and the next
     /// import of the same store removes it.
-    pub fn discard(self) {
+    pub fn discard(mut self) {
+        self.disarm();
         let _ = remove_whole(&self.path);
         let _ = sync_parent(&self.path);
     }
 
+    fn disarm(&mut self) {
+        if let Some(g) = self.guard.take() {
+            g.disarm();
+        }
+    }
+
     /// Move the finished store into place at `dst` (module docs), checking the destination again (it may
     /// have changed during the import). On error the destination is as it was.
-    pub fn commit(self, scene: &Path, dst: &Path, force: bool) -> Result<()> {
+    pub fn commit(mut self, scene: &Path, dst: &Path, force: bool) -> Result<()> {
         match self.commit_inner(scene, dst, force) {
             Ok(()) => Ok(()),
             Err(e) => {
@@ -434,12 +448,14 @@ impl Staging {
         }
     }
 
-    fn commit_inner(&self, scene: &Path, dst: &Path, force: bool) -> Result<()> {
+    fn commit_inner(&mut self, scene: &Path, dst: &Path, force: bool) -> Result<()> {
         match check_destination(scene, dst, force)? {
             Destination::Missing | Destination::Empty => {
                 // rename(2) replaces an empty folder and fails on a non-empty one: a store that appeared
                 // meanwhile is never replaced without the checks above.
                 fs::rename(&self.path, dst).at(dst)?;
+                // The staging's name is free now (another import may take it): nothing to remove there.
+                self.disarm();
                 sync_parent(dst)
             }
             Destination::Store => self.replace(dst, true),
@@ -447,14 +463,16 @@ impl Staging {
     }
 
     /// Replace the store at `dst` by the staging: by one swap if `swap`, else by two renames.
-    fn replace(&self, dst: &Path, swap: bool) -> Result<()> {
+    fn replace(&mut self, dst: &Path, swap: bool) -> Result<()> {
         // No other writer is in the old store while it is replaced; its lock moves with it.
         let old_lock = lock(dst, "another meshlight process is writing this store")?;
         our_entries(dst)?;
         if swap && sfs::exchange(&self.path, dst)? {
             sync_parent(dst)?;
-            // The old store is now at the staging path, its lock still held by `old_lock`.
+            // The old store is now at the staging path, its lock still held by `old_lock` (a signal
+            // meanwhile removes it through the guard: it is the replaced store).
             let _ = remove_whole(&self.path);
+            self.disarm();
             drop(old_lock);
             return sync_parent(dst);
         }
@@ -472,6 +490,7 @@ impl Staging {
             back.at(dst)?;
             return Err(Error::io(dst, e));
         }
+        self.disarm();
         sync_parent(dst)?;
         let _ = remove_whole(&replaced);
         drop(old_lock);
@@ -526,7 +545,7 @@ mod tests {
             let tmp = tempfile::tempdir().unwrap();
             let dst = tmp.path().join("st");
             fill(Store::create(&dst, scene("old"), false).unwrap());
-            let staging = Staging::acquire(&dst).unwrap();
+            let mut staging = Staging::acquire(&dst).unwrap();
             fill(Store::create_staged(&staging, scene("new")).unwrap());
             staging.replace(&dst, swap).unwrap();
             drop(staging);

@@ -451,6 +451,46 @@ fn a_staging_that_holds_foreign_files_or_is_a_link_is_left_alone() {
     assert_eq!(snapshot(tmp.path()), before);
 }
 
+#[test]
+fn an_import_stopped_by_a_signal_removes_its_staging() {
+    let tmp = tempfile::tempdir().unwrap();
+    let st = tmp.path().join("st");
+    import_ok(&data("fandisk.obj"), &st);
+    let before = snapshot(&st);
+    // Another writer holds the store, so the import waits at its commit with the staging complete; it
+    // is stopped there. (If it gave up as busy before the signal came, try again.)
+    let lock = fs::OpenOptions::new().write(true).open(st.join("LOCK")).unwrap();
+    lock.try_lock().unwrap();
+    let staged = tmp.path().join(".st.importing").join("MANIFEST");
+    let mut stopped = false;
+    for _ in 0..5 {
+        let mut child = meshlight()
+            .arg("import")
+            .arg(data("obj-spot.obj"))
+            .arg(&st)
+            .arg("--force")
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let start = std::time::Instant::now();
+        while !staged.exists() && start.elapsed() < std::time::Duration::from_secs(30) {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        // SAFETY: kill(2) with the pid of our own child.
+        unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+        let code = child.wait().unwrap().code();
+        if code == Some(130) {
+            stopped = true;
+            break;
+        }
+        assert_eq!(code, Some(2), "the import either stops or reports busy");
+    }
+    assert!(stopped, "the import was never stopped at its commit");
+    drop(lock);
+    assert_eq!(snapshot(&st), before);
+    assert_eq!(siblings(tmp.path()), ["st"]);
+}
+
 // ---- case 5: info --verify reads every listed file -------------------------------------------------------
 
 fn store_with_history_and_importance(tmp: &Path) -> (PathBuf, String, String) {
