@@ -1,0 +1,86 @@
+//! The fuzz corpus replayed without libFuzzer: every file of `fuzz/corpus/TARGET/` (the seeds, and the
+//! minimised input of every finding, named `crash-*`) goes through the fuzz target's own entry point
+//! (`fuzz/harness.rs`), and each must give `Ok` or `Err`, never a panic. The seeds (`seed-*`) are valid
+//! files and must import or read without an error, so that they stay useful starting points.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::{Path, PathBuf};
+
+#[path = "../../fuzz/harness.rs"]
+mod harness;
+
+fn corpus(target: &str) -> Vec<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus").join(target);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_file())
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "{}: no corpus", dir.display());
+    files
+}
+
+/// Replay the corpus of `target`; returns how many files it holds.
+fn replay(target: &str) -> usize {
+    let entry = harness::TARGETS
+        .iter()
+        .find(|(n, _)| *n == target)
+        .map(|(_, f)| *f)
+        .expect("a target of fuzz/harness.rs");
+    let files = corpus(target);
+    let mut bad = Vec::new();
+    for f in &files {
+        let data = std::fs::read(f).unwrap();
+        let name = f.file_name().unwrap().to_string_lossy().into_owned();
+        match catch_unwind(AssertUnwindSafe(|| entry(&data))) {
+            Err(_) => bad.push(format!("{name}: panicked")),
+            // A whole-store seed names geometry files the input cannot hold: its `info --verify` fails.
+            Ok(Err(e)) if name.starts_with("seed-") && !name.contains("-store-") => {
+                bad.push(format!("{name}: a seed that does not read: {e}"))
+            }
+            Ok(_) => {}
+        }
+    }
+    assert!(bad.is_empty(), "fuzz corpus '{target}':\n{}", bad.join("\n"));
+    files.len()
+}
+
+#[test]
+fn fuzz_corpus_glb_imports_without_a_panic() {
+    replay("glb");
+}
+
+#[test]
+fn fuzz_corpus_gltf_imports_without_a_panic() {
+    replay("gltf");
+}
+
+#[test]
+fn fuzz_corpus_obj_imports_without_a_panic() {
+    replay("obj");
+}
+
+#[test]
+fn fuzz_corpus_ply_imports_without_a_panic() {
+    replay("ply");
+}
+
+#[test]
+fn fuzz_corpus_container_reads_without_a_panic() {
+    replay("container");
+}
+
+#[test]
+fn fuzz_harness_checksum_fixup_keeps_a_valid_file_valid() {
+    // The container target's bit that recomputes checksums must leave a good file's bytes as they are, or
+    // the fuzzer would never get past them to what they protect.
+    for f in corpus("container") {
+        let data = std::fs::read(&f).unwrap();
+        if data.get(1) == Some(&1) && data[0] != 5 {
+            let mut fixed = data[2..].to_vec();
+            harness::fix_checksums(&mut fixed);
+            assert!(fixed == data[2..], "{}: fixup changed a valid file", f.display());
+        }
+    }
+}
