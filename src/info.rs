@@ -138,13 +138,16 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
         };
         for e in &g.meshes {
             let inst = instances[e.mesh as usize];
-            gi.vertices += e.vertex_count;
-            gi.triangles += e.triangle_count;
-            gi.instanced_vertices += inst * e.vertex_count;
-            gi.instanced_triangles += inst * e.triangle_count;
-            gi.bytes_on_disk += e.file_bytes;
+            // Saturating: the counts are the manifest's, which a damaged store may give as anything.
+            let add = |sum: &mut u64, n: u64| *sum = sum.saturating_add(n);
+            add(&mut gi.vertices, e.vertex_count);
+            add(&mut gi.triangles, e.triangle_count);
+            add(&mut gi.instanced_vertices, inst.saturating_mul(e.vertex_count));
+            add(&mut gi.instanced_triangles, inst.saturating_mul(e.triangle_count));
+            add(&mut gi.bytes_on_disk, e.file_bytes);
             // Upper bound: positions + normals + uvs at 32 bytes a vertex, 12 bytes a triangle.
-            gi.bytes_in_memory += e.vertex_count * 32 + e.triangle_count * 12;
+            add(&mut gi.bytes_in_memory, e.vertex_count.saturating_mul(32));
+            add(&mut gi.bytes_in_memory, e.triangle_count.saturating_mul(12));
             let status = match &e.status {
                 MeshStatus::Ok => "ok".to_string(),
                 MeshStatus::Culled => {
