@@ -68,6 +68,7 @@ pub struct Sink {
     report: ImportReport,
     memory_limit: u64,
     progress: Progress,
+    quiet: bool,
 }
 
 impl Sink {
@@ -120,10 +121,12 @@ impl Sink {
         }
     }
 
-    /// Record a warning (also printed above the progress bar).
+    /// Record a warning (also printed above the progress bar, unless quiet).
     pub fn warn(&mut self, msg: impl Into<String>) {
         let msg = msg.into();
-        self.progress.println(&format!("warning: {msg}"));
+        if !self.quiet {
+            self.progress.println(&format!("warning: {msg}"));
+        }
         self.report.warnings.push(msg);
     }
 
@@ -257,6 +260,7 @@ fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportRep
         },
         memory_limit: opts.memory_limit,
         progress: Progress::new("import", len, true, opts.quiet),
+        quiet: opts.quiet,
     };
     match format {
         Format::Glb | Format::Gltf => gltf::import(src, &mut sink)?,

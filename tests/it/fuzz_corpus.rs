@@ -84,3 +84,28 @@ fn fuzz_harness_checksum_fixup_keeps_a_valid_file_valid() {
         }
     }
 }
+
+#[test]
+fn import_quiet_prints_no_warnings_but_reports_them() {
+    // Found by the fuzz harness, whose logs filled with warnings although it imports with `quiet`: the
+    // importers printed every warning whatever `--quiet` said (the README: it "drops them and the warnings").
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("warns.obj");
+    std::fs::write(&src, "mtllib none.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\np 1\nf 1 2 3\n").unwrap();
+    let run = |quiet: bool, store: &str| {
+        let mut cmd = crate::cli::meshlight();
+        cmd.arg("import").arg(&src).arg(dir.path().join(store));
+        if quiet {
+            cmd.arg("--quiet");
+        }
+        let out = cmd.output().unwrap();
+        assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let loud = run(false, "loud");
+    assert!(loud.contains("warning:") && loud.contains("none.mtl"), "{loud}");
+    assert_eq!(run(true, "quiet"), "");
+    // The report still lists them.
+    let r = meshlight::ingest::import(&src, &dir.path().join("lib"), &Default::default()).unwrap();
+    assert!(r.warnings.iter().any(|w| w.contains("none.mtl")), "{:?}", r.warnings);
+}
