@@ -109,3 +109,38 @@ fn import_quiet_prints_no_warnings_but_reports_them() {
     let r = meshlight::ingest::import(&src, &dir.path().join("lib"), &Default::default()).unwrap();
     assert!(r.warnings.iter().any(|w| w.contains("none.mtl")), "{:?}", r.warnings);
 }
+
+#[test]
+fn info_sums_counts_from_a_damaged_manifest_without_overflow() {
+    // Fuzz finding (fuzz/corpus/container/crash-info-vertex-count-overflow): `info` multiplied and added the
+    // manifest's counts unchecked, so huge ones panicked in a debug build and wrapped in a release build.
+    use meshlight::scene::{Mesh, Node, Scene};
+    use meshlight::store::{MeshEntry, MeshStatus, Store};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("st");
+    let node = |name: &str| Node {
+        name: Some(name.into()),
+        mesh: Some(0),
+        ..Default::default()
+    };
+    let scene = Scene {
+        meshes: vec![Mesh { name: "m".into() }],
+        nodes: vec![node("a"), node("b")],
+        roots: vec![0, 1],
+        ..Default::default()
+    };
+    let mut store = Store::create(&path, scene, false).unwrap();
+    let mut g = store.begin_generation("import", None, "{}").unwrap();
+    g.add(MeshEntry {
+        vertex_count: u64::MAX / 2 + 1,
+        triangle_count: u64::MAX,
+        ..MeshEntry::without_geometry(0, MeshStatus::Ok)
+    });
+    store.commit(g).unwrap();
+    let r = meshlight::info::info(&Store::open(&path).unwrap(), false, true).unwrap();
+    let gi = &r.generations[0];
+    assert_eq!(gi.vertices, u64::MAX / 2 + 1);
+    assert_eq!(gi.instanced_vertices, u64::MAX, "two instances of 2^63 vertices");
+    assert_eq!(gi.instanced_triangles, u64::MAX);
+    assert_eq!(gi.bytes_in_memory, u64::MAX);
+}
