@@ -195,6 +195,9 @@ enum Command {
         /// Generation to export: a number or `latest`.
         #[arg(long, default_value = "latest", value_name = "N|latest")]
         generation: String,
+        /// Replace a .bin or .mtl beside OUT that an export of meshlight did not write.
+        #[arg(long)]
+        force: bool,
     },
     /// Reduce every mesh of the imported scene by quadric decimation into the proxy generation, with the
     /// collapse histories that map it back to the originals.
@@ -295,23 +298,95 @@ enum Command {
     },
 }
 
+/// More worker threads than this many per core only add memory and start-up time.
+const THREADS_PER_CORE_MAX: usize = 4;
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    if let Some(n) = cli.global.threads {
-        if n == 0 {
-            eprintln!("meshlight: --threads must be at least 1");
-            return ExitCode::from(2);
+    restore_sigpipe();
+    let json = std::env::args_os().any(|a| a == "--json");
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let usage = e.use_stderr();
+            if usage && json {
+                let text = e.to_string();
+                let first = text.lines().next().unwrap_or_default();
+                print_json_error("usage", first.trim_start_matches("error: "), None);
+            }
+            // Help and version go to stdout with exit 0, usage errors to stderr with exit 2.
+            let _ = e.print();
+            return ExitCode::from(if usage { 2 } else { 0 });
         }
-        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
-            eprintln!("meshlight: cannot start {n} threads: {e}");
-            return ExitCode::from(2);
-        }
+    };
+    if let Err(e) = meshlight::util::scratch::install_signal_handlers() {
+        eprintln!(
+            "meshlight: warning: cannot watch for Ctrl-C ({e}); an interrupted command may leave temporary files"
+        );
+    }
+    if let Err(e) = start_threads(&cli.global) {
+        return fail(&cli.global, &e);
     }
     match run(&cli) {
         Ok(code) => ExitCode::from(code),
-        Err(e) => {
-            eprintln!("meshlight: error: {e}");
-            ExitCode::from(2)
+        Err(e) => fail(&cli.global, &e),
+    }
+}
+
+/// A fatal error: text on stderr, and with `--json` also `{"error": {...}}` on stdout for scripts. Exit 2.
+fn fail(g: &Global, e: &Error) -> ExitCode {
+    eprintln!("meshlight: error: {e}");
+    if g.json {
+        print_json_error(e.kind(), &e.to_string(), e.path());
+    }
+    ExitCode::from(2)
+}
+
+fn print_json_error(kind: &str, message: &str, path: Option<&std::path::Path>) {
+    let v = serde_json::json!({ "error": { "kind": kind, "message": message, "path": path } });
+    println!("{v}");
+}
+
+/// The global thread pool, with `--threads` capped at a few per core.
+fn start_threads(g: &Global) -> Result<(), Error> {
+    let Some(mut n) = g.threads else {
+        return Ok(());
+    };
+    if n == 0 {
+        return Err(Error::usage("--threads must be at least 1"));
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    let max = cores * THREADS_PER_CORE_MAX;
+    if n > max {
+        if !g.quiet {
+            eprintln!(
+                "meshlight: warning: --threads {n} is more than {THREADS_PER_CORE_MAX} per core; using {max} ({cores} cores)"
+            );
+        }
+        n = max;
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build_global()
+        .map_err(|e| Error::usage(format!("cannot start {n} threads: {e}")))
+}
+
+/// Rust ignores SIGPIPE, so a write to a closed pipe (`meshlight info --json | head`) is an error that
+/// `println!` turns into a panic. Restore the default action: the process ends quietly with status 141,
+/// as `cat` and every other Unix filter does.
+fn restore_sigpipe() {
+    // SAFETY: setting a signal's disposition to its default at the start of main, before any thread
+    // exists, has no memory-safety conditions.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+/// A batch goes on without a mesh that failed, and says so on stderr as well as in its report (which a
+/// script may send elsewhere): `(name, stop reason)` of each mesh, those that failed printed.
+fn list_failed<'a>(meshes: impl Iterator<Item = (&'a str, &'a str)>) {
+    for (name, stop) in meshes {
+        if let Some(why) = stop.strip_prefix("failed: ") {
+            eprintln!("meshlight: mesh '{name}' failed: {why}");
         }
     }
 }
@@ -353,6 +428,11 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 quiet: g.quiet,
             };
             let r = ingest::import(scene, store, &opts)?;
+            // Failed meshes go to stderr too (whatever --quiet and --json say), so that a script reading
+            // stdout, or a user watching the terminal, cannot miss them.
+            for (m, why) in &r.failed_meshes {
+                eprintln!("meshlight: mesh '{m}' failed: {why}");
+            }
             if g.json {
                 print_json(&r)?;
             } else {
@@ -379,7 +459,12 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             }
             Ok(if r.failed_meshes.is_empty() { 0 } else { 1 })
         }
-        Command::Export { store, out, generation } => {
+        Command::Export {
+            store,
+            out,
+            generation,
+            force,
+        } => {
             let generation = parse_generation(generation)?;
             let s = Store::open(store)?;
             let r = export::export(
@@ -388,6 +473,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 &ExportOptions {
                     generation,
                     quiet: g.quiet,
+                    force: *force,
                 },
             )?;
             if g.json {
@@ -425,6 +511,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 },
             )?;
             print_report(g.json, &r, || r.text())?;
+            list_failed(r.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             Ok(if r.failed == 0 { 0 } else { 1 })
         }
         Command::Render {
@@ -589,6 +676,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 },
             )?;
             print_report(g.json, &r, || r.text())?;
+            list_failed(r.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             Ok(if r.failed == 0 { 0 } else { 1 })
         }
         Command::Refine {
@@ -627,6 +715,9 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 for p in &r {
                     print!("{}", p.reduce.text());
                 }
+            }
+            for p in &r {
+                list_failed(p.reduce.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             }
             Ok(if r.iter().all(|p| p.reduce.failed == 0) { 0 } else { 1 })
         }
@@ -670,6 +761,9 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             })?;
             let failed = r.reduce.iter().chain(&r.refine).map(|x| x.failed).sum::<u64>();
             print_report(g.json, &r, || r.text())?;
+            for x in r.reduce.iter().chain(&r.refine) {
+                list_failed(x.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
+            }
             Ok(if failed == 0 { 0 } else { 1 })
         }
         Command::Info { store, verify } => {

@@ -14,10 +14,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use crate::error::{IoContext, Result};
+use crate::error::{Error, IoContext, Result};
 use crate::ingest::Format;
 use crate::store::Store;
-use crate::util::Progress;
+use crate::util::{scratch, Progress};
 
 /// Options of an export.
 #[derive(Clone, Debug, Default)]
@@ -26,6 +26,8 @@ pub struct ExportOptions {
     pub generation: Option<u32>,
     /// No progress bar.
     pub quiet: bool,
+    /// Replace a `.bin` or `.mtl` beside the output that meshlight did not write.
+    pub force: bool,
 }
 
 /// What an export wrote.
@@ -45,7 +47,26 @@ pub struct ExportReport {
 /// Export a generation of `store` to `out`; the format follows the extension of `out`.
 pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportReport> {
     let format = Format::of(out)?;
+    if crate::util::is_within(out, store.dir()) {
+        return Err(Error::usage(format!(
+            "{}: lies inside the store {}; export somewhere else",
+            out.display(),
+            store.dir().display()
+        )));
+    }
+    check_sidecar(out, opts.force)?;
     let generation = store.generation(opts.generation)?;
+    let missing = store.missing_meshes(generation);
+    if let Some((mesh, why)) = missing.first() {
+        let name = store.scene().meshes.get(*mesh as usize).map_or("", |m| m.name.as_str());
+        return Err(Error::usage(format!(
+            "{}: generation {} is incomplete: {} mesh(es) failed in it (mesh {mesh} '{name}': {why}); export \
+             an earlier generation or run its stage again",
+            store.dir().display(),
+            generation.id,
+            missing.len()
+        )));
+    }
     let total: u64 = generation.meshes.iter().map(|m| m.file_bytes).sum();
     let progress = Progress::new("export", total, true, opts.quiet);
     let mut report = match format {
@@ -64,25 +85,75 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
     Ok(report)
 }
 
+/// The file an export to `out` writes beside it: the `.bin` of a `.gltf`, the `.mtl` of an `.obj`.
+pub fn sidecar(out: &Path) -> Option<PathBuf> {
+    match Format::of(out).ok()? {
+        Format::Gltf => Some(out.with_extension("bin")),
+        Format::Obj => Some(out.with_extension("mtl")),
+        Format::Glb | Format::Ply => None,
+    }
+}
+
+/// Refuse to replace a sidecar file that an earlier export of meshlight did not write: the user named
+/// `out`, not the file beside it. Ours is an `.mtl` that starts with our header, or a `.bin` that the
+/// `.gltf` at `out`, written by meshlight, names as its buffer.
+fn check_sidecar(out: &Path, force: bool) -> Result<()> {
+    let Some(side) = sidecar(out) else {
+        return Ok(());
+    };
+    if force || std::fs::symlink_metadata(&side).is_err() {
+        return Ok(());
+    }
+    let ours = match side.extension().and_then(|e| e.to_str()) {
+        Some("mtl") => {
+            let mut head = [0u8; 64];
+            let n = std::fs::File::open(&side)
+                .and_then(|mut f| std::io::Read::read(&mut f, &mut head))
+                .unwrap_or(0);
+            head[..n].starts_with(obj::HEADER.as_bytes())
+        }
+        _ => gltf::names_as_buffer(out, &side),
+    };
+    if ours {
+        return Ok(());
+    }
+    Err(Error::usage(format!(
+        "{}: exists and was not written by an export of meshlight to {}; writing {} would replace it \
+         (move it away, choose another output name, or pass --force)",
+        side.display(),
+        out.display(),
+        out.display()
+    )))
+}
+
+/// Refuse an export that the disk cannot hold: `needed` bytes (an estimate) against the space free
+/// beside `out`, before anything is written.
+pub(crate) fn check_disk(out: &Path, needed: u64) -> Result<()> {
+    match crate::util::free_disk_bytes(out) {
+        Some(free) if needed > free => Err(Error::usage(format!(
+            "{}: the export needs about {} and the disk holding it has {} free",
+            out.display(),
+            crate::util::human_bytes(needed),
+            crate::util::human_bytes(free)
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// A file written under a temporary name in the same directory and renamed into place by `commit`.
-/// Dropped without `commit`, the temporary file is removed.
+/// Dropped without `commit`, or on SIGINT/SIGTERM, the temporary file is removed ([`scratch`]).
 pub struct OutFile {
-    tmp: PathBuf,
+    guard: Option<scratch::Guard>,
     dst: PathBuf,
     file: Option<std::io::BufWriter<std::fs::File>>,
 }
 
 impl OutFile {
-    /// Create the temporary file for `dst`.
+    /// Create the temporary file for `dst` (removing stale ones that earlier runs left beside it).
     pub fn create(dst: &Path) -> Result<OutFile> {
-        let name = dst
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let tmp = dst.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-        let f = std::fs::File::create(&tmp).at(&tmp)?;
+        let (guard, f) = scratch::create_file(dst)?;
         Ok(OutFile {
-            tmp,
+            guard: Some(guard),
             dst: dst.to_path_buf(),
             file: Some(std::io::BufWriter::with_capacity(1 << 20, f)),
         })
@@ -101,19 +172,12 @@ impl OutFile {
     /// Flush, fsync and rename into place.
     pub fn commit(mut self) -> Result<PathBuf> {
         let w = self.file.take().expect("OutFile committed twice");
-        let f = w
-            .into_inner()
-            .map_err(|e| crate::Error::io(&self.tmp, e.into_error()))?;
-        f.sync_all().at(&self.tmp)?;
-        std::fs::rename(&self.tmp, &self.dst).at(&self.dst)?;
+        let guard = self.guard.take().expect("OutFile committed twice");
+        let tmp = guard.path().to_path_buf();
+        let f = w.into_inner().map_err(|e| crate::Error::io(&tmp, e.into_error()))?;
+        f.sync_all().at(&tmp)?;
+        std::fs::rename(&tmp, &self.dst).at(&self.dst)?;
+        guard.disarm();
         Ok(self.dst.clone())
-    }
-}
-
-impl Drop for OutFile {
-    fn drop(&mut self) {
-        if self.file.is_some() {
-            let _ = std::fs::remove_file(&self.tmp);
-        }
     }
 }

@@ -5,4 +5,6 @@ mod fuzz_corpus;
 mod job;
 mod predecimate;
 mod roundtrip;
+mod safety_cli;
+mod safety_store;
 mod store;
