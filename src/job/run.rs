@@ -343,7 +343,9 @@ pub fn run(opts: &Options) -> Result<JobReport> {
         seconds: 0.0,
     };
 
-    // Import.
+    // Import. A store that an interrupted replacement left aside is put back first, so that the job's
+    // progress is found.
+    crate::store::place::recover(&store_dir, true)?;
     if store_dir.join(MANIFEST).exists() {
         report.resumed.push("import".into());
         // Opening for write removes what an interrupted stage left that the manifest does not list.
