@@ -15,7 +15,7 @@
 //! - `container`: byte 0 picks the reader ([`CONTAINER_READERS`]), bit 0 of byte 1 asks to recompute the
 //!   checksums (and the footer's length) of the file before reading it, so that the fuzzer gets past them
 //!   to the tables and the metadata behind them; the rest is the file. The last reader opens a whole
-//!   store: `[u32 LE n][MANIFEST: n bytes][scene.mls: the rest]`, then `info --verify` on it.
+//!   store and runs `info --verify` on it; the rest of the input is then its files ([`store_files`]).
 #![allow(dead_code)]
 
 use std::cell::RefCell;
@@ -95,20 +95,63 @@ pub fn container(data: &[u8]) -> meshlight::Result<()> {
             "history" => meshlight::history::read(&file("m.hist", body)).map(drop),
             "importance" => meshlight::importance::read(&file("m.imp", body)).map(drop),
             _ => {
-                let n = body
-                    .get(..4)
-                    .map_or(0, |b| u32::from_le_bytes(b.try_into().unwrap()) as usize);
-                let rest = body.get(4..).unwrap_or_default();
-                let (manifest, scene) = rest.split_at(n.min(rest.len()));
                 let store = dir.join("st");
                 std::fs::create_dir_all(&store).expect("scratch store");
-                file("st/MANIFEST", manifest);
-                file("st/scene.mls", scene);
+                // A record may clash with an earlier one (a file where a folder is, or the other way
+                // round): the store then lacks that entry, as a damaged one might.
+                for (name, bytes) in store_files(body) {
+                    let p = store.join(&name);
+                    let _ = match name.strip_suffix('/') {
+                        Some(_) => std::fs::create_dir_all(&p),
+                        None => p.parent().map_or(Ok(()), std::fs::create_dir_all).and_then(|()| {
+                            let mut b = bytes.to_vec();
+                            if fix {
+                                fix_checksums(&mut b);
+                            }
+                            std::fs::write(&p, b)
+                        }),
+                    };
+                }
                 let s = Store::open(&store)?;
                 meshlight::info::info(&s, true, true).map(drop)
             }
         }
     })
+}
+
+/// The files of a whole-store input: records `NAME \0 LEN(u32 LE) BYTES` one after another, at most 64.
+/// A name ending in `/` is a folder (no length, no bytes). Names must stay inside the store (relative,
+/// no `.` or `..` components; letters, digits and `._-/` only): a record with another name is skipped,
+/// and a truncated last one is cut short.
+pub fn store_files(mut b: &[u8]) -> Vec<(String, &[u8])> {
+    let mut out = Vec::new();
+    while out.len() < 64 {
+        let Some(z) = b.iter().position(|&c| c == 0) else {
+            break;
+        };
+        let name = String::from_utf8_lossy(&b[..z]).into_owned();
+        b = &b[z + 1..];
+        let safe = name
+            .trim_end_matches('/')
+            .split('/')
+            .all(|c| !c.is_empty() && c != "." && c != "..")
+            && name.bytes().all(|c| c.is_ascii_alphanumeric() || b"._-/".contains(&c));
+        if name.ends_with('/') {
+            if safe {
+                out.push((name, &b[..0]));
+            }
+            continue;
+        }
+        let Some(len) = b.get(..4).map(|l| u32::from_le_bytes(l.try_into().unwrap()) as usize) else {
+            break;
+        };
+        let bytes = &b[4..][..len.min(b.len() - 4)];
+        b = &b[4 + bytes.len()..];
+        if safe {
+            out.push((name, bytes));
+        }
+    }
+    out
 }
 
 /// Open a geometry file and read every stream the ways the stages do.

@@ -351,13 +351,21 @@ READERS = {"MANIFEST": 0, "mls": 1, "geom": 2, "hist": 3, "imp": 4}
 def write_container_seeds(stores):
     for st in stores:
         tag = os.path.basename(os.path.normpath(st))
-        with open(os.path.join(st, "MANIFEST"), "rb") as f:
-            manifest = f.read()
-        with open(os.path.join(st, "scene.mls"), "rb") as f:
-            scene = f.read()
+        # The whole store (fuzz/harness.rs, store_files): records NAME \0 LEN(u32 LE) BYTES, folders NAME/.
+        whole = b""
+        for root, dirs, files in sorted(os.walk(st)):
+            rel_dir = os.path.relpath(root, st)
+            if rel_dir != ".":
+                whole += rel_dir.encode() + b"/\0"
+            for name in sorted(files):
+                if name == "LOCK":
+                    continue
+                with open(os.path.join(root, name), "rb") as f:
+                    data = f.read()
+                rel = name if rel_dir == "." else rel_dir + "/" + name
+                whole += rel.encode() + b"\0" + struct.pack("<I", len(data)) + data
         for fix in (0, 1):
-            put("container", "%s-store-%d" % (tag, fix), bytes([5, fix]) + struct.pack("<I", len(manifest)) +
-                manifest + scene)
+            put("container", "%s-store-%d" % (tag, fix), bytes([5, fix]) + whole)
         for root, _, files in os.walk(st):
             for name in sorted(files):
                 kind = READERS.get(name) if name == "MANIFEST" else READERS.get(name.rsplit(".", 1)[-1])

@@ -35,10 +35,7 @@ fn replay(target: &str) -> usize {
         let name = f.file_name().unwrap().to_string_lossy().into_owned();
         match catch_unwind(AssertUnwindSafe(|| entry(&data))) {
             Err(_) => bad.push(format!("{name}: panicked")),
-            // A whole-store seed names geometry files the input cannot hold: its `info --verify` fails.
-            Ok(Err(e)) if name.starts_with("seed-") && !name.contains("-store-") => {
-                bad.push(format!("{name}: a seed that does not read: {e}"))
-            }
+            Ok(Err(e)) if name.starts_with("seed-") => bad.push(format!("{name}: a seed that does not read: {e}")),
             Ok(_) => {}
         }
     }
