@@ -277,8 +277,16 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
     // importance and proxy geometry are read here and again when the mesh is reduced: keeping `D` of every
     // original vertex between the two would hold a value per vertex of the whole scene in memory.
     let budget_memory = MemoryBudget::new(opts.memory_limit);
+    // A mesh the tracer could not take has geometry but no importance in the source generation (the
+    // importance stage listed it as skipped): it is kept as it is, outside the budgets.
+    let untraced = |i: usize| {
+        source
+            .as_ref()
+            .and_then(|g| g.meshes.get(i))
+            .is_some_and(|m| m.geometry.is_some() && m.importance.is_none())
+    };
     let reducible_ids: Vec<usize> = (0..originals.meshes.len())
-        .filter(|&i| reducible(&originals.meshes[i]))
+        .filter(|&i| reducible(&originals.meshes[i]) && !untraced(i))
         .collect();
     let importance: Vec<Result<f64>> = match &source {
         None => reducible_ids.iter().map(|_| Ok(0.0)).collect(),
@@ -422,6 +430,8 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
             } else {
                 if e.geometry.is_none() {
                     report.stop = "failed in an earlier stage".into();
+                } else if untraced(i) {
+                    report.stop = "not traced (no importance): kept as it is".into();
                 }
                 // Not reduced: the original itself, shared with generation 0.
                 MeshEntry {

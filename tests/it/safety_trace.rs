@@ -87,18 +87,23 @@ fn run_skips_a_mesh_of_huge_coordinates_lists_it_and_writes_the_output() {
         assert_eq!(skipped[0]["name"], "bad");
         assert_eq!(skipped[0]["whole"], true);
         assert!(skipped[0]["reason"].as_str().unwrap().contains("f32 arithmetic"));
-        // The output is written and has the good mesh (what the reduction does with the mesh that has no
-        // importance is its own business).
+        // The output is written: the good mesh reduced, the bad one kept as it is (it has no importance).
         let written = std::fs::read_to_string(&out_obj).unwrap();
-        assert!(written.contains("o good"), "{written}");
-        let good = report["reduce"]["meshes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|m| m["name"] == "good")
-            .unwrap()
-            .clone();
+        assert!(written.contains("o good") && written.contains("o bad"), "{written}");
+        let mesh = |name: &str| {
+            report["reduce"]["meshes"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|m| m["name"] == name)
+                .unwrap()
+                .clone()
+        };
+        let (good, bad) = (mesh("good"), mesh("bad"));
+        // (The target is the reduction of all reducible vertices, so the good mesh may keep all of its.)
         assert!(good["vertices_after"].as_u64().unwrap() > 0, "{good}");
+        assert_eq!(bad["vertices_after"], 144, "{bad}");
+        assert!(bad["stop"].as_str().unwrap().starts_with("not traced"), "{bad}");
     }
 }
 
