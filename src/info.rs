@@ -1,4 +1,5 @@
-//! `meshlight info`: what a store holds, and with `--verify` whether every chunk still checks.
+//! `meshlight info`: what a store holds, and with `--verify` whether every chunk of every file the
+//! manifest lists (geometry, collapse histories, importance) still checks.
 //!
 //! For a generation with importance attached (the manifest's `MeshEntry::importance`, written by
 //! [`crate::importance::run`]; `format/importance.md`), each mesh's importance sums are read back from its
@@ -12,7 +13,7 @@ use serde::Serialize;
 
 use crate::error::Result;
 use crate::importance::MeshImportance;
-use crate::store::{MeshReader, MeshStatus, Store};
+use crate::store::{ContainerReader, FileKind, MeshReader, MeshStatus, Store};
 use crate::util::{human_bytes, Progress};
 
 /// The description of a store.
@@ -138,13 +139,16 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
         };
         for e in &g.meshes {
             let inst = instances[e.mesh as usize];
-            gi.vertices += e.vertex_count;
-            gi.triangles += e.triangle_count;
-            gi.instanced_vertices += inst * e.vertex_count;
-            gi.instanced_triangles += inst * e.triangle_count;
-            gi.bytes_on_disk += e.file_bytes;
+            // Saturating: the counts are the manifest's, which a damaged store may give as anything.
+            let add = |sum: &mut u64, n: u64| *sum = sum.saturating_add(n);
+            add(&mut gi.vertices, e.vertex_count);
+            add(&mut gi.triangles, e.triangle_count);
+            add(&mut gi.instanced_vertices, inst.saturating_mul(e.vertex_count));
+            add(&mut gi.instanced_triangles, inst.saturating_mul(e.triangle_count));
+            add(&mut gi.bytes_on_disk, e.file_bytes);
             // Upper bound: positions + normals + uvs at 32 bytes a vertex, 12 bytes a triangle.
-            gi.bytes_in_memory += e.vertex_count * 32 + e.triangle_count * 12;
+            add(&mut gi.bytes_in_memory, e.vertex_count.saturating_mul(32));
+            add(&mut gi.bytes_in_memory, e.triangle_count.saturating_mul(12));
             let status = match &e.status {
                 MeshStatus::Ok => "ok".to_string(),
                 MeshStatus::Culled => {
@@ -196,13 +200,41 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
             }
         }
         if verify {
-            let files: Vec<_> = g.meshes.iter().filter_map(|e| e.geometry.clone()).collect();
+            // Every file the generation lists: geometry (every chunk, and its metadata), collapse
+            // histories and importance (every chunk and the footer; an importance file that did not read
+            // above is already counted).
+            let unreadable: std::collections::HashSet<&str> = g
+                .meshes
+                .iter()
+                .zip(&gi.per_mesh)
+                .filter(|(_, mi)| mi.importance_error.is_some())
+                .filter_map(|(e, _)| e.importance.as_deref())
+                .collect();
+            let files: Vec<(&str, FileKind)> = g
+                .meshes
+                .iter()
+                .flat_map(|e| {
+                    [
+                        e.geometry.as_deref().map(|f| (f, FileKind::Geometry)),
+                        e.history.as_deref().map(|f| (f, FileKind::History)),
+                        e.importance
+                            .as_deref()
+                            .filter(|f| !unreadable.contains(f))
+                            .map(|f| (f, FileKind::Importance)),
+                    ]
+                })
+                .flatten()
+                .collect();
             let progress = Progress::new(&format!("verify g{}", g.id), files.len() as u64, false, quiet);
             let mut errs: Vec<(usize, String)> = files
                 .par_iter()
                 .enumerate()
-                .filter_map(|(i, f)| {
-                    let r = MeshReader::open(&store.dir().join(f)).and_then(|r| r.verify());
+                .filter_map(|(i, &(f, kind))| {
+                    let p = store.dir().join(f);
+                    let r = match kind {
+                        FileKind::Geometry => MeshReader::open(&p).and_then(|r| r.verify()),
+                        _ => ContainerReader::open(&p, kind).and_then(|r| r.verify()),
+                    };
                     progress.inc(1);
                     r.err().map(|e| (i, e.to_string()))
                 })

@@ -199,6 +199,9 @@ enum Command {
         /// Generation to export: a number or `latest`.
         #[arg(long, default_value = "latest", value_name = "N|latest")]
         generation: String,
+        /// Replace a .bin or .mtl beside OUT that an export of meshlight did not write.
+        #[arg(long)]
+        force: bool,
     },
     /// Reduce every mesh of the imported scene by quadric decimation into the proxy generation, with the
     /// collapse histories that map it back to the originals.
@@ -382,6 +385,25 @@ fn restore_sigpipe() {
     }
 }
 
+/// A batch goes on without a mesh that failed, and says so on stderr as well as in its report (which a
+/// script may send elsewhere): `(name, stop reason)` of each mesh, those that failed printed.
+fn list_failed<'a>(meshes: impl Iterator<Item = (&'a str, &'a str)>) {
+    for (name, stop) in meshes {
+        if let Some(why) = stop.strip_prefix("failed: ") {
+            eprintln!("meshlight: mesh '{name}' failed: {why}");
+        }
+    }
+}
+
+/// List the meshes the tracer left out on stderr; the exit code: 1 if there are any.
+fn list_skipped(skipped: &[meshlight::trace::SkippedMesh]) -> u8 {
+    for m in skipped {
+        let what = if m.whole { "not traced" } else { "partly traced" };
+        eprintln!("meshlight: mesh '{}' {what}: {}", m.name, m.reason);
+    }
+    u8::from(!skipped.is_empty())
+}
+
 fn parse_generation(s: &str) -> Result<Option<u32>, Error> {
     match s {
         "latest" => Ok(None),
@@ -425,6 +447,11 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 allow_outside_paths: *allow_outside_paths,
             };
             let r = ingest::import(scene, store, &opts)?;
+            // Failed meshes go to stderr too (whatever --quiet and --json say), so that a script reading
+            // stdout, or a user watching the terminal, cannot miss them.
+            for (m, why) in &r.failed_meshes {
+                eprintln!("meshlight: mesh '{m}' failed: {why}");
+            }
             if g.json {
                 print_json(&r)?;
             } else {
@@ -451,7 +478,12 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             }
             Ok(if r.failed_meshes.is_empty() { 0 } else { 1 })
         }
-        Command::Export { store, out, generation } => {
+        Command::Export {
+            store,
+            out,
+            generation,
+            force,
+        } => {
             let generation = parse_generation(generation)?;
             let s = Store::open(store)?;
             let r = export::export(
@@ -460,6 +492,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 &ExportOptions {
                     generation,
                     quiet: g.quiet,
+                    force: *force,
                 },
             )?;
             if g.json {
@@ -497,6 +530,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 },
             )?;
             print_report(g.json, &r, || r.text())?;
+            list_failed(r.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             Ok(if r.failed == 0 { 0 } else { 1 })
         }
         Command::Render {
@@ -551,6 +585,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 "image": out,
                 "width": width, "height": height, "spp": spp, "seed": seed,
                 "proxy_memory_bytes": scene.memory_bytes(),
+                "skipped": scene.skipped(),
                 "timings": { "load_seconds": load_s, "render_seconds": render_s },
             });
             if g.json {
@@ -562,7 +597,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     human_bytes(scene.memory_bytes())
                 );
             }
-            Ok(0)
+            Ok(list_skipped(scene.skipped()))
         }
         Command::Importance {
             store,
@@ -633,7 +668,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     r.timings.load, r.timings.gather, r.timings.write
                 );
             }
-            Ok(0)
+            Ok(list_skipped(&r.skipped))
         }
         Command::Reduce {
             store,
@@ -661,6 +696,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 },
             )?;
             print_report(g.json, &r, || r.text())?;
+            list_failed(r.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             Ok(if r.failed == 0 { 0 } else { 1 })
         }
         Command::Refine {
@@ -700,7 +736,19 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     print!("{}", p.reduce.text());
                 }
             }
-            Ok(if r.iter().all(|p| p.reduce.failed == 0) { 0 } else { 1 })
+            for p in &r {
+                list_failed(p.reduce.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
+            }
+            let skipped = r
+                .iter()
+                .filter_map(|p| p.importance.as_ref())
+                .map(|i| list_skipped(&i.skipped))
+                .max();
+            Ok(if r.iter().all(|p| p.reduce.failed == 0) {
+                skipped.unwrap_or(0)
+            } else {
+                1
+            })
         }
         Command::Run {
             scene,
@@ -742,7 +790,11 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             })?;
             let failed = r.reduce.iter().chain(&r.refine).map(|x| x.failed).sum::<u64>();
             print_report(g.json, &r, || r.text())?;
-            Ok(if failed == 0 { 0 } else { 1 })
+            let skipped = r.importance.iter().map(|i| list_skipped(&i.skipped)).max().unwrap_or(0);
+            for x in r.reduce.iter().chain(&r.refine) {
+                list_failed(x.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
+            }
+            Ok(if failed == 0 { skipped } else { 1 })
         }
         Command::Info { store, verify } => {
             let s = Store::open(store)?;

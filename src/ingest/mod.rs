@@ -16,7 +16,7 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::scene::{Mesh, Node, Scene};
-use crate::store::{GenerationWriter, GeometryMeta, MeshEntry, MeshStatus, MeshWriter, Store};
+use crate::store::{place, GenerationWriter, GeometryMeta, MeshEntry, MeshStatus, MeshWriter, Store};
 use crate::util::Progress;
 
 pub use input::resolve_uri;
@@ -102,6 +102,7 @@ pub struct Sink {
     report: ImportReport,
     memory_limit: u64,
     progress: Progress,
+    quiet: bool,
     allow_outside_paths: bool,
     /// Built from the scene graph at the first [`Sink::end_mesh`] (importers set the graph first).
     instances: Option<Vec<Instance>>,
@@ -246,10 +247,12 @@ impl Sink {
         ))
     }
 
-    /// Record a warning (also printed above the progress bar).
+    /// Record a warning (also printed above the progress bar, unless quiet).
     pub fn warn(&mut self, msg: impl Into<String>) {
         let msg = msg.into();
-        self.progress.println(&format!("warning: {msg}"));
+        if !self.quiet {
+            self.progress.println(&format!("warning: {msg}"));
+        }
         self.report.warnings.push(msg);
     }
 
@@ -365,62 +368,30 @@ impl Format {
 
 /// Import the scene file `src` into a new store at `dst`.
 ///
-/// The store is built in a sibling directory and moved into place when complete, so a failed import leaves
-/// nothing behind, and a `--force` import that fails leaves the old store as it was.
+/// The store is built in a sibling staging folder, locked while it is written, and moved into place when
+/// complete ([`crate::store::place`]), so a failed or killed import leaves `dst` as it was. `dst` may be
+/// missing or an empty folder; with `force` it may be a store (nothing in it but meshlight's files, and
+/// not holding `src`), which is replaced. A scene with no geometry is an error.
 pub fn import(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportReport> {
-    if dst.exists() {
-        if !dst.join(crate::store::MANIFEST).exists() {
-            let empty = std::fs::read_dir(dst).map(|mut d| d.next().is_none()).unwrap_or(false);
-            if !empty {
-                return Err(Error::usage(format!(
-                    "{}: exists and is not a meshlight store; refusing to replace it",
-                    dst.display()
-                )));
-            }
-        } else if !opts.force {
-            return Err(Error::usage(format!(
-                "{}: already holds a store (use --force to replace it)",
-                dst.display()
-            )));
-        }
-    }
-    let name = dst
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "store".into());
-    let staging = dst.with_file_name(format!(".{name}.importing"));
-    if staging.exists() {
-        std::fs::remove_dir_all(&staging).map_err(|e| Error::io(&staging, e))?;
-    }
+    place::recover(dst, true)?;
+    place::check_destination(src, dst, opts.force)?;
+    let staging = place::Staging::acquire(dst)?;
     let mut report = match import_into(src, &staging, opts) {
         Ok(r) => r,
         Err(e) => {
-            let _ = std::fs::remove_dir_all(&staging);
+            staging.discard();
             return Err(e);
         }
     };
-    if dst.exists() {
-        let old = dst.with_file_name(format!(".{name}.replaced"));
-        if old.exists() {
-            std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
-        }
-        std::fs::rename(dst, &old).map_err(|e| Error::io(dst, e))?;
-        std::fs::rename(&staging, dst).map_err(|e| Error::io(dst, e))?;
-        std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
-    } else {
-        std::fs::rename(&staging, dst).map_err(|e| Error::io(dst, e))?;
-    }
-    if let Some(parent) = dst.parent().filter(|p| !p.as_os_str().is_empty()) {
-        crate::store::sync_dir(parent)?;
-    }
+    staging.commit(src, dst, opts.force)?;
     report.store = dst.to_path_buf();
     Ok(report)
 }
 
-fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportReport> {
+fn import_into(src: &Path, staging: &place::Staging, opts: &ImportOptions) -> Result<ImportReport> {
     let format = Format::of(src)?;
     let len = std::fs::metadata(src).map_err(|e| Error::io(src, e))?.len();
-    let mut store = Store::create(dst, Scene::default(), false)?;
+    let mut store = Store::create_staged(staging, Scene::default())?;
     let generation = store.begin_generation(
         "import",
         None,
@@ -431,11 +402,12 @@ fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportRep
         generation,
         report: ImportReport {
             source: src.to_path_buf(),
-            store: dst.to_path_buf(),
+            store: staging.path().to_path_buf(),
             ..Default::default()
         },
         memory_limit: opts.memory_limit,
         progress: Progress::new("import", len, true, opts.quiet),
+        quiet: opts.quiet,
         allow_outside_paths: opts.allow_outside_paths,
         instances: None,
         held: 0,
@@ -452,6 +424,9 @@ fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportRep
         mut report,
         ..
     } = sink;
+    if report.triangles == 0 {
+        return Err(no_geometry(src, &scene, &report));
+    }
     add_root_nodes_for_unplaced_meshes(&mut scene);
     scene
         .validate()
@@ -460,6 +435,48 @@ fn import_into(src: &Path, dst: &Path, opts: &ImportOptions) -> Result<ImportRep
     store.commit(generation)?;
     report.bytes_on_disk = store.generation_bytes(store.generation(Some(0))?);
     Ok(report)
+}
+
+/// The error for a scene that yields no triangle: an empty file, a file that is not a scene, a scene of
+/// only points, lines or failed meshes. A store of nothing would only fail later, in every stage.
+fn no_geometry(src: &Path, scene: &Scene, r: &ImportReport) -> Error {
+    let mut why = vec![format!("{} meshes read", scene.meshes.len())];
+    if !r.failed_meshes.is_empty() {
+        let list: Vec<String> = r
+            .failed_meshes
+            .iter()
+            .take(3)
+            .map(|(m, e)| format!("'{m}': {e}"))
+            .collect();
+        let more = r.failed_meshes.len().saturating_sub(3);
+        why.push(format!(
+            "{} failed ({}{})",
+            r.failed_meshes.len(),
+            list.join("; "),
+            if more > 0 {
+                format!("; and {more} more")
+            } else {
+                String::new()
+            }
+        ));
+    }
+    if r.skipped_points + r.skipped_lines > 0 {
+        why.push(format!(
+            "{} point and {} line primitives skipped",
+            r.skipped_points, r.skipped_lines
+        ));
+    }
+    if r.degenerate_triangles > 0 {
+        why.push(format!("{} degenerate triangles dropped", r.degenerate_triangles));
+    }
+    Error::parse(
+        src,
+        None,
+        format!(
+            "holds no geometry to import: no triangles ({}); nothing was written",
+            why.join(", ")
+        ),
+    )
 }
 
 /// OBJ and PLY have no scene graph: every mesh that no node instances gets a root node of its own with the

@@ -1,8 +1,12 @@
 //! The one integration-test binary: store behaviour, the CLI, and round trips through every format.
 
 mod cli;
+mod fuzz_corpus;
 mod job;
 mod predecimate;
 mod roundtrip;
+mod safety_cli;
 mod safety_ingest;
+mod safety_store;
+mod safety_trace;
 mod store;
