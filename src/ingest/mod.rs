@@ -95,6 +95,26 @@ fn instances(src: &Path, scene: &Scene) -> Result<Vec<Instance>> {
     Ok(out)
 }
 
+/// An importer's scratch folder ([`Sink::scratch_dir`]): removed when dropped, on SIGINT/SIGTERM/SIGHUP
+/// (a [`crate::util::scratch::Guard`]), and if left by a killed import, by the next import of the store.
+pub struct ScratchDir {
+    guard: crate::util::scratch::Guard,
+}
+
+impl ScratchDir {
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        self.guard.path()
+    }
+
+    /// Remove the folder now, with an error if that fails.
+    pub fn close(self) -> Result<()> {
+        std::fs::remove_dir_all(self.path()).map_err(|e| Error::io(self.path(), e))?;
+        self.guard.disarm();
+        Ok(())
+    }
+}
+
 /// Where an importer puts what it reads: the scene graph and the meshes of generation 0.
 pub struct Sink {
     scene: Scene,
@@ -293,27 +313,41 @@ impl Sink {
         self.allow_outside_paths
     }
 
-    /// A new scratch folder for an importer's temporary files (`prefix` then random letters), inside the
-    /// store being built: on the disk meant to hold data of this size, and in the import's own staging
-    /// folder, which a failed or interrupted import removes; never in the working directory. It is
-    /// removed when dropped; importers remove theirs before they return.
-    pub fn scratch_dir(&self, prefix: &str) -> Result<tempfile::TempDir> {
-        // The sink writes to STORE/gNNNN/m....geom.
+    /// The scratch folder of importer `kind` (`obj`, `ply`) for its temporary files: beside the store
+    /// being built (`.STORE.importing.KIND-scratch`), so on the disk meant to hold data of this size and
+    /// never in the working directory unless the store is there. It belongs to the import that holds
+    /// the staging's lock, as this one does, so one left by an import that was killed is removed first.
+    /// It is removed when dropped (success or error) and on SIGINT/SIGTERM/SIGHUP.
+    pub fn scratch_dir(&self, kind: &str) -> Result<ScratchDir> {
+        // The sink writes to STAGING/gNNNN/m....geom.
         let (geom, _) = self.generation.file(0, "geom");
-        let store = geom
+        let staging = geom
             .parent()
             .and_then(Path::parent)
-            .filter(|p| !p.as_os_str().is_empty());
-        let Some(store) = store else {
+            .and_then(|s| Some((s, s.file_name()?)));
+        let Some((staging, name)) = staging else {
             return Err(Error::usage(format!(
                 "cannot tell the store's folder from '{}' for the importer's scratch files",
                 geom.display()
             )));
         };
-        tempfile::Builder::new()
-            .prefix(prefix)
-            .tempdir_in(store)
-            .map_err(|e| Error::io(store, e))
+        let path = staging.with_file_name(format!("{}.{kind}-scratch", name.to_string_lossy()));
+        match std::fs::symlink_metadata(&path) {
+            Ok(m) if m.is_dir() => std::fs::remove_dir_all(&path).map_err(|e| Error::io(&path, e))?,
+            Ok(_) => {
+                return Err(Error::usage(format!(
+                    "{}: is in the way of the import's scratch folder (meshlight's has this name, and this is \
+                     not a folder); move it away",
+                    path.display()
+                )))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(Error::io(&path, e)),
+        }
+        std::fs::create_dir(&path).map_err(|e| Error::io(&path, e))?;
+        Ok(ScratchDir {
+            guard: crate::util::scratch::Guard::dir(&path),
+        })
     }
 
     /// Report how many bytes of the source have been read.

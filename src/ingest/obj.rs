@@ -16,8 +16,9 @@
 //!
 //! OBJ indices are global to the file, so the import takes two passes and holds neither the file nor its
 //! arrays in memory. Pass 1 streams the file line by line and writes every `v`/`vt`/`vn` value, and every
-//! face with its indices resolved to absolute ones, into scratch files in a folder inside the store being
-//! built; it keeps only a small record per mesh. Pass 2 memory-maps the scratch files and builds each mesh in turn: a map
+//! face with its indices resolved to absolute ones, into scratch files in a folder beside the store being
+//! built ([`Sink::scratch_dir`]); it keeps only a small record per mesh. Pass 2 memory-maps the scratch
+//! files and builds each mesh in turn: a map
 //! from the corner `(v, vt, vn)` to the mesh's own vertex index assigns vertices in first-use order, so the
 //! working set is bounded by the mesh, not the file; after each mesh its mapped pages are dropped. Where a
 //! mesh's faces mix corners with and without `vt` (or `vn`), the missing texture coordinates are `[0, 0]`
@@ -731,7 +732,7 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         .map(|s| s.to_string_lossy().into_owned())
         .filter(|s| !s.is_empty())
         .unwrap_or_else(|| "mesh".to_string());
-    let tmp = sink.scratch_dir(".meshlight-obj-")?;
+    let tmp = sink.scratch_dir("obj")?;
     let t = tmp.path();
     let mut p = Pass1 {
         path,
@@ -812,9 +813,7 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         }
     }
     drop(arrays);
-    let t = t.to_path_buf();
-    tmp.close().map_err(|e| Error::io(t, e))?;
-    Ok(())
+    tmp.close()
 }
 
 /// The scratch arrays of pass 2.

@@ -520,9 +520,9 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
 /// read in place from fixed-size binary vertex records, or from a scratch copy (12 bytes per vertex)
 /// written as the vertex element is read. Faces that come before the vertex element are spilled to a
 /// scratch file (12 bytes per triangle) and checked once the positions are known. The scratch files are
-/// in the store being built ([`Sink::scratch_dir`]) and removed when the filter is dropped.
+/// beside the store being built ([`Sink::scratch_dir`]) and removed when the filter is dropped.
 struct Degenerate<'a> {
-    dir: Option<tempfile::TempDir>,
+    dir: Option<super::ScratchDir>,
     copy: Option<Spill>,
     spill: Option<Spill>,
     positions: Option<Positions<'a>>,
@@ -652,7 +652,7 @@ impl<'a> Degenerate<'a> {
     /// records); `spill`: the faces come before the vertices.
     fn new(sink: &Sink, copy: bool, spill: bool) -> Result<Degenerate<'a>> {
         let dir = if copy || spill {
-            Some(sink.scratch_dir(".meshlight-ply-")?)
+            Some(sink.scratch_dir("ply")?)
         } else {
             None
         };
@@ -735,11 +735,10 @@ impl<'a> Degenerate<'a> {
             release(&map, k * CHUNK_ELEMENTS * 12, (k + 1) * CHUNK_ELEMENTS * 12);
         }
         drop(map);
-        if let Some(d) = self.dir.take() {
-            let at = d.path().to_path_buf();
-            d.close().map_err(|e| Error::io(at, e))?;
+        match self.dir.take() {
+            Some(d) => d.close(),
+            None => Ok(()),
         }
-        Ok(())
     }
 }
 

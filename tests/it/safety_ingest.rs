@@ -441,11 +441,9 @@ fn ply_zero_area_triangles_are_dropped_in_every_layout() {
                 assert_eq!(r["triangles"].as_u64(), Some(1), "{name}: {r}");
                 assert_eq!(r["degenerate_triangles"].as_u64(), Some(3), "{name}: {r}");
                 // The importer's scratch files are gone with the import.
-                let left: Vec<_> = std::fs::read_dir(&store)
-                    .unwrap()
-                    .flatten()
-                    .map(|e| e.file_name().to_string_lossy().into_owned())
-                    .filter(|n| n.starts_with(".meshlight-"))
+                let left: Vec<_> = names_in(tmp.path())
+                    .into_iter()
+                    .filter(|n| n.contains("scratch"))
                     .collect();
                 assert!(left.is_empty(), "{name}: {left:?}");
             }
@@ -572,22 +570,22 @@ fn a_scene_graph_larger_than_the_memory_limit_is_refused_with_the_need() {
 
 // --- Scratch files ----------------------------------------------------------------------------------
 
-fn scratch_in(dir: &Path) -> Vec<String> {
-    std::fs::read_dir(dir)
-        .map(|d| {
-            d.flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(".meshlight-obj-"))
-                .collect()
-        })
-        .unwrap_or_default()
+/// The names in `dir`, sorted.
+fn names_in(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
 }
 
 #[test]
-fn obj_import_puts_no_scratch_files_in_the_working_directory() {
+fn obj_import_scratch_files_are_removed_on_error_on_signals_and_after_a_kill() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
-    // Large enough that the import takes a moment to watch.
+    // Large enough that the import takes a moment to interrupt.
     let mut obj = String::new();
     let side = 400;
     for y in 0..=side {
@@ -601,53 +599,52 @@ fn obj_import_puts_no_scratch_files_in_the_working_directory() {
             obj += &format!("f {} {} {} {}\n", v, v + 1, v + side + 2, v + side + 1);
         }
     }
-    write(d, "scene.obj", obj);
-    let watch = |store: &str, kill: bool| {
+    write(d, "scene.obj", &obj);
+    // An error in the middle of the file: the scratch files go with the failed import.
+    write(d, "bad.obj", format!("{obj}v 1 2 x\n"));
+    let (code, out, err) = import(&d.join("bad.obj"), &d.join("st-bad"), &[]);
+    assert_eq!(code, 2, "{out}{err}");
+    assert_eq!(names_in(d), ["bad.obj", "scene.obj"]);
+    // Interrupted by `signal` once its scratch files exist (the import runs in `d`, the store is in it).
+    let interrupt = |store: &str, signal: &str| {
         let mut child = meshlight()
             .args(["import", "scene.obj", store])
             .current_dir(d)
             .stdout(Stdio::null())
-            .stderr(Stdio::piped())
+            .stderr(Stdio::null())
             .spawn()
             .unwrap();
-        let staging = d.join(format!(".{store}.importing"));
-        let mut seen_in_staging = false;
         let start = Instant::now();
+        let mut sent = false;
         while child.try_wait().unwrap().is_none() {
-            assert!(
-                scratch_in(d).is_empty(),
-                "scratch files in the working directory: {:?}",
-                scratch_in(d)
-            );
-            if !scratch_in(&staging).is_empty() {
-                seen_in_staging = true;
-                if kill {
-                    child.kill().unwrap();
-                }
+            let scratch = names_in(d).into_iter().any(|n| n.contains("scratch"));
+            if scratch && !sent {
+                let ok = Command::new("kill")
+                    .args([signal, &child.id().to_string()])
+                    .status()
+                    .unwrap();
+                assert!(ok.success());
+                sent = true;
             }
             assert!(start.elapsed() < Duration::from_secs(120));
             std::thread::sleep(Duration::from_millis(1));
         }
         let status = child.wait().unwrap();
-        assert!(scratch_in(d).is_empty(), "{:?}", scratch_in(d));
-        (status, seen_in_staging)
+        assert!(!sent || !status.success(), "{status:?}");
+        sent
     };
-    let (status, _) = watch("st", false);
-    assert!(status.success());
-    // Killed while its scratch files exist: they are in the staging folder, which the next import
-    // removes.
-    let (status, seen) = watch("st2", true);
-    if seen {
-        assert!(!status.success());
+    let mut interrupted = 0;
+    if interrupt("st", "-TERM") {
+        // SIGTERM: the staging and the scratch folder are removed on the way out.
+        assert_eq!(names_in(d), ["bad.obj", "scene.obj"]);
+        interrupted += 1;
     }
-    let (status, _) = watch("st2", false);
-    assert!(status.success());
-    let mut names: Vec<String> = std::fs::read_dir(d)
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    names.sort();
-    assert_eq!(names, ["scene.obj", "st", "st2"]);
-    assert!(scratch_in(&d.join("st")).is_empty() && scratch_in(&d.join("st2")).is_empty());
+    if interrupt("st", "-KILL") {
+        interrupted += 1;
+    }
+    // After a kill the next import of the same store removes what the killed one left.
+    let (code, out, err) = import(&d.join("scene.obj"), &d.join("st"), &[]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert_eq!(names_in(d), ["bad.obj", "scene.obj", "st"]);
+    assert!(interrupted > 0, "the import was too quick to interrupt");
 }
