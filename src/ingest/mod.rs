@@ -68,11 +68,11 @@ pub struct ImportReport {
     pub bytes_on_disk: u64,
 }
 
-/// The largest magnitude a world-space coordinate of an imported mesh may have. Later stages square
-/// distances in `f32` (ray and bounding-box tests, quadric errors); within this bound any squared
-/// distance across the scene, `3 * (2e18)^2 = 1.2e37`, stays below `f32::MAX = 3.4e38`. A mesh placed
-/// beyond it is skipped and listed.
-pub const MAX_COORDINATE: f64 = 1e18;
+/// The largest magnitude a world-space coordinate, or extent, of an imported mesh may have: `f32::MAX`.
+/// A mesh that a node's transform (or its own positions) takes beyond is skipped and listed, since its
+/// world-space geometry (a flattened export, the tracer's instances) would be infinite. Large but finite
+/// coordinates are imported; the tracer skips and lists meshes too far out for its arithmetic.
+pub const MAX_COORDINATE: f64 = f32::MAX as f64;
 
 /// A node that instances a mesh: `(mesh, node, world transform as an affine 3x4, column-major)`.
 type Instance = (u32, u32, [f32; 12]);
@@ -213,8 +213,9 @@ impl Sink {
     }
 
     /// Check where the scene places mesh `idx`: under the world transform of every node that instances
-    /// it (or as it is, when no node does yet: OBJ and PLY place their meshes at the origin), its bounds
-    /// must stay within [`MAX_COORDINATE`]. A mesh beyond is an [`Error::Mesh`] naming the node.
+    /// it (or as it is, when no node does yet: OBJ and PLY place their meshes at the origin), its bounds,
+    /// and their extent, must stay within [`MAX_COORDINATE`]. A mesh beyond is an [`Error::Mesh`] naming
+    /// the node.
     fn check_placement(&mut self, idx: u32, meta: &GeometryMeta) -> Result<()> {
         if meta.vertex_count == 0 {
             return Ok(());
@@ -226,45 +227,44 @@ impl Sink {
         let from = all.partition_point(|x| x.0 < idx);
         let to = all.partition_point(|x| x.0 <= idx);
         let (lo, hi) = (glam::Vec3::from(meta.bounds_min), glam::Vec3::from(meta.bounds_max));
-        let reach = |m: glam::DMat4| {
-            (0..8)
-                .map(|k| {
-                    let c = glam::DVec3::new(
-                        if k & 1 == 0 { lo.x } else { hi.x } as f64,
-                        if k & 2 == 0 { lo.y } else { hi.y } as f64,
-                        if k & 4 == 0 { lo.z } else { hi.z } as f64,
-                    );
-                    m.transform_point3(c).abs().max_element()
-                })
-                .fold(
-                    0.0f64,
-                    |a, b| if b.is_nan() || a.is_nan() { f64::NAN } else { a.max(b) },
-                )
-        };
-        let beyond = |r: f64| r.is_nan() || r > MAX_COORDINATE;
-        let (placed, r) = if from == to {
-            (String::new(), reach(glam::DMat4::IDENTITY))
-        } else {
-            let world = |c: &[f32; 12]| glam::Mat4::from(glam::Affine3A::from_cols_array(c)).as_dmat4();
-            match all[from..to]
-                .iter()
-                .map(|x| (x.1, reach(world(&x.2))))
-                .find(|x| beyond(x.1))
-            {
-                Some((node, r)) => (format!("placed by {}, ", self.scene.node_label(node)), r),
-                None => return Ok(()),
+        // What is wrong with the world-space box of the mesh under `m` (computed in f64), if anything.
+        let beyond = |m: glam::DMat4| -> Option<String> {
+            let (mut wlo, mut whi) = (glam::DVec3::splat(f64::INFINITY), glam::DVec3::splat(f64::NEG_INFINITY));
+            for k in 0..8 {
+                let c = glam::DVec3::new(
+                    if k & 1 == 0 { lo.x } else { hi.x } as f64,
+                    if k & 2 == 0 { lo.y } else { hi.y } as f64,
+                    if k & 4 == 0 { lo.z } else { hi.z } as f64,
+                );
+                let w = m.transform_point3(c);
+                (wlo, whi) = (wlo.min(w), whi.max(w));
+            }
+            let reach = wlo.abs().max(whi.abs()).max_element();
+            let extent = (whi - wlo).max_element();
+            if reach.is_nan() || reach > MAX_COORDINATE {
+                Some(format!("its vertices reach {reach:.3e} in world space"))
+            } else if extent.is_nan() || extent > MAX_COORDINATE {
+                Some(format!("its extent in world space is {extent:.3e}"))
+            } else {
+                None
             }
         };
-        if !beyond(r) {
-            return Ok(());
+        let (placed, why) = if from == to {
+            (String::new(), beyond(glam::DMat4::IDENTITY))
+        } else {
+            let world = |c: &[f32; 12]| glam::Mat4::from(glam::Affine3A::from_cols_array(c)).as_dmat4();
+            match all[from..to].iter().find_map(|x| Some((x.1, beyond(world(&x.2))?))) {
+                Some((node, why)) => (format!("placed by {}, ", self.scene.node_label(node)), Some(why)),
+                None => (String::new(), None),
+            }
+        };
+        match why {
+            None => Ok(()),
+            Some(why) => Err(Error::mesh(
+                &meta.name,
+                format!("{placed}{why}, beyond the range of f32 (±{MAX_COORDINATE:.2e}): it would be infinite"),
+            )),
         }
-        Err(Error::mesh(
-            &meta.name,
-            format!(
-                "{placed}its vertices reach {r:.3e} in world space, beyond meshlight's limit of \
-                 {MAX_COORDINATE:.0e} (squared distances must stay finite in f32)"
-            ),
-        ))
     }
 
     /// Record a warning (also printed above the progress bar, unless quiet).

@@ -1155,8 +1155,7 @@ usemtl red\nf 2 3 4\nusemtl (null)\nf 1 2 4\n";
             "t.mtl",
             b"newmtl a\nKd 0.1 0.2 0.3\nNs 10\nnewmtl b\nKd 1 1 1\n",
         );
-        // Coordinates as large as meshlight imports (within ±1e18, see ingest::MAX_COORDINATE), printed exactly.
-        let obj = "mtllib t.mtl\nv 0.1 0.2 0.3\nv 1e-7 -0 9.8765434e17\nv 1 1 0\nv 0 1 0\nvt 0.25 0.75\nvt 1 0\n\
+        let obj = "mtllib t.mtl\nv 0.1 0.2 0.3\nv 1e-7 -0 3.4028235e38\nv 1 1 0\nv 0 1 0\nvt 0.25 0.75\nvt 1 0\n\
 vn 0 0 1\nvn 0 0.6 0.8\no A\nusemtl a\nf 1/1/1 2/2/2 3/1/1\nusemtl b\nf 1/1/1 3/1/1 4/2/2\no B\nf 4 3 2 1\n";
         let src = write(dir.path(), "t.obj", obj.as_bytes());
         let (s0, _) = import(&src, dir.path()).unwrap();

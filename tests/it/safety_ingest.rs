@@ -152,6 +152,21 @@ fn import_refuses_buffer_uris_that_leave_the_scene_folder() {
     let src = write(&scene, "out.gltf", one_triangle("../secret.bin"));
     let (code, out, err) = import(&src, &root.join("out"), &["--allow-outside-paths"]);
     assert_eq!(code, 0, "{out}{err}");
+    // `run` imports the same way, and opts in the same way.
+    for (extra, code) in [(None, 2), (Some("--allow-outside-paths"), 0)] {
+        let o = run(meshlight()
+            .arg("run")
+            .arg(&src)
+            .arg(root.join("run.glb"))
+            .args(["--iterations", "1", "--width", "16", "--height", "12", "--quiet"])
+            .args(extra));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(code), "{extra:?}: {err}");
+        if code == 2 {
+            assert!(err.contains("../secret.bin") && err.contains("outside"), "{err}");
+            assert!(!root.join("run.glb").exists());
+        }
+    }
 }
 
 #[test]
@@ -474,22 +489,28 @@ fn coordinates_that_overflow_when_transformed_are_refused_not_exported_as_inf() 
     assert_eq!(code, 2, "{out}{err}");
     assert!(err.contains("node 0 'far'") && err.contains("not finite"), "{err}");
 
-    // A finite position that a scale takes past f32, and positions too large for later stages: these
-    // meshes are skipped and listed, the good one is imported and exported without inf.
+    // A finite position that a scale takes past f32, and a mesh whose extent overflows f32: these meshes
+    // are skipped and listed, the others are imported (1e25 is finite: the tracer skips what it cannot
+    // trace) and exported without inf.
     let big: [[f32; 3]; 3] = [[0.0; 3], [1e38, 0.0, 0.0], [0.0, 1e38, 0.0]];
+    let wide: [[f32; 3]; 3] = [[-3e38, 0.0, 0.0], [3e38, 0.0, 0.0], [0.0, 1.0, 0.0]];
     let huge: [[f32; 3]; 3] = [[0.0; 3], [1e25, 0.0, 0.0], [0.0, 1e25, 0.0]];
-    let meshes: [(&str, &[[f32; 3]]); 3] = [("good", &TRIANGLE), ("big", &big), ("huge", &huge)];
-    let nodes = json!([{"mesh": 0}, {"name": "ten", "scale": [10, 10, 10], "mesh": 1}, {"mesh": 2}]);
-    let (doc, _) = gltf(&meshes, nodes, Some(json!([{"nodes": [0, 1, 2]}])), None);
+    let meshes: [(&str, &[[f32; 3]]); 4] = [("good", &TRIANGLE), ("big", &big), ("wide", &wide), ("huge", &huge)];
+    let nodes = json!([{"mesh": 0}, {"name": "ten", "scale": [10, 10, 10], "mesh": 1}, {"mesh": 2}, {"mesh": 3}]);
+    let (doc, _) = gltf(&meshes, nodes, Some(json!([{"nodes": [0, 1, 2, 3]}])), None);
     let store = d.join("st-big");
     let r = import_json(&write(d, "big.gltf", doc), &store, 1);
     let f = failed(&r);
     assert_eq!(f.len(), 2, "{f:?}");
     assert!(
-        f[0].starts_with("big: placed by node 1 'ten'") && f[0].contains("1.000e39"),
+        f[0].starts_with("big: placed by node 1 'ten', its vertices reach 1.000e39"),
         "{f:?}"
     );
-    assert!(f[1].starts_with("huge: ") && f[1].contains("1.000e25"), "{f:?}");
+    assert!(
+        f[1].starts_with("wide: placed by node 2, its extent in world space is 6.000e38"),
+        "{f:?}"
+    );
+    assert_eq!(r["meshes"].as_u64(), Some(2), "{r}");
     let obj = d.join("out.obj");
     let out = run(meshlight()
         .arg("export")
@@ -500,12 +521,16 @@ fn coordinates_that_overflow_when_transformed_are_refused_not_exported_as_inf() 
         let text = std::fs::read_to_string(&obj).unwrap().to_ascii_lowercase();
         assert!(!text.contains("inf") && !text.contains("nan"), "{text}");
     }
-    // OBJ has no transforms: a position of 1e25 is skipped and listed just the same.
-    let src = write(d, "huge.obj", obj_of(&[("good", &TRIANGLE), ("huge", &huge)]));
-    let r = import_json(&src, &d.join("st-huge-obj"), 1);
+    // OBJ has no transforms: its own positions are checked the same way.
+    let src = write(
+        d,
+        "wide.obj",
+        obj_of(&[("good", &TRIANGLE), ("wide", &wide), ("huge", &huge)]),
+    );
+    let r = import_json(&src, &d.join("st-wide-obj"), 1);
     let f = failed(&r);
     assert!(
-        f.len() == 1 && f[0].starts_with("huge: its vertices reach 1.000e25"),
+        f.len() == 1 && f[0].starts_with("wide: its extent in world space is 6.000e38"),
         "{f:?}"
     );
 }
