@@ -166,6 +166,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             report_spp: 64,
             memory_limit,
             quiet,
+            allow_outside_paths: false,
         })?;
         let store = Store::open(&r.store)?;
         let caster = store.scene().meshes.iter().position(|m| m.name == "caster");

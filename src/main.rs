@@ -175,6 +175,10 @@ enum Command {
         /// Samples per pixel of the report's renders.
         #[arg(long, default_value_t = 64)]
         report_spp: u32,
+        /// Read files the scene names outside its own folder (buffers, material libraries); refused by
+        /// default.
+        #[arg(long)]
+        allow_outside_paths: bool,
     },
     /// Import a scene file (.glb, .gltf, .obj, .ply) into a new store.
     Import {
@@ -767,6 +771,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             cull_invisible,
             report,
             report_spp,
+            allow_outside_paths,
         } => {
             let r = meshlight::job::run::run(&meshlight::job::run::Options {
                 scene: scene.clone(),
@@ -787,6 +792,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 report_spp: *report_spp,
                 memory_limit,
                 quiet: g.quiet,
+                allow_outside_paths: *allow_outside_paths,
             })?;
             let failed = r.reduce.iter().chain(&r.refine).map(|x| x.failed).sum::<u64>();
             print_report(g.json, &r, || r.text())?;

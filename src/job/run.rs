@@ -56,6 +56,8 @@ pub struct Options {
     pub report_spp: u32,
     pub memory_limit: u64,
     pub quiet: bool,
+    /// Read files the scene names outside its own folder (see [`crate::ingest::ImportOptions`]).
+    pub allow_outside_paths: bool,
 }
 
 /// What decides the job's result; a job directory is only resumed with the same plan.
@@ -280,14 +282,14 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     opts.check()?;
     let job = opts.job_dir();
     let plan_path = job.join("plan.json");
-    if std::fs::symlink_metadata(&job).is_ok() && std::fs::symlink_metadata(&plan_path).is_err() {
-        let empty = std::fs::read_dir(&job).at(&job)?.next().is_none();
-        if !empty {
-            return Err(Error::usage(format!(
-                "{}: exists and is not a meshlight job (it has no plan.json); give a new or empty --job directory",
-                job.display()
-            )));
-        }
+    if std::fs::symlink_metadata(&job).is_ok()
+        && std::fs::symlink_metadata(&plan_path).is_err()
+        && !is_unstarted_job(&job)?
+    {
+        return Err(Error::usage(format!(
+            "{}: exists and is not a meshlight job (it has no plan.json); give a new or empty --job directory",
+            job.display()
+        )));
     }
     std::fs::create_dir_all(&job).at(&job)?;
     // One process at a time runs a job: a second one would remove the first one's scratch files.
@@ -358,7 +360,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
                 memory_limit: opts.memory_limit,
                 force: true,
                 quiet: opts.quiet,
-                allow_outside_paths: false,
+                allow_outside_paths: opts.allow_outside_paths,
             },
         )?;
         report.import = Some(r);
@@ -525,6 +527,28 @@ pub fn run(opts: &Options) -> Result<JobReport> {
 
 /// Name of the job's lock file, held (advisory lock) by the one process that runs the job.
 pub const JOB_LOCK: &str = "LOCK";
+
+/// Whether `job`, a folder without a plan, holds nothing but what a job killed before writing its plan
+/// leaves: its empty `LOCK` and scratch files of the plan. Only such a folder (or an empty one) is taken
+/// as a job to start; any other content is a user's.
+fn is_unstarted_job(job: &Path) -> Result<bool> {
+    for e in std::fs::read_dir(job).at(job)? {
+        let e = e.at(job)?;
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        let regular = e.file_type().at(job)?.is_file();
+        let ours = regular
+            && if name == JOB_LOCK {
+                e.metadata().at(job)?.len() == 0
+            } else {
+                name.starts_with(".plan.json.tmp")
+            };
+        if !ours {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
 
 fn take_job_lock(job: &Path) -> Result<std::fs::File> {
     let p = job.join(JOB_LOCK);

@@ -99,6 +99,38 @@ fn run_refuses_a_job_folder_that_is_not_a_job() {
 }
 
 #[test]
+fn a_job_killed_before_its_plan_was_written_is_started_again() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = copy_in(d.path(), FANDISK);
+    let job = d.path().join("job");
+    std::fs::create_dir(&job).unwrap();
+    // What a kill between taking the lock and writing the plan leaves.
+    std::fs::write(job.join("LOCK"), b"").unwrap();
+    std::fs::write(job.join(format!(".plan.json.tmp{}", u32::MAX)), b"{").unwrap();
+    let run = |job: &Path| {
+        meshlight()
+            .arg("run")
+            .arg(&scene)
+            .arg(d.path().join("out.glb"))
+            .arg("--job")
+            .arg(job)
+            .args(QUICK)
+            .output()
+            .unwrap()
+    };
+    let o = run(&job);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(job.join("plan.json").is_file());
+    // A LOCK with content is not ours: that folder is refused like any other.
+    let other = d.path().join("other");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("LOCK"), b"mine").unwrap();
+    let o = run(&other);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert_eq!(std::fs::read(other.join("LOCK")).unwrap(), b"mine");
+}
+
+#[test]
 fn a_second_run_of_the_same_job_is_busy_and_leaves_the_first_alone() {
     let d = tempfile::tempdir().unwrap();
     let scene = copy_in(d.path(), FANDISK);
