@@ -697,6 +697,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     memory_limit,
                     quiet: g.quiet,
                     stage: "reduce".into(),
+                    allow_untraced: false,
                 },
             )?;
             print_report(g.json, &r, || r.text())?;

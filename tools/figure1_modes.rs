@@ -139,6 +139,7 @@ fn run(
                 memory_limit,
                 quiet: true,
                 stage: "reduce".into(),
+                allow_untraced: false,
             },
         )?;
         variants.push(Variant {

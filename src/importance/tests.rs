@@ -1186,6 +1186,7 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
             memory_limit: 1 << 30,
             quiet: true,
             stage: "reduce".into(),
+            allow_untraced: false,
         },
     );
     assert!(red.is_ok(), "{:?}", red.err());

@@ -76,6 +76,10 @@ pub struct Options {
     pub quiet: bool,
     /// Name of the stage in the manifest: `reduce`, or `refine` for a refinement pass.
     pub stage: String,
+    /// Accept a source in which no mesh has importance, keeping every mesh as it is: the job sets this
+    /// after gathering on the source itself, when the tracer could take none of its meshes (it skipped and
+    /// listed them). Otherwise such a source is refused, as one on which importance was never gathered.
+    pub allow_untraced: bool,
 }
 
 impl Options {
@@ -250,9 +254,10 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
         ),
     };
     if let Some(g) = &source {
-        if g.meshes.iter().all(|m| m.importance.is_none()) {
+        if !opts.allow_untraced && g.meshes.iter().all(|m| m.importance.is_none()) {
             return Err(Error::usage(format!(
-                "generation {} has no importance; run `meshlight importance --generation {}` first",
+                "generation {} has no importance; run `meshlight importance --generation {}` first \
+                 (if it ran, the tracer could take none of the meshes: it listed them as skipped)",
                 g.id, g.id
             )));
         }

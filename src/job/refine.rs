@@ -61,6 +61,7 @@ pub fn options_like(p: &Params, source: u32, memory_limit: u64, quiet: bool) -> 
         memory_limit,
         quiet,
         stage: "refine".into(),
+        allow_untraced: false,
     }
 }
 

@@ -426,6 +426,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
         memory_limit: opts.memory_limit,
         quiet: opts.quiet,
         stage: stage.into(),
+        allow_untraced: true,
     };
     let mut latest = proxy;
     for pass in 0..=opts.passes {
@@ -461,10 +462,11 @@ pub fn run(opts: &Options) -> Result<JobReport> {
             let s = Store::open(&store_dir)?;
             let p = refine::reduce_params(s.generation(Some(latest))?)?;
             drop(s);
-            reduce::run(
-                &store_dir,
-                &refine::options_like(&p, latest, opts.memory_limit, opts.quiet),
-            )?
+            let o = reduce::Options {
+                allow_untraced: true,
+                ..refine::options_like(&p, latest, opts.memory_limit, opts.quiet)
+            };
+            reduce::run(&store_dir, &o)?
         };
         latest = r.generation;
         if pass == 0 {

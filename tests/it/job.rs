@@ -356,6 +356,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         memory_limit: 1 << 30,
         quiet: true,
         stage: "reduce".into(),
+        allow_untraced: false,
     };
     // Without importance there is nothing to drive the reduction: an error that says what to run.
     let err = reduce::run(&store, &opts(reduce::Mode::Full, None))

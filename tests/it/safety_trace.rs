@@ -107,6 +107,41 @@ fn run_skips_a_mesh_of_huge_coordinates_lists_it_and_writes_the_output() {
     }
 }
 
+#[test]
+fn run_on_a_scene_the_tracer_can_take_none_of_keeps_every_mesh_and_exits_1() {
+    // Every mesh skipped by the tracer made the job fail ("generation 1 has no importance", exit 2, no
+    // output) on the first pass and again on a rerun.
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("far.obj");
+    let obj = "v 0 0 0\nv 1e25 0 0\nv 0 1e25 0\nv 1e25 1e25 0\nf 1 2 3\nf 2 4 3\n";
+    std::fs::write(&scene, obj).unwrap();
+    let out_obj = dir.path().join("out.obj");
+    let out = meshlight()
+        .args(["run", "-q", "--passes", "1"])
+        .args(FAST)
+        .arg(&scene)
+        .arg(&out_obj)
+        .output()
+        .unwrap();
+    let (_, stderr) = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("mesh 'far' not traced"), "{stderr}");
+    let written = std::fs::read_to_string(&out_obj).unwrap();
+    let body: Vec<&str> = written.lines().filter(|l| l.starts_with(['v', 'f'])).collect();
+    assert_eq!(
+        body,
+        [
+            "v 0.0 0.0 0.0",
+            "v 1e25 0.0 0.0",
+            "v 0.0 1e25 0.0",
+            "v 1e25 1e25 0.0",
+            "f 1 2 3",
+            "f 2 4 3"
+        ],
+        "{written}"
+    );
+}
+
 /// A store of four meshes (each instanced once, with a point light): a good grid, one of coordinates
 /// 1e25, one whose vertices are all one point, and 2000 copies of one triangle; written directly, as an
 /// importer that does not drop degenerate triangles or huge coordinates would.
