@@ -35,6 +35,10 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+// Unsafe code lives in one module, `util::mmap` (the memory maps and their page release), each block with
+// its SAFETY argument; everywhere else it is a compile error.
+#![deny(unsafe_code)]
+
 pub mod budget;
 pub mod decimate;
 pub mod demo;

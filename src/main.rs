@@ -2,6 +2,9 @@
 //!
 //! Exit codes: 0 done, 1 done but some meshes failed (they are listed), 2 fatal error or bad usage.
 
+// Unsafe code: only restore_sigpipe below (the library keeps its own in util::mmap).
+#![deny(unsafe_code)]
+
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -381,6 +384,7 @@ fn start_threads(g: &Global) -> Result<(), Error> {
 /// Rust ignores SIGPIPE, so a write to a closed pipe (`meshlight info --json | head`) is an error that
 /// `println!` turns into a panic. Restore the default action: the process ends quietly with status 141,
 /// as `cat` and every other Unix filter does.
+#[allow(unsafe_code)]
 fn restore_sigpipe() {
     // SAFETY: setting a signal's disposition to its default at the start of main, before any thread
     // exists, has no memory-safety conditions.

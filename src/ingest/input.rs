@@ -247,12 +247,9 @@ pub fn open_regular(path: &Path) -> Result<File> {
 
 /// Map `path` for reading if it is a regular file ([`open_regular`]).
 pub fn map_regular(path: &Path) -> Result<Mmap> {
-    let file = open_regular(path)?;
-    // SAFETY: the map is only read. Scene files are inputs that nothing in meshlight writes; if another
-    // program changed one while it is mapped we would read changed bytes, which every read checks against
-    // the lengths taken at open time, so at worst the import gives wrong geometry or an error. (Truncating
-    // a mapped file under a running import can raise SIGBUS, as for any memory-mapped reader.)
-    unsafe { Mmap::map(&file) }.at(path)
+    // Every read checks against the lengths taken at open time, so a file another program changes while
+    // it is mapped gives at worst wrong geometry or an error (see util::mmap for truncation).
+    crate::util::mmap::map_open(&open_regular(path)?, path)
 }
 
 #[cfg(test)]

@@ -13,7 +13,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use bytemuck::Pod;
+use bytemuck::{Pod, Zeroable};
 use memmap2::Mmap;
 
 use crate::error::{Error, IoContext, Result};
@@ -62,8 +62,94 @@ impl FileKind {
     }
 }
 
+/// The fixed header (the first [`HEADER_LEN`] bytes) as laid out on disk.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+struct Header {
+    magic: [u8; 8],
+    version: u16,
+    kind: u16,
+    /// Must be zero: a newer writer's feature this reader does not know.
+    flags: [u8; 4],
+}
+
+/// The fixed footer (the last [`FOOTER_LEN`] bytes) as laid out on disk.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+struct Footer {
+    toc_offset: u64,
+    toc_count: u32,
+    meta_len: u32,
+    /// CRC-32 of the table of contents and the metadata.
+    crc: u32,
+    version: u16,
+    kind: u16,
+    file_len: u64,
+    magic: [u8; 8],
+}
+
+// The on-disk layouts have no padding: the structs are exactly the documented sizes.
+const _: () = assert!(std::mem::size_of::<Header>() == HEADER_LEN);
+const _: () = assert!(std::mem::size_of::<Footer>() == FOOTER_LEN);
+const _: () = assert!(std::mem::size_of::<TocEntry>() == TOC_ENTRY_LEN);
+
+/// Conversion between a record in memory and its little-endian bytes on disk (field by field; the
+/// identity on little-endian machines, and its own inverse).
+trait LittleEndian: Pod {
+    fn swap_le(self) -> Self;
+
+    fn to_disk(self) -> Vec<u8> {
+        bytemuck::bytes_of(&self.swap_le()).to_vec()
+    }
+
+    /// The record at the start of `b` (which holds at least its size).
+    fn from_disk(b: &[u8]) -> Self {
+        bytemuck::pod_read_unaligned::<Self>(&b[..std::mem::size_of::<Self>()]).swap_le()
+    }
+}
+
+impl LittleEndian for Header {
+    fn swap_le(self) -> Self {
+        Header {
+            version: self.version.to_le(),
+            kind: self.kind.to_le(),
+            ..self
+        }
+    }
+}
+
+impl LittleEndian for Footer {
+    fn swap_le(self) -> Self {
+        Footer {
+            toc_offset: self.toc_offset.to_le(),
+            toc_count: self.toc_count.to_le(),
+            meta_len: self.meta_len.to_le(),
+            crc: self.crc.to_le(),
+            version: self.version.to_le(),
+            kind: self.kind.to_le(),
+            file_len: self.file_len.to_le(),
+            magic: self.magic,
+        }
+    }
+}
+
+impl LittleEndian for TocEntry {
+    fn swap_le(self) -> Self {
+        TocEntry {
+            stream: self.stream.to_le(),
+            elements: self.elements.to_le(),
+            offset: self.offset.to_le(),
+            comp_len: self.comp_len.to_le(),
+            raw_len: self.raw_len.to_le(),
+            crc: self.crc.to_le(),
+            elem_size: self.elem_size.to_le(),
+        }
+    }
+}
+
 /// One entry of the table of contents: where a chunk is and how to check it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
 pub struct TocEntry {
     /// Stream id (per file kind; geometry: [`super::mesh::Stream`]).
     pub stream: u32,
@@ -79,40 +165,6 @@ pub struct TocEntry {
     pub crc: u32,
     /// Size in bytes of one element of the stream.
     pub elem_size: u32,
-}
-
-impl TocEntry {
-    fn encode(&self, out: &mut Vec<u8>) {
-        out.extend_from_slice(&self.stream.to_le_bytes());
-        out.extend_from_slice(&self.elements.to_le_bytes());
-        out.extend_from_slice(&self.offset.to_le_bytes());
-        out.extend_from_slice(&self.comp_len.to_le_bytes());
-        out.extend_from_slice(&self.raw_len.to_le_bytes());
-        out.extend_from_slice(&self.crc.to_le_bytes());
-        out.extend_from_slice(&self.elem_size.to_le_bytes());
-    }
-
-    fn decode(b: &[u8]) -> TocEntry {
-        TocEntry {
-            stream: le_u32(b, 0),
-            elements: le_u32(b, 4),
-            offset: le_u64(b, 8),
-            comp_len: le_u32(b, 16),
-            raw_len: le_u32(b, 20),
-            crc: le_u32(b, 24),
-            elem_size: le_u32(b, 28),
-        }
-    }
-}
-
-fn le_u16(b: &[u8], at: usize) -> u16 {
-    u16::from_le_bytes([b[at], b[at + 1]])
-}
-fn le_u32(b: &[u8], at: usize) -> u32 {
-    u32::from_le_bytes(b[at..at + 4].try_into().expect("4 bytes"))
-}
-fn le_u64(b: &[u8], at: usize) -> u64 {
-    u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"))
 }
 
 /// Writes one container file. Streams are appended to chunk by chunk; `finish` writes TOC, metadata and
@@ -191,11 +243,13 @@ impl ContainerWriter {
     pub fn create(path: &Path, kind: FileKind) -> Result<ContainerWriter> {
         let file = super::safefs::create_write(path)?;
         let mut out = BufWriter::with_capacity(1 << 20, file);
-        let mut header = [0u8; HEADER_LEN];
-        header[..8].copy_from_slice(&MAGIC);
-        header[8..10].copy_from_slice(&CONTAINER_VERSION.to_le_bytes());
-        header[10..12].copy_from_slice(&(kind as u16).to_le_bytes());
-        out.write_all(&header).at(path)?;
+        let header = Header {
+            magic: MAGIC,
+            version: CONTAINER_VERSION,
+            kind: kind as u16,
+            flags: [0; 4],
+        };
+        out.write_all(&header.to_disk()).at(path)?;
         let zstd = zstd::bulk::Compressor::new(ZSTD_LEVEL).at(path)?;
         Ok(ContainerWriter {
             path: path.to_path_buf(),
@@ -328,20 +382,23 @@ impl ContainerWriter {
         let toc_offset = sink.pos;
         let mut tail = Vec::with_capacity(sink.toc.len() * TOC_ENTRY_LEN + meta.len() + FOOTER_LEN);
         for e in &sink.toc {
-            e.encode(&mut tail);
+            tail.extend_from_slice(&e.to_disk());
         }
         tail.extend_from_slice(meta);
         let crc = crc32fast::hash(&tail);
         let file_len = toc_offset + tail.len() as u64 + FOOTER_LEN as u64;
         let meta_len = u32::try_from(meta.len()).map_err(|_| Error::corrupt(&self.path, "metadata over 4 GiB"))?;
-        tail.extend_from_slice(&toc_offset.to_le_bytes());
-        tail.extend_from_slice(&(sink.toc.len() as u32).to_le_bytes());
-        tail.extend_from_slice(&meta_len.to_le_bytes());
-        tail.extend_from_slice(&crc.to_le_bytes());
-        tail.extend_from_slice(&CONTAINER_VERSION.to_le_bytes());
-        tail.extend_from_slice(&(self.kind as u16).to_le_bytes());
-        tail.extend_from_slice(&file_len.to_le_bytes());
-        tail.extend_from_slice(&FOOTER_MAGIC);
+        let footer = Footer {
+            toc_offset,
+            toc_count: sink.toc.len() as u32,
+            meta_len,
+            crc,
+            version: CONTAINER_VERSION,
+            kind: self.kind as u16,
+            file_len,
+            magic: FOOTER_MAGIC,
+        };
+        tail.extend_from_slice(&footer.to_disk());
         sink.out.write_all(&tail).at(&self.path)?;
         let file = sink
             .out
@@ -382,29 +439,29 @@ impl ContainerReader {
                 format!("file is {len} bytes, too short for a store file (truncated?)"),
             ));
         }
-        if b[..8] != MAGIC {
+        let h = Header::from_disk(b);
+        if h.magic != MAGIC {
             return Err(Error::corrupt(path, "not a meshlight store file (bad magic)"));
         }
-        let f = &b[len - FOOTER_LEN..];
-        if f[32..40] != FOOTER_MAGIC {
+        let f = Footer::from_disk(&b[len - FOOTER_LEN..]);
+        if f.magic != FOOTER_MAGIC {
             return Err(Error::corrupt(path, "footer magic missing (file truncated or damaged)"));
         }
-        let version = le_u16(b, 8);
-        if version != CONTAINER_VERSION || le_u16(f, 20) != version {
+        if h.version != CONTAINER_VERSION || f.version != h.version {
             return Err(Error::Version {
                 path: path.to_path_buf(),
-                found: version.max(le_u16(f, 20)) as u32,
+                found: h.version.max(f.version) as u32,
                 supported: CONTAINER_VERSION as u32,
             });
         }
-        if b[12..16] != [0, 0, 0, 0] {
+        if h.flags != [0; 4] {
             return Err(Error::corrupt(
                 path,
                 "unknown header flags (written by a newer meshlight?)",
             ));
         }
-        let hkind = le_u16(b, 10);
-        if hkind != le_u16(f, 22) {
+        let hkind = h.kind;
+        if hkind != f.kind {
             return Err(Error::corrupt(path, "header and footer disagree on the file kind"));
         }
         match FileKind::from_u16(hkind) {
@@ -412,23 +469,23 @@ impl ContainerReader {
             Some(k) => return Err(Error::corrupt(path, format!("holds {k:?}, expected {kind:?}"))),
             None => return Err(Error::corrupt(path, format!("unknown file kind {hkind}"))),
         }
-        let file_len = le_u64(f, 24);
+        let file_len = f.file_len;
         if file_len != len as u64 {
             return Err(Error::corrupt(
                 path,
                 format!("footer says {file_len} bytes, file has {len} (truncated or extended)"),
             ));
         }
-        let toc_offset = le_u64(f, 0);
-        let toc_count = le_u32(f, 8) as u64;
-        let meta_len = le_u32(f, 12) as u64;
+        let toc_offset = f.toc_offset;
+        let toc_count = f.toc_count as u64;
+        let meta_len = f.meta_len as u64;
         let tail_end = (len - FOOTER_LEN) as u64;
         let toc_bytes = toc_count * TOC_ENTRY_LEN as u64;
         if toc_offset < HEADER_LEN as u64 || toc_offset.checked_add(toc_bytes + meta_len) != Some(tail_end) {
             return Err(Error::corrupt(path, "table of contents does not fit the file"));
         }
         let tail = &b[toc_offset as usize..tail_end as usize];
-        if crc32fast::hash(tail) != le_u32(f, 16) {
+        if crc32fast::hash(tail) != f.crc {
             return Err(Error::Corrupt {
                 path: path.to_path_buf(),
                 chunk: None,
@@ -439,7 +496,7 @@ impl ContainerReader {
         let mut toc = Vec::with_capacity(toc_count as usize);
         let mut prev_stream = 0u32;
         for i in 0..toc_count as usize {
-            let e = TocEntry::decode(&tail[i * TOC_ENTRY_LEN..(i + 1) * TOC_ENTRY_LEN]);
+            let e = TocEntry::from_disk(&tail[i * TOC_ENTRY_LEN..(i + 1) * TOC_ENTRY_LEN]);
             let ok_range = e.offset >= HEADER_LEN as u64
                 && e.offset
                     .checked_add(e.comp_len as u64)
@@ -620,8 +677,7 @@ mod tests {
 
     #[test]
     fn layout_sizes_match_the_spec() {
-        let mut v = Vec::new();
-        TocEntry {
+        let e = TocEntry {
             stream: 1,
             elements: 2,
             offset: 3,
@@ -629,23 +685,14 @@ mod tests {
             raw_len: 5,
             crc: 6,
             elem_size: 7,
-        }
-        .encode(&mut v);
+        };
+        let v = e.to_disk();
         assert_eq!(v.len(), TOC_ENTRY_LEN);
-        assert_eq!(
-            TocEntry::decode(&v),
-            TocEntry {
-                stream: 1,
-                elements: 2,
-                offset: 3,
-                comp_len: 4,
-                raw_len: 5,
-                crc: 6,
-                elem_size: 7
-            }
-        );
+        assert_eq!(TocEntry::from_disk(&v), e);
         // format/container.md: stream@0 elements@4 offset@8 comp_len@16 raw_len@20 crc@24 elem_size@28.
+        assert_eq!(&v[0..4], &1u32.to_le_bytes());
         assert_eq!(&v[8..16], &3u64.to_le_bytes());
+        assert_eq!(&v[16..20], &4u32.to_le_bytes());
         assert_eq!(&v[28..32], &7u32.to_le_bytes());
     }
 
@@ -664,7 +711,8 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         let f = &bytes[bytes.len() - FOOTER_LEN..];
         assert_eq!(&f[32..], b"MLFOOTER");
-        assert_eq!(le_u64(f, 24), bytes.len() as u64);
+        assert_eq!(u64::from_le_bytes(f[24..32].try_into().unwrap()), bytes.len() as u64);
+        assert_eq!(Footer::from_disk(f).file_len, bytes.len() as u64);
         assert_eq!(&bytes[..8], b"MSHLIGHT");
         assert!(ContainerReader::open(&p, FileKind::Scene).is_err());
     }

@@ -177,17 +177,9 @@ impl Dir {
         let p = self.path.join(name);
         #[cfg(unix)]
         {
-            use std::os::unix::ffi::OsStrExt;
-            use std::os::unix::io::AsRawFd;
-            let c = std::ffi::CString::new(name.as_bytes())
-                .map_err(|_| Error::io(&p, io::Error::from(io::ErrorKind::InvalidInput)))?;
-            let flags = if dir { libc::AT_REMOVEDIR } else { 0 };
-            // SAFETY: a valid directory descriptor and a NUL-terminated name; unlinkat only reads them.
-            let r = unsafe { libc::unlinkat(self.file.as_raw_fd(), c.as_ptr(), flags) };
-            if r != 0 {
-                return Err(Error::io(&p, io::Error::last_os_error()));
-            }
-            Ok(())
+            use rustix::fs::AtFlags;
+            let flags = if dir { AtFlags::REMOVEDIR } else { AtFlags::empty() };
+            rustix::fs::unlinkat(&self.file, name, flags).map_err(|e| Error::io(&p, e.into()))
         }
         #[cfg(not(unix))]
         {
@@ -210,28 +202,11 @@ impl Dir {
 pub fn exchange(a: &Path, b: &Path) -> Result<bool> {
     #[cfg(target_os = "linux")]
     {
-        use std::os::unix::ffi::OsStrExt;
-        let ca = std::ffi::CString::new(a.as_os_str().as_bytes())
-            .map_err(|_| Error::io(a, io::Error::from(io::ErrorKind::InvalidInput)))?;
-        let cb = std::ffi::CString::new(b.as_os_str().as_bytes())
-            .map_err(|_| Error::io(b, io::Error::from(io::ErrorKind::InvalidInput)))?;
-        // SAFETY: two NUL-terminated paths, relative to the working directory; the call only reads them.
-        let r = unsafe {
-            libc::renameat2(
-                libc::AT_FDCWD,
-                ca.as_ptr(),
-                libc::AT_FDCWD,
-                cb.as_ptr(),
-                libc::RENAME_EXCHANGE,
-            )
-        };
-        if r == 0 {
-            return Ok(true);
-        }
-        let e = io::Error::last_os_error();
-        match e.raw_os_error() {
-            Some(libc::EINVAL) | Some(libc::ENOSYS) | Some(libc::EOPNOTSUPP) => Ok(false),
-            _ => Err(Error::io(b, e)),
+        use rustix::fs::{RenameFlags, CWD};
+        match rustix::fs::renameat_with(CWD, a, CWD, b, RenameFlags::EXCHANGE) {
+            Ok(()) => Ok(true),
+            Err(rustix::io::Errno::INVAL | rustix::io::Errno::NOSYS | rustix::io::Errno::OPNOTSUPP) => Ok(false),
+            Err(e) => Err(Error::io(b, e.into())),
         }
     }
     #[cfg(not(target_os = "linux"))]

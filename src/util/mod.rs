@@ -1,5 +1,6 @@
 //! Small shared helpers: progress reporting, memory sizes, memory maps.
 
+#[allow(unsafe_code)]
 pub mod mmap;
 pub mod scratch;
 
@@ -115,7 +116,6 @@ pub const TEST_FREE_DISK: &str = "MESHLIGHT_TEST_FREE_DISK";
 /// Bytes free for an unprivileged writer on the file system holding `path` (its nearest existing
 /// ancestor), if the system says.
 pub fn free_disk_bytes(path: &std::path::Path) -> Option<u64> {
-    use std::os::unix::ffi::OsStrExt;
     if let Some(n) = std::env::var(TEST_FREE_DISK).ok().and_then(|v| v.parse().ok()) {
         return Some(n);
     }
@@ -125,11 +125,8 @@ pub fn free_disk_bytes(path: &std::path::Path) -> Option<u64> {
             return None;
         }
     }
-    let c = std::ffi::CString::new(p.as_os_str().as_bytes()).ok()?;
-    // SAFETY: `c` is a valid NUL-terminated path and `st` a properly sized, writable statvfs.
-    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
-    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
-    (rc == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
+    let st = rustix::fs::statvfs(&p).ok()?;
+    Some(st.f_bavail.saturating_mul(st.f_frsize))
 }
 
 /// Parse a memory size such as `512MiB`, `2GiB`, `1.5G`, `1000000` (bytes).

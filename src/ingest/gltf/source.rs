@@ -318,15 +318,7 @@ impl Input {
         ) else {
             return;
         };
-        const PAGE: usize = 4096;
-        let a = start.div_ceil(PAGE) * PAGE;
-        let z = end.min(map.len()) / PAGE * PAGE;
-        if z > a {
-            // SAFETY: DontNeed on a read-only, file-backed mapping only drops page-table entries; the next
-            // access faults the same bytes back in from the file. No reference into the dropped pages is
-            // invalidated: they read the same bytes afterwards.
-            let _ = unsafe { map.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, a, z - a) };
-        }
+        crate::util::mmap::release(map, start, end);
     }
 }
 
