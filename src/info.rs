@@ -426,14 +426,14 @@ mod tests {
         store
     }
 
-    fn gather(store: &std::path::Path) -> crate::importance::Report {
+    fn gather(store: &std::path::Path) -> crate::job::importance::Report {
         let opts = GatherOptions {
             iterations: 2,
             width: 24,
             height: 18,
             ..Default::default()
         };
-        crate::importance::run(store, None, &opts).unwrap()
+        crate::job::importance::run(&mut Store::open_for_write(store).unwrap(), None, &opts).unwrap()
     }
 
     #[test]

@@ -22,7 +22,7 @@
 //! // The paper's figure 1 situation, generated straight into a store (generation 0).
 //! write_scene(&Recipe::Figure1 { light: Figure1Light::Point, detail: 1 }, &store, &Default::default())?;
 //! // Quadric pre-decimation: the proxy generation with a collapse history per reduced mesh.
-//! let report = predecimate::run(&store, &Options {
+//! let report = predecimate::run(&mut Store::open_for_write(&store)?, &Options {
 //!     target: Target::Reduction(0.9),
 //!     vertex_threshold: predecimate::DEFAULT_VERTEX_THRESHOLD,
 //!     memory_limit: 1 << 30,

@@ -276,7 +276,7 @@ enum Command {
         background: f32,
     },
     /// Gather importance on a generation (usually the proxy) by path tracing from the scene camera, and
-    /// store it with that generation.
+    /// store it as a new generation that shares that one's geometry.
     Importance {
         /// The store directory.
         store: PathBuf,
@@ -292,6 +292,12 @@ enum Command {
         /// and where outshining suppressed it (red), to this PNG.
         #[arg(long, value_name = "PNG")]
         shadow_mask: Option<PathBuf>,
+    },
+    /// Remove from a job the results of options its last finished run did not use (a job keeps them, so
+    /// that going back to an earlier --reduction or --mode finds its work done).
+    Gc {
+        /// The job directory (OUT.job, or the --job of `meshlight run`).
+        job: PathBuf,
     },
     /// Describe a store: meshes, instances, vertices, triangles, bytes, generations.
     Info {
@@ -529,7 +535,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
         } => {
             let target = amount.target();
             let r = predecimate::run(
-                store,
+                &mut Store::open_for_write(store)?,
                 &predecimate::Options {
                     target,
                     vertex_threshold: *vertex_threshold,
@@ -633,13 +639,14 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 ..Default::default()
             };
             let generation = parse_generation(generation)?;
-            meshlight::importance::check_memory(store, generation, memory_limit)?;
+            let mut store = Store::open_for_write(store)?;
+            meshlight::job::importance::check_memory(&store, generation, memory_limit)?;
             let pictures = heatmap.is_some() || shadow_mask.is_some();
             let opts = meshlight::importance::GatherOptions {
                 masks: pictures,
                 ..opts
             };
-            let r = meshlight::importance::run_with(store, generation, &opts, |proxy, imp| {
+            let r = meshlight::job::importance::run_with(&mut store, generation, &opts, |proxy, imp, _| {
                 if let Some(p) = heatmap {
                     let w = meshlight::importance::Weights::default();
                     let img = meshlight::importance::heatmap(proxy, imp, &w, *width, *height);
@@ -654,8 +661,8 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 print_json(&r)?;
             } else {
                 println!(
-                    "importance on generation {} ({} iterations at {}x{}, seed {}): E_mean {:.4e}, L_mean {:.4e}",
-                    r.generation, r.iterations, r.width, r.height, r.seed, r.e_mean, r.l_mean
+                    "importance on generation {} as generation {} ({} iterations at {}x{}, seed {}): E_mean {:.4e}, L_mean {:.4e}",
+                    r.on, r.generation, r.iterations, r.width, r.height, r.seed, r.e_mean, r.l_mean
                 );
                 println!(
                     "  {:<24} {:>12} {:>12} {:>12} {:>12}",
@@ -688,22 +695,21 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             min_vertices,
             cull_invisible,
         } => {
-            let r = reduce::run(
-                store,
-                &reduce::Options {
-                    target: amount.target(),
-                    mode: *mode,
-                    weights: weights.weights()?,
-                    source: parse_generation(from)?,
-                    vertex_threshold: *vertex_threshold,
-                    min_vertices: *min_vertices,
-                    cull_invisible: *cull_invisible,
-                    memory_limit,
-                    quiet: g.quiet,
-                    stage: "reduce".into(),
-                    allow_untraced: false,
-                },
-            )?;
+            // Options are checked before the store is opened.
+            let opts = reduce::Options {
+                target: amount.target(),
+                mode: *mode,
+                weights: weights.weights()?,
+                source: parse_generation(from)?,
+                vertex_threshold: *vertex_threshold,
+                min_vertices: *min_vertices,
+                cull_invisible: *cull_invisible,
+                memory_limit,
+                quiet: g.quiet,
+                stage: "reduce".into(),
+                allow_untraced: false,
+            };
+            let r = reduce::run(&mut Store::open_for_write(store)?, &opts)?;
             print_report(g.json, &r, || r.text())?;
             list_failed(r.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             Ok(if r.failed == 0 { 0 } else { 1 })
@@ -723,7 +729,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 return Err(Error::usage("--width, --height and --iterations must be at least 1"));
             }
             let r = refine::run(
-                store,
+                &mut Store::open_for_write(store)?,
                 &refine::Options {
                     passes: *passes,
                     gather: meshlight::importance::GatherOptions {
@@ -806,6 +812,18 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 list_failed(x.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
             }
             Ok(if failed == 0 { skipped } else { 1 })
+        }
+        Command::Gc { job } => {
+            let r = meshlight::job::run::gc(job)?;
+            print_report(g.json, &r, || {
+                format!(
+                    "kept generations {:?}, removed {:?}, freed {}\n",
+                    r.kept,
+                    r.removed,
+                    human_bytes(r.bytes_freed)
+                )
+            })?;
+            Ok(0)
         }
         Command::Info { store, verify } => {
             let s = Store::open(store)?;

@@ -124,7 +124,7 @@ fn run(
             _ => return Err(meshlight::Error::usage(format!("unknown mode {name}"))),
         };
         let r = reduce::run(
-            &store_dir,
+            &mut Store::open_for_write(&store_dir)?,
             &reduce::Options {
                 target: Target::Reduction(meshlight::demo::DEMO_REDUCTION),
                 mode,

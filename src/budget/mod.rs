@@ -4,7 +4,7 @@
 pub mod memory;
 pub mod vertex;
 
-pub use memory::{MemoryBudget, MemoryGrant};
+pub use memory::{estimate, MemoryBudget, MemoryGrant};
 pub use vertex::{
     paper_exponent, split, BudgetOptions, Budgets, MeshDemand, DEFAULT_BUDGET_EXPONENT, PAPER_BUDGET_EXPONENT,
 };

@@ -66,7 +66,7 @@ use crate::trace::{
 pub const OUTSHINE_RATIO: f32 = 0.02;
 
 /// What to gather.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GatherOptions {
     /// `N`: camera paths per pixel.
     pub iterations: u32,

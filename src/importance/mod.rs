@@ -22,7 +22,6 @@ mod combine;
 mod file;
 mod gather;
 mod picture;
-mod stage;
 
 #[cfg(test)]
 mod tests;
@@ -30,8 +29,7 @@ mod tests;
 pub use combine::{face_areas, vertex_densities, Weights};
 pub use file::{read, write, ImportanceMeta, STREAM_ESTIMATES, STREAM_IRRADIANCE, STREAM_SILHOUETTE, STREAM_VIEW};
 pub use gather::{gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, OUTSHINE_RATIO};
-pub use picture::{heatmap, to_display_radiance, write_display_png, HEATMAP_DECADES};
-pub use stage::{check_memory, run, run_with, MeshReport, Report, Timings};
+pub use picture::{heatmap, heatmap_of, to_display_radiance, write_display_png, HEATMAP_DECADES};
 
 /// The raw accumulators of one mesh (ALGORITHM.md section 3), with the gathering's parameters and the
 /// scene means that the combination (section 4) divides by. This is what an importance file holds.

@@ -14,7 +14,7 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
-use super::{face_areas, Importance, ShadowMasks, Weights};
+use super::{face_areas, Importance, MeshImportance, ShadowMasks, Weights};
 use crate::error::Result;
 use crate::trace::{Image, ProxyScene};
 
@@ -42,12 +42,23 @@ fn ramp(t: f64) -> [f32; 3] {
 /// Render the proxy from the scene camera (one primary ray through each pixel centre) coloured by the
 /// importance density `I(T)` of the face it hits.
 pub fn heatmap(scene: &ProxyScene, importance: &Importance, weights: &Weights, width: u32, height: u32) -> Image {
+    heatmap_of(scene, &importance.meshes, weights, width, height)
+}
+
+/// [`heatmap`] of per-mesh importance (in mesh order, as read back from a store's importance files).
+pub fn heatmap_of(
+    scene: &ProxyScene,
+    importance: &[Option<MeshImportance>],
+    weights: &Weights,
+    width: u32,
+    height: u32,
+) -> Image {
     let densities: Vec<Vec<f64>> = scene
         .meshes()
         .iter()
         .enumerate()
         .map(|(i, m)| {
-            let (Some(m), Some(imp)) = (m, importance.mesh(i as u32)) else {
+            let (Some(m), Some(Some(imp))) = (m, importance.get(i)) else {
                 return Vec::new();
             };
             imp.densities(&face_areas(&m.positions, &m.triangles), weights)

@@ -908,9 +908,12 @@ fn every_truncated_prefix_and_flipped_byte_of_an_importance_file_is_an_error_or_
 // ---------------------------------------------------------------------------------------------------
 // The stage on a store, and the pictures
 
+use crate::job::importance::{run, Report, Timings};
+
 fn same_importance(a: &Report, b: &Report) -> bool {
     let strip = |r: &Report| Report {
         files: Vec::new(),
+        generation: 0,
         timings: Timings::default(),
         ..r.clone()
     };
@@ -918,7 +921,7 @@ fn same_importance(a: &Report, b: &Report) -> bool {
 }
 
 #[test]
-fn the_stage_writes_importance_into_the_generation_and_commits_it() {
+fn the_stage_commits_importance_as_a_generation_beside_the_one_gathered_on() {
     let dir = tempfile::tempdir().unwrap();
     write_scene(
         &Recipe::Figure1 {
@@ -933,40 +936,43 @@ fn the_stage_writes_importance_into_the_generation_and_commits_it() {
         masks: false,
         ..opts(32, 24, 2)
     };
-    let r1 = run(dir.path(), None, &o).unwrap();
-    assert_eq!(r1.generation, 0);
+    let mut store = Store::open_for_write(dir.path()).unwrap();
+    let r1 = run(&mut store, None, &o).unwrap();
+    assert_eq!((r1.on, r1.generation), (0, 1));
     assert_eq!(r1.meshes.len(), 3);
-    assert_eq!(r1.files[0], (0, "g0000/m000000.imp".to_string()));
+    assert_eq!(r1.files[0], (0, "g0001/m000000.imp".to_string()));
     let caster = r1.meshes.iter().find(|m| m.name == "caster").unwrap();
     assert!(caster.shadow > 0.0 && caster.budget > caster.mass);
-    let store = Store::open(dir.path()).unwrap();
-    let scene = ProxyScene::load(&store, None).unwrap();
+    let scene = ProxyScene::load(&store, Some(0)).unwrap();
     let want = gather(&scene, &o).unwrap();
-    for e in &store.generation(Some(0)).unwrap().meshes {
-        let name = e.importance.as_ref().unwrap();
-        let got = read(&store.dir().join(name)).unwrap();
+    let (g0, g1) = (store.generation(Some(0)).unwrap(), store.generation(Some(1)).unwrap());
+    assert_eq!((g1.stage.as_str(), g1.parent), ("importance", Some(0)));
+    assert!(g0.meshes.iter().all(|e| e.importance.is_none()));
+    for (e, e0) in g1.meshes.iter().zip(&g0.meshes) {
+        // The geometry is the parent's own file.
+        assert_eq!(e.geometry, e0.geometry);
+        let got = read(&store.dir().join(e.importance.as_ref().unwrap())).unwrap();
         assert_eq!(&got, want.mesh(e.mesh).unwrap());
         assert_eq!(got.face_count() as u64, e.triangle_count);
     }
-    drop(store);
-    // A second gathering on the same generation: the same importance under new names; the replaced files
-    // are removed by the next writer.
-    let r2 = run(dir.path(), Some(0), &o).unwrap();
+    // A second gathering with the same options (on the importance generation: on its geometry) is the
+    // same importance in another generation; neither replaces the other.
+    let r2 = run(&mut store, Some(1), &o).unwrap();
+    assert_eq!((r2.on, r2.generation), (0, 2));
     assert!(same_importance(&r1, &r2));
-    assert_ne!(r1.files, r2.files);
-    assert!(r2.files[0].1.starts_with("g0000/m000000.c"));
+    assert_eq!(r2.files[0].1, "g0002/m000000.imp");
+    drop(store);
+    let mut store = Store::open_for_write(dir.path()).unwrap();
     assert!(dir.path().join(&r1.files[0].1).exists());
-    drop(Store::open_for_write(dir.path()).unwrap());
-    assert!(!dir.path().join(&r1.files[0].1).exists());
     assert!(dir.path().join(&r2.files[0].1).exists());
     // A different seed changes the importance.
-    let r3 = run(dir.path(), None, &GatherOptions { seed: 1, ..o.clone() }).unwrap();
+    let r3 = run(&mut store, None, &GatherOptions { seed: 1, ..o.clone() }).unwrap();
     assert!(!same_importance(&r1, &r3));
-    assert!(run(dir.path(), Some(5), &o)
+    assert!(run(&mut store, Some(5), &o)
         .unwrap_err()
         .to_string()
         .contains("no generation 5"));
-    assert!(run(dir.path(), None, &GatherOptions { iterations: 0, ..o }).is_err());
+    assert!(run(&mut store, None, &GatherOptions { iterations: 0, ..o }).is_err());
 }
 
 #[test]
@@ -1146,7 +1152,8 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
         masks: false,
         ..opts(24, 18, 2)
     };
-    let r = run(dir.path(), None, &o).unwrap();
+    let mut store = Store::open_for_write(dir.path()).unwrap();
+    let r = run(&mut store, None, &o).unwrap();
     assert_eq!(r.skipped.len(), 1, "{:?}", r.skipped);
     let s = &r.skipped[0];
     assert!(s.mesh == far && s.name == "far" && s.whole, "{s:?}");
@@ -1157,8 +1164,7 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
     assert!(r.files.iter().all(|(m, _)| *m != far));
     assert!(r.meshes.iter().all(|m| m.mesh != far));
     assert_eq!(r.files.len(), 3);
-    let store = Store::open(dir.path()).unwrap();
-    let g = store.generation(Some(0)).unwrap();
+    let g = store.generation(Some(r.generation)).unwrap();
     assert!(g.meshes[far as usize].importance.is_none());
     assert!(g.meshes[..far as usize].iter().all(|m| m.importance.is_some()));
     let caster = r.meshes.iter().find(|m| m.name == "caster").unwrap();
@@ -1171,10 +1177,9 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
         let w = want.mesh(m.0).unwrap();
         assert_eq!((got.view.clone(), got.shadow), (w.view.clone(), w.shadow));
     }
-    drop(store);
     // The reduction that follows runs (the mesh without importance is its business, not a fatal error).
     let red = crate::job::reduce::run(
-        dir.path(),
+        &mut store,
         &crate::job::reduce::Options {
             target: crate::job::predecimate::Target::Reduction(0.5),
             mode: crate::job::reduce::Mode::Full,

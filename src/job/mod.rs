@@ -1,6 +1,9 @@
 //! Pipeline stages over the store, each reading one generation and writing the next, mesh by mesh, and
 //! the resumable main job that chains them ([`run`]).
 
+pub mod importance;
+pub mod params;
+pub mod plan;
 pub mod predecimate;
 pub mod reduce;
 pub mod refine;

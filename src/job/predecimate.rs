@@ -7,12 +7,12 @@
 //! skipped; the others go on. Meshes that are not reduced share the original's geometry file (files are
 //! never modified, so sharing is safe), which costs no space.
 
-use std::path::Path;
 use std::time::Instant;
 
 use rayon::prelude::*;
 use serde::Serialize;
 
+use super::params::{PredecimateParams, StageParams};
 use crate::budget::MemoryBudget;
 use crate::decimate::{simplify, QuadricPriority, StopReason};
 use crate::error::{Error, Result};
@@ -29,16 +29,10 @@ pub const EXACT_ERROR: f64 = 1e-20;
 
 /// The meshes whose proxy in predecimate generation `g` is exact (see [`run`]).
 pub fn exact_proxies(g: &crate::store::Generation) -> Vec<u32> {
-    serde_json::from_str::<serde_json::Value>(&g.params)
-        .ok()
-        .and_then(|v| {
-            v.get("exact")?
-                .as_array()?
-                .iter()
-                .map(|x| x.as_u64().and_then(|x| u32::try_from(x).ok()))
-                .collect()
-        })
-        .unwrap_or_default()
+    match StageParams::of(g) {
+        Ok(StageParams::Predecimate(p)) => p.exact.unwrap_or_default(),
+        _ => Vec::new(),
+    }
 }
 
 /// How much to reduce.
@@ -121,32 +115,34 @@ pub struct Report {
     pub seconds: f64,
 }
 
-/// Working set of decimating a mesh, in bytes: the mesh (32 B a vertex, 12 B a triangle), its adjacency,
-/// welding and kinds, quadrics (f64) and heap, and the output. Measured peaks stay below this.
-pub fn working_set(vertices: u64, triangles: u64) -> u64 {
-    vertices * 320 + triangles * 120 + (1 << 20)
+/// The record of the proxy `opts` asks for (its key: the outcome is not known yet).
+pub fn params(store: &Store, opts: &Options) -> Result<PredecimateParams> {
+    let g0 = store.generation(Some(0))?;
+    Ok(PredecimateParams {
+        reduction: opts.target.reduction(reducible_vertices(g0, opts.vertex_threshold))?,
+        vertex_threshold: opts.vertex_threshold,
+        exact: None,
+    })
 }
 
-/// Pre-decimate generation 0 of the store at `dir` into a new generation.
-pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
+/// Pre-decimate generation 0 of `store` into a new generation.
+pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let started = Instant::now();
-    let mut store = Store::open_for_write(dir)?;
+    let key = params(store, opts)?;
     let source = store.generation(Some(0))?.clone();
     let scene = store.scene().clone();
     let reducible = |e: &MeshEntry| is_reducible(e, opts.vertex_threshold);
-    let reduction = opts
-        .target
-        .reduction(reducible_vertices(&source, opts.vertex_threshold))?;
-    let params = serde_json::json!({
-        "reduction": reduction,
-        "vertex_threshold": opts.vertex_threshold,
-    })
-    .to_string();
-    let gw = store.begin_generation("predecimate", Some(source.id), &params)?;
+    let reduction = key.reduction;
+    let gw = store.begin_generation(
+        "predecimate",
+        Some(source.id),
+        &StageParams::Predecimate(key.clone()).json(),
+    )?;
     let budget = MemoryBudget::new(opts.memory_limit);
     let total: u64 = source.meshes.iter().map(|e| e.vertex_count).sum();
     let progress = Progress::new("predecimate", total, false, opts.quiet);
 
+    let shared: &Store = store;
     let results: Vec<(MeshEntry, MeshReport, u64)> = source
         .meshes
         .par_iter()
@@ -166,7 +162,7 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
             };
             let outcome = if reducible(e) {
                 let target = ((1.0 - reduction) * e.vertex_count as f64).ceil() as u64;
-                reduce_one(&store, &gw, e, target.max(4), &budget, &mut report)
+                reduce_one(shared, &gw, e, target.max(4), &budget, &mut report)
             } else {
                 if e.geometry.is_none() {
                     report.stop = "failed in an earlier stage".into();
@@ -203,12 +199,11 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
         .map(|(entry, _, _)| entry.mesh)
         .collect();
     gw.set_params(
-        &serde_json::json!({
-            "reduction": reduction,
-            "vertex_threshold": opts.vertex_threshold,
-            "exact": exact,
+        &StageParams::Predecimate(PredecimateParams {
+            exact: Some(exact),
+            ..key
         })
-        .to_string(),
+        .json(),
     );
     let mut report = Report {
         generation: gw.id(),
@@ -249,7 +244,7 @@ fn reduce_one(
 ) -> Result<(MeshEntry, u64)> {
     let _grant = budget.acquire(
         &format!("mesh '{}'", report.name),
-        working_set(e.vertex_count, e.triangle_count),
+        crate::budget::memory::estimate::decimation(e.vertex_count, e.triangle_count),
     )?;
     let reader = store.mesh_reader(e)?;
     let meta = reader.meta().clone();

@@ -18,14 +18,15 @@
 //! `mode = geometric` is quadric error alone with the same reduction for every mesh (no importance read).
 //! Meshes run in parallel only while their estimated working sets fit the memory limit.
 
-use std::path::Path;
 use std::time::Instant;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::predecimate::{is_reducible, reducible_vertices, working_set, Target};
+use super::params::{ReduceParams, StageParams};
+use super::predecimate::{is_reducible, reducible_vertices, Target};
 use super::write_reduced;
+use crate::budget::memory::estimate;
 use crate::budget::{split, BudgetOptions, MemoryBudget, MeshDemand};
 use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
 use crate::error::{Error, Result};
@@ -143,19 +144,6 @@ pub struct Report {
     pub seconds: f64,
 }
 
-/// The parameters recorded with the generation, so that a resumed job can tell whether it still fits.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Params {
-    pub mode: Mode,
-    pub reduction: f64,
-    pub target: u64,
-    pub source: Option<u32>,
-    pub weights: Weights,
-    pub vertex_threshold: u64,
-    pub min_vertices: u64,
-    pub cull_invisible: bool,
-}
-
 /// The latest generation that has importance attached.
 pub fn latest_with_importance(store: &Store) -> Option<&Generation> {
     store
@@ -232,27 +220,75 @@ fn load_importance(
     Ok((budget, Some(Mapped { d })))
 }
 
-/// Run the reduction on the store at `dir`, from generation 0 with the importance of `opts.source`.
-pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
+/// The proxy generation whose exact meshes cap the budgets of a reduction driven by `source`: the
+/// `predecimate` generation its importance was gathered on, directly or through the reductions it refines.
+fn proxy_of<'a>(store: &'a Store, source: &'a Generation) -> Option<&'a Generation> {
+    let mut g = source;
+    for _ in 0..store.manifest().generations.len() {
+        g = match g.stage.as_str() {
+            "predecimate" => return Some(g),
+            "importance" => store.generation(Some(g.parent?)).ok()?,
+            "reduce" | "refine" => store.generation(Some(StageParams::reduction(g).ok()?.source?)).ok()?,
+            _ => return None,
+        };
+    }
+    None
+}
+
+/// Run the reduction on `store`, from generation 0 with the importance of `opts.source`.
+/// The generation whose importance drives the reduction `opts` asks for: `opts.source`, or the latest
+/// with importance; none in geometric mode.
+fn source_generation<'a>(store: &'a Store, opts: &Options) -> Result<Option<&'a Generation>> {
+    Ok(match (opts.mode, opts.source) {
+        (Mode::Geometric, _) => None,
+        (_, Some(id)) => Some(store.generation(Some(id))?),
+        (_, None) => Some(latest_with_importance(store).ok_or_else(|| {
+            Error::usage(format!(
+                "{}: no generation has importance; run `meshlight importance` first",
+                store.dir().display()
+            ))
+        })?),
+    })
+}
+
+/// The record of the reduction `opts` asks for, which is its key ([`super::params`]): the reduction and
+/// the vertex target `K` it comes to on this scene, the source, and the weights of the mode.
+pub fn params(store: &Store, opts: &Options) -> Result<StageParams> {
+    let originals = store.generation(Some(0))?;
+    let reducible_vertices = reducible_vertices(originals, opts.vertex_threshold);
+    let reduction = opts.target.reduction(reducible_vertices)?;
+    let target = match opts.target {
+        Target::SceneVertices(n) => n.min(reducible_vertices),
+        Target::Reduction(_) => ((1.0 - reduction) * reducible_vertices as f64).ceil() as u64,
+    };
+    let p = ReduceParams {
+        mode: opts.mode,
+        reduction,
+        target,
+        source: source_generation(store, opts)?.map(|g| g.id),
+        weights: opts.effective_weights(),
+        vertex_threshold: opts.vertex_threshold,
+        min_vertices: opts.min_vertices,
+        cull_invisible: opts.cull_invisible,
+    };
+    Ok(match opts.stage.as_str() {
+        "refine" => StageParams::Refine(p),
+        _ => StageParams::Reduce(p),
+    })
+}
+
+/// Run the reduction on `store`, from generation 0 with the importance of `opts.source`.
+pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let started = Instant::now();
-    let mut store = Store::open_for_write(dir)?;
     let originals = store.generation(Some(0))?.clone();
     let scene = store.scene().clone();
-    let w = opts.effective_weights();
-    let source: Option<Generation> = match (opts.mode, opts.source) {
-        (Mode::Geometric, _) => None,
-        (_, Some(id)) => Some(store.generation(Some(id))?.clone()),
-        (_, None) => Some(
-            latest_with_importance(&store)
-                .ok_or_else(|| {
-                    Error::usage(format!(
-                        "{}: no generation has importance; run `meshlight importance` first",
-                        dir.display()
-                    ))
-                })?
-                .clone(),
-        ),
+    let params = params(store, opts)?;
+    let (StageParams::Reduce(key) | StageParams::Refine(key)) = &params else {
+        return Err(Error::usage("a reduction's parameters are a reduction's"));
     };
+    let key = key.clone();
+    let w = key.weights;
+    let source: Option<Generation> = source_generation(store, opts)?.cloned();
     if let Some(g) = &source {
         if !opts.allow_untraced && g.meshes.iter().all(|m| m.importance.is_none()) {
             return Err(Error::usage(format!(
@@ -271,12 +307,7 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
         }
     }
     let reducible = |e: &MeshEntry| is_reducible(e, opts.vertex_threshold);
-    let reducible_vertices = reducible_vertices(&originals, opts.vertex_threshold);
-    let reduction = opts.target.reduction(reducible_vertices)?;
-    let target = match opts.target {
-        Target::SceneVertices(n) => n.min(reducible_vertices),
-        Target::Reduction(_) => ((1.0 - reduction) * reducible_vertices as f64).ceil() as u64,
-    };
+    let (reduction, target) = (key.reduction, key.target);
 
     // Budgets: B(M) of every reducible mesh (geometric: the same reduction for all). Each mesh's
     // importance and proxy geometry are read here and again when the mesh is reduced: keeping `D` of every
@@ -301,9 +332,9 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
                 let ge = &g.meshes[i];
                 let _grant = budget_memory.acquire(
                     &format!("importance of mesh '{}'", scene.meshes[i].name),
-                    ge.vertex_count * 64 + ge.triangle_count * 64 + (1 << 20),
+                    estimate::importance_reading(ge.vertex_count, ge.triangle_count),
                 )?;
-                load_importance(&store, ge, originals.meshes[i].vertex_count, &w, false).map(|(b, _)| b)
+                load_importance(store, ge, originals.meshes[i].vertex_count, &w, false).map(|(b, _)| b)
             })
             .collect(),
     };
@@ -323,7 +354,7 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
         // A mesh whose proxy is exact needs no more vertices than the proxy has (ALGORITHM.md deviation:
         // importance alone would give a finely tessellated flat floor its whole vertex count).
         let mut cap: Vec<u64> = originals.meshes.iter().map(|e| e.vertex_count).collect();
-        if let Some(p) = store.manifest().generations.iter().find(|g| g.stage == "predecimate") {
+        if let Some(p) = source.as_ref().and_then(|g| proxy_of(store, g)) {
             for m in super::predecimate::exact_proxies(p) {
                 if let (Some(c), Some(pe)) = (cap.get_mut(m as usize), p.meshes.get(m as usize)) {
                     *c = (*c).min(pe.vertex_count.max(opts.min_vertices));
@@ -371,21 +402,11 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
         v
     };
 
-    let stage_params = Params {
-        mode: opts.mode,
-        reduction,
-        target,
-        source: source.as_ref().map(|g| g.id),
-        weights: w,
-        vertex_threshold: opts.vertex_threshold,
-        min_vertices: opts.min_vertices,
-        cull_invisible: opts.cull_invisible,
-    };
-    let params = serde_json::to_string(&stage_params).map_err(|e| Error::usage(e.to_string()))?;
-    let gw = store.begin_generation(&opts.stage, Some(0), &params)?;
+    let gw = store.begin_generation(params.stage(), Some(0), &params.json())?;
     let total: u64 = originals.meshes.iter().map(|e| e.vertex_count).sum();
     let progress = Progress::new(&opts.stage, total, false, opts.quiet);
 
+    let shared: &Store = store;
     let results: Vec<(MeshEntry, MeshReport)> = originals
         .meshes
         .par_iter()
@@ -428,7 +449,7 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
                 without("culled".into(), MeshStatus::Culled, &mut report)
             } else if budget_of[i].is_some() {
                 let g = source.as_ref().map(|g| &g.meshes[i]);
-                match reduce_one(&store, &gw, e, g, budget, &w, &budget_memory, &mut report) {
+                match reduce_one(shared, &gw, e, g, budget, &w, &budget_memory, &mut report) {
                     Ok(entry) => entry,
                     Err(err) => failed(err.to_string(), &mut report),
                 }
@@ -487,14 +508,6 @@ pub fn run(dir: &Path, opts: &Options) -> Result<Report> {
     Ok(report)
 }
 
-/// Working set of reducing the original mesh `e` (bytes), driven by the importance of a source mesh of
-/// `(vertices, triangles)`: the mesh and its decimation state, then `D` and the mapping (two u32 and one
-/// f64 a vertex), and the source generation's geometry and importance.
-pub(crate) fn mesh_working_set(e: &MeshEntry, source: Option<(u64, u64)>) -> u64 {
-    let extra = source.map_or(0, |(v, t)| e.vertex_count * 24 + v * 40 + t * 64);
-    working_set(e.vertex_count, e.triangle_count) + extra
-}
-
 /// Reduce one original mesh to `budget` vertices, driven by `g`'s importance (or by quadric error alone
 /// when `g` is `None`), and write it with its history.
 #[allow(clippy::too_many_arguments)]
@@ -510,7 +523,7 @@ fn reduce_one(
 ) -> Result<MeshEntry> {
     let _grant = memory.acquire(
         &format!("mesh '{}'", report.name),
-        mesh_working_set(e, g.map(|g| (g.vertex_count, g.triangle_count))),
+        estimate::reduction(e, g.map(|g| (g.vertex_count, g.triangle_count))),
     )?;
     let mapped = match g {
         Some(g) => load_importance(store, g, e.vertex_count, w, true)?.1,

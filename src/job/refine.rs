@@ -6,14 +6,13 @@
 //! A pass is two commits (importance attached, then the new generation), so a pass cut short resumes at
 //! the half it had not finished: importance already on the generation is not gathered again.
 
-use std::path::Path;
-
 use serde::Serialize;
 
+use super::params::{self, ReduceParams, StageParams};
 use super::predecimate::Target;
-use super::reduce::{self, Mode, Params};
+use super::reduce::{self, Mode};
 use crate::error::{Error, Result};
-use crate::importance::{self, GatherOptions};
+use crate::importance::GatherOptions;
 use crate::store::{Generation, Store};
 
 /// Options of [`run`].
@@ -28,28 +27,23 @@ pub struct Options {
 /// One pass: the importance gathered (none when it was already there) and the reduction.
 #[derive(Clone, Debug, Serialize)]
 pub struct Pass {
-    pub importance: Option<importance::Report>,
+    pub importance: Option<super::importance::Report>,
     pub reduce: reduce::Report,
 }
 
 /// The reduction parameters of a `reduce` or `refine` generation.
-pub fn reduce_params(g: &Generation) -> Result<Params> {
+pub fn reduce_params(g: &Generation) -> Result<ReduceParams> {
     if g.stage != "reduce" && g.stage != "refine" {
         return Err(Error::usage(format!(
             "generation {} was made by '{}', not by a reduction; run `meshlight reduce` first",
             g.id, g.stage
         )));
     }
-    serde_json::from_str(&g.params).map_err(|e| {
-        Error::usage(format!(
-            "generation {}: cannot read its reduction parameters: {e}",
-            g.id
-        ))
-    })
+    StageParams::reduction(g)
 }
 
 /// The reduction options that repeat `p` from the importance of generation `source`.
-pub fn options_like(p: &Params, source: u32, memory_limit: u64, quiet: bool) -> reduce::Options {
+pub fn options_like(p: &ReduceParams, source: u32, memory_limit: u64, quiet: bool) -> reduce::Options {
     reduce::Options {
         target: Target::SceneVertices(p.target),
         mode: p.mode,
@@ -65,11 +59,11 @@ pub fn options_like(p: &Params, source: u32, memory_limit: u64, quiet: bool) -> 
     }
 }
 
-/// One refinement pass on the latest generation of the store at `dir`.
-pub fn pass(dir: &Path, opts: &Options) -> Result<Pass> {
-    let store = Store::open(dir)?;
-    let latest = store.generation(None)?.clone();
-    drop(store);
+/// One refinement pass on the latest reduction of `store` (the latest complete generation, or the one an
+/// `importance` generation on top of it was gathered on). Importance already gathered on it with these
+/// options is used, not gathered again.
+pub fn pass(store: &mut Store, opts: &Options) -> Result<Pass> {
+    let latest = super::importance::geometry_of(store, None)?.clone();
     let p = reduce_params(&latest)?;
     if p.mode == Mode::Geometric {
         return Err(Error::usage(format!(
@@ -77,14 +71,16 @@ pub fn pass(dir: &Path, opts: &Options) -> Result<Pass> {
             latest.id
         )));
     }
-    let has_importance = latest.meshes.iter().any(|m| m.importance.is_some());
-    let imp = if has_importance {
-        None
-    } else {
-        importance::check_memory(dir, Some(latest.id), opts.memory_limit)?;
-        Some(importance::run(dir, Some(latest.id), &opts.gather)?)
+    let wanted = StageParams::Importance(opts.gather.clone());
+    let (source, imp) = match params::find(store, Some(latest.id), &wanted, params::same_key) {
+        Some(id) => (id, None),
+        None => {
+            super::importance::check_memory(store, Some(latest.id), opts.memory_limit)?;
+            let r = super::importance::run(store, Some(latest.id), &opts.gather)?;
+            (r.generation, Some(r))
+        }
     };
-    let reduce = reduce::run(dir, &options_like(&p, latest.id, opts.memory_limit, opts.quiet))?;
+    let reduce = reduce::run(store, &options_like(&p, source, opts.memory_limit, opts.quiet))?;
     Ok(Pass {
         importance: imp,
         reduce,
@@ -92,6 +88,6 @@ pub fn pass(dir: &Path, opts: &Options) -> Result<Pass> {
 }
 
 /// `passes` refinement passes, one after the other.
-pub fn run(dir: &Path, opts: &Options) -> Result<Vec<Pass>> {
-    (0..opts.passes).map(|_| pass(dir, opts)).collect()
+pub fn run(store: &mut Store, opts: &Options) -> Result<Vec<Pass>> {
+    (0..opts.passes).map(|_| pass(store, opts)).collect()
 }

@@ -7,17 +7,28 @@
 
 use std::path::Path;
 
-use super::reduce::Params;
-use super::run::{picture_paths, Options};
+use super::importance::{geometry_of, mask_path};
+use super::params::StageParams;
+use super::plan::Plan;
+use crate::budget::memory::estimate;
 use crate::error::{Error, Result};
 use crate::importance::MeshImportance;
 use crate::report::{MeshRow, ReportFiles, ReportInput};
 use crate::store::{MeshStatus, Store};
 use crate::trace::{render, Image, ProxyScene, RenderOptions};
 
-/// Bytes a loaded scene takes per triangle, for deciding whether the original fits in memory to render
-/// (positions, normals, uvs, indices and the BVH; `ProxyScene::memory_bytes` measures it after loading).
-const RENDER_BYTES_PER_TRIANGLE: u64 = 160;
+/// What the report shows besides the store: the job's plan and where its files are.
+pub struct ReportOptions<'a> {
+    pub plan: &'a Plan,
+    /// The scene and the output as the user named them (the page shows their file names).
+    pub scene: &'a Path,
+    pub out: &'a Path,
+    /// Samples per pixel of the renders.
+    pub spp: u32,
+    pub memory_limit: u64,
+    /// The job's pictures folder (the importance's shadow masks).
+    pub pictures: &'a Path,
+}
 
 /// A display PNG read back as an image in [0, 1].
 fn read_png(path: &Path) -> Option<Image> {
@@ -30,33 +41,26 @@ fn read_png(path: &Path) -> Option<Image> {
 }
 
 /// Render generation `g` of `store` for the report.
-fn render_generation(store: &Store, g: u32, opts: &Options) -> Result<Image> {
+fn render_generation(store: &Store, g: u32, opts: &ReportOptions) -> Result<Image> {
     let scene = ProxyScene::load(store, Some(g))?;
     Ok(render(
         &scene,
         &RenderOptions {
-            width: opts.width,
-            height: opts.height,
-            spp: opts.report_spp,
-            seed: opts.seed,
-            max_depth: opts.max_depth,
+            width: opts.plan.width,
+            height: opts.plan.height,
+            spp: opts.spp,
+            seed: opts.plan.seed,
+            max_depth: opts.plan.max_depth,
             ..Default::default()
         },
     ))
 }
 
 /// Write the report of the job whose final generation is `latest` into `dir`.
-pub(crate) fn write_job_report(
-    dir: &Path,
-    store: &Store,
-    latest: u32,
-    opts: &Options,
-    pictures: &Path,
-) -> Result<ReportFiles> {
+pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &ReportOptions) -> Result<ReportFiles> {
     let g0 = store.generation(Some(0))?;
     let gl = store.generation(Some(latest))?;
-    let triangles: u64 = g0.meshes.iter().map(|m| m.triangle_count).sum();
-    let need = triangles * RENDER_BYTES_PER_TRIANGLE;
+    let need = estimate::proxy_scene(g0);
     if need > opts.memory_limit {
         return Err(Error::Memory {
             what: "rendering the original scene for the report".into(),
@@ -68,7 +72,7 @@ pub(crate) fn write_job_report(
     let reduced = render_generation(store, latest, opts)?;
 
     // The importance that drove the final reduction, and its pictures.
-    let params: Option<Params> = serde_json::from_str(&gl.params).ok();
+    let params = StageParams::reduction(gl).ok();
     let source = params.as_ref().and_then(|p| p.source);
     let sums: Vec<Option<MeshImportance>> = match source.and_then(|s| store.generation(Some(s)).ok()) {
         Some(gs) => gs
@@ -82,13 +86,22 @@ pub(crate) fn write_job_report(
             .collect(),
         None => Vec::new(),
     };
-    let (heat, mask) = match source {
-        Some(s) => {
-            let (h, m) = picture_paths(pictures, s);
-            (read_png(&h), read_png(&m))
+    // The heatmap with the weights of the reduction, drawn on the geometry the importance was gathered on.
+    let heat = match (source, &params) {
+        (Some(s), Some(p)) => {
+            let on = geometry_of(store, Some(s))?;
+            let proxy = ProxyScene::load(store, Some(on.id))?;
+            Some(crate::importance::heatmap_of(
+                &proxy,
+                &sums,
+                &p.weights,
+                opts.plan.width,
+                opts.plan.height,
+            ))
         }
-        None => (None, None),
+        _ => None,
     };
+    let mask = source.and_then(|s| read_png(&mask_path(opts.pictures, s)));
 
     let target = params.as_ref().map_or(0, |p| p.target);
     let threshold = params.as_ref().map_or(0, |p| p.vertex_threshold);
@@ -135,6 +148,7 @@ pub(crate) fn write_job_report(
     };
     let (v0, t0) = count(g0);
     let (v1, t1) = count(gl);
+    let plan = opts.plan;
     let scene_name = opts
         .scene
         .file_name()
@@ -145,15 +159,15 @@ pub(crate) fn write_job_report(
             .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned())
     };
     let summary = vec![
-        ("scene".to_string(), file_name(&opts.scene)),
-        ("output".to_string(), file_name(&opts.out)),
-        ("mode".to_string(), opts.mode.name().to_string()),
-        ("reduction".to_string(), format!("{}", opts.reduction)),
+        ("scene".to_string(), file_name(opts.scene)),
+        ("output".to_string(), file_name(opts.out)),
+        ("mode".to_string(), plan.mode.name().to_string()),
+        ("reduction".to_string(), format!("{}", plan.reduction)),
         (
             "importance".to_string(),
             format!(
                 "{} iterations at {}x{}, seed {}, {} refinement passes",
-                opts.iterations, opts.width, opts.height, opts.seed, opts.passes
+                plan.iterations, plan.width, plan.height, plan.seed, plan.passes
             ),
         ),
         ("vertices".to_string(), format!("{v0} -> {v1}")),
@@ -161,15 +175,15 @@ pub(crate) fn write_job_report(
         (
             "renders".to_string(),
             format!(
-                "{} samples per pixel, seed {}, generation 0 and generation {latest}",
-                opts.report_spp, opts.seed
+                "{} samples per pixel, seed {}, the original and the reduced scene",
+                opts.spp, plan.seed
             ),
         ),
     ];
     crate::report::write(
         dir,
         &ReportInput {
-            title: format!("meshlight: {scene_name} reduced by {}%", opts.reduction * 100.0),
+            title: format!("meshlight: {scene_name} reduced by {}%", plan.reduction * 100.0),
             original: &original,
             reduced: &reduced,
             heatmap: heat.as_ref(),

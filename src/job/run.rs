@@ -1,34 +1,37 @@
 //! The main job, `meshlight run SCENE OUT` (ALGORITHM.md section 1): import, predecimate, importance,
 //! reduce, refine and export as one resumable job, and the optional report.
 //!
-//! The job directory keeps the store and the plan (`plan.json`: every option that decides the result,
-//! and the scene file's size and modification time). Every task's result is a commit of the store (or the
-//! atomic rename of an output file), and a task is done exactly when its commit is in the manifest, so
-//! running the same command again after a crash, a `kill -9` or a power cut resumes at the first task
-//! whose commit is missing. Every task is deterministic (importance depends on the seed only, decimation
-//! on nothing but its input), so a resumed job writes the same bytes as an uninterrupted one. Options that
-//! would make finished work wrong are an error that names them.
+//! The job is a script of named tasks ([`run`]) over one context ([`Ctx`]: the store, opened once, the
+//! plan and the options). Every task's result is a generation of the store, keyed by the stage, the
+//! generation it was made from and its parameters ([`super::params`]); a task is done exactly when the
+//! store holds a generation with its key, so:
+//! - running the same command again after a crash, a `kill -9` or a power cut resumes at the first task
+//!   whose result is missing, and every task is deterministic (importance depends on the seed only,
+//!   decimation on nothing but its input), so a resumed job writes the same bytes as an uninterrupted one;
+//! - running it with another `--reduction`, `--mode`, `--iterations`... redoes only the tasks whose key
+//!   changed, and writes the same bytes as a fresh job with those options. Results of other keys stay
+//!   until `meshlight gc JOB` ([`gc`]).
 //!
-//! Tasks and what marks them done:
-//! - import: the store's manifest exists (import builds in a staging directory and renames it);
-//! - predecimate: a `predecimate` generation;
-//! - importance on generation `g`: `g` lists importance files (pictures for the report are written
-//!   before the importance is attached, so they exist whenever it is);
-//! - reduce: a `reduce` generation; refinement pass `i`: the `i`-th `refine` generation;
-//! - export: `done.json` names the output with its size, and the output is there with that size;
-//! - report: written again on every run that asks for it (it is cheap beside the job, and deterministic).
+//! Only the scene itself must stay the same ([`Plan::scene_differences`]): a changed scene file is an
+//! error. The export is done when `done.json` names the output, the generation and the output's size and
+//! the output is there with that size; the report is written again on every run that asks for it (it is
+//! cheap beside the job, and deterministic).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+use super::importance::{self as importance_stage, gather_with_pictures};
+use super::params::{self, StageParams};
+use super::plan::Plan;
 use super::predecimate::{self, Target};
 use super::reduce::{self, Mode};
 use super::refine;
+use crate::budget::memory::estimate;
 use crate::error::{Error, IoContext, Result};
 use crate::export::{export, ExportOptions, ExportReport};
-use crate::importance::{self, GatherOptions, Weights};
+use crate::importance::{GatherOptions, Weights};
 use crate::ingest::{import, ImportOptions, ImportReport};
 use crate::store::{Store, MANIFEST};
 
@@ -60,31 +63,6 @@ pub struct Options {
     pub allow_outside_paths: bool,
 }
 
-/// What decides the job's result; a job directory is only resumed with the same plan.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Plan {
-    pub meshlight: String,
-    pub scene: PathBuf,
-    pub scene_bytes: u64,
-    pub scene_modified_ns: u128,
-    pub reduction: f64,
-    pub mode: Mode,
-    pub gamma: f64,
-    pub lambda: f64,
-    pub delta: f64,
-    /// Absent in plans written before it existed, whose jobs split budgets by the paper's rule.
-    #[serde(default = "crate::budget::paper_exponent")]
-    pub budget_exponent: f64,
-    pub iterations: u32,
-    pub passes: u32,
-    pub width: u32,
-    pub height: u32,
-    pub seed: u64,
-    pub max_depth: u32,
-    pub vertex_threshold: u64,
-    pub cull_invisible: bool,
-}
-
 /// What the job did. Stages found done are listed in `resumed` and have no report of their own here.
 #[derive(Clone, Debug, Serialize)]
 pub struct JobReport {
@@ -94,7 +72,7 @@ pub struct JobReport {
     pub resumed: Vec<String>,
     pub import: Option<ImportReport>,
     pub predecimate: Option<predecimate::Report>,
-    pub importance: Vec<importance::Report>,
+    pub importance: Vec<importance_stage::Report>,
     pub reduce: Option<reduce::Report>,
     pub refine: Vec<reduce::Report>,
     pub export: Option<ExportReport>,
@@ -134,18 +112,12 @@ impl Options {
     }
 
     fn plan(&self) -> Result<Plan> {
-        let meta = std::fs::metadata(&self.scene).at(&self.scene)?;
-        let scene = std::fs::canonicalize(&self.scene).at(&self.scene)?;
-        let modified = meta
-            .modified()
-            .ok()
-            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-            .map_or(0, |d| d.as_nanos());
+        let (scene, scene_bytes, scene_modified_ns) = Plan::scene_identity(&self.scene)?;
         Ok(Plan {
             meshlight: env!("CARGO_PKG_VERSION").to_string(),
             scene,
-            scene_bytes: meta.len(),
-            scene_modified_ns: modified,
+            scene_bytes,
+            scene_modified_ns,
             reduction: self.reduction,
             mode: self.mode,
             gamma: self.weights.gamma,
@@ -256,29 +228,224 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
-/// The differences between the plan a job was started with and the one asked for now.
-fn plan_differences(old: &Plan, new: &Plan) -> Vec<String> {
-    let (a, b) = (serde_json::to_value(old), serde_json::to_value(new));
-    let (Ok(serde_json::Value::Object(a)), Ok(serde_json::Value::Object(b))) = (a, b) else {
-        return vec!["the plan".into()];
-    };
-    a.iter()
-        .filter(|(k, v)| b.get(*k) != Some(v))
-        .map(|(k, v)| format!("{k}: {v} then, {} now", b.get(k).cloned().unwrap_or_default()))
-        .collect()
-}
-
 /// Marks the export done: the output and its size.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct Done {
     out: PathBuf,
     generation: u32,
     bytes: u64,
+    /// The generations the exported one was made through, oldest first: what `gc` keeps.
+    #[serde(default)]
+    chain: Vec<u32>,
 }
 
-/// Run (or resume) the job.
+/// The context every task of a job works in, opened once per process: the options, the plan, the store
+/// (opened for writing: it holds the store's lock), the job's folders, and the report being built.
+pub struct Ctx<'a> {
+    pub opts: &'a Options,
+    pub plan: Plan,
+    pub store: Store,
+    pub job: PathBuf,
+    pub pictures: PathBuf,
+    pub report: JobReport,
+}
+
+/// A task of the job: a step whose result is one generation of the store.
+trait Task {
+    /// The task's name: in the report's `resumed` list, and the boundary [`PAUSE_AT`] names.
+    fn name(&self) -> String;
+    /// The generation holding the task's result, if the store has one with the task's key.
+    fn done(&self, store: &Store) -> Option<u32>;
+    /// Do the task: commit its generation, record its report, return the generation.
+    fn run(&self, ctx: &mut Ctx) -> Result<u32>;
+}
+
+impl Ctx<'_> {
+    /// The task's result: found in the store, or made now.
+    fn step(&mut self, task: &dyn Task) -> Result<u32> {
+        let id = match task.done(&self.store) {
+            Some(id) => {
+                self.report.resumed.push(task.name());
+                id
+            }
+            None => task.run(self)?,
+        };
+        checkpoint(&task.name());
+        Ok(id)
+    }
+}
+
+/// Pre-decimate the import into the proxy (ALGORITHM.md section 2).
+struct Predecimate(predecimate::Options);
+
+impl Task for Predecimate {
+    fn name(&self) -> String {
+        "predecimate".into()
+    }
+    fn done(&self, store: &Store) -> Option<u32> {
+        let key = StageParams::Predecimate(predecimate::params(store, &self.0).ok()?);
+        params::find(store, Some(0), &key, params::same_key)
+    }
+    fn run(&self, ctx: &mut Ctx) -> Result<u32> {
+        let r = predecimate::run(&mut ctx.store, &self.0)?;
+        let id = r.generation;
+        ctx.report.predecimate = Some(r);
+        Ok(id)
+    }
+}
+
+/// Gather importance on a generation (section 3), with its shadow-mask picture.
+struct Importance {
+    on: u32,
+    gather: GatherOptions,
+}
+
+impl Task for Importance {
+    fn name(&self) -> String {
+        format!("importance-g{}", self.on)
+    }
+    fn done(&self, store: &Store) -> Option<u32> {
+        params::find(
+            store,
+            Some(self.on),
+            &StageParams::Importance(self.gather.clone()),
+            params::same_key,
+        )
+    }
+    fn run(&self, ctx: &mut Ctx) -> Result<u32> {
+        let limit = ctx.opts.memory_limit;
+        let r = gather_with_pictures(&mut ctx.store, self.on, &self.gather, limit, &ctx.pictures)?;
+        let id = r.generation;
+        ctx.report.importance.push(r);
+        Ok(id)
+    }
+}
+
+/// Reduce the originals (sections 5 to 7): pass 0 is the reduction, each later pass a refinement.
+struct Reduce {
+    pass: u32,
+    opts: reduce::Options,
+}
+
+impl Task for Reduce {
+    fn name(&self) -> String {
+        match self.pass {
+            0 => "reduce".into(),
+            n => format!("refine-{n}"),
+        }
+    }
+    fn done(&self, store: &Store) -> Option<u32> {
+        params::find(
+            store,
+            Some(0),
+            &reduce::params(store, &self.opts).ok()?,
+            params::same_key,
+        )
+    }
+    fn run(&self, ctx: &mut Ctx) -> Result<u32> {
+        let r = reduce::run(&mut ctx.store, &self.opts)?;
+        let id = r.generation;
+        match self.pass {
+            0 => ctx.report.reduce = Some(r),
+            _ => ctx.report.refine.push(r),
+        }
+        Ok(id)
+    }
+}
+
+/// Run (or resume) the job: the script of its tasks.
 pub fn run(opts: &Options) -> Result<JobReport> {
     let started = Instant::now();
+    // The job folder, its lock and plan, and the import: the store every later task works on.
+    let (mut ctx, _lock) = open(opts)?;
+    // Every mesh must fit the memory limit in every stage before any is run: a stage that failed a mesh
+    // for memory would leave a generation the job cannot build on, and the limit would decide results.
+    check_meshes_fit(&ctx)?;
+    // The proxy: the scene reduced by quadric error alone, small enough to path trace in memory.
+    let proxy = ctx.step(&Predecimate(predecimate::Options {
+        target: proxy_target(&ctx.store, opts)?,
+        vertex_threshold: opts.vertex_threshold,
+        memory_limit: opts.memory_limit,
+        quiet: opts.quiet,
+    }))?;
+    // Importance on the proxy, then the reduction it drives; each refinement pass gathers on the latest
+    // reduction (it is the better proxy now) and reduces the originals again with the same parameters.
+    let needs_importance = opts.mode != Mode::Geometric;
+    let mut latest = proxy;
+    for pass in 0..=opts.passes {
+        let source = if needs_importance {
+            Some(ctx.step(&Importance {
+                on: latest,
+                gather: opts.gather(true),
+            })?)
+        } else {
+            None
+        };
+        let reduce_opts = if pass == 0 {
+            reduce::Options {
+                target: Target::Reduction(opts.reduction),
+                mode: opts.mode,
+                weights: opts.weights,
+                source,
+                vertex_threshold: opts.vertex_threshold,
+                min_vertices: 4,
+                cull_invisible: opts.cull_invisible,
+                memory_limit: opts.memory_limit,
+                quiet: opts.quiet,
+                stage: "reduce".into(),
+                allow_untraced: true,
+            }
+        } else {
+            let p = refine::reduce_params(ctx.store.generation(Some(latest))?)?;
+            // `source` is there: geometric mode has no passes (Options::check).
+            let source = source.unwrap_or(latest);
+            reduce::Options {
+                allow_untraced: true,
+                ..refine::options_like(&p, source, opts.memory_limit, opts.quiet)
+            }
+        };
+        latest = ctx.step(&Reduce {
+            pass,
+            opts: reduce_opts,
+        })?;
+    }
+    // The output, and the report's pictures of what was kept and why.
+    export_once(&mut ctx, latest)?;
+    checkpoint("export");
+    if let Some(dir) = &opts.report {
+        let files = super::report::write_job_report(
+            dir,
+            &ctx.store,
+            latest,
+            &super::report::ReportOptions {
+                plan: &ctx.plan,
+                scene: &opts.scene,
+                out: &opts.out,
+                spp: opts.report_spp,
+                memory_limit: opts.memory_limit,
+                pictures: &ctx.pictures,
+            },
+        )?;
+        ctx.report.report = Some(files);
+        checkpoint("report");
+    }
+    let mut report = ctx.report;
+    report.generation = latest;
+    let count = |g: &crate::store::Generation| {
+        (
+            g.meshes.iter().map(|m| m.vertex_count).sum(),
+            g.meshes.iter().map(|m| m.triangle_count).sum(),
+        )
+    };
+    (report.vertices_before, report.triangles_before) = count(ctx.store.generation(Some(0))?);
+    (report.vertices_after, report.triangles_after) = count(ctx.store.generation(Some(latest))?);
+    report.seconds = started.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// Open the job: check the options, take the job's lock, check or write the plan, and import the scene
+/// (or find it imported). Returns the context and the lock, held until the job ends.
+fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
     opts.check()?;
     let job = opts.job_dir();
     let plan_path = job.join("plan.json");
@@ -293,30 +460,28 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     }
     std::fs::create_dir_all(&job).at(&job)?;
     // One process at a time runs a job: a second one would remove the first one's scratch files.
-    let _lock = take_job_lock(&job)?;
+    let lock = take_job_lock(&job)?;
     let plan = opts.plan()?;
+    let store_dir = job.join("store");
     if plan_path.exists() {
-        let text = std::fs::read_to_string(&plan_path).at(&plan_path)?;
-        let old: Plan =
-            serde_json::from_str(&text).map_err(|e| Error::corrupt(&plan_path, format!("not a job plan: {e}")))?;
-        let diff = plan_differences(&old, &plan);
+        let old = Plan::read(&plan_path)?;
+        let diff = old.scene_differences(&plan);
         if !diff.is_empty() {
             return Err(Error::usage(format!(
-                "job {} was started with other options, and its finished work would not fit these: {}. \
-                 Run with the same options, give another --job directory, or remove {} to start over",
+                "job {} was started on another scene (or another meshlight), whose import every result \
+                 builds on: {}. Give another --job directory, or remove {} to start over",
                 job.display(),
                 diff.join("; "),
                 job.display()
             )));
         }
-    } else {
-        let text = serde_json::to_string_pretty(&plan).map_err(|e| Error::usage(e.to_string()))?;
-        write_atomic(&plan_path, text.as_bytes())?;
     }
-    let store_dir = job.join("store");
+    crate::util::scratch::remove_stale_files(&plan_path);
+    if !plan_path.exists() || Plan::read(&plan_path).ok().as_ref() != Some(&plan) {
+        write_atomic(&plan_path, plan.json().as_bytes())?;
+    }
     let pictures = job.join("pictures");
     std::fs::create_dir_all(&pictures).at(&pictures)?;
-    crate::util::scratch::remove_stale_files(&plan_path);
     crate::util::scratch::remove_stale_files(&job.join("done.json"));
     crate::util::scratch::remove_stale_files(&opts.out);
     if let Some(dir) = &opts.report {
@@ -324,7 +489,6 @@ pub fn run(opts: &Options) -> Result<JobReport> {
             crate::util::scratch::remove_stale_files(&dir.join(name));
         }
     }
-
     let mut report = JobReport {
         job: job.clone(),
         store: store_dir.clone(),
@@ -344,14 +508,11 @@ pub fn run(opts: &Options) -> Result<JobReport> {
         triangles_after: 0,
         seconds: 0.0,
     };
-
-    // Import. A store that an interrupted replacement left aside is put back first, so that the job's
-    // progress is found.
+    // A store that an interrupted replacement left aside is put back first, so that the job's progress
+    // is found.
     crate::store::place::recover(&store_dir, true)?;
     if store_dir.join(MANIFEST).exists() {
         report.resumed.push("import".into());
-        // Opening for write removes what an interrupted stage left that the manifest does not list.
-        drop(Store::open_for_write(&store_dir)?);
     } else {
         let r = import(
             &opts.scene,
@@ -366,165 +527,149 @@ pub fn run(opts: &Options) -> Result<JobReport> {
         report.import = Some(r);
     }
     checkpoint("import");
-
-    // Every mesh must fit the memory limit in every stage before any is run: a stage that failed a mesh
-    // for memory would leave a generation the job cannot build on, and the limit would decide results.
-    if find_stage(&store_dir, "reduce")?.is_empty() {
-        check_meshes_fit(&store_dir, opts)?;
-    }
-
-    // Predecimate.
-    let find = |stage: &str| find_stage(&store_dir, stage);
-    let proxy = match find("predecimate")?.first() {
-        Some(&id) => {
-            // The proxy's size follows the memory limit when the final reduction would not fit it, and
-            // the limit is not part of the plan: a proxy made under another limit is refused, not mixed in.
-            let s = Store::open(&store_dir)?;
-            let made = serde_json::from_str::<serde_json::Value>(&s.generation(Some(id))?.params)
-                .ok()
-                .and_then(|v| v.get("reduction")?.as_f64());
-            let reducible = predecimate::reducible_vertices(s.generation(Some(0))?, opts.vertex_threshold);
-            let wanted = proxy_target(&store_dir, opts)?.reduction(reducible)?;
-            if made.is_some_and(|m| (m - wanted).abs() > 1e-9) {
-                return Err(Error::usage(format!(
-                    "job {}: its proxy was pre-decimated by {:.6} under another --memory-limit, this limit \
-                     asks for {wanted:.6}; run with the earlier limit or remove the job directory",
-                    job.display(),
-                    made.unwrap_or_default()
-                )));
-            }
-            report.resumed.push("predecimate".into());
-            id
-        }
-        None => {
-            let r = predecimate::run(
-                &store_dir,
-                &predecimate::Options {
-                    target: proxy_target(&store_dir, opts)?,
-                    vertex_threshold: opts.vertex_threshold,
-                    memory_limit: opts.memory_limit,
-                    quiet: opts.quiet,
-                },
-            )?;
-            let id = r.generation;
-            report.predecimate = Some(r);
-            id
-        }
+    // Opening for write removes what an interrupted task left that the manifest does not list.
+    let store = Store::open_for_write(&store_dir)?;
+    let ctx = Ctx {
+        opts,
+        plan,
+        store,
+        job,
+        pictures,
+        report,
     };
-    checkpoint("predecimate");
+    Ok((ctx, lock))
+}
 
-    // Importance on the proxy, then reduce; each refinement pass gathers on the latest and reduces again.
-    let needs_importance = opts.mode != Mode::Geometric;
-    let reduce_opts = |source: Option<u32>, stage: &str| reduce::Options {
-        target: Target::Reduction(opts.reduction),
-        mode: opts.mode,
-        weights: opts.weights,
-        source,
-        vertex_threshold: opts.vertex_threshold,
-        min_vertices: 4,
-        cull_invisible: opts.cull_invisible,
-        memory_limit: opts.memory_limit,
-        quiet: opts.quiet,
-        stage: stage.into(),
-        allow_untraced: true,
-    };
-    let mut latest = proxy;
-    for pass in 0..=opts.passes {
-        let (stage, done) = if pass == 0 {
-            ("reduce", find("reduce")?.first().copied())
-        } else {
-            ("refine", find("refine")?.get(pass as usize - 1).copied())
-        };
-        if let Some(id) = done {
-            report.resumed.push(if pass == 0 {
-                "importance and reduce".into()
-            } else {
-                format!("refinement pass {pass}")
-            });
-            latest = id;
-            continue;
-        }
-        if needs_importance {
-            if has_importance(&store_dir, latest)? {
-                report.resumed.push(format!("importance on generation {latest}"));
-            } else {
-                report
-                    .importance
-                    .push(gather_with_pictures(&store_dir, latest, opts, &pictures)?);
-            }
-            checkpoint(&format!("importance-g{latest}"));
-        }
-        let source = needs_importance.then_some(latest);
-        let r = if pass == 0 {
-            reduce::run(&store_dir, &reduce_opts(source, stage))?
-        } else {
-            // A pass repeats the reduction it refines, from the latest importance.
-            let s = Store::open(&store_dir)?;
-            let p = refine::reduce_params(s.generation(Some(latest))?)?;
-            drop(s);
-            let o = reduce::Options {
-                allow_untraced: true,
-                ..refine::options_like(&p, latest, opts.memory_limit, opts.quiet)
-            };
-            reduce::run(&store_dir, &o)?
-        };
-        latest = r.generation;
-        if pass == 0 {
-            report.reduce = Some(r);
-            checkpoint("reduce");
-        } else {
-            report.refine.push(r);
-            checkpoint(&format!("refine-{pass}"));
-        }
-    }
-    report.generation = latest;
-
-    // Export.
-    let done_path = job.join("done.json");
-    let done = Done {
-        out: opts.out.clone(),
-        generation: latest,
-        bytes: 0,
-    };
+/// Export `latest` to the output, unless `done.json` says it is there already.
+fn export_once(ctx: &mut Ctx, latest: u32) -> Result<()> {
+    let opts = ctx.opts;
+    let done_path = ctx.job.join("done.json");
     let finished: Option<Done> = std::fs::read_to_string(&done_path)
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
     let out_bytes = std::fs::metadata(&opts.out).map(|m| m.len()).ok();
-    let store = Store::open(&store_dir)?;
     if finished
         .as_ref()
-        .is_some_and(|d| d.out == done.out && d.generation == latest && Some(d.bytes) == out_bytes)
+        .is_some_and(|d| d.out == opts.out && d.generation == latest && Some(d.bytes) == out_bytes)
     {
-        report.resumed.push("export".into());
-    } else {
-        let r = export(
-            &store,
-            &opts.out,
-            &ExportOptions {
-                generation: Some(latest),
-                quiet: opts.quiet,
-                force: false,
-            },
-        )?;
-        let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();
-        let text = serde_json::to_string_pretty(&Done { bytes, ..done }).map_err(|e| Error::usage(e.to_string()))?;
-        write_atomic(&done_path, text.as_bytes())?;
-        report.export = Some(r);
+        ctx.report.resumed.push("export".into());
+        return Ok(());
     }
-    checkpoint("export");
-    let g0 = store.generation(Some(0))?;
-    let gl = store.generation(Some(latest))?;
-    report.vertices_before = g0.meshes.iter().map(|m| m.vertex_count).sum();
-    report.triangles_before = g0.meshes.iter().map(|m| m.triangle_count).sum();
-    report.vertices_after = gl.meshes.iter().map(|m| m.vertex_count).sum();
-    report.triangles_after = gl.meshes.iter().map(|m| m.triangle_count).sum();
+    let r = export(
+        &ctx.store,
+        &opts.out,
+        &ExportOptions {
+            generation: Some(latest),
+            quiet: opts.quiet,
+            force: false,
+        },
+    )?;
+    let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();
+    let done = Done {
+        out: opts.out.clone(),
+        generation: latest,
+        bytes,
+        chain: chain(&ctx.store, latest),
+    };
+    let text = serde_json::to_string_pretty(&done).map_err(|e| Error::usage(e.to_string()))?;
+    write_atomic(&done_path, text.as_bytes())?;
+    ctx.report.export = Some(r);
+    Ok(())
+}
 
-    if let Some(dir) = &opts.report {
-        report.report = Some(super::report::write_job_report(dir, &store, latest, opts, &pictures)?);
-        checkpoint("report");
+/// The generations `g` was made through, oldest first: its parents, and the importance each reduction
+/// was driven by with that importance's own chain.
+fn chain(store: &Store, g: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    let mut todo = vec![g];
+    while let Some(id) = todo.pop() {
+        if out.contains(&id) {
+            continue;
+        }
+        let Ok(gen) = store.generation(Some(id)) else {
+            continue;
+        };
+        out.push(id);
+        todo.extend(gen.parent);
+        if let Ok(p) = StageParams::reduction(gen) {
+            todo.extend(p.source);
+        }
     }
-    report.seconds = started.elapsed().as_secs_f64();
-    Ok(report)
+    out.sort_unstable();
+    out
+}
+
+/// The pre-decimation's target: the final reduction (ALGORITHM.md section 2), or more where the proxy at
+/// that reduction would not fit in memory, since importance is gathered on the whole proxy at once.
+fn proxy_target(store: &Store, opts: &Options) -> Result<Target> {
+    let g = store.generation(Some(0))?;
+    let reducible = predecimate::reducible_vertices(g, opts.vertex_threshold);
+    let fits = estimate::proxy_vertices_fitting(opts.memory_limit);
+    let wanted = ((1.0 - opts.reduction) * reducible as f64).ceil() as u64;
+    Ok(if wanted > fits {
+        Target::SceneVertices(fits)
+    } else {
+        Target::Reduction(opts.reduction)
+    })
+}
+
+/// What [`gc`] did.
+#[derive(Clone, Debug, Serialize)]
+pub struct GcReport {
+    /// The generations kept: those the last export was made through.
+    pub kept: Vec<u32>,
+    /// The generations removed, with the files only they listed.
+    pub removed: Vec<u32>,
+    pub bytes_freed: u64,
+}
+
+/// Remove from the job at `job` every generation the last finished run did not use (results of other
+/// options, kept so that going back to them finds them done), and their files and pictures.
+pub fn gc(job: &Path) -> Result<GcReport> {
+    let plan_path = job.join("plan.json");
+    if !plan_path.is_file() {
+        return Err(Error::usage(format!(
+            "{}: not a meshlight job (it has no plan.json)",
+            job.display()
+        )));
+    }
+    let _lock = take_job_lock(job)?;
+    let done_path = job.join("done.json");
+    let done: Done = std::fs::read_to_string(&done_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .ok_or_else(|| {
+            Error::usage(format!(
+                "{}: the job has not finished a run, so nothing tells which results to keep; run it first",
+                job.display()
+            ))
+        })?;
+    let mut store = Store::open_for_write(&job.join("store"))?;
+    // A `done.json` from before chains were recorded: the chain is found from the exported generation.
+    let kept = match done.chain.is_empty() {
+        true => chain(&store, done.generation),
+        false => done.chain.clone(),
+    };
+    let removed: Vec<u32> = store
+        .manifest()
+        .generations
+        .iter()
+        .map(|g| g.id)
+        .filter(|id| !kept.contains(id))
+        .collect();
+    let bytes_freed = store.retain_generations(&kept)?;
+    let pictures = job.join("pictures");
+    for id in &removed {
+        let mask = super::importance::mask_path(&pictures, *id);
+        if mask.is_file() {
+            std::fs::remove_file(&mask).at(&mask)?;
+        }
+    }
+    Ok(GcReport {
+        kept,
+        removed,
+        bytes_freed,
+    })
 }
 
 /// Name of the job's lock file, held (advisory lock) by the one process that runs the job.
@@ -570,25 +715,14 @@ fn take_job_lock(job: &Path) -> Result<std::fs::File> {
     }
 }
 
-/// Ids of the generations a stage made, oldest first.
-fn find_stage(store_dir: &Path, stage: &str) -> Result<Vec<u32>> {
-    let s = Store::open(store_dir)?;
-    Ok(s.manifest()
-        .generations
-        .iter()
-        .filter(|g| g.stage == stage)
-        .map(|g| g.id)
-        .collect())
-}
-
 /// Refuse, before any stage runs, a scene whose meshes do not each fit the memory limit in the
 /// pre-decimation and in the reduction (with the proxy's importance), naming the mesh that needs the
 /// most. Nothing is committed, so a rerun with a larger limit goes on from the import.
-fn check_meshes_fit(store_dir: &Path, opts: &Options) -> Result<()> {
-    let s = Store::open(store_dir)?;
+fn check_meshes_fit(ctx: &Ctx) -> Result<()> {
+    let (s, opts) = (&ctx.store, ctx.opts);
     let g0 = s.generation(Some(0))?;
     let proxy_reduction =
-        proxy_target(store_dir, opts)?.reduction(predecimate::reducible_vertices(g0, opts.vertex_threshold))?;
+        proxy_target(s, opts)?.reduction(predecimate::reducible_vertices(g0, opts.vertex_threshold))?;
     let keep = 1.0 - proxy_reduction;
     let mut over: Vec<(u64, u32)> = Vec::new();
     for e in g0
@@ -600,7 +734,7 @@ fn check_meshes_fit(store_dir: &Path, opts: &Options) -> Result<()> {
             let v = (e.vertex_count as f64 * keep).ceil() as u64;
             (v, (e.triangle_count as f64 * keep).ceil() as u64)
         });
-        let need = predecimate::working_set(e.vertex_count, e.triangle_count).max(reduce::mesh_working_set(e, source));
+        let need = estimate::decimation(e.vertex_count, e.triangle_count).max(estimate::reduction(e, source));
         if need > opts.memory_limit {
             over.push((need, e.mesh));
         }
@@ -618,67 +752,6 @@ fn check_meshes_fit(store_dir: &Path, opts: &Options) -> Result<()> {
         what: format!("mesh {mesh} '{name}'{more}"),
         needed,
         limit: opts.memory_limit,
-    })
-}
-
-/// The pre-decimation's target: the final reduction (ALGORITHM.md section 2), or more where the proxy at
-/// that reduction would not fit in memory, since importance is gathered on the whole proxy at once (half
-/// the limit, by the proxy's measured bytes per vertex: two triangles and one vertex each).
-fn proxy_target(store_dir: &Path, opts: &Options) -> Result<Target> {
-    let s = Store::open(store_dir)?;
-    let g = s.generation(Some(0))?;
-    let reducible = predecimate::reducible_vertices(g, opts.vertex_threshold);
-    let fits = opts.memory_limit / 2 / (2 * 96 + 32);
-    let wanted = ((1.0 - opts.reduction) * reducible as f64).ceil() as u64;
-    Ok(if wanted > fits {
-        Target::SceneVertices(fits)
-    } else {
-        Target::Reduction(opts.reduction)
-    })
-}
-
-fn has_importance(store_dir: &Path, generation: u32) -> Result<bool> {
-    let s = Store::open(store_dir)?;
-    Ok(s.generation(Some(generation))?
-        .meshes
-        .iter()
-        .any(|m| m.importance.is_some()))
-}
-
-/// The heatmap and shadow-mask pictures of the importance gathered on `generation`.
-pub(crate) fn picture_paths(pictures: &Path, generation: u32) -> (PathBuf, PathBuf) {
-    (
-        pictures.join(format!("g{generation:04}-heatmap.png")),
-        pictures.join(format!("g{generation:04}-shadow-mask.png")),
-    )
-}
-
-/// Gather importance on `generation` and draw its pictures before the importance is attached.
-fn gather_with_pictures(
-    store_dir: &Path,
-    generation: u32,
-    opts: &Options,
-    pictures: &Path,
-) -> Result<importance::Report> {
-    importance::check_memory(store_dir, Some(generation), opts.memory_limit)?;
-    let (heat, mask) = picture_paths(pictures, generation);
-    let weights = Weights {
-        shadows: opts.mode == Mode::Full,
-        ..opts.weights
-    };
-    importance::run_with(store_dir, Some(generation), &opts.gather(true), |proxy, imp| {
-        let img = importance::heatmap(proxy, imp, &weights, opts.width, opts.height);
-        importance::write_display_png(&img, &heat)?;
-        if let Some(m) = &imp.masks {
-            importance::write_display_png(&m.image(), &mask)?;
-        }
-        // Durable before the importance is attached: the store lists it only if the pictures exist.
-        for p in [&heat, &mask] {
-            if p.exists() {
-                std::fs::File::open(p).and_then(|f| f.sync_all()).at(p)?;
-            }
-        }
-        crate::store::sync_dir(pictures)
     })
 }
 

@@ -280,52 +280,39 @@ impl Store {
         Ok(id)
     }
 
-    /// Attach importance files to an existing generation: `(mesh, relative name)` of files already
-    /// written (by [`crate::importance::write`]) into the generation's directory. They are fsynced with
-    /// their directories, their names go into the generation's [`MeshEntry::importance`], and the manifest
-    /// is committed. A name that replaces an earlier one leaves the old file unlisted (the next writer
-    /// removes it); files are never overwritten once listed, so callers pick new names for a new gathering.
-    pub fn attach_importance(&mut self, generation: u32, files: Vec<(u32, String)>) -> Result<()> {
+    /// Keep only the generations in `keep` (and generation 0, the import every other one is made from),
+    /// commit, and remove the files no kept generation lists (files are shared between generations: a
+    /// file goes only with the last generation listing it). Returns the bytes of the files removed.
+    pub fn retain_generations(&mut self, keep: &[u32]) -> Result<u64> {
         self.writable()?;
-        let mpath = self.dir.join(MANIFEST);
         let mut next = self.manifest.clone();
-        let g = next
+        next.generations.retain(|g| g.id == 0 || keep.contains(&g.id));
+        if let Some(g) = next
             .generations
-            .iter_mut()
-            .find(|g| g.id == generation)
-            .ok_or_else(|| Error::usage(format!("{}: no generation {generation}", self.dir.display())))?;
-        for (mesh, name) in &files {
-            let e = g
-                .meshes
-                .iter_mut()
-                .find(|e| e.mesh == *mesh)
-                .ok_or_else(|| Error::usage(format!("generation {generation} has no mesh {mesh}")))?;
-            if e.geometry.is_none() {
-                return Err(Error::usage(format!(
-                    "mesh {mesh} has no geometry in generation {generation}; it can have no importance"
-                )));
-            }
-            e.importance = Some(name.clone());
-        }
-        // Names are checked (inside the store) before anything is opened by them.
-        next.check_against(&self.scene, &mpath)?;
-        files.par_iter().try_for_each(|(_, f)| {
-            let p = self.dir.join(f);
-            safefs::open_read(&p)?.sync_all().at(&p)
-        })?;
-        let mut dirs: Vec<PathBuf> = files
             .iter()
-            .filter_map(|(_, f)| self.dir.join(f).parent().map(Path::to_path_buf))
-            .collect();
-        dirs.sort();
-        dirs.dedup();
-        for d in &dirs {
-            sync_dir(d)?;
+            .find(|g| g.parent.is_some_and(|p| !next.generations.iter().any(|k| k.id == p)))
+        {
+            return Err(Error::usage(format!(
+                "{}: generation {} is kept but not generation {} it was made from",
+                self.dir.display(),
+                g.id,
+                g.parent.unwrap_or_default()
+            )));
         }
+        let kept = next.listed_files();
+        let freed: u64 = self
+            .manifest
+            .listed_files()
+            .difference(&kept)
+            .filter_map(|f| fs::symlink_metadata(self.dir.join(f)).ok())
+            .map(|m| m.len())
+            .sum();
         next.commit += 1;
+        next.check_against(&self.scene, &self.dir.join(MANIFEST))?;
         next.write_atomic(&self.dir)?;
         self.manifest = next;
-        Ok(())
+        self.remove_unlisted()?;
+        Ok(freed)
     }
 
     /// Total bytes of the files a generation lists.

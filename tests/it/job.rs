@@ -1,6 +1,6 @@
 //! The main job, `meshlight run`: output bytes independent of interruptions (SIGKILL at every task
 //! boundary and at random moments), nothing left behind that the manifest does not list, changed options
-//! refused, and the paper's figure-1 claims on the generated scene.
+//! redoing only what they change, and the paper's figure-1 claims on the generated scene.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -209,7 +209,7 @@ fn a_killed_job_resumes_to_the_same_bytes() {
         "predecimate",
         "importance-g1",
         "reduce",
-        "importance-g2",
+        "importance-g3",
         "refine-1",
         "export",
         "report",
@@ -275,46 +275,116 @@ fn a_killed_job_resumes_to_the_same_bytes() {
     );
 }
 
+/// Run to the end with `--json`; the tasks found done.
+fn resumed(args: &[String]) -> Vec<String> {
+    let o = meshlight().args(args).arg("--json").output().unwrap();
+    assert!(o.status.success(), "run failed: {}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    v["resumed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_str().unwrap().to_string())
+        .collect()
+}
+
+fn with(args: &[String], flag: &str, value: &str) -> Vec<String> {
+    let mut a = args.to_vec();
+    match a.iter().position(|x| x == flag) {
+        Some(i) => a[i + 1] = value.into(),
+        None => a.extend([flag.to_string(), value.to_string()]),
+    }
+    a
+}
+
 #[test]
-fn changed_options_are_refused_by_name() {
+fn a_changed_option_redoes_only_what_it_changes_and_writes_the_bytes_of_a_fresh_job() {
     let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let scene = small_scene(dir.path(), 1);
-    let (out, job, rep) = (
-        dir.path().join("o.glb"),
-        dir.path().join("o.job"),
-        dir.path().join("rep"),
+    // Fresh jobs, one per set of options.
+    let fresh = |name: &str, changes: &[(&str, &str)]| {
+        let (out, job, rep) = paths(dir.path(), name);
+        let mut args = job_args(&scene, &out, &job, &rep);
+        for (f, v) in changes {
+            args = with(&args, f, v);
+        }
+        finish(&args);
+        outcome(&out, &rep)
+    };
+    let at_09 = fresh("f09", &[]);
+    let at_08 = fresh("f08", &[("--reduction", "0.8")]);
+    let illum_08 = fresh("i08", &[("--reduction", "0.8"), ("--mode", "illumination")]);
+
+    // One job run with each in turn.
+    let (out, job, rep) = paths(dir.path(), "one");
+    let args = job_args(&scene, &out, &job, &rep);
+    assert_eq!(resumed(&args), Vec::<String>::new());
+    assert_same(&at_09, &outcome(&out, &rep), "first run");
+    // Another reduction: the proxy follows the reduction (ALGORITHM.md section 2), so only the import
+    // is found done.
+    let r = resumed(&with(&args, "--reduction", "0.8"));
+    assert_eq!(r, ["import"], "{r:?}");
+    assert_same(&at_08, &outcome(&out, &rep), "rerun with --reduction 0.8");
+    // Another mode: the proxy and its importance are the same; the reductions are redone.
+    let a = with(&with(&args, "--reduction", "0.8"), "--mode", "illumination");
+    let r = resumed(&a);
+    assert_eq!(r, ["import", "predecimate", "importance-g6"], "{r:?}");
+    assert_same(&illum_08, &outcome(&out, &rep), "rerun with --mode illumination");
+    // Back to the first options: every task is found done, and only the export is written again.
+    let r = resumed(&args);
+    assert_eq!(
+        r,
+        [
+            "import",
+            "predecimate",
+            "importance-g1",
+            "reduce",
+            "importance-g3",
+            "refine-1"
+        ],
+        "{r:?}"
     );
-    let mut args = job_args(&scene, &out, &job, &rep);
-    let mut child = spawn(&args, Some("predecimate"));
-    let mut stderr = child.stderr.take().unwrap();
-    let mut buf = [0u8; 64];
-    let _ = std::io::Read::read(&mut stderr, &mut buf).unwrap();
-    kill9(&mut child);
-    let r = args.iter().position(|a| a == "--reduction").unwrap();
-    args[r + 1] = "0.8".into();
+    assert_same(&at_09, &outcome(&out, &rep), "back to --reduction 0.9");
+    assert_no_unlisted_files(&job.join("store"));
+
+    // gc keeps what the last run used and removes the rest with its files.
+    let s = Store::open(&job.join("store")).unwrap();
+    let all: Vec<u32> = s.manifest().generations.iter().map(|g| g.id).collect();
+    drop(s);
+    let o = meshlight().args(["gc", "--json"]).arg(&job).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let kept: Vec<u64> = v["kept"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .collect();
+    assert_eq!(kept, [0, 1, 2, 3, 4, 5]);
+    assert!(v["bytes_freed"].as_u64().unwrap() > 0);
+    let s = Store::open(&job.join("store")).unwrap();
+    let left: Vec<u32> = s.manifest().generations.iter().map(|g| g.id).collect();
+    assert_eq!(left, [0, 1, 2, 3, 4, 5]);
+    assert!(all.len() > left.len(), "{all:?}");
+    drop(s);
+    assert_no_unlisted_files(&job.join("store"));
+    let r = resumed(&args);
+    assert!(
+        r.contains(&"refine-1".to_string()) && r.contains(&"export".to_string()),
+        "{r:?}"
+    );
+    assert_same(&at_09, &outcome(&out, &rep), "after gc");
+
+    // The scene is what every result builds on: a changed scene file is refused by name.
+    std::fs::write(&scene, [std::fs::read(&scene).unwrap(), vec![0u8; 4]].concat()).unwrap();
     let o = meshlight().args(&args).output().unwrap();
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("reduction") && err.contains("0.9") && err.contains("0.8"),
+        err.contains("scene_bytes") && err.contains(&job.display().to_string()),
         "{err}"
     );
-    assert!(err.contains(&job.display().to_string()), "{err}");
-
-    // The memory limit is not part of the plan, but it sizes the proxy when the reduction would not fit:
-    // a proxy made under another limit is refused too.
-    args[r + 1] = "0.9".into();
-    finish(&args);
-    let o = meshlight()
-        .args(&args)
-        .args(["--memory-limit", "100KiB"])
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("--memory-limit"), "{err}");
-    finish(&args);
 }
 
 #[test]
@@ -335,8 +405,9 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         },
     )
     .unwrap();
+    let mut st = Store::open_for_write(&store).unwrap();
     predecimate::run(
-        &store,
+        &mut st,
         &predecimate::Options {
             target: predecimate::Target::Reduction(0.9),
             vertex_threshold: 100,
@@ -359,7 +430,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         allow_untraced: false,
     };
     // Without importance there is nothing to drive the reduction: an error that says what to run.
-    let err = reduce::run(&store, &opts(reduce::Mode::Full, None))
+    let err = reduce::run(&mut st, &opts(reduce::Mode::Full, None))
         .unwrap_err()
         .to_string();
     assert!(err.contains("meshlight importance"), "{err}");
@@ -371,14 +442,16 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         ..Default::default()
     };
     // The proxy is the one whole scene held in memory: a limit it cannot fit is refused up front.
-    let err = meshlight::importance::check_memory(&store, Some(1), 1000)
+    let err = meshlight::job::importance::check_memory(&st, Some(1), 1000)
         .unwrap_err()
         .to_string();
     assert!(err.contains("generation 1") && err.contains("memory-limit"), "{err}");
-    meshlight::importance::check_memory(&store, Some(1), 1 << 30).unwrap();
-    meshlight::importance::run(&store, Some(1), &gather).unwrap();
-    let full = reduce::run(&store, &opts(reduce::Mode::Full, None)).unwrap();
-    assert_eq!(full.source, Some(1));
+    meshlight::job::importance::check_memory(&st, Some(1), 1 << 30).unwrap();
+    // Importance on the proxy (generation 1) is generation 2, which drives the reduction by default.
+    let imp = meshlight::job::importance::run(&mut st, Some(1), &gather).unwrap();
+    assert_eq!((imp.on, imp.generation), (1, 2));
+    let full = reduce::run(&mut st, &opts(reduce::Mode::Full, None)).unwrap();
+    assert_eq!(full.source, Some(2));
     assert_eq!(full.failed, 0);
     // Budgets sum to the target, and the meshes reach them (a seam collapse may land one below).
     assert_eq!(full.budget_total, full.target, "{:?}", full.budget_note);
@@ -397,7 +470,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
     assert!((share - 1.0).abs() < 1e-9, "{share}");
     let caster = |r: &reduce::Report| r.meshes.iter().find(|m| m.name == "caster").unwrap().vertices_after;
 
-    let illum = reduce::run(&store, &opts(reduce::Mode::Illumination, Some(1))).unwrap();
+    let illum = reduce::run(&mut st, &opts(reduce::Mode::Illumination, Some(2))).unwrap();
     assert!(
         caster(&full) >= 2 * caster(&illum),
         "{} vs {}",
@@ -405,7 +478,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         caster(&illum)
     );
     // Geometric: the same reduction for every reducible mesh, no importance read.
-    let geo = reduce::run(&store, &opts(reduce::Mode::Geometric, None)).unwrap();
+    let geo = reduce::run(&mut st, &opts(reduce::Mode::Geometric, None)).unwrap();
     assert_eq!(geo.source, None);
     for m in geo.meshes.iter().filter(|m| m.vertices_before > 100) {
         assert_eq!(m.budget, (m.vertices_before as f64 * 0.1).ceil() as u64, "{}", m.name);
@@ -419,17 +492,19 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         memory_limit: 1 << 30,
         quiet: true,
     };
-    assert!(refine::run(&store, &ropts)
+    assert!(refine::run(&mut st, &ropts)
         .unwrap_err()
         .to_string()
         .contains("geometric"));
-    let again = reduce::run(&store, &opts(reduce::Mode::Full, Some(1))).unwrap();
-    let passes = refine::run(&store, &ropts).unwrap();
+    let again = reduce::run(&mut st, &opts(reduce::Mode::Full, Some(2))).unwrap();
+    let passes = refine::run(&mut st, &ropts).unwrap();
     assert_eq!(passes.len(), 1);
     let p = &passes[0];
-    assert_eq!(p.importance.as_ref().unwrap().generation, again.generation);
-    assert_eq!(p.reduce.source, Some(again.generation));
+    let pi = p.importance.as_ref().unwrap();
+    assert_eq!(pi.on, again.generation);
+    assert_eq!(p.reduce.source, Some(pi.generation));
     assert_eq!(p.reduce.target, again.target);
+    drop(st);
     let s = Store::open(&store).unwrap();
     let g = s.generation(None).unwrap();
     assert_eq!((g.stage.as_str(), g.parent), ("refine", Some(0)));

@@ -27,7 +27,7 @@ fn spot_goes_to_a_tenth_and_its_history_replays_to_the_proxy() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("s");
     import(&data("obj-spot.obj"), &dir, &ImportOptions::default()).unwrap();
-    let r = predecimate::run(&dir, &opts(Target::Reduction(0.9))).unwrap();
+    let r = predecimate::run(&mut Store::open_for_write(&dir).unwrap(), &opts(Target::Reduction(0.9))).unwrap();
     assert_eq!(r.generation, 1);
     assert_eq!(r.failed, 0);
     let m = &r.meshes[0];
@@ -89,7 +89,11 @@ fn small_meshes_are_shared_and_a_scene_target_splits_evenly() {
         .filter(|e| e.vertex_count > 100)
         .map(|e| e.vertex_count)
         .sum();
-    let r = predecimate::run(&dir, &opts(Target::SceneVertices(reducible / 5))).unwrap();
+    let r = predecimate::run(
+        &mut Store::open_for_write(&dir).unwrap(),
+        &opts(Target::SceneVertices(reducible / 5)),
+    )
+    .unwrap();
     assert!((r.reduction - 0.8).abs() < 0.01, "{}", r.reduction);
     let s = Store::open(&dir).unwrap();
     let g1 = s.generation(None).unwrap();

@@ -510,14 +510,16 @@ fn store_with_history_and_importance(tmp: &Path) -> (PathBuf, String, String) {
         memory_limit: 1 << 30,
         quiet: true,
     };
-    meshlight::job::predecimate::run(&st, &opts).unwrap();
+    let mut store = meshlight::store::Store::open_for_write(&st).unwrap();
+    meshlight::job::predecimate::run(&mut store, &opts).unwrap();
     let gather = meshlight::importance::GatherOptions {
         iterations: 1,
         width: 16,
         height: 12,
         ..Default::default()
     };
-    let rep = meshlight::importance::run(&st, None, &gather).unwrap();
+    let rep = meshlight::job::importance::run(&mut store, None, &gather).unwrap();
+    drop(store);
     let s = meshlight::store::Store::open(&st).unwrap();
     let g = s.generation(None).unwrap();
     let hist = g.meshes.iter().find_map(|m| m.history.clone()).expect("a history");

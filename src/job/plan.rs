@@ -1,0 +1,87 @@
+//! The job's plan (`plan.json` in the job folder): the scene the job was started on, and the options of
+//! its latest run.
+//!
+//! The scene's identity (its path, size and modification time, and the meshlight version) decides the
+//! import, which every later task builds on: a job is only resumed on the same scene. Every other option
+//! is part of the key of the tasks it affects ([`super::params`]), so a run with another `--reduction`,
+//! `--mode` or `--iterations` redoes only what those change and finds the rest done.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::reduce::Mode;
+use crate::error::{Error, IoContext, Result};
+
+/// What decides the job's result.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    pub meshlight: String,
+    pub scene: PathBuf,
+    pub scene_bytes: u64,
+    pub scene_modified_ns: u128,
+    pub reduction: f64,
+    pub mode: Mode,
+    pub gamma: f64,
+    pub lambda: f64,
+    pub delta: f64,
+    /// Absent in plans written before it existed, whose jobs split budgets by the paper's rule.
+    #[serde(default = "crate::budget::paper_exponent")]
+    pub budget_exponent: f64,
+    pub iterations: u32,
+    pub passes: u32,
+    pub width: u32,
+    pub height: u32,
+    pub seed: u64,
+    pub max_depth: u32,
+    pub vertex_threshold: u64,
+    pub cull_invisible: bool,
+}
+
+/// The fields of the plan that the import depends on.
+const IDENTITY: [&str; 4] = ["meshlight", "scene", "scene_bytes", "scene_modified_ns"];
+
+impl Plan {
+    /// The scene's identity as found on disk now.
+    pub fn scene_identity(scene: &Path) -> Result<(PathBuf, u64, u128)> {
+        let meta = std::fs::metadata(scene).at(scene)?;
+        let path = std::fs::canonicalize(scene).at(scene)?;
+        let modified = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
+        Ok((path, meta.len(), modified))
+    }
+
+    /// Read the plan at `path`.
+    pub fn read(path: &Path) -> Result<Plan> {
+        let text = std::fs::read_to_string(path).at(path)?;
+        serde_json::from_str(&text).map_err(|e| Error::corrupt(path, format!("not a job plan: {e}")))
+    }
+
+    /// The plan as written to `plan.json`.
+    pub fn json(&self) -> String {
+        // A record of numbers, strings and a path: serialising it cannot fail.
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// How the scene `self` was made from differs from `now`'s: empty when the job's import still holds.
+    pub fn scene_differences(&self, now: &Plan) -> Vec<String> {
+        let (a, b) = (serde_json::to_value(self), serde_json::to_value(now));
+        let (Ok(serde_json::Value::Object(a)), Ok(serde_json::Value::Object(b))) = (a, b) else {
+            return vec!["the plan".into()];
+        };
+        IDENTITY
+            .iter()
+            .filter(|k| a.get(**k) != b.get(**k))
+            .map(|k| {
+                format!(
+                    "{k}: {} then, {} now",
+                    a.get(*k).cloned().unwrap_or_default(),
+                    b.get(*k).cloned().unwrap_or_default()
+                )
+            })
+            .collect()
+    }
+}
