@@ -77,50 +77,58 @@ pub mod estimate {
     /// Fixed part of a per-mesh step: buffers, readers and the thread's allocator caches.
     const FIXED: u64 = 1 << 20;
 
-    /// Decimating a mesh of `vertices` and `triangles` (pre-decimation, and each reduction): per vertex
-    /// the mesh (position, normal, uv: 32 B), the welded-position map and vertex kinds (8 B), the quadric
-    /// (10 f64, 80 B), the half-edge adjacency's vertex side (~6 half-edges a vertex at 16 B, 96 B),
-    /// the collapse heap entry and its handle (24 B), the history (8 B) and the output mesh and its index
-    /// remap (~72 B): 320 B; per triangle the indices (12 B) and its three half-edges with twins and
-    /// face links (~60 B), the source-triangle map and the output triangles (~48 B): 120 B.
+    /// Decimating a mesh of `vertices` and `triangles` (pre-decimation, and each reduction): the mesh as
+    /// flat arrays (position, normal, uv: 32 B a vertex; indices: 12 B a triangle), its half-edge topology
+    /// (three half-edges a triangle with twin and face links, the vertex fans and the welded-position map),
+    /// a quadric a vertex (10 f64), the collapse heap with a handle a vertex, the history, and the output
+    /// mesh beside the input while it is written. Measured on the horse (48k vertices, 97k triangles):
+    /// 21.7 MB, 1.3 times below this.
     pub fn decimation(vertices: u64, triangles: u64) -> u64 {
         vertices * 320 + triangles * 120 + FIXED
     }
 
     /// Reading one source mesh's importance and geometry to compute its budget importance `B(M)`:
-    /// positions (12 B) and a share of the file buffers per vertex, indices (12 B), the four face
-    /// accumulators (8 B each) and face areas (8 B) per triangle, rounded up to 64 B each.
+    /// positions (12 B a vertex) and indices (12 B a triangle), the four face accumulators (32 B) and face
+    /// areas (8 B) a triangle, rounded up to 64 B each for the readers' buffers.
     pub fn importance_reading(vertices: u64, triangles: u64) -> u64 {
         vertices * 64 + triangles * 64 + FIXED
     }
 
     /// Reducing the original `e` driven by the importance of a source mesh of `(vertices, triangles)`:
-    /// the decimation, then `D` and the collapse map per original vertex (two u32 and one f64: 24 B), and
-    /// the source mesh's geometry, densities and `I(V)` (40 B a vertex, 64 B a triangle).
+    /// the decimation, then `D` and the collapse map per original vertex (an f64 and two u32: 24 B), and
+    /// the source mesh's geometry, densities and `I(V)` (40 B a vertex, 64 B a triangle). Measured on the
+    /// horse from a 10% proxy: 22.5 MB, 1.34 times below this.
     pub fn reduction(e: &MeshEntry, source: Option<(u64, u64)>) -> u64 {
         let extra = source.map_or(0, |(v, t)| e.vertex_count * 24 + v * 40 + t * 64);
         decimation(e.vertex_count, e.triangle_count) + extra
     }
 
-    /// Holding a scene in memory as the path tracer's [`crate::trace::ProxyScene`] (gathering and
-    /// rendering): per triangle the indices (12 B), the face normal share, the BVH (about two nodes of
-    /// 32 B and the primitive index) and the tracer's per-face data: 96 B; per vertex position and normal
-    /// (24 B) and its share of the mesh buffers: 32 B. Measured: 109 B a triangle all told on a
-    /// 7.5M-triangle proxy with two triangles a vertex.
-    pub fn scene(vertices: u64, triangles: u64) -> u64 {
-        triangles * 96 + vertices * 32
-    }
-
-    /// [`scene`] for every mesh of generation `g`.
+    /// Holding generation `g` in memory as the path tracer's [`crate::trace::ProxyScene`], for gathering
+    /// importance on it or rendering it. What stays: per vertex its position and normal (24 B), per
+    /// triangle its indices (12 B) and its share of the BVH (nodes, primitive order and the triangle data
+    /// the traversal reads: ~48 B), rounded to 32 B a vertex and 64 B a triangle. What comes and goes:
+    /// building a mesh's BVH takes ~300 B a triangle of scratch (Morton keys, boxes, the builder's
+    /// clusters; measured 307 B), for as many meshes at once as there are worker threads; gathering takes
+    /// four f64 accumulators a face per band in flight (one a thread). The larger of the two is added.
     pub fn proxy_scene(g: &Generation) -> u64 {
-        g.meshes.iter().map(|m| scene(m.vertex_count, m.triangle_count)).sum()
+        let threads = rayon::current_num_threads().max(1);
+        let kept: u64 = g
+            .meshes
+            .iter()
+            .map(|m| m.vertex_count * 32 + m.triangle_count * 64)
+            .sum();
+        let mut triangles: Vec<u64> = g.meshes.iter().map(|m| m.triangle_count).collect();
+        triangles.sort_unstable_by(|a, b| b.cmp(a));
+        let building: u64 = triangles.iter().take(threads).map(|t| t * 320).sum();
+        let gathering = threads as u64 * 40 * triangles.iter().sum::<u64>();
+        kept + building.max(gathering) + FIXED
     }
 
-    /// Vertices of a proxy that fits in `memory_limit` with room to spare: importance is gathered on the
-    /// whole proxy at once, and it gets half the limit, at [`scene`]'s cost of a vertex with the two
-    /// triangles a closed mesh has per vertex.
+    /// Vertices of a proxy that fits in `memory_limit`: importance is gathered on the whole proxy at once.
+    /// A proxy vertex is [`proxy_scene`]'s 32 B with the two triangles a closed mesh has per vertex, each
+    /// kept (64 B) and built (320 B, the worst case of one mesh holding them all).
     pub fn proxy_vertices_fitting(memory_limit: u64) -> u64 {
-        memory_limit / 2 / (2 * 96 + 32)
+        memory_limit.saturating_sub(FIXED) / (32 + 2 * (64 + 320))
     }
 }
 
