@@ -159,6 +159,7 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
                     gi.failed_meshes += 1;
                     format!("failed: {why}")
                 }
+                MeshStatus::Pending => "pending (its stage was interrupted)".to_string(),
             };
             gi.per_mesh.push(MeshInfo {
                 mesh: e.mesh,

@@ -1,6 +1,7 @@
 //! Pipeline stages over the store, each reading one generation and writing the next, mesh by mesh, and
 //! the resumable main job that chains them ([`run`]).
 
+mod batch;
 pub mod importance;
 pub mod params;
 pub mod plan;
@@ -9,6 +10,22 @@ pub mod reduce;
 pub mod refine;
 mod report;
 pub mod run;
+
+/// Name of the environment variable that makes the job stop at a task boundary and wait there, so that
+/// the crash tests can kill it at exactly that moment. Boundaries are named after the task just finished:
+/// `import`, `predecimate`, `importance-gN`, `reduce`, `refine-N`, `export`, `report`; and inside a
+/// stage over many meshes, `STAGE-batch` after each of its progress commits ([`batch`]).
+pub const PAUSE_AT: &str = "MESHLIGHT_TEST_PAUSE_AT";
+
+/// A task boundary: with [`PAUSE_AT`] naming it, say so on stderr and wait to be killed.
+pub fn checkpoint(name: &str) {
+    if std::env::var(PAUSE_AT).is_ok_and(|v| v == name) {
+        eprintln!("meshlight: paused at {name}");
+        loop {
+            std::thread::sleep(std::time::Duration::from_secs(3600));
+        }
+    }
+}
 
 use crate::decimate::Simplified;
 use crate::error::Result;

@@ -128,8 +128,8 @@ impl StageParams {
 }
 
 /// The oldest generation of `store` made by the stage of `wanted` from `parent` whose parameters `same`
-/// says are `wanted`'s: the finished result of that task, if there is one. Generations in which a mesh
-/// failed are never a result to build on ([`Store::missing_meshes`]).
+/// says are `wanted`'s: the finished result of that task, if there is one. A generation in progress (a
+/// stage interrupted while writing it) is not: running the task goes on with it.
 pub fn find(
     store: &Store,
     parent: Option<u32>,
@@ -140,7 +140,7 @@ pub fn find(
         .manifest()
         .generations
         .iter()
-        .filter(|g| g.stage == wanted.stage() && g.parent == parent && store.missing_meshes(g).is_empty())
+        .filter(|g| g.stage == wanted.stage() && g.parent == parent && !g.in_progress())
         .find(|g| StageParams::of(g).is_ok_and(|p| same(&p, wanted)))
         .map(|g| g.id)
 }

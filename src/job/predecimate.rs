@@ -12,6 +12,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 
+use super::batch::Batches;
 use super::params::{PredecimateParams, StageParams};
 use crate::budget::MemoryBudget;
 use crate::decimate::{simplify, QuadricPriority, StopReason};
@@ -33,6 +34,15 @@ pub fn exact_proxies(g: &crate::store::Generation) -> Vec<u32> {
         Ok(StageParams::Predecimate(p)) => p.exact.unwrap_or_default(),
         _ => Vec::new(),
     }
+}
+
+/// The stop reason of a mesh that a resumed stage found committed by the run it resumes.
+pub const RESUMED: &str = "committed before the interruption";
+
+/// Whether the proxy of a mesh just reduced is exact: it reached its target and every collapse had zero
+/// quadric error.
+fn is_exact(entry: &MeshEntry, m: &MeshReport) -> bool {
+    entry.history.is_some() && m.stop == "target" && m.error <= EXACT_ERROR
 }
 
 /// How much to reduce.
@@ -133,20 +143,46 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let scene = store.scene().clone();
     let reducible = |e: &MeshEntry| is_reducible(e, opts.vertex_threshold);
     let reduction = key.reduction;
-    let gw = store.begin_generation(
-        "predecimate",
-        Some(source.id),
-        &StageParams::Predecimate(key.clone()).json(),
-    )?;
+    // A pre-decimation with this key that was interrupted goes on with the meshes it had not committed.
+    let same = |g: &Generation| matches!(StageParams::of(g), Ok(StageParams::Predecimate(p)) if p.same_key(&key));
+    let (gw, exact_before) = match store.resume_generation("predecimate", Some(source.id), same)? {
+        Some(gw) => {
+            let exact = exact_proxies(gw.generation());
+            (gw, exact)
+        }
+        None => (
+            store.begin_generation(
+                "predecimate",
+                Some(source.id),
+                &StageParams::Predecimate(key.clone()).json(),
+            )?,
+            Vec::new(),
+        ),
+    };
+    let mut before: Vec<Option<MeshEntry>> = vec![None; source.meshes.len()];
+    for e in &gw.generation().meshes {
+        if let Some(b) = before.get_mut(e.mesh as usize) {
+            *b = Some(e.clone());
+        }
+    }
     let budget = MemoryBudget::new(opts.memory_limit);
     let total: u64 = source.meshes.iter().map(|e| e.vertex_count).sum();
     let progress = Progress::new("predecimate", total, false, opts.quiet);
 
     let shared: &Store = store;
+    let work = before.iter().filter(|b| b.is_none()).count();
+    let record = |exact: &[u32]| {
+        StageParams::Predecimate(PredecimateParams {
+            exact: Some(exact.to_vec()),
+            ..key.clone()
+        })
+        .json()
+    };
+    let batches = Batches::new(shared, &gw, "predecimate", work, exact_before.clone(), record);
     let results: Vec<(MeshEntry, MeshReport, u64)> = source
         .meshes
         .par_iter()
-        .map(|e| {
+        .map(|e| -> Result<(MeshEntry, MeshReport, u64)> {
             let t0 = Instant::now();
             let name = scene.meshes[e.mesh as usize].name.clone();
             let mut report = MeshReport {
@@ -160,6 +196,14 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
                 stop: "below-threshold".into(),
                 seconds: 0.0,
             };
+            if let Some(done) = &before[e.mesh as usize] {
+                // Committed by the run this one resumes.
+                report.vertices_after = done.vertex_count;
+                report.triangles_after = done.triangle_count;
+                report.stop = RESUMED.into();
+                progress.inc(e.vertex_count);
+                return Ok((done.clone(), report, 0));
+            }
             let outcome = if reducible(e) {
                 let target = ((1.0 - reduction) * e.vertex_count as f64).ceil() as u64;
                 reduce_one(shared, &gw, e, target.max(4), &budget, &mut report)
@@ -178,26 +222,34 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
             };
             progress.inc(e.vertex_count);
             report.seconds = t0.elapsed().as_secs_f64();
-            match outcome {
-                Ok((entry, hbytes)) => (entry, report, hbytes),
+            let (entry, hbytes) = match outcome {
+                Ok(x) => x,
                 Err(err) => {
                     report.stop = format!("failed: {err}");
-                    let entry = MeshEntry::without_geometry(e.mesh, MeshStatus::Failed(err.to_string()));
-                    (entry, report, 0)
+                    (
+                        MeshEntry::without_geometry(e.mesh, MeshStatus::Failed(err.to_string())),
+                        0,
+                    )
                 }
-            }
+            };
+            batches.finished(&entry, is_exact(&entry, &report))?;
+            Ok((entry, report, hbytes))
         })
-        .collect();
+        .collect::<Result<_>>()?;
     progress.finish();
+    let commits = batches.commits();
+    drop(batches);
 
     let mut gw = gw;
+    gw.set_progress_commits(commits);
     // Proxies as exact as their originals (every collapse had zero quadric error: flat or straight parts
     // only) bound what their meshes need, which the reduction's budgets use as caps.
-    let exact: Vec<u32> = results
+    let mut exact: Vec<u32> = results
         .iter()
-        .filter(|(entry, m, _)| entry.history.is_some() && m.stop == "target" && m.error <= EXACT_ERROR)
+        .filter(|(entry, m, _)| is_exact(entry, m) || (m.stop == RESUMED && exact_before.contains(&entry.mesh)))
         .map(|(entry, _, _)| entry.mesh)
         .collect();
+    exact.sort_unstable();
     gw.set_params(
         &StageParams::Predecimate(PredecimateParams {
             exact: Some(exact),

@@ -23,8 +23,9 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::batch::Batches;
 use super::params::{ReduceParams, StageParams};
-use super::predecimate::{is_reducible, reducible_vertices, Target};
+use super::predecimate::{is_reducible, reducible_vertices, Target, RESUMED};
 use super::write_reduced;
 use crate::budget::memory::estimate;
 use crate::budget::{split, BudgetOptions, MemoryBudget, MeshDemand};
@@ -402,16 +403,30 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         v
     };
 
-    let gw = store.begin_generation(params.stage(), Some(0), &params.json())?;
+    // A reduction with this key that was interrupted goes on with the meshes it had not committed.
+    let same = |g: &Generation| StageParams::of(g).is_ok_and(|p| p == params);
+    let gw = match store.resume_generation(params.stage(), Some(0), same)? {
+        Some(gw) => gw,
+        None => store.begin_generation(params.stage(), Some(0), &params.json())?,
+    };
+    let mut before: Vec<Option<MeshEntry>> = vec![None; originals.meshes.len()];
+    for e in &gw.generation().meshes {
+        if let Some(b) = before.get_mut(e.mesh as usize) {
+            *b = Some(e.clone());
+        }
+    }
     let total: u64 = originals.meshes.iter().map(|e| e.vertex_count).sum();
     let progress = Progress::new(&opts.stage, total, false, opts.quiet);
 
     let shared: &Store = store;
+    let work = before.iter().filter(|b| b.is_none()).count();
+    let record = params.json();
+    let batches = Batches::new(shared, &gw, &opts.stage, work, Vec::new(), |_| record.clone());
     let results: Vec<(MeshEntry, MeshReport)> = originals
         .meshes
         .par_iter()
         .enumerate()
-        .map(|(i, e)| {
+        .map(|(i, e)| -> Result<(MeshEntry, MeshReport)> {
             let t0 = Instant::now();
             let name = scene.meshes[e.mesh as usize].name.clone();
             let budget = budget_of[i].unwrap_or(e.vertex_count);
@@ -433,6 +448,14 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
                 stop: "below-threshold".into(),
                 seconds: 0.0,
             };
+            if let Some(done) = &before[i] {
+                // Committed by the run this one resumes.
+                report.vertices_after = done.vertex_count;
+                report.triangles_after = done.triangle_count;
+                report.stop = RESUMED.into();
+                progress.inc(e.vertex_count);
+                return Ok((done.clone(), report));
+            }
             // A mesh left without geometry: failed, or culled for having no importance.
             let without = |stop: String, status: MeshStatus, report: &mut MeshReport| {
                 report.stop = stop;
@@ -468,12 +491,16 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
             };
             progress.inc(e.vertex_count);
             report.seconds = t0.elapsed().as_secs_f64();
-            (entry, report)
+            batches.finished(&entry, false)?;
+            Ok((entry, report))
         })
-        .collect();
+        .collect::<Result<_>>()?;
     progress.finish();
+    let commits = batches.commits();
+    drop(batches);
 
     let mut gw = gw;
+    gw.set_progress_commits(commits);
     let mut report = Report {
         generation: gw.id(),
         stage: opts.stage.clone(),

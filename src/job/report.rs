@@ -136,6 +136,7 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
                     MeshStatus::Ok => "reduced".into(),
                     MeshStatus::Culled => "culled (no importance)".into(),
                     MeshStatus::Failed(why) => format!("failed: {why}"),
+                    MeshStatus::Pending => "not written (its stage was interrupted)".into(),
                 },
             }
         })

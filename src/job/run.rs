@@ -201,20 +201,7 @@ impl Options {
     }
 }
 
-/// Name of the environment variable that makes the job stop at a task boundary and wait there, so that
-/// the crash tests can kill it at exactly that moment. Boundaries are named after the task just finished:
-/// `import`, `predecimate`, `importance-gN`, `reduce`, `refine-N`, `export`, `report`.
-pub const PAUSE_AT: &str = "MESHLIGHT_TEST_PAUSE_AT";
-
-/// A task boundary: with [`PAUSE_AT`] naming it, say so on stderr and wait to be killed.
-fn checkpoint(name: &str) {
-    if std::env::var(PAUSE_AT).is_ok_and(|v| v == name) {
-        eprintln!("meshlight: paused at {name}");
-        loop {
-            std::thread::sleep(std::time::Duration::from_secs(3600));
-        }
-    }
-}
+pub use super::{checkpoint, PAUSE_AT};
 
 /// Write `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the directory).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {

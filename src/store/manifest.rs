@@ -58,6 +58,13 @@ pub struct MeshEntry {
     pub importance: Option<String>,
 }
 
+impl Generation {
+    /// Whether a stage is still writing it (or was, when it was interrupted): it has pending meshes.
+    pub fn in_progress(&self) -> bool {
+        self.meshes.iter().any(|m| m.status == MeshStatus::Pending)
+    }
+}
+
 impl MeshEntry {
     /// The entry of a mesh that has no geometry in this generation (it failed or was culled).
     pub fn without_geometry(mesh: u32, status: MeshStatus) -> MeshEntry {
@@ -82,6 +89,10 @@ pub enum MeshStatus {
     Culled,
     /// Failed; the message says why. The batch went on without it.
     Failed(String),
+    /// Not written yet: the generation is one a stage is still writing (or was writing when it was
+    /// interrupted), committed in batches so that a resumed stage redoes only these meshes. A generation
+    /// with a pending mesh is in progress: never `latest`, never exported, never built on.
+    Pending,
 }
 
 impl Manifest {

@@ -202,6 +202,7 @@ impl Store {
         g.meshes
             .iter()
             .filter_map(|e| match &e.status {
+                MeshStatus::Pending => Some((e.mesh, "not written yet: its stage was interrupted".to_string())),
                 MeshStatus::Failed(why) => {
                     let had = imported
                         .and_then(|g0| g0.meshes.iter().find(|m| m.mesh == e.mesh))
@@ -245,11 +246,82 @@ impl Store {
             },
             rel,
             dir,
+            commits: 0,
         })
     }
 
+    /// The generation in progress (with [`MeshStatus::Pending`] meshes) that a stage of `stage` from
+    /// `parent` left, whose parameters `same` accepts: a writer that goes on with it. Its finished meshes
+    /// are its entries; the pending ones are left to the caller.
+    pub fn resume_generation(
+        &self,
+        stage: &str,
+        parent: Option<u32>,
+        same: impl Fn(&Generation) -> bool,
+    ) -> Result<Option<GenerationWriter>> {
+        self.writable()?;
+        let Some(g) = self
+            .manifest
+            .generations
+            .iter()
+            .find(|g| g.stage == stage && g.parent == parent && g.in_progress() && same(g))
+        else {
+            return Ok(None);
+        };
+        let rel = format!("g{:04}", g.id);
+        let dir = self.dir.join(&rel);
+        fs::create_dir_all(&dir).at(&dir)?;
+        safefs::expect_dir(&dir)?;
+        let mut generation = g.clone();
+        generation.meshes.retain(|m| m.status != MeshStatus::Pending);
+        Ok(Some(GenerationWriter {
+            generation,
+            rel,
+            dir,
+            commits: 0,
+        }))
+    }
+
+    /// Commit the meshes of `g` finished so far, and the others as [`MeshStatus::Pending`]: a stage
+    /// interrupted after this keeps them. Their files, and their folder, are made durable first. Takes
+    /// `&self` so that workers can call it while they share the store; the final [`Store::commit`] brings
+    /// the store's own manifest up to date.
+    /// `seq` counts the progress commits of `g` made before this one.
+    /// `params` replaces the writer's (a stage's outcome so far).
+    pub fn commit_progress(
+        &self,
+        g: &GenerationWriter,
+        params: &Generation,
+        done: &[MeshEntry],
+        new_files: &[String],
+        seq: u64,
+    ) -> Result<()> {
+        self.writable()?;
+        new_files.par_iter().try_for_each(|f| {
+            let p = self.dir.join(f);
+            safefs::open_read(&p)?.sync_all().at(&p)
+        })?;
+        sync_dir(&g.dir)?;
+        let mut generation = params.clone();
+        generation.meshes = (0..self.scene.meshes.len() as u32)
+            .map(|i| {
+                done.iter()
+                    .find(|e| e.mesh == i)
+                    .cloned()
+                    .unwrap_or_else(|| MeshEntry::without_geometry(i, MeshStatus::Pending))
+            })
+            .collect();
+        let mut next = self.manifest.clone();
+        next.generations.retain(|x| x.id != generation.id);
+        next.generations.push(generation);
+        next.generations.sort_by_key(|x| x.id);
+        next.commit += 1 + seq;
+        next.check_against(&self.scene, &self.dir.join(MANIFEST))?;
+        next.write_atomic(&self.dir)
+    }
+
     /// Commit a generation: fsync its directory, write the scene file if this is the first commit, and
-    /// replace the manifest.
+    /// replace the manifest. A generation in progress of the same id is replaced.
     pub fn commit(&mut self, mut g: GenerationWriter) -> Result<u32> {
         self.writable()?;
         g.generation.meshes.sort_by_key(|m| m.mesh);
@@ -272,8 +344,10 @@ impl Store {
         }
         let id = g.generation.id;
         let mut next = self.manifest.clone();
+        next.generations.retain(|x| x.id != id);
         next.generations.push(g.generation);
-        next.commit += 1;
+        next.generations.sort_by_key(|x| x.id);
+        next.commit += 1 + g.commits;
         next.check_against(&self.scene, &self.dir.join(MANIFEST))?;
         next.write_atomic(&self.dir)?;
         self.manifest = next;
@@ -394,9 +468,22 @@ pub struct GenerationWriter {
     generation: Generation,
     rel: String,
     dir: PathBuf,
+    /// Progress commits made of it so far ([`Store::commit_progress`]), so that commit numbers increase.
+    commits: u64,
 }
 
 impl GenerationWriter {
+    /// The meshes finished (in a generation resumed by [`Store::resume_generation`], those committed
+    /// before), and the parameters.
+    pub fn generation(&self) -> &Generation {
+        &self.generation
+    }
+
+    /// Record that `n` progress commits were made of this generation.
+    pub fn set_progress_commits(&mut self, n: u64) {
+        self.commits = n;
+    }
+
     /// The generation's id.
     pub fn id(&self) -> u32 {
         self.generation.id
@@ -413,9 +500,12 @@ impl GenerationWriter {
         self.generation.params = params.to_string();
     }
 
-    /// Add a finished mesh.
+    /// Add a finished mesh (replacing its entry, in a resumed generation that has one).
     pub fn add(&mut self, entry: MeshEntry) {
-        self.generation.meshes.push(entry);
+        match self.generation.meshes.iter_mut().find(|m| m.mesh == entry.mesh) {
+            Some(m) => *m = entry,
+            None => self.generation.meshes.push(entry),
+        }
     }
 
     /// Create a geometry writer for `mesh`, and remember its relative name for [`Self::add_geometry`].

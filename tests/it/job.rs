@@ -511,3 +511,115 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
     assert!(g.meshes.iter().all(|m| m.status == meshlight::store::MeshStatus::Ok));
     assert_no_unlisted_files(&store);
 }
+
+/// An OBJ of `n` small spheres in a row (each above the default vertex threshold).
+fn many_spheres(dir: &Path, n: usize) -> PathBuf {
+    use std::fmt::Write;
+    let (rings, segments) = (10, 14);
+    let mut s = String::new();
+    let mut base = 1;
+    for k in 0..n {
+        let _ = writeln!(s, "o sphere{k}");
+        let c = [(k % 8) as f32 * 2.5, (k / 8) as f32 * 2.5, 0.0];
+        for r in 0..=rings {
+            let th = std::f32::consts::PI * r as f32 / rings as f32;
+            for q in 0..segments {
+                let ph = std::f32::consts::TAU * q as f32 / segments as f32;
+                let p = [th.sin() * ph.cos(), th.cos(), th.sin() * ph.sin()];
+                let _ = writeln!(s, "v {} {} {}", c[0] + p[0], c[1] + p[1], c[2] + p[2]);
+            }
+        }
+        for r in 0..rings {
+            for q in 0..segments {
+                let a = base + r * segments + q;
+                let b = base + r * segments + (q + 1) % segments;
+                let (c2, d) = (a + segments, b + segments);
+                let _ = writeln!(s, "f {a} {c2} {d}\nf {a} {d} {b}");
+            }
+        }
+        base += (rings + 1) * segments;
+    }
+    let p = dir.join("spheres.obj");
+    std::fs::write(&p, s).unwrap();
+    p
+}
+
+#[test]
+fn a_stage_killed_midway_redoes_only_the_meshes_it_had_not_committed() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let n = 48;
+    let scene = many_spheres(dir.path(), n);
+    let args = |out: &Path, job: &Path| -> Vec<String> {
+        let s = |p: &Path| p.to_string_lossy().into_owned();
+        [
+            "run",
+            &s(&scene),
+            &s(out),
+            "--job",
+            &s(job),
+            "--reduction",
+            "0.5",
+            "--iterations",
+            "2",
+            "--width",
+            "32",
+            "--height",
+            "24",
+            "--quiet",
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    let (out, job, _) = paths(dir.path(), "ref");
+    finish(&args(&out, &job));
+    let reference = std::fs::read(&out).unwrap();
+    for stage in ["predecimate", "reduce"] {
+        let (out, job, _) = paths(dir.path(), stage);
+        let a = args(&out, &job);
+        let mut child = spawn(&a, Some(&format!("{stage}-batch")));
+        let mut stderr = child.stderr.take().unwrap();
+        let mut seen = String::new();
+        while !seen.contains("paused at") {
+            let mut buf = [0u8; 256];
+            let k = std::io::Read::read(&mut stderr, &mut buf).unwrap();
+            assert!(k > 0, "{stage}: the job ended before its first batch: {seen}");
+            seen += &String::from_utf8_lossy(&buf[..k]);
+        }
+        kill9(&mut child);
+        // The store holds the stage's generation in progress: the first batch committed, the rest pending.
+        let s = Store::open(&job.join("store")).unwrap();
+        let g = s.manifest().generations.iter().find(|g| g.stage == stage).unwrap();
+        assert!(g.in_progress(), "{stage}");
+        assert!(
+            s.generation(None).unwrap().id != g.id,
+            "{stage}: an unfinished generation is latest"
+        );
+        let committed = g
+            .meshes
+            .iter()
+            .filter(|m| m.status != meshlight::store::MeshStatus::Pending)
+            .count();
+        assert!(
+            (n / 16..n).contains(&committed),
+            "{stage}: {committed} of {n} committed"
+        );
+        drop(s);
+        // The resumed run redoes the others only, and writes the same bytes.
+        let o = meshlight().args(&a).arg("--json").output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let meshes = v[stage]["meshes"].as_array().unwrap();
+        let resumed = meshes
+            .iter()
+            .filter(|m| m["stop"] == meshlight::job::predecimate::RESUMED)
+            .count();
+        assert_eq!(resumed, committed, "{stage}");
+        assert_eq!(meshes.len() - resumed, n - committed, "{stage}");
+        assert!(
+            std::fs::read(&out).unwrap() == reference,
+            "{stage}: the resumed output differs"
+        );
+        assert_no_unlisted_files(&job.join("store"));
+    }
+}

@@ -1,0 +1,106 @@
+//! Resuming a stage at mesh granularity: a stage over many meshes (pre-decimation, reduction) commits
+//! the meshes it has finished as it goes, in batches, as a generation in progress (the others
+//! [`MeshStatus::Pending`](crate::store::MeshStatus::Pending)). A stage run again with the same key finds
+//! it ([`crate::store::Store::resume_generation`]) and redoes only the pending meshes; what a killed
+//! worker had written but not committed is unlisted, and the next writer removes it.
+//!
+//! A batch is a sixteenth of the stage's meshes, so a stage makes at most sixteen progress commits (each
+//! a manifest write and the fsync of the batch's files) and a resumed one redoes at most a sixteenth of
+//! the work beside the meshes in flight at the kill.
+
+use std::sync::Mutex;
+
+use crate::error::Result;
+use crate::store::{GenerationWriter, MeshEntry, Store};
+
+/// Progress commits of a stage: at most this many.
+const BATCHES: usize = 16;
+
+/// The parameters a progress commit records, from the meshes marked so far.
+type Record<'a> = Box<dyn Fn(&[u32]) -> String + Sync + 'a>;
+
+/// The batches of one generation being written.
+pub(crate) struct Batches<'a> {
+    store: &'a Store,
+    gw: &'a GenerationWriter,
+    /// The stage's name, for the test boundary `STAGE-batch` ([`super::checkpoint`]).
+    stage: &'a str,
+    per_batch: usize,
+    /// The parameters to record with the meshes marked so far (a proxy's exact meshes).
+    params: Record<'a>,
+    state: Mutex<State>,
+}
+
+struct State {
+    done: Vec<MeshEntry>,
+    marked: Vec<u32>,
+    /// Files of this generation listed by no commit yet.
+    unsynced: Vec<String>,
+    since: usize,
+    commits: u64,
+}
+
+impl<'a> Batches<'a> {
+    /// Batches for `work` meshes still to do in `gw` (whose entries are the meshes done before), with
+    /// `marked` the meshes marked before.
+    pub fn new(
+        store: &'a Store,
+        gw: &'a GenerationWriter,
+        stage: &'a str,
+        work: usize,
+        marked: Vec<u32>,
+        params: impl Fn(&[u32]) -> String + Sync + 'a,
+    ) -> Batches<'a> {
+        Batches {
+            store,
+            gw,
+            stage,
+            per_batch: work.div_ceil(BATCHES).max(1),
+            params: Box::new(params),
+            state: Mutex::new(State {
+                done: gw.generation().meshes.clone(),
+                marked,
+                unsynced: Vec::new(),
+                since: 0,
+                commits: 0,
+            }),
+        }
+    }
+
+    /// Record a finished mesh (`mark`: one the parameters list), and commit the batch when it is full.
+    /// The last, partial batch is left to the stage's own commit.
+    pub fn finished(&self, entry: &MeshEntry, mark: bool) -> Result<()> {
+        let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
+        let own = format!("g{:04}/", self.gw.id());
+        s.unsynced.extend(
+            [&entry.geometry, &entry.history, &entry.importance]
+                .into_iter()
+                .flatten()
+                .filter(|f| f.starts_with(&own))
+                .cloned(),
+        );
+        s.done.push(entry.clone());
+        if mark {
+            s.marked.push(entry.mesh);
+        }
+        s.since += 1;
+        if s.since < self.per_batch {
+            return Ok(());
+        }
+        let mut g = self.gw.generation().clone();
+        s.marked.sort_unstable();
+        g.params = (self.params)(&s.marked);
+        self.store
+            .commit_progress(self.gw, &g, &s.done, &s.unsynced, s.commits)?;
+        s.unsynced.clear();
+        s.since = 0;
+        s.commits += 1;
+        super::checkpoint(&format!("{}-batch", self.stage));
+        Ok(())
+    }
+
+    /// Progress commits made.
+    pub fn commits(&self) -> u64 {
+        self.state.lock().unwrap_or_else(|p| p.into_inner()).commits
+    }
+}
