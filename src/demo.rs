@@ -152,6 +152,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             out: out.clone(),
             job: Some(job_dir),
             reduction: DEMO_REDUCTION,
+            proxy_reduction: None,
             mode,
             weights: Weights::default(),
             iterations: 32,

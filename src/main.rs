@@ -144,6 +144,10 @@ enum Command {
         /// Fraction of the vertices removed from the meshes above the threshold.
         #[arg(long, default_value_t = 0.9, value_name = "R")]
         reduction: f64,
+        /// Reduction of the proxy the importance is gathered on (default: --reduction, the paper's
+        /// choice). Fix it to try other --reduction values on one job without gathering again.
+        #[arg(long, value_name = "R")]
+        proxy_reduction: Option<f64>,
         /// Job directory holding the store and the plan (default: OUT.job beside OUT).
         #[arg(long, value_name = "DIR")]
         job: Option<PathBuf>,
@@ -769,6 +773,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             scene,
             out,
             reduction,
+            proxy_reduction,
             job,
             iterations,
             passes,
@@ -789,6 +794,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 out: out.clone(),
                 job: job.clone(),
                 reduction: *reduction,
+                proxy_reduction: *proxy_reduction,
                 mode: *mode,
                 weights: weights.weights()?,
                 iterations: *iterations,
@@ -814,7 +820,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             Ok(if failed == 0 { skipped } else { 1 })
         }
         Command::Gc { job } => {
-            let r = meshlight::job::run::gc(job)?;
+            let r = meshlight::job::gc::gc(job)?;
             print_report(g.json, &r, || {
                 format!(
                     "kept generations {:?}, removed {:?}, freed {}\n",

@@ -21,6 +21,9 @@ pub struct Plan {
     pub scene_bytes: u64,
     pub scene_modified_ns: u128,
     pub reduction: f64,
+    /// `--proxy-reduction`; absent in plans written before it existed (the proxy followed `reduction`).
+    #[serde(default)]
+    pub proxy_reduction: Option<f64>,
     pub mode: Mode,
     pub gamma: f64,
     pub lambda: f64,

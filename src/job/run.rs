@@ -10,7 +10,7 @@
 //!   decimation on nothing but its input), so a resumed job writes the same bytes as an uninterrupted one;
 //! - running it with another `--reduction`, `--mode`, `--iterations`... redoes only the tasks whose key
 //!   changed, and writes the same bytes as a fresh job with those options. Results of other keys stay
-//!   until `meshlight gc JOB` ([`gc`]).
+//!   until `meshlight gc JOB` ([`super::gc`]).
 //!
 //! Only the scene itself must stay the same ([`Plan::scene_differences`]): a changed scene file is an
 //! error. The export is done when `done.json` names the output, the generation and the output's size and
@@ -43,6 +43,10 @@ pub struct Options {
     /// Job directory (default: `OUT.job` beside OUT).
     pub job: Option<PathBuf>,
     pub reduction: f64,
+    /// The pre-decimation's reduction `r_init` (ALGORITHM.md section 2); `None`: the final `reduction`,
+    /// the paper's choice. Fixing it makes the proxy and its importance independent of `--reduction`,
+    /// so a job run again with another reduction reuses them.
+    pub proxy_reduction: Option<f64>,
     pub mode: Mode,
     pub weights: Weights,
     pub iterations: u32,
@@ -119,6 +123,7 @@ impl Options {
             scene_bytes,
             scene_modified_ns,
             reduction: self.reduction,
+            proxy_reduction: self.proxy_reduction,
             mode: self.mode,
             gamma: self.weights.gamma,
             lambda: self.weights.lambda,
@@ -141,6 +146,9 @@ impl Options {
                 "--reduction must be in [0, 1), not {}",
                 self.reduction
             )));
+        }
+        if let Some(r) = self.proxy_reduction.filter(|r| !(0.0..1.0).contains(r)) {
+            return Err(Error::usage(format!("--proxy-reduction must be in [0, 1), not {r}")));
         }
         if self.iterations == 0 || self.width == 0 || self.height == 0 || self.report_spp == 0 {
             return Err(Error::usage(
@@ -217,13 +225,13 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Marks the export done: the output and its size.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-struct Done {
-    out: PathBuf,
-    generation: u32,
-    bytes: u64,
+pub(super) struct Done {
+    pub out: PathBuf,
+    pub generation: u32,
+    pub bytes: u64,
     /// The generations the exported one was made through, oldest first: what `gc` keeps.
     #[serde(default)]
-    chain: Vec<u32>,
+    pub chain: Vec<u32>,
 }
 
 /// The context every task of a job works in, opened once per process: the options, the plan, the store
@@ -556,7 +564,7 @@ fn export_once(ctx: &mut Ctx, latest: u32) -> Result<()> {
         out: opts.out.clone(),
         generation: latest,
         bytes,
-        chain: chain(&ctx.store, latest),
+        chain: super::gc::chain(&ctx.store, latest),
     };
     let text = serde_json::to_string_pretty(&done).map_err(|e| Error::usage(e.to_string()))?;
     write_atomic(&done_path, text.as_bytes())?;
@@ -564,98 +572,19 @@ fn export_once(ctx: &mut Ctx, latest: u32) -> Result<()> {
     Ok(())
 }
 
-/// The generations `g` was made through, oldest first: its parents, and the importance each reduction
-/// was driven by with that importance's own chain.
-fn chain(store: &Store, g: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    let mut todo = vec![g];
-    while let Some(id) = todo.pop() {
-        if out.contains(&id) {
-            continue;
-        }
-        let Ok(gen) = store.generation(Some(id)) else {
-            continue;
-        };
-        out.push(id);
-        todo.extend(gen.parent);
-        if let Ok(p) = StageParams::reduction(gen) {
-            todo.extend(p.source);
-        }
-    }
-    out.sort_unstable();
-    out
-}
-
-/// The pre-decimation's target: the final reduction (ALGORITHM.md section 2), or more where the proxy at
-/// that reduction would not fit in memory, since importance is gathered on the whole proxy at once.
+/// The pre-decimation's target: `r_init`, the final reduction unless `--proxy-reduction` fixes it
+/// (ALGORITHM.md section 2), or more where the proxy at that reduction would not fit in memory, since
+/// importance is gathered on the whole proxy at once.
 fn proxy_target(store: &Store, opts: &Options) -> Result<Target> {
     let g = store.generation(Some(0))?;
     let reducible = predecimate::reducible_vertices(g, opts.vertex_threshold);
     let fits = estimate::proxy_vertices_fitting(opts.memory_limit);
-    let wanted = ((1.0 - opts.reduction) * reducible as f64).ceil() as u64;
+    let r_init = opts.proxy_reduction.unwrap_or(opts.reduction);
+    let wanted = ((1.0 - r_init) * reducible as f64).ceil() as u64;
     Ok(if wanted > fits {
         Target::SceneVertices(fits)
     } else {
-        Target::Reduction(opts.reduction)
-    })
-}
-
-/// What [`gc`] did.
-#[derive(Clone, Debug, Serialize)]
-pub struct GcReport {
-    /// The generations kept: those the last export was made through.
-    pub kept: Vec<u32>,
-    /// The generations removed, with the files only they listed.
-    pub removed: Vec<u32>,
-    pub bytes_freed: u64,
-}
-
-/// Remove from the job at `job` every generation the last finished run did not use (results of other
-/// options, kept so that going back to them finds them done), and their files and pictures.
-pub fn gc(job: &Path) -> Result<GcReport> {
-    let plan_path = job.join("plan.json");
-    if !plan_path.is_file() {
-        return Err(Error::usage(format!(
-            "{}: not a meshlight job (it has no plan.json)",
-            job.display()
-        )));
-    }
-    let _lock = take_job_lock(job)?;
-    let done_path = job.join("done.json");
-    let done: Done = std::fs::read_to_string(&done_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .ok_or_else(|| {
-            Error::usage(format!(
-                "{}: the job has not finished a run, so nothing tells which results to keep; run it first",
-                job.display()
-            ))
-        })?;
-    let mut store = Store::open_for_write(&job.join("store"))?;
-    // A `done.json` from before chains were recorded: the chain is found from the exported generation.
-    let kept = match done.chain.is_empty() {
-        true => chain(&store, done.generation),
-        false => done.chain.clone(),
-    };
-    let removed: Vec<u32> = store
-        .manifest()
-        .generations
-        .iter()
-        .map(|g| g.id)
-        .filter(|id| !kept.contains(id))
-        .collect();
-    let bytes_freed = store.retain_generations(&kept)?;
-    let pictures = job.join("pictures");
-    for id in &removed {
-        let mask = super::importance::mask_path(&pictures, *id);
-        if mask.is_file() {
-            std::fs::remove_file(&mask).at(&mask)?;
-        }
-    }
-    Ok(GcReport {
-        kept,
-        removed,
-        bytes_freed,
+        Target::Reduction(r_init)
     })
 }
 
@@ -684,7 +613,7 @@ fn is_unstarted_job(job: &Path) -> Result<bool> {
     Ok(true)
 }
 
-fn take_job_lock(job: &Path) -> Result<std::fs::File> {
+pub(super) fn take_job_lock(job: &Path) -> Result<std::fs::File> {
     let p = job.join(JOB_LOCK);
     let f = std::fs::OpenOptions::new()
         .create(true)

@@ -623,3 +623,40 @@ fn a_stage_killed_midway_redoes_only_the_meshes_it_had_not_committed() {
         assert_no_unlisted_files(&job.join("store"));
     }
 }
+
+#[test]
+fn with_a_fixed_proxy_reduction_another_reduction_reuses_the_proxy_and_its_importance() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let scene = small_scene(dir.path(), 1);
+    let (out, job, rep) = paths(dir.path(), "fresh");
+    let fresh = with(
+        &with(&job_args(&scene, &out, &job, &rep), "--reduction", "0.8"),
+        "--proxy-reduction",
+        "0.9",
+    );
+    finish(&fresh);
+    let want = outcome(&out, &rep);
+    let (out, job, rep) = paths(dir.path(), "rerun");
+    let args = with(&job_args(&scene, &out, &job, &rep), "--proxy-reduction", "0.9");
+    assert_eq!(resumed(&args), Vec::<String>::new());
+    let r = resumed(&with(&args, "--reduction", "0.8"));
+    assert_eq!(r, ["import", "predecimate", "importance-g1"], "{r:?}");
+    assert_same(&want, &outcome(&out, &rep), "rerun with --reduction 0.8");
+    // The pinned proxy at the reduction it follows by default is the same proxy, and the same result.
+    let (out2, job2, rep2) = paths(dir.path(), "default");
+    finish(&job_args(&scene, &out2, &job2, &rep2));
+    let r = resumed(&args);
+    assert!(r.contains(&"refine-1".to_string()), "{r:?}");
+    assert_same(
+        &outcome(&out2, &rep2),
+        &outcome(&out, &rep),
+        "--proxy-reduction 0.9 at --reduction 0.9",
+    );
+    let o = meshlight()
+        .args(with(&args, "--proxy-reduction", "1"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--proxy-reduction"));
+}
