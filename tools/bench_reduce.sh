@@ -104,16 +104,17 @@ stage() {
     fi
 }
 
-# The proxy target of the main job (src/job/run.rs, proxy_target): importance is gathered on the whole
-# proxy at once, so the proxy must fit in half the limit at 224 B per vertex (two triangles of 96 B and
-# one vertex of 32 B); where the reduction leaves more vertices than that over the reducible meshes
-# (above the vertex threshold, 100), pre-decimate to that many vertices instead.
+# The proxy target of the main job (src/job/run.rs, proxy_target; src/budget/memory.rs,
+# estimate::proxy_vertices_fitting): importance is gathered on the whole proxy at once, so the proxy must
+# fit in the limit (less 1 MiB) at 800 B a vertex (32 B for the vertex, and two triangles of 64 B kept and
+# 320 B of BVH-building scratch); where the reduction leaves more vertices than that over the reducible
+# meshes (above the vertex threshold, 100), pre-decimate to that many vertices instead.
 proxy_args() {
     local reducible
     reducible=$("$ml" info "$store" --json | jq '[.generations[] | select(.id == 0) | .per_mesh[]
         | select(.status == "ok" and .vertices > 100) | .vertices] | add // 0')
     awk -v lb="$limit_bytes" -v r="$reduction" -v n="$reducible" 'BEGIN {
-        fits = int(lb / 2 / 224); w = (1 - r) * n; wanted = (w == int(w)) ? w : int(w) + 1
+        fits = int((lb - 1048576) / 800); w = (1 - r) * n; wanted = (w == int(w)) ? w : int(w) + 1
         if (wanted > fits) printf "--target-vertices %d\n", fits; else printf "--reduction %s\n", r }'
 }
 
