@@ -57,8 +57,8 @@ use crate::error::{Error, Result};
 use crate::trace::render::BAND_ROWS;
 use crate::trace::sampling::{luminance, mix64};
 use crate::trace::{
-    segment_ray, tone_map, trace_pixel_sample, Hit, LightShape, NeeEvent, PathEnd, PathObserver, PathRecord,
-    ProxyScene, RenderOptions, Rng, Visibility,
+    segment_ray, tone_map, trace_pixel_sample, CameraPass, Hit, LightShape, NeeEvent, PathEnd, PathObserver,
+    PathRecord, ProxyScene, RenderOptions, Rng, Visibility,
 };
 
 /// Weber-Fechner threshold of the outshining test (paper section 3.3): a shadow whose tone-mapped
@@ -137,6 +137,14 @@ pub fn gather_with_progress(
     let camera = ro.camera_for(scene);
     let settings = ro.settings();
     let (w, h) = (opts.width, opts.height);
+    let pass = CameraPass {
+        scene,
+        camera: &camera,
+        width: w,
+        height: h,
+        seed: opts.seed,
+        settings: &settings,
+    };
     let bands = h.div_ceil(BAND_ROWS);
     // Bands alive at once: enough to keep every thread busy, few enough to bound memory. The merge order
     // is band order whatever this is, so it may depend on the thread count.
@@ -155,18 +163,7 @@ pub fn gather_with_progress(
                 for y in y0..(y0 + BAND_ROWS).min(h) {
                     for x in 0..w {
                         for it in 0..opts.iterations {
-                            trace_pixel_sample(
-                                scene,
-                                &camera,
-                                w,
-                                h,
-                                (x, y),
-                                it,
-                                opts.seed,
-                                &settings,
-                                &mut record,
-                                &mut obs,
-                            );
+                            trace_pixel_sample(&pass, (x, y), it, &mut record, &mut obs);
                         }
                     }
                     let d = done.fetch_add(1, Ordering::Relaxed) + 1;

@@ -422,6 +422,12 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let work = before.iter().filter(|b| b.is_none()).count();
     let record = params.json();
     let batches = Batches::new(shared, &gw, &opts.stage, work, Vec::new(), |_| record.clone());
+    let pass = Pass {
+        store: shared,
+        gw: &gw,
+        weights: &w,
+        memory: &budget_memory,
+    };
     let results: Vec<(MeshEntry, MeshReport)> = originals
         .meshes
         .par_iter()
@@ -472,7 +478,7 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
                 without("culled".into(), MeshStatus::Culled, &mut report)
             } else if budget_of[i].is_some() {
                 let g = source.as_ref().map(|g| &g.meshes[i]);
-                match reduce_one(shared, &gw, e, g, budget, &w, &budget_memory, &mut report) {
+                match reduce_one(&pass, e, g, budget, &mut report) {
                     Ok(entry) => entry,
                     Err(err) => failed(err.to_string(), &mut report),
                 }
@@ -535,19 +541,30 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     Ok(report)
 }
 
+/// What every mesh of one reduction shares: where it reads and writes, the combination's weights, and
+/// the memory it runs in.
+struct Pass<'a> {
+    store: &'a Store,
+    gw: &'a GenerationWriter,
+    weights: &'a Weights,
+    memory: &'a MemoryBudget,
+}
+
 /// Reduce one original mesh to `budget` vertices, driven by `g`'s importance (or by quadric error alone
 /// when `g` is `None`), and write it with its history.
-#[allow(clippy::too_many_arguments)]
 fn reduce_one(
-    store: &Store,
-    gw: &GenerationWriter,
+    pass: &Pass,
     e: &MeshEntry,
     g: Option<&MeshEntry>,
     budget: u64,
-    w: &Weights,
-    memory: &MemoryBudget,
     report: &mut MeshReport,
 ) -> Result<MeshEntry> {
+    let Pass {
+        store,
+        gw,
+        weights: w,
+        memory,
+    } = *pass;
     let _grant = memory.acquire(
         &format!("mesh '{}'", report.name),
         estimate::reduction(e, g.map(|g| (g.vertex_count, g.triangle_count))),

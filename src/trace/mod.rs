@@ -29,8 +29,8 @@ pub use bsdf::{Bsdf, BsdfSample, Material};
 pub use camera::{Camera, CameraProjection};
 pub use light::{Light, LightKind, LightSample, LightShape};
 pub use path::{
-    trace_path, trace_pixel_sample, NeeEvent, NoObserver, PathEnd, PathObserver, PathRecord, PathVertex, Scatter,
-    TraceSettings,
+    trace_path, trace_pixel_sample, CameraPass, NeeEvent, NoObserver, PathEnd, PathObserver, PathRecord, PathVertex,
+    Scatter, TraceSettings,
 };
 pub use render::{
     render, render_observed, render_with_progress, srgb_oetf, tone_map, tone_map_exposure, Image, RenderOptions,

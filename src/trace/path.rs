@@ -188,21 +188,34 @@ impl PathObserver for NoObserver {
     const RECORD_PATH: bool = false;
 }
 
+/// What every camera sample of one image shares: the scene, the camera, the image size, the seed of the
+/// random streams and the path settings.
+pub struct CameraPass<'a> {
+    pub scene: &'a ProxyScene,
+    pub camera: &'a super::camera::Camera,
+    pub width: u32,
+    pub height: u32,
+    pub seed: u64,
+    pub settings: &'a TraceSettings,
+}
+
 /// Trace one camera sample of pixel `(x, y)` for `iteration`: jitter inside the pixel, trace, and return
 /// the radiance estimate (non-finite estimates are dropped to zero).
-#[allow(clippy::too_many_arguments)]
 pub fn trace_pixel_sample<O: PathObserver>(
-    scene: &ProxyScene,
-    camera: &super::camera::Camera,
-    width: u32,
-    height: u32,
+    pass: &CameraPass,
     (x, y): (u32, u32),
     iteration: u32,
-    seed: u64,
-    settings: &TraceSettings,
     record: &mut PathRecord,
     observer: &mut O,
 ) -> Vec3 {
+    let &CameraPass {
+        scene,
+        camera,
+        width,
+        height,
+        seed,
+        settings,
+    } = pass;
     let mut rng = Rng::for_sample(seed, iteration, y as u64 * width as u64 + x as u64);
     let j = rng.next_2d();
     let ray = camera.generate_ray(width, height, x as f32 + j.x, y as f32 + j.y);

@@ -16,7 +16,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::camera::Camera;
-use super::path::{trace_pixel_sample, NoObserver, PathObserver, PathRecord, TraceSettings};
+use super::path::{trace_pixel_sample, CameraPass, NoObserver, PathObserver, PathRecord, TraceSettings};
 use super::scene::ProxyScene;
 use crate::error::{Error, Result};
 
@@ -216,6 +216,14 @@ where
     let (w, h) = (opts.width, opts.height);
     let camera = opts.camera_for(scene);
     let settings = opts.settings();
+    let pass = CameraPass {
+        scene,
+        camera: &camera,
+        width: w,
+        height: h,
+        seed: opts.seed,
+        settings: &settings,
+    };
     let bands = h.div_ceil(BAND_ROWS);
     let done = AtomicU64::new(0);
     let results: Vec<(Vec<[f32; 3]>, O)> = (0..bands)
@@ -230,18 +238,7 @@ where
                 for x in 0..w {
                     let mut acc = [0.0f64; 3];
                     for it in 0..opts.spp {
-                        let l = trace_pixel_sample(
-                            scene,
-                            &camera,
-                            w,
-                            h,
-                            (x, y),
-                            it,
-                            opts.seed,
-                            &settings,
-                            &mut record,
-                            &mut obs,
-                        );
+                        let l = trace_pixel_sample(&pass, (x, y), it, &mut record, &mut obs);
                         acc[0] += l.x as f64;
                         acc[1] += l.y as f64;
                         acc[2] += l.z as f64;
