@@ -3,8 +3,9 @@
 //! through that generation's collapse histories to the originals, and reduces from the originals again,
 //! with the parameters of the reduction it refines. Each pass is a new generation; earlier ones stay.
 //!
-//! A pass is two commits (importance attached, then the new generation), so a pass cut short resumes at
-//! the half it had not finished: importance already on the generation is not gathered again.
+//! A pass is two generations (the importance gathered on the latest reduction, then the new reduction),
+//! so a pass cut short resumes at the half it had not finished: importance already gathered on the
+//! generation with the same options is not gathered again.
 
 use serde::Serialize;
 
