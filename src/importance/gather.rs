@@ -137,14 +137,7 @@ pub fn gather_with_progress(
     let camera = ro.camera_for(scene);
     let settings = ro.settings();
     let (w, h) = (opts.width, opts.height);
-    let pass = CameraPass {
-        scene,
-        camera: &camera,
-        width: w,
-        height: h,
-        seed: opts.seed,
-        settings: &settings,
-    };
+    let pass = CameraPass::new(scene, &camera, &ro, &settings);
     let bands = h.div_ceil(BAND_ROWS);
     // Bands alive at once: enough to keep every thread busy, few enough to bound memory. The merge order
     // is band order whatever this is, so it may depend on the thread count.

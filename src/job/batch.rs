@@ -41,16 +41,16 @@ struct State {
 }
 
 impl<'a> Batches<'a> {
-    /// Batches for `work` meshes still to do in `gw` (whose entries are the meshes done before), with
+    /// Batches for the meshes still to do in `gw` (whose entries are the meshes done before), with
     /// `marked` the meshes marked before.
     pub fn new(
         store: &'a Store,
         gw: &'a GenerationWriter,
         stage: &'a str,
-        work: usize,
         marked: Vec<u32>,
         params: impl Fn(&[u32]) -> String + Sync + 'a,
     ) -> Batches<'a> {
+        let work = store.scene().meshes.len().saturating_sub(gw.generation().meshes.len());
         Batches {
             store,
             gw,
@@ -87,11 +87,10 @@ impl<'a> Batches<'a> {
         if s.since < self.per_batch {
             return Ok(());
         }
-        let mut g = self.gw.generation().clone();
         s.marked.sort_unstable();
-        g.params = (self.params)(&s.marked);
+        let params = (self.params)(&s.marked);
         self.store
-            .commit_progress(self.gw, &g, &s.done, &s.unsynced, s.commits)?;
+            .commit_progress(self.gw, params, &s.done, &s.unsynced, s.commits)?;
         s.unsynced.clear();
         s.since = 0;
         s.commits += 1;
@@ -103,4 +102,15 @@ impl<'a> Batches<'a> {
     pub fn commits(&self) -> u64 {
         self.state.lock().unwrap_or_else(|p| p.into_inner()).commits
     }
+}
+
+/// The entries of `gw` by mesh, for a scene of `meshes` meshes: the meshes a resumed stage finds done.
+pub(crate) fn committed_before(gw: &GenerationWriter, meshes: usize) -> Vec<Option<MeshEntry>> {
+    let mut before = vec![None; meshes];
+    for e in &gw.generation().meshes {
+        if let Some(b) = before.get_mut(e.mesh as usize) {
+            *b = Some(e.clone());
+        }
+    }
+    before
 }

@@ -12,7 +12,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::batch::Batches;
+use super::batch::{committed_before, Batches};
 use super::params::{PredecimateParams, StageParams};
 use crate::budget::MemoryBudget;
 use crate::decimate::{simplify, QuadricPriority, StopReason};
@@ -159,18 +159,12 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
             Vec::new(),
         ),
     };
-    let mut before: Vec<Option<MeshEntry>> = vec![None; source.meshes.len()];
-    for e in &gw.generation().meshes {
-        if let Some(b) = before.get_mut(e.mesh as usize) {
-            *b = Some(e.clone());
-        }
-    }
+    let before = committed_before(&gw, source.meshes.len());
     let budget = MemoryBudget::new(opts.memory_limit);
     let total: u64 = source.meshes.iter().map(|e| e.vertex_count).sum();
     let progress = Progress::new("predecimate", total, false, opts.quiet);
 
     let shared: &Store = store;
-    let work = before.iter().filter(|b| b.is_none()).count();
     let record = |exact: &[u32]| {
         StageParams::Predecimate(PredecimateParams {
             exact: Some(exact.to_vec()),
@@ -178,7 +172,7 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         })
         .json()
     };
-    let batches = Batches::new(shared, &gw, "predecimate", work, exact_before.clone(), record);
+    let batches = Batches::new(shared, &gw, "predecimate", exact_before.clone(), record);
     let results: Vec<(MeshEntry, MeshReport, u64)> = source
         .meshes
         .par_iter()

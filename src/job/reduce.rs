@@ -23,7 +23,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::batch::Batches;
+use super::batch::{committed_before, Batches};
 use super::params::{ReduceParams, StageParams};
 use super::predecimate::{is_reducible, reducible_vertices, Target, RESUMED};
 use super::write_reduced;
@@ -236,7 +236,6 @@ fn proxy_of<'a>(store: &'a Store, source: &'a Generation) -> Option<&'a Generati
     None
 }
 
-/// Run the reduction on `store`, from generation 0 with the importance of `opts.source`.
 /// The generation whose importance drives the reduction `opts` asks for: `opts.source`, or the latest
 /// with importance; none in geometric mode.
 fn source_generation<'a>(store: &'a Store, opts: &Options) -> Result<Option<&'a Generation>> {
@@ -252,9 +251,22 @@ fn source_generation<'a>(store: &'a Store, opts: &Options) -> Result<Option<&'a 
     })
 }
 
-/// The record of the reduction `opts` asks for, which is its key ([`super::params`]): the reduction and
-/// the vertex target `K` it comes to on this scene, the source, and the weights of the mode.
+/// The record of the reduction `opts` asks for, which is its key ([`super::params`]), with its stage.
 pub fn params(store: &Store, opts: &Options) -> Result<StageParams> {
+    Ok(record(opts, key(store, opts)?))
+}
+
+/// `p` as the record of `opts`'s stage.
+fn record(opts: &Options, p: ReduceParams) -> StageParams {
+    match opts.stage.as_str() {
+        "refine" => StageParams::Refine(p),
+        _ => StageParams::Reduce(p),
+    }
+}
+
+/// The parameters of the reduction `opts` asks for: the reduction and the vertex target `K` it comes to
+/// on this scene, the source, and the weights of the mode.
+fn key(store: &Store, opts: &Options) -> Result<ReduceParams> {
     let originals = store.generation(Some(0))?;
     let reducible_vertices = reducible_vertices(originals, opts.vertex_threshold);
     let reduction = opts.target.reduction(reducible_vertices)?;
@@ -262,7 +274,7 @@ pub fn params(store: &Store, opts: &Options) -> Result<StageParams> {
         Target::SceneVertices(n) => n.min(reducible_vertices),
         Target::Reduction(_) => ((1.0 - reduction) * reducible_vertices as f64).ceil() as u64,
     };
-    let p = ReduceParams {
+    Ok(ReduceParams {
         mode: opts.mode,
         reduction,
         target,
@@ -271,10 +283,6 @@ pub fn params(store: &Store, opts: &Options) -> Result<StageParams> {
         vertex_threshold: opts.vertex_threshold,
         min_vertices: opts.min_vertices,
         cull_invisible: opts.cull_invisible,
-    };
-    Ok(match opts.stage.as_str() {
-        "refine" => StageParams::Refine(p),
-        _ => StageParams::Reduce(p),
     })
 }
 
@@ -283,13 +291,13 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let started = Instant::now();
     let originals = store.generation(Some(0))?.clone();
     let scene = store.scene().clone();
-    let params = params(store, opts)?;
-    let (StageParams::Reduce(key) | StageParams::Refine(key)) = &params else {
-        return Err(Error::usage("a reduction's parameters are a reduction's"));
-    };
-    let key = key.clone();
+    let key = key(store, opts)?;
+    let params = record(opts, key.clone());
     let w = key.weights;
-    let source: Option<Generation> = source_generation(store, opts)?.cloned();
+    let source: Option<Generation> = match key.source {
+        Some(id) => Some(store.generation(Some(id))?.clone()),
+        None => None,
+    };
     if let Some(g) = &source {
         if !opts.allow_untraced && g.meshes.iter().all(|m| m.importance.is_none()) {
             return Err(Error::usage(format!(
@@ -409,19 +417,13 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         Some(gw) => gw,
         None => store.begin_generation(params.stage(), Some(0), &params.json())?,
     };
-    let mut before: Vec<Option<MeshEntry>> = vec![None; originals.meshes.len()];
-    for e in &gw.generation().meshes {
-        if let Some(b) = before.get_mut(e.mesh as usize) {
-            *b = Some(e.clone());
-        }
-    }
+    let before = committed_before(&gw, originals.meshes.len());
     let total: u64 = originals.meshes.iter().map(|e| e.vertex_count).sum();
     let progress = Progress::new(&opts.stage, total, false, opts.quiet);
 
     let shared: &Store = store;
-    let work = before.iter().filter(|b| b.is_none()).count();
     let record = params.json();
-    let batches = Batches::new(shared, &gw, &opts.stage, work, Vec::new(), |_| record.clone());
+    let batches = Batches::new(shared, &gw, &opts.stage, Vec::new(), |_| record.clone());
     let pass = Pass {
         store: shared,
         gw: &gw,

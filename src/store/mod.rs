@@ -282,42 +282,61 @@ impl Store {
         }))
     }
 
-    /// Commit the meshes of `g` finished so far, and the others as [`MeshStatus::Pending`]: a stage
-    /// interrupted after this keeps them. Their files, and their folder, are made durable first. Takes
-    /// `&self` so that workers can call it while they share the store; the final [`Store::commit`] brings
-    /// the store's own manifest up to date.
-    /// `seq` counts the progress commits of `g` made before this one.
-    /// `params` replaces the writer's (a stage's outcome so far).
+    /// Commit the meshes of `g` finished so far (`done`), and the others as [`MeshStatus::Pending`], with
+    /// `params` (the stage's outcome so far): a stage interrupted after this keeps them. The files listed
+    /// here for the first time (`new_files`), and their folder, are made durable first; `seq` counts the
+    /// progress commits of `g` made before this one. Takes `&self` so that workers can call it while they
+    /// share the store; the final [`Store::commit`] brings the store's own manifest up to date.
     pub fn commit_progress(
         &self,
         g: &GenerationWriter,
-        params: &Generation,
+        params: String,
         done: &[MeshEntry],
         new_files: &[String],
         seq: u64,
     ) -> Result<()> {
         self.writable()?;
-        new_files.par_iter().try_for_each(|f| {
+        self.sync_files(new_files, &g.dir)?;
+        let mut meshes: Vec<MeshEntry> = (0..self.scene.meshes.len() as u32)
+            .map(|i| MeshEntry::without_geometry(i, MeshStatus::Pending))
+            .collect();
+        for e in done {
+            if let Some(m) = meshes.get_mut(e.mesh as usize) {
+                *m = e.clone();
+            }
+        }
+        let generation = Generation {
+            id: g.generation.id,
+            stage: g.generation.stage.clone(),
+            parent: g.generation.parent,
+            params,
+            meshes,
+        };
+        self.next_manifest(generation, seq).map(drop)
+    }
+
+    /// Make `files` (relative names) and their generation folder `dir` durable. Writers do not fsync
+    /// their files one by one (that would stall every file on the disk); the commit that lists them does.
+    fn sync_files<'a>(&self, files: impl IntoIterator<Item = &'a String>, dir: &Path) -> Result<()> {
+        let files: Vec<&String> = files.into_iter().collect();
+        files.par_iter().try_for_each(|f| {
             let p = self.dir.join(f);
             safefs::open_read(&p)?.sync_all().at(&p)
         })?;
-        sync_dir(&g.dir)?;
-        let mut generation = params.clone();
-        generation.meshes = (0..self.scene.meshes.len() as u32)
-            .map(|i| {
-                done.iter()
-                    .find(|e| e.mesh == i)
-                    .cloned()
-                    .unwrap_or_else(|| MeshEntry::without_geometry(i, MeshStatus::Pending))
-            })
-            .collect();
+        sync_dir(dir)
+    }
+
+    /// Write the manifest with `generation` added (replacing one in progress of its id), `progress`
+    /// progress commits of it after the current one; returns it.
+    fn next_manifest(&self, generation: Generation, progress: u64) -> Result<Manifest> {
         let mut next = self.manifest.clone();
         next.generations.retain(|x| x.id != generation.id);
         next.generations.push(generation);
         next.generations.sort_by_key(|x| x.id);
-        next.commit += 1 + seq;
+        next.commit += 1 + progress;
         next.check_against(&self.scene, &self.dir.join(MANIFEST))?;
-        next.write_atomic(&self.dir)
+        next.write_atomic(&self.dir)?;
+        Ok(next)
     }
 
     /// Commit a generation: fsync its directory, write the scene file if this is the first commit, and
@@ -325,32 +344,19 @@ impl Store {
     pub fn commit(&mut self, mut g: GenerationWriter) -> Result<u32> {
         self.writable()?;
         g.generation.meshes.sort_by_key(|m| m.mesh);
-        // Writers do not fsync their files one by one (that would stall every file on the disk); all of
-        // the generation's files are made durable here, before the manifest that lists them.
-        let files: Vec<&String> = g
+        // All of the generation's files are made durable here, before the manifest that lists them.
+        let files = g
             .generation
             .meshes
             .iter()
             .flat_map(|m| [&m.geometry, &m.history, &m.importance])
-            .flatten()
-            .collect();
-        files.par_iter().try_for_each(|f| {
-            let p = self.dir.join(f);
-            safefs::open_read(&p)?.sync_all().at(&p)
-        })?;
-        sync_dir(&g.dir)?;
+            .flatten();
+        self.sync_files(files, &g.dir)?;
         if self.manifest.generations.is_empty() {
             manifest::write_scene(&self.dir.join(&self.manifest.scene), &self.scene)?;
         }
         let id = g.generation.id;
-        let mut next = self.manifest.clone();
-        next.generations.retain(|x| x.id != id);
-        next.generations.push(g.generation);
-        next.generations.sort_by_key(|x| x.id);
-        next.commit += 1 + g.commits;
-        next.check_against(&self.scene, &self.dir.join(MANIFEST))?;
-        next.write_atomic(&self.dir)?;
-        self.manifest = next;
+        self.manifest = self.next_manifest(g.generation, g.commits)?;
         Ok(id)
     }
 

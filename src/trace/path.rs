@@ -199,6 +199,25 @@ pub struct CameraPass<'a> {
     pub settings: &'a TraceSettings,
 }
 
+impl<'a> CameraPass<'a> {
+    /// The pass of an image rendered with `opts` (its size and seed) through `camera` with `settings`.
+    pub fn new(
+        scene: &'a ProxyScene,
+        camera: &'a super::camera::Camera,
+        opts: &super::render::RenderOptions,
+        settings: &'a TraceSettings,
+    ) -> CameraPass<'a> {
+        CameraPass {
+            scene,
+            camera,
+            width: opts.width,
+            height: opts.height,
+            seed: opts.seed,
+            settings,
+        }
+    }
+}
+
 /// Trace one camera sample of pixel `(x, y)` for `iteration`: jitter inside the pixel, trace, and return
 /// the radiance estimate (non-finite estimates are dropped to zero).
 pub fn trace_pixel_sample<O: PathObserver>(

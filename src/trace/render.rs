@@ -216,14 +216,7 @@ where
     let (w, h) = (opts.width, opts.height);
     let camera = opts.camera_for(scene);
     let settings = opts.settings();
-    let pass = CameraPass {
-        scene,
-        camera: &camera,
-        width: w,
-        height: h,
-        seed: opts.seed,
-        settings: &settings,
-    };
+    let pass = CameraPass::new(scene, &camera, opts, &settings);
     let bands = h.div_ceil(BAND_ROWS);
     let done = AtomicU64::new(0);
     let results: Vec<(Vec<[f32; 3]>, O)> = (0..bands)
