@@ -187,7 +187,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             job = Some(r);
         }
     }
-    let job = job.ok_or_else(|| crate::Error::usage("the demo ran no job"))?;
+    let job = job.ok_or_else(|| crate::Error::internal("the demo ran no job"))?;
     Ok(DemoReport {
         dir: dir.to_path_buf(),
         scene,

@@ -1,6 +1,8 @@
 //! The meshlight command line: parse, validate, call the library, print. Nothing else lives here.
 //!
-//! Exit codes: 0 done, 1 done but some meshes failed (they are listed), 2 fatal error or bad usage.
+//! Exit codes: 0 done, 1 done but some meshes failed (they are listed), otherwise the fatal error's kind
+//! decides ([`meshlight::error::Kind::exit_code`]: 2, or 70 for a bug). Library errors name settings and
+//! ways out in the library's terms; [`message`] names the flags.
 
 // Unsafe code: only restore_sigpipe below (the library keeps its own in util::mmap).
 #![deny(unsafe_code)]
@@ -9,6 +11,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
+use meshlight::error::{Hint, Setting};
 use meshlight::export::{self, ExportOptions};
 use meshlight::ingest::{self, ImportOptions};
 use meshlight::job::reduce::Mode;
@@ -353,13 +356,65 @@ fn main() -> ExitCode {
     }
 }
 
-/// A fatal error: text on stderr, and with `--json` also `{"error": {...}}` on stdout for scripts. Exit 2.
+/// A fatal error: text on stderr, and with `--json` also `{"error": {...}}` on stdout for scripts. The exit
+/// code follows the error's kind (2, or 70 for a bug).
 fn fail(g: &Global, e: &Error) -> ExitCode {
-    eprintln!("meshlight: error: {e}");
+    let text = message(e);
+    eprintln!("meshlight: error: {text}");
     if g.json {
-        print_json_error(e.kind(), &e.to_string(), e.path());
+        print_json_error(e.kind().name(), &text, e.path());
     }
-    ExitCode::from(2)
+    ExitCode::from(e.kind().exit_code())
+}
+
+/// The error in the command line's words: the library names a setting or a way out, this names the flag.
+fn message(e: &Error) -> String {
+    use meshlight::error::{MemoryError, UsageError};
+    let mut s = match e {
+        Error::Usage(UsageError {
+            setting: Some(setting),
+            msg,
+            ..
+        }) => format!("{}: {msg}", flag(*setting)),
+        Error::Memory(MemoryError {
+            what, needed, limit, ..
+        }) => {
+            format!("{what} needs {needed} bytes of memory, more than --memory-limit {limit} bytes")
+        }
+        e => e.to_string(),
+    };
+    if let Some(h) = e.hint() {
+        s.push_str(&format!(" ({})", hint(h)));
+    }
+    s
+}
+
+fn flag(s: Setting) -> &'static str {
+    match s {
+        Setting::Reduction => "--reduction",
+        Setting::ProxyReduction => "--proxy-reduction",
+        Setting::Iterations => "--iterations",
+        Setting::Width => "--width",
+        Setting::Height => "--height",
+        Setting::ReportSamples => "--report-spp",
+        Setting::Passes => "--passes",
+        Setting::Threads => "--threads",
+        Setting::Generation => "--generation",
+        Setting::Detail => "--detail",
+        Setting::Size => "--size",
+        Setting::MeshVertices => "--mesh-vertices",
+    }
+}
+
+fn hint(h: Hint) -> String {
+    match h {
+        Hint::Force => "use --force to replace it".into(),
+        Hint::AllowOutsidePaths => "--allow-outside-paths reads it anyway".into(),
+        Hint::GatherImportance(Some(g)) => format!("run `meshlight importance --generation {g}` first"),
+        Hint::GatherImportance(None) => "run `meshlight importance` first".into(),
+        Hint::Reduce => "run `meshlight reduce` first".into(),
+        Hint::SmallerProxy => "pre-decimate further, or raise --memory-limit".into(),
+    }
 }
 
 fn print_json_error(kind: &str, message: &str, path: Option<&std::path::Path>) {
@@ -373,7 +428,7 @@ fn start_threads(g: &Global) -> Result<(), Error> {
         return Ok(());
     };
     if n == 0 {
-        return Err(Error::usage("--threads must be at least 1"));
+        return Err(Error::invalid(Setting::Threads, "must be at least 1"));
     }
     let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
     let max = cores * THREADS_PER_CORE_MAX;

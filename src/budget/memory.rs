@@ -40,11 +40,7 @@ impl MemoryBudget {
     /// the error when it can never fit.
     pub fn acquire(&self, what: &str, bytes: u64) -> Result<MemoryGrant<'_>> {
         if bytes > self.limit {
-            return Err(Error::Memory {
-                what: what.to_string(),
-                needed: bytes,
-                limit: self.limit,
-            });
+            return Err(Error::memory(what, bytes, self.limit));
         }
         let mut used = self.used.lock().unwrap_or_else(|p| p.into_inner());
         while *used + bytes > self.limit {

@@ -59,7 +59,7 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
     let missing = store.missing_meshes(generation);
     if let Some((mesh, why)) = missing.first() {
         let name = store.scene().meshes.get(*mesh as usize).map_or("", |m| m.name.as_str());
-        return Err(Error::usage(format!(
+        return Err(Error::state(format!(
             "{}: generation {} is incomplete: {} mesh(es) failed in it (mesh {mesh} '{name}': {why}); export \
              an earlier generation or run its stage again",
             store.dir().display(),
@@ -119,23 +119,29 @@ fn check_sidecar(out: &Path, force: bool) -> Result<()> {
     }
     Err(Error::usage(format!(
         "{}: exists and was not written by an export of meshlight to {}; writing {} would replace it \
-         (move it away, choose another output name, or pass --force)",
+         (move it away or choose another output name)",
         side.display(),
         out.display(),
         out.display()
-    )))
+    ))
+    .with_hint(crate::error::Hint::Force))
 }
 
 /// Refuse an export that the disk cannot hold: `needed` bytes (an estimate) against the space free
 /// beside `out`, before anything is written.
 pub(crate) fn check_disk(out: &Path, needed: u64) -> Result<()> {
     match crate::util::free_disk_bytes(out) {
-        Some(free) if needed > free => Err(Error::usage(format!(
-            "{}: the export needs about {} and the disk holding it has {} free",
-            out.display(),
-            crate::util::human_bytes(needed),
-            crate::util::human_bytes(free)
-        ))),
+        Some(free) if needed > free => Err(Error::io(
+            out,
+            std::io::Error::new(
+                std::io::ErrorKind::StorageFull,
+                format!(
+                    "the export needs about {} and the disk holding it has {} free",
+                    crate::util::human_bytes(needed),
+                    crate::util::human_bytes(free)
+                ),
+            ),
+        )),
         _ => Ok(()),
     }
 }

@@ -24,7 +24,7 @@ use serde::Serialize;
 
 pub use shapes::{raw_bytes, GeomSink, MeshData, Shape};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, Setting};
 use crate::scene::{Camera, Light, LightKind, Material, Mesh, Node, Projection, Scene, Transform};
 use crate::store::{MeshWriter, Store};
 use crate::util::Progress;
@@ -133,7 +133,7 @@ pub struct GenOptions {
 pub fn write_scene(recipe: &Recipe, store_dir: &Path, opts: &GenOptions) -> Result<Summary> {
     let plan = plan(recipe)?;
     let params = serde_json::to_string(&serde_json::json!({ "generator": recipe }))
-        .map_err(|e| Error::usage(format!("cannot encode generator parameters: {e}")))?;
+        .map_err(|e| Error::internal(format!("cannot encode generator parameters: {e}")))?;
     let mut store = Store::create(store_dir, plan.scene.clone(), opts.overwrite)?;
     let mut gw = store.begin_generation("import", None, &params)?;
     let progress = Progress::new("generate", plan.raw_bytes(), true, opts.quiet);
@@ -206,7 +206,10 @@ fn check_detail(detail: u32) -> Result<u32> {
     // 64 keeps the largest mesh (the caster torus at 3072 x 1024 segments, 3.1 M vertices) well inside
     // u32 indices and a few hundred MB.
     if !(1..=64).contains(&detail) {
-        return Err(Error::usage(format!("--detail {detail}: must be between 1 and 64")));
+        return Err(Error::invalid(
+            Setting::Detail,
+            format!("must be between 1 and 64, not {detail}"),
+        ));
     }
     Ok(detail)
 }
@@ -544,7 +547,7 @@ const MIN_RINGS: u64 = 4;
 
 fn many(target_bytes: u64, seed: u64, mesh_vertices: u64) -> Result<Plan> {
     if target_bytes == 0 {
-        return Err(Error::usage("--size must be positive"));
+        return Err(Error::invalid(Setting::Size, "must be positive"));
     }
     // 2R² + 3R + 1 vertices for R rings: the most rings within the requested vertices.
     let mut max_rings = MIN_RINGS;
@@ -552,17 +555,23 @@ fn many(target_bytes: u64, seed: u64, mesh_vertices: u64) -> Result<Plan> {
         max_rings += 1;
     }
     if (2 * MIN_RINGS + 1) * (MIN_RINGS + 1) > mesh_vertices {
-        return Err(Error::usage(format!(
-            "--mesh-vertices {mesh_vertices}: must be at least {}",
-            (2 * MIN_RINGS + 1) * (MIN_RINGS + 1)
-        )));
+        return Err(Error::invalid(
+            Setting::MeshVertices,
+            format!(
+                "must be at least {}, not {mesh_vertices}",
+                (2 * MIN_RINGS + 1) * (MIN_RINGS + 1)
+            ),
+        ));
     }
     let count = target_bytes.div_ceil(blob_bytes(max_rings)).max(1);
     if count > MAX_MANY_MESHES {
-        return Err(Error::usage(format!(
-            "--size {target_bytes} with --mesh-vertices {mesh_vertices} needs {count} meshes, more than \
+        return Err(Error::invalid(
+            Setting::MeshVertices,
+            format!(
+                "{target_bytes} bytes of meshes of {mesh_vertices} vertices are {count} meshes, more than \
              {MAX_MANY_MESHES}; ask for more vertices per mesh"
-        )));
+            ),
+        ));
     }
     let cols = (count as f64).sqrt().ceil() as u64;
     let rows = count.div_ceil(cols);

@@ -183,7 +183,7 @@ impl History {
     /// Per-proxy-vertex values (one per proxy vertex, in proxy order) taken to every original vertex.
     pub fn map_to_original(&self, proxy_values: &[f32]) -> Result<Vec<f32>> {
         if proxy_values.len() != self.proxy_vertex_count() {
-            return Err(Error::usage(format!(
+            return Err(Error::state(format!(
                 "{} values for a proxy of {} vertices",
                 proxy_values.len(),
                 self.proxy_vertex_count()

@@ -134,7 +134,7 @@ impl MeshImportance {
 
     fn check_areas(&self, areas: &[f64]) -> Result<()> {
         if areas.len() != self.face_count() {
-            return Err(Error::usage(format!(
+            return Err(Error::state(format!(
                 "importance of mesh {} has {} faces, its geometry {}",
                 self.mesh,
                 self.face_count(),

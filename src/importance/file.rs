@@ -38,7 +38,7 @@ pub struct ImportanceMeta {
 /// Write `m` to `path` (not fsynced: the commit that lists it does that). Returns the file's length.
 pub fn write(path: &Path, m: &MeshImportance) -> Result<u64> {
     m.check().map_err(|e| {
-        Error::usage(format!(
+        Error::internal(format!(
             "{}: cannot write importance of mesh {}: {e}",
             path.display(),
             m.mesh

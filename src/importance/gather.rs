@@ -53,7 +53,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::{Importance, MeshImportance, ShadowMasks};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, Setting};
 use crate::trace::render::BAND_ROWS;
 use crate::trace::sampling::{luminance, mix64};
 use crate::trace::{
@@ -98,13 +98,13 @@ impl Default for GatherOptions {
 impl GatherOptions {
     fn check(&self) -> Result<()> {
         if self.iterations == 0 {
-            return Err(Error::usage("importance gathering needs at least one iteration"));
+            return Err(Error::invalid(Setting::Iterations, "must be at least 1"));
         }
-        if self.width == 0 || self.height == 0 {
-            return Err(Error::usage(format!(
-                "importance image {}x{} is empty",
-                self.width, self.height
-            )));
+        if self.width == 0 {
+            return Err(Error::invalid(Setting::Width, "must be at least 1"));
+        }
+        if self.height == 0 {
+            return Err(Error::invalid(Setting::Height, "must be at least 1"));
         }
         Ok(())
     }

@@ -25,6 +25,8 @@ pub struct UriError {
     pub msg: String,
     /// The name is well-formed but of a kind meshlight does not read (a URI scheme).
     pub unsupported: bool,
+    /// The name leads outside the scene's folder, which only an explicit request allows.
+    pub outside: bool,
 }
 
 impl UriError {
@@ -32,14 +34,24 @@ impl UriError {
         UriError {
             msg,
             unsupported: false,
+            outside: false,
         }
     }
 
     /// The error for `file`, where `what` (e.g. "buffer 2") names the reference.
     pub fn at(self, file: &Path, what: &str) -> Error {
+        self.at_line(file, None, what)
+    }
+
+    /// The error for `file` at `line` of a text format.
+    pub fn at_line(self, file: &Path, line: Option<u64>, what: &str) -> Error {
         let msg = format!("{what}: {}", self.msg);
         if self.unsupported {
             Error::unsupported(file, msg)
+        } else if self.outside {
+            Error::refused(file, line, msg).with_hint(crate::error::Hint::AllowOutsidePaths)
+        } else if let Some(l) = line {
+            Error::parse_line(file, l, msg)
         } else {
             Error::parse(file, None, msg)
         }
@@ -80,6 +92,7 @@ pub fn resolve_uri(scene_dir: &Path, uri: &str, allow_outside: bool) -> std::res
         return Err(UriError {
             msg: format!("URI '{uri}' has scheme '{s}:'; meshlight reads relative file paths and data URIs"),
             unsupported: true,
+            outside: false,
         });
     }
     let bytes = percent_decode(uri);
@@ -113,10 +126,10 @@ fn resolve_name(
     if allow_outside {
         return Ok(joined);
     }
-    let outside = |to: &Path| {
-        UriError::new(format!(
-            "{shown} names '{}', outside the scene's folder '{}'; meshlight reads only files inside it \
-             (--allow-outside-paths reads it anyway)",
+    let outside = |to: &Path| UriError {
+        outside: true,
+        ..UriError::new(format!(
+            "{shown} names '{}', outside the scene's folder '{}'; meshlight reads only files inside it",
             to.display(),
             scene_dir.display()
         ))
@@ -209,14 +222,12 @@ fn kind(m: &std::fs::Metadata) -> &'static str {
 }
 
 fn not_regular(path: &Path, m: &std::fs::Metadata) -> Error {
-    Error::io(
+    Error::refused(
         path,
-        std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            format!(
-                "is not a regular file (it is {}); meshlight reads only regular files",
-                kind(m)
-            ),
+        None,
+        format!(
+            "is not a regular file (it is {}); meshlight reads only regular files",
+            kind(m)
         ),
     )
 }

@@ -194,7 +194,7 @@ impl Sink {
                 self.report.repaired_normals += stats.repaired_normals;
                 Ok(())
             }
-            Err(Error::Mesh { mesh, msg }) => {
+            Err(Error::Input(crate::error::InputError::Mesh { mesh, msg })) => {
                 self.report.failed_meshes.push((mesh, msg.clone()));
                 self.generation.add(MeshEntry {
                     mesh: idx,
@@ -298,11 +298,11 @@ impl Sink {
     pub fn charge(&mut self, bytes: u64, what: impl FnOnce(&str) -> String) -> Result<()> {
         let held = self.held.saturating_add(bytes);
         if held > self.memory_limit {
-            return Err(Error::Memory {
-                what: what(&self.report.source.display().to_string()),
-                needed: held,
-                limit: self.memory_limit,
-            });
+            return Err(Error::memory(
+                what(&self.report.source.display().to_string()),
+                held,
+                self.memory_limit,
+            ));
         }
         self.held = held;
         Ok(())

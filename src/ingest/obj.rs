@@ -504,8 +504,7 @@ impl Pass1<'_> {
         let allow = sink.allow_outside_paths();
         let obj = self.path;
         let resolve = |name: &str| {
-            super::input::resolve_path(&dir, name, allow)
-                .map_err(|m| Error::parse_line(obj, line, format!("material library {m}")))
+            super::input::resolve_path(&dir, name, allow).map_err(|m| m.at_line(obj, Some(line), "material library"))
         };
         let whole = String::from_utf8_lossy(rest).into_owned();
         // A library name may contain spaces; otherwise the line lists several libraries.
@@ -878,7 +877,7 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
             return Err(Error::mesh(
                 &m.name,
                 format!(
-                    "needs {} bytes of memory, more than --memory-limit {limit} bytes",
+                    "needs {} bytes of memory, more than the memory limit of {limit} bytes",
                     n * 4
                 ),
             ));
@@ -980,7 +979,7 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
                             return Err(Error::mesh(
                                 &m.name,
                                 format!(
-                                    "needs more than {need} bytes of memory, more than --memory-limit {limit} bytes"
+                                    "needs more than {need} bytes of memory, more than the memory limit of {limit} bytes"
                                 ),
                             ));
                         }

@@ -37,7 +37,7 @@ pub fn gc(job: &Path) -> Result<GcReport> {
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .ok_or_else(|| {
-            Error::usage(format!(
+            Error::state(format!(
                 "{}: the job has not finished a run, so nothing tells which results to keep; run it first",
                 job.display()
             ))

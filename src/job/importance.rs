@@ -91,14 +91,12 @@ pub fn check_memory(store: &Store, generation: Option<u32>, memory_limit: u64) -
     let g = geometry_of(store, generation)?;
     let need = crate::budget::estimate::proxy_scene(g);
     if need > memory_limit {
-        return Err(crate::error::Error::Memory {
-            what: format!(
-                "generation {} as the in-memory proxy scene (pre-decimate further, or raise --memory-limit)",
-                g.id
-            ),
-            needed: need,
-            limit: memory_limit,
-        });
+        return Err(crate::error::Error::memory(
+            format!("generation {} as the in-memory proxy scene", g.id),
+            need,
+            memory_limit,
+        )
+        .with_hint(crate::error::Hint::SmallerProxy));
     }
     Ok(())
 }

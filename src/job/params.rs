@@ -80,7 +80,7 @@ impl StageParams {
     pub fn of(g: &Generation) -> Result<StageParams> {
         fn parse<T: serde::de::DeserializeOwned>(g: &Generation) -> Result<T> {
             serde_json::from_str(&g.params).map_err(|e| {
-                Error::usage(format!(
+                Error::state(format!(
                     "generation {} ({}): cannot read its parameters: {e}",
                     g.id, g.stage
                 ))
@@ -93,7 +93,7 @@ impl StageParams {
             "reduce" => StageParams::Reduce(parse(g)?),
             "refine" => StageParams::Refine(parse(g)?),
             other => {
-                return Err(Error::usage(format!(
+                return Err(Error::state(format!(
                     "generation {} was made by a stage this build does not know: '{other}'",
                     g.id
                 )))
@@ -119,7 +119,7 @@ impl StageParams {
     pub fn reduction(g: &Generation) -> Result<ReduceParams> {
         match StageParams::of(g)? {
             StageParams::Reduce(p) | StageParams::Refine(p) => Ok(p),
-            _ => Err(Error::usage(format!(
+            _ => Err(Error::state(format!(
                 "generation {} was made by '{}', not by a reduction",
                 g.id, g.stage
             ))),

@@ -16,7 +16,7 @@ use super::batch::{committed_before, Batches};
 use super::params::{PredecimateParams, StageParams};
 use crate::budget::MemoryBudget;
 use crate::decimate::{simplify, QuadricPriority, StopReason};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, Setting};
 use crate::mesh::Mesh;
 use crate::store::{Generation, GenerationWriter, MeshEntry, MeshStatus, Store};
 use crate::util::Progress;
@@ -60,7 +60,10 @@ impl Target {
     pub fn reduction(self, reducible_vertices: u64) -> Result<f64> {
         match self {
             Target::Reduction(r) if (0.0..1.0).contains(&r) => Ok(r),
-            Target::Reduction(r) => Err(Error::usage(format!("--reduction must be in [0, 1), not {r}"))),
+            Target::Reduction(r) => Err(Error::invalid(
+                Setting::Reduction,
+                format!("must be in [0, 1), not {r}"),
+            )),
             Target::SceneVertices(_) if reducible_vertices == 0 => Ok(0.0),
             Target::SceneVertices(n) => Ok((1.0 - n as f64 / reducible_vertices as f64).clamp(0.0, 1.0)),
         }

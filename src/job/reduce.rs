@@ -30,7 +30,7 @@ use super::write_reduced;
 use crate::budget::memory::estimate;
 use crate::budget::{split, BudgetOptions, MemoryBudget, MeshDemand};
 use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
-use crate::error::{Error, Result};
+use crate::error::{Error, Hint, Result};
 use crate::history::{self, History};
 use crate::importance::{face_areas, vertex_densities, MeshImportance, Weights};
 use crate::mesh::Mesh;
@@ -170,7 +170,7 @@ fn load_importance(
     map: bool,
 ) -> Result<(f64, Option<Mapped>)> {
     let (Some(imp_rel), Some(_)) = (&g.importance, &g.geometry) else {
-        return Err(Error::usage(format!(
+        return Err(Error::state(format!(
             "no importance was gathered on mesh {} of the source generation",
             g.mesh
         )));
@@ -191,7 +191,7 @@ fn load_importance(
     let d = match &g.history {
         None => {
             if i_v.len() as u64 != original_vertices {
-                return Err(Error::usage(format!(
+                return Err(Error::state(format!(
                     "mesh {} of the source generation has {} vertices and no history, the original {}",
                     g.mesh,
                     i_v.len(),
@@ -243,10 +243,8 @@ fn source_generation<'a>(store: &'a Store, opts: &Options) -> Result<Option<&'a 
         (Mode::Geometric, _) => None,
         (_, Some(id)) => Some(store.generation(Some(id))?),
         (_, None) => Some(latest_with_importance(store).ok_or_else(|| {
-            Error::usage(format!(
-                "{}: no generation has importance; run `meshlight importance` first",
-                store.dir().display()
-            ))
+            Error::state(format!("{}: no generation has importance", store.dir().display()))
+                .with_hint(Hint::GatherImportance(None))
         })?),
     })
 }
@@ -300,14 +298,15 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     };
     if let Some(g) = &source {
         if !opts.allow_untraced && g.meshes.iter().all(|m| m.importance.is_none()) {
-            return Err(Error::usage(format!(
-                "generation {} has no importance; run `meshlight importance --generation {}` first \
-                 (if it ran, the tracer could take none of the meshes: it listed them as skipped)",
-                g.id, g.id
-            )));
+            return Err(Error::state(format!(
+                "generation {} has no importance (if it was gathered, the tracer could take none of the \
+                 meshes: it listed them as skipped)",
+                g.id
+            ))
+            .with_hint(Hint::GatherImportance(Some(g.id))));
         }
         if g.meshes.len() != originals.meshes.len() {
-            return Err(Error::usage(format!(
+            return Err(Error::state(format!(
                 "generation {} lists {} meshes, the scene {}",
                 g.id,
                 g.meshes.len(),

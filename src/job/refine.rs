@@ -12,7 +12,7 @@ use serde::Serialize;
 use super::params::{self, ReduceParams, StageParams};
 use super::predecimate::Target;
 use super::reduce::{self, Mode};
-use crate::error::{Error, Result};
+use crate::error::{Error, Hint, Result};
 use crate::importance::GatherOptions;
 use crate::store::{Generation, Store};
 
@@ -35,10 +35,11 @@ pub struct Pass {
 /// The reduction parameters of a `reduce` or `refine` generation.
 pub fn reduce_params(g: &Generation) -> Result<ReduceParams> {
     if g.stage != "reduce" && g.stage != "refine" {
-        return Err(Error::usage(format!(
-            "generation {} was made by '{}', not by a reduction; run `meshlight reduce` first",
+        return Err(Error::state(format!(
+            "generation {} was made by '{}', not by a reduction",
             g.id, g.stage
-        )));
+        ))
+        .with_hint(Hint::Reduce));
     }
     StageParams::reduction(g)
 }
@@ -67,7 +68,7 @@ pub fn pass(store: &mut Store, opts: &Options) -> Result<Pass> {
     let latest = super::importance::geometry_of(store, None)?.clone();
     let p = reduce_params(&latest)?;
     if p.mode == Mode::Geometric {
-        return Err(Error::usage(format!(
+        return Err(Error::state(format!(
             "generation {} was reduced in geometric mode, which uses no importance: nothing to refine",
             latest.id
         )));

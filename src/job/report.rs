@@ -62,11 +62,11 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
     let gl = store.generation(Some(latest))?;
     let need = estimate::proxy_scene(g0);
     if need > opts.memory_limit {
-        return Err(Error::Memory {
-            what: "rendering the original scene for the report".into(),
-            needed: need,
-            limit: opts.memory_limit,
-        });
+        return Err(Error::memory(
+            "rendering the original scene for the report",
+            need,
+            opts.memory_limit,
+        ));
     }
     let original = render_generation(store, 0, opts)?;
     let reduced = render_generation(store, latest, opts)?;

@@ -29,7 +29,7 @@ use super::predecimate::{self, Target};
 use super::reduce::{self, Mode};
 use super::refine;
 use crate::budget::memory::estimate;
-use crate::error::{Error, IoContext, Result};
+use crate::error::{Error, IoContext, Result, Setting};
 use crate::export::{export, ExportOptions, ExportReport};
 use crate::importance::{GatherOptions, Weights};
 use crate::ingest::{import, ImportOptions, ImportReport};
@@ -142,22 +142,31 @@ impl Options {
 
     fn check(&self) -> Result<()> {
         if !(0.0..1.0).contains(&self.reduction) {
-            return Err(Error::usage(format!(
-                "--reduction must be in [0, 1), not {}",
-                self.reduction
-            )));
-        }
-        if let Some(r) = self.proxy_reduction.filter(|r| !(0.0..1.0).contains(r)) {
-            return Err(Error::usage(format!("--proxy-reduction must be in [0, 1), not {r}")));
-        }
-        if self.iterations == 0 || self.width == 0 || self.height == 0 || self.report_spp == 0 {
-            return Err(Error::usage(
-                "--iterations, --width, --height and --report-spp must be at least 1",
+            return Err(Error::invalid(
+                Setting::Reduction,
+                format!("must be in [0, 1), not {}", self.reduction),
             ));
         }
+        if let Some(r) = self.proxy_reduction.filter(|r| !(0.0..1.0).contains(r)) {
+            return Err(Error::invalid(
+                Setting::ProxyReduction,
+                format!("must be in [0, 1), not {r}"),
+            ));
+        }
+        for (setting, value) in [
+            (Setting::Iterations, self.iterations),
+            (Setting::Width, self.width),
+            (Setting::Height, self.height),
+            (Setting::ReportSamples, self.report_spp),
+        ] {
+            if value == 0 {
+                return Err(Error::invalid(setting, "must be at least 1"));
+            }
+        }
         if self.mode == Mode::Geometric && self.passes > 0 {
-            return Err(Error::usage(
-                "--mode geometric uses no importance, so --passes has nothing to refine",
+            return Err(Error::invalid(
+                Setting::Passes,
+                "the geometric mode gathers no importance, so refinement has nothing to refine",
             ));
         }
         crate::ingest::Format::of(&self.scene)?;
@@ -449,7 +458,7 @@ fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
         && !is_unstarted_job(&job)?
     {
         return Err(Error::usage(format!(
-            "{}: exists and is not a meshlight job (it has no plan.json); give a new or empty --job directory",
+            "{}: exists and is not a meshlight job (it has no plan.json); give a new or empty job folder",
             job.display()
         )));
     }
@@ -464,7 +473,7 @@ fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
         if !diff.is_empty() {
             return Err(Error::usage(format!(
                 "job {} was started on another scene (or another meshlight), whose import every result \
-                 builds on: {}. Give another --job directory, or remove {} to start over",
+                 builds on: {}. Give another job folder, or remove {} to start over",
                 job.display(),
                 diff.join("; "),
                 job.display()
@@ -566,7 +575,7 @@ fn export_once(ctx: &mut Ctx, latest: u32) -> Result<()> {
         bytes,
         chain: super::gc::chain(&ctx.store, latest),
     };
-    let text = serde_json::to_string_pretty(&done).map_err(|e| Error::usage(e.to_string()))?;
+    let text = serde_json::to_string_pretty(&done).map_err(|e| Error::internal(e.to_string()))?;
     write_atomic(&done_path, text.as_bytes())?;
     ctx.report.export = Some(r);
     Ok(())
@@ -623,10 +632,9 @@ pub(super) fn take_job_lock(job: &Path) -> Result<std::fs::File> {
         .at(&p)?;
     match f.try_lock() {
         Ok(()) => Ok(f),
-        Err(std::fs::TryLockError::WouldBlock) => Err(Error::usage(format!(
-            "{}: busy: another meshlight process is running this job",
-            job.display()
-        ))),
+        Err(std::fs::TryLockError::WouldBlock) => {
+            Err(Error::busy(job, "another meshlight process is running this job"))
+        }
         Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&p, e)),
     }
 }
@@ -664,11 +672,11 @@ fn check_meshes_fit(ctx: &Ctx) -> Result<()> {
         1 => String::new(),
         n => format!(" (the largest of {n} meshes over the limit)"),
     };
-    Err(Error::Memory {
-        what: format!("mesh {mesh} '{name}'{more}"),
+    Err(Error::memory(
+        format!("mesh {mesh} '{name}'{more}"),
         needed,
-        limit: opts.memory_limit,
-    })
+        opts.memory_limit,
+    ))
 }
 
 impl JobReport {

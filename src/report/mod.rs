@@ -112,7 +112,7 @@ pub struct ReportFiles {
 fn check(img: &Image, what: &str) -> Result<()> {
     let n = img.width as u64 * img.height as u64;
     if img.pixels.len() as u64 != n {
-        return Err(Error::usage(format!(
+        return Err(Error::internal(format!(
             "report: the {what} image has {} pixels, not {} × {}",
             img.pixels.len(),
             img.width,
@@ -137,7 +137,7 @@ fn compare(a: &Image, b: &Image) -> Result<(ImageError, Vec<f32>)> {
     check(a, "original")?;
     check(b, "reduced")?;
     if (a.width, a.height) != (b.width, b.height) {
-        return Err(Error::usage(format!(
+        return Err(Error::internal(format!(
             "report: the renders differ in size ({} × {} and {} × {})",
             a.width, a.height, b.width, b.height
         )));
@@ -220,13 +220,13 @@ pub fn write(dir: &Path, input: &ReportInput) -> Result<ReportFiles> {
     let (error, map) = compare(input.original, input.reduced)?;
     let (w, h) = (input.original.width, input.original.height);
     if w == 0 || h == 0 {
-        return Err(Error::usage("report: the renders are empty (0 pixels)"));
+        return Err(Error::internal("report: the renders are empty (0 pixels)"));
     }
     for (img, what) in [(input.heatmap, "heat map"), (input.shadow_mask, "shadow mask")] {
         if let Some(img) = img {
             check(img, what)?;
             if img.width == 0 || img.height == 0 {
-                return Err(Error::usage(format!("report: the {what} image is empty (0 pixels)")));
+                return Err(Error::internal(format!("report: the {what} image is empty (0 pixels)")));
             }
         }
     }

@@ -448,11 +448,11 @@ impl ContainerReader {
             return Err(Error::corrupt(path, "footer magic missing (file truncated or damaged)"));
         }
         if h.version != CONTAINER_VERSION || f.version != h.version {
-            return Err(Error::Version {
-                path: path.to_path_buf(),
-                found: h.version.max(f.version) as u32,
-                supported: CONTAINER_VERSION as u32,
-            });
+            return Err(Error::version(
+                path,
+                h.version.max(f.version) as u32,
+                CONTAINER_VERSION as u32,
+            ));
         }
         if h.flags != [0; 4] {
             return Err(Error::corrupt(
@@ -486,12 +486,13 @@ impl ContainerReader {
         }
         let tail = &b[toc_offset as usize..tail_end as usize];
         if crc32fast::hash(tail) != f.crc {
-            return Err(Error::Corrupt {
+            return Err(crate::error::StoreError::Corrupt {
                 path: path.to_path_buf(),
                 chunk: None,
                 offset: Some(toc_offset),
                 msg: "table of contents or metadata checksum mismatch".into(),
-            });
+            }
+            .into());
         }
         let mut toc = Vec::with_capacity(toc_count as usize);
         let mut prev_stream = 0u32;

@@ -111,11 +111,7 @@ impl Manifest {
         let r = ContainerReader::open(path, FileKind::Manifest)?;
         let version = read_version(path, r.meta())?;
         if version != STORE_VERSION {
-            return Err(Error::Version {
-                path: path.to_path_buf(),
-                found: version,
-                supported: STORE_VERSION,
-            });
+            return Err(Error::version(path, version, STORE_VERSION));
         }
         let m: Manifest = meta::decode(path, r.meta())?;
         Ok(m)
@@ -221,11 +217,7 @@ pub fn read_scene(path: &Path) -> Result<Scene> {
     let r = ContainerReader::open(path, FileKind::Scene)?;
     let version = read_version(path, r.meta())?;
     if version != STORE_VERSION {
-        return Err(Error::Version {
-            path: path.to_path_buf(),
-            found: version,
-            supported: STORE_VERSION,
-        });
+        return Err(Error::version(path, version, STORE_VERSION));
     }
     let f: SceneFile = meta::decode(path, r.meta())?;
     f.scene.validate().map_err(|m| Error::corrupt(path, m))?;

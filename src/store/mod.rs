@@ -31,7 +31,7 @@ pub use container::{ContainerReader, ContainerWriter, FileKind, CHUNK_ELEMENTS};
 pub use manifest::{Generation, Manifest, MeshEntry, MeshStatus, STORE_VERSION};
 pub use mesh::{GeometryMeta, MeshReader, MeshWriter, Primitive, UvOrigin, WriteStats};
 
-use crate::error::{Error, IoContext, Result};
+use crate::error::{Error, Hint, IoContext, Result};
 use crate::scene::Scene;
 
 /// Name of the manifest file.
@@ -130,10 +130,7 @@ impl Store {
         let mpath = dir.join(MANIFEST);
         if safefs::kind(&mpath)?.is_some() {
             if !overwrite {
-                return Err(Error::usage(format!(
-                    "{}: already holds a store (use --force to replace it)",
-                    dir.display()
-                )));
+                return Err(Error::usage(format!("{}: already holds a store", dir.display())).with_hint(Hint::Force));
             }
             if !place::is_store(dir) {
                 return Err(Error::usage(format!(
@@ -183,7 +180,7 @@ impl Store {
                 .iter()
                 .rev()
                 .find(|g| self.missing_meshes(g).is_empty())
-                .ok_or_else(|| Error::usage(format!("{}: store has no complete generation", self.dir.display()))),
+                .ok_or_else(|| Error::state(format!("{}: store has no complete generation", self.dir.display()))),
             Some(g) => gens.iter().find(|x| x.id == g).ok_or_else(|| {
                 Error::usage(format!(
                     "{}: no generation {g} (the store has {})",
@@ -219,7 +216,7 @@ impl Store {
         let name = entry
             .geometry
             .as_ref()
-            .ok_or_else(|| Error::usage(format!("mesh {} has no geometry in this generation", entry.mesh)))?;
+            .ok_or_else(|| Error::state(format!("mesh {} has no geometry in this generation", entry.mesh)))?;
         MeshReader::open(&self.dir.join(name))
     }
 
@@ -372,7 +369,7 @@ impl Store {
             .iter()
             .find(|g| g.parent.is_some_and(|p| !next.generations.iter().any(|k| k.id == p)))
         {
-            return Err(Error::usage(format!(
+            return Err(Error::state(format!(
                 "{}: generation {} is kept but not generation {} it was made from",
                 self.dir.display(),
                 g.id,
@@ -402,7 +399,7 @@ impl Store {
 
     fn writable(&self) -> Result<()> {
         if self.lock.is_none() {
-            return Err(Error::usage(format!(
+            return Err(Error::internal(format!(
                 "{}: store was opened read-only",
                 self.dir.display()
             )));

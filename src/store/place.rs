@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 use super::manifest::Manifest;
 use super::safefs::{self as sfs, Dir, LockError};
 use super::{LOCK, MANIFEST, SCENE_FILE};
-use crate::error::{Error, IoContext, Result};
+use crate::error::{Error, Hint, IoContext, Result};
 use crate::util::scratch;
 
 /// Whether `name` is a generation folder's: `g` and at least four digits.
@@ -202,10 +202,7 @@ fn sync_parent(p: &Path) -> Result<()> {
 }
 
 fn busy(dst: &Path, why: &str) -> Error {
-    Error::usage(format!(
-        "{}: busy: {why}; try again when it has finished",
-        dst.display()
-    ))
+    Error::busy(dst, format!("{why}; try again when it has finished"))
 }
 
 /// Take the lock of the store-shaped folder `dir`, as a writer.
@@ -336,10 +333,7 @@ pub fn check_destination(scene: &Path, dst: &Path, force: bool) -> Result<Destin
         )));
     }
     if !force {
-        return Err(Error::usage(format!(
-            "{}: already holds a store (use --force to replace it)",
-            dst.display()
-        )));
+        return Err(Error::usage(format!("{}: already holds a store", dst.display())).with_hint(Hint::Force));
     }
     our_entries(dst)?;
     Ok(Destination::Store)
@@ -400,10 +394,14 @@ impl Staging {
             };
             sfs::expect_dir(&path)?;
             clear(&path).map_err(|e| match e {
-                Error::Usage(m) => Error::Usage(format!(
-                    "{m} (it is the staging folder of an import into {}; move it away)",
-                    dst.display()
-                )),
+                Error::Usage(mut u) => {
+                    u.msg = format!(
+                        "{} (it is the staging folder of an import into {}; move it away)",
+                        u.msg,
+                        dst.display()
+                    );
+                    Error::Usage(u)
+                }
                 e => e,
             })?;
             let guard = Some(scratch::Guard::dir(&path));

@@ -365,7 +365,9 @@ impl ProxyScene {
                 let (d, path) = read().map_err(|err| skip(err.to_string()))?;
                 build_mesh(e.mesh, d, &materials).map_err(|err| {
                     skip(match err {
-                        Error::Mesh { msg, .. } => format!("{msg} ({})", path.display()),
+                        Error::Input(crate::error::InputError::Mesh { msg, .. }) => {
+                            format!("{msg} ({})", path.display())
+                        }
                         other => other.to_string(),
                     })
                 })
@@ -378,7 +380,7 @@ impl ProxyScene {
     /// Build the proxy from geometry in memory: `(scene mesh index, data)` pairs; meshes not given have no
     /// geometry (their instances are left out).
     pub fn from_meshes(scene: &Scene, meshes: Vec<(u32, MeshData)>) -> Result<ProxyScene> {
-        scene.validate().map_err(Error::usage)?;
+        scene.validate().map_err(Error::state)?;
         let materials = Self::materials_of(scene);
         if let Some((i, d)) = meshes.iter().find(|(i, _)| *i as usize >= scene.meshes.len()) {
             return Err(Error::mesh(&d.name, format!("mesh index {i} is not in the scene")));
@@ -392,7 +394,7 @@ impl ProxyScene {
                     name,
                     whole: true,
                     reason: match err {
-                        Error::Mesh { msg, .. } => msg,
+                        Error::Input(crate::error::InputError::Mesh { msg, .. }) => msg,
                         other => other.to_string(),
                     },
                 })
@@ -500,7 +502,7 @@ impl ProxyScene {
         }
         skipped.sort_by_key(|s| s.mesh);
         let tlas = Tlas::build(&instances.iter().map(|i| i.bounds).collect::<Vec<_>>()).ok_or_else(|| {
-            Error::usage(format!(
+            Error::internal(format!(
                 "the BVH over {} instances is too deep to traverse",
                 instances.len()
             ))

@@ -430,10 +430,12 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         allow_untraced: false,
     };
     // Without importance there is nothing to drive the reduction: an error that says what to run.
-    let err = reduce::run(&mut st, &opts(reduce::Mode::Full, None))
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("meshlight importance"), "{err}");
+    let err = reduce::run(&mut st, &opts(reduce::Mode::Full, None)).unwrap_err();
+    assert_eq!(err.kind(), meshlight::error::Kind::Store, "{err}");
+    assert!(
+        matches!(err.hint(), Some(meshlight::error::Hint::GatherImportance(_))),
+        "{err}"
+    );
 
     let gather = meshlight::importance::GatherOptions {
         iterations: 4,
@@ -442,10 +444,9 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         ..Default::default()
     };
     // The proxy is the one whole scene held in memory: a limit it cannot fit is refused up front.
-    let err = meshlight::job::importance::check_memory(&st, Some(1), 1000)
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("generation 1") && err.contains("memory-limit"), "{err}");
+    let err = meshlight::job::importance::check_memory(&st, Some(1), 1000).unwrap_err();
+    assert_eq!(err.kind(), meshlight::error::Kind::Memory, "{err}");
+    assert!(err.to_string().contains("generation 1"), "{err}");
     meshlight::job::importance::check_memory(&st, Some(1), 1 << 30).unwrap();
     // Importance on the proxy (generation 1) is generation 2, which drives the reduction by default.
     let imp = meshlight::job::importance::run(&mut st, Some(1), &gather).unwrap();

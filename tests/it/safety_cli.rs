@@ -460,3 +460,73 @@ fn an_export_the_disk_cannot_hold_is_refused_before_it_starts() {
         assert!(left.is_empty(), "{ext}: {left:?}");
     }
 }
+
+/// `(exit code, {"error": ...} printed with --json)` of `meshlight ARGS --json`.
+fn json_error(args: &[&std::ffi::OsStr]) -> (Option<i32>, serde_json::Value) {
+    let o = meshlight().args(args).arg("--json").output().unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", stderr(&o)));
+    (o.status.code(), v["error"].clone())
+}
+
+#[test]
+fn errors_carry_their_kind_and_the_command_line_names_the_flag() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = copy_in(d.path(), FANDISK);
+    let out = d.path().join("out.obj");
+    let os = |s: &'static str| std::ffi::OsStr::new(s);
+    let run = [os("run"), scene.as_os_str(), out.as_os_str()];
+
+    // A setting out of range: the library names the setting, the CLI its flag.
+    let (code, e) = json_error(&[&run[..], &[os("--reduction"), os("1.5")]].concat());
+    assert_eq!((code, e["kind"].as_str()), (Some(2), Some("usage")), "{e}");
+    assert_eq!(e["message"], "--reduction: must be in [0, 1), not 1.5");
+
+    // Work over the memory limit.
+    let (code, e) = json_error(&[&run[..], &[os("--memory-limit"), os("2MiB")]].concat());
+    assert_eq!((code, e["kind"].as_str()), (Some(2), Some("memory")), "{e}");
+    assert!(
+        e["message"]
+            .as_str()
+            .unwrap()
+            .ends_with("more than --memory-limit 2097152 bytes"),
+        "{e}"
+    );
+
+    // A scene naming a file outside its folder: an input error with the way out.
+    let sub = d.path().join("sub");
+    std::fs::create_dir(&sub).unwrap();
+    std::fs::write(d.path().join("outside.mtl"), "newmtl m\nKd 1 0 0\n").unwrap();
+    let obj = sub.join("s.obj");
+    std::fs::write(&obj, "mtllib ../outside.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    let store = d.path().join("st");
+    let (code, e) = json_error(&[os("import"), obj.as_os_str(), store.as_os_str()]);
+    assert_eq!((code, e["kind"].as_str()), (Some(2), Some("input")), "{e}");
+    let m = e["message"].as_str().unwrap();
+    assert!(
+        m.contains("s.obj:1: material library") && m.ends_with("(--allow-outside-paths reads it anyway)"),
+        "{m}"
+    );
+    assert_eq!(e["path"].as_str(), obj.to_str(), "{e}");
+
+    // A store in the wrong state for the request: reduce before any importance.
+    import(&scene, &store);
+    let (code, e) = json_error(&[os("reduce"), store.as_os_str(), os("--reduction"), os("0.5")]);
+    assert_eq!((code, e["kind"].as_str()), (Some(2), Some("store")), "{e}");
+    assert!(
+        e["message"]
+            .as_str()
+            .unwrap()
+            .ends_with("(run `meshlight importance` first)"),
+        "{e}"
+    );
+
+    // A corrupt store file.
+    let manifest = store.join("MANIFEST");
+    let mut bytes = std::fs::read(&manifest).unwrap();
+    let n = bytes.len();
+    bytes[n / 2] ^= 0x40;
+    std::fs::write(&manifest, bytes).unwrap();
+    let (code, e) = json_error(&[os("info"), store.as_os_str()]);
+    assert_eq!((code, e["kind"].as_str()), (Some(2), Some("store")), "{e}");
+    assert!(e["message"].as_str().unwrap().contains("corrupt"), "{e}");
+}

@@ -85,8 +85,9 @@ fn a_second_writer_is_refused_and_an_existing_store_is_not_overwritten() {
     let e = Store::open_for_write(&d).err().unwrap().to_string();
     assert!(e.contains("another meshlight process"), "{e}");
     drop(s);
-    let e = Store::create(&d, tiny_scene(), false).err().unwrap().to_string();
-    assert!(e.contains("--force"), "{e}");
+    let e = Store::create(&d, tiny_scene(), false).err().unwrap();
+    assert!(e.to_string().contains("already holds a store"), "{e}");
+    assert_eq!(e.hint(), Some(meshlight::error::Hint::Force), "{e}");
     let foreign = dir.path().join("f");
     std::fs::create_dir_all(&foreign).unwrap();
     std::fs::write(foreign.join("thesis.tex"), "x").unwrap();

@@ -335,11 +335,11 @@ fn decode_data_uri(path: &Path, i: usize, uri: &str, memory_limit: u64) -> Resul
     }
     let needed = payload.len() as u64 / 4 * 3 + 3;
     if needed > memory_limit {
-        return Err(Error::Memory {
-            what: format!("{}: buffer {i} (data URI)", path.display()),
+        return Err(Error::memory(
+            format!("{}: buffer {i} (data URI)", path.display()),
             needed,
-            limit: memory_limit,
-        });
+            memory_limit,
+        ));
     }
     let engine = base64::engine::GeneralPurpose::new(
         &base64::alphabet::STANDARD,

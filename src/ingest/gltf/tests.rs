@@ -434,7 +434,7 @@ fn non_increasing_sparse_indices_are_an_error() {
     let pos = b.accessor(Some(base), 0, F32, "VEC3", 3, json!({"sparse": sparse}));
     let text = one_mesh(&b, json!([{"attributes": {"POSITION": pos}}]));
     let e = import_bytes(dir.path(), "bad.gltf", text.as_bytes()).err().unwrap();
-    assert!(matches!(e, Error::Parse { .. }), "{e}");
+    assert!(matches!(e, Error::Input(crate::error::InputError::Parse { .. })), "{e}");
     assert!(e.to_string().contains("strictly increase"), "{e}");
 }
 
@@ -448,7 +448,10 @@ fn unsupported_required_extensions_are_named() {
     })
     .to_string();
     let e = import_bytes(dir.path(), "draco.gltf", text.as_bytes()).err().unwrap();
-    assert!(matches!(e, Error::Unsupported { .. }), "{e}");
+    assert!(
+        matches!(e, Error::Input(crate::error::InputError::Unsupported { .. })),
+        "{e}"
+    );
     let msg = e.to_string();
     assert!(
         msg.contains("KHR_draco_mesh_compression, EXT_meshopt_compression") && msg.contains("draco.gltf"),
@@ -474,7 +477,10 @@ fn external_buffers_are_mapped_and_a_missing_one_is_named() {
 
     let text = b.gltf_external(rest.clone(), "https://example.invalid/x.bin");
     let e = import_bytes(dir.path(), "web.gltf", text.as_bytes()).err().unwrap();
-    assert!(matches!(e, Error::Unsupported { .. }), "{e}");
+    assert!(
+        matches!(e, Error::Input(crate::error::InputError::Unsupported { .. })),
+        "{e}"
+    );
 
     // A buffer file shorter than its declared byteLength.
     std::fs::write(dir.path().join("short.bin"), &b.bin[..b.bin.len() - 4]).unwrap();
@@ -523,7 +529,10 @@ fn file_level_errors_name_the_file_and_what() {
     let e = import_bytes(d, "broken.gltf", b"{\"asset\": {\"version\": \"2.0\"},\n \"nodes\": [")
         .err()
         .unwrap();
-    assert!(matches!(e, Error::Parse { line: Some(2), .. }), "{e:?}");
+    assert!(
+        matches!(e, Error::Input(crate::error::InputError::Parse { line: Some(2), .. })),
+        "{e:?}"
+    );
     assert!(e.to_string().contains("broken.gltf"), "{e}");
 
     let mut b = Builder::new();
@@ -531,7 +540,7 @@ fn file_level_errors_name_the_file_and_what() {
     b.accessors[pos]["count"] = json!(4);
     let text = one_mesh(&b, json!([{"attributes": {"POSITION": pos}}]));
     let e = import_bytes(d, "oob.gltf", text.as_bytes()).err().unwrap();
-    assert!(matches!(e, Error::Parse { .. }), "{e}");
+    assert!(matches!(e, Error::Input(crate::error::InputError::Parse { .. })), "{e}");
     assert!(e.to_string().contains("accessor 0 (POSITION of mesh 0"), "{e}");
 
     b.accessors[pos]["count"] = json!(3);
@@ -552,7 +561,10 @@ fn file_level_errors_name_the_file_and_what() {
     let e = import_bytes(d, "v1.gltf", br#"{"asset": {"version": "1.0"}}"#)
         .err()
         .unwrap();
-    assert!(matches!(e, Error::Unsupported { .. }), "{e}");
+    assert!(
+        matches!(e, Error::Input(crate::error::InputError::Unsupported { .. })),
+        "{e}"
+    );
     let e = import_bytes(d, "nope.glb", b"PK\x03\x04....").err().unwrap();
     assert!(e.to_string().contains("not a GLB"), "{e}");
 }
