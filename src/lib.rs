@@ -29,7 +29,7 @@
 //!     quiet: true,
 //! })?;
 //! assert_eq!(report.generation, 1);
-//! assert!(report.vertices_after * 5 < report.vertices_before);
+//! assert!(report.totals.vertices_after * 5 < report.totals.vertices_before);
 //! let s = Store::open(&store)?;
 //! assert_eq!(s.manifest().generations.len(), 2);
 //! # Ok::<(), Box<dyn std::error::Error>>(())

@@ -604,7 +604,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             )?;
             print_report(g.json, &r, || r.text())?;
             list_failed(r.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
-            Ok(if r.failed == 0 { 0 } else { 1 })
+            Ok(if r.totals.failed == 0 { 0 } else { 1 })
         }
         Command::Render {
             store,
@@ -771,7 +771,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             let r = reduce::run(&mut Store::open_for_write(store)?, &opts)?;
             print_report(g.json, &r, || r.text())?;
             list_failed(r.meshes.iter().map(|m| (m.name.as_str(), m.stop.as_str())));
-            Ok(if r.failed == 0 { 0 } else { 1 })
+            Ok(if r.totals.failed == 0 { 0 } else { 1 })
         }
         Command::Refine {
             store,
@@ -818,7 +818,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 .filter_map(|p| p.importance.as_ref())
                 .map(|i| list_skipped(&i.skipped))
                 .max();
-            Ok(if r.iter().all(|p| p.reduce.failed == 0) {
+            Ok(if r.iter().all(|p| p.reduce.totals.failed == 0) {
                 skipped.unwrap_or(0)
             } else {
                 1
@@ -866,7 +866,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 quiet: g.quiet,
                 allow_outside_paths: *allow_outside_paths,
             })?;
-            let failed = r.reduce.iter().chain(&r.refine).map(|x| x.failed).sum::<u64>();
+            let failed = r.reduce.iter().chain(&r.refine).map(|x| x.totals.failed).sum::<u64>();
             print_report(g.json, &r, || r.text())?;
             let skipped = r.importance.iter().map(|i| list_skipped(&i.skipped)).max().unwrap_or(0);
             for x in r.reduce.iter().chain(&r.refine) {

@@ -147,7 +147,7 @@ fn run(
             exponent,
             generation: r.generation,
             vertices: r.meshes.iter().map(|m| (m.name.clone(), m.vertices_after)).collect(),
-            total: r.vertices_after,
+            total: r.totals.vertices_after,
             errors: vec![Vec::new(); depths.len()],
         });
     }

@@ -5,6 +5,7 @@ mod batch;
 pub mod gc;
 pub mod importance;
 pub mod params;
+pub mod pass;
 pub mod plan;
 pub mod predecimate;
 pub mod reduce;

@@ -9,16 +9,15 @@
 
 use std::time::Instant;
 
-use rayon::prelude::*;
 use serde::Serialize;
 
 use super::batch::{committed_before, Batches};
 use super::params::{PredecimateParams, StageParams};
+use super::pass::{collect, table, MeshPass, MeshStage, Priority, Work};
+pub use super::pass::{MeshReport, Totals, RESUMED};
 use crate::budget::MemoryBudget;
-use crate::decimate::{simplify, QuadricPriority, StopReason};
 use crate::error::{Error, Result, Setting};
-use crate::mesh::Mesh;
-use crate::store::{Generation, GenerationWriter, MeshEntry, MeshStatus, Store};
+use crate::store::{Generation, MeshEntry, Store};
 use crate::util::Progress;
 
 /// Default `--vertex-threshold`: meshes with at most this many vertices are never reduced.
@@ -35,9 +34,6 @@ pub fn exact_proxies(g: &crate::store::Generation) -> Vec<u32> {
         _ => Vec::new(),
     }
 }
-
-/// The stop reason of a mesh that a resumed stage found committed by the run it resumes.
-pub const RESUMED: &str = "committed before the interruption";
 
 /// Whether the proxy of a mesh just reduced is exact: it reached its target and every collapse had zero
 /// quadric error.
@@ -94,23 +90,6 @@ pub struct Options {
     pub quiet: bool,
 }
 
-/// What happened to one mesh.
-#[derive(Clone, Debug, Serialize)]
-pub struct MeshReport {
-    pub mesh: u32,
-    pub name: String,
-    pub vertices_before: u64,
-    pub vertices_after: u64,
-    pub triangles_before: u64,
-    pub triangles_after: u64,
-    /// Largest quadric error of a collapse made.
-    pub error: f64,
-    /// `target`, `no-legal-collapse`, `below-threshold` or `failed: ...`.
-    pub stop: String,
-    /// Wall time of this mesh (not part of the result: it differs between runs).
-    pub seconds: f64,
-}
-
 /// What the stage did.
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
@@ -118,12 +97,8 @@ pub struct Report {
     pub parent: u32,
     /// The reduction applied to every reducible mesh.
     pub reduction: f64,
-    pub vertices_before: u64,
-    pub vertices_after: u64,
-    pub triangles_before: u64,
-    pub triangles_after: u64,
-    pub history_bytes: u64,
-    pub failed: u64,
+    #[serde(flatten)]
+    pub totals: Totals,
     pub meshes: Vec<MeshReport>,
     pub seconds: f64,
 }
@@ -143,8 +118,6 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let started = Instant::now();
     let key = params(store, opts)?;
     let source = store.generation(Some(0))?.clone();
-    let scene = store.scene().clone();
-    let reducible = |e: &MeshEntry| is_reducible(e, opts.vertex_threshold);
     let reduction = key.reduction;
     // A pre-decimation with this key that was interrupted goes on with the meshes it had not committed.
     let same = |g: &Generation| matches!(StageParams::of(g), Ok(StageParams::Predecimate(p)) if p.same_key(&key));
@@ -176,63 +149,21 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         .json()
     };
     let batches = Batches::new(shared, &gw, "predecimate", exact_before.clone(), record);
-    let results: Vec<(MeshEntry, MeshReport, u64)> = source
-        .meshes
-        .par_iter()
-        .map(|e| -> Result<(MeshEntry, MeshReport, u64)> {
-            let t0 = Instant::now();
-            let name = scene.meshes[e.mesh as usize].name.clone();
-            let mut report = MeshReport {
-                mesh: e.mesh,
-                name: name.clone(),
-                vertices_before: e.vertex_count,
-                vertices_after: e.vertex_count,
-                triangles_before: e.triangle_count,
-                triangles_after: e.triangle_count,
-                error: 0.0,
-                stop: "below-threshold".into(),
-                seconds: 0.0,
-            };
-            if let Some(done) = &before[e.mesh as usize] {
-                // Committed by the run this one resumes.
-                report.vertices_after = done.vertex_count;
-                report.triangles_after = done.triangle_count;
-                report.stop = RESUMED.into();
-                progress.inc(e.vertex_count);
-                return Ok((done.clone(), report, 0));
-            }
-            let outcome = if reducible(e) {
-                let target = ((1.0 - reduction) * e.vertex_count as f64).ceil() as u64;
-                reduce_one(shared, &gw, e, target.max(4), &budget, &mut report)
-            } else {
-                if e.geometry.is_none() {
-                    report.stop = "failed in an earlier stage".into();
-                }
-                // Not reduced: the proxy is the original itself.
-                Ok((
-                    MeshEntry {
-                        history: None,
-                        ..e.clone()
-                    },
-                    0,
-                ))
-            };
-            progress.inc(e.vertex_count);
-            report.seconds = t0.elapsed().as_secs_f64();
-            let (entry, hbytes) = match outcome {
-                Ok(x) => x,
-                Err(err) => {
-                    report.stop = format!("failed: {err}");
-                    (
-                        MeshEntry::without_geometry(e.mesh, MeshStatus::Failed(err.to_string())),
-                        0,
-                    )
-                }
-            };
-            batches.finished(&entry, is_exact(&entry, &report))?;
-            Ok((entry, report, hbytes))
-        })
-        .collect::<Result<_>>()?;
+    let pass = MeshPass {
+        store: shared,
+        gw: &gw,
+        memory: &budget,
+        batches: &batches,
+        before: &before,
+        progress: &progress,
+    };
+    let results = pass.run(
+        &source.meshes,
+        &Proxy {
+            reduction,
+            vertex_threshold: opts.vertex_threshold,
+        },
+    )?;
     progress.finish();
     let commits = batches.commits();
     drop(batches);
@@ -254,107 +185,57 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         })
         .json(),
     );
-    let mut report = Report {
-        generation: gw.id(),
+    let (totals, meshes) = collect(&mut gw, results);
+    let generation = gw.id();
+    store.commit(gw)?;
+    Ok(Report {
+        generation,
         parent: source.id,
         reduction,
-        vertices_before: 0,
-        vertices_after: 0,
-        triangles_before: 0,
-        triangles_after: 0,
-        history_bytes: 0,
-        failed: 0,
-        meshes: Vec::with_capacity(results.len()),
-        seconds: 0.0,
-    };
-    for (entry, m, hbytes) in results {
-        report.vertices_before += m.vertices_before;
-        report.vertices_after += entry.vertex_count;
-        report.triangles_before += m.triangles_before;
-        report.triangles_after += entry.triangle_count;
-        report.history_bytes += hbytes;
-        report.failed += u64::from(matches!(entry.status, MeshStatus::Failed(_)));
-        gw.add(entry);
-        report.meshes.push(m);
-    }
-    store.commit(gw)?;
-    report.seconds = started.elapsed().as_secs_f64();
-    Ok(report)
+        totals,
+        meshes,
+        seconds: started.elapsed().as_secs_f64(),
+    })
 }
 
-/// Reduce one mesh to `target` vertices and write its proxy geometry and history.
-fn reduce_one(
-    store: &Store,
-    gw: &GenerationWriter,
-    e: &MeshEntry,
-    target: u64,
-    budget: &MemoryBudget,
-    report: &mut MeshReport,
-) -> Result<(MeshEntry, u64)> {
-    let _grant = budget.acquire(
-        &format!("mesh '{}'", report.name),
-        crate::budget::memory::estimate::decimation(e.vertex_count, e.triangle_count),
-    )?;
-    let reader = store.mesh_reader(e)?;
-    let meta = reader.meta().clone();
-    let mesh = Mesh::read(&reader)?;
-    drop(reader);
-    let out = simplify(&mesh, target as usize, &mut QuadricPriority);
-    drop(mesh);
-    let (entry, hbytes) = super::write_reduced(gw, e, &meta, &out)?;
-    report.vertices_after = entry.vertex_count;
-    report.triangles_after = entry.triangle_count;
-    report.error = out.report.max_error;
-    report.stop = match out.report.stop {
-        StopReason::TargetReached => "target".into(),
-        StopReason::NoLegalCollapse => "no-legal-collapse".into(),
-    };
-    Ok((entry, hbytes))
+/// The pre-decimation's decision per mesh: `(1 - r) V` vertices by quadric error alone.
+struct Proxy {
+    reduction: f64,
+    vertex_threshold: u64,
+}
+
+impl MeshStage for Proxy {
+    fn work(&self, _: usize, e: &MeshEntry, report: &mut MeshReport) -> Work {
+        if !is_reducible(e, self.vertex_threshold) {
+            // Not reduced: the proxy is the original itself.
+            return Work::Keep("below-threshold".into());
+        }
+        let target = (((1.0 - self.reduction) * e.vertex_count as f64).ceil() as u64).max(4);
+        report.budget = target;
+        Work::Reduce {
+            target,
+            memory: crate::budget::memory::estimate::decimation(e.vertex_count, e.triangle_count),
+        }
+    }
+
+    fn priority(&self, _: usize, _: &MeshEntry) -> Result<Priority> {
+        Ok(Priority::Quadric)
+    }
+
+    fn mark(&self, entry: &MeshEntry, report: &MeshReport) -> bool {
+        is_exact(entry, report)
+    }
 }
 
 impl Report {
     /// The report as text: a line per mesh and the totals.
     pub fn text(&self) -> String {
-        use std::fmt::Write;
-        let mut s = String::new();
-        let _ = writeln!(
-            s,
-            "generation {} (predecimate from {}): reduction {:.3}",
-            self.generation, self.parent, self.reduction
-        );
-        let _ = writeln!(
-            s,
-            "  {:<24} {:>10} {:>10} {:>10} {:>10} {:>10} {:>8}  stop",
-            "mesh", "verts", "-> verts", "tris", "-> tris", "error", "seconds"
-        );
-        for m in self.meshes.iter().take(50) {
-            let _ = writeln!(
-                s,
-                "  {:<24} {:>10} {:>10} {:>10} {:>10} {:>10.3e} {:>8.3}  {}",
-                m.name.chars().take(24).collect::<String>(),
-                m.vertices_before,
-                m.vertices_after,
-                m.triangles_before,
-                m.triangles_after,
-                m.error,
-                m.seconds,
-                m.stop
-            );
-        }
-        if self.meshes.len() > 50 {
-            let _ = writeln!(s, "  ... and {} more (see --json)", self.meshes.len() - 50);
-        }
-        let _ = writeln!(
-            s,
-            "total: {} -> {} vertices, {} -> {} triangles, histories {} bytes, {} failed, {:.2} s",
-            self.vertices_before,
-            self.vertices_after,
-            self.triangles_before,
-            self.triangles_after,
-            self.history_bytes,
-            self.failed,
-            self.seconds
-        );
-        s
+        format!(
+            "generation {} (predecimate from {}): reduction {:.3}\n{}",
+            self.generation,
+            self.parent,
+            self.reduction,
+            table(&self.meshes, &self.totals, self.seconds)
+        )
     }
 }

@@ -25,20 +25,17 @@ use serde::{Deserialize, Serialize};
 
 use super::batch::{committed_before, Batches};
 use super::params::{ReduceParams, StageParams};
-use super::predecimate::{is_reducible, reducible_vertices, Target, RESUMED};
-use super::write_reduced;
+use super::pass::{collect, table, MeshPass, MeshReport, MeshStage, Priority, Totals, Work};
+use super::predecimate::{is_reducible, reducible_vertices, Target};
 use crate::budget::memory::estimate;
 use crate::budget::{split, BudgetOptions, MemoryBudget, MeshDemand};
-use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
 use crate::error::{Error, Hint, Result};
 use crate::history::{self, History};
 use crate::importance::{face_areas, vertex_densities, MeshImportance, Weights};
-use crate::mesh::Mesh;
-use crate::store::{Generation, GenerationWriter, MeshEntry, MeshStatus, Store};
+use crate::store::{Generation, MeshEntry, MeshStatus, Store};
 use crate::util::Progress;
 
-/// The floor of `D` as a fraction of the mesh's mean (ALGORITHM.md section 7).
-pub const IMPORTANCE_FLOOR: f64 = 1e-3;
+pub use super::pass::IMPORTANCE_FLOOR;
 
 /// Which priority and budgets the reduction uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -97,28 +94,6 @@ impl Options {
     }
 }
 
-/// What happened to one mesh.
-#[derive(Clone, Debug, Serialize)]
-pub struct MeshReport {
-    pub mesh: u32,
-    pub name: String,
-    pub vertices_before: u64,
-    pub vertices_after: u64,
-    pub triangles_before: u64,
-    pub triangles_after: u64,
-    /// `B(M)` with the mode's weights (0 in geometric mode).
-    pub budget_importance: f64,
-    /// The vertex budget `K_M` (the original count for meshes not reduced).
-    pub budget: u64,
-    /// `K_M / K` for reducible meshes, 0 for the others.
-    pub budget_share: f64,
-    pub error: f64,
-    /// `target`, `no-legal-collapse`, `below-threshold`, `culled` or `failed: ...`.
-    pub stop: String,
-    /// Wall time (not part of the result).
-    pub seconds: f64,
-}
-
 /// What the stage did.
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
@@ -135,12 +110,8 @@ pub struct Report {
     pub budget_note: Option<String>,
     /// `a` of `K_M ∝ B(M)^a V_M^(1-a)` ([`crate::budget`]); none in geometric mode (uniform reduction).
     pub budget_exponent: Option<f64>,
-    pub vertices_before: u64,
-    pub vertices_after: u64,
-    pub triangles_before: u64,
-    pub triangles_after: u64,
-    pub failed: u64,
-    pub culled: u64,
+    #[serde(flatten)]
+    pub totals: Totals,
     pub meshes: Vec<MeshReport>,
     pub seconds: f64,
 }
@@ -423,93 +394,36 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let shared: &Store = store;
     let record = params.json();
     let batches = Batches::new(shared, &gw, &opts.stage, Vec::new(), |_| record.clone());
-    let pass = Pass {
+    let pass = MeshPass {
         store: shared,
         gw: &gw,
-        weights: &w,
         memory: &budget_memory,
+        batches: &batches,
+        before: &before,
+        progress: &progress,
     };
-    let results: Vec<(MeshEntry, MeshReport)> = originals
-        .meshes
-        .par_iter()
-        .enumerate()
-        .map(|(i, e)| -> Result<(MeshEntry, MeshReport)> {
-            let t0 = Instant::now();
-            let name = scene.meshes[e.mesh as usize].name.clone();
-            let budget = budget_of[i].unwrap_or(e.vertex_count);
-            let mut report = MeshReport {
-                mesh: e.mesh,
-                name: name.clone(),
-                vertices_before: e.vertex_count,
-                vertices_after: e.vertex_count,
-                triangles_before: e.triangle_count,
-                triangles_after: e.triangle_count,
-                budget_importance: importance_of[i],
-                budget,
-                budget_share: if budget_of[i].is_some() && target > 0 {
-                    budget as f64 / target as f64
-                } else {
-                    0.0
-                },
-                error: 0.0,
-                stop: "below-threshold".into(),
-                seconds: 0.0,
-            };
-            if let Some(done) = &before[i] {
-                // Committed by the run this one resumes.
-                report.vertices_after = done.vertex_count;
-                report.triangles_after = done.triangle_count;
-                report.stop = RESUMED.into();
-                progress.inc(e.vertex_count);
-                return Ok((done.clone(), report));
-            }
-            // A mesh left without geometry: failed, or culled for having no importance.
-            let without = |stop: String, status: MeshStatus, report: &mut MeshReport| {
-                report.stop = stop;
-                report.vertices_after = 0;
-                report.triangles_after = 0;
-                MeshEntry::without_geometry(e.mesh, status)
-            };
-            let failed = |err: String, report: &mut MeshReport| {
-                without(format!("failed: {err}"), MeshStatus::Failed(err), report)
-            };
-            let entry = if let Some(err) = &load_errors[i] {
-                failed(err.clone(), &mut report)
-            } else if budget_of[i] == Some(0) {
-                without("culled".into(), MeshStatus::Culled, &mut report)
-            } else if budget_of[i].is_some() {
-                let g = source.as_ref().map(|g| &g.meshes[i]);
-                match reduce_one(&pass, e, g, budget, &mut report) {
-                    Ok(entry) => entry,
-                    Err(err) => failed(err.to_string(), &mut report),
-                }
-            } else {
-                if e.geometry.is_none() {
-                    report.stop = "failed in an earlier stage".into();
-                } else if untraced(i) {
-                    report.stop = "not traced (no importance): kept as it is".into();
-                }
-                // Not reduced: the original itself, shared with generation 0.
-                MeshEntry {
-                    history: None,
-                    importance: None,
-                    ..e.clone()
-                }
-            };
-            progress.inc(e.vertex_count);
-            report.seconds = t0.elapsed().as_secs_f64();
-            batches.finished(&entry, false)?;
-            Ok((entry, report))
-        })
-        .collect::<Result<_>>()?;
+    let stage = Budgeted {
+        store: shared,
+        source: source.as_ref(),
+        weights: &w,
+        target,
+        budget_of: &budget_of,
+        importance_of: &importance_of,
+        load_errors: &load_errors,
+        untraced: &untraced,
+    };
+    let results = pass.run(&originals.meshes, &stage)?;
     progress.finish();
     let commits = batches.commits();
     drop(batches);
 
     let mut gw = gw;
     gw.set_progress_commits(commits);
-    let mut report = Report {
-        generation: gw.id(),
+    let (totals, meshes) = collect(&mut gw, results);
+    let generation = gw.id();
+    store.commit(gw)?;
+    Ok(Report {
+        generation,
         stage: opts.stage.clone(),
         source: source.as_ref().map(|g| g.id),
         mode: opts.mode,
@@ -518,85 +432,76 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         budget_total,
         budget_note,
         budget_exponent: source.as_ref().map(|_| w.budget_exponent),
-        vertices_before: 0,
-        vertices_after: 0,
-        triangles_before: 0,
-        triangles_after: 0,
-        failed: 0,
-        culled: 0,
-        meshes: Vec::with_capacity(results.len()),
-        seconds: 0.0,
-    };
-    for (entry, m) in results {
-        report.vertices_before += m.vertices_before;
-        report.vertices_after += entry.vertex_count;
-        report.triangles_before += m.triangles_before;
-        report.triangles_after += entry.triangle_count;
-        report.failed += u64::from(matches!(entry.status, MeshStatus::Failed(_)));
-        report.culled += u64::from(matches!(entry.status, MeshStatus::Culled));
-        gw.add(entry);
-        report.meshes.push(m);
-    }
-    store.commit(gw)?;
-    report.seconds = started.elapsed().as_secs_f64();
-    Ok(report)
+        totals,
+        meshes,
+        seconds: started.elapsed().as_secs_f64(),
+    })
 }
 
-/// What every mesh of one reduction shares: where it reads and writes, the combination's weights, and
-/// the memory it runs in.
-struct Pass<'a> {
+/// The reduction's decision per mesh: its budget `K_M` and, with a source, the priority from `G`'s
+/// importance mapped to the originals.
+struct Budgeted<'a, U> {
     store: &'a Store,
-    gw: &'a GenerationWriter,
+    source: Option<&'a Generation>,
     weights: &'a Weights,
-    memory: &'a MemoryBudget,
+    /// `K`.
+    target: u64,
+    /// `K_M` of every mesh the budgets cover.
+    budget_of: &'a [Option<u64>],
+    importance_of: &'a [f64],
+    load_errors: &'a [Option<String>],
+    untraced: &'a U,
 }
 
-/// Reduce one original mesh to `budget` vertices, driven by `g`'s importance (or by quadric error alone
-/// when `g` is `None`), and write it with its history.
-fn reduce_one(
-    pass: &Pass,
-    e: &MeshEntry,
-    g: Option<&MeshEntry>,
-    budget: u64,
-    report: &mut MeshReport,
-) -> Result<MeshEntry> {
-    let Pass {
-        store,
-        gw,
-        weights: w,
-        memory,
-    } = *pass;
-    let _grant = memory.acquire(
-        &format!("mesh '{}'", report.name),
-        estimate::reduction(e, g.map(|g| (g.vertex_count, g.triangle_count))),
-    )?;
-    let mapped = match g {
-        Some(g) => load_importance(store, g, e.vertex_count, w, true)?.1,
-        None => None,
-    };
-    let reader = store.mesh_reader(e)?;
-    let meta = reader.meta().clone();
-    let mesh = Mesh::read(&reader)?;
-    drop(reader);
-    let out: Simplified = match mapped {
-        Some(Mapped { d }) => {
-            let all: Vec<u32> = (0..mesh.vertex_count() as u32).collect();
-            let mut priority = ImportancePriority::new(d, &all, IMPORTANCE_FLOOR);
-            drop(all);
-            simplify(&mesh, budget as usize, &mut priority)
+impl<U: Fn(usize) -> bool + Sync> MeshStage for Budgeted<'_, U> {
+    fn work(&self, i: usize, e: &MeshEntry, report: &mut MeshReport) -> Work {
+        let budget = self.budget_of[i].unwrap_or(e.vertex_count);
+        report.budget = budget;
+        report.budget_importance = Some(self.importance_of[i]);
+        report.budget_share = Some(if self.budget_of[i].is_some() && self.target > 0 {
+            budget as f64 / self.target as f64
+        } else {
+            0.0
+        });
+        if let Some(err) = &self.load_errors[i] {
+            return Work::Drop {
+                stop: format!("failed: {err}"),
+                status: MeshStatus::Failed(err.clone()),
+            };
         }
-        None => simplify(&mesh, budget as usize, &mut QuadricPriority),
-    };
-    drop(mesh);
-    let (entry, _) = write_reduced(gw, e, &meta, &out)?;
-    report.vertices_after = entry.vertex_count;
-    report.triangles_after = entry.triangle_count;
-    report.error = out.report.max_error;
-    report.stop = match out.report.stop {
-        StopReason::TargetReached => "target".into(),
-        StopReason::NoLegalCollapse => "no-legal-collapse".into(),
-    };
-    Ok(entry)
+        match self.budget_of[i] {
+            // Culled for having no importance.
+            Some(0) => Work::Drop {
+                stop: "culled".into(),
+                status: MeshStatus::Culled,
+            },
+            Some(_) => Work::Reduce {
+                target: budget,
+                memory: estimate::reduction(
+                    e,
+                    self.source
+                        .map(|g| (g.meshes[i].vertex_count, g.meshes[i].triangle_count)),
+                ),
+            },
+            None if e.geometry.is_some() && (self.untraced)(i) => {
+                Work::Keep("not traced (no importance): kept as it is".into())
+            }
+            // Not reduced: the original itself, shared with generation 0.
+            None => Work::Keep("below-threshold".into()),
+        }
+    }
+
+    fn priority(&self, i: usize, e: &MeshEntry) -> Result<Priority> {
+        let Some(g) = self.source else {
+            return Ok(Priority::Quadric);
+        };
+        Ok(
+            match load_importance(self.store, &g.meshes[i], e.vertex_count, self.weights, true)?.1 {
+                Some(Mapped { d }) => Priority::Importance(d),
+                None => Priority::Quadric,
+            },
+        )
+    }
 }
 
 impl Report {
@@ -623,40 +528,7 @@ impl Report {
         if let Some(n) = &self.budget_note {
             let _ = writeln!(s, "  note: {n}");
         }
-        let _ = writeln!(
-            s,
-            "  {:<24} {:>10} {:>10} {:>10} {:>7} {:>10} {:>10} {:>8}  stop",
-            "mesh", "verts", "budget", "-> verts", "share", "B(M)", "error", "seconds"
-        );
-        for m in self.meshes.iter().take(50) {
-            let _ = writeln!(
-                s,
-                "  {:<24} {:>10} {:>10} {:>10} {:>6.1}% {:>10.3e} {:>10.3e} {:>8.3}  {}",
-                m.name.chars().take(24).collect::<String>(),
-                m.vertices_before,
-                m.budget,
-                m.vertices_after,
-                100.0 * m.budget_share,
-                m.budget_importance,
-                m.error,
-                m.seconds,
-                m.stop
-            );
-        }
-        if self.meshes.len() > 50 {
-            let _ = writeln!(s, "  ... and {} more (see --json)", self.meshes.len() - 50);
-        }
-        let _ = writeln!(
-            s,
-            "total: {} -> {} vertices, {} -> {} triangles, {} culled, {} failed, {:.2} s",
-            self.vertices_before,
-            self.vertices_after,
-            self.triangles_before,
-            self.triangles_after,
-            self.culled,
-            self.failed,
-            self.seconds
-        );
+        s.push_str(&table(&self.meshes, &self.totals, self.seconds));
         s
     }
 }

@@ -695,7 +695,7 @@ impl JobReport {
             let _ = writeln!(
                 s,
                 "predecimate: {} -> {} vertices (proxy, generation {}), {:.2} s",
-                r.vertices_before, r.vertices_after, r.generation, r.seconds
+                r.totals.vertices_before, r.totals.vertices_after, r.generation, r.seconds
             );
         }
         for r in &self.importance {

@@ -453,13 +453,13 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
     assert_eq!((imp.on, imp.generation), (1, 2));
     let full = reduce::run(&mut st, &opts(reduce::Mode::Full, None)).unwrap();
     assert_eq!(full.source, Some(2));
-    assert_eq!(full.failed, 0);
+    assert_eq!(full.totals.failed, 0);
     // Budgets sum to the target, and the meshes reach them (a seam collapse may land one below).
     assert_eq!(full.budget_total, full.target, "{:?}", full.budget_note);
     let reduced: u64 = full
         .meshes
         .iter()
-        .filter(|m| m.budget_share > 0.0)
+        .filter(|m| m.budget_share > Some(0.0))
         .map(|m| m.vertices_after)
         .sum();
     assert!(
@@ -467,7 +467,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         "{reduced} of {}",
         full.target
     );
-    let share: f64 = full.meshes.iter().map(|m| m.budget_share).sum();
+    let share: f64 = full.meshes.iter().filter_map(|m| m.budget_share).sum();
     assert!((share - 1.0).abs() < 1e-9, "{share}");
     let caster = |r: &reduce::Report| r.meshes.iter().find(|m| m.name == "caster").unwrap().vertices_after;
 

@@ -29,7 +29,7 @@ fn spot_goes_to_a_tenth_and_its_history_replays_to_the_proxy() {
     import(&data("obj-spot.obj"), &dir, &ImportOptions::default()).unwrap();
     let r = predecimate::run(&mut Store::open_for_write(&dir).unwrap(), &opts(Target::Reduction(0.9))).unwrap();
     assert_eq!(r.generation, 1);
-    assert_eq!(r.failed, 0);
+    assert_eq!(r.totals.failed, 0);
     let m = &r.meshes[0];
     // Target (1 - 0.9) * 3225 rounded up, unless the seams stop it first.
     assert!(m.stop == "target" || m.stop == "no-legal-collapse", "{}", m.stop);

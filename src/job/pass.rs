@@ -1,0 +1,288 @@
+//! The per-mesh pass that pre-decimation (ALGORITHM.md section 2) and the importance-driven reduction
+//! (sections 5 to 7) share: for every mesh of the originals, in parallel within the memory limit, read
+//! it, simplify it to its target with the stage's priority, write it with its history, and report it in
+//! one table. The two stages differ only in what they decide per mesh ([`MeshStage`]): the target and the
+//! priority (quadric error alone, or `sqrt(error * R(v0))` from the importance mapped to the originals).
+//!
+//! The pass also carries what every stage over many meshes needs: meshes committed by an interrupted run
+//! are taken as they are ([`super::batch`]), finished meshes are committed in batches, a mesh that fails
+//! is reported and left without geometry while the others go on.
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::batch::Batches;
+use super::write_reduced;
+use crate::budget::MemoryBudget;
+use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
+use crate::error::Result;
+use crate::mesh::Mesh;
+use crate::store::{GenerationWriter, MeshEntry, MeshStatus, Store};
+use crate::util::Progress;
+
+/// The floor of `D` as a fraction of the mesh's mean (ALGORITHM.md section 7).
+pub const IMPORTANCE_FLOOR: f64 = 1e-3;
+
+/// The stop reason of a mesh that a resumed stage found committed by the run it resumes.
+pub const RESUMED: &str = "committed before the interruption";
+
+/// What happened to one mesh in a per-mesh stage: the one row of both stages' tables.
+#[derive(Clone, Debug, Serialize)]
+pub struct MeshReport {
+    pub mesh: u32,
+    pub name: String,
+    pub vertices_before: u64,
+    pub vertices_after: u64,
+    pub triangles_before: u64,
+    pub triangles_after: u64,
+    /// The vertex target `K_M` (the original count for meshes not reduced).
+    pub budget: u64,
+    /// `B(M)` with the mode's weights (0 in geometric mode); only a reduction has it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub budget_importance: Option<f64>,
+    /// `K_M / K` for reducible meshes, 0 for the others; only a reduction has it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub budget_share: Option<f64>,
+    /// Largest quadric error of a collapse made.
+    pub error: f64,
+    /// `target`, `no-legal-collapse`, `below-threshold`, `culled`, `failed: ...` or [`RESUMED`].
+    pub stop: String,
+    /// Wall time of this mesh (not part of the result: it differs between runs).
+    pub seconds: f64,
+}
+
+/// The priority a mesh is simplified with.
+pub(super) enum Priority {
+    /// Quadric error alone.
+    Quadric,
+    /// Quadric error weighted by `D` per original vertex.
+    Importance(Vec<f64>),
+}
+
+/// What a stage decides for one mesh.
+pub(super) enum Work {
+    /// Simplify to `target` vertices within a working set of `memory` bytes.
+    Reduce { target: u64, memory: u64 },
+    /// Keep the source mesh as it is, with this stop reason.
+    Keep(String),
+    /// Leave the mesh without geometry.
+    Drop { stop: String, status: MeshStatus },
+}
+
+/// One per-mesh stage: what it does with each mesh.
+pub(super) trait MeshStage: Sync {
+    /// The work for mesh `i` (`e` its source entry), with the report's budget columns filled in.
+    fn work(&self, i: usize, e: &MeshEntry, report: &mut MeshReport) -> Work;
+    /// The priority of mesh `i` (`e` its source entry), made after its memory is granted and before the
+    /// mesh is read.
+    fn priority(&self, i: usize, e: &MeshEntry) -> Result<Priority>;
+    /// Whether a finished mesh is one the stage's parameters list (a proxy that is exact).
+    fn mark(&self, _entry: &MeshEntry, _report: &MeshReport) -> bool {
+        false
+    }
+}
+
+/// Where a pass reads and writes, the memory it runs in, and how it commits and reports progress.
+pub(super) struct MeshPass<'a> {
+    pub store: &'a Store,
+    pub gw: &'a GenerationWriter,
+    pub memory: &'a MemoryBudget,
+    pub batches: &'a Batches<'a>,
+    /// The entries an interrupted run committed, by mesh.
+    pub before: &'a [Option<MeshEntry>],
+    pub progress: &'a Progress,
+}
+
+/// The outcome of one mesh: its entry, its row, and the bytes of the history written.
+pub(super) type Outcome = (MeshEntry, MeshReport, u64);
+
+impl MeshPass<'_> {
+    /// Run `stage` over `source` (the entries of the originals, or of the generation the stage reads).
+    pub fn run(&self, source: &[MeshEntry], stage: &impl MeshStage) -> Result<Vec<Outcome>> {
+        let names = &self.store.scene().meshes;
+        source
+            .par_iter()
+            .enumerate()
+            .map(|(i, e)| {
+                let t0 = Instant::now();
+                let name = names.get(e.mesh as usize).map_or("", |m| m.name.as_str());
+                let mut report = MeshReport {
+                    mesh: e.mesh,
+                    name: name.to_string(),
+                    vertices_before: e.vertex_count,
+                    vertices_after: e.vertex_count,
+                    triangles_before: e.triangle_count,
+                    triangles_after: e.triangle_count,
+                    budget: e.vertex_count,
+                    budget_importance: None,
+                    budget_share: None,
+                    error: 0.0,
+                    stop: "below-threshold".into(),
+                    seconds: 0.0,
+                };
+                let work = stage.work(i, e, &mut report);
+                if let Some(done) = self.before.get(i).and_then(Option::as_ref) {
+                    report.vertices_after = done.vertex_count;
+                    report.triangles_after = done.triangle_count;
+                    report.stop = RESUMED.into();
+                    self.progress.inc(e.vertex_count);
+                    return Ok((done.clone(), report, 0));
+                }
+                let drop = |stop: String, status: MeshStatus, report: &mut MeshReport| {
+                    report.stop = stop;
+                    report.vertices_after = 0;
+                    report.triangles_after = 0;
+                    (MeshEntry::without_geometry(e.mesh, status), 0)
+                };
+                let (entry, history_bytes) = match work {
+                    Work::Reduce { target, memory } => match self.reduce(i, e, target, memory, stage, &mut report) {
+                        Ok(x) => x,
+                        Err(err) => drop(
+                            format!("failed: {err}"),
+                            MeshStatus::Failed(err.to_string()),
+                            &mut report,
+                        ),
+                    },
+                    Work::Drop { stop, status } => drop(stop, status, &mut report),
+                    Work::Keep(stop) => {
+                        report.stop = if e.geometry.is_none() {
+                            "failed in an earlier stage".into()
+                        } else {
+                            stop
+                        };
+                        // The source mesh itself: its files are shared, never modified.
+                        let keep = MeshEntry {
+                            history: None,
+                            importance: None,
+                            ..e.clone()
+                        };
+                        (keep, 0)
+                    }
+                };
+                self.progress.inc(e.vertex_count);
+                report.seconds = t0.elapsed().as_secs_f64();
+                self.batches.finished(&entry, stage.mark(&entry, &report))?;
+                Ok((entry, report, history_bytes))
+            })
+            .collect()
+    }
+
+    /// Simplify mesh `i` to `target` vertices and write it with its history.
+    fn reduce(
+        &self,
+        i: usize,
+        e: &MeshEntry,
+        target: u64,
+        memory: u64,
+        stage: &impl MeshStage,
+        report: &mut MeshReport,
+    ) -> Result<(MeshEntry, u64)> {
+        let _grant = self.memory.acquire(&format!("mesh '{}'", report.name), memory)?;
+        let priority = stage.priority(i, e)?;
+        let reader = self.store.mesh_reader(e)?;
+        let meta = reader.meta().clone();
+        let mesh = Mesh::read(&reader)?;
+        drop(reader);
+        let out: Simplified = match priority {
+            Priority::Quadric => simplify(&mesh, target as usize, &mut QuadricPriority),
+            Priority::Importance(d) => {
+                let all: Vec<u32> = (0..mesh.vertex_count() as u32).collect();
+                let mut priority = ImportancePriority::new(d, &all, IMPORTANCE_FLOOR);
+                drop(all);
+                simplify(&mesh, target as usize, &mut priority)
+            }
+        };
+        drop(mesh);
+        let (entry, history_bytes) = write_reduced(self.gw, e, &meta, &out)?;
+        report.vertices_after = entry.vertex_count;
+        report.triangles_after = entry.triangle_count;
+        report.error = out.report.max_error;
+        report.stop = match out.report.stop {
+            StopReason::TargetReached => "target".into(),
+            StopReason::NoLegalCollapse => "no-legal-collapse".into(),
+        };
+        Ok((entry, history_bytes))
+    }
+}
+
+/// What a per-mesh stage adds up to.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Totals {
+    pub vertices_before: u64,
+    pub vertices_after: u64,
+    pub triangles_before: u64,
+    pub triangles_after: u64,
+    pub history_bytes: u64,
+    pub failed: u64,
+    pub culled: u64,
+}
+
+/// Add the outcomes into `gw` in mesh order, with their totals and rows.
+pub(super) fn collect(gw: &mut GenerationWriter, results: Vec<Outcome>) -> (Totals, Vec<MeshReport>) {
+    let mut t = Totals::default();
+    let mut rows = Vec::with_capacity(results.len());
+    for (entry, m, history_bytes) in results {
+        t.vertices_before += m.vertices_before;
+        t.vertices_after += entry.vertex_count;
+        t.triangles_before += m.triangles_before;
+        t.triangles_after += entry.triangle_count;
+        t.history_bytes += history_bytes;
+        t.failed += u64::from(matches!(entry.status, MeshStatus::Failed(_)));
+        t.culled += u64::from(matches!(entry.status, MeshStatus::Culled));
+        gw.add(entry);
+        rows.push(m);
+    }
+    (t, rows)
+}
+
+/// The rows shown in text; the rest are in `--json`.
+const ROWS_SHOWN: usize = 50;
+
+/// The one table of both stages: a line per mesh (budget share and `B(M)` where the stage has them) and
+/// the totals.
+pub fn table(rows: &[MeshReport], t: &Totals, seconds: f64) -> String {
+    use std::fmt::Write;
+    let budgets = rows.iter().any(|m| m.budget_share.is_some());
+    let mut s = String::new();
+    let columns = if budgets {
+        format!("{:>8}{:>11}", "share", "B(M)")
+    } else {
+        String::new()
+    };
+    let _ = writeln!(
+        s,
+        "  {:<24} {:>10} {:>10} {:>10} {:>10} {:>10}{columns} {:>10} {:>8}  stop",
+        "mesh", "verts", "budget", "-> verts", "tris", "-> tris", "error", "seconds"
+    );
+    for m in rows.iter().take(ROWS_SHOWN) {
+        let columns = match (m.budget_share, m.budget_importance) {
+            (Some(share), Some(b)) => format!(" {:>6.1}% {b:>10.3e}", 100.0 * share),
+            _ if budgets => format!("{:>8}{:>11}", "", ""),
+            _ => String::new(),
+        };
+        let _ = writeln!(
+            s,
+            "  {:<24} {:>10} {:>10} {:>10} {:>10} {:>10}{columns} {:>10.3e} {:>8.3}  {}",
+            m.name.chars().take(24).collect::<String>(),
+            m.vertices_before,
+            m.budget,
+            m.vertices_after,
+            m.triangles_before,
+            m.triangles_after,
+            m.error,
+            m.seconds,
+            m.stop
+        );
+    }
+    if rows.len() > ROWS_SHOWN {
+        let _ = writeln!(s, "  ... and {} more (see --json)", rows.len() - ROWS_SHOWN);
+    }
+    let _ = writeln!(
+        s,
+        "total: {} -> {} vertices, {} -> {} triangles, histories {} bytes, {} culled, {} failed, {seconds:.2} s",
+        t.vertices_before, t.vertices_after, t.triangles_before, t.triangles_after, t.history_bytes, t.culled, t.failed
+    );
+    s
+}
