@@ -44,6 +44,22 @@ pub struct ExportReport {
     pub warnings: Vec<String>,
 }
 
+impl ExportReport {
+    /// The report as one line.
+    pub fn text(&self) -> String {
+        format!(
+            "exported generation {} to {}: {} meshes, {} instances, {} vertices, {} triangles, {}\n",
+            self.generation,
+            self.files.first().map_or(String::new(), |f| f.display().to_string()),
+            self.meshes,
+            self.instances,
+            self.vertices,
+            self.triangles,
+            crate::util::human_bytes(self.bytes)
+        )
+    }
+}
+
 /// Export a generation of `store` to `out`; the format follows the extension of `out`.
 pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportReport> {
     let format = Format::of(out)?;

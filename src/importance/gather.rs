@@ -96,7 +96,7 @@ impl Default for GatherOptions {
 }
 
 impl GatherOptions {
-    fn check(&self) -> Result<()> {
+    pub(crate) fn check(&self) -> Result<()> {
         if self.iterations == 0 {
             return Err(Error::invalid(Setting::Iterations, "must be at least 1"));
         }

@@ -68,6 +68,38 @@ pub struct ImportReport {
     pub bytes_on_disk: u64,
 }
 
+impl ImportReport {
+    /// The report as text: the totals, what was dropped or repaired, and the meshes that failed.
+    pub fn text(&self) -> String {
+        use std::fmt::Write;
+        let mut s = format!(
+            "imported {}: {} meshes, {} vertices, {} triangles, {} on disk\n",
+            self.source.display(),
+            self.meshes,
+            self.vertices,
+            self.triangles,
+            crate::util::human_bytes(self.bytes_on_disk)
+        );
+        if self.degenerate_triangles > 0 {
+            let _ = writeln!(s, "  dropped {} degenerate triangles", self.degenerate_triangles);
+        }
+        if self.skipped_points + self.skipped_lines > 0 {
+            let _ = writeln!(
+                s,
+                "  skipped {} points and {} lines",
+                self.skipped_points, self.skipped_lines
+            );
+        }
+        if self.repaired_normals > 0 {
+            let _ = writeln!(s, "  replaced {} zero or invalid normals", self.repaired_normals);
+        }
+        for (m, why) in &self.failed_meshes {
+            let _ = writeln!(s, "  FAILED mesh '{m}': {why}");
+        }
+        s
+    }
+}
+
 /// The largest magnitude a world-space coordinate, or extent, of an imported mesh may have: `f32::MAX`.
 /// A mesh that a node's transform (or its own positions) takes beyond is skipped and listed, since its
 /// world-space geometry (a flattened export, the tracer's instances) would be infinite. Large but finite

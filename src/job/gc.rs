@@ -21,6 +21,18 @@ pub struct GcReport {
     pub bytes_freed: u64,
 }
 
+impl GcReport {
+    /// The report as one line.
+    pub fn text(&self) -> String {
+        format!(
+            "kept generations {:?}, removed {:?}, freed {}\n",
+            self.kept,
+            self.removed,
+            crate::util::human_bytes(self.bytes_freed)
+        )
+    }
+}
+
 /// Remove from the job at `job` every generation the last finished run did not use (results of other
 /// options, kept so that going back to them finds them done), and their files and pictures.
 pub fn gc(job: &Path) -> Result<GcReport> {

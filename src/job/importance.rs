@@ -196,6 +196,76 @@ pub fn run_with(
     })
 }
 
+/// Pictures of a gathering to draw as PNGs: the proxy coloured by importance density with the default
+/// weights, and the shadow mask ([`crate::importance::ShadowMasks`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Pictures<'a> {
+    pub heatmap: Option<&'a Path>,
+    pub shadow_mask: Option<&'a Path>,
+}
+
+/// [`run`] within `memory_limit` (checked before anything is loaded), drawing `pictures` before the
+/// generation is committed.
+pub fn run_drawing(
+    store: &mut Store,
+    generation: Option<u32>,
+    opts: &GatherOptions,
+    memory_limit: u64,
+    pictures: Pictures,
+) -> Result<Report> {
+    opts.check()?;
+    check_memory(store, generation, memory_limit)?;
+    let opts = GatherOptions {
+        masks: opts.masks || pictures.heatmap.is_some() || pictures.shadow_mask.is_some(),
+        ..opts.clone()
+    };
+    run_with(store, generation, &opts, |proxy, imp, _| {
+        if let Some(p) = pictures.heatmap {
+            let img = crate::importance::heatmap(proxy, imp, &Weights::default(), opts.width, opts.height);
+            crate::importance::write_display_png(&img, p)?;
+        }
+        if let (Some(p), Some(m)) = (pictures.shadow_mask, &imp.masks) {
+            crate::importance::write_display_png(&m.image(), p)?;
+        }
+        Ok(())
+    })
+}
+
+impl Report {
+    /// The report as text: the gathering, a line of sums per mesh, and the timings.
+    pub fn text(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "importance on generation {} as generation {} ({} iterations at {}x{}, seed {}): E_mean {:.4e}, L_mean {:.4e}",
+            self.on, self.generation, self.iterations, self.width, self.height, self.seed, self.e_mean, self.l_mean
+        );
+        let _ = writeln!(
+            s,
+            "  {:<24} {:>12} {:>12} {:>12} {:>12}",
+            "mesh", "view", "irradiance", "silhouette", "shadow"
+        );
+        for m in &self.meshes {
+            let _ = writeln!(
+                s,
+                "  {:<24} {:>12.4e} {:>12.4e} {:>12.4e} {:>12.4e}",
+                m.name.chars().take(24).collect::<String>(),
+                m.view,
+                m.irradiance,
+                m.silhouette,
+                m.shadow
+            );
+        }
+        let _ = writeln!(
+            s,
+            "  load {:.2} s, gather {:.2} s, write {:.2} s",
+            self.timings.load, self.timings.gather, self.timings.write
+        );
+        s
+    }
+}
+
 /// The shadow mask picture of the importance in `importance` generation `id` (the heatmap depends on the
 /// weights, so the report draws it from the store when it needs it).
 pub fn mask_path(pictures: &Path, id: u32) -> PathBuf {

@@ -65,6 +65,7 @@ pub fn options_like(p: &ReduceParams, source: u32, memory_limit: u64, quiet: boo
 /// `importance` generation on top of it was gathered on). Importance already gathered on it with these
 /// options is used, not gathered again.
 pub fn pass(store: &mut Store, opts: &Options) -> Result<Pass> {
+    opts.gather.check()?;
     let latest = super::importance::geometry_of(store, None)?.clone();
     let p = reduce_params(&latest)?;
     if p.mode == Mode::Geometric {

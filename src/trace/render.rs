@@ -14,6 +14,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use glam::Vec3;
 use rayon::prelude::*;
+use serde::Serialize;
 
 use super::camera::Camera;
 use super::path::{trace_pixel_sample, CameraPass, NoObserver, PathObserver, PathRecord, TraceSettings};
@@ -306,4 +307,94 @@ mod tests {
         let e = img.write_png(&dir.path().join("missing/dir/a.png"), 1.0).unwrap_err();
         assert!(e.to_string().contains("a.png"), "{e}");
     }
+}
+
+/// Wall-clock seconds of [`render_file`]'s steps.
+#[derive(Clone, Debug, Serialize)]
+pub struct RenderTimings {
+    pub load_seconds: f64,
+    pub render_seconds: f64,
+}
+
+/// What [`render_file`] did.
+#[derive(Clone, Debug, Serialize)]
+pub struct RenderReport {
+    pub image: std::path::PathBuf,
+    pub width: u32,
+    pub height: u32,
+    pub spp: u32,
+    pub seed: u64,
+    pub proxy_memory_bytes: u64,
+    /// Meshes the tracer could not take, with why.
+    pub skipped: Vec<super::SkippedMesh>,
+    pub timings: RenderTimings,
+}
+
+impl RenderReport {
+    /// The report as one line.
+    pub fn text(&self) -> String {
+        format!(
+            "rendered {} ({}x{}, {} spp) in {:.2} s; proxy scene {} in memory\n",
+            self.image.display(),
+            self.width,
+            self.height,
+            self.spp,
+            self.timings.render_seconds,
+            crate::util::human_bytes(self.proxy_memory_bytes)
+        )
+    }
+}
+
+/// Render `generation` (the latest when `None`) of `store` to `out`: PNG (tone-mapped) or EXR (linear),
+/// after the extension, with a progress bar unless `quiet`.
+pub fn render_file(
+    store: &crate::store::Store,
+    generation: Option<u32>,
+    out: &Path,
+    opts: &RenderOptions,
+    quiet: bool,
+) -> Result<RenderReport> {
+    use crate::error::Setting;
+    let ext = out
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    if ext != "png" && ext != "exr" {
+        return Err(Error::usage(format!("{}: write .png or .exr", out.display())));
+    }
+    for (setting, value) in [
+        (Setting::Width, opts.width),
+        (Setting::Height, opts.height),
+        (Setting::Samples, opts.spp),
+    ] {
+        if value == 0 {
+            return Err(Error::invalid(setting, "must be at least 1"));
+        }
+    }
+    let t0 = std::time::Instant::now();
+    let scene = ProxyScene::load(store, generation)?;
+    let load_seconds = t0.elapsed().as_secs_f64();
+    let progress = crate::util::Progress::new("render", opts.width as u64 * opts.height as u64, false, quiet);
+    let image = render_with_progress(&scene, opts, &|done, _| progress.set(done));
+    progress.finish();
+    let render_seconds = t0.elapsed().as_secs_f64() - load_seconds;
+    if ext == "png" {
+        image.write_png(out, 1.0)?;
+    } else {
+        image.write_exr(out)?;
+    }
+    Ok(RenderReport {
+        image: out.to_path_buf(),
+        width: opts.width,
+        height: opts.height,
+        spp: opts.spp,
+        seed: opts.seed,
+        proxy_memory_bytes: scene.memory_bytes(),
+        skipped: scene.skipped().to_vec(),
+        timings: RenderTimings {
+            load_seconds,
+            render_seconds,
+        },
+    })
 }
