@@ -264,7 +264,8 @@ pub enum Command {
         amount: Amount,
         #[command(flatten)]
         reduce: ReduceArgs,
-        /// Generation whose importance drives the reduction: a number or `latest` (with importance).
+        /// Generation whose importance drives the reduction: a number (an importance generation, or the
+        /// geometry one it was gathered on) or `latest` (with importance).
         #[arg(long, default_value = "latest", value_name = "N|latest")]
         from: String,
         /// No reduced mesh gets fewer vertices than this.

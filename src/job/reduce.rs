@@ -207,12 +207,20 @@ fn proxy_of<'a>(store: &'a Store, source: &'a Generation) -> Option<&'a Generati
     None
 }
 
-/// The generation whose importance drives the reduction `opts` asks for: `opts.source`, or the latest
-/// with importance; none in geometric mode.
+/// The generation whose importance drives the reduction `opts` asks for: `opts.source` (or, when that is
+/// geometry without importance, the latest importance gathered on it), or the latest with importance;
+/// none in geometric mode.
 fn source_generation<'a>(store: &'a Store, opts: &Options) -> Result<Option<&'a Generation>> {
     Ok(match (opts.mode, opts.source) {
         (Mode::Geometric, _) => None,
-        (_, Some(id)) => Some(store.generation(Some(id))?),
+        (_, Some(id)) => {
+            let g = store.generation(Some(id))?;
+            let gathered_on = |x: &&Generation| x.stage == "importance" && x.parent == Some(id);
+            match store.manifest().generations.iter().rev().find(gathered_on) {
+                Some(imp) if g.meshes.iter().all(|m| m.importance.is_none()) => Some(imp),
+                _ => Some(g),
+            }
+        }
         (_, None) => Some(latest_with_importance(store).ok_or_else(|| {
             Error::state(format!("{}: no generation has importance", store.dir().display()))
                 .with_hint(Hint::GatherImportance(None))

@@ -453,6 +453,11 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
     assert_eq!((imp.on, imp.generation), (1, 2));
     let full = reduce::run(&mut st, &opts(reduce::Mode::Full, None)).unwrap();
     assert_eq!(full.source, Some(2));
+    // Naming the proxy's geometry (generation 1) finds the importance gathered on it.
+    match reduce::params(&st, &opts(reduce::Mode::Full, Some(1))).unwrap() {
+        meshlight::job::params::StageParams::Reduce(p) => assert_eq!(p.source, Some(2)),
+        other => panic!("{other:?}"),
+    }
     assert_eq!(full.totals.failed, 0);
     // Budgets sum to the target, and the meshes reach them (a seam collapse may land one below).
     assert_eq!(full.budget_total, full.target, "{:?}", full.budget_note);
