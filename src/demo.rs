@@ -132,6 +132,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             generation: None,
             quiet,
             force: false,
+            resume: None,
         },
     )?;
     std::fs::remove_dir_all(&staging).at(&staging)?;

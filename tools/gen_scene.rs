@@ -171,6 +171,7 @@ fn run(recipe: &Recipe, o: &Output) -> Result<()> {
             generation: None,
             quiet: o.quiet,
             force: false,
+            resume: None,
         },
     )?;
     print(o, &summary, Some(&report))

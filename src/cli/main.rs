@@ -177,6 +177,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 generation: generation.get()?,
                 quiet: g.quiet,
                 force: *force,
+                resume: None,
             };
             let r = export::export(&Store::open(store)?, out, &opts)?;
             print_report(g.json, &r, || r.text())?;

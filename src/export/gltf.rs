@@ -19,7 +19,7 @@ use gltf::json;
 use json::validation::{Checked::Valid, USize64};
 use json::Index;
 
-use super::{ExportReport, OutFile};
+use super::{ExportReport, OutFile, Target};
 use crate::error::{Error, IoContext, Result};
 use crate::scene::{self, AlphaMode, LightKind, Projection, Scene, Transform};
 use crate::store::{Generation, GeometryMeta, MeshEntry, Primitive, Store, UvOrigin};
@@ -27,13 +27,8 @@ use crate::util::Progress;
 
 /// Write `generation` of `store` to `out`: a GLB when `binary`, else `out` (`.gltf`) and `out` with the
 /// extension `.bin`.
-pub fn export(
-    store: &Store,
-    generation: &Generation,
-    out: &Path,
-    binary: bool,
-    progress: &Progress,
-) -> Result<ExportReport> {
+pub(crate) fn export(to: &Target, binary: bool) -> Result<ExportReport> {
+    let (store, generation, out, progress) = (to.store, to.generation, to.out, to.progress);
     let scene = store.scene();
     let mut report = ExportReport::default();
     let plan = Plan::build(store, generation, &mut report)?;
@@ -55,8 +50,8 @@ pub fn export(
         let json = serialize(out, &root, false)?;
         let json_len = json.len().next_multiple_of(4) as u64;
         let total = glb_length(out, json_len, plan.bin_len)?;
-        let mut f = OutFile::create(out)?;
-        let w = f.writer();
+        let mut f = OutFile::resumable(out, to.resume, plan.meshes.len() as u64)?;
+        let start = f.start();
         let mut head = Vec::with_capacity(20 + json_len as usize);
         head.extend_from_slice(b"glTF");
         head.extend_from_slice(&2u32.to_le_bytes());
@@ -69,14 +64,18 @@ pub fn export(
             head.extend_from_slice(&(plan.bin_len as u32).to_le_bytes());
             head.extend_from_slice(b"BIN\0");
         }
-        w.write_all(&head).at(out)?;
-        plan.stream(store, w, out, progress)?;
+        if start.units == 0 {
+            f.writer().write_all(&head).at(out)?;
+        }
+        report.resumed_units = start.units;
+        plan.stream(store, &mut f, out, progress, start.units)?;
         report.files.push(f.commit()?);
     } else {
         let json = serialize(out, &root, true)?;
         let bin = if plan.bin_len > 0 {
-            let mut f = OutFile::create(&bin_path)?;
-            plan.stream(store, f.writer(), &bin_path, progress)?;
+            let mut f = OutFile::resumable(&bin_path, to.resume, plan.meshes.len() as u64)?;
+            report.resumed_units = f.start().units;
+            plan.stream(store, &mut f, &bin_path, progress, report.resumed_units)?;
             Some(f)
         } else {
             None
@@ -350,11 +349,17 @@ impl<'a> Plan<'a> {
         }
     }
 
-    /// Stream the binary buffer to `w`, in the order the views were laid out. `path` names the output for
-    /// errors.
-    fn stream(&self, store: &Store, w: &mut impl Write, path: &Path, progress: &Progress) -> Result<()> {
-        let mut out = Counting { w, n: 0, path };
-        for m in &self.meshes {
+    /// Stream the binary buffer to `f`, in the order the views were laid out, after the first `skip`
+    /// meshes (a resumed export's file holds them). `path` names the output for errors.
+    fn stream(&self, store: &Store, f: &mut OutFile, path: &Path, progress: &Progress, skip: u64) -> Result<()> {
+        let skip = skip as usize;
+        let before: u64 = self.meshes.iter().take(skip).map(|m| self.views_bytes_of(m)).sum();
+        let mut n = before;
+        for m in self.meshes.iter().take(skip) {
+            progress.inc(m.entry.file_bytes);
+        }
+        for (i, m) in self.meshes.iter().enumerate().skip(skip) {
+            let mut out = Counting { w: f.writer(), n, path };
             let r = store.mesh_reader(m.entry)?;
             if r.meta() != &m.meta {
                 return Err(Error::corrupt(r.path(), "geometry metadata changed during the export"));
@@ -410,11 +415,13 @@ impl<'a> Plan<'a> {
                 ));
             }
             progress.inc(m.entry.file_bytes);
+            n = out.n;
+            f.done(i as u64 + 1, serde_json::Value::Null)?;
         }
-        if out.n != self.bin_len {
+        if n != self.bin_len {
             return Err(Error::corrupt(
                 store.dir(),
-                format!("wrote {} bytes of geometry, the layout has {}", out.n, self.bin_len),
+                format!("wrote {n} bytes of geometry, the layout has {}", self.bin_len),
             ));
         }
         Ok(())

@@ -9,6 +9,7 @@
 pub mod gltf;
 pub mod obj;
 pub mod ply;
+pub mod resume;
 
 use std::path::{Path, PathBuf};
 
@@ -28,6 +29,11 @@ pub struct ExportOptions {
     pub quiet: bool,
     /// Replace a `.bin` or `.mtl` beside the output that meshlight did not write.
     pub force: bool,
+    /// Make the export resumable, keeping its progress record in this folder (the job's): the file is
+    /// streamed under `.NAME.partial` beside the output, which an interruption leaves, and an export of
+    /// the same generation to the same output goes on after the meshes it had committed
+    /// ([`resume`]). Without it, an interrupted export leaves nothing.
+    pub resume: Option<PathBuf>,
 }
 
 /// What an export wrote.
@@ -42,13 +48,20 @@ pub struct ExportReport {
     pub triangles: u64,
     pub bytes: u64,
     pub warnings: Vec<String>,
+    /// Steps (mesh instances; PLY: passes over one) an interrupted export had committed, which this one
+    /// found written and did not write again.
+    pub resumed_units: u64,
 }
 
 impl ExportReport {
     /// The report as one line.
     pub fn text(&self) -> String {
+        let resumed = match self.resumed_units {
+            0 => String::new(),
+            n => format!(" (resumed: {n} steps were written before the interruption)"),
+        };
         format!(
-            "exported generation {} to {}: {} meshes, {} instances, {} vertices, {} triangles, {}\n",
+            "exported generation {} to {}: {} meshes, {} instances, {} vertices, {} triangles, {}{resumed}\n",
             self.generation,
             self.files.first().map_or(String::new(), |f| f.display().to_string()),
             self.meshes,
@@ -85,11 +98,22 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
     }
     let total: u64 = generation.meshes.iter().map(|m| m.file_bytes).sum();
     let progress = Progress::new("export", total, true, opts.quiet);
+    let resume = opts
+        .resume
+        .as_deref()
+        .map(|dir| resume::Resume::new(dir, store, generation, out));
+    let to = Target {
+        store,
+        generation,
+        out,
+        progress: &progress,
+        resume: resume.as_ref(),
+    };
     let mut report = match format {
-        Format::Glb => gltf::export(store, generation, out, true, &progress)?,
-        Format::Gltf => gltf::export(store, generation, out, false, &progress)?,
-        Format::Obj => obj::export(store, generation, out, &progress)?,
-        Format::Ply => ply::export(store, generation, out, &progress)?,
+        Format::Glb => gltf::export(&to, true)?,
+        Format::Gltf => gltf::export(&to, false)?,
+        Format::Obj => obj::export(&to)?,
+        Format::Ply => ply::export(&to)?,
     };
     progress.finish();
     report.generation = generation.id;
@@ -99,6 +123,16 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
         .map(|f| std::fs::metadata(f).map(|m| m.len()).at(f))
         .sum::<Result<u64>>()?;
     Ok(report)
+}
+
+/// What an exporter writes, where to, and how it reports progress.
+pub(crate) struct Target<'a> {
+    pub store: &'a Store,
+    pub generation: &'a crate::store::Generation,
+    pub out: &'a Path,
+    pub progress: &'a Progress,
+    /// Where the streamed file keeps its progress, when the export is resumable.
+    pub resume: Option<&'a resume::Resume>,
 }
 
 /// The file an export to `out` writes beside it: the `.bin` of a `.gltf`, the `.mtl` of an `.obj`.
@@ -163,11 +197,13 @@ pub(crate) fn check_disk(out: &Path, needed: u64) -> Result<()> {
 }
 
 /// A file written under a temporary name in the same directory and renamed into place by `commit`.
-/// Dropped without `commit`, or on SIGINT/SIGTERM, the temporary file is removed ([`scratch`]).
+/// Dropped without `commit`, or on SIGINT/SIGTERM, the temporary file is removed ([`scratch`]); a
+/// resumable one ([`OutFile::resumable`]) is kept, with its progress, for the next export to go on.
 pub struct OutFile {
     guard: Option<scratch::Guard>,
     dst: PathBuf,
     file: Option<std::io::BufWriter<std::fs::File>>,
+    partial: Option<resume::Partial>,
 }
 
 impl OutFile {
@@ -178,7 +214,38 @@ impl OutFile {
             guard: Some(guard),
             dst: dst.to_path_buf(),
             file: Some(std::io::BufWriter::with_capacity(1 << 20, f)),
+            partial: None,
         })
+    }
+
+    /// The file for `dst`, resumable when `resume` is given: of `units` steps in all, those a killed
+    /// export committed are in the file already ([`OutFile::start`]), and the writer goes on after them.
+    pub(crate) fn resumable(dst: &Path, resume: Option<&resume::Resume>, units: u64) -> Result<OutFile> {
+        let Some(r) = resume else {
+            return OutFile::create(dst);
+        };
+        let (partial, f) = resume::Partial::open(r, dst, units)?;
+        Ok(OutFile {
+            guard: None,
+            dst: dst.to_path_buf(),
+            file: Some(std::io::BufWriter::with_capacity(1 << 20, f)),
+            partial: Some(partial),
+        })
+    }
+
+    /// Where the writer starts: the steps already in the file and the exporter's state after them (the
+    /// default for a new file).
+    pub(crate) fn start(&self) -> resume::Checkpoint {
+        self.partial.as_ref().map(|p| p.start.clone()).unwrap_or_default()
+    }
+
+    /// Step `units` is written, with the exporter's state after it: a resumable file commits its progress
+    /// every sixteenth of the steps (flushed and synced first, so the record never runs ahead of the bytes).
+    pub(crate) fn done(&mut self, units: u64, state: serde_json::Value) -> Result<()> {
+        let (Some(p), Some(w)) = (self.partial.as_mut(), self.file.as_mut()) else {
+            return Ok(());
+        };
+        p.done(w, units, state)
     }
 
     /// The writer.
@@ -194,6 +261,10 @@ impl OutFile {
     /// Flush, fsync and rename into place.
     pub fn commit(mut self) -> Result<PathBuf> {
         let w = self.file.take().expect("OutFile committed twice");
+        if let Some(p) = self.partial.take() {
+            p.commit(w, &self.dst)?;
+            return Ok(self.dst.clone());
+        }
         let guard = self.guard.take().expect("OutFile committed twice");
         let tmp = guard.path().to_path_buf();
         let f = w.into_inner().map_err(|e| crate::Error::io(&tmp, e.into_error()))?;

@@ -20,7 +20,6 @@
 
 use std::collections::HashSet;
 use std::io::Write;
-use std::path::Path;
 
 use glam::{Mat4, Vec3};
 
@@ -28,8 +27,7 @@ use super::ply::{instances, normal_matrix, transform_normal};
 use super::{ExportReport, OutFile};
 use crate::error::{Error, IoContext, Result};
 use crate::scene::Material;
-use crate::store::{Generation, MeshReader, Store, UvOrigin};
-use crate::util::Progress;
+use crate::store::{MeshReader, UvOrigin};
 
 /// Names in use, for making object and material names unique.
 #[derive(Default)]
@@ -119,8 +117,20 @@ pub(crate) const HEADER: &str = "# written by meshlight\n";
 const OBJ_VERTEX_LINE_BYTES: u64 = 30;
 const OBJ_FACE_LINE_BYTES: u64 = 24;
 
+/// The first indices of the next object after one of `v` vertices (with texture coordinates, normals).
+fn advance(base: &mut [u64; 3], v: u64, uv: bool, nrm: bool) {
+    base[0] += v;
+    if uv {
+        base[1] += v;
+    }
+    if nrm {
+        base[2] += v;
+    }
+}
+
 /// Write `generation` of `store` to `out` (and the MTL file beside it).
-pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Progress) -> Result<ExportReport> {
+pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
+    let (store, generation, out, progress) = (to.store, to.generation, to.out, to.progress);
     let items = instances(store, generation)?;
     let mtl_path = out.with_extension("mtl");
     let mtl_name = mtl_path
@@ -153,18 +163,23 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
         names.push(n);
     }
 
-    let mut obj = OutFile::create(out)?;
-    obj.writer()
-        .write_all(format!("{HEADER}mtllib {mtl_name}\n").as_bytes())
-        .at(out)?;
+    let mut obj = OutFile::resumable(out, to.resume, items.len() as u64)?;
+    let start = obj.start();
+    if start.units == 0 {
+        obj.writer()
+            .write_all(format!("{HEADER}mtllib {mtl_name}\n").as_bytes())
+            .at(out)?;
+    }
+    report.resumed_units = start.units;
     let mut obj_names = Names::default();
     // Indices of the first vertex, texture coordinate and normal of the next object (1-based).
     let mut base = [1u64; 3];
-    let mut state: Option<u32> = None;
+    // The material of the last `usemtl` written: the one state a resumed export cannot tell from the
+    // metadata of the meshes before it, so its checkpoints record it.
+    let mut state: Option<u32> = serde_json::from_value(start.state.clone()).unwrap_or(None);
     let mut buf: Vec<u8> = Vec::with_capacity(1 << 20);
     let mut meshes = HashSet::new();
-    for it in &items {
-        let r = MeshReader::open(&it.path)?;
+    for (k, it) in items.iter().enumerate() {
         let scene_name = store
             .scene()
             .meshes
@@ -175,6 +190,17 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
         } else {
             scene_name
         });
+        let (uv, nrm) = (it.meta.has_uvs, it.meta.has_normals);
+        if (k as u64) < start.units {
+            // In the file already: only what the meshes after it build on.
+            advance(&mut base, it.meta.vertex_count, uv, nrm);
+            meshes.insert(it.mesh);
+            report.vertices += it.meta.vertex_count;
+            report.triangles += it.meta.triangle_count;
+            progress.inc(it.progress_bytes);
+            continue;
+        }
+        let r = MeshReader::open(&it.path)?;
         let w = obj.writer();
         w.write_all(format!("o {name}\n").as_bytes()).at(out)?;
         let identity = it.world == Mat4::IDENTITY;
@@ -190,7 +216,6 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
             }
             obj.writer().write_all(&buf).at(out)
         })?;
-        let (uv, nrm) = (it.meta.has_uvs, it.meta.has_normals);
         if uv {
             r.for_each_uv_chunk_as(UvOrigin::BottomLeft, |_, ts| {
                 buf.clear();
@@ -247,18 +272,12 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
             }
             obj.writer().write_all(&buf).at(out)
         })?;
-        let v = it.meta.vertex_count;
-        base[0] += v;
-        if uv {
-            base[1] += v;
-        }
-        if nrm {
-            base[2] += v;
-        }
+        advance(&mut base, it.meta.vertex_count, uv, nrm);
         meshes.insert(it.mesh);
-        report.vertices += v;
+        report.vertices += it.meta.vertex_count;
         report.triangles += it.meta.triangle_count;
         progress.inc(it.progress_bytes);
+        obj.done(k as u64 + 1, serde_json::json!(state))?;
     }
     report.files.push(obj.commit()?);
     report.files.push(mtl.commit()?);

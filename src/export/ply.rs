@@ -20,7 +20,6 @@ use glam::{Mat3, Mat4, Vec3};
 use super::{ExportReport, OutFile};
 use crate::error::{Error, IoContext, Result};
 use crate::store::{Generation, GeometryMeta, MeshReader, Store, UvOrigin};
-use crate::util::Progress;
 
 /// One mesh instance to write.
 pub(super) struct Instance {
@@ -80,7 +79,8 @@ pub(super) fn transform_normal(m: &Mat3, n: [f32; 3]) -> [f32; 3] {
 }
 
 /// Write `generation` of `store` to `out`.
-pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Progress) -> Result<ExportReport> {
+pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
+    let (store, generation, out, progress) = (to.store, to.generation, to.out, to.progress);
     let items = instances(store, generation)?;
     let mut report = ExportReport::default();
     let nonempty = || items.iter().filter(|i| i.meta.vertex_count > 0);
@@ -108,7 +108,11 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
 
     let stride = 12 + if normals { 12 } else { 0 } + if uvs { 8 } else { 0 };
     super::check_disk(out, vertices * stride + triangles * 13)?;
-    let mut f = OutFile::create(out)?;
+    // Steps: the vertices of each instance, then the faces of each.
+    let n = items.len() as u64;
+    let mut f = OutFile::resumable(out, to.resume, 2 * n)?;
+    let start = f.start().units;
+    report.resumed_units = start;
     let mut header = String::new();
     header.push_str("ply\nformat binary_little_endian 1.0\ncomment written by meshlight\n");
     header.push_str(&format!("element vertex {vertices}\n"));
@@ -121,16 +125,28 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
     }
     header.push_str(&format!("element face {triangles}\n"));
     header.push_str("property list uchar uint vertex_indices\nend_header\n");
-    f.writer().write_all(header.as_bytes()).at(out)?;
+    if start == 0 {
+        f.writer().write_all(header.as_bytes()).at(out)?;
+    }
 
     let mut buf: Vec<u8> = Vec::new();
-    for it in &items {
-        write_vertices(it, normals, uvs, &mut buf, &mut f, out)?;
+    for (k, it) in (0u64..).zip(&items) {
+        if k >= start {
+            write_vertices(it, normals, uvs, &mut buf, &mut f, out)?;
+            f.done(k + 1, serde_json::Value::Null)?;
+        }
         progress.inc(it.progress_bytes / 2);
     }
     let mut base = 0u32;
     let mut meshes = std::collections::HashSet::new();
-    for it in &items {
+    for (k, it) in (n..).zip(&items) {
+        meshes.insert(it.mesh);
+        if k < start {
+            // In the file already.
+            base = base.wrapping_add(it.meta.vertex_count as u32);
+            progress.inc(it.progress_bytes - it.progress_bytes / 2);
+            continue;
+        }
         let r = MeshReader::open(&it.path)?;
         r.for_each_triangle_chunk(|_, ts| {
             buf.clear();
@@ -144,8 +160,8 @@ pub fn export(store: &Store, generation: &Generation, out: &Path, progress: &Pro
         })?;
         // Checked above: the total vertex count fits the index type.
         base = base.wrapping_add(it.meta.vertex_count as u32);
-        meshes.insert(it.mesh);
         progress.inc(it.progress_bytes - it.progress_bytes / 2);
+        f.done(k + 1, serde_json::Value::Null)?;
     }
     report.files.push(f.commit()?);
     report.meshes = meshes.len() as u64;

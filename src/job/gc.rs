@@ -67,7 +67,8 @@ pub fn gc(job: &Path) -> Result<GcReport> {
         .map(|g| g.id)
         .filter(|id| !kept.contains(id))
         .collect();
-    let bytes_freed = store.retain_generations(&kept)?;
+    // An export interrupted and not resumed since (the last run finished another one) left its partial file.
+    let bytes_freed = store.retain_generations(&kept)? + crate::export::resume::discard(job)?;
     let pictures = job.join("pictures");
     for id in &removed {
         let mask = super::importance::mask_path(&pictures, *id);

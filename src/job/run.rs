@@ -566,6 +566,7 @@ fn export_once(ctx: &mut Ctx, latest: u32) -> Result<()> {
             generation: Some(latest),
             quiet: opts.quiet,
             force: false,
+            resume: Some(ctx.job.clone()),
         },
     )?;
     let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();

@@ -45,6 +45,7 @@ fn small_scene(dir: &Path, detail: u32) -> PathBuf {
             generation: None,
             quiet: true,
             force: false,
+            resume: None,
         },
     )
     .unwrap();
@@ -135,7 +136,7 @@ fn assert_no_temporaries(dirs: &[&Path]) {
     for d in dirs {
         for f in files_under(d) {
             assert!(
-                !f.contains(".tmp") && !f.contains(".importing"),
+                !f.contains(".tmp") && !f.contains(".importing") && !f.ends_with(".partial"),
                 "{}: left {f}",
                 d.display()
             );
@@ -522,10 +523,17 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
 fn many_spheres(dir: &Path, n: usize) -> PathBuf {
     use std::fmt::Write;
     let (rings, segments) = (10, 14);
-    let mut s = String::new();
+    // Runs of four spheres share a material, so that an export resumed inside a run must know the
+    // material in force (OBJ writes `usemtl` only where it changes).
+    std::fs::write(
+        dir.join("spheres.mtl"),
+        "newmtl red\nKd 0.8 0.1 0.1\n\nnewmtl grey\nKd 0.5 0.5 0.5\n",
+    )
+    .unwrap();
+    let mut s = String::from("mtllib spheres.mtl\n");
     let mut base = 1;
     for k in 0..n {
-        let _ = writeln!(s, "o sphere{k}");
+        let _ = writeln!(s, "o sphere{k}\nusemtl {}", ["red", "grey"][(k / 4) % 2]);
         let c = [(k % 8) as f32 * 2.5, (k / 8) as f32 * 2.5, 0.0];
         for r in 0..=rings {
             let th = std::f32::consts::PI * r as f32 / rings as f32;
@@ -628,6 +636,103 @@ fn a_stage_killed_midway_redoes_only_the_meshes_it_had_not_committed() {
         );
         assert_no_unlisted_files(&job.join("store"));
     }
+}
+
+/// Start `args` with the job pausing at `boundary`, wait until it says so, and kill it there.
+fn kill_at(args: &[String], boundary: &str) {
+    let mut child = spawn(args, Some(boundary));
+    let mut stderr = child.stderr.take().unwrap();
+    let mut seen = String::new();
+    while !seen.contains("paused at") {
+        let mut buf = [0u8; 256];
+        let k = std::io::Read::read(&mut stderr, &mut buf).unwrap();
+        assert!(k > 0, "the job ended before {boundary}: {seen}");
+        seen += &String::from_utf8_lossy(&buf[..k]);
+    }
+    kill9(&mut child);
+}
+
+#[test]
+fn an_export_killed_midway_writes_only_the_meshes_it_had_not_committed() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let n = 48;
+    let scene = many_spheres(dir.path(), n);
+    let job = dir.path().join("job");
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    let args = |out: &Path| -> Vec<String> {
+        let quick = ["--iterations", "2", "--width", "32", "--height", "24", "--quiet"];
+        let mut a = vec!["run".into(), s(&scene), s(out), "--job".into(), s(&job)];
+        a.extend(quick.map(String::from));
+        a
+    };
+    for ext in ["glb", "gltf", "obj", "ply"] {
+        // One job: a run to another output exports again and does nothing else.
+        let reference = dir.path().join(format!("ref.{ext}"));
+        finish(&args(&reference));
+        let out = dir.path().join(format!("out.{ext}"));
+        kill_at(&args(&out), "export-batch");
+        // The streamed file is left as `.NAME.partial` with its progress record in the job.
+        let streamed = if ext == "gltf" {
+            out.with_extension("bin")
+        } else {
+            out.clone()
+        };
+        let partial = meshlight::export::resume::partial_name(&streamed);
+        assert!(partial.is_file(), "{ext}: no {}", partial.display());
+        assert!(!out.exists(), "{ext}: the output exists before the export finished");
+        let record: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(job.join(meshlight::export::resume::RECORD)).unwrap()).unwrap();
+        let committed = record["checkpoint"]["units"].as_u64().unwrap();
+        let total = record["units_total"].as_u64().unwrap();
+        assert_eq!(total, if ext == "ply" { 2 * n as u64 } else { n as u64 }, "{ext}");
+        assert!(
+            (total / 16..total).contains(&committed),
+            "{ext}: {committed} of {total}"
+        );
+        // The resumed export writes only the steps after the checkpoint, and the same bytes.
+        let o = meshlight().args(args(&out)).arg("--json").output().unwrap();
+        assert!(o.status.success(), "{ext}: {}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["export"]["resumed_units"].as_u64(), Some(committed), "{ext}");
+        // Every task before the export was found done.
+        assert!(
+            v["reduce"].is_null() && v["predecimate"].is_null(),
+            "{ext}: {}",
+            v["resumed"]
+        );
+        // The same bytes, but for the name of the file beside it (`.bin`, `.mtl`) that a .gltf or .obj names.
+        let expected = String::from_utf8_lossy(&std::fs::read(&reference).unwrap()).replace("ref.", "out.");
+        let got = std::fs::read(&out).unwrap();
+        match ext {
+            "gltf" | "obj" => assert!(got == expected.as_bytes(), "{ext}: output differs"),
+            _ => assert!(got == std::fs::read(&reference).unwrap(), "{ext}: output differs"),
+        }
+        if ext == "gltf" {
+            assert!(std::fs::read(&streamed).unwrap() == std::fs::read(reference.with_extension("bin")).unwrap());
+        }
+        assert!(
+            !partial.exists() && !job.join(meshlight::export::resume::RECORD).exists(),
+            "{ext}"
+        );
+    }
+    // An export abandoned midway: `meshlight gc` removes its partial file and record.
+    let out = dir.path().join("abandoned.glb");
+    kill_at(&args(&out), "export-batch");
+    let partial = meshlight::export::resume::partial_name(&out);
+    assert!(partial.is_file());
+    let o = meshlight().arg("gc").arg(&job).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!partial.exists() && !job.join(meshlight::export::resume::RECORD).exists());
+    // A `.NAME.partial` that no record of the job names is a user's: refused, and left as it is.
+    let out = dir.path().join("mine.glb");
+    let theirs = meshlight::export::resume::partial_name(&out);
+    std::fs::write(&theirs, b"not ours").unwrap();
+    let o = meshlight().args(args(&out)).output().unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is not an export of this job in progress"));
+    assert_eq!(std::fs::read(&theirs).unwrap(), b"not ours");
+    assert!(!out.exists());
 }
 
 #[test]
