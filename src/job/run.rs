@@ -254,12 +254,13 @@ pub struct Ctx<'a> {
     pub report: JobReport,
 }
 
-/// A task of the job: a step whose result is one generation of the store.
+/// A task of the job: a step whose result is one generation of the store (or, for the export and the
+/// report, made from one).
 trait Task {
     /// The task's name: in the report's `resumed` list, and the boundary [`PAUSE_AT`] names.
     fn name(&self) -> String;
-    /// The generation holding the task's result, if the store has one with the task's key.
-    fn done(&self, store: &Store) -> Option<u32>;
+    /// The generation holding the task's result, if the job has it with the task's key.
+    fn done(&self, ctx: &Ctx) -> Option<u32>;
     /// Do the task: commit its generation, record its report, return the generation.
     fn run(&self, ctx: &mut Ctx) -> Result<u32>;
 }
@@ -267,7 +268,7 @@ trait Task {
 impl Ctx<'_> {
     /// The task's result: found in the store, or made now.
     fn step(&mut self, task: &dyn Task) -> Result<u32> {
-        let id = match task.done(&self.store) {
+        let id = match task.done(self) {
             Some(id) => {
                 self.report.resumed.push(task.name());
                 id
@@ -286,7 +287,8 @@ impl Task for Predecimate {
     fn name(&self) -> String {
         "predecimate".into()
     }
-    fn done(&self, store: &Store) -> Option<u32> {
+    fn done(&self, ctx: &Ctx) -> Option<u32> {
+        let store = &ctx.store;
         let key = StageParams::Predecimate(predecimate::params(store, &self.0).ok()?);
         params::find(store, Some(0), &key, params::same_key)
     }
@@ -308,9 +310,9 @@ impl Task for Importance {
     fn name(&self) -> String {
         format!("importance-g{}", self.on)
     }
-    fn done(&self, store: &Store) -> Option<u32> {
+    fn done(&self, ctx: &Ctx) -> Option<u32> {
         params::find(
-            store,
+            &ctx.store,
             Some(self.on),
             &StageParams::Importance(self.gather.clone()),
             params::same_key,
@@ -338,7 +340,8 @@ impl Task for Reduce {
             n => format!("refine-{n}"),
         }
     }
-    fn done(&self, store: &Store) -> Option<u32> {
+    fn done(&self, ctx: &Ctx) -> Option<u32> {
+        let store = &ctx.store;
         params::find(
             store,
             Some(0),
@@ -414,24 +417,9 @@ pub fn run(opts: &Options) -> Result<JobReport> {
         })?;
     }
     // The output, and the report's pictures of what was kept and why.
-    export_once(&mut ctx, latest)?;
-    checkpoint("export");
+    ctx.step(&Export(latest))?;
     if let Some(dir) = &opts.report {
-        let files = super::report::write_job_report(
-            dir,
-            &ctx.store,
-            latest,
-            &super::report::ReportOptions {
-                plan: &ctx.plan,
-                scene: &opts.scene,
-                out: &opts.out,
-                spp: opts.report_spp,
-                memory_limit: opts.memory_limit,
-                pictures: &ctx.pictures,
-            },
-        )?;
-        ctx.report.report = Some(files);
-        checkpoint("report");
+        ctx.step(&Report { shows: latest, dir })?;
     }
     let mut report = ctx.report;
     report.generation = latest;
@@ -544,42 +532,79 @@ fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
     Ok((ctx, lock))
 }
 
-/// Export `latest` to the output, unless `done.json` says it is there already.
-fn export_once(ctx: &mut Ctx, latest: u32) -> Result<()> {
-    let opts = ctx.opts;
-    let done_path = ctx.job.join("done.json");
-    let finished: Option<Done> = std::fs::read_to_string(&done_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
-    let out_bytes = std::fs::metadata(&opts.out).map(|m| m.len()).ok();
-    if finished
-        .as_ref()
-        .is_some_and(|d| d.out == opts.out && d.generation == latest && Some(d.bytes) == out_bytes)
-    {
-        ctx.report.resumed.push("export".into());
-        return Ok(());
+/// Write generation `.0` to the output; `done.json` marks it written.
+struct Export(u32);
+
+impl Task for Export {
+    fn name(&self) -> String {
+        "export".into()
     }
-    let r = export(
-        &ctx.store,
-        &opts.out,
-        &ExportOptions {
-            generation: Some(latest),
-            quiet: opts.quiet,
-            force: false,
-            resume: Some(ctx.job.clone()),
-        },
-    )?;
-    let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();
-    let done = Done {
-        out: opts.out.clone(),
-        generation: latest,
-        bytes,
-        chain: super::gc::chain(&ctx.store, latest),
-    };
-    let text = serde_json::to_string_pretty(&done).map_err(|e| Error::internal(e.to_string()))?;
-    write_atomic(&done_path, text.as_bytes())?;
-    ctx.report.export = Some(r);
-    Ok(())
+    fn done(&self, ctx: &Ctx) -> Option<u32> {
+        let opts = ctx.opts;
+        let finished: Done = serde_json::from_str(&std::fs::read_to_string(ctx.job.join("done.json")).ok()?).ok()?;
+        let out_bytes = std::fs::metadata(&opts.out).map(|m| m.len()).ok();
+        (finished.out == opts.out && finished.generation == self.0 && Some(finished.bytes) == out_bytes)
+            .then_some(self.0)
+    }
+    fn run(&self, ctx: &mut Ctx) -> Result<u32> {
+        let opts = ctx.opts;
+        let r = export(
+            &ctx.store,
+            &opts.out,
+            &ExportOptions {
+                generation: Some(self.0),
+                quiet: opts.quiet,
+                force: false,
+                // Resumable at mesh granularity: its progress is kept in the job.
+                resume: Some(ctx.job.clone()),
+            },
+        )?;
+        let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();
+        let done = Done {
+            out: opts.out.clone(),
+            generation: self.0,
+            bytes,
+            chain: super::gc::chain(&ctx.store, self.0),
+        };
+        let text = serde_json::to_string_pretty(&done).map_err(|e| Error::internal(e.to_string()))?;
+        write_atomic(&ctx.job.join("done.json"), text.as_bytes())?;
+        ctx.report.export = Some(r);
+        Ok(self.0)
+    }
+}
+
+/// The HTML report on generation `shows`: renders before and after, their difference, the importance
+/// pictures. Drawn on every run that asks for it (it is the run's account, not a result to reuse).
+struct Report<'a> {
+    shows: u32,
+    dir: &'a Path,
+}
+
+impl Task for Report<'_> {
+    fn name(&self) -> String {
+        "report".into()
+    }
+    fn done(&self, _: &Ctx) -> Option<u32> {
+        None
+    }
+    fn run(&self, ctx: &mut Ctx) -> Result<u32> {
+        let opts = ctx.opts;
+        let files = super::report::write_job_report(
+            self.dir,
+            &ctx.store,
+            self.shows,
+            &super::report::ReportOptions {
+                plan: &ctx.plan,
+                scene: &opts.scene,
+                out: &opts.out,
+                spp: opts.report_spp,
+                memory_limit: opts.memory_limit,
+                pictures: &ctx.pictures,
+            },
+        )?;
+        ctx.report.report = Some(files);
+        Ok(self.shows)
+    }
 }
 
 /// The pre-decimation's target: `r_init`, the final reduction unless `--proxy-reduction` fixes it
