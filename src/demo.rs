@@ -13,7 +13,7 @@ use crate::export::{export, ExportOptions};
 use crate::generate::{write_scene, Figure1Light, GenOptions, Recipe, DEFAULT_DETAIL};
 use crate::importance::Weights;
 use crate::job::reduce::Mode;
-use crate::job::run::{JobReport, Options};
+use crate::job::run::{JobReport, Options, Settings};
 use crate::store::Store;
 
 /// The demo's reduction.
@@ -148,22 +148,28 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             std::fs::remove_dir_all(&job_dir).at(&job_dir)?;
         }
         let report_dir = dir.join(format!("report-{name}"));
+        let w = Weights::default();
         let r = crate::job::run::run(&Options {
             scene: scene.clone(),
             out: out.clone(),
             job: Some(job_dir),
-            reduction: DEMO_REDUCTION,
-            proxy_reduction: None,
-            mode,
-            weights: Weights::default(),
-            iterations: 32,
-            passes: 0,
-            width: 400,
-            height: 300,
-            seed: 0,
-            max_depth: 16,
-            vertex_threshold: crate::job::predecimate::DEFAULT_VERTEX_THRESHOLD,
-            cull_invisible: false,
+            settings: Settings {
+                reduction: DEMO_REDUCTION,
+                proxy_reduction: None,
+                mode,
+                gamma: w.gamma,
+                lambda: w.lambda,
+                delta: w.delta,
+                budget_exponent: w.budget_exponent,
+                iterations: 32,
+                passes: 0,
+                width: 400,
+                height: 300,
+                seed: 0,
+                max_depth: 16,
+                vertex_threshold: crate::job::predecimate::DEFAULT_VERTEX_THRESHOLD,
+                cull_invisible: false,
+            },
             report: Some(report_dir.clone()),
             report_spp: 64,
             memory_limit,

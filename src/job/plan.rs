@@ -12,14 +12,23 @@ use serde::{Deserialize, Serialize};
 
 use super::reduce::Mode;
 use crate::error::{Error, IoContext, Result};
+use crate::importance::Weights;
 
-/// What decides the job's result.
+/// What decides the job's result: the scene's identity and the settings of the latest run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Plan {
     pub meshlight: String,
     pub scene: PathBuf,
     pub scene_bytes: u64,
     pub scene_modified_ns: u128,
+    #[serde(flatten)]
+    pub settings: Settings,
+}
+
+/// The options of a run that its results depend on: every task's key is made from them
+/// ([`super::params`]). The job's options hold them, and its plan records them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Settings {
     pub reduction: f64,
     /// `--proxy-reduction`; absent in plans written before it existed (the proxy followed `reduction`).
     #[serde(default)]
@@ -39,6 +48,25 @@ pub struct Plan {
     pub max_depth: u32,
     pub vertex_threshold: u64,
     pub cull_invisible: bool,
+}
+
+impl Settings {
+    /// `w` as the settings record it (the mode, not `w.shadows`, decides the shadow terms).
+    pub fn set_weights(&mut self, w: Weights) {
+        (self.gamma, self.lambda, self.delta) = (w.gamma, w.lambda, w.delta);
+        self.budget_exponent = w.budget_exponent;
+    }
+
+    /// The weights of the importance combination (the mode decides the shadow terms).
+    pub fn weights(&self) -> Weights {
+        Weights {
+            gamma: self.gamma,
+            lambda: self.lambda,
+            delta: self.delta,
+            shadows: true,
+            budget_exponent: self.budget_exponent,
+        }
+    }
 }
 
 /// The fields of the plan that the import depends on.
@@ -86,5 +114,27 @@ impl Plan {
                 )
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plan_keeps_its_flat_layout_and_reads_plans_from_before_the_later_fields() {
+        // A plan written before `proxy_reduction` and `budget_exponent` existed.
+        let old = r#"{"meshlight":"0.1.0","scene":"/s.glb","scene_bytes":7,"scene_modified_ns":9,
+            "reduction":0.9,"mode":"full","gamma":1.0,"lambda":2.0,"delta":3.0,"iterations":100,"passes":0,
+            "width":800,"height":600,"seed":0,"max_depth":16,"vertex_threshold":100,"cull_invisible":false}"#;
+        let p: Plan = serde_json::from_str(old).unwrap();
+        assert_eq!(p.settings.proxy_reduction, None);
+        assert_eq!(p.settings.budget_exponent, crate::budget::paper_exponent());
+        assert_eq!((p.settings.weights().lambda, p.settings.weights().delta), (2.0, 3.0));
+        // Written back, the settings sit flat beside the scene's identity, as before.
+        let v: serde_json::Value = serde_json::from_str(&p.json()).unwrap();
+        assert_eq!(v["reduction"], 0.9);
+        assert_eq!(v["scene_bytes"], 7);
+        assert!(v.get("settings").is_none());
     }
 }

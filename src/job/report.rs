@@ -46,11 +46,11 @@ fn render_generation(store: &Store, g: u32, opts: &ReportOptions) -> Result<Imag
     Ok(render(
         &scene,
         &RenderOptions {
-            width: opts.plan.width,
-            height: opts.plan.height,
+            width: opts.plan.settings.width,
+            height: opts.plan.settings.height,
             spp: opts.spp,
-            seed: opts.plan.seed,
-            max_depth: opts.plan.max_depth,
+            seed: opts.plan.settings.seed,
+            max_depth: opts.plan.settings.max_depth,
             ..Default::default()
         },
     ))
@@ -95,8 +95,8 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
                 &proxy,
                 &sums,
                 &p.weights,
-                opts.plan.width,
-                opts.plan.height,
+                opts.plan.settings.width,
+                opts.plan.settings.height,
             ))
         }
         _ => None,
@@ -162,13 +162,17 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
     let summary = vec![
         ("scene".to_string(), file_name(opts.scene)),
         ("output".to_string(), file_name(opts.out)),
-        ("mode".to_string(), plan.mode.name().to_string()),
-        ("reduction".to_string(), format!("{}", plan.reduction)),
+        ("mode".to_string(), plan.settings.mode.name().to_string()),
+        ("reduction".to_string(), format!("{}", plan.settings.reduction)),
         (
             "importance".to_string(),
             format!(
                 "{} iterations at {}x{}, seed {}, {} refinement passes",
-                plan.iterations, plan.width, plan.height, plan.seed, plan.passes
+                plan.settings.iterations,
+                plan.settings.width,
+                plan.settings.height,
+                plan.settings.seed,
+                plan.settings.passes
             ),
         ),
         ("vertices".to_string(), format!("{v0} -> {v1}")),
@@ -177,14 +181,17 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
             "renders".to_string(),
             format!(
                 "{} samples per pixel, seed {}, the original and the reduced scene",
-                opts.spp, plan.seed
+                opts.spp, plan.settings.seed
             ),
         ),
     ];
     crate::report::write(
         dir,
         &ReportInput {
-            title: format!("meshlight: {scene_name} reduced by {}%", plan.reduction * 100.0),
+            title: format!(
+                "meshlight: {scene_name} reduced by {}%",
+                plan.settings.reduction * 100.0
+            ),
             original: &original,
             reduced: &reduced,
             heatmap: heat.as_ref(),

@@ -24,14 +24,14 @@ use serde::{Deserialize, Serialize};
 
 use super::importance::{self as importance_stage, gather_with_pictures};
 use super::params::{self, StageParams};
-use super::plan::Plan;
+pub use super::plan::{Plan, Settings};
 use super::predecimate::{self, Target};
 use super::reduce::{self, Mode};
 use super::refine;
 use crate::budget::memory::estimate;
 use crate::error::{Error, IoContext, Result, Setting};
 use crate::export::{export, ExportOptions, ExportReport};
-use crate::importance::{GatherOptions, Weights};
+use crate::importance::GatherOptions;
 use crate::ingest::{import, ImportOptions, ImportReport};
 use crate::store::{Store, MANIFEST};
 
@@ -42,21 +42,11 @@ pub struct Options {
     pub out: PathBuf,
     /// Job directory (default: `OUT.job` beside OUT).
     pub job: Option<PathBuf>,
-    pub reduction: f64,
-    /// The pre-decimation's reduction `r_init` (ALGORITHM.md section 2); `None`: the final `reduction`,
-    /// the paper's choice. Fixing it makes the proxy and its importance independent of `--reduction`,
-    /// so a job run again with another reduction reuses them.
-    pub proxy_reduction: Option<f64>,
-    pub mode: Mode,
-    pub weights: Weights,
-    pub iterations: u32,
-    pub passes: u32,
-    pub width: u32,
-    pub height: u32,
-    pub seed: u64,
-    pub max_depth: u32,
-    pub vertex_threshold: u64,
-    pub cull_invisible: bool,
+    /// What the results depend on; `proxy_reduction` is the pre-decimation's reduction `r_init`
+    /// (ALGORITHM.md section 2), or `None` for the final `reduction` (the paper's choice): fixing it makes
+    /// the proxy and its importance independent of the reduction, so a run again with another reduction
+    /// reuses them.
+    pub settings: Settings,
     /// Write the HTML report here.
     pub report: Option<PathBuf>,
     /// Samples per pixel of the report's renders.
@@ -105,11 +95,11 @@ impl Options {
 
     fn gather(&self, masks: bool) -> GatherOptions {
         GatherOptions {
-            iterations: self.iterations,
-            width: self.width,
-            height: self.height,
-            seed: self.seed,
-            max_depth: self.max_depth,
+            iterations: self.settings.iterations,
+            width: self.settings.width,
+            height: self.settings.height,
+            seed: self.settings.seed,
+            max_depth: self.settings.max_depth,
             masks,
             ..Default::default()
         }
@@ -122,48 +112,34 @@ impl Options {
             scene,
             scene_bytes,
             scene_modified_ns,
-            reduction: self.reduction,
-            proxy_reduction: self.proxy_reduction,
-            mode: self.mode,
-            gamma: self.weights.gamma,
-            lambda: self.weights.lambda,
-            delta: self.weights.delta,
-            budget_exponent: self.weights.budget_exponent,
-            iterations: self.iterations,
-            passes: self.passes,
-            width: self.width,
-            height: self.height,
-            seed: self.seed,
-            max_depth: self.max_depth,
-            vertex_threshold: self.vertex_threshold,
-            cull_invisible: self.cull_invisible,
+            settings: self.settings.clone(),
         })
     }
 
     fn check(&self) -> Result<()> {
-        if !(0.0..1.0).contains(&self.reduction) {
+        if !(0.0..1.0).contains(&self.settings.reduction) {
             return Err(Error::invalid(
                 Setting::Reduction,
-                format!("must be in [0, 1), not {}", self.reduction),
+                format!("must be in [0, 1), not {}", self.settings.reduction),
             ));
         }
-        if let Some(r) = self.proxy_reduction.filter(|r| !(0.0..1.0).contains(r)) {
+        if let Some(r) = self.settings.proxy_reduction.filter(|r| !(0.0..1.0).contains(r)) {
             return Err(Error::invalid(
                 Setting::ProxyReduction,
                 format!("must be in [0, 1), not {r}"),
             ));
         }
         for (setting, value) in [
-            (Setting::Iterations, self.iterations),
-            (Setting::Width, self.width),
-            (Setting::Height, self.height),
+            (Setting::Iterations, self.settings.iterations),
+            (Setting::Width, self.settings.width),
+            (Setting::Height, self.settings.height),
             (Setting::ReportSamples, self.report_spp),
         ] {
             if value == 0 {
                 return Err(Error::invalid(setting, "must be at least 1"));
             }
         }
-        if self.mode == Mode::Geometric && self.passes > 0 {
+        if self.settings.mode == Mode::Geometric && self.settings.passes > 0 {
             return Err(Error::invalid(
                 Setting::Passes,
                 "the geometric mode gathers no importance, so refinement has nothing to refine",
@@ -371,15 +347,15 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     // The proxy: the scene reduced by quadric error alone, small enough to path trace in memory.
     let proxy = ctx.step(&Predecimate(predecimate::Options {
         target: proxy_target(&ctx.store, opts)?,
-        vertex_threshold: opts.vertex_threshold,
+        vertex_threshold: opts.settings.vertex_threshold,
         memory_limit: opts.memory_limit,
         quiet: opts.quiet,
     }))?;
     // Importance on the proxy, then the reduction it drives; each refinement pass gathers on the latest
     // reduction (it is the better proxy now) and reduces the originals again with the same parameters.
-    let needs_importance = opts.mode != Mode::Geometric;
+    let needs_importance = opts.settings.mode != Mode::Geometric;
     let mut latest = proxy;
-    for pass in 0..=opts.passes {
+    for pass in 0..=opts.settings.passes {
         let source = if needs_importance {
             Some(ctx.step(&Importance {
                 on: latest,
@@ -390,13 +366,13 @@ pub fn run(opts: &Options) -> Result<JobReport> {
         };
         let reduce_opts = if pass == 0 {
             reduce::Options {
-                target: Target::Reduction(opts.reduction),
-                mode: opts.mode,
-                weights: opts.weights,
+                target: Target::Reduction(opts.settings.reduction),
+                mode: opts.settings.mode,
+                weights: opts.settings.weights(),
                 source,
-                vertex_threshold: opts.vertex_threshold,
+                vertex_threshold: opts.settings.vertex_threshold,
                 min_vertices: 4,
-                cull_invisible: opts.cull_invisible,
+                cull_invisible: opts.settings.cull_invisible,
                 memory_limit: opts.memory_limit,
                 quiet: opts.quiet,
                 stage: "reduce".into(),
@@ -612,9 +588,9 @@ impl Task for Report<'_> {
 /// importance is gathered on the whole proxy at once.
 fn proxy_target(store: &Store, opts: &Options) -> Result<Target> {
     let g = store.generation(Some(0))?;
-    let reducible = predecimate::reducible_vertices(g, opts.vertex_threshold);
+    let reducible = predecimate::reducible_vertices(g, opts.settings.vertex_threshold);
     let fits = estimate::proxy_vertices_fitting(opts.memory_limit);
-    let r_init = opts.proxy_reduction.unwrap_or(opts.reduction);
+    let r_init = opts.settings.proxy_reduction.unwrap_or(opts.settings.reduction);
     let wanted = ((1.0 - r_init) * reducible as f64).ceil() as u64;
     Ok(if wanted > fits {
         Target::SceneVertices(fits)
@@ -672,15 +648,15 @@ fn check_meshes_fit(ctx: &Ctx) -> Result<()> {
     let (s, opts) = (&ctx.store, ctx.opts);
     let g0 = s.generation(Some(0))?;
     let proxy_reduction =
-        proxy_target(s, opts)?.reduction(predecimate::reducible_vertices(g0, opts.vertex_threshold))?;
+        proxy_target(s, opts)?.reduction(predecimate::reducible_vertices(g0, opts.settings.vertex_threshold))?;
     let keep = 1.0 - proxy_reduction;
     let mut over: Vec<(u64, u32)> = Vec::new();
     for e in g0
         .meshes
         .iter()
-        .filter(|e| predecimate::is_reducible(e, opts.vertex_threshold))
+        .filter(|e| predecimate::is_reducible(e, opts.settings.vertex_threshold))
     {
-        let source = (opts.mode != Mode::Geometric).then(|| {
+        let source = (opts.settings.mode != Mode::Geometric).then(|| {
             let v = (e.vertex_count as f64 * keep).ceil() as u64;
             (v, (e.triangle_count as f64 * keep).ceil() as u64)
         });

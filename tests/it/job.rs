@@ -591,16 +591,7 @@ fn a_stage_killed_midway_redoes_only_the_meshes_it_had_not_committed() {
     for stage in ["predecimate", "reduce"] {
         let (out, job, _) = paths(dir.path(), stage);
         let a = args(&out, &job);
-        let mut child = spawn(&a, Some(&format!("{stage}-batch")));
-        let mut stderr = child.stderr.take().unwrap();
-        let mut seen = String::new();
-        while !seen.contains("paused at") {
-            let mut buf = [0u8; 256];
-            let k = std::io::Read::read(&mut stderr, &mut buf).unwrap();
-            assert!(k > 0, "{stage}: the job ended before its first batch: {seen}");
-            seen += &String::from_utf8_lossy(&buf[..k]);
-        }
-        kill9(&mut child);
+        kill_at(&a, &format!("{stage}-batch"));
         // The store holds the stage's generation in progress: the first batch committed, the rest pending.
         let s = Store::open(&job.join("store")).unwrap();
         let g = s.manifest().generations.iter().find(|g| g.stage == stage).unwrap();
