@@ -429,19 +429,6 @@ impl Error {
             _ => None,
         }
     }
-
-    /// The message without the file it names (for a skipped mesh, listed under the file already).
-    pub fn message(&self) -> String {
-        match self {
-            Error::Input(InputError::Mesh { msg, .. }) => msg.clone(),
-            e => e.to_string(),
-        }
-    }
-
-    /// Whether this is an I/O error of the given kind (a missing file, say).
-    pub fn is_io(&self, kind: std::io::ErrorKind) -> bool {
-        matches!(self, Error::Io { source, .. } if source.kind() == kind)
-    }
 }
 
 /// Attach a path to an `std::io::Result`.

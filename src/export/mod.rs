@@ -196,6 +196,18 @@ pub(crate) fn check_disk(out: &Path, needed: u64) -> Result<()> {
     }
 }
 
+/// Write `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the directory).
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let mut f = OutFile::create(path)?;
+    f.writer().write_all(bytes).at(path)?;
+    f.commit()?;
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        crate::store::sync_dir(dir)?;
+    }
+    Ok(())
+}
+
 /// A file written under a temporary name in the same directory and renamed into place by `commit`.
 /// Dropped without `commit`, or on SIGINT/SIGTERM, the temporary file is removed ([`scratch`]); a
 /// resumable one ([`OutFile::resumable`]) is kept, with its progress, for the next export to go on.

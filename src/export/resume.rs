@@ -159,7 +159,7 @@ impl Partial {
             checkpoint: Checkpoint { units, bytes, state },
         };
         let text = serde_json::to_vec_pretty(&record).map_err(|e| Error::internal(e.to_string()))?;
-        crate::job::run::write_atomic(&self.record, &text)?;
+        super::write_atomic(&self.record, &text)?;
         self.last = units;
         crate::job::checkpoint("export-batch");
         Ok(())

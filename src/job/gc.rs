@@ -44,16 +44,12 @@ pub fn gc(job: &Path) -> Result<GcReport> {
         )));
     }
     let _lock = take_job_lock(job)?;
-    let done_path = job.join("done.json");
-    let done: Done = std::fs::read_to_string(&done_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .ok_or_else(|| {
-            Error::state(format!(
-                "{}: the job has not finished a run, so nothing tells which results to keep; run it first",
-                job.display()
-            ))
-        })?;
+    let done = Done::read(job).ok_or_else(|| {
+        Error::state(format!(
+            "{}: the job has not finished a run, so nothing tells which results to keep; run it first",
+            job.display()
+        ))
+    })?;
     let mut store = Store::open_for_write(&job.join("store"))?;
     // A `done.json` from before chains were recorded: the chain is found from the exported generation.
     let kept = match done.chain.is_empty() {

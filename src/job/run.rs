@@ -196,17 +196,7 @@ impl Options {
 
 pub use super::{checkpoint, PAUSE_AT};
 
-/// Write `bytes` to `path` atomically (temporary file, fsync, rename, fsync of the directory).
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let mut f = crate::export::OutFile::create(path)?;
-    f.writer().write_all(bytes).at(path)?;
-    f.commit()?;
-    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        crate::store::sync_dir(dir)?;
-    }
-    Ok(())
-}
+use crate::export::write_atomic;
 
 /// Marks the export done: the output and its size.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -217,6 +207,18 @@ pub(super) struct Done {
     /// The generations the exported one was made through, oldest first: what `gc` keeps.
     #[serde(default)]
     pub chain: Vec<u32>,
+}
+
+impl Done {
+    /// Where the job in `job` keeps it.
+    pub fn path(job: &Path) -> PathBuf {
+        job.join("done.json")
+    }
+
+    /// The job's record of its last export, if it finished one.
+    pub fn read(job: &Path) -> Option<Done> {
+        serde_json::from_str(&std::fs::read_to_string(Done::path(job)).ok()?).ok()
+    }
 }
 
 /// The context every task of a job works in, opened once per process: the options, the plan, the store
@@ -450,7 +452,7 @@ fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
     }
     let pictures = job.join("pictures");
     std::fs::create_dir_all(&pictures).at(&pictures)?;
-    crate::util::scratch::remove_stale_files(&job.join("done.json"));
+    crate::util::scratch::remove_stale_files(&Done::path(&job));
     crate::util::scratch::remove_stale_files(&opts.out);
     if let Some(dir) = &opts.report {
         for name in crate::report::FILES {
@@ -517,7 +519,7 @@ impl Task for Export {
     }
     fn done(&self, ctx: &Ctx) -> Option<u32> {
         let opts = ctx.opts;
-        let finished: Done = serde_json::from_str(&std::fs::read_to_string(ctx.job.join("done.json")).ok()?).ok()?;
+        let finished = Done::read(&ctx.job)?;
         let out_bytes = std::fs::metadata(&opts.out).map(|m| m.len()).ok();
         (finished.out == opts.out && finished.generation == self.0 && Some(finished.bytes) == out_bytes)
             .then_some(self.0)
@@ -543,7 +545,7 @@ impl Task for Export {
             chain: super::gc::chain(&ctx.store, self.0),
         };
         let text = serde_json::to_string_pretty(&done).map_err(|e| Error::internal(e.to_string()))?;
-        write_atomic(&ctx.job.join("done.json"), text.as_bytes())?;
+        write_atomic(&Done::path(&ctx.job), text.as_bytes())?;
         ctx.report.export = Some(r);
         Ok(self.0)
     }
