@@ -261,15 +261,17 @@ fn setup<'a, P: Priority + ?Sized>(
     let mut face_src: Vec<u32> = Vec::with_capacity(mesh.triangle_count());
     let mut merged = 0usize;
     // Without attributes a duplicate is a vertex at the same position: the merge is the weld, and
-    // the merged mesh has one vertex per position, so its weld is the identity.
-    let position_only = mesh.normals().is_none() && mesh.uvs().is_none();
+    // the merged mesh has one vertex per position, so its weld is the identity. A flat-shaded mesh's
+    // normals are the geometry's ([`Mesh::flat_shaded`]): they do not split its vertices.
+    let normals = if mesh.flat_shaded() { None } else { mesh.normals() };
+    let position_only = normals.is_none() && mesh.uvs().is_none();
     let mut welded = false;
     if opts.merge_duplicates {
         let dup = if position_only {
             welded = true;
             weld::position_remap(pos, mesh.triangles())
         } else {
-            weld::duplicate_remap(pos, mesh.normals(), mesh.uvs(), mesh.triangles())
+            weld::duplicate_remap(pos, normals, mesh.uvs(), mesh.triangles())
         };
         for (v, &d) in dup.iter().enumerate() {
             if d != v as u32 {

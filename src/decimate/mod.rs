@@ -6,7 +6,10 @@
 //! attributes. The engine ([`simplify`]) runs in named phases over flat arrays:
 //!
 //! 1. **merge duplicates**: vertices whose position, normal and uv are all bit-identical become one
-//!    (recorded as the first pairs of the history), so that such splits are not mistaken for seams;
+//!    (recorded as the first pairs of the history), so that such splits are not mistaken for seams; in a
+//!    flat-shaded mesh ([`crate::mesh::Mesh::flat_shaded`]) the normals are left out of the comparison
+//!    (they are the faces' own, recomputed by whoever renders the result), so that its vertices, split
+//!    once per face, weld into a mesh that can be reduced;
 //! 2. **topology** ([`crate::mesh::Topology`]): position welding, vertex-to-face lists, vertex kinds;
 //! 3. **quadrics**: area-weighted face planes per topological vertex plus constraint planes along open
 //!    edges;

@@ -530,3 +530,228 @@ proptest! {
         check_result(&m, &s, target);
     }
 }
+
+/// `m` split at every corner, each corner with its face's normal: flat shading as Blender's default
+/// primitives and many CAD exports write it.
+fn flat_shaded(m: &Mesh) -> Mesh {
+    let (mut p, mut n, mut t) = (Vec::new(), Vec::new(), Vec::new());
+    for tri in m.triangles() {
+        let c = tri.map(|v| glam::Vec3::from(m.positions()[v as usize]));
+        let fnormal = (c[1] - c[0]).cross(c[2] - c[0]).normalize_or_zero().to_array();
+        let base = p.len() as u32;
+        for q in c {
+            p.push(q.to_array());
+            n.push(fnormal);
+        }
+        t.push([base, base + 1, base + 2]);
+    }
+    Mesh::new(m.name(), p, Some(n), None, t).unwrap()
+}
+
+/// `m` with area-weighted vertex normals, one vertex per position.
+fn smooth_shaded(m: &Mesh) -> Mesh {
+    let mut n = vec![glam::Vec3::ZERO; m.vertex_count()];
+    for tri in m.triangles() {
+        let c = tri.map(|v| glam::Vec3::from(m.positions()[v as usize]));
+        let a = (c[1] - c[0]).cross(c[2] - c[0]);
+        for &v in tri {
+            n[v as usize] += a;
+        }
+    }
+    let n = n.iter().map(|x| x.normalize_or_zero().to_array()).collect();
+    Mesh::new(m.name(), m.positions().to_vec(), Some(n), None, m.triangles().to_vec()).unwrap()
+}
+
+/// `m` (welded, one vertex per position) with its normals split along creases, the edges whose faces
+/// meet at more than `angle_deg`: hard edges as CAD and Blender's auto smooth write them. The corners
+/// of a position that are joined through smooth edges share one vertex with their faces' mean normal.
+fn crease_shaded(m: &Mesh, angle_deg: f32) -> Mesh {
+    let tris = m.triangles();
+    let face_n: Vec<glam::Vec3> = tris
+        .iter()
+        .map(|t| {
+            let c = t.map(|v| glam::Vec3::from(m.positions()[v as usize]));
+            (c[1] - c[0]).cross(c[2] - c[0])
+        })
+        .collect();
+    // Union-find over corners (3f + k).
+    let mut parent: Vec<usize> = (0..3 * tris.len()).collect();
+    fn find(p: &mut [usize], mut x: usize) -> usize {
+        while p[x] != x {
+            p[x] = p[p[x]];
+            x = p[x];
+        }
+        x
+    }
+    let mut edges: HashMap<(u32, u32), (usize, usize)> = HashMap::new();
+    for (f, t) in tris.iter().enumerate() {
+        for k in 0..3 {
+            edges.insert((t[k], t[(k + 1) % 3]), (f, k));
+        }
+    }
+    let cos_limit = angle_deg.to_radians().cos();
+    for (f, t) in tris.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            let Some(&(g, j)) = edges.get(&(b, a)) else { continue };
+            if face_n[f].normalize_or_zero().dot(face_n[g].normalize_or_zero()) < cos_limit {
+                continue;
+            }
+            // Corner a of f is corner (j + 1) of g; corner b of f is corner j of g.
+            for (x, y) in [(3 * f + k, 3 * g + (j + 1) % 3), (3 * f + (k + 1) % 3, 3 * g + j)] {
+                let (rx, ry) = (find(&mut parent, x), find(&mut parent, y));
+                parent[rx.max(ry)] = rx.min(ry);
+            }
+        }
+    }
+    let mut id: HashMap<usize, u32> = HashMap::new();
+    let (mut p, mut n, mut out) = (Vec::new(), Vec::<glam::Vec3>::new(), Vec::new());
+    for (f, t) in tris.iter().enumerate() {
+        let mut o = [0u32; 3];
+        for k in 0..3 {
+            let r = find(&mut parent, 3 * f + k);
+            let v = *id.entry(r).or_insert_with(|| {
+                p.push(m.positions()[t[k] as usize]);
+                n.push(glam::Vec3::ZERO);
+                (p.len() - 1) as u32
+            });
+            n[v as usize] += face_n[f];
+            o[k] = v;
+        }
+        out.push(o);
+    }
+    let n = n.iter().map(|x| x.normalize_or_zero().to_array()).collect();
+    Mesh::new(m.name(), p, Some(n), None, out).unwrap()
+}
+
+/// Distance from `q` to triangle `abc`.
+fn point_triangle(q: glam::DVec3, a: glam::DVec3, b: glam::DVec3, c: glam::DVec3) -> f64 {
+    let n = (b - a).cross(c - a);
+    let inside = [(a, b), (b, c), (c, a)]
+        .iter()
+        .all(|&(u, v)| (v - u).cross(q - u).dot(n) >= 0.0);
+    if inside && n.length_squared() > 0.0 {
+        return ((q - a).dot(n) / n.length()).abs();
+    }
+    [(a, b), (b, c), (c, a)]
+        .iter()
+        .map(|&(u, v)| {
+            let e = v - u;
+            let s = if e.length_squared() > 0.0 {
+                ((q - u).dot(e) / e.length_squared()).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (q - (u + s * e)).length()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Mean symmetric surface distance between `a` and `b`, sampled at vertices and face centroids,
+/// relative to `a`'s bounding-box diagonal (brute force: for test meshes only).
+fn surface_error(a: &Mesh, b: &Mesh) -> f64 {
+    let pts = |m: &Mesh| -> Vec<glam::DVec3> {
+        let p = |v: u32| glam::Vec3::from(m.positions()[v as usize]).as_dvec3();
+        let mut s: Vec<glam::DVec3> = (0..m.vertex_count() as u32).map(p).collect();
+        s.extend(m.triangles().iter().map(|t| (p(t[0]) + p(t[1]) + p(t[2])) / 3.0));
+        s
+    };
+    let one_way = |from: &Mesh, to: &Mesh| -> f64 {
+        let tp = |v: u32| glam::Vec3::from(to.positions()[v as usize]).as_dvec3();
+        let samples = pts(from);
+        let sum: f64 = samples
+            .iter()
+            .map(|&q| {
+                to.triangles()
+                    .iter()
+                    .map(|t| point_triangle(q, tp(t[0]), tp(t[1]), tp(t[2])))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .sum();
+        sum / samples.len() as f64
+    };
+    let (lo, hi) = a.bounds();
+    let diag = (glam::Vec3::from(hi) - glam::Vec3::from(lo)).length() as f64;
+    (one_way(a, b) + one_way(b, a)) / 2.0 / diag
+}
+
+/// The fandisk of tests/data (Hoppe et al.'s CAD part: flat patches and sharp creases).
+fn fandisk() -> Mesh {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/fandisk.obj")).unwrap();
+    let (mut p, mut t) = (Vec::new(), Vec::new());
+    for line in text.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        match w.first() {
+            Some(&"v") => p.push([w[1].parse().unwrap(), w[2].parse().unwrap(), w[3].parse().unwrap()]),
+            Some(&"f") => t.push([1, 2, 3].map(|k| w[k].parse::<u32>().unwrap() - 1)),
+            _ => {}
+        }
+    }
+    mesh(p, t)
+}
+
+#[test]
+fn flat_shading_is_recognised_only_where_normals_are_the_faces() {
+    let ico = icosphere(2, 0.0, 1);
+    assert!(flat_shaded(&ico).flat_shaded());
+    let mut tilted = flat_shaded(&ico).into_parts();
+    tilted.1.as_mut().unwrap()[5] = [0.0, 0.0, 1.0];
+    assert!(!Mesh::new("t", tilted.0, tilted.1, None, tilted.3)
+        .unwrap()
+        .flat_shaded());
+    assert!(!smooth_shaded(&ico).flat_shaded());
+    assert!(!ico.flat_shaded(), "no normals");
+    // Auto smooth at 30 degrees smooths an icosphere (its faces meet at about 14 degrees).
+    assert!(!crease_shaded(&ico, 30.0).flat_shaded());
+    // ... and at 5 degrees splits every edge, which is flat shading again.
+    assert!(crease_shaded(&ico, 5.0).flat_shaded());
+}
+
+/// Issue 13: a flat-shaded mesh (every position split once per face) had no vertex the decimator could
+/// move, and stayed as it was (`no-legal-collapse`); one with hard edges must also reach its target.
+#[test]
+fn flat_shaded_and_hard_edged_meshes_reduce_to_their_target_with_the_smooth_error() {
+    for (name, m) in [("icosphere", icosphere(3, 0.05, 7)), ("fandisk", fandisk())] {
+        let smooth = smooth_shaded(&m);
+        for target in [m.vertex_count() / 10, m.vertex_count() / 40] {
+            let s = simplify(&smooth, target, &mut QuadricPriority);
+            assert_eq!(s.report.stop, StopReason::TargetReached, "{name} smooth");
+            let smooth_error = surface_error(&m, &s.mesh);
+            // The noisy icosphere has random creases at 30 degrees whose corners must stay; the fandisk's
+            // are its real ones.
+            let mut inputs = vec![("flat", flat_shaded(&m))];
+            if name == "fandisk" {
+                inputs.push(("creased", crease_shaded(&m, 30.0)));
+            }
+            for (shading, input) in inputs {
+                let r = simplify(&input, target, &mut QuadricPriority);
+                check_result(&input, &r, target);
+                let v = r.mesh.vertex_count();
+                assert!(
+                    v <= target * 11 / 10,
+                    "{name} {shading}: {v} vertices for a target of {target} ({:?})",
+                    r.report.stop
+                );
+                let error = surface_error(&m, &r.mesh);
+                eprintln!("{name} {shading} at {target}: {v} vertices, error {error:.3e}, smooth {smooth_error:.3e}");
+                // Creases are kept (their vertices slide only along them), which may cost error.
+                assert!(
+                    shading == "creased" || error <= 1.5 * smooth_error,
+                    "{name} {shading} at {target}: error {error:.3e}, smooth {smooth_error:.3e}"
+                );
+                // Flat in, flat out: the normals are left for the renderer to compute from the faces.
+                assert_eq!(r.mesh.normals().is_none(), shading == "flat", "{name} {shading}");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_planar_mesh_keeps_its_normals() {
+    let g = grid(6, 6, 0.0, 1);
+    let (p, _, _, t) = g.clone().into_parts();
+    let up = Mesh::new("floor", p, Some(vec![[0.0, 0.0, 1.0]; 49]), None, t).unwrap();
+    assert!(!up.flat_shaded(), "its normals split no position");
+    let s = simplify(&up, 10, &mut QuadricPriority);
+    assert_eq!(s.mesh.normals().map(|n| n.len()), Some(s.mesh.vertex_count()));
+}

@@ -149,11 +149,50 @@ impl Mesh {
         (self.positions, self.normals, self.uvs, self.triangles)
     }
 
+    /// Whether the mesh is flat-shaded: it has normals, at every corner of every face with an area the
+    /// normal is the face's own (within [`FLAT_NORMAL_COS`]), and they split some position into vertices
+    /// of different normals, as Blender's default primitives and many CAD exports write them, one vertex
+    /// per face corner. (A planar mesh whose normals split nothing is not: its normals are kept.)
+    ///
+    /// Such normals carry nothing but the geometry, and they split every position into as many vertices
+    /// as it has faces, which leaves a decimator no vertex it may move. So the decimator welds a
+    /// flat-shaded mesh without its normals (wedges differ only where the texture coordinates do) and
+    /// the reduced mesh has no normals: glTF 2.0 (section 3.7.2.1) has the renderer compute flat normals
+    /// then, as do OBJ and PLY readers, and meshlight's tracer shades with the face normal. Face normals
+    /// are thus the one attribute a reduction recomputes rather than keeps.
+    pub fn flat_shaded(&self) -> bool {
+        let Some(normals) = &self.normals else {
+            return false;
+        };
+        let mut faces = 0usize;
+        for t in &self.triangles {
+            let p = |k: usize| glam::Vec3::from(self.positions[t[k] as usize]);
+            let Some(n) = (p(1) - p(0)).cross(p(2) - p(0)).try_normalize() else {
+                continue;
+            };
+            for &v in t {
+                let c = glam::Vec3::from(normals[v as usize]);
+                let len = c.length();
+                if !(len > 0.0 && c.dot(n) >= FLAT_NORMAL_COS * len) {
+                    return false;
+                }
+            }
+            faces += 1;
+        }
+        faces > 0
+            && weld::position_remap(&self.positions, &self.triangles)
+                .iter()
+                .enumerate()
+                .any(|(v, &r)| r as usize != v && normals[v] != normals[r as usize])
+    }
+
     /// The sub-mesh of the vertices in `survivors` (strictly increasing original vertex ids) and the given
     /// triangles, written in original vertex ids and renumbered here. Vertex `i` of the result is
-    /// `survivors[i]` with its exact attributes. Used by the decimator and by history replay, so that
-    /// both produce the same compact layout.
+    /// `survivors[i]` with its exact attributes, except that a flat-shaded mesh ([`Mesh::flat_shaded`])
+    /// gives a mesh without normals. Used by the decimator and by history replay, so that both produce the
+    /// same compact layout.
     pub(crate) fn compact(&self, survivors: &[u32], triangles: &[[u32; 3]]) -> Mesh {
+        let flat = self.flat_shaded();
         let mut index = vec![u32::MAX; self.positions.len()];
         for (i, &v) in survivors.iter().enumerate() {
             index[v as usize] = i as u32;
@@ -162,7 +201,7 @@ impl Mesh {
         Mesh {
             name: self.name.clone(),
             positions: pick3(&self.positions),
-            normals: self.normals.as_deref().map(pick3),
+            normals: if flat { None } else { self.normals.as_deref().map(pick3) },
             uvs: self
                 .uvs
                 .as_deref()
@@ -190,6 +229,12 @@ impl Mesh {
         (lo, hi)
     }
 }
+
+/// How close to its face's normal a corner normal must be for [`Mesh::flat_shaded`]: cos 2.5 degrees,
+/// loose enough for normals written with 6 decimals or quantized to 8 bits (KHR_mesh_quantization),
+/// tight enough that a smooth-shaded curved surface (whose vertex normals average several faces) is not
+/// taken for flat.
+pub const FLAT_NORMAL_COS: f32 = 0.999;
 
 /// The primitives (material ranges) of a mesh after some of its triangles were dropped with the order of
 /// the rest kept: `triangle_source[i]` is the original index of output triangle `i` (increasing).
