@@ -22,11 +22,15 @@
 
 use serde::Serialize;
 
-/// One reducible mesh: its vertex count and its budget importance `B(M)`.
+/// One reducible mesh: its vertex count, its budget importance `B(M)`, and the fewest vertices it can be
+/// reduced to (0 when not known): what legal collapses cannot take it below, e.g. a mesh with locked
+/// seam corners or non-manifold parts. A mesh is never budgeted below its floor, and what it cannot
+/// give up is shared out of the others' budgets (the same water-filling as the caps).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MeshDemand {
     pub vertices: u64,
     pub importance: f64,
+    pub floor: u64,
 }
 
 /// Options of the split.
@@ -72,6 +76,9 @@ pub struct Budgets {
     pub total: u64,
     /// Why the total differs from the target, when it does.
     pub note: Option<String>,
+    /// Per mesh: whether its budget is its own floor ([`MeshDemand::floor`], above `min_vertices`),
+    /// i.e. it cannot give up what its share would have taken.
+    pub at_floor: Vec<bool>,
 }
 
 /// The weight a mesh's share is proportional to: `B^a V^(1-a)`, of `B` and `V` as fractions of their sums
@@ -105,7 +112,7 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
     let w = weights(meshes, opts.exponent);
     let mut targets = vec![0u64; n];
     let mut fixed = vec![false; n];
-    let floor = |m: &MeshDemand| opts.min_vertices.min(m.vertices);
+    let floor = |m: &MeshDemand| opts.min_vertices.max(m.floor).min(m.vertices);
     // What cannot take part in the proportional split: invisible meshes (floor or culled).
     let mut left = target as f64;
     for (i, m) in meshes.iter().enumerate() {
@@ -119,6 +126,7 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
     // is capped there, one whose share is under the floor is raised to it, and the rest is split again
     // among the others, until no share moves.
     let mut shares = vec![0f64; n];
+    let mut at_floor = vec![false; n];
     loop {
         let sum_b: f64 = (0..n).filter(|&i| !fixed[i]).map(|i| w[i]).sum();
         if sum_b <= 0.0 {
@@ -143,6 +151,7 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
         for i in 0..n {
             if !fixed[i] && shares[i] < floor(&meshes[i]) as f64 {
                 fixed[i] = true;
+                at_floor[i] = meshes[i].floor > opts.min_vertices;
                 targets[i] = floor(&meshes[i]);
                 left -= targets[i] as f64;
                 changed = true;
@@ -175,7 +184,8 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
     let note = (total != target).then(|| {
         if total > target {
             format!(
-                "the floor of {} vertices per mesh needs {total} vertices, more than the target {target}",
+                "the floors (at least {} vertices per mesh, and what meshes that cannot be reduced further \
+                 keep) need {total} vertices, more than the target {target}",
                 opts.min_vertices
             )
         } else {
@@ -187,6 +197,7 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
         requested: target,
         total,
         note,
+        at_floor,
     }
 }
 
@@ -195,7 +206,11 @@ mod tests {
     use super::*;
 
     fn d(vertices: u64, importance: f64) -> MeshDemand {
-        MeshDemand { vertices, importance }
+        MeshDemand {
+            vertices,
+            importance,
+            floor: 0,
+        }
     }
 
     fn paper() -> BudgetOptions {
@@ -203,6 +218,43 @@ mod tests {
             exponent: PAPER_BUDGET_EXPONENT,
             ..Default::default()
         }
+    }
+
+    /// Issue 13: a mesh that cannot be reduced below its floor gets the floor, says so, and the others
+    /// share what it could not give up, so the scene still meets its target.
+    #[test]
+    fn a_mesh_at_its_floor_is_paid_for_by_the_others() {
+        let stuck = MeshDemand {
+            floor: 300,
+            ..d(1000, 1.0)
+        };
+        let b = split(&[stuck, d(1000, 1.0), d(1000, 2.0)], 600, &paper());
+        // Without the floor: 150, 150, 300. With it: 300, and 300 split 1 : 2.
+        assert_eq!(b.targets, vec![300, 100, 200]);
+        assert_eq!(b.at_floor, vec![true, false, false]);
+        assert_eq!(b.total, 600);
+        // A floor below the share changes nothing and is not reported.
+        let low = MeshDemand {
+            floor: 100,
+            ..d(1000, 1.0)
+        };
+        let b = split(&[low, d(1000, 1.0), d(1000, 2.0)], 600, &paper());
+        assert_eq!(b.targets, vec![150, 150, 300]);
+        assert_eq!(b.at_floor, vec![false; 3]);
+        // Floors that need more than the target: every mesh at its floor, and a note.
+        let b = split(
+            &[
+                stuck,
+                MeshDemand {
+                    floor: 400,
+                    ..d(1000, 1.0)
+                },
+            ],
+            600,
+            &paper(),
+        );
+        assert_eq!(b.targets, vec![300, 400]);
+        assert!(b.note.is_some_and(|n| n.contains("floors")));
     }
 
     #[test]

@@ -107,6 +107,19 @@ fn list_failed(meshes: &[meshlight::job::pass::MeshReport]) -> u8 {
     partial(any)
 }
 
+/// Warn on stderr of the meshes a reduction left above their budget (not a failure: the mesh is as
+/// small as its topology allows, and the others' budgets took what it could not give up).
+fn warn_short(meshes: &[meshlight::job::pass::MeshReport], quiet: bool) {
+    if quiet {
+        return;
+    }
+    for m in meshes {
+        if let Some(why) = &m.short_of_budget {
+            eprintln!("meshlight: warning: mesh '{}' kept {why}", m.name);
+        }
+    }
+}
+
 /// List the meshes the tracer left out on stderr; the exit code: 1 if there are any.
 fn list_skipped(skipped: &[meshlight::trace::SkippedMesh]) -> u8 {
     for m in skipped {
@@ -265,6 +278,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             };
             let r = reduce::run(&mut Store::open_for_write(store)?, &opts)?;
             print_report(g.json, &r, || r.text())?;
+            warn_short(&r.meshes, g.quiet);
             Ok(list_failed(&r.meshes))
         }
         Command::Refine { store, passes, gather } => {
@@ -276,6 +290,9 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             };
             let r = refine::run(&mut Store::open_for_write(store)?, &opts)?;
             print_report(g.json, &r, || r.iter().map(|p| p.reduce.text()).collect())?;
+            for p in &r {
+                warn_short(&p.reduce.meshes, g.quiet);
+            }
             let failed = r.iter().map(|p| list_failed(&p.reduce.meshes)).max().unwrap_or(0);
             let skipped = r
                 .iter()
@@ -328,6 +345,9 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             let r = meshlight::job::run::run(&opts)?;
             print_report(g.json, &r, || r.text())?;
             let skipped = r.importance.iter().map(|i| list_skipped(&i.skipped)).max().unwrap_or(0);
+            for x in r.reduce.iter().chain(&r.refine) {
+                warn_short(&x.meshes, g.quiet);
+            }
             let failed = r.reduce.iter().chain(&r.refine).map(|x| list_failed(&x.meshes)).max();
             Ok(skipped.max(failed.unwrap_or(0)))
         }

@@ -375,36 +375,7 @@ pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &m
     // Key resolution (see [`EARLY_SHIFT`]): coarse for the first collapses, finer for the last ones,
     // exact for a priority that reads the ring (its cost scale is its own).
     let (early, late) = if e.fast { (EARLY_SHIFT, LATE_SHIFT) } else { (0, 0) };
-    let to_go = e.vertices.saturating_sub(target);
-    let switch_at = e.vertices - (to_go as f64 * EARLY_FRACTION) as usize;
-    let mut late_keys = early == late;
-    {
-        let vs = &e.vs;
-        e.queue.rekey(early, |v| vs[v as usize].best_cost);
-    }
-    let stop = loop {
-        if !late_keys && e.vertices <= switch_at {
-            late_keys = true;
-            let vs = &e.vs;
-            e.queue.rekey(late, |v| vs[v as usize].best_cost);
-        }
-        if e.vertices <= target {
-            break StopReason::TargetReached;
-        }
-        let Some(a) = e.queue.peek() else {
-            if e.rescan() {
-                continue;
-            }
-            break StopReason::NoLegalCollapse;
-        };
-        // The collapse reads both quadrics; fetch them while the check walks the fans.
-        let b = e.vs[a as usize].target;
-        if e.plan_for == (a, b, e.collapses) || e.check(a, b) {
-            e.collapse(a, b);
-        } else {
-            e.evaluate_full(a);
-        }
-    };
+    let stop = e.collapse_to(target, early, late);
 
     // Phase: compact.
     let survivors = e.history.survivors();
@@ -418,7 +389,7 @@ pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &m
         }
     }
     let out = mesh.compact(&survivors, &out_tris);
-    let report = Report {
+    let mut report = Report {
         vertices: out.vertex_count(),
         triangles: out.triangle_count(),
         collapses: e.collapses,
@@ -428,7 +399,16 @@ pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &m
         last_cost: e.last_cost,
         stop,
         kinds,
+        floor: (stop == StopReason::NoLegalCollapse).then_some(out.vertex_count()),
     };
+    // Phase (optional): go on to the floor, for the budgets of a later reduction; the result and its
+    // report are already taken, so only the count is kept.
+    if stop == StopReason::TargetReached && opts.find_floor {
+        let history = e.history.clone();
+        e.collapse_to(0, late, late);
+        e.history = history;
+        report.floor = Some(e.vertices);
+    }
     Simplified {
         mesh: out,
         history: e.history,
@@ -448,6 +428,42 @@ pub(super) fn legal(mesh: &Mesh, a: u32, b: u32) -> bool {
 impl<P: Priority + ?Sized> Engine<'_, P> {
     /// The quadric error of moving `v` onto `b`: plain, or the weighted mean ([`Options::mean_error`]).
     #[inline(always)]
+    /// Collapse the cheapest legal candidates until at most `target` vertices are left or no legal
+    /// collapse is, with bucket keys of `early` bits for the first [`EARLY_FRACTION`] of the collapses
+    /// to go and `late` bits for the rest.
+    fn collapse_to(&mut self, target: usize, early: u32, late: u32) -> StopReason {
+        let to_go = self.vertices.saturating_sub(target);
+        let switch_at = self.vertices - (to_go as f64 * EARLY_FRACTION) as usize;
+        let mut late_keys = early == late;
+        {
+            let vs = &self.vs;
+            self.queue.rekey(early, |v| vs[v as usize].best_cost);
+        }
+        loop {
+            if !late_keys && self.vertices <= switch_at {
+                late_keys = true;
+                let vs = &self.vs;
+                self.queue.rekey(late, |v| vs[v as usize].best_cost);
+            }
+            if self.vertices <= target {
+                return StopReason::TargetReached;
+            }
+            let Some(a) = self.queue.peek() else {
+                if self.rescan() {
+                    continue;
+                }
+                return StopReason::NoLegalCollapse;
+            };
+            // The collapse reads both quadrics; fetch them while the check walks the fans.
+            let b = self.vs[a as usize].target;
+            if self.plan_for == (a, b, self.collapses) || self.check(a, b) {
+                self.collapse(a, b);
+            } else {
+                self.evaluate_full(a);
+            }
+        }
+    }
+
     fn error(&self, v: u32, b: u32) -> f64 {
         self.error_with(&self.q[v as usize].widen(), self.p(v), b)
     }

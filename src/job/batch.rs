@@ -10,14 +10,15 @@
 
 use std::sync::Mutex;
 
+use super::pass::Mark;
 use crate::error::Result;
 use crate::store::{GenerationWriter, MeshEntry, Store};
 
 /// Progress commits of a stage: at most this many.
 const BATCHES: usize = 16;
 
-/// The parameters a progress commit records, from the meshes marked so far.
-type Record<'a> = Box<dyn Fn(&[u32]) -> String + Sync + 'a>;
+/// The parameters a progress commit records, from the meshes marked so far (in mesh order).
+type Record<'a> = Box<dyn Fn(&[(u32, Mark)]) -> String + Sync + 'a>;
 
 /// The batches of one generation being written.
 pub(crate) struct Batches<'a> {
@@ -26,14 +27,14 @@ pub(crate) struct Batches<'a> {
     /// The stage's name, for the test boundary `STAGE-batch` ([`super::checkpoint`]).
     stage: &'a str,
     per_batch: usize,
-    /// The parameters to record with the meshes marked so far (a proxy's exact meshes).
+    /// The parameters to record with the meshes marked so far (a proxy's exact meshes and floors).
     params: Record<'a>,
     state: Mutex<State>,
 }
 
 struct State {
     done: Vec<MeshEntry>,
-    marked: Vec<u32>,
+    marked: Vec<(u32, Mark)>,
     /// Files of this generation listed by no commit yet.
     unsynced: Vec<String>,
     since: usize,
@@ -47,8 +48,8 @@ impl<'a> Batches<'a> {
         store: &'a Store,
         gw: &'a GenerationWriter,
         stage: &'a str,
-        marked: Vec<u32>,
-        params: impl Fn(&[u32]) -> String + Sync + 'a,
+        marked: Vec<(u32, Mark)>,
+        params: impl Fn(&[(u32, Mark)]) -> String + Sync + 'a,
     ) -> Batches<'a> {
         let work = store.scene().meshes.len().saturating_sub(gw.generation().meshes.len());
         Batches {
@@ -67,9 +68,9 @@ impl<'a> Batches<'a> {
         }
     }
 
-    /// Record a finished mesh (`mark`: one the parameters list), and commit the batch when it is full.
-    /// The last, partial batch is left to the stage's own commit.
-    pub fn finished(&self, entry: &MeshEntry, mark: bool) -> Result<()> {
+    /// Record a finished mesh (with what the parameters list of it, if anything), and commit the batch
+    /// when it is full. The last, partial batch is left to the stage's own commit.
+    pub fn finished(&self, entry: &MeshEntry, mark: Option<Mark>) -> Result<()> {
         let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
         let own = format!("g{:04}/", self.gw.id());
         s.unsynced.extend(
@@ -80,14 +81,14 @@ impl<'a> Batches<'a> {
                 .cloned(),
         );
         s.done.push(entry.clone());
-        if mark {
-            s.marked.push(entry.mesh);
+        if let Some(m) = mark {
+            s.marked.push((entry.mesh, m));
         }
         s.since += 1;
         if s.since < self.per_batch {
             return Ok(());
         }
-        s.marked.sort_unstable();
+        s.marked.sort_unstable_by_key(|m| m.0);
         let params = (self.params)(&s.marked);
         self.store
             .commit_progress(self.gw, params, &s.done, &s.unsynced, s.commits)?;

@@ -27,6 +27,11 @@ pub struct PredecimateParams {
     /// the key; the reduction uses them as caps of the budgets.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exact: Option<Vec<u32>>,
+    /// `[mesh, vertices]` for the meshes that legal collapses cannot take below `vertices` (more than
+    /// the 4 of a tetrahedron, e.g. locked seam corners or non-manifold parts): an outcome, not part of
+    /// the key; the reduction's budgets give such a mesh no fewer, and the others what it cannot give up.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub floors: Option<Vec<[u64; 2]>>,
 }
 
 impl PredecimateParams {
@@ -49,6 +54,10 @@ pub struct ReduceParams {
     pub vertex_threshold: u64,
     pub min_vertices: u64,
     pub cull_invisible: bool,
+    /// Geometric mode: the pre-decimation whose floors the budgets honour (with importance, the one the
+    /// source's importance was gathered on).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub floors_from: Option<u32>,
 }
 
 /// A generation's parameters, by the stage that made it.
@@ -173,6 +182,7 @@ mod tests {
             reduction: 0.9,
             vertex_threshold: 100,
             exact: Some(vec![2, 5]),
+            floors: None,
         });
         assert_eq!(p.json(), r#"{"exact":[2,5],"reduction":0.9,"vertex_threshold":100}"#);
         assert_eq!(StageParams::of(&generation("predecimate", &p.json())).unwrap(), p);

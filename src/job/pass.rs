@@ -16,7 +16,7 @@ use serde::Serialize;
 use super::batch::Batches;
 use super::write_reduced;
 use crate::budget::MemoryBudget;
-use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
+use crate::decimate::{simplify_with, ImportancePriority, Options, QuadricPriority, Simplified, StopReason};
 use crate::error::Result;
 use crate::mesh::Mesh;
 use crate::store::{GenerationWriter, MeshEntry, MeshStatus, Store};
@@ -49,6 +49,12 @@ pub struct MeshReport {
     pub error: f64,
     /// `target`, `no-legal-collapse`, `below-threshold`, `culled`, `failed: ...` or [`RESUMED`].
     pub stop: String,
+    /// The fewest vertices legal collapses take the mesh to, where the stage found it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub floor: Option<u64>,
+    /// Why a reduced mesh has more vertices than its budget, when it does.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub short_of_budget: Option<String>,
     /// Wall time of this mesh (not part of the result: it differs between runs).
     pub seconds: f64,
 }
@@ -59,6 +65,14 @@ pub(super) enum Priority {
     Quadric,
     /// Quadric error weighted by `D` per original vertex.
     Importance(Vec<f64>),
+}
+
+/// What a stage's parameters record of a finished mesh, when it records anything (the pre-decimation:
+/// an exact proxy, and the floor of a mesh that legal collapses cannot take down to 4 vertices).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct Mark {
+    pub exact: bool,
+    pub floor: Option<u64>,
 }
 
 /// What a stage decides for one mesh.
@@ -78,9 +92,13 @@ pub(super) trait MeshStage: Sync {
     /// The priority of mesh `i` (`e` its source entry), made after its memory is granted and before the
     /// mesh is read.
     fn priority(&self, i: usize, e: &MeshEntry) -> Result<Priority>;
-    /// Whether a finished mesh is one the stage's parameters list (a proxy that is exact).
-    fn mark(&self, _entry: &MeshEntry, _report: &MeshReport) -> bool {
-        false
+    /// What the stage's parameters record of a finished mesh, if anything.
+    fn mark(&self, _entry: &MeshEntry, _report: &MeshReport) -> Option<Mark> {
+        None
+    }
+    /// The engine's options for mesh `i`.
+    fn options(&self) -> Options {
+        Options::default()
     }
 }
 
@@ -120,6 +138,8 @@ impl MeshPass<'_> {
                     budget_share: None,
                     error: 0.0,
                     stop: "below-threshold".into(),
+                    floor: None,
+                    short_of_budget: None,
                     seconds: 0.0,
                 };
                 let work = stage.work(i, e, &mut report);
@@ -185,13 +205,14 @@ impl MeshPass<'_> {
         let meta = reader.meta().clone();
         let mesh = Mesh::read(&reader)?;
         drop(reader);
+        let options = stage.options();
         let out: Simplified = match priority {
-            Priority::Quadric => simplify(&mesh, target as usize, &mut QuadricPriority),
+            Priority::Quadric => simplify_with(&mesh, target as usize, &mut QuadricPriority, &options),
             Priority::Importance(d) => {
                 let all: Vec<u32> = (0..mesh.vertex_count() as u32).collect();
                 let mut priority = ImportancePriority::new(d, &all, IMPORTANCE_FLOOR);
                 drop(all);
-                simplify(&mesh, target as usize, &mut priority)
+                simplify_with(&mesh, target as usize, &mut priority, &options)
             }
         };
         drop(mesh);
@@ -199,6 +220,15 @@ impl MeshPass<'_> {
         report.vertices_after = entry.vertex_count;
         report.triangles_after = entry.triangle_count;
         report.error = out.report.max_error;
+        report.floor = out.report.floor.map(|f| f as u64);
+        if out.report.stop == StopReason::NoLegalCollapse && entry.vertex_count > target {
+            let [_, _, _, complex, locked] = out.report.kinds;
+            report.short_of_budget = Some(format!(
+                "{} vertices for a budget of {target}: no legal collapse is left ({complex} non-manifold and \
+                 {locked} locked vertices may not move: corners of seams or creases, degenerate faces)",
+                entry.vertex_count
+            ));
+        }
         report.stop = match out.report.stop {
             StopReason::TargetReached => "target".into(),
             StopReason::NoLegalCollapse => "no-legal-collapse".into(),
@@ -217,6 +247,8 @@ pub struct Totals {
     pub history_bytes: u64,
     pub failed: u64,
     pub culled: u64,
+    /// Meshes left above their budget (no legal collapse was left).
+    pub short_of_budget: u64,
 }
 
 /// Add the outcomes into `gw` in mesh order, with their totals and rows.
@@ -231,6 +263,7 @@ pub(super) fn collect(gw: &mut GenerationWriter, results: Vec<Outcome>) -> (Tota
         t.history_bytes += history_bytes;
         t.failed += u64::from(matches!(entry.status, MeshStatus::Failed(_)));
         t.culled += u64::from(matches!(entry.status, MeshStatus::Culled));
+        t.short_of_budget += u64::from(m.short_of_budget.is_some());
         gw.add(entry);
         rows.push(m);
     }
@@ -279,9 +312,13 @@ pub fn table(rows: &[MeshReport], t: &Totals, seconds: f64) -> String {
     if rows.len() > ROWS_SHOWN {
         let _ = writeln!(s, "  ... and {} more (see --json)", rows.len() - ROWS_SHOWN);
     }
+    let short = match t.short_of_budget {
+        0 => String::new(),
+        n => format!(", {n} above budget"),
+    };
     let _ = writeln!(
         s,
-        "total: {} -> {} vertices, {} -> {} triangles, histories {} bytes, {} culled, {} failed, {seconds:.2} s",
+        "total: {} -> {} vertices, {} -> {} triangles, histories {} bytes, {} culled, {} failed{short}, {seconds:.2} s",
         t.vertices_before, t.vertices_after, t.triangles_before, t.triangles_after, t.history_bytes, t.culled, t.failed
     );
     s

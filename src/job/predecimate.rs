@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::batch::{committed_before, Batches};
 use super::params::{PredecimateParams, StageParams};
-use super::pass::{collect, table, MeshPass, MeshStage, Priority, Work};
+use super::pass::{collect, table, Mark, MeshPass, MeshStage, Priority, Work};
 pub use super::pass::{MeshReport, Totals, RESUMED};
 use crate::budget::MemoryBudget;
 use crate::error::{Error, Result, Setting};
@@ -33,6 +33,60 @@ pub fn exact_proxies(g: &crate::store::Generation) -> Vec<u32> {
         Ok(StageParams::Predecimate(p)) => p.exact.unwrap_or_default(),
         _ => Vec::new(),
     }
+}
+
+/// `(mesh, vertices)` for the meshes of predecimate generation `g` that legal collapses cannot take below
+/// `vertices` (more than 4), in mesh order.
+pub fn floors(g: &crate::store::Generation) -> Vec<(u32, u64)> {
+    match StageParams::of(g) {
+        Ok(StageParams::Predecimate(p)) => p
+            .floors
+            .unwrap_or_default()
+            .iter()
+            .filter_map(|&[m, v]| Some((u32::try_from(m).ok()?, v)))
+            .collect(),
+        _ => Vec::new(),
+    }
+}
+
+/// Floors at or below this are not recorded: a closed genus-0 mesh goes down to a tetrahedron, and
+/// the budgets never go below `min_vertices` (4) anyway.
+const FLOOR_RECORDED_ABOVE: u64 = 4;
+
+/// What the pre-decimation's parameters record of a finished mesh.
+fn mark_of(entry: &MeshEntry, m: &MeshReport) -> Option<Mark> {
+    let mark = Mark {
+        exact: is_exact(entry, m),
+        floor: m.floor.filter(|&f| f > FLOOR_RECORDED_ABOVE),
+    };
+    (mark != Mark::default()).then_some(mark)
+}
+
+/// The marks recorded in the parameters of a pre-decimation in progress.
+fn marks_of(g: &crate::store::Generation) -> Vec<(u32, Mark)> {
+    let mut marks: std::collections::BTreeMap<u32, Mark> = std::collections::BTreeMap::new();
+    for m in exact_proxies(g) {
+        marks.entry(m).or_default().exact = true;
+    }
+    for (m, f) in floors(g) {
+        marks.entry(m).or_default().floor = Some(f);
+    }
+    marks.into_iter().collect()
+}
+
+/// The parameters `key` with the outcome `marks` (in mesh order).
+fn with_marks(key: &PredecimateParams, marks: &[(u32, Mark)]) -> String {
+    let exact: Vec<u32> = marks.iter().filter(|(_, m)| m.exact).map(|(i, _)| *i).collect();
+    let floors: Vec<[u64; 2]> = marks
+        .iter()
+        .filter_map(|(i, m)| m.floor.map(|f| [*i as u64, f]))
+        .collect();
+    StageParams::Predecimate(PredecimateParams {
+        exact: Some(exact),
+        floors: (!floors.is_empty()).then_some(floors),
+        ..key.clone()
+    })
+    .json()
 }
 
 /// Whether the proxy of a mesh just reduced is exact: it reached its target and every collapse had zero
@@ -110,6 +164,7 @@ pub fn params(store: &Store, opts: &Options) -> Result<PredecimateParams> {
         reduction: opts.target.reduction(reducible_vertices(g0, opts.vertex_threshold))?,
         vertex_threshold: opts.vertex_threshold,
         exact: None,
+        floors: None,
     })
 }
 
@@ -121,10 +176,10 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let reduction = key.reduction;
     // A pre-decimation with this key that was interrupted goes on with the meshes it had not committed.
     let same = |g: &Generation| matches!(StageParams::of(g), Ok(StageParams::Predecimate(p)) if p.same_key(&key));
-    let (gw, exact_before) = match store.resume_generation("predecimate", Some(source.id), same)? {
+    let (gw, marks_before) = match store.resume_generation("predecimate", Some(source.id), same)? {
         Some(gw) => {
-            let exact = exact_proxies(gw.generation());
-            (gw, exact)
+            let marks = marks_of(gw.generation());
+            (gw, marks)
         }
         None => (
             store.begin_generation(
@@ -141,14 +196,8 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let progress = Progress::new("predecimate", total, false, opts.quiet);
 
     let shared: &Store = store;
-    let record = |exact: &[u32]| {
-        StageParams::Predecimate(PredecimateParams {
-            exact: Some(exact.to_vec()),
-            ..key.clone()
-        })
-        .json()
-    };
-    let batches = Batches::new(shared, &gw, "predecimate", exact_before.clone(), record);
+    let record = |marks: &[(u32, Mark)]| with_marks(&key, marks);
+    let batches = Batches::new(shared, &gw, "predecimate", marks_before.clone(), record);
     let pass = MeshPass {
         store: shared,
         gw: &gw,
@@ -171,20 +220,21 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     let mut gw = gw;
     gw.set_progress_commits(commits);
     // Proxies as exact as their originals (every collapse had zero quadric error: flat or straight parts
-    // only) bound what their meshes need, which the reduction's budgets use as caps.
-    let mut exact: Vec<u32> = results
+    // only) bound what their meshes need, which the reduction's budgets use as caps; floors bound how
+    // few they can have.
+    let mut marks: Vec<(u32, Mark)> = results
         .iter()
-        .filter(|(entry, m, _)| is_exact(entry, m) || (m.stop == RESUMED && exact_before.contains(&entry.mesh)))
-        .map(|(entry, _, _)| entry.mesh)
-        .collect();
-    exact.sort_unstable();
-    gw.set_params(
-        &StageParams::Predecimate(PredecimateParams {
-            exact: Some(exact),
-            ..key
+        .filter_map(|(entry, m, _)| {
+            let mark = if m.stop == RESUMED {
+                marks_before.iter().find(|x| x.0 == entry.mesh).map(|x| x.1)
+            } else {
+                mark_of(entry, m)
+            };
+            mark.map(|x| (entry.mesh, x))
         })
-        .json(),
-    );
+        .collect();
+    marks.sort_unstable_by_key(|m| m.0);
+    gw.set_params(&with_marks(&key, &marks));
     let (totals, meshes) = collect(&mut gw, results);
     let generation = gw.id();
     store.commit(gw)?;
@@ -222,8 +272,15 @@ impl MeshStage for Proxy {
         Ok(Priority::Quadric)
     }
 
-    fn mark(&self, entry: &MeshEntry, report: &MeshReport) -> bool {
-        is_exact(entry, report)
+    fn mark(&self, entry: &MeshEntry, report: &MeshReport) -> Option<Mark> {
+        mark_of(entry, report)
+    }
+
+    fn options(&self) -> crate::decimate::Options {
+        crate::decimate::Options {
+            find_floor: true,
+            ..Default::default()
+        }
     }
 }
 

@@ -207,6 +207,17 @@ fn proxy_of<'a>(store: &'a Store, source: &'a Generation) -> Option<&'a Generati
     None
 }
 
+/// The latest pre-decimation of the originals (what a geometric reduction, which reads no importance,
+/// takes its meshes' floors from).
+fn latest_proxy(store: &Store) -> Option<&Generation> {
+    store
+        .manifest()
+        .generations
+        .iter()
+        .rev()
+        .find(|g| g.stage == "predecimate" && g.parent == Some(0) && !g.in_progress())
+}
+
 /// The generation whose importance drives the reduction `opts` asks for: `opts.source` (or, when that is
 /// geometry without importance, the latest importance gathered on it), or the latest with importance;
 /// none in geometric mode.
@@ -260,6 +271,10 @@ fn key(store: &Store, opts: &Options) -> Result<ReduceParams> {
         vertex_threshold: opts.vertex_threshold,
         min_vertices: opts.min_vertices,
         cull_invisible: opts.cull_invisible,
+        floors_from: match opts.mode {
+            Mode::Geometric => latest_proxy(store).map(|g| g.id),
+            _ => None,
+        },
     })
 }
 
@@ -327,21 +342,72 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
     };
     let mut budget_of = vec![None::<u64>; originals.meshes.len()];
     let mut importance_of = vec![0.0f64; originals.meshes.len()];
-    let (budget_total, budget_note) = if source.is_none() {
-        let mut total = 0;
-        for &i in &reducible_ids {
-            let v = originals.meshes[i].vertex_count;
-            let k = (((1.0 - reduction) * v as f64).ceil() as u64).max(opts.min_vertices.min(v));
-            budget_of[i] = Some(k);
-            total += k;
+    // The fewest vertices each mesh can have, as its pre-decimation found (0: not known, or 4 or
+    // fewer): no budget goes below it, and what such a mesh cannot give up comes out of the others'.
+    let proxy = match (&source, key.floors_from) {
+        (Some(g), _) => proxy_of(store, g),
+        (None, Some(id)) => Some(store.generation(Some(id))?),
+        (None, None) => None,
+    };
+    let mut floor = vec![0u64; originals.meshes.len()];
+    if let Some(p) = proxy {
+        for (m, f) in super::predecimate::floors(p) {
+            if let Some(x) = floor.get_mut(m as usize) {
+                *x = f;
+            }
         }
-        (total, None)
+    }
+    let mut at_floor = vec![false; originals.meshes.len()];
+    let budget_options = BudgetOptions {
+        min_vertices: opts.min_vertices,
+        cull_invisible: opts.cull_invisible,
+        exponent: w.budget_exponent,
+    };
+    let (budget_total, budget_note) = if source.is_none() {
+        // The same reduction for every mesh, `(1 - r) V_M`; where a mesh cannot go that low, the others
+        // are reduced further in proportion to their vertex counts (the split with `a = 0`).
+        let uniform = |v: u64| (((1.0 - reduction) * v as f64).ceil() as u64).max(opts.min_vertices.min(v));
+        let stuck = reducible_ids
+            .iter()
+            .any(|&i| floor[i] > uniform(originals.meshes[i].vertex_count));
+        if !stuck {
+            let mut total = 0;
+            for &i in &reducible_ids {
+                let k = uniform(originals.meshes[i].vertex_count);
+                budget_of[i] = Some(k);
+                total += k;
+            }
+            (total, None)
+        } else {
+            let d: Vec<MeshDemand> = reducible_ids
+                .iter()
+                .map(|&i| MeshDemand {
+                    vertices: originals.meshes[i].vertex_count,
+                    importance: 1.0,
+                    floor: floor[i],
+                })
+                .collect();
+            let b = split(
+                &d,
+                target,
+                &BudgetOptions {
+                    exponent: 0.0,
+                    cull_invisible: false,
+                    ..budget_options
+                },
+            );
+            for ((&i, &k), &f) in reducible_ids.iter().zip(&b.targets).zip(&b.at_floor) {
+                budget_of[i] = Some(k);
+                at_floor[i] = f;
+            }
+            (b.total, b.note)
+        }
     } else {
         // A mesh whose importance cannot be read is reported as failed, and the others share the target.
         // A mesh whose proxy is exact needs no more vertices than the proxy has (ALGORITHM.md deviation:
         // importance alone would give a finely tessellated flat floor its whole vertex count).
         let mut cap: Vec<u64> = originals.meshes.iter().map(|e| e.vertex_count).collect();
-        if let Some(p) = source.as_ref().and_then(|g| proxy_of(store, g)) {
+        if let Some(p) = proxy {
             for m in super::predecimate::exact_proxies(p) {
                 if let (Some(c), Some(pe)) = (cap.get_mut(m as usize), p.meshes.get(m as usize)) {
                     *c = (*c).min(pe.vertex_count.max(opts.min_vertices));
@@ -359,23 +425,17 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
                         MeshDemand {
                             vertices: cap[i],
                             importance: b,
+                            floor: floor[i],
                         },
                     )
                 })
             })
             .collect();
         let d: Vec<MeshDemand> = demands.iter().map(|(_, d)| *d).collect();
-        let b = split(
-            &d,
-            target,
-            &BudgetOptions {
-                min_vertices: opts.min_vertices,
-                cull_invisible: opts.cull_invisible,
-                exponent: w.budget_exponent,
-            },
-        );
-        for ((i, _), &k) in demands.iter().zip(&b.targets) {
+        let b = split(&d, target, &budget_options);
+        for (((i, _), &k), &f) in demands.iter().zip(&b.targets).zip(&b.at_floor) {
             budget_of[*i] = Some(k);
+            at_floor[*i] = f;
         }
         (b.total, b.note)
     };
@@ -416,6 +476,7 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         weights: &w,
         target,
         budget_of: &budget_of,
+        at_floor: &at_floor,
         importance_of: &importance_of,
         load_errors: &load_errors,
         untraced: &untraced,
@@ -456,6 +517,8 @@ struct Budgeted<'a, U> {
     target: u64,
     /// `K_M` of every mesh the budgets cover.
     budget_of: &'a [Option<u64>],
+    /// Whether `K_M` is the mesh's floor (it could not give up what its share would have taken).
+    at_floor: &'a [bool],
     importance_of: &'a [f64],
     load_errors: &'a [Option<String>],
     untraced: &'a U,
@@ -471,6 +534,13 @@ impl<U: Fn(usize) -> bool + Sync> MeshStage for Budgeted<'_, U> {
         } else {
             0.0
         });
+        if self.at_floor[i] {
+            report.short_of_budget = Some(format!(
+                "{budget} vertices, more than its share of the target: no legal collapse takes it lower \
+                 (non-manifold parts, or corners of seams and creases, may not move); the other meshes' \
+                 budgets took what it could not give up"
+            ));
+        }
         if let Some(err) = &self.load_errors[i] {
             return Work::Drop {
                 stop: format!("failed: {err}"),

@@ -14,7 +14,7 @@ use meshlight::store::Store;
 /// the store lock another test's thread holds, which makes that thread's next writer see the store busy.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-fn serial() -> std::sync::MutexGuard<'static, ()> {
+pub(crate) fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|p| p.into_inner())
 }
 

@@ -4,6 +4,7 @@ mod cli;
 mod fuzz_corpus;
 mod job;
 mod predecimate;
+mod production;
 mod roundtrip;
 mod safety_cli;
 mod safety_ingest;

@@ -1,0 +1,178 @@
+//! Issue 13, production scenes: what real scenes bring that the generated demo does not (so far: flat
+//! shading and meshes that cannot reach their budget).
+
+use std::fmt::Write as _;
+use std::path::Path;
+use std::process::Command;
+
+fn meshlight() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_meshlight"))
+}
+
+/// A UV sphere of `seg` x `rings` around `c` as OBJ text, flat-shaded (a normal per face, every corner
+/// split, as Blender writes its default primitives) or smooth; `base` is the number of `v` and `vn`
+/// lines before it.
+fn uv_sphere(name: &str, c: [f32; 3], seg: u32, rings: u32, flat: bool, base: (u32, u32)) -> (String, u32, u32) {
+    let mut p = vec![[0.0f32, 0.0, 1.0]];
+    for r in 1..rings {
+        let th = std::f32::consts::PI * r as f32 / rings as f32;
+        for s in 0..seg {
+            let ph = std::f32::consts::TAU * s as f32 / seg as f32;
+            p.push([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()]);
+        }
+    }
+    p.push([0.0, 0.0, -1.0]);
+    let south = p.len() as u32 - 1;
+    let id = |r: u32, s: u32| 1 + (r - 1) * seg + s % seg;
+    let mut f = Vec::new();
+    for s in 0..seg {
+        f.push([0, id(1, s), id(1, s + 1)]);
+        f.push([south, id(rings - 1, s + 1), id(rings - 1, s)]);
+    }
+    for r in 1..rings - 1 {
+        for s in 0..seg {
+            let (a, b, cc, d) = (id(r, s), id(r + 1, s), id(r + 1, s + 1), id(r, s + 1));
+            f.push([a, b, cc]);
+            f.push([a, cc, d]);
+        }
+    }
+    let mut o = format!("o {name}\n");
+    for q in &p {
+        let _ = writeln!(o, "v {} {} {}", q[0] + c[0], q[1] + c[1], q[2] + c[2]);
+    }
+    let (v0, n0) = base;
+    let normals = if flat {
+        for t in &f {
+            let [a, b, cc] = t.map(|i| glam::Vec3::from(p[i as usize]));
+            let n = (b - a).cross(cc - a).normalize();
+            let _ = writeln!(o, "vn {} {} {}", n.x, n.y, n.z);
+        }
+        for (k, t) in f.iter().enumerate() {
+            let n = n0 + k as u32 + 1;
+            let _ = writeln!(
+                o,
+                "f {}//{n} {}//{n} {}//{n}",
+                v0 + t[0] + 1,
+                v0 + t[1] + 1,
+                v0 + t[2] + 1
+            );
+        }
+        f.len() as u32
+    } else {
+        for q in &p {
+            let _ = writeln!(o, "vn {} {} {}", q[0], q[1], q[2]);
+        }
+        for t in &f {
+            let [a, b, cc] = t.map(|i| v0 + i + 1);
+            let _ = writeln!(o, "f {a}//{} {b}//{} {cc}//{}", a - v0 + n0, b - v0 + n0, cc - v0 + n0);
+        }
+        p.len() as u32
+    };
+    (o, p.len() as u32, normals)
+}
+
+/// An `n` x `n` grid at height `z` whose every face is there twice, once each way: a double-sided
+/// sheet, non-manifold everywhere, so no vertex of it may move.
+fn double_sided_sheet(name: &str, n: u32, z: f32, v0: u32) -> String {
+    let mut o = format!("o {name}\n");
+    for j in 0..n {
+        for i in 0..n {
+            let _ = writeln!(
+                o,
+                "v {} {} {z}",
+                i as f32 / (n - 1) as f32 * 4.0 - 2.0,
+                j as f32 / (n - 1) as f32 * 4.0 - 2.0
+            );
+        }
+    }
+    for j in 0..n - 1 {
+        for i in 0..n - 1 {
+            let a = v0 + j * n + i + 1;
+            let (b, c, d) = (a + 1, a + n + 1, a + n);
+            let _ = writeln!(o, "f {a} {b} {c}\nf {a} {c} {d}\nf {a} {c} {b}\nf {a} {d} {c}");
+        }
+    }
+    o
+}
+
+fn run_json(scene: &Path, dir: &Path, mode: &str, reduction: &str) -> (serde_json::Value, String) {
+    let _guard = crate::job::serial();
+    let out = meshlight()
+        .args(["--json", "run"])
+        .arg(scene)
+        .arg(dir.join(format!("out-{mode}.glb")))
+        .arg("--job")
+        .arg(dir.join(format!("job-{mode}")))
+        .args([
+            "--mode",
+            mode,
+            "--reduction",
+            reduction,
+            "--iterations",
+            "2",
+            "--width",
+            "64",
+            "--height",
+            "48",
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    (serde_json::from_slice(&out.stdout).unwrap(), stderr)
+}
+
+/// A flat-shaded mesh reduces to its budget (it used to stay whole, `no-legal-collapse`, exit 0 without
+/// a word), and a mesh that cannot reach its budget is a warning that names it and the reason, while
+/// the vertices it cannot give up come out of the other meshes' budgets, so the scene meets its target.
+#[test]
+fn flat_shaded_meshes_reduce_and_a_mesh_that_cannot_is_warned_of_and_paid_for_by_the_others() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (flat, fv, fnn) = uv_sphere("flat", [0.0, 0.0, 1.2], 48, 24, true, (0, 0));
+    let (smooth, sv, _) = uv_sphere("smooth", [2.5, 0.0, 1.2], 64, 32, false, (fv, fnn));
+    let sheet = double_sided_sheet("sheet", 20, 0.0, fv + sv);
+    let scene = tmp.path().join("scene.obj");
+    std::fs::write(&scene, format!("{flat}{smooth}{sheet}")).unwrap();
+
+    for mode in ["geometric", "full"] {
+        let (r, stderr) = run_json(&scene, tmp.path(), mode, "0.8");
+        let reduce = &r["reduce"];
+        assert!(reduce.is_object(), "{r}");
+        let rows = reduce["meshes"].as_array().unwrap();
+        let row = |name: &str| {
+            rows.iter()
+                .find(|m| m["name"] == name)
+                .unwrap_or_else(|| panic!("{name} in {reduce}"))
+        };
+        let (f, s, sh) = (row("flat"), row("smooth"), row("sheet"));
+        let v = |m: &serde_json::Value, k: &str| m[k].as_u64().unwrap();
+        // The flat sphere: 6 corners per position, welded for the decimation, within 1.1x its budget.
+        assert!(v(f, "vertices_after") <= v(f, "budget") * 11 / 10, "{mode}: flat {f}");
+        assert!(v(f, "vertices_after") * 4 < v(f, "vertices_before"), "{mode}: flat {f}");
+        // The sheet keeps every vertex, says why, and is counted and warned of.
+        assert_eq!(v(sh, "vertices_after"), 400, "{mode}: sheet {sh}");
+        assert!(
+            sh["short_of_budget"]
+                .as_str()
+                .is_some_and(|w| w.contains("non-manifold")),
+            "{mode}: {sh}"
+        );
+        assert_eq!(reduce["short_of_budget"], 1, "{mode}");
+        assert!(
+            stderr.contains("warning: mesh 'sheet' kept 400 vertices"),
+            "{mode}: {stderr}"
+        );
+        // Its budget was its floor, and the others paid for it: the scene meets the target.
+        assert_eq!(v(sh, "budget"), 400, "{mode}: sheet {sh}");
+        let total: u64 = rows.iter().map(|m| v(m, "vertices_after")).sum();
+        let target = reduce["target"].as_u64().unwrap();
+        assert!(
+            total <= target + target / 100,
+            "{mode}: {total} vertices for a target of {target}"
+        );
+        assert!(
+            v(s, "vertices_after") < v(s, "vertices_before") / 2,
+            "{mode}: smooth {s}"
+        );
+    }
+}
