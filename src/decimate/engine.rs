@@ -245,12 +245,12 @@ struct Engine<'a, P: Priority + ?Sized> {
 }
 
 /// Phases merge, topology and quadrics: the engine ready to rank, the source face of each working face,
-/// the number of merged duplicates and the kind counts.
+/// the number of merged duplicates, the kind counts, and whether the mesh is flat-shaded.
 fn setup<'a, P: Priority + ?Sized>(
     mesh: &'a Mesh,
     priority: &'a mut P,
     opts: &Options,
-) -> (Engine<'a, P>, Vec<u32>, usize, [usize; 5]) {
+) -> (Engine<'a, P>, Vec<u32>, usize, [usize; 5], bool) {
     let pos = mesh.positions();
     let n = pos.len();
     let mut history = History::new(n);
@@ -263,9 +263,11 @@ fn setup<'a, P: Priority + ?Sized>(
     // Without attributes a duplicate is a vertex at the same position: the merge is the weld, and
     // the merged mesh has one vertex per position, so its weld is the identity. A flat-shaded mesh's
     // normals are the geometry's ([`Mesh::flat_shaded`]): they do not split its vertices.
-    let normals = if mesh.flat_shaded() { None } else { mesh.normals() };
+    let faces_flat = mesh.faces_flat();
+    let normals = if faces_flat { None } else { mesh.normals() };
     let position_only = normals.is_none() && mesh.uvs().is_none();
     let mut welded = false;
+    let mut flat = false;
     if opts.merge_duplicates {
         let dup = if position_only {
             welded = true;
@@ -275,6 +277,8 @@ fn setup<'a, P: Priority + ?Sized>(
         };
         for (v, &d) in dup.iter().enumerate() {
             if d != v as u32 {
+                // Merged without their normals: the mesh is flat-shaded ([`Mesh::flat_shaded`]).
+                flat |= faces_flat && mesh.normals_differ(v as u32, d);
                 history.push(v as u32, d);
                 merged += 1;
             }
@@ -288,6 +292,7 @@ fn setup<'a, P: Priority + ?Sized>(
             }
         }
     } else {
+        flat = mesh.flat_shaded();
         work.extend_from_slice(mesh.triangles());
         face_src.extend(0..mesh.triangle_count() as u32);
     }
@@ -357,12 +362,16 @@ fn setup<'a, P: Priority + ?Sized>(
         last_error: 0.0,
         last_cost: 0.0,
     };
-    (e, face_src, merged, kinds)
+    (e, face_src, merged, kinds, flat)
 }
 
 pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &mut P, opts: &Options) -> Simplified {
     let n = mesh.vertex_count();
-    let (mut e, face_src, merged, kinds) = setup(mesh, priority, opts);
+    let (mut e, face_src, merged, kinds, flat) = setup(mesh, priority, opts);
+    // No collapse removes a vertex that may not move (Complex, Locked) or that no face uses: a lower
+    // bound of what the mesh can be reduced to.
+    let movable = e.vs.iter().filter(|v| v.uses > 0 && v.kind.can_move()).count();
+    let immovable = e.vertices - movable;
 
     // Phase: rank.
     for v in 0..n as u32 {
@@ -388,8 +397,8 @@ pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &m
             triangle_source.push(src);
         }
     }
-    let out = mesh.compact(&survivors, &out_tris);
-    let mut report = Report {
+    let out = mesh.compact_with(&survivors, &out_tris, flat);
+    let report = Report {
         vertices: out.vertex_count(),
         triangles: out.triangle_count(),
         collapses: e.collapses,
@@ -399,16 +408,11 @@ pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &m
         last_cost: e.last_cost,
         stop,
         kinds,
-        floor: (stop == StopReason::NoLegalCollapse).then_some(out.vertex_count()),
+        floor: match stop {
+            StopReason::NoLegalCollapse => out.vertex_count(),
+            StopReason::TargetReached => immovable.min(out.vertex_count()),
+        },
     };
-    // Phase (optional): go on to the floor, for the budgets of a later reduction; the result and its
-    // report are already taken, so only the count is kept.
-    if stop == StopReason::TargetReached && opts.find_floor {
-        let history = e.history.clone();
-        e.collapse_to(0, late, late);
-        e.history = history;
-        report.floor = Some(e.vertices);
-    }
     Simplified {
         mesh: out,
         history: e.history,

@@ -161,10 +161,6 @@ pub struct Options {
     /// Rank by the weighted mean squared distance `Q(p) / sum of weights` instead of the plain sum
     /// `Q(p)`. The plain sum makes finely tessellated thin parts cheap (small faces, small weights).
     pub mean_error: bool,
-    /// After reaching the target, go on (without changing the result) to the fewest vertices legal
-    /// collapses reach, and report it as [`Report::floor`]: what a later, deeper reduction of the mesh
-    /// can expect to reach, which its budgets need. Costs the collapses from the target down.
-    pub find_floor: bool,
 }
 
 impl Default for Options {
@@ -174,7 +170,6 @@ impl Default for Options {
             min_normal_cos: 0.0,
             merge_duplicates: true,
             mean_error: false,
-            find_floor: false,
         }
     }
 }
@@ -208,10 +203,13 @@ pub struct Report {
     pub stop: StopReason,
     /// Topological vertices per kind at the start: Manifold, Border, Seam, Complex, Locked.
     pub kinds: [usize; 5],
-    /// The fewest vertices legal collapses reach (by this priority): the result's count when the engine
-    /// stopped for want of a legal collapse, else known only with [`Options::find_floor`].
+    /// How few vertices the mesh can be reduced to, as far as this run knows: the result's count when
+    /// the engine stopped for want of a legal collapse, else a lower bound, the vertices that may never
+    /// move (non-manifold or locked, and those no face uses), which is most of what a mesh that a deeper
+    /// reduction cannot take to its target keeps (a double-sided sheet keeps all). Measured: going on to
+    /// the true floor instead cost 1.2x the pre-decimation at 95% and 2.2x at 50%.
     #[serde(default)]
-    pub floor: Option<usize>,
+    pub floor: usize,
 }
 
 /// The result of [`simplify`].

@@ -27,9 +27,10 @@ pub struct PredecimateParams {
     /// the key; the reduction uses them as caps of the budgets.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exact: Option<Vec<u32>>,
-    /// `[mesh, vertices]` for the meshes that legal collapses cannot take below `vertices` (more than
-    /// the 4 of a tetrahedron, e.g. locked seam corners or non-manifold parts): an outcome, not part of
-    /// the key; the reduction's budgets give such a mesh no fewer, and the others what it cannot give up.
+    /// `[mesh, vertices]` for the meshes that cannot be reduced below `vertices` (more than the 4 of a
+    /// tetrahedron: where the pre-decimation ran out of legal collapses, or the vertices that may never
+    /// move, [`crate::decimate::Report::floor`]): an outcome, not part of the key; the reduction's
+    /// budgets give such a mesh no fewer, and the others what it cannot give up.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub floors: Option<Vec<[u64; 2]>>,
 }

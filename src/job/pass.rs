@@ -16,7 +16,7 @@ use serde::Serialize;
 use super::batch::Batches;
 use super::write_reduced;
 use crate::budget::MemoryBudget;
-use crate::decimate::{simplify_with, ImportancePriority, Options, QuadricPriority, Simplified, StopReason};
+use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
 use crate::error::Result;
 use crate::mesh::Mesh;
 use crate::store::{GenerationWriter, MeshEntry, MeshStatus, Store};
@@ -49,7 +49,7 @@ pub struct MeshReport {
     pub error: f64,
     /// `target`, `no-legal-collapse`, `below-threshold`, `culled`, `failed: ...` or [`RESUMED`].
     pub stop: String,
-    /// The fewest vertices legal collapses take the mesh to, where the stage found it.
+    /// How few vertices the mesh can be reduced to ([`crate::decimate::Report::floor`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub floor: Option<u64>,
     /// Why a reduced mesh has more vertices than its budget, when it does.
@@ -95,10 +95,6 @@ pub(super) trait MeshStage: Sync {
     /// What the stage's parameters record of a finished mesh, if anything.
     fn mark(&self, _entry: &MeshEntry, _report: &MeshReport) -> Option<Mark> {
         None
-    }
-    /// The engine's options for mesh `i`.
-    fn options(&self) -> Options {
-        Options::default()
     }
 }
 
@@ -205,14 +201,13 @@ impl MeshPass<'_> {
         let meta = reader.meta().clone();
         let mesh = Mesh::read(&reader)?;
         drop(reader);
-        let options = stage.options();
         let out: Simplified = match priority {
-            Priority::Quadric => simplify_with(&mesh, target as usize, &mut QuadricPriority, &options),
+            Priority::Quadric => simplify(&mesh, target as usize, &mut QuadricPriority),
             Priority::Importance(d) => {
                 let all: Vec<u32> = (0..mesh.vertex_count() as u32).collect();
                 let mut priority = ImportancePriority::new(d, &all, IMPORTANCE_FLOOR);
                 drop(all);
-                simplify_with(&mesh, target as usize, &mut priority, &options)
+                simplify(&mesh, target as usize, &mut priority)
             }
         };
         drop(mesh);
@@ -220,7 +215,7 @@ impl MeshPass<'_> {
         report.vertices_after = entry.vertex_count;
         report.triangles_after = entry.triangle_count;
         report.error = out.report.max_error;
-        report.floor = out.report.floor.map(|f| f as u64);
+        report.floor = Some(out.report.floor as u64);
         if out.report.stop == StopReason::NoLegalCollapse && entry.vertex_count > target {
             let [_, _, _, complex, locked] = out.report.kinds;
             report.short_of_budget = Some(format!(

@@ -35,8 +35,8 @@ pub fn exact_proxies(g: &crate::store::Generation) -> Vec<u32> {
     }
 }
 
-/// `(mesh, vertices)` for the meshes of predecimate generation `g` that legal collapses cannot take below
-/// `vertices` (more than 4), in mesh order.
+/// `(mesh, vertices)` for the meshes of predecimate generation `g` that cannot be reduced below
+/// `vertices` (more than 4; [`PredecimateParams::floors`]), in mesh order.
 pub fn floors(g: &crate::store::Generation) -> Vec<(u32, u64)> {
     match StageParams::of(g) {
         Ok(StageParams::Predecimate(p)) => p
@@ -274,13 +274,6 @@ impl MeshStage for Proxy {
 
     fn mark(&self, entry: &MeshEntry, report: &MeshReport) -> Option<Mark> {
         mark_of(entry, report)
-    }
-
-    fn options(&self) -> crate::decimate::Options {
-        crate::decimate::Options {
-            find_floor: true,
-            ..Default::default()
-        }
     }
 }
 

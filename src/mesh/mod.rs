@@ -161,29 +161,44 @@ impl Mesh {
     /// then, as do OBJ and PLY readers, and meshlight's tracer shades with the face normal. Face normals
     /// are thus the one attribute a reduction recomputes rather than keeps.
     pub fn flat_shaded(&self) -> bool {
+        self.faces_flat()
+            && weld::duplicate_remap(&self.positions, None, self.uvs.as_deref(), &self.triangles)
+                .iter()
+                .enumerate()
+                .any(|(v, &d)| self.normals_differ(v as u32, d))
+    }
+
+    /// The first half of [`Mesh::flat_shaded`]: the mesh has normals, and every corner of every face with
+    /// an area has the face's own. One pass, no square roots.
+    pub(crate) fn faces_flat(&self) -> bool {
         let Some(normals) = &self.normals else {
             return false;
         };
+        let cos2 = FLAT_NORMAL_COS * FLAT_NORMAL_COS;
         let mut faces = 0usize;
         for t in &self.triangles {
             let p = |k: usize| glam::Vec3::from(self.positions[t[k] as usize]);
-            let Some(n) = (p(1) - p(0)).cross(p(2) - p(0)).try_normalize() else {
+            let n = (p(1) - p(0)).cross(p(2) - p(0));
+            let nn = n.length_squared();
+            if !(nn > 0.0 && nn.is_finite()) {
                 continue;
-            };
+            }
             for &v in t {
+                // cos(c, n) >= FLAT_NORMAL_COS, squared: (c.n)^2 >= cos^2 |c|^2 |n|^2 with c.n > 0.
                 let c = glam::Vec3::from(normals[v as usize]);
-                let len = c.length();
-                if !(len > 0.0 && c.dot(n) >= FLAT_NORMAL_COS * len) {
+                let d = c.dot(n);
+                if !(d > 0.0 && d * d >= cos2 * c.length_squared() * nn) {
                     return false;
                 }
             }
             faces += 1;
         }
         faces > 0
-            && weld::position_remap(&self.positions, &self.triangles)
-                .iter()
-                .enumerate()
-                .any(|(v, &r)| r as usize != v && normals[v] != normals[r as usize])
+    }
+
+    /// Whether vertices `a` and `b` have different normals (bit for bit).
+    pub(crate) fn normals_differ(&self, a: u32, b: u32) -> bool {
+        self.normals.as_ref().is_some_and(|n| n[a as usize] != n[b as usize])
     }
 
     /// The sub-mesh of the vertices in `survivors` (strictly increasing original vertex ids) and the given
@@ -192,7 +207,11 @@ impl Mesh {
     /// gives a mesh without normals. Used by the decimator and by history replay, so that both produce the
     /// same compact layout.
     pub(crate) fn compact(&self, survivors: &[u32], triangles: &[[u32; 3]]) -> Mesh {
-        let flat = self.flat_shaded();
+        self.compact_with(survivors, triangles, self.flat_shaded())
+    }
+
+    /// [`Mesh::compact`] with [`Mesh::flat_shaded`] already known (`flat`).
+    pub(crate) fn compact_with(&self, survivors: &[u32], triangles: &[[u32; 3]], flat: bool) -> Mesh {
         let mut index = vec![u32::MAX; self.positions.len()];
         for (i, &v) in survivors.iter().enumerate() {
             index[v as usize] = i as u32;
