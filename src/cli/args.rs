@@ -113,6 +113,22 @@ pub struct InputArgs {
     pub allow_outside_paths: bool,
 }
 
+/// `--keep F`: a fraction of the vertices kept, in (0, 1].
+fn fraction_kept(s: &str) -> Result<f64, String> {
+    let f: f64 = s.parse().map_err(|_| format!("not a number: {s}"))?;
+    if f > 0.0 && f <= 1.0 {
+        Ok(f)
+    } else {
+        Err(format!("the fraction of vertices kept must be in (0, 1], not {s}"))
+    }
+}
+
+/// The reduction that keeps the fraction `keep`, rounded to 12 digits so that `--keep 0.7` is the same
+/// job key as `--reduction 0.3` (1 - 0.7 is 0.30000000000000004 in binary).
+pub fn reduction_keeping(keep: f64) -> f64 {
+    ((1.0 - keep) * 1e12).round() / 1e12
+}
+
 /// How much to reduce: a fraction of the vertices, or a vertex total.
 #[derive(Args, Clone)]
 #[group(required = true, multiple = false)]
@@ -120,6 +136,10 @@ pub struct Amount {
     /// Fraction of the vertices removed from the meshes above the threshold, e.g. 0.9.
     #[arg(long, value_name = "R")]
     pub reduction: Option<f64>,
+    /// Fraction of the vertices kept, instead of --reduction (gltfpack's -si): --keep 0.1 is
+    /// --reduction 0.9.
+    #[arg(long, value_name = "F", value_parser = fraction_kept)]
+    pub keep: Option<f64>,
     /// Vertices to keep in the whole scene (over the meshes above the threshold) instead of --reduction.
     #[arg(long, value_name = "N")]
     pub target_vertices: Option<u64>,
@@ -127,10 +147,11 @@ pub struct Amount {
 
 impl Amount {
     pub fn target(&self) -> predecimate::Target {
-        match (self.reduction, self.target_vertices) {
-            (Some(r), _) => predecimate::Target::Reduction(r),
-            (None, Some(n)) => predecimate::Target::SceneVertices(n),
-            (None, None) => predecimate::Target::Reduction(0.0),
+        match (self.reduction, self.keep, self.target_vertices) {
+            (Some(r), _, _) => predecimate::Target::Reduction(r),
+            (None, Some(k), _) => predecimate::Target::Reduction(reduction_keeping(k)),
+            (None, None, Some(n)) => predecimate::Target::SceneVertices(n),
+            (None, None, None) => predecimate::Target::Reduction(0.0),
         }
     }
 }
@@ -192,11 +213,16 @@ pub enum Command {
     Run {
         /// The scene file (.glb, .gltf, .obj, .ply).
         scene: PathBuf,
-        /// The reduced scene to write; the format follows the extension.
+        /// The reduced scene to write; the format follows the extension. `-` writes GLB to standard
+        /// output (then --job is needed, and the report goes to stderr).
         out: PathBuf,
         /// Fraction of the vertices removed from the meshes above the threshold.
         #[arg(long, default_value_t = 0.9, value_name = "R")]
         reduction: f64,
+        /// Fraction of the vertices kept, instead of --reduction (gltfpack's -si): --keep 0.1 is
+        /// --reduction 0.9.
+        #[arg(long, value_name = "F", conflicts_with = "reduction", value_parser = fraction_kept)]
+        keep: Option<f64>,
         /// Reduction of the proxy the importance is gathered on (default: --reduction, the paper's
         /// choice). Fix it to try other --reduction values on one job without gathering again.
         #[arg(long, value_name = "R")]

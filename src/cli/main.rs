@@ -192,6 +192,16 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 force: *force,
                 resume: None,
             };
+            if out.as_os_str() == "-" {
+                // The scene is the output: the report goes to stderr.
+                let r = export::export_glb_to(&Store::open(store)?, &opts, &mut std::io::stdout().lock())?;
+                if g.json {
+                    eprintln!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+                } else {
+                    eprint!("{}", r.text());
+                }
+                return Ok(0);
+            }
             let r = export::export(&Store::open(store)?, out, &opts)?;
             print_report(g.json, &r, || r.text())?;
             if !g.json {
@@ -305,6 +315,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             scene,
             out,
             reduction,
+            keep,
             proxy_reduction,
             job,
             passes,
@@ -315,12 +326,23 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             input,
         } => {
             let w = reduce.weights.weights()?;
+            // `-`: the job writes its output as a GLB of its own, which is then streamed to stdout.
+            let to_stdout = out.as_os_str() == "-";
+            let out = match (to_stdout, job) {
+                (false, _) => out.clone(),
+                (true, Some(job)) => job.join("stdout.glb"),
+                (true, None) => {
+                    return Err(Error::usage(
+                        "OUT '-' (standard output) needs --job DIR: the job cannot be named after its output",
+                    ))
+                }
+            };
             let opts = meshlight::job::run::Options {
                 scene: scene.clone(),
                 out: out.clone(),
                 job: job.clone(),
                 settings: meshlight::job::run::Settings {
-                    reduction: *reduction,
+                    reduction: keep.map_or(*reduction, args::reduction_keeping),
                     proxy_reduction: *proxy_reduction,
                     mode: reduce.mode,
                     gamma: w.gamma,
@@ -343,7 +365,19 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 allow_outside_paths: input.allow_outside_paths,
             };
             let r = meshlight::job::run::run(&opts)?;
-            print_report(g.json, &r, || r.text())?;
+            if to_stdout {
+                let mut f = std::fs::File::open(&out).map_err(|e| Error::io(&out, e))?;
+                let mut stdout = std::io::stdout().lock();
+                std::io::copy(&mut f, &mut stdout).map_err(|e| Error::io(std::path::Path::new("-"), e))?;
+                std::io::Write::flush(&mut stdout).map_err(|e| Error::io(std::path::Path::new("-"), e))?;
+                if g.json {
+                    eprintln!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+                } else {
+                    eprint!("{}", r.text());
+                }
+            } else {
+                print_report(g.json, &r, || r.text())?;
+            }
             let skipped = r.importance.iter().map(|i| list_skipped(&i.skipped)).max().unwrap_or(0);
             for x in r.reduce.iter().chain(&r.refine) {
                 warn_short(&x.meshes, g.quiet);

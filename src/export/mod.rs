@@ -74,6 +74,30 @@ impl ExportReport {
 }
 
 /// Export a generation of `store` to `out`; the format follows the extension of `out`.
+/// Export a generation as GLB to `to` (standard output, for `OUT` given as `-`): written to a scratch
+/// file first (the exporters seek back to fill in sizes), then streamed, so memory stays what an export
+/// to a file takes. The scratch file is removed whatever happens.
+pub fn export_glb_to(store: &Store, opts: &ExportOptions, to: &mut dyn std::io::Write) -> Result<ExportReport> {
+    let tmp = tempfile::Builder::new()
+        .prefix(".meshlight-stdout")
+        .tempdir()
+        .map_err(|e| Error::io(std::env::temp_dir(), e))?;
+    let file = tmp.path().join("out.glb");
+    let mut report = export(
+        store,
+        &file,
+        &ExportOptions {
+            resume: None,
+            ..opts.clone()
+        },
+    )?;
+    let mut f = std::fs::File::open(&file).at(&file)?;
+    std::io::copy(&mut f, to).map_err(|e| Error::io(Path::new("-"), e))?;
+    to.flush().map_err(|e| Error::io(Path::new("-"), e))?;
+    report.files = vec![PathBuf::from("-")];
+    Ok(report)
+}
+
 pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportReport> {
     let format = Format::of(out)?;
     if crate::util::is_within(out, store.dir()) {

@@ -176,3 +176,66 @@ fn flat_shaded_meshes_reduce_and_a_mesh_that_cannot_is_warned_of_and_paid_for_by
         );
     }
 }
+
+/// The conventions users of gltfpack and gltf-transform expect: `--keep F` (the fraction kept, as
+/// gltfpack's `-si`) is `--reduction 1-F`, and `-` writes the GLB to standard output with the report on
+/// stderr.
+#[test]
+fn keep_is_the_other_side_of_reduction_and_a_dash_is_stdout() {
+    let _guard = crate::job::serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let (flat, _, _) = uv_sphere("ball", [0.0; 3], 32, 16, false, (0, 0));
+    let scene = tmp.path().join("ball.obj");
+    std::fs::write(&scene, flat).unwrap();
+    let common = ["--mode", "geometric", "-q"];
+    let file = tmp.path().join("r.glb");
+    let a = meshlight()
+        .arg("run")
+        .arg(&scene)
+        .arg(&file)
+        .args(["--reduction", "0.7"])
+        .args(common)
+        .output()
+        .unwrap();
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    let b = meshlight()
+        .arg("run")
+        .arg(&scene)
+        .arg("-")
+        .arg("--job")
+        .arg(tmp.path().join("job-stdout"))
+        .args(["--keep", "0.3"])
+        .args(common)
+        .output()
+        .unwrap();
+    assert!(b.status.success(), "{}", String::from_utf8_lossy(&b.stderr));
+    assert_eq!(
+        b.stdout,
+        std::fs::read(&file).unwrap(),
+        "--keep 0.3 to stdout is --reduction 0.7"
+    );
+    assert!(
+        String::from_utf8_lossy(&b.stderr).contains("wrote"),
+        "the report goes to stderr"
+    );
+    // `export STORE -` too.
+    let store = tmp.path().join("job-stdout/store");
+    let c = meshlight()
+        .arg("export")
+        .arg(&store)
+        .arg("-")
+        .arg("-q")
+        .output()
+        .unwrap();
+    assert!(c.status.success());
+    assert_eq!(c.stdout, b.stdout);
+    // Without --job the job has no name; --keep 0 and both amounts are usage errors.
+    for args in [
+        vec!["-"],
+        vec!["x.glb", "--keep", "0"],
+        vec!["x.glb", "--keep", "0.5", "--reduction", "0.5"],
+    ] {
+        let o = meshlight().arg("run").arg(&scene).args(&args).output().unwrap();
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+    }
+}
