@@ -133,6 +133,7 @@ pub enum Setting {
     Detail,
     Size,
     MeshVertices,
+    Camera,
 }
 
 impl Setting {
@@ -152,6 +153,7 @@ impl Setting {
             Setting::Detail => "detail",
             Setting::Size => "size",
             Setting::MeshVertices => "vertices per mesh",
+            Setting::Camera => "camera",
         }
     }
 }

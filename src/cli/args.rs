@@ -49,6 +49,11 @@ pub struct ImageArgs {
     /// Longest path, in bounces.
     #[arg(long, default_value_t = 16)]
     pub max_depth: u32,
+    /// The camera to use, by its name (or its node's); repeat it for several, or `all`. Importance is
+    /// gathered over every camera chosen, each with its share of the iterations; a render and the
+    /// pictures use the first. Default: the scene's first camera, or one framing the scene.
+    #[arg(long = "camera", value_name = "NAME")]
+    pub cameras: Vec<String>,
 }
 
 /// An importance gathering: camera paths per pixel over an image.
@@ -69,6 +74,7 @@ impl GatherArgs {
             height: self.image.height,
             seed: self.image.seed,
             max_depth: self.image.max_depth,
+            cameras: self.image.cameras.clone(),
             ..Default::default()
         }
     }

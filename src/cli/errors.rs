@@ -56,6 +56,7 @@ fn flag(s: Setting) -> &'static str {
         Setting::Detail => "--detail",
         Setting::Size => "--size",
         Setting::MeshVertices => "--mesh-vertices",
+        Setting::Camera => "--camera",
     }
 }
 

@@ -107,6 +107,15 @@ fn list_failed(meshes: &[meshlight::job::pass::MeshReport]) -> u8 {
     partial(any)
 }
 
+/// Print warnings on stderr (not with --quiet).
+fn warn(warnings: &[String], quiet: bool) {
+    if !quiet {
+        for w in warnings {
+            eprintln!("meshlight: warning: {w}");
+        }
+    }
+}
+
 /// Warn on stderr of the meshes a reduction left above their budget (not a failure: the mesh is as
 /// small as its topology allows, and the others' budgets took what it could not give up).
 fn warn_short(meshes: &[meshlight::job::pass::MeshReport], quiet: bool) {
@@ -244,8 +253,9 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 ..Default::default()
             };
             let s = Store::open(store)?;
-            let r = meshlight::trace::render::render_file(&s, generation.get()?, out, &opts, g.quiet)?;
+            let r = meshlight::trace::render::render_file(&s, generation.get()?, out, &opts, &image.cameras, g.quiet)?;
             print_report(g.json, &r, || r.text())?;
+            warn(&r.warnings, g.quiet);
             Ok(list_skipped(&r.skipped))
         }
         Command::Importance {
@@ -263,6 +273,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             let mut s = Store::open_for_write(store)?;
             let r = meshlight::job::importance::run_drawing(&mut s, generation, &opts, memory_limit, pictures)?;
             print_report(g.json, &r, || r.text())?;
+            warn(&r.warnings, g.quiet);
             Ok(list_skipped(&r.skipped))
         }
         Command::Reduce {
@@ -357,6 +368,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     max_depth: gather.image.max_depth,
                     vertex_threshold: reduce.vertex_threshold,
                     cull_invisible: reduce.cull_invisible,
+                    cameras: gather.image.cameras.clone(),
                 },
                 report: report.clone(),
                 report_spp: *report_spp,
@@ -379,6 +391,10 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 print_report(g.json, &r, || r.text())?;
             }
             let skipped = r.importance.iter().map(|i| list_skipped(&i.skipped)).max().unwrap_or(0);
+            // Once: every gathering of a job sees the same scene.
+            if let Some(i) = r.importance.first() {
+                warn(&i.warnings, g.quiet);
+            }
             for x in r.reduce.iter().chain(&r.refine) {
                 warn_short(&x.meshes, g.quiet);
             }

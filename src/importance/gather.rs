@@ -79,6 +79,11 @@ pub struct GatherOptions {
     pub masks: bool,
     /// The outshining test (on by default; off only to measure what it removes).
     pub outshining: bool,
+    /// The cameras to gather from (`--camera`, [`ProxyScene::pick_cameras`]): none is the scene's
+    /// first. Several share the iterations (paths per pixel), the first ones taking one more where the
+    /// count does not divide, so that `V_T / N` and the other means are over all of them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<String>,
 }
 
 impl Default for GatherOptions {
@@ -91,6 +96,7 @@ impl Default for GatherOptions {
             max_depth: 16,
             masks: false,
             outshining: true,
+            cameras: Vec::new(),
         }
     }
 }
@@ -134,43 +140,65 @@ pub fn gather_with_progress(
 ) -> Result<Importance> {
     opts.check()?;
     let ro = opts.render_options();
-    let camera = ro.camera_for(scene);
     let settings = ro.settings();
     let (w, h) = (opts.width, opts.height);
-    let pass = CameraPass::new(scene, &camera, &ro, &settings);
+    let cameras = scene.pick_cameras(&opts.cameras, w.max(1) as f32 / h.max(1) as f32)?;
+    let k = cameras.len() as u32;
+    if opts.iterations < k {
+        return Err(Error::invalid(
+            Setting::Iterations,
+            format!(
+                "must be at least the number of cameras chosen ({k}), not {}",
+                opts.iterations
+            ),
+        ));
+    }
     let bands = h.div_ceil(BAND_ROWS);
     // Bands alive at once: enough to keep every thread busy, few enough to bound memory. The merge order
     // is band order whatever this is, so it may depend on the thread count.
     let batch = (4 * rayon::current_num_threads()).clamp(1, 1 << 16) as u32;
     let done = AtomicU64::new(0);
     let mut totals = Totals::new(scene, opts);
-    let mut start = 0;
-    while start < bands {
-        let end = (start + batch).min(bands);
-        let results: Vec<BandObserver> = (start..end)
-            .into_par_iter()
-            .map(|b| {
-                let mut obs = BandObserver::new(b, opts);
-                let mut record = PathRecord::default();
-                let y0 = b * BAND_ROWS;
-                for y in y0..(y0 + BAND_ROWS).min(h) {
-                    for x in 0..w {
-                        for it in 0..opts.iterations {
-                            trace_pixel_sample(&pass, (x, y), it, &mut record, &mut obs);
+    // Camera c takes the iterations `first..first + n_c`: each sample's random stream stays a function
+    // of (seed, iteration, pixel), and one camera gathers exactly as before. The shadow masks (a
+    // picture) are the first camera's.
+    let mut first = 0;
+    for (c, camera) in cameras.iter().enumerate() {
+        let n_c = opts.iterations / k + u32::from((c as u32) < opts.iterations % k);
+        let pass = CameraPass::new(scene, camera, &ro, &settings);
+        let band_opts = GatherOptions {
+            masks: opts.masks && c == 0,
+            ..opts.clone()
+        };
+        let mut start = 0;
+        while start < bands {
+            let end = (start + batch).min(bands);
+            let results: Vec<BandObserver> = (start..end)
+                .into_par_iter()
+                .map(|b| {
+                    let mut obs = BandObserver::new(b, &band_opts);
+                    let mut record = PathRecord::default();
+                    let y0 = b * BAND_ROWS;
+                    for y in y0..(y0 + BAND_ROWS).min(h) {
+                        for x in 0..w {
+                            for it in first..first + n_c {
+                                trace_pixel_sample(&pass, (x, y), it, &mut record, &mut obs);
+                            }
+                        }
+                        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+                        if let Some(p) = progress {
+                            p(d, h as u64 * k as u64);
                         }
                     }
-                    let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-                    if let Some(p) = progress {
-                        p(d, h as u64);
-                    }
-                }
-                obs
-            })
-            .collect();
-        for r in results {
-            totals.merge(r);
+                    obs
+                })
+                .collect();
+            for r in results {
+                totals.merge(r);
+            }
+            start = end;
         }
-        start = end;
+        first += n_c;
     }
     Ok(totals.finish(opts))
 }

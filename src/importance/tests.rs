@@ -30,6 +30,7 @@ fn opts(w: u32, h: u32, n: u32) -> GatherOptions {
         max_depth: 4,
         masks: true,
         outshining: true,
+        cameras: Vec::new(),
     }
 }
 
@@ -1195,4 +1196,67 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
         },
     );
     assert!(red.is_ok(), "{:?}", red.err());
+}
+
+/// Issue 13: `--camera` picks the cameras importance is gathered from; several share the iterations.
+/// Two boxes, each seen by one of two narrow cameras.
+#[test]
+fn importance_follows_the_cameras_chosen_and_several_share_the_iterations() {
+    let mut sc = Scene::default();
+    let mut meshes = Vec::new();
+    let grey = material(&mut sc, diffuse(0.5));
+    let a = add_mesh(
+        &mut sc,
+        &mut meshes,
+        cuboid("a", Vec3::new(-6.0, -1.0, -1.0), Vec3::new(-4.0, 1.0, 1.0), grey),
+        Transform::IDENTITY,
+    );
+    let b = add_mesh(
+        &mut sc,
+        &mut meshes,
+        cuboid("b", Vec3::new(4.0, -1.0, -1.0), Vec3::new(6.0, 1.0, 1.0), grey),
+        Transform::IDENTITY,
+    );
+    add_point_light(&mut sc, Vec3::new(0.0, 3.0, 8.0), 100.0);
+    for (name, x) in [("left", -5.0), ("right", 5.0)] {
+        camera_node(
+            &mut sc,
+            crate::generate::look_at(Vec3::new(x, 0.0, 6.0), Vec3::new(x, 0.0, 0.0)),
+            30.0,
+        );
+        sc.cameras.last_mut().unwrap().name = Some(name.into());
+    }
+    let scene = proxy(&sc, meshes);
+    let cams = |names: &[&str]| GatherOptions {
+        cameras: names.iter().map(|s| s.to_string()).collect(),
+        ..opts(32, 24, 4)
+    };
+    let view =
+        |imp: &Importance, m: u32| -> f64 { imp.meshes[m as usize].as_ref().map_or(0.0, |x| x.view.iter().sum()) };
+    let default = gather(&scene, &cams(&[])).unwrap();
+    let left = gather(&scene, &cams(&["left"])).unwrap();
+    let right = gather(&scene, &cams(&["right"])).unwrap();
+    let all = gather(&scene, &cams(&["all"])).unwrap();
+    // No choice is the scene's first camera, exactly.
+    assert_eq!(bits(&default), bits(&left));
+    assert!(view(&left, a) > 0.0 && view(&left, b) == 0.0);
+    assert!(view(&right, b) > 0.0 && view(&right, a) == 0.0);
+    // Both, each with half of the 4 paths per pixel: half of what each camera alone gives.
+    for (m, alone) in [(a, &left), (b, &right)] {
+        let ratio = view(&all, m) / view(alone, m);
+        assert!((0.45..0.55).contains(&ratio), "mesh {m}: {ratio}");
+    }
+    assert_eq!(bits(&all), bits(&gather(&scene, &cams(&["left", "right"])).unwrap()));
+    // A name the scene does not have lists the ones it has; more cameras than iterations is refused.
+    let e = gather(&scene, &cams(&["front"])).unwrap_err().to_string();
+    assert!(e.contains("no camera 'front'") && e.contains("left, right"), "{e}");
+    assert!(gather(
+        &scene,
+        &GatherOptions {
+            iterations: 1,
+            ..cams(&["all"])
+        }
+    )
+    .is_err());
+    assert!(scene.defaults_used().is_empty());
 }

@@ -67,6 +67,8 @@ pub struct Report {
     /// listed with `whole` was not traced and has no importance file; the others were gathered on without
     /// it.
     pub skipped: Vec<SkippedMesh>,
+    /// What was assumed for what the scene lacks (no camera, no light), as loud warnings.
+    pub warnings: Vec<String>,
     /// `(mesh, file name relative to the store)` of every file written.
     pub files: Vec<(u32, String)>,
     pub timings: Timings,
@@ -187,6 +189,7 @@ pub fn run_with(
         l_mean: imp.l_mean,
         meshes: reports,
         skipped: scene.skipped().to_vec(),
+        warnings: scene.defaults_used(),
         files,
         timings: Timings {
             load,

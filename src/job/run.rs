@@ -101,6 +101,7 @@ impl Options {
             seed: self.settings.seed,
             max_depth: self.settings.max_depth,
             masks,
+            cameras: self.settings.cameras.clone(),
             ..Default::default()
         }
     }

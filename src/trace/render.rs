@@ -327,6 +327,8 @@ pub struct RenderReport {
     pub proxy_memory_bytes: u64,
     /// Meshes the tracer could not take, with why.
     pub skipped: Vec<super::SkippedMesh>,
+    /// What was assumed for what the scene lacks ([`ProxyScene::defaults_used`]).
+    pub warnings: Vec<String>,
     pub timings: RenderTimings,
 }
 
@@ -352,6 +354,7 @@ pub fn render_file(
     generation: Option<u32>,
     out: &Path,
     opts: &RenderOptions,
+    cameras: &[String],
     quiet: bool,
 ) -> Result<RenderReport> {
     use crate::error::Setting;
@@ -374,6 +377,16 @@ pub fn render_file(
     }
     let t0 = std::time::Instant::now();
     let scene = ProxyScene::load(store, generation)?;
+    let opts = &RenderOptions {
+        camera: match opts.camera {
+            Some(c) => Some(c),
+            None => scene
+                .pick_cameras(cameras, opts.width.max(1) as f32 / opts.height.max(1) as f32)?
+                .first()
+                .copied(),
+        },
+        ..opts.clone()
+    };
     let load_seconds = t0.elapsed().as_secs_f64();
     let progress = crate::util::Progress::new("render", opts.width as u64 * opts.height as u64, false, quiet);
     let image = render_with_progress(&scene, opts, &|done, _| progress.set(done));
@@ -392,6 +405,7 @@ pub fn render_file(
         seed: opts.seed,
         proxy_memory_bytes: scene.memory_bytes(),
         skipped: scene.skipped().to_vec(),
+        warnings: scene.defaults_used(),
         timings: RenderTimings {
             load_seconds,
             render_seconds,

@@ -18,7 +18,7 @@ use super::bsdf::{Bsdf, Material};
 use super::camera::Camera;
 use super::light::{power_of, Light, LightKind, LightSample, LightSampler};
 use super::sampling::{power_heuristic, Rng};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, Setting};
 use crate::scene::{LightKind as SceneLightKind, Scene};
 use crate::store::{Primitive, Store};
 
@@ -168,7 +168,8 @@ pub struct ProxyScene {
     materials: Vec<Material>,
     lights: Vec<Light>,
     light_sampler: LightSampler,
-    camera: Option<Camera>,
+    /// Every camera of the scene graph, in node order, with its name (the camera's, else its node's).
+    cameras: Vec<(String, Camera)>,
     bounds: (Vec3, Vec3),
     skipped: Vec<SkippedMesh>,
 }
@@ -518,7 +519,7 @@ impl ProxyScene {
         let radius = (0.5 * (bounds.1 - bounds.0).length()).max(1e-6);
 
         let mut lights = Vec::new();
-        let mut camera = None;
+        let mut cameras = Vec::new();
         scene.walk(|n, world| {
             let node = &scene.nodes[n as usize];
             if let Some(l) = node.light.and_then(|l| scene.lights.get(l as usize)) {
@@ -531,9 +532,14 @@ impl ProxyScene {
                     });
                 }
             }
-            if camera.is_none() {
-                if let Some(c) = node.camera.and_then(|c| scene.cameras.get(c as usize)) {
-                    camera = Camera::from_node(world, &c.projection, Some(n));
+            if let Some(c) = node.camera.and_then(|c| scene.cameras.get(c as usize)) {
+                if let Some(cam) = Camera::from_node(world, &c.projection, Some(n)) {
+                    let name = c
+                        .name
+                        .clone()
+                        .or_else(|| node.name.clone())
+                        .unwrap_or_else(|| format!("node {n}"));
+                    cameras.push((name, cam));
                 }
             }
         });
@@ -590,7 +596,7 @@ impl ProxyScene {
             materials,
             lights,
             light_sampler,
-            camera,
+            cameras,
             bounds,
             skipped,
         })
@@ -638,13 +644,71 @@ impl ProxyScene {
 
     /// The scene's first camera, if it has one.
     pub fn scene_camera(&self) -> Option<Camera> {
-        self.camera
+        self.cameras.first().map(|c| c.1)
+    }
+
+    /// Every camera of the scene, in node order, with its name.
+    pub fn cameras(&self) -> &[(String, Camera)] {
+        &self.cameras
     }
 
     /// The scene's camera, or one framing the bounds for an image of `aspect` (width / height).
     pub fn camera(&self, aspect: f32) -> Camera {
-        self.camera
+        self.scene_camera()
             .unwrap_or_else(|| Camera::framing(self.bounds.0, self.bounds.1, aspect))
+    }
+
+    /// The cameras `names` pick (`--camera`): each a camera's name (or its node's), or `all` for every
+    /// camera; none picks the scene's first camera, or one framing the scene if it has none
+    /// ([`ProxyScene::camera`]). A name the scene does not have is an error listing those it has.
+    pub fn pick_cameras(&self, names: &[String], aspect: f32) -> Result<Vec<Camera>> {
+        if names.is_empty() {
+            return Ok(vec![self.camera(aspect)]);
+        }
+        let mut out: Vec<Camera> = Vec::new();
+        for name in names {
+            let found: Vec<Camera> = if name == "all" {
+                self.cameras.iter().map(|c| c.1).collect()
+            } else {
+                self.cameras.iter().filter(|c| &c.0 == name).map(|c| c.1).collect()
+            };
+            if found.is_empty() {
+                let have: Vec<&str> = self.cameras.iter().map(|c| c.0.as_str()).collect();
+                let have = if have.is_empty() {
+                    "the scene has no camera".to_string()
+                } else {
+                    format!("the scene's cameras: {}", have.join(", "))
+                };
+                return Err(Error::invalid(Setting::Camera, format!("no camera '{name}' ({have})")));
+            }
+            for c in found {
+                if !out.iter().any(|o| o.node == c.node) {
+                    out.push(c);
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// What the tracer assumed for what the scene lacks: a loud warning each for a scene without a
+    /// camera (a framing one is used) and one without any light (nothing is lit).
+    pub fn defaults_used(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        if self.cameras.is_empty() {
+            w.push(
+                "the scene has no camera: importance and pictures use one framing the whole scene from +Z \
+                 (45 degrees, looking at the centre of its bounds); add a camera to the scene to choose the view"
+                    .to_string(),
+            );
+        }
+        if self.lights.is_empty() {
+            w.push(
+                "the scene has no light (no KHR_lights_punctual light and no emissive material): nothing is \
+                 lit, so only visibility drives the budgets and renders are black; add a light to the scene"
+                    .to_string(),
+            );
+        }
+        w
     }
 
     /// Total number of triangles over all meshes (each mesh once).
