@@ -2,8 +2,10 @@
 //!
 //! Follows the Khronos glTF 2.0 specification (<https://registry.khronos.org/glTF/specs/2.0/glTF-2.0.html>)
 //! and the ratified extensions KHR_lights_punctual, KHR_materials_transmission, KHR_materials_ior and
-//! KHR_materials_emissive_strength. Any other extension the file lists in `extensionsRequired` (Draco,
-//! meshopt compression, KHR_mesh_quantization, ...) is an unsupported-feature error naming it.
+//! KHR_materials_emissive_strength and KHR_mesh_quantization (integer positions, normals and texture
+//! coordinates; read as the values the file stores, with the node transforms that dequantize them).
+//! Any other extension the file lists in `extensionsRequired` (Draco, meshopt compression, ...) is an
+//! unsupported-feature error naming it.
 //!
 //! The JSON is parsed with the `gltf` crate's serde types, but not validated by it: every index and byte
 //! range is checked here, where a bad one gives a message that says what points where. Geometry is
@@ -46,6 +48,7 @@ pub const SUPPORTED_EXTENSIONS: &[&str] = &[
     "KHR_materials_transmission",
     "KHR_materials_ior",
     "KHR_materials_emissive_strength",
+    "KHR_mesh_quantization",
 ];
 
 /// Import `path` (`.gltf` or `.glb`) into `sink`.
@@ -371,6 +374,28 @@ impl<'a> Importer<'a> {
             let open = |a: usize, label: &str, layouts, expect| {
                 Accessor::open(path, root, input, a, &what(label), layouts, expect)
             };
+            // KHR_mesh_quantization: integer positions, normals and texture coordinates (the node's
+            // transform, or a texture transform, dequantizes them; both are kept as the file has them).
+            let quantized = root.extensions_used.iter().any(|e| e == "KHR_mesh_quantization");
+            let (pos_layouts, pos_expect, n_layouts, n_expect, uv_layouts, uv_expect) = if quantized {
+                (
+                    accessor::POSITION_QUANTIZED,
+                    "VEC3 FLOAT, BYTE, UNSIGNED_BYTE, SHORT or UNSIGNED_SHORT",
+                    accessor::NORMAL_QUANTIZED,
+                    "VEC3 FLOAT or normalized BYTE/SHORT",
+                    accessor::UV_QUANTIZED,
+                    "VEC2 FLOAT, BYTE, UNSIGNED_BYTE, SHORT or UNSIGNED_SHORT",
+                )
+            } else {
+                (
+                    accessor::VEC3_F32,
+                    "VEC3 FLOAT (integer positions need KHR_mesh_quantization)",
+                    accessor::VEC3_F32,
+                    "VEC3 FLOAT",
+                    accessor::UV,
+                    "VEC2 FLOAT or normalized UNSIGNED_BYTE/UNSIGNED_SHORT",
+                )
+            };
             out.push(Prim {
                 index: j,
                 material: p
@@ -379,20 +404,9 @@ impl<'a> Importer<'a> {
                     .transpose()?,
                 topology,
                 key: (pos, n, uv),
-                position: open(pos, "POSITION", accessor::VEC3_F32, "VEC3 FLOAT")?,
-                normal: n
-                    .map(|a| open(a, "NORMAL", accessor::VEC3_F32, "VEC3 FLOAT"))
-                    .transpose()?,
-                uv: uv
-                    .map(|a| {
-                        open(
-                            a,
-                            "TEXCOORD_0",
-                            accessor::UV,
-                            "VEC2 FLOAT or normalized UNSIGNED_BYTE/UNSIGNED_SHORT",
-                        )
-                    })
-                    .transpose()?,
+                position: open(pos, "POSITION", pos_layouts, pos_expect)?,
+                normal: n.map(|a| open(a, "NORMAL", n_layouts, n_expect)).transpose()?,
+                uv: uv.map(|a| open(a, "TEXCOORD_0", uv_layouts, uv_expect)).transpose()?,
                 indices: p
                     .indices
                     .map(|a| {

@@ -80,6 +80,36 @@ pub(super) type Layout = (Type, Comp, bool);
 
 /// POSITION and NORMAL: float VEC3.
 pub(super) const VEC3_F32: &[Layout] = &[(Type::Vec3, Comp::F32, false)];
+/// POSITION with KHR_mesh_quantization: float, or byte or short of either sign, normalized or not.
+pub(super) const POSITION_QUANTIZED: &[Layout] = &[
+    (Type::Vec3, Comp::F32, false),
+    (Type::Vec3, Comp::I8, false),
+    (Type::Vec3, Comp::I8, true),
+    (Type::Vec3, Comp::U8, false),
+    (Type::Vec3, Comp::U8, true),
+    (Type::Vec3, Comp::I16, false),
+    (Type::Vec3, Comp::I16, true),
+    (Type::Vec3, Comp::U16, false),
+    (Type::Vec3, Comp::U16, true),
+];
+/// NORMAL with KHR_mesh_quantization: float, or normalized signed byte or short.
+pub(super) const NORMAL_QUANTIZED: &[Layout] = &[
+    (Type::Vec3, Comp::F32, false),
+    (Type::Vec3, Comp::I8, true),
+    (Type::Vec3, Comp::I16, true),
+];
+/// TEXCOORD_n with KHR_mesh_quantization: float, or byte or short of either sign, normalized or not.
+pub(super) const UV_QUANTIZED: &[Layout] = &[
+    (Type::Vec2, Comp::F32, false),
+    (Type::Vec2, Comp::I8, false),
+    (Type::Vec2, Comp::I8, true),
+    (Type::Vec2, Comp::U8, false),
+    (Type::Vec2, Comp::U8, true),
+    (Type::Vec2, Comp::I16, false),
+    (Type::Vec2, Comp::I16, true),
+    (Type::Vec2, Comp::U16, false),
+    (Type::Vec2, Comp::U16, true),
+];
 /// TEXCOORD_n: float VEC2, or normalized unsigned byte or short.
 pub(super) const UV: &[Layout] = &[
     (Type::Vec2, Comp::F32, false),
@@ -116,6 +146,8 @@ pub(super) struct Accessor<'a> {
     what: String,
     count: usize,
     comp: Comp,
+    /// `normalized` (integer components only).
+    norm: bool,
     elem: usize,
     /// `None`: every element is zero (before sparse substitution).
     data: Option<Strided<'a>>,
@@ -295,6 +327,7 @@ impl<'a> Accessor<'a> {
             what,
             count,
             comp,
+            norm: a.normalized,
             elem,
             data,
             sparse,
@@ -318,7 +351,7 @@ impl<'a> Accessor<'a> {
     pub(super) fn get<T: Element>(&self, i: usize) -> T {
         match (&self.sparse, &self.data) {
             (None, Some(d)) if i < self.count => match d.bytes.get(i * d.stride..) {
-                Some(b) => T::decode(self.comp, b),
+                Some(b) => T::decode(self.comp, self.norm, b),
                 None => T::ZERO,
             },
             (None, _) => T::ZERO,
@@ -332,7 +365,7 @@ impl<'a> Accessor<'a> {
             let index_at = |k: usize| {
                 s.indices
                     .get(k * isize..)
-                    .map(|b| u32::decode(s.index_comp, b) as usize)
+                    .map(|b| u32::decode(s.index_comp, false, b) as usize)
             };
             let (mut lo, mut hi) = (0, s.count);
             while lo < hi {
@@ -341,7 +374,7 @@ impl<'a> Accessor<'a> {
                     Some(x) if x < i => lo = mid + 1,
                     Some(x) if x == i => {
                         let v = mid.checked_mul(self.elem).and_then(|at| s.values.get(at..));
-                        return v.map_or(T::ZERO, |v| T::decode(self.comp, v));
+                        return v.map_or(T::ZERO, |v| T::decode(self.comp, self.norm, v));
                     }
                     _ => hi = mid,
                 }
@@ -350,7 +383,7 @@ impl<'a> Accessor<'a> {
         match &self.data {
             Some(d) if i < self.count => {
                 let b = i.checked_mul(d.stride).and_then(|at| d.bytes.get(at..));
-                b.map_or(T::ZERO, |b| T::decode(self.comp, b))
+                b.map_or(T::ZERO, |b| T::decode(self.comp, self.norm, b))
             }
             _ => T::ZERO,
         }
@@ -388,8 +421,9 @@ pub(super) trait Element: bytemuck::Pod {
     /// The component type whose tightly packed little-endian bytes are this type's memory layout, so a
     /// piece can be copied instead of decoded.
     const NATIVE: Comp;
-    /// Decode from `b`, which holds at least one element of component type `c` (checked at open).
-    fn decode(c: Comp, b: &[u8]) -> Self;
+    /// Decode from `b`, which holds at least one element of component type `c` (checked at open),
+    /// `normalized` or not.
+    fn decode(c: Comp, normalized: bool, b: &[u8]) -> Self;
 }
 
 fn bytes2(b: &[u8], at: usize) -> [u8; 2] {
@@ -401,18 +435,20 @@ fn bytes4(b: &[u8], at: usize) -> [u8; 4] {
 }
 
 #[inline]
-fn decode_floats<const N: usize>(c: Comp, b: &[u8]) -> [f32; N] {
-    // Integer components reach here only when `normalized` (see the layouts), converted as the spec's
-    // table of normalized integers says: c / 255, c / 65535, max(c / 127, -1), max(c / 32767, -1).
+fn decode_floats<const N: usize>(c: Comp, normalized: bool, b: &[u8]) -> [f32; N] {
+    // Normalized integer components convert as the spec's table of normalized integers says: c / 255,
+    // c / 65535, max(c / 127, -1), max(c / 32767, -1); plain ones (KHR_mesh_quantization) are their value.
     // A plain loop rather than `array::from_fn`, which is not always inlined into the per-element paths.
     let mut out = [0.0; N];
+    let scale = |max: f32| if normalized { 1.0 / max } else { 1.0 };
+    let signed = |x: f32, max: f32| if normalized { (x / max).max(-1.0) } else { x };
     for (k, x) in out.iter_mut().enumerate() {
         *x = match c {
             Comp::F32 => f32::from_le_bytes(bytes4(b, 4 * k)),
-            Comp::U8 => b.get(k).map_or(0.0, |&v| v as f32 / 255.0),
-            Comp::U16 => u16::from_le_bytes(bytes2(b, 2 * k)) as f32 / 65535.0,
-            Comp::I8 => b.get(k).map_or(0.0, |&v| (v as i8 as f32 / 127.0).max(-1.0)),
-            Comp::I16 => (i16::from_le_bytes(bytes2(b, 2 * k)) as f32 / 32767.0).max(-1.0),
+            Comp::U8 => b.get(k).map_or(0.0, |&v| v as f32 * scale(255.0)),
+            Comp::U16 => u16::from_le_bytes(bytes2(b, 2 * k)) as f32 * scale(65535.0),
+            Comp::I8 => b.get(k).map_or(0.0, |&v| signed(v as i8 as f32, 127.0)),
+            Comp::I16 => signed(i16::from_le_bytes(bytes2(b, 2 * k)) as f32, 32767.0),
             Comp::U32 => u32::from_le_bytes(bytes4(b, 4 * k)) as f32,
         };
     }
@@ -425,8 +461,8 @@ macro_rules! float_element {
             const ZERO: Self = [0.0; $n];
             const NATIVE: Comp = Comp::F32;
             #[inline]
-            fn decode(c: Comp, b: &[u8]) -> Self {
-                decode_floats(c, b)
+            fn decode(c: Comp, normalized: bool, b: &[u8]) -> Self {
+                decode_floats(c, normalized, b)
             }
         }
     };
@@ -438,7 +474,7 @@ impl Element for u32 {
     const ZERO: Self = 0;
     const NATIVE: Comp = Comp::U32;
     #[inline]
-    fn decode(c: Comp, b: &[u8]) -> Self {
+    fn decode(c: Comp, _normalized: bool, b: &[u8]) -> Self {
         match c {
             Comp::U8 | Comp::I8 => b.first().map_or(0, |&v| v as u32),
             Comp::U16 | Comp::I16 => u16::from_le_bytes(bytes2(b, 0)) as u32,
@@ -476,7 +512,7 @@ impl Cursor<'_, '_> {
                 // A tightly packed, aligned run of the native type is copied as it is.
                 match native.then(|| bytemuck::try_cast_slice::<u8, T>(piece).ok()).flatten() {
                     Some(same) => out.extend_from_slice(same),
-                    None => out.extend(piece.chunks(d.stride).map(|e| T::decode(acc.comp, e))),
+                    None => out.extend(piece.chunks(d.stride).map(|e| T::decode(acc.comp, acc.norm, e))),
                 }
                 input.release(d.buffer, d.offset + start..d.offset + start + len);
             }
@@ -487,7 +523,7 @@ impl Cursor<'_, '_> {
             while self.sparse_next < s.count {
                 let k = self.sparse_next;
                 let at = s.indices.get(k * isize..).ok_or_else(internal)?;
-                let idx = u32::decode(s.index_comp, at) as usize;
+                let idx = u32::decode(s.index_comp, false, at) as usize;
                 if self.last_sparse.is_some_and(|l| idx <= l) {
                     return Err(Error::parse(
                         acc.path,
@@ -503,7 +539,7 @@ impl Cursor<'_, '_> {
                 }
                 let value = s.values.get(k * acc.elem..).ok_or_else(internal)?;
                 if let Some(slot) = idx.checked_sub(self.next).and_then(|o| out.get_mut(o)) {
-                    *slot = T::decode(acc.comp, value);
+                    *slot = T::decode(acc.comp, acc.norm, value);
                 }
                 self.last_sparse = Some(idx);
                 self.sparse_next += 1;

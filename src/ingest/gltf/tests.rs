@@ -680,3 +680,68 @@ fn progress_counts_the_buffers_outside_the_file() {
     let glb = b.glb(rest);
     assert_eq!(open("in.glb", &glb).progress_total(), glb.len() as u64);
 }
+
+/// KHR_mesh_quantization (issue 13: gltfpack's default output and gltf-transform `quantize`): integer
+/// positions are their values (the node's scale dequantizes them, kept as it is), normalized byte
+/// normals and short texture coordinates decode by the spec's table; without the extension declared
+/// the same accessors are refused, naming it.
+#[test]
+fn quantized_attributes_decode_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut b = Builder::new();
+    let strided = |rows: &[Vec<u8>], stride: usize| -> Vec<u8> {
+        rows.iter()
+            .flat_map(|r| {
+                let mut r = r.clone();
+                r.resize(stride, 0);
+                r
+            })
+            .collect()
+    };
+    let u16s = |v: &[u16]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let pos = strided(&[u16s(&[0, 0, 0]), u16s(&[100, 0, 0]), u16s(&[0, 200, 3])], 8);
+    let pv = b.view(&pos, Some(8));
+    let pa = b.accessor(
+        Some(pv),
+        0,
+        U16,
+        "VEC3",
+        3,
+        json!({"min": [0, 0, 0], "max": [100, 200, 3]}),
+    );
+    let nrm = strided(&[vec![0, 0, 127], vec![129, 0, 0], vec![0, 127, 0]], 4);
+    let nv = b.view(&nrm, Some(4));
+    let na = b.accessor(Some(nv), 0, 5120, "VEC3", 3, json!({"normalized": true}));
+    let uv = u16s(&[0, 65535, 65535, 0, 32768, 32768]);
+    let uvv = b.view(&uv, Some(4));
+    let ua = b.accessor(Some(uvv), 0, U16, "VEC2", 3, json!({"normalized": true}));
+    let ia = b.indices_u8(&[0, 1, 2]);
+    let doc = |ext: bool| {
+        let mut d = json!({
+            "asset": {"version": "2.0"},
+            "scenes": [{"nodes": [0]}],
+            "nodes": [{"mesh": 0, "scale": [0.01, 0.01, 0.01]}],
+            "meshes": [{"name": "q", "primitives": [{"attributes": {"POSITION": pa, "NORMAL": na, "TEXCOORD_0": ua}, "indices": ia}]}]
+        });
+        if ext {
+            d["extensionsUsed"] = json!(["KHR_mesh_quantization"]);
+            d["extensionsRequired"] = json!(["KHR_mesh_quantization"]);
+        }
+        d
+    };
+    let (_, store) = import_bytes(tmp.path(), "q.glb", &b.glb(doc(true))).unwrap();
+    let g = geometry(&store, 0).unwrap();
+    assert_eq!(g.positions, vec![[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [0.0, 200.0, 3.0]]);
+    assert_eq!(g.normals, vec![[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+    assert_eq!(g.uvs[0], [0.0, 1.0]);
+    assert_eq!(g.uvs[2], [32768.0 / 65535.0; 2]);
+    assert_eq!(
+        store.scene().nodes[0].transform.matrix(),
+        glam::Mat4::from_scale(glam::Vec3::splat(0.01))
+    );
+    let e = import_bytes(tmp.path(), "plain.glb", &b.glb(doc(false)))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("KHR_mesh_quantization") && e.contains("POSITION"), "{e}");
+}
