@@ -2,10 +2,10 @@
 //!
 //! Follows the Khronos glTF 2.0 specification (<https://registry.khronos.org/glTF/specs/2.0/glTF-2.0.html>)
 //! and the ratified extensions KHR_lights_punctual, KHR_materials_transmission, KHR_materials_ior and
-//! KHR_materials_emissive_strength and KHR_mesh_quantization (integer positions, normals and texture
-//! coordinates; read as the values the file stores, with the node transforms that dequantize them).
-//! Any other extension the file lists in `extensionsRequired` (Draco, meshopt compression, ...) is an
-//! unsupported-feature error naming it.
+//! KHR_materials_emissive_strength, KHR_mesh_quantization (integer positions, normals and texture
+//! coordinates; read as the values the file stores, with the node transforms that dequantize them) and
+//! EXT_meshopt_compression ([`meshopt`]). Any other extension the file lists in `extensionsRequired`
+//! (Draco, ...) is an unsupported-feature error naming it.
 //!
 //! The JSON is parsed with the `gltf` crate's serde types, but not validated by it: every index and byte
 //! range is checked here, where a bad one gives a message that says what points where. Geometry is
@@ -21,6 +21,7 @@
 
 mod accessor;
 mod census;
+mod meshopt;
 mod source;
 #[cfg(test)]
 pub(crate) mod tests;
@@ -49,6 +50,7 @@ pub const SUPPORTED_EXTENSIONS: &[&str] = &[
     "KHR_materials_ior",
     "KHR_materials_emissive_strength",
     "KHR_mesh_quantization",
+    "EXT_meshopt_compression",
 ];
 
 /// Import `path` (`.gltf` or `.glb`) into `sink`.
@@ -67,7 +69,24 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     })?;
     check_version(path, &root)?;
     check_extensions(path, &root)?;
-    let input = Input::new(source, &root, sink.memory_limit(), sink.allow_outside_paths())?;
+    // EXT_meshopt_compression: its views are decoded into memory when the input opens, priced first.
+    let meshopt = if root.extensions_used.iter().any(|e| e == meshopt::EXT) {
+        meshopt::Plan::of(path, source.json())?
+    } else {
+        None
+    };
+    if let Some(m) = &meshopt {
+        sink.charge(m.decoded_bytes(), |src| {
+            format!("{src}: its {} compressed buffer views, decoded", meshopt::EXT)
+        })?;
+    }
+    let input = Input::new(
+        source,
+        &root,
+        sink.memory_limit(),
+        sink.allow_outside_paths(),
+        meshopt.as_ref(),
+    )?;
     sink.charge(input.owned_bytes(), |src| format!("{src}: the buffers in data URIs"))?;
     // The bar starts at the asset file's length; external buffers are read too.
     sink.set_progress_total(input.progress_total());

@@ -172,6 +172,11 @@ fn view<'a>(
             ),
         )
     })?;
+    if let Some(d) = input.decoded_view(v) {
+        // Decoded from EXT_meshopt_compression: the buffer is exactly the view.
+        let bytes = input.buffer(d).unwrap_or_default();
+        return Ok((bytes, d, 0, view.byte_stride.map(|s| s.0)));
+    }
     let b = view.buffer.value();
     let buf = input.buffer(b).ok_or_else(|| {
         Error::parse(

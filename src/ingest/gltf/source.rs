@@ -56,6 +56,8 @@ pub(super) struct Input {
     buffers: Vec<Buffer>,
     /// Bytes released so far: what the import has read, for progress.
     read: std::cell::Cell<u64>,
+    /// Per buffer view, the buffer it was decoded into (EXT_meshopt_compression).
+    decoded: Vec<Option<usize>>,
 }
 
 fn map_file(path: &Path) -> Result<Mmap> {
@@ -206,12 +208,27 @@ impl Input {
     /// Resolve every buffer of `root` and check that it holds its declared `byteLength`. A `data:` URI is
     /// decoded into memory, so its size is checked against `memory_limit` first. A URI is a file inside
     /// the asset's folder unless `allow_outside` ([`crate::ingest::resolve_uri`]).
-    pub(super) fn new(source: Source, root: &json::Root, memory_limit: u64, allow_outside: bool) -> Result<Input> {
+    /// With `meshopt` (EXT_meshopt_compression, [`super::meshopt`]), fallback buffers are left empty and
+    /// every compressed view is decoded here into a buffer of its own ([`Self::decoded_view`]).
+    pub(super) fn new(
+        source: Source,
+        root: &json::Root,
+        memory_limit: u64,
+        allow_outside: bool,
+        meshopt: Option<&super::meshopt::Plan>,
+    ) -> Result<Input> {
         let path = source.path.clone();
         let dir = crate::ingest::input::scene_dir(&path);
         let mut buffers = Vec::with_capacity(root.buffers.len());
         for (i, b) in root.buffers.iter().enumerate() {
             let declared = b.byte_length.0;
+            if meshopt.is_some_and(|m| m.fallback.get(i).copied().unwrap_or(false)) {
+                buffers.push(Buffer {
+                    backing: Backing::Owned(Vec::new()),
+                    range: 0..0,
+                });
+                continue;
+            }
             let (backing, have, what): (Backing, usize, String) = match &b.uri {
                 None => match &source.bin {
                     Some(r) => (Backing::Main, r.len(), "the GLB BIN chunk".into()),
@@ -252,11 +269,43 @@ impl Input {
                 range: base..base + declared as usize,
             });
         }
-        Ok(Input {
+        let mut input = Input {
             source,
             buffers,
             read: std::cell::Cell::new(0),
-        })
+            decoded: Vec::new(),
+        };
+        if let Some(plan) = meshopt {
+            input.decoded = vec![None; plan.views.len()];
+            for (v, c) in plan.views.iter().enumerate() {
+                let Some(c) = c else { continue };
+                let src = input.buffer(c.buffer).ok_or_else(|| {
+                    Error::parse(
+                        &path,
+                        None,
+                        format!(
+                            "buffer view {v}: {} names buffer {}, which does not exist or is a fallback",
+                            super::meshopt::EXT,
+                            c.buffer
+                        ),
+                    )
+                })?;
+                let bytes = super::meshopt::decode(&path, v, c, src)?;
+                input.decoded[v] = Some(input.buffers.len());
+                let n = bytes.len();
+                input.buffers.push(Buffer {
+                    backing: Backing::Owned(bytes),
+                    range: 0..n,
+                });
+            }
+        }
+        Ok(input)
+    }
+
+    /// The buffer holding buffer view `v` decoded, if it is compressed (EXT_meshopt_compression): the
+    /// whole buffer is the view.
+    pub(super) fn decoded_view(&self, v: usize) -> Option<usize> {
+        self.decoded.get(v).copied().flatten()
     }
 
     /// What the import's progress counts up to: the asset file, plus the buffers outside it (external

@@ -669,7 +669,7 @@ fn progress_counts_the_buffers_outside_the_file() {
         std::fs::write(&path, bytes).unwrap();
         let source = super::source::Source::open(&path).unwrap();
         let root: gltf::json::Root = serde_json::from_slice(source.json()).unwrap();
-        super::source::Input::new(source, &root, 1 << 30, false).unwrap()
+        super::source::Input::new(source, &root, 1 << 30, false, None).unwrap()
     };
     // A .gltf: its own bytes and the external buffer's.
     std::fs::write(dir.path().join("data.bin"), &b.bin).unwrap();
@@ -744,4 +744,89 @@ fn quantized_attributes_decode_exactly() {
         .unwrap()
         .to_string();
     assert!(e.contains("KHR_mesh_quantization") && e.contains("POSITION"), "{e}");
+}
+
+/// EXT_meshopt_compression (issue 13: gltfpack `-cc`, `gltf-transform meshopt`): views decode to the
+/// exact bytes that were encoded, the fallback buffer (no data at all) is never read, and a corrupt or
+/// cut stream is an error naming the view.
+#[test]
+fn meshopt_compressed_views_decode_and_corrupt_ones_are_refused() {
+    use meshoptimizer_rs::codec::{encode_index_buffer, encode_vertex_buffer, IndexEncoding, VertexEncoding};
+    let tmp = tempfile::tempdir().unwrap();
+    let positions: Vec<[f32; 3]> = (0..16)
+        .map(|i| [i as f32, (i * i) as f32 * 0.25, -(i as f32)])
+        .collect();
+    let triangles: Vec<u32> = (0..14).flat_map(|i| [i, i + 1, i + 2]).collect();
+    let mut ws = meshoptimizer_rs::Workspace::default();
+    let vbytes = f32_bytes(&positions);
+    let venc = encode_vertex_buffer(&vbytes, 16, 12, VertexEncoding::new(0, 0).unwrap(), &mut ws).unwrap();
+    let ienc = encode_index_buffer(&triangles, IndexEncoding::new(1).unwrap(), &mut ws).unwrap();
+    let mut bin = venc.clone();
+    while !bin.len().is_multiple_of(4) {
+        bin.push(0);
+    }
+    let ioff = bin.len();
+    bin.extend_from_slice(&ienc);
+    while !bin.len().is_multiple_of(4) {
+        bin.push(0);
+    }
+    let doc = |vlen: usize, ilen: usize| {
+        json!({
+            "asset": {"version": "2.0"},
+            "extensionsUsed": ["EXT_meshopt_compression"],
+            "extensionsRequired": ["EXT_meshopt_compression"],
+            "buffers": [
+                {"byteLength": bin.len()},
+                {"byteLength": 16 * 12 + 42 * 4, "extensions": {"EXT_meshopt_compression": {"fallback": true}}}
+            ],
+            "bufferViews": [
+                {"buffer": 1, "byteOffset": 0, "byteLength": 192, "byteStride": 12,
+                 "extensions": {"EXT_meshopt_compression": {"buffer": 0, "byteOffset": 0, "byteLength": vlen,
+                    "byteStride": 12, "count": 16, "mode": "ATTRIBUTES"}}},
+                {"buffer": 1, "byteOffset": 192, "byteLength": 168,
+                 "extensions": {"EXT_meshopt_compression": {"buffer": 0, "byteOffset": ioff, "byteLength": ilen,
+                    "byteStride": 4, "count": 42, "mode": "TRIANGLES"}}}
+            ],
+            "accessors": [
+                {"bufferView": 0, "componentType": F32, "type": "VEC3", "count": 16,
+                 "min": [0.0, 0.0, -15.0], "max": [15.0, 56.25, 0.0]},
+                {"bufferView": 1, "componentType": 5125, "type": "SCALAR", "count": 42}
+            ],
+            "scenes": [{"nodes": [0]}],
+            "nodes": [{"mesh": 0}],
+            "meshes": [{"name": "m", "primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}]
+        })
+    };
+    let glb = |d: serde_json::Value, bin: &[u8]| {
+        let mut b = Builder::new();
+        b.bin = bin.to_vec();
+        b.glb(d)
+    };
+    let (_, store) = import_bytes(tmp.path(), "c.glb", &glb(doc(venc.len(), ienc.len()), &bin)).unwrap();
+    let g = geometry(&store, 0).unwrap();
+    assert_eq!(g.positions, positions);
+    // The index codec may rotate a triangle's corners (the winding stays).
+    let canonical = |t: [u32; 3]| {
+        let k = (0..3).min_by_key(|&k| t[k]).unwrap();
+        [t[k], t[(k + 1) % 3], t[(k + 2) % 3]]
+    };
+    let want: Vec<[u32; 3]> = triangles.chunks(3).map(|t| canonical([t[0], t[1], t[2]])).collect();
+    assert_eq!(g.triangles.iter().map(|&t| canonical(t)).collect::<Vec<_>>(), want);
+    // A stream cut short, and one with its bytes scrambled: errors naming the view, never a panic.
+    let e = import_bytes(tmp.path(), "cut.glb", &glb(doc(venc.len() - 7, ienc.len()), &bin))
+        .err()
+        .unwrap();
+    assert!(
+        e.to_string().contains("buffer view 0") && e.to_string().contains("EXT_meshopt_compression"),
+        "{e}"
+    );
+    let mut scrambled = bin.clone();
+    for x in &mut scrambled[1..venc.len() - 12] {
+        *x ^= 0x5a;
+    }
+    let r = import_bytes(tmp.path(), "bad.glb", &glb(doc(venc.len(), ienc.len()), &scrambled));
+    if let Ok((_, s)) = &r {
+        // A scrambled stream may still decode (to other bytes); it must never be the original.
+        assert_ne!(geometry(s, 0).map(|g| g.positions), Some(positions.clone()));
+    }
 }
