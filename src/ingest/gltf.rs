@@ -4,8 +4,8 @@
 //! and the ratified extensions KHR_lights_punctual, KHR_materials_transmission, KHR_materials_ior and
 //! KHR_materials_emissive_strength, KHR_mesh_quantization (integer positions, normals and texture
 //! coordinates; read as the values the file stores, with the node transforms that dequantize them) and
-//! EXT_meshopt_compression ([`meshopt`]). Any other extension the file lists in `extensionsRequired`
-//! (Draco, ...) is an unsupported-feature error naming it.
+//! EXT_meshopt_compression ([`meshopt`]) and KHR_draco_mesh_compression ([`draco`]). Any other extension
+//! the file lists in `extensionsRequired` is an unsupported-feature error naming it.
 //!
 //! The JSON is parsed with the `gltf` crate's serde types, but not validated by it: every index and byte
 //! range is checked here, where a bad one gives a message that says what points where. Geometry is
@@ -21,6 +21,7 @@
 
 mod accessor;
 mod census;
+mod draco;
 mod meshopt;
 mod source;
 #[cfg(test)]
@@ -51,6 +52,7 @@ pub const SUPPORTED_EXTENSIONS: &[&str] = &[
     "KHR_materials_emissive_strength",
     "KHR_mesh_quantization",
     "EXT_meshopt_compression",
+    "KHR_draco_mesh_compression",
 ];
 
 /// Import `path` (`.gltf` or `.glb`) into `sink`.
@@ -80,13 +82,36 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
             format!("{src}: its {} compressed buffer views, decoded", meshopt::EXT)
         })?;
     }
-    let input = Input::new(
+    // KHR_draco_mesh_compression: its primitives are decoded when the input opens, priced first from the
+    // counts their accessors declare (the decode is checked against them).
+    let draco_prims = if root.extensions_used.iter().any(|e| e == draco::EXT) {
+        draco::plan(path, source.json())?
+    } else {
+        Vec::new()
+    };
+    if !draco_prims.is_empty() {
+        let count = |a: Option<usize>| a.and_then(|a| root.accessors.get(a)).map_or(0, |a| a.count.0);
+        let bytes: u64 = draco_prims
+            .iter()
+            .filter_map(|c| root.meshes.get(c.mesh)?.primitives.get(c.primitive))
+            .map(|p| {
+                let attr = |s: Semantic| count(p.attributes.get(&Checked::Valid(s)).map(|a| a.value()));
+                attr(Semantic::Positions) * 12
+                    + attr(Semantic::Normals) * 12
+                    + attr(Semantic::TexCoords(0)) * 8
+                    + count(p.indices.map(|i| i.value())) * 4
+            })
+            .sum();
+        sink.charge(bytes, |src| format!("{src}: its {} primitives, decoded", draco::EXT))?;
+    }
+    let mut input = Input::new(
         source,
         &root,
         sink.memory_limit(),
         sink.allow_outside_paths(),
         meshopt.as_ref(),
     )?;
+    input.decode_draco(&root, &draco_prims)?;
     sink.charge(input.owned_bytes(), |src| format!("{src}: the buffers in data URIs"))?;
     // The bar starts at the asset file's length; external buffers are read too.
     sink.set_progress_total(input.progress_total());
@@ -415,6 +440,46 @@ impl<'a> Importer<'a> {
                     "VEC2 FLOAT or normalized UNSIGNED_BYTE/UNSIGNED_SHORT",
                 )
             };
+            // KHR_draco_mesh_compression: the arrays were decoded when the input opened; the accessors only
+            // declare their counts, which must match.
+            let (position, normal, uvs, indices) = match input.draco(mi, j) {
+                Some(d) => {
+                    let declared = root.accessors.get(pos).map_or(0, |a| a.count.0);
+                    if declared != d.positions.1 as u64 {
+                        return Err(Error::parse(
+                            path,
+                            None,
+                            format!(
+                                "{}: the Draco stream decodes to {} points, the accessor declares {declared}",
+                                what("POSITION"),
+                                d.positions.1
+                            ),
+                        ));
+                    }
+                    let dec = |label: &str, b, comp, k| Accessor::decoded(path, input, what(label), b, comp, k);
+                    (
+                        dec("POSITION", d.positions, accessor::Comp::F32, 3),
+                        n.and(d.normals).map(|b| dec("NORMAL", b, accessor::Comp::F32, 3)),
+                        uv.and(d.uvs).map(|b| dec("TEXCOORD_0", b, accessor::Comp::F32, 2)),
+                        Some(dec("indices", d.indices, accessor::Comp::U32, 1)),
+                    )
+                }
+                None => (
+                    open(pos, "POSITION", pos_layouts, pos_expect)?,
+                    n.map(|a| open(a, "NORMAL", n_layouts, n_expect)).transpose()?,
+                    uv.map(|a| open(a, "TEXCOORD_0", uv_layouts, uv_expect)).transpose()?,
+                    p.indices
+                        .map(|a| {
+                            open(
+                                a.value(),
+                                "indices",
+                                accessor::INDEX,
+                                "SCALAR UNSIGNED_BYTE, UNSIGNED_SHORT or UNSIGNED_INT",
+                            )
+                        })
+                        .transpose()?,
+                ),
+            };
             out.push(Prim {
                 index: j,
                 material: p
@@ -423,20 +488,10 @@ impl<'a> Importer<'a> {
                     .transpose()?,
                 topology,
                 key: (pos, n, uv),
-                position: open(pos, "POSITION", pos_layouts, pos_expect)?,
-                normal: n.map(|a| open(a, "NORMAL", n_layouts, n_expect)).transpose()?,
-                uv: uv.map(|a| open(a, "TEXCOORD_0", uv_layouts, uv_expect)).transpose()?,
-                indices: p
-                    .indices
-                    .map(|a| {
-                        open(
-                            a.value(),
-                            "indices",
-                            accessor::INDEX,
-                            "SCALAR UNSIGNED_BYTE, UNSIGNED_SHORT or UNSIGNED_INT",
-                        )
-                    })
-                    .transpose()?,
+                position,
+                normal,
+                uv: uvs,
+                indices,
             });
         }
         Ok(out)

@@ -239,3 +239,76 @@ fn keep_is_the_other_side_of_reduction_and_a_dash_is_stdout() {
         assert_eq!(o.status.code(), Some(2), "{args:?}");
     }
 }
+
+/// World-space vertex positions of a scene, as `meshlight export` writes them to OBJ (flattened).
+fn world_positions(scene: &Path, dir: &Path, name: &str) -> Vec<[f64; 3]> {
+    let store = dir.join(format!("{name}.store"));
+    let obj = dir.join(format!("{name}.obj"));
+    for args in [
+        vec!["import".into(), scene.to_path_buf(), store.clone()],
+        vec!["export".into(), store.clone(), obj.clone()],
+    ] {
+        let o = meshlight().args(&args).arg("-q").output().unwrap();
+        assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+    std::fs::read_to_string(&obj)
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.strip_prefix("v "))
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            [v[0], v[1], v[2]]
+        })
+        .collect()
+}
+
+/// Issue 13: every compressed variant gltf-transform (`quantize`, `meshopt`, `draco`) and gltfpack
+/// (default, `-cc`) make of a scene imports, with every position within the quantization step of the
+/// uncompressed source (14 bits over the mesh's extent, both tools' default). They were refused before.
+#[test]
+fn compressed_gltf_from_gltf_transform_and_gltfpack_imports_within_the_quantization_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let source = world_positions(&data.join("obj-spot.obj"), tmp.path(), "source");
+    let (lo, hi) = source.iter().fold(([f64::MAX; 3], [f64::MIN; 3]), |(lo, hi), p| {
+        (
+            [lo[0].min(p[0]), lo[1].min(p[1]), lo[2].min(p[2])],
+            [hi[0].max(p[0]), hi[1].max(p[1]), hi[2].max(p[2])],
+        )
+    });
+    let extent = (0..3).map(|k| hi[k] - lo[k]).fold(0.0, f64::max);
+    let step = extent / ((1 << 14) - 1) as f64;
+    // Nearest source vertex by a grid of cells a few steps wide (the tools may reorder and merge).
+    let cell = 8.0 * step;
+    let key = |p: &[f64; 3]| p.map(|x| (x / cell).floor() as i64);
+    let mut grid: std::collections::HashMap<[i64; 3], Vec<[f64; 3]>> = Default::default();
+    for p in &source {
+        grid.entry(key(p)).or_default().push(*p);
+    }
+    for variant in ["gt-quantize", "gt-meshopt", "gt-draco", "gltfpack", "gltfpack-cc"] {
+        let file = data.join(format!("compressed/spot-{variant}.glb"));
+        let got = world_positions(&file, tmp.path(), variant);
+        assert!(
+            got.len() * 10 >= source.len() * 9,
+            "{variant}: {} of {} vertices",
+            got.len(),
+            source.len()
+        );
+        let mut worst = 0.0f64;
+        for q in &got {
+            let k = key(q);
+            let mut best = f64::INFINITY;
+            for d in 0..27 {
+                let c = [k[0] + d % 3 - 1, k[1] + d / 3 % 3 - 1, k[2] + d / 9 - 1];
+                for p in grid.get(&c).into_iter().flatten() {
+                    best = best.min((0..3).map(|i| (p[i] - q[i]).abs()).fold(0.0, f64::max));
+                }
+            }
+            worst = worst.max(best);
+        }
+        assert!(
+            worst <= step * 1.01,
+            "{variant}: a vertex {worst:e} from the source, step {step:e}"
+        );
+    }
+}

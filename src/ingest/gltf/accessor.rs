@@ -216,6 +216,35 @@ fn span(offset: u64, stride: u64, count: u64, elem: u64) -> Option<u64> {
 }
 
 impl<'a> Accessor<'a> {
+    /// An accessor over a whole decoded buffer of `count` tightly packed elements of `components`
+    /// components of type `comp` (a KHR_draco_mesh_compression primitive's arrays).
+    pub(super) fn decoded(
+        path: &'a Path,
+        input: &'a Input,
+        what: String,
+        (buffer, count): (usize, usize),
+        comp: Comp,
+        components: usize,
+    ) -> Accessor<'a> {
+        let bytes = input.buffer(buffer).unwrap_or_default();
+        let elem = components * comp.size();
+        Accessor {
+            path,
+            what,
+            count: count.min(bytes.len() / elem.max(1)),
+            comp,
+            norm: false,
+            elem,
+            data: Some(Strided {
+                bytes,
+                stride: elem,
+                buffer,
+                offset: 0,
+            }),
+            sparse: None,
+        }
+    }
+
     /// Open accessor `index`, used as `what`, accepting only the `allowed` layouts (`expect` names them).
     pub(super) fn open(
         path: &'a Path,

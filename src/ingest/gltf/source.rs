@@ -42,6 +42,9 @@ enum Backing {
     File(Mmap),
     /// Decoded from a `data:` URI.
     Owned(Vec<u8>),
+    /// Decompressed (EXT_meshopt_compression, KHR_draco_mesh_compression): priced by the importer before
+    /// it was decoded, and not part of the file's bytes for progress.
+    Decoded(Vec<u8>),
 }
 
 struct Buffer {
@@ -58,6 +61,18 @@ pub(super) struct Input {
     read: std::cell::Cell<u64>,
     /// Per buffer view, the buffer it was decoded into (EXT_meshopt_compression).
     decoded: Vec<Option<usize>>,
+    /// Per (mesh, primitive) decoded from KHR_draco_mesh_compression, its arrays' buffers.
+    draco: std::collections::HashMap<(usize, usize), DracoBuffers>,
+}
+
+/// The buffers a Draco-compressed primitive was decoded into: `(buffer, element count)` of its positions
+/// (f32 x 3), normals (f32 x 3), texture coordinates (f32 x 2) and indices (u32).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct DracoBuffers {
+    pub positions: (usize, usize),
+    pub normals: Option<(usize, usize)>,
+    pub uvs: Option<(usize, usize)>,
+    pub indices: (usize, usize),
 }
 
 fn map_file(path: &Path) -> Result<Mmap> {
@@ -274,6 +289,7 @@ impl Input {
             buffers,
             read: std::cell::Cell::new(0),
             decoded: Vec::new(),
+            draco: Default::default(),
         };
         if let Some(plan) = meshopt {
             input.decoded = vec![None; plan.views.len()];
@@ -294,12 +310,77 @@ impl Input {
                 input.decoded[v] = Some(input.buffers.len());
                 let n = bytes.len();
                 input.buffers.push(Buffer {
-                    backing: Backing::Owned(bytes),
+                    backing: Backing::Decoded(bytes),
                     range: 0..n,
                 });
             }
         }
         Ok(input)
+    }
+
+    /// Decode the KHR_draco_mesh_compression primitives `prims` ([`super::draco`]) into buffers of their
+    /// own ([`Self::draco`]).
+    pub(super) fn decode_draco(&mut self, root: &json::Root, prims: &[super::draco::Compressed]) -> Result<()> {
+        let path = self.source.path.clone();
+        for c in prims {
+            let stream = self.view_bytes(root, c.view).ok_or_else(|| {
+                Error::parse(
+                    &path,
+                    None,
+                    format!(
+                        "mesh {} primitive {}: {}: buffer view {} does not exist or does not fit its buffer",
+                        c.mesh,
+                        c.primitive,
+                        super::draco::EXT,
+                        c.view
+                    ),
+                )
+            })?;
+            let d = super::draco::decode(&path, c, stream)?;
+            let mut push = |bytes: Vec<u8>, count: usize| {
+                let n = bytes.len();
+                self.buffers.push(Buffer {
+                    backing: Backing::Decoded(bytes),
+                    range: 0..n,
+                });
+                (self.buffers.len() - 1, count)
+            };
+            let flat3 = |v: &[[f32; 3]]| v.iter().flatten().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+            let positions = push(flat3(&d.positions), d.positions.len());
+            let normals = d.normals.as_ref().map(|n| push(flat3(n), n.len()));
+            let uvs = d
+                .uvs
+                .as_ref()
+                .map(|t| push(t.iter().flatten().flat_map(|x| x.to_le_bytes()).collect(), t.len()));
+            let indices = push(
+                d.indices.iter().flat_map(|i| i.to_le_bytes()).collect(),
+                d.indices.len(),
+            );
+            self.draco.insert(
+                (c.mesh, c.primitive),
+                DracoBuffers {
+                    positions,
+                    normals,
+                    uvs,
+                    indices,
+                },
+            );
+        }
+        Ok(())
+    }
+
+    /// The decoded buffers of a KHR_draco_mesh_compression primitive.
+    pub(super) fn draco(&self, mesh: usize, primitive: usize) -> Option<DracoBuffers> {
+        self.draco.get(&(mesh, primitive)).copied()
+    }
+
+    /// The bytes of buffer view `v` as its buffer holds them (no decoding), if they fit.
+    fn view_bytes(&self, root: &json::Root, v: usize) -> Option<&[u8]> {
+        let view = root.buffer_views.get(v)?;
+        let buf = self.buffer(view.buffer.value())?;
+        let off = usize::try_from(view.byte_offset.map_or(0, |o| o.0)).ok()?;
+        let len = usize::try_from(view.byte_length.0).ok()?;
+        buf.get(off..off.checked_add(len)?)
     }
 
     /// The buffer holding buffer view `v` decoded, if it is compressed (EXT_meshopt_compression): the
@@ -314,7 +395,7 @@ impl Input {
         let outside: usize = self
             .buffers
             .iter()
-            .filter(|b| !matches!(b.backing, Backing::Main))
+            .filter(|b| !matches!(b.backing, Backing::Main | Backing::Decoded(_)))
             .map(|b| b.range.len())
             .sum();
         self.source.len() + outside as u64
@@ -340,7 +421,7 @@ impl Input {
         let all: &[u8] = match &b.backing {
             Backing::Main => &self.source.map,
             Backing::File(m) => m,
-            Backing::Owned(v) => v,
+            Backing::Owned(v) | Backing::Decoded(v) => v,
         };
         all.get(b.range.clone())
     }
@@ -348,6 +429,13 @@ impl Input {
     /// Tell the kernel that `range` of buffer `i` has been read, so its mapped pages can leave the resident
     /// set. Only whole pages inside the range are dropped.
     pub(super) fn release(&self, i: usize, range: Range<usize>) {
+        if self
+            .buffers
+            .get(i)
+            .is_some_and(|b| matches!(b.backing, Backing::Decoded(_)))
+        {
+            return;
+        }
         self.read.set(self.read.get() + range.len() as u64);
         self.drop_pages(i, range);
     }
@@ -359,7 +447,7 @@ impl Input {
         let map = match &b.backing {
             Backing::Main => &self.source.map,
             Backing::File(m) => m,
-            Backing::Owned(_) => return,
+            Backing::Owned(_) | Backing::Decoded(_) => return,
         };
         let (Some(start), Some(end)) = (
             b.range.start.checked_add(range.start),
