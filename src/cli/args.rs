@@ -331,6 +331,10 @@ pub enum Command {
         /// Constant background radiance (grey).
         #[arg(long, default_value_t = 0.0)]
         background: f32,
+        /// Exposure of the PNG: `auto` (from the image's log-average luminance, so that the light's units
+        /// do not matter) or a value in stops (0 is the radiance as it is). EXR is always linear.
+        #[arg(long, default_value = "auto", value_parser = meshlight::trace::Exposure::parse, allow_hyphen_values = true)]
+        exposure: meshlight::trace::Exposure,
     },
     /// Gather importance on a generation (usually the proxy) by path tracing from the scene camera, and
     /// store it as a new generation that shares that one's geometry.

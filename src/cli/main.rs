@@ -242,6 +242,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             spp,
             image,
             background,
+            exposure,
         } => {
             let opts = meshlight::trace::RenderOptions {
                 width: image.width,
@@ -253,7 +254,15 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 ..Default::default()
             };
             let s = Store::open(store)?;
-            let r = meshlight::trace::render::render_file(&s, generation.get()?, out, &opts, &image.cameras, g.quiet)?;
+            let r = meshlight::trace::render::render_file(
+                &s,
+                generation.get()?,
+                out,
+                &opts,
+                &image.cameras,
+                *exposure,
+                g.quiet,
+            )?;
             print_report(g.json, &r, || r.text())?;
             warn(&r.warnings, g.quiet);
             Ok(list_skipped(&r.skipped))

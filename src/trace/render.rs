@@ -100,6 +100,21 @@ impl Image {
             .unwrap_or([0.0; 3])
     }
 
+    /// The geometric mean of the luminance of the pixels that show anything (luminance above zero and
+    /// finite), or `None` if none does. Pixels of nothing (an empty background) are left out, so that a
+    /// small object against black is exposed for itself.
+    pub fn log_average_luminance(&self) -> Option<f64> {
+        let (mut sum, mut n) = (0.0f64, 0u64);
+        for p in &self.pixels {
+            let l = super::sampling::luminance(Vec3::from(*p)) as f64;
+            if l > 0.0 && l.is_finite() {
+                sum += l.ln();
+                n += 1;
+            }
+        }
+        (n > 0).then(|| (sum / n as f64).exp())
+    }
+
     /// Tone-mapped 8-bit sRGB bytes (RGB, row-major).
     pub fn to_srgb8(&self, exposure: f32) -> Vec<u8> {
         let mut out = Vec::with_capacity(self.pixels.len() * 3);
@@ -175,6 +190,47 @@ pub fn srgb_oetf(x: f32) -> f32 {
 /// The display tone mapping with exposure 1: radiance to encoded sRGB in [0, 1].
 pub fn tone_map(rgb: [f32; 3]) -> [f32; 3] {
     tone_map_exposure(rgb, 1.0)
+}
+
+/// How a render is exposed for display: a fixed exposure value (the radiance is scaled by `2^EV`), or
+/// automatic, from the image's log-average luminance ([`Exposure::of`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Exposure {
+    Auto,
+    Ev(f32),
+}
+
+/// The log-average luminance an automatic exposure maps to the curve's input 0.18 (Reinhard et al.
+/// 2002's middle grey), i.e. `0.6 * scale * L_avg = 0.18`.
+pub const AUTO_KEY: f64 = 0.18;
+
+impl Exposure {
+    /// The scale factor for `image`: `2^EV`, or `0.18 / (0.6 L_avg)` (1 for an image that shows nothing).
+    /// Automatic exposure makes the picture independent of the light's units: a scene lit by a
+    /// 108,703 cd lamp (Blender's 2000 W point light) looks as one lit by 1 cd does.
+    pub fn of(self, image: &Image) -> f32 {
+        match self {
+            Exposure::Ev(ev) => 2f32.powf(ev),
+            Exposure::Auto => match image.log_average_luminance() {
+                Some(l) if l > 0.0 => ((AUTO_KEY / 0.6) / l) as f32,
+                _ => 1.0,
+            },
+        }
+    }
+
+    /// Parse `auto` or an exposure value (`-2`, `1.5`).
+    pub fn parse(s: &str) -> std::result::Result<Exposure, String> {
+        if s == "auto" {
+            return Ok(Exposure::Auto);
+        }
+        match s.parse::<f32>() {
+            Ok(ev) if ev.is_finite() && ev.abs() <= 64.0 => Ok(Exposure::Ev(ev)),
+            _ => Err(format!(
+                "expected 'auto' or an exposure value in stops (-64 to 64), not '{s}'"
+            )),
+        }
+    }
 }
 
 /// The display tone mapping: `srgb(clamp(aces(0.6 * exposure * c)))` per channel; NaN and negative
@@ -329,6 +385,11 @@ pub struct RenderReport {
     pub skipped: Vec<super::SkippedMesh>,
     /// What was assumed for what the scene lacks ([`ProxyScene::defaults_used`]).
     pub warnings: Vec<String>,
+    /// The exposure asked for, the scale it came to (applied to the PNG, not to EXR), and the image's
+    /// log-average luminance it was computed from.
+    pub exposure: Exposure,
+    pub exposure_scale: f32,
+    pub log_average_luminance: Option<f64>,
     pub timings: RenderTimings,
 }
 
@@ -336,13 +397,17 @@ impl RenderReport {
     /// The report as one line.
     pub fn text(&self) -> String {
         format!(
-            "rendered {} ({}x{}, {} spp) in {:.2} s; proxy scene {} in memory\n",
+            "rendered {} ({}x{}, {} spp) in {:.2} s; proxy scene {} in memory; exposure {}\n",
             self.image.display(),
             self.width,
             self.height,
             self.spp,
             self.timings.render_seconds,
-            crate::util::human_bytes(self.proxy_memory_bytes)
+            crate::util::human_bytes(self.proxy_memory_bytes),
+            match self.exposure {
+                Exposure::Auto => format!("auto ({:+.2} EV)", self.exposure_scale.log2()),
+                Exposure::Ev(ev) => format!("{ev:+.2} EV"),
+            }
         )
     }
 }
@@ -355,6 +420,7 @@ pub fn render_file(
     out: &Path,
     opts: &RenderOptions,
     cameras: &[String],
+    exposure: Exposure,
     quiet: bool,
 ) -> Result<RenderReport> {
     use crate::error::Setting;
@@ -392,8 +458,10 @@ pub fn render_file(
     let image = render_with_progress(&scene, opts, &|done, _| progress.set(done));
     progress.finish();
     let render_seconds = t0.elapsed().as_secs_f64() - load_seconds;
+    // PNG is exposed for display; EXR stays linear radiance.
+    let scale = exposure.of(&image);
     if ext == "png" {
-        image.write_png(out, 1.0)?;
+        image.write_png(out, scale)?;
     } else {
         image.write_exr(out)?;
     }
@@ -406,6 +474,9 @@ pub fn render_file(
         proxy_memory_bytes: scene.memory_bytes(),
         skipped: scene.skipped().to_vec(),
         warnings: scene.defaults_used(),
+        exposure,
+        exposure_scale: scale,
+        log_average_luminance: image.log_average_luminance(),
         timings: RenderTimings {
             load_seconds,
             render_seconds,

@@ -312,3 +312,123 @@ fn compressed_gltf_from_gltf_transform_and_gltfpack_imports_within_the_quantizat
         );
     }
 }
+
+/// A GLB with its JSON chunk changed by `edit`.
+fn edit_glb(bytes: &[u8], edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+    let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let mut doc: serde_json::Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+    edit(&mut doc);
+    let mut json = serde_json::to_vec(&doc).unwrap();
+    while !json.len().is_multiple_of(4) {
+        json.push(b' ');
+    }
+    let rest = &bytes[20 + json_len..];
+    let mut out = Vec::new();
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&((12 + 8 + json.len() + rest.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&json);
+    out.extend_from_slice(rest);
+    out
+}
+
+/// Mean and saturated fraction of an 8-bit PNG's channels.
+fn png_stats(path: &Path) -> (f64, f64) {
+    let img = image::open(path).unwrap().to_rgb8();
+    let px = img.as_raw();
+    let mean = px.iter().map(|&c| c as f64).sum::<f64>() / px.len() as f64 / 255.0;
+    let saturated = px.iter().filter(|&&c| c == 255).count() as f64 / px.len() as f64;
+    (mean, saturated)
+}
+
+/// Issue 13: a Blender-made light (2000 W, exported as 108,703 cd) made `meshlight render` pure white.
+/// With the automatic exposure (the default) the picture is the same whatever the light's units; a
+/// fixed `--exposure 0` shows what it was.
+#[test]
+fn a_blender_strength_light_renders_neither_black_nor_white() {
+    let tmp = tempfile::tempdir().unwrap();
+    let store = tmp.path().join("gen");
+    meshlight::generate::write_scene(
+        &meshlight::generate::Recipe::Figure1 {
+            light: meshlight::generate::Figure1Light::Point,
+            detail: 1,
+        },
+        &store,
+        &meshlight::generate::GenOptions {
+            overwrite: true,
+            quiet: true,
+        },
+    )
+    .unwrap();
+    let glb = tmp.path().join("scene.glb");
+    let o = meshlight()
+        .arg("export")
+        .arg(&store)
+        .arg(&glb)
+        .arg("-q")
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let bytes = std::fs::read(&glb).unwrap();
+    let mut means = Vec::new();
+    for (name, candela) in [("blender", 108_703.0), ("dim", 0.05)] {
+        let scene = tmp.path().join(format!("{name}.glb"));
+        std::fs::write(
+            &scene,
+            edit_glb(&bytes, |d| {
+                d["extensions"]["KHR_lights_punctual"]["lights"][0]["intensity"] = candela.into()
+            }),
+        )
+        .unwrap();
+        let st = tmp.path().join(format!("{name}.store"));
+        assert!(meshlight()
+            .arg("import")
+            .arg(&scene)
+            .arg(&st)
+            .arg("-q")
+            .status()
+            .unwrap()
+            .success());
+        for exposure in ["auto", "0"] {
+            let png = tmp.path().join(format!("{name}-{exposure}.png"));
+            let o = meshlight()
+                .arg("render")
+                .arg(&st)
+                .arg("-o")
+                .arg(&png)
+                .args([
+                    "--width",
+                    "80",
+                    "--height",
+                    "60",
+                    "--spp",
+                    "4",
+                    "--exposure",
+                    exposure,
+                    "-q",
+                ])
+                .output()
+                .unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            let (mean, saturated) = png_stats(&png);
+            if exposure == "auto" {
+                assert!(
+                    (0.1..0.8).contains(&mean) && saturated < 0.3,
+                    "{name}: mean {mean}, {saturated} saturated"
+                );
+                means.push(mean);
+            } else if name == "blender" {
+                assert!(
+                    saturated > 0.5,
+                    "at EV 0 the 108,703 cd light burns the picture out ({saturated})"
+                );
+            } else {
+                assert!(mean < 0.05, "at EV 0 the 0.05 cd light is black ({mean})");
+            }
+        }
+    }
+    // The same picture whatever the light's scale (up to the 8-bit rounding of dark pixels).
+    assert!((means[0] - means[1]).abs() < 0.01, "{means:?}");
+}
