@@ -4,16 +4,18 @@
 //! `OUT.obj` names `OUT.mtl` in a `mtllib` line. Each mesh instance of the generation becomes one object,
 //! `o <mesh name>` (made unique by appending `.1`, `.2`, ...), flattened into world space: its `v` lines,
 //! then `vt` and `vn` when the mesh has them, then its faces `f a/b/c` with 1-based indices global to the
-//! file, and a `usemtl` wherever the material changes (`usemtl (null)` returns to no material, which the
-//! OBJ importer reads back as none). Where the world matrix is the identity, positions and normals are
+//! file, and a `usemtl` wherever the material changes (`usemtl meshlight_default`, [`NO_MATERIAL`], is a
+//! mesh without a material, which the OBJ importer reads back as none). Where the world matrix is the identity, positions and normals are
 //! written exactly as stored; otherwise positions are transformed by the matrix and normals by its inverse
 //! transpose and renormalised. Floats are written in the shortest form that parses back to the same `f32`
 //! (ryu), so an import of the file gives bit-identical values.
 //!
 //! The MTL file holds every material of the scene, the inverse of the importer's mapping: `Kd` = base
-//! colour, `d` = alpha, `Ns` = 2 / roughness^4 - 2 (the inverse of roughness = (2 / (Ns + 2))^(1/4)),
+//! colour, `d` = alpha, `Pr` = roughness and `Pm` = metallic (the PBR extension, which Blender reads and
+//! the importer prefers), `Ns` = 1000 (1 - roughness)^2 (Blender's mapping, for readers without `Pr`),
 //! `Ks` = black for roughness 1, else the dielectric 0.04 blended towards the base colour by metallic,
-//! `Ni` = index of refraction, `Ke` = emissive times emissive strength.
+//! `Ni` = index of refraction, `Tf` = transmission (Blender reads it so), `Ke` = emissive times emissive
+//! strength. A mesh without a material uses [`NO_MATERIAL`], written to the MTL when any mesh needs it.
 //!
 //! Everything is streamed chunk by chunk from the store; both files are written under temporary names and
 //! renamed into place when complete.
@@ -83,24 +85,31 @@ fn push_vec(buf: &mut Vec<u8>, key: &[u8], v: &[f32]) {
     buf.push(b'\n');
 }
 
+/// The material a mesh without one is written with (`usemtl` has no "none", and a reader keeps the last
+/// material): meshlight's tracer's default, diffuse grey. The OBJ importer reads it back as no material.
+pub const NO_MATERIAL: &str = "meshlight_default";
+
 fn mtl_text(name: &str, m: &Material) -> Vec<u8> {
     let mut b = Vec::new();
     b.extend_from_slice(format!("newmtl {name}\n").as_bytes());
     push_vec(&mut b, b"Kd", &m.base_color[..3]);
     push_vec(&mut b, b"d", &m.base_color[3..4]);
     let r = m.roughness.clamp(0.0, 1.0);
-    if r >= 1.0 {
-        push_vec(&mut b, b"Ks", &[0.0; 3]);
-        push_vec(&mut b, b"Ns", &[0.0]);
-    } else {
-        let ks: Vec<f32> = m.base_color[..3]
-            .iter()
-            .map(|&c| 0.04 + (c - 0.04) * m.metallic.clamp(0.0, 1.0))
-            .collect();
-        push_vec(&mut b, b"Ks", &ks);
-        push_vec(&mut b, b"Ns", &[(2.0 / (r * r * r * r).max(1e-6) - 2.0).min(1e6)]);
-    }
+    let metallic = m.metallic.clamp(0.0, 1.0);
+    let ks: Vec<f32> = m.base_color[..3]
+        .iter()
+        .map(|&c| 0.04 + (c - 0.04) * metallic)
+        .collect();
+    push_vec(&mut b, b"Ks", if r >= 1.0 { &[0.0; 3] } else { &ks });
+    // Blender's reading of Ns (roughness = 1 - sqrt(Ns / 1000)), for readers without the PBR extension;
+    // Pr and Pm say it exactly for those with it (Blender among them).
+    push_vec(&mut b, b"Ns", &[1000.0 * (1.0 - r) * (1.0 - r)]);
+    push_vec(&mut b, b"Pr", &[r]);
+    push_vec(&mut b, b"Pm", &[metallic]);
     push_vec(&mut b, b"Ni", &[m.ior]);
+    if m.transmission > 0.0 {
+        push_vec(&mut b, b"Tf", &[m.transmission.clamp(0.0, 1.0); 3]);
+    }
     if m.emissive != [0.0; 3] {
         let ke: Vec<f32> = m.emissive.iter().map(|&e| e * m.emissive_strength).collect();
         push_vec(&mut b, b"Ke", &ke);
@@ -149,6 +158,7 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
 
     let mut mat_names = Names::default();
     mat_names.0.insert("(null)".into());
+    mat_names.0.insert(NO_MATERIAL.into());
     let mut mtl = OutFile::create(&mtl_path)?;
     mtl.writer().write_all(format!("{HEADER}\n").as_bytes()).at(&mtl_path)?;
     let mut names: Vec<String> = Vec::new();
@@ -161,6 +171,19 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
         );
         mtl.writer().write_all(&mtl_text(&n, m)).at(&mtl_path)?;
         names.push(n);
+    }
+    if items
+        .iter()
+        .any(|i| i.meta.primitives.iter().any(|p| p.material.is_none()))
+    {
+        let grey = Material {
+            name: None,
+            base_color: [0.8, 0.8, 0.8, 1.0],
+            metallic: 0.0,
+            roughness: 1.0,
+            ..Material::default()
+        };
+        mtl.writer().write_all(&mtl_text(NO_MATERIAL, &grey)).at(&mtl_path)?;
     }
 
     let mut obj = OutFile::resumable(out, to.resume, items.len() as u64)?;
@@ -246,7 +269,9 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
                     let m = prims[p].material;
                     if m != state {
                         buf.extend_from_slice(b"usemtl ");
-                        let n = m.and_then(|m| names.get(m as usize)).map_or("(null)", |s| s.as_str());
+                        let n = m
+                            .and_then(|m| names.get(m as usize))
+                            .map_or(NO_MATERIAL, |s| s.as_str());
                         buf.extend_from_slice(n.as_bytes());
                         buf.push(b'\n');
                         state = m;

@@ -11,8 +11,9 @@
 //! the OBJ's directory (a missing one is a warning). `p` and `l` are skipped and counted, with one warning
 //! per file. Lines ending in a backslash continue on the next line. Other statements (`s`, `vp`, free-form
 //! geometry, ...) are ignored. A `usemtl` of a material no library defines is a warning and gives no
-//! material, except the names `(null)` and the empty name, which mean "no material" (the exporter writes
-//! `usemtl (null)` to return to no material).
+//! material, except the names `(null)`, the empty name and `meshlight_default`, which mean "no material"
+//! (the exporter writes `usemtl meshlight_default`, a grey diffuse material of its MTL, to return to no
+//! material, since an OBJ reader keeps the last material otherwise).
 //!
 //! OBJ indices are global to the file, so the import takes two passes and holds neither the file nor its
 //! arrays in memory. Pass 1 streams the file line by line and writes every `v`/`vt`/`vn` value, and every
@@ -34,6 +35,9 @@
 //! - `Ns` -> roughness = (2 / (Ns + 2))^(1/4), clamped to [0, 1]: the Blinn-Phong exponent matches a
 //!   microfacet width alpha = sqrt(2 / (Ns + 2)), and glTF's roughness is perceptual, alpha = roughness^2.
 //!   A black `Ks` (no specular at all) gives roughness 1. Metallic is 0: MTL does not say.
+//! - `Pr` -> roughness and `Pm` -> metallic (the PBR extension of MTL that Blender and others read and
+//!   write), taken over `Ns` when present; `Tf` -> transmission (the mean of its three values, as Blender
+//!   reads it).
 //! - `Ni` -> index of refraction (when at least 1).
 //! - `Ke r g b` -> emissive colour with emissive strength 1; components above 1 are divided by the largest
 //!   and that becomes the strength, since glTF keeps the emissive factor in [0, 1].
@@ -538,6 +542,11 @@ struct MtlDraft {
     ks_black: bool,
     ni: Option<f32>,
     ke: Option<[f32; 3]>,
+    /// The PBR extension's `Pr` (roughness) and `Pm` (metallic), and `Tf` (transmission filter, read as
+    /// the transmission, as Blender does).
+    pr: Option<f32>,
+    pm: Option<f32>,
+    tf: Option<[f32; 3]>,
 }
 
 impl MtlDraft {
@@ -562,6 +571,16 @@ impl MtlDraft {
         }
         if self.ks_black {
             m.roughness = 1.0;
+        }
+        // The PBR extension says it directly, and wins over the Blinn-Phong guess.
+        if let Some(pr) = self.pr {
+            m.roughness = pr.clamp(0.0, 1.0);
+        }
+        if let Some(pm) = self.pm {
+            m.metallic = pm.clamp(0.0, 1.0);
+        }
+        if let Some(tf) = self.tf {
+            m.transmission = ((tf[0] + tf[1] + tf[2]) / 3.0).clamp(0.0, 1.0);
         }
         if let Some(ni) = self.ni.filter(|&n| n >= 1.0) {
             m.ior = ni;
@@ -597,12 +616,15 @@ fn load_mtl(path: &Path, file: File, sink: &mut Sink, table: &mut HashMap<String
                 ks_black: false,
                 ni: None,
                 ke: None,
+                pr: None,
+                pm: None,
+                tf: None,
             });
             return Ok(());
         }
         let Some(d) = drafts.last_mut() else { return Ok(()) };
         let nums: Option<Vec<f32>> = match key {
-            b"Kd" | b"Ks" | b"Ke" | b"d" | b"Tr" | b"Ns" | b"Ni" => {
+            b"Kd" | b"Ks" | b"Ke" | b"d" | b"Tr" | b"Ns" | b"Ni" | b"Pr" | b"Pm" | b"Tf" => {
                 // `d -halo 0.5`: the value is the last word.
                 let ws: Vec<&[u8]> = words(rest).filter(|w| w[0] != b'-' || parse_f32(w).is_some()).collect();
                 ws.iter().map(|w| parse_f32(w).filter(|x| x.is_finite())).collect()
@@ -623,6 +645,9 @@ fn load_mtl(path: &Path, file: File, sink: &mut Sink, table: &mut HashMap<String
             (b"Tr", Some(v)) => v.last().map(|&t| d.alpha = Some(1.0 - t)).is_some(),
             (b"Ns", Some(v)) => v.first().map(|&n| d.ns = Some(n)).is_some(),
             (b"Ni", Some(v)) => v.first().map(|&n| d.ni = Some(n)).is_some(),
+            (b"Pr", Some(v)) => v.first().map(|&r| d.pr = Some(r)).is_some(),
+            (b"Pm", Some(v)) => v.first().map(|&x| d.pm = Some(x)).is_some(),
+            (b"Tf", Some(v)) => rgb(v).map(|c| d.tf = Some(c)).is_some(),
             _ => true,
         };
         if !ok {
@@ -638,7 +663,8 @@ fn load_mtl(path: &Path, file: File, sink: &mut Sink, table: &mut HashMap<String
         ));
     }
     for d in drafts {
-        if table.contains_key(&d.name) {
+        // meshlight's exporter's stand-in for "no material" stays none.
+        if table.contains_key(&d.name) || d.name == crate::export::obj::NO_MATERIAL {
             continue;
         }
         let bytes = std::mem::size_of::<Material>() + 2 * (d.name.len() + 32);
@@ -779,7 +805,7 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     let mut mtl: Vec<Option<u32>> = Vec::with_capacity(p.usemtl.len());
     for name in &p.usemtl {
         let m = p.materials.get(name).copied();
-        if m.is_none() && !name.is_empty() && name != "(null)" {
+        if m.is_none() && !name.is_empty() && name != "(null)" && name != crate::export::obj::NO_MATERIAL {
             sink.warn(format!(
                 "{}: 'usemtl {name}' names a material no material library defines; using none",
                 path.display()

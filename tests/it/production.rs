@@ -432,3 +432,109 @@ fn a_blender_strength_light_renders_neither_black_nor_white() {
     // The same picture whatever the light's scale (up to the 8-bit rounding of dark pixels).
     assert!((means[0] - means[1]).abs() < 0.01, "{means:?}");
 }
+
+/// Issue 13: OBJ export wrote roughness through an `Ns` mapping Blender reads differently (0.5 arrived as
+/// 0.827), `usemtl (null)` for meshes without a material, and lost transmission. Now `Pr`/`Pm` (read by
+/// Blender), Blender's `Ns`, `Tf`, and a default material of its own; all of it reads back.
+#[test]
+fn obj_materials_say_roughness_metallic_and_transmission_as_blender_reads_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let store = tmp.path().join("gen");
+    meshlight::generate::write_scene(
+        &meshlight::generate::Recipe::Figure1 {
+            light: meshlight::generate::Figure1Light::Point,
+            detail: 1,
+        },
+        &store,
+        &meshlight::generate::GenOptions {
+            overwrite: true,
+            quiet: true,
+        },
+    )
+    .unwrap();
+    let glb = tmp.path().join("scene.glb");
+    assert!(meshlight()
+        .arg("export")
+        .arg(&store)
+        .arg(&glb)
+        .arg("-q")
+        .status()
+        .unwrap()
+        .success());
+    let edited = edit_glb(&std::fs::read(&glb).unwrap(), |d| {
+        d["materials"][0]["pbrMetallicRoughness"]["roughnessFactor"] = 0.5.into();
+        d["materials"][0]["pbrMetallicRoughness"]["metallicFactor"] = 0.25.into();
+        d["materials"][1]["extensions"] =
+            serde_json::json!({"KHR_materials_transmission": {"transmissionFactor": 0.75}});
+        d["extensionsUsed"]
+            .as_array_mut()
+            .unwrap()
+            .push("KHR_materials_transmission".into());
+        for p in d["meshes"][2]["primitives"].as_array_mut().unwrap() {
+            p.as_object_mut().unwrap().remove("material");
+        }
+    });
+    let scene = tmp.path().join("mat.glb");
+    std::fs::write(&scene, edited).unwrap();
+    let st = tmp.path().join("mat.store");
+    assert!(meshlight()
+        .arg("import")
+        .arg(&scene)
+        .arg(&st)
+        .arg("-q")
+        .status()
+        .unwrap()
+        .success());
+    let obj = tmp.path().join("mat.obj");
+    assert!(meshlight()
+        .arg("export")
+        .arg(&st)
+        .arg(&obj)
+        .arg("-q")
+        .status()
+        .unwrap()
+        .success());
+    let mtl = std::fs::read_to_string(tmp.path().join("mat.mtl")).unwrap();
+    let text = std::fs::read_to_string(&obj).unwrap();
+    assert!(
+        !text.contains("(null)") && text.contains("usemtl meshlight_default"),
+        "no '(null)' material"
+    );
+    let block = |name: &str| mtl.split("newmtl ").find(|b| b.starts_with(name)).unwrap().to_string();
+    let first = block(d_name(&st, 0).as_str());
+    for line in ["Pr 0.5", "Pm 0.25", "Ns 250.0"] {
+        assert!(first.contains(line), "{line} in {first}");
+    }
+    assert!(block(d_name(&st, 1).as_str()).contains("Tf 0.75 0.75 0.75"));
+    assert!(block("meshlight_default").contains("Kd 0.8 0.8 0.8"));
+    // And back: the same material values, and the third mesh without a material.
+    let back = tmp.path().join("back.store");
+    assert!(meshlight()
+        .arg("import")
+        .arg(&obj)
+        .arg(&back)
+        .arg("-q")
+        .status()
+        .unwrap()
+        .success());
+    let s = meshlight::store::Store::open(&back).unwrap();
+    let m = &s.scene().materials;
+    assert_eq!((m[0].roughness, m[0].metallic), (0.5, 0.25));
+    assert_eq!(m[1].transmission, 0.75);
+    assert!(
+        m.iter().all(|x| x.name.as_deref() != Some("meshlight_default")),
+        "{m:?}"
+    );
+    let g = s.generation(Some(0)).unwrap();
+    let caster = s.mesh_reader(&g.meshes[2]).unwrap();
+    assert!(
+        caster.meta().primitives.iter().all(|p| p.material.is_none()),
+        "the caster has no material"
+    );
+}
+
+/// The name of material `i` of the store at `dir`.
+fn d_name(dir: &Path, i: usize) -> String {
+    let s = meshlight::store::Store::open(dir).unwrap();
+    s.scene().materials[i].name.clone().unwrap()
+}
