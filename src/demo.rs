@@ -133,6 +133,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             quiet,
             force: false,
             resume: None,
+            up: Default::default(),
         },
     )?;
     std::fs::remove_dir_all(&staging).at(&staging)?;

@@ -172,6 +172,7 @@ fn run(recipe: &Recipe, o: &Output) -> Result<()> {
             quiet: o.quiet,
             force: false,
             resume: None,
+            up: Default::default(),
         },
     )?;
     print(o, &summary, Some(&report))

@@ -275,6 +275,10 @@ pub enum Command {
         /// Replace a .bin or .mtl beside OUT that an export of meshlight did not write.
         #[arg(long)]
         force: bool,
+        /// Up axis of an OBJ or PLY: the scene's +Y (glTF's; Blender's OBJ import expects it) or +Z
+        /// (Blender's PLY import and most scanning tools expect it).
+        #[arg(long, value_enum, default_value = "y")]
+        up: meshlight::export::Up,
     },
     /// Reduce every mesh of the imported scene by quadric decimation into the proxy generation, with the
     /// collapse histories that map it back to the originals.

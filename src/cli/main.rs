@@ -194,12 +194,14 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             out,
             generation,
             force,
+            up,
         } => {
             let opts = ExportOptions {
                 generation: generation.get()?,
                 quiet: g.quiet,
                 force: *force,
                 resume: None,
+                up: *up,
             };
             if out.as_os_str() == "-" {
                 // The scene is the output: the report goes to stderr.

@@ -34,6 +34,31 @@ pub struct ExportOptions {
     /// the same generation to the same output goes on after the meshes it had committed
     /// ([`resume`]). Without it, an interrupted export leaves nothing.
     pub resume: Option<PathBuf>,
+    /// The up axis of an OBJ or PLY file (they do not say): the scene's own +Y (glTF's, and what Blender's
+    /// OBJ importer expects), or +Z (what Blender's PLY importer and most scanning tools expect; the
+    /// scene is turned by +90 degrees about X). glTF is +Y by definition.
+    pub up: Up,
+}
+
+/// The up axis of an exported OBJ or PLY ([`ExportOptions::up`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Up {
+    #[default]
+    Y,
+    Z,
+}
+
+impl Up {
+    /// The turn from the scene's +Y-up world to this axis.
+    pub fn turn(self) -> glam::Mat4 {
+        match self {
+            Up::Y => glam::Mat4::IDENTITY,
+            // (x, y, z) -> (x, -z, y): +Y becomes +Z, and the scene's front (+Z) becomes -Y, as Blender's
+            // Y-forward, Z-up import expects.
+            // Written out rather than `from_rotation_x(pi / 2)`, whose cos is not exactly 0.
+            Up::Z => glam::Mat4::from_cols(glam::Vec4::X, glam::Vec4::Z, -glam::Vec4::Y, glam::Vec4::W),
+        }
+    }
 }
 
 /// What an export wrote.
@@ -100,6 +125,12 @@ pub fn export_glb_to(store: &Store, opts: &ExportOptions, to: &mut dyn std::io::
 
 pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportReport> {
     let format = Format::of(out)?;
+    if opts.up == Up::Z && matches!(format, Format::Glb | Format::Gltf) {
+        return Err(Error::usage(format!(
+            "{}: glTF is +Y up by definition; the up axis is an option of OBJ and PLY only",
+            out.display()
+        )));
+    }
     if crate::util::is_within(out, store.dir()) {
         return Err(Error::usage(format!(
             "{}: lies inside the store {}; export somewhere else",
@@ -132,6 +163,7 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
         out,
         progress: &progress,
         resume: resume.as_ref(),
+        up: opts.up,
     };
     let mut report = match format {
         Format::Glb => gltf::export(&to, true)?,
@@ -157,6 +189,8 @@ pub(crate) struct Target<'a> {
     pub progress: &'a Progress,
     /// Where the streamed file keeps its progress, when the export is resumable.
     pub resume: Option<&'a resume::Resume>,
+    /// The up axis of OBJ and PLY.
+    pub up: Up,
 }
 
 /// The file an export to `out` writes beside it: the `.bin` of a `.gltf`, the `.mtl` of an `.obj`.

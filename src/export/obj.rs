@@ -140,7 +140,7 @@ fn advance(base: &mut [u64; 3], v: u64, uv: bool, nrm: bool) {
 /// Write `generation` of `store` to `out` (and the MTL file beside it).
 pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
     let (store, generation, out, progress) = (to.store, to.generation, to.out, to.progress);
-    let items = instances(store, generation)?;
+    let items = instances(store, generation, to.up)?;
     let mtl_path = out.with_extension("mtl");
     let mtl_name = mtl_path
         .file_name()

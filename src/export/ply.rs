@@ -32,7 +32,8 @@ pub(super) struct Instance {
 }
 
 /// The instances of `generation` that have geometry, in node order, with their metadata.
-pub(super) fn instances(store: &Store, generation: &Generation) -> Result<Vec<Instance>> {
+pub(super) fn instances(store: &Store, generation: &Generation, up: super::Up) -> Result<Vec<Instance>> {
+    let turn = up.turn();
     let mut metas: HashMap<u32, Option<(PathBuf, GeometryMeta, u64)>> = HashMap::new();
     let mut out = Vec::new();
     for (_, mesh, world) in store.scene().mesh_instances() {
@@ -55,7 +56,7 @@ pub(super) fn instances(store: &Store, generation: &Generation) -> Result<Vec<In
         if let Some(Some((path, meta, bytes))) = metas.get(&mesh) {
             out.push(Instance {
                 mesh,
-                world,
+                world: turn * world,
                 path: path.clone(),
                 meta: meta.clone(),
                 progress_bytes: if first { *bytes } else { 0 },
@@ -81,7 +82,7 @@ pub(super) fn transform_normal(m: &Mat3, n: [f32; 3]) -> [f32; 3] {
 /// Write `generation` of `store` to `out`.
 pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
     let (store, generation, out, progress) = (to.store, to.generation, to.out, to.progress);
-    let items = instances(store, generation)?;
+    let items = instances(store, generation, to.up)?;
     let mut report = ExportReport::default();
     let nonempty = || items.iter().filter(|i| i.meta.vertex_count > 0);
     let any = nonempty().next().is_some();

@@ -536,6 +536,7 @@ impl Task for Export {
                 force: false,
                 // Resumable at mesh granularity: its progress is kept in the job.
                 resume: Some(ctx.job.clone()),
+                up: Default::default(),
             },
         )?;
         let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();

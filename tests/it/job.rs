@@ -46,6 +46,7 @@ fn small_scene(dir: &Path, detail: u32) -> PathBuf {
             quiet: true,
             force: false,
             resume: None,
+            up: Default::default(),
         },
     )
     .unwrap();

@@ -538,3 +538,58 @@ fn d_name(dir: &Path, i: usize) -> String {
     let s = meshlight::store::Store::open(dir).unwrap();
     s.scene().materials[i].name.clone().unwrap()
 }
+
+/// Issue 13: a PLY export lay on its side in Blender, whose PLY import takes +Z as up. `--up z` turns the
+/// scene (x, y, z) -> (x, -z, y) for OBJ and PLY; glTF refuses it (it is +Y up by definition).
+#[test]
+fn ply_and_obj_can_be_written_z_up() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let st = tmp.path().join("spot.store");
+    assert!(meshlight()
+        .arg("import")
+        .arg(data.join("obj-spot.obj"))
+        .arg(&st)
+        .arg("-q")
+        .status()
+        .unwrap()
+        .success());
+    for ext in ["ply", "obj"] {
+        let mut got = Vec::new();
+        for up in ["y", "z"] {
+            let out = tmp.path().join(format!("spot-{up}.{ext}"));
+            let o = meshlight()
+                .arg("export")
+                .arg(&st)
+                .arg(&out)
+                .args(["--up", up, "-q"])
+                .output()
+                .unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            let back = tmp.path().join(format!("back-{up}-{ext}.store"));
+            assert!(meshlight()
+                .arg("import")
+                .arg(&out)
+                .arg(&back)
+                .arg("-q")
+                .status()
+                .unwrap()
+                .success());
+            let s = meshlight::store::Store::open(&back).unwrap();
+            let g = s.generation(Some(0)).unwrap();
+            got.push(s.mesh_reader(&g.meshes[0]).unwrap().positions().unwrap());
+        }
+        assert_eq!(got[0].len(), got[1].len());
+        for (y, z) in got[0].iter().zip(&got[1]) {
+            assert_eq!(*z, [y[0], -y[2], y[1]], "{ext}");
+        }
+    }
+    let o = meshlight()
+        .arg("export")
+        .arg(&st)
+        .arg(tmp.path().join("x.glb"))
+        .args(["--up", "z"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+}
