@@ -111,7 +111,7 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         sink.allow_outside_paths(),
         meshopt.as_ref(),
     )?;
-    input.decode_draco(&root, &draco_prims)?;
+    input.decode_draco(&root, &draco_prims, sink.memory_limit())?;
     sink.charge(input.owned_bytes(), |src| format!("{src}: the buffers in data URIs"))?;
     // The bar starts at the asset file's length; external buffers are read too.
     sink.set_progress_total(input.progress_total());

@@ -12,7 +12,7 @@
 
 use std::path::Path;
 
-use draco_core::{DecoderBuffer, Mesh, MeshDecoder};
+use draco_core::{DecodeLimits, DecoderBuffer, Mesh, MeshDecoder};
 use serde_json::Value;
 
 use crate::error::{Error, Result};
@@ -85,8 +85,10 @@ pub(super) fn plan(path: &Path, json: &[u8]) -> Result<Vec<Compressed>> {
     Ok(out)
 }
 
-/// Decode one primitive's stream.
-pub(super) fn decode(path: &Path, c: &Compressed, stream: &[u8]) -> Result<Decoded> {
+/// Decode one primitive's stream, refusing one that decodes to more than `faces` triangles (what its
+/// indices accessor declares) or more than `bytes` of attribute values (the memory limit) before it
+/// allocates them: a hostile header cannot make the decoder take more than the import priced.
+pub(super) fn decode(path: &Path, c: &Compressed, stream: &[u8], faces: u64, bytes: u64) -> Result<Decoded> {
     let bad = |what: String| {
         Error::parse(
             path,
@@ -94,7 +96,11 @@ pub(super) fn decode(path: &Path, c: &Compressed, stream: &[u8]) -> Result<Decod
             format!("mesh {} primitive {}: {EXT}: {what}", c.mesh, c.primitive),
         )
     };
-    let mut buffer = DecoderBuffer::new(stream);
+    let mut buffer = DecoderBuffer::new(stream).with_limits(
+        DecodeLimits::default()
+            .with_max_faces(faces)
+            .with_max_decoded_bytes(bytes),
+    );
     let mut mesh = Mesh::new();
     MeshDecoder::new().decode(&mut buffer, &mut mesh).map_err(|e| {
         bad(format!(

@@ -320,9 +320,21 @@ impl Input {
 
     /// Decode the KHR_draco_mesh_compression primitives `prims` ([`super::draco`]) into buffers of their
     /// own ([`Self::draco`]).
-    pub(super) fn decode_draco(&mut self, root: &json::Root, prims: &[super::draco::Compressed]) -> Result<()> {
+    pub(super) fn decode_draco(
+        &mut self,
+        root: &json::Root,
+        prims: &[super::draco::Compressed],
+        memory_limit: u64,
+    ) -> Result<()> {
         let path = self.source.path.clone();
         for c in prims {
+            let faces = root
+                .meshes
+                .get(c.mesh)
+                .and_then(|m| m.primitives.get(c.primitive))
+                .and_then(|p| p.indices)
+                .and_then(|i| root.accessors.get(i.value()))
+                .map_or(0, |a| a.count.0.div_ceil(3));
             let stream = self.view_bytes(root, c.view).ok_or_else(|| {
                 Error::parse(
                     &path,
@@ -336,7 +348,7 @@ impl Input {
                     ),
                 )
             })?;
-            let d = super::draco::decode(&path, c, stream)?;
+            let d = super::draco::decode(&path, c, stream, faces, memory_limit)?;
             let mut push = |bytes: Vec<u8>, count: usize| {
                 let n = bytes.len();
                 self.buffers.push(Buffer {
