@@ -443,8 +443,8 @@ fn unsupported_required_extensions_are_named() {
     let dir = tempfile::tempdir().unwrap();
     let text = json!({
         "asset": {"version": "2.0"},
-        "extensionsUsed": ["KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_materials_ior"],
-        "extensionsRequired": ["KHR_draco_mesh_compression", "KHR_materials_ior", "EXT_meshopt_compression"]
+        "extensionsUsed": ["EXT_texture_webp", "KHR_materials_ior", "EXT_mesh_gpu_instancing"],
+        "extensionsRequired": ["EXT_texture_webp", "KHR_materials_ior", "EXT_mesh_gpu_instancing"]
     })
     .to_string();
     let e = import_bytes(dir.path(), "draco.gltf", text.as_bytes()).err().unwrap();
@@ -454,7 +454,7 @@ fn unsupported_required_extensions_are_named() {
     );
     let msg = e.to_string();
     assert!(
-        msg.contains("KHR_draco_mesh_compression, EXT_meshopt_compression") && msg.contains("draco.gltf"),
+        msg.contains("EXT_texture_webp, EXT_mesh_gpu_instancing") && msg.contains("draco.gltf"),
         "{msg}"
     );
     assert!(!msg.contains("extensions KHR_materials_ior"), "{msg}");
