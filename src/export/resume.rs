@@ -137,8 +137,11 @@ impl Partial {
             }
             std::fs::remove_file(&tmp).at(&tmp)?;
         }
-        remove_record(&r.record)?;
+        // The record names the partial file before the file exists, so that a run killed before its first
+        // commit leaves a file the next run knows as its own (and starts again) rather than refuses.
+        partial.write_record(Checkpoint::default())?;
         let f = OpenOptions::new().write(true).create_new(true).open(&tmp).at(&tmp)?;
+        crate::job::checkpoint("export-partial");
         Ok((partial, f))
     }
 
@@ -152,17 +155,22 @@ impl Partial {
         let f = w.get_ref();
         f.sync_data().at(&self.tmp)?;
         let bytes = f.metadata().at(&self.tmp)?.len();
+        self.write_record(Checkpoint { units, bytes, state })?;
+        self.last = units;
+        crate::job::checkpoint("export-batch");
+        Ok(())
+    }
+
+    /// Record that the partial file holds `checkpoint` (nothing yet, at its creation).
+    fn write_record(&self, checkpoint: Checkpoint) -> Result<()> {
         let record = Record {
             key: self.key.clone(),
             file: self.tmp.clone(),
             units_total: self.units_total,
-            checkpoint: Checkpoint { units, bytes, state },
+            checkpoint,
         };
         let text = serde_json::to_vec_pretty(&record).map_err(|e| Error::internal(e.to_string()))?;
-        super::write_atomic(&self.record, &text)?;
-        self.last = units;
-        crate::job::checkpoint("export-batch");
-        Ok(())
+        super::write_atomic(&self.record, &text)
     }
 
     /// Flush, sync, rename the file into place, and drop the record.

@@ -708,6 +708,16 @@ fn an_export_killed_midway_writes_only_the_meshes_it_had_not_committed() {
             "{ext}"
         );
     }
+    // Killed after the partial file was created and before its first commit (seen in CI as a random
+    // kill): the next run knows the file as its own, starts it again, and writes the same bytes.
+    let out = dir.path().join("early.glb");
+    kill_at(&args(&out), "export-partial");
+    let partial = meshlight::export::resume::partial_name(&out);
+    assert!(partial.is_file());
+    let o = meshlight().args(args(&out)).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(std::fs::read(&out).unwrap() == std::fs::read(dir.path().join("ref.glb")).unwrap());
+    assert!(!partial.exists());
     // An export abandoned midway: `meshlight gc` removes its partial file and record.
     let out = dir.path().join("abandoned.glb");
     kill_at(&args(&out), "export-batch");
