@@ -9,6 +9,14 @@ fn meshlight() -> Command {
     Command::new(env!("CARGO_BIN_EXE_meshlight"))
 }
 
+/// Run meshlight with these arguments and expect success (stderr in the message otherwise).
+macro_rules! run_ok {
+    ($($a:expr),+ $(,)?) => {{
+        let o = meshlight()$(.arg($a))+.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }};
+}
+
 /// A UV sphere of `seg` x `rings` around `c` as OBJ text, flat-shaded (a normal per face, every corner
 /// split, as Blender writes its default primitives) or smooth; `base` is the number of `v` and `vn`
 /// lines before it.
@@ -313,6 +321,33 @@ fn compressed_gltf_from_gltf_transform_and_gltfpack_imports_within_the_quantizat
     }
 }
 
+/// A small figure-1 scene (point light) as `dir/scene.glb`, exported by meshlight.
+fn figure1_glb(dir: &Path) -> std::path::PathBuf {
+    let store = dir.join("gen");
+    meshlight::generate::write_scene(
+        &meshlight::generate::Recipe::Figure1 {
+            light: meshlight::generate::Figure1Light::Point,
+            detail: 1,
+        },
+        &store,
+        &meshlight::generate::GenOptions {
+            overwrite: true,
+            quiet: true,
+        },
+    )
+    .unwrap();
+    let glb = dir.join("scene.glb");
+    let o = meshlight()
+        .arg("export")
+        .arg(&store)
+        .arg(&glb)
+        .arg("-q")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    glb
+}
+
 /// A GLB with its JSON chunk changed by `edit`.
 fn edit_glb(bytes: &[u8], edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
     let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
@@ -349,29 +384,7 @@ fn png_stats(path: &Path) -> (f64, f64) {
 #[test]
 fn a_blender_strength_light_renders_neither_black_nor_white() {
     let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("gen");
-    meshlight::generate::write_scene(
-        &meshlight::generate::Recipe::Figure1 {
-            light: meshlight::generate::Figure1Light::Point,
-            detail: 1,
-        },
-        &store,
-        &meshlight::generate::GenOptions {
-            overwrite: true,
-            quiet: true,
-        },
-    )
-    .unwrap();
-    let glb = tmp.path().join("scene.glb");
-    let o = meshlight()
-        .arg("export")
-        .arg(&store)
-        .arg(&glb)
-        .arg("-q")
-        .output()
-        .unwrap();
-    assert!(o.status.success());
-    let bytes = std::fs::read(&glb).unwrap();
+    let bytes = std::fs::read(figure1_glb(tmp.path())).unwrap();
     let mut means = Vec::new();
     for (name, candela) in [("blender", 108_703.0), ("dim", 0.05)] {
         let scene = tmp.path().join(format!("{name}.glb"));
@@ -383,14 +396,7 @@ fn a_blender_strength_light_renders_neither_black_nor_white() {
         )
         .unwrap();
         let st = tmp.path().join(format!("{name}.store"));
-        assert!(meshlight()
-            .arg("import")
-            .arg(&scene)
-            .arg(&st)
-            .arg("-q")
-            .status()
-            .unwrap()
-            .success());
+        run_ok!("import", &scene, &st, "-q");
         for exposure in ["auto", "0"] {
             let png = tmp.path().join(format!("{name}-{exposure}.png"));
             let o = meshlight()
@@ -439,29 +445,7 @@ fn a_blender_strength_light_renders_neither_black_nor_white() {
 #[test]
 fn obj_materials_say_roughness_metallic_and_transmission_as_blender_reads_them() {
     let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("gen");
-    meshlight::generate::write_scene(
-        &meshlight::generate::Recipe::Figure1 {
-            light: meshlight::generate::Figure1Light::Point,
-            detail: 1,
-        },
-        &store,
-        &meshlight::generate::GenOptions {
-            overwrite: true,
-            quiet: true,
-        },
-    )
-    .unwrap();
-    let glb = tmp.path().join("scene.glb");
-    assert!(meshlight()
-        .arg("export")
-        .arg(&store)
-        .arg(&glb)
-        .arg("-q")
-        .status()
-        .unwrap()
-        .success());
-    let edited = edit_glb(&std::fs::read(&glb).unwrap(), |d| {
+    let edited = edit_glb(&std::fs::read(figure1_glb(tmp.path())).unwrap(), |d| {
         d["materials"][0]["pbrMetallicRoughness"]["roughnessFactor"] = 0.5.into();
         d["materials"][0]["pbrMetallicRoughness"]["metallicFactor"] = 0.25.into();
         d["materials"][1]["extensions"] =
@@ -477,23 +461,9 @@ fn obj_materials_say_roughness_metallic_and_transmission_as_blender_reads_them()
     let scene = tmp.path().join("mat.glb");
     std::fs::write(&scene, edited).unwrap();
     let st = tmp.path().join("mat.store");
-    assert!(meshlight()
-        .arg("import")
-        .arg(&scene)
-        .arg(&st)
-        .arg("-q")
-        .status()
-        .unwrap()
-        .success());
+    run_ok!("import", &scene, &st, "-q");
     let obj = tmp.path().join("mat.obj");
-    assert!(meshlight()
-        .arg("export")
-        .arg(&st)
-        .arg(&obj)
-        .arg("-q")
-        .status()
-        .unwrap()
-        .success());
+    run_ok!("export", &st, &obj, "-q");
     let mtl = std::fs::read_to_string(tmp.path().join("mat.mtl")).unwrap();
     let text = std::fs::read_to_string(&obj).unwrap();
     assert!(
@@ -509,14 +479,7 @@ fn obj_materials_say_roughness_metallic_and_transmission_as_blender_reads_them()
     assert!(block("meshlight_default").contains("Kd 0.8 0.8 0.8"));
     // And back: the same material values, and the third mesh without a material.
     let back = tmp.path().join("back.store");
-    assert!(meshlight()
-        .arg("import")
-        .arg(&obj)
-        .arg(&back)
-        .arg("-q")
-        .status()
-        .unwrap()
-        .success());
+    run_ok!("import", &obj, &back, "-q");
     let s = meshlight::store::Store::open(&back).unwrap();
     let m = &s.scene().materials;
     assert_eq!((m[0].roughness, m[0].metallic), (0.5, 0.25));
@@ -546,14 +509,7 @@ fn ply_and_obj_can_be_written_z_up() {
     let tmp = tempfile::tempdir().unwrap();
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
     let st = tmp.path().join("spot.store");
-    assert!(meshlight()
-        .arg("import")
-        .arg(data.join("obj-spot.obj"))
-        .arg(&st)
-        .arg("-q")
-        .status()
-        .unwrap()
-        .success());
+    run_ok!("import", data.join("obj-spot.obj"), &st, "-q");
     for ext in ["ply", "obj"] {
         let mut got = Vec::new();
         for up in ["y", "z"] {
@@ -567,14 +523,7 @@ fn ply_and_obj_can_be_written_z_up() {
                 .unwrap();
             assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
             let back = tmp.path().join(format!("back-{up}-{ext}.store"));
-            assert!(meshlight()
-                .arg("import")
-                .arg(&out)
-                .arg(&back)
-                .arg("-q")
-                .status()
-                .unwrap()
-                .success());
+            run_ok!("import", &out, &back, "-q");
             let s = meshlight::store::Store::open(&back).unwrap();
             let g = s.generation(Some(0)).unwrap();
             got.push(s.mesh_reader(&g.meshes[0]).unwrap().positions().unwrap());
