@@ -35,6 +35,7 @@ use std::path::Path;
 use gltf::json;
 use json::mesh::{Mode, Semantic};
 use json::validation::Checked;
+use serde_json::Value;
 
 use self::accessor::{Accessor, PIECE};
 use self::census::Census;
@@ -71,11 +72,18 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     })?;
     check_version(path, &root)?;
     check_extensions(path, &root)?;
-    // EXT_meshopt_compression: its views are decoded into memory when the input opens, priced first.
-    let meshopt = if root.extensions_used.iter().any(|e| e == meshopt::EXT) {
-        meshopt::Plan::of(path, source.json())?
+    // The compression extensions' objects, which the typed document does not carry: the JSON is read
+    // once more, as a plain value, only when one of them is used.
+    let uses = |ext: &str| root.extensions_used.iter().any(|e| e == ext);
+    let raw: Option<Value> = if uses(meshopt::EXT) || uses(draco::EXT) {
+        Some(serde_json::from_slice(source.json()).map_err(|e| Error::parse(path, None, format!("JSON: {e}")))?)
     } else {
         None
+    };
+    // EXT_meshopt_compression: its views are decoded into memory when the input opens, priced first.
+    let meshopt = match &raw {
+        Some(doc) if uses(meshopt::EXT) => meshopt::Plan::of(path, doc)?,
+        _ => None,
     };
     if let Some(m) = &meshopt {
         sink.charge(m.decoded_bytes(), |src| {
@@ -84,11 +92,11 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     }
     // KHR_draco_mesh_compression: its primitives are decoded when the input opens, priced first from the
     // counts their accessors declare (the decode is checked against them).
-    let draco_prims = if root.extensions_used.iter().any(|e| e == draco::EXT) {
-        draco::plan(path, source.json())?
-    } else {
-        Vec::new()
+    let draco_prims = match &raw {
+        Some(doc) if uses(draco::EXT) => draco::plan(path, doc)?,
+        _ => Vec::new(),
     };
+    drop(raw);
     if !draco_prims.is_empty() {
         let count = |a: Option<usize>| a.and_then(|a| root.accessors.get(a)).map_or(0, |a| a.count.0);
         let bytes: u64 = draco_prims
@@ -385,6 +393,9 @@ impl<'a> Importer<'a> {
 
     fn primitives(&mut self, sink: &mut Sink, mi: usize, mesh: &json::Mesh, name: &str) -> Result<Vec<Prim<'a>>> {
         let (path, root, input) = (self.path, self.root, self.input);
+        // KHR_mesh_quantization: integer positions, normals and texture coordinates (the node's
+        // transform, or a texture transform, dequantizes them; both are kept as the file has them).
+        let quantized = root.extensions_used.iter().any(|e| e == "KHR_mesh_quantization");
         let mut out = Vec::with_capacity(mesh.primitives.len());
         for (j, p) in mesh.primitives.iter().enumerate() {
             let what = |attr: &str| format!("{attr} of mesh {mi} '{name}' primitive {j}");
@@ -418,9 +429,6 @@ impl<'a> Importer<'a> {
             let open = |a: usize, label: &str, layouts, expect| {
                 Accessor::open(path, root, input, a, &what(label), layouts, expect)
             };
-            // KHR_mesh_quantization: integer positions, normals and texture coordinates (the node's
-            // transform, or a texture transform, dequantizes them; both are kept as the file has them).
-            let quantized = root.extensions_used.iter().any(|e| e == "KHR_mesh_quantization");
             let (pos_layouts, pos_expect, n_layouts, n_expect, uv_layouts, uv_expect) = if quantized {
                 (
                     accessor::POSITION_QUANTIZED,

@@ -41,8 +41,7 @@ pub(super) struct Decoded {
 }
 
 /// The compressed primitives of an asset, from its JSON (empty if none).
-pub(super) fn plan(path: &Path, json: &[u8]) -> Result<Vec<Compressed>> {
-    let doc: Value = serde_json::from_slice(json).map_err(|e| Error::parse(path, None, format!("JSON: {e}")))?;
+pub(super) fn plan(path: &Path, doc: &Value) -> Result<Vec<Compressed>> {
     let mut out = Vec::new();
     let meshes = doc.get("meshes").and_then(Value::as_array).cloned().unwrap_or_default();
     for (mi, m) in meshes.iter().enumerate() {

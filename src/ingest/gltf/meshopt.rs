@@ -49,8 +49,7 @@ pub(super) struct Plan {
 impl Plan {
     /// Read the extension's objects from the asset's JSON (`None` if no view uses it). Each field is
     /// checked for type and range here; the bytes are checked when decoded.
-    pub(super) fn of(path: &Path, json: &[u8]) -> Result<Option<Plan>> {
-        let doc: Value = serde_json::from_slice(json).map_err(|e| Error::parse(path, None, format!("JSON: {e}")))?;
+    pub(super) fn of(path: &Path, doc: &Value) -> Result<Option<Plan>> {
         let ext = |o: &Value| o.get("extensions").and_then(|e| e.get(EXT)).cloned();
         let arr = |k: &str| doc.get(k).and_then(Value::as_array).cloned().unwrap_or_default();
         let fallback: Vec<bool> = arr("buffers")
