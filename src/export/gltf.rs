@@ -8,12 +8,21 @@
 //! Everything the JSON needs is computed up front from the geometry metadata (counts, primitives, exact
 //! bounds), so the JSON is written first and the binary data then streamed mesh by mesh and chunk by chunk
 //! from the store, never holding a whole mesh. Per mesh: one POSITION (with min/max), NORMAL and TEXCOORD_0
-//! accessor shared by all its primitives, and one index accessor per primitive (u16 when the mesh has
-//! fewer than 65536 vertices, else u32). Every buffer view starts on a 4-byte boundary.
+//! accessor shared by all its primitives, one accessor per extra attribute and morph target attribute
+//! (gathered from the originals through the geometry's `sources`), and one index accessor per primitive
+//! (u16 when the mesh has fewer than 65536 vertices, else u32). After the meshes: every image, byte for
+//! byte, and the accessors of skins and animations, from the scene data file. Every buffer view starts on
+//! a 4-byte boundary, and attribute elements of 1 to 3 bytes are padded to 4 (`byteStride`).
+//!
+//! The JSON meshlight keeps without reading ([`crate::scene::GltfResidue`]: whole materials and textures,
+//! extras, extensions it does not read, skins, animations) is spliced into the document as it was, with
+//! accessor indices renumbered to this file's.
 
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
+
+use serde_json::Value;
 
 use gltf::json;
 use json::validation::{Checked::Valid, USize64};
@@ -22,7 +31,7 @@ use json::Index;
 use super::{ExportReport, OutFile, Target};
 use crate::error::{Error, IoContext, Result};
 use crate::scene::{self, AlphaMode, LightKind, Projection, Scene, Transform};
-use crate::store::{Generation, GeometryMeta, MeshEntry, Primitive, Store, UvOrigin};
+use crate::store::{Attribute, Component, Generation, GeometryMeta, MeshEntry, MeshReader, Primitive, Store, UvOrigin};
 use crate::util::Progress;
 
 /// Write `generation` of `store` to `out`: a GLB when `binary`, else `out` (`.gltf`) and `out` with the
@@ -45,12 +54,14 @@ pub(crate) fn export(to: &Target, binary: bool) -> Result<ExportReport> {
     report.vertices = plan.meshes.iter().map(|m| m.meta.vertex_count).sum();
     report.triangles = plan.meshes.iter().map(|m| m.meta.triangle_count).sum();
     report.instances = root.nodes.iter().filter(|n| n.mesh.is_some()).count() as u64;
+    let root = plan.splice(scene, root, out)?;
+    let units = plan.units();
     super::check_disk(out, plan.bin_len)?;
     if binary {
         let json = serialize(out, &root, false)?;
         let json_len = json.len().next_multiple_of(4) as u64;
         let total = glb_length(out, json_len, plan.bin_len)?;
-        let mut f = OutFile::resumable(out, to.resume, plan.meshes.len() as u64)?;
+        let mut f = OutFile::resumable(out, to.resume, units)?;
         let start = f.start();
         let mut head = Vec::with_capacity(20 + json_len as usize);
         head.extend_from_slice(b"glTF");
@@ -73,7 +84,7 @@ pub(crate) fn export(to: &Target, binary: bool) -> Result<ExportReport> {
     } else {
         let json = serialize(out, &root, true)?;
         let bin = if plan.bin_len > 0 {
-            let mut f = OutFile::resumable(&bin_path, to.resume, plan.meshes.len() as u64)?;
+            let mut f = OutFile::resumable(&bin_path, to.resume, units)?;
             report.resumed_units = f.start().units;
             plan.stream(store, &mut f, &bin_path, progress, report.resumed_units)?;
             Some(f)
@@ -104,7 +115,7 @@ fn glb_length(out: &Path, json_len: u64, bin_len: u64) -> Result<u32> {
     })
 }
 
-fn serialize(out: &Path, root: &json::Root, pretty: bool) -> Result<Vec<u8>> {
+fn serialize(out: &Path, root: &Value, pretty: bool) -> Result<Vec<u8>> {
     let r = if pretty {
         serde_json::to_vec_pretty(root)
     } else {
@@ -121,6 +132,12 @@ struct MeshPlan<'a> {
     prims: Vec<Primitive>,
     u16_indices: bool,
     json: json::Mesh,
+    /// The extra attributes, in the originals' order, and the original geometry that holds them (none:
+    /// this geometry is the original).
+    extras: Vec<Attribute>,
+    origin: Option<MeshEntry>,
+    /// Per primitive's JSON: extra attribute name -> accessor, and per morph target the same.
+    extra_json: (BTreeMap<String, u32>, Vec<BTreeMap<String, u32>>),
 }
 
 /// The layout of the binary buffer and the JSON objects that describe it.
@@ -131,6 +148,8 @@ struct Plan<'a> {
     views: Vec<json::buffer::View>,
     accessors: Vec<json::Accessor>,
     bin_len: u64,
+    /// Blobs of the scene data file written after the meshes, in order, with their view.
+    blobs: Vec<(u32, u32)>,
 }
 
 impl<'a> Plan<'a> {
@@ -142,7 +161,9 @@ impl<'a> Plan<'a> {
             views: Vec::new(),
             accessors: Vec::new(),
             bin_len: 0,
+            blobs: Vec::new(),
         };
+        let originals = store.generation(Some(0))?;
         let (mut without_geometry, mut empty) = (0u64, 0u64);
         for entry in &generation.meshes {
             if entry.geometry.is_none() {
@@ -165,8 +186,48 @@ impl<'a> Plan<'a> {
             };
             *slot = Some(plan.meshes.len() as u32);
             let name = scene.meshes.get(entry.mesh as usize).map(|m| m.name.clone());
-            let m = plan.add_mesh(entry, meta, prims, name, scene.materials.len());
+            // The extra attributes are the originals'; a derived geometry names them through `sources`.
+            let origin = if meta.has_sources {
+                originals
+                    .meshes
+                    .get(entry.mesh as usize)
+                    .filter(|o| o.geometry.is_some())
+                    .cloned()
+            } else {
+                None
+            };
+            let extras = match &origin {
+                Some(o) => store.mesh_reader(o)?.meta().attributes.clone(),
+                None => meta.attributes.clone(),
+            };
+            let target_bounds = target_position_bounds(store, entry, origin.as_ref(), &extras)?;
+            let m = plan.add_mesh(
+                entry,
+                meta,
+                prims,
+                name,
+                scene.materials.len(),
+                extras,
+                origin,
+                target_bounds,
+            );
             plan.meshes.push(m);
+        }
+        // Images and kept accessors, after the meshes.
+        for (b, &len) in scene.blobs.iter().enumerate() {
+            let view = plan.views.len() as u32;
+            plan.views.push(json::buffer::View {
+                buffer: Index::new(0),
+                byte_length: USize64(len),
+                byte_offset: Some(USize64(plan.bin_len)),
+                byte_stride: None,
+                name: None,
+                target: None,
+                extensions: None,
+                extras: Default::default(),
+            });
+            plan.bin_len += len.next_multiple_of(4);
+            plan.blobs.push((b as u32, view));
         }
         if without_geometry > 0 {
             report.warnings.push(format!(
@@ -186,12 +247,23 @@ impl<'a> Plan<'a> {
 
     /// Add a buffer view of `len` bytes (padded to 4) and an accessor over it; returns the accessor index.
     fn add(&mut self, len: u64, target: json::buffer::Target, accessor: json::Accessor) -> Index<json::Accessor> {
+        self.add_strided(len, target, None, accessor)
+    }
+
+    /// [`Plan::add`] with a `byteStride`.
+    fn add_strided(
+        &mut self,
+        len: u64,
+        target: json::buffer::Target,
+        stride: Option<usize>,
+        accessor: json::Accessor,
+    ) -> Index<json::Accessor> {
         let view = self.views.len() as u32;
         self.views.push(json::buffer::View {
             buffer: Index::new(0),
             byte_length: USize64(len),
             byte_offset: Some(USize64(self.bin_len)),
-            byte_stride: None,
+            byte_stride: stride.map(json::buffer::Stride),
             name: None,
             target: Some(Valid(target)),
             extensions: None,
@@ -205,6 +277,7 @@ impl<'a> Plan<'a> {
         Index::new(self.accessors.len() as u32 - 1)
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn add_mesh(
         &mut self,
         entry: &'a MeshEntry,
@@ -212,6 +285,9 @@ impl<'a> Plan<'a> {
         prims: Vec<Primitive>,
         name: Option<String>,
         material_count: usize,
+        extras: Vec<Attribute>,
+        origin: Option<MeshEntry>,
+        target_bounds: Vec<Option<Bounds>>,
     ) -> MeshPlan<'a> {
         use json::accessor::{ComponentType, Type};
         use json::buffer::Target;
@@ -245,6 +321,28 @@ impl<'a> Plan<'a> {
             );
             attributes.insert(Valid(Semantic::TexCoords(0)), a);
         }
+        let mut extra_json: (BTreeMap<String, u32>, Vec<BTreeMap<String, u32>>) = Default::default();
+        for (a, bounds) in extras.iter().zip(&target_bounds) {
+            let padded = a.elem_size().next_multiple_of(4);
+            let mut acc = accessor(v, component_type(a.component), vec_type(a.components), *bounds);
+            acc.normalized = a.normalized;
+            let stride = (padded != a.elem_size()).then_some(padded);
+            let i = self
+                .add_strided(v * padded as u64, Target::ArrayBuffer, stride, acc)
+                .value() as u32;
+            match a.target {
+                None => {
+                    extra_json.0.insert(a.name.clone(), i);
+                }
+                Some(t) => {
+                    let t = t as usize;
+                    if extra_json.1.len() <= t {
+                        extra_json.1.resize(t + 1, BTreeMap::new());
+                    }
+                    extra_json.1[t].insert(a.name.clone(), i);
+                }
+            }
+        }
         let u16_indices = v < 1 << 16;
         let (comp, size) = if u16_indices {
             (ComponentType::U16, 2)
@@ -274,6 +372,9 @@ impl<'a> Plan<'a> {
             meta,
             prims,
             u16_indices,
+            extras,
+            origin,
+            extra_json,
             json: json::Mesh {
                 extensions: None,
                 extras: Default::default(),
@@ -349,6 +450,204 @@ impl<'a> Plan<'a> {
         }
     }
 
+    /// The document as JSON, with what the scene keeps without reading ([`crate::scene::GltfResidue`])
+    /// spliced in: images, samplers and textures, whole materials, skins and animations with their
+    /// accessors (renumbered after the meshes'), and extras and extensions on every object.
+    fn splice(&self, scene: &Scene, root: json::Root, out: &Path) -> Result<Value> {
+        use serde_json::Map;
+        // Through text, so that f32 values keep their shortest form (to_value would widen them to f64).
+        let text = serde_json::to_vec(&root).map_err(|e| Error::io(out, std::io::Error::other(e)))?;
+        let mut doc: Value = serde_json::from_slice(&text).map_err(|e| Error::io(out, std::io::Error::other(e)))?;
+        let r = &scene.gltf;
+        // The kept JSON was written by meshlight's importer; a string that does not parse is left out.
+        let parse = |s: &str| serde_json::from_str::<Value>(s).ok();
+        let view_of: std::collections::HashMap<u32, u32> = self.blobs.iter().copied().collect();
+        let set = |doc: &mut Value, key: &str, items: Vec<Value>| {
+            if !items.is_empty() {
+                doc[key] = Value::Array(items);
+            }
+        };
+
+        // Accessors of skins and animations, after the meshes'.
+        let base = doc.get("accessors").and_then(Value::as_array).map_or(0, Vec::len) as u64;
+        let mut extra_accessors = Vec::new();
+        for a in &r.accessors {
+            let (Some(mut j), Some(&view)) = (parse(&a.json), view_of.get(&a.blob)) else {
+                continue;
+            };
+            j["bufferView"] = view.into();
+            extra_accessors.push(j);
+        }
+        if !extra_accessors.is_empty() {
+            let mut all = doc
+                .get("accessors")
+                .and_then(Value::as_array)
+                .cloned()
+                .unwrap_or_default();
+            all.extend(extra_accessors);
+            doc["accessors"] = Value::Array(all);
+        }
+        let renumber = |v: &mut Value, key: &str| {
+            if let Some(i) = v.get(key).and_then(Value::as_u64) {
+                v[key] = (base + i).into();
+            }
+        };
+        let skins = r.skins.iter().filter_map(|s| parse(s)).map(|mut j| {
+            renumber(&mut j, "inverseBindMatrices");
+            j
+        });
+        set(&mut doc, "skins", skins.collect());
+        let animations = r.animations.iter().filter_map(|s| parse(s)).map(|mut j| {
+            if let Some(Value::Array(samplers)) = j.get_mut("samplers") {
+                for s in samplers {
+                    renumber(s, "input");
+                    renumber(s, "output");
+                }
+            }
+            j
+        });
+        set(&mut doc, "animations", animations.collect());
+
+        // Images, samplers, textures, materials.
+        let kept = |list: &[Option<String>], i: usize| list.get(i).and_then(|s| s.as_deref()).and_then(parse);
+        let mut images = Vec::with_capacity(scene.images.len());
+        for (i, im) in scene.images.iter().enumerate() {
+            let mut j = Map::new();
+            if let Some(n) = &im.name {
+                j.insert("name".into(), n.clone().into());
+            }
+            match (im.blob.and_then(|b| view_of.get(&b)), &im.uri) {
+                (Some(&view), _) => {
+                    j.insert("bufferView".into(), view.into());
+                    let mime = im.mime_type.clone().unwrap_or_else(|| "image/png".into());
+                    j.insert("mimeType".into(), mime.into());
+                }
+                (None, Some(uri)) => {
+                    j.insert("uri".into(), uri.clone().into());
+                }
+                (None, None) => {}
+            }
+            let mut j = Value::Object(j);
+            merge(&mut j, kept(&r.images, i));
+            images.push(j);
+        }
+        set(&mut doc, "images", images);
+        let samplers = scene.samplers.iter().enumerate().map(|(i, sm)| {
+            let mut j = Map::new();
+            let mut put = |k: &str, v: Option<u32>| {
+                if let Some(v) = v {
+                    j.insert(k.into(), v.into());
+                }
+            };
+            put("magFilter", sm.mag_filter);
+            put("minFilter", sm.min_filter);
+            put("wrapS", (sm.wrap_s != scene::REPEAT).then_some(sm.wrap_s));
+            put("wrapT", (sm.wrap_t != scene::REPEAT).then_some(sm.wrap_t));
+            if let Some(n) = &sm.name {
+                j.insert("name".into(), n.clone().into());
+            }
+            let mut j = Value::Object(j);
+            merge(&mut j, kept(&r.samplers, i));
+            j
+        });
+        set(&mut doc, "samplers", samplers.collect());
+        let textures = scene.textures.iter().enumerate().map(|(i, t)| {
+            kept(&r.textures, i).unwrap_or_else(|| {
+                let mut j = Map::new();
+                if let Some(s) = t.source {
+                    j.insert("source".into(), s.into());
+                }
+                if let Some(s) = t.sampler {
+                    j.insert("sampler".into(), s.into());
+                }
+                if let Some(n) = &t.name {
+                    j.insert("name".into(), n.clone().into());
+                }
+                Value::Object(j)
+            })
+        });
+        set(&mut doc, "textures", textures.collect());
+        if let Some(Value::Array(materials)) = doc.get_mut("materials") {
+            for (i, m) in materials.iter_mut().enumerate() {
+                if let Some(whole) = kept(&r.materials, i) {
+                    *m = whole;
+                } else if let Some(typed) = scene.materials.get(i) {
+                    texture_refs(m, typed);
+                }
+            }
+        }
+
+        // Extras and extensions on nodes, meshes, cameras, lights; extra attributes on primitives.
+        let each = |doc: &mut Value, key: &str, list: &[Option<String>], at: &dyn Fn(usize) -> Option<usize>| {
+            if let Some(Value::Array(items)) = doc.get_mut(key) {
+                for (i, k) in list.iter().enumerate() {
+                    let Some(k) = k.as_deref().and_then(parse) else {
+                        continue;
+                    };
+                    if let Some(item) = at(i).and_then(|j| items.get_mut(j)) {
+                        merge(item, Some(k));
+                    }
+                }
+            }
+        };
+        each(&mut doc, "nodes", &r.nodes, &|i| Some(i));
+        each(&mut doc, "cameras", &r.cameras, &|i| Some(i));
+        each(&mut doc, "meshes", &r.meshes, &|i| {
+            self.mesh_map.get(i).copied().flatten().map(|j| j as usize)
+        });
+        if let Some(lights) = doc.pointer_mut("/extensions/KHR_lights_punctual") {
+            each(lights, "lights", &r.lights, &|i| Some(i));
+        }
+        if let Some(Value::Array(meshes)) = doc.get_mut("meshes") {
+            for (m, plan) in meshes.iter_mut().zip(&self.meshes) {
+                let (base_attrs, targets) = &plan.extra_json;
+                let Some(Value::Array(prims)) = m.get_mut("primitives") else {
+                    continue;
+                };
+                for p in prims {
+                    for (name, &a) in base_attrs {
+                        p["attributes"][name] = a.into();
+                    }
+                    if !targets.is_empty() {
+                        let t: Vec<Value> = targets
+                            .iter()
+                            .map(|t| Value::Object(t.iter().map(|(k, &a)| (k.clone(), a.into())).collect()))
+                            .collect();
+                        p["targets"] = Value::Array(t);
+                    }
+                }
+            }
+        }
+        if let Some(k) = r.root.as_deref().and_then(parse) {
+            merge(&mut doc, Some(k));
+        }
+        if let (Some(k), Some(Value::Array(scenes))) = (r.scene.as_deref().and_then(parse), doc.get_mut("scenes")) {
+            if let Some(s) = scenes.first_mut() {
+                merge(s, Some(k));
+            }
+        }
+        if let Some(k) = r.asset.as_deref().and_then(parse) {
+            merge(&mut doc["asset"], Some(k));
+        }
+        let mut used: Vec<String> = doc["extensionsUsed"]
+            .as_array()
+            .map(|a| a.iter().filter_map(Value::as_str).map(str::to_string).collect())
+            .unwrap_or_default();
+        used.extend(r.extensions_used.iter().cloned());
+        if scene.materials.iter().any(has_texture_transform) {
+            used.push("KHR_texture_transform".into());
+        }
+        used.sort();
+        used.dedup();
+        set(&mut doc, "extensionsUsed", used.into_iter().map(Value::from).collect());
+        set(
+            &mut doc,
+            "extensionsRequired",
+            r.extensions_required.iter().cloned().map(Value::from).collect(),
+        );
+        Ok(doc)
+    }
+
     /// Stream the binary buffer to `f`, in the order the views were laid out, after the first `skip`
     /// meshes (a resumed export's file holds them). `path` names the output for errors.
     fn stream(&self, store: &Store, f: &mut OutFile, path: &Path, progress: &Progress, skip: u64) -> Result<()> {
@@ -371,6 +670,27 @@ impl<'a> Plan<'a> {
             }
             if m.meta.has_uvs {
                 r.for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| out.f32s(bytemuck::cast_slice(c)))?;
+            }
+            if !m.extras.is_empty() {
+                let origin = m.origin.as_ref().map(|o| store.mesh_reader(o)).transpose()?;
+                let sources = if origin.is_some() { Some(r.sources()?) } else { None };
+                let from = origin.as_ref().unwrap_or(&r);
+                let mut padded = Vec::new();
+                for (k, a) in m.extras.iter().enumerate() {
+                    let size = a.elem_size();
+                    let pad = size.next_multiple_of(4);
+                    gather(from, k, sources.as_deref(), size, |bytes| {
+                        if pad == size {
+                            return out.bytes(bytes);
+                        }
+                        padded.clear();
+                        for e in bytes.chunks_exact(size) {
+                            padded.extend_from_slice(e);
+                            padded.resize(padded.len() + pad - size, 0);
+                        }
+                        out.bytes(&padded)
+                    })?;
+                }
             }
             let mut p = 0usize;
             let mut scratch: Vec<u16> = Vec::new();
@@ -418,6 +738,18 @@ impl<'a> Plan<'a> {
             n = out.n;
             f.done(i as u64 + 1, serde_json::Value::Null)?;
         }
+        if !self.blobs.is_empty() {
+            let data = store
+                .data()?
+                .ok_or_else(|| Error::corrupt(store.dir(), "the scene lists blobs but has no scene data file"))?;
+            let mut out = Counting { w: f.writer(), n, path };
+            for &(b, _) in &self.blobs {
+                data.for_each_chunk(b, |_, c| out.bytes(c))?;
+                out.pad4()?;
+            }
+            n = out.n;
+            f.done(self.meshes.len() as u64 + 1, serde_json::Value::Null)?;
+        }
         if n != self.bin_len {
             return Err(Error::corrupt(
                 store.dir(),
@@ -427,16 +759,122 @@ impl<'a> Plan<'a> {
         Ok(())
     }
 
+    /// Steps of the streamed file: a mesh each, and the scene data as one.
+    fn units(&self) -> u64 {
+        self.meshes.len() as u64 + u64::from(!self.blobs.is_empty())
+    }
+
     /// Bytes (with padding) the views of mesh `m` take.
     fn views_bytes_of(&self, m: &MeshPlan) -> u64 {
         let v = m.meta.vertex_count;
         let attrs = v * 12 + if m.meta.has_normals { v * 12 } else { 0 } + if m.meta.has_uvs { v * 8 } else { 0 };
+        let attrs = attrs
+            + m.extras
+                .iter()
+                .map(|a| v * a.elem_size().next_multiple_of(4) as u64)
+                .sum::<u64>();
         let size = if m.u16_indices { 2 } else { 4 };
         attrs
             + m.prims
                 .iter()
                 .map(|p| (p.triangle_count * 3 * size).next_multiple_of(4))
                 .sum::<u64>()
+    }
+}
+
+/// Exact component-wise minimum and maximum of a VEC3 accessor.
+type Bounds = ([f32; 3], [f32; 3]);
+
+/// Stream extra attribute `k` of `from` as whole elements of `size` bytes: all of them, or with `sources`
+/// (strictly increasing) only those, in order. One chunk of the originals is decoded at a time.
+fn gather(
+    from: &MeshReader,
+    k: usize,
+    sources: Option<&[u32]>,
+    size: usize,
+    mut f: impl FnMut(&[u8]) -> Result<()>,
+) -> Result<()> {
+    let mut at = 0usize;
+    let mut buf = Vec::new();
+    from.for_each_attribute_chunk(k, |first, raw| {
+        let Some(s) = sources else { return f(raw) };
+        let end = first + (raw.len() / size) as u64;
+        buf.clear();
+        while let Some(&v) = s.get(at).filter(|&&v| (v as u64) < end) {
+            let i = (v as u64 - first) as usize * size;
+            buf.extend_from_slice(&raw[i..i + size]);
+            at += 1;
+        }
+        f(&buf)
+    })?;
+    if sources.is_some_and(|s| at != s.len()) {
+        return Err(Error::corrupt(
+            from.path(),
+            "a reduced mesh names vertices past the original's",
+        ));
+    }
+    Ok(())
+}
+
+/// Exact bounds of every morph target POSITION among `extras` (the glTF spec requires them), as the
+/// geometry `entry` keeps them; none for the other attributes.
+fn target_position_bounds(
+    store: &Store,
+    entry: &MeshEntry,
+    origin: Option<&MeshEntry>,
+    extras: &[Attribute],
+) -> Result<Vec<Option<Bounds>>> {
+    let wanted = |a: &Attribute| {
+        a.target.is_some() && a.name == "POSITION" && a.component == Component::F32 && a.components == 3
+    };
+    if !extras.iter().any(wanted) {
+        return Ok(vec![None; extras.len()]);
+    }
+    let r = store.mesh_reader(entry)?;
+    let o = origin.map(|o| store.mesh_reader(o)).transpose()?;
+    let sources = if o.is_some() { Some(r.sources()?) } else { None };
+    let from = o.as_ref().unwrap_or(&r);
+    let mut out = Vec::with_capacity(extras.len());
+    for (k, a) in extras.iter().enumerate() {
+        if !wanted(a) {
+            out.push(None);
+            continue;
+        }
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        gather(from, k, sources.as_deref(), 12, |bytes| {
+            for e in bytes.chunks_exact(12) {
+                for c in 0..3 {
+                    let x = f32::from_le_bytes([e[4 * c], e[4 * c + 1], e[4 * c + 2], e[4 * c + 3]]);
+                    lo[c] = lo[c].min(x);
+                    hi[c] = hi[c].max(x);
+                }
+            }
+            Ok(())
+        })?;
+        out.push(lo[0].is_finite().then_some((lo, hi)));
+    }
+    Ok(out)
+}
+
+fn component_type(c: Component) -> json::accessor::ComponentType {
+    use json::accessor::ComponentType as T;
+    match c {
+        Component::I8 => T::I8,
+        Component::U8 => T::U8,
+        Component::I16 => T::I16,
+        Component::U16 => T::U16,
+        Component::U32 => T::U32,
+        Component::F32 => T::F32,
+    }
+}
+
+fn vec_type(components: u8) -> json::accessor::Type {
+    use json::accessor::Type;
+    match components {
+        1 => Type::Scalar,
+        2 => Type::Vec2,
+        3 => Type::Vec3,
+        _ => Type::Vec4,
     }
 }
 
@@ -501,6 +939,74 @@ impl<W: Write> Counting<'_, '_, W> {
     fn pad4(&mut self) -> Result<()> {
         let pad = (4 - self.n % 4) % 4;
         self.bytes(&[0u8; 3][..pad as usize])
+    }
+}
+
+/// Merge the kept keys `kept` (a JSON object) into `obj`: `extensions` key by key, the rest replacing.
+fn merge(obj: &mut Value, kept: Option<Value>) {
+    let (Some(Value::Object(kept)), Value::Object(o)) = (kept, obj) else {
+        return;
+    };
+    for (k, v) in kept {
+        match (k.as_str(), v, o.get_mut("extensions")) {
+            ("extensions", Value::Object(ext), Some(Value::Object(have))) => have.extend(ext),
+            (_, v, _) => {
+                o.insert(k, v);
+            }
+        }
+    }
+}
+
+fn has_texture_transform(m: &scene::Material) -> bool {
+    [
+        &m.base_color_texture,
+        &m.metallic_roughness_texture,
+        &m.normal_texture,
+        &m.occlusion_texture,
+        &m.emissive_texture,
+    ]
+    .into_iter()
+    .flatten()
+    .any(|t| t.transform.is_some())
+}
+
+/// Write a typed material's texture references into its JSON `m` (a material that came with JSON of its
+/// own is written as that JSON instead).
+fn texture_refs(m: &mut Value, typed: &scene::Material) {
+    let info = |t: &scene::TextureRef, scale_key: Option<&str>| {
+        let mut j = serde_json::Map::new();
+        j.insert("index".into(), t.texture.into());
+        if t.tex_coord != 0 {
+            j.insert("texCoord".into(), t.tex_coord.into());
+        }
+        if let Some(k) = scale_key.filter(|_| t.scale != 1.0) {
+            j.insert(k.into(), t.scale.into());
+        }
+        if let Some(x) = &t.transform {
+            let mut e = serde_json::json!({
+                "offset": x.offset, "rotation": x.rotation, "scale": x.scale,
+            });
+            if let Some(c) = x.tex_coord {
+                e["texCoord"] = c.into();
+            }
+            j.insert("extensions".into(), serde_json::json!({ "KHR_texture_transform": e }));
+        }
+        Value::Object(j)
+    };
+    if let Some(t) = &typed.base_color_texture {
+        m["pbrMetallicRoughness"]["baseColorTexture"] = info(t, None);
+    }
+    if let Some(t) = &typed.metallic_roughness_texture {
+        m["pbrMetallicRoughness"]["metallicRoughnessTexture"] = info(t, None);
+    }
+    if let Some(t) = &typed.normal_texture {
+        m["normalTexture"] = info(t, Some("scale"));
+    }
+    if let Some(t) = &typed.occlusion_texture {
+        m["occlusionTexture"] = info(t, Some("strength"));
+    }
+    if let Some(t) = &typed.emissive_texture {
+        m["emissiveTexture"] = info(t, None);
     }
 }
 

@@ -16,13 +16,20 @@
 //! Mapping to the scene model: each glTF mesh is one scene mesh and its triangle primitives are the mesh's
 //! primitives. Primitives that share their POSITION/NORMAL/TEXCOORD_0 accessors share one vertex range,
 //! written once; others append their own. Strips and fans are triangulated as the spec's section 3.7.2.1
-//! ("Topology Types") defines; point and line primitives are skipped and counted. Textures, skins, morph
-//! targets and animations are not imported (the last three with a warning).
+//! ("Topology Types") defines; point and line primitives are skipped and counted.
+//!
+//! Everything else passes through ([`residue`]): every other vertex attribute (`COLOR_n`, `TEXCOORD_n`,
+//! `TANGENT`, `JOINTS_n`, `WEIGHTS_n`, custom `_NAME`) and every morph target's attributes are kept raw as
+//! the geometry's extra attributes; images (GLB views, data URIs, files beside the asset) go byte for byte
+//! into the store's scene data file, as do the accessors skins and animations read; textures, samplers and
+//! the materials' texture references are typed; and extras, unknown extensions, skins and animations are
+//! kept as JSON.
 
 mod accessor;
 mod census;
 mod draco;
 mod meshopt;
+mod residue;
 mod source;
 #[cfg(test)]
 pub(crate) mod tests;
@@ -39,11 +46,13 @@ use serde_json::Value;
 
 use self::accessor::{Accessor, PIECE};
 use self::census::Census;
+use self::residue::{ImageSource, Residue};
 use self::source::{Input, Source};
 use super::{zero_area, Sink};
 use crate::error::{Error, Result};
 use crate::scene::{AlphaMode, Camera, Light, LightKind, Material, Node, Projection, Transform};
-use crate::store::MeshWriter;
+use crate::scene::{DataAccessor, Image};
+use crate::store::{Attribute, MeshWriter};
 
 /// The extensions meshlight reads, and so accepts in `extensionsRequired`.
 pub const SUPPORTED_EXTENSIONS: &[&str] = &[
@@ -72,18 +81,23 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     })?;
     check_version(path, &root)?;
     check_extensions(path, &root)?;
-    // The compression extensions' objects, which the typed document does not carry: the JSON is read
-    // once more, as a plain value, only when one of them is used.
+    // What the typed document does not carry (the compression extensions' objects, every attribute,
+    // textures, extras, skins, animations): the JSON is read once more, as a plain value, priced as the
+    // typed one.
+    if let Some(c) = Census::of(source.json()) {
+        sink.charge(c.bytes(), |src| {
+            format!("{src}: the scene graph as JSON ({})", c.describe())
+        })?;
+    }
     let uses = |ext: &str| root.extensions_used.iter().any(|e| e == ext);
-    let raw: Option<Value> = if uses(meshopt::EXT) || uses(draco::EXT) {
-        Some(serde_json::from_slice(source.json()).map_err(|e| Error::parse(path, None, format!("JSON: {e}")))?)
+    let raw: Value =
+        serde_json::from_slice(source.json()).map_err(|e| Error::parse(path, None, format!("JSON: {e}")))?;
+    let residue = residue::read(path, &raw)?;
+    // EXT_meshopt_compression: its views are decoded into memory when the input opens, priced first.
+    let meshopt = if uses(meshopt::EXT) {
+        meshopt::Plan::of(path, &raw)?
     } else {
         None
-    };
-    // EXT_meshopt_compression: its views are decoded into memory when the input opens, priced first.
-    let meshopt = match &raw {
-        Some(doc) if uses(meshopt::EXT) => meshopt::Plan::of(path, doc)?,
-        _ => None,
     };
     if let Some(m) = &meshopt {
         sink.charge(m.decoded_bytes(), |src| {
@@ -92,11 +106,11 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     }
     // KHR_draco_mesh_compression: its primitives are decoded when the input opens, priced first from the
     // counts their accessors declare (the decode is checked against them).
-    let draco_prims = match &raw {
-        Some(doc) if uses(draco::EXT) => draco::plan(path, doc)?,
-        _ => Vec::new(),
+    let draco_prims = if uses(draco::EXT) {
+        draco::plan(path, &raw)?
+    } else {
+        Vec::new()
     };
-    drop(raw);
     if !draco_prims.is_empty() {
         let count = |a: Option<usize>| a.and_then(|a| root.accessors.get(a)).map_or(0, |a| a.count.0);
         let bytes: u64 = draco_prims
@@ -126,14 +140,16 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
     let mut imp = Importer {
         path,
         root: &root,
+        doc: &raw,
         input: &input,
         notes: Notes::default(),
         p3: Vec::with_capacity(PIECE),
         p2: Vec::with_capacity(PIECE),
         idx: Vec::with_capacity(PIECE),
         tris: Vec::with_capacity(PIECE),
+        raw: Vec::new(),
     };
-    imp.scene(sink)?;
+    imp.scene(sink, residue)?;
     for (i, mesh) in root.meshes.iter().enumerate() {
         imp.mesh(sink, i, mesh)?;
     }
@@ -190,9 +206,12 @@ struct Notes {
     points: u64,
     lines: u64,
     no_position: u64,
-    morph_targets: u64,
-    skins: u64,
     matrix_and_trs: u64,
+    /// Attributes not kept, with why (one line each, the first few).
+    dropped_attributes: Vec<String>,
+    dropped_attribute_count: u64,
+    /// Images whose bytes were not read, with why.
+    unread_images: Vec<String>,
     mixed_attributes: u64,
     first_mixed: Option<String>,
 }
@@ -215,17 +234,20 @@ impl Notes {
                 self.mixed_attributes
             ));
         }
-        if self.morph_targets > 0 {
+        if self.dropped_attribute_count > 0 {
             sink.warn(format!(
-                "morph targets of {} primitive(s) are ignored (the base geometry is imported)",
-                self.morph_targets
+                "{} vertex attribute(s) were not kept: {}{}",
+                self.dropped_attribute_count,
+                self.dropped_attributes.join("; "),
+                if self.dropped_attribute_count as usize > self.dropped_attributes.len() {
+                    "; ..."
+                } else {
+                    ""
+                }
             ));
         }
-        if self.skins > 0 {
-            sink.warn(format!(
-                "skins of {} node(s) are ignored (their meshes are imported in the bind pose)",
-                self.skins
-            ));
+        for why in self.unread_images {
+            sink.warn(why);
         }
         if self.matrix_and_trs > 0 {
             sink.warn(format!(
@@ -257,8 +279,12 @@ enum Topology {
     Fan,
 }
 
-/// Accessor indices that decide whether two primitives share their vertices.
-type VertexKey = (usize, Option<usize>, Option<usize>);
+/// Accessor indices that decide whether two primitives share their vertices: POSITION, NORMAL,
+/// TEXCOORD_0, and the extra attributes (sorted by name and target).
+type VertexKey = (usize, Option<usize>, Option<usize>, Vec<usize>);
+
+/// An extra attribute of a primitive: name, morph target, accessor.
+type ExtraKey = (String, Option<u32>);
 
 /// A triangle primitive with its accessors opened (all byte ranges checked).
 struct Prim<'a> {
@@ -270,11 +296,15 @@ struct Prim<'a> {
     normal: Option<Accessor<'a>>,
     uv: Option<Accessor<'a>>,
     indices: Option<Accessor<'a>>,
+    /// Extra attributes kept raw, with their store format.
+    extras: Vec<(ExtraKey, Attribute, Accessor<'a>)>,
 }
 
 struct Importer<'a> {
     path: &'a Path,
     root: &'a json::Root,
+    /// The same JSON as a plain value.
+    doc: &'a Value,
     input: &'a Input,
     notes: Notes,
     // Reused piece buffers, so streaming allocates nothing per piece.
@@ -282,19 +312,30 @@ struct Importer<'a> {
     p2: Vec<[f32; 2]>,
     idx: Vec<u32>,
     tris: Vec<[u32; 3]>,
+    raw: Vec<u8>,
 }
 
 impl<'a> Importer<'a> {
-    /// Materials, cameras, lights, nodes and roots.
-    fn scene(&mut self, sink: &mut Sink) -> Result<()> {
+    /// Materials, textures, images, cameras, lights, nodes and roots, and what is kept of the rest.
+    fn scene(&mut self, sink: &mut Sink, residue: Residue) -> Result<()> {
         let path = self.path;
         let root = self.root;
-        let materials = root
+        let mut materials = root
             .materials
             .iter()
             .enumerate()
             .map(|(i, m)| material(path, i, m))
             .collect::<Result<Vec<_>>>()?;
+        for (m, [base, mr, normal, occlusion, emissive]) in materials.iter_mut().zip(residue.material_textures) {
+            m.base_color_texture = base;
+            m.metallic_roughness_texture = mr;
+            m.normal_texture = normal;
+            m.occlusion_texture = occlusion;
+            m.emissive_texture = emissive;
+        }
+        let images = self.images(sink, residue.images)?;
+        let mut gltf = residue.gltf;
+        gltf.accessors = self.kept_accessors(sink, &residue.kept_accessors)?;
         let cameras = root
             .cameras
             .iter()
@@ -316,11 +357,12 @@ impl<'a> Importer<'a> {
             nodes.push(self.node(i, n, lights.len())?);
         }
         let roots = roots(path, root, &nodes)?;
-        if !root.animations.is_empty() {
-            sink.warn(format!("{} animation(s) are ignored", root.animations.len()));
-        }
         let scene = sink.scene_mut();
         scene.materials = materials;
+        scene.textures = residue.textures;
+        scene.samplers = residue.samplers;
+        scene.images = images;
+        scene.gltf = gltf;
         scene.cameras = cameras;
         scene.lights = lights;
         scene.nodes = nodes;
@@ -330,6 +372,106 @@ impl<'a> Importer<'a> {
             .for_each_world(|_, _| {})
             .map_err(|m| Error::parse(path, None, format!("scene graph: {m}")))?;
         Ok(())
+    }
+
+    /// Copy every image's bytes into the scene data file: a GLB or buffer view, a data URI, or a file
+    /// beside the asset (resolved as buffers are). An image that cannot be read is a warning, and is kept
+    /// without bytes.
+    fn images(
+        &mut self,
+        sink: &mut Sink,
+        sources: Vec<(Option<String>, Option<String>, ImageSource)>,
+    ) -> Result<Vec<Image>> {
+        let (path, root, input) = (self.path, self.root, self.input);
+        let dir = crate::ingest::input::scene_dir(path);
+        let mut out = Vec::with_capacity(sources.len());
+        for (i, (name, mime, src)) in sources.into_iter().enumerate() {
+            let what = format!("image {i}");
+            let mut head = Vec::new();
+            let mut unread = None;
+            let blob = match src {
+                ImageSource::None => None,
+                ImageSource::View(v) => {
+                    let (bytes, buffer, offset, _) = accessor::view(path, root, input, v, &what)?;
+                    head.extend_from_slice(&bytes[..bytes.len().min(16)]);
+                    let data = sink.data()?;
+                    let b = data.begin()?;
+                    for piece in bytes.chunks(crate::store::CHUNK_ELEMENTS) {
+                        data.push(piece)?;
+                    }
+                    input.release(buffer, offset..offset + bytes.len());
+                    Some(b)
+                }
+                ImageSource::Uri(uri) if uri.starts_with("data:") => {
+                    let bytes = source::decode_data_uri(path, &what, &uri, sink.memory_limit())?;
+                    head.extend_from_slice(&bytes[..bytes.len().min(16)]);
+                    Some(sink.data()?.blob(&bytes)?)
+                }
+                ImageSource::Uri(uri) => {
+                    let opened = crate::ingest::resolve_uri(&dir, &uri, sink.allow_outside_paths())
+                        .map_err(|e| e.to_string())
+                        .and_then(|file| crate::ingest::input::map_regular(&file).map_err(|e| e.to_string()));
+                    match opened {
+                        Err(e) => {
+                            self.notes.unread_images.push(format!(
+                                "{}: {what}: {e}; its URI is written back as it is",
+                                path.display()
+                            ));
+                            unread = Some(uri);
+                            None
+                        }
+                        Ok(map) => {
+                            head.extend_from_slice(&map[..map.len().min(16)]);
+                            let data = sink.data()?;
+                            let b = data.begin()?;
+                            for (k, piece) in map.chunks(crate::store::CHUNK_ELEMENTS).enumerate() {
+                                data.push(piece)?;
+                                let at = k * crate::store::CHUNK_ELEMENTS;
+                                crate::util::mmap::release(&map, at, at + piece.len());
+                            }
+                            Some(b)
+                        }
+                    }
+                }
+            };
+            let mime_type = mime.or_else(|| residue::sniff_mime(&head).map(str::to_string));
+            out.push(Image {
+                name,
+                mime_type,
+                blob,
+                uri: unread,
+            });
+        }
+        Ok(out)
+    }
+
+    /// Copy the accessors skins and animations read into the scene data file (tightly packed, sparse
+    /// substitutions applied), with their JSON.
+    fn kept_accessors(&mut self, sink: &mut Sink, kept: &[usize]) -> Result<Vec<DataAccessor>> {
+        let (path, root, input) = (self.path, self.root, self.input);
+        let mut out = Vec::with_capacity(kept.len());
+        let mut raw = Vec::new();
+        for &a in kept {
+            let acc = Accessor::open(path, root, input, a, "a skin or animation", accessor::ANY, "")?;
+            let data = sink.data()?;
+            let blob = data.begin()?;
+            let mut cur = acc.cursor();
+            while cur.next_raw(input, &mut raw)? > 0 {
+                data.push(&raw)?;
+            }
+            let j = &self.doc["accessors"][a];
+            let mut kept = serde_json::Map::new();
+            for k in ["type", "componentType", "count", "normalized", "min", "max", "name"] {
+                if let Some(v) = j.get(k) {
+                    kept.insert(k.to_string(), v.clone());
+                }
+            }
+            out.push(DataAccessor {
+                json: Value::Object(kept).to_string(),
+                blob,
+            });
+        }
+        Ok(out)
     }
 
     fn node(&mut self, i: usize, n: &json::Node, light_count: usize) -> Result<Node> {
@@ -351,9 +493,6 @@ impl<'a> Importer<'a> {
             },
             None => Transform::IDENTITY,
         };
-        if n.skin.is_some() {
-            self.notes.skins += 1;
-        }
         let light = n
             .extensions
             .as_ref()
@@ -422,9 +561,7 @@ impl<'a> Importer<'a> {
                 self.notes.no_position += 1;
                 continue;
             };
-            if p.targets.as_ref().is_some_and(|t| !t.is_empty()) {
-                self.notes.morph_targets += 1;
-            }
+            let count_of = |a: usize| root.accessors.get(a).map_or(0, |a| a.count.0);
             let (n, uv) = (attr(Semantic::Normals), attr(Semantic::TexCoords(0)));
             let open = |a: usize, label: &str, layouts, expect| {
                 Accessor::open(path, root, input, a, &what(label), layouts, expect)
@@ -488,20 +625,117 @@ impl<'a> Importer<'a> {
                         .transpose()?,
                 ),
             };
+            let extras = self.extra_attributes(mi, j, name, count_of(pos), input.draco(mi, j).is_some())?;
+            let key_extras: Vec<usize> = extras.iter().map(|(_, a)| *a).collect();
+            let extras = extras
+                .into_iter()
+                .map(|(k, a)| {
+                    let label = match k.1 {
+                        Some(t) => format!("target {t} {}", k.0),
+                        None => k.0.clone(),
+                    };
+                    let acc = Accessor::open(path, root, input, a, &what(&label), accessor::ANY, "")?;
+                    let (comp, normalized, elem) = acc.format();
+                    let components = (elem / comp.size()) as u8;
+                    let attr = Attribute {
+                        name: k.0.clone(),
+                        target: k.1,
+                        component: comp.component(),
+                        components,
+                        normalized,
+                    };
+                    Ok((k, attr, acc))
+                })
+                .collect::<Result<Vec<_>>>()?;
             out.push(Prim {
                 index: j,
+                extras,
                 material: p
                     .material
                     .map(|m| index(path, m.value(), root.materials.len(), "material", || what("material")))
                     .transpose()?,
                 topology,
-                key: (pos, n, uv),
+                key: (pos, n, uv, key_extras),
                 position,
                 normal,
                 uv: uvs,
                 indices,
             });
         }
+        Ok(out)
+    }
+
+    /// The extra attributes of primitive `j` of mesh `mi` (every attribute but POSITION, NORMAL and
+    /// TEXCOORD_0, and every morph target's), sorted by name and target: `((name, target), accessor)`.
+    /// Those meshlight cannot keep are noted (a matrix type, a count that is not the vertex count, a
+    /// Draco-compressed one) and left out.
+    fn extra_attributes(
+        &mut self,
+        mi: usize,
+        j: usize,
+        name: &str,
+        vertices: u64,
+        draco: bool,
+    ) -> Result<Vec<(ExtraKey, usize)>> {
+        let prim = &self.doc["meshes"][mi]["primitives"][j];
+        let mut sets: Vec<(Option<u32>, &serde_json::Map<String, Value>)> = Vec::new();
+        if let Some(a) = prim.get("attributes").and_then(Value::as_object) {
+            sets.push((None, a));
+        }
+        if let Some(ts) = prim.get("targets").and_then(Value::as_array) {
+            for (t, m) in ts.iter().enumerate() {
+                if let Some(m) = m.as_object() {
+                    sets.push((Some(t as u32), m));
+                }
+            }
+        }
+        let accessors = self.doc["accessors"].as_array().map_or(&[][..], Vec::as_slice);
+        let mut out = Vec::new();
+        for (target, set) in sets {
+            for (attr, a) in set {
+                if target.is_none() && ["POSITION", "NORMAL", "TEXCOORD_0"].contains(&attr.as_str()) {
+                    continue;
+                }
+                let label = match target {
+                    Some(t) => format!("morph target {t} {attr} of mesh '{name}'"),
+                    None => format!("{attr} of mesh '{name}'"),
+                };
+                let Some(a) = a.as_u64().map(|a| a as usize).filter(|&a| a < accessors.len()) else {
+                    return Err(Error::parse(
+                        self.path,
+                        None,
+                        format!("{label} primitive {j} names accessor {a}, which the file does not have"),
+                    ));
+                };
+                let acc = &accessors[a];
+                let dims = match acc.get("type").and_then(Value::as_str) {
+                    Some("SCALAR") => 1,
+                    Some("VEC2") => 2,
+                    Some("VEC3") => 3,
+                    Some("VEC4") => 4,
+                    _ => 0,
+                };
+                let count = acc.get("count").and_then(Value::as_u64);
+                let why = if draco && acc.get("bufferView").is_none() {
+                    Some("it is Draco-compressed, and meshlight decodes positions, normals and TEXCOORD_0 only")
+                } else if dims == 0 {
+                    Some("it is not a SCALAR or VEC2-4")
+                } else if count != Some(vertices) {
+                    Some("its count differs from POSITION's")
+                } else {
+                    None
+                };
+                if let Some(why) = why {
+                    self.notes.dropped_attribute_count += 1;
+                    if self.notes.dropped_attributes.len() < 5 {
+                        self.notes.dropped_attributes.push(format!("{label} ({why})"));
+                    }
+                    continue;
+                }
+                out.push(((attr.clone(), target), a));
+            }
+        }
+        out.sort();
         Ok(out)
     }
 
@@ -515,13 +749,41 @@ impl<'a> Importer<'a> {
             self.notes.mixed_attributes += 1;
             self.notes.first_mixed.get_or_insert_with(|| name.to_string());
         }
+        // The mesh's extra attributes: every one any primitive has, in the format it first has (a
+        // primitive without one gets zeros; one of another format is not kept).
+        let mut extras: Vec<(ExtraKey, Attribute)> = Vec::new();
+        for p in prims {
+            for (k, a, _) in &p.extras {
+                match extras.iter().find(|(e, _)| e == k) {
+                    None => extras.push((k.clone(), a.clone())),
+                    Some((_, b)) if b == a => {}
+                    Some(_) => {
+                        self.notes.dropped_attribute_count += 1;
+                        if self.notes.dropped_attributes.len() < 5 {
+                            self.notes.dropped_attributes.push(format!(
+                                "{} of mesh '{name}' primitive {} (another primitive has it in another format)",
+                                k.0, p.index
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        let mut slots = Vec::with_capacity(extras.len());
+        for (_, a) in &extras {
+            slots.push(w.add_attribute(a.clone())?);
+        }
         let mut ranges: HashMap<VertexKey, (u32, u64)> = HashMap::new();
         for p in prims {
             let range = match ranges.get(&p.key) {
                 Some(&r) => r,
                 None => {
                     let r = self.vertices(sink, name, p, any_normals, any_uvs, w)?;
-                    ranges.insert(p.key, r);
+                    for ((k, a), &slot) in extras.iter().zip(&slots) {
+                        let mine = p.extras.iter().find(|(pk, pa, _)| pk == k && pa == a);
+                        self.extra(mine.map(|(_, _, acc)| acc), a, r.1, slot, w)?;
+                    }
+                    ranges.insert(p.key.clone(), r);
                     r
                 }
             };
@@ -529,6 +791,38 @@ impl<'a> Importer<'a> {
             self.triangles(sink, name, p, range, w)?;
         }
         Ok(())
+    }
+
+    /// Append `count` elements of extra attribute `slot`: from `acc`, or zeros.
+    fn extra(
+        &mut self,
+        acc: Option<&Accessor<'a>>,
+        a: &Attribute,
+        count: u64,
+        slot: usize,
+        w: &mut MeshWriter,
+    ) -> Result<()> {
+        let input = self.input;
+        let mut raw = std::mem::take(&mut self.raw);
+        let r = match acc {
+            Some(acc) => {
+                let mut cur = acc.cursor();
+                loop {
+                    match cur.next_raw(input, &mut raw) {
+                        Ok(0) => break Ok(()),
+                        Ok(_) => w.push_attribute(slot, &raw)?,
+                        Err(e) => break Err(e),
+                    }
+                }
+            }
+            None => {
+                raw.clear();
+                raw.resize(PIECE * a.elem_size(), 0);
+                for_each_piece(count, |n| w.push_attribute(slot, &raw[..n * a.elem_size()]))
+            }
+        };
+        self.raw = raw;
+        r
     }
 
     /// Append the vertices of `p`; returns their first index in the mesh and their count.
@@ -804,6 +1098,7 @@ fn material(path: &Path, i: usize, m: &json::Material) -> Result<Material> {
         double_sided: m.double_sided,
         alpha_mode,
         alpha_cutoff: m.alpha_cutoff.map(|a| a.0),
+        ..defaults
     })
 }
 

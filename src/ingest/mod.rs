@@ -16,7 +16,7 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::scene::{Mesh, Node, Scene};
-use crate::store::{place, GenerationWriter, GeometryMeta, MeshEntry, MeshStatus, MeshWriter, Store};
+use crate::store::{place, DataWriter, GenerationWriter, GeometryMeta, MeshEntry, MeshStatus, MeshWriter, Store};
 use crate::util::Progress;
 
 pub use input::resolve_uri;
@@ -160,9 +160,21 @@ pub struct Sink {
     instances: Option<Vec<Instance>>,
     /// Bytes counted by [`Sink::charge`].
     held: u64,
+    /// The scene data file (images, kept accessors), opened at the first blob.
+    data: Option<DataWriter>,
+    data_path: PathBuf,
 }
 
 impl Sink {
+    /// The store's scene data file, for an importer's images and kept accessors (blobs numbered from 0).
+    pub fn data(&mut self) -> Result<&mut DataWriter> {
+        if self.data.is_none() {
+            self.data = Some(DataWriter::create(&self.data_path)?);
+        }
+        // Just set when it was none.
+        self.data.as_mut().ok_or_else(|| Error::internal("scene data writer"))
+    }
+
     /// The scene being built (materials, lights, cameras, nodes). Meshes are added by [`Sink::begin_mesh`].
     pub fn scene_mut(&mut self) -> &mut Scene {
         &mut self.scene
@@ -477,6 +489,8 @@ fn import_into(src: &Path, staging: &place::Staging, opts: &ImportOptions) -> Re
         allow_outside_paths: opts.allow_outside_paths,
         instances: None,
         held: 0,
+        data: None,
+        data_path: staging.path().join(crate::store::SCENE_DATA_FILE),
     };
     match format {
         Format::Glb | Format::Gltf => gltf::import(src, &mut sink)?,
@@ -488,8 +502,12 @@ fn import_into(src: &Path, staging: &place::Staging, opts: &ImportOptions) -> Re
         mut scene,
         generation,
         mut report,
+        data,
         ..
     } = sink;
+    if let Some(d) = data {
+        scene.blobs = d.finish()?;
+    }
     if report.triangles == 0 {
         return Err(no_geometry(src, &scene, &report));
     }

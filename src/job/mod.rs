@@ -42,9 +42,20 @@ pub(crate) fn write_reduced(
     gw: &GenerationWriter,
     e: &MeshEntry,
     meta: &GeometryMeta,
+    base_sources: &[u32],
     out: &Simplified,
 ) -> Result<(MeshEntry, u64)> {
     let primitives = surviving_primitives(&meta.primitives, &out.triangle_source);
+    // Every output vertex is an input one (half-edge collapses): its original, for the attributes the
+    // decimator does not read ([`crate::store::mesh`]).
+    let mut sources = out.history.survivors();
+    if !base_sources.is_empty() {
+        for s in &mut sources {
+            *s = *base_sources
+                .get(*s as usize)
+                .ok_or_else(|| crate::error::Error::mesh(&meta.name, "sources do not cover the vertices"))?;
+        }
+    }
     let (hpath, hrel) = gw.file(e.mesh, "hist");
     let history_bytes = history::write(&hpath, &out.history)?;
     let mut w = gw.mesh_writer(e.mesh, &meta.name)?;
@@ -56,6 +67,7 @@ pub(crate) fn write_reduced(
     if let Some(t) = out.mesh.uvs() {
         w.push_uvs(t)?;
     }
+    w.push_sources(&sources)?;
     let tris = out.mesh.triangles();
     for p in &primitives {
         w.begin_primitive(p.material);

@@ -200,6 +200,8 @@ impl MeshPass<'_> {
         let reader = self.store.mesh_reader(e)?;
         let meta = reader.meta().clone();
         let mesh = Mesh::read(&reader)?;
+        // The originals have no sources; a mesh made from a derived one names the originals through it.
+        let base_sources = reader.sources()?;
         drop(reader);
         let out: Simplified = match priority {
             Priority::Quadric => simplify(&mesh, target as usize, &mut QuadricPriority),
@@ -211,7 +213,7 @@ impl MeshPass<'_> {
             }
         };
         drop(mesh);
-        let (entry, history_bytes) = write_reduced(self.gw, e, &meta, &out)?;
+        let (entry, history_bytes) = write_reduced(self.gw, e, &meta, &base_sources, &out)?;
         report.vertices_after = entry.vertex_count;
         report.triangles_after = entry.triangle_count;
         report.error = out.report.max_error;

@@ -3,7 +3,12 @@
 //! It mirrors glTF 2.0, the richest of the formats meshlight reads, so that a glTF scene survives a round
 //! trip; OBJ and PLY fill the parts they have. Geometry is not here: it lives in the store, per mesh and
 //! per generation ([`crate::store::MeshReader`]); a [`Mesh`] here is the name and identity every
-//! generation's geometry of that mesh shares.
+//! generation's geometry of that mesh shares. Images are not here either: their bytes are in the store's
+//! scene data file, and an [`Image`] names its blob there.
+//!
+//! What meshlight reads is typed (materials with their textures, samplers, images, lights, cameras). What
+//! it keeps without reading (extras, unknown extensions, skins, animations) is [`GltfResidue`]: the
+//! source's JSON, re-emitted as it was.
 
 use serde::{Deserialize, Serialize};
 
@@ -19,6 +24,121 @@ pub struct Scene {
     pub materials: Vec<Material>,
     pub lights: Vec<Light>,
     pub cameras: Vec<Camera>,
+    pub textures: Vec<Texture>,
+    pub samplers: Vec<Sampler>,
+    pub images: Vec<Image>,
+    /// What glTF objects carry that meshlight keeps without reading.
+    pub gltf: GltfResidue,
+    /// Byte length of every blob of the scene data file (images, kept accessors), by blob number.
+    pub blobs: Vec<u64>,
+}
+
+/// A texture: an image and how it is sampled.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Texture {
+    pub name: Option<String>,
+    /// The image (none: the source named none meshlight could keep).
+    pub source: Option<u32>,
+    pub sampler: Option<u32>,
+}
+
+/// A texture sampler, with glTF's enum values (9728 NEAREST, 9729 LINEAR, ...; 10497 REPEAT, 33071
+/// CLAMP_TO_EDGE, 33648 MIRRORED_REPEAT).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sampler {
+    pub name: Option<String>,
+    pub mag_filter: Option<u32>,
+    pub min_filter: Option<u32>,
+    pub wrap_s: u32,
+    pub wrap_t: u32,
+}
+
+impl Default for Sampler {
+    fn default() -> Self {
+        Sampler {
+            name: None,
+            mag_filter: None,
+            min_filter: None,
+            wrap_s: REPEAT,
+            wrap_t: REPEAT,
+        }
+    }
+}
+
+/// glTF's REPEAT wrap mode.
+pub const REPEAT: u32 = 10497;
+
+/// An image: its encoded bytes (PNG, JPEG, WebP, KTX2, ... kept byte for byte) in the scene data file.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Image {
+    pub name: Option<String>,
+    /// The media type, as the source gave it or as its bytes show (`image/png`, `image/jpeg`, ...).
+    pub mime_type: Option<String>,
+    /// The blob of the scene data file that holds the bytes.
+    pub blob: Option<u32>,
+    /// For an image whose bytes were not read (outside the scene's folder, missing): the URI the source
+    /// gave, written back as it was.
+    pub uri: Option<String>,
+}
+
+/// A material's use of a texture (glTF `textureInfo`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TextureRef {
+    pub texture: u32,
+    /// The texture coordinate set (`TEXCOORD_n`).
+    pub tex_coord: u32,
+    /// `normalTexture.scale` or `occlusionTexture.strength`; 1 for the others.
+    pub scale: f32,
+    /// `KHR_texture_transform`.
+    pub transform: Option<TextureTransform>,
+}
+
+/// `KHR_texture_transform`: `uv' = T(offset) R(-rotation) S(scale) uv`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TextureTransform {
+    pub offset: [f32; 2],
+    pub rotation: f32,
+    pub scale: [f32; 2],
+    /// Overrides [`TextureRef::tex_coord`].
+    pub tex_coord: Option<u32>,
+}
+
+/// The glTF JSON meshlight keeps without reading it, re-emitted verbatim by the glTF exporter. Per-object
+/// entries are indexed like the scene's objects and hold a JSON object of the keys kept (`extras`, the
+/// extensions meshlight does not read, and for nodes `skin` and `weights`, for meshes `weights`); a
+/// material's entry is the whole source material, so every extension of it survives.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GltfResidue {
+    pub materials: Vec<Option<String>>,
+    pub nodes: Vec<Option<String>>,
+    pub meshes: Vec<Option<String>>,
+    pub cameras: Vec<Option<String>>,
+    pub lights: Vec<Option<String>>,
+    pub textures: Vec<Option<String>>,
+    pub samplers: Vec<Option<String>>,
+    pub images: Vec<Option<String>>,
+    /// Skins, whole; `inverseBindMatrices` is an index into `accessors`.
+    pub skins: Vec<String>,
+    /// Animations, whole; every sampler's `input` and `output` is an index into `accessors`.
+    pub animations: Vec<String>,
+    /// The accessors skins and animations read, with their data.
+    pub accessors: Vec<DataAccessor>,
+    /// The root's and the default scene's own `extras` and `extensions`, and `asset` (copyright).
+    pub root: Option<String>,
+    pub scene: Option<String>,
+    pub asset: Option<String>,
+    /// The source's `extensionsUsed` and `extensionsRequired` that the kept JSON may rely on (those
+    /// meshlight decodes on import, such as compression, are left out).
+    pub extensions_used: Vec<String>,
+    pub extensions_required: Vec<String>,
+}
+
+/// An accessor kept for a skin or animation: its JSON (`type`, `componentType`, `count`, `normalized`,
+/// `min`, `max`, `name`) and the blob with its elements, tightly packed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DataAccessor {
+    pub json: String,
+    pub blob: u32,
 }
 
 /// A mesh: what every generation's geometry of it shares. Materials are per primitive, in the geometry.
@@ -113,6 +233,11 @@ pub struct Material {
     pub double_sided: bool,
     pub alpha_mode: AlphaMode,
     pub alpha_cutoff: Option<f32>,
+    pub base_color_texture: Option<TextureRef>,
+    pub metallic_roughness_texture: Option<TextureRef>,
+    pub normal_texture: Option<TextureRef>,
+    pub occlusion_texture: Option<TextureRef>,
+    pub emissive_texture: Option<TextureRef>,
 }
 
 impl Default for Material {
@@ -129,6 +254,11 @@ impl Default for Material {
             double_sided: false,
             alpha_mode: AlphaMode::Opaque,
             alpha_cutoff: None,
+            base_color_texture: None,
+            metallic_roughness_texture: None,
+            normal_texture: None,
+            occlusion_texture: None,
+            emissive_texture: None,
         }
     }
 }
@@ -386,6 +516,36 @@ impl Scene {
         }
         if let Some(r) = self.roots.iter().find(|&&r| r as usize >= n) {
             return Err(format!("root node {r} does not exist"));
+        }
+        for (i, m) in self.materials.iter().enumerate() {
+            let refs = [
+                &m.base_color_texture,
+                &m.metallic_roughness_texture,
+                &m.normal_texture,
+                &m.occlusion_texture,
+                &m.emissive_texture,
+            ];
+            if let Some(t) = refs
+                .into_iter()
+                .flatten()
+                .find(|t| t.texture as usize >= self.textures.len())
+            {
+                return Err(format!("material {i} uses texture {}, which does not exist", t.texture));
+            }
+        }
+        for (i, t) in self.textures.iter().enumerate() {
+            if t.source.is_some_and(|s| s as usize >= self.images.len()) {
+                return Err(format!("texture {i} shows image {:?}, which does not exist", t.source));
+            }
+            if t.sampler.is_some_and(|s| s as usize >= self.samplers.len()) {
+                return Err(format!("texture {i} has sampler {:?}, which does not exist", t.sampler));
+            }
+        }
+        let blobs = self.blobs.len();
+        let image_blobs = self.images.iter().filter_map(|i| i.blob);
+        let data_blobs = self.gltf.accessors.iter().map(|a| a.blob);
+        if let Some(b) = image_blobs.chain(data_blobs).find(|&b| b as usize >= blobs) {
+            return Err(format!("blob {b} does not exist (the scene has {blobs})"));
         }
         self.parents().map(drop)
     }

@@ -47,6 +47,10 @@ pub enum FileKind {
     Geometry = 3,
     History = 4,
     Importance = 5,
+    /// Geometry of store version 2 (sources and extra attributes).
+    Geometry2 = 6,
+    /// The scene's bulk data: images and the accessors of skins and animations (store version 2).
+    SceneData = 7,
 }
 
 impl FileKind {
@@ -57,6 +61,8 @@ impl FileKind {
             3 => FileKind::Geometry,
             4 => FileKind::History,
             5 => FileKind::Importance,
+            6 => FileKind::Geometry2,
+            7 => FileKind::SceneData,
             _ => return None,
         })
     }
@@ -424,13 +430,19 @@ pub struct ContainerReader {
 impl ContainerReader {
     /// Open and check `path`, which must hold a file of `kind`.
     pub fn open(path: &Path, kind: FileKind) -> Result<ContainerReader> {
+        Self::open_either(path, &[kind])
+    }
+
+    /// Open and check `path`, which must hold a file of one of `kinds` ([`ContainerReader::kind`] says
+    /// which): a reader of a file whose layout changed with the store version accepts both.
+    pub fn open_either(path: &Path, kinds: &[FileKind]) -> Result<ContainerReader> {
         // Store files are opened without following a link (and must be regular files).
         let file = super::safefs::open_read(path)?;
         let map = crate::util::mmap::map_open(&file, path)?;
-        Self::from_map(path, map, kind)
+        Self::from_map(path, map, kinds)
     }
 
-    fn from_map(path: &Path, map: Mmap, kind: FileKind) -> Result<ContainerReader> {
+    fn from_map(path: &Path, map: Mmap, kinds: &[FileKind]) -> Result<ContainerReader> {
         let b: &[u8] = &map;
         let len = b.len();
         if len < HEADER_LEN + FOOTER_LEN {
@@ -464,11 +476,17 @@ impl ContainerReader {
         if hkind != f.kind {
             return Err(Error::corrupt(path, "header and footer disagree on the file kind"));
         }
-        match FileKind::from_u16(hkind) {
-            Some(k) if k == kind => {}
-            Some(k) => return Err(Error::corrupt(path, format!("holds {k:?}, expected {kind:?}"))),
+        let kind = match FileKind::from_u16(hkind) {
+            Some(k) if kinds.contains(&k) => k,
+            Some(k) => {
+                let want: Vec<String> = kinds.iter().map(|k| format!("{k:?}")).collect();
+                return Err(Error::corrupt(
+                    path,
+                    format!("holds {k:?}, expected {}", want.join(" or ")),
+                ));
+            }
             None => return Err(Error::corrupt(path, format!("unknown file kind {hkind}"))),
-        }
+        };
         let file_len = f.file_len;
         if file_len != len as u64 {
             return Err(Error::corrupt(

@@ -12,8 +12,23 @@ use crate::error::{Error, IoContext, Result};
 use crate::scene::Scene;
 
 /// Version of the store layout (manifest, scene and geometry metadata). Bumped on any change of a
-/// metadata struct or of what a file holds; readers reject other versions.
-pub const STORE_VERSION: u32 = 1;
+/// metadata struct or of what a file holds; readers reject newer versions and read every older one
+/// ([`OLDEST_STORE_VERSION`]).
+///
+/// Version 2: geometry files of kind `Geometry2` (sources and extra attributes), the scene's textures,
+/// samplers, images and kept glTF JSON, and the scene data file.
+pub const STORE_VERSION: u32 = 2;
+
+/// The oldest store version this build reads.
+pub const OLDEST_STORE_VERSION: u32 = 1;
+
+fn check_version(path: &Path, version: u32) -> Result<()> {
+    if (OLDEST_STORE_VERSION..=STORE_VERSION).contains(&version) {
+        Ok(())
+    } else {
+        Err(Error::version(path, version, STORE_VERSION))
+    }
+}
 
 /// The manifest's metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -109,10 +124,7 @@ impl Manifest {
     /// Read and check a manifest file.
     pub fn read(path: &Path) -> Result<Manifest> {
         let r = ContainerReader::open(path, FileKind::Manifest)?;
-        let version = read_version(path, r.meta())?;
-        if version != STORE_VERSION {
-            return Err(Error::version(path, version, STORE_VERSION));
-        }
+        check_version(path, read_version(path, r.meta())?)?;
         let m: Manifest = meta::decode(path, r.meta())?;
         Ok(m)
     }
@@ -127,6 +139,8 @@ impl Manifest {
             .filter_map(|f| f.clone())
             .collect();
         s.insert(self.scene.clone());
+        // The scene data file, whether or not the scene has one (listing a name protects it).
+        s.insert(super::SCENE_DATA_FILE.to_string());
         s
     }
 
@@ -216,10 +230,79 @@ pub fn write_scene(path: &Path, scene: &Scene) -> Result<()> {
 pub fn read_scene(path: &Path) -> Result<Scene> {
     let r = ContainerReader::open(path, FileKind::Scene)?;
     let version = read_version(path, r.meta())?;
-    if version != STORE_VERSION {
-        return Err(Error::version(path, version, STORE_VERSION));
+    check_version(path, version)?;
+    let scene = if version == 1 {
+        meta::decode::<v1::SceneFile>(path, r.meta())?.scene.into()
+    } else {
+        meta::decode::<SceneFile>(path, r.meta())?.scene
+    };
+    scene.validate().map_err(|m| Error::corrupt(path, m))?;
+    Ok(scene)
+}
+
+/// Store version 1's scene, still read: it had no textures, samplers, images or kept glTF JSON.
+mod v1 {
+    use serde::Deserialize;
+
+    use crate::scene::{self, AlphaMode, Camera, Light, Mesh, Node};
+
+    #[derive(Deserialize)]
+    pub(super) struct SceneFile {
+        #[allow(dead_code)] // read first, on its own
+        store_version: u32,
+        pub(super) scene: Scene,
     }
-    let f: SceneFile = meta::decode(path, r.meta())?;
-    f.scene.validate().map_err(|m| Error::corrupt(path, m))?;
-    Ok(f.scene)
+
+    #[derive(Deserialize)]
+    pub(super) struct Scene {
+        meshes: Vec<Mesh>,
+        nodes: Vec<Node>,
+        roots: Vec<u32>,
+        materials: Vec<Material>,
+        lights: Vec<Light>,
+        cameras: Vec<Camera>,
+    }
+
+    #[derive(Deserialize)]
+    struct Material {
+        name: Option<String>,
+        base_color: [f32; 4],
+        metallic: f32,
+        roughness: f32,
+        emissive: [f32; 3],
+        emissive_strength: f32,
+        transmission: f32,
+        ior: f32,
+        double_sided: bool,
+        alpha_mode: AlphaMode,
+        alpha_cutoff: Option<f32>,
+    }
+
+    impl From<Scene> for scene::Scene {
+        fn from(s: Scene) -> scene::Scene {
+            let materials = s.materials.into_iter().map(|m| scene::Material {
+                name: m.name,
+                base_color: m.base_color,
+                metallic: m.metallic,
+                roughness: m.roughness,
+                emissive: m.emissive,
+                emissive_strength: m.emissive_strength,
+                transmission: m.transmission,
+                ior: m.ior,
+                double_sided: m.double_sided,
+                alpha_mode: m.alpha_mode,
+                alpha_cutoff: m.alpha_cutoff,
+                ..Default::default()
+            });
+            scene::Scene {
+                meshes: s.meshes,
+                nodes: s.nodes,
+                roots: s.roots,
+                materials: materials.collect(),
+                lights: s.lights,
+                cameras: s.cameras,
+                ..Default::default()
+            }
+        }
+    }
 }

@@ -1,6 +1,14 @@
-//! Mesh geometry files (kind [`FileKind::Geometry`], spec `format/geometry.md`): one mesh of one
-//! generation. Streams: positions `[f32; 3]`, normals `[f32; 3]`, first texture coordinates `[f32; 2]`,
-//! triangles `[u32; 3]`; the metadata lists the primitives (a triangle range and its material).
+//! Mesh geometry files (kind [`FileKind::Geometry2`], spec `format/geometry.md`; store version 1's kind
+//! [`FileKind::Geometry`] is still read): one mesh of one generation. Streams: positions `[f32; 3]`,
+//! normals `[f32; 3]`, first texture coordinates `[f32; 2]`, triangles `[u32; 3]`, the original vertex each
+//! vertex is (`sources`, in every generation but the import's), and the import's every other vertex
+//! attribute as raw elements ([`Attribute`]); the metadata lists the primitives (a triangle range and its
+//! material).
+//!
+//! Why `sources` and not the attributes themselves in every generation: half-edge collapses keep every
+//! output vertex an original one, so an attribute the decimator does not read (colours, second UV sets,
+//! tangents, skin weights, morph targets, a PLY's custom properties) survives exactly by index. It is
+//! stored once, with the originals, and gathered through `sources` on export.
 //!
 //! [`MeshWriter`] is fed in pieces of any size and keeps one chunk per stream in memory, so an importer can
 //! stream a mesh of any size into the store. It checks what it is given: non-finite positions are an
@@ -23,6 +31,55 @@ pub enum Stream {
     Normals = 1,
     Uvs = 2,
     Triangles = 3,
+    Sources = 4,
+}
+
+/// Stream id of the first extra attribute ([`GeometryMeta::attributes`]); attribute `k` is stream
+/// `ATTRIBUTE_STREAMS + k`.
+pub const ATTRIBUTE_STREAMS: u32 = 16;
+
+/// The component type of an extra attribute, as glTF names them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Component {
+    I8,
+    U8,
+    I16,
+    U16,
+    U32,
+    F32,
+}
+
+impl Component {
+    /// Bytes per component.
+    pub fn size(self) -> usize {
+        match self {
+            Component::I8 | Component::U8 => 1,
+            Component::I16 | Component::U16 => 2,
+            Component::U32 | Component::F32 => 4,
+        }
+    }
+}
+
+/// A vertex attribute meshlight keeps but does not read: raw little-endian elements, one per vertex.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Attribute {
+    /// The glTF semantic (`COLOR_0`, `TEXCOORD_1`, `TANGENT`, `JOINTS_0`, `WEIGHTS_0`, `_CUSTOM`; for a
+    /// morph target `POSITION`, `NORMAL`, ...), or a PLY vertex property's name.
+    pub name: String,
+    /// The morph target whose displacement this is (none for a base attribute).
+    pub target: Option<u32>,
+    pub component: Component,
+    /// Components per element, 1 to 4.
+    pub components: u8,
+    /// Whether integer components stand for [0, 1] (or [-1, 1]) values.
+    pub normalized: bool,
+}
+
+impl Attribute {
+    /// Bytes per element.
+    pub fn elem_size(&self) -> usize {
+        self.component.size() * self.components as usize
+    }
 }
 
 /// A run of triangles sharing one material.
@@ -49,6 +106,43 @@ pub struct GeometryMeta {
     pub bounds_max: [f32; 3],
     /// Where the texture coordinates have their origin, as the source file gave them.
     pub uv_origin: UvOrigin,
+    /// Whether the file has the `sources` stream: the original vertex each vertex is, strictly increasing
+    /// (every generation but the import's; the import's vertices are the originals).
+    pub has_sources: bool,
+    /// The extra attributes (streams `ATTRIBUTE_STREAMS + k`); only the import's files have them.
+    pub attributes: Vec<Attribute>,
+}
+
+/// Store version 1's geometry metadata (file kind [`FileKind::Geometry`]), still read.
+#[derive(Deserialize)]
+struct GeometryMetaV1 {
+    name: String,
+    vertex_count: u64,
+    triangle_count: u64,
+    has_normals: bool,
+    has_uvs: bool,
+    primitives: Vec<Primitive>,
+    bounds_min: [f32; 3],
+    bounds_max: [f32; 3],
+    uv_origin: UvOrigin,
+}
+
+impl From<GeometryMetaV1> for GeometryMeta {
+    fn from(m: GeometryMetaV1) -> GeometryMeta {
+        GeometryMeta {
+            name: m.name,
+            vertex_count: m.vertex_count,
+            triangle_count: m.triangle_count,
+            has_normals: m.has_normals,
+            has_uvs: m.has_uvs,
+            primitives: m.primitives,
+            bounds_min: m.bounds_min,
+            bounds_max: m.bounds_max,
+            uv_origin: m.uv_origin,
+            has_sources: false,
+            attributes: Vec::new(),
+        }
+    }
 }
 
 /// The convention of texture coordinates. The store keeps them exactly as the source gave them, with its
@@ -93,7 +187,11 @@ pub struct MeshWriter {
     normals: Vec<[f32; 3]>,
     uvs: Vec<[f32; 2]>,
     triangles: Vec<[u32; 3]>,
-    counts: [u64; 4],
+    sources: Vec<u32>,
+    last_source: Option<u32>,
+    counts: [u64; 5],
+    /// Extra attributes: each with its pending chunk and the elements written.
+    attributes: Vec<(Attribute, Vec<u8>, u64)>,
     max_index: Option<u32>,
     primitives: Vec<Primitive>,
     bounds_min: [f32; 3],
@@ -107,12 +205,15 @@ impl MeshWriter {
     pub fn create(path: &Path, name: &str) -> Result<MeshWriter> {
         Ok(MeshWriter {
             name: name.to_string(),
-            file: ContainerWriter::create(path, FileKind::Geometry)?,
+            file: ContainerWriter::create(path, FileKind::Geometry2)?,
             positions: Vec::with_capacity(CHUNK_ELEMENTS),
             normals: Vec::new(),
             uvs: Vec::new(),
             triangles: Vec::with_capacity(CHUNK_ELEMENTS),
-            counts: [0; 4],
+            sources: Vec::new(),
+            last_source: None,
+            counts: [0; 5],
+            attributes: Vec::new(),
             max_index: None,
             primitives: Vec::new(),
             bounds_min: [f32::INFINITY; 3],
@@ -200,6 +301,81 @@ impl MeshWriter {
         push(&mut self.file, &mut self.counts, Stream::Uvs, &mut self.uvs, uvs)
     }
 
+    /// Append sources: the original vertex of each vertex, strictly increasing.
+    pub fn push_sources(&mut self, src: &[u32]) -> Result<()> {
+        for &v in src {
+            if self.last_source.is_some_and(|l| v <= l) {
+                return Err(Error::mesh(&self.name, format!("source vertex {v} does not increase")));
+            }
+            self.last_source = Some(v);
+        }
+        push(
+            &mut self.file,
+            &mut self.counts,
+            Stream::Sources,
+            &mut self.sources,
+            src,
+        )
+    }
+
+    /// Declare an extra attribute; returns its number for [`MeshWriter::push_attribute`]. An attribute
+    /// of 0 or more than 4 components, or a second one of the same name and target, is an error.
+    pub fn add_attribute(&mut self, a: Attribute) -> Result<usize> {
+        if !(1..=4).contains(&a.components) {
+            return Err(Error::mesh(
+                &self.name,
+                format!("attribute {} has {} components (1 to 4 are kept)", a.name, a.components),
+            ));
+        }
+        if self
+            .attributes
+            .iter()
+            .any(|(b, ..)| b.name == a.name && b.target == a.target)
+        {
+            return Err(Error::mesh(&self.name, format!("attribute {} is given twice", a.name)));
+        }
+        self.attributes.push((a, Vec::new(), 0));
+        Ok(self.attributes.len() - 1)
+    }
+
+    /// The extra attributes declared so far.
+    pub fn attributes(&self) -> impl Iterator<Item = &Attribute> {
+        self.attributes.iter().map(|(a, ..)| a)
+    }
+
+    /// Append raw elements of attribute `k` (a whole number of its elements, little-endian).
+    pub fn push_attribute(&mut self, k: usize, mut raw: &[u8]) -> Result<()> {
+        let name = &self.name;
+        let Some((a, buf, written)) = self.attributes.get_mut(k) else {
+            return Err(Error::mesh(name, format!("attribute {k} was not declared")));
+        };
+        let size = a.elem_size();
+        if !raw.len().is_multiple_of(size) {
+            return Err(Error::mesh(name, format!("attribute {}: a partial element", a.name)));
+        }
+        let chunk = CHUNK_ELEMENTS * size;
+        while !raw.is_empty() {
+            let take = (chunk - buf.len()).min(raw.len());
+            buf.extend_from_slice(&raw[..take]);
+            raw = &raw[take..];
+            if buf.len() == chunk {
+                let stream = ATTRIBUTE_STREAMS + k as u32;
+                self.file
+                    .write_raw_chunk(stream, size as u32, CHUNK_ELEMENTS as u32, buf)?;
+                *written += CHUNK_ELEMENTS as u64;
+                buf.clear();
+            }
+        }
+        Ok(())
+    }
+
+    /// Elements of attribute `k` pushed so far.
+    pub fn attribute_count(&self, k: usize) -> u64 {
+        self.attributes
+            .get(k)
+            .map_or(0, |(a, buf, n)| n + (buf.len() / a.elem_size()) as u64)
+    }
+
     /// Start a new primitive with `material`; the triangles pushed from now on belong to it. Triangles
     /// pushed before any call belong to an implicit first primitive without material.
     pub fn begin_primitive(&mut self, material: Option<u32>) {
@@ -250,7 +426,27 @@ impl MeshWriter {
         flush(&mut self.file, &mut self.counts, Stream::Normals, &mut self.normals)?;
         flush(&mut self.file, &mut self.counts, Stream::Uvs, &mut self.uvs)?;
         flush(&mut self.file, &mut self.counts, Stream::Triangles, &mut self.triangles)?;
+        flush(&mut self.file, &mut self.counts, Stream::Sources, &mut self.sources)?;
+        for (k, (a, buf, written)) in self.attributes.iter_mut().enumerate() {
+            if !buf.is_empty() {
+                let size = a.elem_size();
+                let n = buf.len() / size;
+                self.file
+                    .write_raw_chunk(ATTRIBUTE_STREAMS + k as u32, size as u32, n as u32, buf)?;
+                *written += n as u64;
+            }
+        }
         let v = self.counts[Stream::Positions as usize];
+        let s = self.counts[Stream::Sources as usize];
+        if s != 0 && s != v {
+            return Err(Error::mesh(&self.name, format!("{s} source vertices for {v} vertices")));
+        }
+        if let Some((a, _, n)) = self.attributes.iter().find(|(_, _, n)| *n != v) {
+            return Err(Error::mesh(
+                &self.name,
+                format!("{n} elements of attribute {} for {v} vertices", a.name),
+            ));
+        }
         for (s, label) in [(Stream::Normals, "normals"), (Stream::Uvs, "texture coordinates")] {
             let n = self.counts[s as usize];
             if n != 0 && n != v {
@@ -282,6 +478,8 @@ impl MeshWriter {
             bounds_min: self.bounds_min,
             bounds_max: self.bounds_max,
             uv_origin: self.uv_origin,
+            has_sources: s == v && v > 0,
+            attributes: self.attributes.into_iter().map(|(a, ..)| a).collect(),
         };
         let len = self.file.finish(&meta::encode(&meta))?;
         Ok((meta, self.stats, len))
@@ -290,7 +488,7 @@ impl MeshWriter {
 
 fn push<T: bytemuck::Pod>(
     file: &mut ContainerWriter,
-    counts: &mut [u64; 4],
+    counts: &mut [u64; 5],
     s: Stream,
     buf: &mut Vec<T>,
     mut data: &[T],
@@ -308,7 +506,7 @@ fn push<T: bytemuck::Pod>(
 
 fn flush<T: bytemuck::Pod>(
     file: &mut ContainerWriter,
-    counts: &mut [u64; 4],
+    counts: &mut [u64; 5],
     s: Stream,
     buf: &mut Vec<T>,
 ) -> Result<()> {
@@ -337,23 +535,45 @@ pub struct MeshReader {
 impl MeshReader {
     /// Open and check a geometry file (header, footer, table, metadata; chunks are checked when read).
     pub fn open(path: &Path) -> Result<MeshReader> {
-        let file = ContainerReader::open(path, FileKind::Geometry)?;
-        let meta: GeometryMeta = meta::decode(path, file.meta())?;
+        let file = ContainerReader::open_either(path, &[FileKind::Geometry2, FileKind::Geometry])?;
+        let meta: GeometryMeta = match file.kind() {
+            FileKind::Geometry => meta::decode::<GeometryMetaV1>(path, file.meta())?.into(),
+            _ => meta::decode(path, file.meta())?,
+        };
         let v = meta.vertex_count;
         let checks = [
-            (Stream::Positions, v),
-            (Stream::Normals, if meta.has_normals { v } else { 0 }),
-            (Stream::Uvs, if meta.has_uvs { v } else { 0 }),
-            (Stream::Triangles, meta.triangle_count),
+            (Stream::Positions as u32, v, 12),
+            (Stream::Normals as u32, if meta.has_normals { v } else { 0 }, 12),
+            (Stream::Uvs as u32, if meta.has_uvs { v } else { 0 }, 8),
+            (Stream::Triangles as u32, meta.triangle_count, 12),
+            (Stream::Sources as u32, if meta.has_sources { v } else { 0 }, 4),
         ];
-        for (s, want) in checks {
-            let have = file.stream_len(s as u32);
+        let attributes = meta.attributes.iter().enumerate();
+        let attributes = attributes.map(|(k, a)| (ATTRIBUTE_STREAMS + k as u32, v, a.elem_size() as u32));
+        for (s, want, size) in checks.into_iter().chain(attributes) {
+            let have = file.stream_len(s);
             if have != want {
                 return Err(Error::corrupt(
                     path,
-                    format!("stream {s:?} has {have} elements, metadata says {want}"),
+                    format!("stream {s} has {have} elements, metadata says {want}"),
                 ));
             }
+            if let Some(e) = file.toc()[file.stream_chunks(s)].iter().find(|e| e.elem_size != size) {
+                return Err(Error::corrupt(
+                    path,
+                    format!("stream {s} has {}-byte elements, expected {size}", e.elem_size),
+                ));
+            }
+        }
+        if let Some(a) = meta.attributes.iter().find(|a| !(1..=4).contains(&a.components)) {
+            return Err(Error::corrupt(
+                path,
+                format!("attribute {} has {} components", a.name, a.components),
+            ));
+        }
+        let listed = file.toc().last().map_or(0, |e| e.stream);
+        if listed >= ATTRIBUTE_STREAMS + meta.attributes.len() as u32 && !file.toc().is_empty() {
+            return Err(Error::corrupt(path, format!("stream {listed} is not in the metadata")));
         }
         let mut end = 0u64;
         for p in &meta.primitives {
@@ -486,6 +706,28 @@ impl MeshReader {
             }
             f(first, &p, &n, &t)?;
             first += elements as u64;
+        }
+        Ok(())
+    }
+
+    /// The original vertex of every vertex (empty when the file has no `sources`: its vertices are the
+    /// originals). Checked to increase strictly, so a caller may merge with a stream of the originals.
+    pub fn sources(&self) -> Result<Vec<u32>> {
+        let s: Vec<u32> = self.file.read_stream(Stream::Sources as u32)?;
+        if s.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(Error::corrupt(self.path(), "source vertices do not increase"));
+        }
+        Ok(s)
+    }
+
+    /// Stream extra attribute `k` chunk by chunk as raw elements: `f(first vertex, bytes)`.
+    pub fn for_each_attribute_chunk(&self, k: usize, mut f: impl FnMut(u64, &[u8]) -> Result<()>) -> Result<()> {
+        let mut raw = Vec::new();
+        let mut first = 0u64;
+        for i in self.file.stream_chunks(ATTRIBUTE_STREAMS + k as u32) {
+            self.file.read_chunk_into(i, &mut raw)?;
+            f(first, &raw)?;
+            first += self.file.toc()[i].elements as u64;
         }
         Ok(())
     }

@@ -4,7 +4,8 @@
 //! ```text
 //! STORE/MANIFEST            the one commit point: generations, their files, the scene file
 //! STORE/LOCK                held (advisory lock) by the one process that writes
-//! STORE/scene.mls           the scene graph, materials, lights, cameras
+//! STORE/scene.mls           the scene graph, materials, textures, lights, cameras
+//! STORE/scene-data.mls      images and the accessors of skins and animations (when the scene has any)
 //! STORE/g0000/m000000.geom  geometry of mesh 0 in generation 0, and so on
 //! ```
 //! Files are written once and never changed. A stage writes its new files, fsyncs them and their
@@ -16,6 +17,7 @@
 //! is [`place`].
 
 pub mod container;
+pub mod data;
 pub mod manifest;
 pub mod mesh;
 pub mod meta;
@@ -28,8 +30,9 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 pub use container::{ContainerReader, ContainerWriter, FileKind, CHUNK_ELEMENTS};
+pub use data::{DataReader, DataWriter};
 pub use manifest::{Generation, Manifest, MeshEntry, MeshStatus, STORE_VERSION};
-pub use mesh::{GeometryMeta, MeshReader, MeshWriter, Primitive, UvOrigin, WriteStats};
+pub use mesh::{Attribute, Component, GeometryMeta, MeshReader, MeshWriter, Primitive, UvOrigin, WriteStats};
 
 use crate::error::{Error, Hint, IoContext, Result};
 use crate::scene::Scene;
@@ -40,6 +43,8 @@ pub const MANIFEST: &str = "MANIFEST";
 pub const LOCK: &str = "LOCK";
 /// Name of the scene file.
 pub const SCENE_FILE: &str = "scene.mls";
+/// The scene data file: images and kept accessors, one blob per stream (kind `SceneData`).
+pub const SCENE_DATA_FILE: &str = "scene-data.mls";
 
 /// An open store.
 pub struct Store {
@@ -164,6 +169,15 @@ impl Store {
     /// The scene graph.
     pub fn scene(&self) -> &Scene {
         &self.scene
+    }
+
+    /// The scene data file (images, kept accessors), checked against the scene's blob lengths; none when
+    /// the scene has no blobs.
+    pub fn data(&self) -> Result<Option<DataReader>> {
+        if self.scene.blobs.is_empty() {
+            return Ok(None);
+        }
+        DataReader::open(&self.dir.join(SCENE_DATA_FILE), &self.scene.blobs).map(Some)
     }
 
     /// Replace the scene graph (only before the first commit, by the importer).

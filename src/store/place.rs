@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 
 use super::manifest::Manifest;
 use super::safefs::{self as sfs, Dir, LockError};
-use super::{LOCK, MANIFEST, SCENE_FILE};
+use super::{LOCK, MANIFEST, SCENE_DATA_FILE, SCENE_FILE};
 use crate::error::{Error, Hint, IoContext, Result};
 use crate::util::scratch;
 
@@ -38,7 +38,11 @@ pub fn is_generation_dir(name: &str) -> bool {
 
 /// Whether `name` is a top-level file name a store may hold (what a writer may remove or replace).
 pub fn is_store_file(name: &str) -> bool {
-    name == MANIFEST || name == LOCK || name == SCENE_FILE || name.starts_with("MANIFEST.tmp")
+    name == MANIFEST
+        || name == LOCK
+        || name == SCENE_FILE
+        || name == SCENE_DATA_FILE
+        || name.starts_with("MANIFEST.tmp")
 }
 
 /// Whether `name` is a top-level name a store may hold.

@@ -482,12 +482,13 @@ fn coordinates_that_overflow_when_transformed_are_refused_not_exported_as_inf() 
         err.contains("nested.gltf") && err.contains("node 1 'inner'") && err.contains("not finite"),
         "{err}"
     );
-    // A translation beyond f32 in the JSON reads as infinity: refused the same way.
+    // A translation beyond f32 in the JSON is refused where it is read (JSON numbers are parsed exactly,
+    // so one past f32's range is out of range, not infinity).
     let nodes = json!([{"name": "far", "translation": [1e39, 0, 0], "mesh": 0}]);
     let (doc, _) = gltf(&[("tri", &TRIANGLE)], nodes, Some(json!([{"nodes": [0]}])), None);
     let (code, out, err) = import(&write(d, "inf.gltf", doc), &d.join("st-inf"), &[]);
     assert_eq!(code, 2, "{out}{err}");
-    assert!(err.contains("node 0 'far'") && err.contains("not finite"), "{err}");
+    assert!(err.contains("inf.gltf:1") && err.contains("out of range"), "{err}");
 
     // A finite position that a scale takes past f32, and a mesh whose extent overflows f32: these meshes
     // are skipped and listed, the others are imported (1e25 is finite: the tracer skips what it cannot

@@ -159,12 +159,28 @@ fn an_unknown_version_is_named() {
     assert!(e.contains("m000000.geom") && e.contains("version 9"), "{e}");
 }
 
-/// The fixture in tests/data/fixture-store-v1 was written by this format version. A change to any byte
+/// The fixture in tests/data/fixture-store-v1 was written by store version 1 (geometry without sources or
+/// extra attributes, a scene without textures); this build still reads it.
+#[test]
+fn the_v1_fixture_still_reads() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v1");
+    let s = Store::open(&fixture).unwrap();
+    assert_eq!(s.manifest().store_version, 1);
+    assert_eq!(s.scene(), &tiny_scene());
+    let g = s.generation(Some(0)).unwrap();
+    let r = s.mesh_reader(&g.meshes[1]).unwrap();
+    assert!(!r.meta().has_sources && r.meta().attributes.is_empty());
+    assert_eq!(r.positions().unwrap()[2], [1.0, 1.0, 1.0]);
+    assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
+    r.verify().unwrap();
+}
+
+/// The fixture in tests/data/fixture-store-v2 was written by this format version. A change to any byte
 /// on disk must come with a version bump, its spec in format/, and a new fixture (set
 /// MESHLIGHT_WRITE_FIXTURE=1 to write it); this test fails otherwise.
 #[test]
-fn the_v1_fixture_reads_and_is_what_this_build_writes() {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v1");
+fn the_v2_fixture_reads_and_is_what_this_build_writes() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v2");
     let files = ["MANIFEST", "scene.mls", "g0000/m000000.geom", "g0000/m000001.geom"];
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("s");
@@ -179,7 +195,7 @@ fn the_v1_fixture_reads_and_is_what_this_build_writes() {
     for f in files {
         assert!(
             std::fs::read(d.join(f)).unwrap() == std::fs::read(fixture.join(f)).unwrap(),
-            "{f} is no longer written as format version 1 wrote it"
+            "{f} is no longer written as format version 2 wrote it"
         );
     }
     let s = Store::open(&fixture).unwrap();

@@ -168,6 +168,7 @@ fn api_store(dir: &Path) -> Store {
         ],
         lights: vec![],
         cameras: vec![],
+        ..Default::default()
     };
     let mut store = Store::create(dir, scene, false).unwrap();
     let mut g = store.begin_generation("import", None, "{}").unwrap();

@@ -32,6 +32,19 @@ pub(super) enum Comp {
 }
 
 impl Comp {
+    /// The store's name for it.
+    pub(super) fn component(self) -> crate::store::Component {
+        use crate::store::Component as C;
+        match self {
+            Comp::I8 => C::I8,
+            Comp::U8 => C::U8,
+            Comp::I16 => C::I16,
+            Comp::U16 => C::U16,
+            Comp::U32 => C::U32,
+            Comp::F32 => C::F32,
+        }
+    }
+
     fn of(c: ComponentType) -> Comp {
         match c {
             ComponentType::I8 => Comp::I8,
@@ -43,7 +56,7 @@ impl Comp {
         }
     }
 
-    fn size(self) -> usize {
+    pub(super) fn size(self) -> usize {
         match self {
             Comp::I8 | Comp::U8 => 1,
             Comp::I16 | Comp::U16 => 2,
@@ -155,7 +168,7 @@ pub(super) struct Accessor<'a> {
 }
 
 /// The bytes of buffer view `v`, the buffer they are in, their offset in it, and the view's stride.
-fn view<'a>(
+pub(super) fn view<'a>(
     path: &Path,
     root: &json::Root,
     input: &'a Input,
@@ -271,9 +284,11 @@ impl<'a> Accessor<'a> {
             return Err(bad("unknown type or componentType".into()));
         };
         let comp = Comp::of(ct.0);
-        if !allowed
-            .iter()
-            .any(|&(t, c, n)| t == *ty && c == comp && n == a.normalized)
+        let any = allowed.is_empty();
+        if !any
+            && !allowed
+                .iter()
+                .any(|&(t, c, n)| t == *ty && c == comp && n == a.normalized)
         {
             return Err(bad(format!(
                 "is {} {}{}, expected {expect}",
@@ -371,6 +386,11 @@ impl<'a> Accessor<'a> {
     /// Number of elements.
     pub(super) fn count(&self) -> usize {
         self.count
+    }
+
+    /// Component type, `normalized`, and bytes per element.
+    pub(super) fn format(&self) -> (Comp, bool, usize) {
+        (self.comp, self.norm, self.elem)
     }
 
     /// The description used in messages.
@@ -517,6 +537,9 @@ impl Element for u32 {
     }
 }
 
+/// Any layout: for accessors kept as they are (extra vertex attributes, skins, animations).
+pub(super) const ANY: &[Layout] = &[];
+
 /// Reads an accessor front to back in pieces.
 pub(super) struct Cursor<'c, 'a> {
     acc: &'c Accessor<'a>,
@@ -526,6 +549,77 @@ pub(super) struct Cursor<'c, 'a> {
 }
 
 impl Cursor<'_, '_> {
+    /// Copy the next piece of at most [`PIECE`] elements into `out` (cleared first) as raw tightly packed
+    /// little-endian elements, sparse substitutions applied. Returns the number of elements copied.
+    pub(super) fn next_raw(&mut self, input: &Input, out: &mut Vec<u8>) -> Result<usize> {
+        let acc = self.acc;
+        out.clear();
+        let n = PIECE.min(acc.count - self.next);
+        if n == 0 {
+            return Ok(0);
+        }
+        let internal = || Error::parse(acc.path, None, format!("{}: read past its checked range", acc.what));
+        match &acc.data {
+            None => out.resize(n * acc.elem, 0),
+            Some(d) => {
+                let start = self.next * d.stride;
+                let len = (n - 1) * d.stride + acc.elem;
+                let piece = d.bytes.get(start..start + len).ok_or_else(internal)?;
+                if d.stride == acc.elem {
+                    out.extend_from_slice(piece);
+                } else {
+                    for e in piece.chunks(d.stride) {
+                        out.extend_from_slice(e.get(..acc.elem).ok_or_else(internal)?);
+                    }
+                }
+                input.release(d.buffer, d.offset + start..d.offset + start + len);
+            }
+        }
+        let end = self.next + n;
+        if let Some(s) = &acc.sparse {
+            let isize = s.index_comp.size();
+            while self.sparse_next < s.count {
+                let k = self.sparse_next;
+                let at = s.indices.get(k * isize..).ok_or_else(internal)?;
+                let idx = u32::decode(s.index_comp, false, at) as usize;
+                if self.last_sparse.is_some_and(|l| idx <= l) {
+                    return Err(Error::parse(
+                        acc.path,
+                        None,
+                        format!(
+                            "{}: sparse indices do not strictly increase (entry {k} is {idx})",
+                            acc.what
+                        ),
+                    ));
+                }
+                if idx >= end {
+                    break;
+                }
+                let value = s
+                    .values
+                    .get(k * acc.elem..k * acc.elem + acc.elem)
+                    .ok_or_else(internal)?;
+                if let Some(o) = idx.checked_sub(self.next) {
+                    out[o * acc.elem..(o + 1) * acc.elem].copy_from_slice(value);
+                }
+                self.last_sparse = Some(idx);
+                self.sparse_next += 1;
+            }
+            if end == acc.count && self.sparse_next < s.count {
+                return Err(Error::parse(
+                    acc.path,
+                    None,
+                    format!(
+                        "{}: sparse entry {} names element past the accessor's {} elements",
+                        acc.what, self.sparse_next, acc.count
+                    ),
+                ));
+            }
+        }
+        self.next = end;
+        Ok(n)
+    }
+
     /// Decode the next piece of at most [`PIECE`] elements into `out` (cleared first). Returns the number of
     /// elements decoded: 0 once the accessor is exhausted.
     pub(super) fn next<T: Element>(&mut self, input: &Input, out: &mut Vec<T>) -> Result<usize> {

@@ -256,7 +256,7 @@ impl Input {
                     }
                 },
                 Some(uri) if uri.starts_with("data:") => {
-                    let bytes = decode_data_uri(&path, i, uri, memory_limit)?;
+                    let bytes = decode_data_uri(&path, &format!("buffer {i}"), uri, memory_limit)?;
                     let n = bytes.len();
                     (Backing::Owned(bytes), n, "its data URI".into())
                 }
@@ -471,21 +471,21 @@ impl Input {
     }
 }
 
-/// Decode a base64 `data:` URI (RFC 2397).
-fn decode_data_uri(path: &Path, i: usize, uri: &str, memory_limit: u64) -> Result<Vec<u8>> {
+/// Decode a base64 `data:` URI (RFC 2397) of `what` (e.g. "buffer 2").
+pub(super) fn decode_data_uri(path: &Path, what: &str, uri: &str, memory_limit: u64) -> Result<Vec<u8>> {
     let Some((header, payload)) = uri.split_once(',') else {
-        return Err(Error::parse(path, None, format!("buffer {i}: data URI has no ','")));
+        return Err(Error::parse(path, None, format!("{what}: data URI has no ','")));
     };
     if !header.ends_with(";base64") {
         return Err(Error::unsupported(
             path,
-            format!("buffer {i}: data URI '{header},...' is not base64-encoded"),
+            format!("{what}: data URI '{header},...' is not base64-encoded"),
         ));
     }
     let needed = payload.len() as u64 / 4 * 3 + 3;
     if needed > memory_limit {
         return Err(Error::memory(
-            format!("{}: buffer {i} (data URI)", path.display()),
+            format!("{}: {what} (data URI)", path.display()),
             needed,
             memory_limit,
         ));
@@ -497,5 +497,5 @@ fn decode_data_uri(path: &Path, i: usize, uri: &str, memory_limit: u64) -> Resul
     );
     engine
         .decode(payload.trim_end())
-        .map_err(|e| Error::parse(path, None, format!("buffer {i}: data URI is not valid base64: {e}")))
+        .map_err(|e| Error::parse(path, None, format!("{what}: data URI is not valid base64: {e}")))
 }

@@ -155,6 +155,7 @@ pub(crate) fn expected_sample_scene() -> Scene {
                 },
             },
         ],
+        ..Default::default()
     }
 }
 
