@@ -186,7 +186,13 @@ impl Manifest {
     pub fn write_atomic(&self, dir: &Path) -> Result<()> {
         let tmp = dir.join(format!("{MANIFEST}.tmp"));
         let w = ContainerWriter::create(&tmp, FileKind::Manifest)?;
-        w.finish_synced(&meta::encode(self))?;
+        // A store of an older version that is written to becomes this version's: every file it lists
+        // says its own layout through its kind, and the new ones are this version's.
+        let current = Manifest {
+            store_version: STORE_VERSION,
+            ..self.clone()
+        };
+        w.finish_synced(&meta::encode(&current))?;
         let dst = dir.join(MANIFEST);
         fs::rename(&tmp, &dst).at(&dst)?;
         sync_dir(dir)

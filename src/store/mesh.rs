@@ -800,6 +800,62 @@ mod tests {
     }
 
     #[test]
+    fn sources_and_extra_attributes_round_trip_and_bad_ones_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.geom");
+        let n = CHUNK_ELEMENTS + 5;
+        let mut w = MeshWriter::create(&p, "attrs").unwrap();
+        let pos: Vec<[f32; 3]> = (0..n).map(|i| [i as f32, 0.0, 0.0]).collect();
+        w.push_positions(&pos).unwrap();
+        let color = Attribute {
+            name: "COLOR_0".into(),
+            target: None,
+            component: Component::U8,
+            components: 3,
+            normalized: true,
+        };
+        let k = w.add_attribute(color.clone()).unwrap();
+        assert!(w.add_attribute(color.clone()).is_err(), "the same attribute twice");
+        let bytes: Vec<u8> = (0..n * 3).map(|i| (i % 251) as u8).collect();
+        for piece in bytes.chunks(3 * 1000) {
+            w.push_attribute(k, piece).unwrap();
+        }
+        assert!(w.push_attribute(k, &[1, 2]).is_err(), "a partial element");
+        let sources: Vec<u32> = (0..n as u32).map(|i| 2 * i + 1).collect();
+        w.push_sources(&sources).unwrap();
+        w.push_triangles(&[[0, 1, 2]]).unwrap();
+        let (meta, ..) = w.finish().unwrap();
+        assert!(meta.has_sources);
+        assert_eq!(meta.attributes, vec![color.clone()]);
+        let r = MeshReader::open(&p).unwrap();
+        assert_eq!(r.sources().unwrap(), sources);
+        let mut back = Vec::new();
+        r.for_each_attribute_chunk(0, |first, c| {
+            assert_eq!(first as usize * 3, back.len());
+            back.extend_from_slice(c);
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(back, bytes);
+        r.verify().unwrap();
+
+        // Sources must increase; attributes and sources must cover every vertex.
+        let mut w = MeshWriter::create(&p, "bad").unwrap();
+        w.push_positions(&[[0.0; 3], [1.0; 3]]).unwrap();
+        assert!(w.push_sources(&[3, 3]).is_err());
+        let mut w = MeshWriter::create(&p, "bad").unwrap();
+        w.push_positions(&[[0.0; 3], [1.0; 3]]).unwrap();
+        let k = w.add_attribute(color).unwrap();
+        w.push_attribute(k, &[1, 2, 3]).unwrap();
+        let e = w.finish().unwrap_err().to_string();
+        assert!(e.contains("COLOR_0") && e.contains("2 vertices"), "{e}");
+        let mut w = MeshWriter::create(&p, "bad").unwrap();
+        w.push_positions(&[[0.0; 3], [1.0; 3]]).unwrap();
+        w.push_sources(&[4]).unwrap();
+        assert!(w.finish().is_err());
+    }
+
+    #[test]
     fn rejects_bad_data() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("m.geom");
