@@ -5,6 +5,7 @@
 //! meshlight-gen figure1 OUT [--light point|area] [--detail N]
 //! meshlight-gen instanced OUT [--detail N]
 //! meshlight-gen many OUT --size 2GiB [--seed S] [--mesh-vertices N]
+//! meshlight-gen production OUT.glb [--detail N] [--force]
 //! ```
 //! OUT is a .glb/.gltf/.obj/.ply file, or a store directory with `--store`.
 
@@ -69,6 +70,20 @@ enum Cmd {
         #[arg(long, default_value_t = generate::DEFAULT_MESH_VERTICES, value_name = "N")]
         mesh_vertices: u64,
     },
+    /// A GLB with what production scenes carry: textures with a REPEAT sampler and a normal map, vertex
+    /// colours, a second UV set, tangents, a morph target, alpha-masked foliage casting the shadow from out
+    /// of view, a flat-shaded box, a skinned and animated mesh, an unknown material extension, extras.
+    Production {
+        /// The .glb to write.
+        #[arg(value_name = "OUT")]
+        out: PathBuf,
+        /// Resolution factor, 1 to 16 (images are 64 x N pixels square).
+        #[arg(long, default_value_t = 2, value_name = "N")]
+        detail: u32,
+        /// Replace OUT if it exists.
+        #[arg(long)]
+        force: bool,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -110,6 +125,15 @@ fn main() -> ExitCode {
             (Recipe::Figure1 { light, detail }, out)
         }
         Cmd::Instanced { out, detail } => (Recipe::Instanced { detail }, out),
+        Cmd::Production { out, detail, force } => {
+            return match production(&out, detail, force) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("meshlight-gen: error: {e}");
+                    ExitCode::from(2)
+                }
+            };
+        }
         Cmd::Many {
             out,
             size,
@@ -176,6 +200,25 @@ fn run(recipe: &Recipe, o: &Output) -> Result<()> {
         },
     )?;
     print(o, &summary, Some(&report))
+}
+
+fn production(out: &Path, detail: u32, force: bool) -> Result<()> {
+    if !matches!(Format::of(out)?, Format::Glb) {
+        return Err(Error::usage(format!(
+            "{}: the production scene is written as .glb",
+            out.display()
+        )));
+    }
+    if out.exists() && !force {
+        return Err(Error::usage(format!(
+            "{}: already exists (use --force to replace it)",
+            out.display()
+        )));
+    }
+    let bytes = generate::production::production_glb(detail)?;
+    std::fs::write(out, &bytes).map_err(|e| Error::io(out, e))?;
+    println!("wrote {} ({})", out.display(), human_bytes(bytes.len() as u64));
+    Ok(())
 }
 
 /// A hidden directory next to `out`, unique to this process.

@@ -15,6 +15,7 @@
 //! the same recipe gives the same store bytes.
 
 pub mod noise;
+pub mod production;
 pub mod shapes;
 
 use std::path::Path;

@@ -542,3 +542,232 @@ fn ply_and_obj_can_be_written_z_up() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// A GLB's JSON and binary chunk.
+fn read_glb(path: &Path) -> (serde_json::Value, Vec<u8>) {
+    let b = std::fs::read(path).unwrap();
+    let u32_at = |at: usize| u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize;
+    let jl = u32_at(12);
+    let json = serde_json::from_slice(&b[20..20 + jl]).unwrap();
+    let bl = u32_at(20 + jl);
+    (json, b[28 + jl..28 + jl + bl].to_vec())
+}
+
+/// The elements of accessor `i` as raw bytes each (its stride honoured).
+fn elements(doc: &serde_json::Value, bin: &[u8], i: &serde_json::Value) -> Vec<Vec<u8>> {
+    let a = &doc["accessors"][i.as_u64().unwrap() as usize];
+    let comp = match a["componentType"].as_u64().unwrap() {
+        5120 | 5121 => 1,
+        5122 | 5123 => 2,
+        _ => 4,
+    };
+    let n = match a["type"].as_str().unwrap() {
+        "SCALAR" => 1,
+        "VEC2" => 2,
+        "VEC3" => 3,
+        "VEC4" => 4,
+        "MAT4" => 16,
+        t => panic!("type {t}"),
+    };
+    let v = &doc["bufferViews"][a["bufferView"].as_u64().unwrap() as usize];
+    let size = comp * n;
+    let stride = v["byteStride"].as_u64().map_or(size, |s| s as usize);
+    let start = v["byteOffset"].as_u64().unwrap_or(0) as usize + a["byteOffset"].as_u64().unwrap_or(0) as usize;
+    (0..a["count"].as_u64().unwrap() as usize)
+        .map(|k| bin[start + k * stride..start + k * stride + size].to_vec())
+        .collect()
+}
+
+/// The bytes of buffer view `v`.
+fn view_bytes<'a>(doc: &serde_json::Value, bin: &'a [u8], v: &serde_json::Value) -> &'a [u8] {
+    let v = &doc["bufferViews"][v.as_u64().unwrap() as usize];
+    let o = v["byteOffset"].as_u64().unwrap_or(0) as usize;
+    &bin[o..o + v["byteLength"].as_u64().unwrap() as usize]
+}
+
+/// Issue 13, item 1: a production-like scene (textures with a REPEAT sampler and a normal map under
+/// KHR_texture_transform, vertex colours, a second UV set, tangents, a custom attribute, a morph target,
+/// an unknown material extension, alpha-masked foliage, a flat-shaded box, a skinned and animated mesh,
+/// extras everywhere) comes out of `meshlight run` with every image byte-identical, every material and
+/// extension, every attribute equal at the kept vertices, skins and animations intact. Before store
+/// version 2 the images, textures, attributes, skins and animations were dropped (with warnings for
+/// some).
+#[test]
+fn a_production_scene_comes_out_of_a_reduction_with_everything_it_carries() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("production.glb");
+    std::fs::write(&src, meshlight::generate::production::production_glb(1).unwrap()).unwrap();
+    let out = dir.path().join("out.glb");
+    let o = meshlight()
+        .arg("run")
+        .arg(&src)
+        .arg(&out)
+        .arg("--job")
+        .arg(dir.path().join("job"))
+        .args([
+            "--reduction",
+            "0.7",
+            "--iterations",
+            "2",
+            "--width",
+            "64",
+            "--height",
+            "48",
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(!stderr.contains("ignored") && !stderr.contains("not kept"), "{stderr}");
+    let (a, ab) = read_glb(&src);
+    let (c, cb) = read_glb(&out);
+
+    // Images byte for byte, with their media type; textures and samplers as they were.
+    assert_eq!(a["images"].as_array().unwrap().len(), 3);
+    for (x, y) in a["images"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(c["images"].as_array().unwrap())
+    {
+        assert_eq!(
+            view_bytes(&a, &ab, &x["bufferView"]),
+            view_bytes(&c, &cb, &y["bufferView"])
+        );
+        assert_eq!((&x["name"], &x["mimeType"]), (&y["name"], &y["mimeType"]));
+    }
+    assert_eq!(a["textures"], c["textures"]);
+    for (x, y) in a["samplers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(c["samplers"].as_array().unwrap())
+    {
+        for k in ["magFilter", "minFilter"] {
+            assert_eq!(x[k], y[k]);
+        }
+        for k in ["wrapS", "wrapT"] {
+            assert_eq!(x[k].as_u64().unwrap_or(10497), y[k].as_u64().unwrap_or(10497));
+        }
+    }
+    // Materials: the ones with extras or an unknown extension verbatim, the others the same values.
+    for i in [0, 1] {
+        assert_eq!(a["materials"][i], c["materials"][i], "material {i}");
+    }
+    assert_eq!(c["materials"][2]["alphaMode"], "MASK");
+    assert_eq!(
+        c["materials"][2]["pbrMetallicRoughness"]["baseColorTexture"]["index"],
+        2
+    );
+    let used: Vec<&str> = c["extensionsUsed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect();
+    for e in [
+        "KHR_materials_clearcoat",
+        "KHR_texture_transform",
+        "KHR_lights_punctual",
+    ] {
+        assert!(used.contains(&e), "{used:?}");
+    }
+    // Extras and the kept keys of every object.
+    assert_eq!(a["asset"]["extras"], c["asset"]["extras"]);
+    assert_eq!(a["asset"]["copyright"], c["asset"]["copyright"]);
+    assert_eq!(a["scenes"][0]["extras"], c["scenes"][0]["extras"]);
+    assert_eq!(a["scenes"][0]["name"], c["scenes"][0]["name"]);
+    for (i, (x, y)) in a["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(c["nodes"].as_array().unwrap())
+        .enumerate()
+    {
+        for k in ["name", "extras", "skin", "weights", "children", "mesh", "camera"] {
+            assert_eq!(x[k], y[k], "node {i} {k}");
+        }
+    }
+    // Skins and animations with their data.
+    assert_eq!(a["skins"][0]["joints"], c["skins"][0]["joints"]);
+    assert_eq!(
+        elements(&a, &ab, &a["skins"][0]["inverseBindMatrices"]),
+        elements(&c, &cb, &c["skins"][0]["inverseBindMatrices"])
+    );
+    assert_eq!(a["animations"][0]["channels"], c["animations"][0]["channels"]);
+    for (x, y) in a["animations"][0]["samplers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(c["animations"][0]["samplers"].as_array().unwrap())
+    {
+        assert_eq!(x["interpolation"], y["interpolation"]);
+        for k in ["input", "output"] {
+            assert_eq!(
+                elements(&a, &ab, &x[k]),
+                elements(&c, &cb, &y[k]),
+                "animation sampler {k}"
+            );
+        }
+    }
+    // Every attribute (and morph target) of every mesh, equal at the kept vertices: a kept vertex is
+    // found in the source by its position, normal and first texture coordinates.
+    let mut reduced = 0;
+    for (m1, m2) in a["meshes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(c["meshes"].as_array().unwrap())
+    {
+        let name = m1["name"].as_str().unwrap();
+        assert_eq!(m1["extras"], m2["extras"], "{name}");
+        assert_eq!(m1["weights"], m2["weights"], "{name}");
+        let (p1, p2) = (&m1["primitives"][0], &m2["primitives"][0]);
+        let names = |p: &serde_json::Value| p["attributes"].as_object().unwrap().keys().cloned().collect::<Vec<_>>();
+        let flat = name == "crate" && !p2["attributes"].as_object().unwrap().contains_key("NORMAL");
+        if !flat {
+            assert_eq!(names(p1), names(p2), "{name}");
+        }
+        let key_names: Vec<&str> = ["POSITION", "NORMAL", "TEXCOORD_0"]
+            .into_iter()
+            .filter(|k| p2["attributes"].get(*k).is_some())
+            .collect();
+        let key = |doc, bin, p: &serde_json::Value| {
+            let cols: Vec<Vec<Vec<u8>>> = key_names
+                .iter()
+                .map(|k| elements(doc, bin, &p["attributes"][*k]))
+                .collect();
+            (0..cols[0].len())
+                .map(|v| cols.iter().map(|c| c[v].clone()).collect::<Vec<_>>())
+                .collect::<Vec<_>>()
+        };
+        let source: std::collections::HashMap<Vec<Vec<u8>>, usize> =
+            key(&a, &ab, p1).into_iter().enumerate().map(|(i, k)| (k, i)).collect();
+        let kept: Vec<usize> = key(&c, &cb, p2).into_iter().map(|k| source[&k]).collect();
+        if kept.len() < source.len() {
+            reduced += 1;
+        }
+        let mut streams = vec![(p1["attributes"].clone(), p2["attributes"].clone())];
+        let targets = |p: &serde_json::Value| p["targets"].as_array().cloned().unwrap_or_default();
+        assert_eq!(targets(p1).len(), targets(p2).len(), "{name}");
+        streams.extend(targets(p1).into_iter().zip(targets(p2)));
+        for (s1, s2) in streams {
+            for (attr, acc) in s1.as_object().unwrap() {
+                if key_names.contains(&attr.as_str()) && s1 == p1["attributes"] {
+                    continue;
+                }
+                let (x, y) = (elements(&a, &ab, acc), elements(&c, &cb, &s2[attr]));
+                for (k, &v) in kept.iter().enumerate() {
+                    assert_eq!(x[v], y[k], "{name} {attr} at kept vertex {k} (source {v})");
+                }
+            }
+        }
+    }
+    assert!(reduced >= 2, "the reduction reduced {reduced} meshes");
+    // The output is a scene meshlight reads again, with the same textures.
+    let back = dir.path().join("back");
+    run_ok!("import", &out, &back);
+    let s = meshlight::store::Store::open(&back).unwrap();
+    assert_eq!(s.scene().images.len(), 3);
+    assert!(s.scene().materials[0].base_color_texture.is_some());
+}
