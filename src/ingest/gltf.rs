@@ -434,7 +434,7 @@ impl<'a> Importer<'a> {
                     }
                 }
             };
-            let mime_type = mime.or_else(|| residue::sniff_mime(&head).map(str::to_string));
+            let mime_type = mime.or_else(|| crate::ingest::input::sniff_mime(&head).map(str::to_string));
             out.push(Image {
                 name,
                 mime_type,

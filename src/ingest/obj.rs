@@ -2,7 +2,8 @@
 //! "Advanced Visualizer" manual, Appendix B1 "Object Files (.obj)" and B2 "Material Library Files (.mtl)";
 //! copies at paulbourke.net/dataformats/obj and /mtl).
 //!
-//! Read: `v` (x y z; a w or vertex colours after them are ignored), `vt` (u, optional v; w ignored), `vn`,
+//! Read: `v` (x y z, then optionally r g b: the vertex colour extension Blender, MeshLab and scanners
+//! write, kept as the `COLOR_0` attribute, white for vertices without one; a lone w is ignored), `vt` (u, optional v; w ignored), `vn`,
 //! `f` with corners `v`, `v/vt`, `v//vn`, `v/vt/vn`, positive or negative (relative) indices; polygons are
 //! fan-triangulated, faces with fewer than three corners are counted as degenerate. `o` and `g` name
 //! meshes: a new mesh starts at each `o` or `g` line that is followed by faces, named by that line (names
@@ -41,7 +42,14 @@
 //! - `Ni` -> index of refraction (when at least 1).
 //! - `Ke r g b` -> emissive colour with emissive strength 1; components above 1 are divided by the largest
 //!   and that becomes the strength, since glTF keeps the emissive factor in [0, 1].
-//! - Texture maps, `illum` and the rest are not read.
+//! - Texture maps: `map_Kd` -> base colour texture, `map_Bump` / `bump` / `norm` -> normal texture (its
+//!   `-bm` the normal scale; Blender writes normal maps so), `map_Ke` -> emissive texture, each with
+//!   `-o` and `-s` as a `KHR_texture_transform` offset and scale. The image file is resolved against the
+//!   MTL's folder like `mtllib` (never outside the scene's folder unless allowed) and kept byte for byte
+//!   in the store; one image and texture (REPEAT sampler) per file. A missing image is a warning. Maps
+//!   glTF's material has no slot for (`map_Ks`, `map_Ns`, `map_Pr`, `map_Pm`, a `map_d` that is not the
+//!   `map_Kd` image, `refl`, ...) are a warning naming them.
+//! - `illum` and the rest are not read.
 
 use std::collections::HashMap;
 use std::fs::File;
@@ -157,6 +165,9 @@ struct Pass1<'a> {
     uv: Scratch,
     nrm: Scratch,
     faces: Scratch,
+    /// Vertex colours, one per `v` from the first coloured one on (the earlier ones white).
+    col: Option<Scratch>,
+    scratch: PathBuf,
     /// Values written: v, vt, vn.
     counts: [u64; 3],
     face_words: u64,
@@ -170,6 +181,8 @@ struct Pass1<'a> {
     current_mtl: Option<u32>,
     /// Materials the MTL files define: name -> index into the scene's materials.
     materials: HashMap<String, u32>,
+    /// Image files the MTL files name: resolved path -> texture.
+    textures: HashMap<PathBuf, u32>,
     points: u64,
     lines: u64,
     corner: Vec<u32>,
@@ -327,13 +340,34 @@ impl Pass1<'_> {
                     };
                     *x = parse_f32(tok).ok_or_else(|| self.bad_number(line, key, tok))?;
                 }
-                let (out, k) = if key == b"v" {
-                    (&mut self.pos, 0)
+                if key == b"v" {
+                    // x y z r g b: a vertex colour (x y z w, a weight, is not one).
+                    let rest: Vec<&[u8]> = it.take_while(|w| w[0] != b'#').collect();
+                    let colour = if rest.len() >= 3 {
+                        let mut c = [0f32; 3];
+                        for (x, tok) in c.iter_mut().zip(&rest[rest.len() - 3..]) {
+                            *x = parse_f32(tok).ok_or_else(|| self.bad_number(line, key, tok))?;
+                        }
+                        Some(c)
+                    } else {
+                        None
+                    };
+                    if colour.is_some() && self.col.is_none() {
+                        let mut c = Scratch::create(self.scratch.join("vc"))?;
+                        for _ in 0..self.counts[0] {
+                            c.put(bytemuck::bytes_of(&[1f32; 3]))?;
+                        }
+                        self.col = Some(c);
+                    }
+                    if let Some(c) = &mut self.col {
+                        c.put(bytemuck::bytes_of(&colour.unwrap_or([1.0; 3])))?;
+                    }
+                    self.pos.put(bytemuck::bytes_of(&v))?;
+                    self.counts[0] += 1;
                 } else {
-                    (&mut self.nrm, 2)
-                };
-                out.put(bytemuck::bytes_of(&v))?;
-                self.counts[k] += 1;
+                    self.nrm.put(bytemuck::bytes_of(&v))?;
+                    self.counts[2] += 1;
+                }
             }
             b"vt" => {
                 let mut it = words(rest);
@@ -520,7 +554,7 @@ impl Pass1<'_> {
         for f in files {
             let p = resolve(&f)?;
             match super::input::open_regular(&p) {
-                Ok(file) => load_mtl(&p, file, sink, &mut self.materials)?,
+                Ok(file) => load_mtl(&p, file, sink, &mut self.materials, &mut self.textures)?,
                 Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => sink.warn(format!(
                     "{}:{line}: material library '{f}' not found ({}: {source}); its materials are missing",
                     self.path.display(),
@@ -547,6 +581,59 @@ struct MtlDraft {
     pr: Option<f32>,
     pm: Option<f32>,
     tf: Option<[f32; 3]>,
+    /// Texture maps: statement, file name, options (`-bm`, `-o`, `-s`), line.
+    maps: Vec<MapStatement>,
+}
+
+/// One `map_*` statement of an MTL file.
+struct MapStatement {
+    key: String,
+    file: String,
+    bump: Option<f32>,
+    offset: Option<[f32; 2]>,
+    scale: Option<[f32; 2]>,
+    line: u64,
+}
+
+/// Parse the rest of a `map_*` statement: options, then the file name (which may hold spaces).
+fn map_statement(key: &[u8], rest: &[u8], line: u64) -> Option<MapStatement> {
+    let toks: Vec<&[u8]> = words(rest).collect();
+    let mut m = MapStatement {
+        key: String::from_utf8_lossy(key).into_owned(),
+        file: String::new(),
+        bump: None,
+        offset: None,
+        scale: None,
+        line,
+    };
+    let mut i = 0;
+    while i < toks.len() && toks[i].first() == Some(&b'-') && parse_f32(toks[i]).is_none() {
+        let opt = toks[i];
+        i += 1;
+        // The option's arguments: numbers, or on/off, or one channel name for -imfchan.
+        let mut args = Vec::new();
+        while i < toks.len() && args.len() < 3 {
+            match parse_f32(toks[i]) {
+                Some(x) => args.push(x),
+                None if matches!(toks[i], b"on" | b"off") || (opt == b"-imfchan" && args.is_empty()) => {
+                    i += 1;
+                    break;
+                }
+                None => break,
+            }
+            i += 1;
+        }
+        let pair = |a: &[f32], d: f32| [a.first().copied().unwrap_or(d), a.get(1).copied().unwrap_or(d)];
+        match opt {
+            b"-bm" => m.bump = args.first().copied(),
+            b"-o" => m.offset = Some(pair(&args, 0.0)),
+            b"-s" => m.scale = Some(pair(&args, 1.0)),
+            _ => {}
+        }
+    }
+    let name: Vec<&[u8]> = toks[i..].to_vec();
+    m.file = String::from_utf8_lossy(&name.join(&b' ')).into_owned();
+    (!m.file.is_empty()).then_some(m)
 }
 
 impl MtlDraft {
@@ -601,7 +688,13 @@ impl MtlDraft {
 
 /// Parse an MTL file and add its materials to the scene. Bad values are warnings (the geometry does not
 /// depend on them): one per file, naming the first.
-fn load_mtl(path: &Path, file: File, sink: &mut Sink, table: &mut HashMap<String, u32>) -> Result<()> {
+fn load_mtl(
+    path: &Path,
+    file: File,
+    sink: &mut Sink,
+    table: &mut HashMap<String, u32>,
+    textures: &mut HashMap<PathBuf, u32>,
+) -> Result<()> {
     let mut drafts: Vec<MtlDraft> = Vec::new();
     let mut bad: Option<(u64, String)> = None;
     let mut bad_count = 0u64;
@@ -619,10 +712,21 @@ fn load_mtl(path: &Path, file: File, sink: &mut Sink, table: &mut HashMap<String
                 pr: None,
                 pm: None,
                 tf: None,
+                maps: Vec::new(),
             });
             return Ok(());
         }
         let Some(d) = drafts.last_mut() else { return Ok(()) };
+        if key.starts_with(b"map_") || matches!(key, b"bump" | b"norm" | b"disp" | b"decal" | b"refl") {
+            match map_statement(key, rest, line) {
+                Some(m) => d.maps.push(m),
+                None => {
+                    bad_count += 1;
+                    bad.get_or_insert((line, String::from_utf8_lossy(trim(s)).into_owned()));
+                }
+            }
+            return Ok(());
+        }
         let nums: Option<Vec<f32>> = match key {
             b"Kd" | b"Ks" | b"Ke" | b"d" | b"Tr" | b"Ns" | b"Ni" | b"Pr" | b"Pm" | b"Tf" => {
                 // `d -halo 0.5`: the value is the last word.
@@ -672,11 +776,111 @@ fn load_mtl(path: &Path, file: File, sink: &mut Sink, table: &mut HashMap<String
         sink.charge(bytes as u64, |_| {
             format!("{}: the scene's {n} materials", path.display())
         })?;
+        let mut material = d.material();
+        let kd_file = d.maps.iter().find(|m| m.key == "map_Kd").map(|m| m.file.clone());
+        let mut unused: Vec<String> = Vec::new();
+        for m in &d.maps {
+            let slot = match m.key.as_str() {
+                "map_Kd" => &mut material.base_color_texture,
+                "map_Bump" | "map_bump" | "bump" | "norm" => &mut material.normal_texture,
+                "map_Ke" => &mut material.emissive_texture,
+                // Blender writes the base colour image again as `map_d` when it has alpha.
+                "map_d" if kd_file.as_deref() == Some(m.file.as_str()) => continue,
+                other => {
+                    unused.push(format!("{other} {}", m.file));
+                    continue;
+                }
+            };
+            let Some(texture) = mtl_texture(path, m, sink, textures)? else {
+                continue;
+            };
+            let transform = (m.offset.is_some() || m.scale.is_some()).then(|| crate::scene::TextureTransform {
+                offset: m.offset.unwrap_or([0.0; 2]),
+                rotation: 0.0,
+                scale: m.scale.unwrap_or([1.0; 2]),
+                tex_coord: None,
+            });
+            *slot = Some(crate::scene::TextureRef {
+                texture,
+                tex_coord: 0,
+                scale: m.bump.unwrap_or(1.0),
+                transform,
+            });
+        }
+        if !unused.is_empty() {
+            sink.warn(format!(
+                "{}: material '{}': {} not kept (glTF's material has no slot for {})",
+                path.display(),
+                d.name,
+                unused.join(", "),
+                if unused.len() == 1 { "it" } else { "them" }
+            ));
+        }
         let mats = &mut sink.scene_mut().materials;
         table.insert(d.name.clone(), mats.len() as u32);
-        mats.push(d.material());
+        mats.push(material);
     }
     Ok(())
+}
+
+/// The texture of the image a `map_*` statement of the MTL at `mtl` names: read into the store's scene
+/// data file once per file (with an image, a texture and the REPEAT sampler OBJ textures assume); none,
+/// with a warning, when the file cannot be read.
+fn mtl_texture(
+    mtl: &Path,
+    m: &MapStatement,
+    sink: &mut Sink,
+    textures: &mut HashMap<PathBuf, u32>,
+) -> Result<Option<u32>> {
+    let dir = super::input::scene_dir(mtl);
+    let opened = super::input::resolve_path(&dir, &m.file, sink.allow_outside_paths())
+        .map_err(|e| e.to_string())
+        .and_then(|p| {
+            super::input::map_regular(&p)
+                .map(|map| (p, map))
+                .map_err(|e| e.to_string())
+        });
+    let (p, map) = match opened {
+        Ok(x) => x,
+        Err(e) => {
+            sink.warn(format!(
+                "{}:{}: {} image not read: {e}; the material is kept without it",
+                mtl.display(),
+                m.line,
+                m.key
+            ));
+            return Ok(None);
+        }
+    };
+    if let Some(&t) = textures.get(&p) {
+        return Ok(Some(t));
+    }
+    let data = sink.data()?;
+    let blob = data.begin()?;
+    for (k, piece) in map.chunks(CHUNK_ELEMENTS).enumerate() {
+        data.push(piece)?;
+        let at = k * CHUNK_ELEMENTS;
+        crate::util::mmap::release(&map, at, at + piece.len());
+    }
+    let mime = super::input::sniff_mime(&map[..map.len().min(16)]).map(str::to_string);
+    let scene = sink.scene_mut();
+    if scene.samplers.is_empty() {
+        scene.samplers.push(crate::scene::Sampler::default());
+    }
+    scene.images.push(crate::scene::Image {
+        name: p.file_stem().map(|s| s.to_string_lossy().into_owned()),
+        mime_type: mime,
+        blob: Some(blob),
+        uri: None,
+    });
+    scene.textures.push(crate::scene::Texture {
+        name: None,
+        source: Some(scene.images.len() as u32 - 1),
+        sampler: Some(0),
+    });
+    let t = scene.textures.len() as u32 - 1;
+    textures.insert(p, t);
+    Ok(Some(t))
 }
 
 /// A mapped scratch array.
@@ -766,6 +970,8 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         uv: Scratch::create(t.join("vt"))?,
         nrm: Scratch::create(t.join("vn"))?,
         faces: Scratch::create(t.join("f"))?,
+        col: None,
+        scratch: t.to_path_buf(),
         counts: [0; 3],
         face_words: 0,
         meshes: Vec::new(),
@@ -775,6 +981,7 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         usemtl_ids: HashMap::new(),
         current_mtl: None,
         materials: HashMap::new(),
+        textures: HashMap::new(),
         points: 0,
         lines: 0,
         corner: Vec::new(),
@@ -819,6 +1026,10 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         uv: Mapped { map: p.uv.finish()? },
         nrm: Mapped { map: p.nrm.finish()? },
         faces: Mapped { map: p.faces.finish()? },
+        col: match p.col {
+            Some(c) => Some(Mapped { map: c.finish()? }),
+            None => None,
+        },
         dir: t.to_path_buf(),
     };
     let limit = sink.memory_limit();
@@ -836,6 +1047,9 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         {
             a.release(m.min[k], m.max[k], size);
         }
+        if let Some(c) = &arrays.col {
+            c.release(m.min[0], m.max[0], 12);
+        }
     }
     drop(arrays);
     tmp.close()
@@ -847,6 +1061,8 @@ struct Arrays {
     uv: Mapped,
     nrm: Mapped,
     faces: Mapped,
+    /// Vertex colours, when any `v` has one.
+    col: Option<Mapped>,
     dir: PathBuf,
 }
 
@@ -884,6 +1100,18 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
     let pos: &[[f32; 3]] = a.pos.typed(&a.dir.join("v"))?;
     let uvs: &[[f32; 2]] = a.uv.typed(&a.dir.join("vt"))?;
     let nrms: &[[f32; 3]] = a.nrm.typed(&a.dir.join("vn"))?;
+    let cols: Option<&[[f32; 3]]> = a.col.as_ref().map(|c| c.typed(&a.dir.join("vc"))).transpose()?;
+    let colour = match cols {
+        Some(_) => Some(w.add_attribute(crate::store::Attribute {
+            name: "COLOR_0".into(),
+            target: None,
+            component: crate::store::Component::F32,
+            components: 3,
+            normalized: false,
+        })?),
+        None => None,
+    };
+    let mut vc: Vec<[f32; 3]> = Vec::new();
     let words = usize::try_from(m.start)
         .ok()
         .zip(usize::try_from(m.end).ok())
@@ -926,8 +1154,16 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
     let mut vn: Vec<[f32; 3]> = Vec::new();
     let mut tris: Vec<[u32; 3]> = Vec::with_capacity(CHUNK_ELEMENTS);
     let mut next = 0u32;
-    let flush_v = |w: &mut MeshWriter, vp: &mut Vec<[f32; 3]>, vt: &mut Vec<[f32; 2]>, vn: &mut Vec<[f32; 3]>| {
+    let flush_v = |w: &mut MeshWriter,
+                   vp: &mut Vec<[f32; 3]>,
+                   vt: &mut Vec<[f32; 2]>,
+                   vn: &mut Vec<[f32; 3]>,
+                   vc: &mut Vec<[f32; 3]>| {
         w.push_positions(vp)?;
+        if let Some(k) = colour {
+            w.push_attribute(k, bytemuck::cast_slice(vc))?;
+            vc.clear();
+        }
         if has_uv {
             w.push_uvs(vt)?;
         }
@@ -983,6 +1219,9 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
                     .filter(|&x| x != NONE)
                     .ok_or_else(|| Error::mesh(&m.name, "more than 2^32 - 1 vertices"))?;
                 vp.push(p);
+                if let Some(c) = cols {
+                    vc.push(*c.get(key[0] as usize).ok_or_else(damaged)?);
+                }
                 if has_uv {
                     vt.push(if key[1] == NONE {
                         [0.0; 2]
@@ -998,7 +1237,7 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
                     });
                 }
                 if vp.len() == CHUNK_ELEMENTS {
-                    flush_v(w, &mut vp, &mut vt, &mut vn)?;
+                    flush_v(w, &mut vp, &mut vt, &mut vn, &mut vc)?;
                     if let Remap::Hash(h) = &remap {
                         let need = h.capacity() as u64 * MAP_ENTRY_BYTES;
                         if need > limit {
@@ -1030,7 +1269,7 @@ fn build(m: &MeshRec, a: &Arrays, mtl: &[Option<u32>], limit: u64, w: &mut MeshW
             }
         }
     }
-    flush_v(w, &mut vp, &mut vt, &mut vn)?;
+    flush_v(w, &mut vp, &mut vt, &mut vn, &mut vc)?;
     w.push_triangles(&tris)?;
     if let Some(map) = &a.faces.map {
         release(map, (m.start as usize + region) * 4, m.end as usize * 4);
@@ -1098,23 +1337,68 @@ g second\nusemtl red\nf 1/1 2/2 3/3 # trailing comment\ng first\nf 1 2 \\\n 3\n"
     }
 
     #[test]
+    fn vertex_colours_are_kept_as_color_0_and_white_where_a_vertex_has_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let obj = "v 0 0 0\nv 1 0 0 1\nv 1 1 0 0.5 0.25 0\nv 0 1 0 0 0 1\nf 1 2 3\nf 1 3 4\n";
+        let src = write(dir.path(), "c.obj", obj.as_bytes());
+        let (store, r) = import(&src, dir.path()).unwrap();
+        assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+        let s = Store::open(&store).unwrap();
+        let rd = s.mesh_reader(&s.generation(Some(0)).unwrap().meshes[0]).unwrap();
+        assert_eq!(rd.meta().attributes.len(), 1);
+        assert_eq!(rd.meta().attributes[0].name, "COLOR_0");
+        let mut raw = Vec::new();
+        rd.for_each_attribute_chunk(0, |_, c| {
+            raw.extend_from_slice(c);
+            Ok(())
+        })
+        .unwrap();
+        let c: Vec<[f32; 3]> = raw
+            .chunks_exact(12)
+            .map(|b| *bytemuck::from_bytes::<[f32; 3]>(b))
+            .collect();
+        assert_eq!(c, vec![[1.0; 3], [1.0; 3], [0.5, 0.25, 0.0], [0.0, 0.0, 1.0]]);
+    }
+
+    #[test]
     fn materials_and_primitives() {
         let dir = tempfile::tempdir().unwrap();
         write(
             dir.path(),
             "m.mtl",
-            b"newmtl red\nKd 1 0 0\nd 0.5\nNs 98\nNi 1.45\nKe 2 1 0\nmap_Kd red.png\n\nnewmtl black\nKs 0 0 0\nNs 50\n\
+            b"newmtl red\nKd 1 0 0\nd 0.5\nNs 98\nNi 1.45\nKe 2 1 0\nmap_Kd -s 2 2 1 red tex.png\nmap_Bump -bm 0.5 red tex.png\n\
+newmtl black\nKs 0 0 0\nNs 50\nmap_Ks spec.png\n\
 newmtl white\nKd 1\nTr 0.25\nNs bad\n",
         );
+        let png = b"\x89PNG\r\n\x1a\n and the rest of an image";
+        write(dir.path(), "red tex.png", png);
         let obj = "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nusemtl red\nf 1 2 3\nusemtl black\nf 1 3 4\n\
 usemtl red\nf 2 3 4\nusemtl (null)\nf 1 2 4\n";
         let src = write(dir.path(), "mat.obj", obj.as_bytes());
         let (store, r) = import(&src, dir.path()).unwrap();
-        assert_eq!(r.warnings.len(), 1, "{:?}", r.warnings);
-        assert!(r.warnings[0].contains("m.mtl:15"), "{:?}", r.warnings);
+        assert_eq!(r.warnings.len(), 2, "{:?}", r.warnings);
+        assert!(r.warnings.iter().any(|w| w.contains("m.mtl:16")), "{:?}", r.warnings);
+        assert!(
+            r.warnings
+                .iter()
+                .any(|w| w.contains("'black'") && w.contains("map_Ks spec.png not kept")),
+            "{:?}",
+            r.warnings
+        );
         let s = Store::open(&store).unwrap();
         let mats = &s.scene().materials;
         assert_eq!(mats.len(), 3);
+        // Texture maps: one image and texture for the one file, kept byte for byte; options read.
+        assert_eq!((s.scene().images.len(), s.scene().textures.len()), (1, 1));
+        assert_eq!(s.scene().images[0].mime_type.as_deref(), Some("image/png"));
+        let blob = s.scene().images[0].blob.unwrap();
+        assert_eq!(s.data().unwrap().unwrap().read(blob).unwrap(), png);
+        let base = mats[0].base_color_texture.as_ref().unwrap();
+        assert_eq!((base.texture, base.transform.as_ref().unwrap().scale), (0, [2.0, 2.0]));
+        assert_eq!(
+            mats[0].normal_texture.as_ref().map(|t| (t.texture, t.scale)),
+            Some((0, 0.5))
+        );
         let red = &mats[0];
         assert_eq!(red.name.as_deref(), Some("red"));
         assert_eq!(red.base_color, [1.0, 0.0, 0.0, 0.5]);
