@@ -28,10 +28,10 @@ use gltf::json;
 use json::validation::{Checked::Valid, USize64};
 use json::Index;
 
-use super::{ExportReport, OutFile, Target};
+use super::{gather, ExportReport, OutFile, Target};
 use crate::error::{Error, IoContext, Result};
 use crate::scene::{self, AlphaMode, LightKind, Projection, Scene, Transform};
-use crate::store::{Attribute, Component, Generation, GeometryMeta, MeshEntry, MeshReader, Primitive, Store, UvOrigin};
+use crate::store::{Attribute, Component, Generation, GeometryMeta, MeshEntry, Primitive, Store, UvOrigin};
 use crate::util::Progress;
 
 /// Write `generation` of `store` to `out`: a GLB when `binary`, else `out` (`.gltf`) and `out` with the
@@ -332,14 +332,14 @@ impl<'a> Plan<'a> {
                 .value() as u32;
             match a.target {
                 None => {
-                    extra_json.0.insert(a.name.clone(), i);
+                    extra_json.0.insert(semantic(&a.name), i);
                 }
                 Some(t) => {
                     let t = t as usize;
                     if extra_json.1.len() <= t {
                         extra_json.1.resize(t + 1, BTreeMap::new());
                     }
-                    extra_json.1[t].insert(a.name.clone(), i);
+                    extra_json.1[t].insert(semantic(&a.name), i);
                 }
             }
         }
@@ -782,39 +782,36 @@ impl<'a> Plan<'a> {
     }
 }
 
+/// The glTF attribute name of an extra attribute: a glTF semantic, or an application-specific one (with
+/// its leading underscore), as it is; any other name (a PLY property's) as an application-specific one,
+/// `_` and the name in upper case (`quality` -> `_QUALITY`).
+fn semantic(name: &str) -> String {
+    let numbered = |prefix: &str| {
+        name.strip_prefix(prefix)
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|c| c.is_ascii_digit()))
+    };
+    let known = ["POSITION", "NORMAL", "TANGENT"].contains(&name)
+        || ["TEXCOORD_", "COLOR_", "JOINTS_", "WEIGHTS_"]
+            .iter()
+            .any(|p| numbered(p));
+    if known || name.starts_with('_') {
+        return name.to_string();
+    }
+    let body: String = name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_uppercase()
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    format!("_{body}")
+}
+
 /// Exact component-wise minimum and maximum of a VEC3 accessor.
 type Bounds = ([f32; 3], [f32; 3]);
-
-/// Stream extra attribute `k` of `from` as whole elements of `size` bytes: all of them, or with `sources`
-/// (strictly increasing) only those, in order. One chunk of the originals is decoded at a time.
-fn gather(
-    from: &MeshReader,
-    k: usize,
-    sources: Option<&[u32]>,
-    size: usize,
-    mut f: impl FnMut(&[u8]) -> Result<()>,
-) -> Result<()> {
-    let mut at = 0usize;
-    let mut buf = Vec::new();
-    from.for_each_attribute_chunk(k, |first, raw| {
-        let Some(s) = sources else { return f(raw) };
-        let end = first + (raw.len() / size) as u64;
-        buf.clear();
-        while let Some(&v) = s.get(at).filter(|&&v| (v as u64) < end) {
-            let i = (v as u64 - first) as usize * size;
-            buf.extend_from_slice(&raw[i..i + size]);
-            at += 1;
-        }
-        f(&buf)
-    })?;
-    if sources.is_some_and(|s| at != s.len()) {
-        return Err(Error::corrupt(
-            from.path(),
-            "a reduced mesh names vertices past the original's",
-        ));
-    }
-    Ok(())
-}
 
 /// Exact bounds of every morph target POSITION among `extras` (the glTF spec requires them), as the
 /// geometry `entry` keeps them; none for the other attributes.

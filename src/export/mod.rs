@@ -17,6 +17,7 @@ use serde::Serialize;
 
 use crate::error::{Error, IoContext, Result};
 use crate::ingest::Format;
+use crate::store::MeshReader;
 use crate::store::Store;
 use crate::util::{scratch, Progress};
 
@@ -139,6 +140,9 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
         )));
     }
     check_sidecar(out, opts.force)?;
+    if format == Format::Obj {
+        obj::check_images(store.scene(), out, opts.force)?;
+    }
     let generation = store.generation(opts.generation)?;
     let missing = store.missing_meshes(generation);
     if let Some((mesh, why)) = missing.first() {
@@ -171,6 +175,9 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
         Format::Obj => obj::export(&to)?,
         Format::Ply => ply::export(&to)?,
     };
+    if let Some(w) = unwritable(store, format, out)? {
+        report.warnings.push(w);
+    }
     progress.finish();
     report.generation = generation.id;
     report.bytes = report
@@ -179,6 +186,75 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
         .map(|f| std::fs::metadata(f).map(|m| m.len()).at(f))
         .sum::<Result<u64>>()?;
     Ok(report)
+}
+
+/// What the scene holds that `format` cannot (OBJ, PLY: skins, animations, morph targets, vertex
+/// attributes but colours, extras; PLY also textures), as one warning naming it all; none for glTF.
+fn unwritable(store: &Store, format: Format, out: &Path) -> Result<Option<String>> {
+    let name = match format {
+        Format::Obj => "OBJ",
+        Format::Ply => "PLY",
+        Format::Glb | Format::Gltf => return Ok(None),
+    };
+    let scene = store.scene();
+    let r = &scene.gltf;
+    let mut lost = Vec::new();
+    let count = |lost: &mut Vec<String>, n: usize, what: &str| {
+        if n > 0 {
+            lost.push(format!("{n} {what}"));
+        }
+    };
+    count(&mut lost, r.skins.len(), "skin(s)");
+    count(&mut lost, r.animations.len(), "animation(s)");
+    let mut attributes = std::collections::BTreeSet::new();
+    let mut targets = 0;
+    for e in &store.generation(Some(0))?.meshes {
+        if e.geometry.is_none() {
+            continue;
+        }
+        for a in &store.mesh_reader(e)?.meta().attributes {
+            match a.target {
+                Some(_) => targets += 1,
+                None if a.name == "COLOR_0" && a.components >= 3 => {}
+                None => {
+                    attributes.insert(a.name.clone());
+                }
+            }
+        }
+    }
+    count(&mut lost, targets, "morph target attribute(s)");
+    if !attributes.is_empty() {
+        let names: Vec<String> = attributes.into_iter().collect();
+        lost.push(format!("vertex attributes {}", names.join(", ")));
+    }
+    let extras = [&r.nodes, &r.meshes, &r.materials, &r.cameras, &r.lights]
+        .iter()
+        .flat_map(|l| l.iter())
+        .filter(|x| x.is_some())
+        .count();
+    count(&mut lost, extras, "object(s) with extras or extensions");
+    if format == Format::Ply {
+        count(&mut lost, scene.images.len(), "image(s)");
+    } else {
+        let unmapped = scene
+            .materials
+            .iter()
+            .filter(|m| m.metallic_roughness_texture.is_some() || m.occlusion_texture.is_some())
+            .count();
+        count(
+            &mut lost,
+            unmapped,
+            "material(s) with a metallic-roughness or occlusion texture (MTL has no slot)",
+        );
+    }
+    if lost.is_empty() {
+        return Ok(None);
+    }
+    Ok(Some(format!(
+        "{}: {name} cannot hold {}; not written (a .glb or .gltf keeps them)",
+        out.display(),
+        lost.join(", ")
+    )))
 }
 
 /// What an exporter writes, where to, and how it reports progress.
@@ -233,6 +309,87 @@ fn check_sidecar(out: &Path, force: bool) -> Result<()> {
         out.display()
     ))
     .with_hint(crate::error::Hint::Force))
+}
+
+/// Stream extra attribute `k` of `from` as whole elements of `size` bytes: all of them, or with `sources`
+/// (strictly increasing) only those, in order. One chunk of the originals is decoded at a time.
+pub(crate) fn gather(
+    from: &MeshReader,
+    k: usize,
+    sources: Option<&[u32]>,
+    size: usize,
+    mut f: impl FnMut(&[u8]) -> Result<()>,
+) -> Result<()> {
+    let mut at = 0usize;
+    let mut buf = Vec::new();
+    from.for_each_attribute_chunk(k, |first, raw| {
+        let Some(s) = sources else { return f(raw) };
+        let end = first + (raw.len() / size) as u64;
+        buf.clear();
+        while let Some(&v) = s.get(at).filter(|&&v| (v as u64) < end) {
+            let i = (v as u64 - first) as usize * size;
+            buf.extend_from_slice(&raw[i..i + size]);
+            at += 1;
+        }
+        f(&buf)
+    })?;
+    if sources.is_some_and(|s| at != s.len()) {
+        return Err(Error::corrupt(
+            from.path(),
+            "a reduced mesh names vertices past the original's",
+        ));
+    }
+    Ok(())
+}
+
+/// The COLOR_0 of the mesh whose geometry `r` holds, as linear RGB floats, one per vertex of `r` (none
+/// when the mesh has none): gathered from the originals (`mesh`'s import geometry) through `r`'s sources.
+/// Normalized integers convert as glTF says (c / 255, c / 65535); an alpha component is left out.
+pub(crate) fn colours(store: &Store, mesh: u32, r: &MeshReader) -> Result<Option<Vec<[f32; 3]>>> {
+    use crate::store::Component;
+    let origin = if r.meta().has_sources {
+        let originals = store.generation(Some(0))?;
+        match originals.meshes.get(mesh as usize).filter(|e| e.geometry.is_some()) {
+            Some(e) => Some(store.mesh_reader(e)?),
+            None => return Ok(None),
+        }
+    } else {
+        None
+    };
+    let from = origin.as_ref().unwrap_or(r);
+    let Some((k, a)) = from
+        .meta()
+        .attributes
+        .iter()
+        .enumerate()
+        .find(|(_, a)| a.name == "COLOR_0" && a.target.is_none() && a.components >= 3)
+    else {
+        return Ok(None);
+    };
+    let sources = if origin.is_some() { Some(r.sources()?) } else { None };
+    let (size, comp) = (a.elem_size(), a.component.size());
+    let value = |b: &[u8]| -> f32 {
+        match a.component {
+            Component::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+            Component::U8 => b[0] as f32 / 255.0,
+            Component::U16 => u16::from_le_bytes([b[0], b[1]]) as f32 / 65535.0,
+            Component::I8 => (b[0] as i8 as f32 / 127.0).max(-1.0),
+            Component::I16 => (i16::from_le_bytes([b[0], b[1]]) as f32 / 32767.0).max(-1.0),
+            Component::U32 => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f32,
+        }
+    };
+    let mut out = Vec::with_capacity(r.meta().vertex_count.min(1 << 28) as usize);
+    gather(from, k, sources.as_deref(), size, |bytes| {
+        for e in bytes.chunks_exact(size) {
+            out.push([
+                value(&e[..comp]),
+                value(&e[comp..2 * comp]),
+                value(&e[2 * comp..3 * comp]),
+            ]);
+        }
+        Ok(())
+    })?;
+    Ok(Some(out))
 }
 
 /// Refuse an export that the disk cannot hold: `needed` bytes (an estimate) against the space free

@@ -17,11 +17,19 @@
 //! `Ni` = index of refraction, `Tf` = transmission (Blender reads it so), `Ke` = emissive times emissive
 //! strength. A mesh without a material uses [`NO_MATERIAL`], written to the MTL when any mesh needs it.
 //!
-//! Everything is streamed chunk by chunk from the store; both files are written under temporary names and
+//! Textures: every image a material uses (base colour, normal, emissive) is written beside the OBJ, byte
+//! for byte, as `OUT_<n>.<ext>` (`OUT_<n>_<name>.<ext>` when the image has a name), and the MTL names it in
+//! `map_Kd`, `map_Bump -bm <scale>` (Blender reads it as a normal map) and `map_Ke`, with a
+//! `KHR_texture_transform` offset and scale as `-o` and `-s`. Such a file is replaced only when it does not
+//! exist or the MTL beside it is meshlight's and names it ([`check_images`]). Vertex colours (`COLOR_0`)
+//! are written as `v x y z r g b`.
+//!
+//! Everything is streamed chunk by chunk from the store; every file is written under a temporary name and
 //! renamed into place when complete.
 
 use std::collections::HashSet;
 use std::io::Write;
+use std::path::{Path, PathBuf};
 
 use glam::{Mat4, Vec3};
 
@@ -89,6 +97,132 @@ fn push_vec(buf: &mut Vec<u8>, key: &[u8], v: &[f32]) {
 /// material): meshlight's tracer's default, diffuse grey. The OBJ importer reads it back as no material.
 pub const NO_MATERIAL: &str = "meshlight_default";
 
+/// The images the scene's materials use and the file each is written to beside `out`.
+pub(crate) fn image_files(scene: &crate::scene::Scene, out: &Path) -> Vec<(u32, PathBuf)> {
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let mut used: Vec<u32> = scene
+        .materials
+        .iter()
+        .flat_map(|m| [&m.base_color_texture, &m.normal_texture, &m.emissive_texture])
+        .flatten()
+        .filter_map(|t| scene.textures.get(t.texture as usize)?.source)
+        .filter(|&i| scene.images.get(i as usize).is_some_and(|im| im.blob.is_some()))
+        .collect();
+    used.sort_unstable();
+    used.dedup();
+    used.into_iter()
+        .map(|i| {
+            let im = &scene.images[i as usize];
+            let ext = match im.mime_type.as_deref() {
+                Some("image/jpeg") => "jpg",
+                Some("image/webp") => "webp",
+                Some("image/ktx2") => "ktx2",
+                Some("image/vnd-ms.dds") => "dds",
+                _ => "png",
+            };
+            let name: String = im
+                .name
+                .as_deref()
+                .unwrap_or("")
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || "-_".contains(c) {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
+                .take(40)
+                .collect();
+            let file = if name.is_empty() {
+                format!("{stem}_{i}.{ext}")
+            } else {
+                format!("{stem}_{i}_{name}.{ext}")
+            };
+            (i, out.with_file_name(file))
+        })
+        .collect()
+}
+
+/// Refuse to replace an image file beside `out` that an earlier export of meshlight did not write: one
+/// may be replaced when it does not exist, or when the MTL beside `out` starts with our header and names
+/// it in a statement.
+pub(crate) fn check_images(scene: &crate::scene::Scene, out: &Path, force: bool) -> Result<()> {
+    if force {
+        return Ok(());
+    }
+    let mtl = std::fs::read(out.with_extension("mtl")).unwrap_or_default();
+    let ours = mtl.starts_with(HEADER.as_bytes());
+    for (_, f) in image_files(scene, out) {
+        if std::fs::symlink_metadata(&f).is_err() {
+            continue;
+        }
+        let name = f
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let named = mtl
+            .split(|&c| c == b'\n')
+            .any(|l| l.starts_with(b"map_") && l.ends_with(name.as_bytes()));
+        if !(ours && named) {
+            return Err(Error::usage(format!(
+                "{}: exists and was not written by an export of meshlight to {}; writing {} would replace it \
+                 (move it away or choose another output name)",
+                f.display(),
+                out.display(),
+                out.display()
+            ))
+            .with_hint(crate::error::Hint::Force));
+        }
+    }
+    Ok(())
+}
+
+/// The `map_*` lines of material `m`, naming the image files in `files` (image -> file name).
+fn map_lines(scene: &crate::scene::Scene, m: &Material, files: &std::collections::HashMap<u32, String>) -> Vec<u8> {
+    let mut b = Vec::new();
+    let slots = [
+        ("map_Kd", &m.base_color_texture, false),
+        ("map_Bump", &m.normal_texture, true),
+        ("map_Ke", &m.emissive_texture, false),
+    ];
+    for (key, t, bump) in slots {
+        let Some(t) = t else { continue };
+        let Some(file) = scene
+            .textures
+            .get(t.texture as usize)
+            .and_then(|x| x.source)
+            .and_then(|i| files.get(&i))
+        else {
+            continue;
+        };
+        b.extend_from_slice(key.as_bytes());
+        if bump {
+            push_vec(&mut b, b" -bm", &[t.scale]);
+            b.pop();
+        }
+        if let Some(x) = &t.transform {
+            push_vec(&mut b, b" -o", &x.offset);
+            b.pop();
+            push_vec(&mut b, b" -s", &x.scale);
+            b.pop();
+        }
+        b.push(b' ');
+        b.extend_from_slice(file.as_bytes());
+        b.push(b'\n');
+        // A cut-out or blended material's alpha is the base colour image's (Blender reads it from map_d).
+        if key == "map_Kd" && m.alpha_mode != crate::scene::AlphaMode::Opaque {
+            b.extend_from_slice(b"map_d ");
+            b.extend_from_slice(file.as_bytes());
+            b.push(b'\n');
+        }
+    }
+    b
+}
+
 fn mtl_text(name: &str, m: &Material) -> Vec<u8> {
     let mut b = Vec::new();
     b.extend_from_slice(format!("newmtl {name}\n").as_bytes());
@@ -114,7 +248,7 @@ fn mtl_text(name: &str, m: &Material) -> Vec<u8> {
         let ke: Vec<f32> = m.emissive.iter().map(|&e| e * m.emissive_strength).collect();
         push_vec(&mut b, b"Ke", &ke);
     }
-    b.extend_from_slice(b"illum 2\n\n");
+    b.extend_from_slice(b"illum 2\n");
     b
 }
 
@@ -161,6 +295,25 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
     mat_names.0.insert(NO_MATERIAL.into());
     let mut mtl = OutFile::create(&mtl_path)?;
     mtl.writer().write_all(format!("{HEADER}\n").as_bytes()).at(&mtl_path)?;
+    // The images the materials use, beside the OBJ.
+    let scene = store.scene();
+    let data = store.data()?;
+    let mut files = std::collections::HashMap::new();
+    let mut images = Vec::new();
+    for (i, path) in image_files(scene, out) {
+        let (Some(d), Some(blob)) = (&data, scene.images[i as usize].blob) else {
+            continue;
+        };
+        let mut f = OutFile::create(&path)?;
+        d.for_each_chunk(blob, |_, c| f.writer().write_all(c).at(&path))?;
+        images.push(f);
+        files.insert(
+            i,
+            path.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+        );
+    }
     let mut names: Vec<String> = Vec::new();
     for (i, m) in store.scene().materials.iter().enumerate() {
         let n = mat_names.unique(
@@ -170,6 +323,8 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
                 .unwrap_or(&format!("material_{i}")),
         );
         mtl.writer().write_all(&mtl_text(&n, m)).at(&mtl_path)?;
+        mtl.writer().write_all(&map_lines(scene, m, &files)).at(&mtl_path)?;
+        mtl.writer().write_all(b"\n").at(&mtl_path)?;
         names.push(n);
     }
     if items
@@ -184,6 +339,7 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
             ..Material::default()
         };
         mtl.writer().write_all(&mtl_text(NO_MATERIAL, &grey)).at(&mtl_path)?;
+        mtl.writer().write_all(b"\n").at(&mtl_path)?;
     }
 
     let mut obj = OutFile::resumable(out, to.resume, items.len() as u64)?;
@@ -227,15 +383,19 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
         let w = obj.writer();
         w.write_all(format!("o {name}\n").as_bytes()).at(out)?;
         let identity = it.world == Mat4::IDENTITY;
-        r.for_each_position_chunk(|_, ps| {
+        let colours = super::colours(store, it.mesh, &r)?;
+        r.for_each_position_chunk(|first, ps| {
             buf.clear();
-            for p in ps {
+            for (k, p) in ps.iter().enumerate() {
                 let p = if identity {
                     *p
                 } else {
                     it.world.transform_point3(Vec3::from_array(*p)).to_array()
                 };
-                push_vec(&mut buf, b"v", &p);
+                match colours.as_ref().and_then(|c| c.get(first as usize + k)) {
+                    Some(c) => push_vec(&mut buf, b"v", &[p[0], p[1], p[2], c[0], c[1], c[2]]),
+                    None => push_vec(&mut buf, b"v", &p),
+                }
             }
             obj.writer().write_all(&buf).at(out)
         })?;
@@ -304,8 +464,11 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
         progress.inc(it.progress_bytes);
         obj.done(k as u64 + 1, serde_json::json!(state))?;
     }
+    // The images first: the MTL that names them goes into place after them.
+    let images = images.into_iter().map(OutFile::commit).collect::<Result<Vec<_>>>()?;
     report.files.push(obj.commit()?);
     report.files.push(mtl.commit()?);
+    report.files.extend(images);
     report.meshes = meshes.len() as u64;
     report.instances = items.len() as u64;
     Ok(report)

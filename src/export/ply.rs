@@ -107,7 +107,21 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
         ));
     }
 
-    let stride = 12 + if normals { 12 } else { 0 } + if uvs { 8 } else { 0 };
+    // Vertex colours (COLOR_0 of the originals), as PLY's uchar red green blue; white where an instance's
+    // mesh has none.
+    let g0 = store.generation(Some(0))?;
+    let coloured = items.iter().any(|i| {
+        g0.meshes
+            .get(i.mesh as usize)
+            .and_then(|e| store.mesh_reader(e).ok())
+            .is_some_and(|r| {
+                r.meta()
+                    .attributes
+                    .iter()
+                    .any(|a| a.name == "COLOR_0" && a.components >= 3)
+            })
+    });
+    let stride = 12 + if normals { 12 } else { 0 } + if uvs { 8 } else { 0 } + if coloured { 3 } else { 0 };
     super::check_disk(out, vertices * stride + triangles * 13)?;
     // Steps: the vertices of each instance, then the faces of each.
     let n = items.len() as u64;
@@ -124,6 +138,9 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
     if uvs {
         header.push_str("property float s\nproperty float t\n");
     }
+    if coloured {
+        header.push_str("property uchar red\nproperty uchar green\nproperty uchar blue\n");
+    }
     header.push_str(&format!("element face {triangles}\n"));
     header.push_str("property list uchar uint vertex_indices\nend_header\n");
     if start == 0 {
@@ -133,7 +150,13 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
     let mut buf: Vec<u8> = Vec::new();
     for (k, it) in (0u64..).zip(&items) {
         if k >= start {
-            write_vertices(it, normals, uvs, &mut buf, &mut f, out)?;
+            let colours = if coloured {
+                let r = MeshReader::open(&it.path)?;
+                Some(super::colours(store, it.mesh, &r)?.unwrap_or_default())
+            } else {
+                None
+            };
+            write_vertices(it, normals, uvs, colours.as_deref(), &mut buf, &mut f, out)?;
             f.done(k + 1, serde_json::Value::Null)?;
         }
         progress.inc(it.progress_bytes / 2);
@@ -172,12 +195,13 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
     Ok(report)
 }
 
-/// Write one instance's vertices: positions, then (per vertex) normals and texture coordinates (PLY's
-/// bottom-left convention), read chunk by chunk in step from the geometry file's streams.
+/// Write one instance's vertices: positions, then (per vertex) normals, texture coordinates (PLY's
+/// bottom-left convention) and colours, read chunk by chunk in step from the geometry file's streams.
 fn write_vertices(
     it: &Instance,
     normals: bool,
     uvs: bool,
+    colours: Option<&[[f32; 3]]>,
     buf: &mut Vec<u8>,
     f: &mut OutFile,
     out: &Path,
@@ -186,7 +210,7 @@ fn write_vertices(
     let identity = it.world == Mat4::IDENTITY;
     let nm = normal_matrix(&it.world);
     let mut seen = 0u64;
-    r.for_each_vertex_chunk(UvOrigin::BottomLeft, |_, ps, ns, ts| {
+    r.for_each_vertex_chunk(UvOrigin::BottomLeft, |first, ps, ns, ts| {
         buf.clear();
         for (v, p) in ps.iter().enumerate() {
             let p = if identity {
@@ -204,6 +228,10 @@ fn write_vertices(
             }
             if uvs {
                 ts[v].iter().for_each(|x| buf.extend_from_slice(&x.to_le_bytes()));
+            }
+            if let Some(c) = colours {
+                let c = c.get(first as usize + v).copied().unwrap_or([1.0; 3]);
+                buf.extend(c.map(|x| (x.clamp(0.0, 1.0) * 255.0).round() as u8));
             }
         }
         seen += ps.len() as u64;

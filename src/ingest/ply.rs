@@ -5,8 +5,12 @@
 //! One PLY file is one mesh, named after the file stem. From the `vertex` element it reads `x y z` (any
 //! scalar type, converted to `f32`), the normal `nx ny nz` and texture coordinates under any of the
 //! usual names (`u v`, `s t`, `texture_u texture_v`, `texture_s texture_t`); from the `face` element the
-//! list `vertex_indices` (or `vertex_index`), fan-triangulated. Every other property and element is
-//! skipped, lists included. Triangle strips (`tristrips`) are refused with a message saying so.
+//! list `vertex_indices` (or `vertex_index`), fan-triangulated. Vertex colours (`red green blue [alpha]`,
+//! `r g b [a]` or `diffuse_red ...`, of one type: uchar or ushort, normalized, or float) are kept as the
+//! `COLOR_0` attribute, and every other scalar vertex property as an attribute of its own name (int,
+//! uint and double ones as float, which glTF's attributes allow), so scans keep their confidence, intensity
+//! or labels. Other elements and list properties are skipped. Triangle strips (`tristrips`) are refused
+//! with a message saying so.
 //!
 //! Binary files are memory-mapped and streamed in pieces of [`CHUNK_ELEMENTS`] records; the pages of each
 //! processed region are dropped from the resident set, so memory stays bounded on files of any size.
@@ -22,7 +26,7 @@ use memmap2::Mmap;
 
 use super::Sink;
 use crate::error::{Error, IoContext, Result};
-use crate::store::{MeshWriter, CHUNK_ELEMENTS};
+use crate::store::{Attribute, Component, MeshWriter, CHUNK_ELEMENTS};
 
 /// Longest header line (and ASCII data line) accepted; longer ones mean the file is not a PLY file.
 const MAX_LINE: u64 = 16 << 20;
@@ -320,6 +324,8 @@ enum Slot {
     Pos(usize),
     Normal(usize),
     Uv(usize),
+    /// Component `j` of the extra attributes, flattened ([`Plan::extras`]).
+    Extra(usize),
 }
 
 /// What the importer takes from the header: the roles of the properties.
@@ -329,8 +335,27 @@ struct Plan {
     slots: Vec<Slot>,
     has_normals: bool,
     has_uvs: bool,
+    /// Extra attributes, their components flattened in order into [`Slot::Extra`] numbers.
+    extras: Vec<Attribute>,
     /// Face element and the index of its vertex-index list.
     face: Option<(usize, usize)>,
+}
+
+impl Plan {
+    fn extra_components(&self) -> usize {
+        self.extras.iter().map(|a| a.components as usize).sum()
+    }
+}
+
+/// The store component a PLY scalar property is kept as (int, uint and double as float).
+fn component(s: Scalar) -> Component {
+    match s {
+        Scalar::I8 => Component::I8,
+        Scalar::U8 => Component::U8,
+        Scalar::I16 => Component::I16,
+        Scalar::U16 => Component::U16,
+        Scalar::I32 | Scalar::U32 | Scalar::F32 | Scalar::F64 => Component::F32,
+    }
 }
 
 fn plan(path: &Path, h: &Header, sink: &mut Sink) -> Result<Option<Plan>> {
@@ -421,6 +446,59 @@ fn plan(path: &Path, h: &Header, sink: &mut Sink) -> Result<Option<Plan>> {
             assign(n, Slot::Uv(k))?;
         }
     }
+    // Vertex colours: three (or four) properties of one type under one of the usual sets of names.
+    let mut extras: Vec<Attribute> = Vec::new();
+    let mut next = 0usize;
+    let colour_names: [[&str; 4]; 3] = [
+        ["red", "green", "blue", "alpha"],
+        ["r", "g", "b", "a"],
+        ["diffuse_red", "diffuse_green", "diffuse_blue", "diffuse_alpha"],
+    ];
+    for names in colour_names {
+        let found: Vec<Option<usize>> = names.iter().map(|n| v.prop(&[n])).collect();
+        let [Some(r), Some(g), Some(b), a] = [found[0], found[1], found[2], found[3]] else {
+            continue;
+        };
+        let scalar = |p: usize| match v.props[p].kind {
+            Kind::Scalar(t) => Some(t),
+            Kind::List { .. } => None,
+        };
+        let t = scalar(r);
+        let same = [g, b].iter().all(|&p| scalar(p) == t) && slots[r] == Slot::Skip;
+        let Some(t) = t.filter(|t| same && matches!(t, Scalar::U8 | Scalar::U16 | Scalar::F32)) else {
+            continue;
+        };
+        let mut props = vec![r, g, b];
+        props.extend(a.filter(|&a| scalar(a) == Some(t)));
+        for (c, &p) in props.iter().enumerate() {
+            slots[p] = Slot::Extra(next + c);
+        }
+        next += props.len();
+        extras.push(Attribute {
+            name: "COLOR_0".into(),
+            target: None,
+            component: component(t),
+            components: props.len() as u8,
+            normalized: t != Scalar::F32,
+        });
+        break;
+    }
+    for (p, prop) in v.props.iter().enumerate() {
+        if let (Kind::Scalar(t), Slot::Skip) = (prop.kind, slots[p]) {
+            if extras.iter().any(|a| a.name == prop.name) {
+                continue;
+            }
+            slots[p] = Slot::Extra(next);
+            next += 1;
+            extras.push(Attribute {
+                name: prop.name.clone(),
+                target: None,
+                component: component(t),
+                components: 1,
+                normalized: false,
+            });
+        }
+    }
     let face = match face {
         None => {
             sink.skip_points(v.count);
@@ -459,6 +537,7 @@ fn plan(path: &Path, h: &Header, sink: &mut Sink) -> Result<Option<Plan>> {
         slots,
         has_normals,
         has_uvs,
+        extras,
         face: Some(face),
     }))
 }
@@ -481,6 +560,10 @@ pub fn import(path: &Path, sink: &mut Sink) -> Result<()> {
         .unwrap_or_else(|| "mesh".to_string());
     let (idx, mut w) = sink.begin_mesh(&name)?;
     w.set_uv_origin(crate::store::UvOrigin::BottomLeft);
+    for a in &plan.extras {
+        // A fresh writer numbers them in this order: attribute k is `plan.extras[k]`.
+        w.add_attribute(a.clone())?;
+    }
     let faces_first = plan.face.is_some_and(|(f, _)| f < plan.vertex);
     let outcome = match header.encoding {
         Encoding::Ascii => {
@@ -782,28 +865,61 @@ struct VertexBuf {
     uv: Vec<[f32; 2]>,
     has_normals: bool,
     has_uvs: bool,
+    /// Per extra attribute: its component type, its first flattened component, its count, and the raw
+    /// elements of this piece.
+    extras: Vec<(Component, usize, usize, Vec<u8>)>,
 }
 
 impl VertexBuf {
     fn new(plan: &Plan, count: u64) -> VertexBuf {
         let cap = (count.min(CHUNK_ELEMENTS as u64)) as usize;
+        let mut first = 0;
+        let extras = plan
+            .extras
+            .iter()
+            .map(|a| {
+                let f = first;
+                first += a.components as usize;
+                (
+                    a.component,
+                    f,
+                    a.components as usize,
+                    Vec::with_capacity(cap * a.elem_size()),
+                )
+            })
+            .collect();
         VertexBuf {
             pos: Vec::with_capacity(cap),
             nrm: Vec::with_capacity(if plan.has_normals { cap } else { 0 }),
             uv: Vec::with_capacity(if plan.has_uvs { cap } else { 0 }),
             has_normals: plan.has_normals,
             has_uvs: plan.has_uvs,
+            extras,
         }
     }
 
+    /// Append one vertex; `ev` holds the values of the extra attributes' components, flattened.
     #[inline(always)]
-    fn push(&mut self, p: [f32; 3], n: [f32; 3], t: [f32; 2]) {
+    fn push(&mut self, p: [f32; 3], n: [f32; 3], t: [f32; 2], ev: &[f32]) {
         self.pos.push(p);
         if self.has_normals {
             self.nrm.push(n);
         }
         if self.has_uvs {
             self.uv.push(t);
+        }
+        for (c, first, count, out) in &mut self.extras {
+            // Integer properties were read as their exact values.
+            for &x in &ev[*first..*first + *count] {
+                match c {
+                    Component::I8 => out.push(x as i8 as u8),
+                    Component::U8 => out.push(x as u8),
+                    Component::I16 => out.extend_from_slice(&(x as i16).to_le_bytes()),
+                    Component::U16 => out.extend_from_slice(&(x as u16).to_le_bytes()),
+                    Component::U32 => out.extend_from_slice(&(x as u32).to_le_bytes()),
+                    Component::F32 => out.extend_from_slice(&x.to_le_bytes()),
+                }
+            }
         }
     }
 
@@ -815,6 +931,10 @@ impl VertexBuf {
         }
         if self.has_uvs {
             w.push_uvs(&self.uv)?;
+        }
+        for (k, (.., out)) in self.extras.iter_mut().enumerate() {
+            w.push_attribute(k, out)?;
+            out.clear();
         }
         self.pos.clear();
         self.nrm.clear();
@@ -963,6 +1083,7 @@ impl<'a> Binary<'a> {
     ) -> Result<usize> {
         let be = self.be;
         let mut buf = VertexBuf::new(plan, e.count);
+        let mut ev = vec![0f32; plan.extra_components()];
         // Byte offset within the record and type of each wanted value; fixed-size records take the fast path.
         let mut fields: Vec<(usize, Scalar, Slot)> = Vec::new();
         let fixed = e.fixed_size();
@@ -994,10 +1115,11 @@ impl<'a> Binary<'a> {
                             Slot::Pos(k) => v[0][k] = x,
                             Slot::Normal(k) => v[1][k] = x,
                             Slot::Uv(k) => v[2][k] = x,
+                            Slot::Extra(j) => ev[j] = x,
                             Slot::Skip => {}
                         }
                     }
-                    buf.push(v[0], v[1], [v[2][0], v[2][1]]);
+                    buf.push(v[0], v[1], [v[2][0], v[2][1]], &ev);
                 }
                 buf.flush(w, dg)?;
                 self.done_region(sink, pos, end);
@@ -1042,11 +1164,12 @@ impl<'a> Binary<'a> {
                         Slot::Pos(k) => v[0][k] = x,
                         Slot::Normal(k) => v[1][k] = x,
                         Slot::Uv(k) => v[2][k] = x,
+                        Slot::Extra(j) => ev[j] = x,
                         Slot::Skip => {}
                     }
                 }
             }
-            buf.push(v[0], v[1], [v[2][0], v[2][1]]);
+            buf.push(v[0], v[1], [v[2][0], v[2][1]], &ev);
             if buf.pos.len() == CHUNK_ELEMENTS {
                 buf.flush(w, dg)?;
                 self.done_region(sink, start, pos);
@@ -1222,6 +1345,7 @@ fn read_ascii<R: BufRead>(
         let is_vertex = ei == plan.vertex;
         let face_list = plan.face.filter(|f| f.0 == ei).map(|f| f.1);
         let mut vb = is_vertex.then(|| VertexBuf::new(plan, e.count));
+        let mut ev = vec![0f32; plan.extra_components()];
         let mut fb = face_list.map(|_| FaceBuf::new(e.count));
         for r in 0..e.count {
             let mut v = [[0f32; 3]; 3];
@@ -1242,6 +1366,7 @@ fn read_ascii<R: BufRead>(
                                     Slot::Pos(k) => v[0][k] = x,
                                     Slot::Normal(k) => v[1][k] = x,
                                     Slot::Uv(k) => v[2][k] = x,
+                                    Slot::Extra(j) => ev[j] = x,
                                     Slot::Skip => {}
                                 }
                             }
@@ -1286,7 +1411,7 @@ fn read_ascii<R: BufRead>(
                 }
             }
             if let Some(vb) = vb.as_mut() {
-                vb.push(v[0], v[1], [v[2][0], v[2][1]]);
+                vb.push(v[0], v[1], [v[2][0], v[2][1]], &ev);
                 if vb.pos.len() == CHUNK_ELEMENTS {
                     vb.flush(w, dg)?;
                     sink.progress(t.bytes);
@@ -1486,6 +1611,66 @@ end_header\n"
         let m = read_store(&store);
         assert_eq!(m[0].0, "quad");
         check_basic(&m, &r);
+    }
+
+    use crate::store::Component;
+
+    /// The extra attributes of the one mesh of `store`: name, component, components, raw bytes.
+    fn extras(store: &Path) -> Vec<(String, Component, u8, Vec<u8>)> {
+        let s = crate::store::Store::open(store).unwrap();
+        let r = s.mesh_reader(&s.generation(Some(0)).unwrap().meshes[0]).unwrap();
+        let attrs = r.meta().attributes.clone();
+        attrs
+            .iter()
+            .enumerate()
+            .map(|(k, a)| {
+                let mut raw = Vec::new();
+                r.for_each_attribute_chunk(k, |_, c| {
+                    raw.extend_from_slice(c);
+                    Ok(())
+                })
+                .unwrap();
+                (a.name.clone(), a.component, a.components, raw)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn vertex_colours_and_custom_properties_are_kept_in_every_encoding() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+property uchar red\nproperty uchar green\nproperty uchar blue\nproperty float quality\nproperty int label\n\
+element face 1\nproperty list uchar int vertex_indices\nend_header\n\
+0 0 0 255 0 10 0.5 -3\n1 0 0 0 255 20 0.25 7\n0 1 0 1 2 3 1 100000\n3 0 1 2\n";
+        let src = write(dir.path(), "c.ply", text.as_bytes());
+        let (store, r) = import(&src, dir.path()).unwrap();
+        assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+        let f = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let want = vec![
+            (
+                "COLOR_0".to_string(),
+                Component::U8,
+                3,
+                vec![255, 0, 10, 0, 255, 20, 1, 2, 3],
+            ),
+            ("quality".to_string(), Component::F32, 1, f(&[0.5, 0.25, 1.0])),
+            ("label".to_string(), Component::F32, 1, f(&[-3.0, 7.0, 100000.0])),
+        ];
+        assert_eq!(extras(&store), want);
+        // The lone `red` of the sample files, in ASCII and in both binary byte orders, through both the
+        // fixed-record and the variable-record paths.
+        let red = vec![("red".to_string(), Component::U8, 1, vec![255, 255, 255, 0, 0])];
+        let src = write(dir.path(), "quad.ply", ASCII.as_bytes());
+        assert_eq!(extras(&import(&src, &dir.path().join("a")).unwrap().0), red);
+        // The binary sample's reds are all 255.
+        let red = vec![("red".to_string(), Component::U8, 1, vec![255; 5])];
+        for be in [false, true] {
+            let src = write(dir.path(), &format!("b{be}.ply"), &binary(be, false));
+            assert_eq!(
+                extras(&import(&src, &dir.path().join(format!("s{be}"))).unwrap().0),
+                red
+            );
+        }
     }
 
     #[test]

@@ -500,6 +500,11 @@ fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
     checkpoint("import");
     // Opening for write removes what an interrupted task left that the manifest does not list.
     let store = Store::open_for_write(&store_dir)?;
+    // The textures an OBJ output writes beside it are known now: a file of the user's where one goes is
+    // refused before the long stages, not at the export.
+    if crate::ingest::Format::of(&opts.out).is_ok_and(|f| f == crate::ingest::Format::Obj) {
+        crate::export::obj::check_images(store.scene(), &opts.out, false)?;
+    }
     let ctx = Ctx {
         opts,
         plan,

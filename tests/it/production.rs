@@ -771,3 +771,66 @@ fn a_production_scene_comes_out_of_a_reduction_with_everything_it_carries() {
     assert_eq!(s.scene().images.len(), 3);
     assert!(s.scene().materials[0].base_color_texture.is_some());
 }
+
+/// Issue 13, item 1 for OBJ: textures come out beside the OBJ byte for byte, named by `map_Kd`,
+/// `map_Bump -bm` and `map_d` (a cut-out), and read back; vertex colours as `v x y z r g b`. A file of the
+/// user's where an image would go is not replaced.
+#[test]
+fn obj_export_writes_the_textures_and_vertex_colours_and_reads_them_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("production.glb");
+    let glb = meshlight::generate::production::production_glb(1).unwrap();
+    std::fs::write(&src, &glb).unwrap();
+    let store = dir.path().join("store");
+    run_ok!("import", &src, &store);
+    let out = dir.path().join("out.obj");
+    run_ok!("export", &store, &out);
+    let (doc, bin) = read_glb(&src);
+    for (i, name) in ["checker", "bumps", "leaf"].iter().enumerate() {
+        let file = dir.path().join(format!("out_{i}_{name}.png"));
+        assert_eq!(
+            std::fs::read(&file).unwrap(),
+            view_bytes(&doc, &bin, &doc["images"][i]["bufferView"]),
+            "{name}"
+        );
+    }
+    let mtl = std::fs::read_to_string(dir.path().join("out.mtl")).unwrap();
+    for line in [
+        "map_Kd -o 0.0 0.0 -s 1.0 1.0 out_0_checker.png",
+        "map_Bump -bm 0.7 out_1_bumps.png",
+        "map_d out_2_leaf.png",
+    ] {
+        assert!(mtl.contains(line), "{line}\n{mtl}");
+    }
+    let obj = std::fs::read_to_string(&out).unwrap();
+    let coloured = obj
+        .lines()
+        .filter(|l| l.starts_with("v ") && l.split(' ').count() == 7)
+        .count();
+    assert!(coloured > 1000, "{coloured} coloured vertices");
+    let back = dir.path().join("back");
+    run_ok!("import", &out, &back);
+    let s = meshlight::store::Store::open(&back).unwrap();
+    assert_eq!((s.scene().images.len(), s.scene().textures.len()), (3, 3));
+    let floor = s
+        .scene()
+        .materials
+        .iter()
+        .find(|m| m.name.as_deref() == Some("floor"))
+        .unwrap();
+    assert_eq!(floor.normal_texture.as_ref().map(|t| t.scale), Some(0.7));
+    // A file that is not meshlight's where an image goes: refused, and left as it was.
+    let other = dir.path().join("other");
+    std::fs::create_dir(&other).unwrap();
+    std::fs::write(other.join("out_1_bumps.png"), b"mine").unwrap();
+    let o = meshlight()
+        .arg("export")
+        .arg(&store)
+        .arg(other.join("out.obj"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("out_1_bumps.png"));
+    assert_eq!(std::fs::read(other.join("out_1_bumps.png")).unwrap(), b"mine");
+    assert!(!other.join("out.obj").exists());
+}
