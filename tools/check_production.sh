@@ -13,7 +13,13 @@
 #      worst vertex distance to the source against the 14-bit quantization step;
 #   3. an OBJ export with roughness 0.5, metallic 0.3, transmission 0.8 and a mesh without material, read
 #      by Blender's OBJ importer;
-#   4. a PLY export with --up y and --up z, read by Blender's PLY importer (extent per axis).
+#   4. a PLY export with --up y and --up z, read by Blender's PLY importer (extent per axis);
+#   5. the production scene (`meshlight-gen production`: textures, normal map, vertex colours, a second UV
+#      set, morph target, skin, animation, alpha-masked foliage, extras) through `meshlight run`: the
+#      Khronos validator on source and output, Blender's import of each (images, textured materials,
+#      colour attributes, armature, actions), and Cycles renders of the source, the reduction and
+#      gltfpack's reduction at the same vertex fraction, compared with NVlabs' FLIP (pip flip-evaluator)
+#      against the source, with the noise floor (two renders of the source with different seeds).
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -147,6 +153,56 @@ for up in "yz":
     bb = [o.matrix_world @ mathutils.Vector(c) for c in o.bound_box]
     e = [round(max(v[k] for v in bb) - min(v[k] for v in bb), 2) for k in range(3)]
     print(f"--up {up}: extent x {e[0]}, y {e[1]}, z {e[2]} ({'standing' if e[2] < e[1] else 'on its side'})")
+EOF
+echo
+echo "## 5. the production scene through meshlight run, Blender and Cycles, against gltfpack"
+gen="$root/target/release/meshlight-gen"
+"$gen" production "$work/prod.glb" --detail 2 --force >/dev/null
+rm -rf "$work/prod.job"
+"$ml" --json run "$work/prod.glb" "$work/prod-ml.glb" --job "$work/prod.job" --reduction 0.7 \
+    --iterations 32 --width 320 --height 240 -q 2>/dev/null >"$work/prod.json"
+keep=$(python3 -c "import json,sys; r=json.load(open(sys.argv[1])); print(r['vertices_after']/r['vertices_before'])" "$work/prod.json")
+"$bin/gltfpack" -i "$work/prod.glb" -o "$work/prod-gp.glb" -si "$keep" -noq >/dev/null
+MESHLIGHT_NODE_CACHE="$node_cache" "$here/validate-gltf.sh" "$work/prod.glb" "$work/prod-ml.glb" | grep -v "^  [ih]"
+if ! PYTHONPATH="$py_cache" python3 -c "import flip_evaluator" 2>/dev/null; then
+    python3 -m pip install --quiet --target "$py_cache" flip-evaluator numpy
+fi
+py "$work" <<'EOF'
+import sys, bpy
+work = sys.argv[1]
+for name in ["prod", "prod-ml", "prod-gp"]:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_scene.gltf(filepath=f"{work}/{name}.glb")
+    meshes = [o for o in bpy.data.objects if o.type == "MESH"]
+    verts = sum(len(o.data.vertices) for o in meshes)
+    textured = [m.name for m in bpy.data.materials if m.node_tree and any(n.type == "TEX_IMAGE" and n.image for n in m.node_tree.nodes)]
+    colours = [o.name for o in meshes if len(o.data.color_attributes) > 0]
+    uv2 = [o.name for o in meshes if len(o.data.uv_layers) > 1]
+    keys = [o.name for o in meshes if o.data.shape_keys]
+    arm = [o.name for o in bpy.data.objects if o.type == "ARMATURE"]
+    print(f"{name}: {verts} vertices; {len(bpy.data.images)} images {sorted(tuple(i.size) for i in bpy.data.images)}; "
+          f"textured {sorted(textured)}; colours {colours}; 2nd UV {uv2}; shape keys {keys}; armatures {arm}; "
+          f"{len(bpy.data.actions)} action(s)")
+    scene = bpy.context.scene
+    scene.camera = [o for o in bpy.data.objects if o.type == "CAMERA"][0]
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 64
+    scene.cycles.use_denoising = False
+    scene.render.resolution_x, scene.render.resolution_y = 320, 240
+    scene.render.image_settings.file_format = "PNG"
+    for seed in ([1, 2] if name == "prod" else [1]):
+        scene.cycles.seed = seed
+        scene.render.filepath = f"{work}/{name}-{seed}.png"
+        bpy.ops.render.render(write_still=True)
+EOF
+PYTHONPATH="$py_cache" python3 - "$work" <<'EOF'
+import sys, flip_evaluator as fl
+work = sys.argv[1]
+ref = f"{work}/prod-1.png"
+for name, what in [("prod-2", "noise floor (the source, another seed)"), ("prod-ml-1", "meshlight"), ("prod-gp-1", "gltfpack -si")]:
+    _, mean, _ = fl.evaluate(ref, f"{work}/{name}.png", "LDR")
+    print(f"mean FLIP against the source: {mean:.4f}  {what}")
 EOF
 echo
 echo "work files in $work"

@@ -6,11 +6,12 @@
 //! - a statue (a seeded blob) with vertex colours (`COLOR_0`), a second UV set (`TEXCOORD_1`), tangents,
 //!   a morph target, and a material with `KHR_materials_clearcoat` (an extension meshlight does not read);
 //! - an alpha-masked foliage card (a leaf-shaped cutout, `alphaMode` MASK) out of the camera's view,
-//!   between the light and the floor, so that only its shadow shows;
+//!   between the light (behind the camera) and the floor, so that only its shadow shows;
 //! - a flat-shaded hard-surface box (a normal per face, every vertex split);
 //! - a skinned cylinder (`JOINTS_0`/`WEIGHTS_0`, two joints, inverse bind matrices) with an animation;
 //! - `extras` on the asset, scene, nodes, meshes and materials, and a custom `_ID` attribute;
-//! - a camera, and a point light of 200 cd (about a 2.5 kW bulb's output: the scale a Blender export gives).
+//! - a camera, and a point light of 54,351 cd: Blender's default point light (1000 W; its glTF exporter and
+//!   importer convert W = cd 4 pi / 683), so that Blender and Cycles show the scene as meshlight does.
 //!
 //! The images are PNGs encoded here, so their bytes are known exactly. The output is deterministic.
 
@@ -299,7 +300,7 @@ pub fn production_glb(detail: u32) -> Result<Vec<u8>> {
 
     // Foliage: a card, alpha-masked; double-sided.
     let card = Shape::Plane {
-        size: [2.0, 2.0],
+        size: [1.2, 1.2],
         subdivisions: 4 * d,
     }
     .to_mesh_data(&[(0, Some(2))])?;
@@ -320,12 +321,17 @@ pub fn production_glb(detail: u32) -> Result<Vec<u8>> {
     meshes.push(json!({"name": "crate", "primitives": [{"attributes": attrs, "indices": bin.indices(&flat.triangles), "material": 3}]}));
 
     // Skinned cylinder: joint 0 at the base, joint 1 at mid-height; weights blend over the middle.
-    let arm = cylinder(0.15, 2.0, 12 * d, 16 * d);
+    // Modelled where its joints are, so the bind pose (what meshlight traces) is the rest pose.
+    let arm_base = Vec3::new(-1.8, 0.0, 1.5);
+    let mut arm = cylinder(0.15, 2.0, 12 * d, 16 * d);
+    for p in &mut arm.positions {
+        *p = (Vec3::from(*p) + arm_base).to_array();
+    }
     let mut weights: Vec<[f32; 4]> = arm
         .positions
         .iter()
         .map(|p| {
-            let w1 = ((p[1] - 0.6) / 0.8).clamp(0.0, 1.0);
+            let w1 = ((p[1] - arm_base.y - 0.6) / 0.8).clamp(0.0, 1.0);
             [1.0 - w1, w1, 0.0, 0.0]
         })
         .collect();
@@ -349,7 +355,7 @@ pub fn production_glb(detail: u32) -> Result<Vec<u8>> {
         "WEIGHTS_0": bin.floats(&weights, "VEC4", false),
     });
     meshes.push(json!({"name": "arm", "primitives": [{"attributes": attrs, "indices": bin.indices(&arm.triangles), "material": 3}]}));
-    let ibm: Vec<[f32; 16]> = [Vec3::ZERO, Vec3::new(0.0, 1.0, 0.0)]
+    let ibm: Vec<[f32; 16]> = [arm_base, arm_base + Vec3::Y]
         .iter()
         .map(|&t| Mat4::from_translation(t).inverse().to_cols_array())
         .collect();
@@ -372,7 +378,8 @@ pub fn production_glb(detail: u32) -> Result<Vec<u8>> {
         return Err(Error::internal("look_at gives a TRS transform"));
     };
     let cam_rot = Quat::from_array(rotation);
-    let light_pos = Vec3::new(-1.0, 6.0, -6.0);
+    // Behind and above the camera, so the foliage card between it and the floor is out of view.
+    let light_pos = Vec3::new(1.0, 6.0, 10.0);
     let mut nodes = vec![
         {
             let mut n = node_matrix(Vec3::new(0.0, 1.2, 0.0), Quat::IDENTITY, Vec3::ONE);
@@ -383,8 +390,9 @@ pub fn production_glb(detail: u32) -> Result<Vec<u8>> {
         },
         json!({"name": "floor", "mesh": 0, "extras": {"walkable": true}}),
         {
-            // Between the light and the floor behind the statue, above the camera's view.
-            let mut n = node_matrix(Vec3::new(-0.6, 4.2, -3.4), Quat::from_rotation_x(-0.5), Vec3::ONE);
+            // A third of the way from the light to the floor in front of the statue, above the camera and
+            // level with it: out of view, while its shadow (three times its size) is in view.
+            let mut n = node_matrix(Vec3::new(0.67, 4.0, 7.0), Quat::IDENTITY, Vec3::ONE);
             n["mesh"] = json!(2);
             n["name"] = json!("foliage");
             n
@@ -397,7 +405,7 @@ pub fn production_glb(detail: u32) -> Result<Vec<u8>> {
         },
         json!({"name": "arm", "mesh": 4, "skin": 0}),
         {
-            let mut n = node_matrix(Vec3::new(-2.2, 0.0, 0.5), Quat::IDENTITY, Vec3::ONE);
+            let mut n = node_matrix(arm_base, Quat::IDENTITY, Vec3::ONE);
             n["name"] = json!("arm_root");
             n["children"] = json!([6]);
             n
@@ -441,7 +449,7 @@ pub fn production_glb(detail: u32) -> Result<Vec<u8>> {
                    {"name": "bumps", "bufferView": image_views[1], "mimeType": "image/png"},
                    {"name": "leaf", "bufferView": image_views[2], "mimeType": "image/png"}],
         "cameras": [{"type": "perspective", "perspective": {"yfov": super::YFOV, "aspectRatio": super::ASPECT, "znear": 0.05, "zfar": 100.0}}],
-        "extensions": {"KHR_lights_punctual": {"lights": [{"type": "point", "color": [1.0, 0.95, 0.9], "intensity": 200.0, "name": "key"}]}},
+        "extensions": {"KHR_lights_punctual": {"lights": [{"type": "point", "color": [1.0, 0.95, 0.9], "intensity": 54351.0, "name": "key"}]}},
         "accessors": bin.accessors,
         "bufferViews": bin.views,
         "buffers": [{"byteLength": bin.bytes.len()}],

@@ -816,8 +816,17 @@ impl<'a> Importer<'a> {
                 }
             }
             None => {
+                // A primitive without the attribute: zeros, but white for a colour (a missing COLOR_n is
+                // white, not black, as renderers read it).
+                let one: Vec<u8> = match a.component {
+                    _ if !a.name.starts_with("COLOR_") => vec![0; a.component.size()],
+                    crate::store::Component::F32 => 1f32.to_le_bytes().to_vec(),
+                    c => vec![0xFF; c.size()],
+                };
                 raw.clear();
-                raw.resize(PIECE * a.elem_size(), 0);
+                for _ in 0..PIECE * a.components as usize {
+                    raw.extend_from_slice(&one);
+                }
                 for_each_piece(count, |n| w.push_attribute(slot, &raw[..n * a.elem_size()]))
             }
         };
