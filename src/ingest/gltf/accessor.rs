@@ -576,48 +576,52 @@ impl Cursor<'_, '_> {
             }
         }
         let end = self.next + n;
-        if let Some(s) = &acc.sparse {
-            let isize = s.index_comp.size();
-            while self.sparse_next < s.count {
-                let k = self.sparse_next;
-                let at = s.indices.get(k * isize..).ok_or_else(internal)?;
-                let idx = u32::decode(s.index_comp, false, at) as usize;
-                if self.last_sparse.is_some_and(|l| idx <= l) {
-                    return Err(Error::parse(
-                        acc.path,
-                        None,
-                        format!(
-                            "{}: sparse indices do not strictly increase (entry {k} is {idx})",
-                            acc.what
-                        ),
-                    ));
-                }
-                if idx >= end {
-                    break;
-                }
-                let value = s
-                    .values
-                    .get(k * acc.elem..k * acc.elem + acc.elem)
-                    .ok_or_else(internal)?;
-                if let Some(o) = idx.checked_sub(self.next) {
-                    out[o * acc.elem..(o + 1) * acc.elem].copy_from_slice(value);
-                }
-                self.last_sparse = Some(idx);
-                self.sparse_next += 1;
-            }
-            if end == acc.count && self.sparse_next < s.count {
+        let elem = acc.elem;
+        self.substitute(end, |o, value| out[o * elem..(o + 1) * elem].copy_from_slice(value))?;
+        self.next = end;
+        Ok(n)
+    }
+
+    /// Apply the sparse substitutions of the elements from `self.next` to `end` (the piece just read):
+    /// `put(offset in the piece, value bytes)` for each, checking that the indices strictly increase and
+    /// that none is past the accessor's end.
+    fn substitute(&mut self, end: usize, mut put: impl FnMut(usize, &[u8])) -> Result<()> {
+        let acc = self.acc;
+        let Some(s) = &acc.sparse else { return Ok(()) };
+        let internal = || Error::parse(acc.path, None, format!("{}: read past its checked range", acc.what));
+        let isize = s.index_comp.size();
+        while self.sparse_next < s.count {
+            let k = self.sparse_next;
+            let at = s.indices.get(k * isize..).ok_or_else(internal)?;
+            let idx = u32::decode(s.index_comp, false, at) as usize;
+            if self.last_sparse.is_some_and(|l| idx <= l) {
                 return Err(Error::parse(
                     acc.path,
                     None,
-                    format!(
-                        "{}: sparse entry {} names element past the accessor's {} elements",
-                        acc.what, self.sparse_next, acc.count
-                    ),
+                    format!("{}: sparse indices do not strictly increase (entry {k} is {idx})", acc.what),
                 ));
             }
+            if idx >= end {
+                break;
+            }
+            let value = s.values.get(k * acc.elem..k * acc.elem + acc.elem).ok_or_else(internal)?;
+            if let Some(o) = idx.checked_sub(self.next) {
+                put(o, value);
+            }
+            self.last_sparse = Some(idx);
+            self.sparse_next += 1;
         }
-        self.next = end;
-        Ok(n)
+        if end == acc.count && self.sparse_next < s.count {
+            return Err(Error::parse(
+                acc.path,
+                None,
+                format!(
+                    "{}: sparse entry {} names element past the accessor's {} elements",
+                    acc.what, self.sparse_next, acc.count
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// Decode the next piece of at most [`PIECE`] elements into `out` (cleared first). Returns the number of
@@ -646,43 +650,12 @@ impl Cursor<'_, '_> {
             }
         }
         let end = self.next + n;
-        if let Some(s) = &acc.sparse {
-            let isize = s.index_comp.size();
-            while self.sparse_next < s.count {
-                let k = self.sparse_next;
-                let at = s.indices.get(k * isize..).ok_or_else(internal)?;
-                let idx = u32::decode(s.index_comp, false, at) as usize;
-                if self.last_sparse.is_some_and(|l| idx <= l) {
-                    return Err(Error::parse(
-                        acc.path,
-                        None,
-                        format!(
-                            "{}: sparse indices do not strictly increase (entry {k} is {idx})",
-                            acc.what
-                        ),
-                    ));
-                }
-                if idx >= end {
-                    break;
-                }
-                let value = s.values.get(k * acc.elem..).ok_or_else(internal)?;
-                if let Some(slot) = idx.checked_sub(self.next).and_then(|o| out.get_mut(o)) {
-                    *slot = T::decode(acc.comp, acc.norm, value);
-                }
-                self.last_sparse = Some(idx);
-                self.sparse_next += 1;
+        let (comp, norm) = (acc.comp, acc.norm);
+        self.substitute(end, |o, value| {
+            if let Some(slot) = out.get_mut(o) {
+                *slot = T::decode(comp, norm, value);
             }
-            if end == acc.count && self.sparse_next < s.count {
-                return Err(Error::parse(
-                    acc.path,
-                    None,
-                    format!(
-                        "{}: sparse entry {} names element past the accessor's {} elements",
-                        acc.what, self.sparse_next, acc.count
-                    ),
-                ));
-            }
-        }
+        })?;
         self.next = end;
         Ok(n)
     }
