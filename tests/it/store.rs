@@ -54,6 +54,16 @@ fn open_and_read_all(dir: &Path) -> meshlight::Result<()> {
             let r = s.mesh_reader(m)?;
             r.verify()?;
             r.positions()?;
+            r.sources()?;
+            for k in 0..r.meta().attributes.len() {
+                r.for_each_attribute_chunk(k, |_, _| Ok(()))?;
+            }
+        }
+    }
+    if let Some(d) = s.data()? {
+        d.verify()?;
+        for b in 0..s.scene().blobs.len() {
+            d.read(b as u32)?;
         }
     }
     Ok(())
@@ -125,6 +135,84 @@ fn every_truncated_or_flipped_store_file_is_rejected_naming_the_file() {
     drop(make_store(&d));
     let files = ["MANIFEST", "scene.mls", "g0000/m000000.geom", "g0000/m000001.geom"];
     for f in files {
+        let p = d.join(f);
+        let good = std::fs::read(&p).unwrap();
+        for n in 0..good.len() {
+            std::fs::write(&p, &good[..n]).unwrap();
+            let e = open_and_read_all(&d).expect_err(&format!("{f} truncated to {n} bytes accepted"));
+            assert!(e.to_string().contains(f.rsplit('/').next().unwrap()), "{e}");
+        }
+        for i in 0..good.len() {
+            let mut b = good.clone();
+            b[i] ^= 0x10;
+            std::fs::write(&p, &b).unwrap();
+            let e = open_and_read_all(&d).expect_err(&format!("{f} with byte {i} flipped accepted"));
+            assert!(e.to_string().contains(f.rsplit('/').next().unwrap()), "{e}");
+        }
+        std::fs::write(&p, &good).unwrap();
+        open_and_read_all(&d).unwrap();
+    }
+}
+
+/// A store of version 2's new parts, imported from a GLB: a vertex colour attribute and an image in the
+/// scene data file.
+fn make_store_with_attributes_and_an_image(dir: &Path) {
+    let mut bin: Vec<u8> = Vec::new();
+    for p in [[0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
+        bin.extend(p.iter().flat_map(|x| x.to_le_bytes()));
+    }
+    bin.extend([255u8, 0, 0, 255, 0, 255, 0, 255, 0, 0, 255, 255]);
+    let image = b"\x89PNG\r\n\x1a\nnot really an image";
+    bin.extend_from_slice(image);
+    bin.resize(bin.len().next_multiple_of(4), 0);
+    let json = serde_json::json!({
+        "asset": {"version": "2.0"},
+        "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "COLOR_0": 1}, "material": 0}]}],
+        "materials": [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}],
+        "textures": [{"source": 0}],
+        "images": [{"bufferView": 2, "mimeType": "image/png"}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "type": "VEC3", "count": 3, "min": [0, 0, 0], "max": [1, 1, 0]},
+            {"bufferView": 1, "componentType": 5121, "type": "VEC4", "count": 3, "normalized": true}
+        ],
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": 0, "byteLength": 36},
+            {"buffer": 0, "byteOffset": 36, "byteLength": 12},
+            {"buffer": 0, "byteOffset": 48, "byteLength": image.len()}
+        ],
+        "buffers": [{"byteLength": bin.len()}]
+    });
+    let mut j = serde_json::to_vec(&json).unwrap();
+    j.resize(j.len().next_multiple_of(4), b' ');
+    let mut glb = Vec::new();
+    glb.extend_from_slice(b"glTF");
+    glb.extend_from_slice(&2u32.to_le_bytes());
+    glb.extend_from_slice(&((28 + j.len() + bin.len()) as u32).to_le_bytes());
+    glb.extend_from_slice(&(j.len() as u32).to_le_bytes());
+    glb.extend_from_slice(b"JSON");
+    glb.extend_from_slice(&j);
+    glb.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    glb.extend_from_slice(b"BIN\0");
+    glb.extend_from_slice(&bin);
+    let src = dir.with_extension("glb");
+    std::fs::write(&src, glb).unwrap();
+    meshlight::ingest::import(&src, dir, &Default::default()).unwrap();
+}
+
+#[test]
+fn every_truncated_or_flipped_attribute_geometry_or_scene_data_file_is_rejected_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("s");
+    make_store_with_attributes_and_an_image(&d);
+    {
+        let s = Store::open(&d).unwrap();
+        assert_eq!(s.scene().blobs.len(), 1);
+        let r = s.mesh_reader(&s.generation(Some(0)).unwrap().meshes[0]).unwrap();
+        assert_eq!(r.meta().attributes.len(), 1);
+    }
+    open_and_read_all(&d).unwrap();
+    for f in ["scene-data.mls", "g0000/m000000.geom", "scene.mls"] {
         let p = d.join(f);
         let good = std::fs::read(&p).unwrap();
         for n in 0..good.len() {

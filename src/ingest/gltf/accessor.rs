@@ -598,13 +598,19 @@ impl Cursor<'_, '_> {
                 return Err(Error::parse(
                     acc.path,
                     None,
-                    format!("{}: sparse indices do not strictly increase (entry {k} is {idx})", acc.what),
+                    format!(
+                        "{}: sparse indices do not strictly increase (entry {k} is {idx})",
+                        acc.what
+                    ),
                 ));
             }
             if idx >= end {
                 break;
             }
-            let value = s.values.get(k * acc.elem..k * acc.elem + acc.elem).ok_or_else(internal)?;
+            let value = s
+                .values
+                .get(k * acc.elem..k * acc.elem + acc.elem)
+                .ok_or_else(internal)?;
             if let Some(o) = idx.checked_sub(self.next) {
                 put(o, value);
             }
