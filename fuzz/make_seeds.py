@@ -184,8 +184,48 @@ def rich():
     return g
 
 
+def pass_through():
+    """A cube with what store version 2 keeps without reading: a vertex colour, a second UV set, skin
+    joints and weights, a morph target, an embedded image with a texture transform, a skin with inverse
+    bind matrices, an animation, an unknown material extension and extras."""
+    g = cube()
+    d = g.doc
+    a = d["meshes"][0]["primitives"][0]["attributes"]
+    a["COLOR_0"] = g.accessor(g.view(bytes([255, 128, 0, 255] * 8)), 5121, 8, "VEC4", normalized=True)
+    a["TEXCOORD_1"] = g.accessor(g.view(f32s(CUBE_T)), 5126, 8, "VEC2")
+    a["JOINTS_0"] = g.accessor(g.view(bytes([0, 0, 0, 0] * 8)), 5121, 8, "VEC4")
+    a["WEIGHTS_0"] = g.accessor(g.view(f32s([1, 0, 0, 0] * 8)), 5126, 8, "VEC4")
+    d["meshes"][0]["primitives"][0]["targets"] = [
+        {"POSITION": g.accessor(g.view(f32s([0, 0.1, 0] * 8)), 5126, 8, "VEC3",
+                                minmax=([0, 0.1, 0], [0, 0.1, 0]))}]
+    d["meshes"][0]["weights"] = [0.5]
+    d["meshes"][0]["extras"] = {"targetNames": ["up"]}
+    image = b"\x89PNG\r\n\x1a\n" + bytes(range(24))
+    d["images"] = [{"bufferView": g.view(image), "mimeType": "image/png", "name": "img"}]
+    d["samplers"] = [{"wrapS": 33648}]
+    d["textures"] = [{"source": 0, "sampler": 0}]
+    d["materials"][0].setdefault("pbrMetallicRoughness", {})["baseColorTexture"] = {
+        "index": 0, "texCoord": 1, "extensions": {"KHR_texture_transform": {"scale": [2, 2]}}}
+    d["materials"][0].setdefault("extensions", {})["KHR_materials_clearcoat"] = {"clearcoatFactor": 1}
+    d["materials"][0]["extras"] = {"id": 7}
+    d["nodes"].append({"name": "joint"})
+    d["nodes"][0]["children"] = [1]
+    ibm = g.accessor(g.view(f32s([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1])), 5126, 1, "MAT4")
+    d["skins"] = [{"joints": [1], "inverseBindMatrices": ibm}]
+    d["nodes"][0]["skin"] = 0
+    t = g.accessor(g.view(f32s([0, 1])), 5126, 2, "SCALAR", minmax=([0], [1]))
+    v = g.accessor(g.view(f32s([0, 0, 0, 0, 1, 0])), 5126, 2, "VEC3")
+    d["animations"] = [{"channels": [{"sampler": 0, "target": {"node": 1, "path": "translation"}}],
+                        "samplers": [{"input": t, "output": v}]}]
+    d["extensionsUsed"] = sorted(set(d.get("extensionsUsed", []) + ["KHR_texture_transform",
+                                                                    "KHR_materials_clearcoat"]))
+    d["extras"] = {"root": True}
+    return g
+
+
 def write_gltf_seeds():
     put("glb", "cube.glb", cube().glb())
+    put("glb", "pass-through.glb", pass_through().glb())
     put("glb", "cube-u8.glb", cube(5121).glb())
     put("glb", "cube-u32.glb", cube(5125).glb())
     put("glb", "rich.glb", rich().glb())

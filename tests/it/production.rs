@@ -764,12 +764,25 @@ fn a_production_scene_comes_out_of_a_reduction_with_everything_it_carries() {
         }
     }
     assert!(reduced >= 2, "the reduction reduced {reduced} meshes");
-    // The output is a scene meshlight reads again, with the same textures.
+    // The output is a scene meshlight reads again, with the same textures; a .gltf export carries the
+    // images in its .bin, byte for byte.
     let back = dir.path().join("back");
     run_ok!("import", &out, &back);
     let s = meshlight::store::Store::open(&back).unwrap();
     assert_eq!(s.scene().images.len(), 3);
     assert!(s.scene().materials[0].base_color_texture.is_some());
+    let gltf = dir.path().join("out.gltf");
+    run_ok!("export", &back, &gltf);
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&gltf).unwrap()).unwrap();
+    let bin = std::fs::read(dir.path().join("out.bin")).unwrap();
+    for i in 0..3 {
+        assert_eq!(
+            view_bytes(&doc, &bin, &doc["images"][i]["bufferView"]),
+            view_bytes(&a, &ab, &a["images"][i]["bufferView"]),
+            "image {i} in the .gltf's .bin"
+        );
+    }
+    assert_eq!(doc["materials"][1], a["materials"][1]);
 }
 
 /// Issue 13, item 1 for OBJ: textures come out beside the OBJ byte for byte, named by `map_Kd`,
