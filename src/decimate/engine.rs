@@ -265,7 +265,7 @@ fn setup<'a, P: Priority + ?Sized>(
     // normals are the geometry's ([`Mesh::flat_shaded`]): they do not split its vertices.
     let faces_flat = mesh.faces_flat();
     let normals = if faces_flat { None } else { mesh.normals() };
-    let position_only = normals.is_none() && mesh.uvs().is_none();
+    let position_only = normals.is_none() && mesh.uvs().is_none() && mesh.extras_key().is_none();
     let mut welded = false;
     let mut flat = false;
     if opts.merge_duplicates {
@@ -273,7 +273,7 @@ fn setup<'a, P: Priority + ?Sized>(
             welded = true;
             weld::position_remap(pos, mesh.triangles())
         } else {
-            weld::duplicate_remap(pos, normals, mesh.uvs(), mesh.triangles())
+            weld::duplicate_remap(pos, normals, mesh.uvs(), mesh.extras_key(), mesh.triangles())
         };
         for (v, &d) in dup.iter().enumerate() {
             if d != v as u32 {

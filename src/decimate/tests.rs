@@ -755,3 +755,45 @@ fn a_planar_mesh_keeps_its_normals() {
     let s = simplify(&up, 10, &mut QuadricPriority);
     assert_eq!(s.mesh.normals().map(|n| n.len()), Some(s.mesh.vertex_count()));
 }
+
+/// Vertices that differ only in an attribute the decimator does not read (a colour, a skin weight: its
+/// hash, `Mesh::extras_key`) are not merged: a colour seam stays a seam. Before, the merge phase welded
+/// them, and triangles of one side came out using the other side's vertices.
+#[test]
+fn a_seam_of_an_unread_attribute_is_kept() {
+    let g = grid(16, 16, 0.2, 5);
+    let (mut p, _, _, mut t) = g.into_parts();
+    // Split the grid along x = 8: the right half's triangles get their own copies of that column.
+    let mut copy = std::collections::HashMap::new();
+    for tri in &mut t {
+        if tri.iter().all(|&v| p[v as usize][0] >= 8.0) {
+            for v in tri.iter_mut() {
+                if p[*v as usize][0] == 8.0 {
+                    let n = p.len() as u32;
+                    let c = *copy.entry(*v).or_insert(n);
+                    if c == n {
+                        let q = p[*v as usize];
+                        p.push(q);
+                    }
+                    *v = c;
+                }
+            }
+        }
+    }
+    // Key 1 on the left (with the original column), 2 on the right (with the copies).
+    let originals = (17 * 17) as usize;
+    let keys: Vec<u64> = (0..p.len())
+        .map(|v| if v >= originals || p[v][0] > 8.0 { 2 } else { 1 })
+        .collect();
+    let m = mesh(p, t).with_extras_key(keys);
+    let out = simplify(&m, 60, &mut QuadricPriority);
+    let k = out.mesh.extras_key().unwrap();
+    assert!(out.mesh.vertex_count() <= 62, "{}", out.mesh.vertex_count());
+    for tri in out.mesh.triangles() {
+        let keys = tri.map(|v| k[v as usize]);
+        assert!(
+            keys[0] == keys[1] && keys[1] == keys[2],
+            "a triangle across the seam: {keys:?}"
+        );
+    }
+}

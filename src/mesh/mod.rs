@@ -34,6 +34,9 @@ pub struct Mesh {
     normals: Option<Vec<[f32; 3]>>,
     uvs: Option<Vec<[f32; 2]>>,
     triangles: Vec<[u32; 3]>,
+    /// Per vertex, a hash of the attributes the decimator does not read (colours, skin weights, ...;
+    /// [`crate::store::Attribute`]), so that vertices differing only in those are not merged.
+    extras_key: Option<Vec<u64>>,
 }
 
 impl Mesh {
@@ -86,7 +89,21 @@ impl Mesh {
             normals,
             uvs,
             triangles,
+            extras_key: None,
         })
+    }
+
+    /// The mesh with `keys` as its [`Mesh::extras_key`] (one per vertex, else ignored).
+    pub fn with_extras_key(mut self, keys: Vec<u64>) -> Mesh {
+        if keys.len() == self.positions.len() {
+            self.extras_key = Some(keys);
+        }
+        self
+    }
+
+    /// Per vertex, a hash of the attributes the decimator does not read, if the mesh has any.
+    pub fn extras_key(&self) -> Option<&[u64]> {
+        self.extras_key.as_deref()
     }
 
     /// Read a whole geometry file of the store (every chunk is checked as it is read).
@@ -98,7 +115,27 @@ impl Mesh {
             None
         };
         let uvs = if meta.has_uvs { Some(reader.uvs()?) } else { None };
-        Mesh::new(&meta.name, reader.positions()?, normals, uvs, reader.triangles()?)
+        let mesh = Mesh::new(&meta.name, reader.positions()?, normals, uvs, reader.triangles()?)?;
+        if meta.attributes.is_empty() {
+            return Ok(mesh);
+        }
+        // Every extra attribute's bytes, hashed per vertex (FNV-1a, then mixed), one chunk at a time.
+        let mut keys = vec![0xCBF2_9CE4_8422_2325u64; mesh.vertex_count()];
+        for (k, a) in meta.attributes.iter().enumerate() {
+            let size = a.elem_size();
+            reader.for_each_attribute_chunk(k, |first, raw| {
+                for (i, e) in raw.chunks_exact(size).enumerate() {
+                    if let Some(h) = keys.get_mut(first as usize + i) {
+                        for &b in e {
+                            *h = (*h ^ b as u64).wrapping_mul(0x0000_0100_0000_01B3);
+                        }
+                        *h ^= *h >> 29;
+                    }
+                }
+                Ok(())
+            })?;
+        }
+        Ok(mesh.with_extras_key(keys))
     }
 
     /// The mesh's name (used in error messages).
@@ -162,10 +199,16 @@ impl Mesh {
     /// are thus the one attribute a reduction recomputes rather than keeps.
     pub fn flat_shaded(&self) -> bool {
         self.faces_flat()
-            && weld::duplicate_remap(&self.positions, None, self.uvs.as_deref(), &self.triangles)
-                .iter()
-                .enumerate()
-                .any(|(v, &d)| self.normals_differ(v as u32, d))
+            && weld::duplicate_remap(
+                &self.positions,
+                None,
+                self.uvs.as_deref(),
+                self.extras_key.as_deref(),
+                &self.triangles,
+            )
+            .iter()
+            .enumerate()
+            .any(|(v, &d)| self.normals_differ(v as u32, d))
     }
 
     /// The first half of [`Mesh::flat_shaded`]: the mesh has normals, and every corner of every face with
@@ -223,6 +266,10 @@ impl Mesh {
             normals: if flat { None } else { self.normals.as_deref().map(pick3) },
             uvs: self
                 .uvs
+                .as_deref()
+                .map(|src| survivors.iter().map(|&v| src[v as usize]).collect()),
+            extras_key: self
+                .extras_key
                 .as_deref()
                 .map(|src| survivors.iter().map(|&v| src[v as usize]).collect()),
             triangles: triangles

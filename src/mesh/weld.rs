@@ -115,12 +115,15 @@ pub fn position_remap(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<u32
 }
 
 /// `out[v]`: the first referenced vertex whose position, normal and texture coordinates are all
-/// bit-identical to v's (v itself for unreferenced vertices). Such vertices are indistinguishable, so
-/// the decimator merges them before anything else, which turns spurious seams into plain vertices.
+/// bit-identical to v's, and whose other attributes are too (`extras`: a hash of them per vertex,
+/// [`crate::mesh::Mesh::extras_key`]), v itself for unreferenced vertices. Such vertices are
+/// indistinguishable, so the decimator merges them before anything else, which turns spurious seams into
+/// plain vertices; vertices that differ only in a colour or skin weight stay apart (a seam).
 pub fn duplicate_remap(
     positions: &[[f32; 3]],
     normals: Option<&[[f32; 3]]>,
     uvs: Option<&[[f32; 2]]>,
+    extras: Option<&[u64]>,
     triangles: &[[u32; 3]],
 ) -> Vec<u32> {
     let used = referenced(positions.len(), triangles);
@@ -129,6 +132,7 @@ pub fn duplicate_remap(
         let p = &positions[i];
         let n = normals.map_or([0.0; 3], |n| n[i]);
         let t = uvs.map_or([0.0; 2], |t| t[i]);
+        let e = extras.map_or(0, |e| e[i]);
         [
             bits(p[0]),
             bits(p[1]),
@@ -138,6 +142,8 @@ pub fn duplicate_remap(
             bits(n[2]),
             bits(t[0]),
             bits(t[1]),
+            e as u32,
+            (e >> 32) as u32,
         ]
     };
     group(
@@ -219,7 +225,10 @@ mod tests {
         let p = [[0.0; 3], [0.0; 3], [0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
         let uv = [[0.0, 0.0], [0.0, 0.0], [0.5, 0.0], [0.0, 0.0], [0.0, 0.0]];
         let t = [[0, 3, 4], [1, 3, 4], [2, 3, 4]];
-        assert_eq!(duplicate_remap(&p, None, Some(&uv), &t), vec![0, 0, 2, 3, 4]);
-        assert_eq!(duplicate_remap(&p, None, None, &t), vec![0, 0, 0, 3, 4]);
+        assert_eq!(duplicate_remap(&p, None, Some(&uv), None, &t), vec![0, 0, 2, 3, 4]);
+        assert_eq!(duplicate_remap(&p, None, None, None, &t), vec![0, 0, 0, 3, 4]);
+        // An attribute the decimator does not read (its hash per vertex) keeps vertices apart too.
+        let extras = [7, 8, 7, 0, 0];
+        assert_eq!(duplicate_remap(&p, None, None, Some(&extras), &t), vec![0, 1, 0, 3, 4]);
     }
 }
