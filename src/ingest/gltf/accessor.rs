@@ -300,6 +300,17 @@ impl<'a> Accessor<'a> {
         let elem = ty.multiplicity() * comp.size();
         let count = usize::try_from(a.count.0).map_err(|_| bad(format!("count {} is too large", a.count.0)))?;
         let data = match a.buffer_view {
+            // Zeros of any declared count: bounded by the input, so that a few bytes of JSON cannot make
+            // an import write without end.
+            None if (count as u64).saturating_mul(elem as u64)
+                > input.progress_total().saturating_mul(64).saturating_add(1 << 20) =>
+            {
+                return Err(bad(format!(
+                    "{count} elements of {elem} bytes without a buffer view, more than 64 times the input's {} \
+                     bytes",
+                    input.progress_total()
+                )));
+            }
             None => None,
             Some(v) => {
                 let (bytes, buffer, view_off, stride) = view(path, root, input, v.value(), &what)?;

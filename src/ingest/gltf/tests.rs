@@ -831,3 +831,22 @@ fn meshopt_compressed_views_decode_and_corrupt_ones_are_refused() {
         assert_ne!(geometry(s, 0).map(|g| g.positions), Some(positions.clone()));
     }
 }
+
+/// An accessor without a buffer view (zeros) may not declare more than the input could back: a few bytes
+/// of JSON asking for a billion vertices are refused at once, naming the accessor (it used to write
+/// them all, 12 GB of zeros, before failing).
+#[test]
+fn zeros_beyond_what_the_input_backs_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let doc = r#"{"asset":{"version":"2.0"},"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0}],
+        "meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],
+        "accessors":[{"componentType":5126,"type":"VEC3","count":1000000000}]}"#;
+    let e = import_bytes(dir.path(), "zeros.gltf", doc.as_bytes())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("zeros.gltf") && e.contains("accessor 0") && e.contains("without a buffer view"),
+        "{e}"
+    );
+}
