@@ -28,6 +28,12 @@ pub struct InfoReport {
     pub materials: u64,
     pub lights: u64,
     pub cameras: u64,
+    pub textures: u64,
+    pub images: u64,
+    /// Bytes of the scene data file's blobs (images, skin and animation accessors).
+    pub image_bytes: u64,
+    pub skins: u64,
+    pub animations: u64,
     pub generations: Vec<GenerationInfo>,
     /// Whether `--verify` ran.
     pub verified: bool,
@@ -121,6 +127,11 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
     }
     let mut generations = Vec::new();
     let mut verify_errors = Vec::new();
+    if verify {
+        if let Err(e) = store.data().and_then(|d| d.map_or(Ok(()), |d| d.verify())) {
+            verify_errors.push(e.to_string());
+        }
+    }
     for g in &m.generations {
         let mut gi = GenerationInfo {
             id: g.id,
@@ -256,6 +267,11 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
         materials: scene.materials.len() as u64,
         lights: scene.lights.len() as u64,
         cameras: scene.cameras.len() as u64,
+        textures: scene.textures.len() as u64,
+        images: scene.images.len() as u64,
+        image_bytes: scene.blobs.iter().sum(),
+        skins: scene.gltf.skins.len() as u64,
+        animations: scene.gltf.animations.len() as u64,
         generations,
         verified: verify,
         verify_errors,
@@ -276,6 +292,17 @@ impl InfoReport {
             "scene: {} meshes, {} instances, {} nodes, {} materials, {} lights, {} cameras",
             self.meshes, self.instances, self.nodes, self.materials, self.lights, self.cameras
         );
+        if self.images + self.textures + self.skins + self.animations > 0 {
+            let _ = writeln!(
+                s,
+                "       {} textures, {} images ({} of scene data), {} skins, {} animations",
+                self.textures,
+                self.images,
+                human_bytes(self.image_bytes),
+                self.skins,
+                self.animations
+            );
+        }
         for g in &self.generations {
             let parent = g.parent.map(|p| format!(" from {p}")).unwrap_or_default();
             let _ = writeln!(

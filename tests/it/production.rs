@@ -771,6 +771,21 @@ fn a_production_scene_comes_out_of_a_reduction_with_everything_it_carries() {
     let s = meshlight::store::Store::open(&back).unwrap();
     assert_eq!(s.scene().images.len(), 3);
     assert!(s.scene().materials[0].base_color_texture.is_some());
+    let o = meshlight()
+        .args(["--json", "info", "--verify"])
+        .arg(&back)
+        .output()
+        .unwrap();
+    let info: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (
+            info["images"].as_u64(),
+            info["skins"].as_u64(),
+            info["animations"].as_u64()
+        ),
+        (Some(3), Some(1), Some(1))
+    );
+    assert_eq!(info["verify_errors"].as_array().map(Vec::len), Some(0), "{info}");
     let gltf = dir.path().join("out.gltf");
     run_ok!("export", &back, &gltf);
     let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&gltf).unwrap()).unwrap();
