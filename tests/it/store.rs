@@ -133,24 +133,32 @@ fn every_truncated_or_flipped_store_file_is_rejected_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("s");
     drop(make_store(&d));
-    let files = ["MANIFEST", "scene.mls", "g0000/m000000.geom", "g0000/m000001.geom"];
+    every_corruption_is_rejected(
+        &d,
+        &["MANIFEST", "scene.mls", "g0000/m000000.geom", "g0000/m000001.geom"],
+    );
+}
+
+/// Every truncation and every flipped byte of each of `files` (in the store at `d`) makes
+/// [`open_and_read_all`] fail with an error naming the file; restored, the store reads again.
+fn every_corruption_is_rejected(d: &Path, files: &[&str]) {
     for f in files {
         let p = d.join(f);
         let good = std::fs::read(&p).unwrap();
         for n in 0..good.len() {
             std::fs::write(&p, &good[..n]).unwrap();
-            let e = open_and_read_all(&d).expect_err(&format!("{f} truncated to {n} bytes accepted"));
+            let e = open_and_read_all(d).expect_err(&format!("{f} truncated to {n} bytes accepted"));
             assert!(e.to_string().contains(f.rsplit('/').next().unwrap()), "{e}");
         }
         for i in 0..good.len() {
             let mut b = good.clone();
             b[i] ^= 0x10;
             std::fs::write(&p, &b).unwrap();
-            let e = open_and_read_all(&d).expect_err(&format!("{f} with byte {i} flipped accepted"));
+            let e = open_and_read_all(d).expect_err(&format!("{f} with byte {i} flipped accepted"));
             assert!(e.to_string().contains(f.rsplit('/').next().unwrap()), "{e}");
         }
         std::fs::write(&p, &good).unwrap();
-        open_and_read_all(&d).unwrap();
+        open_and_read_all(d).unwrap();
     }
 }
 
@@ -212,24 +220,7 @@ fn every_truncated_or_flipped_attribute_geometry_or_scene_data_file_is_rejected_
         assert_eq!(r.meta().attributes.len(), 1);
     }
     open_and_read_all(&d).unwrap();
-    for f in ["scene-data.mls", "g0000/m000000.geom", "scene.mls"] {
-        let p = d.join(f);
-        let good = std::fs::read(&p).unwrap();
-        for n in 0..good.len() {
-            std::fs::write(&p, &good[..n]).unwrap();
-            let e = open_and_read_all(&d).expect_err(&format!("{f} truncated to {n} bytes accepted"));
-            assert!(e.to_string().contains(f.rsplit('/').next().unwrap()), "{e}");
-        }
-        for i in 0..good.len() {
-            let mut b = good.clone();
-            b[i] ^= 0x10;
-            std::fs::write(&p, &b).unwrap();
-            let e = open_and_read_all(&d).expect_err(&format!("{f} with byte {i} flipped accepted"));
-            assert!(e.to_string().contains(f.rsplit('/').next().unwrap()), "{e}");
-        }
-        std::fs::write(&p, &good).unwrap();
-        open_and_read_all(&d).unwrap();
-    }
+    every_corruption_is_rejected(&d, &["scene-data.mls", "g0000/m000000.geom", "scene.mls"]);
 }
 
 #[test]
