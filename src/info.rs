@@ -461,7 +461,7 @@ mod tests {
             height: 18,
             ..Default::default()
         };
-        crate::job::importance::run(&mut Store::open_for_write(store).unwrap(), None, &opts).unwrap()
+        crate::job::importance::run(&mut Store::open_for_write(store).unwrap(), None, &opts, u64::MAX).unwrap()
     }
 
     #[test]

@@ -121,7 +121,7 @@ fn every_estimate_bounds_its_measured_peak_within_one_and_a_half() {
         height: 24,
         ..Default::default()
     };
-    let (peak, r) = peak_of(|| meshlight::job::importance::run(&mut store, Some(proxy.id), &gather).unwrap());
+    let (peak, r) = peak_of(|| meshlight::job::importance::run(&mut store, Some(proxy.id), &gather, u64::MAX).unwrap());
     check("proxy scene and gathering", estimate::proxy_scene(&proxy), peak);
     let source = r.generation;
 

@@ -264,6 +264,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 &image.cameras,
                 *exposure,
                 g.quiet,
+                memory_limit,
             )?;
             print_report(g.json, &r, || r.text())?;
             warn(&r.warnings, g.quiet);

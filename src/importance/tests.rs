@@ -51,6 +51,7 @@ fn to_trace(name: &str, shape: &Shape, primitives: &[(u64, Option<u32>)]) -> Mes
         })
         .collect();
     MeshData {
+        uvs: Vec::new(),
         name: name.to_string(),
         positions: d.positions,
         normals: d.normals,
@@ -149,6 +150,7 @@ fn sheet(name: &str, c: Vec3, u: Vec3, v: Vec3, k: u32, material: u32) -> MeshDa
     }
     let n = triangles.len();
     MeshData {
+        uvs: Vec::new(),
         name: name.into(),
         positions,
         normals: Vec::new(),
@@ -190,6 +192,7 @@ fn cuboid(name: &str, lo: Vec3, hi: Vec3, material: u32) -> MeshData {
     }
     let n = triangles.len();
     MeshData {
+        uvs: Vec::new(),
         name: name.into(),
         positions: p,
         normals: Vec::new(),
@@ -643,6 +646,7 @@ fn silhouettes_need_a_shared_edge_by_index_or_by_position() {
     // Faces 0 and 1 share the edge 1-2 by index; face 2 shares an edge with face 1 only through split
     // vertices 4, 5 (copies of 2 and 3); face 3 touches face 0 at one corner.
     let d = MeshData {
+        uvs: Vec::new(),
         name: "m".into(),
         positions: vec![
             [0.0, 0.0, 0.0],
@@ -938,7 +942,7 @@ fn the_stage_commits_importance_as_a_generation_beside_the_one_gathered_on() {
         ..opts(32, 24, 2)
     };
     let mut store = Store::open_for_write(dir.path()).unwrap();
-    let r1 = run(&mut store, None, &o).unwrap();
+    let r1 = run(&mut store, None, &o, u64::MAX).unwrap();
     assert_eq!((r1.on, r1.generation), (0, 1));
     assert_eq!(r1.meshes.len(), 3);
     assert_eq!(r1.files[0], (0, "g0001/m000000.imp".to_string()));
@@ -958,7 +962,7 @@ fn the_stage_commits_importance_as_a_generation_beside_the_one_gathered_on() {
     }
     // A second gathering with the same options (on the importance generation: on its geometry) is the
     // same importance in another generation; neither replaces the other.
-    let r2 = run(&mut store, Some(1), &o).unwrap();
+    let r2 = run(&mut store, Some(1), &o, u64::MAX).unwrap();
     assert_eq!((r2.on, r2.generation), (0, 2));
     assert!(same_importance(&r1, &r2));
     assert_eq!(r2.files[0].1, "g0002/m000000.imp");
@@ -967,13 +971,13 @@ fn the_stage_commits_importance_as_a_generation_beside_the_one_gathered_on() {
     assert!(dir.path().join(&r1.files[0].1).exists());
     assert!(dir.path().join(&r2.files[0].1).exists());
     // A different seed changes the importance.
-    let r3 = run(&mut store, None, &GatherOptions { seed: 1, ..o.clone() }).unwrap();
+    let r3 = run(&mut store, None, &GatherOptions { seed: 1, ..o.clone() }, u64::MAX).unwrap();
     assert!(!same_importance(&r1, &r3));
-    assert!(run(&mut store, Some(5), &o)
+    assert!(run(&mut store, Some(5), &o, u64::MAX)
         .unwrap_err()
         .to_string()
         .contains("no generation 5"));
-    assert!(run(&mut store, None, &GatherOptions { iterations: 0, ..o }).is_err());
+    assert!(run(&mut store, None, &GatherOptions { iterations: 0, ..o }, u64::MAX).is_err());
 }
 
 #[test]
@@ -1154,7 +1158,7 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
         ..opts(24, 18, 2)
     };
     let mut store = Store::open_for_write(dir.path()).unwrap();
-    let r = run(&mut store, None, &o).unwrap();
+    let r = run(&mut store, None, &o, u64::MAX).unwrap();
     assert_eq!(r.skipped.len(), 1, "{:?}", r.skipped);
     let s = &r.skipped[0];
     assert!(s.mesh == far && s.name == "far" && s.whole, "{s:?}");

@@ -18,7 +18,7 @@ use super::params::StageParams;
 use crate::error::{IoContext, Result};
 use crate::importance::{face_areas, gather, write, GatherOptions, Importance, MeshImportance, Weights};
 use crate::store::{Generation, MeshEntry, Store};
-use crate::trace::{ProxyScene, SkippedMesh};
+use crate::trace::{ProxyScene, SkippedMesh, TextureReport, TextureView};
 
 /// Importance of one mesh as the stage reports it (sums of the raw accumulators, and the combination
 /// with equal weights).
@@ -67,8 +67,11 @@ pub struct Report {
     /// listed with `whole` was not traced and has no importance file; the others were gathered on without
     /// it.
     pub skipped: Vec<SkippedMesh>,
-    /// What was assumed for what the scene lacks (no camera, no light), as loud warnings.
+    /// What was assumed for what the scene lacks (no camera, no light), and what of its textures the tracer
+    /// could not apply, as loud warnings.
     pub warnings: Vec<String>,
+    /// The textures traced, at the levels kept.
+    pub textures: TextureReport,
     /// `(mesh, file name relative to the store)` of every file written.
     pub files: Vec<(u32, String)>,
     pub timings: Timings,
@@ -103,9 +106,10 @@ pub fn check_memory(store: &Store, generation: Option<u32>, memory_limit: u64) -
     Ok(())
 }
 
-/// Run the importance stage on `generation` (the latest when `None`) of `store`.
-pub fn run(store: &mut Store, generation: Option<u32>, opts: &GatherOptions) -> Result<Report> {
-    run_with(store, generation, opts, |_, _, _| Ok(()))
+/// Run the importance stage on `generation` (the latest when `None`) of `store`, its textures within what
+/// `memory_limit` leaves beside the proxy.
+pub fn run(store: &mut Store, generation: Option<u32>, opts: &GatherOptions, memory_limit: u64) -> Result<Report> {
+    run_with(store, generation, opts, memory_limit, |_, _, _| Ok(()))
 }
 
 /// [`run`], calling `gathered` with the proxy scene, what was gathered (with the masks when `opts.masks`)
@@ -115,11 +119,19 @@ pub fn run_with(
     store: &mut Store,
     generation: Option<u32>,
     opts: &GatherOptions,
+    memory_limit: u64,
     gathered: impl FnOnce(&ProxyScene, &Importance, u32) -> Result<()>,
 ) -> Result<Report> {
     let t0 = Instant::now();
     let on = geometry_of(store, generation)?.clone();
-    let scene = ProxyScene::load(store, Some(on.id))?;
+    let mut scene = ProxyScene::load(store, Some(on.id))?;
+    let textures = scene.load_textures(
+        store,
+        TextureView {
+            height: opts.height,
+            budget: memory_limit.saturating_sub(crate::budget::estimate::proxy_scene(&on)),
+        },
+    )?;
     let load = t0.elapsed().as_secs_f64();
 
     let t1 = Instant::now();
@@ -190,6 +202,7 @@ pub fn run_with(
         meshes: reports,
         skipped: scene.skipped().to_vec(),
         warnings: scene.defaults_used(),
+        textures,
         files,
         timings: Timings {
             load,
@@ -222,7 +235,7 @@ pub fn run_drawing(
         masks: opts.masks || pictures.heatmap.is_some() || pictures.shadow_mask.is_some(),
         ..opts.clone()
     };
-    run_with(store, generation, &opts, |proxy, imp, _| {
+    run_with(store, generation, &opts, memory_limit, |proxy, imp, _| {
         if let Some(p) = pictures.heatmap {
             let img = crate::importance::heatmap(proxy, imp, &Weights::default(), opts.width, opts.height);
             crate::importance::write_display_png(&img, p)?;
@@ -260,6 +273,9 @@ impl Report {
                 m.shadow
             );
         }
+        if let Some(t) = self.textures.line() {
+            let _ = writeln!(s, "  {t}");
+        }
         let _ = writeln!(
             s,
             "  load {:.2} s, gather {:.2} s, write {:.2} s",
@@ -285,7 +301,7 @@ pub fn gather_with_pictures(
     pictures: &Path,
 ) -> Result<Report> {
     check_memory(store, Some(on), memory_limit)?;
-    run_with(store, Some(on), gather, |_, imp, id| {
+    run_with(store, Some(on), gather, memory_limit, |_, imp, id| {
         if let Some(m) = &imp.masks {
             let mask = mask_path(pictures, id);
             crate::importance::write_display_png(&m.image(), &mask)?;

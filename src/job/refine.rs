@@ -79,7 +79,7 @@ pub fn pass(store: &mut Store, opts: &Options) -> Result<Pass> {
         Some(id) => (id, None),
         None => {
             super::importance::check_memory(store, Some(latest.id), opts.memory_limit)?;
-            let r = super::importance::run(store, Some(latest.id), &opts.gather)?;
+            let r = super::importance::run(store, Some(latest.id), &opts.gather, opts.memory_limit)?;
             (r.generation, Some(r))
         }
     };

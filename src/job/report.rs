@@ -42,7 +42,14 @@ fn read_png(path: &Path) -> Option<Image> {
 
 /// Render generation `g` of `store` for the report.
 fn render_generation(store: &Store, g: u32, opts: &ReportOptions) -> Result<Image> {
-    let scene = ProxyScene::load(store, Some(g))?;
+    let mut scene = ProxyScene::load(store, Some(g))?;
+    scene.load_textures(
+        store,
+        crate::trace::TextureView {
+            height: opts.plan.settings.height,
+            budget: opts.memory_limit.saturating_sub(scene.memory_bytes()),
+        },
+    )?;
     Ok(render(
         &scene,
         &RenderOptions {
@@ -90,7 +97,14 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
     let heat = match (source, &params) {
         (Some(s), Some(p)) => {
             let on = geometry_of(store, Some(s))?;
-            let proxy = ProxyScene::load(store, Some(on.id))?;
+            let mut proxy = ProxyScene::load(store, Some(on.id))?;
+            proxy.load_textures(
+                store,
+                crate::trace::TextureView {
+                    height: opts.plan.settings.height,
+                    budget: opts.memory_limit.saturating_sub(proxy.memory_bytes()),
+                },
+            )?;
             Some(crate::importance::heatmap_of(
                 &proxy,
                 &sums,

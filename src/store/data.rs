@@ -143,6 +143,26 @@ impl DataReader {
         Ok(out)
     }
 
+    /// The first bytes of blob `b`: whole chunks until at least `max` bytes (or the whole blob) are read.
+    /// Enough for an image's header without holding the image.
+    pub fn read_prefix(&self, b: u32, max: usize) -> Result<Vec<u8>> {
+        let mut out = Vec::new();
+        let mut raw = Vec::new();
+        for i in self.file.stream_chunks(b) {
+            if out.len() >= max {
+                break;
+            }
+            self.file.read_chunk_into(i, &mut raw)?;
+            out.extend_from_slice(&raw);
+        }
+        Ok(out)
+    }
+
+    /// The length of blob `b` in bytes.
+    pub fn len(&self, b: u32) -> u64 {
+        self.file.stream_len(b)
+    }
+
     /// Check every chunk.
     pub fn verify(&self) -> Result<()> {
         self.file.verify()

@@ -24,8 +24,9 @@
 //!   (entering on the front face, leaving on the back, by the geometric normal); reflection or refraction
 //!   is chosen with probability `R`, refraction is tinted by the base colour and carries the `1 / eta^2`
 //!   radiance scaling (Veach 1997, section 5.2). Rough transmission is rendered as smooth.
-//! - Surfaces are two-sided for scattering (the normals are turned to the side the path arrives from);
-//!   alpha modes are ignored (no textures are read). A primitive without a material is a diffuse grey 0.8.
+//! - Surfaces are two-sided for scattering (the normals are turned to the side the path arrives from).
+//!   Textures (base colour, emission, normal maps) and alpha coverage are applied before a BSDF is made,
+//!   by the proxy scene ([`super::maps`]). A primitive without a material is a diffuse grey 0.8.
 
 use glam::{Vec2, Vec3};
 

@@ -16,10 +16,12 @@ pub mod accel;
 pub mod bsdf;
 pub mod camera;
 pub mod light;
+pub mod maps;
 pub mod path;
 pub mod render;
 pub mod sampling;
 pub mod scene;
+pub mod texture;
 
 #[cfg(test)]
 mod tests;
@@ -39,5 +41,5 @@ pub use render::{
 pub use sampling::Rng;
 pub use scene::{
     offset_origin, segment_ray, DirectSample, Instance, MeshData, ProxyMesh, ProxyScene, SkippedMesh, SurfaceHit,
-    Visibility,
+    TextureLevel, TextureReport, TextureView, Visibility,
 };

@@ -271,7 +271,7 @@ pub fn trace_path<O: PathObserver>(
             break PathEnd::Escaped;
         };
         let sh = scene.surface(&hit);
-        let material = &scene.materials()[sh.material as usize];
+        let material = &*scene.material_at(&sh);
         let wo = -ray.dir.normalize();
         let mut emitted = Vec3::ZERO;
         if material.is_emissive() {

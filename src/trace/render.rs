@@ -414,6 +414,8 @@ impl RenderReport {
 
 /// Render `generation` (the latest when `None`) of `store` to `out`: PNG (tone-mapped) or EXR (linear),
 /// after the extension, with a progress bar unless `quiet`.
+/// Textures are kept within what `memory_limit` leaves beside the proxy.
+#[allow(clippy::too_many_arguments)] // each is a separate user setting of `meshlight render`
 pub fn render_file(
     store: &crate::store::Store,
     generation: Option<u32>,
@@ -422,6 +424,7 @@ pub fn render_file(
     cameras: &[String],
     exposure: Exposure,
     quiet: bool,
+    memory_limit: u64,
 ) -> Result<RenderReport> {
     use crate::error::Setting;
     let ext = out
@@ -442,7 +445,14 @@ pub fn render_file(
         }
     }
     let t0 = std::time::Instant::now();
-    let scene = ProxyScene::load(store, generation)?;
+    let mut scene = ProxyScene::load(store, generation)?;
+    scene.load_textures(
+        store,
+        super::scene::TextureView {
+            height: opts.height,
+            budget: memory_limit.saturating_sub(scene.memory_bytes()),
+        },
+    )?;
     let opts = &RenderOptions {
         camera: match opts.camera {
             Some(c) => Some(c),

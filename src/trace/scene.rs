@@ -7,7 +7,7 @@
 //! Ray origins leaving a surface are offset with Wächter and Binder, "A Fast and Robust Method for Avoiding
 //! Self-Intersection" (Ray Tracing Gems, 2019, ch. 6), so rays start at `t = 0` without an epsilon.
 
-use glam::{Affine3A, Mat3A, Vec3, Vec3A};
+use glam::{Affine3A, Mat3A, Vec2, Vec3, Vec3A};
 use rayon::prelude::*;
 
 use super::accel::{
@@ -17,7 +17,9 @@ use super::accel::{
 use super::bsdf::{Bsdf, Material};
 use super::camera::Camera;
 use super::light::{power_of, Light, LightKind, LightSample, LightSampler};
+use super::maps::{coverage_hash, perturb, uv_tangents, Coverage, MaterialMaps, TexMap};
 use super::sampling::{power_heuristic, Rng};
+use super::texture::{Encoding, Texture};
 use crate::error::{Error, Result, Setting};
 use crate::scene::{LightKind as SceneLightKind, Scene};
 use crate::store::{Primitive, Store};
@@ -29,6 +31,8 @@ pub struct MeshData {
     pub positions: Vec<[f32; 3]>,
     /// Empty, or one per position.
     pub normals: Vec<[f32; 3]>,
+    /// Texture coordinates (`TEXCOORD_0`, glTF's convention: v down); empty, or one per position.
+    pub uvs: Vec<[f32; 2]>,
     pub triangles: Vec<[u32; 3]>,
     /// Triangle ranges and their materials; empty means one range without material.
     pub primitives: Vec<Primitive>,
@@ -41,9 +45,14 @@ pub struct ProxyMesh {
     pub name: String,
     pub positions: Vec<[f32; 3]>,
     pub normals: Vec<[f32; 3]>,
+    /// Texture coordinates, kept only when a material of the mesh reads a texture (else empty).
+    pub uvs: Vec<[f32; 2]>,
     pub triangles: Vec<[u32; 3]>,
     /// Material index (into [`ProxyScene::materials`]) of every triangle's primitive, by range.
     pub primitives: Vec<Primitive>,
+    /// Whether a material of the mesh lets rays through (alpha MASK or BLEND): only such meshes pay for
+    /// the coverage test in ray queries.
+    cutout: bool,
     /// Object-space bounds.
     pub bounds: (Vec3, Vec3),
     blas: Blas,
@@ -79,6 +88,7 @@ impl ProxyMesh {
     fn memory_bytes(&self) -> u64 {
         let b = self.positions.capacity() * 12
             + self.normals.capacity() * 12
+            + self.uvs.capacity() * 8
             + self.triangles.capacity() * 12
             + self.primitives.capacity() * std::mem::size_of::<Primitive>()
             + self.emissive_local.capacity() * 4
@@ -114,6 +124,8 @@ pub struct SurfaceHit {
     pub ns: Vec3,
     /// Index into [`ProxyScene::materials`].
     pub material: u32,
+    /// Texture coordinates (`TEXCOORD_0`; zero when the mesh keeps none).
+    pub uv: Vec2,
 }
 
 /// Whether the shadow ray of a light sample was traced, and what it found.
@@ -146,6 +158,47 @@ pub struct DirectSample {
     pub visibility: Visibility,
 }
 
+/// What textures the tracer may hold: the image height their footprint is judged at, and the bytes they
+/// may take.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TextureView {
+    pub height: u32,
+    pub budget: u64,
+}
+
+/// One image as the tracer keeps it.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct TextureLevel {
+    pub image: u32,
+    pub full: (u32, u32),
+    pub kept: (u32, u32),
+    pub bytes: u64,
+}
+
+/// The textures the tracer decoded, and what it could not.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct TextureReport {
+    pub images: Vec<TextureLevel>,
+    pub bytes: u64,
+    pub notes: Vec<String>,
+}
+
+impl TextureReport {
+    /// One line for a report, or none without textures.
+    pub fn line(&self) -> Option<String> {
+        if self.images.is_empty() {
+            return None;
+        }
+        let full: u64 = self.images.iter().map(|i| i.full.0 as u64 * i.full.1 as u64 * 4).sum();
+        Some(format!(
+            "textures: {} images traced in {} ({} at full resolution)",
+            self.images.len(),
+            crate::util::human_bytes(self.bytes),
+            crate::util::human_bytes(full)
+        ))
+    }
+}
+
 /// A mesh the tracer left out, or some of whose instances it left out, and why. A mesh left out has no
 /// geometry in the proxy ([`ProxyScene::mesh`] is `None`), so the importance stage writes nothing for it;
 /// the rest of the scene is traced without it.
@@ -166,6 +219,14 @@ pub struct ProxyScene {
     tlas: Tlas,
     /// The scene's materials, then the default for primitives without one.
     materials: Vec<Material>,
+    /// Their texture maps and coverage, in the same order.
+    maps: Vec<MaterialMaps>,
+    /// Decoded images, by the scene's image index (`None`: not read, or not decodable).
+    textures: Vec<Option<Texture>>,
+    /// What the tracer could not apply of the materials' textures.
+    texture_notes: Vec<String>,
+    /// Whether any material has an emissive texture (next-event estimation then reads it).
+    emissive_maps: bool,
     lights: Vec<Light>,
     light_sampler: LightSampler,
     /// Every camera of the scene graph, in node order, with its name (the camera's, else its node's).
@@ -216,6 +277,12 @@ fn check_mesh(name: &str, d: &MeshData, n_materials: usize) -> Result<()> {
             format!("{} normals for {nv} vertices", d.normals.len()),
         ));
     }
+    if !d.uvs.is_empty() && d.uvs.len() != nv {
+        return Err(Error::mesh(
+            name,
+            format!("{} texture coordinates for {nv} vertices", d.uvs.len()),
+        ));
+    }
     if let Some(p) = d.positions.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
         return Err(Error::mesh(name, format!("vertex {p} has a non-finite position")));
     }
@@ -249,7 +316,7 @@ fn check_mesh(name: &str, d: &MeshData, n_materials: usize) -> Result<()> {
     Ok(())
 }
 
-fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material]) -> Result<ProxyMesh> {
+fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material], maps: &[MaterialMaps]) -> Result<ProxyMesh> {
     let name = std::mem::take(&mut d.name);
     check_mesh(&name, &d, materials.len() - 1)?;
     if d.primitives.is_empty() {
@@ -259,6 +326,12 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material]) -> Result<Prox
             triangle_count: d.triangles.len() as u64,
         });
     }
+    let default = materials.len() - 1;
+    let maps_of = |p: &Primitive| maps.get(p.material.map_or(default, |m| m as usize));
+    if !d.primitives.iter().any(|p| maps_of(p).is_some_and(|m| m.uses_uvs())) {
+        d.uvs = Vec::new();
+    }
+    let cutout = d.primitives.iter().any(|p| maps_of(p).is_some_and(|m| m.is_cutout()));
     let mut lo = Vec3::splat(f32::INFINITY);
     let mut hi = Vec3::splat(f32::NEG_INFINITY);
     for p in &d.positions {
@@ -292,8 +365,10 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material]) -> Result<Prox
         name,
         positions: d.positions,
         normals: d.normals,
+        uvs: d.uvs,
         triangles: d.triangles,
         primitives: d.primitives,
+        cutout,
         bounds: if lo.cmple(hi).all() {
             (lo, hi)
         } else {
@@ -340,7 +415,7 @@ impl ProxyScene {
     pub fn load(store: &Store, generation: Option<u32>) -> Result<ProxyScene> {
         let g = store.generation(generation)?;
         let scene = store.scene();
-        let materials = Self::materials_of(scene);
+        let (materials, maps, notes) = Self::materials_of(scene);
         let loaded: Vec<std::result::Result<ProxyMesh, SkippedMesh>> = g
             .meshes
             .par_iter()
@@ -354,7 +429,20 @@ impl ProxyScene {
                 };
                 let read = || -> Result<(MeshData, std::path::PathBuf)> {
                     let r = store.mesh_reader(e)?;
+                    let default = maps.len() - 1;
+                    let textured = r.meta().primitives.iter().any(|p| {
+                        maps.get(p.material.map_or(default, |m| m as usize))
+                            .is_some_and(|m| m.uses_uvs())
+                    });
+                    let mut uvs = Vec::new();
+                    if textured {
+                        r.for_each_uv_chunk_as(crate::store::UvOrigin::TopLeft, |_, c| {
+                            uvs.extend_from_slice(c);
+                            Ok(())
+                        })?;
+                    }
                     let d = MeshData {
+                        uvs,
                         name: r.meta().name.clone(),
                         positions: r.positions()?,
                         normals: r.normals()?,
@@ -364,7 +452,7 @@ impl ProxyScene {
                     Ok((d, r.path().to_path_buf()))
                 };
                 let (d, path) = read().map_err(|err| skip(err.to_string()))?;
-                build_mesh(e.mesh, d, &materials).map_err(|err| {
+                build_mesh(e.mesh, d, &materials, &maps).map_err(|err| {
                     skip(match err {
                         Error::Input(crate::error::InputError::Mesh { msg, .. }) => {
                             format!("{msg} ({})", path.display())
@@ -375,14 +463,14 @@ impl ProxyScene {
             })
             .collect();
         let (built, skipped) = split_skipped(loaded);
-        Self::assemble(scene, materials, built, skipped)
+        Self::assemble(scene, (materials, maps, notes), built, skipped)
     }
 
     /// Build the proxy from geometry in memory: `(scene mesh index, data)` pairs; meshes not given have no
     /// geometry (their instances are left out).
     pub fn from_meshes(scene: &Scene, meshes: Vec<(u32, MeshData)>) -> Result<ProxyScene> {
         scene.validate().map_err(Error::state)?;
-        let materials = Self::materials_of(scene);
+        let (materials, maps, notes) = Self::materials_of(scene);
         if let Some((i, d)) = meshes.iter().find(|(i, _)| *i as usize >= scene.meshes.len()) {
             return Err(Error::mesh(&d.name, format!("mesh index {i} is not in the scene")));
         }
@@ -390,7 +478,7 @@ impl ProxyScene {
             .into_par_iter()
             .map(|(i, d)| {
                 let name = d.name.clone();
-                build_mesh(i, d, &materials).map_err(|err| SkippedMesh {
+                build_mesh(i, d, &materials, &maps).map_err(|err| SkippedMesh {
                     mesh: i,
                     name,
                     whole: true,
@@ -402,18 +490,28 @@ impl ProxyScene {
             })
             .collect();
         let (built, skipped) = split_skipped(built);
-        Self::assemble(scene, materials, built, skipped)
+        Self::assemble(scene, (materials, maps, notes), built, skipped)
     }
 
-    fn materials_of(scene: &Scene) -> Vec<Material> {
+    /// The materials for shading, their maps (each list ending with the default material's) and what of the
+    /// maps the tracer cannot apply.
+    fn materials_of(scene: &Scene) -> (Vec<Material>, Vec<MaterialMaps>, Vec<String>) {
         let mut m: Vec<Material> = scene.materials.iter().map(Material::from_scene).collect();
         m.push(Material::default_diffuse());
-        m
+        let mut notes = Vec::new();
+        let mut maps: Vec<MaterialMaps> = scene
+            .materials
+            .iter()
+            .enumerate()
+            .map(|(i, mat)| MaterialMaps::from_scene(scene, i, mat, &mut notes))
+            .collect();
+        maps.push(MaterialMaps::default());
+        (m, maps, notes)
     }
 
     fn assemble(
         scene: &Scene,
-        materials: Vec<Material>,
+        (materials, maps, texture_notes): (Vec<Material>, Vec<MaterialMaps>, Vec<String>),
         built: Vec<ProxyMesh>,
         mut skipped: Vec<SkippedMesh>,
     ) -> Result<ProxyScene> {
@@ -589,17 +687,249 @@ impl ProxyScene {
             }
         }
         let light_sampler = LightSampler::new(&lights);
+        let emissive_maps = maps.iter().any(|m| m.emissive.is_some());
         Ok(ProxyScene {
             meshes,
             instances,
             tlas,
             materials,
+            maps,
+            emissive_maps,
+            textures: vec![None; scene.images.len()],
+            texture_notes,
             lights,
             light_sampler,
             cameras,
             bounds,
             skipped,
         })
+    }
+
+    /// Decode the images the materials' maps read from the store's scene data, each at the level its
+    /// screen footprint at `view.height` pixels needs ([`super::texture::level_for`]), keeping all of them
+    /// within `view.budget` bytes (coarser levels for the largest first) and decoding one at a time. An
+    /// image that cannot be decoded is traced with its material's factors and said so
+    /// ([`ProxyScene::defaults_used`]).
+    pub fn load_textures(&mut self, store: &Store, view: TextureView) -> Result<TextureReport> {
+        let used = self.images_used();
+        if used.is_empty() {
+            return Ok(TextureReport::default());
+        }
+        let data = store.data()?;
+        let scene = store.scene();
+        let mut plan: Vec<(u32, Encoding, (u32, u32), u32)> = Vec::new();
+        let mut notes = Vec::new();
+        let image_name = |i: u32| {
+            let im = scene.images.get(i as usize);
+            match im.and_then(|im| im.name.clone().or_else(|| im.uri.clone())) {
+                Some(n) => format!("image {i} ({n})"),
+                None => format!("image {i}"),
+            }
+        };
+        let mut blobs: Vec<u32> = Vec::new();
+        for (image, enc, density) in used {
+            let blob = scene.images.get(image as usize).and_then(|im| im.blob);
+            let (Some(blob), Some(data)) = (blob, data.as_ref()) else {
+                notes.push(format!(
+                    "{}: its bytes are not in the store, so importance sees the material's factors alone",
+                    image_name(image)
+                ));
+                continue;
+            };
+            // The header only: an image is read whole when it is decoded, one at a time.
+            let head = data.read_prefix(blob, 1 << 20)?;
+            let Some(dims) = super::texture::dimensions(&head) else {
+                notes.push(format!(
+                    "{}: not a PNG, JPEG or WebP image the tracer decodes, so importance sees the material's \
+                     factors alone",
+                    image_name(image)
+                ));
+                continue;
+            };
+            let texels_per_pixel = density * dims.0 as f64 * dims.1 as f64 * self.pixel_area(view.height);
+            let level = super::texture::level_for(dims, texels_per_pixel);
+            plan.push((image, enc, dims, level));
+            blobs.push(blob);
+        }
+        // Keep the kept levels within half the budget (the other half is for decoding one image).
+        let kept = |plan: &[(u32, Encoding, (u32, u32), u32)]| -> u64 {
+            plan.iter()
+                .map(|p| {
+                    let (w, h) = super::texture::level_size(p.2, p.3);
+                    w as u64 * h as u64 * 4
+                })
+                .sum()
+        };
+        while kept(&plan) > view.budget / 2 {
+            let Some(big) = plan
+                .iter_mut()
+                .filter(|p| {
+                    super::texture::level_size(p.2, p.3)
+                        .0
+                        .max(super::texture::level_size(p.2, p.3).1)
+                        > 1
+                })
+                .max_by_key(|p| {
+                    let (w, h) = super::texture::level_size(p.2, p.3);
+                    w as u64 * h as u64
+                })
+            else {
+                break;
+            };
+            big.3 += 1;
+        }
+        let mut report = TextureReport::default();
+        let limit = (view.budget / 2).max(1 << 20);
+        for ((image, enc, dims, level), blob) in plan.into_iter().zip(blobs) {
+            let Some(data) = data.as_ref() else {
+                continue;
+            };
+            let size = data.len(blob);
+            let need = size.saturating_add(super::texture::decode_bytes(dims));
+            let decoded = if need > limit {
+                Err(format!(
+                    "decoding it takes about {}, more than the {} the memory limit leaves for textures",
+                    crate::util::human_bytes(need),
+                    crate::util::human_bytes(limit)
+                ))
+            } else {
+                let bytes = data.read(blob)?;
+                super::texture::decode(&bytes, level, enc, limit)
+            };
+            match decoded {
+                Ok(t) => {
+                    report.images.push(TextureLevel {
+                        image,
+                        full: dims,
+                        kept: (t.width(), t.height()),
+                        bytes: t.memory_bytes(),
+                    });
+                    report.bytes += t.memory_bytes();
+                    if let Some(slot) = self.textures.get_mut(image as usize) {
+                        *slot = Some(t);
+                    }
+                }
+                Err(e) => notes.push(format!(
+                    "{} ({} x {}): {e}; importance sees the material's factors alone",
+                    image_name(image),
+                    dims.0,
+                    dims.1
+                )),
+            }
+        }
+        report.notes = notes.clone();
+        self.texture_notes.extend(notes);
+        Ok(report)
+    }
+
+    /// Give image `image` its decoded texture (for scenes built in memory).
+    pub fn set_texture(&mut self, image: u32, texture: Texture) {
+        if let Some(slot) = self.textures.get_mut(image as usize) {
+            *slot = Some(texture);
+        }
+    }
+
+    /// Bytes the decoded textures hold.
+    pub fn texture_bytes(&self) -> u64 {
+        self.textures.iter().flatten().map(|t| t.memory_bytes()).sum()
+    }
+
+    /// The world area of one pixel at unit distance (perspective) or everywhere (orthographic), for the
+    /// scene's cameras at `height` pixels: the smallest of them.
+    fn pixel_area(&self, height: u32) -> f64 {
+        let h = height.max(1) as f64;
+        let cams: Vec<Camera> = if self.cameras.is_empty() {
+            vec![self.camera(4.0 / 3.0)]
+        } else {
+            self.cameras.iter().map(|c| c.1).collect()
+        };
+        cams.iter()
+            .map(|c| match c.projection {
+                super::camera::CameraProjection::Perspective { yfov } => {
+                    let s = 2.0 * (0.5 * yfov as f64).tan() / h;
+                    s * s
+                }
+                super::camera::CameraProjection::Orthographic { ymag, .. } => {
+                    let s = 2.0 * ymag as f64 / h;
+                    s * s
+                }
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Every image a map reads, with how it is read (sRGB if any map reads it as colour) and its largest
+    /// density: (texture-coordinate area) / (world area) divided by the squared distance to the nearest
+    /// camera, over the triangles of every instance (perspective; orthographic cameras see no distance).
+    fn images_used(&self) -> Vec<(u32, Encoding, f64)> {
+        let mut used: std::collections::BTreeMap<u32, (Encoding, f64)> = Default::default();
+        let cams: Vec<Camera> = if self.cameras.is_empty() {
+            vec![self.camera(4.0 / 3.0)]
+        } else {
+            self.cameras.iter().map(|c| c.1).collect()
+        };
+        // Per mesh and image, the largest (uv area x transform) / object area of its triangles.
+        let default = self.maps.len() - 1;
+        let mut per_mesh: Vec<Vec<(u32, Encoding, f64)>> = Vec::with_capacity(self.meshes.len());
+        for m in &self.meshes {
+            let mut v: Vec<(u32, Encoding, f64)> = Vec::new();
+            if let Some(m) = m.as_ref().filter(|m| !m.uvs.is_empty()) {
+                for p in &m.primitives {
+                    let maps = &self.maps[p.material.map_or(default, |x| (x as usize).min(default))];
+                    for (map, enc) in maps.images() {
+                        let mut dens = 0.0f64;
+                        let (a, b) = (
+                            p.first_triangle as usize,
+                            (p.first_triangle + p.triangle_count) as usize,
+                        );
+                        for f in a..b.min(m.triangles.len()) {
+                            let [p0, p1, p2] = m.face_vertices(f as u32);
+                            let area = (p1 - p0).cross(p2 - p0).length() as f64;
+                            let Some([t0, t1, t2]) = tri_uvs(m, f as u32) else {
+                                continue;
+                            };
+                            let uv_area = (t1 - t0).perp_dot(t2 - t0).abs() as f64 * map.transform.area_scale() as f64;
+                            if area > 0.0 && uv_area.is_finite() {
+                                dens = dens.max(uv_area / area);
+                            }
+                        }
+                        v.push((map.image, enc, dens));
+                    }
+                }
+            }
+            per_mesh.push(v);
+        }
+        for inst in &self.instances {
+            let Some(v) = per_mesh.get(inst.mesh as usize) else {
+                continue;
+            };
+            if v.is_empty() {
+                continue;
+            }
+            let scale = (inst.to_world.matrix3.determinant().abs() as f64)
+                .powf(2.0 / 3.0)
+                .max(1e-30);
+            let d2 = cams
+                .iter()
+                .map(|c| match c.projection {
+                    super::camera::CameraProjection::Perspective { .. } => {
+                        let q = c.position.clamp(inst.bounds.0, inst.bounds.1);
+                        (q - c.position).length_squared() as f64
+                    }
+                    super::camera::CameraProjection::Orthographic { .. } => 1.0,
+                })
+                .fold(f64::INFINITY, f64::min);
+            for &(image, enc, dens) in v {
+                let world = dens / scale / d2.max(1e-12);
+                let e = used.entry(image).or_insert((enc, 0.0));
+                if enc == Encoding::Srgb {
+                    e.0 = Encoding::Srgb;
+                }
+                e.1 = e.1.max(world);
+            }
+        }
+        used.into_iter()
+            .map(|(i, (e, d))| (i, e, if d > 0.0 { d } else { f64::INFINITY }))
+            .collect()
     }
 
     /// The meshes the tracer left out (or some of whose instances it left out), by mesh index, with why.
@@ -708,6 +1038,7 @@ impl ProxyScene {
                     .to_string(),
             );
         }
+        w.extend(self.texture_notes.iter().cloned());
         w
     }
 
@@ -716,10 +1047,11 @@ impl ProxyScene {
         self.meshes.iter().flatten().map(|m| m.triangles.len() as u64).sum()
     }
 
-    /// Bytes held by the proxy: geometry, BVHs, instances, lights.
+    /// Bytes held by the proxy: geometry, BVHs, instances, lights, textures.
     pub fn memory_bytes(&self) -> u64 {
         let meshes: u64 = self.meshes.iter().flatten().map(|m| m.memory_bytes()).sum();
         meshes
+            + self.texture_bytes()
             + (self.meshes.capacity() * std::mem::size_of::<Option<ProxyMesh>>()) as u64
             + (self.instances.capacity() * std::mem::size_of::<Instance>()) as u64
             + self.tlas.memory_bytes()
@@ -759,8 +1091,96 @@ impl ProxyScene {
             ) else {
                 return false;
             };
-            traverse_blas(mesh_blas(mesh), &local, ii, c)
+            if mesh.cutout {
+                let mut covered = Covered {
+                    inner: c,
+                    scene: self,
+                    mesh,
+                    ray,
+                };
+                traverse_blas(mesh_blas(mesh), &local, ii, &mut covered)
+            } else {
+                traverse_blas(mesh_blas(mesh), &local, ii, c)
+            }
         });
+    }
+
+    /// The maps of a face's material.
+    fn maps_of(&self, mesh: &ProxyMesh, face: u32) -> &MaterialMaps {
+        let default = self.maps.len() - 1;
+        &self.maps[mesh.face_material(face).map_or(default, |m| (m as usize).min(default))]
+    }
+
+    /// A map's value at barycentrics `w` of a face, or `None` when its image is not loaded or the mesh has
+    /// no texture coordinates.
+    fn sample_map(&self, map: &TexMap, mesh: &ProxyMesh, face: u32, w: [f32; 3], enc: Encoding) -> Option<glam::Vec4> {
+        let tex = self.textures.get(map.image as usize)?.as_ref()?;
+        let uv = face_uv(mesh, face, w)?;
+        Some(tex.sample(map.transform.apply(uv), &map.sampler, enc))
+    }
+
+    /// Whether a ray stops at `(face, u, v)` of a cut-out mesh (see [`super::maps`]).
+    fn covers(&self, mesh: &ProxyMesh, instance: u32, face: u32, u: f32, v: f32, ray: &Ray) -> bool {
+        let maps = self.maps_of(mesh, face);
+        if maps.coverage == Coverage::Opaque {
+            return true;
+        }
+        let w = [1.0 - u - v, u, v];
+        let alpha = maps.alpha
+            * maps
+                .base_color
+                .and_then(|m| self.sample_map(&m, mesh, face, w, Encoding::Linear))
+                .map_or(1.0, |t| t.w);
+        match maps.coverage {
+            Coverage::Mask(cutoff) => alpha >= cutoff,
+            Coverage::Blend => alpha > coverage_hash(ray.origin, ray.dir, instance, face),
+            Coverage::Opaque => true,
+        }
+    }
+
+    /// The material at a surface point: the face's material with its base colour and emission times their
+    /// textures there (the material itself when it has none).
+    pub fn material_at(&self, sh: &SurfaceHit) -> std::borrow::Cow<'_, Material> {
+        let m = &self.materials[(sh.material as usize).min(self.materials.len() - 1)];
+        let maps = &self.maps[(sh.material as usize).min(self.maps.len() - 1)];
+        if maps.base_color.is_none() && maps.emissive.is_none() {
+            return std::borrow::Cow::Borrowed(m);
+        }
+        let Some(mesh) = self
+            .instances
+            .get(sh.hit.instance as usize)
+            .and_then(|i| self.mesh(i.mesh))
+        else {
+            return std::borrow::Cow::Borrowed(m);
+        };
+        let w = sh.hit.barycentrics();
+        let mut out = m.clone();
+        if let Some(t) = maps
+            .base_color
+            .and_then(|b| self.sample_map(&b, mesh, sh.hit.face, w, Encoding::Srgb))
+        {
+            out.base *= t.truncate();
+        }
+        if let Some(t) = maps
+            .emissive
+            .and_then(|e| self.sample_map(&e, mesh, sh.hit.face, w, Encoding::Srgb))
+        {
+            out.emission *= t.truncate();
+        }
+        std::borrow::Cow::Owned(out)
+    }
+
+    /// The emissive texture's value at the point `y` of an emissive face (1 without one).
+    fn emission_texel(&self, instance: u32, face: u32, vertices: &[Vec3; 3], y: Vec3) -> Vec3 {
+        let Some(mesh) = self.instances.get(instance as usize).and_then(|i| self.mesh(i.mesh)) else {
+            return Vec3::ONE;
+        };
+        let Some(map) = self.maps_of(mesh, face).emissive else {
+            return Vec3::ONE;
+        };
+        let w = barycentric_of(vertices, y);
+        self.sample_map(&map, mesh, face, w, Encoding::Srgb)
+            .map_or(Vec3::ONE, |t| t.truncate())
     }
 
     fn make_hit(&self, (t, instance, face, u, v): super::accel::RawHit) -> Hit {
@@ -809,6 +1229,7 @@ impl ProxyScene {
             ng: Vec3::Z,
             ns: Vec3::Z,
             material: default,
+            uv: Vec2::ZERO,
         };
         let Some(inst) = self.instances.get(hit.instance as usize) else {
             return none;
@@ -825,19 +1246,31 @@ impl ProxyScene {
         let position = inst.to_world.transform_point3(p_obj);
         let n_obj = (b - a).cross(c - a);
         let ng = Vec3::from(inst.normal_to_world * Vec3A::from(n_obj)).normalize_or(Vec3::Z);
-        let ns = if mesh.normals.is_empty() {
+        let mut ns = if mesh.normals.is_empty() {
             ng
         } else {
             let [n0, n1, n2] = tri.map(|i| Vec3::from(mesh.normals[i as usize]));
             let n = n0 * w0 + n1 * w1 + n2 * w2;
             Vec3::from(inst.normal_to_world * Vec3A::from(n)).normalize_or(ng)
         };
+        let uv = face_uv(mesh, hit.face, [w0, w1, w2]).unwrap_or(Vec2::ZERO);
+        if let Some(map) = self.maps_of(mesh, hit.face).normal {
+            if let (Some(t), Some(uvs)) = (
+                self.sample_map(&map, mesh, hit.face, [w0, w1, w2], Encoding::Linear),
+                tri_uvs(mesh, hit.face),
+            ) {
+                let (du, dv) = uv_tangents([a, b, c], uvs);
+                let to_world = |v: Vec3| Vec3::from(inst.to_world.matrix3 * Vec3A::from(v));
+                ns = perturb(ns, to_world(du), to_world(dv), t, map.scale);
+            }
+        }
         SurfaceHit {
             hit: *hit,
             position,
             ng,
             ns,
             material: mesh.face_material(hit.face).unwrap_or(default),
+            uv,
         }
     }
 
@@ -892,7 +1325,18 @@ impl ProxyScene {
         let u = rng.next_2d();
         let (li, pmf) = self.light_sampler.sample(u_sel, exclude)?;
         let light = self.lights.get(li as usize)?;
-        let ls = light.sample(li, p, u, pmf, self.far(p))?;
+        let mut ls = light.sample(li, p, u, pmf, self.far(p))?;
+        if self.emissive_maps {
+            if let LightKind::Triangle {
+                instance,
+                face,
+                vertices,
+                ..
+            } = &light.kind
+            {
+                ls.incident *= self.emission_texel(*instance, *face, vertices, ls.point);
+            }
+        }
         Some(self.direct_from(p, bsdf, wo, ls))
     }
 
@@ -944,6 +1388,57 @@ impl ProxyScene {
 #[inline(always)]
 fn mesh_blas(m: &ProxyMesh) -> &Blas {
     &m.blas
+}
+
+/// The texture coordinates of a face's corners.
+fn tri_uvs(mesh: &ProxyMesh, face: u32) -> Option<[Vec2; 3]> {
+    let tri = mesh.triangles.get(face as usize)?;
+    if mesh.uvs.is_empty() {
+        return None;
+    }
+    Some(tri.map(|i| Vec2::from(mesh.uvs[i as usize])))
+}
+
+/// Texture coordinates at barycentrics `w` of a face.
+fn face_uv(mesh: &ProxyMesh, face: u32, w: [f32; 3]) -> Option<Vec2> {
+    let [a, b, c] = tri_uvs(mesh, face)?;
+    Some(a * w[0] + b * w[1] + c * w[2])
+}
+
+/// Barycentrics of the point `y` on the triangle `v` (the nearest point of its plane).
+fn barycentric_of(v: &[Vec3; 3], y: Vec3) -> [f32; 3] {
+    let (e1, e2, d) = (v[1] - v[0], v[2] - v[0], y - v[0]);
+    let (d11, d12, d22) = (e1.dot(e1), e1.dot(e2), e2.dot(e2));
+    let (d1, d2) = (d.dot(e1), d.dot(e2));
+    let den = d11 * d22 - d12 * d12;
+    if den == 0.0 || !den.is_finite() {
+        return [1.0 / 3.0; 3];
+    }
+    let b1 = (d22 * d1 - d12 * d2) / den;
+    let b2 = (d11 * d2 - d12 * d1) / den;
+    [1.0 - b1 - b2, b1, b2]
+}
+
+/// A collector that offers only the hits a cut-out's coverage stops (glTF alpha MASK and BLEND).
+struct Covered<'a, C> {
+    inner: &'a mut C,
+    scene: &'a ProxyScene,
+    mesh: &'a ProxyMesh,
+    ray: &'a Ray,
+}
+
+impl<C: Collector> Collector for Covered<'_, C> {
+    #[inline(always)]
+    fn tmax(&self) -> f32 {
+        self.inner.tmax()
+    }
+    #[inline]
+    fn add(&mut self, t: f32, instance: u32, face: u32, u: f32, v: f32) -> bool {
+        if !self.scene.covers(self.mesh, instance, face, u, v, self.ray) {
+            return false;
+        }
+        self.inner.add(t, instance, face, u, v)
+    }
 }
 
 /// The ray of a segment between two points, each end offset off its surface (normal zero: not offset), and

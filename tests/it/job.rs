@@ -451,7 +451,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
     assert!(err.to_string().contains("generation 1"), "{err}");
     meshlight::job::importance::check_memory(&st, Some(1), 1 << 30).unwrap();
     // Importance on the proxy (generation 1) is generation 2, which drives the reduction by default.
-    let imp = meshlight::job::importance::run(&mut st, Some(1), &gather).unwrap();
+    let imp = meshlight::job::importance::run(&mut st, Some(1), &gather, u64::MAX).unwrap();
     assert_eq!((imp.on, imp.generation), (1, 2));
     let full = reduce::run(&mut st, &opts(reduce::Mode::Full, None)).unwrap();
     assert_eq!(full.source, Some(2));

@@ -862,3 +862,65 @@ fn obj_export_writes_the_textures_and_vertex_colours_and_reads_them_back() {
     assert_eq!(std::fs::read(other.join("out_1_bumps.png")).unwrap(), b"mine");
     assert!(!other.join("out.obj").exists());
 }
+
+/// The importance stage decodes the materials' images from the store at the level its resolution needs,
+/// and reports what they took: a coarser level at a lower resolution, never more than the image (detail
+/// 4 has 256 x 256 images, above the smallest level kept).
+#[test]
+fn the_tracer_reads_the_scenes_textures_at_the_level_its_resolution_needs() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("production.glb");
+    std::fs::write(&src, meshlight::generate::production::production_glb(4).unwrap()).unwrap();
+    let store = dir.path().join("store");
+    for args in [
+        vec!["import".as_ref(), src.as_os_str(), store.as_os_str()],
+        vec![
+            "predecimate".as_ref(),
+            store.as_os_str(),
+            "--reduction".as_ref(),
+            "0.5".as_ref(),
+        ],
+    ] {
+        let o = meshlight().arg("-q").args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let gather = |w: &str, h: &str| -> serde_json::Value {
+        let o = meshlight()
+            .args(["--json", "importance"])
+            .arg(&store)
+            .args(["--generation", "1", "--iterations", "1", "--width", w, "--height", h])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert!(
+            !r["warnings"].to_string().contains("image"),
+            "every image decodes: {}",
+            r["warnings"]
+        );
+        r["textures"].clone()
+    };
+    let (small, large) = (gather("16", "12"), gather("800", "600"));
+    for t in [&small, &large] {
+        let images = t["images"].as_array().unwrap();
+        assert_eq!(images.len(), 3, "{t}");
+        let mut sum = 0;
+        for i in images {
+            let (full, kept) = (&i["full"], &i["kept"]);
+            assert!(
+                kept[0].as_u64() <= full[0].as_u64() && kept[1].as_u64() <= full[1].as_u64(),
+                "{i}"
+            );
+            assert_eq!(
+                i["bytes"].as_u64().unwrap(),
+                kept[0].as_u64().unwrap() * kept[1].as_u64().unwrap() * 4
+            );
+            sum += i["bytes"].as_u64().unwrap();
+        }
+        assert_eq!(t["bytes"].as_u64(), Some(sum));
+    }
+    assert!(
+        small["bytes"].as_u64() < large["bytes"].as_u64(),
+        "a 16 x 12 gathering keeps coarser levels: {small} vs {large}"
+    );
+}

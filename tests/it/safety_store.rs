@@ -518,7 +518,7 @@ fn store_with_history_and_importance(tmp: &Path) -> (PathBuf, String, String) {
         height: 12,
         ..Default::default()
     };
-    let rep = meshlight::job::importance::run(&mut store, None, &gather).unwrap();
+    let rep = meshlight::job::importance::run(&mut store, None, &gather, u64::MAX).unwrap();
     drop(store);
     let s = meshlight::store::Store::open(&st).unwrap();
     let g = s.generation(None).unwrap();

@@ -117,6 +117,9 @@ fn write_store(dir: &Path, scene: Scene, meshes: &[MeshData]) -> Store {
         if !m.normals.is_empty() {
             w.push_normals(&m.normals).unwrap();
         }
+        if !m.uvs.is_empty() {
+            w.push_uvs(&m.uvs).unwrap();
+        }
         if m.primitives.is_empty() {
             w.push_triangles(&m.triangles).unwrap();
         }
@@ -182,6 +185,7 @@ fn sphere(radius: f32, n_lat: u32, n_lon: u32, out: bool, material: Option<u32>)
     }
     let n = t.len();
     let mut d = MeshData {
+        uvs: Vec::new(),
         name: "sphere".into(),
         positions: p,
         normals: Vec::new(),
@@ -195,6 +199,7 @@ fn sphere(radius: f32, n_lat: u32, n_lon: u32, out: bool, material: Option<u32>)
 /// A parallelogram `c, c + u, c + u + v, c + v`; its front normal is `u x v`.
 fn quad(c: Vec3, u: Vec3, v: Vec3, material: Option<u32>) -> MeshData {
     MeshData {
+        uvs: Vec::new(),
         name: "quad".into(),
         positions: vec![c.into(), (c + u).into(), (c + u + v).into(), (c + v).into()],
         normals: Vec::new(),
@@ -227,6 +232,7 @@ fn cuboid(lo: Vec3, hi: Vec3, material: Option<u32>) -> MeshData {
         t.push([f[0], f[2], f[3]]);
     }
     let mut d = MeshData {
+        uvs: Vec::new(),
         name: "box".into(),
         positions: p,
         normals: Vec::new(),
@@ -259,6 +265,7 @@ fn grid(n: u32, size: f32) -> MeshData {
     }
     let k = t.len();
     MeshData {
+        uvs: Vec::new(),
         name: "grid".into(),
         positions: p,
         normals: Vec::new(),
@@ -280,6 +287,7 @@ fn soup(rng: &mut Rng, n: usize) -> MeshData {
         t.push([b, b + 1, b + 2]);
     }
     MeshData {
+        uvs: Vec::new(),
         name: "soup".into(),
         positions: p,
         normals: Vec::new(),
@@ -1616,6 +1624,7 @@ proptest::proptest! {
         let mut ts = good_and(Vec::new());
         let emissive = ts.material(emitter(2.0));
         let m = ts.mesh(MeshData {
+        uvs: Vec::new(),
             name: "wild".into(),
             positions: positions.clone(),
             normals: Vec::new(),
@@ -1630,6 +1639,7 @@ proptest::proptest! {
         );
         ts.instance(m, world);
         let tiny = ts.mesh(MeshData {
+        uvs: Vec::new(),
             name: "scaled".into(),
             positions,
             normals: Vec::new(),
@@ -1669,3 +1679,5 @@ proptest::proptest! {
         }
     }
 }
+
+mod textures;
