@@ -2,11 +2,14 @@
 # Peak memory of `meshlight run` on a scene whose textures are far larger than --memory-limit, side by side
 # with gltf-transform `copy` (the peer: it holds every buffer and image in memory) on the same scene.
 #
-# Usage: tools/bench_textures.sh [WORK_DIR] [IMAGES] [MIB_EACH]   (default: a temporary folder, 8 x 512 MiB)
+# Usage: tools/bench_textures.sh [WORK_DIR] [IMAGES] [MIB_EACH] [KIND]   (default: temporary folder, 8 x
+# 512 MiB, bytes)
 #
 # The scene is a .gltf with one small textured quad per image and IMAGES external image files of MIB_EACH
-# MiB (incompressible bytes behind a PNG signature: meshlight keeps images as bytes and never decodes them
-# here). Reports peak resident memory (GNU time) of the whole job under --memory-limit 1GiB, that every
+# MiB. KIND `bytes`: incompressible bytes behind a PNG signature, which meshlight keeps as bytes (the
+# tracer reads their first chunk, finds no PNG header and says so). KIND `png`: real RGBA8 PNGs of noise
+# (stored deflate) whose pixels take MIB_EACH MiB, which the tracer decodes one at a time and keeps at the
+# level the camera needs. Reports peak resident memory (GNU time) of the whole job under --memory-limit 1GiB, that every
 # image comes out byte-identical, and the peer's peak. Needs a release build; installs gltf-transform
 # into $MESHLIGHT_NODE_CACHE (else tools/.node) once.
 set -euo pipefail
@@ -16,19 +19,37 @@ ml="$here/../target/release/meshlight"
 work="${1:-$(mktemp -d)}"
 n="${2:-8}"
 mib="${3:-512}"
+kind="${4:-bytes}"
 node_cache="${MESHLIGHT_NODE_CACHE:-$here/.node}"
 mkdir -p "$work"
-python3 - "$work" "$n" "$mib" <<'PY'
-import json, os, struct, sys
-work, n, mib = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+python3 - "$work" "$n" "$mib" "$kind" <<'PY'
+import json, math, os, struct, sys, zlib
+work, n, mib, kind = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+
+def chunk(t, d):
+    return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d) & 0xFFFFFFFF)
+
+def noise_png(f, side):
+    f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", side, side, 8, 6, 0, 0, 0)))
+    comp = zlib.compressobj(0)
+    rows = max(1, (8 << 20) // (side * 4 + 1))
+    for y in range(0, side, rows):
+        d = comp.compress(b"".join(b"\0" + os.urandom(side * 4) for _ in range(min(rows, side - y))))
+        if d:
+            f.write(chunk(b"IDAT", d))
+    f.write(chunk(b"IDAT", comp.flush()) + chunk(b"IEND", b""))
+
 bin_ = b""
 views, accessors, meshes, nodes, materials, textures, images = [], [], [], [], [], [], []
 for i in range(n):
     name = f"tex{i}.png"
     with open(os.path.join(work, name), "wb") as f:
-        f.write(b"\x89PNG\r\n\x1a\n")
-        for _ in range(mib):
-            f.write(os.urandom(1 << 20))
+        if kind == "png":
+            noise_png(f, int(math.sqrt(mib * (1 << 20) / 4)))
+        else:
+            f.write(b"\x89PNG\r\n\x1a\n")
+            for _ in range(mib):
+                f.write(os.urandom(1 << 20))
     x = 2.0 * i
     pos = [x, 0, 0, x + 1, 0, 0, x + 1, 1, 0, x, 1, 0]
     uv = [0, 1, 1, 1, 1, 0, 0, 0]
@@ -56,10 +77,11 @@ doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": list(range(
        "accessors": accessors, "bufferViews": views, "buffers": [{"uri": "scene.bin", "byteLength": len(bin_)}]}
 json.dump(doc, open(os.path.join(work, "scene.gltf"), "w"))
 PY
-echo "scene: $n images of $mib MiB ($((n * mib)) MiB of textures)"
+echo "scene: $n $kind images of $mib MiB ($((n * mib)) MiB of textures)"
 rm -rf "$work/job" "$work/out.gltf" "$work/out.bin"
 /usr/bin/time -f "%M %e" -o "$work/ml.time" "$ml" run "$work/scene.gltf" "$work/out.gltf" --job "$work/job" \
-    --memory-limit 1GiB --reduction 0.5 --iterations 2 --width 64 --height 48 -q
+    --memory-limit 1GiB --reduction 0.5 --iterations 2 --width 64 --height 48 -q --json >"$work/ml.json"
+python3 -c 'import json,sys; r=json.load(open(sys.argv[1])); t=(r.get("importance") or [{}])[-1].get("textures") or {}; print("tracer textures:", len(t.get("images",[])), "images kept in", t.get("bytes",0), "bytes;", len(t.get("notes",[])), "not decoded")' "$work/ml.json"
 read -r ml_kib ml_s <"$work/ml.time"
 python3 - "$work" "$n" <<'PY'
 import hashlib, json, os, sys

@@ -135,7 +135,8 @@ impl DataReader {
 
     /// Blob `b` whole (for the small ones: accessors, and images the tracer decodes).
     pub fn read(&self, b: u32) -> Result<Vec<u8>> {
-        let mut out = Vec::new();
+        // Exactly its length: growing by doubling would hold up to twice the blob while it is read.
+        let mut out = Vec::with_capacity(usize::try_from(self.file.stream_len(b)).unwrap_or(0));
         self.for_each_chunk(b, |_, c| {
             out.extend_from_slice(c);
             Ok(())

@@ -726,8 +726,8 @@ impl ProxyScene {
                 None => format!("image {i}"),
             }
         };
-        let mut blobs: Vec<u32> = Vec::new();
-        for (image, enc, density) in used {
+        let mut blobs: Vec<(u32, u64)> = Vec::new();
+        for (image, enc, footprint) in used {
             let blob = scene.images.get(image as usize).and_then(|im| im.blob);
             let (Some(blob), Some(data)) = (blob, data.as_ref()) else {
                 notes.push(format!(
@@ -738,7 +738,7 @@ impl ProxyScene {
             };
             // The header only: an image is read whole when it is decoded, one at a time.
             let head = data.read_prefix(blob, 1 << 20)?;
-            let Some(dims) = super::texture::dimensions(&head) else {
+            let Some((dims, cost)) = super::texture::header(&head) else {
                 notes.push(format!(
                     "{}: not a PNG, JPEG or WebP image the tracer decodes, so importance sees the material's \
                      factors alone",
@@ -746,10 +746,10 @@ impl ProxyScene {
                 ));
                 continue;
             };
-            let texels_per_pixel = density * dims.0 as f64 * dims.1 as f64 * self.pixel_area(view.height);
+            let texels_per_pixel = footprint * dims.0 as f64 * dims.1 as f64 * self.pixel_area(view.height);
             let level = super::texture::level_for(dims, texels_per_pixel);
             plan.push((image, enc, dims, level));
-            blobs.push(blob);
+            blobs.push((blob, cost));
         }
         // Keep the kept levels within half the budget (the other half is for decoding one image).
         let kept = |plan: &[(u32, Encoding, (u32, u32), u32)]| -> u64 {
@@ -779,13 +779,13 @@ impl ProxyScene {
             big.3 += 1;
         }
         let mut report = TextureReport::default();
-        let limit = (view.budget / 2).max(1 << 20);
-        for ((image, enc, dims, level), blob) in plan.into_iter().zip(blobs) {
+        // Decoding one image at a time may use what the kept levels leave.
+        let limit = view.budget.saturating_sub(kept(&plan)).max(1 << 20);
+        for ((image, enc, dims, level), (blob, cost)) in plan.into_iter().zip(blobs) {
             let Some(data) = data.as_ref() else {
                 continue;
             };
-            let size = data.len(blob);
-            let need = size.saturating_add(super::texture::decode_bytes(dims));
+            let need = data.len(blob).saturating_add(cost);
             let decoded = if need > limit {
                 Err(format!(
                     "decoding it takes about {}, more than the {} the memory limit leaves for textures",
@@ -794,7 +794,10 @@ impl ProxyScene {
                 ))
             } else {
                 let bytes = data.read(blob)?;
-                super::texture::decode(&bytes, level, enc, limit)
+                let full = super::texture::decode_full(&bytes, limit.saturating_sub(bytes.len() as u64));
+                // The file's bytes go before the pyramid is built.
+                drop(bytes);
+                full.map(|t| t.reduce_to(level, enc))
             };
             match decoded {
                 Ok(t) => {
@@ -857,9 +860,14 @@ impl ProxyScene {
             .fold(f64::INFINITY, f64::min)
     }
 
-    /// Every image a map reads, with how it is read (sRGB if any map reads it as colour) and its largest
-    /// density: (texture-coordinate area) / (world area) divided by the squared distance to the nearest
-    /// camera, over the triangles of every instance (perspective; orthographic cameras see no distance).
+    /// Every image a map reads, with how it is read (sRGB if any map reads it as colour) and its smallest
+    /// footprint: (texture-coordinate area) / (world area) times the squared distance to the nearest
+    /// camera, over every instance that uses it. Times the image's texel count and the pixel area at unit
+    /// distance this is texels per pixel where the image is magnified most. The area ratio is the mesh's
+    /// mean (total texture area over total world area), so a sliver in texture space does not decide it;
+    /// the distance is to the instance's bounds, so a camera inside them keeps the image whole.
+    /// Orthographic cameras count as distance 1. Images only on meshes the proxy does not place, or
+    /// without texture coordinates, are not listed: nothing samples them.
     fn images_used(&self) -> Vec<(u32, Encoding, f64)> {
         let mut used: std::collections::BTreeMap<u32, (Encoding, f64)> = Default::default();
         let cams: Vec<Camera> = if self.cameras.is_empty() {
@@ -867,7 +875,7 @@ impl ProxyScene {
         } else {
             self.cameras.iter().map(|c| c.1).collect()
         };
-        // Per mesh and image, the largest (uv area x transform) / object area of its triangles.
+        // Per mesh and image, (uv area x transform) / object area over its triangles.
         let default = self.maps.len() - 1;
         let mut per_mesh: Vec<Vec<(u32, Encoding, f64)>> = Vec::with_capacity(self.meshes.len());
         for m in &self.meshes {
@@ -876,7 +884,7 @@ impl ProxyScene {
                 for p in &m.primitives {
                     let maps = &self.maps[p.material.map_or(default, |x| (x as usize).min(default))];
                     for (map, enc) in maps.images() {
-                        let mut dens = 0.0f64;
+                        let (mut uv_sum, mut area_sum) = (0.0f64, 0.0f64);
                         let (a, b) = (
                             p.first_triangle as usize,
                             (p.first_triangle + p.triangle_count) as usize,
@@ -888,11 +896,14 @@ impl ProxyScene {
                                 continue;
                             };
                             let uv_area = (t1 - t0).perp_dot(t2 - t0).abs() as f64 * map.transform.area_scale() as f64;
-                            if area > 0.0 && uv_area.is_finite() {
-                                dens = dens.max(uv_area / area);
+                            if area.is_finite() && uv_area.is_finite() {
+                                uv_sum += uv_area;
+                                area_sum += area;
                             }
                         }
-                        v.push((map.image, enc, dens));
+                        if area_sum > 0.0 {
+                            v.push((map.image, enc, uv_sum / area_sum));
+                        }
                     }
                 }
             }
@@ -919,17 +930,15 @@ impl ProxyScene {
                 })
                 .fold(f64::INFINITY, f64::min);
             for &(image, enc, dens) in v {
-                let world = dens / scale / d2.max(1e-12);
-                let e = used.entry(image).or_insert((enc, 0.0));
+                let footprint = dens / scale * d2;
+                let e = used.entry(image).or_insert((enc, f64::INFINITY));
                 if enc == Encoding::Srgb {
                     e.0 = Encoding::Srgb;
                 }
-                e.1 = e.1.max(world);
+                e.1 = e.1.min(footprint);
             }
         }
-        used.into_iter()
-            .map(|(i, (e, d))| (i, e, if d > 0.0 { d } else { f64::INFINITY }))
-            .collect()
+        used.into_iter().map(|(i, (e, d))| (i, e, d)).collect()
     }
 
     /// The meshes the tracer left out (or some of whose instances it left out), by mesh index, with why.

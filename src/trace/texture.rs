@@ -282,9 +282,9 @@ pub fn level_size(full: (u32, u32), level: u32) -> (u32, u32) {
     ((full.0 >> l).max(1), (full.1 >> l).max(1))
 }
 
-/// Decode an image's bytes (PNG, JPEG or WebP) and reduce it to `level` of its pyramid. `max_bytes`
-/// bounds what the decoder may allocate. Errors say what is wrong in a sentence.
-pub fn decode(bytes: &[u8], level: u32, enc: Encoding, max_bytes: u64) -> Result<Texture, String> {
+/// Decode an image's bytes (PNG, JPEG or WebP) at full resolution. `max_bytes` bounds what the decoder
+/// may allocate. Errors say what is wrong in a sentence.
+pub fn decode_full(bytes: &[u8], max_bytes: u64) -> Result<Texture, String> {
     let format = image::guess_format(bytes).map_err(|_| "not a PNG, JPEG or WebP image".to_string())?;
     match format {
         image::ImageFormat::Png | image::ImageFormat::Jpeg | image::ImageFormat::WebP => {}
@@ -294,35 +294,60 @@ pub fn decode(bytes: &[u8], level: u32, enc: Encoding, max_bytes: u64) -> Result
     let mut limits = image::Limits::default();
     limits.max_alloc = Some(max_bytes);
     reader.limits(limits);
-    let img = reader.decode().map_err(|e| e.to_string())?;
-    let rgba = img.to_rgba8();
-    drop(img);
-    let (w, h) = rgba.dimensions();
-    let texels: Vec<[u8; 4]> = rgba
-        .into_raw()
-        .chunks_exact(4)
-        .map(|c| [c[0], c[1], c[2], c[3]])
-        .collect();
-    let mut t = Texture::from_rgba8(w, h, texels).ok_or_else(|| "the image is empty".to_string())?;
-    while t.level < level && (t.width > 1 || t.height > 1) {
-        t = t.halve(enc);
+    let decoder = reader.into_decoder().map_err(|e| e.to_string())?;
+    let need = decode_cost(&decoder);
+    if need > max_bytes {
+        return Err(format!(
+            "decoding it takes {need} bytes, more than the {max_bytes} allowed"
+        ));
     }
-    t.texels.shrink_to_fit();
-    Ok(t)
+    let img = image::DynamicImage::from_decoder(decoder).map_err(|e| e.to_string())?;
+    // RGBA8 images become texels without a copy; others are converted once.
+    let rgba = img.into_rgba8();
+    let (w, h) = rgba.dimensions();
+    let texels: Vec<[u8; 4]> = match bytemuck::allocation::try_cast_vec(rgba.into_raw()) {
+        Ok(t) => t,
+        Err((_, raw)) => raw.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
+    };
+    Texture::from_rgba8(w, h, texels).ok_or_else(|| "the image is empty".to_string())
 }
 
-/// The bytes decoding an image of `dims` takes at its peak (the decoder's buffer, up to 16 bits per
-/// channel, and the RGBA8 copy).
-pub fn decode_bytes(dims: (u32, u32)) -> u64 {
-    dims.0 as u64 * dims.1 as u64 * 12
+impl Texture {
+    /// This texture reduced to `level` of its pyramid (each halving frees the level before).
+    pub fn reduce_to(mut self, level: u32, enc: Encoding) -> Texture {
+        while self.level < level && (self.width > 1 || self.height > 1) {
+            self = self.halve(enc);
+        }
+        self.texels.shrink_to_fit();
+        self
+    }
 }
 
-/// The dimensions an image's header declares, without decoding it.
-pub fn dimensions(bytes: &[u8]) -> Option<(u32, u32)> {
+/// [`decode_full`], then [`Texture::reduce_to`] `level`.
+pub fn decode(bytes: &[u8], level: u32, enc: Encoding, max_bytes: u64) -> Result<Texture, String> {
+    Ok(decode_full(bytes, max_bytes)?.reduce_to(level, enc))
+}
+
+/// The bytes decoding takes at its peak: the decoder's buffer, and the RGBA8 copy unless it is RGBA8.
+fn decode_cost(d: &impl image::ImageDecoder) -> u64 {
+    let (w, h) = d.dimensions();
+    let copy = if d.color_type() == image::ColorType::Rgba8 {
+        0
+    } else {
+        w as u64 * h as u64 * 4
+    };
+    d.total_bytes().saturating_add(copy)
+}
+
+/// The dimensions an image's header declares and the bytes decoding it takes at its peak, from its
+/// first bytes (without decoding it).
+pub fn header(bytes: &[u8]) -> Option<((u32, u32), u64)> {
+    use image::ImageDecoder;
     let format = image::guess_format(bytes).ok()?;
-    image::ImageReader::with_format(std::io::Cursor::new(bytes), format)
-        .into_dimensions()
-        .ok()
+    let d = image::ImageReader::with_format(std::io::Cursor::new(bytes), format)
+        .into_decoder()
+        .ok()?;
+    Some((d.dimensions(), decode_cost(&d)))
 }
 
 #[cfg(test)]
@@ -433,7 +458,7 @@ mod tests {
         let img = image::RgbaImage::from_fn(8, 4, |x, _| image::Rgba([(x * 30) as u8, 0, 0, 255]));
         img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
             .unwrap();
-        assert_eq!(dimensions(&png), Some((8, 4)));
+        assert_eq!(header(&png), Some(((8, 4), 8 * 4 * 4)));
         let t = decode(&png, 1, Encoding::Linear, 1 << 20).unwrap();
         assert_eq!((t.width(), t.height(), t.full), (4, 2, (8, 4)));
         assert_eq!(t.texels[0], [15, 0, 0, 255]);
