@@ -134,6 +134,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             force: false,
             resume: None,
             up: Default::default(),
+            quantize: false,
         },
     )?;
     std::fs::remove_dir_all(&staging).at(&staging)?;
@@ -177,6 +178,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             memory_limit,
             quiet,
             allow_outside_paths: false,
+            quantize: false,
         })?;
         let store = Store::open(&r.store)?;
         let caster = store.scene().meshes.iter().position(|m| m.name == "caster");

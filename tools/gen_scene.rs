@@ -197,6 +197,7 @@ fn run(recipe: &Recipe, o: &Output) -> Result<()> {
             force: false,
             resume: None,
             up: Default::default(),
+            quantize: false,
         },
     )?;
     print(o, &summary, Some(&report))

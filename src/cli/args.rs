@@ -249,6 +249,10 @@ pub enum Command {
         /// Samples per pixel of the report's renders.
         #[arg(long, default_value_t = 64)]
         report_spp: u32,
+        /// glTF: write positions, normals and texture coordinates in [0, 1] as 16- and 8-bit integers
+        /// (KHR_mesh_quantization, as gltfpack does by default) for delivery; floats otherwise.
+        #[arg(long)]
+        quantize: bool,
         #[command(flatten)]
         input: InputArgs,
     },
@@ -279,6 +283,10 @@ pub enum Command {
         /// (Blender's PLY import and most scanning tools expect it).
         #[arg(long, value_enum, default_value = "y")]
         up: meshlight::export::Up,
+        /// glTF: write positions, normals and texture coordinates in [0, 1] as 16- and 8-bit integers
+        /// (KHR_mesh_quantization, as gltfpack does by default) for delivery; floats otherwise.
+        #[arg(long)]
+        quantize: bool,
     },
     /// Reduce every mesh of the imported scene by quadric decimation into the proxy generation, with the
     /// collapse histories that map it back to the originals.

@@ -195,6 +195,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             generation,
             force,
             up,
+            quantize,
         } => {
             let opts = ExportOptions {
                 generation: generation.get()?,
@@ -202,6 +203,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 force: *force,
                 resume: None,
                 up: *up,
+                quantize: *quantize,
             };
             if out.as_os_str() == "-" {
                 // The scene is the output: the report goes to stderr.
@@ -346,6 +348,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             reduce,
             report,
             report_spp,
+            quantize,
             input,
         } => {
             let w = reduce.weights.weights()?;
@@ -387,6 +390,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 memory_limit,
                 quiet: g.quiet,
                 allow_outside_paths: input.allow_outside_paths,
+                quantize: *quantize,
             };
             let r = meshlight::job::run::run(&opts)?;
             if to_stdout {

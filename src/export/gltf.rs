@@ -28,6 +28,7 @@ use gltf::json;
 use json::validation::{Checked::Valid, USize64};
 use json::Index;
 
+use super::quantize::{self, Quant};
 use super::{gather, ExportReport, OutFile, Target};
 use crate::error::{Error, IoContext, Result};
 use crate::scene::{self, AlphaMode, LightKind, Projection, Scene, Transform};
@@ -40,7 +41,7 @@ pub(crate) fn export(to: &Target, binary: bool) -> Result<ExportReport> {
     let (store, generation, out, progress) = (to.store, to.generation, to.out, to.progress);
     let scene = store.scene();
     let mut report = ExportReport::default();
-    let plan = Plan::build(store, generation, &mut report)?;
+    let plan = Plan::build(store, generation, to.quantize, &mut report)?;
     let bin_path = out.with_extension("bin");
     let bin_uri = (!binary).then(|| {
         let name = bin_path
@@ -138,6 +139,8 @@ struct MeshPlan<'a> {
     origin: Option<MeshEntry>,
     /// Per primitive's JSON: extra attribute name -> accessor, and per morph target the same.
     extra_json: (BTreeMap<String, u32>, Vec<BTreeMap<String, u32>>),
+    /// `KHR_mesh_quantization` of its positions, normals and texture coordinates (`--quantize`).
+    quant: Option<Quant>,
 }
 
 /// The layout of the binary buffer and the JSON objects that describe it.
@@ -153,8 +156,23 @@ struct Plan<'a> {
 }
 
 impl<'a> Plan<'a> {
-    fn build(store: &Store, generation: &'a Generation, report: &mut ExportReport) -> Result<Plan<'a>> {
+    fn build(store: &Store, generation: &'a Generation, quantize: bool, report: &mut ExportReport) -> Result<Plan<'a>> {
         let scene = store.scene();
+        // Meshes a skin deforms: a skinned mesh ignores its node's transform, so it cannot be dequantized by
+        // a node and stays in floats.
+        let mut skinned = vec![false; scene.meshes.len()];
+        for (i, n) in scene.nodes.iter().enumerate() {
+            let kept = scene.gltf.nodes.get(i).and_then(|k| k.as_deref());
+            let has_skin = kept
+                .and_then(|k| serde_json::from_str::<Value>(k).ok())
+                .is_some_and(|v| v.get("skin").is_some());
+            if let (true, Some(m)) = (has_skin, n.mesh) {
+                if let Some(s) = skinned.get_mut(m as usize) {
+                    *s = true;
+                }
+            }
+        }
+        let mut kept_float: Vec<String> = Vec::new();
         let mut plan = Plan {
             meshes: Vec::new(),
             mesh_map: vec![None; scene.meshes.len()],
@@ -201,6 +219,34 @@ impl<'a> Plan<'a> {
                 None => meta.attributes.clone(),
             };
             let target_bounds = target_position_bounds(store, entry, origin.as_ref(), &extras)?;
+            let morphs = extras.iter().any(|a| a.target.is_some());
+            let quant = if !quantize {
+                None
+            } else if morphs || skinned.get(entry.mesh as usize).copied().unwrap_or(false) {
+                kept_float.push(format!(
+                    "{} ({})",
+                    name.as_deref().unwrap_or("unnamed"),
+                    if morphs { "morph targets" } else { "skinned" }
+                ));
+                None
+            } else {
+                let mut range: Option<([f32; 2], [f32; 2])> = None;
+                if meta.has_uvs {
+                    store
+                        .mesh_reader(entry)?
+                        .for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| {
+                            for t in c {
+                                let r = range.get_or_insert((*t, *t));
+                                for (k, &x) in t.iter().enumerate() {
+                                    r.0[k] = r.0[k].min(x);
+                                    r.1[k] = r.1[k].max(x);
+                                }
+                            }
+                            Ok(())
+                        })?;
+                }
+                Some(Quant::of(meta.bounds_min, meta.bounds_max, range))
+            };
             let m = plan.add_mesh(
                 entry,
                 meta,
@@ -210,8 +256,16 @@ impl<'a> Plan<'a> {
                 extras,
                 origin,
                 target_bounds,
+                quant,
             );
             plan.meshes.push(m);
+        }
+        if !kept_float.is_empty() {
+            report.warnings.push(format!(
+                "quantization: {} mesh(es) are written in floats, as no node can dequantize them: {}",
+                kept_float.len(),
+                kept_float.join(", ")
+            ));
         }
         // Images and kept accessors, after the meshes.
         for (b, &len) in scene.blobs.iter().enumerate() {
@@ -288,37 +342,65 @@ impl<'a> Plan<'a> {
         extras: Vec<Attribute>,
         origin: Option<MeshEntry>,
         target_bounds: Vec<Option<Bounds>>,
+        quant: Option<Quant>,
     ) -> MeshPlan<'a> {
         use json::accessor::{ComponentType, Type};
         use json::buffer::Target;
         use json::mesh::Semantic;
         let v = meta.vertex_count;
         let mut attributes = BTreeMap::new();
-        let pos = self.add(
-            v * 12,
-            Target::ArrayBuffer,
-            accessor(
-                v,
-                ComponentType::F32,
-                Type::Vec3,
-                Some((meta.bounds_min, meta.bounds_max)),
-            ),
-        );
-        attributes.insert(Valid(Semantic::Positions), pos);
-        if meta.has_normals {
-            let a = self.add(
+        let pos = match &quant {
+            None => self.add(
                 v * 12,
                 Target::ArrayBuffer,
-                accessor(v, ComponentType::F32, Type::Vec3, None),
-            );
+                accessor(
+                    v,
+                    ComponentType::F32,
+                    Type::Vec3,
+                    Some((meta.bounds_min, meta.bounds_max)),
+                ),
+            ),
+            Some(q) => self.add_strided(
+                v * 8,
+                Target::ArrayBuffer,
+                Some(8),
+                accessor(
+                    v,
+                    ComponentType::U16,
+                    Type::Vec3,
+                    Some(([0.0; 3], q.max_q.map(f32::from))),
+                ),
+            ),
+        };
+        attributes.insert(Valid(Semantic::Positions), pos);
+        if meta.has_normals {
+            let a = match quant {
+                None => self.add(
+                    v * 12,
+                    Target::ArrayBuffer,
+                    accessor(v, ComponentType::F32, Type::Vec3, None),
+                ),
+                Some(_) => {
+                    let mut acc = accessor(v, ComponentType::I8, Type::Vec3, None);
+                    acc.normalized = true;
+                    self.add_strided(v * 4, Target::ArrayBuffer, Some(4), acc)
+                }
+            };
             attributes.insert(Valid(Semantic::Normals), a);
         }
         if meta.has_uvs {
-            let a = self.add(
-                v * 8,
-                Target::ArrayBuffer,
-                accessor(v, ComponentType::F32, Type::Vec2, None),
-            );
+            let a = match quant {
+                Some(q) if q.uvs => {
+                    let mut acc = accessor(v, ComponentType::U16, Type::Vec2, None);
+                    acc.normalized = true;
+                    self.add(v * 4, Target::ArrayBuffer, acc)
+                }
+                _ => self.add(
+                    v * 8,
+                    Target::ArrayBuffer,
+                    accessor(v, ComponentType::F32, Type::Vec2, None),
+                ),
+            };
             attributes.insert(Valid(Semantic::TexCoords(0)), a);
         }
         let mut extra_json: (BTreeMap<String, u32>, Vec<BTreeMap<String, u32>>) = Default::default();
@@ -375,6 +457,7 @@ impl<'a> Plan<'a> {
             extras,
             origin,
             extra_json,
+            quant,
             json: json::Mesh {
                 extensions: None,
                 extras: Default::default(),
@@ -396,7 +479,30 @@ impl<'a> Plan<'a> {
         }
         used.sort();
         used.dedup();
-        let nodes = scene.nodes.iter().map(|n| node(n, &self.mesh_map)).collect();
+        let mut nodes: Vec<json::Node> = scene.nodes.iter().map(|n| node(n, &self.mesh_map)).collect();
+        // A quantized mesh is placed by a child of each node that instanced it, whose translation and scale
+        // dequantize it (the node keeps its transform, children, camera, light and what was kept of it).
+        let quantized = self.meshes.iter().any(|m| m.quant.is_some());
+        for i in 0..nodes.len() {
+            let Some(q) = nodes[i]
+                .mesh
+                .and_then(|m| self.meshes.get(m.value()).and_then(|m| m.quant))
+            else {
+                continue;
+            };
+            let child = json::Node {
+                mesh: nodes[i].mesh.take(),
+                translation: Some(q.min),
+                scale: Some([q.step; 3]),
+                ..Default::default()
+            };
+            let c = Index::new(nodes.len() as u32);
+            nodes.push(child);
+            nodes[i].children.get_or_insert_with(Vec::new).push(c);
+        }
+        if quantized {
+            used.push("KHR_mesh_quantization".to_string());
+        }
         let buffers = if self.bin_len > 0 {
             vec![json::Buffer {
                 byte_length: USize64(self.bin_len),
@@ -640,10 +746,17 @@ impl<'a> Plan<'a> {
         used.sort();
         used.dedup();
         set(&mut doc, "extensionsUsed", used.into_iter().map(Value::from).collect());
+        let mut required = r.extensions_required.clone();
+        if self.meshes.iter().any(|m| m.quant.is_some()) {
+            // Integer positions are not valid glTF without it.
+            required.push("KHR_mesh_quantization".to_string());
+        }
+        required.sort();
+        required.dedup();
         set(
             &mut doc,
             "extensionsRequired",
-            r.extensions_required.iter().cloned().map(Value::from).collect(),
+            required.into_iter().map(Value::from).collect(),
         );
         Ok(doc)
     }
@@ -664,12 +777,42 @@ impl<'a> Plan<'a> {
                 return Err(Error::corrupt(r.path(), "geometry metadata changed during the export"));
             }
             let start = out.n;
-            r.for_each_position_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
-            if m.meta.has_normals {
-                r.for_each_normal_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
-            }
-            if m.meta.has_uvs {
-                r.for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| out.f32s(bytemuck::cast_slice(c)))?;
+            match m.quant {
+                None => {
+                    r.for_each_position_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
+                    if m.meta.has_normals {
+                        r.for_each_normal_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
+                    }
+                    if m.meta.has_uvs {
+                        r.for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| out.f32s(bytemuck::cast_slice(c)))?;
+                    }
+                }
+                Some(q) => {
+                    let mut buf: Vec<u16> = Vec::new();
+                    r.for_each_position_chunk(|_, c| {
+                        buf.clear();
+                        buf.extend(c.iter().flat_map(|&p| q.position(p)));
+                        out.u16s(&buf)
+                    })?;
+                    if m.meta.has_normals {
+                        let mut bytes: Vec<u8> = Vec::new();
+                        r.for_each_normal_chunk(|_, c| {
+                            bytes.clear();
+                            bytes.extend(c.iter().flat_map(|&n| quantize::normal(n).map(|x| x as u8)));
+                            out.bytes(&bytes)
+                        })?;
+                    }
+                    if m.meta.has_uvs {
+                        r.for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| {
+                            if !q.uvs {
+                                return out.f32s(bytemuck::cast_slice(c));
+                            }
+                            buf.clear();
+                            buf.extend(c.iter().flat_map(|&t| quantize::uv(t)));
+                            out.u16s(&buf)
+                        })?;
+                    }
+                }
             }
             if !m.extras.is_empty() {
                 let origin = m.origin.as_ref().map(|o| store.mesh_reader(o)).transpose()?;
@@ -767,7 +910,11 @@ impl<'a> Plan<'a> {
     /// Bytes (with padding) the views of mesh `m` take.
     fn views_bytes_of(&self, m: &MeshPlan) -> u64 {
         let v = m.meta.vertex_count;
-        let attrs = v * 12 + if m.meta.has_normals { v * 12 } else { 0 } + if m.meta.has_uvs { v * 8 } else { 0 };
+        let (pos, nrm, uv) = match m.quant {
+            None => (12, 12, 8),
+            Some(q) => (8, 4, if q.uvs { 4 } else { 8 }),
+        };
+        let attrs = v * pos + if m.meta.has_normals { v * nrm } else { 0 } + if m.meta.has_uvs { v * uv } else { 0 };
         let attrs = attrs
             + m.extras
                 .iter()

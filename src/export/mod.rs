@@ -9,6 +9,7 @@
 pub mod gltf;
 pub mod obj;
 pub mod ply;
+mod quantize;
 pub mod resume;
 
 use std::path::{Path, PathBuf};
@@ -39,6 +40,9 @@ pub struct ExportOptions {
     /// OBJ importer expects), or +Z (what Blender's PLY importer and most scanning tools expect; the
     /// scene is turned by +90 degrees about X). glTF is +Y by definition.
     pub up: Up,
+    /// glTF only: write positions, normals and texture coordinates as integers (`KHR_mesh_quantization`,
+    /// [`quantize`]) for delivery; floats otherwise.
+    pub quantize: bool,
 }
 
 /// The up axis of an exported OBJ or PLY ([`ExportOptions::up`]).
@@ -132,6 +136,12 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
             out.display()
         )));
     }
+    if opts.quantize && !matches!(format, Format::Glb | Format::Gltf) {
+        return Err(Error::usage(format!(
+            "{}: quantized attributes (KHR_mesh_quantization) are glTF's; OBJ and PLY are written in floats",
+            out.display()
+        )));
+    }
     if crate::util::is_within(out, store.dir()) {
         return Err(Error::usage(format!(
             "{}: lies inside the store {}; export somewhere else",
@@ -160,7 +170,7 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
     let resume = opts
         .resume
         .as_deref()
-        .map(|dir| resume::Resume::new(dir, store, generation, out));
+        .map(|dir| resume::Resume::new(dir, store, generation, out, opts.quantize));
     let to = Target {
         store,
         generation,
@@ -168,6 +178,7 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
         progress: &progress,
         resume: resume.as_ref(),
         up: opts.up,
+        quantize: opts.quantize,
     };
     let mut report = match format {
         Format::Glb => gltf::export(&to, true)?,
@@ -267,6 +278,8 @@ pub(crate) struct Target<'a> {
     pub resume: Option<&'a resume::Resume>,
     /// The up axis of OBJ and PLY.
     pub up: Up,
+    /// glTF: `KHR_mesh_quantization`.
+    pub quantize: bool,
 }
 
 /// The file an export to `out` writes beside it: the `.bin` of a `.gltf`, the `.mtl` of an `.obj`.

@@ -55,6 +55,8 @@ pub struct Options {
     pub quiet: bool,
     /// Read files the scene names outside its own folder (see [`crate::ingest::ImportOptions`]).
     pub allow_outside_paths: bool,
+    /// Write the output with quantized attributes ([`crate::export::ExportOptions::quantize`]).
+    pub quantize: bool,
 }
 
 /// What the job did. Stages found done are listed in `resumed` and have no report of their own here.
@@ -208,6 +210,9 @@ pub(super) struct Done {
     /// The generations the exported one was made through, oldest first: what `gc` keeps.
     #[serde(default)]
     pub chain: Vec<u32>,
+    /// Whether it was written quantized: the same generation unquantized is another output.
+    #[serde(default)]
+    pub quantize: bool,
 }
 
 impl Done {
@@ -527,7 +532,10 @@ impl Task for Export {
         let opts = ctx.opts;
         let finished = Done::read(&ctx.job)?;
         let out_bytes = std::fs::metadata(&opts.out).map(|m| m.len()).ok();
-        (finished.out == opts.out && finished.generation == self.0 && Some(finished.bytes) == out_bytes)
+        (finished.out == opts.out
+            && finished.generation == self.0
+            && finished.quantize == opts.quantize
+            && Some(finished.bytes) == out_bytes)
             .then_some(self.0)
     }
     fn run(&self, ctx: &mut Ctx) -> Result<u32> {
@@ -542,6 +550,7 @@ impl Task for Export {
                 // Resumable at mesh granularity: its progress is kept in the job.
                 resume: Some(ctx.job.clone()),
                 up: Default::default(),
+                quantize: opts.quantize,
             },
         )?;
         let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();
@@ -550,6 +559,7 @@ impl Task for Export {
             generation: self.0,
             bytes,
             chain: super::gc::chain(&ctx.store, self.0),
+            quantize: opts.quantize,
         };
         let text = serde_json::to_string_pretty(&done).map_err(|e| Error::internal(e.to_string()))?;
         write_atomic(&Done::path(&ctx.job), text.as_bytes())?;

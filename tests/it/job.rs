@@ -47,6 +47,7 @@ fn small_scene(dir: &Path, detail: u32) -> PathBuf {
             force: false,
             resume: None,
             up: Default::default(),
+            quantize: false,
         },
     )
     .unwrap();

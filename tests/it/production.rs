@@ -924,3 +924,77 @@ fn the_tracer_reads_the_scenes_textures_at_the_level_its_resolution_needs() {
         "a 16 x 12 gathering keeps coarser levels: {small} vs {large}"
     );
 }
+
+/// Issue 13, item 3: `--quantize` writes KHR_mesh_quantization (16-bit positions dequantized by a child
+/// node, 8-bit normals), required by the file, smaller, and every vertex comes back (through meshlight's
+/// own importer) within half a step of the float export of the same generation; OBJ output refuses it.
+#[test]
+fn quantize_writes_integer_attributes_that_come_back_within_half_a_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = figure1_glb(tmp.path());
+    let store = tmp.path().join("s");
+    let o = meshlight()
+        .arg("-q")
+        .arg("import")
+        .arg(&scene)
+        .arg(&store)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (f, q) = (tmp.path().join("f.glb"), tmp.path().join("q.glb"));
+    for (out, extra) in [(&f, None), (&q, Some("--quantize"))] {
+        let o = meshlight()
+            .arg("-q")
+            .arg("export")
+            .arg(&store)
+            .arg(out)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (doc, _) = read_glb(&q);
+    assert_eq!(doc["extensionsRequired"], serde_json::json!(["KHR_mesh_quantization"]));
+    for m in doc["meshes"].as_array().unwrap() {
+        let a = &m["primitives"][0]["attributes"];
+        assert_eq!(
+            doc["accessors"][a["POSITION"].as_u64().unwrap() as usize]["componentType"],
+            5123
+        );
+        if let Some(n) = a["NORMAL"].as_u64() {
+            let acc = &doc["accessors"][n as usize];
+            assert_eq!(
+                (&acc["componentType"], &acc["normalized"]),
+                (&5120.into(), &true.into())
+            );
+        }
+    }
+    assert!(std::fs::metadata(&q).unwrap().len() < std::fs::metadata(&f).unwrap().len() * 7 / 10);
+    let (pf, pq) = (
+        world_positions(&f, tmp.path(), "f"),
+        world_positions(&q, tmp.path(), "q"),
+    );
+    assert_eq!(pf.len(), pq.len());
+    let extent = pf.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+    let (mut worst, mut moved) = (0.0f64, 0);
+    for (a, b) in pf.iter().zip(&pq) {
+        let d = (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max);
+        worst = worst.max(d);
+        moved += usize::from(d > 0.0);
+    }
+    // Half a step of a grid of 65535 over the largest mesh, with the OBJ's printed digits.
+    assert!(worst <= 2.0 * extent / 65535.0 * 0.5 + 1e-6, "{worst:e} of {extent}");
+    assert!(
+        moved > pf.len() / 2,
+        "the positions were quantized: {moved} of {} moved",
+        pf.len()
+    );
+    let o = meshlight()
+        .arg("export")
+        .arg(&store)
+        .arg(tmp.path().join("x.obj"))
+        .arg("--quantize")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+}
