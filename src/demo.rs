@@ -135,6 +135,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             resume: None,
             up: Default::default(),
             quantize: false,
+            compress: Default::default(),
         },
     )?;
     std::fs::remove_dir_all(&staging).at(&staging)?;
@@ -179,6 +180,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             quiet,
             allow_outside_paths: false,
             quantize: false,
+            compress: Default::default(),
         })?;
         let store = Store::open(&r.store)?;
         let caster = store.scene().meshes.iter().position(|m| m.name == "caster");

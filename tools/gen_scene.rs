@@ -198,6 +198,7 @@ fn run(recipe: &Recipe, o: &Output) -> Result<()> {
             resume: None,
             up: Default::default(),
             quantize: false,
+            compress: Default::default(),
         },
     )?;
     print(o, &summary, Some(&report))

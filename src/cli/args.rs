@@ -253,6 +253,10 @@ pub enum Command {
         /// (KHR_mesh_quantization, as gltfpack does by default) for delivery; floats otherwise.
         #[arg(long)]
         quantize: bool,
+        /// glTF: compress the mesh data for delivery: `meshopt` writes EXT_meshopt_compression
+        /// (meshoptimizer's codecs, as gltfpack -c does), required by the file.
+        #[arg(long, value_enum, default_value = "none")]
+        compress: meshlight::export::Compression,
         #[command(flatten)]
         input: InputArgs,
     },
@@ -287,6 +291,10 @@ pub enum Command {
         /// (KHR_mesh_quantization, as gltfpack does by default) for delivery; floats otherwise.
         #[arg(long)]
         quantize: bool,
+        /// glTF: compress the mesh data for delivery: `meshopt` writes EXT_meshopt_compression
+        /// (meshoptimizer's codecs, as gltfpack -c does), required by the file.
+        #[arg(long, value_enum, default_value = "none")]
+        compress: meshlight::export::Compression,
     },
     /// Reduce every mesh of the imported scene by quadric decimation into the proxy generation, with the
     /// collapse histories that map it back to the originals.

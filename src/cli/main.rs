@@ -196,6 +196,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             force,
             up,
             quantize,
+            compress,
         } => {
             let opts = ExportOptions {
                 generation: generation.get()?,
@@ -204,6 +205,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 resume: None,
                 up: *up,
                 quantize: *quantize,
+                compress: *compress,
             };
             if out.as_os_str() == "-" {
                 // The scene is the output: the report goes to stderr.
@@ -349,6 +351,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             report,
             report_spp,
             quantize,
+            compress,
             input,
         } => {
             let w = reduce.weights.weights()?;
@@ -391,6 +394,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 quiet: g.quiet,
                 allow_outside_paths: input.allow_outside_paths,
                 quantize: *quantize,
+                compress: *compress,
             };
             let r = meshlight::job::run::run(&opts)?;
             if to_stdout {

@@ -28,8 +28,10 @@ use gltf::json;
 use json::validation::{Checked::Valid, USize64};
 use json::Index;
 
+use meshoptimizer_rs::codec::{encode_index_buffer, encode_vertex_buffer, IndexEncoding, VertexEncoding};
+
 use super::quantize::{self, Quant};
-use super::{gather, ExportReport, OutFile, Target};
+use super::{gather, Compression, ExportReport, OutFile, Target};
 use crate::error::{Error, IoContext, Result};
 use crate::scene::{self, AlphaMode, LightKind, Projection, Scene, Transform};
 use crate::store::{Attribute, Component, Generation, GeometryMeta, MeshEntry, Primitive, Store, UvOrigin};
@@ -41,7 +43,10 @@ pub(crate) fn export(to: &Target, binary: bool) -> Result<ExportReport> {
     let (store, generation, out, progress) = (to.store, to.generation, to.out, to.progress);
     let scene = store.scene();
     let mut report = ExportReport::default();
-    let plan = Plan::build(store, generation, to.quantize, &mut report)?;
+    let mut plan = Plan::build(store, generation, to.quantize, &mut report)?;
+    if to.compress == Compression::Meshopt {
+        plan.compress(store)?;
+    }
     let bin_path = out.with_extension("bin");
     let bin_uri = (!binary).then(|| {
         let name = bin_path
@@ -141,6 +146,28 @@ struct MeshPlan<'a> {
     extra_json: (BTreeMap<String, u32>, Vec<BTreeMap<String, u32>>),
     /// `KHR_mesh_quantization` of its positions, normals and texture coordinates (`--quantize`).
     quant: Option<Quant>,
+    /// Its views, in [`Plan::views`].
+    views: std::ops::Range<usize>,
+    /// Its views' `EXT_meshopt_compression` streams (`--compress meshopt`).
+    meshopt: Option<MeshoptMesh>,
+}
+
+/// A mesh's compressed views, in the order of its views.
+#[derive(Clone, Debug)]
+struct MeshoptMesh {
+    views: Vec<MeshoptView>,
+}
+
+/// One view as an `EXT_meshopt_compression` stream.
+#[derive(Clone, Copy, Debug)]
+struct MeshoptView {
+    /// Elements (vertices, or indices for `TRIANGLES`) and their size in bytes.
+    count: u64,
+    stride: u64,
+    triangles: bool,
+    /// The stream's length and offset in buffer 0.
+    len: u64,
+    offset: u64,
 }
 
 /// The layout of the binary buffer and the JSON objects that describe it.
@@ -153,6 +180,9 @@ struct Plan<'a> {
     bin_len: u64,
     /// Blobs of the scene data file written after the meshes, in order, with their view.
     blobs: Vec<(u32, u32)>,
+    /// With `--compress meshopt`: the length of the fallback buffer (buffer 1, without data) that holds the
+    /// mesh views' uncompressed layout.
+    fallback_len: Option<u64>,
 }
 
 impl<'a> Plan<'a> {
@@ -180,6 +210,7 @@ impl<'a> Plan<'a> {
             accessors: Vec::new(),
             bin_len: 0,
             blobs: Vec::new(),
+            fallback_len: None,
         };
         let originals = store.generation(Some(0))?;
         let (mut without_geometry, mut empty) = (0u64, 0u64);
@@ -348,6 +379,7 @@ impl<'a> Plan<'a> {
         use json::buffer::Target;
         use json::mesh::Semantic;
         let v = meta.vertex_count;
+        let first_view = self.views.len();
         let mut attributes = BTreeMap::new();
         let pos = match &quant {
             None => self.add(
@@ -458,6 +490,8 @@ impl<'a> Plan<'a> {
             origin,
             extra_json,
             quant,
+            views: first_view..self.views.len(),
+            meshopt: None,
             json: json::Mesh {
                 extensions: None,
                 extras: Default::default(),
@@ -503,7 +537,7 @@ impl<'a> Plan<'a> {
         if quantized {
             used.push("KHR_mesh_quantization".to_string());
         }
-        let buffers = if self.bin_len > 0 {
+        let mut buffers = if self.bin_len > 0 || self.fallback_len.is_some() {
             vec![json::Buffer {
                 byte_length: USize64(self.bin_len),
                 name: None,
@@ -514,6 +548,17 @@ impl<'a> Plan<'a> {
         } else {
             Vec::new()
         };
+        if let Some(len) = self.fallback_len {
+            // The fallback of the compressed views: declared, never written (the extension is required).
+            buffers.push(json::Buffer {
+                byte_length: USize64(len),
+                name: None,
+                uri: None,
+                extensions: None,
+                extras: Default::default(),
+            });
+            used.push("EXT_meshopt_compression".to_string());
+        }
         if scene.roots.is_empty() && !scene.nodes.is_empty() {
             report
                 .warnings
@@ -746,10 +791,30 @@ impl<'a> Plan<'a> {
         used.sort();
         used.dedup();
         set(&mut doc, "extensionsUsed", used.into_iter().map(Value::from).collect());
+        if self.fallback_len.is_some() {
+            doc["buffers"][1]["extensions"] = serde_json::json!({"EXT_meshopt_compression": {"fallback": true}});
+            for m in &self.meshes {
+                let Some(c) = &m.meshopt else { continue };
+                for (vi, v) in m.views.clone().zip(&c.views) {
+                    doc["bufferViews"][vi]["extensions"] = serde_json::json!({"EXT_meshopt_compression": {
+                        "buffer": 0,
+                        "byteOffset": v.offset,
+                        "byteLength": v.len,
+                        "byteStride": v.stride,
+                        "count": v.count,
+                        "mode": if v.triangles { "TRIANGLES" } else { "ATTRIBUTES" },
+                    }});
+                }
+            }
+        }
         let mut required = r.extensions_required.clone();
         if self.meshes.iter().any(|m| m.quant.is_some()) {
             // Integer positions are not valid glTF without it.
             required.push("KHR_mesh_quantization".to_string());
+        }
+        if self.fallback_len.is_some() {
+            // The fallback buffer has no data.
+            required.push("EXT_meshopt_compression".to_string());
         }
         required.sort();
         required.dedup();
@@ -772,104 +837,17 @@ impl<'a> Plan<'a> {
         }
         for (i, m) in self.meshes.iter().enumerate().skip(skip) {
             let mut out = Counting { w: f.writer(), n, path };
-            let r = store.mesh_reader(m.entry)?;
-            if r.meta() != &m.meta {
-                return Err(Error::corrupt(r.path(), "geometry metadata changed during the export"));
-            }
             let start = out.n;
-            match m.quant {
-                None => {
-                    r.for_each_position_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
-                    if m.meta.has_normals {
-                        r.for_each_normal_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
-                    }
-                    if m.meta.has_uvs {
-                        r.for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| out.f32s(bytemuck::cast_slice(c)))?;
-                    }
-                }
-                Some(q) => {
-                    let mut buf: Vec<u16> = Vec::new();
-                    r.for_each_position_chunk(|_, c| {
-                        buf.clear();
-                        buf.extend(c.iter().flat_map(|&p| q.position(p)));
-                        out.u16s(&buf)
-                    })?;
-                    if m.meta.has_normals {
-                        let mut bytes: Vec<u8> = Vec::new();
-                        r.for_each_normal_chunk(|_, c| {
-                            bytes.clear();
-                            bytes.extend(c.iter().flat_map(|&n| quantize::normal(n).map(|x| x as u8)));
-                            out.bytes(&bytes)
-                        })?;
-                    }
-                    if m.meta.has_uvs {
-                        r.for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| {
-                            if !q.uvs {
-                                return out.f32s(bytemuck::cast_slice(c));
-                            }
-                            buf.clear();
-                            buf.extend(c.iter().flat_map(|&t| quantize::uv(t)));
-                            out.u16s(&buf)
-                        })?;
-                    }
-                }
-            }
-            if !m.extras.is_empty() {
-                let origin = m.origin.as_ref().map(|o| store.mesh_reader(o)).transpose()?;
-                let sources = if origin.is_some() { Some(r.sources()?) } else { None };
-                let from = origin.as_ref().unwrap_or(&r);
-                let mut padded = Vec::new();
-                for (k, a) in m.extras.iter().enumerate() {
-                    let size = a.elem_size();
-                    let pad = size.next_multiple_of(4);
-                    gather(from, k, sources.as_deref(), size, |bytes| {
-                        if pad == size {
-                            return out.bytes(bytes);
-                        }
-                        padded.clear();
-                        for e in bytes.chunks_exact(size) {
-                            padded.extend_from_slice(e);
-                            padded.resize(padded.len() + pad - size, 0);
-                        }
-                        out.bytes(&padded)
-                    })?;
-                }
-            }
-            let mut p = 0usize;
-            let mut scratch: Vec<u16> = Vec::new();
-            let mismatch = || Error::corrupt(r.path(), "triangles do not match the primitive ranges");
-            r.for_each_triangle_chunk(|first, ts| {
-                let mut t = first;
-                let mut rest = ts;
-                while !rest.is_empty() {
-                    let prim = m.prims.get(p).ok_or_else(mismatch)?;
-                    let end = prim.first_triangle + prim.triangle_count;
-                    if t < prim.first_triangle || t >= end {
-                        return Err(mismatch());
-                    }
-                    let take = ((end - t) as usize).min(rest.len());
-                    let (now, later) = rest.split_at(take);
-                    let flat: &[u32] = bytemuck::cast_slice(now);
-                    if m.u16_indices {
-                        scratch.clear();
-                        // Every index is below the vertex count (checked by the reader), which is < 65536.
-                        scratch.extend(flat.iter().map(|&i| i as u16));
-                        out.u16s(&scratch)?;
-                    } else {
-                        out.u32s(flat)?;
-                    }
-                    t += take as u64;
-                    rest = later;
-                    if t == end {
+            match &m.meshopt {
+                None => self.write_mesh(store, m, &mut out)?,
+                Some(c) => {
+                    for view in self.encode_mesh(store, m, c)? {
+                        out.bytes(&view)?;
                         out.pad4()?;
-                        p += 1;
                     }
                 }
-                Ok(())
-            })?;
-            if p != m.prims.len() {
-                return Err(mismatch());
             }
+            let r = store.mesh_reader(m.entry)?;
             let expected: u64 = self.views_bytes_of(m);
             if out.n - start != expected {
                 return Err(Error::corrupt(
@@ -902,6 +880,210 @@ impl<'a> Plan<'a> {
         Ok(())
     }
 
+    /// Write mesh `m`'s views, uncompressed and each padded to 4 bytes, in the order of the plan.
+    fn write_mesh<W: Write>(&self, store: &Store, m: &MeshPlan, out: &mut Counting<W>) -> Result<()> {
+        let r = store.mesh_reader(m.entry)?;
+        if r.meta() != &m.meta {
+            return Err(Error::corrupt(r.path(), "geometry metadata changed during the export"));
+        }
+        match m.quant {
+            None => {
+                r.for_each_position_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
+                if m.meta.has_normals {
+                    r.for_each_normal_chunk(|_, c| out.f32s(bytemuck::cast_slice(c)))?;
+                }
+                if m.meta.has_uvs {
+                    r.for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| out.f32s(bytemuck::cast_slice(c)))?;
+                }
+            }
+            Some(q) => {
+                let mut buf: Vec<u16> = Vec::new();
+                r.for_each_position_chunk(|_, c| {
+                    buf.clear();
+                    buf.extend(c.iter().flat_map(|&p| q.position(p)));
+                    out.u16s(&buf)
+                })?;
+                if m.meta.has_normals {
+                    let mut bytes: Vec<u8> = Vec::new();
+                    r.for_each_normal_chunk(|_, c| {
+                        bytes.clear();
+                        bytes.extend(c.iter().flat_map(|&n| quantize::normal(n).map(|x| x as u8)));
+                        out.bytes(&bytes)
+                    })?;
+                }
+                if m.meta.has_uvs {
+                    r.for_each_uv_chunk_as(UvOrigin::TopLeft, |_, c| {
+                        if !q.uvs {
+                            return out.f32s(bytemuck::cast_slice(c));
+                        }
+                        buf.clear();
+                        buf.extend(c.iter().flat_map(|&t| quantize::uv(t)));
+                        out.u16s(&buf)
+                    })?;
+                }
+            }
+        }
+        if !m.extras.is_empty() {
+            let origin = m.origin.as_ref().map(|o| store.mesh_reader(o)).transpose()?;
+            let sources = if origin.is_some() { Some(r.sources()?) } else { None };
+            let from = origin.as_ref().unwrap_or(&r);
+            let mut padded = Vec::new();
+            for (k, a) in m.extras.iter().enumerate() {
+                let size = a.elem_size();
+                let pad = size.next_multiple_of(4);
+                gather(from, k, sources.as_deref(), size, |bytes| {
+                    if pad == size {
+                        return out.bytes(bytes);
+                    }
+                    padded.clear();
+                    for e in bytes.chunks_exact(size) {
+                        padded.extend_from_slice(e);
+                        padded.resize(padded.len() + pad - size, 0);
+                    }
+                    out.bytes(&padded)
+                })?;
+            }
+        }
+        let mut p = 0usize;
+        let mut scratch: Vec<u16> = Vec::new();
+        let mismatch = || Error::corrupt(r.path(), "triangles do not match the primitive ranges");
+        r.for_each_triangle_chunk(|first, ts| {
+            let mut t = first;
+            let mut rest = ts;
+            while !rest.is_empty() {
+                let prim = m.prims.get(p).ok_or_else(mismatch)?;
+                let end = prim.first_triangle + prim.triangle_count;
+                if t < prim.first_triangle || t >= end {
+                    return Err(mismatch());
+                }
+                let take = ((end - t) as usize).min(rest.len());
+                let (now, later) = rest.split_at(take);
+                let flat: &[u32] = bytemuck::cast_slice(now);
+                if m.u16_indices {
+                    scratch.clear();
+                    // Every index is below the vertex count (checked by the reader), which is < 65536.
+                    scratch.extend(flat.iter().map(|&i| i as u16));
+                    out.u16s(&scratch)?;
+                } else {
+                    out.u32s(flat)?;
+                }
+                t += take as u64;
+                rest = later;
+                if t == end {
+                    out.pad4()?;
+                    p += 1;
+                }
+            }
+            Ok(())
+        })?;
+        if p != m.prims.len() {
+            return Err(mismatch());
+        }
+        Ok(())
+    }
+
+    /// Mesh `m`'s views as `EXT_meshopt_compression` streams (one mesh in memory at a time): attributes
+    /// with the vertex codec (version 0, the extension's), indices with the triangle codec.
+    fn encode_mesh(&self, store: &Store, m: &MeshPlan, c: &MeshoptMesh) -> Result<Vec<Vec<u8>>> {
+        let mut raw: Vec<u8> = Vec::new();
+        let path = store.dir().to_path_buf();
+        self.write_mesh(
+            store,
+            m,
+            &mut Counting {
+                w: &mut raw,
+                n: 0,
+                path: &path,
+            },
+        )?;
+        let mut ws = meshoptimizer_rs::Workspace::default();
+        let fail =
+            |e: meshoptimizer_rs::Error| Error::internal(format!("meshopt encoding of '{}': {e:?}", m.meta.name));
+        let mut at = 0usize;
+        let mut views = Vec::with_capacity(c.views.len());
+        for v in &c.views {
+            let len = (v.count * v.stride) as usize;
+            let bytes = raw
+                .get(at..at + len)
+                .ok_or_else(|| Error::internal("meshopt: a view past the mesh's bytes"))?;
+            at += len.next_multiple_of(4);
+            let enc = if v.triangles {
+                let idx: Vec<u32> = if v.stride == 2 {
+                    bytes
+                        .chunks_exact(2)
+                        .map(|b| u16::from_le_bytes([b[0], b[1]]) as u32)
+                        .collect()
+                } else {
+                    bytes
+                        .chunks_exact(4)
+                        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                        .collect()
+                };
+                encode_index_buffer(&idx, IndexEncoding::DEFAULT, &mut ws).map_err(fail)?
+            } else {
+                let level = VertexEncoding::new(0, 2).map_err(fail)?;
+                encode_vertex_buffer(bytes, v.count as usize, v.stride as usize, level, &mut ws).map_err(fail)?
+            };
+            views.push(enc);
+        }
+        Ok(views)
+    }
+
+    /// Lay the mesh views out compressed (`--compress meshopt`): encode every mesh once to learn its
+    /// streams' lengths (the file's layout must be known before it is written; the stream encodes again,
+    /// the codec being deterministic), move each mesh view to the fallback buffer (`buffer 1`, no data)
+    /// with its compressed stream in `buffer 0`, and lay the blobs out after the streams.
+    fn compress(&mut self, store: &Store) -> Result<()> {
+        let mut bin = 0u64;
+        let mut fallback = 0u64;
+        for k in 0..self.meshes.len() {
+            let range = self.meshes[k].views.clone();
+            let mut c = MeshoptMesh { views: Vec::new() };
+            for vi in range.clone() {
+                let v = &self.views[vi];
+                let elements = self
+                    .accessors
+                    .iter()
+                    .find(|a| a.buffer_view == Some(Index::new(vi as u32)));
+                let count = elements.map_or(0, |a| a.count.0);
+                let triangles = v.target == Some(Valid(json::buffer::Target::ElementArrayBuffer));
+                let stride = match v.byte_stride {
+                    Some(s) => s.0 as u64,
+                    None if count > 0 => v.byte_length.0 / count,
+                    None => 4,
+                };
+                c.views.push(MeshoptView {
+                    count,
+                    stride,
+                    triangles,
+                    len: 0,
+                    offset: 0,
+                });
+            }
+            let streams = self.encode_mesh(store, &self.meshes[k], &c)?;
+            for (v, s) in c.views.iter_mut().zip(&streams) {
+                v.len = s.len() as u64;
+                v.offset = bin;
+                bin += v.len.next_multiple_of(4);
+            }
+            for vi in range {
+                let view = &mut self.views[vi];
+                view.buffer = Index::new(1);
+                view.byte_offset = Some(USize64(fallback));
+                fallback += view.byte_length.0.next_multiple_of(4);
+            }
+            self.meshes[k].meshopt = Some(c);
+        }
+        for &(_, vi) in &self.blobs {
+            let view = &mut self.views[vi as usize];
+            view.byte_offset = Some(USize64(bin));
+            bin += view.byte_length.0.next_multiple_of(4);
+        }
+        self.bin_len = bin;
+        self.fallback_len = Some(fallback);
+        Ok(())
+    }
+
     /// Steps of the streamed file: a mesh each, and the scene data as one.
     fn units(&self) -> u64 {
         self.meshes.len() as u64 + u64::from(!self.blobs.is_empty())
@@ -909,6 +1091,9 @@ impl<'a> Plan<'a> {
 
     /// Bytes (with padding) the views of mesh `m` take.
     fn views_bytes_of(&self, m: &MeshPlan) -> u64 {
+        if let Some(c) = &m.meshopt {
+            return c.views.iter().map(|v| v.len.next_multiple_of(4)).sum();
+        }
         let v = m.meta.vertex_count;
         let (pos, nrm, uv) = match m.quant {
             None => (12, 12, 8),

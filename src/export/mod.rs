@@ -43,6 +43,18 @@ pub struct ExportOptions {
     /// glTF only: write positions, normals and texture coordinates as integers (`KHR_mesh_quantization`,
     /// [`quantize`]) for delivery; floats otherwise.
     pub quantize: bool,
+    /// glTF only: compress the mesh data (`EXT_meshopt_compression`) for delivery.
+    pub compress: Compression,
+}
+
+/// How an exported glTF's mesh data is compressed ([`ExportOptions::compress`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+pub enum Compression {
+    #[default]
+    None,
+    /// `EXT_meshopt_compression` (meshoptimizer's vertex and index codecs, as gltfpack `-c` writes),
+    /// required by the file.
+    Meshopt,
 }
 
 /// The up axis of an exported OBJ or PLY ([`ExportOptions::up`]).
@@ -136,6 +148,12 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
             out.display()
         )));
     }
+    if opts.compress != Compression::None && !matches!(format, Format::Glb | Format::Gltf) {
+        return Err(Error::usage(format!(
+            "{}: compressed mesh data (EXT_meshopt_compression) is glTF's; OBJ and PLY are written plain",
+            out.display()
+        )));
+    }
     if opts.quantize && !matches!(format, Format::Glb | Format::Gltf) {
         return Err(Error::usage(format!(
             "{}: quantized attributes (KHR_mesh_quantization) are glTF's; OBJ and PLY are written in floats",
@@ -170,7 +188,7 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
     let resume = opts
         .resume
         .as_deref()
-        .map(|dir| resume::Resume::new(dir, store, generation, out, opts.quantize));
+        .map(|dir| resume::Resume::new(dir, store, generation, out, opts.quantize, opts.compress));
     let to = Target {
         store,
         generation,
@@ -179,6 +197,7 @@ pub fn export(store: &Store, out: &Path, opts: &ExportOptions) -> Result<ExportR
         resume: resume.as_ref(),
         up: opts.up,
         quantize: opts.quantize,
+        compress: opts.compress,
     };
     let mut report = match format {
         Format::Glb => gltf::export(&to, true)?,
@@ -280,6 +299,8 @@ pub(crate) struct Target<'a> {
     pub up: Up,
     /// glTF: `KHR_mesh_quantization`.
     pub quantize: bool,
+    /// glTF: `EXT_meshopt_compression`.
+    pub compress: Compression,
 }
 
 /// The file an export to `out` writes beside it: the `.bin` of a `.gltf`, the `.mtl` of an `.obj`.

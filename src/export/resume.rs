@@ -35,7 +35,14 @@ pub struct Resume {
 
 impl Resume {
     /// The progress of exporting `generation` of `store` to `out`, recorded in the folder `dir`.
-    pub fn new(dir: &Path, store: &Store, generation: &Generation, out: &Path, quantize: bool) -> Resume {
+    pub fn new(
+        dir: &Path,
+        store: &Store,
+        generation: &Generation,
+        out: &Path,
+        quantize: bool,
+        compress: super::Compression,
+    ) -> Resume {
         // FNV-1a over what decides the bytes: the geometry files (never modified once written) and sizes.
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;
         for e in &generation.meshes {
@@ -47,13 +54,18 @@ impl Resume {
         Resume {
             record: dir.join(RECORD),
             key: format!(
-                "meshlight {} store {} generation {} ({h:016x}) to {}{}",
+                "meshlight {} store {} generation {} ({h:016x}) to {}{}{}",
                 env!("CARGO_PKG_VERSION"),
                 store.dir().display(),
                 generation.id,
                 out.display(),
                 // Another layout of the same output is another file.
-                if quantize { " quantized" } else { "" }
+                if quantize { " quantized" } else { "" },
+                if compress == super::Compression::Meshopt {
+                    " meshopt"
+                } else {
+                    ""
+                }
             ),
         }
     }

@@ -57,6 +57,8 @@ pub struct Options {
     pub allow_outside_paths: bool,
     /// Write the output with quantized attributes ([`crate::export::ExportOptions::quantize`]).
     pub quantize: bool,
+    /// Compress the output's mesh data ([`crate::export::ExportOptions::compress`]).
+    pub compress: crate::export::Compression,
 }
 
 /// What the job did. Stages found done are listed in `resumed` and have no report of their own here.
@@ -210,9 +212,12 @@ pub(super) struct Done {
     /// The generations the exported one was made through, oldest first: what `gc` keeps.
     #[serde(default)]
     pub chain: Vec<u32>,
-    /// Whether it was written quantized: the same generation unquantized is another output.
+    /// Whether it was written quantized or compressed: the same generation written otherwise is another
+    /// output.
     #[serde(default)]
     pub quantize: bool,
+    #[serde(default)]
+    pub compress: crate::export::Compression,
 }
 
 impl Done {
@@ -535,6 +540,7 @@ impl Task for Export {
         (finished.out == opts.out
             && finished.generation == self.0
             && finished.quantize == opts.quantize
+            && finished.compress == opts.compress
             && Some(finished.bytes) == out_bytes)
             .then_some(self.0)
     }
@@ -551,6 +557,7 @@ impl Task for Export {
                 resume: Some(ctx.job.clone()),
                 up: Default::default(),
                 quantize: opts.quantize,
+                compress: opts.compress,
             },
         )?;
         let bytes = std::fs::metadata(&opts.out).at(&opts.out)?.len();
@@ -560,6 +567,7 @@ impl Task for Export {
             bytes,
             chain: super::gc::chain(&ctx.store, self.0),
             quantize: opts.quantize,
+            compress: opts.compress,
         };
         let text = serde_json::to_string_pretty(&done).map_err(|e| Error::internal(e.to_string()))?;
         write_atomic(&Done::path(&ctx.job), text.as_bytes())?;

@@ -48,6 +48,7 @@ fn small_scene(dir: &Path, detail: u32) -> PathBuf {
             resume: None,
             up: Default::default(),
             quantize: false,
+            compress: Default::default(),
         },
     )
     .unwrap();

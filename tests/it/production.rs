@@ -998,3 +998,87 @@ fn quantize_writes_integer_attributes_that_come_back_within_half_a_step() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// Issue 13, item 3: `--compress meshopt` writes EXT_meshopt_compression (required, with a fallback buffer
+/// that holds no data); meshlight's importer reads back exactly the positions and the triangles (each
+/// with its winding, which the index codec may rotate) of the plain export, and with `--quantize` too
+/// the file shrinks further.
+#[test]
+fn compress_meshopt_writes_streams_that_decode_to_the_plain_export() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = figure1_glb(tmp.path());
+    let store = tmp.path().join("s");
+    let o = meshlight()
+        .arg("-q")
+        .arg("import")
+        .arg(&scene)
+        .arg(&store)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let files = [
+        ("plain", vec![]),
+        ("m", vec!["--compress", "meshopt"]),
+        ("qm", vec!["--compress", "meshopt", "--quantize"]),
+    ];
+    let mut sizes = Vec::new();
+    for (name, args) in &files {
+        let out = tmp.path().join(format!("{name}.glb"));
+        let o = meshlight()
+            .arg("-q")
+            .arg("export")
+            .arg(&store)
+            .arg(&out)
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        sizes.push(std::fs::metadata(&out).unwrap().len());
+    }
+    let (doc, _) = read_glb(&tmp.path().join("m.glb"));
+    assert_eq!(
+        doc["extensionsRequired"],
+        serde_json::json!(["EXT_meshopt_compression"])
+    );
+    assert_eq!(
+        doc["buffers"][1]["extensions"]["EXT_meshopt_compression"]["fallback"],
+        true
+    );
+    assert!(doc["buffers"][1].get("uri").is_none());
+    assert!(sizes[1] < sizes[0] * 8 / 10 && sizes[2] < sizes[1], "{sizes:?}");
+    let obj = |name: &str| {
+        let st = tmp.path().join(format!("{name}.store"));
+        let out = tmp.path().join(format!("{name}.obj"));
+        for args in [
+            vec!["import".into(), tmp.path().join(format!("{name}.glb")), st.clone()],
+            vec!["export".into(), st, out.clone()],
+        ] {
+            let o = meshlight().arg("-q").args(&args).output().unwrap();
+            assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        }
+        let text = std::fs::read_to_string(out).unwrap();
+        let v: Vec<String> = text
+            .lines()
+            .filter(|l| l.starts_with("v "))
+            .map(str::to_string)
+            .collect();
+        let f: Vec<Vec<u64>> = text
+            .lines()
+            .filter_map(|l| l.strip_prefix("f "))
+            .map(|l| {
+                let t: Vec<u64> = l
+                    .split_whitespace()
+                    .map(|c| c.split('/').next().unwrap().parse().unwrap())
+                    .collect();
+                let i = (0..t.len()).min_by_key(|&i| t[i]).unwrap();
+                [&t[i..], &t[..i]].concat()
+            })
+            .collect();
+        (v, f)
+    };
+    let (plain, m, qm) = (obj("plain"), obj("m"), obj("qm"));
+    assert_eq!(plain.0, m.0, "meshopt is lossless");
+    assert_eq!(plain.1, m.1);
+    assert_eq!(plain.1, qm.1);
+    assert_eq!(plain.0.len(), qm.0.len());
+}
