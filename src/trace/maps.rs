@@ -1,7 +1,8 @@
 //! What a material's textures do to the tracer (issue 13: "the path tracer sees what the renderer will
 //! see"), per glTF 2.0 section 3.9:
 //!
-//! - `baseColorTexture` (sRGB) times `baseColorFactor` is the albedo; its alpha times the factor's is the
+//! - `baseColorTexture` (sRGB) times `baseColorFactor` times the vertex colour `COLOR_0` (gathered from
+//!   the originals through the proxy's sources) is the albedo; the texture's alpha times the factor's is the
 //!   coverage. `alphaMode` MASK is a cut-out: a ray passes where alpha < `alphaCutoff` (0.5 by default),
 //!   for camera rays, shadow rays and the silhouette test alike, so alpha-masked foliage casts the shadow of
 //!   its texture, not of its card. BLEND is stochastic transparency (Enderton et al., "Stochastic

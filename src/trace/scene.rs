@@ -33,6 +33,9 @@ pub struct MeshData {
     pub normals: Vec<[f32; 3]>,
     /// Texture coordinates (`TEXCOORD_0`, glTF's convention: v down); empty, or one per position.
     pub uvs: Vec<[f32; 2]>,
+    /// Linear RGB vertex colours (`COLOR_0`, which glTF multiplies into the base colour); empty, or one
+    /// per position.
+    pub colors: Vec<[f32; 3]>,
     pub triangles: Vec<[u32; 3]>,
     /// Triangle ranges and their materials; empty means one range without material.
     pub primitives: Vec<Primitive>,
@@ -47,6 +50,8 @@ pub struct ProxyMesh {
     pub normals: Vec<[f32; 3]>,
     /// Texture coordinates, kept only when a material of the mesh reads a texture (else empty).
     pub uvs: Vec<[f32; 2]>,
+    /// Vertex colours (`COLOR_0`), linear RGB; empty without.
+    pub colors: Vec<[f32; 3]>,
     pub triangles: Vec<[u32; 3]>,
     /// Material index (into [`ProxyScene::materials`]) of every triangle's primitive, by range.
     pub primitives: Vec<Primitive>,
@@ -89,6 +94,7 @@ impl ProxyMesh {
         let b = self.positions.capacity() * 12
             + self.normals.capacity() * 12
             + self.uvs.capacity() * 8
+            + self.colors.capacity() * 12
             + self.triangles.capacity() * 12
             + self.primitives.capacity() * std::mem::size_of::<Primitive>()
             + self.emissive_local.capacity() * 4
@@ -283,6 +289,12 @@ fn check_mesh(name: &str, d: &MeshData, n_materials: usize) -> Result<()> {
             format!("{} texture coordinates for {nv} vertices", d.uvs.len()),
         ));
     }
+    if !d.colors.is_empty() && d.colors.len() != nv {
+        return Err(Error::mesh(
+            name,
+            format!("{} vertex colours for {nv} vertices", d.colors.len()),
+        ));
+    }
     if let Some(p) = d.positions.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
         return Err(Error::mesh(name, format!("vertex {p} has a non-finite position")));
     }
@@ -366,6 +378,7 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material], maps: &[Materi
         positions: d.positions,
         normals: d.normals,
         uvs: d.uvs,
+        colors: d.colors,
         triangles: d.triangles,
         primitives: d.primitives,
         cutout,
@@ -441,8 +454,11 @@ impl ProxyScene {
                             Ok(())
                         })?;
                     }
+                    // COLOR_0 lives with the originals; gathered through the proxy's sources.
+                    let colors = crate::export::colours(store, e.mesh, &r)?.unwrap_or_default();
                     let d = MeshData {
                         uvs,
+                        colors,
                         name: r.meta().name.clone(),
                         positions: r.positions()?,
                         normals: r.normals()?,
@@ -1147,14 +1163,12 @@ impl ProxyScene {
         }
     }
 
-    /// The material at a surface point: the face's material with its base colour and emission times their
-    /// textures there (the material itself when it has none).
+    /// The material at a surface point: the face's material with its base colour times the vertex colour
+    /// and its texture there, and its emission times its texture (the material itself when it has none of
+    /// these).
     pub fn material_at(&self, sh: &SurfaceHit) -> std::borrow::Cow<'_, Material> {
         let m = &self.materials[(sh.material as usize).min(self.materials.len() - 1)];
         let maps = &self.maps[(sh.material as usize).min(self.maps.len() - 1)];
-        if maps.base_color.is_none() && maps.emissive.is_none() {
-            return std::borrow::Cow::Borrowed(m);
-        }
         let Some(mesh) = self
             .instances
             .get(sh.hit.instance as usize)
@@ -1162,8 +1176,19 @@ impl ProxyScene {
         else {
             return std::borrow::Cow::Borrowed(m);
         };
+        if maps.base_color.is_none() && maps.emissive.is_none() && mesh.colors.is_empty() {
+            return std::borrow::Cow::Borrowed(m);
+        }
         let w = sh.hit.barycentrics();
         let mut out = m.clone();
+        if let Some(tri) = mesh
+            .triangles
+            .get(sh.hit.face as usize)
+            .filter(|_| !mesh.colors.is_empty())
+        {
+            let [a, b, c] = tri.map(|i| Vec3::from(mesh.colors[i as usize]));
+            out.base *= (a * w[0] + b * w[1] + c * w[2]).clamp(Vec3::ZERO, Vec3::ONE);
+        }
         if let Some(t) = maps
             .base_color
             .and_then(|b| self.sample_map(&b, mesh, sh.hit.face, w, Encoding::Srgb))

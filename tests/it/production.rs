@@ -900,6 +900,17 @@ fn the_tracer_reads_the_scenes_textures_at_the_level_its_resolution_needs() {
         );
         r["textures"].clone()
     };
+    // The statue's COLOR_0 reaches the proxy through its sources (glTF multiplies it into the albedo).
+    let st = meshlight::store::Store::open(&store).unwrap();
+    let proxy = meshlight::trace::ProxyScene::load(&st, Some(1)).unwrap();
+    let statue = proxy.meshes().iter().flatten().find(|m| m.name == "statue").unwrap();
+    assert_eq!(statue.colors.len(), statue.positions.len());
+    assert!(statue.colors.iter().flatten().all(|c| (0.0..=1.0).contains(c)));
+    assert!(
+        statue.colors.iter().any(|c| c != &statue.colors[0]),
+        "the colours vary over the statue"
+    );
+    drop((proxy, st));
     let (small, large) = (gather("16", "12"), gather("800", "600"));
     for t in [&small, &large] {
         let images = t["images"].as_array().unwrap();

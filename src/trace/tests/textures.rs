@@ -258,3 +258,29 @@ fn a_normal_map_tilts_the_shading_normal_and_the_shading() {
     );
     assert!((sh.ns - Vec3::Z).length() < 0.01, "{}", sh.ns);
 }
+
+#[test]
+fn vertex_colours_multiply_the_base_colour_as_gltf_says() {
+    let (factor, e) = (0.8f32, 3.0f32);
+    let colour = [0.5f32, 0.25, 1.0];
+    let mut ts = TestScene::new();
+    let m = ts.material(diffuse(factor));
+    let mut plane = quad(
+        Vec3::new(-100.0, -100.0, 0.0),
+        Vec3::X * 200.0,
+        Vec3::Y * 200.0,
+        Some(m),
+    );
+    plane.colors = vec![colour; 4];
+    let plane = ts.mesh(plane);
+    ts.instance(plane, Mat4::IDENTITY);
+    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 3.0)), 60.0);
+    ts.light(SceneLightKind::Directional, e, Mat4::IDENTITY);
+    let img = render(&ts.in_memory(), &opts(8, 8, 2, 3));
+    for p in &img.pixels {
+        for c in 0..3 {
+            let want = factor * colour[c] / std::f32::consts::PI * e;
+            assert!((p[c] - want).abs() < 1e-4 * want, "channel {c}: {} vs {want}", p[c]);
+        }
+    }
+}
