@@ -380,6 +380,21 @@ pub(crate) fn gather(
 /// when the mesh has none): gathered from the originals (`mesh`'s import geometry) through `r`'s sources.
 /// Normalized integers convert as glTF says (c / 255, c / 65535); an alpha component is left out.
 pub(crate) fn colours(store: &Store, mesh: u32, r: &MeshReader) -> Result<Option<Vec<[f32; 3]>>> {
+    attribute_floats::<3>(store, mesh, r, "COLOR_0", true)
+}
+
+/// The first `N` components of the base attribute `name` of the mesh whose geometry `r` holds, as floats,
+/// one per vertex of `r` (none when the mesh has no such attribute with at least `N` components),
+/// gathered from the originals through `r`'s sources. Integers convert as glTF says for normalized ones
+/// (c / 255, c / 65535, max(c / 127, -1), ...) when the attribute is normalized or `normalized` says
+/// so, and to their value otherwise.
+pub(crate) fn attribute_floats<const N: usize>(
+    store: &Store,
+    mesh: u32,
+    r: &MeshReader,
+    name: &str,
+    normalized: bool,
+) -> Result<Option<Vec<[f32; N]>>> {
     use crate::store::Component;
     let origin = if r.meta().has_sources {
         let originals = store.generation(Some(0))?;
@@ -396,30 +411,28 @@ pub(crate) fn colours(store: &Store, mesh: u32, r: &MeshReader) -> Result<Option
         .attributes
         .iter()
         .enumerate()
-        .find(|(_, a)| a.name == "COLOR_0" && a.target.is_none() && a.components >= 3)
+        .find(|(_, a)| a.name == name && a.target.is_none() && a.components as usize >= N)
     else {
         return Ok(None);
     };
     let sources = if origin.is_some() { Some(r.sources()?) } else { None };
     let (size, comp) = (a.elem_size(), a.component.size());
+    let norm = normalized || a.normalized;
     let value = |b: &[u8]| -> f32 {
+        let scale = |x: f32, max: f32| if norm { (x / max).max(-1.0) } else { x };
         match a.component {
             Component::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
-            Component::U8 => b[0] as f32 / 255.0,
-            Component::U16 => u16::from_le_bytes([b[0], b[1]]) as f32 / 65535.0,
-            Component::I8 => (b[0] as i8 as f32 / 127.0).max(-1.0),
-            Component::I16 => (i16::from_le_bytes([b[0], b[1]]) as f32 / 32767.0).max(-1.0),
+            Component::U8 => scale(b[0] as f32, 255.0),
+            Component::U16 => scale(u16::from_le_bytes([b[0], b[1]]) as f32, 65535.0),
+            Component::I8 => scale(b[0] as i8 as f32, 127.0),
+            Component::I16 => scale(i16::from_le_bytes([b[0], b[1]]) as f32, 32767.0),
             Component::U32 => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f32,
         }
     };
     let mut out = Vec::with_capacity(r.meta().vertex_count.min(1 << 28) as usize);
     gather(from, k, sources.as_deref(), size, |bytes| {
         for e in bytes.chunks_exact(size) {
-            out.push([
-                value(&e[..comp]),
-                value(&e[comp..2 * comp]),
-                value(&e[2 * comp..3 * comp]),
-            ]);
+            out.push(std::array::from_fn(|c| value(&e[c * comp..(c + 1) * comp])));
         }
         Ok(())
     })?;

@@ -52,6 +52,7 @@ fn to_trace(name: &str, shape: &Shape, primitives: &[(u64, Option<u32>)]) -> Mes
         .collect();
     MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
         name: name.to_string(),
         positions: d.positions,
@@ -152,6 +153,7 @@ fn sheet(name: &str, c: Vec3, u: Vec3, v: Vec3, k: u32, material: u32) -> MeshDa
     let n = triangles.len();
     MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
         name: name.into(),
         positions,
@@ -195,6 +197,7 @@ fn cuboid(name: &str, lo: Vec3, hi: Vec3, material: u32) -> MeshData {
     let n = triangles.len();
     MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
         name: name.into(),
         positions: p,
@@ -650,6 +653,7 @@ fn silhouettes_need_a_shared_edge_by_index_or_by_position() {
     // vertices 4, 5 (copies of 2 and 3); face 3 touches face 0 at one corner.
     let d = MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
         name: "m".into(),
         positions: vec![

@@ -14,9 +14,11 @@
 //!   coordinates (`T = dp/du`, `B = dp/dv'` with `v' = 1 - v`, MikkTSpace's orientation), scaled by
 //!   `normalTexture.scale`.
 //!
-//! Only `TEXCOORD_0` is in the proxy; a map on another set is traced with its factor alone, and said so.
-//! Metallic-roughness and occlusion maps are not read (their factors are): they change shading a little
-//! and importance less.
+//! Maps on `TEXCOORD_0` read the proxy's texture coordinates; maps on `TEXCOORD_1` (lightmaps, detail
+//! maps) read the originals' second set, gathered through the proxy's sources. A map on another set is
+//! traced with its factor alone, and said so.
+//! - `metallicRoughnessTexture` (linear) scales roughness by its green and metalness by its blue channel.
+//! - `occlusionTexture` is not read: it bakes the occlusion a path tracer computes.
 
 use glam::{Vec2, Vec3, Vec4};
 
@@ -43,12 +45,15 @@ pub struct TexMap {
     pub transform: UvTransform,
     /// `normalTexture.scale`; 1 for the others.
     pub scale: f32,
+    /// The texture coordinate set, 0 or 1.
+    pub set: u8,
 }
 
 /// A material's maps as the tracer applies them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MaterialMaps {
     pub base_color: Option<TexMap>,
+    pub metallic_roughness: Option<TexMap>,
     pub emissive: Option<TexMap>,
     pub normal: Option<TexMap>,
     pub coverage: Coverage,
@@ -60,6 +65,7 @@ impl Default for MaterialMaps {
     fn default() -> Self {
         MaterialMaps {
             base_color: None,
+            metallic_roughness: None,
             emissive: None,
             normal: None,
             coverage: Coverage::Opaque,
@@ -75,10 +81,10 @@ impl MaterialMaps {
         let mut map = |slot: &str, r: &Option<TextureRef>| -> Option<TexMap> {
             let r = r.as_ref()?;
             let set = r.transform.as_ref().and_then(|t| t.tex_coord).unwrap_or(r.tex_coord);
-            if set != 0 {
+            if set > 1 {
                 notes.push(format!(
-                    "{name}: its {slot} reads TEXCOORD_{set}; the tracer has TEXCOORD_0 only, so importance \
-                     sees the {slot}'s factor alone"
+                    "{name}: its {slot} reads TEXCOORD_{set}; the tracer reads TEXCOORD_0 and TEXCOORD_1, so \
+                     importance sees the {slot}'s factor alone"
                 ));
                 return None;
             }
@@ -89,9 +95,11 @@ impl MaterialMaps {
                 sampler: TexSampler::from_scene(t.sampler.and_then(|s| scene.samplers.get(s as usize))),
                 transform: UvTransform::from_scene(r.transform.as_ref()),
                 scale: if r.scale.is_finite() { r.scale } else { 1.0 },
+                set: set as u8,
             })
         };
         let base_color = map("baseColorTexture", &m.base_color_texture);
+        let metallic_roughness = map("metallicRoughnessTexture", &m.metallic_roughness_texture);
         let emissive = map("emissiveTexture", &m.emissive_texture);
         let normal = map("normalTexture", &m.normal_texture);
         let alpha = if m.base_color[3].is_finite() {
@@ -112,6 +120,7 @@ impl MaterialMaps {
         };
         MaterialMaps {
             base_color,
+            metallic_roughness,
             emissive,
             normal,
             coverage,
@@ -119,9 +128,9 @@ impl MaterialMaps {
         }
     }
 
-    /// Whether any of it reads texture coordinates.
-    pub fn uses_uvs(&self) -> bool {
-        self.base_color.is_some() || self.emissive.is_some() || self.normal.is_some()
+    /// Whether any of it reads texture coordinate set `set`.
+    pub fn uses_set(&self, set: u8) -> bool {
+        self.images().any(|(m, _)| m.set == set)
     }
 
     /// Whether rays may pass through it.
@@ -133,6 +142,7 @@ impl MaterialMaps {
     pub fn images(&self) -> impl Iterator<Item = (TexMap, Encoding)> + '_ {
         [
             (self.base_color, Encoding::Srgb),
+            (self.metallic_roughness, Encoding::Linear),
             (self.emissive, Encoding::Srgb),
             (self.normal, Encoding::Linear),
         ]

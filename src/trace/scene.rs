@@ -33,6 +33,8 @@ pub struct MeshData {
     pub normals: Vec<[f32; 3]>,
     /// Texture coordinates (`TEXCOORD_0`, glTF's convention: v down); empty, or one per position.
     pub uvs: Vec<[f32; 2]>,
+    /// The second set (`TEXCOORD_1`), the same way.
+    pub uvs1: Vec<[f32; 2]>,
     /// Linear RGB vertex colours (`COLOR_0`, which glTF multiplies into the base colour); empty, or one
     /// per position.
     pub colors: Vec<[f32; 3]>,
@@ -50,6 +52,8 @@ pub struct ProxyMesh {
     pub normals: Vec<[f32; 3]>,
     /// Texture coordinates, kept only when a material of the mesh reads a texture (else empty).
     pub uvs: Vec<[f32; 2]>,
+    /// The second set, kept only when a map reads it.
+    pub uvs1: Vec<[f32; 2]>,
     /// Vertex colours (`COLOR_0`), linear RGB; empty without.
     pub colors: Vec<[f32; 3]>,
     pub triangles: Vec<[u32; 3]>,
@@ -94,6 +98,7 @@ impl ProxyMesh {
         let b = self.positions.capacity() * 12
             + self.normals.capacity() * 12
             + self.uvs.capacity() * 8
+            + self.uvs1.capacity() * 8
             + self.colors.capacity() * 12
             + self.triangles.capacity() * 12
             + self.primitives.capacity() * std::mem::size_of::<Primitive>()
@@ -289,6 +294,12 @@ fn check_mesh(name: &str, d: &MeshData, n_materials: usize) -> Result<()> {
             format!("{} texture coordinates for {nv} vertices", d.uvs.len()),
         ));
     }
+    if !d.uvs1.is_empty() && d.uvs1.len() != nv {
+        return Err(Error::mesh(
+            name,
+            format!("{} second texture coordinates for {nv} vertices", d.uvs1.len()),
+        ));
+    }
     if !d.colors.is_empty() && d.colors.len() != nv {
         return Err(Error::mesh(
             name,
@@ -340,8 +351,11 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material], maps: &[Materi
     }
     let default = materials.len() - 1;
     let maps_of = |p: &Primitive| maps.get(p.material.map_or(default, |m| m as usize));
-    if !d.primitives.iter().any(|p| maps_of(p).is_some_and(|m| m.uses_uvs())) {
+    if !d.primitives.iter().any(|p| maps_of(p).is_some_and(|m| m.uses_set(0))) {
         d.uvs = Vec::new();
+    }
+    if !d.primitives.iter().any(|p| maps_of(p).is_some_and(|m| m.uses_set(1))) {
+        d.uvs1 = Vec::new();
     }
     let cutout = d.primitives.iter().any(|p| maps_of(p).is_some_and(|m| m.is_cutout()));
     let mut lo = Vec3::splat(f32::INFINITY);
@@ -378,6 +392,7 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material], maps: &[Materi
         positions: d.positions,
         normals: d.normals,
         uvs: d.uvs,
+        uvs1: d.uvs1,
         colors: d.colors,
         triangles: d.triangles,
         primitives: d.primitives,
@@ -443,21 +458,30 @@ impl ProxyScene {
                 let read = || -> Result<(MeshData, std::path::PathBuf)> {
                     let r = store.mesh_reader(e)?;
                     let default = maps.len() - 1;
-                    let textured = r.meta().primitives.iter().any(|p| {
-                        maps.get(p.material.map_or(default, |m| m as usize))
-                            .is_some_and(|m| m.uses_uvs())
-                    });
+                    let reads = |set: u8| {
+                        r.meta().primitives.iter().any(|p| {
+                            maps.get(p.material.map_or(default, |m| m as usize))
+                                .is_some_and(|m| m.uses_set(set))
+                        })
+                    };
                     let mut uvs = Vec::new();
-                    if textured {
+                    if reads(0) {
                         r.for_each_uv_chunk_as(crate::store::UvOrigin::TopLeft, |_, c| {
                             uvs.extend_from_slice(c);
                             Ok(())
                         })?;
                     }
-                    // COLOR_0 lives with the originals; gathered through the proxy's sources.
+                    // COLOR_0 and TEXCOORD_1 live with the originals; gathered through the proxy's sources.
                     let colors = crate::export::colours(store, e.mesh, &r)?.unwrap_or_default();
+                    let uvs1 = if reads(1) {
+                        crate::export::attribute_floats::<2>(store, e.mesh, &r, "TEXCOORD_1", false)?
+                            .unwrap_or_default()
+                    } else {
+                        Vec::new()
+                    };
                     let d = MeshData {
                         uvs,
+                        uvs1,
                         colors,
                         name: r.meta().name.clone(),
                         positions: r.positions()?,
@@ -896,7 +920,7 @@ impl ProxyScene {
         let mut per_mesh: Vec<Vec<(u32, Encoding, f64)>> = Vec::with_capacity(self.meshes.len());
         for m in &self.meshes {
             let mut v: Vec<(u32, Encoding, f64)> = Vec::new();
-            if let Some(m) = m.as_ref().filter(|m| !m.uvs.is_empty()) {
+            if let Some(m) = m.as_ref() {
                 for p in &m.primitives {
                     let maps = &self.maps[p.material.map_or(default, |x| (x as usize).min(default))];
                     for (map, enc) in maps.images() {
@@ -908,7 +932,7 @@ impl ProxyScene {
                         for f in a..b.min(m.triangles.len()) {
                             let [p0, p1, p2] = m.face_vertices(f as u32);
                             let area = (p1 - p0).cross(p2 - p0).length() as f64;
-                            let Some([t0, t1, t2]) = tri_uvs(m, f as u32) else {
+                            let Some([t0, t1, t2]) = tri_uvs(m, map.set, f as u32) else {
                                 continue;
                             };
                             let uv_area = (t1 - t0).perp_dot(t2 - t0).abs() as f64 * map.transform.area_scale() as f64;
@@ -1140,7 +1164,7 @@ impl ProxyScene {
     /// no texture coordinates.
     fn sample_map(&self, map: &TexMap, mesh: &ProxyMesh, face: u32, w: [f32; 3], enc: Encoding) -> Option<glam::Vec4> {
         let tex = self.textures.get(map.image as usize)?.as_ref()?;
-        let uv = face_uv(mesh, face, w)?;
+        let uv = face_uv(mesh, map.set, face, w)?;
         Some(tex.sample(map.transform.apply(uv), &map.sampler, enc))
     }
 
@@ -1176,7 +1200,11 @@ impl ProxyScene {
         else {
             return std::borrow::Cow::Borrowed(m);
         };
-        if maps.base_color.is_none() && maps.emissive.is_none() && mesh.colors.is_empty() {
+        if maps.base_color.is_none()
+            && maps.emissive.is_none()
+            && maps.metallic_roughness.is_none()
+            && mesh.colors.is_empty()
+        {
             return std::borrow::Cow::Borrowed(m);
         }
         let w = sh.hit.barycentrics();
@@ -1194,6 +1222,13 @@ impl ProxyScene {
             .and_then(|b| self.sample_map(&b, mesh, sh.hit.face, w, Encoding::Srgb))
         {
             out.base *= t.truncate();
+        }
+        if let Some(t) = maps
+            .metallic_roughness
+            .and_then(|e| self.sample_map(&e, mesh, sh.hit.face, w, Encoding::Linear))
+        {
+            out.roughness = (out.roughness * t.y).clamp(0.0, 1.0);
+            out.metallic = (out.metallic * t.z).clamp(0.0, 1.0);
         }
         if let Some(t) = maps
             .emissive
@@ -1287,11 +1322,11 @@ impl ProxyScene {
             let n = n0 * w0 + n1 * w1 + n2 * w2;
             Vec3::from(inst.normal_to_world * Vec3A::from(n)).normalize_or(ng)
         };
-        let uv = face_uv(mesh, hit.face, [w0, w1, w2]).unwrap_or(Vec2::ZERO);
+        let uv = face_uv(mesh, 0, hit.face, [w0, w1, w2]).unwrap_or(Vec2::ZERO);
         if let Some(map) = self.maps_of(mesh, hit.face).normal {
             if let (Some(t), Some(uvs)) = (
                 self.sample_map(&map, mesh, hit.face, [w0, w1, w2], Encoding::Linear),
-                tri_uvs(mesh, hit.face),
+                tri_uvs(mesh, map.set, hit.face),
             ) {
                 let (du, dv) = uv_tangents([a, b, c], uvs);
                 let to_world = |v: Vec3| Vec3::from(inst.to_world.matrix3 * Vec3A::from(v));
@@ -1424,18 +1459,19 @@ fn mesh_blas(m: &ProxyMesh) -> &Blas {
     &m.blas
 }
 
-/// The texture coordinates of a face's corners.
-fn tri_uvs(mesh: &ProxyMesh, face: u32) -> Option<[Vec2; 3]> {
+/// The texture coordinates (set `set`, 0 or 1) of a face's corners.
+fn tri_uvs(mesh: &ProxyMesh, set: u8, face: u32) -> Option<[Vec2; 3]> {
     let tri = mesh.triangles.get(face as usize)?;
-    if mesh.uvs.is_empty() {
+    let uvs = if set == 0 { &mesh.uvs } else { &mesh.uvs1 };
+    if uvs.is_empty() {
         return None;
     }
-    Some(tri.map(|i| Vec2::from(mesh.uvs[i as usize])))
+    Some(tri.map(|i| Vec2::from(uvs[i as usize])))
 }
 
-/// Texture coordinates at barycentrics `w` of a face.
-fn face_uv(mesh: &ProxyMesh, face: u32, w: [f32; 3]) -> Option<Vec2> {
-    let [a, b, c] = tri_uvs(mesh, face)?;
+/// Texture coordinates (set `set`) at barycentrics `w` of a face.
+fn face_uv(mesh: &ProxyMesh, set: u8, face: u32, w: [f32; 3]) -> Option<Vec2> {
+    let [a, b, c] = tri_uvs(mesh, set, face)?;
     Some(a * w[0] + b * w[1] + c * w[2])
 }
 

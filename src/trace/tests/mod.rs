@@ -186,6 +186,7 @@ fn sphere(radius: f32, n_lat: u32, n_lon: u32, out: bool, material: Option<u32>)
     let n = t.len();
     let mut d = MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
         name: "sphere".into(),
         positions: p,
@@ -201,6 +202,7 @@ fn sphere(radius: f32, n_lat: u32, n_lon: u32, out: bool, material: Option<u32>)
 fn quad(c: Vec3, u: Vec3, v: Vec3, material: Option<u32>) -> MeshData {
     MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
         name: "quad".into(),
         positions: vec![c.into(), (c + u).into(), (c + u + v).into(), (c + v).into()],
@@ -235,6 +237,7 @@ fn cuboid(lo: Vec3, hi: Vec3, material: Option<u32>) -> MeshData {
     }
     let mut d = MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
         name: "box".into(),
         positions: p,
@@ -269,6 +272,7 @@ fn grid(n: u32, size: f32) -> MeshData {
     let k = t.len();
     MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
         name: "grid".into(),
         positions: p,
@@ -292,6 +296,7 @@ fn soup(rng: &mut Rng, n: usize) -> MeshData {
     }
     MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
         name: "soup".into(),
         positions: p,
@@ -1630,6 +1635,7 @@ proptest::proptest! {
         let emissive = ts.material(emitter(2.0));
         let m = ts.mesh(MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
             name: "wild".into(),
             positions: positions.clone(),
@@ -1646,6 +1652,7 @@ proptest::proptest! {
         ts.instance(m, world);
         let tiny = ts.mesh(MeshData {
         uvs: Vec::new(),
+        uvs1: Vec::new(),
         colors: Vec::new(),
             name: "scaled".into(),
             positions,

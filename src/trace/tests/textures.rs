@@ -284,3 +284,86 @@ fn vertex_colours_multiply_the_base_colour_as_gltf_says() {
         }
     }
 }
+
+#[test]
+fn a_map_on_the_second_texture_coordinate_set_reads_that_set() {
+    let mut ts = TestScene::new();
+    ts.scene.images.push(Image {
+        name: None,
+        mime_type: Some("image/png".into()),
+        blob: None,
+        uri: None,
+    });
+    ts.scene.textures.push(SceneTexture {
+        name: None,
+        source: Some(0),
+        sampler: None,
+    });
+    let m = ts.material(SceneMaterial {
+        base_color_texture: Some(TextureRef {
+            texture: 0,
+            tex_coord: 1,
+            scale: 1.0,
+            transform: None,
+        }),
+        ..diffuse(1.0)
+    });
+    let mut plane = quad(Vec3::new(-1.0, -1.0, 0.0), Vec3::X * 2.0, Vec3::Y * 2.0, Some(m));
+    // Set 0 would read the left (black) texel, set 1 reads the right (white) one.
+    plane.uvs = vec![[0.25, 0.5]; 4];
+    plane.uvs1 = vec![[0.75, 0.5]; 4];
+    let plane = ts.mesh(plane);
+    ts.instance(plane, Mat4::IDENTITY);
+    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 3.0)), 60.0);
+    let mut s = ts.in_memory();
+    s.set_texture(
+        0,
+        Texture::from_rgba8(2, 1, vec![[0, 0, 0, 255], [255, 255, 255, 255]]).unwrap(),
+    );
+    let h = s
+        .closest_hit(&Ray::new(Vec3::new(0.2, 0.1, 1.0), -Vec3::Z), 0.0, f32::INFINITY)
+        .unwrap();
+    assert_eq!(s.material_at(&s.surface(&h)).base, Vec3::ONE);
+}
+
+#[test]
+fn a_metallic_roughness_texture_scales_roughness_by_green_and_metalness_by_blue() {
+    let mut ts = TestScene::new();
+    ts.scene.images.push(Image {
+        name: None,
+        mime_type: Some("image/png".into()),
+        blob: None,
+        uri: None,
+    });
+    ts.scene.textures.push(SceneTexture {
+        name: None,
+        source: Some(0),
+        sampler: None,
+    });
+    let m = ts.material(SceneMaterial {
+        metallic: 0.5,
+        roughness: 1.0,
+        metallic_roughness_texture: Some(TextureRef {
+            texture: 0,
+            tex_coord: 0,
+            scale: 1.0,
+            transform: None,
+        }),
+        ..diffuse(1.0)
+    });
+    let mut plane = quad(Vec3::new(-1.0, -1.0, 0.0), Vec3::X * 2.0, Vec3::Y * 2.0, Some(m));
+    plane.uvs = vec![[0.5, 0.5]; 4];
+    let plane = ts.mesh(plane);
+    ts.instance(plane, Mat4::IDENTITY);
+    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 3.0)), 60.0);
+    let mut s = ts.in_memory();
+    s.set_texture(0, Texture::from_rgba8(1, 1, vec![[0, 51, 255, 255]]).unwrap());
+    let h = s
+        .closest_hit(&Ray::new(Vec3::new(0.2, 0.1, 1.0), -Vec3::Z), 0.0, f32::INFINITY)
+        .unwrap();
+    let mat = s.material_at(&s.surface(&h));
+    assert!(
+        (mat.roughness - 0.2).abs() < 1e-6 && (mat.metallic - 0.5).abs() < 1e-6,
+        "{mat:?}"
+    );
+}
