@@ -173,6 +173,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
                 vertex_threshold: crate::job::predecimate::DEFAULT_VERTEX_THRESHOLD,
                 cull_invisible: false,
                 cameras: Vec::new(),
+                exposure: crate::trace::Exposure::Auto,
             },
             report: Some(report_dir.clone()),
             report_spp: 64,

@@ -62,6 +62,10 @@ pub struct GatherArgs {
     /// Camera paths per pixel (the paper's importance iterations).
     #[arg(long, default_value_t = 100)]
     pub iterations: u32,
+    /// The display exposure the outshining test judges shadows at: `auto` (from a preview's log-average
+    /// luminance, so the light's units do not change the reduction) or a value in stops.
+    #[arg(long, default_value = "auto", value_parser = meshlight::trace::Exposure::parse, allow_hyphen_values = true)]
+    pub exposure: meshlight::trace::Exposure,
     #[command(flatten)]
     pub image: ImageArgs,
 }
@@ -75,6 +79,7 @@ impl GatherArgs {
             seed: self.image.seed,
             max_depth: self.image.max_depth,
             cameras: self.image.cameras.clone(),
+            exposure: self.exposure,
             ..Default::default()
         }
     }

@@ -387,6 +387,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     vertex_threshold: reduce.vertex_threshold,
                     cull_invisible: reduce.cull_invisible,
                     cameras: gather.image.cameras.clone(),
+                    exposure: gather.exposure,
                 },
                 report: report.clone(),
                 report_spp: *report_spp,

@@ -84,6 +84,12 @@ pub struct GatherOptions {
     /// count does not divide, so that `V_T / N` and the other means are over all of them.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cameras: Vec<String>,
+    /// The display exposure the outshining test judges shadows at (`--exposure`): automatic by default,
+    /// from the log-average luminance of a small preview render ([`preview_exposure`]), so the same scene
+    /// lit in other units (Blender's watts as candela) is reduced the same way. Records written before
+    /// this setting existed judged at EV 0.
+    #[serde(default = "crate::trace::Exposure::legacy")]
+    pub exposure: crate::trace::Exposure,
 }
 
 impl Default for GatherOptions {
@@ -97,6 +103,7 @@ impl Default for GatherOptions {
             masks: false,
             outshining: true,
             cameras: Vec::new(),
+            exposure: crate::trace::Exposure::Auto,
         }
     }
 }
@@ -159,6 +166,10 @@ pub fn gather_with_progress(
     let batch = (4 * rayon::current_num_threads()).clamp(1, 1 << 16) as u32;
     let done = AtomicU64::new(0);
     let mut totals = Totals::new(scene, opts);
+    let exposure = match cameras.first() {
+        Some(c) => preview_exposure(scene, opts, c),
+        None => 1.0,
+    };
     // Camera c takes the iterations `first..first + n_c`: each sample's random stream stays a function
     // of (seed, iteration, pixel), and one camera gathers exactly as before. The shadow masks (a
     // picture) are the first camera's.
@@ -176,7 +187,7 @@ pub fn gather_with_progress(
             let results: Vec<BandObserver> = (start..end)
                 .into_par_iter()
                 .map(|b| {
-                    let mut obs = BandObserver::new(b, &band_opts);
+                    let mut obs = BandObserver::new(b, &band_opts, exposure);
                     let mut record = PathRecord::default();
                     let y0 = b * BAND_ROWS;
                     for y in y0..(y0 + BAND_ROWS).min(h) {
@@ -200,7 +211,7 @@ pub fn gather_with_progress(
         }
         first += n_c;
     }
-    Ok(totals.finish(opts))
+    Ok(totals.finish(opts, exposure))
 }
 
 /// The shortest edge of the light's primitive projected onto the plane perpendicular to the unit ray
@@ -230,9 +241,43 @@ pub fn penumbra_weight(a: f32, y: Vec3, h1: Vec3, z: Vec3) -> f32 {
     }
 }
 
-/// Luminance of the display colour of a radiance.
-fn display_luminance(l: Vec3) -> f32 {
-    luminance(Vec3::from(tone_map(l.to_array())))
+/// Luminance of the display colour of a radiance at exposure `scale`.
+fn display_luminance(l: Vec3, scale: f32) -> f32 {
+    luminance(Vec3::from(tone_map((l * scale).to_array())))
+}
+
+/// The exposure scale of a gathering: `2^EV`, or automatic from a preview of the first camera at a
+/// quarter of the resolution (at least 16 x 12), 4 paths per pixel, the gathering's seed and depth: the
+/// log-average luminance of the pixels that show anything maps to middle grey, as `meshlight render`
+/// exposes. A few thousandths of the gathering's paths, and deterministic. The automatic value is rounded
+/// to 1/16 stop, so that lights scaled by a power of two (any unit change by one) are judged bit for bit
+/// alike, and the preview's noise does not move it.
+pub fn preview_exposure(scene: &ProxyScene, opts: &GatherOptions, camera: &crate::trace::Camera) -> f32 {
+    use crate::trace::Exposure;
+    match opts.exposure {
+        Exposure::Ev(ev) => 2f32.powf(ev),
+        Exposure::Auto => {
+            let (w, h) = ((opts.width / 4).max(16), (opts.height / 4).max(12));
+            let img = crate::trace::render(
+                scene,
+                &crate::trace::RenderOptions {
+                    width: w,
+                    height: h,
+                    spp: 4,
+                    seed: opts.seed,
+                    max_depth: opts.max_depth,
+                    camera: Some(*camera),
+                    ..Default::default()
+                },
+            );
+            let ev = Exposure::Auto.of(&img).log2();
+            if ev.is_finite() {
+                ((ev * 16.0).round() / 16.0).exp2()
+            } else {
+                1.0
+            }
+        }
+    }
 }
 
 /// Hashes the packed `(mesh, face)` keys (the SplitMix64 finaliser spreads them over all bits).
@@ -278,6 +323,8 @@ struct BandObserver {
     shadow: Vec<(u32, f64)>,
     l_sum: f64,
     outshining: bool,
+    /// The display exposure of the outshining test.
+    exposure: f32,
     y0: u32,
     width: u32,
     pixel: usize,
@@ -286,7 +333,7 @@ struct BandObserver {
 }
 
 impl BandObserver {
-    fn new(band: u32, opts: &GatherOptions) -> BandObserver {
+    fn new(band: u32, opts: &GatherOptions, exposure: f32) -> BandObserver {
         let y0 = band * BAND_ROWS;
         let rows = BAND_ROWS.min(opts.height - y0);
         BandObserver {
@@ -296,6 +343,7 @@ impl BandObserver {
             shadow: Vec::new(),
             l_sum: 0.0,
             outshining: opts.outshining,
+            exposure,
             y0,
             width: opts.width,
             pixel: 0,
@@ -355,7 +403,7 @@ impl BandObserver {
         let p1 = scene.surface(&h1).position;
         let a = light_extent(&d.light.shape, (z - y).normalize_or_zero());
         let w = penumbra_weight(a, y, p1, z) as f64;
-        if self.outshining && outshone(e, rng) {
+        if self.outshining && outshone(e, rng, self.exposure) {
             self.mark(2);
             return;
         }
@@ -398,7 +446,7 @@ pub(super) fn shares_edge(scene: &ProxyScene, h1: &Hit, h2: &Hit) -> bool {
 
 /// The outshining test (module docs): whether the shadow of this estimate is invisible next to the
 /// other light at the vertex. Draws one more light sample from `rng`.
-fn outshone(e: &NeeEvent<'_>, rng: &mut Rng) -> bool {
+fn outshone(e: &NeeEvent<'_>, rng: &mut Rng, exposure: f32) -> bool {
     let d = e.sample;
     let v = e.vertex;
     let others = match e
@@ -410,7 +458,7 @@ fn outshone(e: &NeeEvent<'_>, rng: &mut Rng) -> bool {
     };
     let rest = v.beta * (v.emitted + others);
     let lit = rest + v.beta * (d.f * d.light.incident * d.cos);
-    let (t_rest, t_lit) = (display_luminance(rest), display_luminance(lit));
+    let (t_rest, t_lit) = (display_luminance(rest, exposure), display_luminance(lit, exposure));
     let contrast = (t_lit - t_rest) / t_lit;
     contrast.is_nan() || contrast < OUTSHINE_RATIO
 }
@@ -541,7 +589,7 @@ impl Totals {
         }
     }
 
-    fn finish(mut self, opts: &GatherOptions) -> Importance {
+    fn finish(mut self, opts: &GatherOptions, exposure: f32) -> Importance {
         let mut e_sum = 0.0f64;
         let mut m_sum = 0u64;
         for m in self.meshes.iter().flatten() {
@@ -567,6 +615,7 @@ impl Totals {
             l_mean,
             meshes: self.meshes,
             masks: self.masks,
+            exposure,
         }
     }
 }
@@ -585,7 +634,7 @@ pub(super) mod testing {
                 height: 1,
                 ..Default::default()
             };
-            Probe(BandObserver::new(0, &opts))
+            Probe(BandObserver::new(0, &opts, 1.0))
         }
 
         pub fn end_path(&mut self, p: &PathRecord) {

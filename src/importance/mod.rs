@@ -165,6 +165,8 @@ pub struct Importance {
     /// Indexed by the scene's mesh index; `None` for meshes without geometry in the proxy.
     pub meshes: Vec<Option<MeshImportance>>,
     pub masks: Option<ShadowMasks>,
+    /// The exposure scale the outshining test judged at ([`GatherOptions::exposure`] resolved).
+    pub exposure: f32,
 }
 
 impl Importance {

@@ -16,7 +16,7 @@ use crate::scene::{
     Projection, Scene, Transform,
 };
 use crate::store::{ContainerWriter, FileKind, Primitive, Store};
-use crate::trace::{Hit, MeshData, PathEnd, PathRecord, PathVertex, ProxyScene, Scatter};
+use crate::trace::{Exposure, Hit, MeshData, PathEnd, PathRecord, PathVertex, ProxyScene, Scatter};
 
 // ---------------------------------------------------------------------------------------------------
 // Scenes
@@ -31,6 +31,8 @@ fn opts(w: u32, h: u32, n: u32) -> GatherOptions {
         masks: true,
         outshining: true,
         cameras: Vec::new(),
+        // The analytic tests below set their lights in display units.
+        exposure: crate::trace::Exposure::Ev(0.0),
     }
 }
 
@@ -1271,4 +1273,53 @@ fn importance_follows_the_cameras_chosen_and_several_share_the_iterations() {
     )
     .is_err());
     assert!(scene.defaults_used().is_empty());
+}
+
+/// Issue 13, item 5: the outshining test judges at the automatic exposure, so the scene lit 1024 times
+/// brighter (a unit change) gets the same shadow masks and exactly 1024 times the shadow and silhouette
+/// importance (the same budgets, which divide by E_mean); judged at a fixed EV 0 it does not (the brighter scene saturates the display and
+/// more shadows are outshone).
+#[test]
+fn the_outshining_test_does_not_depend_on_the_lights_units() {
+    let scene_at = |scale: f32| {
+        let (mut sc, meshes) = figure1(Figure1Light::Point);
+        add_point_light(
+            &mut sc,
+            layout::SHADOW + Vec3::new(0.0, 2.0, 2.5),
+            20.0 * layout::POINT_INTENSITY,
+        );
+        for l in &mut sc.lights {
+            l.intensity *= scale;
+        }
+        proxy(&sc, meshes)
+    };
+    let (dim, bright) = (scene_at(1.0), scene_at(1024.0));
+    let caster = mesh_index(&dim, "caster");
+    let run = |scene: &ProxyScene, exposure| {
+        gather(
+            scene,
+            &GatherOptions {
+                exposure,
+                ..opts(64, 48, 8)
+            },
+        )
+        .unwrap()
+    };
+    let (a, b) = (run(&dim, Exposure::Auto), run(&bright, Exposure::Auto));
+    assert_eq!(b.exposure * 1024.0, a.exposure, "the exposure follows the light");
+    let (ma, mb) = (a.masks.as_ref().unwrap(), b.masks.as_ref().unwrap());
+    assert!(ma.outshone.iter().any(|&n| n > 0) && ma.shadow.iter().any(|&n| n > 0));
+    assert_eq!(
+        (&ma.shadow, &ma.silhouette, &ma.outshone),
+        (&mb.shadow, &mb.silhouette, &mb.outshone)
+    );
+    let (ca, cb) = (a.mesh(caster).unwrap(), b.mesh(caster).unwrap());
+    assert!(ca.shadow > 0.0);
+    assert_eq!(ca.shadow * 1024.0, cb.shadow);
+    // Silhouette importance is weighted by the estimate's irradiance too.
+    assert!(ca.silhouette.iter().zip(&cb.silhouette).all(|(x, y)| x * 1024.0 == *y));
+    assert!(ca.silhouette.iter().any(|&x| x > 0.0));
+    // At a fixed exposure the unit decides what is outshone.
+    let (fa, fb) = (run(&dim, Exposure::Ev(0.0)), run(&bright, Exposure::Ev(0.0)));
+    assert_ne!(fa.masks.as_ref().unwrap().outshone, fb.masks.as_ref().unwrap().outshone);
 }

@@ -72,6 +72,8 @@ pub struct Report {
     pub warnings: Vec<String>,
     /// The textures traced, at the levels kept.
     pub textures: TextureReport,
+    /// The exposure the outshining test judged at, in stops (resolved when automatic).
+    pub exposure_ev: f32,
     /// `(mesh, file name relative to the store)` of every file written.
     pub files: Vec<(u32, String)>,
     pub timings: Timings,
@@ -203,6 +205,7 @@ pub fn run_with(
         skipped: scene.skipped().to_vec(),
         warnings: scene.defaults_used(),
         textures,
+        exposure_ev: imp.exposure.log2(),
         files,
         timings: Timings {
             load,
@@ -273,6 +276,7 @@ impl Report {
                 m.shadow
             );
         }
+        let _ = writeln!(s, "  outshining judged at exposure {:+.2} EV", self.exposure_ev);
         if let Some(t) = self.textures.line() {
             let _ = writeln!(s, "  {t}");
         }

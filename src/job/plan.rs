@@ -51,6 +51,9 @@ pub struct Settings {
     /// `--camera`: the cameras importance is gathered from (none: the scene's first).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cameras: Vec<String>,
+    /// `--exposure` of the outshining test (jobs from before it judged at EV 0).
+    #[serde(default = "crate::trace::Exposure::legacy")]
+    pub exposure: crate::trace::Exposure,
 }
 
 impl Settings {

@@ -199,6 +199,14 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
             ),
         ),
     ];
+    // The pictures and their error at the original render's automatic exposure, the same for both, so a
+    // scene lit in any units shows as `meshlight render` shows it.
+    let exposure = crate::trace::Exposure::Auto.of(&original);
+    let mut summary = summary;
+    summary.push((
+        "exposure".to_string(),
+        format!("auto ({:+.2} EV, from the original render)", exposure.log2()),
+    ));
     crate::report::write(
         dir,
         &ReportInput {
@@ -212,6 +220,7 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
             shadow_mask: mask.as_ref(),
             meshes,
             summary,
+            exposure,
         },
     )
 }

@@ -106,6 +106,7 @@ impl Options {
             max_depth: self.settings.max_depth,
             masks,
             cameras: self.settings.cameras.clone(),
+            exposure: self.settings.exposure,
             ..Default::default()
         }
     }

@@ -2,7 +2,8 @@
 //!
 //! [`write()`] puts into one directory `index.html` and the pictures it shows: the two renders from the
 //! scene camera side by side (`original.png`, `reduced.png`, tone-mapped exactly like `meshlight render`
-//! PNGs: [`crate::trace::tone_map`] at exposure 1), their difference (`difference.png`, the ꟻLIP error
+//! PNGs, at the exposure [`ReportInput::exposure`] gives, the job's automatic one from the original
+//! render), their difference (`difference.png`, the ꟻLIP error
 //! map through the magma colour map, see [`difference_image`]), the importance heat map (`heatmap.png`)
 //! and the shadow masks (`shadow_mask.png`) when given, a table per mesh, the job summary, and the image
 //! error ([`image_error`]: RMSE and ꟻLIP between the two renders).
@@ -83,6 +84,8 @@ pub struct ReportInput<'a> {
     pub meshes: Vec<MeshRow>,
     /// Key / value lines: mode, reduction, passes, vertex totals, timings, ...
     pub summary: Vec<(String, String)>,
+    /// The display exposure scale of both renders and of the error between them.
+    pub exposure: f32,
 }
 
 /// The difference between two renders.
@@ -106,7 +109,10 @@ pub struct ReportFiles {
     pub difference: PathBuf,
     pub heatmap: Option<PathBuf>,
     pub shadow_mask: Option<PathBuf>,
+    /// At the exposure of the pictures.
     pub error: ImageError,
+    /// That exposure, in stops.
+    pub exposure_ev: f32,
 }
 
 fn check(img: &Image, what: &str) -> Result<()> {
@@ -122,18 +128,21 @@ fn check(img: &Image, what: &str) -> Result<()> {
     Ok(())
 }
 
-fn display(img: &Image) -> Vec<[f32; 3]> {
-    img.pixels.par_iter().map(|p| tone_map(*p)).collect()
+fn display(img: &Image, exposure: f32) -> Vec<[f32; 3]> {
+    img.pixels
+        .par_iter()
+        .map(|p| crate::trace::tone_map_exposure(*p, exposure))
+        .collect()
 }
 
 /// The error between the renders `a` (reference) and `b` (test), both linear radiance. The display
 /// values are [`tone_map`] at exposure 1, as `meshlight render` writes them. Errors if the sizes differ.
 pub fn image_error(a: &Image, b: &Image) -> Result<ImageError> {
-    compare(a, b).map(|(e, _)| e)
+    compare(a, b, 1.0).map(|(e, _)| e)
 }
 
-/// The error and the ꟻLIP map.
-fn compare(a: &Image, b: &Image) -> Result<(ImageError, Vec<f32>)> {
+/// The error and the ꟻLIP map, of the display values at `exposure`.
+fn compare(a: &Image, b: &Image, exposure: f32) -> Result<(ImageError, Vec<f32>)> {
     check(a, "original")?;
     check(b, "reduced")?;
     if (a.width, a.height) != (b.width, b.height) {
@@ -146,7 +155,7 @@ fn compare(a: &Image, b: &Image) -> Result<(ImageError, Vec<f32>)> {
     if n == 0 {
         return Ok((ImageError::default(), Vec::new()));
     }
-    let (da, db) = (display(a), display(b));
+    let (da, db) = (display(a, exposure), display(b, exposure));
     let mean_sq = |x: &[[f32; 3]], y: &[[f32; 3]], f: fn(f32) -> f64| -> f64 {
         let s: f64 = x
             .iter()
@@ -217,7 +226,7 @@ fn display_bytes(img: &Image) -> Vec<u8> {
 
 /// Write the report into `dir` (created if missing): the pictures, then `index.html`.
 pub fn write(dir: &Path, input: &ReportInput) -> Result<ReportFiles> {
-    let (error, map) = compare(input.original, input.reduced)?;
+    let (error, map) = compare(input.original, input.reduced, input.exposure)?;
     let (w, h) = (input.original.width, input.original.height);
     if w == 0 || h == 0 {
         return Err(Error::internal("report: the renders are empty (0 pixels)"));
@@ -231,8 +240,8 @@ pub fn write(dir: &Path, input: &ReportInput) -> Result<ReportFiles> {
         }
     }
     std::fs::create_dir_all(dir).at(dir)?;
-    let original = write_png(&dir.join(ORIGINAL_FILE), w, h, &input.original.to_srgb8(1.0))?;
-    let reduced = write_png(&dir.join(REDUCED_FILE), w, h, &input.reduced.to_srgb8(1.0))?;
+    let original = write_png(&dir.join(ORIGINAL_FILE), w, h, &input.original.to_srgb8(input.exposure))?;
+    let reduced = write_png(&dir.join(REDUCED_FILE), w, h, &input.reduced.to_srgb8(input.exposure))?;
     let difference = write_png(
         &dir.join(DIFFERENCE_FILE),
         w,
@@ -259,6 +268,7 @@ pub fn write(dir: &Path, input: &ReportInput) -> Result<ReportFiles> {
         heatmap,
         shadow_mask,
         error,
+        exposure_ev: input.exposure.log2(),
     })
 }
 

@@ -297,6 +297,7 @@ fn input<'a>(original: &'a Image, reduced: &'a Image, extra: Option<&'a Image>) 
             ("mode".into(), "silhouette".into()),
             ("time <total>".into(), "1.5 s".into()),
         ],
+        exposure: 1.0,
     }
 }
 

@@ -206,6 +206,11 @@ pub enum Exposure {
 pub const AUTO_KEY: f64 = 0.18;
 
 impl Exposure {
+    /// What a job recorded before it had an exposure setting: the radiance as it is (EV 0).
+    pub fn legacy() -> Exposure {
+        Exposure::Ev(0.0)
+    }
+
     /// The scale factor for `image`: `2^EV`, or `0.18 / (0.6 L_avg)` (1 for an image that shows nothing).
     /// Automatic exposure makes the picture independent of the light's units: a scene lit by a
     /// 108,703 cd lamp (Blender's 2000 W point light) looks as one lit by 1 cd does.
