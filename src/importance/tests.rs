@@ -31,8 +31,7 @@ fn opts(w: u32, h: u32, n: u32) -> GatherOptions {
         masks: true,
         outshining: true,
         cameras: Vec::new(),
-        // The analytic tests below set their lights in display units.
-        exposure: crate::trace::Exposure::Ev(0.0),
+        exposure: Exposure::Auto,
     }
 }
 
@@ -334,11 +333,13 @@ fn an_out_of_view_caster_gets_shadow_and_silhouette_importance() {
 #[test]
 fn a_shadow_outshone_by_a_brighter_light_gives_no_shadow_importance() {
     let (mut sc, meshes) = figure1(Figure1Light::Point);
-    // 100 times the figure's light, near the shadow, where the caster blocks none of it.
+    // 1000 times the figure's light, near the shadow, where the caster blocks none of it: the dim light's
+    // shadow is a 0.1% change of the radiance there, far under the 2% threshold at any exposure (at a
+    // fixed EV 0 a far weaker light did it by saturating the display).
     add_point_light(
         &mut sc,
         layout::SHADOW + Vec3::new(0.0, 2.0, 2.5),
-        100.0 * layout::POINT_INTENSITY,
+        1000.0 * layout::POINT_INTENSITY,
     );
     let scene = proxy(&sc, meshes);
     let caster = mesh_index(&scene, "caster");
@@ -354,7 +355,7 @@ fn a_shadow_outshone_by_a_brighter_light_gives_no_shadow_importance() {
     let imp = gather(&scene, &o).unwrap();
     let before = control.mesh(caster).unwrap();
     let after = imp.mesh(caster).unwrap();
-    // (The dim light is picked for 1 in 101 estimates, so the control finds few silhouettes.)
+    // (The dim light is picked for 1 in 1001 estimates, so the control finds few silhouettes.)
     assert!(before.shadow > 0.0, "the control sees the shadow");
     assert!(
         after.shadow <= 1e-3 * before.shadow,
