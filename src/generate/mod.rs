@@ -378,8 +378,8 @@ pub mod figure1_layout {
     pub const AREA_LIGHT_SIZE: f32 = 1.2;
     /// Point light intensity (candela): 38,400 cd, what Blender's photometric glTF import makes a 706 W
     /// point light (W = cd 4 pi / 683), so the scene opens lit in Blender as in meshlight. A power of two
-    /// times the 300 cd of earlier versions: with automatic exposure every budget, and so the reduction,
-    /// is bit for bit the same.
+    /// times the 300 cd of earlier versions: with automatic exposure the point-light scene's budgets, and
+    /// so its reduction, are bit for bit the same.
     pub const POINT_INTENSITY: f32 = 300.0 * 128.0;
     /// Emissive strength of the quad: radiance times area matches the point light's intensity.
     pub const AREA_STRENGTH: f32 = POINT_INTENSITY / (AREA_LIGHT_SIZE * AREA_LIGHT_SIZE);
