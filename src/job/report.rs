@@ -40,8 +40,8 @@ fn read_png(path: &Path) -> Option<Image> {
     })
 }
 
-/// Render generation `g` of `store` for the report.
-fn render_generation(store: &Store, g: u32, opts: &ReportOptions) -> Result<Image> {
+/// Generation `g` of `store` as the tracer sees it, with its textures at the report's resolution.
+fn load_textured(store: &Store, g: u32, opts: &ReportOptions) -> Result<ProxyScene> {
     let mut scene = ProxyScene::load(store, Some(g))?;
     scene.load_textures(
         store,
@@ -50,6 +50,12 @@ fn render_generation(store: &Store, g: u32, opts: &ReportOptions) -> Result<Imag
             budget: opts.memory_limit.saturating_sub(scene.memory_bytes()),
         },
     )?;
+    Ok(scene)
+}
+
+/// Render generation `g` of `store` for the report.
+fn render_generation(store: &Store, g: u32, opts: &ReportOptions) -> Result<Image> {
+    let scene = load_textured(store, g, opts)?;
     Ok(render(
         &scene,
         &RenderOptions {
@@ -97,14 +103,7 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
     let heat = match (source, &params) {
         (Some(s), Some(p)) => {
             let on = geometry_of(store, Some(s))?;
-            let mut proxy = ProxyScene::load(store, Some(on.id))?;
-            proxy.load_textures(
-                store,
-                crate::trace::TextureView {
-                    height: opts.plan.settings.height,
-                    budget: opts.memory_limit.saturating_sub(proxy.memory_bytes()),
-                },
-            )?;
+            let proxy = load_textured(store, on.id, opts)?;
             Some(crate::importance::heatmap_of(
                 &proxy,
                 &sums,

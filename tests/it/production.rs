@@ -936,14 +936,10 @@ fn the_tracer_reads_the_scenes_textures_at_the_level_its_resolution_needs() {
     );
 }
 
-/// Issue 13, item 3: `--quantize` writes KHR_mesh_quantization (16-bit positions dequantized by a child
-/// node, 8-bit normals), required by the file, smaller, and every vertex comes back (through meshlight's
-/// own importer) within half a step of the float export of the same generation; OBJ output refuses it.
-#[test]
-fn quantize_writes_integer_attributes_that_come_back_within_half_a_step() {
-    let tmp = tempfile::tempdir().unwrap();
-    let scene = figure1_glb(tmp.path());
-    let store = tmp.path().join("s");
+/// A small figure-1 scene imported into `dir/s`.
+fn figure1_store(dir: &Path) -> std::path::PathBuf {
+    let scene = figure1_glb(dir);
+    let store = dir.join("s");
     let o = meshlight()
         .arg("-q")
         .arg("import")
@@ -952,6 +948,16 @@ fn quantize_writes_integer_attributes_that_come_back_within_half_a_step() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    store
+}
+
+/// Issue 13, item 3: `--quantize` writes KHR_mesh_quantization (16-bit positions dequantized by a child
+/// node, 8-bit normals), required by the file, smaller, and every vertex comes back (through meshlight's
+/// own importer) within half a step of the float export of the same generation; OBJ output refuses it.
+#[test]
+fn quantize_writes_integer_attributes_that_come_back_within_half_a_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    let store = figure1_store(tmp.path());
     let (f, q) = (tmp.path().join("f.glb"), tmp.path().join("q.glb"));
     for (out, extra) in [(&f, None), (&q, Some("--quantize"))] {
         let o = meshlight()
@@ -1017,16 +1023,7 @@ fn quantize_writes_integer_attributes_that_come_back_within_half_a_step() {
 #[test]
 fn compress_meshopt_writes_streams_that_decode_to_the_plain_export() {
     let tmp = tempfile::tempdir().unwrap();
-    let scene = figure1_glb(tmp.path());
-    let store = tmp.path().join("s");
-    let o = meshlight()
-        .arg("-q")
-        .arg("import")
-        .arg(&scene)
-        .arg(&store)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let store = figure1_store(tmp.path());
     let files = [
         ("plain", vec![]),
         ("m", vec!["--compress", "meshopt"]),

@@ -9,6 +9,40 @@ use super::*;
 use crate::scene::{AlphaMode, Image, Texture as SceneTexture, TextureRef};
 use crate::trace::texture::Texture;
 
+/// `n` images (their bytes are set on the proxy) and a texture of each: texture `i` shows image `i`.
+fn add_images(ts: &mut TestScene, n: u32) {
+    for i in 0..n {
+        ts.scene.images.push(Image {
+            name: None,
+            mime_type: Some("image/png".into()),
+            blob: None,
+            uri: None,
+        });
+        ts.scene.textures.push(SceneTexture {
+            name: None,
+            source: Some(i),
+            sampler: None,
+        });
+    }
+}
+
+/// The material seen at the centre of a 2 x 2 plane of material `m` whose corners all have texture
+/// coordinates `uv` (set 0) and `uv1` (set 1), image 0 being `image`.
+fn material_on_plane(mut ts: TestScene, m: u32, uv: [f32; 2], uv1: [f32; 2], image: Texture) -> crate::trace::Material {
+    let mut plane = quad(Vec3::new(-1.0, -1.0, 0.0), Vec3::X * 2.0, Vec3::Y * 2.0, Some(m));
+    plane.uvs = vec![uv; 4];
+    plane.uvs1 = vec![uv1; 4];
+    let plane = ts.mesh(plane);
+    ts.instance(plane, Mat4::IDENTITY);
+    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 3.0)), 60.0);
+    let mut s = ts.in_memory();
+    s.set_texture(0, image);
+    let h = s
+        .closest_hit(&Ray::new(Vec3::new(0.2, 0.1, 1.0), -Vec3::Z), 0.0, f32::INFINITY)
+        .unwrap();
+    s.material_at(&s.surface(&h)).into_owned()
+}
+
 /// `n x n` cells, the even ones (x + y even) opaque white, the odd ones fully transparent.
 fn checker(n: u32) -> Texture {
     let texels = (0..n * n)
@@ -30,17 +64,7 @@ const LIGHT: Vec3 = Vec3::new(0.0, 0.0, 3.0);
 
 fn card_scene(alpha_mode: AlphaMode, alpha: f32, texture: Option<Texture>) -> ProxyScene {
     let mut ts = TestScene::new();
-    ts.scene.images.push(Image {
-        name: Some("checker".into()),
-        mime_type: Some("image/png".into()),
-        blob: None,
-        uri: None,
-    });
-    ts.scene.textures.push(SceneTexture {
-        name: None,
-        source: Some(0),
-        sampler: None,
-    });
+    add_images(&mut ts, 1);
     let card_m = ts.material(SceneMaterial {
         base_color: [1.0, 1.0, 1.0, alpha],
         alpha_mode,
@@ -162,21 +186,7 @@ fn a_blended_card_stops_the_fraction_of_rays_its_alpha_says() {
 /// A plane under a directional light, its base colour a texture of one texel.
 fn textured_plane(texel: [u8; 4], factor: f32, emissive: bool, normal: Option<[u8; 4]>) -> ProxyScene {
     let mut ts = TestScene::new();
-    for _ in 0..2 {
-        ts.scene.images.push(Image {
-            name: None,
-            mime_type: Some("image/png".into()),
-            blob: None,
-            uri: None,
-        });
-    }
-    for i in 0..2 {
-        ts.scene.textures.push(SceneTexture {
-            name: None,
-            source: Some(i),
-            sampler: None,
-        });
-    }
+    add_images(&mut ts, 2);
     let r = |t| {
         Some(TextureRef {
             texture: t,
@@ -288,17 +298,7 @@ fn vertex_colours_multiply_the_base_colour_as_gltf_says() {
 #[test]
 fn a_map_on_the_second_texture_coordinate_set_reads_that_set() {
     let mut ts = TestScene::new();
-    ts.scene.images.push(Image {
-        name: None,
-        mime_type: Some("image/png".into()),
-        blob: None,
-        uri: None,
-    });
-    ts.scene.textures.push(SceneTexture {
-        name: None,
-        source: Some(0),
-        sampler: None,
-    });
+    add_images(&mut ts, 1);
     let m = ts.material(SceneMaterial {
         base_color_texture: Some(TextureRef {
             texture: 0,
@@ -308,38 +308,16 @@ fn a_map_on_the_second_texture_coordinate_set_reads_that_set() {
         }),
         ..diffuse(1.0)
     });
-    let mut plane = quad(Vec3::new(-1.0, -1.0, 0.0), Vec3::X * 2.0, Vec3::Y * 2.0, Some(m));
     // Set 0 would read the left (black) texel, set 1 reads the right (white) one.
-    plane.uvs = vec![[0.25, 0.5]; 4];
-    plane.uvs1 = vec![[0.75, 0.5]; 4];
-    let plane = ts.mesh(plane);
-    ts.instance(plane, Mat4::IDENTITY);
-    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 3.0)), 60.0);
-    let mut s = ts.in_memory();
-    s.set_texture(
-        0,
-        Texture::from_rgba8(2, 1, vec![[0, 0, 0, 255], [255, 255, 255, 255]]).unwrap(),
-    );
-    let h = s
-        .closest_hit(&Ray::new(Vec3::new(0.2, 0.1, 1.0), -Vec3::Z), 0.0, f32::INFINITY)
-        .unwrap();
-    assert_eq!(s.material_at(&s.surface(&h)).base, Vec3::ONE);
+    let image = Texture::from_rgba8(2, 1, vec![[0, 0, 0, 255], [255, 255, 255, 255]]).unwrap();
+    let mat = material_on_plane(ts, m, [0.25, 0.5], [0.75, 0.5], image);
+    assert_eq!(mat.base, Vec3::ONE);
 }
 
 #[test]
 fn a_metallic_roughness_texture_scales_roughness_by_green_and_metalness_by_blue() {
     let mut ts = TestScene::new();
-    ts.scene.images.push(Image {
-        name: None,
-        mime_type: Some("image/png".into()),
-        blob: None,
-        uri: None,
-    });
-    ts.scene.textures.push(SceneTexture {
-        name: None,
-        source: Some(0),
-        sampler: None,
-    });
+    add_images(&mut ts, 1);
     let m = ts.material(SceneMaterial {
         metallic: 0.5,
         roughness: 1.0,
@@ -351,17 +329,8 @@ fn a_metallic_roughness_texture_scales_roughness_by_green_and_metalness_by_blue(
         }),
         ..diffuse(1.0)
     });
-    let mut plane = quad(Vec3::new(-1.0, -1.0, 0.0), Vec3::X * 2.0, Vec3::Y * 2.0, Some(m));
-    plane.uvs = vec![[0.5, 0.5]; 4];
-    let plane = ts.mesh(plane);
-    ts.instance(plane, Mat4::IDENTITY);
-    ts.camera(Mat4::from_translation(Vec3::new(0.0, 0.0, 3.0)), 60.0);
-    let mut s = ts.in_memory();
-    s.set_texture(0, Texture::from_rgba8(1, 1, vec![[0, 51, 255, 255]]).unwrap());
-    let h = s
-        .closest_hit(&Ray::new(Vec3::new(0.2, 0.1, 1.0), -Vec3::Z), 0.0, f32::INFINITY)
-        .unwrap();
-    let mat = s.material_at(&s.surface(&h));
+    let image = Texture::from_rgba8(1, 1, vec![[0, 51, 255, 255]]).unwrap();
+    let mat = material_on_plane(ts, m, [0.5, 0.5], [0.5, 0.5], image);
     assert!(
         (mat.roughness - 0.2).abs() < 1e-6 && (mat.metallic - 0.5).abs() < 1e-6,
         "{mat:?}"
