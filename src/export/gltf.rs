@@ -847,11 +847,10 @@ impl<'a> Plan<'a> {
                     }
                 }
             }
-            let r = store.mesh_reader(m.entry)?;
             let expected: u64 = self.views_bytes_of(m);
             if out.n - start != expected {
                 return Err(Error::corrupt(
-                    r.path(),
+                    store.dir().join(m.entry.geometry.as_deref().unwrap_or_default()),
                     format!("wrote {} bytes for the mesh, its layout has {expected}", out.n - start),
                 ));
             }
@@ -1036,16 +1035,19 @@ impl<'a> Plan<'a> {
     fn compress(&mut self, store: &Store) -> Result<()> {
         let mut bin = 0u64;
         let mut fallback = 0u64;
+        // Elements of each view: every mesh view has the one accessor `add_strided` made over it.
+        let mut count_of = vec![0u64; self.views.len()];
+        for a in &self.accessors {
+            if let Some(c) = a.buffer_view.and_then(|v| count_of.get_mut(v.value())) {
+                *c = a.count.0;
+            }
+        }
         for k in 0..self.meshes.len() {
             let range = self.meshes[k].views.clone();
             let mut c = MeshoptMesh { views: Vec::new() };
             for vi in range.clone() {
                 let v = &self.views[vi];
-                let elements = self
-                    .accessors
-                    .iter()
-                    .find(|a| a.buffer_view == Some(Index::new(vi as u32)));
-                let count = elements.map_or(0, |a| a.count.0);
+                let count = count_of[vi];
                 let triangles = v.target == Some(Valid(json::buffer::Target::ElementArrayBuffer));
                 let stride = match v.byte_stride {
                     Some(s) => s.0 as u64,

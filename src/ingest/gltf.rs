@@ -640,7 +640,7 @@ impl<'a> Importer<'a> {
                     let attr = Attribute {
                         name: k.0.clone(),
                         target: k.1,
-                        component: comp.component(),
+                        component: comp,
                         components,
                         normalized,
                     };

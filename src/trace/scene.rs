@@ -135,8 +135,6 @@ pub struct SurfaceHit {
     pub ns: Vec3,
     /// Index into [`ProxyScene::materials`].
     pub material: u32,
-    /// Texture coordinates (`TEXCOORD_0`; zero when the mesh keeps none).
-    pub uv: Vec2,
 }
 
 /// Whether the shadow ray of a light sample was traced, and what it found.
@@ -755,9 +753,26 @@ impl ProxyScene {
         if used.is_empty() {
             return Ok(TextureReport::default());
         }
-        let data = store.data()?;
         let scene = store.scene();
-        let mut plan: Vec<(u32, Encoding, (u32, u32), u32)> = Vec::new();
+        /// An image to decode: its level and what decoding it costs.
+        struct Planned {
+            image: u32,
+            enc: Encoding,
+            full: (u32, u32),
+            level: u32,
+            blob: u32,
+            cost: u64,
+        }
+        impl Planned {
+            fn size(&self) -> (u32, u32) {
+                super::texture::level_size(self.full, self.level)
+            }
+            fn kept_bytes(&self) -> u64 {
+                let (w, h) = self.size();
+                w as u64 * h as u64 * 4
+            }
+        }
+        let mut plan: Vec<Planned> = Vec::new();
         let mut notes = Vec::new();
         let image_name = |i: u32| {
             let im = scene.images.get(i as usize);
@@ -766,7 +781,8 @@ impl ProxyScene {
                 None => format!("image {i}"),
             }
         };
-        let mut blobs: Vec<(u32, u64)> = Vec::new();
+        let pixel_area = self.pixel_area(view.height);
+        let data = store.data()?;
         for (image, enc, footprint) in used {
             let blob = scene.images.get(image as usize).and_then(|im| im.blob);
             let (Some(blob), Some(data)) = (blob, data.as_ref()) else {
@@ -778,7 +794,7 @@ impl ProxyScene {
             };
             // The header only: an image is read whole when it is decoded, one at a time.
             let head = data.read_prefix(blob, 1 << 20)?;
-            let Some((dims, cost)) = super::texture::header(&head) else {
+            let Some((full, cost)) = super::texture::header(&head) else {
                 notes.push(format!(
                     "{}: not a PNG, JPEG or WebP image the tracer decodes, so importance sees the material's \
                      factors alone",
@@ -786,46 +802,41 @@ impl ProxyScene {
                 ));
                 continue;
             };
-            let texels_per_pixel = footprint * dims.0 as f64 * dims.1 as f64 * self.pixel_area(view.height);
-            let level = super::texture::level_for(dims, texels_per_pixel);
-            plan.push((image, enc, dims, level));
-            blobs.push((blob, cost));
+            let texels_per_pixel = footprint * full.0 as f64 * full.1 as f64 * pixel_area;
+            plan.push(Planned {
+                image,
+                enc,
+                full,
+                level: super::texture::level_for(full, texels_per_pixel),
+                blob,
+                cost,
+            });
         }
-        // Keep the kept levels within half the budget (the other half is for decoding one image).
-        let kept = |plan: &[(u32, Encoding, (u32, u32), u32)]| -> u64 {
-            plan.iter()
-                .map(|p| {
-                    let (w, h) = super::texture::level_size(p.2, p.3);
-                    w as u64 * h as u64 * 4
-                })
-                .sum()
+        let Some(data) = data else {
+            // Without a scene data file nothing was planned, and every image has its note.
+            self.texture_notes.extend(notes.iter().cloned());
+            return Ok(TextureReport {
+                notes,
+                ..Default::default()
+            });
         };
+        // Keep the kept levels within half the budget (the other half is for decoding one image).
+        let kept = |plan: &[Planned]| -> u64 { plan.iter().map(Planned::kept_bytes).sum() };
         while kept(&plan) > view.budget / 2 {
             let Some(big) = plan
                 .iter_mut()
-                .filter(|p| {
-                    super::texture::level_size(p.2, p.3)
-                        .0
-                        .max(super::texture::level_size(p.2, p.3).1)
-                        > 1
-                })
-                .max_by_key(|p| {
-                    let (w, h) = super::texture::level_size(p.2, p.3);
-                    w as u64 * h as u64
-                })
+                .filter(|p| p.size().0.max(p.size().1) > 1)
+                .max_by_key(|p| p.kept_bytes())
             else {
                 break;
             };
-            big.3 += 1;
+            big.level += 1;
         }
         let mut report = TextureReport::default();
         // Decoding one image at a time may use what the kept levels leave.
         let limit = view.budget.saturating_sub(kept(&plan)).max(1 << 20);
-        for ((image, enc, dims, level), (blob, cost)) in plan.into_iter().zip(blobs) {
-            let Some(data) = data.as_ref() else {
-                continue;
-            };
-            let need = data.len(blob).saturating_add(cost);
+        for p in plan {
+            let need = data.len(p.blob).saturating_add(p.cost);
             let decoded = if need > limit {
                 Err(format!(
                     "decoding it takes about {}, more than the {} the memory limit leaves for textures",
@@ -833,30 +844,30 @@ impl ProxyScene {
                     crate::util::human_bytes(limit)
                 ))
             } else {
-                let bytes = data.read(blob)?;
+                let bytes = data.read(p.blob)?;
                 let full = super::texture::decode_full(&bytes, limit.saturating_sub(bytes.len() as u64));
                 // The file's bytes go before the pyramid is built.
                 drop(bytes);
-                full.map(|t| t.reduce_to(level, enc))
+                full.map(|t| t.reduce_to(p.level, p.enc))
             };
             match decoded {
                 Ok(t) => {
                     report.images.push(TextureLevel {
-                        image,
-                        full: dims,
+                        image: p.image,
+                        full: p.full,
                         kept: (t.width(), t.height()),
                         bytes: t.memory_bytes(),
                     });
                     report.bytes += t.memory_bytes();
-                    if let Some(slot) = self.textures.get_mut(image as usize) {
+                    if let Some(slot) = self.textures.get_mut(p.image as usize) {
                         *slot = Some(t);
                     }
                 }
                 Err(e) => notes.push(format!(
                     "{} ({} x {}): {e}; importance sees the material's factors alone",
-                    image_name(image),
-                    dims.0,
-                    dims.1
+                    image_name(p.image),
+                    p.full.0,
+                    p.full.1
                 )),
             }
         }
@@ -877,15 +888,20 @@ impl ProxyScene {
         self.textures.iter().flatten().map(|t| t.memory_bytes()).sum()
     }
 
+    /// The cameras a texture's footprint is judged from: the scene's, or the framing one without any.
+    fn footprint_cameras(&self) -> Vec<Camera> {
+        if self.cameras.is_empty() {
+            vec![self.camera(4.0 / 3.0)]
+        } else {
+            self.cameras.iter().map(|c| c.1).collect()
+        }
+    }
+
     /// The world area of one pixel at unit distance (perspective) or everywhere (orthographic), for the
     /// scene's cameras at `height` pixels: the smallest of them.
     fn pixel_area(&self, height: u32) -> f64 {
         let h = height.max(1) as f64;
-        let cams: Vec<Camera> = if self.cameras.is_empty() {
-            vec![self.camera(4.0 / 3.0)]
-        } else {
-            self.cameras.iter().map(|c| c.1).collect()
-        };
+        let cams = self.footprint_cameras();
         cams.iter()
             .map(|c| match c.projection {
                 super::camera::CameraProjection::Perspective { yfov } => {
@@ -910,11 +926,7 @@ impl ProxyScene {
     /// without texture coordinates, are not listed: nothing samples them.
     fn images_used(&self) -> Vec<(u32, Encoding, f64)> {
         let mut used: std::collections::BTreeMap<u32, (Encoding, f64)> = Default::default();
-        let cams: Vec<Camera> = if self.cameras.is_empty() {
-            vec![self.camera(4.0 / 3.0)]
-        } else {
-            self.cameras.iter().map(|c| c.1).collect()
-        };
+        let cams = self.footprint_cameras();
         // Per mesh and image, (uv area x transform) / object area over its triangles.
         let default = self.maps.len() - 1;
         let mut per_mesh: Vec<Vec<(u32, Encoding, f64)>> = Vec::with_capacity(self.meshes.len());
@@ -1298,7 +1310,6 @@ impl ProxyScene {
             ng: Vec3::Z,
             ns: Vec3::Z,
             material: default,
-            uv: Vec2::ZERO,
         };
         let Some(inst) = self.instances.get(hit.instance as usize) else {
             return none;
@@ -1322,7 +1333,6 @@ impl ProxyScene {
             let n = n0 * w0 + n1 * w1 + n2 * w2;
             Vec3::from(inst.normal_to_world * Vec3A::from(n)).normalize_or(ng)
         };
-        let uv = face_uv(mesh, 0, hit.face, [w0, w1, w2]).unwrap_or(Vec2::ZERO);
         if let Some(map) = self.maps_of(mesh, hit.face).normal {
             if let (Some(t), Some(uvs)) = (
                 self.sample_map(&map, mesh, hit.face, [w0, w1, w2], Encoding::Linear),
@@ -1339,7 +1349,6 @@ impl ProxyScene {
             ng,
             ns,
             material: mesh.face_material(hit.face).unwrap_or(default),
-            uv,
         }
     }
 

@@ -323,11 +323,6 @@ impl Texture {
     }
 }
 
-/// [`decode_full`], then [`Texture::reduce_to`] `level`.
-pub fn decode(bytes: &[u8], level: u32, enc: Encoding, max_bytes: u64) -> Result<Texture, String> {
-    Ok(decode_full(bytes, max_bytes)?.reduce_to(level, enc))
-}
-
 /// The bytes decoding takes at its peak: the decoder's buffer, and the RGBA8 copy unless it is RGBA8.
 fn decode_cost(d: &impl image::ImageDecoder) -> u64 {
     let (w, h) = d.dimensions();
@@ -459,14 +454,11 @@ mod tests {
         img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
             .unwrap();
         assert_eq!(header(&png), Some(((8, 4), 8 * 4 * 4)));
-        let t = decode(&png, 1, Encoding::Linear, 1 << 20).unwrap();
+        let t = decode_full(&png, 1 << 20).unwrap().reduce_to(1, Encoding::Linear);
         assert_eq!((t.width(), t.height(), t.full), (4, 2, (8, 4)));
         assert_eq!(t.texels[0], [15, 0, 0, 255]);
-        assert!(decode(b"not an image", 0, Encoding::Linear, 1 << 20).is_err());
-        assert!(decode(&png[..png.len() / 2], 0, Encoding::Linear, 1 << 20).is_err());
-        assert!(
-            decode(&png, 0, Encoding::Linear, 16).is_err(),
-            "the allocation limit holds"
-        );
+        assert!(decode_full(b"not an image", 1 << 20).is_err());
+        assert!(decode_full(&png[..png.len() / 2], 1 << 20).is_err());
+        assert!(decode_full(&png, 16).is_err(), "the allocation limit holds");
     }
 }

@@ -20,59 +20,30 @@ use crate::error::{Error, Result};
 /// Elements decoded per piece.
 pub(super) const PIECE: usize = 1 << 16;
 
-/// A component type.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(super) enum Comp {
-    I8,
-    U8,
-    I16,
-    U16,
-    U32,
-    F32,
+/// A component type: the store's (`store::Component`), which keeps the glTF component type of an extra
+/// attribute as it was.
+pub(super) use crate::store::Component as Comp;
+
+fn comp_of(c: ComponentType) -> Comp {
+    match c {
+        ComponentType::I8 => Comp::I8,
+        ComponentType::U8 => Comp::U8,
+        ComponentType::I16 => Comp::I16,
+        ComponentType::U16 => Comp::U16,
+        ComponentType::U32 => Comp::U32,
+        ComponentType::F32 => Comp::F32,
+    }
 }
 
-impl Comp {
-    /// The store's name for it.
-    pub(super) fn component(self) -> crate::store::Component {
-        use crate::store::Component as C;
-        match self {
-            Comp::I8 => C::I8,
-            Comp::U8 => C::U8,
-            Comp::I16 => C::I16,
-            Comp::U16 => C::U16,
-            Comp::U32 => C::U32,
-            Comp::F32 => C::F32,
-        }
-    }
-
-    fn of(c: ComponentType) -> Comp {
-        match c {
-            ComponentType::I8 => Comp::I8,
-            ComponentType::U8 => Comp::U8,
-            ComponentType::I16 => Comp::I16,
-            ComponentType::U16 => Comp::U16,
-            ComponentType::U32 => Comp::U32,
-            ComponentType::F32 => Comp::F32,
-        }
-    }
-
-    pub(super) fn size(self) -> usize {
-        match self {
-            Comp::I8 | Comp::U8 => 1,
-            Comp::I16 | Comp::U16 => 2,
-            Comp::U32 | Comp::F32 => 4,
-        }
-    }
-
-    fn name(self) -> &'static str {
-        match self {
-            Comp::I8 => "BYTE",
-            Comp::U8 => "UNSIGNED_BYTE",
-            Comp::I16 => "SHORT",
-            Comp::U16 => "UNSIGNED_SHORT",
-            Comp::U32 => "UNSIGNED_INT",
-            Comp::F32 => "FLOAT",
-        }
+/// glTF's name of a component type, for messages.
+fn comp_name(c: Comp) -> &'static str {
+    match c {
+        Comp::I8 => "BYTE",
+        Comp::U8 => "UNSIGNED_BYTE",
+        Comp::I16 => "SHORT",
+        Comp::U16 => "UNSIGNED_SHORT",
+        Comp::U32 => "UNSIGNED_INT",
+        Comp::F32 => "FLOAT",
     }
 }
 
@@ -229,6 +200,11 @@ fn span(offset: u64, stride: u64, count: u64, elem: u64) -> Option<u64> {
 }
 
 impl<'a> Accessor<'a> {
+    /// An error for a read outside the ranges checked when the accessor was opened (a bug, not bad input).
+    fn internal(&self) -> Error {
+        Error::parse(self.path, None, format!("{}: read past its checked range", self.what))
+    }
+
     /// An accessor over a whole decoded buffer of `count` tightly packed elements of `components`
     /// components of type `comp` (a KHR_draco_mesh_compression primitive's arrays).
     pub(super) fn decoded(
@@ -283,7 +259,7 @@ impl<'a> Accessor<'a> {
         let (Checked::Valid(ty), Checked::Valid(ct)) = (&a.type_, &a.component_type) else {
             return Err(bad("unknown type or componentType".into()));
         };
-        let comp = Comp::of(ct.0);
+        let comp = comp_of(ct.0);
         let any = allowed.is_empty();
         if !any
             && !allowed
@@ -294,7 +270,7 @@ impl<'a> Accessor<'a> {
                 "is {} {}{}, expected {expect}",
                 type_name(*ty),
                 if a.normalized { "normalized " } else { "" },
-                comp.name()
+                comp_name(comp)
             )));
         }
         let elem = ty.multiplicity() * comp.size();
@@ -348,11 +324,11 @@ impl<'a> Accessor<'a> {
                     return Err(bad(format!("sparse count {n} exceeds the accessor's count {count}")));
                 }
                 let index_comp = match s.indices.component_type {
-                    Checked::Valid(c) => Comp::of(c.0),
+                    Checked::Valid(c) => comp_of(c.0),
                     Checked::Invalid => return Err(bad("unknown sparse indices componentType".into())),
                 };
                 if !matches!(index_comp, Comp::U8 | Comp::U16 | Comp::U32) {
-                    return Err(bad(format!("sparse indices are {}", index_comp.name())));
+                    return Err(bad(format!("sparse indices are {}", comp_name(index_comp))));
                 }
                 let part = |v: usize, off: u64, size: usize, label: &str| -> Result<&'a [u8]> {
                     let (bytes, ..) = view(path, root, input, v, &what)?;
@@ -560,6 +536,19 @@ pub(super) struct Cursor<'c, 'a> {
 }
 
 impl Cursor<'_, '_> {
+    /// Hand the source bytes of the next `n` elements to `f` as `Some((bytes, stride))`, or `None` for an
+    /// accessor without a buffer view (zeros), then release them from the input.
+    fn read_piece(&self, input: &Input, n: usize, f: impl FnOnce(Option<(&[u8], usize)>) -> Result<()>) -> Result<()> {
+        let acc = self.acc;
+        let Some(d) = &acc.data else { return f(None) };
+        let start = self.next * d.stride;
+        let len = (n - 1) * d.stride + acc.elem;
+        let piece = d.bytes.get(start..start + len).ok_or_else(|| self.acc.internal())?;
+        f(Some((piece, d.stride)))?;
+        input.release(d.buffer, d.offset + start..d.offset + start + len);
+        Ok(())
+    }
+
     /// Copy the next piece of at most [`PIECE`] elements into `out` (cleared first) as raw tightly packed
     /// little-endian elements, sparse substitutions applied. Returns the number of elements copied.
     pub(super) fn next_raw(&mut self, input: &Input, out: &mut Vec<u8>) -> Result<usize> {
@@ -569,23 +558,18 @@ impl Cursor<'_, '_> {
         if n == 0 {
             return Ok(0);
         }
-        let internal = || Error::parse(acc.path, None, format!("{}: read past its checked range", acc.what));
-        match &acc.data {
-            None => out.resize(n * acc.elem, 0),
-            Some(d) => {
-                let start = self.next * d.stride;
-                let len = (n - 1) * d.stride + acc.elem;
-                let piece = d.bytes.get(start..start + len).ok_or_else(internal)?;
-                if d.stride == acc.elem {
-                    out.extend_from_slice(piece);
-                } else {
-                    for e in piece.chunks(d.stride) {
-                        out.extend_from_slice(e.get(..acc.elem).ok_or_else(internal)?);
+        self.read_piece(input, n, |piece| {
+            match piece {
+                None => out.resize(n * acc.elem, 0),
+                Some((piece, stride)) if stride == acc.elem => out.extend_from_slice(piece),
+                Some((piece, stride)) => {
+                    for e in piece.chunks(stride) {
+                        out.extend_from_slice(e.get(..acc.elem).ok_or_else(|| self.acc.internal())?);
                     }
                 }
-                input.release(d.buffer, d.offset + start..d.offset + start + len);
             }
-        }
+            Ok(())
+        })?;
         let end = self.next + n;
         let elem = acc.elem;
         self.substitute(end, |o, value| out[o * elem..(o + 1) * elem].copy_from_slice(value))?;
@@ -599,7 +583,7 @@ impl Cursor<'_, '_> {
     fn substitute(&mut self, end: usize, mut put: impl FnMut(usize, &[u8])) -> Result<()> {
         let acc = self.acc;
         let Some(s) = &acc.sparse else { return Ok(()) };
-        let internal = || Error::parse(acc.path, None, format!("{}: read past its checked range", acc.what));
+        let internal = || acc.internal();
         let isize = s.index_comp.size();
         while self.sparse_next < s.count {
             let k = self.sparse_next;
@@ -650,22 +634,19 @@ impl Cursor<'_, '_> {
         if n == 0 {
             return Ok(0);
         }
-        let internal = || Error::parse(acc.path, None, format!("{}: read past its checked range", acc.what));
-        match &acc.data {
-            None => out.resize(n, T::ZERO),
-            Some(d) => {
-                let start = self.next * d.stride;
-                let len = (n - 1) * d.stride + acc.elem;
-                let piece = d.bytes.get(start..start + len).ok_or_else(internal)?;
-                let native = cfg!(target_endian = "little") && d.stride == acc.elem && acc.comp == T::NATIVE;
-                // A tightly packed, aligned run of the native type is copied as it is.
-                match native.then(|| bytemuck::try_cast_slice::<u8, T>(piece).ok()).flatten() {
-                    Some(same) => out.extend_from_slice(same),
-                    None => out.extend(piece.chunks(d.stride).map(|e| T::decode(acc.comp, acc.norm, e))),
-                }
-                input.release(d.buffer, d.offset + start..d.offset + start + len);
+        self.read_piece(input, n, |piece| {
+            let Some((piece, stride)) = piece else {
+                out.resize(n, T::ZERO);
+                return Ok(());
+            };
+            let native = cfg!(target_endian = "little") && stride == acc.elem && acc.comp == T::NATIVE;
+            // A tightly packed, aligned run of the native type is copied as it is.
+            match native.then(|| bytemuck::try_cast_slice::<u8, T>(piece).ok()).flatten() {
+                Some(same) => out.extend_from_slice(same),
+                None => out.extend(piece.chunks(stride).map(|e| T::decode(acc.comp, acc.norm, e))),
             }
-        }
+            Ok(())
+        })?;
         let end = self.next + n;
         let (comp, norm) = (acc.comp, acc.norm);
         self.substitute(end, |o, value| {
