@@ -140,6 +140,7 @@ fn run(
                 quiet: true,
                 stage: "reduce".into(),
                 allow_untraced: false,
+                known_floors: Vec::new(),
             },
         )?;
         variants.push(Variant {

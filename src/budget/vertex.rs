@@ -112,6 +112,7 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
     let w = weights(meshes, opts.exponent);
     let mut targets = vec![0u64; n];
     let mut fixed = vec![false; n];
+    let mut at_floor = vec![false; n];
     let floor = |m: &MeshDemand| opts.min_vertices.max(m.floor).min(m.vertices);
     // What cannot take part in the proportional split: invisible meshes (floor or culled).
     let mut left = target as f64;
@@ -119,6 +120,7 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
         if w[i] <= 0.0 || !w[i].is_finite() {
             fixed[i] = true;
             targets[i] = if opts.cull_invisible { 0 } else { floor(m) };
+            at_floor[i] = !opts.cull_invisible && m.floor > opts.min_vertices;
             left -= targets[i] as f64;
         }
     }
@@ -126,7 +128,6 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
     // is capped there, one whose share is under the floor is raised to it, and the rest is split again
     // among the others, until no share moves.
     let mut shares = vec![0f64; n];
-    let mut at_floor = vec![false; n];
     loop {
         let sum_b: f64 = (0..n).filter(|&i| !fixed[i]).map(|i| w[i]).sum();
         if sum_b <= 0.0 {
@@ -324,6 +325,19 @@ mod tests {
             },
         );
         assert_eq!(b.targets, vec![0, 500, 0]);
+        // An invisible mesh that cannot go below its floor keeps it, and says so (unless culled).
+        let stuck = MeshDemand {
+            floor: 300,
+            ..d(1000, 0.0)
+        };
+        let b = split(&[stuck, d(1000, 1.0)], 500, &BudgetOptions::default());
+        assert_eq!((b.targets, b.at_floor), (vec![300, 200], vec![true, false]));
+        let culled = BudgetOptions {
+            cull_invisible: true,
+            ..Default::default()
+        };
+        let b = split(&[stuck, d(1000, 1.0)], 500, &culled);
+        assert_eq!((b.targets, b.at_floor), (vec![0, 500], vec![false, false]));
     }
 
     #[test]

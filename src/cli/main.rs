@@ -312,6 +312,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 quiet: g.quiet,
                 stage: "reduce".into(),
                 allow_untraced: false,
+                known_floors: Vec::new(),
             };
             let r = reduce::run(&mut Store::open_for_write(store)?, &opts)?;
             print_report(g.json, &r, || r.text())?;

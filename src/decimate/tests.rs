@@ -797,3 +797,33 @@ fn a_seam_of_an_unread_attribute_is_kept() {
         );
     }
 }
+
+/// What the reduction's second round relies on ([`crate::job::reduce::run`]): with the importance
+/// priority (exact heap order), a mesh that runs out of legal collapses above a target is the mesh a
+/// reduction to the count it stopped at makes, collapse for collapse, so a later round reuses it.
+#[test]
+fn with_the_importance_priority_a_stuck_mesh_is_what_a_reduction_to_its_floor_makes() {
+    // Three closed parts: each stops at a tetrahedron, so the mesh cannot go below 12 vertices.
+    let (mut p, mut t) = (Vec::new(), Vec::new());
+    for k in 0..3u32 {
+        let ico = icosphere(2, 0.05, 11 + u64::from(k));
+        let base = p.len() as u32;
+        p.extend(ico.positions().iter().map(|v| [v[0] + 3.0 * k as f32, v[1], v[2]]));
+        t.extend(ico.triangles().iter().map(|f| f.map(|i| i + base)));
+    }
+    let m = mesh(p, t);
+    let reps: Vec<u32> = (0..m.vertex_count() as u32).collect();
+    let d: Vec<f64> = (0..m.vertex_count()).map(|i| 1.0 + (i * 7919 % 101) as f64).collect();
+    let run = |target: usize| simplify(&m, target, &mut ImportancePriority::new(d.clone(), &reps, 1e-3));
+    let stuck = run(5);
+    assert_eq!(stuck.report.stop, StopReason::NoLegalCollapse);
+    assert_eq!(stuck.mesh.vertex_count(), 12);
+    let at_floor = run(12);
+    assert_eq!(at_floor.report.stop, StopReason::TargetReached);
+    assert_eq!(at_floor.mesh.positions(), stuck.mesh.positions());
+    assert_eq!(at_floor.mesh.triangles(), stuck.mesh.triangles());
+    assert_eq!(
+        at_floor.history.pairs().collect::<Vec<_>>(),
+        stuck.history.pairs().collect::<Vec<_>>()
+    );
+}

@@ -1208,6 +1208,7 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
             quiet: true,
             stage: "reduce".into(),
             allow_untraced: false,
+            known_floors: Vec::new(),
         },
     );
     assert!(red.is_ok(), "{:?}", red.err());

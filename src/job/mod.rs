@@ -15,8 +15,9 @@ pub mod run;
 
 /// Name of the environment variable that makes the job stop at a task boundary and wait there, so that
 /// the crash tests can kill it at exactly that moment. Boundaries are named after the task just finished:
-/// `import`, `predecimate`, `importance-gN`, `reduce`, `refine-N`, `export`, `report`; and inside a
-/// stage over many meshes, `STAGE-batch` after each of its progress commits ([`batch`]).
+/// `import`, `predecimate`, `importance-gN`, `reduce`, `refine-N`, `export`, `report`; inside a stage
+/// over many meshes, `STAGE-batch` after each of its progress commits ([`batch`]); and inside a
+/// reduction of several rounds, `STAGE-round-K` after round K ([`reduce::run`]).
 pub const PAUSE_AT: &str = "MESHLIGHT_TEST_PAUSE_AT";
 
 /// A task boundary: with [`PAUSE_AT`] naming it, say so on stderr and wait to be killed.

@@ -59,6 +59,27 @@ pub struct ReduceParams {
     /// source's importance was gathered on).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub floors_from: Option<u32>,
+    /// `[mesh, vertices]`: the floors the earlier rounds of this reduction found, meshes that no legal
+    /// collapse took down to their budget. This round budgets each at that count, so that the others
+    /// give up what it could not (the second water-filling round, [`super::reduce`]). Part of the key.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub known_floors: Option<Vec<[u64; 2]>>,
+    /// `[mesh, vertices]`: the meshes this round left above their budget, when a further round is to
+    /// take what they could not give up from the others (its `known_floors` add these). An outcome, not
+    /// part of the key; none on the last round.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rebalance: Option<Vec<[u64; 2]>>,
+}
+
+impl ReduceParams {
+    /// Whether a reduction made with `self` is the one `wanted` asks for (the outcome aside).
+    pub fn same_key(&self, wanted: &ReduceParams) -> bool {
+        let key = |p: &ReduceParams| ReduceParams {
+            rebalance: None,
+            ..p.clone()
+        };
+        key(self) == key(wanted)
+    }
 }
 
 /// A generation's parameters, by the stage that made it.
@@ -155,10 +176,13 @@ pub fn find(
         .map(|g| g.id)
 }
 
-/// Whether two records are the same key: equal, but for a proxy's outcome.
+/// Whether two records are the same key: equal, but for a proxy's or a reduction's outcome.
 pub fn same_key(a: &StageParams, b: &StageParams) -> bool {
     match (a, b) {
         (StageParams::Predecimate(a), StageParams::Predecimate(b)) => a.same_key(b),
+        (StageParams::Reduce(a), StageParams::Reduce(b)) | (StageParams::Refine(a), StageParams::Refine(b)) => {
+            a.same_key(b)
+        }
         (a, b) => a == b,
     }
 }

@@ -83,6 +83,14 @@ pub(super) enum Work {
     Keep(String),
     /// Leave the mesh without geometry.
     Drop { stop: String, status: MeshStatus },
+    /// Take this entry of an earlier generation as it is (its files are shared), with the row's error,
+    /// floor and stop reason: a later round of a reduction whose budget for the mesh did not change.
+    Reuse {
+        entry: MeshEntry,
+        error: f64,
+        floor: Option<u64>,
+        stop: String,
+    },
 }
 
 /// One per-mesh stage: what it does with each mesh.
@@ -162,6 +170,19 @@ impl MeshPass<'_> {
                         ),
                     },
                     Work::Drop { stop, status } => drop(stop, status, &mut report),
+                    Work::Reuse {
+                        entry,
+                        error,
+                        floor,
+                        stop,
+                    } => {
+                        report.vertices_after = entry.vertex_count;
+                        report.triangles_after = entry.triangle_count;
+                        report.error = error;
+                        report.floor = floor;
+                        report.stop = stop;
+                        (entry, 0)
+                    }
                     Work::Keep(stop) => {
                         report.stop = if e.geometry.is_none() {
                             "failed in an earlier stage".into()
@@ -221,8 +242,9 @@ impl MeshPass<'_> {
         if out.report.stop == StopReason::NoLegalCollapse && entry.vertex_count > target {
             let [_, _, _, complex, locked] = out.report.kinds;
             report.short_of_budget = Some(format!(
-                "{} vertices for a budget of {target}: no legal collapse is left ({complex} non-manifold and \
-                 {locked} locked vertices may not move: corners of seams or creases, degenerate faces)",
+                "{} vertices for a budget of {target}: no legal collapse is left (a closed part stops at a \
+                 tetrahedron; {complex} non-manifold and {locked} locked vertices may not move: corners of seams \
+                 or creases, degenerate faces)",
                 entry.vertex_count
             ));
         }

@@ -12,7 +12,9 @@
 //!    accumulators, so a mesh is budgeted once with the importance of all its instances;
 //! 3. **reduce** (section 7): the original is streamed from the store and decimated to `K_M` with
 //!    [`ImportancePriority`] (`sqrt(error * R(v0))`, the importance floor, mass kept), and written with its
-//!    history (relative to the original) into the new generation.
+//!    history (relative to the original) into the new generation;
+//! 4. **rounds**: a mesh that no legal collapse takes down to its budget is budgeted at the count it kept
+//!    in a second round, which takes the rest from the others ([`run`]).
 //!
 //! `mode = illumination` drops the shadow terms from the combination (RGG15 on a path tracer);
 //! `mode = geometric` is quadric error alone with the same reduction for every mesh (no importance read).
@@ -24,7 +26,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::batch::{committed_before, Batches};
-use super::params::{ReduceParams, StageParams};
+use super::params::{same_key, ReduceParams, StageParams};
 use super::pass::{collect, table, MeshPass, MeshReport, MeshStage, Priority, Totals, Work};
 use super::predecimate::{is_reducible, reducible_vertices, Target};
 use crate::budget::memory::estimate;
@@ -79,6 +81,9 @@ pub struct Options {
     /// after gathering on the source itself, when the tracer could take none of its meshes (it skipped and
     /// listed them). Otherwise such a source is refused, as one on which importance was never gathered.
     pub allow_untraced: bool,
+    /// `[mesh, vertices]`: floors known before the first round, which it budgets as a later round would
+    /// ([`run`]): a refinement starts from those the reduction it refines found.
+    pub known_floors: Vec<[u64; 2]>,
 }
 
 impl Options {
@@ -113,6 +118,11 @@ pub struct Report {
     #[serde(flatten)]
     pub totals: Totals,
     pub meshes: Vec<MeshReport>,
+    /// The meshes this generation reduced; in a later round, the others are the round before's.
+    pub reduced: u64,
+    /// Every round, when there were more than one ([`run`]): the last is this generation.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub rounds: Vec<Round>,
     pub seconds: f64,
 }
 
@@ -275,279 +285,601 @@ fn key(store: &Store, opts: &Options) -> Result<ReduceParams> {
             Mode::Geometric => latest_proxy(store).map(|g| g.id),
             _ => None,
         },
+        known_floors: (!opts.known_floors.is_empty()).then(|| merge_floors(&opts.known_floors, &[])),
+        rebalance: None,
     })
 }
 
-/// Run the reduction on `store`, from generation 0 with the importance of `opts.source`.
-pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
-    let started = Instant::now();
-    let originals = store.generation(Some(0))?.clone();
-    let scene = store.scene().clone();
-    let key = key(store, opts)?;
-    let params = record(opts, key.clone());
-    let w = key.weights;
-    let source: Option<Generation> = match key.source {
-        Some(id) => Some(store.generation(Some(id))?.clone()),
-        None => None,
-    };
-    if let Some(g) = &source {
-        if !opts.allow_untraced && g.meshes.iter().all(|m| m.importance.is_none()) {
-            return Err(Error::state(format!(
-                "generation {} has no importance (if it was gathered, the tracer could take none of the \
-                 meshes: it listed them as skipped)",
-                g.id
-            ))
-            .with_hint(Hint::GatherImportance(Some(g.id))));
-        }
-        if g.meshes.len() != originals.meshes.len() {
-            return Err(Error::state(format!(
-                "generation {} lists {} meshes, the scene {}",
-                g.id,
-                g.meshes.len(),
-                originals.meshes.len()
-            )));
-        }
-    }
-    let reducible = |e: &MeshEntry| is_reducible(e, opts.vertex_threshold);
-    let (reduction, target) = (key.reduction, key.target);
+/// Most rounds one reduction makes ([`run`]): the second takes what the first round's stuck meshes could
+/// not give up out of the others, and a third or fourth is needed only when those in turn get stuck.
+pub const MAX_ROUNDS: usize = 4;
 
-    // Budgets: B(M) of every reducible mesh (geometric: the same reduction for all). Each mesh's
-    // importance and proxy geometry are read here and again when the mesh is reduced: keeping `D` of every
-    // original vertex between the two would hold a value per vertex of the whole scene in memory.
-    let budget_memory = MemoryBudget::new(opts.memory_limit);
-    // A mesh the tracer could not take has geometry but no importance in the source generation (the
-    // importance stage listed it as skipped): it is kept as it is, outside the budgets.
-    let untraced = |i: usize| {
-        source
-            .as_ref()
-            .and_then(|g| g.meshes.get(i))
-            .is_some_and(|m| m.geometry.is_some() && m.importance.is_none())
-    };
-    let reducible_ids: Vec<usize> = (0..originals.meshes.len())
-        .filter(|&i| reducible(&originals.meshes[i]) && !untraced(i))
-        .collect();
-    let importance: Vec<Result<f64>> = match &source {
-        None => reducible_ids.iter().map(|_| Ok(0.0)).collect(),
-        Some(g) => reducible_ids
-            .par_iter()
-            .map(|&i| {
-                let ge = &g.meshes[i];
-                let _grant = budget_memory.acquire(
-                    &format!("importance of mesh '{}'", scene.meshes[i].name),
-                    estimate::importance_reading(ge.vertex_count, ge.triangle_count),
-                )?;
-                load_importance(store, ge, originals.meshes[i].vertex_count, &w, false).map(|(b, _)| b)
-            })
-            .collect(),
-    };
-    let mut budget_of = vec![None::<u64>; originals.meshes.len()];
-    let mut importance_of = vec![0.0f64; originals.meshes.len()];
-    // The fewest vertices each mesh can have, as its pre-decimation found (0: not known, or 4 or
-    // fewer): no budget goes below it, and what such a mesh cannot give up comes out of the others'.
-    let proxy = match (&source, key.floors_from) {
-        (Some(g), _) => proxy_of(store, g),
-        (None, Some(id)) => Some(store.generation(Some(id))?),
-        (None, None) => None,
-    };
-    let mut floor = vec![0u64; originals.meshes.len()];
-    if let Some(p) = proxy {
-        for (m, f) in super::predecimate::floors(p) {
-            if let Some(x) = floor.get_mut(m as usize) {
-                *x = f;
-            }
+/// `[mesh, vertices]` floors as the budgets read them: the larger count where a mesh appears twice.
+fn merge_floors(a: &[[u64; 2]], b: &[[u64; 2]]) -> Vec<[u64; 2]> {
+    let mut m = std::collections::BTreeMap::new();
+    for &[mesh, v] in a.iter().chain(b) {
+        let f = m.entry(mesh).or_insert(0);
+        *f = v.max(*f);
+    }
+    m.into_iter().map(|(mesh, v)| [mesh, v]).collect()
+}
+
+/// The key of the round after the one made with `key`, whose outcome was `rebalance`.
+fn next_round(key: &ReduceParams, rebalance: &[[u64; 2]]) -> ReduceParams {
+    ReduceParams {
+        known_floors: Some(merge_floors(key.known_floors.as_deref().unwrap_or_default(), rebalance)),
+        rebalance: None,
+        ..key.clone()
+    }
+}
+
+/// The generation holding the finished reduction `opts` asks for: the last of its rounds, when the store
+/// has every round ([`run`]).
+pub fn finished(store: &Store, opts: &Options) -> Option<u32> {
+    let mut key = key(store, opts).ok()?;
+    for _ in 0..MAX_ROUNDS {
+        let id = super::params::find(store, Some(0), &record(opts, key.clone()), same_key)?;
+        match StageParams::reduction(store.generation(Some(id)).ok()?).ok()?.rebalance {
+            None => return Some(id),
+            Some(r) => key = next_round(&key, &r),
         }
     }
-    let mut at_floor = vec![false; originals.meshes.len()];
-    let budget_options = BudgetOptions {
-        min_vertices: opts.min_vertices,
-        cull_invisible: opts.cull_invisible,
-        exponent: w.budget_exponent,
-    };
-    let (budget_total, budget_note) = if source.is_none() {
-        // The same reduction for every mesh, `(1 - r) V_M`; where a mesh cannot go that low, the others
-        // are reduced further in proportion to their vertex counts (the split with `a = 0`).
-        let uniform = |v: u64| (((1.0 - reduction) * v as f64).ceil() as u64).max(opts.min_vertices.min(v));
-        let stuck = reducible_ids
-            .iter()
-            .any(|&i| floor[i] > uniform(originals.meshes[i].vertex_count));
-        if !stuck {
-            let mut total = 0;
-            for &i in &reducible_ids {
-                let k = uniform(originals.meshes[i].vertex_count);
-                budget_of[i] = Some(k);
-                total += k;
+    None
+}
+
+/// What every round of a reduction reads once: the originals, the source, `B(M)` and the floors and caps
+/// the budgets honour.
+struct Inputs {
+    originals: Generation,
+    source: Option<Generation>,
+    /// The meshes the budgets cover: reducible, and traced when there is a source.
+    reducible_ids: Vec<usize>,
+    /// `B(M)` by mesh: none outside the budgets, or when it could not be read ([`Inputs::load_errors`]).
+    importance_of: Vec<Option<f64>>,
+    load_errors: Vec<Option<String>>,
+    /// The fewest vertices each mesh can have, as its pre-decimation found (0: not known, or 4 or fewer).
+    floor: Vec<u64>,
+    /// The most vertices each mesh's budget may have: its count, or its exact proxy's.
+    cap: Vec<u64>,
+    /// Meshes the tracer could not take: kept as they are, outside the budgets.
+    untraced: Vec<bool>,
+}
+
+/// One round's budgets.
+struct Split {
+    /// `K_M` of every mesh the budgets cover.
+    budget_of: Vec<Option<u64>>,
+    /// Whether `K_M` is the mesh's floor (it could not give up what its share would have taken).
+    at_floor: Vec<bool>,
+    total: u64,
+    note: Option<String>,
+}
+
+impl Inputs {
+    /// Read `B(M)` of every reducible mesh (none in geometric mode), and the floors and caps of the proxy.
+    fn read(store: &Store, opts: &Options, key: &ReduceParams, memory: &MemoryBudget) -> Result<Inputs> {
+        let originals = store.generation(Some(0))?.clone();
+        let scene = store.scene();
+        let n = originals.meshes.len();
+        let source: Option<Generation> = match key.source {
+            Some(id) => Some(store.generation(Some(id))?.clone()),
+            None => None,
+        };
+        if let Some(g) = &source {
+            if !opts.allow_untraced && g.meshes.iter().all(|m| m.importance.is_none()) {
+                return Err(Error::state(format!(
+                    "generation {} has no importance (if it was gathered, the tracer could take none of the \
+                     meshes: it listed them as skipped)",
+                    g.id
+                ))
+                .with_hint(Hint::GatherImportance(Some(g.id))));
             }
-            (total, None)
-        } else {
-            let d: Vec<MeshDemand> = reducible_ids
-                .iter()
-                .map(|&i| MeshDemand {
-                    vertices: originals.meshes[i].vertex_count,
-                    importance: 1.0,
-                    floor: floor[i],
-                })
-                .collect();
-            let b = split(
-                &d,
-                target,
-                &BudgetOptions {
-                    exponent: 0.0,
-                    cull_invisible: false,
-                    ..budget_options
-                },
-            );
-            for ((&i, &k), &f) in reducible_ids.iter().zip(&b.targets).zip(&b.at_floor) {
-                budget_of[i] = Some(k);
-                at_floor[i] = f;
+            if g.meshes.len() != n {
+                return Err(Error::state(format!(
+                    "generation {} lists {} meshes, the scene {}",
+                    g.id,
+                    g.meshes.len(),
+                    n
+                )));
             }
-            (b.total, b.note)
         }
-    } else {
-        // A mesh whose importance cannot be read is reported as failed, and the others share the target.
-        // A mesh whose proxy is exact needs no more vertices than the proxy has (ALGORITHM.md deviation:
-        // importance alone would give a finely tessellated flat floor its whole vertex count).
+        // A mesh the tracer could not take has geometry but no importance in the source generation (the
+        // importance stage listed it as skipped): it is kept as it is, outside the budgets.
+        let untraced: Vec<bool> = (0..n)
+            .map(|i| {
+                source
+                    .as_ref()
+                    .and_then(|g| g.meshes.get(i))
+                    .is_some_and(|m| m.geometry.is_some() && m.importance.is_none())
+            })
+            .collect();
+        let reducible_ids: Vec<usize> = (0..n)
+            .filter(|&i| is_reducible(&originals.meshes[i], opts.vertex_threshold) && !untraced[i])
+            .collect();
+        // Each mesh's importance and proxy geometry are read here and again when the mesh is reduced:
+        // keeping `D` of every original vertex between the two would hold a value per vertex of the whole
+        // scene in memory.
+        let importance: Vec<Result<f64>> = match &source {
+            None => reducible_ids.iter().map(|_| Ok(0.0)).collect(),
+            Some(g) => reducible_ids
+                .par_iter()
+                .map(|&i| {
+                    let ge = &g.meshes[i];
+                    let _grant = memory.acquire(
+                        &format!("importance of mesh '{}'", scene.meshes[i].name),
+                        estimate::importance_reading(ge.vertex_count, ge.triangle_count),
+                    )?;
+                    load_importance(store, ge, originals.meshes[i].vertex_count, &key.weights, false).map(|(b, _)| b)
+                })
+                .collect(),
+        };
+        let mut importance_of = vec![None; n];
+        let mut load_errors = vec![None; n];
+        for (&i, b) in reducible_ids.iter().zip(importance) {
+            match b {
+                Ok(b) => importance_of[i] = Some(b),
+                Err(e) => load_errors[i] = Some(e.to_string()),
+            }
+        }
+        let proxy = match (&source, key.floors_from) {
+            (Some(g), _) => proxy_of(store, g),
+            (None, Some(id)) => Some(store.generation(Some(id))?),
+            (None, None) => None,
+        };
+        let mut floor = vec![0u64; n];
         let mut cap: Vec<u64> = originals.meshes.iter().map(|e| e.vertex_count).collect();
         if let Some(p) = proxy {
-            for m in super::predecimate::exact_proxies(p) {
-                if let (Some(c), Some(pe)) = (cap.get_mut(m as usize), p.meshes.get(m as usize)) {
-                    *c = (*c).min(pe.vertex_count.max(opts.min_vertices));
+            for (m, f) in super::predecimate::floors(p) {
+                if let Some(x) = floor.get_mut(m as usize) {
+                    *x = f;
+                }
+            }
+            // A mesh whose proxy is exact needs no more vertices than the proxy has (ALGORITHM.md
+            // deviation: importance alone would give a finely tessellated flat floor its whole vertex
+            // count). Geometric mode reduces every mesh alike and has no such cap.
+            if source.is_some() {
+                for m in super::predecimate::exact_proxies(p) {
+                    if let (Some(c), Some(pe)) = (cap.get_mut(m as usize), p.meshes.get(m as usize)) {
+                        *c = (*c).min(pe.vertex_count.max(opts.min_vertices));
+                    }
                 }
             }
         }
-        let demands: Vec<(usize, MeshDemand)> = reducible_ids
+        Ok(Inputs {
+            originals,
+            source,
+            reducible_ids,
+            importance_of,
+            load_errors,
+            floor,
+            cap,
+            untraced,
+        })
+    }
+
+    /// The budgets of the round with `key`: the pre-decimation's floors raised to the `known_floors` the
+    /// earlier rounds found.
+    fn split(&self, key: &ReduceParams, opts: &Options) -> Split {
+        let n = self.originals.meshes.len();
+        let mut floor = self.floor.clone();
+        for &[m, v] in key.known_floors.as_deref().unwrap_or_default() {
+            if let Some(f) = usize::try_from(m).ok().and_then(|m| floor.get_mut(m)) {
+                *f = (*f).max(v);
+            }
+        }
+        let budget_options = BudgetOptions {
+            min_vertices: opts.min_vertices,
+            cull_invisible: opts.cull_invisible,
+            exponent: key.weights.budget_exponent,
+        };
+        let mut out = Split {
+            budget_of: vec![None; n],
+            at_floor: vec![false; n],
+            total: 0,
+            note: None,
+        };
+        let vertices = |i: usize| self.originals.meshes[i].vertex_count;
+        if self.source.is_none() {
+            // The same reduction for every mesh, `(1 - r) V_M`; where a mesh cannot go that low, the
+            // others are reduced further in proportion to their vertex counts (the split with `a = 0`).
+            let uniform = |v: u64| (((1.0 - key.reduction) * v as f64).ceil() as u64).max(opts.min_vertices.min(v));
+            if !self.reducible_ids.iter().any(|&i| floor[i] > uniform(vertices(i))) {
+                for &i in &self.reducible_ids {
+                    let k = uniform(vertices(i));
+                    out.budget_of[i] = Some(k);
+                    out.total += k;
+                }
+                return out;
+            }
+        }
+        // A mesh whose importance cannot be read is reported as failed, and the others share the target.
+        let demands: Vec<(usize, MeshDemand)> = self
+            .reducible_ids
             .iter()
-            .zip(&importance)
-            .filter_map(|(&i, b)| {
-                b.as_ref().ok().map(|&b| {
-                    importance_of[i] = b;
-                    (
-                        i,
-                        MeshDemand {
-                            vertices: cap[i],
-                            importance: b,
-                            floor: floor[i],
-                        },
-                    )
-                })
+            .filter_map(|&i| {
+                let (importance, vertices) = match &self.source {
+                    None => (1.0, vertices(i)),
+                    Some(_) => (self.importance_of[i]?, self.cap[i]),
+                };
+                Some((
+                    i,
+                    MeshDemand {
+                        vertices,
+                        importance,
+                        floor: floor[i],
+                    },
+                ))
             })
             .collect();
         let d: Vec<MeshDemand> = demands.iter().map(|(_, d)| *d).collect();
-        let b = split(&d, target, &budget_options);
+        let options = match &self.source {
+            None => BudgetOptions {
+                exponent: 0.0,
+                cull_invisible: false,
+                ..budget_options
+            },
+            Some(_) => budget_options,
+        };
+        let b = split(&d, key.target, &options);
         for (((i, _), &k), &f) in demands.iter().zip(&b.targets).zip(&b.at_floor) {
-            budget_of[*i] = Some(k);
-            at_floor[*i] = f;
+            out.budget_of[*i] = Some(k);
+            out.at_floor[*i] = f;
         }
-        (b.total, b.note)
-    };
-    let load_errors: Vec<Option<String>> = {
-        let mut v = vec![None; originals.meshes.len()];
-        for (&i, b) in reducible_ids.iter().zip(&importance) {
-            if let Err(e) = b {
-                v[i] = Some(e.to_string());
+        out.total = b.total;
+        out.note = b.note;
+        out
+    }
+}
+
+/// What a round made of a mesh, for the next round to reuse where its budget does not change.
+struct Previous {
+    generation: u32,
+    entries: Vec<Option<MeshEntry>>,
+    budget_of: Vec<Option<u64>>,
+    /// The rows of the round, when it ran in this process (a round found finished has none).
+    rows: Option<Vec<MeshReport>>,
+    /// Whether the priority's collapse order does not depend on the target (the importance priority's
+    /// exact heap order; the quadric priority sweeps in coarse buckets for the first 80% of the collapses
+    /// to go, so its order does).
+    exact_order: bool,
+}
+
+impl Previous {
+    /// The mesh the previous round made of mesh `i`, if a reduction to `budget` would make the same:
+    /// the budget did not change, or, with a collapse order that does not depend on the target, the mesh
+    /// stopped above its old budget (no legal collapse was left) and the new one lies between the two.
+    fn reusable(&self, i: usize, budget: Option<u64>) -> Option<&MeshEntry> {
+        let e = self.entries.get(i)?.as_ref()?;
+        let same = match (self.budget_of.get(i).copied().flatten(), budget) {
+            (old, new) if old == new => true,
+            (Some(old), Some(new)) => {
+                self.exact_order
+                    && e.geometry.is_some()
+                    && old < e.vertex_count
+                    && (old..=e.vertex_count).contains(&new)
+            }
+            _ => false,
+        };
+        same.then_some(e)
+    }
+}
+
+/// One round of a reduction, as it went.
+#[derive(Clone, Debug, Serialize)]
+pub struct Round {
+    pub generation: u32,
+    /// What its budgets added up to, and the vertices of the reducible meshes it ended with.
+    pub budget_total: u64,
+    pub vertices_after: u64,
+    /// The meshes it reduced (the others it took from the round before).
+    pub reduced: u64,
+    /// The meshes it left above their budget for the next round to budget at their count (none on the
+    /// last round).
+    pub rebalanced: u64,
+    /// Wall time of the round in this run (0 for a round an earlier run finished).
+    pub seconds: f64,
+}
+
+/// Run the reduction on `store`, from generation 0 with the importance of `opts.source`.
+///
+/// **Rounds** (the second water-filling round). The budgets honour the floors the pre-decimation
+/// found, but where it reached its own target it knows only a lower bound of a mesh's floor (the
+/// vertices that may never move), and a mesh that runs out of legal collapses above a smaller budget
+/// (e.g. many small closed parts, each of which stops at a tetrahedron) would leave the scene above its
+/// target. Such a mesh's count is then its floor: a further round splits the target again with those
+/// floors, each mesh whose budget changed is reduced again from the original, and the others are taken
+/// from the round before (a reduction to the same budget makes the same mesh, so no file is written
+/// twice). The result is what one round would have made had the floors been known. Each round is a
+/// generation whose key adds the floors found so far, so an interrupted job resumes in the round it was
+/// in; the last round is the reduction.
+pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
+    let started = Instant::now();
+    let mut key = key(store, opts)?;
+    let memory = MemoryBudget::new(opts.memory_limit);
+    let inputs = Inputs::read(store, opts, &key, &memory)?;
+    let mut rounds = Vec::new();
+    let mut previous: Option<Previous> = None;
+    loop {
+        let split = inputs.split(&key, opts);
+        let last = rounds.len() + 1 == MAX_ROUNDS;
+        // A round an earlier run finished is taken as it is, when it is not the last.
+        let done = super::params::find(store, Some(0), &record(opts, key.clone()), same_key)
+            .and_then(|id| store.generation(Some(id)).ok())
+            .and_then(|g| Some((g.clone(), StageParams::reduction(g).ok()?.rebalance?)));
+        if let (Some((g, rebalance)), false) = (done, last) {
+            let own = format!("g{:04}/", g.id);
+            rounds.push(Round {
+                generation: g.id,
+                budget_total: split.total,
+                vertices_after: reducible_after(&inputs, &g.meshes),
+                reduced: g
+                    .meshes
+                    .iter()
+                    .filter(|e| e.geometry.as_ref().is_some_and(|f| f.starts_with(&own)))
+                    .count() as u64,
+                rebalanced: rebalance.len() as u64,
+                seconds: 0.0,
+            });
+            previous = Some(Previous {
+                generation: g.id,
+                entries: by_mesh(&g.meshes, inputs.originals.meshes.len()),
+                budget_of: split.budget_of,
+                rows: None,
+                exact_order: inputs.source.is_some(),
+            });
+            key = next_round(&key, &rebalance);
+            continue;
+        }
+        let mut report = one_round(store, opts, &inputs, &key, &split, previous.as_ref(), &memory, last)?;
+        let params = StageParams::reduction(store.generation(Some(report.generation))?)?;
+        rounds.push(Round {
+            generation: report.generation,
+            budget_total: split.total,
+            vertices_after: report
+                .meshes
+                .iter()
+                .filter(|m| inputs.budgeted(m.mesh))
+                .map(|m| m.vertices_after)
+                .sum(),
+            reduced: report.reduced,
+            rebalanced: params.rebalance.as_ref().map_or(0, |r| r.len() as u64),
+            seconds: report.seconds,
+        });
+        match params.rebalance {
+            Some(r) => {
+                previous = Some(Previous {
+                    generation: report.generation,
+                    entries: by_mesh(
+                        &store.generation(Some(report.generation))?.meshes,
+                        inputs.originals.meshes.len(),
+                    ),
+                    budget_of: split.budget_of,
+                    rows: Some(report.meshes),
+                    exact_order: inputs.source.is_some(),
+                });
+                super::checkpoint(&format!("{}-round-{}", opts.stage, rounds.len()));
+                key = next_round(&key, &r);
+            }
+            None => {
+                report.rounds = if rounds.len() > 1 { rounds } else { Vec::new() };
+                report.seconds = started.elapsed().as_secs_f64();
+                return Ok(report);
             }
         }
-        v
-    };
+    }
+}
 
+/// `entries` by mesh, for a scene of `n` meshes.
+fn by_mesh(entries: &[MeshEntry], n: usize) -> Vec<Option<MeshEntry>> {
+    let mut out = vec![None; n];
+    for e in entries {
+        if let Some(x) = out.get_mut(e.mesh as usize) {
+            *x = Some(e.clone());
+        }
+    }
+    out
+}
+
+/// Vertices of the meshes the budgets cover, in `entries`.
+fn reducible_after(inputs: &Inputs, entries: &[MeshEntry]) -> u64 {
+    entries
+        .iter()
+        .filter(|e| inputs.budgeted(e.mesh))
+        .map(|e| e.vertex_count)
+        .sum()
+}
+
+impl Inputs {
+    /// Whether mesh `m` is one the budgets cover.
+    fn budgeted(&self, m: u32) -> bool {
+        self.reducible_ids.binary_search(&(m as usize)).is_ok()
+    }
+}
+
+/// One round of the reduction with `key` and its budgets `split`: a generation, committed with the
+/// floors it found when a further round is to use them (never on the `last` round).
+#[allow(clippy::too_many_arguments)]
+fn one_round(
+    store: &mut Store,
+    opts: &Options,
+    inputs: &Inputs,
+    key: &ReduceParams,
+    split: &Split,
+    previous: Option<&Previous>,
+    memory: &MemoryBudget,
+    last: bool,
+) -> Result<Report> {
+    let started = Instant::now();
+    let params = record(opts, key.clone());
+    let originals = &inputs.originals;
     // A reduction with this key that was interrupted goes on with the meshes it had not committed.
-    let same = |g: &Generation| StageParams::of(g).is_ok_and(|p| p == params);
+    let same = |g: &Generation| StageParams::of(g).is_ok_and(|p| same_key(&p, &params));
     let gw = match store.resume_generation(params.stage(), Some(0), same)? {
         Some(gw) => gw,
         None => store.begin_generation(params.stage(), Some(0), &params.json())?,
     };
     let before = committed_before(&gw, originals.meshes.len());
-    let total: u64 = originals.meshes.iter().map(|e| e.vertex_count).sum();
-    let progress = Progress::new(&opts.stage, total, false, opts.quiet);
-
+    let stage = Budgeted {
+        store,
+        inputs,
+        target: key.target,
+        weights: &key.weights,
+        split,
+        previous,
+    };
+    let to_reduce: u64 = (0..originals.meshes.len())
+        .filter(|&i| previous.is_none_or(|p| p.reusable(i, split.budget_of[i]).is_none()))
+        .map(|i| originals.meshes[i].vertex_count)
+        .sum();
+    let title = match previous {
+        None => opts.stage.clone(),
+        Some(p) => format!("{} (round after generation {})", opts.stage, p.generation),
+    };
+    let progress = Progress::new(&title, to_reduce, false, opts.quiet);
     let shared: &Store = store;
     let record = params.json();
     let batches = Batches::new(shared, &gw, &opts.stage, Vec::new(), |_| record.clone());
     let pass = MeshPass {
         store: shared,
         gw: &gw,
-        memory: &budget_memory,
+        memory,
         batches: &batches,
         before: &before,
         progress: &progress,
-    };
-    let stage = Budgeted {
-        store: shared,
-        source: source.as_ref(),
-        weights: &w,
-        target,
-        budget_of: &budget_of,
-        at_floor: &at_floor,
-        importance_of: &importance_of,
-        load_errors: &load_errors,
-        untraced: &untraced,
     };
     let results = pass.run(&originals.meshes, &stage)?;
     progress.finish();
     let commits = batches.commits();
     drop(batches);
 
+    // The meshes left above their budget: their counts are their floors. Another round is made only when
+    // it would change some other mesh's budget (there is somewhere else to take the vertices from).
+    let short: Vec<[u64; 2]> = results
+        .iter()
+        .filter(|(e, _, _)| {
+            let i = e.mesh as usize;
+            e.geometry.is_some() && split.budget_of[i].is_some_and(|b| b > 0 && e.vertex_count > b)
+        })
+        .map(|(e, _, _)| [e.mesh as u64, e.vertex_count])
+        .collect();
+    let rebalance = (!last && !short.is_empty())
+        .then(|| {
+            let next = inputs.split(&next_round(key, &short), opts);
+            let this = Previous {
+                generation: gw.id(),
+                entries: results.iter().map(|(e, _, _)| Some(e.clone())).collect(),
+                budget_of: split.budget_of.clone(),
+                rows: None,
+                exact_order: inputs.source.is_some(),
+            };
+            (0..originals.meshes.len()).any(|i| this.reusable(i, next.budget_of[i]).is_none())
+        })
+        .filter(|&again| again)
+        .map(|_| short);
     let mut gw = gw;
     gw.set_progress_commits(commits);
+    if rebalance.is_some() {
+        let p = ReduceParams {
+            rebalance,
+            ..key.clone()
+        };
+        gw.set_params(&record_of(&params, p).json());
+    }
+    let reduced = results
+        .iter()
+        .filter(|(e, _, _)| {
+            e.geometry
+                .as_ref()
+                .is_some_and(|f| f.starts_with(&format!("g{:04}/", gw.id())))
+        })
+        .count() as u64;
     let (totals, meshes) = collect(&mut gw, results);
     let generation = gw.id();
     store.commit(gw)?;
     Ok(Report {
         generation,
         stage: opts.stage.clone(),
-        source: source.as_ref().map(|g| g.id),
+        source: inputs.source.as_ref().map(|g| g.id),
         mode: opts.mode,
-        reduction,
-        target,
-        budget_total,
-        budget_note,
-        budget_exponent: source.as_ref().map(|_| w.budget_exponent),
+        reduction: key.reduction,
+        target: key.target,
+        budget_total: split.total,
+        budget_note: split.note.clone(),
+        budget_exponent: inputs.source.as_ref().map(|_| key.weights.budget_exponent),
         totals,
         meshes,
+        reduced,
+        rounds: Vec::new(),
         seconds: started.elapsed().as_secs_f64(),
     })
 }
 
+/// `p` as a record of the stage of `like`.
+fn record_of(like: &StageParams, p: ReduceParams) -> StageParams {
+    match like {
+        StageParams::Refine(_) => StageParams::Refine(p),
+        _ => StageParams::Reduce(p),
+    }
+}
+
 /// The reduction's decision per mesh: its budget `K_M` and, with a source, the priority from `G`'s
-/// importance mapped to the originals.
-struct Budgeted<'a, U> {
+/// importance mapped to the originals; in a later round, the mesh of the round before where its budget
+/// did not change.
+struct Budgeted<'a> {
     store: &'a Store,
-    source: Option<&'a Generation>,
+    inputs: &'a Inputs,
     weights: &'a Weights,
     /// `K`.
     target: u64,
-    /// `K_M` of every mesh the budgets cover.
-    budget_of: &'a [Option<u64>],
-    /// Whether `K_M` is the mesh's floor (it could not give up what its share would have taken).
-    at_floor: &'a [bool],
-    importance_of: &'a [f64],
-    load_errors: &'a [Option<String>],
-    untraced: &'a U,
+    split: &'a Split,
+    previous: Option<&'a Previous>,
 }
 
-impl<U: Fn(usize) -> bool + Sync> MeshStage for Budgeted<'_, U> {
+impl MeshStage for Budgeted<'_> {
     fn work(&self, i: usize, e: &MeshEntry, report: &mut MeshReport) -> Work {
-        let budget = self.budget_of[i].unwrap_or(e.vertex_count);
+        let budget_of = self.split.budget_of[i];
+        let budget = budget_of.unwrap_or(e.vertex_count);
         report.budget = budget;
-        report.budget_importance = Some(self.importance_of[i]);
-        report.budget_share = Some(if self.budget_of[i].is_some() && self.target > 0 {
+        report.budget_importance = Some(self.inputs.importance_of[i].unwrap_or(0.0));
+        report.budget_share = Some(if budget_of.is_some() && self.target > 0 {
             budget as f64 / self.target as f64
         } else {
             0.0
         });
-        if self.at_floor[i] {
+        if self.split.at_floor[i] {
             report.short_of_budget = Some(format!(
                 "{budget} vertices, more than its share of the target: no legal collapse takes it lower \
-                 (non-manifold parts, or corners of seams and creases, may not move); the other meshes' \
-                 budgets took what it could not give up"
+                 (a closed part stops at a tetrahedron; non-manifold parts, and corners of seams and creases, \
+                 may not move); the other meshes' budgets took what it could not give up"
             ));
         }
-        if let Some(err) = &self.load_errors[i] {
+        if let Some(err) = &self.inputs.load_errors[i] {
             return Work::Drop {
                 stop: format!("failed: {err}"),
                 status: MeshStatus::Failed(err.clone()),
             };
         }
-        match self.budget_of[i] {
+        if let Some(p) = self.previous {
+            if let Some(entry) = p.reusable(i, budget_of) {
+                let row = p.rows.as_ref().and_then(|r| r.get(i));
+                let stop = match row {
+                    // The same mesh as the round before made, now at (not above) its budget.
+                    Some(r) if entry.vertex_count <= budget && r.stop == "no-legal-collapse" => "target".into(),
+                    Some(r) => r.stop.clone(),
+                    None => match &entry.status {
+                        MeshStatus::Failed(why) => format!("failed: {why}"),
+                        _ => format!("as generation {} made it (the round before)", p.generation),
+                    },
+                };
+                return Work::Reuse {
+                    entry: entry.clone(),
+                    error: row.map_or(0.0, |r| r.error),
+                    floor: row.and_then(|r| r.floor),
+                    stop,
+                };
+            }
+        }
+        match budget_of {
             // Culled for having no importance.
             Some(0) => Work::Drop {
                 stop: "culled".into(),
@@ -557,11 +889,13 @@ impl<U: Fn(usize) -> bool + Sync> MeshStage for Budgeted<'_, U> {
                 target: budget,
                 memory: estimate::reduction(
                     e,
-                    self.source
+                    self.inputs
+                        .source
+                        .as_ref()
                         .map(|g| (g.meshes[i].vertex_count, g.meshes[i].triangle_count)),
                 ),
             },
-            None if e.geometry.is_some() && (self.untraced)(i) => {
+            None if e.geometry.is_some() && self.inputs.untraced[i] => {
                 Work::Keep("not traced (no importance): kept as it is".into())
             }
             // Not reduced: the original itself, shared with generation 0.
@@ -570,7 +904,7 @@ impl<U: Fn(usize) -> bool + Sync> MeshStage for Budgeted<'_, U> {
     }
 
     fn priority(&self, i: usize, e: &MeshEntry) -> Result<Priority> {
-        let Some(g) = self.source else {
+        let Some(g) = &self.inputs.source else {
             return Ok(Priority::Quadric);
         };
         Ok(
@@ -605,6 +939,32 @@ impl Report {
         );
         if let Some(n) = &self.budget_note {
             let _ = writeln!(s, "  note: {n}");
+        }
+        let plural = |n: u64| if n == 1 { "" } else { "es" };
+        for (k, r) in self.rounds.iter().enumerate() {
+            let _ = match r.rebalanced {
+                0 => writeln!(
+                    s,
+                    "  round {} (generation {}, {:.2} s): reduced {} mesh{} again, took the others from the round \
+                     before",
+                    k + 1,
+                    r.generation,
+                    r.seconds,
+                    r.reduced,
+                    plural(r.reduced)
+                ),
+                n => writeln!(
+                    s,
+                    "  round {} (generation {}, {:.2} s): {} vertices for budgets of {}; {n} mesh{} could not \
+                     reach its budget, so the next round budgets it at its count and takes the rest from the others",
+                    k + 1,
+                    r.generation,
+                    r.seconds,
+                    r.vertices_after,
+                    r.budget_total,
+                    plural(n)
+                ),
+            };
         }
         s.push_str(&table(&self.meshes, &self.totals, self.seconds));
         s

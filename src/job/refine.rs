@@ -58,6 +58,7 @@ pub fn options_like(p: &ReduceParams, source: u32, memory_limit: u64, quiet: boo
         quiet,
         stage: "refine".into(),
         allow_untraced: false,
+        known_floors: p.known_floors.clone().unwrap_or_default(),
     }
 }
 

@@ -331,13 +331,7 @@ impl Task for Reduce {
         }
     }
     fn done(&self, ctx: &Ctx) -> Option<u32> {
-        let store = &ctx.store;
-        params::find(
-            store,
-            Some(0),
-            &reduce::params(store, &self.opts).ok()?,
-            params::same_key,
-        )
+        reduce::finished(&ctx.store, &self.opts)
     }
     fn run(&self, ctx: &mut Ctx) -> Result<u32> {
         let r = reduce::run(&mut ctx.store, &self.opts)?;
@@ -391,6 +385,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
                 quiet: opts.quiet,
                 stage: "reduce".into(),
                 allow_untraced: true,
+                known_floors: Vec::new(),
             }
         } else {
             let p = refine::reduce_params(ctx.store.generation(Some(latest))?)?;

@@ -432,6 +432,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         quiet: true,
         stage: "reduce".into(),
         allow_untraced: false,
+        known_floors: Vec::new(),
     };
     // Without importance there is nothing to drive the reduction: an error that says what to run.
     let err = reduce::run(&mut st, &opts(reduce::Mode::Full, None)).unwrap_err();
@@ -633,7 +634,7 @@ fn a_stage_killed_midway_redoes_only_the_meshes_it_had_not_committed() {
 }
 
 /// Start `args` with the job pausing at `boundary`, wait until it says so, and kill it there.
-fn kill_at(args: &[String], boundary: &str) {
+pub(crate) fn kill_at(args: &[String], boundary: &str) {
     let mut child = spawn(args, Some(boundary));
     let mut stderr = child.stderr.take().unwrap();
     let mut seen = String::new();

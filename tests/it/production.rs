@@ -185,6 +185,191 @@ fn flat_shaded_meshes_reduce_and_a_mesh_that_cannot_is_warned_of_and_paid_for_by
     }
 }
 
+/// `n` x `n` small closed spheres of 34 vertices in one mesh, spaced around `c`, as OBJ text (`v0` the
+/// `v` lines before it): each part stops at a tetrahedron, so the mesh cannot go below `4 n^2` vertices
+/// (12% of its count), which a pre-decimation to a higher count does not find.
+fn pebbles(name: &str, n: u32, c: [f32; 3], v0: u32) -> String {
+    let (seg, rings, r) = (8u32, 5u32, 0.04f32);
+    let mut o = format!("o {name}\n");
+    let mut base = v0;
+    for k in 0..n * n {
+        let centre = [
+            c[0] + 0.1 * (k % n) as f32 - 0.05 * n as f32,
+            c[1] + 0.1 * (k / n) as f32 - 0.05 * n as f32,
+            c[2],
+        ];
+        let mut p = vec![[0.0f32, 0.0, 1.0]];
+        for i in 1..rings {
+            let th = std::f32::consts::PI * i as f32 / rings as f32;
+            for j in 0..seg {
+                let ph = std::f32::consts::TAU * j as f32 / seg as f32;
+                p.push([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()]);
+            }
+        }
+        p.push([0.0, 0.0, -1.0]);
+        for q in &p {
+            let _ = writeln!(
+                o,
+                "v {} {} {}",
+                centre[0] + r * q[0],
+                centre[1] + r * q[1],
+                centre[2] + r * q[2]
+            );
+        }
+        let south = p.len() as u32 - 1;
+        let id = |i: u32, j: u32| base + 1 + 1 + (i - 1) * seg + j % seg;
+        for j in 0..seg {
+            let _ = writeln!(o, "f {} {} {}", base + 1, id(1, j), id(1, j + 1));
+            let _ = writeln!(
+                o,
+                "f {} {} {}",
+                base + 1 + south,
+                id(rings - 1, j + 1),
+                id(rings - 1, j)
+            );
+        }
+        for i in 1..rings - 1 {
+            for j in 0..seg {
+                let (a, b, cc, d) = (id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1));
+                let _ = writeln!(o, "f {a} {b} {cc}\nf {a} {cc} {d}");
+            }
+        }
+        base += p.len() as u32;
+    }
+    o
+}
+
+/// A ball with 100 pebbles inside it (unseen: no importance, so their budget is the floor of 4), whose
+/// 3,400 vertices can only go down to 400: the pre-decimation to 20% reaches its target, and the
+/// reduction's budget for the pebbles is below what they can reach. The first round ends above the scene
+/// target, so a second round budgets the pebbles at the 400 they kept (taking their mesh from the first
+/// round) and reduces the ball again to make up for it: the scene meets its target exactly. Found done
+/// when run again.
+#[test]
+fn a_mesh_that_stops_above_its_budget_is_paid_for_by_a_second_round() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ball, bv, _) = uv_sphere("ball", [0.0, 0.0, 1.2], 128, 64, false, (0, 0));
+    let scene = tmp.path().join("scene.obj");
+    std::fs::write(&scene, format!("{ball}{}", pebbles("pebbles", 10, [0.0, 0.0, 1.2], bv))).unwrap();
+    let (r, stderr) = run_json(&scene, tmp.path(), "full", "0.8");
+    let reduce = &r["reduce"];
+    let v = |m: &serde_json::Value, k: &str| m[k].as_u64().unwrap_or_else(|| panic!("{k} in {m}"));
+    let rows = reduce["meshes"].as_array().unwrap();
+    let row = |name: &str| rows.iter().find(|m| m["name"] == name).unwrap();
+    let (b, p) = (row("ball"), row("pebbles"));
+    let target = v(reduce, "target");
+    assert_eq!(target, ((8066.0f64 + 3400.0) * 0.2).ceil() as u64);
+    // Round 1 left the pebbles at 400 for a budget of 4, and the scene above its target.
+    let rounds = reduce["rounds"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no rounds: {reduce}"));
+    assert_eq!(rounds.len(), 2, "{reduce}");
+    assert_eq!(v(&rounds[0], "rebalanced"), 1);
+    assert_eq!(v(&rounds[0], "vertices_after"), target - 4 + 400);
+    // Round 2: the pebbles' budget is the 400 they kept, the ball takes the rest, the total is the target.
+    assert_eq!((v(p, "budget"), v(p, "vertices_after")), (400, 400), "{p}");
+    assert_eq!(p["stop"], "target");
+    assert!(
+        p["short_of_budget"].as_str().is_some_and(|w| w.contains("tetrahedron")),
+        "{p}"
+    );
+    assert_eq!(v(b, "vertices_after"), target - 400, "{b}");
+    assert_eq!(v(b, "vertices_after"), v(b, "budget"));
+    assert_eq!(v(&rounds[1], "vertices_after"), target);
+    assert_eq!(v(reduce, "vertices_after"), target);
+    assert_eq!(
+        (v(&rounds[1], "reduced"), v(reduce, "reduced")),
+        (1, 1),
+        "only the ball again"
+    );
+    assert_eq!(v(reduce, "short_of_budget"), 1);
+    assert!(stderr.contains("warning: mesh 'pebbles' kept 400 vertices"), "{stderr}");
+    // The pebbles' file is the first round's, listed by both generations; the ball's is the second's.
+    let store = meshlight::store::Store::open(&tmp.path().join("job-full/store")).unwrap();
+    let (g1, g2) = (v(&rounds[0], "generation") as u32, v(&rounds[1], "generation") as u32);
+    assert_eq!(v(reduce, "generation") as u32, g2);
+    let file = |g: u32, m: usize| store.generation(Some(g)).unwrap().meshes[m].geometry.clone().unwrap();
+    assert_eq!(file(g2, 1), file(g1, 1));
+    assert!(file(g2, 0).starts_with(&format!("g{g2:04}/")), "{}", file(g2, 0));
+    let generations = store.manifest().generations.len();
+    drop(store);
+    // Run again: every round is found done, and nothing new is made.
+    let (again, _) = run_json(&scene, tmp.path(), "full", "0.8");
+    assert!(again["reduce"].is_null(), "{again}");
+    assert!(
+        again["resumed"].as_array().unwrap().iter().any(|t| t == "reduce"),
+        "{again}"
+    );
+    assert_eq!(v(&again, "generation") as u32, g2);
+    let store = meshlight::store::Store::open(&tmp.path().join("job-full/store")).unwrap();
+    assert_eq!(store.manifest().generations.len(), generations);
+}
+
+/// In geometric mode the second round gives exactly what one round gives when the floor is known in
+/// advance (here, from a pre-decimation as deep as the reduction), and a job killed between the rounds
+/// resumes in the second round, keeping the first.
+#[test]
+fn a_second_round_is_what_a_known_floor_gives_and_resumes_after_the_first() {
+    let _guard = crate::job::serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let (ball, bv, _) = uv_sphere("ball", [0.0, 0.0, 1.2], 96, 48, false, (0, 0));
+    let scene = tmp.path().join("scene.obj");
+    std::fs::write(&scene, format!("{ball}{}", pebbles("pebbles", 10, [0.0, 0.0, 1.2], bv))).unwrap();
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    let args = |name: &str, proxy: &str| -> Vec<String> {
+        let mut a: Vec<String> = vec!["run".into(), s(&scene), s(&tmp.path().join(format!("{name}.glb")))];
+        a.extend(
+            [
+                "--mode",
+                "geometric",
+                "--reduction",
+                "0.9",
+                "--proxy-reduction",
+                proxy,
+                "-q",
+                "--json",
+            ]
+            .map(String::from),
+        );
+        a
+    };
+    // The proxy at 90% runs out of legal collapses at the pebbles' 400: one round, budgeted with it.
+    let one = meshlight().args(args("one", "0.9")).output().unwrap();
+    assert!(one.status.success());
+    let one: serde_json::Value = serde_json::from_slice(&one.stdout).unwrap();
+    assert!(one["reduce"]["rounds"].is_null(), "{}", one["reduce"]);
+    // The proxy at 80% reaches its target: the first round budgets the pebbles at 340 and they stop at 400.
+    crate::job::kill_at(&args("two", "0.8"), "reduce-round-1");
+    let store = meshlight::store::Store::open(&tmp.path().join("two.glb.job/store")).unwrap();
+    let first: Vec<u32> = store
+        .manifest()
+        .generations
+        .iter()
+        .filter(|g| g.stage == "reduce")
+        .map(|g| g.id)
+        .collect();
+    assert_eq!(first.len(), 1);
+    drop(store);
+    let two = meshlight().args(args("two", "0.8")).output().unwrap();
+    assert!(two.status.success(), "{}", String::from_utf8_lossy(&two.stderr));
+    let two: serde_json::Value = serde_json::from_slice(&two.stdout).unwrap();
+    let rounds = two["reduce"]["rounds"].as_array().unwrap();
+    assert_eq!(rounds.len(), 2);
+    assert_eq!(
+        rounds[0]["generation"].as_u64(),
+        Some(u64::from(first[0])),
+        "the first round is kept"
+    );
+    assert!(rounds[0]["vertices_after"].as_u64() > two["reduce"]["target"].as_u64());
+    assert_eq!(rounds[1]["vertices_after"], two["reduce"]["target"]);
+    // The same reduction, byte for byte.
+    let read = |n: &str| std::fs::read(tmp.path().join(n)).unwrap();
+    assert!(
+        read("one.glb") == read("two.glb"),
+        "the rounds' output differs from one round with the floor known"
+    );
+}
+
 /// The conventions users of gltfpack and gltf-transform expect: `--keep F` (the fraction kept, as
 /// gltfpack's `-si`) is `--reduction 1-F`, and `-` writes the GLB to standard output with the report on
 /// stderr.
