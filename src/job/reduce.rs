@@ -313,18 +313,36 @@ fn next_round(key: &ReduceParams, rebalance: &[[u64; 2]]) -> ReduceParams {
     }
 }
 
-/// The generation holding the finished reduction `opts` asks for: the last of its rounds, when the store
-/// has every round ([`run`]).
+/// The generation holding the finished reduction `opts` asks for: its last round ([`run`]). That is a
+/// finished generation of the same key but for the floors the rounds found (which must include those
+/// `opts` starts from) that records no further round; the earlier rounds need not be there (`gc` removes
+/// them, keeping the files the last round shares).
 pub fn finished(store: &Store, opts: &Options) -> Option<u32> {
-    let mut key = key(store, opts).ok()?;
-    for _ in 0..MAX_ROUNDS {
-        let id = super::params::find(store, Some(0), &record(opts, key.clone()), same_key)?;
-        match StageParams::reduction(store.generation(Some(id)).ok()?).ok()?.rebalance {
-            None => return Some(id),
-            Some(r) => key = next_round(&key, &r),
-        }
-    }
-    None
+    let key = key(store, opts).ok()?;
+    let base = |p: &ReduceParams| ReduceParams {
+        known_floors: None,
+        rebalance: None,
+        ..p.clone()
+    };
+    let covers = |found: &Option<Vec<[u64; 2]>>| {
+        let found = found.as_deref().unwrap_or_default();
+        key.known_floors
+            .as_deref()
+            .unwrap_or_default()
+            .iter()
+            .all(|&[m, v]| found.iter().any(|&[fm, fv]| fm == m && fv >= v))
+    };
+    let stage = record(opts, key.clone()).stage();
+    store
+        .manifest()
+        .generations
+        .iter()
+        .filter(|g| g.stage == stage && g.parent == Some(0) && !g.in_progress())
+        .find(|g| {
+            StageParams::reduction(g)
+                .is_ok_and(|p| p.rebalance.is_none() && base(&p) == base(&key) && covers(&p.known_floors))
+        })
+        .map(|g| g.id)
 }
 
 /// What every round of a reduction reads once: the originals, the source, `B(M)` and the floors and caps

@@ -303,6 +303,14 @@ fn a_mesh_that_stops_above_its_budget_is_paid_for_by_a_second_round() {
     assert_eq!(v(&again, "generation") as u32, g2);
     let store = meshlight::store::Store::open(&tmp.path().join("job-full/store")).unwrap();
     assert_eq!(store.manifest().generations.len(), generations);
+    drop(store);
+    // gc removes the first round and keeps the file the second shares; the reduction is still done.
+    let gc = meshlight().arg("gc").arg(tmp.path().join("job-full")).output().unwrap();
+    assert!(gc.status.success(), "{}", String::from_utf8_lossy(&gc.stderr));
+    assert!(String::from_utf8_lossy(&gc.stdout).contains(&format!("removed [{g1}]")));
+    let (again, _) = run_json(&scene, tmp.path(), "full", "0.8");
+    assert!(again["reduce"].is_null(), "{again}");
+    assert_eq!(v(&again, "generation") as u32, g2);
 }
 
 /// In geometric mode the second round gives exactly what one round gives when the floor is known in
