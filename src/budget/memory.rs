@@ -100,9 +100,11 @@ pub mod estimate {
     }
 
     /// Holding generation `g` in memory as the path tracer's [`crate::trace::ProxyScene`], for gathering
-    /// importance on it or rendering it. What stays: per vertex its position and normal (24 B), per
-    /// triangle its indices (12 B) and its share of the BVH (nodes, primitive order and the triangle data
-    /// the traversal reads: ~48 B), rounded to 32 B a vertex and 64 B a triangle. What comes and goes:
+    /// importance on it or rendering it. What stays: per vertex its position and normal (24 B), and for
+    /// the meshes that have them two texture coordinate sets and a colour (28 B; priced for every vertex,
+    /// since the counts alone do not say which meshes have them), per triangle its indices (12 B) and its
+    /// share of the BVH (nodes, primitive order and the triangle data the traversal reads: ~48 B),
+    /// rounded to 56 B a vertex and 64 B a triangle. What comes and goes:
     /// building a mesh's BVH takes ~300 B a triangle of scratch (Morton keys, boxes, the builder's
     /// clusters; measured 307 B), for as many meshes at once as there are worker threads; gathering takes
     /// the scene's totals, four accumulators a face (32 B, 40 B with the per-mesh tables), and for each
@@ -112,7 +114,7 @@ pub mod estimate {
         let kept: u64 = g
             .meshes
             .iter()
-            .map(|m| m.vertex_count * 32 + m.triangle_count * 64)
+            .map(|m| m.vertex_count * 56 + m.triangle_count * 64)
             .sum();
         let mut triangles: Vec<u64> = g.meshes.iter().map(|m| m.triangle_count).collect();
         triangles.sort_unstable_by(|a, b| b.cmp(a));
@@ -122,10 +124,10 @@ pub mod estimate {
     }
 
     /// Vertices of a proxy that fits in `memory_limit`: importance is gathered on the whole proxy at once.
-    /// A proxy vertex is [`proxy_scene`]'s 32 B with the two triangles a closed mesh has per vertex, each
+    /// A proxy vertex is [`proxy_scene`]'s 56 B with the two triangles a closed mesh has per vertex, each
     /// kept (64 B) and built (320 B, the worst case of one mesh holding them all).
     pub fn proxy_vertices_fitting(memory_limit: u64) -> u64 {
-        memory_limit.saturating_sub(FIXED) / (32 + 2 * (64 + 320))
+        memory_limit.saturating_sub(FIXED) / (56 + 2 * (64 + 320))
     }
 }
 
