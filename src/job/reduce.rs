@@ -361,6 +361,8 @@ struct Inputs {
     cap: Vec<u64>,
     /// Meshes the tracer could not take: kept as they are, outside the budgets.
     untraced: Vec<bool>,
+    /// Meshes culled in the source's geometry: culled again, outside the budgets.
+    culled: Vec<bool>,
 }
 
 /// One round's budgets.
@@ -411,8 +413,19 @@ impl Inputs {
                     .is_some_and(|m| m.geometry.is_some() && m.importance.is_none())
             })
             .collect();
+        // A mesh culled in the generation the source's importance was gathered on (a refinement of a
+        // reduction that culled it) has neither geometry nor importance there: it stays culled, so that
+        // a refinement pass culls what the reduction culled.
+        let culled: Vec<bool> = (0..n)
+            .map(|i| {
+                source
+                    .as_ref()
+                    .and_then(|g| g.meshes.get(i))
+                    .is_some_and(|m| m.status == MeshStatus::Culled)
+            })
+            .collect();
         let reducible_ids: Vec<usize> = (0..n)
-            .filter(|&i| is_reducible(&originals.meshes[i], opts.vertex_threshold) && !untraced[i])
+            .filter(|&i| is_reducible(&originals.meshes[i], opts.vertex_threshold) && !untraced[i] && !culled[i])
             .collect();
         // Each mesh's importance and proxy geometry are read here and again when the mesh is reduced:
         // keeping `D` of every original vertex between the two would hold a value per vertex of the whole
@@ -472,6 +485,7 @@ impl Inputs {
             floor,
             cap,
             untraced,
+            culled,
         })
     }
 
@@ -875,6 +889,13 @@ impl MeshStage for Budgeted<'_> {
             return Work::Drop {
                 stop: format!("failed: {err}"),
                 status: MeshStatus::Failed(err.clone()),
+            };
+        }
+        if self.inputs.culled[i] {
+            report.budget = 0;
+            return Work::Drop {
+                stop: "culled (in the generation refined)".into(),
+                status: MeshStatus::Culled,
             };
         }
         if let Some(p) = self.previous {

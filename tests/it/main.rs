@@ -1,6 +1,7 @@
 //! The one integration-test binary: store behaviour, the CLI, and round trips through every format.
 
 mod cli;
+mod fidelity;
 mod fuzz_corpus;
 mod job;
 mod predecimate;

@@ -20,7 +20,14 @@ macro_rules! run_ok {
 /// A UV sphere of `seg` x `rings` around `c` as OBJ text, flat-shaded (a normal per face, every corner
 /// split, as Blender writes its default primitives) or smooth; `base` is the number of `v` and `vn`
 /// lines before it.
-fn uv_sphere(name: &str, c: [f32; 3], seg: u32, rings: u32, flat: bool, base: (u32, u32)) -> (String, u32, u32) {
+pub(crate) fn uv_sphere(
+    name: &str,
+    c: [f32; 3],
+    seg: u32,
+    rings: u32,
+    flat: bool,
+    base: (u32, u32),
+) -> (String, u32, u32) {
     let mut p = vec![[0.0f32, 0.0, 1.0]];
     for r in 1..rings {
         let th = std::f32::consts::PI * r as f32 / rings as f32;
@@ -188,7 +195,7 @@ fn flat_shaded_meshes_reduce_and_a_mesh_that_cannot_is_warned_of_and_paid_for_by
 /// `n` x `n` small closed spheres of 34 vertices in one mesh, spaced around `c`, as OBJ text (`v0` the
 /// `v` lines before it): each part stops at a tetrahedron, so the mesh cannot go below `4 n^2` vertices
 /// (12% of its count), which a pre-decimation to a higher count does not find.
-fn pebbles(name: &str, n: u32, c: [f32; 3], v0: u32) -> String {
+pub(crate) fn pebbles(name: &str, n: u32, c: [f32; 3], v0: u32) -> String {
     let (seg, rings, r) = (8u32, 5u32, 0.04f32);
     let mut o = format!("o {name}\n");
     let mut base = v0;
