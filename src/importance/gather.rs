@@ -14,8 +14,9 @@
 //! 4. an occluded estimate: the first two faces `h1`, `h2` from the light sample `y` towards `z_i` (one
 //!    traversal), the third check (`h2 -> z_i` free, else nothing), the penumbra weight
 //!    `W = (1 / (1 + d_pen))^2` with `d_pen = a |h1 - z_i| / |y - h1|`, the outshining test, then
-//!    `ISS_M(h1) += s lum(beta dE) W` and, when `h1` and `h2` are adjacent faces of one instance,
-//!    `S_T += s lum(beta L_NEE) W` on both.
+//!    `ISS_M(h1) += s lum(beta dE) W` and, when `h1` and `h2` are adjacent faces of one instance that
+//!    fold at their common edge ([`silhouette_pair`]: not a face and its coplanar double, as in a
+//!    double-sided sheet, nor coplanar neighbours), `S_T += s lum(beta L_NEE) W` on both.
 //!
 //! **Deviation: the sharpness `s` weights the irradiance term too.** ALGORITHM.md applies `s` to view and
 //! shadow importance only, so a surface reached only after a diffuse bounce (the underside of an
@@ -416,7 +417,7 @@ impl BandObserver {
         let Some(h2) = two.second else {
             return;
         };
-        if h1.instance == h2.instance && shares_edge(scene, &h1, &h2) {
+        if h1.instance == h2.instance && silhouette_pair(scene, &h1, &h2) {
             let sil = s * l_nee * w;
             if sil.is_finite() && sil > 0.0 {
                 self.face(&h1).silhouette += sil;
@@ -427,21 +428,45 @@ impl BandObserver {
     }
 }
 
-/// Whether two faces of one mesh share an edge: two corners equal by index or by bit-identical
-/// object-space position (split vertices of a seam).
+/// How many corners two faces of one mesh share, equal by index or by bit-identical object-space position
+/// (split vertices of a seam); none when either face does not exist.
+fn shared_corners(scene: &ProxyScene, h1: &Hit, h2: &Hit) -> usize {
+    let Some(m) = scene.mesh(h1.mesh) else {
+        return 0;
+    };
+    let (Some(a), Some(b)) = (m.triangles.get(h1.face as usize), m.triangles.get(h2.face as usize)) else {
+        return 0;
+    };
+    let bits = |i: u32| m.positions.get(i as usize).map(|p| p.map(f32::to_bits));
+    a.iter()
+        .filter(|&&i| b.iter().any(|&j| i == j || (bits(i).is_some() && bits(i) == bits(j))))
+        .count()
+}
+
+/// Whether two faces of one mesh share an edge (two corners or more, [`shared_corners`]).
+#[cfg(test)]
 pub(super) fn shares_edge(scene: &ProxyScene, h1: &Hit, h2: &Hit) -> bool {
+    shared_corners(scene, h1, h2) >= 2
+}
+
+/// Whether the first two faces a shadow ray meets are a silhouette (paper section 3.2, figure 4): two
+/// distinct faces that share exactly one edge and fold there. A face and its coplanar double (a
+/// double-sided sheet: both hit at the same distance, all three corners shared) and two coplanar
+/// neighbours (a ray through their common edge) are not: every ray through such a sheet would count.
+pub(super) fn silhouette_pair(scene: &ProxyScene, h1: &Hit, h2: &Hit) -> bool {
+    if h1.face == h2.face || shared_corners(scene, h1, h2) != 2 {
+        return false;
+    }
     let Some(m) = scene.mesh(h1.mesh) else {
         return false;
     };
-    let (Some(a), Some(b)) = (m.triangles.get(h1.face as usize), m.triangles.get(h2.face as usize)) else {
-        return false;
+    let normal = |f: u32| {
+        let t = m.triangles[f as usize];
+        let p = |i: u32| Vec3::from(m.positions.get(i as usize).copied().unwrap_or_default());
+        (p(t[1]) - p(t[0])).cross(p(t[2]) - p(t[0])).normalize_or_zero()
     };
-    let bits = |i: u32| m.positions.get(i as usize).map(|p| p.map(f32::to_bits));
-    let shared = a
-        .iter()
-        .filter(|&&i| b.iter().any(|&j| i == j || (bits(i).is_some() && bits(i) == bits(j))))
-        .count();
-    shared >= 2
+    // Faces within about half a degree of coplanar do not fold.
+    normal(h1.face).dot(normal(h2.face)).abs() < 0.99995
 }
 
 /// The outshining test (module docs): whether the shadow of this estimate is invisible next to the

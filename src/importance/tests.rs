@@ -8,7 +8,7 @@ use std::path::Path;
 
 use glam::{Quat, Vec3};
 
-use super::gather::{shares_edge, testing::Probe};
+use super::gather::{shares_edge, silhouette_pair, testing::Probe};
 use super::*;
 use crate::generate::{figure1_layout as layout, plan, write_scene, Figure1Light, Recipe, Shape};
 use crate::scene::{
@@ -693,6 +693,108 @@ fn silhouettes_need_a_shared_edge_by_index_or_by_position() {
         "one shared corner (2 = 4) is no edge"
     );
     assert!(!shares_edge(&s, &hit(0), &hit(9)), "a face that does not exist");
+    // Every pair above is coplanar: none is a silhouette.
+    for (a, b) in [(0, 1), (1, 2), (0, 3), (0, 2)] {
+        assert!(!silhouette_pair(&s, &hit(a), &hit(b)), "{a} {b}");
+    }
+}
+
+/// The first two faces a shadow ray meets are a silhouette only where they fold: a face's coplanar
+/// double (a double-sided sheet) and coplanar neighbours are not (issue 14: every ray through such a
+/// sheet counted as one); a fold is, and so is a fold across split vertices.
+#[test]
+fn a_silhouette_needs_a_fold_not_a_double_sided_sheet() {
+    let mut sc = Scene::default();
+    let grey = material(&mut sc, diffuse(0.5));
+    let d = MeshData {
+        uvs: Vec::new(),
+        uvs1: Vec::new(),
+        colors: Vec::new(),
+        name: "m".into(),
+        positions: vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [1.0, 1.0, 1.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+        ],
+        normals: Vec::new(),
+        // 0 and its reversed double 1; 2 folds up from 0 along 1-2; 3 the same fold through copies.
+        triangles: vec![[0, 1, 2], [0, 2, 1], [1, 3, 2], [4, 3, 5]],
+        primitives: whole(4, grey),
+    };
+    let mut meshes = Vec::new();
+    add_mesh(&mut sc, &mut meshes, d, Transform::IDENTITY);
+    let s = proxy(&sc, meshes);
+    let hit = |face| Hit {
+        t: 1.0,
+        instance: 0,
+        mesh: 0,
+        face,
+        u: 0.3,
+        v: 0.3,
+    };
+    assert!(shares_edge(&s, &hit(0), &hit(1)));
+    assert!(!silhouette_pair(&s, &hit(0), &hit(1)), "a double-sided face");
+    assert!(!silhouette_pair(&s, &hit(0), &hit(0)), "one face");
+    assert!(silhouette_pair(&s, &hit(0), &hit(2)));
+    assert!(silhouette_pair(&s, &hit(1), &hit(3)));
+}
+
+/// End to end: a double-sided sheet between a point light and the floor the camera sees casts a shadow
+/// (shadow importance) but has no silhouette faces, where a closed box in its place has.
+#[test]
+fn a_double_sided_sheet_casts_a_shadow_without_silhouettes() {
+    let build = |double_sided: bool| {
+        let mut sc = Scene::default();
+        let grey = material(&mut sc, diffuse(0.8));
+        let mut meshes = Vec::new();
+        let floor = sheet(
+            "floor",
+            Vec3::new(-10.0, 0.0, 10.0),
+            Vec3::new(20.0, 0.0, 0.0),
+            Vec3::new(0.0, 0.0, -20.0),
+            4,
+            grey,
+        );
+        add_mesh(&mut sc, &mut meshes, floor, Transform::IDENTITY);
+        let occluder = if double_sided {
+            let mut d = sheet(
+                "card",
+                Vec3::new(-0.5, 3.0, 0.5),
+                Vec3::new(1.0, 0.0, 0.0),
+                Vec3::new(0.0, 0.0, -1.0),
+                4,
+                grey,
+            );
+            let back: Vec<[u32; 3]> = d.triangles.iter().map(|t| [t[0], t[2], t[1]]).collect();
+            d.triangles.extend(back);
+            d.primitives = whole(d.triangles.len(), grey);
+            d
+        } else {
+            cuboid("card", Vec3::new(-0.5, 2.9, -0.5), Vec3::new(0.5, 3.1, 0.5), grey)
+        };
+        let o = add_mesh(&mut sc, &mut meshes, occluder, Transform::IDENTITY);
+        add_point_light(&mut sc, Vec3::new(0.0, 6.0, 0.0), 60.0);
+        camera_node(
+            &mut sc,
+            crate::generate::look_at(Vec3::new(0.0, 4.0, 5.0), Vec3::ZERO),
+            50.0,
+        );
+        (proxy(&sc, meshes), o)
+    };
+    for double_sided in [true, false] {
+        let (scene, o) = build(double_sided);
+        let imp = gather(&scene, &opts(64, 48, 8)).unwrap();
+        let m = imp.mesh(o).unwrap();
+        assert!(m.shadow > 0.0, "double-sided {double_sided}: the shadow is seen");
+        if double_sided {
+            assert_eq!(m.silhouette_sum(), 0.0);
+        } else {
+            assert!(m.silhouette_sum() > 0.0, "the box's rim is a silhouette");
+        }
+    }
 }
 
 #[test]
