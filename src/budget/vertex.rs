@@ -38,11 +38,19 @@ pub struct MeshDemand {
 pub struct BudgetOptions {
     /// No mesh gets fewer vertices than this (or than it has), `min_vertices` in ALGORITHM.md (4).
     pub min_vertices: u64,
-    /// Meshes with zero importance get no vertices at all (they are dropped from the output).
+    /// Meshes with no importance to speak of get no vertices at all (they are dropped from the output):
+    /// those whose `B(M)` is at most [`CULL_BELOW`] of the scene's.
     pub cull_invisible: bool,
     /// `a` of `K_M ∝ B(M)^a V_M^(1-a)` (module docs): 1 = the paper, 0 = uniform reduction.
     pub exponent: f64,
 }
+
+/// `--cull-invisible` culls a mesh whose budget importance is at most this fraction of the scene's sum.
+/// Not exactly zero: a mesh behind the camera that catches a few bounced paths would be culled with one
+/// seed and kept with another; a ten-thousandth of the scene's importance is far below what any mesh
+/// the image shows has (a mesh covering one pixel of an 800 x 600 image has two millionths of its view
+/// importance but its irradiance and shadow terms besides), and above that noise.
+pub const CULL_BELOW: f64 = 1e-4;
 
 /// The default budget exponent (module docs).
 pub const DEFAULT_BUDGET_EXPONENT: f64 = 0.5;
@@ -109,6 +117,29 @@ fn weights(meshes: &[MeshDemand], exponent: f64) -> Vec<f64> {
 /// Split `target` vertices over `meshes` by importance.
 pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budgets {
     let n = meshes.len();
+    // Culling: a mesh at or below CULL_BELOW of the scene's importance counts as invisible.
+    let culled: Vec<MeshDemand>;
+    let meshes = if opts.cull_invisible {
+        let sum: f64 = meshes
+            .iter()
+            .filter(|m| m.importance.is_finite() && m.importance > 0.0)
+            .map(|m| m.importance)
+            .sum();
+        culled = meshes
+            .iter()
+            .map(|m| MeshDemand {
+                importance: if m.importance > CULL_BELOW * sum {
+                    m.importance
+                } else {
+                    0.0
+                },
+                ..*m
+            })
+            .collect();
+        &culled[..]
+    } else {
+        meshes
+    };
     let w = weights(meshes, opts.exponent);
     let mut targets = vec![0u64; n];
     let mut fixed = vec![false; n];
@@ -325,6 +356,20 @@ mod tests {
             },
         );
         assert_eq!(b.targets, vec![0, 500, 0]);
+        // Culling is relative: at most CULL_BELOW of the scene's importance is culled, above it kept.
+        let faint = [d(1000, 1.0), d(1000, 0.9 * CULL_BELOW), d(1000, 2.0 * CULL_BELOW)];
+        let b = split(
+            &faint,
+            500,
+            &BudgetOptions {
+                cull_invisible: true,
+                ..Default::default()
+            },
+        );
+        assert_eq!(b.targets[1], 0);
+        assert!(b.targets[2] > 0, "{:?}", b.targets);
+        // Without culling the faint mesh is budgeted as before.
+        assert!(split(&faint, 500, &BudgetOptions::default()).targets[1] > 0);
         // An invisible mesh that cannot go below its floor keeps it, and says so (unless culled).
         let stuck = MeshDemand {
             floor: 300,

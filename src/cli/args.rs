@@ -110,7 +110,8 @@ pub struct ReduceArgs {
     /// Meshes with at most this many vertices are not reduced.
     #[arg(long, value_name = "N", default_value_t = predecimate::DEFAULT_VERTEX_THRESHOLD)]
     pub vertex_threshold: u64,
-    /// Drop meshes that no importance reached instead of keeping them at the floor.
+    /// Drop the meshes the image does not need (budget importance at most 1e-4 of the scene's, so that
+    /// the choice does not depend on the seed) instead of keeping them at the floor.
     #[arg(long)]
     pub cull_invisible: bool,
 }

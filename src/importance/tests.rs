@@ -1427,3 +1427,62 @@ fn the_outshining_test_does_not_depend_on_the_lights_units() {
     let (fa, fb) = (run(&dim, Exposure::Ev(0.0)), run(&bright, Exposure::Ev(0.0)));
     assert_ne!(fa.masks.as_ref().unwrap().outshone, fb.masks.as_ref().unwrap().outshone);
 }
+
+/// `--cull-invisible` is stable across seeds (issue 14): a box behind the camera catches a few paths
+/// bounced off the floor, so its budget importance is zero with some seeds and not with others, and
+/// culling only exact zeros culled it with one seed and kept it with another. At or below
+/// [`crate::budget::CULL_BELOW`] of the scene's importance it is culled with every seed.
+#[test]
+fn a_mesh_behind_the_camera_is_culled_with_every_seed() {
+    let mut sc = Scene::default();
+    let grey = material(&mut sc, diffuse(0.8));
+    let mut meshes = Vec::new();
+    let floor = sheet(
+        "floor",
+        Vec3::new(-10.0, 0.0, 10.0),
+        Vec3::new(20.0, 0.0, 0.0),
+        Vec3::new(0.0, 0.0, -20.0),
+        4,
+        grey,
+    );
+    add_mesh(&mut sc, &mut meshes, floor, Transform::IDENTITY);
+    let b = cuboid("box", Vec3::new(-0.5, 0.0, -0.5), Vec3::new(0.5, 1.0, 0.5), grey);
+    add_mesh(&mut sc, &mut meshes, b, Transform::IDENTITY);
+    let behind = cuboid("behind", Vec3::new(-0.3, 0.2, 7.0), Vec3::new(0.3, 0.8, 7.6), grey);
+    let behind = add_mesh(&mut sc, &mut meshes, behind, Transform::IDENTITY);
+    add_point_light(&mut sc, Vec3::new(0.0, 6.0, 0.0), 60.0);
+    camera_node(
+        &mut sc,
+        crate::generate::look_at(Vec3::new(0.0, 3.0, 5.0), Vec3::ZERO),
+        40.0,
+    );
+    let scene = proxy(&sc, meshes);
+    let w = Weights::default();
+    let mut zero = 0;
+    for seed in 0..6 {
+        let imp = gather(
+            &scene,
+            &GatherOptions {
+                seed,
+                ..opts(32, 24, 2)
+            },
+        )
+        .unwrap();
+        let b = |m: u32| {
+            let pm = scene.mesh(m).unwrap();
+            let areas = face_areas(&pm.positions, &pm.triangles);
+            imp.mesh(m).unwrap().budget(&areas, &w).unwrap()
+        };
+        let total: f64 = (0..3).map(b).sum();
+        let mine = b(behind);
+        zero += usize::from(mine == 0.0);
+        assert!(
+            mine <= crate::budget::CULL_BELOW * total,
+            "seed {seed}: {mine} of {total}"
+        );
+    }
+    assert!(
+        (1..6).contains(&zero),
+        "some seeds reach the box and some do not: {zero} of 6 zero"
+    );
+}

@@ -59,6 +59,10 @@ pub struct ReduceParams {
     /// source's importance was gathered on).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub floors_from: Option<u32>,
+    /// With `cull_invisible`: the fraction of the scene's budget importance at or below which a mesh is
+    /// culled ([`crate::budget::CULL_BELOW`]); reductions recorded before it culled only exact zeros.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cull_below: Option<f64>,
     /// `[mesh, vertices]`: the floors the earlier rounds of this reduction found, meshes that no legal
     /// collapse took down to their budget. This round budgets each at that count, so that the others
     /// give up what it could not (the second water-filling round, [`super::reduce`]). Part of the key.

@@ -285,6 +285,7 @@ fn key(store: &Store, opts: &Options) -> Result<ReduceParams> {
             Mode::Geometric => latest_proxy(store).map(|g| g.id),
             _ => None,
         },
+        cull_below: opts.cull_invisible.then_some(crate::budget::CULL_BELOW),
         known_floors: (!opts.known_floors.is_empty()).then(|| merge_floors(&opts.known_floors, &[])),
         rebalance: None,
     })
