@@ -648,18 +648,40 @@ fn walking_back_finds_the_indirect_irradiance_and_roulette_loses_nothing() {
     assert_eq!(q.face(0, 1).unwrap().2, 1);
 }
 
-#[test]
-fn silhouettes_need_a_shared_edge_by_index_or_by_position() {
+/// A proxy of one mesh of these faces (one grey material), and a hit on its face `f`.
+fn hand_made_faces(positions: Vec<[f32; 3]>, triangles: Vec<[u32; 3]>) -> (ProxyScene, impl Fn(u32) -> Hit) {
     let mut sc = Scene::default();
     let grey = material(&mut sc, diffuse(0.5));
-    // Faces 0 and 1 share the edge 1-2 by index; face 2 shares an edge with face 1 only through split
-    // vertices 4, 5 (copies of 2 and 3); face 3 touches face 0 at one corner.
+    let n = triangles.len();
     let d = MeshData {
         uvs: Vec::new(),
         uvs1: Vec::new(),
         colors: Vec::new(),
         name: "m".into(),
-        positions: vec![
+        positions,
+        normals: Vec::new(),
+        triangles,
+        primitives: whole(n, grey),
+    };
+    let mut meshes = Vec::new();
+    add_mesh(&mut sc, &mut meshes, d, Transform::IDENTITY);
+    let hit = |face| Hit {
+        t: 1.0,
+        instance: 0,
+        mesh: 0,
+        face,
+        u: 0.3,
+        v: 0.3,
+    };
+    (proxy(&sc, meshes), hit)
+}
+
+#[test]
+fn silhouettes_need_a_shared_edge_by_index_or_by_position() {
+    // Faces 0 and 1 share the edge 1-2 by index; face 2 shares an edge with face 1 only through split
+    // vertices 4, 5 (copies of 2 and 3); face 3 touches face 0 at one corner.
+    let (s, hit) = hand_made_faces(
+        vec![
             [0.0, 0.0, 0.0],
             [1.0, 0.0, 0.0],
             [0.0, 1.0, 0.0],
@@ -670,21 +692,8 @@ fn silhouettes_need_a_shared_edge_by_index_or_by_position() {
             [-1.0, -1.0, 0.0],
             [-1.0, 0.0, 0.0],
         ],
-        normals: Vec::new(),
-        triangles: vec![[0, 1, 2], [1, 3, 2], [4, 5, 6], [0, 7, 8]],
-        primitives: whole(4, grey),
-    };
-    let mut meshes = Vec::new();
-    add_mesh(&mut sc, &mut meshes, d.clone(), Transform::IDENTITY);
-    let s = proxy(&sc, meshes);
-    let hit = |face| Hit {
-        t: 1.0,
-        instance: 0,
-        mesh: 0,
-        face,
-        u: 0.3,
-        v: 0.3,
-    };
+        vec![[0, 1, 2], [1, 3, 2], [4, 5, 6], [0, 7, 8]],
+    );
     assert!(shares_edge(&s, &hit(0), &hit(1)));
     assert!(shares_edge(&s, &hit(1), &hit(2)));
     assert!(!shares_edge(&s, &hit(0), &hit(3)));
@@ -704,14 +713,9 @@ fn silhouettes_need_a_shared_edge_by_index_or_by_position() {
 /// sheet counted as one); a fold is, and so is a fold across split vertices.
 #[test]
 fn a_silhouette_needs_a_fold_not_a_double_sided_sheet() {
-    let mut sc = Scene::default();
-    let grey = material(&mut sc, diffuse(0.5));
-    let d = MeshData {
-        uvs: Vec::new(),
-        uvs1: Vec::new(),
-        colors: Vec::new(),
-        name: "m".into(),
-        positions: vec![
+    // 0 and its reversed double 1; 2 folds up from 0 along 1-2; 3 the same fold through copies.
+    let (s, hit) = hand_made_faces(
+        vec![
             [0.0, 0.0, 0.0],
             [1.0, 0.0, 0.0],
             [0.0, 1.0, 0.0],
@@ -719,22 +723,8 @@ fn a_silhouette_needs_a_fold_not_a_double_sided_sheet() {
             [1.0, 0.0, 0.0],
             [0.0, 1.0, 0.0],
         ],
-        normals: Vec::new(),
-        // 0 and its reversed double 1; 2 folds up from 0 along 1-2; 3 the same fold through copies.
-        triangles: vec![[0, 1, 2], [0, 2, 1], [1, 3, 2], [4, 3, 5]],
-        primitives: whole(4, grey),
-    };
-    let mut meshes = Vec::new();
-    add_mesh(&mut sc, &mut meshes, d, Transform::IDENTITY);
-    let s = proxy(&sc, meshes);
-    let hit = |face| Hit {
-        t: 1.0,
-        instance: 0,
-        mesh: 0,
-        face,
-        u: 0.3,
-        v: 0.3,
-    };
+        vec![[0, 1, 2], [0, 2, 1], [1, 3, 2], [4, 3, 5]],
+    );
     assert!(shares_edge(&s, &hit(0), &hit(1)));
     assert!(!silhouette_pair(&s, &hit(0), &hit(1)), "a double-sided face");
     assert!(!silhouette_pair(&s, &hit(0), &hit(0)), "one face");

@@ -17,17 +17,8 @@ macro_rules! run_ok {
     }};
 }
 
-/// A UV sphere of `seg` x `rings` around `c` as OBJ text, flat-shaded (a normal per face, every corner
-/// split, as Blender writes its default primitives) or smooth; `base` is the number of `v` and `vn`
-/// lines before it.
-pub(crate) fn uv_sphere(
-    name: &str,
-    c: [f32; 3],
-    seg: u32,
-    rings: u32,
-    flat: bool,
-    base: (u32, u32),
-) -> (String, u32, u32) {
+/// The unit UV sphere of `seg` x `rings`: its points (a vertex per pole) and its outward faces.
+fn unit_sphere(seg: u32, rings: u32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let mut p = vec![[0.0f32, 0.0, 1.0]];
     for r in 1..rings {
         let th = std::f32::consts::PI * r as f32 / rings as f32;
@@ -51,6 +42,21 @@ pub(crate) fn uv_sphere(
             f.push([a, cc, d]);
         }
     }
+    (p, f)
+}
+
+/// A UV sphere of `seg` x `rings` around `c` as OBJ text, flat-shaded (a normal per face, every corner
+/// split, as Blender writes its default primitives) or smooth; `base` is the number of `v` and `vn`
+/// lines before it.
+pub(crate) fn uv_sphere(
+    name: &str,
+    c: [f32; 3],
+    seg: u32,
+    rings: u32,
+    flat: bool,
+    base: (u32, u32),
+) -> (String, u32, u32) {
+    let (p, f) = unit_sphere(seg, rings);
     let mut o = format!("o {name}\n");
     for q in &p {
         let _ = writeln!(o, "v {} {} {}", q[0] + c[0], q[1] + c[1], q[2] + c[2]);
@@ -196,7 +202,8 @@ fn flat_shaded_meshes_reduce_and_a_mesh_that_cannot_is_warned_of_and_paid_for_by
 /// `v` lines before it): each part stops at a tetrahedron, so the mesh cannot go below `4 n^2` vertices
 /// (12% of its count), which a pre-decimation to a higher count does not find.
 pub(crate) fn pebbles(name: &str, n: u32, c: [f32; 3], v0: u32) -> String {
-    let (seg, rings, r) = (8u32, 5u32, 0.04f32);
+    let r = 0.04f32;
+    let (p, f) = unit_sphere(8, 5);
     let mut o = format!("o {name}\n");
     let mut base = v0;
     for k in 0..n * n {
@@ -205,15 +212,6 @@ pub(crate) fn pebbles(name: &str, n: u32, c: [f32; 3], v0: u32) -> String {
             c[1] + 0.1 * (k / n) as f32 - 0.05 * n as f32,
             c[2],
         ];
-        let mut p = vec![[0.0f32, 0.0, 1.0]];
-        for i in 1..rings {
-            let th = std::f32::consts::PI * i as f32 / rings as f32;
-            for j in 0..seg {
-                let ph = std::f32::consts::TAU * j as f32 / seg as f32;
-                p.push([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()]);
-            }
-        }
-        p.push([0.0, 0.0, -1.0]);
         for q in &p {
             let _ = writeln!(
                 o,
@@ -223,23 +221,8 @@ pub(crate) fn pebbles(name: &str, n: u32, c: [f32; 3], v0: u32) -> String {
                 centre[2] + r * q[2]
             );
         }
-        let south = p.len() as u32 - 1;
-        let id = |i: u32, j: u32| base + 1 + 1 + (i - 1) * seg + j % seg;
-        for j in 0..seg {
-            let _ = writeln!(o, "f {} {} {}", base + 1, id(1, j), id(1, j + 1));
-            let _ = writeln!(
-                o,
-                "f {} {} {}",
-                base + 1 + south,
-                id(rings - 1, j + 1),
-                id(rings - 1, j)
-            );
-        }
-        for i in 1..rings - 1 {
-            for j in 0..seg {
-                let (a, b, cc, d) = (id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1));
-                let _ = writeln!(o, "f {a} {b} {cc}\nf {a} {cc} {d}");
-            }
+        for t in &f {
+            let _ = writeln!(o, "f {} {} {}", base + t[0] + 1, base + t[1] + 1, base + t[2] + 1);
         }
         base += p.len() as u32;
     }
