@@ -760,15 +760,13 @@ fn one_round(
         split,
         previous,
     };
-    let to_reduce: u64 = (0..originals.meshes.len())
-        .filter(|&i| previous.is_none_or(|p| p.reusable(i, split.budget_of[i]).is_none()))
-        .map(|i| originals.meshes[i].vertex_count)
-        .sum();
+    // Every mesh advances the bar, those taken from the round before at once.
+    let total: u64 = originals.meshes.iter().map(|e| e.vertex_count).sum();
     let title = match previous {
         None => opts.stage.clone(),
         Some(p) => format!("{} (round after generation {})", opts.stage, p.generation),
     };
-    let progress = Progress::new(&title, to_reduce, false, opts.quiet);
+    let progress = Progress::new(&title, total, false, opts.quiet);
     let shared: &Store = store;
     let record = params.json();
     let batches = Batches::new(shared, &gw, &opts.stage, Vec::new(), |_| record.clone());
