@@ -172,6 +172,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
                 max_depth: 16,
                 vertex_threshold: crate::job::predecimate::DEFAULT_VERTEX_THRESHOLD,
                 cull_invisible: false,
+                reduce_emitters: false,
                 cameras: Vec::new(),
                 exposure: crate::trace::Exposure::Auto,
             },

@@ -143,6 +143,7 @@ fn every_estimate_bounds_its_measured_peak_within_one_and_a_half() {
                 stage: "reduce".into(),
                 allow_untraced: true,
                 known_floors: Vec::new(),
+                reduce_emitters: false,
             },
         )
         .unwrap()

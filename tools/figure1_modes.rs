@@ -141,6 +141,7 @@ fn run(
                 stage: "reduce".into(),
                 allow_untraced: false,
                 known_floors: Vec::new(),
+                reduce_emitters: false,
             },
         )?;
         variants.push(Variant {

@@ -114,6 +114,10 @@ pub struct ReduceArgs {
     /// the choice does not depend on the seed) instead of keeping them at the floor.
     #[arg(long)]
     pub cull_invisible: bool,
+    /// Reduce the meshes that emit light like any other; they are kept whole otherwise, since their
+    /// shape is the scene's lighting.
+    #[arg(long)]
+    pub reduce_emitters: bool,
 }
 
 /// Reading the scene file.

@@ -313,6 +313,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 stage: "reduce".into(),
                 allow_untraced: false,
                 known_floors: Vec::new(),
+                reduce_emitters: reduce.reduce_emitters,
             };
             let r = reduce::run(&mut Store::open_for_write(store)?, &opts)?;
             print_report(g.json, &r, || r.text())?;
@@ -387,6 +388,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     max_depth: gather.image.max_depth,
                     vertex_threshold: reduce.vertex_threshold,
                     cull_invisible: reduce.cull_invisible,
+                    reduce_emitters: reduce.reduce_emitters,
                     cameras: gather.image.cameras.clone(),
                     exposure: gather.exposure,
                 },

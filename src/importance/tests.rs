@@ -1301,6 +1301,7 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
             stage: "reduce".into(),
             allow_untraced: false,
             known_floors: Vec::new(),
+            reduce_emitters: false,
         },
     );
     assert!(red.is_ok(), "{:?}", red.err());

@@ -33,12 +33,18 @@ pub struct PredecimateParams {
     /// budgets give such a mesh no fewer, and the others what it cannot give up.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub floors: Option<Vec<[u64; 2]>>,
+    /// The meshes kept whole for emitting light ([`super::predecimate::emitters`]); none when no mesh
+    /// emits (and in records from before emitters were kept, which reduced them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kept_whole: Option<Vec<u32>>,
 }
 
 impl PredecimateParams {
     /// Whether a proxy made with `self` is the one `wanted` asks for (the outcome aside).
     pub fn same_key(&self, wanted: &PredecimateParams) -> bool {
-        self.reduction == wanted.reduction && self.vertex_threshold == wanted.vertex_threshold
+        self.reduction == wanted.reduction
+            && self.vertex_threshold == wanted.vertex_threshold
+            && self.kept_whole == wanted.kept_whole
     }
 }
 
@@ -63,6 +69,10 @@ pub struct ReduceParams {
     /// culled ([`crate::budget::CULL_BELOW`]); reductions recorded before it culled only exact zeros.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cull_below: Option<f64>,
+    /// The emitters kept whole (none when no mesh emits, with `--reduce-emitters`, and in records from
+    /// before emitters were kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kept_whole: Option<Vec<u32>>,
     /// `[mesh, vertices]`: the floors the earlier rounds of this reduction found, meshes that no legal
     /// collapse took down to their budget. This round budgets each at that count, so that the others
     /// give up what it could not (the second water-filling round, [`super::reduce`]). Part of the key.
@@ -212,6 +222,7 @@ mod tests {
             vertex_threshold: 100,
             exact: Some(vec![2, 5]),
             floors: None,
+            kept_whole: None,
         });
         assert_eq!(p.json(), r#"{"exact":[2,5],"reduction":0.9,"vertex_threshold":100}"#);
         assert_eq!(StageParams::of(&generation("predecimate", &p.json())).unwrap(), p);

@@ -48,6 +48,9 @@ pub struct Settings {
     pub max_depth: u32,
     pub vertex_threshold: u64,
     pub cull_invisible: bool,
+    /// `--reduce-emitters`: reduce the meshes that emit light like any other.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub reduce_emitters: bool,
     /// `--camera`: the cameras importance is gathered from (none: the scene's first).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cameras: Vec<String>,

@@ -49,6 +49,9 @@ pub fn floors(g: &crate::store::Generation) -> Vec<(u32, u64)> {
     }
 }
 
+/// The stop reason of an emitter kept whole ([`emitters`]).
+pub const EMITTER: &str = "emitter: kept whole (--reduce-emitters reduces it)";
+
 /// Floors at or below this are not recorded: a closed genus-0 mesh goes down to a tetrahedron, and
 /// the budgets never go below `min_vertices` (4) anyway.
 const FLOOR_RECORDED_ABOVE: u64 = 4;
@@ -121,18 +124,51 @@ impl Target {
 }
 
 /// Whether a mesh takes part in reductions: it has geometry and more vertices than the threshold (the
-/// others are kept whole, here and in every later reduction).
-pub fn is_reducible(e: &MeshEntry, vertex_threshold: u64) -> bool {
-    e.geometry.is_some() && e.vertex_count > vertex_threshold
+/// others are kept whole, here and in every later reduction), and is not in `kept_whole` ([`emitters`]).
+pub fn is_reducible(e: &MeshEntry, vertex_threshold: u64, kept_whole: &[u32]) -> bool {
+    e.geometry.is_some() && e.vertex_count > vertex_threshold && kept_whole.binary_search(&e.mesh).is_err()
 }
 
 /// Vertices of the reducible meshes of `g`.
-pub fn reducible_vertices(g: &Generation, vertex_threshold: u64) -> u64 {
+pub fn reducible_vertices(g: &Generation, vertex_threshold: u64, kept_whole: &[u32]) -> u64 {
     g.meshes
         .iter()
-        .filter(|e| is_reducible(e, vertex_threshold))
+        .filter(|e| is_reducible(e, vertex_threshold, kept_whole))
         .map(|e| e.vertex_count)
         .sum()
+}
+
+/// The meshes of the import that emit light (a primitive whose material's emissive factor and strength
+/// are not zero), in mesh order. Their shape is the scene's lighting: the proxy keeps them whole, so
+/// that importance is gathered under the original's light, and so does a reduction unless it is asked
+/// to reduce them (`--reduce-emitters`). A mesh's file is opened only when some material emits.
+pub fn emitters(store: &Store) -> Result<Vec<u32>> {
+    let scene = store.scene();
+    let emits = |m: &Option<u32>| {
+        m.and_then(|m| scene.materials.get(m as usize))
+            .is_some_and(|m| m.emissive_strength > 0.0 && m.emissive.iter().any(|&c| c > 0.0))
+    };
+    if !scene
+        .materials
+        .iter()
+        .any(|m| m.emissive_strength > 0.0 && m.emissive.iter().any(|&c| c > 0.0))
+    {
+        return Ok(Vec::new());
+    }
+    let mut out = Vec::new();
+    for e in &store.generation(Some(0))?.meshes {
+        if e.geometry.is_some()
+            && store
+                .mesh_reader(e)?
+                .meta()
+                .primitives
+                .iter()
+                .any(|p| emits(&p.material))
+        {
+            out.push(e.mesh);
+        }
+    }
+    Ok(out)
 }
 
 /// Options of the stage.
@@ -160,11 +196,15 @@ pub struct Report {
 /// The record of the proxy `opts` asks for (its key: the outcome is not known yet).
 pub fn params(store: &Store, opts: &Options) -> Result<PredecimateParams> {
     let g0 = store.generation(Some(0))?;
+    let kept = emitters(store)?;
     Ok(PredecimateParams {
-        reduction: opts.target.reduction(reducible_vertices(g0, opts.vertex_threshold))?,
+        reduction: opts
+            .target
+            .reduction(reducible_vertices(g0, opts.vertex_threshold, &kept))?,
         vertex_threshold: opts.vertex_threshold,
         exact: None,
         floors: None,
+        kept_whole: (!kept.is_empty()).then_some(kept),
     })
 }
 
@@ -211,6 +251,7 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         &Proxy {
             reduction,
             vertex_threshold: opts.vertex_threshold,
+            kept_whole: key.kept_whole.clone().unwrap_or_default(),
         },
     )?;
     progress.finish();
@@ -252,11 +293,16 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
 struct Proxy {
     reduction: f64,
     vertex_threshold: u64,
+    /// The emitters ([`emitters`]).
+    kept_whole: Vec<u32>,
 }
 
 impl MeshStage for Proxy {
     fn work(&self, _: usize, e: &MeshEntry, report: &mut MeshReport) -> Work {
-        if !is_reducible(e, self.vertex_threshold) {
+        if self.kept_whole.binary_search(&e.mesh).is_ok() {
+            return Work::Keep(EMITTER.into());
+        }
+        if !is_reducible(e, self.vertex_threshold, &[]) {
             // Not reduced: the proxy is the original itself.
             return Work::Keep("below-threshold".into());
         }

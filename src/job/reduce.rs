@@ -84,6 +84,9 @@ pub struct Options {
     /// `[mesh, vertices]`: floors known before the first round, which it budgets as a later round would
     /// ([`run`]): a refinement starts from those the reduction it refines found.
     pub known_floors: Vec<[u64; 2]>,
+    /// Reduce the meshes that emit light like any other (they are kept whole otherwise:
+    /// [`super::predecimate::emitters`]).
+    pub reduce_emitters: bool,
 }
 
 impl Options {
@@ -266,7 +269,11 @@ fn record(opts: &Options, p: ReduceParams) -> StageParams {
 /// on this scene, the source, and the weights of the mode.
 fn key(store: &Store, opts: &Options) -> Result<ReduceParams> {
     let originals = store.generation(Some(0))?;
-    let reducible_vertices = reducible_vertices(originals, opts.vertex_threshold);
+    let kept = match opts.reduce_emitters {
+        true => Vec::new(),
+        false => super::predecimate::emitters(store)?,
+    };
+    let reducible_vertices = reducible_vertices(originals, opts.vertex_threshold, &kept);
     let reduction = opts.target.reduction(reducible_vertices)?;
     let target = match opts.target {
         Target::SceneVertices(n) => n.min(reducible_vertices),
@@ -286,6 +293,7 @@ fn key(store: &Store, opts: &Options) -> Result<ReduceParams> {
             _ => None,
         },
         cull_below: opts.cull_invisible.then_some(crate::budget::CULL_BELOW),
+        kept_whole: (!kept.is_empty()).then_some(kept),
         known_floors: (!opts.known_floors.is_empty()).then(|| merge_floors(&opts.known_floors, &[])),
         rebalance: None,
     })
@@ -364,6 +372,8 @@ struct Inputs {
     untraced: Vec<bool>,
     /// Meshes culled in the source's geometry: culled again, outside the budgets.
     culled: Vec<bool>,
+    /// The emitters kept whole, outside the budgets (sorted mesh ids).
+    kept_whole: Vec<u32>,
 }
 
 /// One round's budgets.
@@ -382,6 +392,7 @@ impl Inputs {
         let originals = store.generation(Some(0))?.clone();
         let scene = store.scene();
         let n = originals.meshes.len();
+        let kept_whole = key.kept_whole.clone().unwrap_or_default();
         let source: Option<Generation> = match key.source {
             Some(id) => Some(store.generation(Some(id))?.clone()),
             None => None,
@@ -426,7 +437,9 @@ impl Inputs {
             })
             .collect();
         let reducible_ids: Vec<usize> = (0..n)
-            .filter(|&i| is_reducible(&originals.meshes[i], opts.vertex_threshold) && !untraced[i] && !culled[i])
+            .filter(|&i| {
+                is_reducible(&originals.meshes[i], opts.vertex_threshold, &kept_whole) && !untraced[i] && !culled[i]
+            })
             .collect();
         // Each mesh's importance and proxy geometry are read here and again when the mesh is reduced:
         // keeping `D` of every original vertex between the two would hold a value per vertex of the whole
@@ -487,6 +500,7 @@ impl Inputs {
             cap,
             untraced,
             culled,
+            kept_whole,
         })
     }
 
@@ -933,6 +947,9 @@ impl MeshStage for Budgeted<'_> {
                         .map(|g| (g.meshes[i].vertex_count, g.meshes[i].triangle_count)),
                 ),
             },
+            None if e.geometry.is_some() && self.inputs.kept_whole.binary_search(&e.mesh).is_ok() => {
+                Work::Keep(super::predecimate::EMITTER.into())
+            }
             None if e.geometry.is_some() && self.inputs.untraced[i] => {
                 Work::Keep("not traced (no importance): kept as it is".into())
             }

@@ -59,6 +59,8 @@ pub fn options_like(p: &ReduceParams, source: u32, memory_limit: u64, quiet: boo
         stage: "refine".into(),
         allow_untraced: false,
         known_floors: p.known_floors.clone().unwrap_or_default(),
+        // A scene without emitters records none either way.
+        reduce_emitters: p.kept_whole.is_none(),
     }
 }
 

@@ -118,6 +118,7 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
 
     let target = params.as_ref().map_or(0, |p| p.target);
     let threshold = params.as_ref().map_or(0, |p| p.vertex_threshold);
+    let kept_whole = params.as_ref().and_then(|p| p.kept_whole.clone()).unwrap_or_default();
     let scene = store.scene();
     let meshes: Vec<MeshRow> = g0
         .meshes
@@ -125,7 +126,7 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
         .zip(&gl.meshes)
         .map(|(a, b)| {
             let imp = sums.get(a.mesh as usize).and_then(|m| m.as_ref());
-            let reducible = super::predecimate::is_reducible(a, threshold);
+            let reducible = super::predecimate::is_reducible(a, threshold, &kept_whole);
             MeshRow {
                 name: scene
                     .meshes

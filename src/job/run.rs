@@ -386,6 +386,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
                 stage: "reduce".into(),
                 allow_untraced: true,
                 known_floors: Vec::new(),
+                reduce_emitters: opts.settings.reduce_emitters,
             }
         } else {
             let p = refine::reduce_params(ctx.store.generation(Some(latest))?)?;
@@ -611,7 +612,8 @@ impl Task for Report<'_> {
 /// importance is gathered on the whole proxy at once.
 fn proxy_target(store: &Store, opts: &Options) -> Result<Target> {
     let g = store.generation(Some(0))?;
-    let reducible = predecimate::reducible_vertices(g, opts.settings.vertex_threshold);
+    // The proxy keeps every emitter whole.
+    let reducible = predecimate::reducible_vertices(g, opts.settings.vertex_threshold, &predecimate::emitters(store)?);
     let fits = estimate::proxy_vertices_fitting(opts.memory_limit);
     let r_init = opts.settings.proxy_reduction.unwrap_or(opts.settings.reduction);
     let wanted = ((1.0 - r_init) * reducible as f64).ceil() as u64;
@@ -670,14 +672,18 @@ pub(super) fn take_job_lock(job: &Path) -> Result<std::fs::File> {
 fn check_meshes_fit(ctx: &Ctx) -> Result<()> {
     let (s, opts) = (&ctx.store, ctx.opts);
     let g0 = s.generation(Some(0))?;
-    let proxy_reduction =
-        proxy_target(s, opts)?.reduction(predecimate::reducible_vertices(g0, opts.settings.vertex_threshold))?;
+    let emitters = predecimate::emitters(s)?;
+    let proxy_reduction = proxy_target(s, opts)?.reduction(predecimate::reducible_vertices(
+        g0,
+        opts.settings.vertex_threshold,
+        &emitters,
+    ))?;
     let keep = 1.0 - proxy_reduction;
     let mut over: Vec<(u64, u32)> = Vec::new();
     for e in g0
         .meshes
         .iter()
-        .filter(|e| predecimate::is_reducible(e, opts.settings.vertex_threshold))
+        .filter(|e| predecimate::is_reducible(e, opts.settings.vertex_threshold, &emitters))
     {
         let source = (opts.settings.mode != Mode::Geometric).then(|| {
             let v = (e.vertex_count as f64 * keep).ceil() as u64;

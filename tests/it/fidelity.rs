@@ -59,3 +59,56 @@ fn a_mesh_culled_by_the_reduction_stays_culled_in_a_refinement() {
     let names: Vec<_> = doc.meshes().filter_map(|m| m.name().map(String::from)).collect();
     assert_eq!(names, ["ball"]);
 }
+
+/// A mesh that emits light keeps its shape (issue 14): a finely tessellated lamp used to be budgeted
+/// like any mesh, so an out-of-view one could be cut to a few vertices and change the scene's lighting.
+/// It is kept whole by the pre-decimation and the reduction (and not culled), unless
+/// `--reduce-emitters` asks for it.
+#[test]
+fn a_mesh_that_emits_light_keeps_its_shape_unless_asked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ball, bv, bn) = uv_sphere("ball", [0.0, 0.0, 1.2], 48, 24, false, (0, 0));
+    let (lamp, _, _) = uv_sphere("lamp", [0.0, 0.0, 6.0], 32, 16, false, (bv, bn));
+    let lamp = lamp.replacen("o lamp\n", "o lamp\nusemtl glow\n", 1);
+    let ball = ball.replacen("o ball\n", "o ball\nusemtl grey\n", 1);
+    std::fs::write(
+        tmp.path().join("scene.mtl"),
+        "newmtl grey\nKd 0.8 0.8 0.8\nnewmtl glow\nKd 0 0 0\nKe 20 20 20\n",
+    )
+    .unwrap();
+    let scene = tmp.path().join("scene.obj");
+    std::fs::write(&scene, format!("mtllib scene.mtl\n{ball}{lamp}")).unwrap();
+    let row = |r: &serde_json::Value, stage: &str| {
+        r[stage]["meshes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|m| m["name"] == "lamp")
+            .cloned()
+            .unwrap()
+    };
+    let kept = run(
+        &scene,
+        &tmp.path().join("kept.glb"),
+        &["--reduction", "0.9", "--cull-invisible"],
+    );
+    for stage in ["predecimate", "reduce"] {
+        let m = row(&kept, stage);
+        assert_eq!(m["vertices_after"], m["vertices_before"], "{stage}: {m}");
+        assert!(m["stop"].as_str().unwrap().starts_with("emitter"), "{stage}: {m}");
+    }
+    // The ball alone makes up the target: 10% of its vertices.
+    let ball_row = kept["reduce"]["meshes"][0].clone();
+    assert_eq!(ball_row["name"], "ball");
+    assert_eq!(
+        kept["reduce"]["target"],
+        ball_row["vertices_before"].as_u64().unwrap().div_ceil(10)
+    );
+    let reduced = run(
+        &scene,
+        &tmp.path().join("reduced.glb"),
+        &["--reduction", "0.9", "--reduce-emitters"],
+    );
+    let m = row(&reduced, "reduce");
+    assert!(m["vertices_after"].as_u64() < m["vertices_before"].as_u64(), "{m}");
+}

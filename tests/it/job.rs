@@ -433,6 +433,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
         stage: "reduce".into(),
         allow_untraced: false,
         known_floors: Vec::new(),
+        reduce_emitters: false,
     };
     // Without importance there is nothing to drive the reduction: an error that says what to run.
     let err = reduce::run(&mut st, &opts(reduce::Mode::Full, None)).unwrap_err();
