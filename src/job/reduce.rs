@@ -654,16 +654,11 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
             .and_then(|id| store.generation(Some(id)).ok())
             .and_then(|g| Some((g.clone(), StageParams::reduction(g).ok()?.rebalance?)));
         if let (Some((g, rebalance)), false) = (done, last) {
-            let own = format!("g{:04}/", g.id);
             rounds.push(Round {
                 generation: g.id,
                 budget_total: split.total,
                 vertices_after: reducible_after(&inputs, &g.meshes),
-                reduced: g
-                    .meshes
-                    .iter()
-                    .filter(|e| e.geometry.as_ref().is_some_and(|f| f.starts_with(&own)))
-                    .count() as u64,
+                reduced: written_by(g.id, &g.meshes),
                 rebalanced: rebalance.len() as u64,
                 seconds: 0.0,
             });
@@ -714,6 +709,15 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
             }
         }
     }
+}
+
+/// How many of `entries` generation `id` wrote itself (the others are shared with earlier generations).
+fn written_by<'a>(id: u32, entries: impl IntoIterator<Item = &'a MeshEntry>) -> u64 {
+    let own = format!("g{id:04}/");
+    entries
+        .into_iter()
+        .filter(|e| e.geometry.as_ref().is_some_and(|f| f.starts_with(&own)))
+        .count() as u64
 }
 
 /// `entries` by mesh, for a scene of `n` meshes.
@@ -830,14 +834,8 @@ fn one_round(
         };
         gw.set_params(&record_of(&params, p).json());
     }
-    let reduced = results
-        .iter()
-        .filter(|(e, _, _)| {
-            e.geometry
-                .as_ref()
-                .is_some_and(|f| f.starts_with(&format!("g{:04}/", gw.id())))
-        })
-        .count() as u64;
+    let entries: Vec<&MeshEntry> = results.iter().map(|(e, _, _)| e).collect();
+    let reduced = written_by(gw.id(), entries.iter().copied());
     let (totals, meshes) = collect(&mut gw, results);
     let generation = gw.id();
     store.commit(gw)?;

@@ -354,7 +354,7 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     check_meshes_fit(&ctx)?;
     // The proxy: the scene reduced by quadric error alone, small enough to path trace in memory.
     let proxy = ctx.step(&Predecimate(predecimate::Options {
-        target: proxy_target(&ctx.store, opts)?,
+        target: proxy_target(&ctx.store, opts, &predecimate::emitters(&ctx.store)?)?,
         vertex_threshold: opts.settings.vertex_threshold,
         memory_limit: opts.memory_limit,
         quiet: opts.quiet,
@@ -610,10 +610,10 @@ impl Task for Report<'_> {
 /// The pre-decimation's target: `r_init`, the final reduction unless `--proxy-reduction` fixes it
 /// (ALGORITHM.md section 2), or more where the proxy at that reduction would not fit in memory, since
 /// importance is gathered on the whole proxy at once.
-fn proxy_target(store: &Store, opts: &Options) -> Result<Target> {
+fn proxy_target(store: &Store, opts: &Options, emitters: &[u32]) -> Result<Target> {
     let g = store.generation(Some(0))?;
     // The proxy keeps every emitter whole.
-    let reducible = predecimate::reducible_vertices(g, opts.settings.vertex_threshold, &predecimate::emitters(store)?);
+    let reducible = predecimate::reducible_vertices(g, opts.settings.vertex_threshold, emitters);
     let fits = estimate::proxy_vertices_fitting(opts.memory_limit);
     let r_init = opts.settings.proxy_reduction.unwrap_or(opts.settings.reduction);
     let wanted = ((1.0 - r_init) * reducible as f64).ceil() as u64;
@@ -673,7 +673,7 @@ fn check_meshes_fit(ctx: &Ctx) -> Result<()> {
     let (s, opts) = (&ctx.store, ctx.opts);
     let g0 = s.generation(Some(0))?;
     let emitters = predecimate::emitters(s)?;
-    let proxy_reduction = proxy_target(s, opts)?.reduction(predecimate::reducible_vertices(
+    let proxy_reduction = proxy_target(s, opts, &emitters)?.reduction(predecimate::reducible_vertices(
         g0,
         opts.settings.vertex_threshold,
         &emitters,
