@@ -232,7 +232,7 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
                         e.importance
                             .as_deref()
                             .filter(|f| !unreadable.contains(f))
-                            .map(|f| (f, FileKind::Importance)),
+                            .map(|f| (f, FileKind::Importance2)),
                     ]
                 })
                 .flatten()
@@ -245,6 +245,10 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
                     let p = store.dir().join(f);
                     let r = match kind {
                         FileKind::Geometry => MeshReader::open(&p).and_then(|r| r.verify()),
+                        FileKind::Importance2 => {
+                            ContainerReader::open_either(&p, &[FileKind::Importance2, FileKind::Importance])
+                                .and_then(|r| r.verify())
+                        }
                         _ => ContainerReader::open(&p, kind).and_then(|r| r.verify()),
                     };
                     progress.inc(1);

@@ -1,15 +1,29 @@
 //! Combining the raw accumulators (ALGORITHM.md section 4, paper eq. 3 with unit-free weights):
 //!
 //! ```text
-//! I(T) = ( gamma V_T / N  +  lambda (E_T / max(M_T, 1)) / E_mean  +  S_T / (N L_mean) ) / area(T)
+//! n    = N P / P_ref                (N iterations, P = width x height, P_ref = 800 x 600)
+//! I(T) = ( gamma V_T / n  +  lambda (E_T / M_T) / E_mean  +  delta S_T / (n L_mean) ) / area(T)
 //! I(V) = mean of I(T) over the faces around V
-//! I(M) = sum_T ( gamma V_T / N  +  lambda E_T / (N E_mean) )
-//! B(M) = I(M) + delta ISS_M / (N E_mean)
+//! I(M) = sum_T ( gamma V_T / n  +  lambda E_T / (n E_mean) )
+//! B(M) = I(M) + delta ISS_M / (n D_mean)
 //! ```
+//! **Resolution.** `V_T`, `S_T` and `ISS_M` are sums over camera paths, `E_T / M_T` a mean: with `N` alone
+//! as the divisor (ALGORITHM.md), the same scene gathered at 800x600 weighed view and silhouettes 4x more
+//! against irradiance than at 400x300, and the collapse order inside a mesh changed with the image size.
+//! `n` counts the paths in units of the reference image, so every term means the same at any resolution
+//! and at the default one (800x600) `n = N` exactly: the weights keep the balance they were set at.
+//! `B(M)`'s terms are all path sums, so the budgets never depended on the resolution but through noise.
+//!
+//! **`delta` weights `S_T` too**, not only `ISS_M` in the budget: the paper's figure 13(f) raises `delta`
+//! to emphasise "both locally on the shadow silhouettes and also ... a higher vertex budget".
+//!
+//! **`ISS_M` is divided by `D_mean`**, the scene's mean irradiance without the view factor `(1 - |cos|)`
+//! that `E_T`, and so `E_mean`, carry and eq. 6 does not ([`super::gather`]).
+//!
 //! `I(M)` departs from ALGORITHM.md's `sum_T area(T) I(T)` in its irradiance term: there, every face
 //! that any path reached counts its *mean* irradiance once, so a face hit by one stray indirect path
 //! weighs as much as a face seen in a thousand pixels, and a finely tessellated mesh outweighs a coarse
-//! one of the same area. Summing the estimates instead (`E_T / (N E_mean)`, like `V_T / N` a count of
+//! one of the same area. Summing the estimates instead (`E_T / (n E_mean)`, like `V_T / n` a count of
 //! camera paths per pixel, weighted by relative irradiance) makes the mass follow how often paths meet
 //! the mesh, independent of its tessellation, which is what the paper's `I(M) = sum_T I(T)` does with
 //! importance accrued per path vertex. The density `I(T)` keeps the mean, as the paper's eq. 3.
@@ -26,6 +40,9 @@ use serde::{Deserialize, Serialize};
 use super::MeshImportance;
 use crate::error::{Error, Result};
 
+/// Pixels of the reference image, at which `n = N` ([`MeshImportance::paths`]).
+pub const REFERENCE_PIXELS: f64 = 800.0 * 600.0;
+
 /// The weights of the combination.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Weights {
@@ -33,7 +50,7 @@ pub struct Weights {
     pub gamma: f64,
     /// `lambda`: irradiance.
     pub lambda: f64,
-    /// `delta`: shadow importance in the budget.
+    /// `delta`: shadow importance, in the budget (`ISS_M`) and in the face density (`S_T`).
     pub delta: f64,
     /// Whether the shadow terms (`S_T`, `ISS_M`) count.
     pub shadows: bool,
@@ -112,9 +129,21 @@ impl MeshImportance {
         }
     }
 
-    /// Face `i`'s share of the mass `I(M)`: `gamma V_T / N + lambda E_T / (N E_mean)`.
-    fn face_mass_term(&self, i: usize, w: &Weights) -> f64 {
+    /// `n = N P / P_ref`: the gathering's camera paths per pixel of the reference image (module docs;
+    /// `N` when the image size is not known).
+    pub fn paths(&self) -> f64 {
         let n = self.iterations.max(1) as f64;
+        let p = self.width as f64 * self.height as f64;
+        if p > 0.0 {
+            n * p / REFERENCE_PIXELS
+        } else {
+            n
+        }
+    }
+
+    /// Face `i`'s share of the mass `I(M)`: `gamma V_T / n + lambda E_T / (n E_mean)`.
+    fn face_mass_term(&self, i: usize, w: &Weights) -> f64 {
+        let n = self.paths();
         let v = self.view.get(i).copied().unwrap_or(0.0);
         let e = self.irradiance.get(i).copied().unwrap_or(0.0);
         w.gamma * v / n + w.lambda * Self::per(e / n, self.e_mean)
@@ -122,13 +151,17 @@ impl MeshImportance {
 
     /// `area(T) I(T)` of face `i`, split into the view-and-irradiance part and the silhouette part.
     fn face_mass(&self, i: usize, w: &Weights) -> (f64, f64) {
-        let n = self.iterations.max(1) as f64;
+        let n = self.paths();
         let v = self.view.get(i).copied().unwrap_or(0.0);
         let e = self.irradiance.get(i).copied().unwrap_or(0.0);
-        let m = self.estimates.get(i).copied().unwrap_or(0).max(1) as f64;
+        let m = self.estimates.get(i).copied().unwrap_or(0.0);
         let s = self.silhouette.get(i).copied().unwrap_or(0.0);
-        let base = w.gamma * v / n + w.lambda * Self::per(e / m, self.e_mean);
-        let sil = if w.shadows { Self::per(s / n, self.l_mean) } else { 0.0 };
+        let base = w.gamma * v / n + w.lambda * Self::per(Self::per(e, m), self.e_mean);
+        let sil = if w.shadows {
+            w.delta * Self::per(s / n, self.l_mean)
+        } else {
+            0.0
+        };
         (base, sil)
     }
 
@@ -163,7 +196,7 @@ impl MeshImportance {
             .collect())
     }
 
-    /// `I(M) = sum_T (gamma V_T / N + lambda E_T / (N E_mean))` (faces of zero area count nothing).
+    /// `I(M) = sum_T (gamma V_T / n + lambda E_T / (n E_mean))` (faces of zero area count nothing).
     pub fn mass(&self, areas: &[f64], w: &Weights) -> Result<f64> {
         self.check_areas(areas)?;
         Ok(areas
@@ -174,13 +207,12 @@ impl MeshImportance {
             .sum())
     }
 
-    /// The budget importance `B(M) = I(M) + delta ISS_M / (N E_mean)` (just `I(M)` without shadows).
+    /// The budget importance `B(M) = I(M) + delta ISS_M / (n D_mean)` (just `I(M)` without shadows).
     pub fn budget(&self, areas: &[f64], w: &Weights) -> Result<f64> {
         let i_m = self.mass(areas, w)?;
         if !w.shadows {
             return Ok(i_m);
         }
-        let n = self.iterations.max(1) as f64;
-        Ok(i_m + w.delta * Self::per(self.shadow / n, self.e_mean))
+        Ok(i_m + w.delta * Self::per(self.shadow / self.paths(), self.d_mean))
     }
 }

@@ -1,5 +1,6 @@
 //! Importance files: the raw accumulators of one mesh as a container of kind
-//! [`FileKind::Importance`] (normative spec: `format/importance.md`).
+//! [`FileKind::Importance2`] (normative spec: `format/importance.md`); files of store versions 1 and 2
+//! (kind [`FileKind::Importance`]: `M_T` counted in u64, no `D_mean`) are still read.
 
 use std::path::Path;
 
@@ -14,7 +15,7 @@ use crate::store::{meta, ContainerReader, ContainerWriter, FileKind};
 pub const STREAM_VIEW: u32 = 0;
 /// Stream of `E_T` (f64 per face).
 pub const STREAM_IRRADIANCE: u32 = 1;
-/// Stream of `M_T` (u64 per face).
+/// Stream of `M_T` (f64 per face; u64 in kind [`FileKind::Importance`]).
 pub const STREAM_ESTIMATES: u32 = 2;
 /// Stream of `S_T` (f64 per face).
 pub const STREAM_SILHOUETTE: u32 = 3;
@@ -33,6 +34,42 @@ pub struct ImportanceMeta {
     pub l_mean: f64,
     /// `ISS_M`.
     pub shadow: f64,
+    /// `D_mean`.
+    pub d_mean: f64,
+}
+
+/// The metadata of kind [`FileKind::Importance`] (store versions 1 and 2), still read.
+#[derive(Deserialize)]
+struct ImportanceMetaV1 {
+    mesh: u32,
+    face_count: u64,
+    iterations: u32,
+    seed: u64,
+    width: u32,
+    height: u32,
+    max_depth: u32,
+    e_mean: f64,
+    l_mean: f64,
+    shadow: f64,
+}
+
+impl From<ImportanceMetaV1> for ImportanceMeta {
+    /// `D_mean` is `E_mean`: what those files' `ISS_M` was divided by.
+    fn from(m: ImportanceMetaV1) -> ImportanceMeta {
+        ImportanceMeta {
+            mesh: m.mesh,
+            face_count: m.face_count,
+            iterations: m.iterations,
+            seed: m.seed,
+            width: m.width,
+            height: m.height,
+            max_depth: m.max_depth,
+            e_mean: m.e_mean,
+            l_mean: m.l_mean,
+            shadow: m.shadow,
+            d_mean: m.e_mean,
+        }
+    }
 }
 
 /// Write `m` to `path` (not fsynced: the commit that lists it does that). Returns the file's length.
@@ -44,7 +81,7 @@ pub fn write(path: &Path, m: &MeshImportance) -> Result<u64> {
             m.mesh
         ))
     })?;
-    let mut w = ContainerWriter::create(path, FileKind::Importance)?;
+    let mut w = ContainerWriter::create(path, FileKind::Importance2)?;
     w.write_stream(STREAM_VIEW, &m.view)?;
     w.write_stream(STREAM_IRRADIANCE, &m.irradiance)?;
     w.write_stream(STREAM_ESTIMATES, &m.estimates)?;
@@ -60,6 +97,7 @@ pub fn write(path: &Path, m: &MeshImportance) -> Result<u64> {
         e_mean: m.e_mean,
         l_mean: m.l_mean,
         shadow: m.shadow,
+        d_mean: m.d_mean,
     };
     w.finish(&meta::encode(&md))
 }
@@ -67,8 +105,13 @@ pub fn write(path: &Path, m: &MeshImportance) -> Result<u64> {
 /// Read and check an importance file: the container, the metadata, exactly the four streams with
 /// `face_count` elements each, every value finite and not negative, at least one iteration.
 pub fn read(path: &Path) -> Result<MeshImportance> {
-    let file = ContainerReader::open(path, FileKind::Importance)?;
-    let md: ImportanceMeta = meta::decode(path, file.meta())?;
+    let file = ContainerReader::open_either(path, &[FileKind::Importance2, FileKind::Importance])?;
+    let legacy = file.kind() == FileKind::Importance;
+    let md: ImportanceMeta = if legacy {
+        meta::decode::<ImportanceMetaV1>(path, file.meta())?.into()
+    } else {
+        meta::decode(path, file.meta())?
+    };
     if let Some(e) = file.toc().iter().find(|e| e.stream > STREAM_SILHOUETTE) {
         return Err(Error::corrupt(path, format!("unknown stream {}", e.stream)));
     }
@@ -93,10 +136,16 @@ pub fn read(path: &Path) -> Result<MeshImportance> {
         max_depth: md.max_depth,
         e_mean: md.e_mean,
         l_mean: md.l_mean,
+        d_mean: md.d_mean,
         shadow: md.shadow,
         view: stream(&file, STREAM_VIEW)?,
         irradiance: stream(&file, STREAM_IRRADIANCE)?,
-        estimates: stream(&file, STREAM_ESTIMATES)?,
+        estimates: if legacy {
+            let counts: Vec<u64> = stream(&file, STREAM_ESTIMATES)?;
+            counts.into_iter().map(|c| c as f64).collect()
+        } else {
+            stream(&file, STREAM_ESTIMATES)?
+        },
         silhouette: stream(&file, STREAM_SILHOUETTE)?,
     };
     m.check().map_err(|e| Error::corrupt(path, e))?;

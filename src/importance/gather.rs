@@ -4,13 +4,13 @@
 //!
 //! Events, for a view vertex `z_i` on face `T` with shading normal `n`, throughput `beta` and sharpness `s`:
 //! 1. every hit: `V_T += s (1 - |<n, w_in>|)`;
-//! 2. every next-event estimate: `J = s lum(beta dE) (1 - |<n, w_light>|)` is added to `E_T` when the
-//!    light is visible (an occluded estimate is an estimate of zero);
+//! 2. every next-event estimate: `J = s lum(beta dE) (1 - |<n, w_light>|)` enters `E_T` when the light is
+//!    visible (an occluded estimate is an estimate of zero);
 //! 3. the path's end: walking back, the radiance `L_in` that arrived along each sampled direction `w` gives
-//!    `dE = L_in |<n, w>| / (pdf survival)`, and `J = s lum(beta dE) (1 - |<n, w>|)` goes to `E_T`; every
-//!    vertex that gathers light (all but one ended by the depth limit) counts one estimate in `M_T`, so an
-//!    estimate is counted whether its light was visible or not, and a path ended by Russian roulette keeps
-//!    what it gathered (the weights carry the survival probability);
+//!    `dE = L_in |<n, w>| / (pdf survival)`, and `J = s lum(beta dE) (1 - |<n, w>|)` enters `E_T`; every
+//!    vertex that gathers light (all but one ended by the depth limit) is one estimate, whether its light
+//!    was visible or not, and a path ended by Russian roulette keeps what it gathered (the weights carry
+//!    the survival probability);
 //! 4. an occluded estimate: the first two faces `h1`, `h2` from the light sample `y` towards `z_i` (one
 //!    traversal), the third check (`h2 -> z_i` free, else nothing), the penumbra weight
 //!    `W = (1 / (1 + d_pen))^2` with `d_pen = a |h1 - z_i| / |y - h1|`, the outshining test, then
@@ -18,15 +18,26 @@
 //!    fold at their common edge ([`silhouette_pair`]: not a face and its coplanar double, as in a
 //!    double-sided sheet, nor coplanar neighbours), `S_T += s lum(beta L_NEE) W` on both.
 //!
-//! **Deviation: the sharpness `s` weights the irradiance term too.** ALGORITHM.md applies `s` to view and
-//! shadow importance only, so a surface reached only after a diffuse bounce (the underside of an
+//! **Every estimate weighs its path's sharpness `s`, in the sums and in the counts.** `E_T / M_T` is the
+//! mean of `J` over the face's estimates, each weighted by `s`: `E_T += s J`, `M_T += s`. Counting every
+//! estimate as one (as before, and as ALGORITHM.md has it) let the many near-zero estimates of paths that
+//! reached a face after a diffuse bounce dilute the mean of the few that saw it directly: a face in a closed
+//! room, where every surface is reached by bounced paths, lost irradiance density against the same face
+//! in an open scene. `V_T` (a sum of `s`-weighted hits) and the scene means are over the same weights:
+//! `E_mean = sum E_T / sum M_T`, `L_mean = sum s lum(beta L_NEE) / sum M_T`, `D_mean = sum s lum(beta dE)
+//! / sum M_T`.
+//!
+//! **Deviation: the sharpness `s` weights the irradiance `J` itself too.** ALGORITHM.md applies `s` to view
+//! and shadow importance only, so a surface reached only after a diffuse bounce (the underside of an
 //! out-of-view caster, lit by the floor below it) collected its full mean irradiance, `beta` being near
 //! the albedo after a diffuse bounce: on the figure-1 scene that gave the caster's dark underside 3022 of
 //! its 6322 faces and its shadow silhouette 511. Its detail does not show: diffuse interreflection blurs
 //! it away, which is what `s` measures (paper eq. 5, and figure 3: view-path vertices add importance
 //! directly *unless they bounced off a diffuse surface*; the light they pass back still counts, as the
 //! indirect estimate `J(dE_trace)` of the vertices before the bounce, whose `s` is unchanged). A surface
-//! seen in a mirror keeps its `s` and its importance. Measured in README (figure-1 table).
+//! seen in a mirror keeps its `s` and its importance. With the weighted mean above, a face seen only
+//! after a diffuse bounce has the mean `s x`, a face seen directly the mean `x` however many bounced paths
+//! also reach it. Measured in README (figure-1 table).
 //!
 //! Choices ALGORITHM.md leaves to the implementation, fixed here:
 //! - `L_NEE` and `dE_NEE` are the estimate's values as they enter the renderer's estimate (MIS-weighted)
@@ -37,8 +48,10 @@
 //!   of the distribution), plus the vertex's own emission in `L_rest`, all times `beta`, through
 //!   [`tone_map`]; the luminance of the tone-mapped colours gives the ratio. A ratio that is not a number
 //!   (nothing displayed at all) counts as outshone.
-//! - `E_mean = sum E_T / sum M_T` and `L_mean = sum lum(beta L_NEE) / sum M_T` over the whole scene, with
-//!   `L_NEE` taken for every next-event estimate, visible or not.
+//! - `E_mean`, `L_mean` and `D_mean` are over the whole scene, with `L_NEE` taken for every next-event
+//!   estimate, visible or not. `D_mean` divides `ISS_M`, which (paper eq. 6) has no view factor
+//!   `(1 - |<n, w>|)`: dividing it by `E_mean`, which has, overweighted shadows by the inverse of the
+//!   scene's mean view factor (4x for light at 60 degrees off the receivers' normal).
 //!
 //! Memory: per band the accumulators are sparse (only the faces its paths touched), and at most a few
 //! bands per thread are alive at a time, merged into the dense totals in band order as they finish. This
@@ -91,6 +104,18 @@ pub struct GatherOptions {
     /// this setting existed judged at EV 0.
     #[serde(default = "crate::trace::Exposure::legacy")]
     pub exposure: crate::trace::Exposure,
+    /// Which estimators the gathering used ([`GATHER_RULES`]): what a job records, so that a gathering
+    /// made by an earlier build (recorded without it, read as 1) is not taken for one of today's.
+    #[serde(default = "legacy_rules")]
+    pub rules: u32,
+}
+
+/// The estimators of [`gather`]: 2 weighs every estimate by its path's sharpness in `M_T` and the scene
+/// means and records `D_mean` (store version 3); 1 was before.
+pub const GATHER_RULES: u32 = 2;
+
+fn legacy_rules() -> u32 {
+    1
 }
 
 impl Default for GatherOptions {
@@ -105,6 +130,7 @@ impl Default for GatherOptions {
             outshining: true,
             cameras: Vec::new(),
             exposure: crate::trace::Exposure::Auto,
+            rules: GATHER_RULES,
         }
     }
 }
@@ -312,7 +338,7 @@ struct FaceAcc {
     view: f64,
     irradiance: f64,
     silhouette: f64,
-    estimates: u64,
+    estimates: f64,
 }
 
 /// What the path observer of one band gathered: sparse face accumulators in order of first touch, the
@@ -322,7 +348,9 @@ struct BandObserver {
     faces: Vec<FaceAcc>,
     shadow_index: KeyMap<u32>,
     shadow: Vec<(u32, f64)>,
+    /// `sum s lum(beta L_NEE)` and `sum s lum(beta dE)` (the scene means' numerators).
     l_sum: f64,
+    d_sum: f64,
     outshining: bool,
     /// The display exposure of the outshining test.
     exposure: f32,
@@ -343,6 +371,7 @@ impl BandObserver {
             shadow_index: KeyMap::default(),
             shadow: Vec::new(),
             l_sum: 0.0,
+            d_sum: 0.0,
             outshining: opts.outshining,
             exposure,
             y0,
@@ -514,11 +543,13 @@ impl PathObserver for BandObserver {
         let v = e.vertex;
         let de = finite_or_zero(luminance(v.beta * d.irradiance) as f64);
         let l_nee = finite_or_zero(luminance(v.beta * d.radiance) as f64);
-        self.l_sum += l_nee;
+        let s = v.sharpness as f64;
+        self.l_sum += s * l_nee;
         match d.visibility {
             Visibility::Visible => {
                 let angle = (1.0 - v.normal.dot(d.light.wi).abs()).max(0.0) as f64;
-                self.face(&v.hit).irradiance += v.sharpness as f64 * de * angle;
+                self.d_sum += s * de;
+                self.face(&v.hit).irradiance += s * (s * de * angle);
             }
             Visibility::Occluded => self.occluded(e, rng, de, l_nee),
             Visibility::NotTested => {}
@@ -529,19 +560,22 @@ impl PathObserver for BandObserver {
         let n = path.vertices.len();
         path.walk_back(|j, v, l_in| {
             let gathers = !(j + 1 == n && path.end == PathEnd::MaxDepth);
+            let s = finite_or_zero(v.sharpness as f64);
             let mut j_ind = 0.0;
             if let Some(sc) = v.scatter {
                 let c = v.normal.dot(sc.wi).abs();
                 let density = sc.pdf * sc.survival;
                 if density > 0.0 {
-                    let de = l_in * (c / density);
-                    j_ind = finite_or_zero((v.sharpness * luminance(v.beta * de) * (1.0 - c).max(0.0)) as f64);
+                    let de = finite_or_zero(luminance(v.beta * (l_in * (c / density))) as f64);
+                    self.d_sum += s * de;
+                    j_ind = finite_or_zero(s * de * (1.0 - c).max(0.0) as f64);
                 }
             }
-            if gathers || j_ind > 0.0 {
+            let weight = if gathers { s } else { 0.0 };
+            if weight > 0.0 || j_ind > 0.0 {
                 let f = self.face(&v.hit);
-                f.irradiance += j_ind;
-                f.estimates += gathers as u64;
+                f.irradiance += s * j_ind;
+                f.estimates += weight;
             }
         });
     }
@@ -551,6 +585,7 @@ impl PathObserver for BandObserver {
 struct Totals {
     meshes: Vec<Option<MeshImportance>>,
     l_sum: f64,
+    d_sum: f64,
     masks: Option<ShadowMasks>,
 }
 
@@ -575,6 +610,7 @@ impl Totals {
         Totals {
             meshes,
             l_sum: 0.0,
+            d_sum: 0.0,
             masks: opts.masks.then(|| ShadowMasks {
                 width: opts.width,
                 height: opts.height,
@@ -605,6 +641,7 @@ impl Totals {
             }
         }
         self.l_sum += band.l_sum;
+        self.d_sum += band.d_sum;
         if let (Some(total), Some(px)) = (self.masks.as_mut(), band.masks) {
             for p in px {
                 total.shadow.push(p[0]);
@@ -616,19 +653,17 @@ impl Totals {
 
     fn finish(mut self, opts: &GatherOptions, exposure: f32) -> Importance {
         let mut e_sum = 0.0f64;
-        let mut m_sum = 0u64;
+        let mut m_sum = 0.0f64;
         for m in self.meshes.iter().flatten() {
             e_sum += m.irradiance_sum();
             m_sum += m.estimate_count();
         }
-        let (e_mean, l_mean) = if m_sum > 0 {
-            (e_sum / m_sum as f64, self.l_sum / m_sum as f64)
-        } else {
-            (0.0, 0.0)
-        };
+        let mean = |x: f64| if m_sum > 0.0 { finite_or_zero(x / m_sum) } else { 0.0 };
+        let (e_mean, l_mean, d_mean) = (mean(e_sum), mean(self.l_sum), mean(self.d_sum));
         for m in self.meshes.iter_mut().flatten() {
             m.e_mean = e_mean;
             m.l_mean = l_mean;
+            m.d_mean = d_mean;
         }
         Importance {
             iterations: opts.iterations,
@@ -638,6 +673,7 @@ impl Totals {
             max_depth: opts.max_depth,
             e_mean,
             l_mean,
+            d_mean,
             meshes: self.meshes,
             masks: self.masks,
             exposure,
@@ -667,7 +703,7 @@ pub(super) mod testing {
         }
 
         /// `(view, irradiance, estimates)` of a face.
-        pub fn face(&self, mesh: u32, face: u32) -> Option<(f64, f64, u64)> {
+        pub fn face(&self, mesh: u32, face: u32) -> Option<(f64, f64, f64)> {
             self.0
                 .faces
                 .iter()

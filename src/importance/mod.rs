@@ -28,7 +28,9 @@ mod tests;
 
 pub use combine::{face_areas, vertex_densities, Weights};
 pub use file::{read, write, ImportanceMeta, STREAM_ESTIMATES, STREAM_IRRADIANCE, STREAM_SILHOUETTE, STREAM_VIEW};
-pub use gather::{gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, OUTSHINE_RATIO};
+pub use gather::{
+    gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, GATHER_RULES, OUTSHINE_RATIO,
+};
 pub use picture::{heatmap, heatmap_of, to_display_radiance, write_display_png, HEATMAP_DECADES};
 
 /// The raw accumulators of one mesh (ALGORITHM.md section 3), with the gathering's parameters and the
@@ -46,16 +48,22 @@ pub struct MeshImportance {
     pub max_depth: u32,
     /// `E_mean`: the scene's mean irradiance estimate, `sum E_T / sum M_T` over every face of the scene.
     pub e_mean: f64,
-    /// `L_mean`: the mean next-event radiance over all view vertices, `sum L_NEE / sum M_T`.
+    /// `L_mean`: the mean next-event radiance over all view vertices, `sum s L_NEE / sum M_T`.
     pub l_mean: f64,
+    /// `D_mean`: the scene's mean differential irradiance without the view factor, `sum s lum(beta dE) /
+    /// sum M_T` over the estimates `E_T` sums: what `ISS_M` (which has no view factor) is divided by.
+    /// Importance gathered before it existed reads it as `E_mean`, the rule it was combined with.
+    pub d_mean: f64,
     /// `ISS_M`: the shadow importance of the mesh (paper eq. 6 without `delta`).
     pub shadow: f64,
     /// Per face `V_T`: view importance (paper eq. 1 with the sharpness of eq. 5).
     pub view: Vec<f64>,
     /// Per face `E_T`: sum of the angle-weighted irradiance estimates `J` (direct and indirect).
     pub irradiance: Vec<f64>,
-    /// Per face `M_T`: number of irradiance estimates (one per view vertex that gathers light).
-    pub estimates: Vec<u64>,
+    /// Per face `M_T`: the irradiance estimates (one per view vertex that gathers light), each counted
+    /// with the weight it has in `E_T`, its path's sharpness `s`. Importance gathered before the weights
+    /// counted them one each.
+    pub estimates: Vec<f64>,
     /// Per face `S_T`: silhouette importance (paper eq. 4).
     pub silhouette: Vec<f64>,
 }
@@ -72,10 +80,11 @@ impl MeshImportance {
             max_depth: 0,
             e_mean: 0.0,
             l_mean: 0.0,
+            d_mean: 0.0,
             shadow: 0.0,
             view: vec![0.0; faces],
             irradiance: vec![0.0; faces],
-            estimates: vec![0; faces],
+            estimates: vec![0.0; faces],
             silhouette: vec![0.0; faces],
         }
     }
@@ -101,7 +110,7 @@ impl MeshImportance {
     }
 
     /// `sum M_T`.
-    pub fn estimate_count(&self) -> u64 {
+    pub fn estimate_count(&self) -> f64 {
         self.estimates.iter().sum()
     }
 
@@ -121,18 +130,24 @@ impl MeshImportance {
         if self.iterations == 0 {
             return Err("no iterations".into());
         }
-        for (what, x) in [("E_mean", self.e_mean), ("L_mean", self.l_mean), ("ISS_M", self.shadow)] {
+        for (what, x) in [
+            ("E_mean", self.e_mean),
+            ("L_mean", self.l_mean),
+            ("D_mean", self.d_mean),
+            ("ISS_M", self.shadow),
+        ] {
             if !(x.is_finite() && x >= 0.0) {
                 return Err(format!("{what} is {x}, not a finite non-negative number"));
             }
         }
         for (what, v) in [
-            ("view", &self.view),
-            ("irradiance", &self.irradiance),
-            ("silhouette", &self.silhouette),
+            ("view importance", &self.view),
+            ("irradiance importance", &self.irradiance),
+            ("estimate weight", &self.estimates),
+            ("silhouette importance", &self.silhouette),
         ] {
             if let Some(i) = v.iter().position(|x| !(x.is_finite() && *x >= 0.0)) {
-                return Err(format!("{what} importance of face {i} is {}", v[i]));
+                return Err(format!("{what} of face {i} is {}", v[i]));
             }
         }
         Ok(())
@@ -162,6 +177,7 @@ pub struct Importance {
     pub max_depth: u32,
     pub e_mean: f64,
     pub l_mean: f64,
+    pub d_mean: f64,
     /// Indexed by the scene's mesh index; `None` for meshes without geometry in the proxy.
     pub meshes: Vec<Option<MeshImportance>>,
     pub masks: Option<ShadowMasks>,

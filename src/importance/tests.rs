@@ -32,6 +32,7 @@ fn opts(w: u32, h: u32, n: u32) -> GatherOptions {
         outshining: true,
         cameras: Vec::new(),
         exposure: Exposure::Auto,
+        rules: GATHER_RULES,
     }
 }
 
@@ -256,13 +257,13 @@ fn seen_by_camera(scene: &ProxyScene, mesh: u32, w: u32, h: u32) -> bool {
 }
 
 fn bits(imp: &Importance) -> Vec<u64> {
-    let mut v = vec![imp.e_mean.to_bits(), imp.l_mean.to_bits()];
+    let mut v = vec![imp.e_mean.to_bits(), imp.l_mean.to_bits(), imp.d_mean.to_bits()];
     for m in imp.meshes.iter().flatten() {
         v.push(m.shadow.to_bits());
         v.extend(m.view.iter().map(|x| x.to_bits()));
         v.extend(m.irradiance.iter().map(|x| x.to_bits()));
         v.extend(m.silhouette.iter().map(|x| x.to_bits()));
-        v.extend(m.estimates.iter().copied());
+        v.extend(m.estimates.iter().map(|x| x.to_bits()));
     }
     v
 }
@@ -391,7 +392,7 @@ fn a_mesh_no_path_reaches_gets_nothing() {
     assert_eq!(b.face_count(), scene.mesh(i).unwrap().face_count());
     assert!(b.view.iter().all(|&x| x == 0.0));
     assert!(b.irradiance.iter().all(|&x| x == 0.0));
-    assert!(b.estimates.iter().all(|&x| x == 0));
+    assert!(b.estimates.iter().all(|&x| x == 0.0));
     assert!(b.silhouette.iter().all(|&x| x == 0.0));
     assert_eq!(b.shadow, 0.0);
     let areas = face_areas(&scene.mesh(i).unwrap().positions, &scene.mesh(i).unwrap().triangles);
@@ -539,15 +540,17 @@ fn a_directional_light_counts_every_estimate_and_shadows_only_where_occluded() {
     let (s, plane, _) = directional_scene(false);
     let imp = gather(&s, &o).unwrap();
     let p = imp.mesh(plane).unwrap();
-    assert_eq!(p.estimate_count(), 32 * 24 * 3, "one estimate per camera hit");
+    assert_eq!(p.estimate_count(), (32 * 24 * 3) as f64, "one estimate per camera hit");
     assert_eq!(p.shadow, 0.0, "an unoccluded directional light shadows nothing");
     for f in 0..p.face_count() {
-        if p.estimates[f] > 0 {
-            let mean = p.irradiance[f] / p.estimates[f] as f64;
+        if p.estimates[f] > 0.0 {
+            let mean = p.irradiance[f] / p.estimates[f];
             assert!((mean - 0.5).abs() < 1e-5, "face {f}: {mean}");
         }
     }
     assert!((imp.e_mean - 0.5).abs() < 1e-5);
+    // D_mean, which ISS_M is divided by, is the irradiance without the view factor: E0 cos = 1.
+    assert!((imp.d_mean - 1.0).abs() < 1e-5, "{}", imp.d_mean);
     // The camera looks straight down at the plane: the view angle term is small for every hit (at most
     // 1 - cos of the image corner's angle, about 37 degrees).
     let per_hit = p.view_sum() / (32 * 24 * 3) as f64;
@@ -558,13 +561,26 @@ fn a_directional_light_counts_every_estimate_and_shadows_only_where_occluded() {
     let b = imp.mesh(b.unwrap()).unwrap();
     let p = imp.mesh(plane).unwrap();
     // Shadowed estimates are counted too: still one per camera hit.
-    assert_eq!(p.estimate_count() + b.estimate_count(), 32 * 24 * 3);
+    assert_eq!(p.estimate_count() + b.estimate_count(), (32 * 24 * 3) as f64);
     assert!(b.shadow > 0.0 && b.silhouette_sum() > 0.0);
     assert_eq!(p.shadow, 0.0);
+    // Every occluded estimate that counted adds dE = E0 cos = 1 (a directional light: no penumbra), and the
+    // budget's shadow term divides by D_mean.
+    let counted: u32 = imp.masks.as_ref().unwrap().shadow.iter().sum();
+    assert!(
+        (b.shadow - counted as f64).abs() < 1e-3 * b.shadow,
+        "{} vs {counted}",
+        b.shadow
+    );
+    let areas = vec![1.0; b.face_count()];
+    let w = Weights::default();
+    let term = b.budget(&areas, &w).unwrap() - b.mass(&areas, &w).unwrap();
+    let want = b.shadow / (b.paths() * imp.d_mean);
+    assert!((term - want).abs() < 1e-9 * want, "{term} vs {want}");
     // Shadowed faces of the plane average below the unshadowed irradiance.
     let lowest = (0..p.face_count())
-        .filter(|&f| p.estimates[f] > 0)
-        .map(|f| p.irradiance[f] / p.estimates[f] as f64)
+        .filter(|&f| p.estimates[f] > 0.0)
+        .map(|f| p.irradiance[f] / p.estimates[f])
         .fold(f64::INFINITY, f64::min);
     assert!(lowest < 0.45, "{lowest}");
 }
@@ -637,15 +653,16 @@ fn walking_back_finds_the_indirect_irradiance_and_roulette_loses_nothing() {
     let (_, e0, m0) = p.face(0, 0).unwrap();
     let (_, e1, m1) = p.face(0, 1).unwrap();
     assert!((e0 - j0).abs() < 1e-6 * j0, "{e0} vs {j0}");
-    assert!((e1 - j1).abs() < 1e-6 * j1, "{e1} vs {j1}");
+    // Each estimate weighs its sharpness in the sum and in the count: E_T / M_T stays j1.
+    assert!((e1 - 0.25 * j1).abs() < 1e-6 * j1, "{e1} vs {j1}");
     // The vertex where roulette ended the path made an estimate (its direct light; zero indirect).
-    assert_eq!((m0, m1, p.face(0, 2).unwrap().2), (1, 1, 1));
+    assert_eq!((m0, m1, p.face(0, 2).unwrap().2), (1.0, 0.25, 1.0));
     // A vertex at the depth limit gathers nothing and counts no estimate.
     path.end = PathEnd::MaxDepth;
     let mut q = Probe::new();
     q.end_path(&path);
     assert!(q.face(0, 2).is_none());
-    assert_eq!(q.face(0, 1).unwrap().2, 1);
+    assert_eq!(q.face(0, 1).unwrap().2, 0.25);
 }
 
 /// A proxy of one mesh of these faces (one grey material), and a hit on its face `f`.
@@ -833,10 +850,11 @@ fn hand_made() -> MeshImportance {
         iterations: 4,
         e_mean: 2.0,
         l_mean: 0.5,
+        d_mean: 1.5,
         shadow: 3.0,
         view: vec![8.0, 0.0, 2.0],
         irradiance: vec![6.0, 0.0, 1.0],
-        estimates: vec![3, 0, 2],
+        estimates: vec![3.0, 0.0, 2.0],
         silhouette: vec![1.0, 0.0, 4.0],
         ..MeshImportance::zeroed(0, 3)
     }
@@ -852,9 +870,9 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
     let d = m.densities(&areas, &w).unwrap();
     assert_eq!(d, vec![1.75, 0.0, 5.5]);
     // I(M) sums view and irradiance estimates, V_T / N + E_T / (N E_mean): (2 + 6/8) + (0.5 + 1/8), and
-    // leaves out the silhouette term; B(M) adds delta ISS / (N E_mean) = 3 / 8.
+    // leaves out the silhouette term; B(M) adds delta ISS / (N D_mean) = 3 / 6 (D_mean: no view factor).
     assert_eq!(m.mass(&areas, &w).unwrap(), 2.75 + 0.625);
-    assert_eq!(m.budget(&areas, &w).unwrap(), 3.375 + 0.375);
+    assert_eq!(m.budget(&areas, &w).unwrap(), 3.375 + 0.5);
     // Without shadow terms: no S_T in I(T), and B(M) = I(M).
     let ns = w.without_shadows();
     assert_eq!(m.densities(&areas, &ns).unwrap(), vec![1.5, 0.0, 1.5]);
@@ -869,7 +887,30 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
         ..Default::default()
     };
     assert_eq!(m.mass(&areas, &g).unwrap(), 2.0 * (2.0 + 0.5));
-    assert_eq!(m.budget(&areas, &g).unwrap(), 5.0 + 4.0 * 0.375);
+    assert_eq!(m.budget(&areas, &g).unwrap(), 5.0 + 4.0 * 0.5);
+    // delta weights the silhouettes inside the mesh too (paper figure 13(f)): face 0 (2 * 2 + 4 * 0.5) / 2,
+    // face 2 (2 * 0.5 + 4 * 2) / 0.5.
+    assert_eq!(m.densities(&areas, &g).unwrap(), vec![3.0, 0.0, 18.0]);
+    // The view and silhouette sums count camera paths, so they are divided by the paths per pixel of the
+    // 800x600 reference image: at 400x300, 4 iterations are 1. The irradiance mean is not rescaled.
+    let small = MeshImportance {
+        width: 400,
+        height: 300,
+        ..hand_made()
+    };
+    assert_eq!(small.paths(), 1.0);
+    assert_eq!(
+        MeshImportance {
+            width: 800,
+            height: 600,
+            ..hand_made()
+        }
+        .paths(),
+        4.0
+    );
+    // Face 0: (8 + 1 + 1 / 0.5) / 2; face 2: (2 + 0.25 + 4 / 0.5) / 0.5.
+    assert_eq!(small.densities(&areas, &w).unwrap(), vec![5.5, 0.0, 20.5]);
+    assert_eq!(small.budget(&areas, &w).unwrap(), 4.0 * (3.375 + 0.5));
     // Per vertex: the mean over the faces around it.
     let tris = [[0, 1, 2], [1, 2, 3], [3, 4, 5]];
     assert_eq!(
@@ -881,6 +922,7 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
     let dark = MeshImportance {
         e_mean: 0.0,
         l_mean: 0.0,
+        d_mean: 0.0,
         ..hand_made()
     };
     assert_eq!(dark.densities(&areas, &w).unwrap(), vec![1.0, 0.0, 1.0]);
@@ -915,7 +957,7 @@ fn importance_files_round_trip_and_reject_bad_values() {
     let mut big = MeshImportance::zeroed(1, 70_000);
     big.iterations = 1;
     big.view[69_999] = 1.5;
-    big.estimates[65_536] = u64::MAX;
+    big.estimates[65_536] = 1e300;
     write(&p, &big).unwrap();
     assert_eq!(read(&p).unwrap(), big);
     let empty = MeshImportance {
@@ -933,7 +975,7 @@ fn importance_files_round_trip_and_reject_bad_values() {
     assert!(write(&p, &bad).is_err());
     // A file written around the checks: a negative value, a short stream, an unknown stream.
     let forge = |f: &dyn Fn(&mut ContainerWriter), md: &ImportanceMeta| {
-        let mut w = ContainerWriter::create(&p, FileKind::Importance).unwrap();
+        let mut w = ContainerWriter::create(&p, FileKind::Importance2).unwrap();
         f(&mut w);
         w.finish(&crate::store::meta::encode(md)).unwrap();
         read(&p).unwrap_err().to_string()
@@ -949,12 +991,13 @@ fn importance_files_round_trip_and_reject_bad_values() {
         e_mean: 1.0,
         l_mean: 1.0,
         shadow: 0.0,
+        d_mean: 1.0,
     };
     let streams = |view: [f64; 2], n_est: usize, extra: bool| {
         move |w: &mut ContainerWriter| {
             w.write_stream(STREAM_VIEW, &view).unwrap();
             w.write_stream(STREAM_IRRADIANCE, &[0.0f64; 2]).unwrap();
-            w.write_stream(STREAM_ESTIMATES, &vec![0u64; n_est]).unwrap();
+            w.write_stream(STREAM_ESTIMATES, &vec![0f64; n_est]).unwrap();
             w.write_stream(STREAM_SILHOUETTE, &[0.0f64; 2]).unwrap();
             if extra {
                 w.write_stream(9, &[0u8]).unwrap();
@@ -980,10 +1023,87 @@ fn importance_files_round_trip_and_reject_bad_values() {
     let wrong = |w: &mut ContainerWriter| {
         w.write_stream(STREAM_VIEW, &[0.0f32; 2]).unwrap();
         w.write_stream(STREAM_IRRADIANCE, &[0.0f64; 2]).unwrap();
-        w.write_stream(STREAM_ESTIMATES, &[0u64; 2]).unwrap();
+        w.write_stream(STREAM_ESTIMATES, &[0f64; 2]).unwrap();
         w.write_stream(STREAM_SILHOUETTE, &[0.0f64; 2]).unwrap();
     };
     assert!(forge(&wrong, &md).contains("elements"));
+    let negative = |w: &mut ContainerWriter| {
+        w.write_stream(STREAM_VIEW, &[0.0f64; 2]).unwrap();
+        w.write_stream(STREAM_IRRADIANCE, &[0.0f64; 2]).unwrap();
+        w.write_stream(STREAM_ESTIMATES, &[0.0f64, -1.0]).unwrap();
+        w.write_stream(STREAM_SILHOUETTE, &[0.0f64; 2]).unwrap();
+    };
+    assert!(forge(&negative, &md).contains("estimate weight of face 1"));
+    let mdd = ImportanceMeta {
+        d_mean: -1.0,
+        ..md.clone()
+    };
+    assert!(forge(&streams([1.0, 1.0], 2, false), &mdd).contains("D_mean"));
+}
+
+/// A file of store versions 1 and 2 (kind 5: counts in u64, no `D_mean`) reads as the importance it was:
+/// its counts as weights, its `ISS_M` divided by `E_mean` as it was combined then.
+#[test]
+fn an_importance_file_of_an_earlier_store_version_reads_with_its_rules() {
+    #[derive(serde::Serialize)]
+    struct V1 {
+        mesh: u32,
+        face_count: u64,
+        iterations: u32,
+        seed: u64,
+        width: u32,
+        height: u32,
+        max_depth: u32,
+        e_mean: f64,
+        l_mean: f64,
+        shadow: f64,
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("m.imp");
+    let mut w = ContainerWriter::create(&p, FileKind::Importance).unwrap();
+    w.write_stream(STREAM_VIEW, &[8.0f64, 0.0, 2.0]).unwrap();
+    w.write_stream(STREAM_IRRADIANCE, &[6.0f64, 0.0, 1.0]).unwrap();
+    w.write_stream(STREAM_ESTIMATES, &[3u64, 0, 2]).unwrap();
+    w.write_stream(STREAM_SILHOUETTE, &[1.0f64, 0.0, 4.0]).unwrap();
+    let md = V1 {
+        mesh: 0,
+        face_count: 3,
+        iterations: 4,
+        seed: 0,
+        width: 0,
+        height: 0,
+        max_depth: 0,
+        e_mean: 2.0,
+        l_mean: 0.5,
+        shadow: 3.0,
+    };
+    w.finish(&crate::store::meta::encode(&md)).unwrap();
+    let m = read(&p).unwrap();
+    assert_eq!(
+        m,
+        MeshImportance {
+            d_mean: 2.0,
+            ..hand_made()
+        }
+    );
+    // A kind-5 file with today's metadata is damaged, not read.
+    let mut w = ContainerWriter::create(&p, FileKind::Importance).unwrap();
+    w.write_stream(STREAM_VIEW, &[0.0f64]).unwrap();
+    w.finish(&crate::store::meta::encode(&ImportanceMeta {
+        mesh: 0,
+        face_count: 1,
+        iterations: 1,
+        seed: 0,
+        width: 1,
+        height: 1,
+        max_depth: 1,
+        e_mean: 1.0,
+        l_mean: 1.0,
+        shadow: 0.0,
+        d_mean: 1.0,
+    }))
+    .unwrap();
+    assert!(read(&p).unwrap_err().to_string().contains("trailing"));
 }
 
 #[test]
@@ -1476,4 +1596,122 @@ fn a_mesh_behind_the_camera_is_culled_with_every_seed() {
         (1..6).contains(&zero),
         "some seeds reach the box and some do not: {zero} of 6 zero"
     );
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Issue 14: a balance that means the same on every scene
+
+/// A camera path that sees `face` directly (sharpness 1) and gathers `x` of light from the vertex after it,
+/// and one that reaches `face` after a diffuse bounce (sharpness `s`) with the same light behind it.
+fn direct_and_bounced(face: u32, s: f32) -> (PathRecord, PathRecord) {
+    let w = Vec3::new(0.6, 0.0, 0.8);
+    let mut lamp = vertex(7, 1.0, None);
+    lamp.direct = Vec3::splat(1.0);
+    let direct = PathRecord {
+        vertices: vec![vertex(face, 1.0, Some(scatter(w, 0.5, 1.0, 1.0))), lamp],
+        end: PathEnd::RussianRoulette,
+        ..Default::default()
+    };
+    let mut bounced_at = vertex(face, 1.0, Some(scatter(w, 0.5, 1.0, 1.0)));
+    bounced_at.sharpness = s;
+    let bounced = PathRecord {
+        vertices: vec![vertex(9, 1.0, Some(scatter(w, 0.5, 1.0, 1.0))), bounced_at, lamp],
+        end: PathEnd::RussianRoulette,
+        ..Default::default()
+    };
+    (direct, bounced)
+}
+
+/// `M_T` counts every estimate with its sharpness, as `E_T` weighs it: a face seen directly keeps the mean
+/// irradiance of what saw it when diffusely bounced paths also reach it (10 of them, with the sharpness of
+/// a diffuse bounce, 0.01, dilute it by 9%; they diluted it 11 times when every estimate counted one, so a
+/// closed room lost irradiance density against an open scene), and a face
+/// reached only after a diffuse bounce keeps its mean scaled down by the sharpness (the deviation of
+/// `gather`'s docs).
+#[test]
+fn diffusely_bounced_paths_do_not_dilute_the_irradiance_of_a_face_seen_directly() {
+    let s = 0.01f32;
+    let (direct, bounced) = direct_and_bounced(0, s);
+    let mean = |p: &Probe| {
+        let (_, e, m) = p.face(0, 0).unwrap();
+        e / m
+    };
+    let mut alone = Probe::new();
+    alone.end_path(&direct);
+    let seen = mean(&alone);
+    assert!(seen > 0.0);
+    let mut crowded = Probe::new();
+    crowded.end_path(&direct);
+    for _ in 0..10 {
+        crowded.end_path(&bounced);
+    }
+    let with_bounces = mean(&crowded);
+    // (1 + 10 s^2) / (1 + 10 s) of it.
+    let expected = seen * (1.0 + 10.0 * (s * s) as f64) / (1.0 + 10.0 * s as f64);
+    assert!(
+        (with_bounces / expected - 1.0).abs() < 1e-6,
+        "seen directly {seen}, with 10 bounced paths {with_bounces}, not {expected}"
+    );
+    let mut only_bounced = Probe::new();
+    for _ in 0..50 {
+        only_bounced.end_path(&bounced);
+    }
+    let ratio = mean(&only_bounced) / seen;
+    assert!((ratio - s as f64).abs() < 1e-6, "{ratio}");
+}
+
+/// The same scene gathered at 320x240 and at 160x120 with the same number of camera paths splits the budget
+/// the same way (within 5%), and weighs view and silhouettes against irradiance the same way inside each
+/// mesh: the view and silhouette sums grow with the pixel count, the irradiance mean does not, so with
+/// `N` alone as the divisor the 320x240 gathering weighed them 4 times more.
+#[test]
+fn the_balance_and_the_budgets_do_not_depend_on_the_resolution() {
+    let (sc, meshes) = figure1(Figure1Light::Area);
+    let scene = proxy(&sc, meshes);
+    let fine = gather(&scene, &opts(320, 240, 4)).unwrap();
+    let coarse = gather(&scene, &opts(160, 120, 16)).unwrap();
+    let ids: Vec<u32> = (0..scene.meshes().len() as u32)
+        .filter(|&m| fine.mesh(m).is_some())
+        .collect();
+    let areas = |m: u32| {
+        let d = scene.mesh(m).unwrap();
+        face_areas(&d.positions, &d.triangles)
+    };
+    let w = Weights::default();
+    let budgets = |imp: &Importance| {
+        let demand: Vec<crate::budget::MeshDemand> = ids
+            .iter()
+            .map(|&m| crate::budget::MeshDemand {
+                vertices: scene.mesh(m).unwrap().positions.len() as u64,
+                importance: imp.mesh(m).unwrap().budget(&areas(m), &w).unwrap(),
+                floor: 0,
+            })
+            .collect();
+        let total: u64 = demand.iter().map(|d| d.vertices).sum();
+        crate::budget::split(&demand, total / 4, &Default::default()).targets
+    };
+    let (bf, bc) = (budgets(&fine), budgets(&coarse));
+    for (i, &m) in ids.iter().enumerate() {
+        let r = bf[i] as f64 / bc[i] as f64;
+        assert!((r - 1.0).abs() < 0.05, "mesh {m}: {} vs {} vertices", bf[i], bc[i]);
+    }
+    // Inside a mesh: the share of its density mass that view and silhouettes make, against irradiance.
+    let share = |imp: &Importance, m: u32| {
+        let a = areas(m);
+        let part = |w: &Weights| -> f64 {
+            let d = imp.mesh(m).unwrap().densities(&a, w).unwrap();
+            d.iter().zip(&a).map(|(d, a)| d * a).sum()
+        };
+        let irradiance = part(&Weights {
+            gamma: 0.0,
+            delta: 0.0,
+            ..w
+        });
+        part(&w) / irradiance - 1.0
+    };
+    for name in ["visible", "caster", "floor"] {
+        let m = mesh_index(&scene, name);
+        let (f, c) = (share(&fine, m), share(&coarse, m));
+        assert!(f > 0.0 && (f / c - 1.0).abs() < 0.1, "{name}: {f} vs {c}");
+    }
 }

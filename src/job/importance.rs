@@ -141,7 +141,15 @@ pub fn run_with(
     let gather_s = t1.elapsed().as_secs_f64();
 
     let t2 = Instant::now();
-    let mut gw = store.begin_generation("importance", Some(on.id), &StageParams::Importance(opts.clone()).json())?;
+    let mut gw = store.begin_generation(
+        "importance",
+        Some(on.id),
+        &StageParams::Importance(GatherOptions {
+            rules: crate::importance::GATHER_RULES,
+            ..opts.clone()
+        })
+        .json(),
+    )?;
     let id = gw.id();
     let jobs: Vec<(&MeshImportance, std::path::PathBuf, String)> = imp
         .meshes

@@ -51,6 +51,8 @@ pub enum FileKind {
     Geometry2 = 6,
     /// The scene's bulk data: images and the accessors of skins and animations (store version 2).
     SceneData = 7,
+    /// Importance of store version 3 (`M_T` weighted, f64; `D_mean`).
+    Importance2 = 8,
 }
 
 impl FileKind {
@@ -63,6 +65,7 @@ impl FileKind {
             5 => FileKind::Importance,
             6 => FileKind::Geometry2,
             7 => FileKind::SceneData,
+            8 => FileKind::Importance2,
             _ => return None,
         })
     }

@@ -17,7 +17,8 @@ use crate::scene::Scene;
 ///
 /// Version 2: geometry files of kind `Geometry2` (sources and extra attributes), the scene's textures,
 /// samplers, images and kept glTF JSON, and the scene data file.
-pub const STORE_VERSION: u32 = 2;
+/// Version 3: importance files of kind `Importance2` (estimates weighted by sharpness, `D_mean`).
+pub const STORE_VERSION: u32 = 3;
 
 /// The oldest store version this build reads.
 pub const OLDEST_STORE_VERSION: u32 = 1;

@@ -254,16 +254,58 @@ fn the_v1_fixture_still_reads() {
     r.verify().unwrap();
 }
 
-/// The fixture in tests/data/fixture-store-v2 was written by this format version. A change to any byte
-/// on disk must come with a version bump, its spec in format/, and a new fixture (set
-/// MESHLIGHT_WRITE_FIXTURE=1 to write it); this test fails otherwise.
+/// The fixture in tests/data/fixture-store-v2 was written by store version 2 (importance files of kind 5,
+/// not in the fixture); this build still reads it.
 #[test]
-fn the_v2_fixture_reads_and_is_what_this_build_writes() {
+fn the_v2_fixture_still_reads() {
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v2");
-    let files = ["MANIFEST", "scene.mls", "g0000/m000000.geom", "g0000/m000001.geom"];
+    let s = Store::open(&fixture).unwrap();
+    assert_eq!(s.manifest().store_version, 2);
+    assert_eq!(s.scene(), &tiny_scene());
+    let g = s.generation(Some(0)).unwrap();
+    let r = s.mesh_reader(&g.meshes[1]).unwrap();
+    assert_eq!(r.positions().unwrap()[2], [1.0, 1.0, 1.0]);
+    assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
+    r.verify().unwrap();
+}
+
+/// An importance file of known contents, for the fixture.
+fn fixture_importance() -> meshlight::importance::MeshImportance {
+    meshlight::importance::MeshImportance {
+        iterations: 4,
+        width: 8,
+        height: 6,
+        max_depth: 3,
+        seed: 5,
+        e_mean: 2.0,
+        l_mean: 0.5,
+        d_mean: 1.5,
+        shadow: 3.0,
+        view: vec![8.0, 0.0, 2.0],
+        irradiance: vec![6.0, 0.0, 1.0],
+        estimates: vec![3.0, 0.0, 0.25],
+        silhouette: vec![1.0, 0.0, 4.0],
+        ..meshlight::importance::MeshImportance::zeroed(1, 3)
+    }
+}
+
+/// The fixture in tests/data/fixture-store-v3 was written by this format version (with an importance file
+/// beside the store's files). A change to any byte on disk must come with a version bump, its spec in
+/// format/, and a new fixture (set MESHLIGHT_WRITE_FIXTURE=1 to write it); this test fails otherwise.
+#[test]
+fn the_v3_fixture_reads_and_is_what_this_build_writes() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v3");
+    let files = [
+        "MANIFEST",
+        "scene.mls",
+        "g0000/m000000.geom",
+        "g0000/m000001.geom",
+        "importance.imp",
+    ];
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("s");
     drop(make_store(&d));
+    meshlight::importance::write(&d.join("importance.imp"), &fixture_importance()).unwrap();
     if std::env::var_os("MESHLIGHT_WRITE_FIXTURE").is_some() {
         for f in files {
             let to = fixture.join(f);
@@ -274,13 +316,16 @@ fn the_v2_fixture_reads_and_is_what_this_build_writes() {
     for f in files {
         assert!(
             std::fs::read(d.join(f)).unwrap() == std::fs::read(fixture.join(f)).unwrap(),
-            "{f} is no longer written as format version 2 wrote it"
+            "{f} is no longer written as format version 3 wrote it"
         );
     }
     let s = Store::open(&fixture).unwrap();
+    assert_eq!(s.manifest().store_version, 3);
     assert_eq!(s.scene(), &tiny_scene());
     let g = s.generation(Some(0)).unwrap();
     let r = s.mesh_reader(&g.meshes[1]).unwrap();
     assert_eq!(r.positions().unwrap()[2], [1.0, 1.0, 1.0]);
     assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
+    let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
+    assert_eq!(imp, fixture_importance());
 }
