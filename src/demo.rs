@@ -1,8 +1,10 @@
 //! The built-in demo: the paper's figure 1 situation (a visible mesh, and a mesh outside the camera's view
 //! whose shadow falls into it) generated as a GLB scene, then reduced by 95% with the main job
 //! ([`crate::job::run`]: import, predecimate, importance, reduce, export) and its report, and, for
-//! comparison, by the two baselines of the paper (`illumination`: no shadow terms; `geometric`: quadric
-//! error alone) at the same vertex total, with the image error of each against the original render.
+//! comparison, by the paper's two baselines (`rgg15`: Reich et al. 2015, importance alone without
+//! quadrics or shadow terms; `geometric`: quadric error alone) and the ablation between (`illumination`:
+//! the paper's priority without shadow terms) at the same vertex total, with the image error of each
+//! against the original render.
 
 use std::path::{Path, PathBuf};
 
@@ -40,7 +42,7 @@ pub struct DemoReport {
     pub scene: PathBuf,
     /// The main job (mode full) with its report.
     pub job: JobReport,
-    /// Full, illumination and geometric, in that order.
+    /// Full, rgg15, illumination and geometric, in that order.
     pub modes: Vec<ModeResult>,
 }
 
@@ -142,7 +144,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
 
     let mut job = None;
     let mut modes = Vec::new();
-    for mode in [Mode::Full, Mode::Illumination, Mode::Geometric] {
+    for mode in [Mode::Full, Mode::Rgg15, Mode::Illumination, Mode::Geometric] {
         let name = mode.name();
         let out = dir.join(format!("reduced-{name}.glb"));
         let job_dir = dir.join(format!("job-{name}"));

@@ -121,6 +121,7 @@ fn run(
             "full" => Mode::Full,
             "illumination" => Mode::Illumination,
             "geometric" => Mode::Geometric,
+            "rgg15" => Mode::Rgg15,
             _ => return Err(meshlight::Error::usage(format!("unknown mode {name}"))),
         };
         let r = reduce::run(

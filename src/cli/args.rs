@@ -102,7 +102,8 @@ impl GenerationArg {
 /// How a reduction spends its budget: the mode, the importance weights, which meshes take part.
 #[derive(Args, Clone)]
 pub struct ReduceArgs {
-    /// full (the paper), illumination (no shadow terms) or geometric (quadric error alone).
+    /// full (the paper), illumination (no shadow terms), geometric (quadric error alone) or rgg15 (Reich et
+    /// al. 2015: importance alone orders the collapses, no quadrics, no shadow terms, budgets by I(M)).
     #[arg(long, value_enum, default_value_t = Mode::Full)]
     pub mode: Mode,
     #[command(flatten)]

@@ -94,9 +94,15 @@ impl Priority for QuadricPriority {
 /// The importance-driven priority of ALGORITHM.md section 7:
 /// `P = sqrt(quadric_error * R(v0))` with ring importance `R(v0) = D(v0) + sum over neighbours of D`,
 /// and mass kept, `D(v1) += D(v0)`, after each collapse.
+///
+/// Without quadrics ([`ImportancePriority::without_quadrics`]) the cost is `R(v0)` alone: Reich et al.
+/// 2015 as published, the baseline the paper improves on (its figure 13(d)), which orders collapses by
+/// importance and uses geometry only to refuse illegal ones; among `v0`'s legal targets it takes the
+/// first in the engine's order, since RGG15 ranks vertices, not edges.
 #[derive(Clone, Debug)]
 pub struct ImportancePriority {
     d: Vec<f64>,
+    quadrics: bool,
 }
 
 impl ImportancePriority {
@@ -119,7 +125,15 @@ impl ImportancePriority {
                 *x = floor;
             }
         }
-        ImportancePriority { d }
+        ImportancePriority { d, quadrics: true }
+    }
+
+    /// The priority `R(v0)` alone (RGG15), with `D` floored as [`ImportancePriority::new`] does.
+    pub fn without_quadrics(d: Vec<f64>, representatives: &[u32], floor_fraction: f64) -> ImportancePriority {
+        ImportancePriority {
+            quadrics: false,
+            ..ImportancePriority::new(d, representatives, floor_fraction)
+        }
     }
 
     /// Current `D` per vertex.
@@ -138,7 +152,11 @@ impl Priority for ImportancePriority {
 
     #[inline]
     fn cost(&self, _v0: u32, _v1: u32, quadric_error: f64, ring_term: f64) -> f64 {
-        (quadric_error * ring_term).sqrt()
+        if self.quadrics {
+            (quadric_error * ring_term).sqrt()
+        } else {
+            ring_term
+        }
     }
 
     fn on_collapse(&mut self, v0: u32, v1: u32) {

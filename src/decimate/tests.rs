@@ -433,6 +433,36 @@ fn importance_priority_orders_and_keeps_mass() {
     assert!((kept - total).abs() < 1e-9, "mass {kept} of {total}");
 }
 
+/// RGG15's priority orders collapses by importance alone: on a grid whose important half is flat and
+/// whose unimportant half is rough, it removes the rough half first, where the quadric-weighted priority
+/// (paper eq. 7) removes the flat half first, whose collapses cost no geometric error.
+#[test]
+fn the_importance_only_priority_ignores_the_geometry() {
+    let mut g = grid(10, 10, 0.0, 1);
+    let rough = grid(10, 10, 0.4, 9);
+    // Left half (x < 5) rough, right half flat.
+    let positions: Vec<[f32; 3]> = g
+        .positions()
+        .iter()
+        .zip(rough.positions())
+        .map(|(p, r)| if p[0] < 5.0 { *r } else { *p })
+        .collect();
+    g = mesh(positions, g.triangles().to_vec());
+    let reps: Vec<u32> = (0..g.vertex_count() as u32).collect();
+    let right = |v: u32| g.positions()[v as usize][0] > 5.0;
+    let d: Vec<f64> = reps.iter().map(|&v| if right(v) { 100.0 } else { 1.0 }).collect();
+    let n_right = reps.iter().filter(|&&v| right(v)).count();
+    let kept_right = |pr: &mut ImportancePriority| {
+        let s = simplify(&g, 60, pr);
+        check_result(&g, &s, 60);
+        s.history.survivors().iter().filter(|&&v| right(v)).count()
+    };
+    let only = kept_right(&mut ImportancePriority::without_quadrics(d.clone(), &reps, 1e-3));
+    let weighted = kept_right(&mut ImportancePriority::new(d, &reps, 1e-3));
+    assert!(only * 10 >= n_right * 9, "importance alone kept {only} of {n_right}");
+    assert!(weighted * 2 < n_right, "quadric-weighted kept {weighted} of {n_right}");
+}
+
 #[test]
 fn history_file_of_a_real_run_round_trips() {
     let ico = icosphere(3, 0.2, 3);

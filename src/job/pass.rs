@@ -65,6 +65,8 @@ pub(super) enum Priority {
     Quadric,
     /// Quadric error weighted by `D` per original vertex.
     Importance(Vec<f64>),
+    /// `D` alone, without quadrics (RGG15, [`ImportancePriority::without_quadrics`]).
+    ImportanceOnly(Vec<f64>),
 }
 
 /// What a stage's parameters record of a finished mesh, when it records anything (the pre-decimation:
@@ -226,12 +228,8 @@ impl MeshPass<'_> {
         drop(reader);
         let out: Simplified = match priority {
             Priority::Quadric => simplify(&mesh, target as usize, &mut QuadricPriority),
-            Priority::Importance(d) => {
-                let all: Vec<u32> = (0..mesh.vertex_count() as u32).collect();
-                let mut priority = ImportancePriority::new(d, &all, IMPORTANCE_FLOOR);
-                drop(all);
-                simplify(&mesh, target as usize, &mut priority)
-            }
+            Priority::Importance(d) => simplify_by_importance(&mesh, target, d, true),
+            Priority::ImportanceOnly(d) => simplify_by_importance(&mesh, target, d, false),
         };
         drop(mesh);
         let (entry, history_bytes) = write_reduced(self.gw, e, &meta, &base_sources, &out)?;
@@ -254,6 +252,17 @@ impl MeshPass<'_> {
         };
         Ok((entry, history_bytes))
     }
+}
+
+/// Simplify `mesh` to `target` vertices by the importance `D` per vertex, with or without quadrics.
+fn simplify_by_importance(mesh: &Mesh, target: u64, d: Vec<f64>, quadrics: bool) -> Simplified {
+    let all: Vec<u32> = (0..mesh.vertex_count() as u32).collect();
+    let mut priority = match quadrics {
+        true => ImportancePriority::new(d, &all, IMPORTANCE_FLOOR),
+        false => ImportancePriority::without_quadrics(d, &all, IMPORTANCE_FLOOR),
+    };
+    drop(all);
+    simplify(mesh, target as usize, &mut priority)
 }
 
 /// What a per-mesh stage adds up to.

@@ -45,10 +45,14 @@ pub use super::pass::IMPORTANCE_FLOOR;
 pub enum Mode {
     /// View, irradiance and shadow importance (the paper).
     Full,
-    /// View and irradiance importance only (RGG15 on a path tracer).
+    /// View and irradiance importance only, with the quadric-weighted priority (the ablation between
+    /// rgg15 and full).
     Illumination,
     /// Quadric error alone, the same reduction for every mesh.
     Geometric,
+    /// Reich et al. 2015 as published: view and irradiance importance, collapses ordered by importance
+    /// alone (no quadrics), budgets in proportion to `I(M)` (budget exponent 1).
+    Rgg15,
 }
 
 impl Mode {
@@ -57,6 +61,7 @@ impl Mode {
             Mode::Full => "full",
             Mode::Illumination => "illumination",
             Mode::Geometric => "geometric",
+            Mode::Rgg15 => "rgg15",
         }
     }
 }
@@ -98,6 +103,10 @@ impl Options {
                 ..self.weights
             },
             Mode::Illumination | Mode::Geometric => self.weights.without_shadows(),
+            Mode::Rgg15 => Weights {
+                budget_exponent: crate::budget::PAPER_BUDGET_EXPONENT,
+                ..self.weights.without_shadows()
+            },
         }
     }
 }
@@ -774,6 +783,7 @@ fn one_round(
         store,
         inputs,
         target: key.target,
+        mode: key.mode,
         weights: &key.weights,
         split,
         previous,
@@ -871,6 +881,7 @@ fn record_of(like: &StageParams, p: ReduceParams) -> StageParams {
 struct Budgeted<'a> {
     store: &'a Store,
     inputs: &'a Inputs,
+    mode: Mode,
     weights: &'a Weights,
     /// `K`.
     target: u64,
@@ -962,6 +973,7 @@ impl MeshStage for Budgeted<'_> {
         };
         Ok(
             match load_importance(self.store, &g.meshes[i], e.vertex_count, self.weights, true)?.1 {
+                Some(Mapped { d }) if self.mode == Mode::Rgg15 => Priority::ImportanceOnly(d),
                 Some(Mapped { d }) => Priority::Importance(d),
                 None => Priority::Quadric,
             },

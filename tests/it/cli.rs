@@ -194,6 +194,7 @@ fn the_demo_reduces_the_figure_1_scene_in_three_modes_with_reports() {
         "reduced-full.glb",
         "reduced-illumination.glb",
         "reduced-geometric.glb",
+        "reduced-rgg15.glb",
         "report-full/index.html",
         "report-full/heatmap.png",
         "report-full/shadow_mask.png",
@@ -205,8 +206,12 @@ fn the_demo_reduces_the_figure_1_scene_in_three_modes_with_reports() {
     let modes = v["modes"].as_array().unwrap();
     let get = |mode: &str, key: &str| modes.iter().find(|m| m["mode"] == mode).unwrap()[key].as_f64().unwrap();
     // The paper's figure 1: the caster outside the view keeps its shadow's silhouette only with the
-    // shadow terms, at the same vertex total.
-    assert_eq!(get("full", "vertices"), get("illumination", "vertices"));
+    // shadow terms, at the same vertex total (give or take the vertex a last collapse may take with it
+    // when it leaves another unreferenced: a budget is a most).
+    assert!(
+        (get("full", "vertices") - get("illumination", "vertices")).abs() <= 1.0,
+        "{modes:?}"
+    );
     assert!(
         get("full", "caster_vertices") >= 2.0 * get("illumination", "caster_vertices"),
         "{modes:?}"
@@ -221,4 +226,11 @@ fn the_demo_reduces_the_figure_1_scene_in_three_modes_with_reports() {
     );
     assert!(get("full", "rmse") < get("geometric", "rmse"), "{modes:?}");
     assert!(get("full", "flip_mean") < get("geometric", "flip_mean"), "{modes:?}");
+    // ... and than Reich et al. 2015 as published (importance alone orders the collapses).
+    assert!(
+        (get("full", "vertices") - get("rgg15", "vertices")).abs() <= 3.0,
+        "{modes:?}"
+    );
+    assert!(get("full", "rmse") < get("rgg15", "rmse"), "{modes:?}");
+    assert!(get("full", "flip_mean") < get("rgg15", "flip_mean"), "{modes:?}");
 }
