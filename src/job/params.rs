@@ -246,6 +246,17 @@ mod tests {
                 ..Default::default()
             })
         ));
+        // A gathering recorded by an earlier build (no `rules`: its estimates counted one each) is not
+        // the one today's options ask for.
+        let mut json: serde_json::Value = serde_json::from_str(&g.json()).unwrap();
+        assert_eq!(json["rules"], crate::importance::GATHER_RULES);
+        json.as_object_mut().unwrap().remove("rules");
+        let earlier = StageParams::of(&generation("importance", &json.to_string())).unwrap();
+        let StageParams::Importance(o) = &earlier else {
+            panic!("{earlier:?}")
+        };
+        assert_eq!(o.rules, 1);
+        assert!(!same_key(&earlier, &g));
     }
 
     #[test]
