@@ -197,6 +197,7 @@ fn run(
             v.mode.name(),
             match (v.mode, v.exponent) {
                 (Mode::Geometric, _) => String::new(),
+                (Mode::Rgg15, _) => " (budgets by I(M))".into(),
                 (_, e) => format!(" (exponent {})", e.unwrap_or(DEFAULT_BUDGET_EXPONENT)),
             },
             per_mesh.join(", "),

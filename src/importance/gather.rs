@@ -43,6 +43,12 @@
 //! - `L_NEE` and `dE_NEE` are the estimate's values as they enter the renderer's estimate (MIS-weighted)
 //!   times the throughput `beta`: what the estimate would have added to the pixel. The same `beta`
 //!   weights `J`, as section 3.2 says.
+//! - **Area lights are patches**, not triangles ([`crate::trace::LightPatch`]): the connected parts of
+//!   each emissive primitive instance. The penumbra of a patch of several triangles is sized by its
+//!   whole surface ([`crate::trace::LightShape::extent`]), so a panel tessellated into 512 triangles casts
+//!   the soft shadow of a panel (the paper's figure 8), not the sharp one of a 512th of it; the
+//!   outshining test leaves the whole patch out of "the other light"; and an emitter that hides part of
+//!   itself (the far side of a two-sided lamp) casts no shadow.
 //! - The outshining test compares light-sampling estimates without MIS weights on both sides (the
 //!   shadowed light's `f Le G / pdf` and one more sample of the other lights, leaving the shadowed one out
 //!   of the distribution), plus the vertex's own emission in `L_rest`, all times `beta`, through
@@ -241,16 +247,12 @@ pub fn gather_with_progress(
     Ok(totals.finish(opts, exposure))
 }
 
-/// The shortest edge of the light's primitive projected onto the plane perpendicular to the unit ray
-/// direction `r`: `min |e - r (r . e)|` (ALGORITHM.md section 3.4). Zero for punctual lights.
+/// The light's width `a` seen along the unit ray direction `r` ([`LightShape::extent`]): the shortest edge
+/// of a one-triangle light projected onto the plane perpendicular to `r`, `min |e - r (r . e)|`
+/// (ALGORITHM.md section 3.4), the minor axis of a larger light's projected extent. Zero for punctual
+/// lights.
 pub fn light_extent(shape: &LightShape, r: Vec3) -> f32 {
-    match shape.edges() {
-        None => 0.0,
-        Some(edges) => edges
-            .iter()
-            .map(|e| (*e - r * r.dot(*e)).length())
-            .fold(f32::INFINITY, f32::min),
-    }
+    shape.extent(r)
 }
 
 /// `W(d_pen) = (1 / (1 + d_pen))^2` with `d_pen = a |h1 - z| / |y - h1|` (intercept theorem, paper
@@ -423,6 +425,11 @@ impl BandObserver {
         let Some(h1) = two.first else {
             return;
         };
+        // An emitter that hides part of itself (the far side of a lamp) casts no shadow: the estimate is
+        // zero, but no geometry between the light and the receiver decides it.
+        if scene.light_instance(d.light.light) == Some(h1.instance) {
+            return;
+        }
         if let Some(h2) = &two.second {
             // The third check: nothing between the back of the occluder and the receiver.
             let s2 = scene.surface(h2);
@@ -505,7 +512,7 @@ fn outshone(e: &NeeEvent<'_>, rng: &mut Rng, exposure: f32) -> bool {
     let v = e.vertex;
     let others = match e
         .scene
-        .sample_direct(v.position, e.bsdf, e.wo, rng, Some(d.light.light))
+        .sample_direct(v.position, e.bsdf, e.wo, rng, Some(e.scene.light_group(d.light.light)))
     {
         Some(o) if o.visibility == Visibility::Visible => o.f * o.light.incident * o.cos,
         _ => Vec3::ZERO,

@@ -1715,3 +1715,122 @@ fn the_balance_and_the_budgets_do_not_depend_on_the_resolution() {
         assert!(f > 0.0 && (f / c - 1.0).abs() < 0.1, "{name}: {f} vs {c}");
     }
 }
+
+/// Per mesh of the proxy, its vertex budget when a quarter of the scene's vertices is split by `B(M)`.
+fn quarter_budgets(scene: &ProxyScene, imp: &Importance) -> Vec<(u32, u64)> {
+    let w = Weights::default();
+    let ids: Vec<u32> = (0..scene.meshes().len() as u32)
+        .filter(|&m| imp.mesh(m).is_some())
+        .collect();
+    let demand: Vec<crate::budget::MeshDemand> = ids
+        .iter()
+        .map(|&m| {
+            let d = scene.mesh(m).unwrap();
+            crate::budget::MeshDemand {
+                vertices: d.positions.len() as u64,
+                importance: imp
+                    .mesh(m)
+                    .unwrap()
+                    .budget(&face_areas(&d.positions, &d.triangles), &w)
+                    .unwrap(),
+                floor: 0,
+            }
+        })
+        .collect();
+    let total: u64 = demand.iter().map(|d| d.vertices).sum();
+    let b = crate::budget::split(&demand, total / 4, &Default::default());
+    ids.into_iter().zip(b.targets).collect()
+}
+
+/// Issue 14: an area light tessellated into many triangles is one light. Its penumbra is sized by the
+/// whole panel, so the out-of-view caster of figure 1, whose shadow under a 3 m panel is soft, keeps far
+/// fewer vertices than under a point light of the same power (the paper's figure 8); sized by each small
+/// triangle, the panel weighed like a point light. The panel's own triangles are one patch.
+#[test]
+fn a_large_tessellated_panel_needs_fewer_caster_vertices_than_a_point_light() {
+    let (point_scene, meshes) = figure1(Figure1Light::Point);
+    let point = proxy(&point_scene, meshes.clone());
+    let caster = mesh_index(&point, "caster");
+    let mut sc = point_scene.clone();
+    for n in &mut sc.nodes {
+        n.light = None;
+    }
+    sc.lights.clear();
+    let size = 3.0;
+    let glow = material(
+        &mut sc,
+        SceneMaterial {
+            emissive: [1.0; 3],
+            emissive_strength: layout::POINT_INTENSITY / (size * size),
+            ..diffuse(0.0)
+        },
+    );
+    let mut meshes = meshes;
+    let half = Vec3::new(size / 2.0, 0.0, size / 2.0);
+    let panel = sheet("panel", layout::LIGHT - half, Vec3::X * size, Vec3::Z * size, 16, glow);
+    add_mesh(&mut sc, &mut meshes, panel, Transform::IDENTITY);
+    let area = proxy(&sc, meshes);
+    assert_eq!(area.light_patches().len(), 1, "one panel, one light");
+    assert_eq!(area.light_patches()[0].end - area.light_patches()[0].first, 512);
+    let o = opts(160, 120, 8);
+    let share = |scene: &ProxyScene, imp: &Importance| {
+        let b = quarter_budgets(scene, imp);
+        let total: u64 = b.iter().map(|x| x.1).sum();
+        b.iter().find(|x| x.0 == caster).unwrap().1 as f64 / total as f64
+    };
+    let panel_imp = gather(&area, &o).unwrap();
+    let (under_point, under_panel) = (share(&point, &gather(&point, &o).unwrap()), share(&area, &panel_imp));
+    // The outshining test leaves the whole light out of "the other light": the panel's other triangles do
+    // not outshine its own shadow.
+    let masks = panel_imp.masks.as_ref().unwrap();
+    assert!(masks.shadow.iter().sum::<u32>() > 100);
+    assert_eq!(masks.outshone.iter().sum::<u32>(), 0, "one light: nothing outshines it");
+    assert!(
+        under_panel < 0.6 * under_point,
+        "caster's share under the panel {under_panel}, under the point light {under_point}"
+    );
+}
+
+/// A closed box that emits from both sides of its faces lights the floor; the points sampled on its far
+/// faces are hidden by its near ones, which is no shadow: the lamp gets no shadow importance, while a box beside it that hides part of
+/// the lamp from the floor does.
+#[test]
+fn an_emitter_hiding_part_of_itself_casts_no_shadow() {
+    let mut sc = Scene::default();
+    let grey = material(&mut sc, diffuse(0.5));
+    let glow = material(
+        &mut sc,
+        SceneMaterial {
+            emissive: [1.0; 3],
+            emissive_strength: 20.0,
+            double_sided: true,
+            ..diffuse(0.0)
+        },
+    );
+    let mut meshes = Vec::new();
+    let floor = sheet(
+        "floor",
+        Vec3::new(-4.0, 0.0, 4.0),
+        Vec3::new(8.0, 0.0, 0.0),
+        Vec3::new(0.0, 0.0, -8.0),
+        8,
+        grey,
+    );
+    add_mesh(&mut sc, &mut meshes, floor, Transform::IDENTITY);
+    let lamp = cuboid("lamp", Vec3::new(-0.5, 2.0, -0.5), Vec3::new(0.5, 3.0, 0.5), glow);
+    let lamp = add_mesh(&mut sc, &mut meshes, lamp, Transform::IDENTITY);
+    let blocker = cuboid("blocker", Vec3::new(1.0, 1.0, -0.3), Vec3::new(1.6, 1.6, 0.3), grey);
+    let blocker = add_mesh(&mut sc, &mut meshes, blocker, Transform::IDENTITY);
+    let down = Transform::Trs {
+        translation: [0.0, 1.5, 0.0],
+        rotation: Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2).to_array(),
+        scale: [1.0; 3],
+    };
+    camera_node(&mut sc, down, 100.0);
+    let scene = proxy(&sc, meshes);
+    assert_eq!(scene.light_patches().len(), 1, "a closed box is one light");
+    let imp = gather(&scene, &opts(48, 36, 4)).unwrap();
+    assert_eq!(imp.mesh(lamp).unwrap().shadow, 0.0);
+    assert_eq!(imp.mesh(lamp).unwrap().silhouette_sum(), 0.0);
+    assert!(imp.mesh(blocker).unwrap().shadow > 0.0);
+}

@@ -4,6 +4,9 @@
 //! light sampler): `4 pi I` for a point light, `2 pi (1 - (cos_inner + cos_outer) / 2) I` for a spot,
 //! `pi R^2 E` for a directional light (`R` the radius of the scene's bounding sphere), `pi A Le` for an
 //! emissive triangle (twice that when it emits from both sides), each with the luminance of its colour.
+//! The triangles of one connected patch of an emissive primitive instance are one area light
+//! ([`LightPatch`]): sampled triangle by triangle (in proportion to power, which for a uniform radiance is
+//! the patch sampled by area), sized and left out of the outshining test as a whole.
 //!
 //! Units are the scene's own: a point light of intensity `I` gives irradiance `I cos / r^2` (no
 //! photometric conversion). Spot cones fall off as glTF specifies (squared smoothstep-like ramp between
@@ -39,6 +42,8 @@ pub enum LightKind {
     Triangle {
         instance: u32,
         face: u32,
+        /// The area light it is part of ([`LightPatch`], an index of [`super::ProxyScene::light_patches`]).
+        patch: u32,
         /// World-space vertices, in the mesh's vertex order.
         vertices: [Vec3; 3],
         /// Unit front (emitting) normal in world space.
@@ -65,6 +70,61 @@ pub enum LightShape {
     Point,
     Directional,
     Triangle([Vec3; 3]),
+    /// An area light of several triangles ([`LightPatch`]): the covariance of its surface (uniform by
+    /// area), as three columns.
+    Patch([Vec3; 3]),
+}
+
+/// One area light made of emissive triangles: a connected patch of one emissive primitive of one
+/// instance (paper section 3.4 sizes the penumbra by "the light's primitive"; a panel tessellated into
+/// many triangles is one light, not many small ones). Its triangles are the lights `first..end`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LightPatch {
+    pub instance: u32,
+    pub first: u32,
+    pub end: u32,
+    /// World-space area.
+    pub area: f32,
+    /// The covariance of a point uniform on the patch (world space), as three columns.
+    pub covariance: [Vec3; 3],
+}
+
+/// The area-weighted covariance of the points of these world-space triangles: per triangle
+/// `E[x x^T] = (sum v_i v_i^T + s s^T) / 12` with `s = sum v_i`, about the first vertex (so that far
+/// coordinates keep their precision), in f64.
+pub fn patch_covariance(triangles: impl Iterator<Item = [Vec3; 3]>) -> (f32, [Vec3; 3]) {
+    let mut origin = None;
+    let (mut area, mut first) = (0.0f64, [0.0f64; 3]);
+    let mut second = [[0.0f64; 3]; 3];
+    for t in triangles {
+        let o = *origin.get_or_insert(t[0]);
+        let v = t.map(|p| (p - o).as_dvec3());
+        let a = 0.5 * (v[1] - v[0]).cross(v[2] - v[0]).length();
+        if !(a.is_finite() && a > 0.0) {
+            continue;
+        }
+        let s = v[0] + v[1] + v[2];
+        area += a;
+        for i in 0..3 {
+            first[i] += a * s[i] / 3.0;
+            for j in 0..3 {
+                let vv: f64 = v.iter().map(|p| p[i] * p[j]).sum();
+                second[i][j] += a * (vv + s[i] * s[j]) / 12.0;
+            }
+        }
+    }
+    if area <= 0.0 {
+        return (0.0, [Vec3::ZERO; 3]);
+    }
+    let mean = first.map(|x| x / area);
+    let col = |j: usize| {
+        Vec3::new(
+            (second[0][j] / area - mean[0] * mean[j]) as f32,
+            (second[1][j] / area - mean[1] * mean[j]) as f32,
+            (second[2][j] / area - mean[2] * mean[j]) as f32,
+        )
+    };
+    (area as f32, [col(0), col(1), col(2)])
 }
 
 impl LightShape {
@@ -74,6 +134,39 @@ impl LightShape {
         match *self {
             LightShape::Triangle([a, b, c]) => Some([b - a, c - b, a - c]),
             _ => None,
+        }
+    }
+
+    /// The light's narrowest width seen along the unit direction `r`: for a triangle its shortest edge
+    /// projected onto the plane perpendicular to `r` (ALGORITHM.md section 3.4), for a patch the minor
+    /// axis `2 sqrt(3 lambda)` of its covariance projected onto that plane (the full width of a uniform
+    /// segment, so a square panel of side `L` seen face-on is `L` wide, as its triangles' edges are); 0
+    /// for punctual lights.
+    pub fn extent(&self, r: Vec3) -> f32 {
+        match *self {
+            LightShape::Point | LightShape::Directional => 0.0,
+            LightShape::Triangle(_) => self
+                .edges()
+                .map(|edges| {
+                    edges
+                        .iter()
+                        .map(|e| (*e - r * r.dot(*e)).length())
+                        .fold(f32::INFINITY, f32::min)
+                })
+                .unwrap_or(0.0),
+            LightShape::Patch([c0, c1, c2]) => {
+                let (t, b) = r.normalize_or_zero().any_orthonormal_pair();
+                let m = |x: Vec3, y: Vec3| x.x * (c0.dot(y)) + x.y * (c1.dot(y)) + x.z * (c2.dot(y));
+                let (a, bb, c) = (m(t, t), m(t, b), m(b, b));
+                let h = 0.5 * (a - c);
+                let lambda = 0.5 * (a + c) - (h * h + bb * bb).sqrt();
+                let w = 2.0 * (3.0 * lambda.max(0.0)).sqrt();
+                if w.is_finite() {
+                    w
+                } else {
+                    0.0
+                }
+            }
         }
     }
 }
@@ -143,29 +236,41 @@ impl LightSampler {
         self.total() <= 0.0
     }
 
-    /// Selection probability of light `i`, with `exclude` left out of the distribution.
-    pub fn pmf(&self, i: u32, exclude: Option<u32>) -> f32 {
-        if exclude == Some(i) {
+    /// The summed power of the lights `lo..hi`.
+    fn range_weight(&self, (lo, hi): (u32, u32)) -> f64 {
+        let n = self.cdf.len().saturating_sub(1);
+        let (lo, hi) = ((lo as usize).min(n), (hi as usize).min(n));
+        if lo >= hi {
+            0.0
+        } else {
+            self.cdf[hi] - self.cdf[lo]
+        }
+    }
+
+    /// Selection probability of light `i`, with the lights `exclude = (lo, hi)` (`lo..hi`: one light, or
+    /// the triangles of one area light) left out of the distribution.
+    pub fn pmf(&self, i: u32, exclude: Option<(u32, u32)>) -> f32 {
+        if exclude.is_some_and(|(lo, hi)| (lo..hi).contains(&i)) {
             return 0.0;
         }
-        let total = self.total() - exclude.map_or(0.0, |e| self.weight(e));
+        let total = self.total() - exclude.map_or(0.0, |e| self.range_weight(e));
         if total <= 0.0 {
             return 0.0;
         }
         (self.weight(i) / total) as f32
     }
 
-    /// Pick a light with `u` in `[0, 1)`, leaving out `exclude`: `(light, pmf)`.
-    pub fn sample(&self, u: f32, exclude: Option<u32>) -> Option<(u32, f32)> {
+    /// Pick a light with `u` in `[0, 1)`, leaving out the lights `exclude = (lo, hi)`: `(light, pmf)`.
+    pub fn sample(&self, u: f32, exclude: Option<(u32, u32)>) -> Option<(u32, f32)> {
         let n = self.cdf.len().saturating_sub(1);
-        let w_ex = exclude.map_or(0.0, |e| self.weight(e));
+        let w_ex = exclude.map_or(0.0, |e| self.range_weight(e));
         let total = self.total() - w_ex;
         if n == 0 || total <= 0.0 {
             return None;
         }
         let mut x = u.clamp(0.0, 1.0) as f64 * total;
-        if let Some(e) = exclude {
-            if x >= self.cdf[(e as usize).min(n)] {
+        if let Some((lo, _)) = exclude {
+            if x >= self.cdf[(lo as usize).min(n)] {
                 x += w_ex;
             }
         }
@@ -176,7 +281,7 @@ impl LightSampler {
         }
         let i = i as u32;
         let w = self.weight(i);
-        if w <= 0.0 || exclude == Some(i) {
+        if w <= 0.0 || exclude.is_some_and(|(lo, hi)| (lo..hi).contains(&i)) {
             return None;
         }
         Some((i, (w / total) as f32))
@@ -383,14 +488,57 @@ mod tests {
         }
     }
 
+    /// The covariance of a patch is that of a uniform point on it: a 2 x 1 rectangle in the plane z = 5 (two
+    /// triangles) has variances 4/12 and 1/12 and none across; seen face-on its narrowest width is 1 (the
+    /// full width of the short side), edge-on along y it is 0, and a single triangle keeps the paper's
+    /// shortest projected edge.
+    #[test]
+    fn a_patch_is_sized_by_the_covariance_of_its_surface() {
+        let p = |x: f32, y: f32| Vec3::new(x, y, 5.0);
+        let (area, c) = patch_covariance(
+            [
+                [p(0.0, 0.0), p(2.0, 0.0), p(2.0, 1.0)],
+                [p(0.0, 0.0), p(2.0, 1.0), p(0.0, 1.0)],
+            ]
+            .into_iter(),
+        );
+        assert!((area - 2.0).abs() < 1e-6);
+        let want = [
+            Vec3::new(4.0 / 12.0, 0.0, 0.0),
+            Vec3::new(0.0, 1.0 / 12.0, 0.0),
+            Vec3::ZERO,
+        ];
+        for (got, want) in c.iter().zip(want) {
+            assert!((*got - want).length() < 1e-6, "{c:?}");
+        }
+        let shape = LightShape::Patch(c);
+        assert!((shape.extent(Vec3::Z) - 1.0).abs() < 1e-5, "{}", shape.extent(Vec3::Z));
+        assert!(shape.extent(Vec3::Y).abs() < 1e-3, "{}", shape.extent(Vec3::Y));
+        // Seen along x: the 1-wide side and no depth.
+        assert!(shape.extent(Vec3::X).abs() < 1e-3);
+        // A patch far from the origin keeps its precision.
+        let far = |v: Vec3| v + Vec3::splat(1e5);
+        let (_, cf) = patch_covariance(
+            [
+                [far(p(0.0, 0.0)), far(p(2.0, 0.0)), far(p(2.0, 1.0))],
+                [far(p(0.0, 0.0)), far(p(2.0, 1.0)), far(p(0.0, 1.0))],
+            ]
+            .into_iter(),
+        );
+        assert!((LightShape::Patch(cf).extent(Vec3::Z) - 1.0).abs() < 0.02);
+        let tri = LightShape::Triangle([p(0.0, 0.0), p(2.0, 0.0), p(0.0, 1.0)]);
+        assert!((tri.extent(Vec3::Z) - 1.0).abs() < 1e-6);
+        assert_eq!(LightShape::Point.extent(Vec3::Z), 0.0);
+    }
+
     #[test]
     fn selection_follows_power_and_exclusion() {
         let lights = vec![point(1.0), point(0.0), point(3.0), point(4.0)];
         let s = LightSampler::new(&lights);
         assert!((s.pmf(0, None) - 0.125).abs() < 1e-7);
         assert_eq!(s.pmf(1, None), 0.0);
-        assert!((s.pmf(3, Some(2)) - 0.8).abs() < 1e-7);
-        assert_eq!(s.pmf(2, Some(2)), 0.0);
+        assert!((s.pmf(3, Some((2, 3))) - 0.8).abs() < 1e-7);
+        assert_eq!(s.pmf(2, Some((2, 3))), 0.0);
         let mut r = Rng::new(1);
         let mut counts = [0u32; 4];
         let mut counts_ex = [0u32; 4];
@@ -398,18 +546,24 @@ mod tests {
             let (i, p) = s.sample(r.next_f32(), None).unwrap();
             assert_eq!(p, s.pmf(i, None));
             counts[i as usize] += 1;
-            let (i, p) = s.sample(r.next_f32(), Some(3)).unwrap();
-            assert_eq!(p, s.pmf(i, Some(3)));
+            let (i, p) = s.sample(r.next_f32(), Some((3, 4))).unwrap();
+            assert_eq!(p, s.pmf(i, Some((3, 4))));
             counts_ex[i as usize] += 1;
         }
         assert_eq!(counts[1], 0);
         assert!((counts[2] as f32 / 80_000.0 - 0.375).abs() < 0.01);
         assert_eq!(counts_ex[3], 0);
         assert!((counts_ex[0] as f32 / 80_000.0 - 0.25).abs() < 0.01);
+        // A range of lights (the triangles of one area light) leaves them all out.
+        assert!((s.pmf(0, Some((1, 4))) - 1.0).abs() < 1e-7);
+        for _ in 0..1000 {
+            assert_eq!(s.sample(r.next_f32(), Some((1, 4))).unwrap().0, 0);
+            assert!(s.sample(r.next_f32(), Some((0, 3))).is_some_and(|(i, _)| i == 3));
+        }
         assert!(s.sample(0.0, None).is_some_and(|x| x.0 == 0));
         assert!(s.sample(0.999_999_9, None).is_some_and(|x| x.0 == 3));
         assert!(LightSampler::new(&[]).sample(0.5, None).is_none());
-        assert!(LightSampler::new(&[point(2.0)]).sample(0.5, Some(0)).is_none());
+        assert!(LightSampler::new(&[point(2.0)]).sample(0.5, Some((0, 1))).is_none());
     }
 
     #[test]
@@ -429,6 +583,7 @@ mod tests {
             kind: LightKind::Triangle {
                 instance: 0,
                 face: 0,
+                patch: 0,
                 vertices: [
                     Vec3::new(0.0, 0.0, h),
                     Vec3::new(0.0, (2.0 * a).sqrt(), h),

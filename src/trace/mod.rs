@@ -29,7 +29,7 @@ mod tests;
 pub use accel::{Hit, Ray, TwoHits, MAX_COORDINATE};
 pub use bsdf::{Bsdf, BsdfSample, Material};
 pub use camera::{Camera, CameraProjection};
-pub use light::{Light, LightKind, LightSample, LightShape};
+pub use light::{Light, LightKind, LightPatch, LightSample, LightShape};
 pub use path::{
     trace_path, trace_pixel_sample, CameraPass, NeeEvent, NoObserver, PathEnd, PathObserver, PathRecord, PathVertex,
     Scatter, TraceSettings,

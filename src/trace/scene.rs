@@ -7,6 +7,8 @@
 //! Ray origins leaving a surface are offset with Wächter and Binder, "A Fast and Robust Method for Avoiding
 //! Self-Intersection" (Ray Tracing Gems, 2019, ch. 6), so rays start at `t = 0` without an epsilon.
 
+use std::collections::HashMap;
+
 use glam::{Affine3A, Mat3A, Vec2, Vec3, Vec3A};
 use rayon::prelude::*;
 
@@ -16,7 +18,7 @@ use super::accel::{
 };
 use super::bsdf::{Bsdf, Material};
 use super::camera::Camera;
-use super::light::{power_of, Light, LightKind, LightSample, LightSampler};
+use super::light::{patch_covariance, power_of, Light, LightKind, LightPatch, LightSample, LightSampler, LightShape};
 use super::maps::{coverage_hash, perturb, uv_tangents, Coverage, MaterialMaps, TexMap};
 use super::sampling::{power_heuristic, Rng};
 use super::texture::{Encoding, Texture};
@@ -69,6 +71,58 @@ pub struct ProxyMesh {
     /// no face emits.
     emissive_local: Vec<u32>,
     emissive_count: u32,
+    /// The end (in the local numbering of `emissive_local`) of each area light of the mesh: its emissive
+    /// faces are numbered patch by patch ([`emissive_patches`]).
+    patch_ends: Vec<u32>,
+}
+
+/// The emissive faces of a mesh numbered patch by patch: the connected parts (faces sharing a corner, by
+/// index or by bit-identical position, as across a seam) of each emissive primitive. Returns the local
+/// index of every face (`u32::MAX` for faces that do not emit) and the end of each patch.
+fn emissive_patches(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    emissive: &[(usize, usize)],
+) -> (Vec<u32>, Vec<u32>) {
+    fn find(parent: &mut [u32], mut x: u32) -> u32 {
+        while parent[x as usize] != x {
+            let p = parent[parent[x as usize] as usize];
+            parent[x as usize] = p;
+            x = p;
+        }
+        x
+    }
+    let mut local = vec![u32::MAX; triangles.len()];
+    let mut ends = Vec::new();
+    let mut next = 0u32;
+    for &(a, b) in emissive {
+        let n = b - a;
+        let mut parent: Vec<u32> = (0..n as u32).collect();
+        // The first face seen at each corner position.
+        let mut at: HashMap<[u32; 3], u32> = HashMap::new();
+        for (k, t) in triangles[a..b].iter().enumerate() {
+            for &i in t {
+                let Some(p) = positions.get(i as usize) else { continue };
+                let first = *at.entry(p.map(f32::to_bits)).or_insert(k as u32);
+                let (x, y) = (find(&mut parent, first), find(&mut parent, k as u32));
+                if x != y {
+                    parent[x.max(y) as usize] = x.min(y);
+                }
+            }
+        }
+        // Patches in order of their first face, faces in order within each.
+        let roots: Vec<u32> = (0..n as u32).map(|k| find(&mut parent, k)).collect();
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_by_key(|&k| (roots[k as usize], k));
+        for (j, &k) in order.iter().enumerate() {
+            local[a + k as usize] = next;
+            next += 1;
+            if j + 1 == order.len() || roots[order[j + 1] as usize] != roots[k as usize] {
+                ends.push(next);
+            }
+        }
+    }
+    (local, ends)
 }
 
 impl ProxyMesh {
@@ -103,6 +157,7 @@ impl ProxyMesh {
             + self.triangles.capacity() * 12
             + self.primitives.capacity() * std::mem::size_of::<Primitive>()
             + self.emissive_local.capacity() * 4
+            + self.patch_ends.capacity() * 4
             + self.name.capacity();
         b as u64 + self.blas.memory_bytes()
     }
@@ -238,6 +293,8 @@ pub struct ProxyScene {
     emissive_maps: bool,
     lights: Vec<Light>,
     light_sampler: LightSampler,
+    /// The area lights: runs of `lights`, one per connected patch of an emissive primitive instance.
+    patches: Vec<LightPatch>,
     /// Every camera of the scene graph, in node order, with its name (the camera's, else its node's).
     cameras: Vec<(String, Camera)>,
     bounds: (Vec3, Vec3),
@@ -365,25 +422,23 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material], maps: &[Materi
     let blas = Blas::build(&d.positions, &d.triangles).map_err(|msg| Error::mesh(&name, msg))?;
     let default = (materials.len() - 1) as u32;
     let mut emissive_local = Vec::new();
-    let mut emissive_count = 0u32;
-    if d.primitives
+    let mut patch_ends = Vec::new();
+    let emissive: Vec<(usize, usize)> = d
+        .primitives
         .iter()
-        .any(|p| materials[p.material.unwrap_or(default) as usize].is_emissive())
-    {
-        emissive_local = vec![u32::MAX; d.triangles.len()];
-        for p in &d.primitives {
-            if materials[p.material.unwrap_or(default) as usize].is_emissive() {
-                let (a, b) = (
-                    p.first_triangle as usize,
-                    (p.first_triangle + p.triangle_count) as usize,
-                );
-                for slot in &mut emissive_local[a..b] {
-                    *slot = emissive_count;
-                    emissive_count += 1;
-                }
-            }
-        }
+        .filter(|p| materials[p.material.unwrap_or(default) as usize].is_emissive())
+        .map(|p| {
+            let a = (p.first_triangle as usize).min(d.triangles.len());
+            (
+                a,
+                ((p.first_triangle + p.triangle_count) as usize).clamp(a, d.triangles.len()),
+            )
+        })
+        .collect();
+    if !emissive.is_empty() {
+        (emissive_local, patch_ends) = emissive_patches(&d.positions, &d.triangles, &emissive);
     }
+    let emissive_count = patch_ends.last().copied().unwrap_or(0);
     Ok(ProxyMesh {
         mesh,
         name,
@@ -403,6 +458,7 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material], maps: &[Materi
         blas,
         emissive_local,
         emissive_count,
+        patch_ends,
     })
 }
 
@@ -655,6 +711,7 @@ impl ProxyScene {
         let radius = (0.5 * (bounds.1 - bounds.0).length()).max(1e-6);
 
         let mut lights = Vec::new();
+        let mut patches = Vec::new();
         let mut cameras = Vec::new();
         scene.walk(|n, world| {
             let node = &scene.nodes[n as usize];
@@ -689,39 +746,60 @@ impl ProxyScene {
                 continue;
             }
             let flip = inst.to_world.matrix3.determinant() < 0.0;
+            // The faces in their local order (patch by patch), so that each patch is a run of lights.
+            let mut faces = vec![u32::MAX; pm.emissive_count as usize];
             for (f, &local) in pm.emissive_local.iter().enumerate() {
-                if local == u32::MAX {
-                    continue;
+                if let Some(slot) = faces.get_mut(local as usize) {
+                    *slot = f as u32;
                 }
-                let m = &materials[pm.face_material(f as u32).unwrap_or(default) as usize];
-                let v = pm.face_vertices(f as u32).map(|p| inst.to_world.transform_point3(p));
-                let c = (v[1] - v[0]).cross(v[2] - v[0]);
-                let len = c.length();
-                let area = 0.5 * len;
-                let normal = if len > 0.0 && len.is_finite() {
-                    if flip {
-                        -c / len
+            }
+            let mut start = 0u32;
+            for &end in &pm.patch_ends {
+                let first = lights.len() as u32;
+                let patch = patches.len() as u32;
+                let world = |f: u32| pm.face_vertices(f).map(|p| inst.to_world.transform_point3(p));
+                let members = &faces[start as usize..end as usize];
+                for &f in members {
+                    let m = &materials[pm.face_material(f).unwrap_or(default) as usize];
+                    let v = world(f);
+                    let c = (v[1] - v[0]).cross(v[2] - v[0]);
+                    let len = c.length();
+                    let area = 0.5 * len;
+                    let normal = if len > 0.0 && len.is_finite() {
+                        if flip {
+                            -c / len
+                        } else {
+                            c / len
+                        }
                     } else {
-                        c / len
-                    }
-                } else {
-                    Vec3::Z
-                };
-                let kind = LightKind::Triangle {
+                        Vec3::Z
+                    };
+                    let kind = LightKind::Triangle {
+                        instance: ii as u32,
+                        face: f,
+                        patch,
+                        vertices: v,
+                        normal,
+                        area: if area.is_finite() { area } else { 0.0 },
+                        radiance: m.emission,
+                        two_sided: m.double_sided,
+                    };
+                    let power = power_of(&kind, radius);
+                    lights.push(Light {
+                        kind,
+                        node: None,
+                        power,
+                    });
+                }
+                let (area, covariance) = patch_covariance(members.iter().map(|&f| world(f)));
+                patches.push(LightPatch {
                     instance: ii as u32,
-                    face: f as u32,
-                    vertices: v,
-                    normal,
-                    area: if area.is_finite() { area } else { 0.0 },
-                    radiance: m.emission,
-                    two_sided: m.double_sided,
-                };
-                let power = power_of(&kind, radius);
-                lights.push(Light {
-                    kind,
-                    node: None,
-                    power,
+                    first,
+                    end: lights.len() as u32,
+                    area,
+                    covariance,
                 });
+                start = end;
             }
         }
         let light_sampler = LightSampler::new(&lights);
@@ -737,6 +815,7 @@ impl ProxyScene {
             texture_notes,
             lights,
             light_sampler,
+            patches,
             cameras,
             bounds,
             skipped,
@@ -1021,6 +1100,31 @@ impl ProxyScene {
     /// Every light: punctual lights first, then each instance's emissive triangles.
     pub fn lights(&self) -> &[Light] {
         &self.lights
+    }
+
+    /// The area lights (connected patches of emissive triangles).
+    pub fn light_patches(&self) -> &[LightPatch] {
+        &self.patches
+    }
+
+    /// The lights one light belongs with, `(first, end)`: its patch's triangles for an emissive
+    /// triangle, itself for a punctual light.
+    pub fn light_group(&self, light: u32) -> (u32, u32) {
+        match self.lights.get(light as usize).map(|l| &l.kind) {
+            Some(LightKind::Triangle { patch, .. }) => self
+                .patches
+                .get(*patch as usize)
+                .map_or((light, light + 1), |p| (p.first, p.end)),
+            _ => (light, light + 1),
+        }
+    }
+
+    /// The instance an emissive light is on (`None` for punctual lights).
+    pub fn light_instance(&self, light: u32) -> Option<u32> {
+        match self.lights.get(light as usize).map(|l| &l.kind) {
+            Some(LightKind::Triangle { instance, .. }) => Some(*instance),
+            _ => None,
+        }
     }
 
     /// The light selection distribution.
@@ -1388,7 +1492,7 @@ impl ProxyScene {
     }
 
     /// One next-event estimate at `p` (a point on a surface whose BSDF is `bsdf`, seen from `wo`): pick a
-    /// light (leaving out `exclude`), sample a point on it, weight it against BSDF sampling with the power
+    /// light (leaving out the lights `exclude`, `(first, end)`), sample a point on it, weight it against BSDF sampling with the power
     /// heuristic (area lights), and trace the shadow ray when the estimate could be non-zero. `None` when
     /// the scene has no lights (other than `exclude`) or the chosen light gave no sample.
     pub fn sample_direct(
@@ -1397,13 +1501,19 @@ impl ProxyScene {
         bsdf: &Bsdf,
         wo: Vec3,
         rng: &mut Rng,
-        exclude: Option<u32>,
+        exclude: Option<(u32, u32)>,
     ) -> Option<DirectSample> {
         let u_sel = rng.next_f32();
         let u = rng.next_2d();
         let (li, pmf) = self.light_sampler.sample(u_sel, exclude)?;
         let light = self.lights.get(li as usize)?;
         let mut ls = light.sample(li, p, u, pmf, self.far(p))?;
+        // A triangle of a larger light is sized as that light.
+        if let LightKind::Triangle { patch, .. } = light.kind {
+            if let Some(lp) = self.patches.get(patch as usize).filter(|lp| lp.end - lp.first > 1) {
+                ls.shape = LightShape::Patch(lp.covariance);
+            }
+        }
         if self.emissive_maps {
             if let LightKind::Triangle {
                 instance,

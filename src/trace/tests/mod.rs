@@ -1123,10 +1123,13 @@ impl PathObserver for Checker {
             self.pending.push((e.depth, d.radiance));
         }
         // Another light sample at the same vertex, leaving the sampled light out, is possible.
-        if let Some(other) = e
-            .scene
-            .sample_direct(e.vertex.position, e.bsdf, e.wo, rng, Some(d.light.light))
-        {
+        if let Some(other) = e.scene.sample_direct(
+            e.vertex.position,
+            e.bsdf,
+            e.wo,
+            rng,
+            Some((d.light.light, d.light.light + 1)),
+        ) {
             assert_ne!(other.light.light, d.light.light);
         }
         if let Some(edges) = d.light.shape.edges() {
