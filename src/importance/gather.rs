@@ -57,7 +57,7 @@
 //! - `E_mean`, `L_mean` and `D_mean` are over the whole scene, with `L_NEE` taken for every next-event
 //!   estimate, visible or not. `D_mean` divides `ISS_M`, which (paper eq. 6) has no view factor
 //!   `(1 - |<n, w>|)`: dividing it by `E_mean`, which has, overweighted shadows by the inverse of the
-//!   scene's mean view factor (4x for light at 60 degrees off the receivers' normal).
+//!   scene's mean view factor (2x for light at 60 degrees off the receivers' normal).
 //!
 //! Memory: per band the accumulators are sparse (only the faces its paths touched), and at most a few
 //! bands per thread are alive at a time, merged into the dense totals in band order as they finish. This

@@ -227,6 +227,28 @@ fn camera_node(scene: &mut Scene, transform: Transform, yfov_deg: f32) {
     scene.roots.push(scene.nodes.len() as u32 - 1);
 }
 
+/// A camera at `height` above the origin looking straight down.
+fn camera_looking_down(scene: &mut Scene, height: f32, yfov_deg: f32) {
+    let down = Transform::Trs {
+        translation: [0.0, height, 0.0],
+        rotation: Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2).to_array(),
+        scale: [1.0; 3],
+    };
+    camera_node(scene, down, yfov_deg);
+}
+
+/// A square floor in the plane y = 0, `2 half` wide, facing up, cut into `k x k` quads.
+fn floor_sheet(half: f32, k: u32, material: u32) -> MeshData {
+    sheet(
+        "floor",
+        Vec3::new(-half, 0.0, half),
+        Vec3::new(2.0 * half, 0.0, 0.0),
+        Vec3::new(0.0, 0.0, -2.0 * half),
+        k,
+        material,
+    )
+}
+
 fn proxy(scene: &Scene, meshes: Vec<(u32, MeshData)>) -> ProxyScene {
     ProxyScene::from_meshes(scene, meshes).unwrap()
 }
@@ -425,15 +447,7 @@ fn shadow_scene(wall_mirror: bool, direct: bool) -> (ProxyScene, u32) {
         grey
     };
     let mut meshes = Vec::new();
-    let floor = sheet(
-        "floor",
-        Vec3::new(-10.0, 0.0, 10.0),
-        Vec3::new(20.0, 0.0, 0.0),
-        Vec3::new(0.0, 0.0, -20.0),
-        4,
-        grey,
-    );
-    add_mesh(&mut sc, &mut meshes, floor, Transform::IDENTITY);
+    add_mesh(&mut sc, &mut meshes, floor_sheet(10.0, 4, grey), Transform::IDENTITY);
     let b = cuboid("box", Vec3::new(-0.5, 2.5, -0.5), Vec3::new(0.5, 3.5, 0.5), grey);
     let occluder = add_mesh(&mut sc, &mut meshes, b, Transform::IDENTITY);
     let wall = sheet(
@@ -522,12 +536,7 @@ fn directional_scene(with_box: bool) -> (ProxyScene, u32, Option<u32>) {
     });
     sc.roots.push(sc.nodes.len() as u32 - 1);
     // Straight down from 3 m: every camera ray hits the plane (or the box).
-    let down = Transform::Trs {
-        translation: [0.0, 3.0, 0.0],
-        rotation: Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2).to_array(),
-        scale: [1.0; 3],
-    };
-    camera_node(&mut sc, down, 60.0);
+    camera_looking_down(&mut sc, 3.0, 60.0);
     (proxy(&sc, meshes), p, b)
 }
 
@@ -1548,15 +1557,7 @@ fn a_mesh_behind_the_camera_is_culled_with_every_seed() {
     let mut sc = Scene::default();
     let grey = material(&mut sc, diffuse(0.8));
     let mut meshes = Vec::new();
-    let floor = sheet(
-        "floor",
-        Vec3::new(-10.0, 0.0, 10.0),
-        Vec3::new(20.0, 0.0, 0.0),
-        Vec3::new(0.0, 0.0, -20.0),
-        4,
-        grey,
-    );
-    add_mesh(&mut sc, &mut meshes, floor, Transform::IDENTITY);
+    add_mesh(&mut sc, &mut meshes, floor_sheet(10.0, 4, grey), Transform::IDENTITY);
     let b = cuboid("box", Vec3::new(-0.5, 0.0, -0.5), Vec3::new(0.5, 1.0, 0.5), grey);
     add_mesh(&mut sc, &mut meshes, b, Transform::IDENTITY);
     let behind = cuboid("behind", Vec3::new(-0.3, 0.2, 7.0), Vec3::new(0.3, 0.8, 7.6), grey);
@@ -1808,25 +1809,12 @@ fn an_emitter_hiding_part_of_itself_casts_no_shadow() {
         },
     );
     let mut meshes = Vec::new();
-    let floor = sheet(
-        "floor",
-        Vec3::new(-4.0, 0.0, 4.0),
-        Vec3::new(8.0, 0.0, 0.0),
-        Vec3::new(0.0, 0.0, -8.0),
-        8,
-        grey,
-    );
-    add_mesh(&mut sc, &mut meshes, floor, Transform::IDENTITY);
+    add_mesh(&mut sc, &mut meshes, floor_sheet(4.0, 8, grey), Transform::IDENTITY);
     let lamp = cuboid("lamp", Vec3::new(-0.5, 2.0, -0.5), Vec3::new(0.5, 3.0, 0.5), glow);
     let lamp = add_mesh(&mut sc, &mut meshes, lamp, Transform::IDENTITY);
     let blocker = cuboid("blocker", Vec3::new(1.0, 1.0, -0.3), Vec3::new(1.6, 1.6, 0.3), grey);
     let blocker = add_mesh(&mut sc, &mut meshes, blocker, Transform::IDENTITY);
-    let down = Transform::Trs {
-        translation: [0.0, 1.5, 0.0],
-        rotation: Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2).to_array(),
-        scale: [1.0; 3],
-    };
-    camera_node(&mut sc, down, 100.0);
+    camera_looking_down(&mut sc, 1.5, 100.0);
     let scene = proxy(&sc, meshes);
     assert_eq!(scene.light_patches().len(), 1, "a closed box is one light");
     let imp = gather(&scene, &opts(48, 36, 4)).unwrap();
