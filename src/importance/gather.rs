@@ -13,10 +13,11 @@
 //!    the survival probability);
 //! 4. an occluded estimate: the first two faces `h1`, `h2` from the light sample `y` towards `z_i` (one
 //!    traversal), the third check (`h2 -> z_i` free, else nothing), the penumbra weight
-//!    `W = (1 / (1 + d_pen))^2` with `d_pen = a |h1 - z_i| / |y - h1|`, the outshining test, then
-//!    `ISS_M(h1) += s lum(beta dE) W` and, when `h1` and `h2` are adjacent faces of one instance that
-//!    fold at their common edge ([`silhouette_pair`]: not a face and its coplanar double, as in a
-//!    double-sided sheet, nor coplanar neighbours), `S_T += s lum(beta L_NEE) W` on both.
+//!    `W = (1 / (1 + d_pen))^2` with `d_pen = a |h1 - z_i| / |y - h1|`, the outshining test (when the
+//!    pixel's paths are done), then `ISS_M(h1) += s lum(beta dE) W` and, when `h1` and `h2` are
+//!    adjacent faces of one instance that fold at their common edge ([`silhouette_pair`]: not a face and
+//!    its coplanar double, as in a double-sided sheet, nor coplanar neighbours), `S_T += s lum(beta
+//!    L_NEE) W` on both; here `dE` and `L_NEE` are without the estimate's MIS weight.
 //!
 //! **Every estimate weighs its path's sharpness `s`, in the sums and in the counts.** `E_T / M_T` is the
 //! mean of `J` over the face's estimates, each weighted by `s`: `E_T += s J`, `M_T += s`. Counting every
@@ -40,20 +41,35 @@
 //! also reach it. Measured in README (figure-1 table).
 //!
 //! Choices ALGORITHM.md leaves to the implementation, fixed here:
-//! - `L_NEE` and `dE_NEE` are the estimate's values as they enter the renderer's estimate (MIS-weighted)
-//!   times the throughput `beta`: what the estimate would have added to the pixel. The same `beta`
-//!   weights `J`, as section 3.2 says.
+//! - In `E_T` (and `D_mean`), `dE_NEE` is the estimate's value as it enters the renderer's estimate
+//!   (MIS-weighted) times the throughput `beta`: what the estimate added to the pixel, the BSDF-sampled
+//!   hits of lights adding the rest through the walk back. The shadow terms (and `L_mean`, their
+//!   divisor) take `dE` and `L_NEE` without the MIS weight: a shadow blocks the whole light, and no
+//!   BSDF-sampled ray counts shadows, so MIS-weighted they missed the part of a large light that BSDF
+//!   sampling would have found. The same `beta` weights every term, as section 3.2 says.
 //! - **Area lights are patches**, not triangles ([`crate::trace::LightPatch`]): the connected parts of
 //!   each emissive primitive instance. The penumbra of a patch of several triangles is sized by its
 //!   whole surface ([`crate::trace::LightShape::extent`]), so a panel tessellated into 512 triangles casts
 //!   the soft shadow of a panel (the paper's figure 8), not the sharp one of a 512th of it; the
 //!   outshining test leaves the whole patch out of "the other light"; and an emitter that hides part of
 //!   itself (the far side of a two-sided lamp) casts no shadow.
-//! - The outshining test compares light-sampling estimates without MIS weights on both sides (the
-//!   shadowed light's `f Le G / pdf` and one more sample of the other lights, leaving the shadowed one out
-//!   of the distribution), plus the vertex's own emission in `L_rest`, all times `beta`, through
-//!   [`tone_map`]; the luminance of the tone-mapped colours gives the ratio. A ratio that is not a number
-//!   (nothing displayed at all) counts as outshone.
+//! - **The outshining test** (paper section 3.3: the ratio of `L_NEE(z)` to `L(z)` through the
+//!   display, under [`OUTSHINE_RATIO`]) compares what the vertex shows without the shadowed light with what
+//!   that light adds, and `L(z)` is the radiance the paths found, not one more light sample: a shadow
+//!   filled in by inter-reflection, or by another light, is outshone alike. An occluded estimate waits for
+//!   the end of its pixel (its paths are traced one after another). A vertex the pixel's paths reached
+//!   through mirrors only (the camera's hit above all) is about one point, so without light `g` it shows
+//!   the mean over those paths of their whole estimate there (emission, next-event estimate, and what the
+//!   continuation found, through the BSDF weight), less their visible estimates of `g`: since each
+//!   estimate stands for all lights, that is every other light, the emission and the reflected light.
+//!   Light `g` adds the mean of its occluded estimates, each taken as an estimate of `g` alone (times
+//!   the probability that `g` was the light picked) and without the MIS weight. This measures the
+//!   shadow's depth, not how much of the pixel it covers (a pixel at a shadow's edge, mostly lit, would
+//!   otherwise call the edge outshone), and the mean over the pixel's paths keeps one path's bright
+//!   bounce from deciding. A vertex after a rough bounce is a point of its own, judged by its own path's
+//!   estimate. The previous test (rules 2) used one more light sample of the other lights, which never
+//!   saw reflected light and drew numbers from the path's random stream; the gathering's paths are now
+//!   the renderer's exactly. A ratio that is not a number (nothing displayed at all) counts as outshone.
 //! - `E_mean`, `L_mean` and `D_mean` are over the whole scene, with `L_NEE` taken for every next-event
 //!   estimate, visible or not. `D_mean` divides `ISS_M`, which (paper eq. 6) has no view factor
 //!   `(1 - |<n, w>|)`: dividing it by `E_mean`, which has, overweighted shadows by the inverse of the
@@ -116,9 +132,10 @@ pub struct GatherOptions {
     pub rules: u32,
 }
 
-/// The estimators of [`gather`]: 2 weighs every estimate by its path's sharpness in `M_T` and the scene
-/// means and records `D_mean` (store version 3); 1 was before.
-pub const GATHER_RULES: u32 = 2;
+/// The estimators of [`gather`]: 3 judges outshining against the radiance the pixel's paths found and
+/// takes the shadow terms without MIS weights; 2 weighs every estimate by its path's sharpness in `M_T`
+/// and the scene means and records `D_mean` (store version 3); 1 was before.
+pub const GATHER_RULES: u32 = 3;
 
 fn legacy_rules() -> u32 {
     1
@@ -234,7 +251,7 @@ pub fn gather_with_progress(
                             p(d, h as u64 * k as u64);
                         }
                     }
-                    obs
+                    obs.finish()
                 })
                 .collect();
             for r in results {
@@ -361,6 +378,20 @@ struct BandObserver {
     pixel: usize,
     /// Per pixel of the band: (shadow, silhouette, outshone) counts.
     masks: Option<Vec<[u32; 3]>>,
+    /// The current pixel's occluded estimates, settled when its last path is done, and per depth the sum
+    /// and count of the radiance its paths' vertices showed (both reused from pixel to pixel).
+    pending: Vec<PendingShadow>,
+    at_depth: Vec<(Vec3, u32)>,
+    /// Where the current path's estimates start in `pending`, and scratch for what its vertices showed.
+    path_pending: usize,
+    shown: Vec<Vec3>,
+    /// The outshining test's view of the pixel's vertices reached through mirrors: per (depth, light
+    /// group) the sum of their visible estimates of that light, and (scratch) the count and sum of its
+    /// occluded ones and the verdict; the verdict of each pending estimate; the light group each vertex
+    /// of the current path estimated visibly.
+    lights_at: Vec<(u32, u32, Vec3, u32, Vec3, bool)>,
+    verdicts: Vec<bool>,
+    visible_group: Vec<Option<u32>>,
 }
 
 impl BandObserver {
@@ -380,6 +411,13 @@ impl BandObserver {
             width: opts.width,
             pixel: 0,
             masks: opts.masks.then(|| vec![[0u32; 3]; rows as usize * opts.width as usize]),
+            pending: Vec::new(),
+            at_depth: Vec::new(),
+            path_pending: 0,
+            shown: Vec::new(),
+            lights_at: Vec::new(),
+            verdicts: Vec::new(),
+            visible_group: Vec::new(),
         }
     }
 
@@ -414,8 +452,10 @@ impl BandObserver {
         }
     }
 
-    /// Event 4: an occluded next-event estimate with `de = lum(beta dE)` and `l_nee = lum(beta L_NEE)`.
-    fn occluded(&mut self, e: &NeeEvent<'_>, rng: &mut Rng, de: f64, l_nee: f64) {
+    /// Event 4: an occluded next-event estimate with the unweighted `de = lum(beta dE)` and `l_nee =
+    /// lum(beta L_NEE)`. The geometric tests are made now; the outshining test needs the radiance the
+    /// path found beyond the vertex, so the estimate waits in `pending` for the path's end.
+    fn occluded(&mut self, e: &NeeEvent<'_>, de: f64, l_nee: f64) {
         let scene = e.scene;
         let d = e.sample;
         let v = e.vertex;
@@ -440,28 +480,122 @@ impl BandObserver {
         let p1 = scene.surface(&h1).position;
         let a = light_extent(&d.light.shape, (z - y).normalize_or_zero());
         let w = penumbra_weight(a, y, p1, z) as f64;
-        if self.outshining && outshone(e, rng, self.exposure) {
-            self.mark(2);
-            return;
-        }
         let s = v.sharpness as f64;
-        let iss = s * de * w;
-        if iss.is_finite() && iss > 0.0 {
-            self.add_shadow(h1.mesh, iss);
+        let silhouette = two
+            .second
+            .filter(|h2| h1.instance == h2.instance && silhouette_pair(scene, &h1, h2));
+        self.pending.push(PendingShadow {
+            depth: e.depth,
+            h1,
+            h2: silhouette,
+            iss: s * de * w,
+            sil: s * l_nee * w,
+            group: scene.light_group(d.light.light).0,
+            lit: shadowed_light(e),
+            own: None,
+        });
+    }
+
+    /// The pixel's end for its occluded estimates (the outshining test, module docs): what is not
+    /// outshone enters `ISS_M` and `S_T`.
+    fn settle_pixel(&mut self) {
+        let pending = std::mem::take(&mut self.pending);
+        if self.outshining {
+            self.judge_pixel(&pending);
         }
-        self.mark(0);
-        let Some(h2) = two.second else {
-            return;
-        };
-        if h1.instance == h2.instance && silhouette_pair(scene, &h1, &h2) {
-            let sil = s * l_nee * w;
-            if sil.is_finite() && sil > 0.0 {
-                self.face(&h1).silhouette += sil;
-                self.face(&h2).silhouette += sil;
+        for (k, p) in pending.iter().enumerate() {
+            if self.outshining && self.verdicts[k] {
+                self.mark(2);
+                continue;
             }
-            self.mark(1);
+            if p.iss.is_finite() && p.iss > 0.0 {
+                self.add_shadow(p.h1.mesh, p.iss);
+            }
+            self.mark(0);
+            if let Some(h2) = &p.h2 {
+                if p.sil.is_finite() && p.sil > 0.0 {
+                    self.face(&p.h1).silhouette += p.sil;
+                    self.face(h2).silhouette += p.sil;
+                }
+                self.mark(1);
+            }
+        }
+        self.pending = pending;
+        self.pending.clear();
+        self.at_depth.clear();
+        self.lights_at.clear();
+    }
+
+    /// Whether each of the pixel's shadows is outshone (`verdicts`), comparing what the vertex shows
+    /// without the shadowed light with what the light would add (paper section 3.3: `L_NEE` against
+    /// `L(z)`, through the display). A vertex the pixel's paths reached through mirrors only (the
+    /// camera's hit among them) is about one point: without light `g` it shows the mean of what its
+    /// paths showed there less their visible estimates of `g` (each estimate standing for all lights, so
+    /// this mean is that of every other light, the emission and the light its paths found beyond,
+    /// inter-reflection in shadows included), and `g` adds the mean of its occluded estimates taken as
+    /// estimates of `g` alone. That is the shadow's depth, not how much of the pixel it covers. A vertex
+    /// after a rough bounce is a point of its own, judged by its path alone.
+    fn judge_pixel(&mut self, pending: &[PendingShadow]) {
+        for k in &mut self.lights_at {
+            k.3 = 0;
+            k.4 = Vec3::ZERO;
+        }
+        for p in pending.iter().filter(|p| p.own.is_none()) {
+            match self.lights_at.iter_mut().find(|k| k.0 == p.depth && k.1 == p.group) {
+                Some(k) => {
+                    k.3 += 1;
+                    k.4 += p.lit;
+                }
+                None => self.lights_at.push((p.depth, p.group, Vec3::ZERO, 1, p.lit, false)),
+            }
+        }
+        for k in &mut self.lights_at {
+            if k.3 == 0 {
+                continue;
+            }
+            let (sum, n) = self.at_depth.get(k.0 as usize).copied().unwrap_or((Vec3::ZERO, 0));
+            let rest = (sum - k.2) / n.max(1) as f32;
+            k.5 = outshone(rest, rest + k.4 / k.3 as f32, self.exposure);
+        }
+        self.verdicts.clear();
+        for p in pending {
+            let out = match p.own {
+                Some(own) => outshone(own, own + p.lit, self.exposure),
+                None => self
+                    .lights_at
+                    .iter()
+                    .find(|k| k.0 == p.depth && k.1 == p.group)
+                    .is_some_and(|k| k.5),
+            };
+            self.verdicts.push(out);
         }
     }
+
+    /// The band is done: settle its last pixel.
+    fn finish(mut self) -> BandObserver {
+        self.settle_pixel();
+        self
+    }
+}
+
+/// An occluded estimate waiting for its path's end (the outshining test).
+#[derive(Clone, Copy, Debug)]
+struct PendingShadow {
+    /// The vertex (its index in the path).
+    depth: u32,
+    /// The occluder's face, and its silhouette partner when the two fold ([`silhouette_pair`]).
+    h1: Hit,
+    h2: Option<Hit>,
+    /// `s lum(beta dE) W` and `s lum(beta L_NEE) W`, unweighted.
+    iss: f64,
+    sil: f64,
+    /// The shadowed light (the first of its group of lights, [`ProxyScene::light_group`]).
+    group: u32,
+    /// `beta L_shadowed`: the same as an estimate of the shadowed light alone.
+    lit: Vec3,
+    /// What the vertex showed by its own path, for a vertex after a rough bounce (else the pixel's mean
+    /// at its depth).
+    own: Option<Vec3>,
 }
 
 /// How many corners two faces of one mesh share, equal by index or by bit-identical object-space position
@@ -505,20 +639,19 @@ pub(super) fn silhouette_pair(scene: &ProxyScene, h1: &Hit, h2: &Hit) -> bool {
     normal(h1.face).dot(normal(h2.face)).abs() < 0.99995
 }
 
-/// The outshining test (module docs): whether the shadow of this estimate is invisible next to the
-/// other light at the vertex. Draws one more light sample from `rng`.
-fn outshone(e: &NeeEvent<'_>, rng: &mut Rng, exposure: f32) -> bool {
+/// What the shadowed light would add at the vertex if nothing were in the way, `beta L_shadowed`: the
+/// occluded estimate without its MIS weight (the whole light is blocked), as an estimate of that light
+/// alone (times the probability that it was the light picked), not of all lights.
+fn shadowed_light(e: &NeeEvent<'_>) -> Vec3 {
     let d = e.sample;
-    let v = e.vertex;
-    let others = match e
-        .scene
-        .sample_direct(v.position, e.bsdf, e.wo, rng, Some(e.scene.light_group(d.light.light)))
-    {
-        Some(o) if o.visibility == Visibility::Visible => o.f * o.light.incident * o.cos,
-        _ => Vec3::ZERO,
-    };
-    let rest = v.beta * (v.emitted + others);
-    let lit = rest + v.beta * (d.f * d.light.incident * d.cos);
+    let picked = e.scene.light_sampler().range_pmf(e.scene.light_group(d.light.light));
+    e.vertex.beta * (d.f * d.light.incident * (d.cos * picked))
+}
+
+/// The outshining test: whether a shadow is invisible, the vertex showing `rest` with it and `lit`
+/// without it, through the display at `exposure`. A contrast that is not a number (nothing displayed at
+/// all) counts as outshone.
+fn outshone(rest: Vec3, lit: Vec3, exposure: f32) -> bool {
     let (t_rest, t_lit) = (display_luminance(rest, exposure), display_luminance(lit, exposure));
     let contrast = (t_lit - t_rest) / t_lit;
     contrast.is_nan() || contrast < OUTSHINE_RATIO
@@ -536,7 +669,13 @@ fn finite_or_zero(x: f64) -> f64 {
 
 impl PathObserver for BandObserver {
     fn begin_path(&mut self, (x, y): (u32, u32), _iteration: u32) {
-        self.pixel = (y.saturating_sub(self.y0)) as usize * self.width as usize + x as usize;
+        let pixel = (y.saturating_sub(self.y0)) as usize * self.width as usize + x as usize;
+        if pixel != self.pixel {
+            self.settle_pixel();
+            self.pixel = pixel;
+        }
+        self.path_pending = self.pending.len();
+        self.visible_group.clear();
     }
 
     fn on_hit(&mut self, _depth: u32, v: &crate::trace::PathVertex) {
@@ -545,27 +684,43 @@ impl PathObserver for BandObserver {
         self.face(&v.hit).view += x;
     }
 
-    fn on_nee(&mut self, e: &NeeEvent<'_>, rng: &mut Rng) {
+    fn on_nee(&mut self, e: &NeeEvent<'_>, _rng: &mut Rng) {
         let d = e.sample;
         let v = e.vertex;
         let de = finite_or_zero(luminance(v.beta * d.irradiance) as f64);
-        let l_nee = finite_or_zero(luminance(v.beta * d.radiance) as f64);
+        // The shadow terms and `L_mean` take the estimate without its MIS weight: a shadow blocks the
+        // whole light, and the BSDF-sampled half of the estimator never sees it.
+        let unweight = if d.mis > 0.0 { 1.0 / d.mis as f64 } else { 0.0 };
+        let l_nee = finite_or_zero(luminance(v.beta * d.radiance) as f64 * unweight);
         let s = v.sharpness as f64;
         self.l_sum += s * l_nee;
         match d.visibility {
             Visibility::Visible => {
+                let j = e.depth as usize;
+                if self.visible_group.len() <= j {
+                    self.visible_group.resize(j + 1, None);
+                }
+                self.visible_group[j] = Some(e.scene.light_group(d.light.light).0);
                 let angle = (1.0 - v.normal.dot(d.light.wi).abs()).max(0.0) as f64;
                 self.d_sum += s * de;
                 self.face(&v.hit).irradiance += s * (s * de * angle);
             }
-            Visibility::Occluded => self.occluded(e, rng, de, l_nee),
+            Visibility::Occluded => self.occluded(e, finite_or_zero(de * unweight), l_nee),
             Visibility::NotTested => {}
         }
     }
 
     fn on_path_end(&mut self, path: &PathRecord) {
         let n = path.vertices.len();
+        if self.at_depth.len() < n {
+            self.at_depth.resize(n, (Vec3::ZERO, 0));
+        }
+        let mut shown = std::mem::take(&mut self.shown);
+        shown.clear();
+        shown.resize(n, Vec3::ZERO);
         path.walk_back(|j, v, l_in| {
+            let beyond = v.scatter.map_or(Vec3::ZERO, |sc| sc.weight * l_in);
+            shown[j] = v.beta * (v.emitted + v.direct + beyond);
             let gathers = !(j + 1 == n && path.end == PathEnd::MaxDepth);
             let s = finite_or_zero(v.sharpness as f64);
             let mut j_ind = 0.0;
@@ -585,6 +740,34 @@ impl PathObserver for BandObserver {
                 f.estimates += weight;
             }
         });
+        // What each vertex showed: the pixel's vertices reached through mirrors only (the camera's hit
+        // among them) are about one point, and their mean judges its shadows; a vertex after a rough
+        // bounce is a point of its own, judged by its path alone.
+        let mut through_mirrors = true;
+        for (j, v) in path.vertices.iter().enumerate() {
+            let x = if shown[j].is_finite() { shown[j] } else { Vec3::ZERO };
+            if through_mirrors {
+                let acc = &mut self.at_depth[j];
+                acc.0 += x;
+                acc.1 += 1;
+                if let Some(g) = self.visible_group.get(j).copied().flatten() {
+                    let direct = v.beta * v.direct;
+                    let direct = if direct.is_finite() { direct } else { Vec3::ZERO };
+                    match self.lights_at.iter_mut().find(|k| k.0 == j as u32 && k.1 == g) {
+                        Some(k) => k.2 += direct,
+                        None => self.lights_at.push((j as u32, g, direct, 0, Vec3::ZERO, false)),
+                    }
+                }
+            } else {
+                for p in &mut self.pending[self.path_pending..] {
+                    if p.depth as usize == j {
+                        p.own = Some(x);
+                    }
+                }
+            }
+            through_mirrors &= v.scatter.is_some_and(|sc| sc.delta);
+        }
+        self.shown = shown;
     }
 }
 

@@ -1510,7 +1510,7 @@ fn the_outshining_test_does_not_depend_on_the_lights_units() {
         add_point_light(
             &mut sc,
             layout::SHADOW + Vec3::new(0.0, 2.0, 2.5),
-            20.0 * layout::POINT_INTENSITY,
+            2.0 * layout::POINT_INTENSITY,
         );
         for l in &mut sc.lights {
             l.intensity *= scale;
@@ -1710,10 +1710,13 @@ fn the_balance_and_the_budgets_do_not_depend_on_the_resolution() {
         });
         part(&w) / irradiance - 1.0
     };
-    for name in ["visible", "caster", "floor"] {
+    // The out-of-view caster's irradiance comes from bounced paths only, which makes its share the
+    // noisiest: it varies by up to 17% between seeds at this count (measured on seeds 7 to 9), against
+    // the 4x that N alone as the divisor made.
+    for (name, within) in [("visible", 0.1), ("caster", 0.25), ("floor", 0.1)] {
         let m = mesh_index(&scene, name);
         let (f, c) = (share(&fine, m), share(&coarse, m));
-        assert!(f > 0.0 && (f / c - 1.0).abs() < 0.1, "{name}: {f} vs {c}");
+        assert!(f > 0.0 && (f / c - 1.0).abs() < within, "{name}: {f} vs {c}");
     }
 }
 
@@ -1781,11 +1784,15 @@ fn a_large_tessellated_panel_needs_fewer_caster_vertices_than_a_point_light() {
     };
     let panel_imp = gather(&area, &o).unwrap();
     let (under_point, under_panel) = (share(&point, &gather(&point, &o).unwrap()), share(&area, &panel_imp));
-    // The outshining test leaves the whole light out of "the other light": the panel's other triangles do
-    // not outshine its own shadow.
+    // The outshining test takes the whole light out of what surrounds its shadow: the panel's other
+    // triangles do not outshine it, only the light it reflects could (a few paths' bounces).
     let masks = panel_imp.masks.as_ref().unwrap();
-    assert!(masks.shadow.iter().sum::<u32>() > 100);
-    assert_eq!(masks.outshone.iter().sum::<u32>(), 0, "one light: nothing outshines it");
+    let (shadows, outshone) = (masks.shadow.iter().sum::<u32>(), masks.outshone.iter().sum::<u32>());
+    assert!(shadows > 100);
+    assert!(
+        100 * outshone <= shadows,
+        "one light: {outshone} outshone, {shadows} kept"
+    );
     assert!(
         under_panel < 0.6 * under_point,
         "caster's share under the panel {under_panel}, under the point light {under_point}"
@@ -1821,4 +1828,99 @@ fn an_emitter_hiding_part_of_itself_casts_no_shadow() {
     assert_eq!(imp.mesh(lamp).unwrap().shadow, 0.0);
     assert_eq!(imp.mesh(lamp).unwrap().silhouette_sum(), 0.0);
     assert!(imp.mesh(blocker).unwrap().shadow > 0.0);
+}
+
+/// A box's shadow on the floor under a point light, beside a white wall that a strong spot lights from
+/// below the box; the spot's cone reaches neither the floor nor the box, so the shadow is filled only by
+/// light the wall reflects. Returns the scene and the box.
+fn shadow_filled_by_a_lit_wall(spot: f32) -> (ProxyScene, u32) {
+    let mut sc = Scene::default();
+    let white = material(&mut sc, diffuse(0.8));
+    let mut meshes = Vec::new();
+    add_mesh(&mut sc, &mut meshes, floor_sheet(10.0, 4, white), Transform::IDENTITY);
+    let b = cuboid("box", Vec3::new(-0.5, 2.5, -0.5), Vec3::new(0.5, 3.5, 0.5), white);
+    let occluder = add_mesh(&mut sc, &mut meshes, b, Transform::IDENTITY);
+    // The plane x = 2, facing -x, 10 wide and 6 high.
+    let wall = sheet(
+        "wall",
+        Vec3::new(2.0, 0.0, 5.0),
+        Vec3::new(0.0, 0.0, -10.0),
+        Vec3::new(0.0, 6.0, 0.0),
+        4,
+        white,
+    );
+    add_mesh(&mut sc, &mut meshes, wall, Transform::IDENTITY);
+    add_point_light(&mut sc, Vec3::new(0.0, 6.0, 0.0), 60.0);
+    sc.lights.push(SceneLight {
+        name: Some("spot".into()),
+        color: [1.0; 3],
+        intensity: spot,
+        range: None,
+        kind: SceneLightKind::Spot {
+            inner_cone_angle: 1.1,
+            outer_cone_angle: 1.2,
+        },
+    });
+    // At (0.5, 1.5, 0) shining along +x (a node's -z turned by -90 degrees about y): the floor under
+    // the box is 108 degrees off its axis, the box 90 degrees and more, outside the 69-degree cone.
+    sc.nodes.push(Node {
+        transform: Transform::Trs {
+            translation: [0.5, 1.5, 0.0],
+            rotation: Quat::from_rotation_y(-std::f32::consts::FRAC_PI_2).to_array(),
+            scale: [1.0; 3],
+        },
+        light: Some(sc.lights.len() as u32 - 1),
+        ..Default::default()
+    });
+    sc.roots.push(sc.nodes.len() as u32 - 1);
+    camera_node(
+        &mut sc,
+        crate::generate::look_at(Vec3::new(-1.0, 4.0, 5.0), Vec3::ZERO),
+        50.0,
+    );
+    (proxy(&sc, meshes), occluder)
+}
+
+/// Issue 14: the outshining test judges a shadow against the radiance the path found at its receiver
+/// (paper section 3.3, `L(z)`), the light reflected into the shadow included. A shadow filled in by the
+/// wall's inter-reflection was never judged outshone when only a sample of the other lights' direct
+/// light counted (the spot does not reach the shadow); now where the path's bounce found the wall's
+/// light, and with the spot off nowhere.
+#[test]
+fn a_shadow_filled_in_by_inter_reflection_is_outshone() {
+    let o = GatherOptions {
+        max_depth: 3,
+        ..opts(64, 48, 16)
+    };
+    let run = |spot: f32, outshining: bool| {
+        let (scene, occ) = shadow_filled_by_a_lit_wall(spot);
+        let imp = gather(
+            &scene,
+            &GatherOptions {
+                outshining,
+                ..o.clone()
+            },
+        )
+        .unwrap();
+        let masks = imp.masks.clone().unwrap();
+        let count = |v: &[u32]| v.iter().map(|&n| n as u64).sum::<u64>();
+        (
+            imp.mesh(occ).unwrap().shadow,
+            count(&masks.shadow),
+            count(&masks.outshone),
+        )
+    };
+    let (control, _, _) = run(2000.0, false);
+    let (filled, shadows, outshone) = run(2000.0, true);
+    assert!(control > 0.0);
+    // More than half of the estimates (none before), and their importance.
+    assert!(outshone > shadows, "outshone {outshone}, kept {shadows}");
+    assert!(filled < 0.5 * control, "{filled} vs {control} without the test");
+    // The spot off: the wall reflects the dim light only, and next to nothing is outshone (a few
+    // bounced paths, judged by their own estimate).
+    let (_, shadows, outshone) = run(0.0, true);
+    assert!(
+        shadows > 100 && 20 * outshone < shadows,
+        "{outshone} outshone, {shadows} kept"
+    );
 }

@@ -247,6 +247,17 @@ impl LightSampler {
         }
     }
 
+    /// The probability that the light picked is one of `lo..hi` (one light, or the triangles of one area
+    /// light).
+    pub fn range_pmf(&self, range: (u32, u32)) -> f32 {
+        let total = self.total();
+        if total <= 0.0 {
+            0.0
+        } else {
+            (self.range_weight(range) / total) as f32
+        }
+    }
+
     /// Selection probability of light `i`, with the lights `exclude = (lo, hi)` (`lo..hi`: one light, or
     /// the triangles of one area light) left out of the distribution.
     pub fn pmf(&self, i: u32, exclude: Option<(u32, u32)>) -> f32 {
