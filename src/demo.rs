@@ -177,6 +177,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
                 reduce_emitters: false,
                 cameras: Vec::new(),
                 exposure: crate::trace::Exposure::Auto,
+                environment: None,
             },
             report: Some(report_dir.clone()),
             report_spp: 64,

@@ -54,6 +54,24 @@ pub struct ImageArgs {
     /// pictures use the first. Default: the scene's first camera, or one framing the scene.
     #[arg(long = "camera", value_name = "NAME")]
     pub cameras: Vec<String>,
+    /// Light the scene with an equirectangular environment map of linear radiance (.exr or .hdr; +Y up,
+    /// the image's centre looking along +Z, as Mitsuba's envmap), seen by rays that leave the scene and
+    /// sampled for direct light; its shadows count like any light's.
+    #[arg(long, value_name = "FILE")]
+    pub environment: Option<PathBuf>,
+    /// Scale of the environment map's radiance.
+    #[arg(long, default_value_t = 1.0, value_name = "S")]
+    pub environment_strength: f32,
+}
+
+impl ImageArgs {
+    /// The environment asked for, read once for its checksum.
+    pub fn environment(&self) -> Result<Option<meshlight::trace::EnvironmentSpec>, Error> {
+        self.environment
+            .as_deref()
+            .map(|p| meshlight::trace::EnvironmentSpec::new(p, self.environment_strength))
+            .transpose()
+    }
 }
 
 /// An importance gathering: camera paths per pixel over an image.
@@ -71,8 +89,8 @@ pub struct GatherArgs {
 }
 
 impl GatherArgs {
-    pub fn options(&self) -> meshlight::importance::GatherOptions {
-        meshlight::importance::GatherOptions {
+    pub fn options(&self) -> Result<meshlight::importance::GatherOptions, Error> {
+        Ok(meshlight::importance::GatherOptions {
             iterations: self.iterations,
             width: self.image.width,
             height: self.image.height,
@@ -80,8 +98,9 @@ impl GatherArgs {
             max_depth: self.image.max_depth,
             cameras: self.image.cameras.clone(),
             exposure: self.exposure,
+            environment: self.image.environment()?,
             ..Default::default()
-        }
+        })
     }
 }
 

@@ -269,6 +269,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 *exposure,
                 g.quiet,
                 memory_limit,
+                image.environment()?.as_ref(),
             )?;
             print_report(g.json, &r, || r.text())?;
             warn(&r.warnings, g.quiet);
@@ -285,7 +286,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 heatmap: heatmap.as_deref(),
                 shadow_mask: shadow_mask.as_deref(),
             };
-            let (opts, generation) = (gather.options(), generation.get()?);
+            let (opts, generation) = (gather.options()?, generation.get()?);
             let mut s = Store::open_for_write(store)?;
             let r = meshlight::job::importance::run_drawing(&mut s, generation, &opts, memory_limit, pictures)?;
             print_report(g.json, &r, || r.text())?;
@@ -323,7 +324,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
         Command::Refine { store, passes, gather } => {
             let opts = refine::Options {
                 passes: *passes,
-                gather: gather.options(),
+                gather: gather.options()?,
                 memory_limit,
                 quiet: g.quiet,
             };
@@ -391,6 +392,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     reduce_emitters: reduce.reduce_emitters,
                     cameras: gather.image.cameras.clone(),
                     exposure: gather.exposure,
+                    environment: gather.image.environment()?,
                 },
                 report: report.clone(),
                 report_spp: *report_spp,

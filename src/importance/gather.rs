@@ -130,6 +130,9 @@ pub struct GatherOptions {
     /// made by an earlier build (recorded without it, read as 1) is not taken for one of today's.
     #[serde(default = "legacy_rules")]
     pub rules: u32,
+    /// The environment map lighting the scene (`--environment`), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub environment: Option<crate::trace::EnvironmentSpec>,
 }
 
 /// The estimators of [`gather`]: 3 judges outshining against the radiance the pixel's paths found and
@@ -154,6 +157,7 @@ impl Default for GatherOptions {
             cameras: Vec::new(),
             exposure: crate::trace::Exposure::Auto,
             rules: GATHER_RULES,
+            environment: None,
         }
     }
 }
@@ -478,7 +482,12 @@ impl BandObserver {
             }
         }
         let p1 = scene.surface(&h1).position;
-        let a = light_extent(&d.light.shape, (z - y).normalize_or_zero());
+        // A light at infinity seen as a cone (an environment map's cluster) is `2 tan(alpha)` wide per
+        // unit of distance.
+        let a = match d.light.shape {
+            LightShape::Cone(alpha) => 2.0 * alpha.min(1.5).tan() * (y - p1).length(),
+            ref shape => light_extent(shape, (z - y).normalize_or_zero()),
+        };
         let w = penumbra_weight(a, y, p1, z) as f64;
         let s = v.sharpness as f64;
         let silhouette = two

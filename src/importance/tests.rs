@@ -33,6 +33,7 @@ fn opts(w: u32, h: u32, n: u32) -> GatherOptions {
         cameras: Vec::new(),
         exposure: Exposure::Auto,
         rules: GATHER_RULES,
+        environment: None,
     }
 }
 
@@ -1922,5 +1923,50 @@ fn a_shadow_filled_in_by_inter_reflection_is_outshone() {
     assert!(
         shadows > 100 && 20 * outshone < shadows,
         "{outshone} outshone, {shadows} kept"
+    );
+}
+
+/// The figure-1 scene lit by an environment map instead of its light: a sun (one bright texel near the
+/// zenith, +Y up) gets a small cluster of its own and the out-of-view caster's shadow silhouettes count,
+/// while an overcast sky of the same power casts soft shadows and the caster gets a far smaller share.
+#[test]
+fn an_environment_map_sun_casts_silhouettes_and_an_overcast_sky_does_not() {
+    let (mut sc, meshes) = figure1(Figure1Light::Point);
+    for n in &mut sc.nodes {
+        n.light = None;
+    }
+    sc.lights.clear();
+    let caster = mesh_index(&proxy(&sc, meshes.clone()), "caster");
+    let (w, h) = (64u32, 32u32);
+    let sky = vec![Vec3::splat(0.01); (w * h) as usize];
+    let mut sun = sky.clone();
+    // Row 0, the texels nearest the zenith.
+    sun[10] = Vec3::splat(2.0e5);
+    let sun_env = crate::trace::Environment::new(w, h, sun).unwrap();
+    let power = sun_env.power();
+    let overcast = crate::trace::Environment::new(w, h, sky.clone()).unwrap();
+    let overcast_power = overcast.power();
+    let overcast =
+        crate::trace::Environment::new(w, h, sky.iter().map(|l| *l * (power / overcast_power) as f32).collect())
+            .unwrap();
+    let o = GatherOptions {
+        max_depth: 1,
+        ..opts(160, 120, 8)
+    };
+    let run = |env: crate::trace::Environment| {
+        let mut s = proxy(&sc, meshes.clone());
+        s.set_environment(env);
+        let imp = gather(&s, &o).unwrap();
+        let b = quarter_budgets(&s, &imp);
+        let total: u64 = b.iter().map(|x| x.1).sum();
+        let share = b.iter().find(|x| x.0 == caster).unwrap().1 as f64 / total as f64;
+        (share, imp.mesh(caster).unwrap().silhouette_sum())
+    };
+    let (sun_share, sun_sil) = run(sun_env);
+    let (sky_share, _) = run(overcast);
+    assert!(sun_sil > 0.0, "the sun's shadow has silhouettes");
+    assert!(
+        sky_share < 0.5 * sun_share,
+        "caster's share: sun {sun_share}, overcast {sky_share}"
     );
 }

@@ -127,6 +127,9 @@ pub fn run_with(
     let t0 = Instant::now();
     let on = geometry_of(store, generation)?.clone();
     let mut scene = ProxyScene::load(store, Some(on.id))?;
+    if let Some(env) = &opts.environment {
+        scene.set_environment(env.load()?);
+    }
     let textures = scene.load_textures(
         store,
         TextureView {

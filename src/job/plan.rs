@@ -57,6 +57,9 @@ pub struct Settings {
     /// `--exposure` of the outshining test (jobs from before it judged at EV 0).
     #[serde(default = "crate::trace::Exposure::legacy")]
     pub exposure: crate::trace::Exposure,
+    /// `--environment`: the map lighting the scene, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub environment: Option<crate::trace::EnvironmentSpec>,
 }
 
 impl Settings {

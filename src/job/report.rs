@@ -43,6 +43,9 @@ fn read_png(path: &Path) -> Option<Image> {
 /// Generation `g` of `store` as the tracer sees it, with its textures at the report's resolution.
 fn load_textured(store: &Store, g: u32, opts: &ReportOptions) -> Result<ProxyScene> {
     let mut scene = ProxyScene::load(store, Some(g))?;
+    if let Some(env) = &opts.plan.settings.environment {
+        scene.set_environment(env.load()?);
+    }
     scene.load_textures(
         store,
         crate::trace::TextureView {

@@ -107,6 +107,7 @@ impl Options {
             masks,
             cameras: self.settings.cameras.clone(),
             exposure: self.settings.exposure,
+            environment: self.settings.environment.clone(),
             ..Default::default()
         }
     }

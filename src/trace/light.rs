@@ -52,6 +52,13 @@ pub enum LightKind {
         radiance: Vec3,
         two_sided: bool,
     },
+    /// One cluster of the environment map ([`super::environment`]), sampled by the scene, which holds
+    /// the map.
+    Environment {
+        cluster: u32,
+        /// `sum lum(L) dw` over the cluster.
+        power: f32,
+    },
 }
 
 /// A light of the proxy scene.
@@ -73,6 +80,8 @@ pub enum LightShape {
     /// An area light of several triangles ([`LightPatch`]): the covariance of its surface (uniform by
     /// area), as three columns.
     Patch([Vec3; 3]),
+    /// A light at infinity seen as a cone of this half-angle (an environment map's cluster).
+    Cone(f32),
 }
 
 /// One area light made of emissive triangles: a connected patch of one emissive primitive of one
@@ -144,7 +153,8 @@ impl LightShape {
     /// for punctual lights.
     pub fn extent(&self, r: Vec3) -> f32 {
         match *self {
-            LightShape::Point | LightShape::Directional => 0.0,
+            // A cone's width depends on the distance; `LightShape::penumbra_ratio` sizes it.
+            LightShape::Point | LightShape::Directional | LightShape::Cone(_) => 0.0,
             LightShape::Triangle(_) => self
                 .edges()
                 .map(|edges| {
@@ -434,6 +444,8 @@ impl Light {
                     shape: LightShape::Triangle([a, b, c]),
                 })
             }
+            // The scene holds the map and samples it (`ProxyScene::sample_direct`).
+            LightKind::Environment { .. } => None,
         }
     }
 
@@ -474,6 +486,7 @@ pub fn power_of(kind: &LightKind, scene_radius: f32) -> f32 {
             two_sided,
             ..
         } => pi * area * luminance(*radiance) * if *two_sided { 2.0 } else { 1.0 },
+        LightKind::Environment { power, .. } => pi * scene_radius * scene_radius * *power,
     };
     if p.is_finite() {
         p.max(0.0)

@@ -15,6 +15,7 @@
 pub mod accel;
 pub mod bsdf;
 pub mod camera;
+pub mod environment;
 pub mod light;
 pub mod maps;
 pub mod path;
@@ -29,6 +30,7 @@ mod tests;
 pub use accel::{Hit, Ray, TwoHits, MAX_COORDINATE};
 pub use bsdf::{Bsdf, BsdfSample, Material};
 pub use camera::{Camera, CameraProjection};
+pub use environment::{Environment, EnvironmentSpec};
 pub use light::{Light, LightKind, LightPatch, LightSample, LightShape};
 pub use path::{
     trace_path, trace_pixel_sample, CameraPass, NeeEvent, NoObserver, PathEnd, PathObserver, PathRecord, PathVertex,

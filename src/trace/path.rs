@@ -266,8 +266,15 @@ pub fn trace_path<O: PathObserver>(
     let mut depth = 0u32;
     let end = loop {
         let Some(hit) = scene.closest_hit(&ray, 0.0, f32::INFINITY) else {
-            radiance += beta * settings.background;
-            record.escaped = settings.background;
+            // The environment map, MIS-weighted against its next-event estimate after a rough bounce.
+            let (le, pl) = scene.environment_radiance(ray.dir.normalize_or_zero());
+            let w = match prev {
+                Some((pdf, false)) if pl > 0.0 => power_heuristic(pdf, pl),
+                _ => 1.0,
+            };
+            let arriving = settings.background + le * w;
+            radiance += beta * arriving;
+            record.escaped = arriving;
             break PathEnd::Escaped;
         };
         let sh = scene.surface(&hit);

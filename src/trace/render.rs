@@ -430,6 +430,7 @@ pub fn render_file(
     exposure: Exposure,
     quiet: bool,
     memory_limit: u64,
+    environment: Option<&super::EnvironmentSpec>,
 ) -> Result<RenderReport> {
     use crate::error::Setting;
     let ext = out
@@ -451,6 +452,9 @@ pub fn render_file(
     }
     let t0 = std::time::Instant::now();
     let mut scene = ProxyScene::load(store, generation)?;
+    if let Some(env) = environment {
+        scene.set_environment(env.load()?);
+    }
     scene.load_textures(
         store,
         super::scene::TextureView {

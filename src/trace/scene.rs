@@ -295,6 +295,9 @@ pub struct ProxyScene {
     light_sampler: LightSampler,
     /// The area lights: runs of `lights`, one per connected patch of an emissive primitive instance.
     patches: Vec<LightPatch>,
+    /// The environment map, and the index in `lights` of its first cluster (the clusters are the last
+    /// lights).
+    environment: Option<(std::sync::Arc<super::Environment>, u32)>,
     /// Every camera of the scene graph, in node order, with its name (the camera's, else its node's).
     cameras: Vec<(String, Camera)>,
     bounds: (Vec3, Vec3),
@@ -816,10 +819,51 @@ impl ProxyScene {
             lights,
             light_sampler,
             patches,
+            environment: None,
             cameras,
             bounds,
             skipped,
         })
+    }
+
+    /// Light the scene with an environment map (replacing any before): each of its clusters becomes a
+    /// light, picked for next-event estimation by its power `pi R^2 sum lum(L) dw` like a directional
+    /// light's, and rays that leave the scene see the map.
+    pub fn set_environment(&mut self, env: super::Environment) {
+        if let Some((_, first)) = self.environment.take() {
+            self.lights.truncate(first as usize);
+        }
+        let first = self.lights.len() as u32;
+        let radius = 0.5 * (self.bounds.1 - self.bounds.0).length().max(1e-3);
+        for (k, c) in env.clusters.iter().enumerate() {
+            let kind = LightKind::Environment {
+                cluster: k as u32,
+                power: c.power as f32,
+            };
+            let power = power_of(&kind, radius);
+            self.lights.push(Light {
+                kind,
+                node: None,
+                power,
+            });
+        }
+        self.light_sampler = LightSampler::new(&self.lights);
+        self.environment = Some((std::sync::Arc::new(env), first));
+    }
+
+    /// The environment map, if the scene has one.
+    pub fn environment(&self) -> Option<&super::Environment> {
+        self.environment.as_ref().map(|(e, _)| &**e)
+    }
+
+    /// The radiance a ray leaving the scene along unit `d` sees, and the density with which next-event
+    /// estimation samples that direction (both zero without a map).
+    pub fn environment_radiance(&self, d: Vec3) -> (Vec3, f32) {
+        let Some((env, first)) = &self.environment else {
+            return (Vec3::ZERO, 0.0);
+        };
+        let pmf = self.light_sampler.pmf(first + env.cluster_of(d), None);
+        (env.eval(d), pmf * env.pdf_in_cluster(d))
     }
 
     /// Decode the images the materials' maps read from the store's scene data, each at the level its
@@ -1507,6 +1551,25 @@ impl ProxyScene {
         let u = rng.next_2d();
         let (li, pmf) = self.light_sampler.sample(u_sel, exclude)?;
         let light = self.lights.get(li as usize)?;
+        if let (LightKind::Environment { cluster, .. }, Some((env, _))) = (&light.kind, &self.environment) {
+            let es = env.sample(*cluster, u)?;
+            let pdf = pmf * es.pdf;
+            if !(pdf.is_finite() && pdf > 0.0) {
+                return None;
+            }
+            let ls = LightSample {
+                light: li,
+                point: p + es.wi * self.far(p),
+                normal: Vec3::ZERO,
+                wi: es.wi,
+                dist: f32::INFINITY,
+                incident: es.radiance / pdf,
+                pdf,
+                delta: false,
+                shape: LightShape::Cone(env.clusters[*cluster as usize].half_angle),
+            };
+            return Some(self.direct_from(p, bsdf, wo, ls));
+        }
         let mut ls = light.sample(li, p, u, pmf, self.far(p))?;
         // A triangle of a larger light is sized as that light.
         if let LightKind::Triangle { patch, .. } = light.kind {

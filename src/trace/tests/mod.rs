@@ -1698,3 +1698,32 @@ proptest::proptest! {
 }
 
 mod textures;
+
+/// An environment map over a diffuse plane facing +Z, direct light only: the plane shows
+/// `a / pi * integral of L cos over the hemisphere above it`. A uniform map of radiance L gives `a L`; a
+/// map bright above the horizon (+Y up, Mitsuba's convention) and black below lights half of the plane's
+/// hemisphere, `a L / 2` (light sampling and BSDF sampling, MIS-weighted, add up).
+#[test]
+fn an_environment_map_lights_a_plane_as_its_integral_says() {
+    let a = 0.5f32;
+    let (w, h) = (64u32, 32u32);
+    for (upper_only, want) in [(false, a * 2.0), (true, a * 2.0 / 2.0)] {
+        let px = (0..w * h)
+            .map(|i| {
+                if !upper_only || i / w < h / 2 {
+                    Vec3::splat(2.0)
+                } else {
+                    Vec3::ZERO
+                }
+            })
+            .collect();
+        let mut s = plane_under_light(SceneLightKind::Directional, 0.0, Mat4::IDENTITY, a);
+        s.set_environment(crate::trace::Environment::new(w, h, px).unwrap());
+        let img = render(&s, &opts(8, 8, 512, 1));
+        let mean = img.mean();
+        assert!(
+            (mean[1] as f32 - want).abs() < 0.01 * want,
+            "upper only {upper_only}: {mean:?} vs {want}"
+        );
+    }
+}
