@@ -166,6 +166,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
                 lambda: w.lambda,
                 delta: w.delta,
                 budget_exponent: w.budget_exponent,
+                budget_rule: w.budget_rule,
                 iterations: 32,
                 passes: 0,
                 width: 400,

@@ -4,6 +4,7 @@
 //! ```text
 //! meshlight-gen figure1 OUT [--light point|area] [--detail N]
 //! meshlight-gen instanced OUT [--detail N]
+//! meshlight-gen fidelity objects|room|casters|glass|mirror OUT [--detail N]
 //! meshlight-gen many OUT --size 2GiB [--seed S] [--mesh-vertices N]
 //! meshlight-gen production OUT.glb [--detail N] [--force]
 //! ```
@@ -45,6 +46,18 @@ enum Cmd {
         #[arg(long, value_enum, default_value_t = LightArg::Point)]
         light: LightArg,
         /// Resolution factor, 1 to 64 (the visible blob has about 1024 x N² triangles).
+        #[arg(long, default_value_t = generate::DEFAULT_DETAIL, value_name = "N")]
+        detail: u32,
+    },
+    /// One of the scenes tools/fidelity.rs compares modes and budget rules on: several objects of
+    /// different complexity, a closed room, several out-of-view casters, a glass object, a mirror.
+    Fidelity {
+        /// objects, room, casters, glass or mirror.
+        #[arg(value_parser = parse_fidelity)]
+        scene: generate::FidelityScene,
+        #[command(flatten)]
+        out: Output,
+        /// Resolution factor, 1 to 64.
         #[arg(long, default_value_t = generate::DEFAULT_DETAIL, value_name = "N")]
         detail: u32,
     },
@@ -125,6 +138,7 @@ fn main() -> ExitCode {
             (Recipe::Figure1 { light, detail }, out)
         }
         Cmd::Instanced { out, detail } => (Recipe::Instanced { detail }, out),
+        Cmd::Fidelity { scene, out, detail } => (Recipe::Fidelity { scene, detail }, out),
         Cmd::Production { out, detail, force } => {
             return match production(&out, detail, force) {
                 Ok(()) => ExitCode::SUCCESS,
@@ -155,6 +169,11 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+fn parse_fidelity(s: &str) -> std::result::Result<generate::FidelityScene, String> {
+    generate::FidelityScene::parse(s)
+        .ok_or_else(|| format!("'{s}' is not a fidelity scene: objects, room, casters, glass, mirror"))
 }
 
 fn run(recipe: &Recipe, o: &Output) -> Result<()> {

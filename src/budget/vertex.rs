@@ -33,6 +33,25 @@ pub struct MeshDemand {
     pub floor: u64,
 }
 
+/// How budgets follow importance.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BudgetRule {
+    /// `K_M ∝ B(M)^a V_M^(1-a)` (module docs; `a = 1` is the paper's text).
+    #[default]
+    Blend,
+    /// The authors' code (ALGORITHM.md section 6): the fraction of its vertices a mesh keeps is
+    /// proportional to `B(M)`, so `K_M ∝ B(M) V_M`, clamped at `V_M` and renormalised (the water-filling).
+    Fraction,
+}
+
+impl BudgetRule {
+    /// Whether this is the default rule (records leave it out).
+    pub fn is_blend(&self) -> bool {
+        *self == BudgetRule::Blend
+    }
+}
+
 /// Options of the split.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BudgetOptions {
@@ -43,6 +62,8 @@ pub struct BudgetOptions {
     pub cull_invisible: bool,
     /// `a` of `K_M ∝ B(M)^a V_M^(1-a)` (module docs): 1 = the paper, 0 = uniform reduction.
     pub exponent: f64,
+    /// Which rule (the exponent is [`BudgetRule::Blend`]'s).
+    pub rule: BudgetRule,
 }
 
 /// `--cull-invisible` culls a mesh whose budget importance is at most this fraction of the scene's sum.
@@ -69,6 +90,7 @@ impl Default for BudgetOptions {
             min_vertices: 4,
             cull_invisible: false,
             exponent: DEFAULT_BUDGET_EXPONENT,
+            rule: BudgetRule::Blend,
         }
     }
 }
@@ -91,7 +113,7 @@ pub struct Budgets {
 
 /// The weight a mesh's share is proportional to: `B^a V^(1-a)`, of `B` and `V` as fractions of their sums
 /// over the visible meshes (so the powers do not depend on the units of `B`); 0 for invisible meshes.
-fn weights(meshes: &[MeshDemand], exponent: f64) -> Vec<f64> {
+fn weights(meshes: &[MeshDemand], exponent: f64, rule: BudgetRule) -> Vec<f64> {
     let visible = |m: &MeshDemand| m.importance.is_finite() && m.importance > 0.0;
     let sum_b: f64 = meshes.iter().filter(|m| visible(m)).map(|m| m.importance).sum();
     let sum_v: f64 = meshes.iter().filter(|m| visible(m)).map(|m| m.vertices as f64).sum();
@@ -105,6 +127,8 @@ fn weights(meshes: &[MeshDemand], exponent: f64) -> Vec<f64> {
         .map(|m| {
             if !visible(m) || sum_b <= 0.0 || !sum_b.is_finite() {
                 0.0
+            } else if rule == BudgetRule::Fraction {
+                (m.importance / sum_b) * (m.vertices as f64 / sum_v.max(1.0))
             } else if a == 1.0 {
                 m.importance
             } else {
@@ -140,7 +164,7 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
     } else {
         meshes
     };
-    let w = weights(meshes, opts.exponent);
+    let w = weights(meshes, opts.exponent, opts.rule);
     let mut targets = vec![0u64; n];
     let mut fixed = vec![false; n];
     let mut at_floor = vec![false; n];
@@ -332,6 +356,31 @@ mod tests {
             },
         );
         assert_eq!(b.targets, vec![100, 300]);
+    }
+
+    #[test]
+    fn the_fraction_rule_keeps_fractions_in_proportion_to_importance() {
+        // K_M ~ B V: 0.75 * 1000 : 0.25 * 100 = 30 : 1 of 550, 532.26 and 17.74, rounded by largest
+        // remainder; the fractions kept, 0.532 and 0.18, are about 3 : 1 as the importances are.
+        let fraction = BudgetOptions {
+            rule: BudgetRule::Fraction,
+            ..Default::default()
+        };
+        let b = split(&[d(1000, 0.75), d(100, 0.25)], 550, &fraction);
+        assert_eq!(b.targets, vec![532, 18]);
+        // A mesh whose share would pass its own count is capped, and the rest goes to the other.
+        let b = split(&[d(1000, 1.0), d(100, 100.0)], 550, &fraction);
+        assert_eq!(b.targets, vec![450, 100]);
+        // The exponent does not matter under this rule.
+        let b2 = split(
+            &[d(1000, 1.0), d(100, 100.0)],
+            550,
+            &BudgetOptions {
+                exponent: 0.0,
+                ..fraction
+            },
+        );
+        assert_eq!(b.targets, b2.targets);
     }
 
     #[test]

@@ -213,6 +213,18 @@ pub struct WeightArgs {
         default_value_t = meshlight::budget::DEFAULT_BUDGET_EXPONENT
     )]
     pub budget_exponent: f64,
+    /// How budgets follow importance: `blend` (K_M ~ B(M)^E V_M^(1-E), with --budget-exponent) or
+    /// `fraction` (the authors' code: the fraction a mesh keeps in proportion to B(M), K_M ~ B(M) V_M).
+    #[arg(long, value_name = "RULE", default_value = "blend", value_parser = parse_budget_rule)]
+    pub budget_rule: meshlight::budget::BudgetRule,
+}
+
+fn parse_budget_rule(s: &str) -> Result<meshlight::budget::BudgetRule, String> {
+    match s {
+        "blend" => Ok(meshlight::budget::BudgetRule::Blend),
+        "fraction" => Ok(meshlight::budget::BudgetRule::Fraction),
+        _ => Err(format!("'{s}' is not a budget rule: blend or fraction")),
+    }
 }
 
 impl WeightArgs {
@@ -238,6 +250,7 @@ impl WeightArgs {
             delta: self.delta,
             shadows: true,
             budget_exponent: self.budget_exponent,
+            budget_rule: self.budget_rule,
         })
     }
 }

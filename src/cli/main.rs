@@ -381,6 +381,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                     lambda: w.lambda,
                     delta: w.delta,
                     budget_exponent: w.budget_exponent,
+                    budget_rule: w.budget_rule,
                     iterations: gather.iterations,
                     passes: *passes,
                     width: gather.image.width,

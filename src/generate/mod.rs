@@ -61,6 +61,49 @@ pub enum Recipe {
         seed: u64,
         mesh_vertices: u64,
     },
+    /// One of the fidelity scenes of `tools/fidelity.rs` ([`FidelityScene`]).
+    Fidelity { scene: FidelityScene, detail: u32 },
+}
+
+/// The scenes the budget rules and modes are compared on (issue 14), each a different situation for
+/// importance: what the figure-1 scene does not show.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FidelityScene {
+    /// Several visible objects of very different complexity under a point light, nothing out of view.
+    Objects,
+    /// A closed room lit by a point light under its ceiling: most light is inter-reflected.
+    Room,
+    /// Three out-of-view casters of different shapes shadowing the visible floor.
+    Casters,
+    /// A glass blob in view, lit by an area light, with a torus seen through it.
+    Glass,
+    /// A mirror in view and a mesh behind the camera that only the mirror shows.
+    Mirror,
+}
+
+impl FidelityScene {
+    pub const ALL: [FidelityScene; 5] = [
+        FidelityScene::Objects,
+        FidelityScene::Room,
+        FidelityScene::Casters,
+        FidelityScene::Glass,
+        FidelityScene::Mirror,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            FidelityScene::Objects => "objects",
+            FidelityScene::Room => "room",
+            FidelityScene::Casters => "casters",
+            FidelityScene::Glass => "glass",
+            FidelityScene::Mirror => "mirror",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<FidelityScene> {
+        FidelityScene::ALL.into_iter().find(|f| f.name() == s)
+    }
 }
 
 impl Recipe {
@@ -70,6 +113,7 @@ impl Recipe {
             Recipe::Figure1 { .. } => "figure1",
             Recipe::Instanced { .. } => "instanced",
             Recipe::Many { .. } => "many",
+            Recipe::Fidelity { scene, .. } => scene.name(),
         }
     }
 }
@@ -132,14 +176,19 @@ pub struct GenOptions {
 
 /// Generate `recipe` into a new store at `store_dir` (generation 0, stage "import").
 pub fn write_scene(recipe: &Recipe, store_dir: &Path, opts: &GenOptions) -> Result<Summary> {
-    let plan = plan(recipe)?;
     let params = serde_json::to_string(&serde_json::json!({ "generator": recipe }))
         .map_err(|e| Error::internal(format!("cannot encode generator parameters: {e}")))?;
+    write_plan(&plan(recipe)?, recipe.name(), &params, store_dir, opts)
+}
+
+/// Generate a plan (a recipe's, perhaps changed) into a new store at `store_dir`, its import generation
+/// recording `params`.
+pub fn write_plan(plan: &Plan, name: &str, params: &str, store_dir: &Path, opts: &GenOptions) -> Result<Summary> {
     let mut store = Store::create(store_dir, plan.scene.clone(), opts.overwrite)?;
-    let mut gw = store.begin_generation("import", None, &params)?;
+    let mut gw = store.begin_generation("import", None, params)?;
     let progress = Progress::new("generate", plan.raw_bytes(), true, opts.quiet);
     let mut summary = Summary {
-        recipe: recipe.name().to_string(),
+        recipe: name.to_string(),
         instances: plan.scene.nodes.iter().filter(|n| n.mesh.is_some()).count() as u64,
         ..Default::default()
     };
@@ -195,6 +244,7 @@ pub fn plan(recipe: &Recipe) -> Result<Plan> {
             seed,
             mesh_vertices,
         } => many(target_bytes, seed, mesh_vertices)?,
+        Recipe::Fidelity { scene, detail } => fidelity(scene, check_detail(detail)?),
     };
     for m in &plan.meshes {
         m.shape.check()?;
@@ -448,6 +498,224 @@ fn figure1(light: Figure1Light, detail: u32) -> Plan {
                 emitter,
             );
             b.mesh_node("area-light", quad, translate(l::LIGHT));
+        }
+    }
+    b.finish()
+}
+
+/// The fidelity scenes ([`FidelityScene`]), at the figure-1 scene's scale and, but for the room, its
+/// camera and light.
+fn fidelity(scene: FidelityScene, detail: u32) -> Plan {
+    use figure1_layout as l;
+    use std::f32::consts::FRAC_PI_2;
+    let mut b = Builder::default();
+    let grey = b.material(diffuse("grey", [0.8, 0.8, 0.8], 0.9));
+    let orange = b.material(diffuse("orange", [0.8, 0.35, 0.1], 0.5));
+    let blue = b.material(diffuse("blue", [0.15, 0.3, 0.8], 0.5));
+    let green = b.material(diffuse("green", [0.2, 0.6, 0.2], 0.6));
+    let blob = |radius: f32, segments: u32, seed: u64| Shape::Blob {
+        radius,
+        segments: segments * detail,
+        rings: segments / 2 * detail,
+        seed,
+        amplitude: 0.1,
+    };
+    let torus = |segments: u32| Shape::Torus {
+        major_radius: 0.55,
+        minor_radius: 0.2,
+        major_segments: 3 * segments * detail,
+        minor_segments: segments * detail,
+    };
+    let floor_of = |b: &mut Builder, side: f32| {
+        let f = b.mesh(
+            "floor",
+            Shape::Plane {
+                size: [side; 2],
+                subdivisions: 4 * detail,
+            },
+            grey,
+        );
+        b.mesh_node("floor", f, Transform::IDENTITY);
+    };
+    match scene {
+        FidelityScene::Objects => {
+            floor_of(&mut b, l::FLOOR);
+            let fine = b.mesh("fine-blob", blob(0.9, 48, 1), orange);
+            b.mesh_node("fine-blob", fine, translate(Vec3::new(1.4, 1.0, -0.4)));
+            let coarse = b.mesh("coarse-blob", blob(0.6, 12, 2), green);
+            b.mesh_node("coarse-blob", coarse, translate(Vec3::new(-1.6, 0.65, 0.3)));
+            let t = b.mesh("torus", torus(16), blue);
+            b.mesh_node("torus", t, trs(Vec3::new(-0.2, 0.2, 1.6), Quat::IDENTITY, Vec3::ONE));
+            let far = b.mesh("far-blob", blob(0.8, 32, 3), orange);
+            b.mesh_node("far-blob", far, translate(Vec3::new(3.5, 0.85, -6.0)));
+            b.camera(l::EYE, l::TARGET);
+            b.point_light("light", l::LIGHT, l::POINT_INTENSITY);
+        }
+        FidelityScene::Room => {
+            // A room 8 m square and 4 m high; every wall faces in.
+            let (half, high) = (4.0f32, 4.0f32);
+            let wall = |b: &mut Builder, name: &str, size: [f32; 2], at: Vec3, r: Quat| {
+                let m = b.mesh(
+                    name,
+                    Shape::Plane {
+                        size,
+                        subdivisions: 2 * detail,
+                    },
+                    grey,
+                );
+                b.mesh_node(name, m, trs(at, r, Vec3::ONE));
+            };
+            wall(&mut b, "floor", [2.0 * half; 2], Vec3::ZERO, Quat::IDENTITY);
+            wall(
+                &mut b,
+                "ceiling",
+                [2.0 * half; 2],
+                Vec3::new(0.0, high, 0.0),
+                Quat::from_rotation_x(std::f32::consts::PI),
+            );
+            let (wx, wz) = ([2.0 * half, high], [high, 2.0 * half]);
+            wall(
+                &mut b,
+                "back",
+                wx,
+                Vec3::new(0.0, high / 2.0, -half),
+                Quat::from_rotation_x(FRAC_PI_2),
+            );
+            wall(
+                &mut b,
+                "front",
+                wx,
+                Vec3::new(0.0, high / 2.0, half),
+                Quat::from_rotation_x(-FRAC_PI_2),
+            );
+            wall(
+                &mut b,
+                "left",
+                wz,
+                Vec3::new(-half, high / 2.0, 0.0),
+                Quat::from_rotation_z(-FRAC_PI_2),
+            );
+            wall(
+                &mut b,
+                "right",
+                wz,
+                Vec3::new(half, high / 2.0, 0.0),
+                Quat::from_rotation_z(FRAC_PI_2),
+            );
+            let bl = b.mesh("blob", blob(0.7, 32, 4), orange);
+            b.mesh_node("blob", bl, translate(Vec3::new(-1.0, 0.75, -1.0)));
+            let t = b.mesh("torus", torus(16), blue);
+            b.mesh_node(
+                "torus",
+                t,
+                trs(Vec3::new(1.2, 0.8, -0.5), Quat::from_rotation_x(FRAC_PI_2), Vec3::ONE),
+            );
+            let bx = b.mesh(
+                "box",
+                Shape::Box {
+                    size: [0.8, 0.8, 0.8],
+                    subdivisions: 4 * detail,
+                },
+                green,
+            );
+            b.mesh_node("box", bx, translate(Vec3::new(0.2, 0.4, 1.0)));
+            b.camera(Vec3::new(0.0, 2.0, 3.6), Vec3::new(0.0, 0.8, -0.5));
+            // The figure's light as bright at the floor from under this ceiling.
+            b.point_light("light", Vec3::new(0.5, 3.6, 0.5), l::POINT_INTENSITY / 8.0);
+        }
+        FidelityScene::Casters => {
+            floor_of(&mut b, l::FLOOR);
+            let v = b.mesh("visible", blob(0.9, 32, 1), orange);
+            b.mesh_node("visible", v, translate(l::VISIBLE));
+            // Out of view between the light and three points of the visible floor.
+            let shapes = [
+                ("torus-caster", torus(16), Vec3::new(-1.5, 0.0, 1.0)),
+                ("blob-caster", blob(0.45, 32, 5), Vec3::new(0.3, 0.0, 2.2)),
+                (
+                    "box-caster",
+                    Shape::Box {
+                        size: [0.7, 0.25, 0.7],
+                        subdivisions: 6 * detail,
+                    },
+                    Vec3::new(-2.8, 0.0, -0.8),
+                ),
+            ];
+            for (name, shape, shadow) in shapes {
+                let m = b.mesh(name, shape, blue);
+                let at = l::LIGHT + (shadow - l::LIGHT) * l::CASTER_T;
+                let tilt = Quat::from_rotation_arc(Vec3::Y, (l::LIGHT - at).normalize());
+                b.mesh_node(name, m, trs(at, tilt, Vec3::ONE));
+            }
+            b.camera(l::EYE, l::TARGET);
+            b.point_light("light", l::LIGHT, l::POINT_INTENSITY);
+        }
+        FidelityScene::Glass => {
+            floor_of(&mut b, l::FLOOR);
+            let glass = b.material(Material {
+                name: Some("glass".to_string()),
+                base_color: [1.0; 4],
+                metallic: 0.0,
+                roughness: 0.0,
+                transmission: 1.0,
+                ior: 1.5,
+                ..Default::default()
+            });
+            let g = b.mesh("glass-blob", blob(0.9, 32, 6), glass);
+            b.mesh_node("glass-blob", g, translate(Vec3::new(0.4, 1.0, 0.6)));
+            let t = b.mesh("torus", torus(16), blue);
+            b.mesh_node(
+                "torus",
+                t,
+                trs(Vec3::new(0.2, 0.8, -1.6), Quat::from_rotation_x(FRAC_PI_2), Vec3::ONE),
+            );
+            let emitter = b.material(Material {
+                name: Some("area-light".to_string()),
+                base_color: [0.0, 0.0, 0.0, 1.0],
+                roughness: 1.0,
+                emissive: [1.0; 3],
+                emissive_strength: l::AREA_STRENGTH,
+                ..Default::default()
+            });
+            let quad = b.mesh(
+                "area-light",
+                Shape::Quad {
+                    size: [l::AREA_LIGHT_SIZE; 2],
+                },
+                emitter,
+            );
+            b.mesh_node("area-light", quad, translate(l::LIGHT));
+            b.camera(l::EYE, l::TARGET);
+        }
+        FidelityScene::Mirror => {
+            floor_of(&mut b, 32.0);
+            let mirror_m = b.material(Material {
+                name: Some("mirror".to_string()),
+                base_color: [0.9, 0.9, 0.9, 1.0],
+                metallic: 1.0,
+                roughness: 0.0,
+                ..Default::default()
+            });
+            // A vertical mirror 6 m wide and 3 m high at z = -3, facing the camera.
+            let m = b.mesh(
+                "mirror",
+                Shape::Plane {
+                    size: [6.0, 3.0],
+                    subdivisions: 1,
+                },
+                mirror_m,
+            );
+            b.mesh_node(
+                "mirror",
+                m,
+                trs(Vec3::new(0.0, 1.5, -3.0), Quat::from_rotation_x(FRAC_PI_2), Vec3::ONE),
+            );
+            let v = b.mesh("visible", blob(0.6, 32, 1), orange);
+            b.mesh_node("visible", v, translate(Vec3::new(1.6, 0.65, 0.5)));
+            // Behind the camera, where the camera's rays reflected off the mirror's lower half arrive.
+            let r = b.mesh("reflected", blob(0.7, 32, 7), green);
+            b.mesh_node("reflected", r, translate(Vec3::new(-0.3, 0.75, 11.0)));
+            b.camera(l::EYE, l::TARGET);
+            b.point_light("light", Vec3::new(-2.5, 8.5, 6.0), l::POINT_INTENSITY);
         }
     }
     b.finish()

@@ -371,3 +371,63 @@ fn same_recipe_same_bytes() {
     assert_eq!(fc.len(), fd.len());
     assert_ne!(fc.get("g0000/m000001.geom"), fd.get("g0000/m000001.geom"));
 }
+
+/// The fidelity scenes are what they are for: each writes into a store and loads into the tracer; the
+/// casters are out of view and their shadows in it; the mirror scene's "reflected" mesh is hit by no
+/// camera ray but by camera rays that bounce off the mirror; the room is closed (no camera ray leaves).
+#[test]
+fn the_fidelity_scenes_show_what_they_are_for() {
+    use crate::trace::{ProxyScene, Ray};
+    let dir = tempfile::tempdir().unwrap();
+    for f in FidelityScene::ALL {
+        assert_eq!(FidelityScene::parse(f.name()), Some(f));
+        let path = dir.path().join(f.name());
+        write_scene(&Recipe::Fidelity { scene: f, detail: 1 }, &path, &GenOptions::default()).unwrap();
+        let scene = ProxyScene::load(&Store::open(&path).unwrap(), None).unwrap();
+        let named = |name: &str| scene.meshes().iter().flatten().find(|m| m.name == name).unwrap().mesh;
+        let (w, h) = (64u32, 48u32);
+        let cam = scene.camera(w as f32 / h as f32);
+        let mut first = Vec::new();
+        let mut second = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let r = cam.generate_ray(w, h, x as f32 + 0.5, y as f32 + 0.5);
+                let hit = scene.closest_hit(&r, 0.0, f32::INFINITY);
+                first.push(hit.map(|h| h.mesh));
+                // One mirror bounce.
+                if let Some(hit) = hit {
+                    let s = scene.surface(&hit);
+                    let d = r.dir.normalize();
+                    let n = s.ng.normalize();
+                    let out = d - 2.0 * d.dot(n) * n;
+                    let o = crate::trace::offset_origin(s.position, n * -d.dot(n).signum(), out);
+                    second.push((
+                        hit.mesh,
+                        scene.closest_hit(&Ray::new(o, out), 0.0, f32::INFINITY).map(|h| h.mesh),
+                    ));
+                }
+            }
+        }
+        let seen = |m: u32| first.contains(&Some(m));
+        match f {
+            FidelityScene::Casters => {
+                for c in ["torus-caster", "blob-caster", "box-caster"] {
+                    assert!(!seen(named(c)), "{c} is out of view");
+                }
+                assert!(seen(named("visible")));
+            }
+            FidelityScene::Mirror => {
+                let (mirror, reflected) = (named("mirror"), named("reflected"));
+                assert!(seen(mirror) && !seen(reflected));
+                assert!(second.iter().any(|&(a, b)| a == mirror && b == Some(reflected)));
+            }
+            FidelityScene::Room => assert!(first.iter().all(|m| m.is_some()), "the room is closed"),
+            FidelityScene::Glass => assert!(seen(named("glass-blob"))),
+            FidelityScene::Objects => {
+                for m in ["fine-blob", "coarse-blob", "torus", "far-blob"] {
+                    assert!(seen(named(m)), "{m} is in view");
+                }
+            }
+        }
+    }
+}

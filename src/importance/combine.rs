@@ -58,6 +58,9 @@ pub struct Weights {
     /// reductions from before it existed were made with 1, which is what reading them gives.
     #[serde(default = "crate::budget::paper_exponent")]
     pub budget_exponent: f64,
+    /// The budget rule ([`crate::budget::BudgetRule`]; records leave out the default).
+    #[serde(default, skip_serializing_if = "crate::budget::BudgetRule::is_blend")]
+    pub budget_rule: crate::budget::BudgetRule,
 }
 
 impl Default for Weights {
@@ -69,6 +72,7 @@ impl Default for Weights {
             delta: 1.0,
             shadows: true,
             budget_exponent: crate::budget::DEFAULT_BUDGET_EXPONENT,
+            budget_rule: crate::budget::BudgetRule::Blend,
         }
     }
 }

@@ -40,6 +40,9 @@ pub struct Settings {
     /// Absent in plans written before it existed, whose jobs split budgets by the paper's rule.
     #[serde(default = "crate::budget::paper_exponent")]
     pub budget_exponent: f64,
+    /// `--budget-rule` (plans leave out the default).
+    #[serde(default, skip_serializing_if = "crate::budget::BudgetRule::is_blend")]
+    pub budget_rule: crate::budget::BudgetRule,
     pub iterations: u32,
     pub passes: u32,
     pub width: u32,
@@ -67,6 +70,7 @@ impl Settings {
     pub fn set_weights(&mut self, w: Weights) {
         (self.gamma, self.lambda, self.delta) = (w.gamma, w.lambda, w.delta);
         self.budget_exponent = w.budget_exponent;
+        self.budget_rule = w.budget_rule;
     }
 
     /// The weights of the importance combination (the mode decides the shadow terms).
@@ -77,6 +81,7 @@ impl Settings {
             delta: self.delta,
             shadows: true,
             budget_exponent: self.budget_exponent,
+            budget_rule: self.budget_rule,
         }
     }
 }

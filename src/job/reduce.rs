@@ -105,6 +105,7 @@ impl Options {
             Mode::Illumination | Mode::Geometric => self.weights.without_shadows(),
             Mode::Rgg15 => Weights {
                 budget_exponent: crate::budget::PAPER_BUDGET_EXPONENT,
+                budget_rule: crate::budget::BudgetRule::Blend,
                 ..self.weights.without_shadows()
             },
         }
@@ -527,6 +528,7 @@ impl Inputs {
             min_vertices: opts.min_vertices,
             cull_invisible: opts.cull_invisible,
             exponent: key.weights.budget_exponent,
+            rule: key.weights.budget_rule,
         };
         let mut out = Split {
             budget_of: vec![None; n],

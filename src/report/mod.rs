@@ -138,7 +138,13 @@ fn display(img: &Image, exposure: f32) -> Vec<[f32; 3]> {
 /// The error between the renders `a` (reference) and `b` (test), both linear radiance. The display
 /// values are [`tone_map`] at exposure 1, as `meshlight render` writes them. Errors if the sizes differ.
 pub fn image_error(a: &Image, b: &Image) -> Result<ImageError> {
-    compare(a, b, 1.0).map(|(e, _)| e)
+    image_error_at(a, b, 1.0)
+}
+
+/// The error between two renders of the display values at `exposure` (the scale of the radiance), so that
+/// scenes in different units are compared as they are seen (e.g. at the original's automatic exposure).
+pub fn image_error_at(a: &Image, b: &Image, exposure: f32) -> Result<ImageError> {
+    compare(a, b, exposure).map(|(e, _)| e)
 }
 
 /// The error and the ꟻLIP map, of the display values at `exposure`.
