@@ -18,7 +18,13 @@
 //! - the queue ([`super::heap::Queue`]) keys the quadric priority by a coarse cost bucket and then the
 //!   vertex id ([`EARLY_SHIFT`]) for the first 80% of the collapses, so they sweep the mesh in memory
 //!   order within a bucket and the working set stays in cache, and in exact order (a heap) for the rest;
-//!   with a priority that reads the ring the order is exact throughout;
+//!   with a priority that reads the ring the order is exact throughout (the reduction's second round
+//!   relies on it: a mesh stuck above its target is what a reduction to its floor makes);
+//! - a priority that reads the ring but whose costs scale with its ring term ([`Priority::rescale`],
+//!   the importance priority) has the kept vertex's neighbours' best costs rescaled after a collapse
+//!   instead of every candidate ranked again ([`Engine::rerank_ring`]): the same collapses (tested
+//!   against ranking again), and the importance-driven engine went from 3x to 1.4-1.8x the quadric
+//!   one on the horse, fandisk and bunny (issue 15);
 //! - quadrics are stored in f32 relative to their own vertex ([`LocalQuadric`]): half the bytes of the
 //!   f64 global form, and more precise than a global f32 form;
 //! - a Manifold vertex's candidates are the next corners of its records (one closed fan: each
@@ -166,6 +172,8 @@ struct Vert {
     /// Cheapest known collapse target, and its cost.
     target: u32,
     best_cost: f64,
+    /// The ring term `best_cost` was computed with (a priority that reads the ring).
+    term: f64,
     /// This vertex's range of `adj`.
     start: u32,
     len: u32,
@@ -175,6 +183,9 @@ struct Vert {
     /// Whether the position has several wedges.
     multi: bool,
     in_stuck: bool,
+    /// Whether `best_cost` is of the cheapest *legal* candidate ([`Engine::evaluate_full`]), cheaper
+    /// ones having been refused: a collapse nearby can make them legal, so it is ranked again.
+    refused: bool,
 }
 
 /// One face around a vertex v: the face and its corners after v, in order (`x` = next, `y` = previous);
@@ -230,6 +241,8 @@ struct Engine<'a, P: Priority + ?Sized> {
     /// screen's `(x - y) × n` and `|n|^2` (relative to `v`).
     geo: Vec<(u32, u32, [f64; 3], f64)>,
     touched: Vec<u32>,
+    /// Scratch of [`Engine::rerank_ring`]: the kept vertex's new neighbours.
+    kept_ring: Vec<u32>,
     stuck: Vec<u32>,
     plan: Plan,
     /// `(a, b, collapses)` of the last legal check: the plan is valid while no collapse happened since.
@@ -321,12 +334,14 @@ fn setup<'a, P: Priority + ?Sized>(
             wfwd: v as u32,
             target: u32::MAX,
             best_cost: 0.0,
+            term: 0.0,
             start: topo.offsets[v],
             len: topo.offsets[v + 1] - topo.offsets[v],
             uses: uses[v],
             kind: topo.kind[v],
             multi: topo.wedge[v] != v as u32,
             in_stuck: false,
+            refused: false,
         })
         .collect();
     let Topology { remap, fans: adj, .. } = topo;
@@ -351,6 +366,7 @@ fn setup<'a, P: Priority + ?Sized>(
         cands: Vec::new(),
         geo: Vec::new(),
         touched: Vec::new(),
+        kept_ring: Vec::new(),
         stuck: Vec::new(),
         plan: Plan::default(),
         plan_for: (u32::MAX, u32::MAX, usize::MAX),
@@ -608,12 +624,13 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             return;
         }
         let mut best = (f64::INFINITY, u32::MAX);
-        if self.fast && kv == VertexKind::Manifold {
+        if kv == VertexKind::Manifold {
             // One closed fan: every neighbour is the next corner of exactly one face, every edge is
             // interior and a Manifold vertex may collapse onto any kind, so each record's `x` is a
-            // candidate and no neighbour set is needed.
+            // candidate and no neighbour set is needed (the ring is the records' `x`).
             let (q, pv) = (self.q[v as usize].widen(), self.p(v));
-            let t = self.priority.ring_term(v, &[]);
+            let t = self.fan_term(v);
+            self.vs[v as usize].term = t;
             for i in self.range(v) {
                 let b = self.adj[i].x;
                 let err = self.error_with(&q, pv, b);
@@ -628,6 +645,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         self.gather(v);
         let (q, pv) = (self.q[v as usize].widen(), self.p(v));
         let t = self.priority.ring_term(v, self.ring_arg());
+        self.vs[v as usize].term = t;
         for s in 0..self.ring.len() {
             if !self.candidate_ok(v, s) {
                 continue;
@@ -642,6 +660,20 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         self.offer(v, best);
     }
 
+    /// The ring term of a Manifold vertex `v`, its ring read from its records (no neighbour set).
+    #[inline]
+    fn fan_term(&mut self, v: u32) -> f64 {
+        if self.fast {
+            return self.priority.ring_term(v, &[]);
+        }
+        let mut ids = std::mem::take(&mut self.ring_ids);
+        ids.clear();
+        ids.extend(self.adj[self.range(v)].iter().map(|g| g.x));
+        let t = self.priority.ring_term(v, &ids);
+        self.ring_ids = ids;
+        t
+    }
+
     /// Put `v` into the heap with its best candidate `(cost, target)`, or take it out without one.
     #[inline]
     fn offer(&mut self, v: u32, best: (f64, u32)) {
@@ -651,6 +683,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             self.queue.set(v, best.0);
             self.vs[v as usize].target = best.1;
             self.vs[v as usize].best_cost = best.0;
+            self.vs[v as usize].refused = false;
         }
     }
 
@@ -693,6 +726,8 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         let q = self.q[v as usize].widen();
         let t = self.priority.ring_term(v, self.ring_arg());
         let count = if manifold { geo.len() } else { self.ring.len() };
+        // Whether a candidate was refused (screened or illegal) that may be cheaper than the one found.
+        let mut screened = false;
         for s in 0..count {
             let b = if manifold {
                 geo[s].0
@@ -708,13 +743,16 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             if !folds {
                 let err = self.error_with(&q, pa, b);
                 cands.push((self.priority.cost(v, b, err, t), b));
+            } else {
+                screened = true;
             }
         }
         cands.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
         let mut found = None;
-        for &(cost, b) in &cands {
+        for (i, &(cost, b)) in cands.iter().enumerate() {
             if self.check(v, b) {
                 found = Some((cost, b));
+                screened |= i > 0;
                 break;
             }
         }
@@ -725,6 +763,8 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 self.queue.set(v, cost);
                 self.vs[v as usize].target = b;
                 self.vs[v as usize].best_cost = cost;
+                self.vs[v as usize].term = t;
+                self.vs[v as usize].refused = screened;
             }
             None => {
                 self.queue.remove(v);
@@ -1027,12 +1067,13 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
 
         if self.fast {
             self.rerank_fast(a, b);
+        } else if self.priority.rescale(1.0, 1.0, 1.0).is_some() {
+            self.rerank_ring(a, b);
         } else {
             if self.vs[b as usize].kind.can_move() {
                 self.evaluate(b);
-            } else {
-                self.gather(b);
             }
+            self.gather(b);
             let mut touched = std::mem::take(&mut self.touched);
             touched.clear();
             touched.extend(self.ring.iter().map(|r| r.v));
@@ -1088,6 +1129,81 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 self.evaluate(u);
             }
         }
+        self.touched = touched;
+    }
+
+    /// Re-rank after `a -> b` for a priority that reads the ring and whose costs scale with its ring term
+    /// ([`Priority::rescale`]; issue 15: every neighbour ranked again made the importance-driven
+    /// reduction 3x the quadric one). b is evaluated again. A neighbour of b that was not a's keeps its
+    /// faces and candidates (b did not move): only b's importance in its ring grew
+    /// ([`Priority::ring_term_after`]), which scales all its costs alike, so its best is rescaled. An
+    /// old neighbour of a whose target was a is evaluated again; any other has its ring term gathered
+    /// again (it lost a and gained b), its best rescaled, and gains the candidate u -> b. Legality is
+    /// checked when a vertex reaches the top, as always.
+    fn rerank_ring(&mut self, a: u32, b: u32) {
+        let touched = std::mem::take(&mut self.touched);
+        let mut kept_ring = std::mem::take(&mut self.kept_ring);
+        kept_ring.clear();
+        if self.vs[b as usize].kind == VertexKind::Manifold {
+            kept_ring.extend(self.adj[self.range(b)].iter().map(|g| g.x));
+        } else {
+            self.gather(b);
+            kept_ring.extend(self.ring.iter().map(|r| r.v));
+        }
+        if self.vs[b as usize].kind.can_move() {
+            self.evaluate(b);
+        }
+        for &u in &kept_ring {
+            let ku = self.vs[u as usize].kind;
+            if !ku.can_move() {
+                continue;
+            }
+            if !self.in_heap(u) || self.vs[u as usize].refused {
+                self.evaluate(u);
+                continue;
+            }
+            let (old, best) = (self.vs[u as usize].term, self.vs[u as usize].best_cost);
+            let rescaled = if !touched.contains(&u) {
+                self.priority
+                    .ring_term_after(old, a, b)
+                    .and_then(|t| Some((t, self.priority.rescale(best, old, t)?, self.vs[u as usize].target)))
+            } else if self.vs[u as usize].target == a {
+                None
+            } else {
+                let (t, gained) = if ku == VertexKind::Manifold {
+                    // Every neighbour of a closed fan is a legal kind and edge (as in evaluate).
+                    let t = self.fan_term(u);
+                    (t, self.ring_ids.contains(&b))
+                } else {
+                    self.gather(u);
+                    let t = self.priority.ring_term(u, &self.ring_ids);
+                    let s = self.ring.iter().position(|r| r.v == b);
+                    (t, s.is_some_and(|s| self.candidate_ok(u, s)))
+                };
+                self.priority.rescale(best, old, t).map(|c| match gained {
+                    true => {
+                        let cb = self.priority.cost(u, b, self.error(u, b), t);
+                        if cb < c {
+                            (t, cb, b)
+                        } else {
+                            (t, c, self.vs[u as usize].target)
+                        }
+                    }
+                    false => (t, c, self.vs[u as usize].target),
+                })
+            };
+            match rescaled {
+                Some((t, c, target)) => {
+                    let vu = &mut self.vs[u as usize];
+                    vu.term = t;
+                    vu.best_cost = c;
+                    vu.target = target;
+                    self.queue.set(u, c);
+                }
+                None => self.evaluate(u),
+            }
+        }
+        self.kept_ring = kept_ring;
         self.touched = touched;
     }
 

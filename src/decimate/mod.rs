@@ -74,6 +74,21 @@ pub trait Priority {
     fn uses_ring(&self) -> bool {
         true
     }
+
+    /// For a cost of the form `f(quadric_error) g(ring_term)` (or `g(ring_term)` alone): `cost`, computed
+    /// with ring term `old`, as it is with ring term `new`. A collapse changes the ring terms of the kept
+    /// vertex's neighbours but not the order among each one's candidates, so the engine rescales their
+    /// best costs instead of ranking every candidate again. `None` (the default): not of that form, the
+    /// engine ranks again.
+    fn rescale(&self, _cost: f64, _old: f64, _new: f64) -> Option<f64> {
+        None
+    }
+
+    /// The ring term of a vertex whose ring holds `v1` but not `v0`, after `v0` was collapsed onto `v1`
+    /// ([`Priority::on_collapse`] called), from its term before; `None` if it must be gathered again.
+    fn ring_term_after(&self, _term: f64, _v0: u32, _v1: u32) -> Option<f64> {
+        None
+    }
 }
 
 /// Plain quadric error metric: the cost is the quadric error.
@@ -157,6 +172,24 @@ impl Priority for ImportancePriority {
         } else {
             ring_term
         }
+    }
+
+    /// `sqrt(e R)` scales as `sqrt(R)`; `R` alone is the new `R`.
+    #[inline]
+    fn rescale(&self, cost: f64, old: f64, new: f64) -> Option<f64> {
+        if !self.quadrics {
+            Some(new)
+        } else if old > 0.0 && new.is_finite() {
+            Some(cost * (new / old).sqrt())
+        } else {
+            None
+        }
+    }
+
+    /// The ring kept `v1`, whose `D` grew by `D(v0)` (mass kept), and never held `v0`.
+    #[inline]
+    fn ring_term_after(&self, term: f64, v0: u32, _v1: u32) -> Option<f64> {
+        self.d.get(v0 as usize).map(|&m| term + m)
     }
 
     fn on_collapse(&mut self, v0: u32, v1: u32) {

@@ -857,3 +857,66 @@ fn with_the_importance_priority_a_stuck_mesh_is_what_a_reduction_to_its_floor_ma
         stuck.history.pairs().collect::<Vec<_>>()
     );
 }
+
+/// The importance priority without [`Priority::rescale`]: every neighbour of a collapse ranked again.
+struct RankedAgain(ImportancePriority);
+
+impl Priority for RankedAgain {
+    fn ring_term(&self, v0: u32, ring: &[u32]) -> f64 {
+        self.0.ring_term(v0, ring)
+    }
+    fn cost(&self, v0: u32, v1: u32, quadric_error: f64, ring_term: f64) -> f64 {
+        self.0.cost(v0, v1, quadric_error, ring_term)
+    }
+    fn on_collapse(&mut self, v0: u32, v1: u32) {
+        self.0.on_collapse(v0, v1)
+    }
+}
+
+/// Issue 15: rescaling the best costs of the kept vertex's neighbours by their new ring terms makes the
+/// collapses that ranking every neighbour again makes, on a closed mesh and on one with a border and a
+/// seam (kinds whose rings are gathered, not read from the fan), at two targets. (Without quadrics, RGG15,
+/// all of a vertex's candidates cost the same and either way takes one of them: a rescaled vertex keeps
+/// its target where ranking again takes the first in the fan's order, so the runs differ there.)
+#[test]
+fn rescaled_ring_costs_make_the_collapses_of_ranking_again() {
+    let closed = icosphere(4, 0.05, 3);
+    // The upper part of a sphere: a border; its vertices with x > 0 get other uvs, a seam.
+    let open = {
+        let s = icosphere(4, 0.02, 5);
+        let p = s.positions().to_vec();
+        let t: Vec<[u32; 3]> = s
+            .triangles()
+            .iter()
+            .copied()
+            .filter(|t| t.iter().all(|&v| p[v as usize][1] > -0.1))
+            .collect();
+        let keys: Vec<u64> = p.iter().map(|q| u64::from(q[0] > 0.0)).collect();
+        mesh(p, t).with_extras_key(keys)
+    };
+    for m in [&closed, &open] {
+        let reps: Vec<u32> = (0..m.vertex_count() as u32).collect();
+        let d: Vec<f64> = (0..m.vertex_count())
+            .map(|i| 1.0 + (i * 7919 % 101) as f64 + 50.0 * m.positions()[i][0].abs() as f64)
+            .collect();
+        for target in [m.vertex_count() / 2, m.vertex_count() / 20] {
+            let fast = simplify(m, target, &mut ImportancePriority::new(d.clone(), &reps, 1e-3));
+            let again = simplify(
+                m,
+                target,
+                &mut RankedAgain(ImportancePriority::new(d.clone(), &reps, 1e-3)),
+            );
+            let (x, y): (Vec<_>, Vec<_>) = (fast.history.pairs().collect(), again.history.pairs().collect());
+            assert!(x.len() > m.vertex_count() / 3);
+            let first = x.iter().zip(&y).position(|(p, q)| p != q);
+            assert_eq!(
+                first,
+                None,
+                "target {target}: first difference at {first:?} of {}",
+                x.len()
+            );
+            assert_eq!(x, y);
+            assert_eq!(fast.mesh.triangles(), again.mesh.triangles());
+        }
+    }
+}
