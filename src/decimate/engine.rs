@@ -1068,7 +1068,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         if self.fast {
             self.rerank_fast(a, b);
         } else if self.priority.rescale(1.0, 1.0, 1.0).is_some() {
-            self.rerank_ring(a, b);
+            self.rerank_ring(a, b, &plan.opp[..plan.ne]);
         } else {
             if self.vs[b as usize].kind.can_move() {
                 self.evaluate(b);
@@ -1140,7 +1140,7 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
     /// old neighbour of a whose target was a is evaluated again; any other has its ring term gathered
     /// again (it lost a and gained b), its best rescaled, and gains the candidate u -> b. Legality is
     /// checked when a vertex reaches the top, as always.
-    fn rerank_ring(&mut self, a: u32, b: u32) {
+    fn rerank_ring(&mut self, a: u32, b: u32, opposite: &[u32]) {
         let touched = std::mem::take(&mut self.touched);
         let mut kept_ring = std::mem::take(&mut self.kept_ring);
         kept_ring.clear();
@@ -1163,23 +1163,37 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 continue;
             }
             let (old, best) = (self.vs[u as usize].term, self.vs[u as usize].best_cost);
+            let target = self.vs[u as usize].target;
             let rescaled = if !touched.contains(&u) {
                 self.priority
-                    .ring_term_after(old, a, b)
-                    .and_then(|t| Some((t, self.priority.rescale(best, old, t)?, self.vs[u as usize].target)))
-            } else if self.vs[u as usize].target == a {
+                    .ring_term_after(old, a, b, false, true)
+                    .and_then(|t| Some((t, self.priority.rescale(best, old, t)?, target)))
+            } else if target == a {
                 None
+            } else if ku == VertexKind::Manifold {
+                // The link condition: a's and b's common neighbours are the edge's opposite vertices.
+                // Those had b as a candidate already and keep their term; the others lost a, gained b
+                // (and the candidate u -> b: a closed fan's every neighbour is a legal kind and edge).
+                let opposite = opposite.contains(&u);
+                self.priority
+                    .ring_term_after(old, a, b, true, opposite)
+                    .and_then(|t| Some((t, self.priority.rescale(best, old, t)?)))
+                    .map(|(t, c)| {
+                        if opposite {
+                            return (t, c, target);
+                        }
+                        let cb = self.priority.cost(u, b, self.error(u, b), t);
+                        if cb < c {
+                            (t, cb, b)
+                        } else {
+                            (t, c, target)
+                        }
+                    })
             } else {
-                let (t, gained) = if ku == VertexKind::Manifold {
-                    // Every neighbour of a closed fan is a legal kind and edge (as in evaluate).
-                    let t = self.fan_term(u);
-                    (t, self.ring_ids.contains(&b))
-                } else {
-                    self.gather(u);
-                    let t = self.priority.ring_term(u, &self.ring_ids);
-                    let s = self.ring.iter().position(|r| r.v == b);
-                    (t, s.is_some_and(|s| self.candidate_ok(u, s)))
-                };
+                self.gather(u);
+                let t = self.priority.ring_term(u, &self.ring_ids);
+                let s = self.ring.iter().position(|r| r.v == b);
+                let gained = s.is_some_and(|s| self.candidate_ok(u, s));
                 self.priority.rescale(best, old, t).map(|c| match gained {
                     true => {
                         let cb = self.priority.cost(u, b, self.error(u, b), t);

@@ -84,9 +84,10 @@ pub trait Priority {
         None
     }
 
-    /// The ring term of a vertex whose ring holds `v1` but not `v0`, after `v0` was collapsed onto `v1`
-    /// ([`Priority::on_collapse`] called), from its term before; `None` if it must be gathered again.
-    fn ring_term_after(&self, _term: f64, _v0: u32, _v1: u32) -> Option<f64> {
+    /// The ring term of a vertex whose ring held `v0` (`held_v0`) and/or `v1` (`held_v1`), after `v0`
+    /// was collapsed onto `v1` ([`Priority::on_collapse`] called), from its term before (its ring now
+    /// holds `v1` and not `v0`); `None` if it must be gathered again.
+    fn ring_term_after(&self, _term: f64, _v0: u32, _v1: u32, _held_v0: bool, _held_v1: bool) -> Option<f64> {
         None
     }
 }
@@ -186,10 +187,16 @@ impl Priority for ImportancePriority {
         }
     }
 
-    /// The ring kept `v1`, whose `D` grew by `D(v0)` (mass kept), and never held `v0`.
+    /// `D(v1)` grew by `D(v0)` (mass kept): a ring that held `v1` alone gains `D(v0)`, one that held
+    /// `v0` alone loses it and gains the new `D(v1)`, one that held both is as it was.
     #[inline]
-    fn ring_term_after(&self, term: f64, v0: u32, _v1: u32) -> Option<f64> {
-        self.d.get(v0 as usize).map(|&m| term + m)
+    fn ring_term_after(&self, term: f64, v0: u32, v1: u32, held_v0: bool, held_v1: bool) -> Option<f64> {
+        let (d0, d1) = (*self.d.get(v0 as usize)?, *self.d.get(v1 as usize)?);
+        Some(match (held_v0, held_v1) {
+            (false, true) => term + d0,
+            (true, false) => term - d0 + d1,
+            _ => term,
+        })
     }
 
     fn on_collapse(&mut self, v0: u32, v1: u32) {
