@@ -3,16 +3,22 @@
 //! again among the others (water-filling), and never below a floor.
 //!
 //! **Budget exponent** (a documented deviation; [`BudgetOptions::exponent`]). ALGORITHM.md and the paper
-//! split `K_M ∝ B(M)`. meshlight splits `K_M ∝ B(M)^a V_M^(1-a)` with `a = 0.5` by default (`a = 1` is the
-//! paper's rule, `a = 0` the geometric baseline's uniform reduction). Why: a mesh's share of the image
-//! error is about `B(M) d_M(K_M)`, its importance times its geometric error at `K_M` vertices, and for a
-//! smooth surface the distance error falls like `d_M(K) = C_M / K` (edge length squared). Minimising
+//! split `K_M ∝ B(M)`. meshlight splits `K_M ∝ B(M)^a V_M^(1-a)` with `a = 0.25` by default (`a = 1` is
+//! the paper's rule, `a = 0` a uniform reduction). Why a blend: a mesh's share of the image error is
+//! about `B(M) d_M(K_M)`, its importance times its geometric error at `K_M` vertices, and for a smooth
+//! surface the distance error falls like `d_M(K) = C_M / K` (edge length squared). Minimising
 //! `sum B(M) C_M / K_M` under `sum K_M = K` gives `K_M ∝ sqrt(B(M) C_M)` (the classic rate allocation),
 //! and taking the mesh's own tessellation as the measure of its detail, `C_M ∝ V_M`, gives `a = 0.5`.
 //! `K_M ∝ B(M)` is the optimum only for an error that falls like `log K`; it over-feeds the most important
 //! mesh, which the paper reports itself (figure 13(c): the shadow-casting hairball took 85% of the budget
-//! and the visible statue was over-reduced). Measured on the figure-1 scene (README, `tools/figure1_modes`):
-//! `a = 0.5` has the lowest image error of `a` in {0, 0.25, 0.5, 0.75, 1} and beats the geometric baseline.
+//! and the visible statue was over-reduced). Why 0.25 and not 0.5: measured on eight scenes of different
+//! kinds (`tools/fidelity.rs`, README: five generated scenes and the figure-1 scene under a point light,
+//! a large panel and an environment map; 512 spp, two seeds, 95%), `a = 0.25` has the lowest image error
+//! over the scenes (geometric mean 0.975x the RMSE and 0.960x the FLIP of `a = 0.5`; `a = 0` 1.46x /
+//! 1.26x, `a = 1` 1.47x / 1.33x, the authors' [`BudgetRule::Fraction`] 2.0x / 1.6x), and it is the one
+//! rule with which full mode beats the geometric baseline on all eight; `a = 0.5` is better where
+//! several visible objects differ in complexity (1.45x lower RMSE on `objects`) and worse under soft and
+//! environment light (the caster's shadow needs more than its importance says: `figure1-env` 1.42x).
 //! `V_M` here is the mesh's cap (its vertex count, or its exact proxy's).
 //!
 //! The target `K` counts only reducible meshes (more than the vertex threshold); small meshes are kept
@@ -74,7 +80,7 @@ pub struct BudgetOptions {
 pub const CULL_BELOW: f64 = 1e-4;
 
 /// The default budget exponent (module docs).
-pub const DEFAULT_BUDGET_EXPONENT: f64 = 0.5;
+pub const DEFAULT_BUDGET_EXPONENT: f64 = 0.25;
 
 /// The paper's budget exponent: `K_M ∝ B(M)`.
 pub const PAPER_BUDGET_EXPONENT: f64 = 1.0;
@@ -324,8 +330,15 @@ mod tests {
     #[test]
     fn the_exponent_blends_importance_with_vertex_counts() {
         // a = 0.5: shares as sqrt(B V), 1 : sqrt(3) for equal V, so 400 / (1 + sqrt 3) = 146.4 and 253.6.
-        let b = split(&[d(1000, 1.0), d(1000, 3.0)], 400, &BudgetOptions::default());
+        let half = BudgetOptions {
+            exponent: 0.5,
+            ..Default::default()
+        };
+        let b = split(&[d(1000, 1.0), d(1000, 3.0)], 400, &half);
         assert_eq!(b.targets, vec![146, 254]);
+        // The default a = 0.25: 1 : 3^0.25 = 1.316, so 400 / 2.316 = 172.7 and 227.3.
+        let b = split(&[d(1000, 1.0), d(1000, 3.0)], 400, &BudgetOptions::default());
+        assert_eq!(b.targets, vec![173, 227]);
         // Importance in proportion to the vertex counts: sqrt(1 * 1000) : sqrt(4 * 4000) = 1 : 4, the
         // uniform reduction, as for any a.
         let b = split(&[d(1000, 1.0), d(4000, 4.0)], 500, &BudgetOptions::default());

@@ -205,7 +205,8 @@ pub struct WeightArgs {
     #[arg(long, allow_negative_numbers = true, default_value_t = 1.0)]
     pub delta: f64,
     /// Budgets split as K_M ~ B(M)^E V_M^(1-E): 1 is the paper's rule (in proportion to importance), 0 the
-    /// same reduction for every visible mesh; 0.5 minimises image error for errors falling like 1/K.
+    /// same reduction for every visible mesh; 0.5 minimises image error for errors falling like 1/K, and
+    /// 0.25 had the lowest image error over eight test scenes (README).
     #[arg(
         long,
         value_name = "E",

@@ -1743,7 +1743,13 @@ fn quarter_budgets(scene: &ProxyScene, imp: &Importance) -> Vec<(u32, u64)> {
         })
         .collect();
     let total: u64 = demand.iter().map(|d| d.vertices).sum();
-    let b = crate::budget::split(&demand, total / 4, &Default::default());
+    // `a = 0.5`, the exponent these tests' margins were set with: they show what importance does to the
+    // budgets, not which exponent is the default.
+    let rule = crate::budget::BudgetOptions {
+        exponent: 0.5,
+        ..Default::default()
+    };
+    let b = crate::budget::split(&demand, total / 4, &rule);
     ids.into_iter().zip(b.targets).collect()
 }
 
