@@ -14,9 +14,9 @@
 //! Usage: `cargo run --release --example fidelity -- [--dir DIR] [--spp 512] [--seeds 0,1] [--depth 16]
 //! [--width 400] [--height 300] [--iterations 32] [--reduction 0.95]
 //! [--scenes objects,room,casters,glass,mirror,figure1-point,figure1-panel,figure1-env]
-//! [--variants full,full@0,full@0.25,full@1,full@fraction,rgg15,illumination,geometric]`.
+//! [--variants full,full@0,full@0.5,full@1,full@fraction,rgg15,illumination,geometric]`.
 //! A variant is a mode with an optional budget rule: `@a` the blend exponent `a`, `@fraction` the
-//! authors' rule (`K_M ∝ B(M) V_M`); a mode alone uses the default (`a = 0.5`).
+//! authors' rule (`K_M ∝ B(M) V_M`); a mode alone uses the default (`a = 0.25`).
 
 use std::path::{Path, PathBuf};
 
@@ -118,7 +118,7 @@ fn main() {
         iterations: 32,
         reduction: meshlight::demo::DEMO_REDUCTION,
         scenes: Vec::new(),
-        variants: "full,full@0,full@0.25,full@1,full@fraction,rgg15,illumination,geometric"
+        variants: "full,full@0,full@0.5,full@1,full@fraction,rgg15,illumination,geometric"
             .split(',')
             .map(String::from)
             .collect(),
