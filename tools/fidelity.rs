@@ -292,21 +292,7 @@ fn scene(a: &Args, kind: SceneKind) -> meshlight::Result<()> {
         let v = parse_variant(spec).expect("checked");
         let r = reduce::run(
             &mut store,
-            &reduce::Options {
-                target: Target::Reduction(a.reduction),
-                mode: v.mode,
-                weights: v.weights,
-                source: None,
-                vertex_threshold: DEFAULT_VERTEX_THRESHOLD,
-                min_vertices: 4,
-                cull_invisible: false,
-                memory_limit,
-                quiet: true,
-                stage: "reduce".into(),
-                allow_untraced: false,
-                known_floors: Vec::new(),
-                reduce_emitters: false,
-            },
+            &reduce::Options::new(Target::Reduction(a.reduction), v.mode, v.weights, memory_limit),
         )?;
         let per_mesh: Vec<String> = r
             .meshes

@@ -126,24 +126,15 @@ fn run(
         };
         let r = reduce::run(
             &mut Store::open_for_write(&store_dir)?,
-            &reduce::Options {
-                target: Target::Reduction(meshlight::demo::DEMO_REDUCTION),
+            &reduce::Options::new(
+                Target::Reduction(meshlight::demo::DEMO_REDUCTION),
                 mode,
-                weights: Weights {
+                Weights {
                     budget_exponent: exponent.unwrap_or(DEFAULT_BUDGET_EXPONENT),
                     ..Default::default()
                 },
-                source: None,
-                vertex_threshold: meshlight::job::predecimate::DEFAULT_VERTEX_THRESHOLD,
-                min_vertices: 4,
-                cull_invisible: false,
                 memory_limit,
-                quiet: true,
-                stage: "reduce".into(),
-                allow_untraced: false,
-                known_floors: Vec::new(),
-                reduce_emitters: false,
-            },
+            ),
         )?;
         variants.push(Variant {
             mode,

@@ -317,6 +317,28 @@ fn camera() -> Camera {
 }
 
 /// Builds a scene: meshes with their specs, nodes as roots unless parented.
+/// The figure-1 scene's area light: an emissive quad facing down where its point light is.
+fn figure1_area_light(b: &mut Builder) {
+    use figure1_layout as l;
+    let emitter = b.material(Material {
+        name: Some("area-light".to_string()),
+        base_color: [0.0, 0.0, 0.0, 1.0],
+        metallic: 0.0,
+        roughness: 1.0,
+        emissive: [1.0; 3],
+        emissive_strength: l::AREA_STRENGTH,
+        ..Default::default()
+    });
+    let quad = b.mesh(
+        "area-light",
+        Shape::Quad {
+            size: [l::AREA_LIGHT_SIZE; 2],
+        },
+        emitter,
+    );
+    b.mesh_node("area-light", quad, translate(l::LIGHT));
+}
+
 #[derive(Default)]
 struct Builder {
     scene: Scene,
@@ -480,25 +502,7 @@ fn figure1(light: Figure1Light, detail: u32) -> Plan {
     b.camera(l::EYE, l::TARGET);
     match light {
         Figure1Light::Point => b.point_light("light", l::LIGHT, l::POINT_INTENSITY),
-        Figure1Light::Area => {
-            let emitter = b.material(Material {
-                name: Some("area-light".to_string()),
-                base_color: [0.0, 0.0, 0.0, 1.0],
-                metallic: 0.0,
-                roughness: 1.0,
-                emissive: [1.0; 3],
-                emissive_strength: l::AREA_STRENGTH,
-                ..Default::default()
-            });
-            let quad = b.mesh(
-                "area-light",
-                Shape::Quad {
-                    size: [l::AREA_LIGHT_SIZE; 2],
-                },
-                emitter,
-            );
-            b.mesh_node("area-light", quad, translate(l::LIGHT));
-        }
+        Figure1Light::Area => figure1_area_light(&mut b),
     }
     b.finish()
 }
@@ -668,22 +672,7 @@ fn fidelity(scene: FidelityScene, detail: u32) -> Plan {
                 t,
                 trs(Vec3::new(0.2, 0.8, -1.6), Quat::from_rotation_x(FRAC_PI_2), Vec3::ONE),
             );
-            let emitter = b.material(Material {
-                name: Some("area-light".to_string()),
-                base_color: [0.0, 0.0, 0.0, 1.0],
-                roughness: 1.0,
-                emissive: [1.0; 3],
-                emissive_strength: l::AREA_STRENGTH,
-                ..Default::default()
-            });
-            let quad = b.mesh(
-                "area-light",
-                Shape::Quad {
-                    size: [l::AREA_LIGHT_SIZE; 2],
-                },
-                emitter,
-            );
-            b.mesh_node("area-light", quad, translate(l::LIGHT));
+            figure1_area_light(&mut b);
             b.camera(l::EYE, l::TARGET);
         }
         FidelityScene::Mirror => {

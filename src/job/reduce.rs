@@ -95,6 +95,26 @@ pub struct Options {
 }
 
 impl Options {
+    /// A reduction of every mesh to `target` in `mode` with `weights`, from the latest importance, with
+    /// the CLI's defaults for the rest and no output on stderr (for tools and tests).
+    pub fn new(target: Target, mode: Mode, weights: Weights, memory_limit: u64) -> Options {
+        Options {
+            target,
+            mode,
+            weights,
+            source: None,
+            vertex_threshold: super::predecimate::DEFAULT_VERTEX_THRESHOLD,
+            min_vertices: 4,
+            cull_invisible: false,
+            memory_limit,
+            quiet: true,
+            stage: "reduce".into(),
+            allow_untraced: false,
+            known_floors: Vec::new(),
+            reduce_emitters: false,
+        }
+    }
+
     /// The weights the mode combines with.
     pub fn effective_weights(&self) -> Weights {
         match self.mode {
