@@ -68,13 +68,7 @@ fn parse_variant(spec: &str) -> Option<Variant> {
         Some((n, r)) => (n, Some(r)),
         None => (spec, None),
     };
-    let mode = match name {
-        "full" => Mode::Full,
-        "illumination" => Mode::Illumination,
-        "geometric" => Mode::Geometric,
-        "rgg15" => Mode::Rgg15,
-        _ => return None,
-    };
+    let mode = Mode::parse(name)?;
     let mut weights = Weights::default();
     match rule {
         None => {}

@@ -117,13 +117,7 @@ fn run(
             Some((n, e)) => (n, e.parse::<f64>().ok()),
             None => (spec, None),
         };
-        let mode = match name {
-            "full" => Mode::Full,
-            "illumination" => Mode::Illumination,
-            "geometric" => Mode::Geometric,
-            "rgg15" => Mode::Rgg15,
-            _ => return Err(meshlight::Error::usage(format!("unknown mode {name}"))),
-        };
+        let mode = Mode::parse(name).ok_or_else(|| meshlight::Error::usage(format!("unknown mode {name}")))?;
         let r = reduce::run(
             &mut Store::open_for_write(&store_dir)?,
             &reduce::Options::new(

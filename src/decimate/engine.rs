@@ -235,6 +235,9 @@ struct Engine<'a, P: Priority + ?Sized> {
     ring_ids: Vec<u32>,
     /// Whether the priority ignores the ring, so re-ranking can be narrow ([`Engine::rerank_fast`]).
     fast: bool,
+    /// Whether its costs scale with its ring term, so a neighbour's best can be rescaled
+    /// ([`Priority::rescale`], [`Engine::rerank_ring`]).
+    rescales: bool,
     mean_error: bool,
     cands: Vec<(f64, u32)>,
     /// Scratch of [`Engine::evaluate_full`], per face `v x y` of the vertex: `x`, `y`, and the fold
@@ -347,6 +350,7 @@ fn setup<'a, P: Priority + ?Sized>(
     let Topology { remap, fans: adj, .. } = topo;
     let live_refs = adj.len();
     let fast = !priority.uses_ring();
+    let rescales = priority.rescale(1.0, 1.0, 1.0).is_some();
     let e = Engine {
         priority,
         min_cos: opts.min_normal_cos,
@@ -362,6 +366,7 @@ fn setup<'a, P: Priority + ?Sized>(
         ring: Vec::new(),
         ring_ids: Vec::new(),
         fast,
+        rescales,
         mean_error: opts.mean_error,
         cands: Vec::new(),
         geo: Vec::new(),
@@ -1067,20 +1072,8 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
 
         if self.fast {
             self.rerank_fast(a, b);
-        } else if self.priority.rescale(1.0, 1.0, 1.0).is_some() {
-            self.rerank_ring(a, b, &plan.opp[..plan.ne]);
         } else {
-            if self.vs[b as usize].kind.can_move() {
-                self.evaluate(b);
-            }
-            self.gather(b);
-            let mut touched = std::mem::take(&mut self.touched);
-            touched.clear();
-            touched.extend(self.ring.iter().map(|r| r.v));
-            for &u in &touched {
-                self.evaluate(u);
-            }
-            self.touched = touched;
+            self.rerank_ring(a, b, &plan.opp[..plan.ne]);
         }
 
         if self.adj.len() > 2 * self.live_refs + 4096 {
@@ -1132,9 +1125,9 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
         self.touched = touched;
     }
 
-    /// Re-rank after `a -> b` for a priority that reads the ring and whose costs scale with its ring term
-    /// ([`Priority::rescale`]; issue 15: every neighbour ranked again made the importance-driven
-    /// reduction 3x the quadric one). b is evaluated again. A neighbour of b that was not a's keeps its
+    /// Re-rank after `a -> b` for a priority that reads the ring: b and every neighbour of b are ranked
+    /// again, unless the costs scale with the ring term ([`Priority::rescale`]; issue 15: ranking every
+    /// neighbour again made the importance-driven reduction 3x the quadric one). Then b is evaluated again. A neighbour of b that was not a's keeps its
     /// faces and candidates (b did not move): only b's importance in its ring grew
     /// ([`Priority::ring_term_after`]), which scales all its costs alike, so its best is rescaled. An
     /// old neighbour of a whose target was a is evaluated again; any other has its ring term gathered
@@ -1158,16 +1151,17 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
             if !ku.can_move() {
                 continue;
             }
-            if !self.in_heap(u) || self.vs[u as usize].refused {
+            if !self.rescales || !self.in_heap(u) || self.vs[u as usize].refused {
                 self.evaluate(u);
                 continue;
             }
             let (old, best) = (self.vs[u as usize].term, self.vs[u as usize].best_cost);
             let target = self.vs[u as usize].target;
-            let rescaled = if !touched.contains(&u) {
+            // The new ring term, and whether u gained the candidate u -> b.
+            let term = if !touched.contains(&u) {
                 self.priority
                     .ring_term_after(old, a, b, false, true)
-                    .and_then(|t| Some((t, self.priority.rescale(best, old, t)?, target)))
+                    .map(|t| (t, false))
             } else if target == a {
                 None
             } else if ku == VertexKind::Manifold {
@@ -1177,35 +1171,22 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
                 let opposite = opposite.contains(&u);
                 self.priority
                     .ring_term_after(old, a, b, true, opposite)
-                    .and_then(|t| Some((t, self.priority.rescale(best, old, t)?)))
-                    .map(|(t, c)| {
-                        if opposite {
-                            return (t, c, target);
-                        }
-                        let cb = self.priority.cost(u, b, self.error(u, b), t);
-                        if cb < c {
-                            (t, cb, b)
-                        } else {
-                            (t, c, target)
-                        }
-                    })
+                    .map(|t| (t, !opposite))
             } else {
                 self.gather(u);
                 let t = self.priority.ring_term(u, &self.ring_ids);
                 let s = self.ring.iter().position(|r| r.v == b);
-                let gained = s.is_some_and(|s| self.candidate_ok(u, s));
-                self.priority.rescale(best, old, t).map(|c| match gained {
-                    true => {
-                        let cb = self.priority.cost(u, b, self.error(u, b), t);
-                        if cb < c {
-                            (t, cb, b)
-                        } else {
-                            (t, c, self.vs[u as usize].target)
-                        }
-                    }
-                    false => (t, c, self.vs[u as usize].target),
-                })
+                Some((t, s.is_some_and(|s| self.candidate_ok(u, s))))
             };
+            let rescaled = term.and_then(|(t, gained)| {
+                let c = self.priority.rescale(best, old, t)?;
+                let cb = if gained {
+                    self.priority.cost(u, b, self.error(u, b), t)
+                } else {
+                    f64::INFINITY
+                };
+                Some(if cb < c { (t, cb, b) } else { (t, c, target) })
+            });
             match rescaled {
                 Some((t, c, target)) => {
                     let vu = &mut self.vs[u as usize];

@@ -56,6 +56,13 @@ pub enum Mode {
 }
 
 impl Mode {
+    pub const ALL: [Mode; 4] = [Mode::Full, Mode::Illumination, Mode::Geometric, Mode::Rgg15];
+
+    /// The mode of this [`Mode::name`].
+    pub fn parse(name: &str) -> Option<Mode> {
+        Mode::ALL.into_iter().find(|m| m.name() == name)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Mode::Full => "full",
