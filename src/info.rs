@@ -191,7 +191,9 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
             .enumerate()
             .filter_map(|(i, e)| {
                 let f = e.importance.as_deref()?;
-                let r = crate::importance::read(&store.dir().join(f))
+                let r = store
+                    .locate(f)
+                    .and_then(|l| crate::importance::read_located(&l))
                     .map(|m| ImportanceSums::of(f, &m))
                     .map_err(|err| err.to_string());
                 Some((i, r))
@@ -242,15 +244,14 @@ pub fn info(store: &Store, verify: bool, quiet: bool) -> Result<InfoReport> {
                 .par_iter()
                 .enumerate()
                 .filter_map(|(i, &(f, kind))| {
-                    let p = store.dir().join(f);
-                    let r = match kind {
-                        FileKind::Geometry => MeshReader::open(&p).and_then(|r| r.verify()),
+                    let r = store.locate(f).and_then(|p| match kind {
+                        FileKind::Geometry => MeshReader::open_located(&p).and_then(|r| r.verify()),
                         FileKind::Importance2 => {
-                            ContainerReader::open_either(&p, &[FileKind::Importance2, FileKind::Importance])
+                            ContainerReader::open_located(&p, &[FileKind::Importance2, FileKind::Importance])
                                 .and_then(|r| r.verify())
                         }
-                        _ => ContainerReader::open(&p, kind).and_then(|r| r.verify()),
-                    };
+                        _ => ContainerReader::open_located(&p, &[kind]).and_then(|r| r.verify()),
+                    });
                     progress.inc(1);
                     r.err().map(|e| (i, e.to_string()))
                 })
@@ -530,9 +531,9 @@ mod tests {
         let store = figure1(dir.path());
         let rep = gather(&store);
         let (mesh, file) = rep.files[0].clone();
-        let path = store.join(&file);
+        let (path, range) = crate::store::testing::bytes_of(&store, &file);
         let mut bytes = std::fs::read(&path).unwrap();
-        let k = bytes.len() / 2;
+        let k = (range.start + range.end) / 2;
         bytes[k] ^= 0x5a;
         std::fs::write(&path, &bytes).unwrap();
 

@@ -850,7 +850,13 @@ impl<'a> Plan<'a> {
             let expected: u64 = self.views_bytes_of(m);
             if out.n - start != expected {
                 return Err(Error::corrupt(
-                    store.dir().join(m.entry.geometry.as_deref().unwrap_or_default()),
+                    store.dir().join(
+                        m.entry
+                            .geometry
+                            .as_deref()
+                            .map(crate::store::pack::file_of)
+                            .unwrap_or_default(),
+                    ),
                     format!("wrote {} bytes for the mesh, its layout has {expected}", out.n - start),
                 ));
             }

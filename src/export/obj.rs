@@ -379,7 +379,7 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
             progress.inc(it.progress_bytes);
             continue;
         }
-        let r = MeshReader::open(&it.path)?;
+        let r = MeshReader::open_located(&it.path)?;
         let w = obj.writer();
         w.write_all(format!("o {name}\n").as_bytes()).at(out)?;
         let identity = it.world == Mat4::IDENTITY;

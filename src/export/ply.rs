@@ -13,19 +13,19 @@
 
 use std::collections::HashMap;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use glam::{Mat3, Mat4, Vec3};
 
 use super::{ExportReport, OutFile};
 use crate::error::{Error, IoContext, Result};
-use crate::store::{Generation, GeometryMeta, MeshReader, Store, UvOrigin};
+use crate::store::{Generation, GeometryMeta, Located, MeshReader, Store, UvOrigin};
 
 /// One mesh instance to write.
 pub(super) struct Instance {
     pub mesh: u32,
     pub world: Mat4,
-    pub path: PathBuf,
+    pub path: Located,
     pub meta: GeometryMeta,
     /// Bytes of the mesh's geometry file, for progress (zero for repeated instances of a mesh).
     pub progress_bytes: u64,
@@ -34,7 +34,7 @@ pub(super) struct Instance {
 /// The instances of `generation` that have geometry, in node order, with their metadata.
 pub(super) fn instances(store: &Store, generation: &Generation, up: super::Up) -> Result<Vec<Instance>> {
     let turn = up.turn();
-    let mut metas: HashMap<u32, Option<(PathBuf, GeometryMeta, u64)>> = HashMap::new();
+    let mut metas: HashMap<u32, Option<(Located, GeometryMeta, u64)>> = HashMap::new();
     let mut out = Vec::new();
     for (_, mesh, world) in store.scene().mesh_instances() {
         let first = !metas.contains_key(&mesh);
@@ -47,7 +47,7 @@ pub(super) fn instances(store: &Store, generation: &Generation, up: super::Up) -
             let found = match entry {
                 Some(e) if e.geometry.is_some() => {
                     let r = store.mesh_reader(e)?;
-                    Some((r.path().to_path_buf(), r.meta().clone(), e.file_bytes))
+                    Some((r.located().clone(), r.meta().clone(), e.file_bytes))
                 }
                 _ => None,
             };
@@ -151,7 +151,7 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
     for (k, it) in (0u64..).zip(&items) {
         if k >= start {
             let colours = if coloured {
-                let r = MeshReader::open(&it.path)?;
+                let r = MeshReader::open_located(&it.path)?;
                 Some(super::colours(store, it.mesh, &r)?.unwrap_or_default())
             } else {
                 None
@@ -171,7 +171,7 @@ pub(crate) fn export(to: &super::Target) -> Result<ExportReport> {
             progress.inc(it.progress_bytes - it.progress_bytes / 2);
             continue;
         }
-        let r = MeshReader::open(&it.path)?;
+        let r = MeshReader::open_located(&it.path)?;
         r.for_each_triangle_chunk(|_, ts| {
             buf.clear();
             for t in ts {
@@ -206,7 +206,7 @@ fn write_vertices(
     f: &mut OutFile,
     out: &Path,
 ) -> Result<()> {
-    let r = MeshReader::open(&it.path)?;
+    let r = MeshReader::open_located(&it.path)?;
     let identity = it.world == Mat4::IDENTITY;
     let nm = normal_matrix(&it.world);
     let mut seen = 0u64;
@@ -239,7 +239,7 @@ fn write_vertices(
     })?;
     if seen != it.meta.vertex_count {
         return Err(Error::corrupt(
-            &it.path,
+            it.path.display_path(),
             format!("{seen} positions, metadata says {}", it.meta.vertex_count),
         ));
     }

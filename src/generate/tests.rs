@@ -355,7 +355,11 @@ fn same_recipe_same_bytes() {
         write_scene(&recipe, a.path(), &GenOptions::default()).unwrap();
         write_scene(&recipe, b.path(), &GenOptions::default()).unwrap();
         let fa = files(a.path());
-        assert!(fa.len() > 3);
+        assert!(
+            fa.keys().any(|f| f.ends_with(".pack") || f.ends_with(".geom")),
+            "{:?}",
+            fa.keys()
+        );
         assert_eq!(fa, files(b.path()), "{recipe:?}");
     }
     let c = tempfile::tempdir().unwrap();
@@ -369,7 +373,8 @@ fn same_recipe_same_bytes() {
     write_scene(&many(10), d.path(), &GenOptions::default()).unwrap();
     let (fc, fd) = (files(c.path()), files(d.path()));
     assert_eq!(fc.len(), fd.len());
-    assert_ne!(fc.get("g0000/m000001.geom"), fd.get("g0000/m000001.geom"));
+    assert_ne!(fc.get("g0000/p000000.pack"), fd.get("g0000/p000000.pack"));
+    assert!(fc.contains_key("g0000/p000000.pack"));
 }
 
 /// The fidelity scenes are what they are for: each writes into a store and loads into the tracer; the

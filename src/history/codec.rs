@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::History;
 use crate::error::{Error, Result};
-use crate::store::{meta, ContainerReader, ContainerWriter, FileKind};
+use crate::store::{meta, ContainerReader, ContainerWriter, FileKind, Finished, Located};
 
 /// Stream id of the encoded pairs.
 pub const STREAM_PAIRS: u32 = 0;
@@ -150,21 +150,38 @@ pub fn decode_pairs(bytes: &[u8], vertex_count: u64, pairs: u64) -> Result<Histo
     History::from_pairs(vertex_count as usize, removed, kept)
 }
 
-/// Write `h` to `path` as a history container (fsynced). Returns the file's length.
+/// Write `h` to `path` as a history container (not fsynced: the commit that lists it does that). Returns
+/// the file's length.
 pub fn write(path: &Path, h: &History) -> Result<u64> {
-    let mut w = ContainerWriter::create(path, FileKind::History)?;
+    write_to(ContainerWriter::create(path, FileKind::History)?, h).map(|f| f.len())
+}
+
+/// [`write`], in memory while the container is small ([`crate::store::pack`]): it becomes `path`, or
+/// bytes for a pack.
+pub fn write_packable(path: &Path, h: &History) -> Result<Finished> {
+    write_to(ContainerWriter::create_packable(path, FileKind::History)?, h)
+}
+
+fn write_to(mut w: ContainerWriter, h: &History) -> Result<Finished> {
     w.write_stream(STREAM_PAIRS, &encode_pairs(h))?;
     let m = HistoryMeta {
         original_vertex_count: h.original_vertex_count() as u64,
         proxy_vertex_count: h.proxy_vertex_count() as u64,
         collapse_count: h.len() as u64,
     };
-    w.finish(&meta::encode(&m))
+    w.finish_packed(&meta::encode(&m))
 }
 
 /// Read and validate a history file.
 pub fn read(path: &Path) -> Result<History> {
-    let file = ContainerReader::open(path, FileKind::History)?;
+    read_located(&Located::file(path))
+}
+
+/// [`read`] of a file or a pack member.
+pub fn read_located(loc: &Located) -> Result<History> {
+    let file = ContainerReader::open_located(loc, &[FileKind::History])?;
+    let shown = file.path().to_path_buf();
+    let path = shown.as_path();
     let m: HistoryMeta = meta::decode(path, file.meta())?;
     if m.original_vertex_count > u32::MAX as u64 {
         return Err(Error::corrupt(

@@ -17,7 +17,7 @@
 
 mod codec;
 
-pub use codec::{decode_pairs, encode_pairs, read, write, HistoryMeta, STREAM_PAIRS};
+pub use codec::{decode_pairs, encode_pairs, read, read_located, write, write_packable, HistoryMeta, STREAM_PAIRS};
 
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::MeshImportance;
 use crate::error::{Error, Result};
-use crate::store::{meta, ContainerReader, ContainerWriter, FileKind};
+use crate::store::{meta, ContainerReader, ContainerWriter, FileKind, Finished, Located};
 
 /// Stream of `V_T` (f64 per face).
 pub const STREAM_VIEW: u32 = 0;
@@ -74,6 +74,16 @@ impl From<ImportanceMetaV1> for ImportanceMeta {
 
 /// Write `m` to `path` (not fsynced: the commit that lists it does that). Returns the file's length.
 pub fn write(path: &Path, m: &MeshImportance) -> Result<u64> {
+    write_to(path, m, false).map(|f| f.len())
+}
+
+/// [`write`], in memory while the container is small ([`crate::store::pack`]): it becomes `path`, or
+/// bytes for a pack.
+pub fn write_packable(path: &Path, m: &MeshImportance) -> Result<Finished> {
+    write_to(path, m, true)
+}
+
+fn write_to(path: &Path, m: &MeshImportance, packable: bool) -> Result<Finished> {
     m.check().map_err(|e| {
         Error::internal(format!(
             "{}: cannot write importance of mesh {}: {e}",
@@ -81,7 +91,11 @@ pub fn write(path: &Path, m: &MeshImportance) -> Result<u64> {
             m.mesh
         ))
     })?;
-    let mut w = ContainerWriter::create(path, FileKind::Importance2)?;
+    let mut w = if packable {
+        ContainerWriter::create_packable(path, FileKind::Importance2)?
+    } else {
+        ContainerWriter::create(path, FileKind::Importance2)?
+    };
     w.write_stream(STREAM_VIEW, &m.view)?;
     w.write_stream(STREAM_IRRADIANCE, &m.irradiance)?;
     w.write_stream(STREAM_ESTIMATES, &m.estimates)?;
@@ -99,13 +113,20 @@ pub fn write(path: &Path, m: &MeshImportance) -> Result<u64> {
         shadow: m.shadow,
         d_mean: m.d_mean,
     };
-    w.finish(&meta::encode(&md))
+    w.finish_packed(&meta::encode(&md))
 }
 
 /// Read and check an importance file: the container, the metadata, exactly the four streams with
 /// `face_count` elements each, every value finite and not negative, at least one iteration.
 pub fn read(path: &Path) -> Result<MeshImportance> {
-    let file = ContainerReader::open_either(path, &[FileKind::Importance2, FileKind::Importance])?;
+    read_located(&Located::file(path))
+}
+
+/// [`read`] of a file or a pack member.
+pub fn read_located(loc: &Located) -> Result<MeshImportance> {
+    let file = ContainerReader::open_located(loc, &[FileKind::Importance2, FileKind::Importance])?;
+    let shown = file.path().to_path_buf();
+    let path = shown.as_path();
     let legacy = file.kind() == FileKind::Importance;
     let md: ImportanceMeta = if legacy {
         meta::decode::<ImportanceMetaV1>(path, file.meta())?.into()

@@ -27,7 +27,10 @@ mod picture;
 mod tests;
 
 pub use combine::{face_areas, vertex_densities, Weights};
-pub use file::{read, write, ImportanceMeta, STREAM_ESTIMATES, STREAM_IRRADIANCE, STREAM_SILHOUETTE, STREAM_VIEW};
+pub use file::{
+    read, read_located, write, write_packable, ImportanceMeta, STREAM_ESTIMATES, STREAM_IRRADIANCE, STREAM_SILHOUETTE,
+    STREAM_VIEW,
+};
 pub use gather::{
     gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, GATHER_RULES, OUTSHINE_RATIO,
 };

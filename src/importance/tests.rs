@@ -1178,7 +1178,9 @@ fn the_stage_commits_importance_as_a_generation_beside_the_one_gathered_on() {
     let r1 = run(&mut store, None, &o, u64::MAX).unwrap();
     assert_eq!((r1.on, r1.generation), (0, 1));
     assert_eq!(r1.meshes.len(), 3);
-    assert_eq!(r1.files[0], (0, "g0001/m000000.imp".to_string()));
+    // Small importance files are packed, the first at the start of the generation's first pack.
+    assert_eq!(r1.files[0].0, 0);
+    assert!(r1.files[0].1.starts_with("g0001/p000000.pack#0+"), "{:?}", r1.files[0]);
     let caster = r1.meshes.iter().find(|m| m.name == "caster").unwrap();
     assert!(caster.shadow > 0.0 && caster.budget > caster.mass);
     let scene = ProxyScene::load(&store, Some(0)).unwrap();
@@ -1189,7 +1191,7 @@ fn the_stage_commits_importance_as_a_generation_beside_the_one_gathered_on() {
     for (e, e0) in g1.meshes.iter().zip(&g0.meshes) {
         // The geometry is the parent's own file.
         assert_eq!(e.geometry, e0.geometry);
-        let got = read(&store.dir().join(e.importance.as_ref().unwrap())).unwrap();
+        let got = read_located(&store.locate(e.importance.as_ref().unwrap()).unwrap()).unwrap();
         assert_eq!(&got, want.mesh(e.mesh).unwrap());
         assert_eq!(got.face_count() as u64, e.triangle_count);
     }
@@ -1198,11 +1200,16 @@ fn the_stage_commits_importance_as_a_generation_beside_the_one_gathered_on() {
     let r2 = run(&mut store, Some(1), &o, u64::MAX).unwrap();
     assert_eq!((r2.on, r2.generation), (0, 2));
     assert!(same_importance(&r1, &r2));
-    assert_eq!(r2.files[0].1, "g0002/m000000.imp");
+    // Packed in mesh order: the same gathering lays out its pack as the first did.
+    assert_eq!(r2.files[0].1, r1.files[0].1.replace("g0001/", "g0002/"));
     drop(store);
     let mut store = Store::open_for_write(dir.path()).unwrap();
-    assert!(dir.path().join(&r1.files[0].1).exists());
-    assert!(dir.path().join(&r2.files[0].1).exists());
+    for f in [&r1.files[0].1, &r2.files[0].1] {
+        assert!(
+            crate::importance::read_located(&store.locate(f).unwrap()).is_ok(),
+            "{f}"
+        );
+    }
     // A different seed changes the importance.
     let r3 = run(&mut store, None, &GatherOptions { seed: 1, ..o.clone() }, u64::MAX).unwrap();
     assert!(!same_importance(&r1, &r3));
@@ -1396,7 +1403,7 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
     let s = &r.skipped[0];
     assert!(s.mesh == far && s.name == "far" && s.whole, "{s:?}");
     assert!(
-        s.reason.contains("lies beyond") && s.reason.contains("m000003.geom"),
+        s.reason.contains("lies beyond") && s.reason.contains(&crate::store::testing::shown_geometry(&store, far)),
         "{s:?}"
     );
     assert!(r.files.iter().all(|(m, _)| *m != far));
@@ -1411,7 +1418,7 @@ fn the_stage_skips_a_mesh_the_tracer_cannot_take_and_gathers_on_the_others() {
     let (scene, meshes) = figure1(Figure1Light::Point);
     let want = gather(&proxy(&scene, meshes), &o).unwrap();
     for m in &r.files {
-        let got = read(&store.dir().join(&m.1)).unwrap();
+        let got = read_located(&store.locate(&m.1).unwrap()).unwrap();
         let w = want.mesh(m.0).unwrap();
         assert_eq!((got.view.clone(), got.shadow), (w.view.clone(), w.shadow));
     }

@@ -206,9 +206,9 @@ impl Sink {
     /// is failed too when every triangle it had was degenerate, or when a node places it beyond
     /// [`MAX_COORDINATE`] ([`Sink::check_placement`]).
     pub fn end_mesh(&mut self, idx: u32, writer: MeshWriter, outcome: Result<()>) -> Result<()> {
-        let finished = outcome.and_then(|()| self.generation.finish_geometry(idx, writer, None));
+        let finished = outcome.and_then(|()| writer.finish_packed());
         let mut dropped = 0;
-        let checked = finished.and_then(|(entry, meta, stats)| {
+        let checked = finished.and_then(|(meta, stats, finished)| {
             dropped = stats.degenerate_triangles;
             let check = if meta.triangle_count == 0 && stats.degenerate_triangles > 0 {
                 Err(Error::mesh(
@@ -223,10 +223,22 @@ impl Sink {
                 self.check_placement(idx, &meta)
             };
             if check.is_err() {
-                // The file was written but is not listed: remove it now rather than leave it to a cleanup.
-                let _ = std::fs::remove_file(self.generation.file(idx, "geom").0);
+                // A file was written but is not listed: remove it now rather than leave it to a cleanup
+                // (a small one is in memory and goes with it).
+                if let crate::store::Finished::File(_) = finished {
+                    let _ = std::fs::remove_file(self.generation.file(idx, "geom").0);
+                }
             }
-            check.map(|()| (entry, meta, stats))
+            check?;
+            let (geometry, bytes) = self.generation.place(idx, "geom", finished)?;
+            let entry = MeshEntry {
+                geometry: Some(geometry),
+                vertex_count: meta.vertex_count,
+                triangle_count: meta.triangle_count,
+                file_bytes: bytes,
+                ..MeshEntry::without_geometry(idx, MeshStatus::Ok)
+            };
+            Ok((entry, meta, stats))
         });
         self.report.degenerate_triangles += dropped;
         match checked {

@@ -16,8 +16,8 @@ use serde::Serialize;
 
 use super::params::StageParams;
 use crate::error::{IoContext, Result};
-use crate::importance::{face_areas, gather, write, GatherOptions, Importance, MeshImportance, Weights};
-use crate::store::{Generation, MeshEntry, Store};
+use crate::importance::{face_areas, gather, write_packable, GatherOptions, Importance, MeshImportance, Weights};
+use crate::store::{Finished, Generation, MeshEntry, Store};
 use crate::trace::{ProxyScene, SkippedMesh, TextureReport, TextureView};
 
 /// Importance of one mesh as the stage reports it (sums of the raw accumulators, and the combination
@@ -154,23 +154,15 @@ pub fn run_with(
         .json(),
     )?;
     let id = gw.id();
-    let jobs: Vec<(&MeshImportance, std::path::PathBuf, String)> = imp
-        .meshes
-        .iter()
-        .flatten()
-        .map(|m| {
-            let (path, rel) = gw.file(m.mesh, "imp");
-            (m, path, rel)
-        })
-        .collect();
-    let reports: Vec<MeshReport> = jobs
+    let jobs: Vec<&MeshImportance> = imp.meshes.iter().flatten().collect();
+    let written: Vec<(MeshReport, Finished)> = jobs
         .par_iter()
-        .map(|(m, path, _)| -> Result<MeshReport> {
+        .map(|m| -> Result<(MeshReport, Finished)> {
             let pm = scene.mesh(m.mesh);
-            write(path, m)?;
+            let finished = write_packable(&gw.file(m.mesh, "imp").0, m)?;
             let areas = pm.map_or_else(Vec::new, |pm| face_areas(&pm.positions, &pm.triangles));
             let w = Weights::default();
-            Ok(MeshReport {
+            let report = MeshReport {
                 mesh: m.mesh,
                 name: pm.map_or_else(String::new, |pm| pm.name.clone()),
                 faces: m.face_count() as u64,
@@ -180,10 +172,18 @@ pub fn run_with(
                 shadow: m.shadow,
                 mass: m.mass(&areas, &w)?,
                 budget: m.budget(&areas, &w)?,
-            })
+            };
+            Ok((report, finished))
         })
         .collect::<Result<_>>()?;
-    let files: Vec<(u32, String)> = jobs.into_iter().map(|(m, _, rel)| (m.mesh, rel)).collect();
+    // Compressed in parallel, packed in mesh order: the same gathering makes the same store bytes.
+    let mut reports = Vec::with_capacity(written.len());
+    let mut files: Vec<(u32, String)> = Vec::with_capacity(written.len());
+    for (report, finished) in written {
+        let (rel, _) = gw.place(report.mesh, "imp", finished)?;
+        files.push((report.mesh, rel));
+        reports.push(report);
+    }
     // The parent's meshes with the new importance: only meshes the tracer took have a file.
     let mut listed = files.iter().peekable();
     for e in &on.meshes {

@@ -57,8 +57,8 @@ pub(crate) fn write_reduced(
                 .ok_or_else(|| crate::error::Error::mesh(&meta.name, "sources do not cover the vertices"))?;
         }
     }
-    let (hpath, hrel) = gw.file(e.mesh, "hist");
-    let history_bytes = history::write(&hpath, &out.history)?;
+    let finished = history::write_packable(&gw.file(e.mesh, "hist").0, &out.history)?;
+    let (hrel, history_bytes) = gw.place(e.mesh, "hist", finished)?;
     let mut w = gw.mesh_writer(e.mesh, &meta.name)?;
     w.set_uv_origin(meta.uv_origin);
     w.push_positions(out.mesh.positions())?;

@@ -196,7 +196,7 @@ fn load_importance(
             g.mesh
         )));
     };
-    let imp: MeshImportance = crate::importance::read(&store.dir().join(imp_rel))?;
+    let imp: MeshImportance = crate::importance::read_located(&store.locate(imp_rel)?)?;
     let reader = store.mesh_reader(g)?;
     let positions = reader.positions()?;
     let triangles = reader.triangles()?;
@@ -222,8 +222,9 @@ fn load_importance(
             i_v
         }
         Some(h) => {
-            let path = store.dir().join(h);
-            let hist: History = history::read(&path)?;
+            let loc = store.locate(h)?;
+            let hist: History = history::read_located(&loc)?;
+            let path = loc.display_path();
             if hist.original_vertex_count() as u64 != original_vertices || hist.proxy_vertex_count() != i_v.len() {
                 return Err(Error::corrupt(
                     &path,

@@ -97,7 +97,7 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
             .map(|m| {
                 m.importance
                     .as_ref()
-                    .and_then(|f| crate::importance::read(&store.dir().join(f)).ok())
+                    .and_then(|f| store.locate(f).and_then(|l| crate::importance::read_located(&l)).ok())
             })
             .collect(),
         None => Vec::new(),

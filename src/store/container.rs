@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 use bytemuck::{Pod, Zeroable};
 use memmap2::Mmap;
 
+use super::pack::{read_member, Finished, Located};
 use crate::error::{Error, IoContext, Result};
 
 /// Magic at the start of every store file.
@@ -216,11 +217,43 @@ const QUEUE_DEPTH: usize = 4;
 /// Compresses chunks and appends them to the file.
 struct ChunkSink {
     path: PathBuf,
-    out: BufWriter<File>,
+    out: Out,
     pos: u64,
     toc: Vec<TocEntry>,
     zstd: zstd::bulk::Compressor<'static>,
     scratch: Vec<u8>,
+}
+
+/// Where a container's bytes go: its file, or memory until they pass a limit ([`super::pack`]).
+enum Out {
+    File(BufWriter<File>),
+    Memory { buf: Vec<u8>, limit: usize },
+}
+
+impl Out {
+    fn write_all(&mut self, path: &Path, bytes: &[u8]) -> Result<()> {
+        if let Out::Memory { buf, limit } = self {
+            if buf.len() + bytes.len() <= *limit {
+                buf.extend_from_slice(bytes);
+                return Ok(());
+            }
+            self.spill(path)?;
+        }
+        match self {
+            Out::File(w) => w.write_all(bytes).at(path),
+            Out::Memory { .. } => Err(Error::internal("container writer did not spill")),
+        }
+    }
+
+    /// Move the bytes held in memory to the container's own file, which takes the rest.
+    fn spill(&mut self, path: &Path) -> Result<()> {
+        if let Out::Memory { buf, .. } = self {
+            let mut w = BufWriter::with_capacity(1 << 20, super::safefs::create_write(path)?);
+            w.write_all(buf).at(path)?;
+            *self = Out::File(w);
+        }
+        Ok(())
+    }
 }
 
 impl ChunkSink {
@@ -232,7 +265,7 @@ impl ChunkSink {
             .compress_to_buffer(raw, &mut self.scratch[..])
             .at(&self.path)?;
         let comp = &self.scratch[..n];
-        self.out.write_all(comp).at(&self.path)?;
+        self.out.write_all(&self.path, comp)?;
         self.toc.push(TocEntry {
             stream,
             elements,
@@ -251,14 +284,28 @@ impl ContainerWriter {
     /// Create `path` (truncating any leftover of an earlier, uncommitted attempt).
     pub fn create(path: &Path, kind: FileKind) -> Result<ContainerWriter> {
         let file = super::safefs::create_write(path)?;
-        let mut out = BufWriter::with_capacity(1 << 20, file);
+        Self::start(path, kind, Out::File(BufWriter::with_capacity(1 << 20, file)))
+    }
+
+    /// A writer for a container that may be packed ([`super::pack`]): held in memory while it stays within
+    /// [`super::pack::MEMBER_LIMIT`] bytes, moved to `path` (created then) once it grows past them.
+    /// [`Self::finish_packed`] says which it became.
+    pub fn create_packable(path: &Path, kind: FileKind) -> Result<ContainerWriter> {
+        let out = Out::Memory {
+            buf: Vec::new(),
+            limit: super::pack::MEMBER_LIMIT,
+        };
+        Self::start(path, kind, out)
+    }
+
+    fn start(path: &Path, kind: FileKind, mut out: Out) -> Result<ContainerWriter> {
         let header = Header {
             magic: MAGIC,
             version: CONTAINER_VERSION,
             kind: kind as u16,
             flags: [0; 4],
         };
-        out.write_all(&header.to_disk()).at(path)?;
+        out.write_all(path, &header.to_disk())?;
         let zstd = zstd::bulk::Compressor::new(ZSTD_LEVEL).at(path)?;
         Ok(ContainerWriter {
             path: path.to_path_buf(),
@@ -358,16 +405,22 @@ impl ContainerWriter {
     }
 
     /// Write TOC, metadata and footer and flush (no fsync: the commit does it). Returns the file's length.
+    /// A packable writer still in memory writes its file now.
     pub fn finish(self, meta: &[u8]) -> Result<u64> {
-        self.finish_inner(meta, false)
+        self.finish_inner(meta, false, false).map(|f| f.len())
     }
 
     /// As [`Self::finish`], and fsync the file.
     pub fn finish_synced(self, meta: &[u8]) -> Result<u64> {
-        self.finish_inner(meta, true)
+        self.finish_inner(meta, true, false).map(|f| f.len())
     }
 
-    fn finish_inner(mut self, meta: &[u8], sync: bool) -> Result<u64> {
+    /// As [`Self::finish`], but a packable writer still in memory hands back its bytes for a pack.
+    pub fn finish_packed(self, meta: &[u8]) -> Result<Finished> {
+        self.finish_inner(meta, false, true)
+    }
+
+    fn finish_inner(mut self, meta: &[u8], sync: bool, packed: bool) -> Result<Finished> {
         let mut sink = match std::mem::replace(&mut self.state, WriterState::Done) {
             WriterState::Direct(sink) => sink,
             WriterState::Piped { jobs, worker, .. } => {
@@ -408,15 +461,20 @@ impl ContainerWriter {
             magic: FOOTER_MAGIC,
         };
         tail.extend_from_slice(&footer.to_disk());
-        sink.out.write_all(&tail).at(&self.path)?;
-        let file = sink
-            .out
-            .into_inner()
-            .map_err(|e| Error::io(&self.path, e.into_error()))?;
-        if sync {
-            file.sync_all().at(&self.path)?;
+        sink.out.write_all(&self.path, &tail)?;
+        if !packed {
+            sink.out.spill(&self.path)?;
         }
-        Ok(file_len)
+        match sink.out {
+            Out::Memory { buf, .. } => Ok(Finished::Member(buf)),
+            Out::File(w) => {
+                let file = w.into_inner().map_err(|e| Error::io(&self.path, e.into_error()))?;
+                if sync {
+                    file.sync_all().at(&self.path)?;
+                }
+                Ok(Finished::File(file_len))
+            }
+        }
     }
 }
 
@@ -424,7 +482,7 @@ impl ContainerWriter {
 /// table of contents and the metadata checksum; chunks are checked one by one as they are read.
 pub struct ContainerReader {
     path: PathBuf,
-    map: Mmap,
+    map: Bytes,
     kind: FileKind,
     toc: Vec<TocEntry>,
     meta: std::ops::Range<usize>,
@@ -439,13 +497,24 @@ impl ContainerReader {
     /// Open and check `path`, which must hold a file of one of `kinds` ([`ContainerReader::kind`] says
     /// which): a reader of a file whose layout changed with the store version accepts both.
     pub fn open_either(path: &Path, kinds: &[FileKind]) -> Result<ContainerReader> {
-        // Store files are opened without following a link (and must be regular files).
-        let file = super::safefs::open_read(path)?;
-        let map = crate::util::mmap::map_open(&file, path)?;
-        Self::from_map(path, map, kinds)
+        Self::open_located(&Located::file(path), kinds)
     }
 
-    fn from_map(path: &Path, map: Mmap, kinds: &[FileKind]) -> Result<ContainerReader> {
+    /// Open and check a file or a pack's member ([`super::pack`]). A member is read whole (it is small);
+    /// messages name it `PACK#OFFSET+LEN`.
+    pub fn open_located(loc: &Located, kinds: &[FileKind]) -> Result<ContainerReader> {
+        match loc.member {
+            None => {
+                // Store files are opened without following a link (and must be regular files).
+                let file = super::safefs::open_read(&loc.path)?;
+                let map = crate::util::mmap::map_open(&file, &loc.path)?;
+                Self::from_map(&loc.path, Bytes::Map(map), kinds)
+            }
+            Some(m) => Self::from_map(&loc.display_path(), Bytes::Owned(read_member(loc, m)?), kinds),
+        }
+    }
+
+    fn from_map(path: &Path, map: Bytes, kinds: &[FileKind]) -> Result<ContainerReader> {
         let b: &[u8] = &map;
         let len = b.len();
         if len < HEADER_LEN + FOOTER_LEN {
@@ -679,7 +748,26 @@ impl ContainerReader {
     /// Drop the mapped pages of a chunk already read, so that streaming a large file does not grow the
     /// resident set.
     fn release(&self, start: usize, len: usize) {
-        crate::util::mmap::release(&self.map, start, start + len);
+        if let Bytes::Map(m) = &self.map {
+            crate::util::mmap::release(m, start, start + len);
+        }
+    }
+}
+
+/// A container's bytes: its file mapped, or a pack member read into memory.
+enum Bytes {
+    Map(Mmap),
+    Owned(Vec<u8>),
+}
+
+impl std::ops::Deref for Bytes {
+    type Target = [u8];
+
+    fn deref(&self) -> &[u8] {
+        match self {
+            Bytes::Map(m) => m,
+            Bytes::Owned(v) => v,
+        }
     }
 }
 
@@ -716,6 +804,57 @@ mod tests {
         assert_eq!(&v[8..16], &3u64.to_le_bytes());
         assert_eq!(&v[16..20], &4u32.to_le_bytes());
         assert_eq!(&v[28..32], &7u32.to_le_bytes());
+    }
+
+    #[test]
+    fn a_packable_container_is_the_bytes_of_its_file_and_spills_to_it_when_large() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |path: &Path, packable: bool, n: usize| {
+            let mut w = if packable {
+                ContainerWriter::create_packable(path, FileKind::Geometry).unwrap()
+            } else {
+                ContainerWriter::create(path, FileKind::Geometry).unwrap()
+            };
+            // Incompressible, so that the size passes the limit with the element count.
+            let data: Vec<u32> = (0..n as u32)
+                .map(|i| i.wrapping_mul(2_654_435_761).rotate_left(7))
+                .collect();
+            w.write_stream(0, &data).unwrap();
+            w.finish_packed(b"meta").unwrap()
+        };
+        // Small: in memory, byte for byte the file, and no file made.
+        let (small, file) = (dir.path().join("small"), dir.path().join("file"));
+        let Finished::Member(bytes) = write(&small, true, 1000) else {
+            panic!("a small container was not kept for a pack")
+        };
+        assert!(!small.exists());
+        assert!(matches!(write(&file, false, 1000), Finished::File(n) if n == bytes.len() as u64));
+        assert_eq!(std::fs::read(&file).unwrap(), bytes);
+        // Past the limit (and past the writer's direct chunks, so through its worker thread): its own file.
+        let (big, big_file) = (dir.path().join("big"), dir.path().join("big-file"));
+        let n = 5 * CHUNK_ELEMENTS;
+        assert!(n * 4 > super::super::pack::MEMBER_LIMIT);
+        let Finished::File(len) = write(&big, true, n) else {
+            panic!("a large container was kept in memory")
+        };
+        write(&big_file, false, n);
+        assert_eq!(std::fs::read(&big).unwrap(), std::fs::read(&big_file).unwrap());
+        assert_eq!(len, std::fs::metadata(&big).unwrap().len());
+        let r = ContainerReader::open(&big, FileKind::Geometry).unwrap();
+        assert_eq!(r.stream_len(0), n as u64);
+        // A member reads back as the file does.
+        std::fs::write(dir.path().join("pack"), [&b"xyz"[..], &bytes].concat()).unwrap();
+        let loc = Located {
+            path: dir.path().join("pack"),
+            member: Some(super::super::pack::Member {
+                offset: 3,
+                len: bytes.len() as u64,
+            }),
+        };
+        let m = ContainerReader::open_located(&loc, &[FileKind::Geometry]).unwrap();
+        let whole = ContainerReader::open(&file, FileKind::Geometry).unwrap();
+        assert_eq!(m.read_stream::<u32>(0).unwrap(), whole.read_stream::<u32>(0).unwrap());
+        assert_eq!(m.meta(), b"meta");
     }
 
     #[test]

@@ -18,7 +18,8 @@ use crate::scene::Scene;
 /// Version 2: geometry files of kind `Geometry2` (sources and extra attributes), the scene's textures,
 /// samplers, images and kept glTF JSON, and the scene data file.
 /// Version 3: importance files of kind `Importance2` (estimates weighted by sharpness, `D_mean`).
-pub const STORE_VERSION: u32 = 3;
+/// Version 4: small files packed, named `gNNNN/pNNNNNN.pack#OFFSET+LEN` ([`super::pack`]).
+pub const STORE_VERSION: u32 = 4;
 
 /// The oldest store version this build reads.
 pub const OLDEST_STORE_VERSION: u32 = 1;
@@ -137,7 +138,8 @@ impl Manifest {
             .iter()
             .flat_map(|g| g.meshes.iter())
             .flat_map(|m| [&m.geometry, &m.history, &m.importance])
-            .filter_map(|f| f.clone())
+            .flatten()
+            .map(|f| super::pack::file_of(f).to_string())
             .collect();
         s.insert(self.scene.clone());
         // The scene data file, whether or not the scene has one (listing a name protects it).
@@ -176,7 +178,13 @@ impl Manifest {
             .flatten()
             .chain(std::iter::once(&self.scene));
         for f in names {
-            if !safe_name(f) {
+            let Some((file, _)) = super::pack::parse(f) else {
+                return Err(Error::corrupt(
+                    path,
+                    format!("'{f}' is not a file or a pack member's name"),
+                ));
+            };
+            if !safe_name(file) {
                 return Err(Error::corrupt(path, format!("file name '{f}' leaves the store")));
             }
         }

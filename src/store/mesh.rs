@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::container::{ContainerReader, ContainerWriter, FileKind, CHUNK_ELEMENTS};
 use super::meta;
+use super::pack::{Finished, Located};
 use crate::error::{Error, Result};
 
 /// Stream ids of a geometry file.
@@ -203,9 +204,19 @@ pub struct MeshWriter {
 impl MeshWriter {
     /// Start writing mesh `name` to `path`.
     pub fn create(path: &Path, name: &str) -> Result<MeshWriter> {
+        Self::with(ContainerWriter::create(path, FileKind::Geometry2)?, name)
+    }
+
+    /// Start writing mesh `name`, in memory while it is small and to `path` once it is not
+    /// ([`ContainerWriter::create_packable`]); [`Self::finish_packed`] says which.
+    pub fn create_packable(path: &Path, name: &str) -> Result<MeshWriter> {
+        Self::with(ContainerWriter::create_packable(path, FileKind::Geometry2)?, name)
+    }
+
+    fn with(file: ContainerWriter, name: &str) -> Result<MeshWriter> {
         Ok(MeshWriter {
             name: name.to_string(),
-            file: ContainerWriter::create(path, FileKind::Geometry2)?,
+            file,
             positions: Vec::with_capacity(CHUNK_ELEMENTS),
             normals: Vec::new(),
             uvs: Vec::new(),
@@ -421,7 +432,17 @@ impl MeshWriter {
 
     /// Finish the file: check counts and indices, write the metadata. Returns the metadata, the stats and
     /// the file's length.
-    pub fn finish(mut self) -> Result<(GeometryMeta, WriteStats, u64)> {
+    pub fn finish(self) -> Result<(GeometryMeta, WriteStats, u64)> {
+        self.finish_as(false).map(|(meta, stats, f)| (meta, stats, f.len()))
+    }
+
+    /// [`Self::finish`] of a writer made by [`Self::create_packable`]: the container is its own file, or
+    /// bytes to place in a pack.
+    pub fn finish_packed(self) -> Result<(GeometryMeta, WriteStats, Finished)> {
+        self.finish_as(true)
+    }
+
+    fn finish_as(mut self, packed: bool) -> Result<(GeometryMeta, WriteStats, Finished)> {
         flush(&mut self.file, &mut self.counts, Stream::Positions, &mut self.positions)?;
         flush(&mut self.file, &mut self.counts, Stream::Normals, &mut self.normals)?;
         flush(&mut self.file, &mut self.counts, Stream::Uvs, &mut self.uvs)?;
@@ -481,8 +502,13 @@ impl MeshWriter {
             has_sources: s == v && v > 0,
             attributes: self.attributes.into_iter().map(|(a, ..)| a).collect(),
         };
-        let len = self.file.finish(&meta::encode(&meta))?;
-        Ok((meta, self.stats, len))
+        let bytes = meta::encode(&meta);
+        let f = if packed {
+            self.file.finish_packed(&bytes)?
+        } else {
+            Finished::File(self.file.finish(&bytes)?)
+        };
+        Ok((meta, self.stats, f))
     }
 }
 
@@ -530,12 +556,20 @@ fn f32x3(b: &[u8]) -> [f32; 3] {
 pub struct MeshReader {
     file: ContainerReader,
     meta: GeometryMeta,
+    loc: Located,
 }
 
 impl MeshReader {
     /// Open and check a geometry file (header, footer, table, metadata; chunks are checked when read).
     pub fn open(path: &Path) -> Result<MeshReader> {
-        let file = ContainerReader::open_either(path, &[FileKind::Geometry2, FileKind::Geometry])?;
+        Self::open_located(&Located::file(path))
+    }
+
+    /// [`Self::open`] of a file or a pack member.
+    pub fn open_located(loc: &Located) -> Result<MeshReader> {
+        let file = ContainerReader::open_located(loc, &[FileKind::Geometry2, FileKind::Geometry])?;
+        let shown = file.path().to_path_buf();
+        let path = shown.as_path();
         let meta: GeometryMeta = match file.kind() {
             FileKind::Geometry => meta::decode::<GeometryMetaV1>(path, file.meta())?.into(),
             _ => meta::decode(path, file.meta())?,
@@ -585,7 +619,16 @@ impl MeshReader {
         if end != meta.triangle_count {
             return Err(Error::corrupt(path, "primitive ranges do not cover the triangles"));
         }
-        Ok(MeshReader { file, meta })
+        Ok(MeshReader {
+            file,
+            meta,
+            loc: loc.clone(),
+        })
+    }
+
+    /// Where the geometry is, to open it again.
+    pub fn located(&self) -> &Located {
+        &self.loc
     }
 
     /// The metadata.

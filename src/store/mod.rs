@@ -7,6 +7,7 @@
 //! STORE/scene.mls           the scene graph, materials, textures, lights, cameras
 //! STORE/scene-data.mls      images and the accessors of skins and animations (when the scene has any)
 //! STORE/g0000/m000000.geom  geometry of mesh 0 in generation 0, and so on
+//! STORE/g0000/p000000.pack  small files of generation 0, back to back ([`pack`])
 //! ```
 //! Files are written once and never changed. A stage writes its new files, fsyncs them and their
 //! directory, then commits by replacing the manifest (write a temporary file, fsync, rename, fsync the
@@ -21,6 +22,7 @@ pub mod data;
 pub mod manifest;
 pub mod mesh;
 pub mod meta;
+pub mod pack;
 pub mod place;
 pub mod safefs;
 
@@ -33,6 +35,7 @@ pub use container::{ContainerReader, ContainerWriter, FileKind, CHUNK_ELEMENTS};
 pub use data::{DataReader, DataWriter};
 pub use manifest::{Generation, Manifest, MeshEntry, MeshStatus, STORE_VERSION};
 pub use mesh::{Attribute, Component, GeometryMeta, MeshReader, MeshWriter, Primitive, UvOrigin, WriteStats};
+pub use pack::{Finished, Located};
 
 use crate::error::{Error, Hint, IoContext, Result};
 use crate::scene::Scene;
@@ -231,7 +234,12 @@ impl Store {
             .geometry
             .as_ref()
             .ok_or_else(|| Error::state(format!("mesh {} has no geometry in this generation", entry.mesh)))?;
-        MeshReader::open(&self.dir.join(name))
+        MeshReader::open_located(&self.locate(name)?)
+    }
+
+    /// Where the file of a manifest name is: a file of the store or a member of one of its packs.
+    pub fn locate(&self, rel: &str) -> Result<Located> {
+        Located::in_store(&self.dir, rel)
     }
 
     /// Start a new generation; its files go into their own directory.
@@ -248,6 +256,7 @@ impl Store {
         // Never write through a link (remove_unlisted refuses one at open; this closes the gap after it).
         safefs::expect_dir(&dir)?;
         Ok(GenerationWriter {
+            packs: pack::Packer::new(&dir, &rel, []),
             generation: Generation {
                 id,
                 stage: stage.to_string(),
@@ -258,6 +267,7 @@ impl Store {
             rel,
             dir,
             commits: 0,
+            at: Default::default(),
         })
     }
 
@@ -285,11 +295,21 @@ impl Store {
         safefs::expect_dir(&dir)?;
         let mut generation = g.clone();
         generation.meshes.retain(|m| m.status != MeshStatus::Pending);
+        let at = generation.meshes.iter().enumerate().map(|(i, m)| (m.mesh, i)).collect();
+        let listed = generation
+            .meshes
+            .iter()
+            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
+            .flatten()
+            .map(String::as_str);
+        let packs = pack::Packer::new(&dir, &rel, listed);
         Ok(Some(GenerationWriter {
+            packs,
             generation,
             rel,
             dir,
             commits: 0,
+            at,
         }))
     }
 
@@ -329,7 +349,10 @@ impl Store {
     /// Make `files` (relative names) and their generation folder `dir` durable. Writers do not fsync
     /// their files one by one (that would stall every file on the disk); the commit that lists them does.
     fn sync_files<'a>(&self, files: impl IntoIterator<Item = &'a String>, dir: &Path) -> Result<()> {
-        let files: Vec<&String> = files.into_iter().collect();
+        // Members of one pack are synced with it, once.
+        let mut files: Vec<&str> = files.into_iter().map(|f| pack::file_of(f)).collect();
+        files.sort_unstable();
+        files.dedup();
         files.par_iter().try_for_each(|f| {
             let p = self.dir.join(f);
             safefs::open_read(&p)?.sync_all().at(&p)
@@ -487,6 +510,11 @@ pub struct GenerationWriter {
     dir: PathBuf,
     /// Progress commits made of it so far ([`Store::commit_progress`]), so that commit numbers increase.
     commits: u64,
+    /// Where each mesh's entry is in `generation.meshes`: [`Self::add`] replaces an entry in constant time
+    /// (a scene of 100,000 small meshes made a linear search per mesh the import's largest cost).
+    at: std::collections::HashMap<u32, usize>,
+    /// The generation's packs of small files.
+    packs: pack::Packer,
 }
 
 impl GenerationWriter {
@@ -519,15 +547,28 @@ impl GenerationWriter {
 
     /// Add a finished mesh (replacing its entry, in a resumed generation that has one).
     pub fn add(&mut self, entry: MeshEntry) {
-        match self.generation.meshes.iter_mut().find(|m| m.mesh == entry.mesh) {
-            Some(m) => *m = entry,
-            None => self.generation.meshes.push(entry),
+        match self.at.get(&entry.mesh) {
+            Some(&i) => self.generation.meshes[i] = entry,
+            None => {
+                self.at.insert(entry.mesh, self.generation.meshes.len());
+                self.generation.meshes.push(entry);
+            }
         }
     }
 
-    /// Create a geometry writer for `mesh`, and remember its relative name for [`Self::add_geometry`].
+    /// Create a geometry writer for `mesh` (packed when it stays small), for [`Self::add_geometry`].
     pub fn mesh_writer(&self, mesh: u32, name: &str) -> Result<MeshWriter> {
-        MeshWriter::create(&self.file(mesh, "geom").0, name)
+        MeshWriter::create_packable(&self.file(mesh, "geom").0, name)
+    }
+
+    /// Give a finished file of `mesh` (`ext` its kind) its place: its own file is already where
+    /// [`Self::file`] says, a small one is appended to the generation's pack. Returns its manifest name
+    /// and length. Safe to call from parallel tasks.
+    pub fn place(&self, mesh: u32, ext: &str, f: Finished) -> Result<(String, u64)> {
+        match f {
+            Finished::File(len) => Ok((self.file(mesh, ext).1, len)),
+            Finished::Member(bytes) => Ok((self.packs.append(&bytes)?, bytes.len() as u64)),
+        }
     }
 
     /// Finish a geometry writer and add its entry. Returns the metadata and stats.
@@ -546,10 +587,11 @@ impl GenerationWriter {
         w: MeshWriter,
         history: Option<String>,
     ) -> Result<(MeshEntry, GeometryMeta, WriteStats)> {
-        let (meta, stats, bytes) = w.finish()?;
+        let (meta, stats, finished) = w.finish_packed()?;
+        let (geometry, bytes) = self.place(mesh, "geom", finished)?;
         let entry = MeshEntry {
             mesh,
-            geometry: Some(self.file(mesh, "geom").1),
+            geometry: Some(geometry),
             vertex_count: meta.vertex_count,
             triangle_count: meta.triangle_count,
             file_bytes: bytes,
@@ -584,4 +626,25 @@ fn check_folders(dir: &Path, rel: &str) -> Result<()> {
 /// fsync a directory so that the names created in it are durable.
 pub fn sync_dir(dir: &Path) -> Result<()> {
     File::open(dir).and_then(|d| d.sync_all()).at(dir)
+}
+
+/// Helpers for tests that damage store files.
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::*;
+
+    /// How messages name the geometry of `mesh` in the latest generation (a file, or a pack member).
+    pub(crate) fn shown_geometry(store: &Store, mesh: u32) -> String {
+        let g = store.generation(None).unwrap();
+        let rel = g.meshes[mesh as usize].geometry.as_deref().unwrap();
+        let shown = store.locate(rel).unwrap().display_path();
+        shown.file_name().unwrap().to_string_lossy().into_owned()
+    }
+
+    /// The file holding `rel`, and the range of its bytes that are `rel`'s.
+    pub(crate) fn bytes_of(store_dir: &Path, rel: &str) -> (PathBuf, std::ops::Range<usize>) {
+        let loc = Located::in_store(store_dir, rel).unwrap();
+        let r = loc.range_in_file().unwrap();
+        (loc.path, r.start as usize..r.end as usize)
+    }
 }

@@ -51,8 +51,12 @@ pub fn is_store_name(name: &str) -> bool {
 }
 
 /// Whether `name` is a file name a generation folder may hold: `m`, at least six digits, then
-/// `.`-separated lower-case words ending in `geom`, `hist` or `imp` (`m000012.geom`, `m000012.c0003.imp`).
+/// `.`-separated lower-case words ending in `geom`, `hist` or `imp` (`m000012.geom`, `m000012.c0003.imp`);
+/// or a pack, `p` and at least six digits, `.pack` ([`super::pack`]).
 pub fn is_generation_file(name: &str) -> bool {
+    if super::pack::is_pack_name(name) {
+        return true;
+    }
     let Some(rest) = name.strip_prefix('m') else {
         return false;
     };

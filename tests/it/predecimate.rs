@@ -45,7 +45,7 @@ fn spot_goes_to_a_tenth_and_its_history_replays_to_the_proxy() {
     assert_eq!((g1.stage.as_str(), g1.parent), ("predecimate", Some(0)));
     let original = Mesh::read(&s.mesh_reader(&g0.meshes[0]).unwrap()).unwrap();
     let proxy = Mesh::read(&s.mesh_reader(&g1.meshes[0]).unwrap()).unwrap();
-    let h = history::read(&s.dir().join(g1.meshes[0].history.as_ref().unwrap())).unwrap();
+    let h = history::read_located(&s.locate(g1.meshes[0].history.as_ref().unwrap()).unwrap()).unwrap();
     let (replayed, _) = h.replay(&original).unwrap();
     assert!(replayed.positions() == proxy.positions(), "replayed positions differ");
     assert!(replayed.triangles() == proxy.triangles(), "replayed triangles differ");

@@ -226,7 +226,8 @@ fn a_store_whose_entries_are_links_is_refused_naming_the_entry() {
         "g0000",
         "scene.mls",
         "MANIFEST",
-        "g0000/m000000.geom",
+        // The mesh is small: its geometry is a member of the generation's pack.
+        "g0000/p000000.pack",
         "LOCK",
         "MANIFEST.tmp",
     ] {
@@ -540,13 +541,16 @@ fn info_verify_reads_collapse_histories_and_importance_files() {
         let out = meshlight().args(["info", "--verify"]).arg(&st).output().unwrap();
         assert_eq!(out.status.code(), Some(0), "{}", text(&out.stdout));
         let name = if which == "hist" { hist } else { imp };
-        let p = st.join(&name);
+        // The file, or the pack member, and its bytes in the file.
+        let loc = meshlight::store::Located::in_store(&st, &name).unwrap();
+        let r = loc.range_in_file().unwrap();
+        let p = loc.path.clone();
         let mut bytes = fs::read(&p).unwrap();
         if how == "truncate" {
-            bytes.truncate(bytes.len() - 7);
+            bytes.truncate(r.end as usize - 7);
         } else {
             // A byte inside the first chunk's payload (after the 16-byte header).
-            bytes[20] ^= 0x40;
+            bytes[r.start as usize + 20] ^= 0x40;
         }
         fs::write(&p, &bytes).unwrap();
         let out = meshlight().args(["info", "--verify"]).arg(&st).output().unwrap();

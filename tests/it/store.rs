@@ -128,15 +128,117 @@ fn an_uncommitted_generation_leaves_nothing_behind() {
     assert_eq!(std::fs::read(d.join(MANIFEST)).unwrap(), before);
 }
 
+/// A scene of small meshes and one large: the small ones are members of the generation's pack, the large
+/// one its own file; what a resumed generation writes goes to a new pack; a pack no manifest lists is
+/// removed like any leftover, and a user's file of another name stays.
+#[test]
+fn small_meshes_share_a_pack_and_a_large_one_has_its_own_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("s");
+    let scene = Scene {
+        meshes: (0..4).map(|i| Mesh { name: format!("m{i}") }).collect(),
+        nodes: (0..4)
+            .map(|i| Node {
+                mesh: Some(i),
+                ..Default::default()
+            })
+            .collect(),
+        roots: vec![0, 1, 2, 3],
+        ..Default::default()
+    };
+    let grid = |n: u32| -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        // Positions that do not compress, so the size follows the count.
+        let p = (0..n * n)
+            .map(|i| {
+                let h = i.wrapping_mul(2_654_435_761);
+                [(i % n) as f32, (i / n) as f32, (h >> 8) as f32 * 1e-7]
+            })
+            .collect();
+        let t = (0..n - 1)
+            .flat_map(|y| {
+                (0..n - 1).flat_map(move |x| {
+                    let v = y * n + x;
+                    [[v, v + 1, v + n], [v + 1, v + n + 1, v + n]]
+                })
+            })
+            .collect();
+        (p, t)
+    };
+    let sizes = [2u32, 400, 3, 2];
+    let write = |g: &meshlight::store::GenerationWriter, i: u32| {
+        let (p, t) = grid(sizes[i as usize]);
+        let mut w = g.mesh_writer(i, &format!("m{i}")).unwrap();
+        w.push_positions(&p).unwrap();
+        w.push_triangles(&t).unwrap();
+        g.finish_geometry(i, w, None).unwrap().0
+    };
+    let mut s = Store::create(&d, scene, false).unwrap();
+    let mut g = s.begin_generation("import", None, "{}").unwrap();
+    for i in 0..4 {
+        let e = write(&g, i);
+        g.add(e);
+    }
+    let names: Vec<String> = g
+        .generation()
+        .meshes
+        .iter()
+        .map(|e| e.geometry.clone().unwrap())
+        .collect();
+    assert!(names[0].starts_with("g0000/p000000.pack#0+"), "{names:?}");
+    assert_eq!(names[1], "g0000/m000001.geom");
+    assert!(names[2].starts_with("g0000/p000000.pack#"), "{names:?}");
+    s.commit(g).unwrap();
+    // A stage that committed two meshes and was killed.
+    let g = s.begin_generation("copy", Some(0), "{}").unwrap();
+    let done = vec![write(&g, 0), write(&g, 1)];
+    let new: Vec<String> = done.iter().map(|e| e.geometry.clone().unwrap()).collect();
+    s.commit_progress(&g, "{}".into(), &done, &new, 0).unwrap();
+    drop(g);
+    drop(s);
+    std::fs::write(d.join("g0001/p000007.pack"), "left by a crash").unwrap();
+    std::fs::write(d.join("g0001/notes.txt"), "a user's file").unwrap();
+    let mut s = Store::open_for_write(&d).unwrap();
+    assert!(!d.join("g0001/p000007.pack").exists());
+    assert!(d.join("g0001/notes.txt").exists());
+    let pack = std::fs::read(d.join("g0001/p000000.pack")).unwrap();
+    // Resumed, it never appends to the pack a manifest lists.
+    let mut g = s.resume_generation("copy", Some(0), |_| true).unwrap().unwrap();
+    for i in 2..4 {
+        let e = write(&g, i);
+        g.add(e);
+    }
+    let last = g
+        .generation()
+        .meshes
+        .iter()
+        .find(|e| e.mesh == 2)
+        .unwrap()
+        .geometry
+        .clone()
+        .unwrap();
+    assert!(last.starts_with("g0001/p000001.pack#0+"), "{last}");
+    s.commit(g).unwrap();
+    assert_eq!(std::fs::read(d.join("g0001/p000000.pack")).unwrap(), pack);
+    drop(s);
+    open_and_read_all(&d).unwrap();
+    let s = Store::open(&d).unwrap();
+    for id in [0, 1] {
+        let g = s.generation(Some(id)).unwrap();
+        for (i, &n) in sizes.iter().enumerate() {
+            let r = s.mesh_reader(&g.meshes[i]).unwrap();
+            assert_eq!(r.positions().unwrap(), grid(n).0, "mesh {i}");
+            assert_eq!(r.triangles().unwrap(), grid(n).1, "mesh {i}");
+        }
+    }
+}
+
 #[test]
 fn every_truncated_or_flipped_store_file_is_rejected_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("s");
     drop(make_store(&d));
-    every_corruption_is_rejected(
-        &d,
-        &["MANIFEST", "scene.mls", "g0000/m000000.geom", "g0000/m000001.geom"],
-    );
+    // The two meshes are small: both are members of the generation's one pack, back to back.
+    every_corruption_is_rejected(&d, &["MANIFEST", "scene.mls", "g0000/p000000.pack"]);
 }
 
 /// Every truncation and every flipped byte of each of `files` (in the store at `d`) makes
@@ -220,22 +322,25 @@ fn every_truncated_or_flipped_attribute_geometry_or_scene_data_file_is_rejected_
         assert_eq!(r.meta().attributes.len(), 1);
     }
     open_and_read_all(&d).unwrap();
-    every_corruption_is_rejected(&d, &["scene-data.mls", "g0000/m000000.geom", "scene.mls"]);
+    every_corruption_is_rejected(&d, &["scene-data.mls", "g0000/p000000.pack", "scene.mls"]);
 }
 
 #[test]
 fn an_unknown_version_is_named() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("s");
-    drop(make_store(&d));
-    let p = d.join("g0000/m000000.geom");
-    let mut b = std::fs::read(&p).unwrap();
-    b[8] = 9;
-    let n = b.len();
-    b[n - 20] = 9;
-    std::fs::write(&p, &b).unwrap();
+    let s = make_store(&d);
+    let rel = s.generation(Some(0)).unwrap().meshes[0].geometry.clone().unwrap();
+    let loc = s.locate(&rel).unwrap();
+    drop(s);
+    let r = loc.range_in_file().unwrap();
+    let mut b = std::fs::read(&loc.path).unwrap();
+    b[r.start as usize + 8] = 9;
+    b[r.end as usize - 20] = 9;
+    std::fs::write(&loc.path, &b).unwrap();
     let e = open_and_read_all(&d).unwrap_err().to_string();
-    assert!(e.contains("m000000.geom") && e.contains("version 9"), "{e}");
+    let shown = loc.display_path().file_name().unwrap().to_string_lossy().into_owned();
+    assert!(e.contains(&shown) && e.contains("version 9"), "{e}");
 }
 
 /// The fixture in tests/data/fixture-store-v1 was written by store version 1 (geometry without sources or
@@ -289,19 +394,32 @@ fn fixture_importance() -> meshlight::importance::MeshImportance {
     }
 }
 
-/// The fixture in tests/data/fixture-store-v3 was written by this format version (with an importance file
-/// beside the store's files). A change to any byte on disk must come with a version bump, its spec in
-/// format/, and a new fixture (set MESHLIGHT_WRITE_FIXTURE=1 to write it); this test fails otherwise.
+/// The fixture in tests/data/fixture-store-v3 was written by store version 3 (a file per mesh, with an
+/// importance file beside the store's files); this build still reads it.
 #[test]
-fn the_v3_fixture_reads_and_is_what_this_build_writes() {
+fn the_v3_fixture_still_reads() {
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v3");
-    let files = [
-        "MANIFEST",
-        "scene.mls",
-        "g0000/m000000.geom",
-        "g0000/m000001.geom",
-        "importance.imp",
-    ];
+    let s = Store::open(&fixture).unwrap();
+    assert_eq!(s.manifest().store_version, 3);
+    assert_eq!(s.scene(), &tiny_scene());
+    let g = s.generation(Some(0)).unwrap();
+    assert_eq!(g.meshes[1].geometry.as_deref(), Some("g0000/m000001.geom"));
+    let r = s.mesh_reader(&g.meshes[1]).unwrap();
+    assert_eq!(r.positions().unwrap()[2], [1.0, 1.0, 1.0]);
+    assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
+    r.verify().unwrap();
+    let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
+    assert_eq!(imp, fixture_importance());
+}
+
+/// The fixture in tests/data/fixture-store-v4 was written by this format version (small meshes packed,
+/// with an importance file beside the store's files). A change to any byte on disk must come with a
+/// version bump, its spec in format/, and a new fixture (set MESHLIGHT_WRITE_FIXTURE=1 to write it); this
+/// test fails otherwise.
+#[test]
+fn the_v4_fixture_reads_and_is_what_this_build_writes() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v4");
+    let files = ["MANIFEST", "scene.mls", "g0000/p000000.pack", "importance.imp"];
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("s");
     drop(make_store(&d));
@@ -316,11 +434,11 @@ fn the_v3_fixture_reads_and_is_what_this_build_writes() {
     for f in files {
         assert!(
             std::fs::read(d.join(f)).unwrap() == std::fs::read(fixture.join(f)).unwrap(),
-            "{f} is no longer written as format version 3 wrote it"
+            "{f} is no longer written as format version 4 wrote it"
         );
     }
     let s = Store::open(&fixture).unwrap();
-    assert_eq!(s.manifest().store_version, 3);
+    assert_eq!(s.manifest().store_version, 4);
     assert_eq!(s.scene(), &tiny_scene());
     let g = s.generation(Some(0)).unwrap();
     let r = s.mesh_reader(&g.meshes[1]).unwrap();

@@ -715,25 +715,26 @@ fn a_damaged_store_file_skips_its_mesh_naming_the_file() {
     ts.instance(m, Mat4::IDENTITY);
     let store = write_store(dir.path(), ts.scene, &ts.meshes);
     let entry = store.generation(None).unwrap().meshes[0].clone();
-    let path = dir.path().join(entry.geometry.as_ref().unwrap());
+    let (path, range) = crate::store::testing::bytes_of(dir.path(), entry.geometry.as_ref().unwrap());
+    let shown = crate::store::testing::shown_geometry(&store, 0);
     let good = std::fs::read(&path).unwrap();
-    for i in (0..good.len()).step_by(7) {
+    for i in range.clone().step_by(7) {
         let mut bad = good.clone();
         bad[i] ^= 0x55;
         std::fs::write(&path, &bad).unwrap();
         match ProxyScene::load(&store, None) {
-            Err(e) => assert!(e.to_string().contains("m000000.geom"), "{e}"),
+            Err(e) => assert!(e.to_string().contains(&shown), "{e}"),
             Ok(s) => {
                 for m in s.skipped() {
-                    assert!(m.whole && m.reason.contains("m000000.geom"), "{m:?}");
+                    assert!(m.whole && m.reason.contains(&shown), "{m:?}");
                 }
             }
         }
     }
-    std::fs::write(&path, &good[..good.len() / 2]).unwrap();
+    std::fs::write(&path, &good[..(range.start + range.end) / 2]).unwrap();
     let s = ProxyScene::load(&store, None).unwrap();
     assert_eq!(s.skipped().len(), 1);
-    assert!(s.skipped()[0].reason.contains("m000000.geom"), "{:?}", s.skipped());
+    assert!(s.skipped()[0].reason.contains(&shown), "{:?}", s.skipped());
     assert!(s.mesh(0).is_none() && s.instances().is_empty());
     std::fs::write(&path, &good).unwrap();
     assert_eq!(
@@ -1448,7 +1449,8 @@ fn coordinates_beyond_the_tracers_range_skip_that_mesh_and_keep_the_others() {
     }
     // A store's reason names the file.
     let s = good_and(vec![placed(grid(2, 1.0), "far", 1e25, 0.0)]).load(&dir.path().join("b"));
-    assert!(s.skipped()[0].reason.contains("m000001.geom"), "{:?}", s.skipped());
+    let shown = crate::store::testing::shown_geometry(&Store::open(&dir.path().join("b")).unwrap(), 1);
+    assert!(s.skipped()[0].reason.contains(&shown), "{:?}", s.skipped());
 }
 
 #[test]
