@@ -182,13 +182,14 @@ pub struct TocEntry {
 /// that lists it is committed; the commit fsyncs it then ([`super::Store::commit`]), which lets the kernel
 /// write it back in the meantime instead of stalling the writer on every file.
 ///
-/// After the first few chunks, compression and writing move to a worker thread fed through a small
+/// After the first few megabytes, compression and writing move to a worker thread fed through a small
 /// bounded queue, so that the producer (an importer parsing its input, a decimator) and zstd run on two
 /// cores. Small files never start a thread. The bytes written are the same either way.
 pub struct ContainerWriter {
     path: PathBuf,
     kind: FileKind,
-    chunks: u64,
+    /// Raw bytes given so far.
+    raw: u64,
     state: WriterState,
 }
 
@@ -209,8 +210,10 @@ struct Job {
     raw: Vec<u8>,
 }
 
-/// Chunks written directly before the writer hands compression to a worker thread.
-const DIRECT_CHUNKS: u64 = 2;
+/// Raw bytes written directly before the writer hands compression to a worker thread: two full chunks of
+/// positions. A small file (an importance file of four short streams, a mesh of a few triangles) never
+/// pays for a thread; 100,000 of them spawned 100,000 threads.
+const DIRECT_BYTES: u64 = 2 * 12 * CHUNK_ELEMENTS as u64;
 /// Raw chunks that may wait in the queue (bounds the writer's memory: 4 MiB a chunk at most).
 const QUEUE_DEPTH: usize = 4;
 
@@ -306,11 +309,11 @@ impl ContainerWriter {
             flags: [0; 4],
         };
         out.write_all(path, &header.to_disk())?;
-        let zstd = zstd::bulk::Compressor::new(ZSTD_LEVEL).at(path)?;
+        let zstd = compressor(path)?;
         Ok(ContainerWriter {
             path: path.to_path_buf(),
             kind,
-            chunks: 0,
+            raw: 0,
             state: WriterState::Direct(Box::new(ChunkSink {
                 path: path.to_path_buf(),
                 out,
@@ -332,10 +335,10 @@ impl ContainerWriter {
     /// Append one chunk of raw bytes: `elements` elements of `elem_size` bytes.
     pub fn write_raw_chunk(&mut self, stream: u32, elem_size: u32, elements: u32, raw: &[u8]) -> Result<()> {
         debug_assert_eq!(raw.len(), elem_size as usize * elements as usize);
-        self.chunks += 1;
-        if self.chunks > DIRECT_CHUNKS {
+        if self.raw > DIRECT_BYTES {
             self.start_worker();
         }
+        self.raw += raw.len() as u64;
         match &mut self.state {
             WriterState::Direct(sink) => sink.put(stream, elem_size, elements, raw),
             WriterState::Piped { jobs, free, worker } => {
@@ -465,7 +468,9 @@ impl ContainerWriter {
         if !packed {
             sink.out.spill(&self.path)?;
         }
-        match sink.out {
+        let ChunkSink { out, zstd, .. } = *sink;
+        recycle(zstd);
+        match out {
             Out::Memory { buf, .. } => Ok(Finished::Member(buf)),
             Out::File(w) => {
                 let file = w.into_inner().map_err(|e| Error::io(&self.path, e.into_error()))?;
@@ -678,7 +683,7 @@ impl ContainerReader {
         }
         out.clear();
         out.resize(e.raw_len as usize, 0);
-        let n = zstd::bulk::decompress_to_buffer(comp, &mut out[..]).map_err(|err| {
+        let n = decompress(comp, &mut out[..]).map_err(|err| {
             Error::corrupt_chunk(
                 &self.path,
                 index as u64,
@@ -752,6 +757,46 @@ impl ContainerReader {
             crate::util::mmap::release(m, start, start + len);
         }
     }
+}
+
+thread_local! {
+    /// Each thread's decompression context: making one per chunk cost more than decoding a small chunk.
+    static DECOMPRESSOR: std::cell::RefCell<Option<zstd::bulk::Decompressor<'static>>> =
+        const { std::cell::RefCell::new(None) };
+    /// Compression contexts finished writers left on this thread, for the next writer.
+    static COMPRESSORS: std::cell::RefCell<Vec<zstd::bulk::Compressor<'static>>> =
+        const { std::cell::RefCell::new(Vec::new()) };
+}
+
+fn decompress(comp: &[u8], out: &mut [u8]) -> std::io::Result<usize> {
+    DECOMPRESSOR.with(|d| {
+        let mut d = d.borrow_mut();
+        if d.is_none() {
+            *d = Some(zstd::bulk::Decompressor::new()?);
+        }
+        match d.as_mut() {
+            Some(d) => d.decompress_to_buffer(comp, out),
+            None => Err(std::io::Error::other("no zstd decompressor")),
+        }
+    })
+}
+
+/// A compression context at [`ZSTD_LEVEL`]: one a finished writer left on this thread, or a new one.
+fn compressor(path: &Path) -> Result<zstd::bulk::Compressor<'static>> {
+    match COMPRESSORS.with(|c| c.borrow_mut().pop()) {
+        Some(c) => Ok(c),
+        None => zstd::bulk::Compressor::new(ZSTD_LEVEL).at(path),
+    }
+}
+
+/// Keep a finished writer's context for the next writer on this thread (a few per thread at most).
+fn recycle(c: zstd::bulk::Compressor<'static>) {
+    COMPRESSORS.with(|v| {
+        let mut v = v.borrow_mut();
+        if v.len() < 2 {
+            v.push(c);
+        }
+    });
 }
 
 /// A container's bytes: its file mapped, or a pack member read into memory.
@@ -832,7 +877,8 @@ mod tests {
         assert_eq!(std::fs::read(&file).unwrap(), bytes);
         // Past the limit (and past the writer's direct chunks, so through its worker thread): its own file.
         let (big, big_file) = (dir.path().join("big"), dir.path().join("big-file"));
-        let n = 5 * CHUNK_ELEMENTS;
+        let n = 8 * CHUNK_ELEMENTS;
+        assert!(n as u64 * 4 > DIRECT_BYTES);
         assert!(n * 4 > super::super::pack::MEMBER_LIMIT);
         let Finished::File(len) = write(&big, true, n) else {
             panic!("a large container was kept in memory")
@@ -850,6 +896,7 @@ mod tests {
                 offset: 3,
                 len: bytes.len() as u64,
             }),
+            pack: None,
         };
         let m = ContainerReader::open_located(&loc, &[FileKind::Geometry]).unwrap();
         let whole = ContainerReader::open(&file, FileKind::Geometry).unwrap();

@@ -55,6 +55,8 @@ pub struct Store {
     manifest: Manifest,
     scene: Scene,
     lock: Option<File>,
+    /// The packs opened for reading.
+    packs: pack::Packs,
 }
 
 impl Store {
@@ -96,6 +98,7 @@ impl Store {
             manifest,
             scene,
             lock: None,
+            packs: Default::default(),
         })
     }
 
@@ -156,6 +159,7 @@ impl Store {
             manifest: Manifest::new(SCENE_FILE),
             scene,
             lock: Some(lock),
+            packs: Default::default(),
         })
     }
 
@@ -239,12 +243,13 @@ impl Store {
 
     /// Where the file of a manifest name is: a file of the store or a member of one of its packs.
     pub fn locate(&self, rel: &str) -> Result<Located> {
-        Located::in_store(&self.dir, rel)
+        self.packs.attach(Located::in_store(&self.dir, rel)?)
     }
 
     /// Start a new generation; its files go into their own directory.
     pub fn begin_generation(&self, stage: &str, parent: Option<u32>, params: &str) -> Result<GenerationWriter> {
         self.writable()?;
+        self.packs.forget();
         let id = self.manifest.generations.last().map_or(0, |g| g.id + 1);
         let rel = format!("g{id:04}");
         let dir = self.dir.join(&rel);
@@ -281,6 +286,7 @@ impl Store {
         same: impl Fn(&Generation) -> bool,
     ) -> Result<Option<GenerationWriter>> {
         self.writable()?;
+        self.packs.forget();
         let Some(g) = self
             .manifest
             .generations
@@ -448,6 +454,7 @@ impl Store {
     /// list, and generation folders left empty. Nothing else is touched (a user's file in the store stays),
     /// no link is followed, and an entry with a store name that is a link is an error naming it.
     fn remove_unlisted(&mut self) -> Result<()> {
+        self.packs.forget();
         let listed = self.manifest.listed_files();
         let top = safefs::Dir::open_following(&self.dir)?;
         let mut names: Vec<_> = fs::read_dir(&self.dir)

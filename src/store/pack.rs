@@ -14,10 +14,11 @@
 //! file. Each member checks itself (its footer states its length, its TOC and chunks are checksummed),
 //! so a truncated or damaged pack is rejected member by member.
 
+use std::collections::HashMap;
 use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use crate::error::{Error, IoContext, Result};
 
@@ -38,10 +39,12 @@ pub struct Member {
 }
 
 /// Where a store file's bytes are: a whole file, or a member of a pack.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug)]
 pub struct Located {
     pub path: PathBuf,
     pub member: Option<Member>,
+    /// The pack, already open ([`Packs`]): reading a member costs one `pread`, not an open and a close.
+    pub(crate) pack: Option<Arc<File>>,
 }
 
 impl Located {
@@ -50,6 +53,7 @@ impl Located {
         Located {
             path: path.to_path_buf(),
             member: None,
+            pack: None,
         }
     }
 
@@ -60,6 +64,7 @@ impl Located {
         Ok(Located {
             path: dir.join(file),
             member,
+            pack: None,
         })
     }
 
@@ -204,27 +209,68 @@ impl Packer {
     }
 }
 
-/// Read a member's bytes (whole, checked against the pack's length and [`MAX_MEMBER_LEN`]).
+/// The packs a store has opened for reading, each once. The store forgets them whenever it removes files
+/// or starts a generation (whose folder may have held removed ones), so a handle is always the file its
+/// name means.
+#[derive(Default)]
+pub struct Packs {
+    open: Mutex<HashMap<PathBuf, Arc<File>>>,
+}
+
+impl Packs {
+    /// Close every pack: before anything is removed from the store, or a generation's folder is (re)made,
+    /// so that no handle outlives the file its name meant.
+    pub fn forget(&self) {
+        self.open.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    }
+
+    /// `loc` with its pack opened (or taken from those already open); a whole file is left as it is.
+    pub fn attach(&self, mut loc: Located) -> Result<Located> {
+        if loc.member.is_none() {
+            return Ok(loc);
+        }
+        let mut open = self.open.lock().unwrap_or_else(|e| e.into_inner());
+        let file = match open.get(&loc.path) {
+            Some(f) => f.clone(),
+            None => {
+                let f = Arc::new(super::safefs::open_read(&loc.path)?);
+                open.insert(loc.path.clone(), f.clone());
+                f
+            }
+        };
+        loc.pack = Some(file);
+        Ok(loc)
+    }
+}
+
+/// Read a member's bytes (whole, at most [`MAX_MEMBER_LEN`]); a pack that ends before the member is
+/// truncated.
 pub fn read_member(loc: &Located, m: Member) -> Result<Vec<u8>> {
     use std::os::unix::fs::FileExt;
     let shown = loc.display_path();
-    if m.len > MAX_MEMBER_LEN {
+    if m.len > MAX_MEMBER_LEN || m.offset.checked_add(m.len).is_none() {
         return Err(Error::corrupt(
             shown,
             format!("a pack member of {} bytes is past the largest one written", m.len),
         ));
     }
-    let file = super::safefs::open_read(&loc.path)?;
-    let have = file.metadata().at(&loc.path)?.len();
-    if m.offset.checked_add(m.len).is_none_or(|end| end > have) {
-        return Err(Error::corrupt(
-            shown,
-            format!("the pack has {have} bytes, the member ends past them (truncated?)"),
-        ));
-    }
+    let opened;
+    let file = match &loc.pack {
+        Some(f) => f.as_ref(),
+        None => {
+            opened = super::safefs::open_read(&loc.path)?;
+            &opened
+        }
+    };
     let mut buf = vec![0u8; m.len as usize];
-    file.read_exact_at(&mut buf, m.offset).at(&loc.path)?;
-    Ok(buf)
+    match file.read_exact_at(&mut buf, m.offset) {
+        Ok(()) => Ok(buf),
+        Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => Err(Error::corrupt(
+            shown,
+            "the pack ends before the member does (truncated?)",
+        )),
+        Err(e) => Err(Error::io(&loc.path, e)),
+    }
 }
 
 #[cfg(test)]
@@ -272,6 +318,7 @@ mod tests {
             let loc = Located {
                 path: dir.path().join("p000005.pack"),
                 member: m,
+                pack: None,
             };
             read_member(&loc, m.unwrap())
         };
