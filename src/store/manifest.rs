@@ -18,7 +18,8 @@ use crate::scene::Scene;
 /// Version 2: geometry files of kind `Geometry2` (sources and extra attributes), the scene's textures,
 /// samplers, images and kept glTF JSON, and the scene data file.
 /// Version 3: importance files of kind `Importance2` (estimates weighted by sharpness, `D_mean`).
-/// Version 4: small files packed, named `gNNNN/pNNNNNN.pack#OFFSET+LEN` ([`super::pack`]).
+/// Version 4: small files packed, named `gNNNN/pNNNNNN.pack#OFFSET+LEN` ([`super::pack`]); the manifest's
+/// and the scene file's metadata compressed in a stream, the metadata block holding the version alone.
 pub const STORE_VERSION: u32 = 4;
 
 /// The oldest store version this build reads.
@@ -126,8 +127,9 @@ impl Manifest {
     /// Read and check a manifest file.
     pub fn read(path: &Path) -> Result<Manifest> {
         let r = ContainerReader::open(path, FileKind::Manifest)?;
-        check_version(path, read_version(path, r.meta())?)?;
-        let m: Manifest = meta::decode(path, r.meta())?;
+        let version = read_version(path, r.meta())?;
+        check_version(path, version)?;
+        let m: Manifest = meta::decode(path, &metadata_of(path, &r, version)?)?;
         Ok(m)
     }
 
@@ -194,18 +196,37 @@ impl Manifest {
     /// Write the manifest atomically: temporary file, fsync, rename over the old one, fsync the directory.
     pub fn write_atomic(&self, dir: &Path) -> Result<()> {
         let tmp = dir.join(format!("{MANIFEST}.tmp"));
-        let w = ContainerWriter::create(&tmp, FileKind::Manifest)?;
+        let mut w = ContainerWriter::create(&tmp, FileKind::Manifest)?;
         // A store of an older version that is written to becomes this version's: every file it lists
         // says its own layout through its kind, and the new ones are this version's.
         let current = Manifest {
             store_version: STORE_VERSION,
             ..self.clone()
         };
-        w.finish_synced(&meta::encode(&current))?;
+        w.write_stream(STREAM_METADATA, &meta::encode(&current))?;
+        w.finish_synced(&STORE_VERSION.to_le_bytes())?;
         let dst = dir.join(MANIFEST);
         fs::rename(&tmp, &dst).at(&dst)?;
         sync_dir(dir)
     }
+}
+
+/// The stream that holds the metadata of the manifest and the scene file from store version 4 on,
+/// compressed like bulk data: a scene of 100,000 meshes has a manifest of 7 MB and a scene of 8 MB as
+/// raw bincode, and the manifest is written again by every commit. The metadata block holds only the
+/// store version then.
+const STREAM_METADATA: u32 = 0;
+
+/// The metadata of a manifest or scene file of `version`: the compressed stream from version 4 on, the
+/// metadata block before.
+fn metadata_of(path: &Path, r: &ContainerReader, version: u32) -> Result<Vec<u8>> {
+    if version < 4 {
+        return Ok(r.meta().to_vec());
+    }
+    if r.meta().len() != 4 || r.toc().iter().any(|e| e.stream != STREAM_METADATA) {
+        return Err(Error::corrupt(path, "metadata is not one stream after the version"));
+    }
+    r.read_stream::<u8>(STREAM_METADATA)
 }
 
 /// The version is the first field of every metadata struct that carries one: read it alone first, so an
@@ -232,12 +253,13 @@ struct SceneFile {
 
 /// Write the scene file.
 pub fn write_scene(path: &Path, scene: &Scene) -> Result<()> {
-    let w = ContainerWriter::create(path, FileKind::Scene)?;
+    let mut w = ContainerWriter::create(path, FileKind::Scene)?;
     let bytes = meta::encode(&SceneFile {
         store_version: STORE_VERSION,
         scene: scene.clone(),
     });
-    w.finish_synced(&bytes)?;
+    w.write_stream(STREAM_METADATA, &bytes)?;
+    w.finish_synced(&STORE_VERSION.to_le_bytes())?;
     Ok(())
 }
 
@@ -246,10 +268,11 @@ pub fn read_scene(path: &Path) -> Result<Scene> {
     let r = ContainerReader::open(path, FileKind::Scene)?;
     let version = read_version(path, r.meta())?;
     check_version(path, version)?;
+    let bytes = metadata_of(path, &r, version)?;
     let scene = if version == 1 {
-        meta::decode::<v1::SceneFile>(path, r.meta())?.scene.into()
+        meta::decode::<v1::SceneFile>(path, &bytes)?.scene.into()
     } else {
-        meta::decode::<SceneFile>(path, r.meta())?.scene
+        meta::decode::<SceneFile>(path, &bytes)?.scene
     };
     scene.validate().map_err(|m| Error::corrupt(path, m))?;
     Ok(scene)
