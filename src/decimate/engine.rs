@@ -18,13 +18,14 @@
 //! - the queue ([`super::heap::Queue`]) keys the quadric priority by a coarse cost bucket and then the
 //!   vertex id ([`EARLY_SHIFT`]) for the first 80% of the collapses, so they sweep the mesh in memory
 //!   order within a bucket and the working set stays in cache, and in exact order (a heap) for the rest;
-//!   with a priority that reads the ring the order is exact throughout (the reduction's second round
-//!   relies on it: a mesh stuck above its target is what a reduction to its floor makes);
+//!   a priority that reads the ring switches at a fixed fraction of the mesh instead
+//!   ([`RING_EXACT_BELOW`]), so that its order does not depend on the target (the reduction's second
+//!   round relies on it: a mesh stuck above its target is what a reduction to its floor makes);
 //! - a priority that reads the ring but whose costs scale with its ring term ([`Priority::rescale`],
 //!   the importance priority) has the kept vertex's neighbours' best costs rescaled after a collapse
 //!   instead of every candidate ranked again ([`Engine::rerank_ring`]): the same collapses (tested
 //!   against ranking again), and the importance-driven engine went from 3x to 1.4-1.8x the quadric
-//!   one on the horse, fandisk and bunny (issue 15);
+//!   one on the horse, fandisk and bunny (issue 15), 1.3-1.5x with the coarse buckets above;
 //! - quadrics are stored in f32 relative to their own vertex ([`LocalQuadric`]): half the bytes of the
 //!   f64 global form, and more precise than a global f32 form;
 //! - a Manifold vertex's candidates are the next corners of its records (one closed fan: each
@@ -67,6 +68,15 @@ const PREV: [usize; 3] = [2, 0, 1];
 const EARLY_SHIFT: u32 = 25;
 const LATE_SHIFT: u32 = 0;
 const EARLY_FRACTION: f64 = 0.8;
+/// A priority that reads the ring (importance) takes coarse buckets until this fraction of the vertices
+/// the mesh started with is left, and the exact order below it: a switch that does not depend on the
+/// target, so that a reduction to a lower target goes through the same collapses first (the reduction's
+/// second round reuses a mesh stuck above its budget as the reduction to its floor). At the default 90%
+/// reduction it is 78% of the collapses. The importance engine went from 1.4-1.8x the quadric one's time
+/// to 1.3-1.5x on the horse, bunny and fandisk, and from 1.9-2.2x to 1.16-1.18x on the dragon (issue 15,
+/// item 1), with the image error of full mode on the figure-1 and fidelity scenes within the spread of
+/// seeds of the exact order (docs/fidelity.md).
+const RING_EXACT_BELOW: f64 = 0.3;
 
 /// A moved face must keep `|n|^2 > DEGENERATE * |e1|^2 |e2|^2`, i.e. the sine of its angle at the moved
 /// corner above 1e-6: zero-area faces and numerically zero slivers are both refused.
@@ -351,6 +361,7 @@ fn setup<'a, P: Priority + ?Sized>(
     let live_refs = adj.len();
     let fast = !priority.uses_ring();
     let rescales = priority.rescale(1.0, 1.0, 1.0).is_some();
+    let coarse = priority.coarse_order();
     let e = Engine {
         priority,
         min_cos: opts.min_normal_cos,
@@ -361,7 +372,7 @@ fn setup<'a, P: Priority + ?Sized>(
         adj,
         live_refs,
         q,
-        queue: Queue::new(n, if fast { EARLY_SHIFT } else { 0 }),
+        queue: Queue::new(n, if coarse { EARLY_SHIFT } else { 0 }),
         epoch: 0,
         ring: Vec::new(),
         ring_ids: Vec::new(),
@@ -402,10 +413,21 @@ pub(super) fn run<P: Priority + ?Sized>(mesh: &Mesh, target: usize, priority: &m
     }
 
     // Phase: collapse.
-    // Key resolution (see [`EARLY_SHIFT`]): coarse for the first collapses, finer for the last ones,
-    // exact for a priority that reads the ring (its cost scale is its own).
-    let (early, late) = if e.fast { (EARLY_SHIFT, LATE_SHIFT) } else { (0, 0) };
-    let stop = e.collapse_to(target, early, late);
+    // Key resolution (see [`EARLY_SHIFT`]): coarse for the first collapses, exact for the last ones.
+    // The quadric priority switches at a fraction of the collapses to go; a priority that reads the ring
+    // at a fraction of the mesh ([`RING_EXACT_BELOW`]), so that its order does not depend on the target.
+    let switch_at = if e.fast {
+        let to_go = e.vertices.saturating_sub(target);
+        e.vertices - (to_go as f64 * EARLY_FRACTION) as usize
+    } else {
+        (e.vertices as f64 * RING_EXACT_BELOW) as usize
+    };
+    let early = if e.priority.coarse_order() {
+        EARLY_SHIFT
+    } else {
+        LATE_SHIFT
+    };
+    let stop = e.collapse_to(target, early, LATE_SHIFT, switch_at);
 
     // Phase: compact.
     let survivors = e.history.survivors();
@@ -454,11 +476,9 @@ impl<P: Priority + ?Sized> Engine<'_, P> {
     /// The quadric error of moving `v` onto `b`: plain, or the weighted mean ([`Options::mean_error`]).
     #[inline(always)]
     /// Collapse the cheapest legal candidates until at most `target` vertices are left or no legal
-    /// collapse is, with bucket keys of `early` bits for the first [`EARLY_FRACTION`] of the collapses
-    /// to go and `late` bits for the rest.
-    fn collapse_to(&mut self, target: usize, early: u32, late: u32) -> StopReason {
-        let to_go = self.vertices.saturating_sub(target);
-        let switch_at = self.vertices - (to_go as f64 * EARLY_FRACTION) as usize;
+    /// collapse is, with bucket keys of `early` bits while more than `switch_at` vertices are left and
+    /// `late` bits from then on.
+    fn collapse_to(&mut self, target: usize, early: u32, late: u32, switch_at: usize) -> StopReason {
         let mut late_keys = early == late;
         {
             let vs = &self.vs;

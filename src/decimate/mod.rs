@@ -75,6 +75,14 @@ pub trait Priority {
         true
     }
 
+    /// Whether collapses far from the end may be taken in coarse cost buckets rather than in exact cost
+    /// order (the engine's `EARLY_SHIFT`): true when the costs are geometric errors, whose order matters
+    /// little while they are far below the final ones. The importance-only baseline says no: its costs
+    /// are importance alone, and a bucket 16x wide would mix regions of different importance.
+    fn coarse_order(&self) -> bool {
+        true
+    }
+
     /// For a cost of the form `f(quadric_error) g(ring_term)` (or `g(ring_term)` alone): `cost`, computed
     /// with ring term `old`, as it is with ring term `new`. A collapse changes the ring terms of the kept
     /// vertex's neighbours but not the order among each one's candidates, so the engine rescales their
@@ -159,6 +167,10 @@ impl ImportancePriority {
 }
 
 impl Priority for ImportancePriority {
+    fn coarse_order(&self) -> bool {
+        self.quadrics
+    }
+
     /// `R(v0)`.
     #[inline]
     fn ring_term(&self, v0: u32, ring: &[u32]) -> f64 {

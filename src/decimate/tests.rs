@@ -858,6 +858,29 @@ fn with_the_importance_priority_a_stuck_mesh_is_what_a_reduction_to_its_floor_ma
     );
 }
 
+#[test]
+fn with_the_importance_priority_a_lower_target_goes_through_the_same_collapses_first() {
+    // The ring priorities take coarse cost buckets until 30% of the mesh is left and the exact order
+    // below: a switch that does not depend on the target (with the quadric priority's switch at 80% of
+    // the collapses to go, the reductions to 40% and to 10% parted where the first switched).
+    let m = icosphere(4, 0.1, 5);
+    let reps: Vec<u32> = (0..m.vertex_count() as u32).collect();
+    let d: Vec<f64> = (0..m.vertex_count()).map(|i| 1.0 + (i * 7919 % 101) as f64).collect();
+    let run = |target: usize| simplify(&m, target, &mut ImportancePriority::new(d.clone(), &reps, 1e-3));
+    let n = m.vertex_count();
+    let (mild, deep) = (run(n * 4 / 10), run(n / 10));
+    assert_eq!(deep.report.stop, StopReason::TargetReached);
+    let (a, b): (Vec<_>, Vec<_>) = (mild.history.pairs().collect(), deep.history.pairs().collect());
+    assert!(a.len() > n / 2 && b.len() > a.len());
+    let parted = a.iter().zip(&b).position(|(x, y)| x != y);
+    assert_eq!(
+        parted,
+        None,
+        "the reductions part at collapse {parted:?} of {}",
+        a.len()
+    );
+}
+
 /// The importance priority without [`Priority::rescale`]: every neighbour of a collapse ranked again.
 struct RankedAgain(ImportancePriority);
 
