@@ -71,7 +71,7 @@ impl Located {
     /// The bytes of the file that are this one's: all of a file, a member's range of its pack.
     pub fn range_in_file(&self) -> Result<std::ops::Range<u64>> {
         match self.member {
-            Some(m) => Ok(m.offset..m.offset + m.len),
+            Some(m) => Ok(m.offset..m.offset.saturating_add(m.len)),
             None => Ok(0..std::fs::metadata(&self.path).at(&self.path)?.len()),
         }
     }
