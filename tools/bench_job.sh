@@ -25,11 +25,7 @@ node_cache="${MESHLIGHT_NODE_CACHE:-$here/.node}"
 [[ -n ${BENCH_NO_BUILD:-} ]] || (cd "$root" && cargo build --release --bins --quiet)
 ml="$root/target/release/meshlight"
 mkdir -p "$work" "$node_cache"
-if [ ! -x "$node_cache/node_modules/.bin/gltfpack" ]; then
-    echo "installing gltfpack into $node_cache" >&2
-    (cd "$node_cache" && npm install --no-audit --no-fund gltfpack@1.3.0 >/dev/null)
-fi
-gltfpack="$node_cache/node_modules/.bin/gltfpack"
+gltfpack=$("$here/gltfpack.sh" "$node_cache")
 glb="$work/many-$size-s$seed.glb"
 [[ -f $glb ]] || "$root/target/release/meshlight-gen" many "$glb" --size "$size" --seed "$seed" --force --quiet
 

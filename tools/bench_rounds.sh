@@ -19,10 +19,7 @@ ml="$here/../target/release/meshlight"
 node_cache="${MESHLIGHT_NODE_CACHE:-$here/.node}"
 work="${1:-$(mktemp -d)}"
 mkdir -p "$work" "$node_cache"
-if [ ! -x "$node_cache/node_modules/.bin/gltfpack" ]; then
-    echo "installing gltfpack into $node_cache" >&2
-    (cd "$node_cache" && npm install --no-audit --no-fund gltfpack@1.3.0 >/dev/null)
-fi
+gltfpack=$("$here/gltfpack.sh" "$node_cache")
 
 python3 - "$work/scene.obj" <<'PY'
 import math, sys
@@ -58,7 +55,7 @@ PY
 rm -rf "$work/job"
 /usr/bin/time -f "%e" -o "$work/job.time" "$ml" --json run "$work/scene.obj" "$work/out.glb" --job "$work/job" \
     --reduction 0.8 --iterations 16 --width 320 --height 240 -q >"$work/run.json"
-"$node_cache/node_modules/.bin/gltfpack" -i "$work/scene.obj" -o "$work/gltfpack.glb" -si 0.2 >/dev/null
+"$gltfpack" -i "$work/scene.obj" -o "$work/gltfpack.glb" -si 0.2 >/dev/null
 python3 - "$work" <<'PY'
 import json, struct, sys
 work = sys.argv[1]

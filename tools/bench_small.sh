@@ -19,11 +19,7 @@ if [[ -z ${BENCH_NO_BUILD:-} ]]; then
 fi
 ml="$root/target/release/meshlight"
 mkdir -p "$work" "$node_cache"
-if [ ! -x "$node_cache/node_modules/.bin/gltfpack" ]; then
-    echo "installing gltfpack into $node_cache" >&2
-    (cd "$node_cache" && npm install --no-audit --no-fund gltfpack@1.3.0 >/dev/null)
-fi
-gltfpack="$node_cache/node_modules/.bin/gltfpack"
+gltfpack=$("$here/gltfpack.sh" "$node_cache")
 
 glb="$work/small-$n.glb"
 [[ -f $glb ]] || python3 "$here/gen_small_meshes.py" "$glb" "$n"
