@@ -25,7 +25,7 @@
 //!   the importance priority) has the kept vertex's neighbours' best costs rescaled after a collapse
 //!   instead of every candidate ranked again ([`Engine::rerank_ring`]): the same collapses (tested
 //!   against ranking again), and the importance-driven engine went from 3x to 1.4-1.8x the quadric
-//!   one on the horse, fandisk and bunny (issue 15), 1.3-1.5x with the coarse buckets above;
+//!   one on the horse, fandisk and bunny (issue 15), 1.27-1.5x with the coarse buckets above;
 //! - quadrics are stored in f32 relative to their own vertex ([`LocalQuadric`]): half the bytes of the
 //!   f64 global form, and more precise than a global f32 form;
 //! - a Manifold vertex's candidates are the next corners of its records (one closed fan: each
@@ -72,11 +72,12 @@ const EARLY_FRACTION: f64 = 0.8;
 /// the mesh started with is left, and the exact order below it: a switch that does not depend on the
 /// target, so that a reduction to a lower target goes through the same collapses first (the reduction's
 /// second round reuses a mesh stuck above its budget as the reduction to its floor). At the default 90%
-/// reduction it is 78% of the collapses. The importance engine went from 1.4-1.8x the quadric one's time
-/// to 1.3-1.5x on the horse, bunny and fandisk, and from 1.9-2.2x to 1.16-1.18x on the dragon (issue 15,
-/// item 1), with the image error of full mode on the figure-1 and fidelity scenes within the spread of
-/// seeds of the exact order (docs/fidelity.md).
-const RING_EXACT_BELOW: f64 = 0.3;
+/// reduction it is 89% of the collapses. The importance engine went from 1.4-1.8x the quadric one's time
+/// to 1.27-1.29x on the horse and bunny (1.5x on the small fandisk), and from 1.9-2.2x to 1.04-1.11x on
+/// the dragon (issue 15, item 1); at 0.3 it was 1.3-1.5x and 1.16-1.18x. The image error of full mode
+/// on the figure-1 and fidelity scenes is lower than with the exact order or within the spread of seeds,
+/// but for the environment-lit figure-1 scene, 10% higher in RMSE (docs/fidelity.md).
+const RING_EXACT_BELOW: f64 = 0.2;
 
 /// A moved face must keep `|n|^2 > DEGENERATE * |e1|^2 |e2|^2`, i.e. the sine of its angle at the moved
 /// corner above 1e-6: zero-area faces and numerically zero slivers are both refused.

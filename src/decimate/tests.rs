@@ -860,7 +860,7 @@ fn with_the_importance_priority_a_stuck_mesh_is_what_a_reduction_to_its_floor_ma
 
 #[test]
 fn with_the_importance_priority_a_lower_target_goes_through_the_same_collapses_first() {
-    // The ring priorities take coarse cost buckets until 30% of the mesh is left and the exact order
+    // The ring priorities take coarse cost buckets until 20% of the mesh is left and the exact order
     // below: a switch that does not depend on the target (with the quadric priority's switch at 80% of
     // the collapses to go, the reductions to 40% and to 10% parted where the first switched).
     let m = icosphere(4, 0.1, 5);
