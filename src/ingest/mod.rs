@@ -230,14 +230,7 @@ impl Sink {
                 }
             }
             check?;
-            let (geometry, bytes) = self.generation.place(idx, "geom", finished)?;
-            let entry = MeshEntry {
-                geometry: Some(geometry),
-                vertex_count: meta.vertex_count,
-                triangle_count: meta.triangle_count,
-                file_bytes: bytes,
-                ..MeshEntry::without_geometry(idx, MeshStatus::Ok)
-            };
+            let entry = self.generation.geometry_entry(idx, &meta, finished, None)?;
             Ok((entry, meta, stats))
         });
         self.report.degenerate_triangles += dropped;

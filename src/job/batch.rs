@@ -73,13 +73,8 @@ impl<'a> Batches<'a> {
     pub fn finished(&self, entry: &MeshEntry, mark: Option<Mark>) -> Result<()> {
         let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
         let own = format!("g{:04}/", self.gw.id());
-        s.unsynced.extend(
-            [&entry.geometry, &entry.history, &entry.importance]
-                .into_iter()
-                .flatten()
-                .filter(|f| f.starts_with(&own))
-                .cloned(),
-        );
+        s.unsynced
+            .extend(entry.files().filter(|f| f.starts_with(&own)).cloned());
         s.done.push(entry.clone());
         if let Some(m) = mark {
             s.marked.push((entry.mesh, m));

@@ -84,6 +84,11 @@ impl Generation {
 }
 
 impl MeshEntry {
+    /// The names of the files the entry lists: geometry, collapse history, importance.
+    pub fn files(&self) -> impl Iterator<Item = &String> {
+        [&self.geometry, &self.history, &self.importance].into_iter().flatten()
+    }
+
     /// The entry of a mesh that has no geometry in this generation (it failed or was culled).
     pub fn without_geometry(mesh: u32, status: MeshStatus) -> MeshEntry {
         MeshEntry {
@@ -139,8 +144,7 @@ impl Manifest {
             .generations
             .iter()
             .flat_map(|g| g.meshes.iter())
-            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
-            .flatten()
+            .flat_map(MeshEntry::files)
             .map(|f| super::pack::file_of(f).to_string())
             .collect();
         s.insert(self.scene.clone());
@@ -176,8 +180,7 @@ impl Manifest {
             .generations
             .iter()
             .flat_map(|g| g.meshes.iter())
-            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
-            .flatten()
+            .flat_map(MeshEntry::files)
             .chain(std::iter::once(&self.scene));
         for f in names {
             let Some((file, _)) = super::pack::parse(f) else {

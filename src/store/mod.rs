@@ -84,8 +84,7 @@ impl Store {
             .generations
             .iter()
             .flat_map(|g| g.meshes.iter())
-            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
-            .flatten()
+            .flat_map(MeshEntry::files)
             .filter_map(|f| f.rsplit_once('/').map(|(d, _)| d))
             .collect();
         folders.sort_unstable();
@@ -302,12 +301,7 @@ impl Store {
         let mut generation = g.clone();
         generation.meshes.retain(|m| m.status != MeshStatus::Pending);
         let at = generation.meshes.iter().enumerate().map(|(i, m)| (m.mesh, i)).collect();
-        let listed = generation
-            .meshes
-            .iter()
-            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
-            .flatten()
-            .map(String::as_str);
+        let listed = generation.meshes.iter().flat_map(MeshEntry::files).map(String::as_str);
         let packs = pack::Packer::new(&dir, &rel, listed);
         Ok(Some(GenerationWriter {
             packs,
@@ -385,12 +379,7 @@ impl Store {
         self.writable()?;
         g.generation.meshes.sort_by_key(|m| m.mesh);
         // All of the generation's files are made durable here, before the manifest that lists them.
-        let files = g
-            .generation
-            .meshes
-            .iter()
-            .flat_map(|m| [&m.geometry, &m.history, &m.importance])
-            .flatten();
+        let files = g.generation.meshes.iter().flat_map(MeshEntry::files);
         self.sync_files(files, &g.dir)?;
         if self.manifest.generations.is_empty() {
             manifest::write_scene(&self.dir.join(&self.manifest.scene), &self.scene)?;
@@ -595,8 +584,21 @@ impl GenerationWriter {
         history: Option<String>,
     ) -> Result<(MeshEntry, GeometryMeta, WriteStats)> {
         let (meta, stats, finished) = w.finish_packed()?;
+        let entry = self.geometry_entry(mesh, &meta, finished, history)?;
+        Ok((entry, meta, stats))
+    }
+
+    /// The entry of `mesh` whose geometry `meta` was finished as `finished` (placed now, [`Self::place`]),
+    /// with the name of its collapse history, if any; not added.
+    pub fn geometry_entry(
+        &self,
+        mesh: u32,
+        meta: &GeometryMeta,
+        finished: Finished,
+        history: Option<String>,
+    ) -> Result<MeshEntry> {
         let (geometry, bytes) = self.place(mesh, "geom", finished)?;
-        let entry = MeshEntry {
+        Ok(MeshEntry {
             mesh,
             geometry: Some(geometry),
             vertex_count: meta.vertex_count,
@@ -605,8 +607,7 @@ impl GenerationWriter {
             status: MeshStatus::Ok,
             history,
             importance: None,
-        };
-        Ok((entry, meta, stats))
+        })
     }
 }
 
