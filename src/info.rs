@@ -461,7 +461,7 @@ mod tests {
 
     fn gather(store: &std::path::Path) -> crate::job::importance::Report {
         let opts = GatherOptions {
-            iterations: 2,
+            iterations: crate::importance::Iterations::Fixed(2),
             width: 24,
             height: 18,
             ..Default::default()

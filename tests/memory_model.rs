@@ -114,9 +114,9 @@ fn every_estimate_bounds_its_measured_peak_within_one_and_a_half() {
     );
     let proxy = store.generation(Some(r.generation)).unwrap().clone();
 
-    // The proxy in memory as the tracer's scene, and a gathering on it.
+    // The proxy in memory as the tracer's scene, and a gathering on it (`auto`, the default: two halves).
     let gather = GatherOptions {
-        iterations: 1,
+        iterations: meshlight::importance::Iterations::Auto,
         width: 32,
         height: 24,
         ..Default::default()

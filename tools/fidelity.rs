@@ -12,9 +12,14 @@
 //! mean over the seeds of the RMSE (display values) and of the mean FLIP, with the spread (max - min).
 //!
 //! Usage: `cargo run --release --example fidelity -- [--dir DIR] [--spp 512] [--seeds 0,1] [--depth 16]
-//! [--width 400] [--height 300] [--iterations 32] [--reduction 0.95]
+//! [--width 400] [--height 300] [--iterations 32[,auto,4,...]] [--gather-seeds 0[,1,...]] [--gather-size WxH]
+//! [--reduction 0.95]
 //! [--scenes objects,room,casters,glass,mirror,figure1-point,figure1-panel,figure1-env]
 //! [--variants full,full@0,full@0.5,full@1,full@fraction,rgg15,illumination,geometric]`.
+//! Several `--iterations` (counts or `auto`) and `--gather-seeds` gather importance once each and reduce
+//! every variant from each; a row is then a variant at one setting, its errors over the gather seeds and
+//! the render seeds, and a table gives each gathering's iterations and time (the curve of error and time
+//! against iterations, issue 15 item 3). `--gather-size` gathers at another image size than the renders'.
 //! A variant is a mode with an optional budget rule: `@a` the blend exponent `a`, `@fraction` the
 //! authors' rule (`K_M ∝ B(M) V_M`); a mode alone uses the default (`a = 0.25`).
 
@@ -22,7 +27,7 @@ use std::path::{Path, PathBuf};
 
 use meshlight::budget::BudgetRule;
 use meshlight::generate::{plan, write_plan, write_scene, FidelityScene, Figure1Light, GenOptions, Recipe};
-use meshlight::importance::{GatherOptions, Weights};
+use meshlight::importance::{GatherOptions, Iterations, Weights};
 use meshlight::job::predecimate::{self, Target, DEFAULT_VERTEX_THRESHOLD};
 use meshlight::job::reduce::{self, Mode};
 use meshlight::report::image_error_at;
@@ -95,7 +100,11 @@ struct Args {
     depth: u32,
     width: u32,
     height: u32,
-    iterations: u32,
+    /// Gatherings: each `--iterations` setting at each of `--gather-seeds`, every variant reduced from each.
+    iterations: Vec<Iterations>,
+    gather_seeds: Vec<u64>,
+    /// The gathering's image (default: the render's).
+    gather_size: Option<(u32, u32)>,
     reduction: f64,
     scenes: Vec<SceneKind>,
     variants: Vec<String>,
@@ -109,7 +118,9 @@ fn main() {
         depth: 16,
         width: 400,
         height: 300,
-        iterations: 32,
+        iterations: vec![Iterations::Fixed(32)],
+        gather_seeds: vec![0],
+        gather_size: None,
         reduction: meshlight::demo::DEMO_REDUCTION,
         scenes: Vec::new(),
         variants: "full,full@0,full@0.5,full@1,full@fraction,rgg15,illumination,geometric"
@@ -128,7 +139,13 @@ fn main() {
             "--depth" => a.depth = v.parse().unwrap_or(a.depth),
             "--width" => a.width = v.parse().unwrap_or(a.width),
             "--height" => a.height = v.parse().unwrap_or(a.height),
-            "--iterations" => a.iterations = v.parse().unwrap_or(a.iterations),
+            "--iterations" => a.iterations = v.split(',').filter_map(|x| Iterations::parse(x).ok()).collect(),
+            "--gather-seeds" => a.gather_seeds = list(&v),
+            "--gather-size" => {
+                a.gather_size = v
+                    .split_once('x')
+                    .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+            }
             "--reduction" => a.reduction = v.parse().unwrap_or(a.reduction),
             "--scenes" => scenes = v,
             "--variants" => a.variants = v.split(',').map(String::from).collect(),
@@ -152,9 +169,17 @@ fn main() {
         std::process::exit(2);
     }
     println!(
-        "{} reduction, {}x{}, {} spp, depth {}, importance {} paths per pixel, seeds {:?}; mean over seeds \
-         (spread)\n",
-        a.reduction, a.width, a.height, a.spp, a.depth, a.iterations, a.seeds
+        "{} reduction, {}x{}, {} spp, depth {}, importance {:?} paths per pixel at {:?} (seeds {:?}), render \
+         seeds {:?}; mean over seeds (spread)\n",
+        a.reduction,
+        a.width,
+        a.height,
+        a.spp,
+        a.depth,
+        a.iterations.iter().map(|i| i.to_string()).collect::<Vec<_>>(),
+        a.gather_size.unwrap_or((a.width, a.height)),
+        a.gather_seeds,
+        a.seeds
     );
     for &kind in &a.scenes {
         if let Err(e) = scene(&a, kind) {
@@ -227,6 +252,17 @@ fn write_sun_map(path: &Path) -> meshlight::Result<()> {
     .map_err(|e| meshlight::Error::internal(format!("{}: {e}", path.display())))
 }
 
+/// One variant reduced from one gathering setting: its generations (one per gather seed), the vertices
+/// per mesh of the first, and the errors of every render.
+struct Row {
+    label: String,
+    generations: Vec<u32>,
+    per_mesh: String,
+    total: u64,
+    errors: Vec<(f64, f64)>,
+    file: String,
+}
+
 fn scene(a: &Args, kind: SceneKind) -> meshlight::Result<()> {
     let memory_limit = meshlight::util::default_memory_limit();
     let dir = a.dir.join(kind.name());
@@ -273,34 +309,71 @@ fn scene(a: &Args, kind: SceneKind) -> meshlight::Result<()> {
             quiet: true,
         },
     )?;
-    let gather = GatherOptions {
-        iterations: a.iterations,
-        width: a.width,
-        height: a.height,
-        environment: environment.clone(),
-        ..Default::default()
-    };
-    meshlight::job::importance::run(&mut store, Some(proxy.generation), &gather, memory_limit)?;
-    let mut variants = Vec::new();
-    for spec in &a.variants {
-        let v = parse_variant(spec).expect("checked");
-        let r = reduce::run(
-            &mut store,
-            &reduce::Options::new(Target::Reduction(a.reduction), v.mode, v.weights, memory_limit),
-        )?;
-        let per_mesh: Vec<String> = r
-            .meshes
-            .iter()
-            .map(|m| format!("{} {}", m.name, m.vertices_after))
-            .collect();
-        variants.push((
-            v.label,
-            r.generation,
-            per_mesh.join(", "),
-            r.totals.vertices_after,
-            Vec::new(),
-            spec.replace('@', "-"),
-        ));
+    let (gw, gh) = a.gather_size.unwrap_or((a.width, a.height));
+    // Per variant and gathering setting: (label, generations (one per gather seed), per-mesh vertices of
+    // the first, total, errors, file name).
+    let mut variants: Vec<Row> = Vec::new();
+    let mut gathers = Vec::new();
+    for iterations in &a.iterations {
+        let mut generations = Vec::new();
+        for &seed in &a.gather_seeds {
+            let gather = GatherOptions {
+                iterations: *iterations,
+                width: gw,
+                height: gh,
+                seed,
+                environment: environment.clone(),
+                ..Default::default()
+            };
+            let t = std::time::Instant::now();
+            let r = meshlight::job::importance::run(&mut store, Some(proxy.generation), &gather, memory_limit)?;
+            gathers.push((iterations.to_string(), seed, r.iterations, t.elapsed().as_secs_f64()));
+            if let Some(line) = r.rounds_line() {
+                println!("{} gather seed {seed}: {line}\n", kind.name());
+            }
+            generations.push(r.generation);
+        }
+        for spec in &a.variants {
+            let v = parse_variant(spec).expect("checked");
+            let several = a.iterations.len() > 1;
+            let mut gens = Vec::new();
+            let (mut per_mesh, mut total) = (String::new(), 0);
+            for &source in &generations {
+                let r = reduce::run(
+                    &mut store,
+                    &reduce::Options {
+                        source: Some(source),
+                        ..reduce::Options::new(Target::Reduction(a.reduction), v.mode, v.weights, memory_limit)
+                    },
+                )?;
+                if gens.is_empty() {
+                    per_mesh = r
+                        .meshes
+                        .iter()
+                        .map(|m| format!("{} {}", m.name, m.vertices_after))
+                        .collect::<Vec<_>>()
+                        .join(", ");
+                    total = r.totals.vertices_after;
+                }
+                gens.push(r.generation);
+            }
+            let (label, file) = if several {
+                (
+                    format!("{} @{iterations}", v.label),
+                    format!("{}-{iterations}", spec.replace('@', "-")),
+                )
+            } else {
+                (v.label.clone(), spec.replace('@', "-"))
+            };
+            variants.push(Row {
+                label,
+                generations: gens,
+                per_mesh,
+                total,
+                errors: Vec::new(),
+                file,
+            });
+        }
     }
     drop(store);
     eprintln!(
@@ -334,18 +407,34 @@ fn scene(a: &Args, kind: SceneKind) -> meshlight::Result<()> {
             reference.write_png(&dir.join("original.png"), exposure)?;
         }
         for v in variants.iter_mut() {
-            let image = render(&load(v.1)?, &opts);
-            if seed == a.seeds[0] {
-                image.write_png(&dir.join(format!("{}.png", v.5)), exposure)?;
+            for (j, &g) in v.generations.iter().enumerate() {
+                let image = render(&load(g)?, &opts);
+                if seed == a.seeds[0] && j == 0 {
+                    image.write_png(&dir.join(format!("{}.png", v.file)), exposure)?;
+                }
+                let e = image_error_at(&reference, &image, exposure)?;
+                v.errors.push((e.rmse, e.flip_mean));
             }
-            let e = image_error_at(&reference, &image, exposure)?;
-            v.4.push((e.rmse, e.flip_mean));
         }
         eprintln!("{} seed {seed}: {:.1} s", kind.name(), t.elapsed().as_secs_f64());
     }
     println!("### {}\n", kind.name());
+    if gathers.len() > 1 || a.iterations != [Iterations::Fixed(32)] {
+        println!("| iterations | gather seed | iterations gathered | gather s |\n|---|---|---|---|");
+        for (it, seed, n, secs) in &gathers {
+            println!("| {it} | {seed} | {n} | {secs:.2} |");
+        }
+        println!();
+    }
     println!("| variant | vertices per mesh | total | RMSE | mean FLIP |\n|---|---|---|---|---|");
-    for (label, _, per_mesh, total, errors, _) in &variants {
+    for Row {
+        label,
+        per_mesh,
+        total,
+        errors,
+        ..
+    } in &variants
+    {
         let stat = |f: fn(&(f64, f64)) -> f64| {
             let xs: Vec<f64> = errors.iter().map(f).collect();
             let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;

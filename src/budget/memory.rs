@@ -107,8 +107,10 @@ pub mod estimate {
     /// rounded to 56 B a vertex and 64 B a triangle. What comes and goes:
     /// building a mesh's BVH takes ~300 B a triangle of scratch (Morton keys, boxes, the builder's
     /// clusters; measured 307 B), for as many meshes at once as there are worker threads; gathering takes
-    /// the scene's totals, four accumulators a face (32 B, 40 B with the per-mesh tables), and for each
-    /// band of rows in flight only the faces its paths reached (sparse). The larger of the two is added.
+    /// the scene's totals, four accumulators a face (32 B), twice with `--iterations auto` (its two
+    /// checkerboard halves), with the per-mesh tables and the noise check's face areas (8 B): 80 B a face,
+    /// and for each band of rows in flight only the faces its paths reached (sparse). The larger of the two
+    /// is added.
     pub fn proxy_scene(g: &Generation) -> u64 {
         let threads = rayon::current_num_threads().max(1);
         let kept: u64 = g
@@ -119,7 +121,7 @@ pub mod estimate {
         let mut triangles: Vec<u64> = g.meshes.iter().map(|m| m.triangle_count).collect();
         triangles.sort_unstable_by(|a, b| b.cmp(a));
         let building: u64 = triangles.iter().take(threads).map(|t| t * 320).sum();
-        let gathering = 40 * triangles.iter().sum::<u64>();
+        let gathering = 80 * triangles.iter().sum::<u64>();
         kept + building.max(gathering) + FIXED
     }
 

@@ -101,11 +101,83 @@ use crate::trace::{
 /// contrast `(T(L_lit) - T(L_rest)) / T(L_lit)` is below this is invisible.
 pub const OUTSHINE_RATIO: f32 = 0.02;
 
+/// How many camera paths per pixel a gathering takes (`--iterations auto|N`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Iterations {
+    /// Exactly `N`, shared by the cameras (the first ones taking one more where `N` does not divide).
+    Fixed(u32),
+    /// In rounds, until the vertex budgets and the per-vertex ranking are stable within their noise
+    /// ([`super::stable`]), at most [`AUTO_MAX_ITERATIONS`]: every camera takes the same count.
+    Auto,
+}
+
+/// The most iterations [`Iterations::Auto`] takes, when the noise never settles under its bounds.
+pub const AUTO_MAX_ITERATIONS: u32 = 256;
+
+impl Iterations {
+    /// `auto` or a count of at least 1 (`--iterations`).
+    pub fn parse(s: &str) -> std::result::Result<Iterations, String> {
+        if s.eq_ignore_ascii_case("auto") {
+            return Ok(Iterations::Auto);
+        }
+        match s.parse::<u32>() {
+            Ok(0) => Err("must be at least 1, or auto".into()),
+            Ok(n) => Ok(Iterations::Fixed(n)),
+            Err(_) => Err(format!("`{s}` is neither a count nor auto")),
+        }
+    }
+
+    /// The fixed count, if it is one.
+    pub fn fixed(self) -> Option<u32> {
+        match self {
+            Iterations::Fixed(n) => Some(n),
+            Iterations::Auto => None,
+        }
+    }
+}
+
+impl std::fmt::Display for Iterations {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Iterations::Fixed(n) => write!(f, "{n}"),
+            Iterations::Auto => f.write_str("auto"),
+        }
+    }
+}
+
+/// A count is written as a number (as records from before `auto` have it), `auto` as the string.
+impl serde::Serialize for Iterations {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            Iterations::Fixed(n) => s.serialize_u32(*n),
+            Iterations::Auto => s.serialize_str("auto"),
+        }
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Iterations {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Iterations, D::Error> {
+        #[derive(serde::Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Count(u32),
+            Word(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Count(n) => Ok(Iterations::Fixed(n)),
+            Raw::Word(w) if w == "auto" => Ok(Iterations::Auto),
+            Raw::Word(w) => Err(serde::de::Error::custom(format!(
+                "iterations `{w}`: a count or \"auto\""
+            ))),
+        }
+    }
+}
+
 /// What to gather.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GatherOptions {
-    /// `N`: camera paths per pixel.
-    pub iterations: u32,
+    /// `N`: camera paths per pixel, or `auto`.
+    pub iterations: Iterations,
     pub width: u32,
     pub height: u32,
     pub seed: u64,
@@ -147,7 +219,7 @@ fn legacy_rules() -> u32 {
 impl Default for GatherOptions {
     fn default() -> Self {
         GatherOptions {
-            iterations: 100,
+            iterations: Iterations::Fixed(100),
             width: 800,
             height: 600,
             seed: 0,
@@ -164,7 +236,7 @@ impl Default for GatherOptions {
 
 impl GatherOptions {
     pub(crate) fn check(&self) -> Result<()> {
-        if self.iterations == 0 {
+        if self.iterations == Iterations::Fixed(0) {
             return Err(Error::invalid(Setting::Iterations, "must be at least 1"));
         }
         if self.width == 0 {
@@ -180,7 +252,7 @@ impl GatherOptions {
         RenderOptions {
             width: self.width,
             height: self.height,
-            spp: self.iterations,
+            spp: self.iterations.fixed().unwrap_or(1),
             seed: self.seed,
             max_depth: self.max_depth,
             ..Default::default()
@@ -205,67 +277,163 @@ pub fn gather_with_progress(
     let (w, h) = (opts.width, opts.height);
     let cameras = scene.pick_cameras(&opts.cameras, w.max(1) as f32 / h.max(1) as f32)?;
     let k = cameras.len() as u32;
-    if opts.iterations < k {
-        return Err(Error::invalid(
-            Setting::Iterations,
-            format!(
-                "must be at least the number of cameras chosen ({k}), not {}",
-                opts.iterations
-            ),
-        ));
+    if let Iterations::Fixed(n) = opts.iterations {
+        if n < k {
+            return Err(Error::invalid(
+                Setting::Iterations,
+                format!("must be at least the number of cameras chosen ({k}), not {n}"),
+            ));
+        }
     }
-    let bands = h.div_ceil(BAND_ROWS);
-    // Bands alive at once: enough to keep every thread busy, few enough to bound memory. The merge order
-    // is band order whatever this is, so it may depend on the thread count.
-    let batch = (4 * rayon::current_num_threads()).clamp(1, 1 << 16) as u32;
-    let done = AtomicU64::new(0);
-    let mut totals = Totals::new(scene, opts);
     let exposure = match cameras.first() {
         Some(c) => preview_exposure(scene, opts, c),
         None => 1.0,
     };
+    let passes: Vec<CameraPass> = cameras
+        .iter()
+        .map(|c| CameraPass::new(scene, c, &ro, &settings))
+        .collect();
+    let tracer = Tracer {
+        opts,
+        exposure,
+        done: AtomicU64::new(0),
+        planned: AtomicU64::new(0),
+        progress,
+    };
+    let n = match opts.iterations {
+        Iterations::Fixed(n) => n,
+        Iterations::Auto => return Ok(gather_until_stable(scene, &tracer, &passes)),
+    };
+    tracer.plan(h as u64 * n as u64);
+    let mut totals = [Totals::new(scene, opts)];
     // Camera c takes the iterations `first..first + n_c`: each sample's random stream stays a function
     // of (seed, iteration, pixel), and one camera gathers exactly as before. The shadow masks (a
     // picture) are the first camera's.
     let mut first = 0;
-    for (c, camera) in cameras.iter().enumerate() {
-        let n_c = opts.iterations / k + u32::from((c as u32) < opts.iterations % k);
-        let pass = CameraPass::new(scene, camera, &ro, &settings);
+    for (c, pass) in passes.iter().enumerate() {
+        let n_c = n / k + u32::from((c as u32) < n % k);
+        let iterations: Vec<u32> = (first..first + n_c).collect();
+        tracer.camera(pass, &iterations, c == 0, &mut totals);
+        first += n_c;
+    }
+    let [totals] = totals;
+    Ok(totals.finish(opts, n, exposure, Vec::new()))
+}
+
+/// [`Iterations::Auto`]: rounds of iterations, every camera taking the same count (camera `c`'s `j`-th
+/// iteration is `c + k j`, so the random streams stay distinct), until [`super::stable`] finds the
+/// budgets and the ranking stable. The noise is estimated from two independent halves of the pixels, a
+/// checkerboard (every pixel has its own random streams, and neighbouring pixels see nearly the same
+/// surfaces, so the halves are two samples of one distribution), and the result is their sum.
+fn gather_until_stable(scene: &ProxyScene, tracer: &Tracer<'_>, passes: &[CameraPass<'_>]) -> Importance {
+    let opts = tracer.opts;
+    let k = passes.len().max(1) as u32;
+    let most = (AUTO_MAX_ITERATIONS / k).max(1);
+    let mut halves = [Totals::new(scene, opts), Totals::new(scene, opts)];
+    let pixels = checkerboard_pixels(opts.width, opts.height);
+    let areas = super::stable::Areas::of(scene);
+    let mut rounds = Vec::new();
+    let (mut done, mut next) = (0u32, 1u32);
+    loop {
+        tracer.plan(opts.height as u64 * (next - done) as u64 * k as u64);
+        for (c, pass) in passes.iter().enumerate() {
+            let iterations: Vec<u32> = (done..next).map(|j| c as u32 + k * j).collect();
+            tracer.camera(pass, &iterations, c == 0, &mut halves);
+        }
+        done = next;
+        let [a, b] = &mut halves;
+        let noise = super::stable::noise(scene, &areas, a.view(k * done, pixels[0]), b.view(k * done, pixels[1]));
+        rounds.push(super::stable::Round {
+            iterations: k * done,
+            budget: noise.budget,
+            ranking: noise.ranking,
+        });
+        if noise.is_stable() || done >= most {
+            break;
+        }
+        next = super::stable::next_round(done).min(most);
+    }
+    let [mut sum, other] = halves;
+    sum.add(other);
+    sum.finish(opts, k * done, tracer.exposure, rounds)
+}
+
+/// Pixels of the two checkerboard halves of a `w x h` image: `(x + y)` even, and odd.
+fn checkerboard_pixels(w: u32, h: u32) -> [u64; 2] {
+    let even_rows = h.div_ceil(2) as u64;
+    let odd_rows = (h / 2) as u64;
+    let (wide, narrow) = (w.div_ceil(2) as u64, (w / 2) as u64);
+    [
+        even_rows * wide + odd_rows * narrow,
+        even_rows * narrow + odd_rows * wide,
+    ]
+}
+
+/// Traces the camera passes of a gathering into totals, and reports progress.
+struct Tracer<'a> {
+    opts: &'a GatherOptions,
+    exposure: f32,
+    /// Rows traced and rows planned, each row counted once per iteration of its pass.
+    done: AtomicU64,
+    planned: AtomicU64,
+    progress: Option<&'a (dyn Fn(u64, u64) + Sync)>,
+}
+
+impl Tracer<'_> {
+    /// Plan `rows` more row-iterations.
+    fn plan(&self, rows: u64) {
+        self.planned.fetch_add(rows, Ordering::Relaxed);
+    }
+
+    /// Every pixel of `pass` at `iterations`, in bands merged into `totals` in band order: into one, or
+    /// into two by the pixel's checkerboard half ([`gather_until_stable`]). `first_camera` records the
+    /// shadow masks (a picture of the first camera).
+    fn camera(&self, pass: &CameraPass<'_>, iterations: &[u32], first_camera: bool, totals: &mut [Totals]) {
+        let opts = self.opts;
+        let (w, h) = (opts.width, opts.height);
+        let bands = h.div_ceil(BAND_ROWS);
+        let split = totals.len() > 1;
+        // Bands alive at once: enough to keep every thread busy, few enough to bound memory. The merge
+        // order is band order whatever this is, so it may depend on the thread count.
+        let batch = (4 * rayon::current_num_threads()).clamp(1, 1 << 16) as u32;
         let band_opts = GatherOptions {
-            masks: opts.masks && c == 0,
+            masks: opts.masks && first_camera,
             ..opts.clone()
         };
         let mut start = 0;
         while start < bands {
             let end = (start + batch).min(bands);
-            let results: Vec<BandObserver> = (start..end)
+            let results: Vec<Vec<BandObserver>> = (start..end)
                 .into_par_iter()
                 .map(|b| {
-                    let mut obs = BandObserver::new(b, &band_opts, exposure);
+                    let mut obs: Vec<BandObserver> = (0..totals.len())
+                        .map(|_| BandObserver::new(b, &band_opts, self.exposure))
+                        .collect();
                     let mut record = PathRecord::default();
                     let y0 = b * BAND_ROWS;
                     for y in y0..(y0 + BAND_ROWS).min(h) {
                         for x in 0..w {
-                            for it in first..first + n_c {
-                                trace_pixel_sample(&pass, (x, y), it, &mut record, &mut obs);
+                            let o = &mut obs[if split { ((x + y) & 1) as usize } else { 0 }];
+                            for &it in iterations {
+                                trace_pixel_sample(pass, (x, y), it, &mut record, o);
                             }
                         }
-                        let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-                        if let Some(p) = progress {
-                            p(d, h as u64 * k as u64);
+                        let d = self.done.fetch_add(iterations.len() as u64, Ordering::Relaxed);
+                        if let Some(p) = self.progress {
+                            p(d + iterations.len() as u64, self.planned.load(Ordering::Relaxed));
                         }
                     }
-                    obs.finish()
+                    obs.into_iter().map(BandObserver::finish).collect()
                 })
                 .collect();
             for r in results {
-                totals.merge(r);
+                for (t, o) in totals.iter_mut().zip(r) {
+                    t.merge(o);
+                }
             }
             start = end;
         }
-        first += n_c;
     }
-    Ok(totals.finish(opts, exposure))
 }
 
 /// The light's width `a` seen along the unit ray direction `r` ([`LightShape::extent`]): the shortest edge
@@ -796,7 +964,6 @@ impl Totals {
             .enumerate()
             .map(|(i, m)| {
                 m.as_ref().map(|m| MeshImportance {
-                    iterations: opts.iterations,
                     seed: opts.seed,
                     width: opts.width,
                     height: opts.height,
@@ -813,9 +980,9 @@ impl Totals {
             masks: opts.masks.then(|| ShadowMasks {
                 width: opts.width,
                 height: opts.height,
-                shadow: Vec::with_capacity(px),
-                silhouette: Vec::with_capacity(px),
-                outshone: Vec::with_capacity(px),
+                shadow: vec![0; px],
+                silhouette: vec![0; px],
+                outshone: vec![0; px],
             }),
         }
     }
@@ -842,15 +1009,57 @@ impl Totals {
         self.l_sum += band.l_sum;
         self.d_sum += band.d_sum;
         if let (Some(total), Some(px)) = (self.masks.as_mut(), band.masks) {
-            for p in px {
-                total.shadow.push(p[0]);
-                total.silhouette.push(p[1]);
-                total.outshone.push(p[2]);
+            let first = band.y0 as usize * band.width as usize;
+            for (i, p) in px.iter().enumerate() {
+                let at = first + i;
+                if let (Some(a), Some(b), Some(c)) = (
+                    total.shadow.get_mut(at),
+                    total.silhouette.get_mut(at),
+                    total.outshone.get_mut(at),
+                ) {
+                    *a = a.saturating_add(p[0]);
+                    *b = b.saturating_add(p[1]);
+                    *c = c.saturating_add(p[2]);
+                }
             }
         }
     }
 
-    fn finish(mut self, opts: &GatherOptions, exposure: f32) -> Importance {
+    /// Add `other`'s accumulators (the other checkerboard half) into these.
+    fn add(&mut self, other: Totals) {
+        for (m, o) in self.meshes.iter_mut().zip(other.meshes) {
+            let (Some(m), Some(o)) = (m.as_mut(), o) else {
+                continue;
+            };
+            for (a, b) in [
+                (&mut m.view, &o.view),
+                (&mut m.irradiance, &o.irradiance),
+                (&mut m.estimates, &o.estimates),
+                (&mut m.silhouette, &o.silhouette),
+            ] {
+                for (x, y) in a.iter_mut().zip(b) {
+                    *x += y;
+                }
+            }
+            m.shadow += o.shadow;
+        }
+        self.l_sum += other.l_sum;
+        self.d_sum += other.d_sum;
+        if let (Some(a), Some(b)) = (self.masks.as_mut(), other.masks) {
+            for (x, y) in [
+                (&mut a.shadow, &b.shadow),
+                (&mut a.silhouette, &b.silhouette),
+                (&mut a.outshone, &b.outshone),
+            ] {
+                for (p, q) in x.iter_mut().zip(y) {
+                    *p = p.saturating_add(*q);
+                }
+            }
+        }
+    }
+
+    /// The scene means `(E_mean, L_mean, D_mean)` of the totals so far.
+    fn means(&self) -> (f64, f64, f64) {
         let mut e_sum = 0.0f64;
         let mut m_sum = 0.0f64;
         for m in self.meshes.iter().flatten() {
@@ -858,14 +1067,36 @@ impl Totals {
             m_sum += m.estimate_count();
         }
         let mean = |x: f64| if m_sum > 0.0 { finite_or_zero(x / m_sum) } else { 0.0 };
-        let (e_mean, l_mean, d_mean) = (mean(e_sum), mean(self.l_sum), mean(self.d_sum));
+        (mean(e_sum), mean(self.l_sum), mean(self.d_sum))
+    }
+
+    /// The meshes' importance so far, as `iterations` over `pixels` pixels (a checkerboard half: its
+    /// image is recorded as `pixels x 1`, so that [`MeshImportance::paths`] counts its paths).
+    fn view(&mut self, iterations: u32, pixels: u64) -> &[Option<MeshImportance>] {
+        let (e_mean, l_mean, d_mean) = self.means();
         for m in self.meshes.iter_mut().flatten() {
-            m.e_mean = e_mean;
-            m.l_mean = l_mean;
-            m.d_mean = d_mean;
+            m.iterations = iterations;
+            (m.width, m.height) = (pixels.min(u32::MAX as u64) as u32, 1);
+            (m.e_mean, m.l_mean, m.d_mean) = (e_mean, l_mean, d_mean);
+        }
+        &self.meshes
+    }
+
+    fn finish(
+        mut self,
+        opts: &GatherOptions,
+        iterations: u32,
+        exposure: f32,
+        rounds: Vec<super::stable::Round>,
+    ) -> Importance {
+        let (e_mean, l_mean, d_mean) = self.means();
+        for m in self.meshes.iter_mut().flatten() {
+            m.iterations = iterations;
+            (m.width, m.height) = (opts.width, opts.height);
+            (m.e_mean, m.l_mean, m.d_mean) = (e_mean, l_mean, d_mean);
         }
         Importance {
-            iterations: opts.iterations,
+            iterations,
             seed: opts.seed,
             width: opts.width,
             height: opts.height,
@@ -876,6 +1107,7 @@ impl Totals {
             meshes: self.meshes,
             masks: self.masks,
             exposure,
+            rounds,
         }
     }
 }

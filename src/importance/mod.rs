@@ -22,6 +22,7 @@ mod combine;
 mod file;
 mod gather;
 mod picture;
+pub mod stable;
 
 #[cfg(test)]
 mod tests;
@@ -32,7 +33,8 @@ pub use file::{
     STREAM_VIEW,
 };
 pub use gather::{
-    gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, GATHER_RULES, OUTSHINE_RATIO,
+    gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, Iterations, AUTO_MAX_ITERATIONS,
+    GATHER_RULES, OUTSHINE_RATIO,
 };
 pub use picture::{heatmap, heatmap_of, to_display_radiance, write_display_png, HEATMAP_DECADES};
 
@@ -186,6 +188,8 @@ pub struct Importance {
     pub masks: Option<ShadowMasks>,
     /// The exposure scale the outshining test judged at ([`GatherOptions::exposure`] resolved).
     pub exposure: f32,
+    /// With [`Iterations::Auto`], the noise after each round ([`stable`]); empty for a fixed count.
+    pub rounds: Vec<stable::Round>,
 }
 
 impl Importance {

@@ -23,7 +23,7 @@ use crate::trace::{Exposure, Hit, MeshData, PathEnd, PathRecord, PathVertex, Pro
 
 fn opts(w: u32, h: u32, n: u32) -> GatherOptions {
     GatherOptions {
-        iterations: n,
+        iterations: Iterations::Fixed(n),
         width: w,
         height: h,
         seed: 7,
@@ -1217,7 +1217,16 @@ fn the_stage_commits_importance_as_a_generation_beside_the_one_gathered_on() {
         .unwrap_err()
         .to_string()
         .contains("no generation 5"));
-    assert!(run(&mut store, None, &GatherOptions { iterations: 0, ..o }, u64::MAX).is_err());
+    assert!(run(
+        &mut store,
+        None,
+        &GatherOptions {
+            iterations: crate::importance::Iterations::Fixed(0),
+            ..o
+        },
+        u64::MAX
+    )
+    .is_err());
 }
 
 #[test]
@@ -1267,7 +1276,7 @@ fn bench_gather_vs_render() {
         let (sc, meshes) = figure1(light);
         let scene = proxy(&sc, meshes);
         let o = GatherOptions {
-            iterations: 100,
+            iterations: crate::importance::Iterations::Fixed(100),
             width: 200,
             height: 150,
             masks: false,
@@ -1277,7 +1286,7 @@ fn bench_gather_vs_render() {
         gather(
             &scene,
             &GatherOptions {
-                iterations: 2,
+                iterations: crate::importance::Iterations::Fixed(2),
                 ..o.clone()
             },
         )
@@ -1327,7 +1336,7 @@ fn pictures_for_a_look() {
         }
         let scene = proxy(&sc, meshes);
         let o = GatherOptions {
-            iterations: 16,
+            iterations: crate::importance::Iterations::Fixed(16),
             width: 320,
             height: 240,
             masks: true,
@@ -1499,7 +1508,7 @@ fn importance_follows_the_cameras_chosen_and_several_share_the_iterations() {
     assert!(gather(
         &scene,
         &GatherOptions {
-            iterations: 1,
+            iterations: Iterations::Fixed(1),
             ..cams(&["all"])
         }
     )
@@ -1982,4 +1991,184 @@ fn an_environment_map_sun_casts_silhouettes_and_an_overcast_sky_does_not() {
         sky_share < 0.5 * sun_share,
         "caster's share: sun {sun_share}, overcast {sky_share}"
     );
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Converged importance (`--iterations auto`, issue 15 item 3)
+
+#[test]
+fn iterations_read_and_write_as_a_count_or_auto() {
+    assert_eq!(Iterations::parse("auto"), Ok(Iterations::Auto));
+    assert_eq!(Iterations::parse("AUTO"), Ok(Iterations::Auto));
+    assert_eq!(Iterations::parse("12"), Ok(Iterations::Fixed(12)));
+    for bad in ["0", "-3", "many", "", "1.5"] {
+        assert!(Iterations::parse(bad).is_err(), "{bad}");
+    }
+    assert_eq!(serde_json::to_string(&Iterations::Fixed(7)).unwrap(), "7");
+    assert_eq!(serde_json::to_string(&Iterations::Auto).unwrap(), "\"auto\"");
+    // Records from before `auto` hold a number.
+    assert_eq!(
+        serde_json::from_str::<Iterations>("100").unwrap(),
+        Iterations::Fixed(100)
+    );
+    assert_eq!(
+        serde_json::from_str::<Iterations>("\"auto\"").unwrap(),
+        Iterations::Auto
+    );
+    for bad in ["\"most\"", "-1", "2.5", "null"] {
+        assert!(serde_json::from_str::<Iterations>(bad).is_err(), "{bad}");
+    }
+    let o = GatherOptions {
+        iterations: Iterations::Auto,
+        ..Default::default()
+    };
+    let back: GatherOptions = serde_json::from_str(&serde_json::to_string(&o).unwrap()).unwrap();
+    assert_eq!(back, o);
+}
+
+#[test]
+fn the_rounds_grow_by_about_the_square_root_of_two() {
+    let mut n = 1;
+    let mut seen = vec![n];
+    while n < 40 {
+        n = stable::next_round(n);
+        seen.push(n);
+    }
+    assert_eq!(seen, [1, 2, 3, 5, 8, 12, 17, 25, 36, 51]);
+    assert_eq!(stable::next_round(u32::MAX), u32::MAX);
+}
+
+/// With one camera, auto's `n` iterations are `0..n` at every pixel, as a fixed count of `n`: the same
+/// paths, summed as two checkerboard halves and then added, so equal to rounding (and the masks, counts,
+/// exactly). Auto stops where its noise is under the bounds, or at the most iterations; a seed gives
+/// bit-identical results on any thread count.
+#[test]
+fn auto_gathers_what_a_fixed_count_of_its_iterations_gathers() {
+    let (sc, meshes) = figure1(Figure1Light::Area);
+    let scene = proxy(&sc, meshes);
+    let o = GatherOptions {
+        iterations: Iterations::Auto,
+        ..opts(40, 30, 1)
+    };
+    let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+    let auto = pool(2).install(|| gather(&scene, &o).unwrap());
+    let one = pool(1).install(|| gather(&scene, &o).unwrap());
+    assert_eq!(bits(&auto), bits(&one));
+    assert_eq!(auto, one);
+    let n = auto.iterations;
+    let last = *auto.rounds.last().unwrap();
+    assert_eq!(last.iterations, n);
+    let stable = stable::Noise {
+        budget: last.budget,
+        ranking: last.ranking,
+    }
+    .is_stable();
+    assert!(stable || n == AUTO_MAX_ITERATIONS, "{:?}", auto.rounds);
+    // Every round before the last was not yet stable, and the rounds follow `next_round`.
+    for w in auto.rounds.windows(2) {
+        assert_eq!(
+            w[1].iterations,
+            stable::next_round(w[0].iterations).min(AUTO_MAX_ITERATIONS)
+        );
+        assert!(!stable::Noise {
+            budget: w[0].budget,
+            ranking: w[0].ranking
+        }
+        .is_stable());
+    }
+    let fixed = gather(&scene, &opts(40, 30, n)).unwrap();
+    assert!(fixed.rounds.is_empty());
+    assert_eq!(auto.masks, fixed.masks);
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (a.abs() + b.abs()) + 1e-300;
+    for (what, a, b) in [
+        ("E_mean", auto.e_mean, fixed.e_mean),
+        ("L_mean", auto.l_mean, fixed.l_mean),
+        ("D_mean", auto.d_mean, fixed.d_mean),
+    ] {
+        assert!(close(a, b), "{what}: {a} against {b}");
+    }
+    let mut compared = 0;
+    for (a, f) in auto.meshes.iter().flatten().zip(fixed.meshes.iter().flatten()) {
+        assert_eq!((a.iterations, a.width, a.height), (f.iterations, f.width, f.height));
+        assert!(
+            close(a.shadow, f.shadow),
+            "ISS_M of mesh {}: {} against {}",
+            a.mesh,
+            a.shadow,
+            f.shadow
+        );
+        for (x, y) in [
+            (&a.view, &f.view),
+            (&a.irradiance, &f.irradiance),
+            (&a.estimates, &f.estimates),
+            (&a.silhouette, &f.silhouette),
+        ] {
+            for (x, y) in x.iter().zip(y) {
+                assert!(close(*x, *y), "mesh {}: {x} against {y}", a.mesh);
+                compared += usize::from(*x > 0.0);
+            }
+        }
+    }
+    assert!(compared > 100, "{compared}");
+}
+
+/// Two sheets with view importance alone, given by hand: identical halves have no noise; one half
+/// seeing the second sheet 16 times brighter moves a sixth of the budget (shares 1/2, 1/2 against 1/3,
+/// 2/3 with `K ~ B^(1/4)`), but no rank within the sheet; a local change moves ranks, the more the
+/// larger it is, whichever half it is in.
+#[test]
+fn the_noise_of_two_halves_is_what_they_differ_in() {
+    let mut sc = Scene::default();
+    let mut meshes = Vec::new();
+    let grey = material(&mut sc, diffuse(0.5));
+    for (name, x) in [("a", -2.0), ("b", 2.0)] {
+        let d = sheet(name, Vec3::new(x, 0.0, 0.0), Vec3::X, Vec3::Z, 4, grey);
+        add_mesh(&mut sc, &mut meshes, d, Transform::IDENTITY);
+    }
+    let scene = proxy(&sc, meshes);
+    let areas = stable::Areas::of(&scene);
+    let half = |scale: [f64; 2], bump: f64| -> Vec<Option<MeshImportance>> {
+        scene
+            .meshes()
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                let faces = m.as_ref().unwrap().face_count();
+                let mut view: Vec<f64> = (0..faces).map(|f| scale[i] * (1.0 + f as f64)).collect();
+                if i == 0 {
+                    view[0] *= bump;
+                }
+                Some(MeshImportance {
+                    iterations: 1,
+                    width: 800,
+                    height: 600,
+                    e_mean: 1.0,
+                    l_mean: 1.0,
+                    d_mean: 1.0,
+                    view,
+                    ..MeshImportance::zeroed(i as u32, faces)
+                })
+            })
+            .collect()
+    };
+    let a = half([1.0, 1.0], 1.0);
+    let n = stable::noise(&scene, &areas, &a, &a);
+    assert_eq!((n.budget, n.ranking), (0.0, 0.0));
+    assert!(n.is_stable());
+    let n = stable::noise(&scene, &areas, &a, &half([1.0, 16.0], 1.0));
+    assert!((n.budget - 1.0 / 6.0).abs() < 1e-12, "{n:?}");
+    assert!(n.ranking.abs() < 1e-12, "{n:?}");
+    assert!(!n.is_stable());
+    let small = stable::noise(&scene, &areas, &a, &half([1.0, 1.0], 2.0));
+    let large = stable::noise(&scene, &areas, &a, &half([1.0, 1.0], 8.0));
+    let swapped = stable::noise(&scene, &areas, &half([1.0, 1.0], 8.0), &a);
+    assert!(
+        small.ranking > 0.0 && large.ranking > small.ranking,
+        "{small:?} {large:?}"
+    );
+    assert!((swapped.ranking - large.ranking).abs() < 1e-12 && (swapped.budget - large.budget).abs() < 1e-12);
+    // A half that saw nothing at all is as unstable as it gets; nothing in either half is stable.
+    let dark = half([0.0, 0.0], 1.0);
+    assert!(!stable::noise(&scene, &areas, &a, &dark).is_stable());
+    assert!(stable::noise(&scene, &areas, &dark, &dark).is_stable());
 }

@@ -56,7 +56,10 @@ pub struct Report {
     pub generation: u32,
     /// The generation gathered on (its parent).
     pub on: u32,
+    /// The iterations gathered (with `auto`, where the noise settled).
     pub iterations: u32,
+    /// With `auto`: the noise after each round ([`crate::importance::stable`]).
+    pub rounds: Vec<crate::importance::stable::Round>,
     pub width: u32,
     pub height: u32,
     pub seed: u64,
@@ -207,6 +210,7 @@ pub fn run_with(
         generation: id,
         on: on.id,
         iterations: imp.iterations,
+        rounds: imp.rounds.clone(),
         width: imp.width,
         height: imp.height,
         seed: imp.seed,
@@ -263,6 +267,32 @@ pub fn run_drawing(
 
 impl Report {
     /// The report as text: the gathering, a line of sums per mesh, and the timings.
+    /// `auto`'s rounds in one line: iterations, budget noise and ranking noise after each.
+    pub fn rounds_line(&self) -> Option<String> {
+        let last = self.rounds.last()?;
+        let stable = crate::importance::stable::Noise {
+            budget: last.budget,
+            ranking: last.ranking,
+        }
+        .is_stable();
+        let rounds: Vec<String> = self
+            .rounds
+            .iter()
+            .map(|r| format!("{} ({:.3}, {:.3})", r.iterations, r.budget, r.ranking))
+            .collect();
+        Some(format!(
+            "auto: {} after rounds {} (iterations (budget noise, ranking noise); bounds {}, {})",
+            if stable {
+                "stable"
+            } else {
+                "at the most iterations, not yet stable"
+            },
+            rounds.join(", "),
+            crate::importance::stable::BUDGET_NOISE,
+            crate::importance::stable::RANKING_NOISE
+        ))
+    }
+
     pub fn text(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
@@ -286,6 +316,9 @@ impl Report {
                 m.silhouette,
                 m.shadow
             );
+        }
+        if let Some(line) = self.rounds_line() {
+            let _ = writeln!(s, "  {line}");
         }
         let _ = writeln!(s, "  outshining judged at exposure {:+.2} EV", self.exposure_ev);
         if let Some(t) = self.textures.line() {

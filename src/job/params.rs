@@ -235,14 +235,14 @@ mod tests {
         assert!(same_key(&old, &p));
         assert_ne!(old, p);
         let g = StageParams::Importance(GatherOptions {
-            iterations: 7,
+            iterations: crate::importance::Iterations::Fixed(7),
             ..Default::default()
         });
         assert_eq!(StageParams::of(&generation("importance", &g.json())).unwrap(), g);
         assert!(!same_key(
             &g,
             &StageParams::Importance(GatherOptions {
-                iterations: 8,
+                iterations: crate::importance::Iterations::Fixed(8),
                 ..Default::default()
             })
         ));

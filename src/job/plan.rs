@@ -43,7 +43,8 @@ pub struct Settings {
     /// `--budget-rule` (plans leave out the default).
     #[serde(default, skip_serializing_if = "crate::budget::BudgetRule::is_blend")]
     pub budget_rule: crate::budget::BudgetRule,
-    pub iterations: u32,
+    /// `--iterations`: a count, or `auto` (a number in plans from before `auto`).
+    pub iterations: crate::importance::Iterations,
     pub passes: u32,
     pub width: u32,
     pub height: u32,

@@ -184,8 +184,11 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
         (
             "importance".to_string(),
             format!(
-                "{} iterations at {}x{}, seed {}, {} refinement passes",
-                plan.settings.iterations,
+                "{} at {}x{}, seed {}, {} refinement passes",
+                match (plan.settings.iterations, sums.iter().flatten().next()) {
+                    (crate::importance::Iterations::Auto, Some(m)) => format!("{} iterations (auto)", m.iterations),
+                    (n, _) => format!("{n} iterations"),
+                },
                 plan.settings.width,
                 plan.settings.height,
                 plan.settings.seed,

@@ -137,7 +137,7 @@ impl Options {
             ));
         }
         for (setting, value) in [
-            (Setting::Iterations, self.settings.iterations),
+            (Setting::Iterations, self.settings.iterations.fixed().unwrap_or(1)),
             (Setting::Width, self.settings.width),
             (Setting::Height, self.settings.height),
             (Setting::ReportSamples, self.report_spp),
@@ -736,6 +736,9 @@ impl JobReport {
                 "importance on generation {}: {} iterations at {}x{}, {:.2} s",
                 r.generation, r.iterations, r.width, r.height, r.timings.gather
             );
+            if let Some(line) = r.rounds_line() {
+                let _ = writeln!(s, "  {line}");
+            }
             for m in &r.skipped {
                 let what = if m.whole { "not traced" } else { "partly traced" };
                 let _ = writeln!(s, "  mesh '{}' {what}: {}", m.name, m.reason);

@@ -234,3 +234,92 @@ fn the_demo_reduces_the_figure_1_scene_in_three_modes_with_reports() {
     assert!(get("full", "rmse") < get("rgg15", "rmse"), "{modes:?}");
     assert!(get("full", "flip_mean") < get("rgg15", "flip_mean"), "{modes:?}");
 }
+
+/// Issue 15, item 3: `--iterations` is `auto` unless given. Auto reports its rounds, records `auto` as
+/// its setting and the count it took in the importance, and a second run finds it done; a count is taken
+/// exactly; zero and words other than `auto` are usage errors that name the flag.
+#[test]
+fn importance_gathers_until_stable_by_default_and_a_count_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let store = tmp.path().join("s");
+    meshlight::generate::write_scene(
+        &meshlight::generate::Recipe::Figure1 {
+            light: meshlight::generate::Figure1Light::Point,
+            detail: 1,
+        },
+        &store,
+        &Default::default(),
+    )
+    .unwrap();
+    let gather = |extra: &[&str]| {
+        let out = meshlight()
+            .args(["importance", "--json", "--width", "40", "--height", "30"])
+            .args(extra)
+            .arg(&store)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let auto = gather(&[]);
+    let rounds = auto["rounds"].as_array().unwrap();
+    let n = auto["iterations"].as_u64().unwrap();
+    assert!(
+        !rounds.is_empty() && rounds.last().unwrap()["iterations"].as_u64() == Some(n),
+        "{auto}"
+    );
+    assert!((1..=256).contains(&n), "{n}");
+    let again = gather(&["--iterations", "auto"]);
+    // Deterministic: the same rounds again.
+    assert_eq!(
+        (&again["iterations"], &again["rounds"]),
+        (&auto["iterations"], &auto["rounds"])
+    );
+    // A job records the setting, not the count.
+    let scene = tmp.path().join("scene.glb");
+    let out = meshlight()
+        .args(["export", "--quiet", "--generation", "0"])
+        .arg(&store)
+        .arg(&scene)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let job = tmp.path().join("job");
+    let run = || {
+        let out = meshlight()
+            .args(["run", "--json", "--quiet", "--width", "40", "--height", "30", "--job"])
+            .arg(&job)
+            .arg(&scene)
+            .arg(tmp.path().join("out.glb"))
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let first = run();
+    assert!(first["importance"][0]["iterations"].as_u64().unwrap() >= 1, "{first}");
+    let plan: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(job.join("plan.json")).unwrap()).unwrap();
+    assert_eq!(plan["iterations"], "auto");
+    let second = run();
+    let resumed = second["resumed"].as_array().unwrap();
+    assert!(
+        resumed
+            .iter()
+            .any(|s| s.as_str().is_some_and(|s| s.contains("importance"))),
+        "{second}"
+    );
+    let fixed = gather(&["--iterations", "3"]);
+    assert_eq!(fixed["iterations"], 3);
+    assert!(fixed["rounds"].as_array().unwrap().is_empty());
+    for bad in ["0", "lots", "-1"] {
+        let out = meshlight()
+            .args(["importance", &format!("--iterations={bad}")])
+            .arg(&store)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{bad}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--iterations"), "{bad}: {err}");
+    }
+}

@@ -444,7 +444,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
     );
 
     let gather = meshlight::importance::GatherOptions {
-        iterations: 4,
+        iterations: meshlight::importance::Iterations::Fixed(4),
         width: 64,
         height: 48,
         ..Default::default()

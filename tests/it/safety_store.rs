@@ -514,7 +514,7 @@ fn store_with_history_and_importance(tmp: &Path) -> (PathBuf, String, String) {
     let mut store = meshlight::store::Store::open_for_write(&st).unwrap();
     meshlight::job::predecimate::run(&mut store, &opts).unwrap();
     let gather = meshlight::importance::GatherOptions {
-        iterations: 1,
+        iterations: meshlight::importance::Iterations::Fixed(1),
         width: 16,
         height: 12,
         ..Default::default()

@@ -1680,7 +1680,7 @@ proptest::proptest! {
         proptest::prop_assert_eq!(img.pixels.len(), 24);
         let imp = crate::importance::gather(
             &s,
-            &crate::importance::GatherOptions { iterations: 2, width: 6, height: 4, masks: true, ..Default::default() },
+            &crate::importance::GatherOptions { iterations: crate::importance::Iterations::Fixed(2), width: 6, height: 4, masks: true, ..Default::default() },
         )
         .unwrap();
         for m in imp.meshes.iter().flatten() {
