@@ -75,8 +75,9 @@ const EARLY_FRACTION: f64 = 0.8;
 /// reduction it is 89% of the collapses. The importance engine went from 1.4-1.8x the quadric one's time
 /// to 1.27-1.29x on the horse and bunny (1.5x on the small fandisk), and from 1.9-2.2x to 1.04-1.11x on
 /// the dragon (issue 15, item 1); at 0.3 it was 1.3-1.5x and 1.16-1.18x. The image error of full mode
-/// on the figure-1 and fidelity scenes is lower than with the exact order or within the spread of seeds,
-/// but for the environment-lit figure-1 scene, 10% higher in RMSE (docs/fidelity.md).
+/// on the figure-1 and fidelity scenes is lower than with the exact order or within the spread of seeds
+/// (docs/fidelity.md); the environment-lit figure-1 scene's 10% higher RMSE with one importance seed was
+/// that seed's: over four importance seeds and two render seeds the two orders give 0.00138 each.
 const RING_EXACT_BELOW: f64 = 0.2;
 
 /// A moved face must keep `|n|^2 > DEGENERATE * |e1|^2 |e2|^2`, i.e. the sine of its angle at the moved
