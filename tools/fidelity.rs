@@ -13,7 +13,7 @@
 //!
 //! Usage: `cargo run --release --example fidelity -- [--dir DIR] [--spp 512] [--seeds 0,1] [--depth 16]
 //! [--width 400] [--height 300] [--iterations 32[,auto,4,...]] [--gather-seeds 0[,1,...]] [--gather-size WxH]
-//! [--reduction 0.95]
+//! [--outshining on|off] [--reduction 0.95]
 //! [--scenes objects,room,casters,glass,mirror,figure1-point,figure1-panel,figure1-env]
 //! [--variants full,full@0,full@0.5,full@1,full@fraction,rgg15,illumination,geometric]`.
 //! Several `--iterations` (counts or `auto`) and `--gather-seeds` gather importance once each and reduce
@@ -105,6 +105,8 @@ struct Args {
     gather_seeds: Vec<u64>,
     /// The gathering's image (default: the render's).
     gather_size: Option<(u32, u32)>,
+    /// `--outshining off`: gather without the outshining test (to measure what it does).
+    outshining: bool,
     reduction: f64,
     scenes: Vec<SceneKind>,
     variants: Vec<String>,
@@ -121,6 +123,7 @@ fn main() {
         iterations: vec![Iterations::Fixed(32)],
         gather_seeds: vec![0],
         gather_size: None,
+        outshining: true,
         reduction: meshlight::demo::DEMO_REDUCTION,
         scenes: Vec::new(),
         variants: "full,full@0,full@0.5,full@1,full@fraction,rgg15,illumination,geometric"
@@ -141,6 +144,7 @@ fn main() {
             "--height" => a.height = v.parse().unwrap_or(a.height),
             "--iterations" => a.iterations = v.split(',').filter_map(|x| Iterations::parse(x).ok()).collect(),
             "--gather-seeds" => a.gather_seeds = list(&v),
+            "--outshining" => a.outshining = v != "off",
             "--gather-size" => {
                 a.gather_size = v
                     .split_once('x')
@@ -323,6 +327,7 @@ fn scene(a: &Args, kind: SceneKind) -> meshlight::Result<()> {
                 height: gh,
                 seed,
                 environment: environment.clone(),
+                outshining: a.outshining,
                 ..Default::default()
             };
             let t = std::time::Instant::now();

@@ -114,6 +114,13 @@ pub enum Iterations {
 /// The most iterations [`Iterations::Auto`] takes, when the noise never settles under its bounds.
 pub const AUTO_MAX_ITERATIONS: u32 = 256;
 
+/// The iterations (per camera) of [`Iterations::Auto`]'s first round. The outshining test judges a
+/// pixel's shadows by the mean of its paths, a threshold on a mean whose outcome depends on how many
+/// paths there are: a bias both halves share, which their difference cannot see. With fewer than 4 paths
+/// per pixel the mirror and panel-lit scenes came out 8% and 18% above 100 iterations' image error while
+/// the noise was under its bounds (README, "Converged importance").
+pub const AUTO_MIN_ITERATIONS: u32 = 4;
+
 impl Iterations {
     /// `auto` or a count of at least 1 (`--iterations`).
     pub fn parse(s: &str) -> std::result::Result<Iterations, String> {
@@ -320,7 +327,8 @@ pub fn gather_with_progress(
     Ok(totals.finish(opts, n, exposure, Vec::new()))
 }
 
-/// [`Iterations::Auto`]: rounds of iterations, every camera taking the same count (camera `c`'s `j`-th
+/// [`Iterations::Auto`]: rounds of iterations, the first of [`AUTO_MIN_ITERATIONS`], every camera taking
+/// the same count (camera `c`'s `j`-th
 /// iteration is `c + k j`, so the random streams stay distinct), until [`super::stable`] finds the
 /// budgets and the ranking stable. The noise is estimated from two independent halves of the pixels, a
 /// checkerboard (every pixel has its own random streams, and neighbouring pixels see nearly the same
@@ -333,7 +341,7 @@ fn gather_until_stable(scene: &ProxyScene, tracer: &Tracer<'_>, passes: &[Camera
     let pixels = checkerboard_pixels(opts.width, opts.height);
     let areas = super::stable::Areas::of(scene);
     let mut rounds = Vec::new();
-    let (mut done, mut next) = (0u32, 1u32);
+    let (mut done, mut next) = (0u32, AUTO_MIN_ITERATIONS.min(most));
     loop {
         tracer.plan(opts.height as u64 * (next - done) as u64 * k as u64);
         for (c, pass) in passes.iter().enumerate() {

@@ -34,7 +34,7 @@ pub use file::{
 };
 pub use gather::{
     gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, Iterations, AUTO_MAX_ITERATIONS,
-    GATHER_RULES, OUTSHINE_RATIO,
+    AUTO_MIN_ITERATIONS, GATHER_RULES, OUTSHINE_RATIO,
 };
 pub use picture::{heatmap, heatmap_of, to_display_radiance, write_display_png, HEATMAP_DECADES};
 

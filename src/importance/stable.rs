@@ -39,9 +39,11 @@ pub const BUDGET_NOISE: f64 = 0.01;
 
 /// The ranking noise (relative error of the ring importance) under which the ranking is stable. Chosen
 /// on the figure-1 scenes (tools/fidelity.rs, gathered at 800x600 on the 95% proxy, two seeds): at 0.3
-/// (3 iterations) the environment-lit scene's image error was 15% above that of 100 iterations (RMSE
-/// 0.00179 against 0.00156); at 0.2 (5 iterations) it matched (0.00155), and the point-lit scene's was
-/// below (0.00224 against 0.00252). README, "Converged importance", has the curve.
+/// the environment-lit scene stopped at 3 iterations with 15% more image error than 100 iterations give
+/// (RMSE 0.00179 against 0.00156), at 0.2 at 6 with 4% more (0.00162) and the point-lit one at 6 with the
+/// same (0.00253 against 0.00252); at 0.05 the point-lit scene took all 256. Not enough for every scene:
+/// the panel-lit one stops at 4 with 8% more error that the halves do not see (README, "Converged
+/// importance"), which is why `auto` is not the default.
 pub const RANKING_NOISE: f64 = 0.2;
 
 /// The noise after one round of an automatic gathering.

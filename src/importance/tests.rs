@@ -2064,7 +2064,9 @@ fn auto_gathers_what_a_fixed_count_of_its_iterations_gathers() {
     }
     .is_stable();
     assert!(stable || n == AUTO_MAX_ITERATIONS, "{:?}", auto.rounds);
-    // Every round before the last was not yet stable, and the rounds follow `next_round`.
+    // The first round takes the least, every round before the last was not yet stable, and the rounds
+    // follow `next_round`.
+    assert_eq!(auto.rounds[0].iterations, AUTO_MIN_ITERATIONS);
     for w in auto.rounds.windows(2) {
         assert_eq!(
             w[1].iterations,

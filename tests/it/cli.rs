@@ -87,10 +87,9 @@ fn a_missing_store_or_scene_is_named() {
     assert!(String::from_utf8_lossy(&out.stderr).contains(".fbx"));
 }
 
-#[test]
-fn render_writes_the_same_png_whatever_the_thread_count() {
-    let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("s");
+/// The figure-1 scene at its smallest detail as a store `s` in `dir`.
+fn small_figure1_store(dir: &std::path::Path) -> std::path::PathBuf {
+    let store = dir.join("s");
     meshlight::generate::write_scene(
         &meshlight::generate::Recipe::Figure1 {
             light: meshlight::generate::Figure1Light::Point,
@@ -100,6 +99,13 @@ fn render_writes_the_same_png_whatever_the_thread_count() {
         &Default::default(),
     )
     .unwrap();
+    store
+}
+
+#[test]
+fn render_writes_the_same_png_whatever_the_thread_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let store = small_figure1_store(tmp.path());
     let mut images = Vec::new();
     for threads in ["1", "2"] {
         let png = tmp.path().join(format!("r{threads}.png"));
@@ -235,22 +241,13 @@ fn the_demo_reduces_the_figure_1_scene_in_three_modes_with_reports() {
     assert!(get("full", "flip_mean") < get("rgg15", "flip_mean"), "{modes:?}");
 }
 
-/// Issue 15, item 3: `--iterations` is `auto` unless given. Auto reports its rounds, records `auto` as
-/// its setting and the count it took in the importance, and a second run finds it done; a count is taken
-/// exactly; zero and words other than `auto` are usage errors that name the flag.
+/// Issue 15, item 3: `--iterations auto` reports its rounds, records `auto` as its setting and the
+/// count it took in the importance, and a second run finds it done; a count is taken exactly, and 100
+/// when none is given; zero and words other than `auto` are usage errors that name the flag.
 #[test]
-fn importance_gathers_until_stable_by_default_and_a_count_exactly() {
+fn importance_gathers_until_stable_with_auto_and_a_count_exactly() {
     let tmp = tempfile::tempdir().unwrap();
-    let store = tmp.path().join("s");
-    meshlight::generate::write_scene(
-        &meshlight::generate::Recipe::Figure1 {
-            light: meshlight::generate::Figure1Light::Point,
-            detail: 1,
-        },
-        &store,
-        &Default::default(),
-    )
-    .unwrap();
+    let store = small_figure1_store(tmp.path());
     let gather = |extra: &[&str]| {
         let out = meshlight()
             .args(["importance", "--json", "--width", "40", "--height", "30"])
@@ -261,14 +258,14 @@ fn importance_gathers_until_stable_by_default_and_a_count_exactly() {
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
     };
-    let auto = gather(&[]);
+    let auto = gather(&["--iterations", "auto"]);
     let rounds = auto["rounds"].as_array().unwrap();
     let n = auto["iterations"].as_u64().unwrap();
     assert!(
         !rounds.is_empty() && rounds.last().unwrap()["iterations"].as_u64() == Some(n),
         "{auto}"
     );
-    assert!((1..=256).contains(&n), "{n}");
+    assert!((4..=256).contains(&n), "{n}");
     let again = gather(&["--iterations", "auto"]);
     // Deterministic: the same rounds again.
     assert_eq!(
@@ -287,7 +284,18 @@ fn importance_gathers_until_stable_by_default_and_a_count_exactly() {
     let job = tmp.path().join("job");
     let run = || {
         let out = meshlight()
-            .args(["run", "--json", "--quiet", "--width", "40", "--height", "30", "--job"])
+            .args([
+                "run",
+                "--json",
+                "--quiet",
+                "--iterations",
+                "auto",
+                "--width",
+                "40",
+                "--height",
+                "30",
+            ])
+            .arg("--job")
             .arg(&job)
             .arg(&scene)
             .arg(tmp.path().join("out.glb"))
@@ -312,6 +320,9 @@ fn importance_gathers_until_stable_by_default_and_a_count_exactly() {
     let fixed = gather(&["--iterations", "3"]);
     assert_eq!(fixed["iterations"], 3);
     assert!(fixed["rounds"].as_array().unwrap().is_empty());
+    let default = gather(&[]);
+    assert_eq!(default["iterations"], 100);
+    assert!(default["rounds"].as_array().unwrap().is_empty());
     for bad in ["0", "lots", "-1"] {
         let out = meshlight()
             .args(["importance", &format!("--iterations={bad}")])
