@@ -114,11 +114,11 @@ pub enum Iterations {
 /// The most iterations [`Iterations::Auto`] takes, when the noise never settles under its bounds.
 pub const AUTO_MAX_ITERATIONS: u32 = 256;
 
-/// The iterations (per camera) of [`Iterations::Auto`]'s first round. The outshining test judges a
-/// pixel's shadows by the mean of its paths, a threshold on a mean whose outcome depends on how many
-/// paths there are: a bias both halves share, which their difference cannot see. With fewer than 4 paths
-/// per pixel the mirror and panel-lit scenes came out 8% and 18% above 100 iterations' image error while
-/// the noise was under its bounds (README, "Converged importance").
+/// The iterations (per camera) of [`Iterations::Auto`]'s first round. What importance gives the
+/// reduction changes with the paths per pixel beyond its noise: a bias both halves share, which their
+/// difference cannot see. Starting from 1, the mirror and panel-lit scenes stopped after 1 and 2
+/// iterations with 8% and 18% more image error than 100 iterations give, their noise under its bounds
+/// (README, "Converged importance"; the cause is not found: it is not the outshining test).
 pub const AUTO_MIN_ITERATIONS: u32 = 4;
 
 impl Iterations {
@@ -328,9 +328,8 @@ pub fn gather_with_progress(
 }
 
 /// [`Iterations::Auto`]: rounds of iterations, the first of [`AUTO_MIN_ITERATIONS`], every camera taking
-/// the same count (camera `c`'s `j`-th
-/// iteration is `c + k j`, so the random streams stay distinct), until [`super::stable`] finds the
-/// budgets and the ranking stable. The noise is estimated from two independent halves of the pixels, a
+/// the same count (camera `c`'s `j`-th iteration is `c + k j`, so the random streams stay distinct),
+/// until [`super::stable`] finds the budgets and the ranking stable. The noise is estimated from two independent halves of the pixels, a
 /// checkerboard (every pixel has its own random streams, and neighbouring pixels see nearly the same
 /// surfaces, so the halves are two samples of one distribution), and the result is their sum.
 fn gather_until_stable(scene: &ProxyScene, tracer: &Tracer<'_>, passes: &[CameraPass<'_>]) -> Importance {

@@ -16,7 +16,9 @@
 //! Determinism: the random stream of a camera sample depends only on `(seed, iteration, pixel)`, every
 //! band of [`crate::trace::render::BAND_ROWS`] rows accumulates in its own (f64) accumulators in pixel and
 //! iteration order, and bands are merged into the totals strictly in band order, so a seed gives
-//! bit-identical importance for any thread count.
+//! bit-identical importance for any thread count. [`Iterations::Auto`] gathers in rounds into two
+//! checkerboard halves and stops where [`stable`] finds their difference under its bounds: a function of
+//! the seed too.
 
 mod combine;
 mod file;
