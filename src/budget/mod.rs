@@ -6,6 +6,6 @@ pub mod vertex;
 
 pub use memory::{estimate, MemoryBudget, MemoryGrant};
 pub use vertex::{
-    paper_exponent, split, BudgetOptions, BudgetRule, Budgets, MeshDemand, CULL_BELOW, DEFAULT_BUDGET_EXPONENT,
-    PAPER_BUDGET_EXPONENT,
+    demand_weights, paper_exponent, split, BudgetOptions, BudgetRule, Budgets, MeshDemand, CULL_BELOW,
+    DEFAULT_BUDGET_EXPONENT, PAPER_BUDGET_EXPONENT,
 };

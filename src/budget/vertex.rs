@@ -118,8 +118,10 @@ pub struct Budgets {
 }
 
 /// The weight a mesh's share is proportional to: `B^a V^(1-a)`, of `B` and `V` as fractions of their sums
-/// over the visible meshes (so the powers do not depend on the units of `B`); 0 for invisible meshes.
-fn weights(meshes: &[MeshDemand], exponent: f64, rule: BudgetRule) -> Vec<f64> {
+/// over the visible meshes (so the powers do not depend on the units of `B`); 0 for invisible meshes. The
+/// split is in proportion to these (before caps and floors), and so is what
+/// [`crate::importance::stable`] compares between the halves of a gathering.
+pub fn demand_weights(meshes: &[MeshDemand], exponent: f64, rule: BudgetRule) -> Vec<f64> {
     let visible = |m: &MeshDemand| m.importance.is_finite() && m.importance > 0.0;
     let sum_b: f64 = meshes.iter().filter(|m| visible(m)).map(|m| m.importance).sum();
     let sum_v: f64 = meshes.iter().filter(|m| visible(m)).map(|m| m.vertices as f64).sum();
@@ -170,7 +172,7 @@ pub fn split(meshes: &[MeshDemand], target: u64, opts: &BudgetOptions) -> Budget
     } else {
         meshes
     };
-    let w = weights(meshes, opts.exponent, opts.rule);
+    let w = demand_weights(meshes, opts.exponent, opts.rule);
     let mut targets = vec![0u64; n];
     let mut fixed = vec![false; n];
     let mut at_floor = vec![false; n];

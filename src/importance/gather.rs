@@ -352,8 +352,7 @@ fn gather_until_stable(scene: &ProxyScene, tracer: &Tracer<'_>, passes: &[Camera
         let noise = super::stable::noise(scene, &areas, a.view(k * done, pixels[0]), b.view(k * done, pixels[1]));
         rounds.push(super::stable::Round {
             iterations: k * done,
-            budget: noise.budget,
-            ranking: noise.ranking,
+            noise,
         });
         if noise.is_stable() || done >= most {
             break;

@@ -32,6 +32,7 @@
 use serde::Serialize;
 
 use super::{face_areas, vertex_densities, MeshImportance, Weights};
+use crate::budget::{demand_weights, MeshDemand};
 use crate::trace::ProxyScene;
 
 /// The budget noise (fraction of the vertex budget) under which the budgets are stable.
@@ -51,13 +52,12 @@ pub const RANKING_NOISE: f64 = 0.2;
 pub struct Round {
     /// Iterations gathered so far (every camera's).
     pub iterations: u32,
-    /// [`Noise::budget`] and [`Noise::ranking`].
-    pub budget: f64,
-    pub ranking: f64,
+    #[serde(flatten)]
+    pub noise: Noise,
 }
 
 /// The estimated noise of a gathering (module docs).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Noise {
     pub budget: f64,
     pub ranking: f64,
@@ -98,7 +98,8 @@ impl Areas {
 /// by the scene's mesh index and normalised by its own paths.
 pub fn noise(scene: &ProxyScene, areas: &Areas, a: &[Option<MeshImportance>], b: &[Option<MeshImportance>]) -> Noise {
     let w = Weights::default();
-    let mut demands = Vec::new();
+    // Per mesh with importance in both halves: its index, proxy vertex count and `B(M)` of each half.
+    let mut meshes = Vec::new();
     for (i, m) in scene.meshes().iter().enumerate() {
         let (Some(m), Some(Some(ia)), Some(Some(ib)), Some(ar)) = (m, a.get(i), b.get(i), areas.0.get(i)) else {
             continue;
@@ -106,14 +107,22 @@ pub fn noise(scene: &ProxyScene, areas: &Areas, a: &[Option<MeshImportance>], b:
         let (Ok(ba), Ok(bb)) = (ia.budget(ar, &w), ib.budget(ar, &w)) else {
             continue;
         };
-        let v = m.positions.len() as f64;
-        let demand = |b: f64| match w.budget_rule {
-            crate::budget::BudgetRule::Blend => b.max(0.0).powf(w.budget_exponent) * v.powf(1.0 - w.budget_exponent),
-            crate::budget::BudgetRule::Fraction => b.max(0.0) * v,
-        };
-        demands.push((i, demand(ba), demand(bb)));
+        meshes.push((i, m.positions.len() as u64, ba, bb));
     }
-    let (sa, sb) = demands.iter().fold((0.0, 0.0), |(x, y), &(_, da, db)| (x + da, y + db));
+    // What the budget split is in proportion to, from each half.
+    let split_weights = |half: fn(&(usize, u64, f64, f64)) -> f64| {
+        let demand: Vec<MeshDemand> = meshes
+            .iter()
+            .map(|m| MeshDemand {
+                vertices: m.1,
+                importance: half(m),
+                floor: 0,
+            })
+            .collect();
+        demand_weights(&demand, w.budget_exponent, w.budget_rule)
+    };
+    let (wa, wb) = (split_weights(|m| m.2), split_weights(|m| m.3));
+    let (sa, sb): (f64, f64) = (wa.iter().sum(), wb.iter().sum());
     if !(sa > 0.0 && sb > 0.0) {
         // Nothing the image needs in one half at least: no budget to split, nothing to rank.
         let empty = sa == 0.0 && sb == 0.0;
@@ -124,7 +133,7 @@ pub fn noise(scene: &ProxyScene, areas: &Areas, a: &[Option<MeshImportance>], b:
     }
     let mut budget = 0.0;
     let mut ranking = 0.0;
-    for &(i, da, db) in &demands {
+    for ((&(i, ..), da), db) in meshes.iter().zip(&wa).zip(&wb) {
         let (s0, s1) = (da / sa, db / sb);
         budget += 0.5 * (s0 - s1).abs();
         let share = 0.5 * (s0 + s1);

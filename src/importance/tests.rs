@@ -2058,11 +2058,7 @@ fn auto_gathers_what_a_fixed_count_of_its_iterations_gathers() {
     let n = auto.iterations;
     let last = *auto.rounds.last().unwrap();
     assert_eq!(last.iterations, n);
-    let stable = stable::Noise {
-        budget: last.budget,
-        ranking: last.ranking,
-    }
-    .is_stable();
+    let stable = last.noise.is_stable();
     assert!(stable || n == AUTO_MAX_ITERATIONS, "{:?}", auto.rounds);
     // The first round takes the least, every round before the last was not yet stable, and the rounds
     // follow `next_round`.
@@ -2072,11 +2068,7 @@ fn auto_gathers_what_a_fixed_count_of_its_iterations_gathers() {
             w[1].iterations,
             stable::next_round(w[0].iterations).min(AUTO_MAX_ITERATIONS)
         );
-        assert!(!stable::Noise {
-            budget: w[0].budget,
-            ranking: w[0].ranking
-        }
-        .is_stable());
+        assert!(!w[0].noise.is_stable());
     }
     let fixed = gather(&scene, &opts(40, 30, n)).unwrap();
     assert!(fixed.rounds.is_empty());

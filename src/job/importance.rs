@@ -266,23 +266,17 @@ pub fn run_drawing(
 }
 
 impl Report {
-    /// The report as text: the gathering, a line of sums per mesh, and the timings.
     /// `auto`'s rounds in one line: iterations, budget noise and ranking noise after each.
     pub fn rounds_line(&self) -> Option<String> {
         let last = self.rounds.last()?;
-        let stable = crate::importance::stable::Noise {
-            budget: last.budget,
-            ranking: last.ranking,
-        }
-        .is_stable();
         let rounds: Vec<String> = self
             .rounds
             .iter()
-            .map(|r| format!("{} ({:.3}, {:.3})", r.iterations, r.budget, r.ranking))
+            .map(|r| format!("{} ({:.3}, {:.3})", r.iterations, r.noise.budget, r.noise.ranking))
             .collect();
         Some(format!(
             "auto: {} after rounds {} (iterations (budget noise, ranking noise); bounds {}, {})",
-            if stable {
+            if last.noise.is_stable() {
                 "stable"
             } else {
                 "at the most iterations, not yet stable"
@@ -293,6 +287,7 @@ impl Report {
         ))
     }
 
+    /// The report as text: the gathering, a line of sums per mesh, and the timings.
     pub fn text(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
