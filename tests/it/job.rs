@@ -248,7 +248,11 @@ fn a_killed_job_resumes_to_the_same_bytes() {
         rng ^= rng << 17;
         rng
     };
-    let total_ms = elapsed.as_millis().max(50) as u64;
+    // The window the kills fall in starts at 3/4 of the reference's time and shrinks by a third
+    // whenever a fresh job finishes before its first kill: the reference may have run under more
+    // load (the other tests run beside it) than the rounds do, and the kills must land whatever
+    // the load. (A resumed job finishing early is expected: it has less left to do.)
+    let mut window_ms = (elapsed.as_millis().max(50) as u64) * 3 / 4;
     let mut all_kills = 0;
     for round in 0..8 {
         let (out, job, rep) = paths(dir.path(), &format!("r{round}"));
@@ -256,8 +260,11 @@ fn a_killed_job_resumes_to_the_same_bytes() {
         let mut kills = 0;
         for _ in 0..6 {
             let mut child = spawn(&args, None);
-            std::thread::sleep(Duration::from_millis(next() % (total_ms * 3 / 4).max(1)));
+            std::thread::sleep(Duration::from_millis(next() % window_ms.max(1)));
             if child.try_wait().unwrap().is_some() {
+                if kills == 0 {
+                    window_ms = window_ms * 2 / 3;
+                }
                 break;
             }
             kill9(&mut child);
