@@ -35,8 +35,9 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-// Unsafe code lives in one module, `util::mmap` (the memory maps and their page release), each block with
-// its SAFETY argument; everywhere else it is a compile error.
+// Unsafe code lives in two modules, each block with its SAFETY argument: `util::mmap` (the memory maps and
+// their page release) and `trace::wide` (the AVX node test, chosen at run time, and its traversal stack);
+// everywhere else it is a compile error.
 #![deny(unsafe_code)]
 
 pub mod budget;

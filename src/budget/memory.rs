@@ -73,6 +73,10 @@ pub mod estimate {
     /// Fixed part of a per-mesh step: buffers, readers and the thread's allocator caches.
     const FIXED: u64 = 1 << 20;
 
+    /// What a proxy triangle keeps in memory, and the scratch of building its BVH (see [`proxy_scene`]).
+    const PROXY_TRIANGLE: u64 = 96;
+    const BVH_BUILDING: u64 = 224;
+
     /// Decimating a mesh of `vertices` and `triangles` (pre-decimation, and each reduction): the mesh as
     /// flat arrays (position, normal, uv: 32 B a vertex; indices: 12 B a triangle), its half-edge topology
     /// (three half-edges a triangle with twin and face links, the vertex fans and the welded-position map),
@@ -103,10 +107,11 @@ pub mod estimate {
     /// importance on it or rendering it. What stays: per vertex its position and normal (24 B), and for
     /// the meshes that have them two texture coordinate sets and a colour (28 B; priced for every vertex,
     /// since the counts alone do not say which meshes have them), per triangle its indices (12 B) and its
-    /// share of the BVH (nodes, primitive order and the triangle data the traversal reads: ~48 B),
-    /// rounded to 56 B a vertex and 64 B a triangle. What comes and goes:
-    /// building a mesh's BVH takes ~300 B a triangle of scratch (Morton keys, boxes, the builder's
-    /// clusters; measured 307 B), for as many meshes at once as there are worker threads; gathering takes
+    /// share of the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks: 79 B on the dragon),
+    /// rounded to 56 B a vertex and 96 B a triangle. What comes and goes:
+    /// building a mesh's BVH takes ~200 B a triangle of scratch (Morton keys, boxes, the binary tree and
+    /// the builder's clusters; 224 B priced, the proxy of `tests/memory_model.rs` peaks at 184 B a
+    /// triangle over what it keeps), for as many meshes at once as there are worker threads; gathering takes
     /// the scene's totals, four accumulators a face (32 B), twice with `--iterations auto` (its two
     /// checkerboard halves), with the per-mesh tables and the noise check's face areas (8 B): 80 B a face,
     /// and for each band of rows in flight only the faces its paths reached (sparse). The larger of the two
@@ -116,20 +121,20 @@ pub mod estimate {
         let kept: u64 = g
             .meshes
             .iter()
-            .map(|m| m.vertex_count * 56 + m.triangle_count * 64)
+            .map(|m| m.vertex_count * 56 + m.triangle_count * PROXY_TRIANGLE)
             .sum();
         let mut triangles: Vec<u64> = g.meshes.iter().map(|m| m.triangle_count).collect();
         triangles.sort_unstable_by(|a, b| b.cmp(a));
-        let building: u64 = triangles.iter().take(threads).map(|t| t * 320).sum();
+        let building: u64 = triangles.iter().take(threads).map(|t| t * BVH_BUILDING).sum();
         let gathering = 80 * triangles.iter().sum::<u64>();
         kept + building.max(gathering) + FIXED
     }
 
     /// Vertices of a proxy that fits in `memory_limit`: importance is gathered on the whole proxy at once.
     /// A proxy vertex is [`proxy_scene`]'s 56 B with the two triangles a closed mesh has per vertex, each
-    /// kept (64 B) and built (320 B, the worst case of one mesh holding them all).
+    /// kept (96 B) and built (224 B, the worst case of one mesh holding them all).
     pub fn proxy_vertices_fitting(memory_limit: u64) -> u64 {
-        memory_limit.saturating_sub(FIXED) / (56 + 2 * (64 + 320))
+        memory_limit.saturating_sub(FIXED) / (56 + 2 * (PROXY_TRIANGLE + BVH_BUILDING))
     }
 }
 

@@ -1,26 +1,23 @@
-//! Two-level ray queries: one compressed wide BVH (obvhs CWBVH, Ylitie, Karras, Laine, "Efficient
-//! Incoherent Ray Traversal on GPUs Using Compressed Wide BVHs", HPG 2017) per mesh in object space, and one
-//! over the instances in world space. Instanced geometry is not flattened: a ray is carried into each
+//! Two-level ray queries: one 8-wide BVH ([`super::wide`], built from obvhs's PLOC tree) per mesh in
+//! object space, and one over the instances in world space. Instanced geometry is not flattened: a ray is carried into each
 //! instance's object space, with its direction left unnormalised so that the ray parameter `t` is the
 //! same in both spaces and one `tmax` serves the whole traversal.
 //!
 //! Triangles are intersected with the watertight test of Woop, Benthin, Wald, "Watertight Ray/Triangle
 //! Intersection" (JCGT 2013): a ray through a shared edge hits at least one of the two faces (both when it
-//! passes exactly through the edge), so closed meshes do not leak. The node test is our own (obvhs's
-//! clamps the entry distance to 1e-4 and ignores `tmin`); it widens the exit distance by `1 + 2 gamma_3`
-//! as pbrt's robust box test does, so a box is never missed by rounding.
+//! passes exactly through the edge), so closed meshes do not leak. The node test
+//! ([`super::wide::NodeTest`]) widens the exit distance by `1 + 2 gamma_3` as pbrt's robust box test
+//! does, so a box is never missed by rounding.
 //!
 //! Three queries, each in world space: the closest hit, any hit (shadow rays), and the two nearest
 //! distinct faces on a segment in one traversal (the silhouette test of ALGORITHM.md section 3.4).
 
-use glam::{Mat3A, UVec2, Vec3, Vec3A, Vec4};
+use super::wide::{self, NodeRay, NodeTest, Wide};
+use glam::{Vec3, Vec3A, Vec4};
 use obvhs::aabb::Aabb;
 use obvhs::bvh2::node::Bvh2Node;
 use obvhs::bvh2::reinsertion::ReinsertionOptimizer;
 use obvhs::bvh2::Bvh2;
-use obvhs::cwbvh::bvh2_to_cwbvh::bvh2_to_cwbvh;
-use obvhs::cwbvh::node::CwBvhNode;
-use obvhs::cwbvh::CwBvh;
 use obvhs::ploc::PlocBuilder;
 use obvhs::triangle::Triangle;
 use obvhs::{Boundable, BvhBuildParams};
@@ -80,29 +77,37 @@ pub struct TwoHits {
     pub second: Option<Hit>,
 }
 
-/// One triangle as the traversal reads it, in BVH leaf order: its vertices and its face index.
+/// One triangle's vertices: the one-at-a-time form of a [`TriBlock`] lane, for tests.
+#[cfg(test)]
 #[derive(Clone, Copy, Debug)]
-#[repr(C)]
 pub(crate) struct BvhTri {
     v: [[f32; 3]; 3],
-    face: u32,
 }
 
+#[cfg(test)]
 impl BvhTri {
-    #[cfg(test)]
-    pub(crate) fn new(v: [[f32; 3]; 3], face: u32) -> BvhTri {
-        BvhTri { v, face }
+    pub(crate) fn new(v: [[f32; 3]; 3]) -> BvhTri {
+        BvhTri { v }
     }
 }
 
-/// The BVH of one mesh (object space).
-pub(crate) struct Blas {
-    nodes: Vec<CwBvhNode>,
-    tris: Vec<BvhTri>,
+/// The triangles of one BVH leaf (up to four, [`wide::LEAF_MAX`]) in structure-of-arrays layout, so that
+/// one ray meets all of them in one pass of 4-wide arithmetic: `p[3 j + axis]` holds that coordinate of
+/// vertex `j` of each triangle. Unused lanes are zero and masked off by the leaf's count.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(16))]
+pub(crate) struct TriBlock {
+    p: [[f32; 4]; 9],
+    face: [u32; 4],
 }
 
-/// CWBVH traversal keeps one stack entry per level in a fixed-size stack of 32 (obvhs).
-const MAX_DEPTH: u32 = 30;
+/// The BVH of one mesh (object space); leaf `k` (its `first`) is `blocks[k]`.
+pub(crate) struct Blas {
+    wide: Wide,
+    blocks: Vec<TriBlock>,
+}
+
+use wide::MAX_DEPTH;
 
 /// The largest coordinate magnitude the tracer takes, in object and in world space: 2^39 (about 5.5e11).
 /// A mesh with a vertex beyond it is not traced, nor an instance whose world bounds reach beyond it.
@@ -122,21 +127,24 @@ pub const MAX_COORDINATE: f32 = 549_755_813_888.0;
 /// group and in time quadratic in it; such input gets the median split instead.
 const MAX_IDENTICAL_BOXES: usize = 16;
 
-/// Deepest binary tree handed to obvhs's CWBVH conversion and reinsertion (both recurse or keep a stack per
-/// level). A wide node holds a cut of at most 8 binary nodes, so it spans at most 7 binary levels, and a
-/// binary tree deeper than this could not give a wide tree of [`MAX_DEPTH`] anyway.
+/// Deepest binary tree handed to obvhs's reinsertion (it keeps a stack per level) and to the wide
+/// conversion. A wide node holds a cut of at most 8 binary nodes, so it spans at most 7 binary levels,
+/// and a binary tree deeper than this could not give a wide tree of [`MAX_DEPTH`] anyway.
 const MAX_BINARY_DEPTH: u32 = 8 * MAX_DEPTH;
 
-/// Build a CWBVH over primitives whose boxes are finite and within [`MAX_COORDINATE`]: obvhs's PLOC build
-/// with reinsertion (its `build_cwbvh` with the medium preset) when the input is one it handles, else, or
-/// when its tree comes out too deep, a median split (depth `log2 n + 1`). `None` when even that is too
-/// deep to traverse (more than 2^30 primitives).
-fn build_cwbvh<T: Boundable>(prims: &[T]) -> Option<CwBvh> {
+/// Build a wide BVH over primitives whose boxes are finite and within [`MAX_COORDINATE`]: obvhs's PLOC
+/// build with reinsertion (the medium preset) when the input is one it handles, else, or when its tree
+/// comes out too deep, a median split (depth `log2 n + 1`). `pad` widens the boxes (see
+/// [`Wide::from_bvh2`]). `None` when even that is too deep to traverse (more than 2^30 primitives) or
+/// there are more than [`wide::MAX_PRIMITIVES`].
+fn build_wide<T: Boundable>(prims: &[T], pad: f32) -> Option<Wide> {
     if prims.is_empty() {
-        return Some(CwBvh::default());
+        return Some(Wide::default());
+    }
+    if prims.len() > wide::MAX_PRIMITIVES {
+        return None;
     }
     let params = BvhBuildParams::medium_build();
-    let leaf = params.max_prims_per_leaf.clamp(1, 3);
     if largest_identical_group(prims) <= MAX_IDENTICAL_BOXES {
         let mut bvh2 = PlocBuilder::with_capacity(prims.len()).build(
             params.ploc_search_distance,
@@ -151,15 +159,13 @@ fn build_cwbvh<T: Boundable>(prims: &[T]) -> Option<CwBvh> {
             bvh2.max_depth = bvh2.max_depth.max(depth as usize + 1);
             ReinsertionOptimizer::default().run(&mut bvh2, params.reinsertion_batch_ratio, None);
             if binary_depth(&bvh2) <= MAX_BINARY_DEPTH {
-                let cw = bvh2_to_cwbvh(&bvh2, leaf, true, false);
-                if tree_depth(&cw) <= MAX_DEPTH {
-                    return Some(cw);
+                if let Some(w) = Wide::from_bvh2(&bvh2, pad) {
+                    return Some(w);
                 }
             }
         }
     }
-    let cw = bvh2_to_cwbvh(&median_split(prims), leaf, true, false);
-    (tree_depth(&cw) <= MAX_DEPTH).then_some(cw)
+    Wide::from_bvh2(&median_split(prims), pad)
 }
 
 /// The size of the largest group of primitives with bit-identical boxes (by a 64-bit hash of the box, so
@@ -207,7 +213,7 @@ const PARALLEL_SPLIT: usize = 1 << 12;
 /// centroids' bounds, or in two halves in order when the centroids coincide: balanced whatever the
 /// geometry, so its depth is `ceil(log2 n) + 1`. Ties are broken by primitive index, so the tree depends
 /// on the input alone.
-fn median_split<T: Boundable>(prims: &[T]) -> Bvh2 {
+pub(crate) fn median_split<T: Boundable>(prims: &[T]) -> Bvh2 {
     let boxes: Vec<Aabb> = prims.par_iter().map(Boundable::aabb).collect();
     let n = boxes.len();
     let mut order: Vec<u32> = (0..n as u32).collect();
@@ -310,8 +316,8 @@ impl Blas {
     pub(crate) fn build(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<Blas, String> {
         if triangles.is_empty() {
             return Ok(Blas {
-                nodes: Vec::new(),
-                tris: Vec::new(),
+                wide: Wide::default(),
+                blocks: Vec::new(),
             });
         }
         let corners = |t: &[u32; 3]| t.map(|i| positions[i as usize]);
@@ -340,96 +346,82 @@ impl Blas {
                 }
             })
             .collect();
-        let Some(bvh) = build_cwbvh(&tris) else {
+        let Some(mut wide) = build_wide(&tris, 0.0) else {
             return Err(format!("its BVH over {} triangles is too deep to traverse", tris.len()));
         };
         drop(tris);
-        let tris = bvh
-            .primitive_indices
-            .iter()
-            .map(|&i| {
-                let face = faces[i as usize];
-                BvhTri {
-                    v: corners(&triangles[face as usize]),
-                    face,
+        // One block per leaf, and the leaves renumbered to address blocks.
+        let mut blocks = Vec::new();
+        let order = std::mem::take(&mut wide.order);
+        wide.relabel_leaves(|first, count| {
+            let start = blocks.len() as u32;
+            for k in 0..count as usize {
+                let (block, lane) = (k / 4, k % 4);
+                if lane == 0 {
+                    blocks.push(TriBlock::default());
                 }
-            })
-            .collect();
-        // The converter reserves one node per primitive; a CWBVH needs far fewer.
-        let mut nodes = bvh.nodes;
-        nodes.shrink_to_fit();
-        Ok(Blas { nodes, tris })
+                let b = &mut blocks[start as usize + block];
+                let face = faces[order[first as usize + k] as usize];
+                let v = corners(&triangles[face as usize]);
+                for (j, p) in v.iter().enumerate() {
+                    for (axis, &x) in p.iter().enumerate() {
+                        b.p[3 * j + axis][lane] = x;
+                    }
+                }
+                b.face[lane] = face;
+            }
+            start
+        });
+        wide.nodes.shrink_to_fit();
+        blocks.shrink_to_fit();
+        Ok(Blas { wide, blocks })
     }
 
     pub(crate) fn memory_bytes(&self) -> u64 {
-        (self.nodes.capacity() * std::mem::size_of::<CwBvhNode>()
-            + self.tris.capacity() * std::mem::size_of::<BvhTri>()) as u64
+        self.wide.memory_bytes() + (self.blocks.capacity() * std::mem::size_of::<TriBlock>()) as u64
     }
 
     /// Depth of the tree (root = 1; 0 when empty).
     #[cfg(test)]
     pub(crate) fn depth(&self) -> u32 {
-        tree_depth_of(&self.nodes)
+        self.wide.depth()
     }
 }
 
-/// Depth of a CWBVH (root = 1).
-fn tree_depth(bvh: &CwBvh) -> u32 {
-    tree_depth_of(&bvh.nodes)
-}
-
-fn tree_depth_of(nodes: &[CwBvhNode]) -> u32 {
-    if nodes.is_empty() {
-        return 0;
-    }
-    let mut max = 0;
-    let mut stack = vec![(0usize, 1u32)];
-    while let Some((i, d)) = stack.pop() {
-        max = max.max(d);
-        let Some(node) = nodes.get(i) else {
-            continue;
-        };
-        for ch in 0..8 {
-            if !node.is_child_empty(ch) && !node.is_leaf(ch) {
-                stack.push((node.child_node_index(ch) as usize, d + 1));
-            }
-        }
-    }
-    max
-}
-
-/// The BVH over instances (world space); leaves are instance indices.
+/// The BVH over instances (world space); its leaves address instance indices through `wide.order`.
 pub(crate) struct Tlas {
-    bvh: CwBvh,
+    wide: Wide,
 }
+
+/// The instances' world boxes are the transformed corners of their object boxes, rounded; they are
+/// widened by this fraction of their magnitude so that no rounding puts a surface outside its box.
+const INSTANCE_BOX_PAD: f32 = 1.0 / (1u32 << 20) as f32;
 
 impl Tlas {
     /// Build over world bounds `(min, max)` of the instances (finite, within [`MAX_COORDINATE`]); `None`
     /// when the tree is too deep to traverse (more than 2^30 instances).
     pub(crate) fn build(bounds: &[(Vec3, Vec3)]) -> Option<Tlas> {
         let aabbs: Vec<Aabb> = bounds.iter().map(|&(lo, hi)| Aabb::new(lo.into(), hi.into())).collect();
-        let mut bvh = build_cwbvh(&aabbs)?;
-        bvh.nodes.shrink_to_fit();
-        bvh.primitive_indices.shrink_to_fit();
-        Some(Tlas { bvh })
+        let mut wide = build_wide(&aabbs, INSTANCE_BOX_PAD)?;
+        wide.nodes.shrink_to_fit();
+        wide.order.shrink_to_fit();
+        Some(Tlas { wide })
     }
 
     pub(crate) fn memory_bytes(&self) -> u64 {
-        (self.bvh.nodes.capacity() * std::mem::size_of::<CwBvhNode>() + self.bvh.primitive_indices.capacity() * 4)
-            as u64
+        self.wide.memory_bytes()
     }
 }
 
-/// A ray prepared for traversal in one space: reciprocal direction for the box test, and the shear of the
-/// watertight triangle test (which maps `p - origin` so that the ray runs along +z with `z = t`).
+/// A ray prepared for traversal in one space: its node test ([`NodeRay`]), and the shear of the
+/// watertight triangle test, which maps `p - origin` so that the ray runs along +z with `z = t`: axes
+/// `k = (kx, ky, kz)` with `kz` the direction's largest, then `x' = p[kx] - sx p[kz]`,
+/// `y' = p[ky] - sy p[kz]`, `z' = sz p[kz]`.
 pub(crate) struct LocalRay {
-    org: Vec3A,
-    dir: Vec3A,
-    inv: Vec3A,
-    /// `|inv| 2^-20`: the box test's padding per unit of distance.
-    pad_inv: Vec3A,
-    neg: [bool; 3],
-    shear: Mat3A,
+    org: [f32; 3],
+    node: NodeRay,
+    k: [usize; 3],
+    s: [f32; 3],
     tmin: f32,
 }
 
@@ -457,34 +449,32 @@ impl LocalRay {
         if dz < 0.0 {
             std::mem::swap(&mut kx, &mut ky);
         }
-        let sx = dir[kx] / dz;
-        let sy = dir[ky] / dz;
-        let sz = 1.0 / dz;
-        let e = [Vec3A::X, Vec3A::Y, Vec3A::Z];
-        let rows = [e[kx] - sx * e[kz], e[ky] - sy * e[kz], sz * e[kz]];
-        let shear = Mat3A::from_cols(rows[0], rows[1], rows[2]).transpose();
-        // A zero component would give 0 * inf = NaN in the box test; a huge finite reciprocal cannot.
-        let inv = Vec3A::new(safe_rcp(dir.x), safe_rcp(dir.y), safe_rcp(dir.z));
+        let node = NodeRay::new(org.into(), dir.into(), tmin);
+        // One reciprocal serves both tests: `sz = 1 / dz` is the node test's reciprocal along `kz`.
+        let sz = node.inv()[kz];
         Some(LocalRay {
-            org,
-            dir,
-            inv,
-            pad_inv: inv.abs() * BOX_PAD,
-            neg: [inv.x < 0.0, inv.y < 0.0, inv.z < 0.0],
-            shear,
+            org: org.into(),
+            node,
+            k: [kx, ky, kz],
+            s: [dir[kx] * sz, dir[ky] * sz, sz],
             tmin,
         })
     }
 
     /// Watertight ray-triangle test: `(t, u, v)` with `u`, `v` the weights of the second and third vertex.
-    #[inline(always)]
+    /// The one-triangle form of [`Self::intersect4`], with the same operations.
+    #[cfg(test)]
     pub(crate) fn intersect(&self, tri: &BvhTri, tmax: f32) -> Option<(f32, f32, f32)> {
-        let a = self.shear * (Vec3A::from(tri.v[0]) - self.org);
-        let b = self.shear * (Vec3A::from(tri.v[1]) - self.org);
-        let c = self.shear * (Vec3A::from(tri.v[2]) - self.org);
-        let u = c.x * b.y - c.y * b.x;
-        let v = a.x * c.y - a.y * c.x;
-        let w = b.x * a.y - b.y * a.x;
+        let [kx, ky, kz] = self.k;
+        let [sx, sy, sz] = self.s;
+        let shear = |p: [f32; 3]| {
+            let d = [p[0] - self.org[0], p[1] - self.org[1], p[2] - self.org[2]];
+            (d[kx] - sx * d[kz], d[ky] - sy * d[kz], sz * d[kz])
+        };
+        let (a, b, c) = (shear(tri.v[0]), shear(tri.v[1]), shear(tri.v[2]));
+        let u = c.0 * b.1 - c.1 * b.0;
+        let v = a.0 * c.1 - a.1 * c.0;
+        let w = b.0 * a.1 - b.1 * a.0;
         if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
             return None;
         }
@@ -493,7 +483,7 @@ impl LocalRay {
             return None;
         }
         let inv_det = 1.0 / det;
-        let t = (u * a.z + v * b.z + w * c.z) * inv_det;
+        let t = (u * a.2 + v * b.2 + w * c.2) * inv_det;
         if t >= self.tmin && t <= tmax {
             Some((t, v * inv_det, w * inv_det))
         } else {
@@ -501,77 +491,31 @@ impl LocalRay {
         }
     }
 
-    /// Which of a node's children the ray enters within `[tmin, tmax]`, as obvhs's traversal expects.
+    /// The watertight test against the first `count` triangles of a block at once: the lanes hit within
+    /// `[tmin, tmax]` (bit per lane) and each lane's `t`, `u`, `v`. Each lane computes what
+    /// [`Self::intersect`] does, operation for operation.
     #[inline(always)]
-    fn intersect_node(&self, node: &CwBvhNode, oct_inv4: u32, tmax: f32) -> u32 {
-        let e = node.compute_extent();
-        let adj_inv = e * self.inv;
-        let rel = Vec3A::from(node.p) - self.org;
-        let adj_org = rel * self.inv;
-        // obvhs quantizes a child's box from f32 differences to the node's origin, so a decoded box can
-        // fall short of its primitives by an ulp of the node's size; and this sum rounds by an ulp of the
-        // distance to the origin. Every slab is widened by 2^-20 of both, so that a ray along a box face
-        // (a direction component of zero, the origin on the face) is not lost.
-        let pad = (rel.abs() + e * 255.0) * self.pad_inv;
-        let (org0, org1) = (adj_org - pad, adj_org + pad);
-        let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
-        let lo_t = Vec4::splat(self.tmin);
-        let hi_t = Vec4::splat(tmax * ROBUST_BOX);
-        let mut hit_mask = 0u32;
-        for i in 0..2 {
-            let q = |v: &[u8; 8]| {
-                Vec4::new(
-                    v[i * 4] as f32,
-                    v[i * 4 + 1] as f32,
-                    v[i * 4 + 2] as f32,
-                    v[i * 4 + 3] as f32,
-                )
-            };
-            let (lx, hx) = (q(&node.child_min_x), q(&node.child_max_x));
-            let (lx, hx) = if self.neg[0] { (hx, lx) } else { (lx, hx) };
-            let (ly, hy) = (q(&node.child_min_y), q(&node.child_max_y));
-            let (ly, hy) = if self.neg[1] { (hy, ly) } else { (ly, hy) };
-            let (lz, hz) = (q(&node.child_min_z), q(&node.child_max_z));
-            let (lz, hz) = if self.neg[2] { (hz, lz) } else { (lz, hz) };
-            let t0x = lx * adj_inv.x + org0.x;
-            let t1x = hx * adj_inv.x + org1.x;
-            let t0y = ly * adj_inv.y + org0.y;
-            let t1y = hy * adj_inv.y + org1.y;
-            let t0z = lz * adj_inv.z + org0.z;
-            let t1z = hz * adj_inv.z + org1.z;
-            let t0 = t0x.max(t0y).max(t0z).max(lo_t);
-            let t1 = t1x.min(t1y).min(t1z).min(hi_t);
-            let mask = t0.cmple(t1).bitmask();
-            for j in 0..4 {
-                if mask & (1 << j) != 0 {
-                    let off = i * 4 + j;
-                    let child_bits = ((child_bits8 >> (off * 8)) as u32) & 0xff;
-                    let bit_index = ((bit_index8 >> (off * 8)) as u32) & 0xff;
-                    hit_mask |= child_bits << bit_index;
-                }
-            }
-        }
-        hit_mask
-    }
-
-    #[inline(always)]
-    fn octant(&self) -> Vec3A {
-        self.dir
-    }
-}
-
-/// `1 + 2 gamma_3` (pbrt-v4, section 6.8.2): widens a box's exit distance past its rounding error.
-const ROBUST_BOX: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
-
-/// Relative widening of every box slab (see [`LocalRay::intersect_node`]).
-const BOX_PAD: f32 = 1.0 / (1u32 << 20) as f32;
-
-#[inline(always)]
-fn safe_rcp(x: f32) -> f32 {
-    if x.abs() < f32::MIN_POSITIVE {
-        (1.0 / f32::MIN_POSITIVE).copysign(x)
-    } else {
-        1.0 / x
+    fn intersect4(&self, b: &TriBlock, count: u32, tmax: f32) -> (u32, Vec4, Vec4, Vec4) {
+        let [kx, ky, kz] = self.k;
+        let [sx, sy, sz] = self.s.map(Vec4::splat);
+        let o = self.org.map(Vec4::splat);
+        let shear = |j: usize| {
+            let d = |axis: usize| Vec4::from_array(b.p[3 * j + axis]) - o[axis];
+            let dz = d(kz);
+            (d(kx) - sx * dz, d(ky) - sy * dz, sz * dz)
+        };
+        let (a, bb, c) = (shear(0), shear(1), shear(2));
+        let u = c.0 * bb.1 - c.1 * bb.0;
+        let v = a.0 * c.1 - a.1 * c.0;
+        let w = bb.0 * a.1 - bb.1 * a.0;
+        let zero = Vec4::ZERO;
+        let neg = u.cmplt(zero) | v.cmplt(zero) | w.cmplt(zero);
+        let pos = u.cmpgt(zero) | v.cmpgt(zero) | w.cmpgt(zero);
+        let det = u + v + w;
+        let inv_det = Vec4::ONE / det;
+        let t = (u * a.2 + v * bb.2 + w * c.2) * inv_det;
+        let ok = !(neg & pos) & det.cmpne(zero) & t.cmpge(Vec4::splat(self.tmin)) & t.cmple(Vec4::splat(tmax));
+        (ok.bitmask() & ((1 << count) - 1), t, v * inv_det, w * inv_det)
     }
 }
 
@@ -583,58 +527,67 @@ pub(crate) trait Collector {
     fn add(&mut self, t: f32, instance: u32, face: u32, u: f32, v: f32) -> bool;
 }
 
-/// Traverse one mesh; returns `true` when the collector asked to stop.
-#[inline]
-pub(crate) fn traverse_blas<C: Collector>(blas: &Blas, ray: &LocalRay, instance: u32, c: &mut C) -> bool {
-    if blas.nodes.is_empty() {
-        return false;
-    }
-    let mut state = obvhs::cwbvh::Traversal::default();
-    state.reinit(ray.octant());
-    let mut node: &CwBvhNode;
-    let mut stop = false;
-    'outer: {
-        obvhs::traverse!(blas, node, state, ray.intersect_node(node, state.oct_inv4, c.tmax()), {
-            let tri = &blas.tris[state.primitive_id as usize];
-            if let Some((t, u, v)) = ray.intersect(tri, c.tmax()) {
-                if c.add(t, instance, tri.face, u, v) {
-                    stop = true;
-                    break 'outer;
+/// Traverse one mesh with node test `N`; returns `true` when the collector asked to stop.
+#[inline(always)]
+pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalRay, instance: u32, c: &mut C) -> bool {
+    wide::traverse::<N, C>(
+        &blas.wide,
+        &ray.node,
+        c,
+        |c| c.tmax(),
+        |c, first, count| {
+            let mut left = count;
+            for b in &blas.blocks[first as usize..(first + count.div_ceil(4)) as usize] {
+                let (mut mask, t, u, v) = ray.intersect4(b, left.min(4), c.tmax());
+                left = left.saturating_sub(4);
+                // In lane order, each against the segment as the hits before it left it, as one at a time
+                // would.
+                while mask != 0 {
+                    let lane = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    if t[lane] <= c.tmax() && c.add(t[lane], instance, b.face[lane], u[lane], v[lane]) {
+                        return true;
+                    }
                 }
             }
-        });
-    }
-    stop
+            false
+        },
+    )
 }
 
-/// Traverse the instances: `visit(instance index, collector)` is called for every instance whose box the
-/// ray enters; it returns `true` to stop.
-#[inline]
-pub(crate) fn traverse_tlas<C: Collector>(
+/// Traverse the instances with node test `N`: `visit(instance index, collector)` is called for every
+/// instance whose box the ray enters; it returns `true` to stop.
+#[inline(always)]
+pub(crate) fn traverse_tlas<N: NodeTest, C: Collector>(
     tlas: &Tlas,
-    ray: &LocalRay,
+    ray: &NodeRay,
     c: &mut C,
     mut visit: impl FnMut(u32, &mut C) -> bool,
 ) {
-    let bvh = &tlas.bvh;
-    if bvh.nodes.is_empty() {
-        return;
-    }
-    let mut state = obvhs::cwbvh::Traversal::default();
-    state.reinit(ray.octant());
-    let mut node: &CwBvhNode;
-    'outer: {
-        obvhs::traverse!(bvh, node, state, ray.intersect_node(node, state.oct_inv4, c.tmax()), {
-            let inst = bvh.primitive_indices[state.primitive_id as usize];
-            if visit(inst, c) {
-                break 'outer;
-            }
-        });
-    }
+    let w = &tlas.wide;
+    wide::traverse::<N, C>(
+        w,
+        ray,
+        c,
+        |c| c.tmax(),
+        |c, first, count| {
+            w.order[first as usize..(first + count) as usize]
+                .iter()
+                .any(|&inst| visit(inst, c))
+        },
+    );
 }
 
 /// A hit before it is named: `(t, instance, face, u, v)`.
 pub(crate) type RawHit = (f32, u32, u32, f32, f32);
+
+/// Whether a hit at `t` on `(instance, face)` comes before `h`: nearer, or as near on a lower
+/// `(instance, face)`. Ties (coincident faces, a ray through a shared edge) are so decided by the scene
+/// alone, not by the order in which the BVH offers the faces.
+#[inline(always)]
+fn nearer(t: f32, instance: u32, face: u32, h: &RawHit) -> bool {
+    t < h.0 || (t == h.0 && (instance, face) < (h.1, h.2))
+}
 
 /// Closest hit.
 pub(crate) struct Closest {
@@ -649,7 +602,7 @@ impl Collector for Closest {
     }
     #[inline(always)]
     fn add(&mut self, t: f32, instance: u32, face: u32, u: f32, v: f32) -> bool {
-        if t < self.tmax || self.hit.is_none() {
+        if self.hit.is_none_or(|h| nearer(t, instance, face, &h)) {
             self.tmax = t;
             self.hit = Some((t, instance, face, u, v));
         }
@@ -698,12 +651,12 @@ impl Collector for TwoNearest {
         let cand = Some((t, instance, face, u, v));
         match self.hits[0] {
             None => self.hits[0] = cand,
-            Some(h0) if t < h0.0 => {
+            Some(h0) if nearer(t, instance, face, &h0) => {
                 self.hits[1] = self.hits[0];
                 self.hits[0] = cand;
             }
             _ => match self.hits[1] {
-                Some(h1) if t >= h1.0 => {}
+                Some(h1) if !nearer(t, instance, face, &h1) => {}
                 _ => self.hits[1] = cand,
             },
         }
@@ -717,7 +670,7 @@ mod tests {
     use crate::trace::sampling::Rng;
 
     fn tri(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> BvhTri {
-        BvhTri { v: [a, b, c], face: 0 }
+        BvhTri { v: [a, b, c] }
     }
 
     /// f64 Möller-Trumbore reference.

@@ -23,6 +23,9 @@ pub mod render;
 pub mod sampling;
 pub mod scene;
 pub mod texture;
+// The AVX node test needs `unsafe` (target features, intrinsics, the uninitialised stack).
+#[allow(unsafe_code)]
+pub(crate) mod wide;
 
 #[cfg(test)]
 mod tests;

@@ -22,6 +22,7 @@ use super::light::{patch_covariance, power_of, Light, LightKind, LightPatch, Lig
 use super::maps::{coverage_hash, perturb, uv_tangents, Coverage, MaterialMaps, TexMap};
 use super::sampling::{power_heuristic, Rng};
 use super::texture::{Encoding, Texture};
+use super::wide::{self, NodeTest};
 use crate::error::{Error, Result, Setting};
 use crate::scene::{LightKind as SceneLightKind, Scene};
 use crate::store::{Primitive, Store};
@@ -1280,13 +1281,39 @@ impl ProxyScene {
         }
     }
 
+    /// One query, with the widest node test this CPU has (the same hits whichever runs).
+    #[inline]
     fn query<C: Collector>(&self, ray: &Ray, tmin: f32, c: &mut C) {
+        struct Query<'a, C> {
+            scene: &'a ProxyScene,
+            ray: &'a Ray,
+            tmin: f32,
+            c: &'a mut C,
+        }
+        impl<C: Collector> wide::WithNodeTest for Query<'_, C> {
+            #[inline(always)]
+            fn run<N: NodeTest>(self) {
+                self.scene.query_with::<N, C>(self.ray, self.tmin, self.c)
+            }
+        }
+        wide::with_node_test(Query {
+            scene: self,
+            ray,
+            tmin,
+            c,
+        });
+    }
+
+    #[inline(always)]
+    pub(crate) fn query_with<N: NodeTest, C: Collector>(&self, ray: &Ray, tmin: f32, c: &mut C) {
         let o = Vec3A::from(ray.origin);
         let d = Vec3A::from(ray.dir);
-        let Some(world) = LocalRay::new(o, d, tmin) else {
+        // The instances need only the node test's form of the ray (no shear).
+        if !o.is_finite() || !d.is_finite() || d == Vec3A::ZERO {
             return;
-        };
-        traverse_tlas(&self.tlas, &world, c, |ii, c| {
+        }
+        let world = wide::NodeRay::new(o.into(), d.into(), tmin);
+        traverse_tlas::<N, C>(&self.tlas, &world, c, |ii, c| {
             let Some(inst) = self.instances.get(ii as usize) else {
                 return false;
             };
@@ -1307,9 +1334,9 @@ impl ProxyScene {
                     mesh,
                     ray,
                 };
-                traverse_blas(mesh_blas(mesh), &local, ii, &mut covered)
+                traverse_blas::<N, _>(mesh_blas(mesh), &local, ii, &mut covered)
             } else {
-                traverse_blas(mesh_blas(mesh), &local, ii, c)
+                traverse_blas::<N, C>(mesh_blas(mesh), &local, ii, c)
             }
         });
     }

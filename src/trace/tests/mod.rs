@@ -389,7 +389,7 @@ fn brute_force(s: &ProxyScene, ray: &Ray, tmin: f32, tmax: f32) -> Vec<Hit> {
             continue;
         };
         for (f, t) in m.triangles.iter().enumerate() {
-            let tri = BvhTri::new(t.map(|i| m.positions[i as usize]), f as u32);
+            let tri = BvhTri::new(t.map(|i| m.positions[i as usize]));
             if let Some((t, u, v)) = lr.intersect(&tri, tmax) {
                 out.push(Hit {
                     t,
@@ -1727,5 +1727,110 @@ fn an_environment_map_lights_a_plane_as_its_integral_says() {
             (mean[1] as f32 - want).abs() < 0.01 * want,
             "upper only {upper_only}: {mean:?} vs {want}"
         );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The wide BVH's node tests
+
+/// Every query through the AVX node test and through the baseline one: the same answers, bit for bit.
+#[test]
+fn the_avx_and_the_baseline_traversal_return_the_same_hits() {
+    use super::accel::{AnyHit, Closest, RawHit, TwoNearest};
+    #[cfg(target_arch = "x86_64")]
+    use super::wide::Avx as Wide;
+    #[cfg(not(target_arch = "x86_64"))]
+    use super::wide::Baseline as Wide;
+    use super::wide::{Baseline, NodeTest};
+    #[cfg(target_arch = "x86_64")]
+    if !super::wide::has_avx() {
+        return;
+    }
+    let mut ts = TestScene::new();
+    let mut r = Rng::new(21);
+    let s1 = ts.mesh(sphere(1.0, 24, 48, true, None));
+    let g = ts.mesh(soup(&mut r, 3000));
+    ts.instance(s1, Mat4::IDENTITY);
+    ts.instance(g, Mat4::from_translation(Vec3::new(0.5, 0.0, 0.3)));
+    ts.instance(
+        g,
+        Mat4::from_scale_rotation_translation(Vec3::splat(0.7), Quat::from_rotation_y(0.6), Vec3::X * 2.0),
+    );
+    let s = ts.in_memory();
+    let bits = |h: Option<RawHit>| h.map(|h| (h.0.to_bits(), h.1, h.2, h.3.to_bits(), h.4.to_bits()));
+    fn all<N: NodeTest>(s: &ProxyScene, ray: &Ray, tmax: f32) -> (Option<RawHit>, bool, [Option<RawHit>; 2]) {
+        let mut c = Closest { tmax, hit: None };
+        s.query_with::<N, _>(ray, 0.0, &mut c);
+        let mut a = AnyHit { tmax, found: false };
+        s.query_with::<N, _>(ray, 0.0, &mut a);
+        let mut t = TwoNearest { tmax, hits: [None; 2] };
+        s.query_with::<N, _>(ray, 0.0, &mut t);
+        (c.hit, a.found, t.hits)
+    }
+    let (mut hits, mut twos) = (0, 0);
+    for k in 0..20_000 {
+        let o = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 8.0 - 4.0;
+        // Most rays aimed at a point among the meshes, so that many hit.
+        let target = Vec3::new(
+            r.next_f32() * 3.0 - 1.0,
+            r.next_f32() * 2.0 - 1.0,
+            r.next_f32() * 2.0 - 1.0,
+        );
+        let mut d = if k % 4 == 0 {
+            Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 2.0 - 1.0
+        } else {
+            target - o
+        };
+        if k % 10 == 0 {
+            // Axis-aligned: zero direction components.
+            d = [Vec3::X, -Vec3::Y, Vec3::Z][k % 3];
+        }
+        let tmax = if k % 2 == 0 { f32::INFINITY } else { r.next_f32() * 1.5 };
+        let ray = Ray::new(o, d);
+        let (ca, aa, ta) = all::<Wide>(&s, &ray, tmax);
+        let (cb, ab, tb) = all::<Baseline>(&s, &ray, tmax);
+        assert_eq!(bits(ca), bits(cb), "ray {k}: closest");
+        assert_eq!(aa, ab, "ray {k}: any");
+        assert_eq!(ta.map(bits), tb.map(bits), "ray {k}: first two");
+        assert_eq!(aa, ca.is_some(), "ray {k}: any hit and closest hit disagree");
+        hits += ca.is_some() as u32;
+        twos += ta[1].is_some() as u32;
+    }
+    assert!(
+        hits > 5000 && twos > 3000,
+        "too few hits to test anything: {hits} {twos}"
+    );
+}
+
+#[test]
+fn coincident_faces_are_decided_by_instance_then_face_whatever_the_order_built() {
+    // Two instances of one quad in the same place, and the quad holding a copy of one of its triangles
+    // as face 2: of hits at the same distance the lower (instance, face) comes first, however the BVHs
+    // order them. Face 0 is below the diagonal (x > y), face 1 above it; a ray on the diagonal hits both.
+    for flip in [false, true] {
+        let mut ts = TestScene::new();
+        let mut q = quad(Vec3::ZERO, Vec3::X, Vec3::Y, None);
+        q.triangles.push(q.triangles[flip as usize]);
+        q.primitives = one_primitive(3, None);
+        let m = ts.mesh(q);
+        ts.instance(m, Mat4::IDENTITY);
+        ts.instance(m, Mat4::IDENTITY);
+        let s = ts.in_memory();
+        // (x, y): the closest face, then the second of the first two hits.
+        let cases = [
+            ((0.7, 0.2), 0, if flip { (1, 0) } else { (0, 2) }),
+            ((0.2, 0.7), 1, if flip { (0, 2) } else { (1, 1) }),
+            ((0.4, 0.4), 0, (0, 1)),
+        ];
+        for ((x, y), face, second) in cases {
+            let ray = Ray::new(Vec3::new(x, y, 1.0), -Vec3::Z);
+            let h = s.closest_hit(&ray, 0.0, f32::INFINITY).unwrap();
+            assert_eq!((h.instance, h.face), (0, face), "flip {flip}, ({x}, {y})");
+            let two = s.first_two_hits(&ray, 0.0, f32::INFINITY);
+            let (a, b) = (two.first.unwrap(), two.second.unwrap());
+            assert_eq!((a.instance, a.face), (0, face), "flip {flip}, ({x}, {y})");
+            assert_eq!((b.instance, b.face), second, "flip {flip}, ({x}, {y})");
+            assert_eq!(a.t, b.t);
+        }
     }
 }

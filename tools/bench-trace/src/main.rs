@@ -28,7 +28,7 @@ use std::time::Instant;
 
 use embree::sys;
 use glam::{Vec2, Vec3};
-use meshlight::importance::GatherOptions;
+use meshlight::importance::{GatherOptions, Iterations};
 use meshlight::store::Store;
 use meshlight::trace::{ProxyScene, Ray, RenderOptions, Rng};
 use rayon::prelude::*;
@@ -528,7 +528,7 @@ fn figure1_store(work: &Path) -> Res<PathBuf> {
         },
     )?;
     predecimate::run(
-        &dir,
+        &mut Store::open_for_write(&dir)?,
         &predecimate::Options {
             target: predecimate::Target::Reduction(0.9),
             vertex_threshold: predecimate::DEFAULT_VERTEX_THRESHOLD,
@@ -579,7 +579,7 @@ fn importance_part(a: &Args) -> Res<()> {
         let imp = meshlight::importance::gather(
             &s,
             &GatherOptions {
-                iterations: n,
+                iterations: Iterations::Fixed(n),
                 width: w,
                 height: h,
                 max_depth: 16,

@@ -1,0 +1,674 @@
+//! The 8-wide BVH the CPU traverses: eight child boxes per node in structure-of-arrays layout, tested
+//! against one ray in a few vector instructions (AVX where the CPU has it, two SSE halves elsewhere),
+//! with the hit children visited nearest first and popped entries culled by the current hit distance.
+//! This is the layout of Embree's BVH8 (Wald, Woop, Benthin, Johnson, Ernst, "Embree: A Kernel Framework
+//! for Efficient CPU Ray Tracing", SIGGRAPH 2014) and of tinybvh's `BVH8_CPU`; the tree is made by
+//! collapsing obvhs's binary PLOC tree, opening the child of largest surface area until a node has eight
+//! (as Embree's wide builders do), with leaves of up to [`LEAF_MAX`] primitives chosen by SAH.
+//!
+//! Why not obvhs's CWBVH (Ylitie, Karras, Laine 2017), which the tracer used before: its child boxes are
+//! quantised to bytes (each node test decodes 48 of them) and its traversal, made for GPUs, orders
+//! children by ray octant and never culls a popped group by the distance of a hit found since: on this
+//! CPU it ran at 0.36-0.50x Embree (tools/bench_trace.sh).
+//!
+//! Every path computes each lane with the same IEEE operations in the same order (no fused multiply-add),
+//! so the AVX and the baseline traversal visit the same nodes in the same order and return the same hits.
+
+use glam::Vec4;
+use obvhs::aabb::Aabb;
+use obvhs::bvh2::Bvh2;
+use std::mem::MaybeUninit;
+
+/// Most primitives in a leaf.
+pub(crate) const LEAF_MAX: u32 = 4;
+
+/// SAH costs of a node test and of a leaf's test (all its primitives at once, one 4-wide pass), used to
+/// decide which subtrees become leaves.
+const NODE_COST: f32 = 1.0;
+const BLOCK_COST: f32 = 1.0;
+
+/// Deepest wide tree (root = 1) the traversal stack holds: each level pushes at most seven entries.
+pub(crate) const MAX_DEPTH: u32 = 30;
+const STACK: usize = 7 * MAX_DEPTH as usize + 1;
+
+/// A child reference: a node index, or with [`LEAF`] set a leaf of `count - 1` in bits 28-30 and its first
+/// primitive in bits 0-27.
+const LEAF: u32 = 1 << 31;
+const FIRST_BITS: u32 = 28;
+/// Primitives a wide BVH can hold (leaf references address them in 28 bits).
+pub(crate) const MAX_PRIMITIVES: usize = 1 << FIRST_BITS;
+
+#[inline(always)]
+fn leaf_ref(first: u32, count: u32) -> u32 {
+    LEAF | ((count - 1) << FIRST_BITS) | first
+}
+
+/// One node: `b[0..3]` are the children's lower x, y, z bounds, `b[3..6]` the upper ones, one lane per
+/// child. An empty slot has lower bounds `+inf` and upper bounds `-inf`, which no ray enters.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(32))]
+pub(crate) struct Node8 {
+    b: [[f32; 8]; 6],
+    child: [u32; 8],
+}
+
+impl Node8 {
+    const EMPTY: Node8 = Node8 {
+        b: [
+            [f32::INFINITY; 8],
+            [f32::INFINITY; 8],
+            [f32::INFINITY; 8],
+            [f32::NEG_INFINITY; 8],
+            [f32::NEG_INFINITY; 8],
+            [f32::NEG_INFINITY; 8],
+        ],
+        child: [0; 8],
+    };
+
+    fn set(&mut self, slot: usize, lo: [f32; 3], hi: [f32; 3], child: u32) {
+        for a in 0..3 {
+            self.b[a][slot] = lo[a];
+            self.b[3 + a][slot] = hi[a];
+        }
+        self.child[slot] = child;
+    }
+}
+
+/// A wide BVH: its nodes and the order of the primitives its leaves address.
+#[derive(Debug, Default)]
+pub(crate) struct Wide {
+    pub nodes: Vec<Node8>,
+    /// The root's reference (a leaf when the tree has at most [`LEAF_MAX`] primitives); unused when
+    /// `order` is empty.
+    pub root: u32,
+    /// Leaf slot -> primitive index given to the builder (a caller that lays its primitives out in this
+    /// order may drop it).
+    pub order: Vec<u32>,
+    /// Primitives in the leaves.
+    pub count: u32,
+}
+
+impl Wide {
+    /// Collapse a binary BVH (any leaf sizes up to [`LEAF_MAX`]; obvhs's layout, siblings side by side).
+    /// `pad` widens every child box by that fraction of its largest coordinate magnitude plus its extent
+    /// (0 for boxes that contain their primitives exactly). `None` when the wide tree would be deeper
+    /// than [`MAX_DEPTH`] or hold more than [`MAX_PRIMITIVES`].
+    pub(crate) fn from_bvh2(bvh: &Bvh2, pad: f32) -> Option<Wide> {
+        let nodes2 = &bvh.nodes;
+        if nodes2.is_empty() || bvh.primitive_indices.is_empty() {
+            return Some(Wide::default());
+        }
+        if bvh.primitive_indices.len() > MAX_PRIMITIVES {
+            return None;
+        }
+        let as_leaf = leaf_choice(bvh)?;
+        let mut w = Wide {
+            nodes: Vec::new(),
+            root: 0,
+            order: Vec::with_capacity(bvh.primitive_indices.len()),
+            count: bvh.primitive_indices.len() as u32,
+        };
+        let mut collect = Vec::new();
+        let mut emit_leaf = |w: &mut Wide, i: usize| -> Option<u32> {
+            let first = w.order.len() as u32;
+            collect.clear();
+            collect.push(i);
+            while let Some(j) = collect.pop() {
+                let n = nodes2.get(j)?;
+                if n.is_leaf() {
+                    let s = n.first_index as usize;
+                    w.order
+                        .extend_from_slice(bvh.primitive_indices.get(s..s + n.prim_count as usize)?);
+                } else {
+                    let c = n.first_index as usize;
+                    collect.push(c + 1);
+                    collect.push(c);
+                }
+            }
+            let count = w.order.len() as u32 - first;
+            (1..=LEAF_MAX).contains(&count).then(|| leaf_ref(first, count))
+        };
+        if as_leaf[0] {
+            w.root = emit_leaf(&mut w, 0)?;
+            return Some(w);
+        }
+        w.nodes.push(Node8::EMPTY);
+        // (binary node, its wide node, depth of that wide node)
+        let mut todo = vec![(0usize, 0usize, 1u32)];
+        let mut open: Vec<usize> = Vec::with_capacity(8);
+        while let Some((bi, wi, depth)) = todo.pop() {
+            if depth > MAX_DEPTH {
+                return None;
+            }
+            // Open the child of largest surface area until there are eight or only leaves.
+            open.clear();
+            let c = nodes2.get(bi)?.first_index as usize;
+            open.extend([c, c + 1]);
+            while open.len() < 8 {
+                let mut best: Option<(usize, f32)> = None;
+                for (k, &j) in open.iter().enumerate() {
+                    if !as_leaf[j] {
+                        let a = nodes2[j].aabb().half_area();
+                        if best.is_none_or(|(_, b)| a > b) {
+                            best = Some((k, a));
+                        }
+                    }
+                }
+                let Some((k, _)) = best else {
+                    break;
+                };
+                let c = nodes2[open[k]].first_index as usize;
+                open[k] = c;
+                open.push(c + 1);
+            }
+            for (slot, &j) in open.iter().enumerate() {
+                let n = nodes2.get(j)?;
+                let child = if as_leaf[j] {
+                    emit_leaf(&mut w, j)?
+                } else {
+                    let k = w.nodes.len();
+                    w.nodes.push(Node8::EMPTY);
+                    todo.push((j, k, depth + 1));
+                    k as u32
+                };
+                let (lo, hi) = padded(n.aabb(), pad);
+                w.nodes[wi].set(slot, lo, hi, child);
+            }
+        }
+        Some(w)
+    }
+
+    /// Give every leaf a new `first`: `f(first, count)` for each leaf, root first, then node by node and
+    /// slot by slot. (The BVH of a mesh numbers its leaves by their triangle blocks.)
+    pub(crate) fn relabel_leaves(&mut self, mut f: impl FnMut(u32, u32) -> u32) {
+        let mask = (1 << FIRST_BITS) - 1;
+        let mut relabel = |r: u32| {
+            let count = ((r >> FIRST_BITS) & 7) + 1;
+            leaf_ref(f(r & mask, count) & mask, count)
+        };
+        if self.count == 0 {
+            return;
+        }
+        if self.root & LEAF != 0 {
+            self.root = relabel(self.root);
+            return;
+        }
+        for n in &mut self.nodes {
+            for slot in 0..8 {
+                // Empty slots hold 0, which is not a leaf.
+                if n.child[slot] & LEAF != 0 {
+                    n.child[slot] = relabel(n.child[slot]);
+                }
+            }
+        }
+    }
+
+    pub(crate) fn memory_bytes(&self) -> u64 {
+        (self.nodes.capacity() * std::mem::size_of::<Node8>() + self.order.capacity() * 4) as u64
+    }
+
+    /// Depth (root = 1; 0 when empty).
+    #[cfg(test)]
+    pub(crate) fn depth(&self) -> u32 {
+        if self.count == 0 {
+            return 0;
+        }
+        if self.root & LEAF != 0 {
+            return 1;
+        }
+        let mut max = 0;
+        let mut stack = vec![(0usize, 1u32)];
+        while let Some((i, d)) = stack.pop() {
+            max = max.max(d);
+            for (slot, &c) in self.nodes[i].child.iter().enumerate() {
+                if c & LEAF == 0 && self.nodes[i].b[0][slot] != f32::INFINITY {
+                    stack.push((c as usize, d + 1));
+                }
+            }
+        }
+        max
+    }
+}
+
+/// `lo - p`, `hi + p` with `p = pad (max |coordinate| + extent)` per axis.
+fn padded(b: &Aabb, pad: f32) -> ([f32; 3], [f32; 3]) {
+    let (lo, hi) = (b.min, b.max);
+    let p = (lo.abs().max(hi.abs()) + (hi - lo)) * pad;
+    ((lo - p).into(), (hi + p).into())
+}
+
+/// Which binary nodes become leaves: a subtree of at most [`LEAF_MAX`] primitives whose SAH cost as one
+/// leaf (area times count) is at most its cost as a subtree (the rule of madmann91's leaf collapser, which
+/// obvhs ports). Binary leaves stay leaves. `None` for a malformed tree (a child index out of range, or a
+/// cycle: more visits than nodes).
+fn leaf_choice(bvh: &Bvh2) -> Option<Vec<bool>> {
+    let n = bvh.nodes.len();
+    let mut count = vec![0u32; n];
+    let mut cost = vec![0f32; n];
+    let mut leaf = vec![false; n];
+    // Post order without recursion: (node, children done).
+    let mut stack = vec![(0usize, false)];
+    let mut visits = 0usize;
+    while let Some((i, done)) = stack.pop() {
+        visits += 1;
+        if visits > 2 * n {
+            return None;
+        }
+        let node = bvh.nodes.get(i)?;
+        let area = node.aabb().half_area();
+        if node.is_leaf() {
+            count[i] = node.prim_count;
+            cost[i] = area * BLOCK_COST * node.prim_count.div_ceil(4) as f32;
+            leaf[i] = true;
+            if node.prim_count > LEAF_MAX {
+                return None;
+            }
+            continue;
+        }
+        let c = node.first_index as usize;
+        if c + 1 >= n {
+            return None;
+        }
+        if !done {
+            stack.push((i, true));
+            stack.push((c, false));
+            stack.push((c + 1, false));
+            continue;
+        }
+        count[i] = count[c] + count[c + 1];
+        let inner = area * NODE_COST + cost[c] + cost[c + 1];
+        let as_leaf = area * BLOCK_COST * count[i].div_ceil(4) as f32;
+        if count[i] <= LEAF_MAX && as_leaf <= inner {
+            leaf[i] = true;
+            cost[i] = as_leaf;
+        } else {
+            cost[i] = inner;
+        }
+    }
+    Some(leaf)
+}
+
+/// A ray as the node test reads it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct NodeRay {
+    org: [f32; 3],
+    /// `1 / dir` per axis: infinite for a zero component (see [`node_hits_baseline`] for why that is safe).
+    inv: [f32; 3],
+    /// Rows of [`Node8::b`] holding each axis's near and far bounds for this ray's direction.
+    near: [usize; 3],
+    far: [usize; 3],
+    pub tmin: f32,
+}
+
+impl NodeRay {
+    /// `1 / dir` per axis.
+    pub(crate) fn inv(&self) -> [f32; 3] {
+        self.inv
+    }
+
+    pub(crate) fn new(org: [f32; 3], dir: [f32; 3], tmin: f32) -> NodeRay {
+        let inv = dir.map(|d| 1.0 / d);
+        let neg = inv.map(|i| i.is_sign_negative());
+        NodeRay {
+            org,
+            inv,
+            near: [0, 1, 2].map(|a| a + 3 * neg[a] as usize),
+            far: [0, 1, 2].map(|a| a + 3 * !neg[a] as usize),
+            tmin,
+        }
+    }
+}
+
+/// `1 + 2 gamma_3` (pbrt-v4, section 6.8.2): widens a box's exit distance past its rounding error.
+const ROBUST_BOX: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
+
+/// The children a ray enters within `[tmin, tmax]` (bit per slot) and their entry distances.
+///
+/// A zero direction component has an infinite reciprocal, so a slab the origin lies outside gives
+/// `+-inf` (entered never or always, as it should), and one whose bound equals the origin's coordinate
+/// gives `0 * inf = NaN`. Each distance is folded in as the first operand of `max`/`min`, which return
+/// the second operand when the first is NaN (SSE and AVX semantics, and `f32::max`'s), so a NaN leaves
+/// that slab unconstrained: conservative, and never a NaN in the result.
+#[inline(always)]
+fn node_hits_baseline(node: &Node8, r: &NodeRay, tmax: f32) -> (u32, [f32; 8]) {
+    let mut mask = 0;
+    let mut tn_out = [0.0; 8];
+    for h in 0..2 {
+        let row = |i: usize| Vec4::from_slice(&node.b[i][4 * h..4 * h + 4]);
+        let mut tn = Vec4::splat(r.tmin);
+        let mut tf = Vec4::splat(tmax);
+        for a in 0..3 {
+            let (o, i) = (Vec4::splat(r.org[a]), Vec4::splat(r.inv[a]));
+            tn = ((row(r.near[a]) - o) * i).max(tn);
+            tf = ((row(r.far[a]) - o) * i).min(tf);
+        }
+        tf *= ROBUST_BOX;
+        mask |= tn.cmple(tf).bitmask() << (4 * h);
+        tn.write_to_slice(&mut tn_out[4 * h..4 * h + 4]);
+    }
+    (mask, tn_out)
+}
+
+/// [`node_hits_baseline`] in one AVX register: the same operations per lane in the same order.
+///
+/// # Safety
+/// The CPU must have AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn node_hits_avx(node: &Node8, r: &NodeRay, tmax: f32) -> (u32, [f32; 8]) {
+    use std::arch::x86_64::*;
+    // SAFETY (loads): `Node8` is 32-byte aligned and each row is 32 bytes at a multiple of 32.
+    let row = |i: usize| _mm256_load_ps(node.b[i].as_ptr());
+    let mut tn = _mm256_set1_ps(r.tmin);
+    let mut tf = _mm256_set1_ps(tmax);
+    for a in 0..3 {
+        let (o, i) = (_mm256_set1_ps(r.org[a]), _mm256_set1_ps(r.inv[a]));
+        tn = _mm256_max_ps(_mm256_mul_ps(_mm256_sub_ps(row(r.near[a]), o), i), tn);
+        tf = _mm256_min_ps(_mm256_mul_ps(_mm256_sub_ps(row(r.far[a]), o), i), tf);
+    }
+    tf = _mm256_mul_ps(tf, _mm256_set1_ps(ROBUST_BOX));
+    let mask = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(tn, tf)) as u32;
+    let mut out = [0.0f32; 8];
+    _mm256_storeu_ps(out.as_mut_ptr(), tn);
+    (mask, out)
+}
+
+/// Which node test a traversal uses; chosen once per query.
+pub(crate) trait NodeTest {
+    fn hits(node: &Node8, r: &NodeRay, tmax: f32) -> (u32, [f32; 8]);
+}
+
+/// SSE halves (x86-64's baseline), or glam's scalar or NEON code elsewhere.
+pub(crate) struct Baseline;
+
+impl NodeTest for Baseline {
+    #[inline(always)]
+    fn hits(node: &Node8, r: &NodeRay, tmax: f32) -> (u32, [f32; 8]) {
+        node_hits_baseline(node, r, tmax)
+    }
+}
+
+/// AVX; only used inside [`run_avx`] (compiled for AVX, called when the CPU has it).
+#[cfg(target_arch = "x86_64")]
+pub(crate) struct Avx;
+
+#[cfg(target_arch = "x86_64")]
+impl NodeTest for Avx {
+    #[inline(always)]
+    fn hits(node: &Node8, r: &NodeRay, tmax: f32) -> (u32, [f32; 8]) {
+        // SAFETY: `Avx` is only used by `run_avx`, which `with_node_test` calls when the CPU has AVX.
+        unsafe { node_hits_avx(node, r, tmax) }
+    }
+}
+
+/// Whether this CPU has AVX (and the OS saves its registers); detected once.
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn has_avx() -> bool {
+    std::arch::is_x86_feature_detected!("avx")
+}
+
+/// The node tests a CPU can run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Isa {
+    Baseline,
+    Avx,
+}
+
+/// The node test queries use: AVX when the CPU has it, unless `MESHLIGHT_TRACE_ISA=baseline` asks for
+/// the baseline (to compare; the hits are the same). Read once.
+pub(crate) fn isa() -> Isa {
+    static ISA: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+    *ISA.get_or_init(|| {
+        let forced = std::env::var("MESHLIGHT_TRACE_ISA").is_ok_and(|v| v == "baseline");
+        #[cfg(target_arch = "x86_64")]
+        if !forced && has_avx() {
+            return Isa::Avx;
+        }
+        let _ = forced;
+        Isa::Baseline
+    })
+}
+
+/// Work to run with a node test: [`with_node_test`] calls `run` with the widest one the CPU has.
+pub(crate) trait WithNodeTest {
+    fn run<N: NodeTest>(self);
+}
+
+/// Run `work` with the AVX node test, compiled for AVX, when [`isa`] says so; else with the baseline.
+#[inline]
+pub(crate) fn with_node_test<W: WithNodeTest>(work: W) {
+    #[cfg(target_arch = "x86_64")]
+    if isa() == Isa::Avx {
+        // SAFETY: `isa` returns `Avx` only when the CPU has AVX.
+        unsafe { run_avx(work) };
+        return;
+    }
+    work.run::<Baseline>();
+}
+
+/// `work` compiled for AVX, so that the node test's intrinsics inline into the whole traversal.
+///
+/// # Safety
+/// The CPU must have AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn run_avx<W: WithNodeTest>(work: W) {
+    work.run::<Avx>();
+}
+
+#[derive(Clone, Copy)]
+struct Entry {
+    node: u32,
+    t: f32,
+}
+
+/// Traverse: `leaf(first, count)` is called for every leaf whose box the ray enters within
+/// `[tmin, tmax()]`, nearest entry first; it returns `true` to stop, and then so does this.
+/// `state` is what both read (the collector of hits).
+#[inline(always)]
+pub(crate) fn traverse<N: NodeTest, S>(
+    w: &Wide,
+    r: &NodeRay,
+    state: &mut S,
+    tmax: impl Fn(&S) -> f32,
+    mut leaf: impl FnMut(&mut S, u32, u32) -> bool,
+) -> bool {
+    if w.count == 0 {
+        return false;
+    }
+    let mut stack = [MaybeUninit::<Entry>::uninit(); STACK];
+    let mut sp = 0usize;
+    let mut cur = w.root;
+    loop {
+        if cur & LEAF != 0 {
+            if leaf(state, cur & ((1 << FIRST_BITS) - 1), ((cur >> FIRST_BITS) & 7) + 1) {
+                return true;
+            }
+        } else {
+            let node = &w.nodes[cur as usize];
+            let (mut mask, tn) = N::hits(node, r, tmax(state));
+            if mask != 0 {
+                let first = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if mask == 0 {
+                    cur = node.child[first];
+                    continue;
+                }
+                let second = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if mask == 0 {
+                    // Two (the common case): push the farther, go on with the nearer.
+                    let (near, far) = if tn[second] < tn[first] {
+                        (second, first)
+                    } else {
+                        (first, second)
+                    };
+                    stack[sp] = MaybeUninit::new(Entry {
+                        node: node.child[far],
+                        t: tn[far],
+                    });
+                    sp += 1;
+                    cur = node.child[near];
+                    continue;
+                }
+                mask |= 1 << second;
+                // More: sort them by entry distance (insertion sort of at most eight), push all but the
+                // nearest, farthest first, and go on with the nearest.
+                let mut hit = [(0.0f32, 0u32); 8];
+                hit[0] = (tn[first], node.child[first]);
+                let mut n = 1;
+                while mask != 0 {
+                    let s = mask.trailing_zeros() as usize;
+                    mask &= mask - 1;
+                    let e = (tn[s], node.child[s]);
+                    let mut k = n;
+                    while k > 0 && hit[k - 1].0 > e.0 {
+                        hit[k] = hit[k - 1];
+                        k -= 1;
+                    }
+                    hit[k] = e;
+                    n += 1;
+                }
+                for &(t, c) in hit[1..n].iter().rev() {
+                    // The depth bound keeps the stack within STACK (checked when the tree is built).
+                    stack[sp] = MaybeUninit::new(Entry { node: c, t });
+                    sp += 1;
+                }
+                cur = hit[0].1;
+                continue;
+            }
+        }
+        // Pop the nearest entry still within the segment.
+        loop {
+            if sp == 0 {
+                return false;
+            }
+            sp -= 1;
+            // SAFETY: entries below `sp` were all written above.
+            let e = unsafe { stack[sp].assume_init() };
+            if e.t <= tmax(state) {
+                cur = e.node;
+                break;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn wide_of(boxes: &[([f32; 3], [f32; 3])]) -> Wide {
+        let aabbs: Vec<Aabb> = boxes.iter().map(|b| Aabb::new(b.0.into(), b.1.into())).collect();
+        Wide::from_bvh2(&super::super::accel::median_split(&aabbs), 0.0).unwrap()
+    }
+
+    /// The leaves a ray meets, in the order met, each as its primitives.
+    fn leaves(w: &Wide, r: &NodeRay) -> Vec<Vec<u32>> {
+        let mut seen = Vec::new();
+        traverse::<Baseline, _>(
+            w,
+            r,
+            &mut seen,
+            |_| f32::INFINITY,
+            |seen, first, count| {
+                seen.push(w.order[first as usize..(first + count) as usize].to_vec());
+                false
+            },
+        );
+        seen
+    }
+
+    #[test]
+    fn every_primitive_is_in_one_leaf_and_rays_meet_leaves_nearest_first() {
+        // A hundred unit boxes along x; a ray along +x from the left meets them all, nearest first.
+        let boxes: Vec<_> = (0..100)
+            .map(|i| ([i as f32 * 2.0, 0.0, 0.0], [i as f32 * 2.0 + 1.0, 1.0, 1.0]))
+            .collect();
+        let w = wide_of(&boxes);
+        let mut order = w.order.clone();
+        order.sort_unstable();
+        assert_eq!(order, (0..100).collect::<Vec<_>>());
+        assert!(w.depth() >= 2);
+        let fwd = leaves(&w, &NodeRay::new([-1.0, 0.5, 0.5], [1.0, 0.0, 0.0], 0.0));
+        let back = leaves(&w, &NodeRay::new([250.0, 0.5, 0.5], [-1.0, 0.0, 0.0], 0.0));
+        let mut all = fwd.concat();
+        all.sort_unstable();
+        assert_eq!(all, (0..100).collect::<Vec<_>>());
+        // The boxes are disjoint along the ray, so nearest first means leaf after leaf in x.
+        let span = |l: &Vec<u32>| (*l.iter().min().unwrap(), *l.iter().max().unwrap());
+        assert!(fwd.windows(2).all(|p| span(&p[0]).1 < span(&p[1]).0), "{fwd:?}");
+        assert!(back.windows(2).all(|p| span(&p[0]).0 > span(&p[1]).1), "{back:?}");
+        assert_eq!(back.len(), fwd.len());
+        // A ray above them all meets none; one down through the box at x = 10 only that box's leaf.
+        assert!(leaves(&w, &NodeRay::new([-1.0, 2.0, 0.5], [1.0, 0.0, 0.0], 0.0)).is_empty());
+        let down = leaves(&w, &NodeRay::new([10.5, 5.0, 0.5], [0.0, -1.0, 0.0], 0.0));
+        assert_eq!(down.len(), 1, "{down:?}");
+        assert!(down[0].contains(&5), "{down:?}");
+    }
+
+    #[test]
+    fn a_ray_in_the_plane_of_a_box_face_enters_it() {
+        // Zero direction components with the origin on a bound (0 * inf = NaN in the slab test).
+        let mut node = Node8::EMPTY;
+        node.set(0, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], 0);
+        node.set(3, [5.0, 5.0, 5.0], [6.0, 6.0, 6.0], 0);
+        for o in [[0.0, 0.5, -3.0], [1.0, 0.5, -3.0], [0.0, 0.0, -3.0], [1.0, 1.0, -3.0]] {
+            for d in [[0.0, 0.0, 1.0], [-0.0, 0.0, 1.0], [0.0, -0.0, 1.0], [0.0, 0.0, -1.0]] {
+                let (mask, tn) = node_hits_baseline(&node, &NodeRay::new(o, d, 0.0), f32::INFINITY);
+                let toward = d[2] > 0.0;
+                assert_eq!(mask, toward as u32, "{o:?} {d:?}");
+                if toward {
+                    assert_eq!(tn[0], 3.0, "{o:?} {d:?}");
+                }
+            }
+        }
+        // Just outside a face, or beyond the segment: missed. Empty slots are never entered.
+        let miss = |o: [f32; 3], tmax: f32| node_hits_baseline(&node, &NodeRay::new(o, [0.0, 0.0, 1.0], 0.0), tmax).0;
+        assert_eq!(miss([1.0001, 0.5, -3.0], f32::INFINITY), 0);
+        assert_eq!(miss([0.5, -0.0001, -3.0], f32::INFINITY), 0);
+        assert_eq!(miss([0.5, 0.5, -3.0], 2.9), 0);
+        assert_eq!(miss([0.5, 0.5, -3.0], 3.0), 1);
+        assert_eq!(miss([5.5, 5.5, -3.0], f32::INFINITY), 1 << 3);
+    }
+
+    #[test]
+    fn the_avx_node_test_equals_the_baseline_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !has_avx() {
+                return;
+            }
+            let mut rng = crate::trace::sampling::Rng::new(3);
+            let mut f = |s: f32| (rng.next_f32() * 2.0 - 1.0) * s;
+            for k in 0..20_000 {
+                let mut node = Node8::EMPTY;
+                for slot in 0..(k % 8 + 1) {
+                    let lo = [f(4.0), f(4.0), f(4.0)];
+                    let hi = [lo[0] + f(2.0).abs(), lo[1] + f(2.0).abs(), lo[2] + f(2.0).abs()];
+                    node.set(slot, lo, hi, slot as u32);
+                }
+                let mut d = [f(1.0), f(1.0), f(1.0)];
+                if k % 5 == 0 {
+                    d[k % 3] = 0.0;
+                }
+                let o = if k % 7 == 0 {
+                    [node.b[0][0], f(5.0), f(5.0)]
+                } else {
+                    [f(6.0), f(6.0), f(6.0)]
+                };
+                let r = NodeRay::new(o, d, 0.0);
+                let tmax = if k % 2 == 0 { f32::INFINITY } else { f(8.0).abs() };
+                let (ma, ta) = unsafe { node_hits_avx(&node, &r, tmax) };
+                let (mb, tb) = node_hits_baseline(&node, &r, tmax);
+                assert_eq!(ma, mb, "{k}");
+                for s in 0..8 {
+                    if ma & (1 << s) != 0 {
+                        assert_eq!(ta[s].to_bits(), tb[s].to_bits(), "{k} {s}");
+                    }
+                }
+            }
+        }
+    }
+}
