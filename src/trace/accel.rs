@@ -539,6 +539,8 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalR
             let mut left = count;
             for b in &blas.blocks[first as usize..(first + count.div_ceil(4)) as usize] {
                 let (mut mask, t, u, v) = ray.intersect4(b, left.min(4), c.tmax());
+                // Arrays, not `Vec4` indexing (a jump table per lane).
+                let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
                 left = left.saturating_sub(4);
                 // In lane order, each against the segment as the hits before it left it, as one at a time
                 // would.
