@@ -35,9 +35,9 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-// Unsafe code lives in two modules, each block with its SAFETY argument: `util::mmap` (the memory maps and
-// their page release) and `trace::wide` (the AVX node test, chosen at run time, and its traversal stack);
-// everywhere else it is a compile error.
+// Unsafe code lives in two modules and one function, each block with its SAFETY argument: `util::mmap`
+// (the memory maps and their page release), `trace::wide` (the AVX node test, chosen at run time, and its
+// traversal stack) and the CLI's `restore_sigpipe`; everywhere else it is a compile error.
 #![deny(unsafe_code)]
 
 pub mod budget;

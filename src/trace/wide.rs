@@ -351,11 +351,14 @@ fn node_hits_baseline(node: &Node8, r: &NodeRay, tmax: f32) -> (u32, [f32; 8]) {
 
 /// [`node_hits_baseline`] in one AVX register: the same operations per lane in the same order.
 ///
+/// Not itself compiled for AVX but always inlined, so that inside [`run_avx`] (which is) its intrinsics
+/// inline too: a `#[target_feature]` function can only be an inlining hint, and one not inlined costs a
+/// call per node.
+///
 /// # Safety
 /// The CPU must have AVX.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx")]
-#[inline]
+#[inline(always)]
 unsafe fn node_hits_avx(node: &Node8, r: &NodeRay, tmax: f32) -> (u32, [f32; 8]) {
     use std::arch::x86_64::*;
     // SAFETY (loads): `Node8` is 32-byte aligned and each row is 32 bytes at a multiple of 32.
