@@ -521,6 +521,9 @@ impl LocalRay {
 
 /// What a traversal collects; monomorphised per query so the closest-hit loop stays tight.
 pub(crate) trait Collector {
+    /// Whether the traversal should visit the nearest children first (not for a query that stops at any
+    /// hit).
+    const NEAREST_FIRST: bool = true;
     /// The current end of the segment.
     fn tmax(&self) -> f32;
     /// Offer a hit; return `true` to stop the traversal.
@@ -533,6 +536,7 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalR
     wide::traverse::<N, C>(
         &blas.wide,
         &ray.node,
+        C::NEAREST_FIRST,
         c,
         |c| c.tmax(),
         |c, first, count| {
@@ -570,6 +574,7 @@ pub(crate) fn traverse_tlas<N: NodeTest, C: Collector>(
     wide::traverse::<N, C>(
         w,
         ray,
+        C::NEAREST_FIRST,
         c,
         |c| c.tmax(),
         |c, first, count| {
@@ -619,6 +624,7 @@ pub(crate) struct AnyHit {
 }
 
 impl Collector for AnyHit {
+    const NEAREST_FIRST: bool = false;
     #[inline(always)]
     fn tmax(&self) -> f32 {
         self.tmax

@@ -1707,6 +1707,7 @@ struct Covered<'a, C> {
 }
 
 impl<C: Collector> Collector for Covered<'_, C> {
+    const NEAREST_FIRST: bool = C::NEAREST_FIRST;
     #[inline(always)]
     fn tmax(&self) -> f32 {
         self.inner.tmax()

@@ -468,11 +468,13 @@ struct Entry {
 
 /// Traverse: `leaf(first, count)` is called for every leaf whose box the ray enters within
 /// `[tmin, tmax()]`, nearest entry first; it returns `true` to stop, and then so does this.
-/// `state` is what both read (the collector of hits).
+/// `state` is what both read (the collector of hits). With `nearest_first` false (a query that stops at
+/// any hit) the children are visited in slot order instead.
 #[inline(always)]
 pub(crate) fn traverse<N: NodeTest, S>(
     w: &Wide,
     r: &NodeRay,
+    nearest_first: bool,
     state: &mut S,
     tmax: impl Fn(&S) -> f32,
     mut leaf: impl FnMut(&mut S, u32, u32) -> bool,
@@ -495,6 +497,20 @@ pub(crate) fn traverse<N: NodeTest, S>(
                 let first = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
                 if mask == 0 {
+                    cur = node.child[first];
+                    continue;
+                }
+                if !nearest_first {
+                    // Any hit will do: no order to keep, so no sorting.
+                    while mask != 0 {
+                        let s = mask.trailing_zeros() as usize;
+                        mask &= mask - 1;
+                        stack[sp] = MaybeUninit::new(Entry {
+                            node: node.child[s],
+                            t: tn[s],
+                        });
+                        sp += 1;
+                    }
                     cur = node.child[first];
                     continue;
                 }
