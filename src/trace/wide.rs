@@ -589,6 +589,7 @@ mod tests {
         traverse::<Baseline, _>(
             w,
             r,
+            true,
             &mut seen,
             |_| f32::INFINITY,
             |seen, first, count| {
