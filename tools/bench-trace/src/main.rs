@@ -1,5 +1,5 @@
-//! Ray throughput of meshlight's tracer ([`meshlight::trace::ProxyScene`]: obvhs CWBVH per mesh under a
-//! top-level BVH, Woop-Benthin-Wald watertight triangle test) against Embree 3 (Wald et al., "Embree: A
+//! Ray throughput of meshlight's tracer ([`meshlight::trace::ProxyScene`]: an 8-wide BVH per mesh under a
+//! top-level one, Woop-Benthin-Wald watertight triangle test in 4-wide leaf blocks) against Embree 3 (Wald et al., "Embree: A
 //! Kernel Framework for Efficient CPU Ray Tracing", SIGGRAPH 2014; API of Embree 3.13) on exactly the same
 //! rays, in one run (issue #4), and the cost of importance gathering relative to plain path tracing.
 //!
