@@ -75,7 +75,7 @@ pub mod estimate {
 
     /// What a proxy triangle keeps in memory, and the scratch of building its BVH (see [`proxy_scene`]).
     const PROXY_TRIANGLE: u64 = 96;
-    const BVH_BUILDING: u64 = 224;
+    const BVH_BUILDING: u64 = 96;
 
     /// Decimating a mesh of `vertices` and `triangles` (pre-decimation, and each reduction): the mesh as
     /// flat arrays (position, normal, uv: 32 B a vertex; indices: 12 B a triangle), its half-edge topology
@@ -109,9 +109,9 @@ pub mod estimate {
     /// since the counts alone do not say which meshes have them), per triangle its indices (12 B) and its
     /// share of the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks: 79 B on the dragon),
     /// rounded to 56 B a vertex and 96 B a triangle. What comes and goes:
-    /// building a mesh's BVH takes ~200 B a triangle of scratch (Morton keys, boxes, the binary tree and
-    /// the builder's clusters; 224 B priced, the proxy of `tests/memory_model.rs` peaks at 184 B a
-    /// triangle over what it keeps), for as many meshes at once as there are worker threads; gathering takes
+    /// building a mesh's BVH takes ~124 B a triangle of scratch at its peak (the triangles, their boxes
+    /// and centres, the order and the binary nodes of the binned SAH build) before the 79 B it keeps
+    /// exist: 96 B priced beside those, for as many meshes at once as there are worker threads; gathering takes
     /// the scene's totals, four accumulators a face (32 B), twice with `--iterations auto` (its two
     /// checkerboard halves), with the per-mesh tables and the noise check's face areas (8 B): 80 B a face,
     /// and for each band of rows in flight only the faces its paths reached (sparse). The larger of the two
@@ -132,7 +132,7 @@ pub mod estimate {
 
     /// Vertices of a proxy that fits in `memory_limit`: importance is gathered on the whole proxy at once.
     /// A proxy vertex is [`proxy_scene`]'s 56 B with the two triangles a closed mesh has per vertex, each
-    /// kept (96 B) and built (224 B, the worst case of one mesh holding them all).
+    /// kept (96 B) and built (96 B, the worst case of one mesh holding them all).
     pub fn proxy_vertices_fitting(memory_limit: u64) -> u64 {
         memory_limit.saturating_sub(FIXED) / (56 + 2 * (PROXY_TRIANGLE + BVH_BUILDING))
     }
