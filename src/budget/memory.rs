@@ -107,10 +107,10 @@ pub mod estimate {
     /// importance on it or rendering it. What stays: per vertex its position and normal (24 B), and for
     /// the meshes that have them two texture coordinate sets and a colour (28 B; priced for every vertex,
     /// since the counts alone do not say which meshes have them), per triangle its indices (12 B) and its
-    /// share of the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks: 79 B on the dragon),
+    /// share of the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks: 62 B on the dragon),
     /// rounded to 56 B a vertex and 96 B a triangle. What comes and goes:
     /// building a mesh's BVH takes ~124 B a triangle of scratch at its peak (the triangles, their boxes
-    /// and centres, the order and the binary nodes of the binned SAH build) before the 79 B it keeps
+    /// and centres, the order and the binary nodes of the binned SAH build) before the 62 B it keeps
     /// exist: 96 B priced beside those, for as many meshes at once as there are worker threads; gathering takes
     /// the scene's totals, four accumulators a face (32 B), twice with `--iterations auto` (its two
     /// checkerboard halves), with the per-mesh tables and the noise check's face areas (8 B): 80 B a face,
