@@ -297,12 +297,19 @@ fn setup<'a, P: Priority + ?Sized>(
     let mut welded = false;
     let mut flat = false;
     if opts.merge_duplicates {
-        let dup = if position_only {
+        let mut dup = if position_only {
             welded = true;
             weld::position_remap(pos, mesh.triangles())
         } else {
             weld::duplicate_remap(pos, normals, mesh.uvs(), mesh.extras_key(), mesh.triangles())
         };
+        for &v in &opts.pinned {
+            if let Some(d) = dup.get_mut(v as usize) {
+                // A pinned duplicate stays: its position is then welded as a seam.
+                welded &= *d == v;
+                *d = v;
+            }
+        }
         for (v, &d) in dup.iter().enumerate() {
             if d != v as u32 {
                 // Merged without their normals: the mesh is flat-shaded ([`Mesh::flat_shaded`]).
@@ -333,7 +340,20 @@ fn setup<'a, P: Priority + ?Sized>(
     } else {
         weld::position_remap(pos, &work)
     };
-    let topo = Topology::build(pos, &work, remap, spare);
+    let mut topo = Topology::build(pos, &work, remap, spare);
+    // A pinned vertex locks its position: no wedge of it moves.
+    for &v in &opts.pinned {
+        if let Some(&r) = topo.remap.get(v as usize) {
+            let mut w = r;
+            loop {
+                topo.kind[w as usize] = VertexKind::Locked;
+                w = topo.wedge[w as usize];
+                if w == r {
+                    break;
+                }
+            }
+        }
+    }
     let q = local_quadrics(pos, &work, &topo, opts.border_weight);
     let kinds = topo.kind_counts();
     // The engine's fans are the topology's records (faces increasing within each vertex's range).

@@ -231,6 +231,11 @@ pub struct Options {
     /// Rank by the weighted mean squared distance `Q(p) / sum of weights` instead of the plain sum
     /// `Q(p)`. The plain sum makes finely tessellated thin parts cheap (small faces, small weights).
     pub mean_error: bool,
+    /// Vertices that must survive unmoved (ascending ids): the cut of a mesh reduced in spatial cells
+    /// ([`crate::job::cells`]), which the cells on both sides must leave as it is so that they still
+    /// meet. They are Locked (other vertices may collapse onto them) and never merged away as
+    /// duplicates.
+    pub pinned: Vec<u32>,
 }
 
 impl Default for Options {
@@ -240,6 +245,7 @@ impl Default for Options {
             min_normal_cos: 0.0,
             merge_duplicates: true,
             mean_error: false,
+            pinned: Vec::new(),
         }
     }
 }

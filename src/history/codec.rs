@@ -70,6 +70,8 @@ struct Decoder {
     removed: Vec<u32>,
     kept: Vec<u32>,
     limit: u64,
+    /// Pairs taken out of `removed` and `kept` by a streaming reader.
+    drained: u64,
 }
 
 impl Decoder {
@@ -85,6 +87,7 @@ impl Decoder {
             removed: Vec::with_capacity(cap),
             kept: Vec::with_capacity(cap),
             limit: pairs,
+            drained: 0,
         }
     }
 
@@ -101,7 +104,7 @@ impl Decoder {
             let d = unzigzag(self.acc);
             self.acc = 0;
             self.shift = 0;
-            let i = self.removed.len();
+            let i = self.drained + self.removed.len() as u64;
             match self.have_removed.take() {
                 None => {
                     let r = self.prev + d;
@@ -115,7 +118,7 @@ impl Decoder {
                     if k < 0 || k as u64 >= self.vertex_count {
                         return Err(format!("collapse {i} keeps vertex {k}, past the vertex count"));
                     }
-                    if self.removed.len() as u64 >= self.limit {
+                    if i >= self.limit {
                         return Err(format!("more than the {} collapses the metadata gives", self.limit));
                     }
                     self.removed.push(r);
@@ -131,10 +134,10 @@ impl Decoder {
         if self.shift != 0 || self.have_removed.is_some() {
             return Err("pair stream ends inside a pair".into());
         }
-        if self.removed.len() as u64 != self.limit {
+        if self.drained + self.removed.len() as u64 != self.limit {
             return Err(format!(
                 "{} collapses in the stream, the metadata gives {}",
-                self.removed.len(),
+                self.drained + self.removed.len() as u64,
                 self.limit
             ));
         }
@@ -170,6 +173,53 @@ fn write_to(mut w: ContainerWriter, h: &History) -> Result<Finished> {
         collapse_count: h.len() as u64,
     };
     w.finish_packed(&meta::encode(&m))
+}
+
+/// A history written pair by pair, for one too large to hold ([`crate::job::cells`]): the same bytes as
+/// [`write`] of the same pairs, one chunk of the pair stream in memory at a time. The pairs are not
+/// validated here; reading the file back does that.
+pub struct PairWriter {
+    w: ContainerWriter,
+    buf: Vec<u8>,
+    prev: i64,
+    pairs: u64,
+}
+
+impl PairWriter {
+    /// Start the history file `path` (packed while small, as [`write_packable`]).
+    pub fn create_packable(path: &Path) -> Result<PairWriter> {
+        Ok(PairWriter {
+            w: ContainerWriter::create_packable(path, FileKind::History)?,
+            buf: Vec::with_capacity(2 * crate::store::CHUNK_ELEMENTS),
+            prev: 0,
+            pairs: 0,
+        })
+    }
+
+    /// Append the pair `(removed, kept)`.
+    pub fn push(&mut self, removed: u32, kept: u32) -> Result<()> {
+        put_varint(&mut self.buf, zigzag(removed as i64 - self.prev));
+        put_varint(&mut self.buf, zigzag(kept as i64 - removed as i64));
+        self.prev = removed as i64;
+        self.pairs += 1;
+        let chunk = crate::store::CHUNK_ELEMENTS;
+        if self.buf.len() >= chunk {
+            self.w.write_chunk(STREAM_PAIRS, &self.buf[..chunk])?;
+            self.buf.drain(..chunk);
+        }
+        Ok(())
+    }
+
+    /// Finish the file of a history over `original_vertex_count` vertices.
+    pub fn finish(mut self, original_vertex_count: u64) -> Result<Finished> {
+        self.w.write_stream(STREAM_PAIRS, &self.buf)?;
+        let m = HistoryMeta {
+            original_vertex_count,
+            proxy_vertex_count: original_vertex_count.saturating_sub(self.pairs),
+            collapse_count: self.pairs,
+        };
+        self.w.finish_packed(&meta::encode(&m))
+    }
 }
 
 /// Read and validate a history file.
@@ -220,6 +270,90 @@ pub fn read_located(loc: &Located) -> Result<History> {
     History::from_pairs(m.original_vertex_count as usize, removed, kept).map_err(|e| Error::corrupt(path, e))
 }
 
+/// [`History::proxy_map`] of the history file at `loc` without holding its pairs: the proxy vertex of
+/// every original vertex, and the proxy's vertex count. 4 B an original vertex and one chunk of the
+/// pair stream are held, so the histories of meshes too large for memory can be mapped
+/// ([`crate::job::cells`]). The history is validated as [`read`] does.
+pub fn proxy_map_located(loc: &Located) -> Result<(Vec<u32>, u32)> {
+    let file = ContainerReader::open_located(loc, &[FileKind::History])?;
+    let shown = file.path().to_path_buf();
+    let path = shown.as_path();
+    let m: HistoryMeta = meta::decode(path, file.meta())?;
+    let n = u32::try_from(m.original_vertex_count).map_err(|_| {
+        Error::corrupt(
+            path,
+            format!("{} original vertices is past 32-bit ids", m.original_vertex_count),
+        )
+    })?;
+    if m.collapse_count > m.original_vertex_count {
+        return Err(Error::corrupt(path, "more collapses than vertices"));
+    }
+    // parent[v] = the vertex v was collapsed onto (v itself while it survives).
+    let mut parent: Vec<u32> = (0..n).collect();
+    let mut d = Decoder::new(m.original_vertex_count, m.collapse_count);
+    file.for_each_chunk(STREAM_PAIRS, |first, chunk: &[u8]| {
+        d.feed(chunk)
+            .map_err(|e| Error::corrupt(path, format!("pair stream near byte {first}: {e}")))?;
+        for (j, (&r, &k)) in d.removed.iter().zip(&d.kept).enumerate() {
+            let i = d.drained + j as u64;
+            // The invariants of [`History::validate`]: a vertex goes once, onto one that is still there.
+            if r == k {
+                return Err(Error::corrupt(
+                    path,
+                    format!("collapse {i} removes vertex {r} onto itself"),
+                ));
+            }
+            if parent[r as usize] != r {
+                return Err(Error::corrupt(
+                    path,
+                    format!("vertex {r} is removed twice (collapse {i})"),
+                ));
+            }
+            if parent[k as usize] != k {
+                return Err(Error::corrupt(
+                    path,
+                    format!("collapse {i} keeps vertex {k}, removed earlier"),
+                ));
+            }
+            parent[r as usize] = k;
+        }
+        d.drained += d.removed.len() as u64;
+        d.removed.clear();
+        d.kept.clear();
+        Ok(())
+    })?;
+    d.finish().map_err(|e| Error::corrupt(path, e))?;
+    // Each chain ends at a survivor (kept vertices still existed, so a chain only goes forward in the
+    // history); halve the paths as they are walked.
+    for v in 0..n as usize {
+        let mut x = v;
+        while parent[x] as usize != x {
+            let up = parent[x] as usize;
+            parent[x] = parent[up];
+            x = up;
+        }
+        parent[v] = x as u32;
+    }
+    // Survivors get their proxy index in original order: a bit per survivor and a count per 64.
+    let mut bits = vec![0u64; (n as usize).div_ceil(64)];
+    for (v, &p) in parent.iter().enumerate() {
+        if p as usize == v {
+            bits[v >> 6] |= 1 << (v & 63);
+        }
+    }
+    let mut before = Vec::with_capacity(bits.len());
+    let mut next = 0u32;
+    for w in &bits {
+        before.push(next);
+        next += w.count_ones();
+    }
+    for p in parent.iter_mut() {
+        let x = *p as usize;
+        *p = before[x >> 6] + (bits[x >> 6] & ((1u64 << (x & 63)) - 1)).count_ones();
+    }
+    Ok((parent, next))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -242,6 +376,27 @@ mod tests {
         assert!(decode_pairs(&[6, 2, 3, 1], 4, 2).is_err());
         assert!(decode_pairs(&[0x80, 0x80, 0x80, 0x80, 0x80, 0x01], 10, 1).is_err());
         assert!(decode_pairs(&[6, 2, 0, 2], 10, 2).is_err()); // removes 3 twice
+    }
+
+    #[test]
+    fn the_streamed_proxy_map_refuses_what_validation_refuses() {
+        let dir = tempfile::tempdir().unwrap();
+        // Pairs the checked constructor would refuse, written raw.
+        for (removed, kept, why) in [
+            (vec![3u32, 3], vec![4u32, 5], "removed twice"),
+            (vec![3, 1], vec![4, 3], "removed earlier"),
+        ] {
+            let h = History {
+                vertex_count: 10,
+                removed,
+                kept,
+            };
+            let p = dir.path().join(format!("{}.hist", why.replace(' ', "-")));
+            write(&p, &h).unwrap();
+            let e = proxy_map_located(&Located::file(&p)).unwrap_err().to_string();
+            assert!(e.contains(why), "{e}");
+            assert!(read(&p).is_err());
+        }
     }
 
     #[test]
@@ -334,6 +489,36 @@ mod tests {
             }
             let bytes = encode_pairs(&h);
             prop_assert_eq!(decode_pairs(&bytes, n as u64, h.len() as u64).unwrap(), h);
+        }
+
+        #[test]
+        fn the_streamed_proxy_map_and_pair_writer_equal_the_in_memory_ones(n in 2u32..3000, seed in any::<u64>()) {
+            // Long chains too: each collapse keeps a vertex of the last few.
+            let mut h = History::new(n as usize);
+            let mut alive: Vec<u32> = (0..n).collect();
+            let mut s = seed | 1;
+            while alive.len() > 1 && s % 11 != 0 {
+                s ^= s << 13; s ^= s >> 7; s ^= s << 17;
+                let i = (s % alive.len() as u64) as usize;
+                let r = alive.remove(i);
+                let k = alive[((s >> 32) as usize % 3).min(alive.len() - 1)];
+                h.push(r, k);
+            }
+            let dir = tempfile::tempdir().unwrap();
+            let (a, b) = (dir.path().join("a.hist"), dir.path().join("b.hist"));
+            write(&a, &h).unwrap();
+            let (map, proxy) = proxy_map_located(&Located::file(&a)).unwrap();
+            prop_assert_eq!(map, h.proxy_map());
+            prop_assert_eq!(proxy as usize, h.proxy_vertex_count());
+            let mut w = PairWriter::create_packable(&b).unwrap();
+            for (r, k) in h.pairs() {
+                w.push(r, k).unwrap();
+            }
+            let bytes = match w.finish(n as u64).unwrap() {
+                Finished::Member(bytes) => bytes,
+                Finished::File(_) => std::fs::read(&b).unwrap(),
+            };
+            prop_assert_eq!(bytes, std::fs::read(&a).unwrap());
         }
 
         #[test]

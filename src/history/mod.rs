@@ -17,7 +17,10 @@
 
 mod codec;
 
-pub use codec::{decode_pairs, encode_pairs, read, read_located, write, write_packable, HistoryMeta, STREAM_PAIRS};
+pub use codec::{
+    decode_pairs, encode_pairs, proxy_map_located, read, read_located, write, write_packable, HistoryMeta, PairWriter,
+    STREAM_PAIRS,
+};
 
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;

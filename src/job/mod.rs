@@ -2,6 +2,7 @@
 //! the resumable main job that chains them ([`run`]).
 
 mod batch;
+pub mod cells;
 pub mod gc;
 pub mod importance;
 pub mod params;

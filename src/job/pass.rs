@@ -17,7 +17,7 @@ use super::batch::Batches;
 use super::write_reduced;
 use crate::budget::MemoryBudget;
 use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
-use crate::error::Result;
+use crate::error::{Error, IoContext, Result};
 use crate::mesh::Mesh;
 use crate::store::{GenerationWriter, MeshEntry, MeshStatus, Store};
 use crate::util::Progress;
@@ -55,6 +55,9 @@ pub struct MeshReport {
     /// Why a reduced mesh has more vertices than its budget, when it does.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub short_of_budget: Option<String>,
+    /// Cells per pass, for a mesh too large for memory reduced in cells ([`super::cells`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cells: Option<Vec<usize>>,
     /// Wall time of this mesh (not part of the result: it differs between runs).
     pub seconds: f64,
 }
@@ -146,6 +149,7 @@ impl MeshPass<'_> {
                     stop: "below-threshold".into(),
                     floor: None,
                     short_of_budget: None,
+                    cells: None,
                     seconds: 0.0,
                 };
                 let work = stage.work(i, e, &mut report);
@@ -218,6 +222,10 @@ impl MeshPass<'_> {
         stage: &impl MeshStage,
         report: &mut MeshReport,
     ) -> Result<(MeshEntry, u64)> {
+        if memory > self.memory.limit() {
+            // It does not fit whole: in cells ([`super::cells`]).
+            return self.reduce_in_cells(i, e, target, stage, report);
+        }
         let _grant = self.memory.acquire(&format!("mesh '{}'", report.name), memory)?;
         let priority = stage.priority(i, e)?;
         let reader = self.store.mesh_reader(e)?;
@@ -250,6 +258,142 @@ impl MeshPass<'_> {
             StopReason::TargetReached => "target".into(),
             StopReason::NoLegalCollapse => "no-legal-collapse".into(),
         };
+        Ok((entry, history_bytes))
+    }
+}
+
+impl MeshPass<'_> {
+    /// [`Self::reduce`] of a mesh too large for memory, in spatial cells ([`super::cells`]): the same
+    /// outputs (geometry in original order, one history over the original vertices), streamed.
+    fn reduce_in_cells(
+        &self,
+        i: usize,
+        e: &MeshEntry,
+        target: u64,
+        stage: &impl MeshStage,
+        report: &mut MeshReport,
+    ) -> Result<(MeshEntry, u64)> {
+        use super::cells::{self, CellJob, CellMesh, CellTriangle, CellVertex};
+        let reader = self.store.mesh_reader(e)?;
+        let meta = reader.meta().clone();
+        if meta.has_sources {
+            return Err(Error::mesh(
+                &meta.name,
+                "is too large for memory and not an original: only originals are reduced in cells",
+            ));
+        }
+        let n = u32::try_from(meta.vertex_count)
+            .map_err(|_| Error::mesh(&meta.name, "has more vertices than 32-bit indices name"))?;
+        let held = cells::held_bytes(meta.vertex_count);
+        let _grant = self.memory.acquire(&format!("mesh '{}' in cells", report.name), held)?;
+        let priority = stage.priority(i, e)?;
+        let importance = match &priority {
+            Priority::Quadric => None,
+            Priority::Importance(d) => Some((d.as_slice(), true)),
+            Priority::ImportanceOnly(d) => Some((d.as_slice(), false)),
+        };
+        let threads = rayon::current_num_threads().max(1) as u64;
+        let cell_vertices = (self.memory.limit().saturating_sub(held) / threads / cells::CELL_VERTEX_BYTES).max(256);
+        let dir = crate::util::scratch::temp_name(&self.gw.file(e.mesh, "cells").0);
+        std::fs::create_dir(&dir).at(&dir)?;
+        let scratch = crate::util::scratch::Guard::dir(&dir);
+        let job = CellJob {
+            mesh: CellMesh {
+                name: meta.name.clone(),
+                vertex_count: n,
+                has_normals: meta.has_normals,
+                has_uvs: meta.has_uvs,
+                has_extras: !meta.attributes.is_empty(),
+                bounds_min: meta.bounds_min,
+                bounds_max: meta.bounds_max,
+            },
+            target,
+            cell_vertices,
+            memory: self.memory,
+            scratch: scratch.path(),
+            importance,
+        };
+        let out = cells::reduce(&job, &cells::StoreSource { reader: &reader })?;
+        drop(priority);
+
+        // The geometry, in original order.
+        let mut w = self.gw.mesh_writer(e.mesh, &meta.name)?;
+        w.set_uv_origin(meta.uv_origin);
+        let (mut p, mut nr, mut t, mut ids) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        out.vertices(&mut |vs: &[CellVertex]| {
+            p.clear();
+            p.extend(vs.iter().map(|v| v.position));
+            w.push_positions(&p)?;
+            if meta.has_normals {
+                nr.clear();
+                nr.extend(vs.iter().map(|v| v.normal));
+                w.push_normals(&nr)?;
+            }
+            if meta.has_uvs {
+                t.clear();
+                t.extend(vs.iter().map(|v| v.uv));
+                w.push_uvs(&t)?;
+            }
+            ids.clear();
+            ids.extend(vs.iter().map(|v| v.id));
+            w.push_sources(&ids)
+        })?;
+        let rank = cells::Rank::new(n, &out)?;
+        let prims = &meta.primitives;
+        let mut at = 0usize;
+        let mut begun = false;
+        let mut tris: Vec<[u32; 3]> = Vec::new();
+        out.triangles(&mut |ts: &[CellTriangle]| {
+            for tri in ts {
+                let src = tri.source as u64;
+                let mut moved = !begun;
+                while at + 1 < prims.len() && src >= prims[at].first_triangle + prims[at].triangle_count {
+                    at += 1;
+                    moved = true;
+                }
+                if moved {
+                    w.push_triangles(&tris)?;
+                    tris.clear();
+                    w.begin_primitive(prims.get(at).and_then(|p| p.material));
+                    begun = true;
+                }
+                let mut v = [0u32; 3];
+                for (o, &g) in v.iter_mut().zip(&tri.v) {
+                    *o = rank
+                        .of(g)
+                        .ok_or_else(|| Error::mesh(&meta.name, "a triangle names a vertex that did not survive"))?;
+                }
+                tris.push(v);
+            }
+            w.push_triangles(&tris)?;
+            tris.clear();
+            Ok(())
+        })?;
+        drop(rank);
+        let mut h = crate::history::PairWriter::create_packable(&self.gw.file(e.mesh, "hist").0)?;
+        out.pairs(&mut |ps: &[[u32; 2]]| ps.iter().try_for_each(|&[r, k]| h.push(r, k)))?;
+        let (hrel, history_bytes) = self.gw.place(e.mesh, "hist", h.finish(meta.vertex_count)?)?;
+        let (entry, _, _) = self.gw.finish_geometry(e.mesh, w, Some(hrel))?;
+        let r = out.report.clone();
+        out.remove();
+        drop(scratch);
+        report.vertices_after = entry.vertex_count;
+        report.triangles_after = entry.triangle_count;
+        report.error = r.max_error;
+        report.floor = Some(r.floor);
+        report.stop = if r.reached {
+            "target".into()
+        } else {
+            "no-legal-collapse".into()
+        };
+        report.cells = Some(r.cells.clone());
+        if !r.reached && entry.vertex_count > target {
+            report.short_of_budget = Some(format!(
+                "{} vertices for a budget of {target}: some of its {} cells had no legal collapse left",
+                entry.vertex_count,
+                r.cells.last().copied().unwrap_or(0)
+            ));
+        }
         Ok((entry, history_bytes))
     }
 }

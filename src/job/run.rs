@@ -691,6 +691,11 @@ fn check_meshes_fit(ctx: &Ctx) -> Result<()> {
             (v, (e.triangle_count as f64 * keep).ceil() as u64)
         });
         let need = estimate::decimation(e.vertex_count, e.triangle_count).max(estimate::reduction(e, source));
+        // A mesh that does not fit whole is reduced in cells ([`super::cells`]), which need far less.
+        let need = match need > opts.memory_limit {
+            true => super::cells::least_bytes(e.vertex_count, source.is_some()),
+            false => need,
+        };
         if need > opts.memory_limit {
             over.push((need, e.mesh));
         }
