@@ -107,7 +107,7 @@ pub struct CellJob<'a> {
     pub scratch: &'a Path,
     /// `D` per original vertex for the importance priority (with quadrics or not), none for the quadric
     /// priority.
-    pub importance: Option<(&'a [f64], bool)>,
+    pub importance: Option<(&'a [f32], bool)>,
 }
 
 /// What the reduction did.
@@ -302,7 +302,7 @@ pub const CELL_VERTEX_BYTES: u64 = 320 + 2 * 120 + 48 + 2 * 20;
 /// owner and two bits, the histogram of the occupied bins (at most 128^2 x 6 for a surface, 16 B each
 /// in a hash map), and the write buffers of two scratch files.
 pub fn held_bytes(vertices: u64) -> u64 {
-    vertices * 9 + (BINS as u64).pow(2) * 6 * 16 + 2 * BUFFER_BYTES as u64 + (1 << 20)
+    vertices * 9 + (BINS as u64).pow(2) * 6 * 16 + 2 * buffer_bytes(vertices) as u64 + (1 << 20)
 }
 
 /// The least memory a mesh of `vertices` can be reduced in, in cells: what is held beside the cells
@@ -394,8 +394,11 @@ struct Partition {
     pinned_count: u64,
 }
 
-/// Bytes of write buffers a partition gives its cells in all.
-const BUFFER_BYTES: usize = 32 << 20;
+/// Bytes of write buffers a partition gives its cells in all, for each of its two scratch files: 16 B a
+/// vertex, from 1 to 32 MiB.
+fn buffer_bytes(vertices: u64) -> usize {
+    (vertices * 16).clamp(1 << 20, 32 << 20) as usize
+}
 
 fn partition(
     job: &CellJob,
@@ -444,7 +447,7 @@ fn partition(
             .map_or(u32::MAX, |i| i as u32)
     };
     let k = cells.len();
-    let buffer = (BUFFER_BYTES / k.max(1) / std::mem::size_of::<CellVertex>()).clamp(256, 1 << 16);
+    let buffer = (buffer_bytes(n as u64) / k.max(1) / std::mem::size_of::<CellVertex>()).clamp(64, 1 << 16);
     let mut triangles: Spill<CellTriangle> = Spill::create(job.scratch, &format!("pass{pass}-triangles"), k, buffer)?;
     // Triangles to the cell of most of their corners; vertices to the cell of their first triangle.
     let mut owner = vec![u32::MAX; n as usize];
@@ -572,7 +575,21 @@ struct CellResult {
     reached: bool,
 }
 
-fn reduce_cell(job: &CellJob, p: &Partition, cell: usize, target: u64) -> Result<CellResult> {
+/// The floor of `D` over the whole mesh, as [`crate::decimate::ImportancePriority::new`] takes it over a
+/// mesh in memory: a cell's own mean would give each cell another floor.
+fn importance_floor(d: &[f32]) -> f64 {
+    let (sum, n) = d.iter().fold((0.0f64, 0usize), |(s, n), &x| {
+        let x = f64::from(x);
+        (if x.is_finite() && x > 0.0 { s + x } else { s }, n + 1)
+    });
+    if n == 0 {
+        0.0
+    } else {
+        super::pass::IMPORTANCE_FLOOR * sum / n as f64
+    }
+}
+
+fn reduce_cell(job: &CellJob, p: &Partition, cell: usize, target: u64, floor: f64) -> Result<CellResult> {
     let mut vs = p.vertices.read_cell(cell)?;
     vs.sort_unstable_by_key(|v| v.id);
     let mut ts = p.triangles.read_cell(cell)?;
@@ -603,20 +620,22 @@ fn reduce_cell(job: &CellJob, p: &Partition, cell: usize, target: u64) -> Result
     let out: Simplified = match job.importance {
         None => simplify_with(&mesh, target as usize, &mut QuadricPriority, &opts),
         Some((d, quadrics)) => {
-            let local_d: Vec<f64> = ids.iter().map(|&g| d.get(g as usize).copied().unwrap_or(0.0)).collect();
-            let all: Vec<u32> = (0..ids.len() as u32).collect();
+            // Floored here with the whole mesh's floor, so the priority's own floor (of the cell) is 0.
+            let local_d: Vec<f64> = ids
+                .iter()
+                .map(|&g| {
+                    let x = d.get(g as usize).map_or(0.0, |&x| f64::from(x));
+                    if x.is_finite() {
+                        x.max(floor)
+                    } else {
+                        floor
+                    }
+                })
+                .collect();
             let mut priority: Box<dyn Priority> = if quadrics {
-                Box::new(crate::decimate::ImportancePriority::new(
-                    local_d,
-                    &all,
-                    super::pass::IMPORTANCE_FLOOR,
-                ))
+                Box::new(crate::decimate::ImportancePriority::new(local_d, &[], 0.0))
             } else {
-                Box::new(crate::decimate::ImportancePriority::without_quadrics(
-                    local_d,
-                    &all,
-                    super::pass::IMPORTANCE_FLOOR,
-                ))
+                Box::new(crate::decimate::ImportancePriority::without_quadrics(local_d, &[], 0.0))
             };
             simplify_with(&mesh, target as usize, &mut *priority, &opts)
         }
@@ -665,6 +684,7 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
     let mut pairs: Vec<Spill<[u32; 2]>> = Vec::new();
     let mut input: Option<(Spill<CellVertex>, Spill<CellTriangle>)> = None;
     let mut min_shift = 0;
+    let floor = job.importance.map_or(0.0, |(d, _)| importance_floor(d));
     for pass in 0..2 {
         let part = {
             let src: &dyn CellSource = match &input {
@@ -702,7 +722,7 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
                 let _grant = job
                     .memory
                     .acquire(&format!("mesh '{}', cell {c} of pass {pass}", job.mesh.name), bytes)?;
-                let r = reduce_cell(job, &part, c, targets[c])?;
+                let r = reduce_cell(job, &part, c, targets[c], floor)?;
                 append(&out_v, c, &r.vertices)?;
                 append(&out_t, c, &r.triangles)?;
                 append(&out_p, c, &r.pairs)?;

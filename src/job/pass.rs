@@ -105,6 +105,17 @@ pub(super) trait MeshStage: Sync {
     /// The priority of mesh `i` (`e` its source entry), made after its memory is granted and before the
     /// mesh is read.
     fn priority(&self, i: usize, e: &MeshEntry) -> Result<Priority>;
+    /// The importance of mesh `i` reduced in cells ([`super::cells`]): `D` per original vertex and
+    /// whether quadrics weigh in, or none for the quadric priority. By default from
+    /// [`MeshStage::priority`]; a stage whose `D` is large overrides it to build less.
+    fn cell_importance(&self, i: usize, e: &MeshEntry) -> Result<Option<(Vec<f32>, bool)>> {
+        Ok(match self.priority(i, e)? {
+            Priority::Quadric => None,
+            Priority::Importance(d) => Some((d.iter().map(|&x| x as f32).collect(), true)),
+            Priority::ImportanceOnly(d) => Some((d.iter().map(|&x| x as f32).collect(), false)),
+        })
+    }
+
     /// What the stage's parameters record of a finished mesh, if anything.
     fn mark(&self, _entry: &MeshEntry, _report: &MeshReport) -> Option<Mark> {
         None
@@ -285,13 +296,9 @@ impl MeshPass<'_> {
         let n = u32::try_from(meta.vertex_count)
             .map_err(|_| Error::mesh(&meta.name, "has more vertices than 32-bit indices name"))?;
         let held = cells::held_bytes(meta.vertex_count);
-        let _grant = self.memory.acquire(&format!("mesh '{}' in cells", report.name), held)?;
-        let priority = stage.priority(i, e)?;
-        let importance = match &priority {
-            Priority::Quadric => None,
-            Priority::Importance(d) => Some((d.as_slice(), true)),
-            Priority::ImportanceOnly(d) => Some((d.as_slice(), false)),
-        };
+        let _grant = self.memory.acquire(&format!("mesh '{}'", report.name), held)?;
+        let priority = stage.cell_importance(i, e)?;
+        let importance = priority.as_ref().map(|(d, q)| (d.as_slice(), *q));
         let threads = rayon::current_num_threads().max(1) as u64;
         let cell_vertices = (self.memory.limit().saturating_sub(held) / threads / cells::CELL_VERTEX_BYTES).max(256);
         let dir = crate::util::scratch::temp_name(&self.gw.file(e.mesh, "cells").0);

@@ -182,14 +182,46 @@ struct Mapped {
     d: Vec<f64>,
 }
 
-/// Load `G`'s importance and geometry of one mesh: `B(M)`, and with `map`, `D` on the originals.
-fn load_importance(
-    store: &Store,
-    g: &MeshEntry,
-    original_vertices: u64,
-    w: &Weights,
-    map: bool,
-) -> Result<(f64, Option<Mapped>)> {
+/// `D` on the originals as [`load_importance`] maps it, in f32 and with the history streamed
+/// ([`history::proxy_map_located`]): for a mesh too large for memory ([`super::cells`]), 4 B an original
+/// vertex.
+fn load_importance_streamed(store: &Store, g: &MeshEntry, original_vertices: u64, w: &Weights) -> Result<Vec<f32>> {
+    let (_, i_v) = proxy_densities(store, g, w, true)?;
+    let i_v = i_v.unwrap_or_default();
+    match &g.history {
+        None if i_v.len() as u64 == original_vertices => Ok(i_v.iter().map(|&x| x as f32).collect()),
+        None => Err(Error::state(format!(
+            "mesh {} of the source generation has {} vertices and no history, the original {}",
+            g.mesh,
+            i_v.len(),
+            original_vertices
+        ))),
+        Some(h) => {
+            let loc = store.locate(h)?;
+            let (mut map, proxy) = history::proxy_map_located(&loc)?;
+            if map.len() as u64 != original_vertices || proxy as usize != i_v.len() {
+                return Err(Error::corrupt(
+                    loc.display_path(),
+                    format!(
+                        "history maps {} to {proxy} vertices, but the original has {original_vertices} and the \
+                         source generation {}",
+                        map.len(),
+                        i_v.len()
+                    ),
+                ));
+            }
+            // In place: each vertex's proxy index becomes its `D`.
+            for x in map.iter_mut() {
+                *x = (i_v[*x as usize] as f32).to_bits();
+            }
+            Ok(bytemuck::cast_vec(map))
+        }
+    }
+}
+
+/// `B(M)` of one mesh of `G` from its importance and geometry, and with `densities` its `I(V)` per
+/// vertex of `G`.
+fn proxy_densities(store: &Store, g: &MeshEntry, w: &Weights, densities: bool) -> Result<(f64, Option<Vec<f64>>)> {
     let (Some(imp_rel), Some(_)) = (&g.importance, &g.geometry) else {
         return Err(Error::state(format!(
             "no importance was gathered on mesh {} of the source generation",
@@ -203,12 +235,25 @@ fn load_importance(
     drop(reader);
     let areas = face_areas(&positions, &triangles);
     let budget = imp.budget(&areas, w)?;
-    if !map {
+    if !densities {
         return Ok((budget, None));
     }
     let densities = imp.densities(&areas, w)?;
-    let i_v = vertex_densities(&densities, &triangles, positions.len());
-    drop((positions, triangles, densities, areas));
+    Ok((budget, Some(vertex_densities(&densities, &triangles, positions.len()))))
+}
+
+/// Load `G`'s importance and geometry of one mesh: `B(M)`, and with `map`, `D` on the originals.
+fn load_importance(
+    store: &Store,
+    g: &MeshEntry,
+    original_vertices: u64,
+    w: &Weights,
+    map: bool,
+) -> Result<(f64, Option<Mapped>)> {
+    let (budget, i_v) = proxy_densities(store, g, w, map)?;
+    let Some(i_v) = i_v else {
+        return Ok((budget, None));
+    };
     let d = match &g.history {
         None => {
             if i_v.len() as u64 != original_vertices {
@@ -995,6 +1040,14 @@ impl MeshStage for Budgeted<'_> {
             // Not reduced: the original itself, shared with generation 0.
             None => Work::Keep("below-threshold".into()),
         }
+    }
+
+    fn cell_importance(&self, i: usize, e: &MeshEntry) -> Result<Option<(Vec<f32>, bool)>> {
+        let Some(g) = &self.inputs.source else {
+            return Ok(None);
+        };
+        let d = load_importance_streamed(self.store, &g.meshes[i], e.vertex_count, self.weights)?;
+        Ok(Some((d, self.mode != Mode::Rgg15)))
     }
 
     fn priority(&self, i: usize, e: &MeshEntry) -> Result<Priority> {

@@ -1,5 +1,6 @@
 //! The one integration-test binary: store behaviour, the CLI, and round trips through every format.
 
+mod cells;
 mod cli;
 mod fidelity;
 mod fuzz_corpus;
