@@ -36,7 +36,7 @@
 //! ```
 
 // Unsafe code lives in two modules and one function, each block with its SAFETY argument: `util::mmap`
-// (the memory maps and their page release), `trace::wide` (the AVX node test, chosen at run time, and its
+// (the memory maps and their page release, and the heap trim between stages), `trace::wide` (the AVX node test, chosen at run time, and its
 // traversal stack) and the CLI's `restore_sigpipe`; everywhere else it is a compile error.
 #![deny(unsafe_code)]
 

@@ -44,6 +44,14 @@ use crate::decimate::{simplify_with, Options, Priority, QuadricPriority, Simplif
 use crate::error::{Error, IoContext, Result};
 use crate::mesh::Mesh;
 
+/// The first pass reduces each cell to this many times its share of the target, and the second takes it
+/// the rest of the way. Measured on a 1M-vertex noisy sphere in 172 cells (`--memory-limit 64MiB`), mean
+/// Hausdorff error against the in-memory result: 3.1x when the first pass goes all the way (its cuts,
+/// pinned at full density among cells already at the target, leave long triangles that no later
+/// collapse undoes), 1.27x at 2, 1.24x at 4 (whose second pass could no longer reach the target in
+/// every cell).
+const FIRST_PASS_SLACK: u64 = 2;
+
 /// Bins a side of the partition grid.
 const BINS: u32 = 128;
 /// Bins a side with room for the half-cell offset (bin numbers are packed in 8 bits an axis).
@@ -388,9 +396,11 @@ struct Partition {
     /// Vertices per cell (its own and the pinned copies of others').
     vertices: Spill<CellVertex>,
     triangles: Spill<CellTriangle>,
-    /// Per cell: the original vertices its own vertices stand for, and its pinned copies of others'.
+    /// Per cell: the original vertices its own vertices stand for, its pinned copies of others', and its
+    /// own pinned vertices.
     owned: Vec<u64>,
     guests: Vec<u64>,
+    pinned_owned: Vec<u64>,
     pinned_count: u64,
 }
 
@@ -425,27 +435,51 @@ fn partition(
     })?;
     // The largest cells that fit (at least `min_shift`, so that no cut of this pass falls on one of the
     // pass before).
-    let mut counts = std::collections::HashMap::new();
-    let mut shift = min_shift;
-    for s in (min_shift..=7).rev() {
-        counts.clear();
-        for (&b, &c) in &hist {
-            *counts.entry(Grid::cell_of(b, s)).or_insert(0u64) += c as u64;
-        }
-        shift = s;
-        if counts.values().all(|&c| c <= job.cell_vertices) {
-            break;
+    // Cells: an octree over the bins, each cell split in eight while it holds more vertices than fit
+    // (but none below `min_shift`, so that no cut of this pass falls on one of the pass before).
+    let mut level: Vec<std::collections::HashMap<u32, u64>> = vec![std::collections::HashMap::new(); 8];
+    for (&b, &c) in &hist {
+        for (s, l) in level.iter_mut().enumerate() {
+            *l.entry(Grid::cell_of(b, s as u32)).or_insert(0) += c as u64;
         }
     }
-    grid.shift = shift;
-    drop(hist);
-    let mut cells: Vec<u32> = counts.keys().copied().collect();
+    let pack = |s: u32, cell: u32| cell | s << 24;
+    let mut cells: Vec<u32> = Vec::new();
+    let mut open: Vec<(u32, u32)> = level[7].keys().map(|&c| (7, c)).collect();
+    while let Some((s, c)) = open.pop() {
+        if s > min_shift && level[s as usize][&c] > job.cell_vertices {
+            let (x, y, z) = (c % SPAN, (c / SPAN) % SPAN, c / (SPAN * SPAN));
+            for k in 0..8 {
+                let child = (2 * x + (k & 1)) + SPAN * ((2 * y + (k >> 1 & 1)) + SPAN * (2 * z + (k >> 2)));
+                if level[s as usize - 1].contains_key(&child) {
+                    open.push((s - 1, child));
+                }
+            }
+        } else {
+            cells.push(pack(s, c));
+        }
+    }
     cells.sort_unstable();
-    let index = |b: u32| {
-        cells
-            .binary_search(&Grid::cell_of(b, shift))
-            .map_or(u32::MAX, |i| i as u32)
-    };
+    drop(level);
+    grid.shift = cells.iter().map(|&c| c >> 24).min().unwrap_or(min_shift);
+    // Each occupied bin's cell, then each vertex's (in place of its bin).
+    let leaf: std::collections::HashMap<u32, u32> = hist
+        .keys()
+        .map(|&b| {
+            let at = (min_shift..=7)
+                .find_map(|s| cells.binary_search(&pack(s, Grid::cell_of(b, s))).ok())
+                .map_or(u32::MAX, |i| i as u32);
+            (b, at)
+        })
+        .collect();
+    drop(hist);
+    for b in bin.iter_mut() {
+        if *b != u32::MAX {
+            *b = leaf[b];
+        }
+    }
+    drop(leaf);
+    let index = |c: u32| c;
     let k = cells.len();
     let buffer = (buffer_bytes(n as u64) / k.max(1) / std::mem::size_of::<CellVertex>()).clamp(64, 1 << 16);
     let mut triangles: Spill<CellTriangle> = Spill::create(job.scratch, &format!("pass{pass}-triangles"), k, buffer)?;
@@ -487,7 +521,7 @@ fn partition(
     copies.dedup();
     // Vertices to their cell and to the cells that hold a copy.
     let mut vertices: Spill<CellVertex> = Spill::create(job.scratch, &format!("pass{pass}-vertices"), k, buffer)?;
-    let (mut owned, mut guests) = (vec![0u64; k], vec![0u64; k]);
+    let (mut owned, mut guests, mut pinned_owned) = (vec![0u64; k], vec![0u64; k], vec![0u64; k]);
     source.vertices(&mut |vs| {
         for v in vs {
             let o = &mut owner[v.id as usize];
@@ -498,6 +532,7 @@ fn partition(
             let c = *o as usize;
             vertices.push(c, *v)?;
             owned[c] += u64::from(v.weight.max(1));
+            pinned_owned[c] += u64::from(pinned.get(v.id));
             let from = copies.partition_point(|x| x.0 < v.id);
             for &(_, cell) in copies[from..].iter().take_while(|x| x.0 == v.id) {
                 vertices.push(cell as usize, *v)?;
@@ -516,52 +551,67 @@ fn partition(
         triangles,
         owned,
         guests,
+        pinned_owned,
         pinned_count,
     })
 }
 
-/// `total` split in proportion to `weights`, no part over its `cap` (what is left over goes to the
-/// others, in proportion again), with the largest remainders rounded up so that the parts add up to
-/// `total` or to all the caps.
-fn shares(total: u64, weights: &[u64], caps: &[u64]) -> Vec<u64> {
-    let mut out = vec![0u64; weights.len()];
-    let mut open: Vec<usize> = (0..weights.len()).filter(|&i| caps[i] > 0).collect();
-    let mut left = total.min(caps.iter().sum());
-    while left > 0 && !open.is_empty() {
-        let sum: u128 = open.iter().map(|&i| weights[i].max(1) as u128).sum();
-        let mut part: Vec<(u64, u128, usize)> = open
-            .iter()
-            .map(|&i| {
-                let x = left as u128 * weights[i].max(1) as u128;
-                ((x / sum) as u64, x % sum, i)
-            })
-            .collect();
-        let mut rest = left - part.iter().map(|p| p.0).sum::<u64>();
-        part.sort_unstable_by(|a, b| b.1.cmp(&a.1).then(a.2.cmp(&b.2)));
-        for p in &mut part {
-            if rest == 0 {
-                break;
-            }
-            p.0 += 1;
-            rest -= 1;
+/// `total` split in proportion to `weights`, each part between its `lo` and `hi` (the parts held at a
+/// bound drop out and the rest is shared again among the others, in proportion), with the largest
+/// remainders rounded up so that the parts add up to `total`, or to the bounds' sum when `total` is
+/// outside them.
+fn shares(total: u64, weights: &[u64], lo: &[u64], hi: &[u64]) -> Vec<u64> {
+    let n = weights.len();
+    let hi: Vec<u64> = (0..n).map(|i| hi[i].max(lo[i])).collect();
+    let (sum_lo, sum_hi) = (lo.iter().sum::<u64>(), hi.iter().sum::<u64>());
+    if total <= sum_lo {
+        return lo.to_vec();
+    }
+    if total >= sum_hi {
+        return hi;
+    }
+    // The proportion `x` with `sum of clamp(x w, lo, hi) = total`, by bisection (the sum grows with x).
+    let part = |x: f64, i: usize| (x * weights[i].max(1) as f64).clamp(lo[i] as f64, hi[i] as f64);
+    let sum = |x: f64| (0..n).map(|i| part(x, i)).sum::<f64>();
+    let (mut a, mut b) = (0.0f64, 1.0f64);
+    while sum(b) < total as f64 {
+        b *= 2.0;
+    }
+    for _ in 0..200 {
+        let m = 0.5 * (a + b);
+        if sum(m) < total as f64 {
+            a = m;
+        } else {
+            b = m;
         }
-        // Parts over their caps are capped and closed; the rest is shared again among the open ones.
-        let mut capped = false;
-        for &(x, _, i) in &part {
-            let room = caps[i] - out[i];
-            if x >= room {
-                out[i] += room;
-                left -= room;
-                capped = true;
-            }
+    }
+    let x: Vec<f64> = (0..n).map(|i| part(b, i)).collect();
+    let mut out: Vec<u64> = (0..n).map(|i| (x[i].floor() as u64).clamp(lo[i], hi[i])).collect();
+    // Round up the largest remainders (or down the smallest, if rounding gave too much), within bounds.
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_unstable_by(|&p, &q| (x[q] - x[q].floor()).total_cmp(&(x[p] - x[p].floor())).then(p.cmp(&q)));
+    let mut given: u64 = out.iter().sum();
+    while given < total {
+        let Some(&i) = order.iter().find(|&&i| out[i] < hi[i]) else {
+            break;
+        };
+        out[i] += 1;
+        given += 1;
+        order.retain(|&j| j != i);
+        if order.is_empty() {
+            order = (0..n).collect();
         }
-        if !capped {
-            for &(x, _, i) in &part {
-                out[i] += x;
-            }
-            left = 0;
+    }
+    while given > total {
+        let Some(&i) = order.iter().rev().find(|&&i| out[i] > lo[i]) else {
+            break;
+        };
+        out[i] -= 1;
+        given -= 1;
+        order.retain(|&j| j != i);
+        if order.is_empty() {
+            order = (0..n).collect();
         }
-        open.retain(|&i| out[i] < caps[i]);
     }
     out
 }
@@ -706,7 +756,17 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
         // Shares of the target by the original vertices each cell stands for, none over what it has
         // (module docs); the pinned copies come on top.
         let has: Vec<u64> = (0..k).map(|c| part.vertices.count(c) - part.guests[c]).collect();
-        let targets: Vec<u64> = shares(job.target, &part.owned, &has)
+        // A cell keeps at least its pinned vertices (no cell may move them).
+        let must: Vec<u64> = part.pinned_owned.clone();
+        // The first of two passes stops at twice the target (module docs).
+        let pass_target = match pass == 0 && k > 1 {
+            true => job
+                .target
+                .saturating_mul(FIRST_PASS_SLACK)
+                .min(job.mesh.vertex_count as u64),
+            false => job.target,
+        };
+        let targets: Vec<u64> = shares(pass_target, &part.owned, &must, &has)
             .iter()
             .zip(&part.guests)
             .map(|(s, g)| s + g)
@@ -1090,14 +1150,22 @@ mod tests {
 
     #[test]
     fn shares_add_up_and_follow_the_weights() {
-        let big = [u64::MAX; 4];
-        assert_eq!(shares(10, &[1, 1, 1], &big[..3]), vec![4, 3, 3]);
-        assert_eq!(shares(14, &[0, 10, 4], &big[..3]), vec![1, 9, 4]);
-        let s = shares(1000, &[3, 7, 11, 13], &big);
+        let (zero, big) = ([0u64; 4], [u64::MAX / 8; 4]);
+        assert_eq!(shares(10, &[1, 1, 1], &zero[..3], &big[..3]), vec![4, 3, 3]);
+        assert_eq!(shares(14, &[0, 10, 4], &zero[..3], &big[..3]), vec![1, 9, 4]);
+        let s = shares(1000, &[3, 7, 11, 13], &zero, &big);
         assert_eq!(s.iter().sum::<u64>(), 1000);
-        // What a part cannot take goes to the others.
-        assert_eq!(shares(100, &[50, 50], &[10, 1000]), vec![10, 90]);
-        assert_eq!(shares(100, &[1, 1, 1], &[5, 5, 5]), vec![5, 5, 5]);
-        assert_eq!(shares(9, &[2, 1, 1], &[2, 100, 100]), vec![2, 4, 3]);
+        // What a part cannot take goes to the others, and what one must have comes from them.
+        assert_eq!(shares(100, &[50, 50], &[0, 0], &[10, 1000]), vec![10, 90]);
+        assert_eq!(shares(100, &[1, 1, 1], &[0, 0, 0], &[5, 5, 5]), vec![5, 5, 5]);
+        assert_eq!(shares(9, &[2, 1, 1], &[0, 0, 0], &[2, 100, 100]), vec![2, 4, 3]);
+        assert_eq!(shares(100, &[1, 1], &[70, 0], &[1000, 1000]), vec![70, 30]);
+        assert_eq!(shares(10, &[1, 1], &[7, 7], &[9, 9]), vec![7, 7]);
+        for total in 0..200 {
+            let (lo, hi) = ([3u64, 0, 10, 1], [40u64, 5, 60, 90]);
+            let s = shares(total, &[5, 1, 0, 9], &lo, &hi);
+            assert!((0..4).all(|i| lo[i] <= s[i] && s[i] <= hi[i]), "{total}: {s:?}");
+            assert_eq!(s.iter().sum::<u64>(), total.clamp(14, 195), "{total}: {s:?}");
+        }
     }
 }

@@ -298,7 +298,12 @@ impl MeshPass<'_> {
         let held = cells::held_bytes(meta.vertex_count);
         let _grant = self.memory.acquire(&format!("mesh '{}'", report.name), held)?;
         let priority = stage.cell_importance(i, e)?;
+        let d_bytes = priority.as_ref().map_or(0, |(d, _)| 4 * d.len() as u64);
+        let _d_grant = self.memory.acquire(&format!("mesh '{}'", report.name), d_bytes)?;
+        let held = held + d_bytes;
         let importance = priority.as_ref().map(|(d, q)| (d.as_slice(), *q));
+        // Mapping `D` freed the proxy's geometry and densities: give them back before the cells start.
+        crate::util::mmap::trim_heap();
         let threads = rayon::current_num_threads().max(1) as u64;
         let cell_vertices = (self.memory.limit().saturating_sub(held) / threads / cells::CELL_VERTEX_BYTES).max(256);
         let dir = crate::util::scratch::temp_name(&self.gw.file(e.mesh, "cells").0);

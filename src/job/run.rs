@@ -266,6 +266,8 @@ impl Ctx<'_> {
             }
             None => task.run(self)?,
         };
+        // What the task freed is not left resident under the next one.
+        crate::util::mmap::trim_heap();
         checkpoint(&task.name());
         Ok(id)
     }

@@ -39,3 +39,18 @@ pub fn release(map: &Mmap, start: usize, end: usize) {
         let _ = unsafe { map.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, a, b - a) };
     }
 }
+
+/// Give the allocator's free memory back to the system (glibc's `malloc_trim`): between the stages of a
+/// job, so that one stage's freed working set does not stay resident under the next one's. glibc keeps
+/// freed heap memory (its mmap threshold rises after large blocks are freed, so later large blocks come
+/// from the heap); on the 40M-triangle mesh at `--memory-limit 512MiB` the reduction after importance
+/// peaked at 565 MiB of RSS without this and 418 MiB with the threshold held fixed. Lives here, beside
+/// the maps, as the other call that tells the kernel which pages may go.
+pub fn trim_heap() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free memory of the allocator's own arenas to the kernel; it reads
+    // and writes no memory the program holds.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
