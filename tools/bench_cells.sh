@@ -14,16 +14,20 @@ shift || true
 work=${TMPDIR:-/tmp}/meshlight-bench/cells
 mkdir -p "$work"
 cargo build --release --bin meshlight --bin meshlight-gen --example bench_cells
+# The runs use copies, so that edits to the tree while they run do not mix builds.
+mkdir -p "$work/bin"
+cp target/release/meshlight target/release/meshlight-gen target/release/examples/bench_cells "$work/bin/"
+bin="$work/bin"
 scene="$work/blob-$vertices.glb"
 if [ ! -s "$scene" ]; then
     # 56 B of raw geometry a vertex (32 B of attributes, two triangles of 12 B), a little under for one blob.
-    target/release/meshlight-gen many "$scene" --size $((vertices * 55)) --mesh-vertices "$vertices"
+    "$bin/meshlight-gen" many "$scene" --size $((vertices * 55)) --mesh-vertices "$vertices"
 fi
 for mode in geometric full; do
     rm -rf "$work/job-$mode"
-    /usr/bin/time -v target/release/meshlight run "$scene" "$work/out-$mode.glb" --job "$work/job-$mode" \
+    /usr/bin/time -v "$bin/meshlight" run "$scene" "$work/out-$mode.glb" --job "$work/job-$mode" \
         --memory-limit 512MiB --mode "$mode" --quiet 2>"$work/time-$mode.txt" >"$work/run-$mode.txt"
     echo "$mode: $(grep -E 'Elapsed' "$work/time-$mode.txt" | sed 's/.*): //') wall," \
         "peak RSS $(($(grep -E 'Maximum resident' "$work/time-$mode.txt" | awk '{print $6}') / 1024)) MiB (limit 512 MiB)"
 done
-target/release/examples/bench_cells "$scene" blob-000000 "$work/out-geometric.glb" "$work/out-full.glb" "$@"
+"$bin/bench_cells" "$scene" blob-000000 "$work/out-geometric.glb" "$work/out-full.glb" "$@"

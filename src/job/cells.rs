@@ -5,22 +5,24 @@
 //!
 //! A mesh whose decimation does not fit the memory limit ([`crate::budget::memory::estimate`]) goes
 //! through two passes; each streams its input twice from disk and holds only per-vertex ids in memory:
-//! 1. **partition**: the vertices are binned on a grid over the mesh's bounds (128 bins a side); the
-//!    largest power-of-two cells whose vertex count fits the cell capacity are chosen from the bin
-//!    counts. A triangle goes to the cell where most of its corners are (the lowest cell when all three
-//!    differ), a vertex to the cell of its first triangle, and a vertex whose triangles lie in several
-//!    cells is on a *cut*: it is *pinned* ([`crate::decimate::Options::pinned`]) and copied into each of
-//!    those cells. Triangles and vertices go to scratch files in blocks per cell.
+//! 1. **partition**: the vertices are binned on a grid over the mesh's bounds (128 bins a side), and an
+//!    octree over the bins gives the cells: a cell is split in eight while it holds more vertices than
+//!    the cell capacity (so a dense part gets small cells and the rest stays in large ones). A triangle
+//!    goes to the cell where most of its corners are (the lowest cell when all three differ), a vertex to
+//!    the cell of its first triangle, and a vertex whose triangles lie in several cells is on a *cut*:
+//!    it is *pinned* ([`crate::decimate::Options::pinned`]) and copied into each of those cells.
+//!    Triangles and vertices go to scratch files in blocks per cell.
 //! 2. **reduce** each cell in memory (in parallel within the memory limit) to its share of the target,
 //!    with its pinned vertices locked, so that the cells still meet along the cuts; the cell's surviving
-//!    vertices, triangles and collapse pairs go to the pass's output files.
+//!    vertices, triangles and collapse pairs go to the pass's output files. Shares follow the original
+//!    vertices each cell stands for (its own vertices, and in the second pass those collapsed onto
+//!    them), between the pinned vertices the cell must keep and all it has.
 //!
-//! The second pass partitions the first one's output on the same grid offset by half a cell, so that
-//! every former cut lies inside a cell, at least half a cell from the new cuts, and is simplified
-//! there like the rest: its shares are in proportion to the vertices that were not pinned before (the
-//! excess left along the old cuts is what it removes). Cells of the second pass are at least as large
-//! as the first pass's, so no new cut falls on an old one. A mesh whose first pass has one cell needs no
-//! second.
+//! The first pass stops at twice the target ([`FIRST_PASS_SLACK`]); the second partitions its output
+//! on the grid offset by half of the smallest first-pass cell, with no cell smaller than that, so that
+//! every former cut lies inside a cell, at least half a cell from the new cuts (cell faces are on
+//! multiples of the smallest cell, the new ones halfway between), and takes the mesh to the target
+//! with the old cuts released. A mesh whose first pass has one cell needs no second.
 //!
 //! What comes out is what the in-memory path gives: the surviving vertices in original order (a k-way
 //! merge of the cells' sorted outputs) with their exact attributes, the surviving triangles in original

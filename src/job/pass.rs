@@ -304,8 +304,9 @@ impl MeshPass<'_> {
         let importance = priority.as_ref().map(|(d, q)| (d.as_slice(), *q));
         // Mapping `D` freed the proxy's geometry and densities: give them back before the cells start.
         crate::util::mmap::trim_heap();
-        let threads = rayon::current_num_threads().max(1) as u64;
-        let cell_vertices = (self.memory.limit().saturating_sub(held) / threads / cells::CELL_VERTEX_BYTES).max(256);
+        // Room for two cells at once whatever the thread count, so that the cells (and the output) are
+        // the same on any number of threads; more threads wait for memory.
+        let cell_vertices = (self.memory.limit().saturating_sub(held) / 2 / cells::CELL_VERTEX_BYTES).max(256);
         let dir = crate::util::scratch::temp_name(&self.gw.file(e.mesh, "cells").0);
         std::fs::create_dir(&dir).at(&dir)?;
         let scratch = crate::util::scratch::Guard::dir(&dir);

@@ -66,10 +66,10 @@ fn edge_faces(m: &Mesh) -> HashMap<(u32, u32), u32> {
     e
 }
 
-fn run(scene: &Path, dir: &Path, name: &str, limit: &str) -> (serde_json::Value, PathBuf) {
+fn run(scene: &Path, dir: &Path, name: &str, limit: &str, threads: &str) -> (serde_json::Value, PathBuf) {
     let job = dir.join(format!("job-{name}"));
     let o = meshlight()
-        .args(["--json", "--memory-limit", limit, "run"])
+        .args(["--json", "--threads", threads, "--memory-limit", limit, "run"])
         .arg(scene)
         .arg(dir.join(format!("{name}.glb")))
         .arg("--job")
@@ -106,8 +106,11 @@ fn a_mesh_over_the_memory_limit_is_reduced_in_cells_whole_at_its_budget() {
     let d = tempfile::tempdir().unwrap();
     let scene = blob_scene(d.path(), 60_000);
     // 60k vertices need about 34 MB to be decimated whole; in cells they fit 20 MiB.
-    let (cells, store) = run(&scene, d.path(), "cells", "20MiB");
-    let (whole, whole_store) = run(&scene, d.path(), "whole", "1GiB");
+    let (cells, store) = run(&scene, d.path(), "cells", "20MiB", "2");
+    let (whole, whole_store) = run(&scene, d.path(), "whole", "1GiB", "2");
+    // The cells do not depend on the thread count: the same bytes out.
+    run(&scene, d.path(), "cells-1", "20MiB", "1");
+    assert!(std::fs::read(d.path().join("cells.glb")).unwrap() == std::fs::read(d.path().join("cells-1.glb")).unwrap());
     let blob = |r: &serde_json::Value, stage: &str| {
         r[stage]["meshes"]
             .as_array()
