@@ -28,23 +28,7 @@ fn blob_scene(dir: &Path, vertices: u64) -> PathBuf {
         },
     )
     .unwrap();
-    let scene = dir.join("scene.glb");
-    meshlight::export::export(
-        &Store::open(&staging).unwrap(),
-        &scene,
-        &meshlight::export::ExportOptions {
-            generation: None,
-            quiet: true,
-            force: false,
-            resume: None,
-            up: Default::default(),
-            quantize: false,
-            compress: Default::default(),
-        },
-    )
-    .unwrap();
-    std::fs::remove_dir_all(&staging).unwrap();
-    scene
+    super::job::glb_of(&staging, dir)
 }
 
 /// Faces per edge of `m` with its vertices welded by position.

@@ -37,9 +37,14 @@ fn small_scene(dir: &Path, detail: u32) -> PathBuf {
         },
     )
     .unwrap();
+    glb_of(&staging, dir)
+}
+
+/// The generated store `staging` exported as `dir/scene.glb`; the store is removed.
+pub(crate) fn glb_of(staging: &Path, dir: &Path) -> PathBuf {
     let scene = dir.join("scene.glb");
     meshlight::export::export(
-        &Store::open(&staging).unwrap(),
+        &Store::open(staging).unwrap(),
         &scene,
         &meshlight::export::ExportOptions {
             generation: None,
@@ -52,7 +57,7 @@ fn small_scene(dir: &Path, detail: u32) -> PathBuf {
         },
     )
     .unwrap();
-    std::fs::remove_dir_all(&staging).unwrap();
+    std::fs::remove_dir_all(staging).unwrap();
     scene
 }
 
