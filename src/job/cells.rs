@@ -435,8 +435,6 @@ fn partition(
         }
         Ok(())
     })?;
-    // The largest cells that fit (at least `min_shift`, so that no cut of this pass falls on one of the
-    // pass before).
     // Cells: an octree over the bins, each cell split in eight while it holds more vertices than fit
     // (but none below `min_shift`, so that no cut of this pass falls on one of the pass before).
     let mut level: Vec<std::collections::HashMap<u32, u64>> = vec![std::collections::HashMap::new(); 8];
@@ -449,7 +447,7 @@ fn partition(
     let mut cells: Vec<u32> = Vec::new();
     let mut open: Vec<(u32, u32)> = level[7].keys().map(|&c| (7, c)).collect();
     while let Some((s, c)) = open.pop() {
-        if s > min_shift && level[s as usize][&c] > job.cell_vertices {
+        if s > min_shift && level[s as usize].get(&c).is_some_and(|&n| n > job.cell_vertices) {
             let (x, y, z) = (c % SPAN, (c / SPAN) % SPAN, c / (SPAN * SPAN));
             for k in 0..8 {
                 let child = (2 * x + (k & 1)) + SPAN * ((2 * y + (k >> 1 & 1)) + SPAN * (2 * z + (k >> 2)));
@@ -477,11 +475,10 @@ fn partition(
     drop(hist);
     for b in bin.iter_mut() {
         if *b != u32::MAX {
-            *b = leaf[b];
+            *b = leaf.get(b).copied().unwrap_or(u32::MAX);
         }
     }
     drop(leaf);
-    let index = |c: u32| c;
     let k = cells.len();
     let buffer = (buffer_bytes(n as u64) / k.max(1) / std::mem::size_of::<CellVertex>()).clamp(64, 1 << 16);
     let mut triangles: Spill<CellTriangle> = Spill::create(job.scratch, &format!("pass{pass}-triangles"), k, buffer)?;
@@ -491,10 +488,7 @@ fn partition(
     let mut copies: Vec<(u32, u32)> = Vec::new();
     source.triangles(&mut |ts| {
         for t in ts {
-            let c = t.v.map(|v| {
-                bin.get(v as usize)
-                    .map_or(u32::MAX, |&b| if b == u32::MAX { u32::MAX } else { index(b) })
-            });
+            let c = t.v.map(|v| bin.get(v as usize).copied().unwrap_or(u32::MAX));
             if c.contains(&u32::MAX) {
                 return Err(bad("a triangle names a vertex that is not there"));
             }
@@ -529,9 +523,12 @@ fn partition(
             let o = &mut owner[v.id as usize];
             if *o == u32::MAX {
                 // No triangle uses it: it stays where it is, in its bin's cell (which exists: it counted).
-                *o = index(bin[v.id as usize]);
+                *o = bin[v.id as usize];
             }
             let c = *o as usize;
+            if c >= k {
+                return Err(bad("a vertex fell in no cell"));
+            }
             vertices.push(c, *v)?;
             owned[c] += u64::from(v.weight.max(1));
             pinned_owned[c] += u64::from(pinned.get(v.id));
