@@ -17,7 +17,7 @@ use super::batch::Batches;
 use super::write_reduced;
 use crate::budget::MemoryBudget;
 use crate::decimate::{simplify, ImportancePriority, QuadricPriority, Simplified, StopReason};
-use crate::error::{Error, IoContext, Result};
+use crate::error::{Error, Result};
 use crate::mesh::Mesh;
 use crate::store::{GenerationWriter, MeshEntry, MeshStatus, Store};
 use crate::util::Progress;
@@ -307,9 +307,8 @@ impl MeshPass<'_> {
         // Room for two cells at once whatever the thread count, so that the cells (and the output) are
         // the same on any number of threads; more threads wait for memory.
         let cell_vertices = (self.memory.limit().saturating_sub(held) / 2 / cells::CELL_VERTEX_BYTES).max(256);
-        let dir = crate::util::scratch::temp_name(&self.gw.file(e.mesh, "cells").0);
-        std::fs::create_dir(&dir).at(&dir)?;
-        let scratch = crate::util::scratch::Guard::dir(&dir);
+        // A folder of ours; one a killed run left for this mesh goes first.
+        let scratch = crate::util::scratch::create_dir(&self.gw.file(e.mesh, "cells").0)?;
         let job = CellJob {
             mesh: CellMesh {
                 name: meta.name.clone(),

@@ -123,26 +123,7 @@ pub fn create_file(dst: &Path) -> Result<(Guard, File)> {
 /// Remove the stale scratch files of `dst` (`.NAME.tmpPID` beside it): regular files whose writer is gone,
 /// known by a free lock and a pid that no longer runs. Anything else is left alone.
 pub fn remove_stale_files(dst: &Path) {
-    let dir = match dst.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let prefix = temp_prefix(dst);
-    let Ok(entries) = std::fs::read_dir(&dir) else {
-        return;
-    };
-    for e in entries.flatten() {
-        let name = e.file_name();
-        let Some(pid) = name.to_str().and_then(|n| n.strip_prefix(prefix.as_str())) else {
-            continue;
-        };
-        let Ok(pid) = pid.parse::<u32>() else {
-            continue;
-        };
-        if pid == std::process::id() || process_alive(pid) {
-            continue;
-        }
-        let path = e.path();
+    for path in stale(dst) {
         if !std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_file()) {
             continue;
         }
@@ -154,6 +135,47 @@ pub fn remove_stale_files(dst: &Path) {
             let _ = std::fs::remove_file(&path);
         }
     }
+}
+
+/// Remove the stale scratch folders of `dst` (`.NAME.tmpPID` beside it, made by [`create_dir`]): folders
+/// (not links) whose pid no longer runs, with what is inside. Anything else is left alone.
+pub fn remove_stale_dirs(dst: &Path) {
+    for path in stale(dst) {
+        if std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_dir()) {
+            let _ = std::fs::remove_dir_all(&path);
+        }
+    }
+}
+
+/// Create the scratch folder for `dst` ([`temp_name`]), exclusively, first removing stale ones of earlier
+/// runs ([`remove_stale_dirs`]: a run killed with SIGKILL cannot remove its own). Returns its guard.
+pub fn create_dir(dst: &Path) -> Result<Guard> {
+    remove_stale_dirs(dst);
+    let tmp = temp_name(dst);
+    std::fs::create_dir(&tmp).at(&tmp)?;
+    Ok(Guard::dir(&tmp))
+}
+
+/// The paths `.NAME.tmpPID` beside `dst` whose pid is not this process and no longer runs.
+fn stale(dst: &Path) -> Vec<PathBuf> {
+    let dir = match dst.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let prefix = temp_prefix(dst);
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Vec::new();
+    };
+    entries
+        .flatten()
+        .filter(|e| {
+            let name = e.file_name();
+            let pid = name.to_str().and_then(|n| n.strip_prefix(prefix.as_str()));
+            pid.and_then(|p| p.parse::<u32>().ok())
+                .is_some_and(|pid| pid != std::process::id() && !process_alive(pid))
+        })
+        .map(|e| e.path())
+        .collect()
 }
 
 /// Whether a process with this id exists (Linux `/proc`; elsewhere assume it does, so nothing is removed).
@@ -240,6 +262,31 @@ mod tests {
         for u in &users {
             assert_eq!(std::fs::read(u).unwrap(), b"user");
         }
+    }
+
+    #[test]
+    fn stale_scratch_folders_go_and_nothing_else_does() {
+        let d = tempfile::tempdir().unwrap();
+        let dst = d.path().join("m000001.cells");
+        // A dead pid's folder (with files inside) goes; a live pid's, another name's, a file and a
+        // folder whose name only looks alike stay.
+        let dead = d.path().join(".m000001.cells.tmp4000000000");
+        std::fs::create_dir(&dead).unwrap();
+        std::fs::write(dead.join("pass0-vertices"), b"x").unwrap();
+        let live = d.path().join(format!(".m000001.cells.tmp{}", std::process::id()));
+        let parent = d
+            .path()
+            .join(format!(".m000001.cells.tmp{}", std::os::unix::process::parent_id()));
+        std::fs::create_dir(&parent).unwrap();
+        let other = d.path().join(".m000002.cells.tmp4000000000");
+        std::fs::create_dir(&other).unwrap();
+        let user = d.path().join(".m000001.cells.tmpx");
+        std::fs::create_dir(&user).unwrap();
+        let guard = create_dir(&dst).unwrap();
+        assert_eq!(guard.path(), live);
+        assert!(!dead.exists() && live.is_dir() && parent.is_dir() && other.is_dir() && user.is_dir());
+        drop(guard);
+        assert!(!live.exists());
     }
 
     #[test]
