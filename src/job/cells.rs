@@ -118,6 +118,9 @@ pub struct CellJob<'a> {
     /// `D` per original vertex for the importance priority (with quadrics or not), none for the quadric
     /// priority.
     pub importance: Option<(&'a [f32], bool)>,
+    /// Where finished cells are counted (in original vertices, half in each of two passes), and the sum
+    /// counted so far.
+    pub progress: Option<(&'a crate::util::Progress, &'a std::sync::atomic::AtomicU64)>,
 }
 
 /// What the reduction did.
@@ -258,11 +261,24 @@ impl<T: Pod> Spill<T> {
 struct SpillSource<'a> {
     vertices: &'a Spill<CellVertex>,
     triangles: &'a Spill<CellTriangle>,
+    /// Weight that cells collapsed onto pinned copies of other cells' vertices, to add to the vertex.
+    extra: &'a std::collections::HashMap<u32, u32>,
 }
 
 impl CellSource for SpillSource<'_> {
     fn vertices(&self, f: &mut dyn FnMut(&[CellVertex]) -> Result<()>) -> Result<()> {
-        self.vertices.for_each(f)
+        let mut buf = Vec::new();
+        self.vertices.for_each(&mut |vs| {
+            if self.extra.is_empty() {
+                return f(vs);
+            }
+            buf.clear();
+            buf.extend(vs.iter().map(|v| CellVertex {
+                weight: v.weight.saturating_add(self.extra.get(&v.id).copied().unwrap_or(0)),
+                ..*v
+            }));
+            f(&buf)
+        })
     }
     fn triangles(&self, f: &mut dyn FnMut(&[CellTriangle]) -> Result<()>) -> Result<()> {
         self.triangles.for_each(f)
@@ -618,6 +634,8 @@ fn shares(total: u64, weights: &[u64], lo: &[u64], hi: &[u64]) -> Vec<u64> {
 /// A cell's reduction.
 struct CellResult {
     vertices: Vec<CellVertex>,
+    /// Weight collapsed onto the pinned copies of other cells' vertices: `(vertex, weight)`.
+    guest_weight: Vec<(u32, u32)>,
     triangles: Vec<CellTriangle>,
     pairs: Vec<[u32; 2]>,
     report: crate::decimate::Report,
@@ -692,10 +710,17 @@ fn reduce_cell(job: &CellJob, p: &Partition, cell: usize, target: u64, floor: f6
     drop(mesh);
     let survivors = out.history.survivors();
     // What each survivor stands for: its own and its removed vertices' weights.
+    let start: Vec<u32> = vs.iter().map(|v| v.weight).collect();
     for (r, k) in out.history.pairs() {
         let w = vs[r as usize].weight;
         vs[k as usize].weight = vs[k as usize].weight.saturating_add(w);
     }
+    // A pinned copy of another cell's vertex is not output here: what it gained goes to its owner.
+    let guest_weight = survivors
+        .iter()
+        .filter(|&&s| p.owner[ids[s as usize] as usize] != cell as u32 && vs[s as usize].weight > start[s as usize])
+        .map(|&s| (ids[s as usize], vs[s as usize].weight - start[s as usize]))
+        .collect();
     // Only the vertices this cell owns go out: a pinned copy is another cell's.
     let vertices = survivors
         .iter()
@@ -719,6 +744,7 @@ fn reduce_cell(job: &CellJob, p: &Partition, cell: usize, target: u64, floor: f6
         .collect();
     Ok(CellResult {
         vertices,
+        guest_weight,
         triangles,
         pairs,
         reached: out.report.stop == StopReason::TargetReached,
@@ -732,6 +758,7 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
     let mut report = CellReport::default();
     let mut pairs: Vec<Spill<[u32; 2]>> = Vec::new();
     let mut input: Option<(Spill<CellVertex>, Spill<CellTriangle>)> = None;
+    let mut extra: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
     let mut min_shift = 0;
     let floor = job.importance.map_or(0.0, |(d, _)| importance_floor(d));
     for pass in 0..2 {
@@ -740,6 +767,7 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
                 Some((v, t)) => &SpillSource {
                     vertices: v,
                     triangles: t,
+                    extra: &extra,
                 },
                 None => source,
             };
@@ -773,7 +801,7 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
         let out_v = Mutex::new(Spill::create(job.scratch, &format!("pass{pass}-out-vertices"), k, 1)?);
         let out_t = Mutex::new(Spill::create(job.scratch, &format!("pass{pass}-out-triangles"), k, 1)?);
         let out_p = Mutex::new(Spill::create(job.scratch, &format!("pass{pass}-pairs"), k, 1)?);
-        let outcome: Vec<Result<(crate::decimate::Report, bool)>> = (0..k)
+        let outcome: Vec<Result<(crate::decimate::Report, bool, Vec<(u32, u32)>)>> = (0..k)
             .into_par_iter()
             .map(|c| {
                 let (nv, nt) = (part.vertices.count(c), part.triangles.count(c));
@@ -782,10 +810,20 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
                     .memory
                     .acquire(&format!("mesh '{}', cell {c} of pass {pass}", job.mesh.name), bytes)?;
                 let r = reduce_cell(job, &part, c, targets[c], floor)?;
+                if let Some((bar, shown)) = job.progress {
+                    // The original vertices the cell stands for, half of them in each of two passes.
+                    let n = if k > 1 || pass > 0 {
+                        part.owned[c] / 2
+                    } else {
+                        part.owned[c]
+                    };
+                    bar.inc(n);
+                    shown.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
+                }
                 append(&out_v, c, &r.vertices)?;
                 append(&out_t, c, &r.triangles)?;
                 append(&out_p, c, &r.pairs)?;
-                Ok((r.report, r.reached))
+                Ok((r.report, r.reached, r.guest_weight))
             })
             .collect();
         let last = pass == 1 || k == 1;
@@ -794,8 +832,13 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
             report.floor = 0;
             report.kinds = [0; 5];
         }
+        let mut gained: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
         for o in outcome {
-            let (r, reached) = o?;
+            let (r, reached, guest_weight) = o?;
+            for (v, w) in guest_weight {
+                let x = gained.entry(v).or_insert(0);
+                *x = x.saturating_add(w);
+            }
             report.max_error = report.max_error.max(r.max_error);
             if last {
                 report.reached &= reached;
@@ -812,6 +855,7 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
         triangles.remove();
         pairs.push(into(out_p));
         input = Some((into(out_v), into(out_t)));
+        extra = gained;
         min_shift = grid.shift;
         // The second pass is offset by half a first-pass cell.
         grid.offset = f64::from(1u32 << grid.shift) / 2.0;
@@ -1063,6 +1107,7 @@ mod tests {
             memory,
             scratch: dir,
             importance: None,
+            progress: None,
         }
     }
 
@@ -1084,8 +1129,20 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let memory = MemoryBudget::new(1 << 30);
         let target = 1000;
-        let out = reduce(&job(&m, target, 1500, &memory, dir.path()), &MeshSource(&m)).unwrap();
+        let (bar, shown) = (crate::util::Progress::hidden(), std::sync::atomic::AtomicU64::new(0));
+        let j = CellJob {
+            progress: Some((&bar, &shown)),
+            ..job(&m, target, 1500, &memory, dir.path())
+        };
+        let out = reduce(&j, &MeshSource(&m)).unwrap();
         let r = out.report.clone();
+        // Progress: the original vertices, cell by cell, half in each pass (less the halves rounded down).
+        let shown = shown.into_inner();
+        let cells: usize = r.cells.iter().sum();
+        assert!(
+            shown <= m.vertex_count() as u64 && shown + cells as u64 >= m.vertex_count() as u64,
+            "{shown}"
+        );
         assert!(r.cells[0] >= 8 && r.cells.len() == 2, "{r:?}");
         assert!(r.pinned[0] > 0 && r.reached, "{r:?}");
         assert_eq!(r.vertices, target);

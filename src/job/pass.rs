@@ -10,6 +10,8 @@
 
 use std::time::Instant;
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -177,15 +179,19 @@ impl MeshPass<'_> {
                     report.triangles_after = 0;
                     (MeshEntry::without_geometry(e.mesh, status), 0)
                 };
+                // Vertices a mesh reduced in cells has already counted in the progress, cell by cell.
+                let shown = AtomicU64::new(0);
                 let (entry, history_bytes) = match work {
-                    Work::Reduce { target, memory } => match self.reduce(i, e, target, memory, stage, &mut report) {
-                        Ok(x) => x,
-                        Err(err) => drop(
-                            format!("failed: {err}"),
-                            MeshStatus::Failed(err.to_string()),
-                            &mut report,
-                        ),
-                    },
+                    Work::Reduce { target, memory } => {
+                        match self.reduce(i, e, target, memory, stage, &mut report, &shown) {
+                            Ok(x) => x,
+                            Err(err) => drop(
+                                format!("failed: {err}"),
+                                MeshStatus::Failed(err.to_string()),
+                                &mut report,
+                            ),
+                        }
+                    }
                     Work::Drop { stop, status } => drop(stop, status, &mut report),
                     Work::Reuse {
                         entry,
@@ -215,7 +221,8 @@ impl MeshPass<'_> {
                         (keep, 0)
                     }
                 };
-                self.progress.inc(e.vertex_count);
+                self.progress
+                    .inc(e.vertex_count.saturating_sub(shown.load(Ordering::Relaxed)));
                 report.seconds = t0.elapsed().as_secs_f64();
                 self.batches.finished(&entry, stage.mark(&entry, &report))?;
                 Ok((entry, report, history_bytes))
@@ -232,10 +239,11 @@ impl MeshPass<'_> {
         memory: u64,
         stage: &impl MeshStage,
         report: &mut MeshReport,
+        shown: &AtomicU64,
     ) -> Result<(MeshEntry, u64)> {
         if memory > self.memory.limit() {
             // It does not fit whole: in cells ([`super::cells`]).
-            return self.reduce_in_cells(i, e, target, stage, report);
+            return self.reduce_in_cells(i, e, target, stage, report, shown);
         }
         let _grant = self.memory.acquire(&format!("mesh '{}'", report.name), memory)?;
         let priority = stage.priority(i, e)?;
@@ -283,6 +291,7 @@ impl MeshPass<'_> {
         target: u64,
         stage: &impl MeshStage,
         report: &mut MeshReport,
+        shown: &AtomicU64,
     ) -> Result<(MeshEntry, u64)> {
         use super::cells::{self, CellJob, CellMesh, CellTriangle, CellVertex};
         let reader = self.store.mesh_reader(e)?;
@@ -324,6 +333,7 @@ impl MeshPass<'_> {
             memory: self.memory,
             scratch: scratch.path(),
             importance,
+            progress: Some((self.progress, shown)),
         };
         let out = cells::reduce(&job, &cells::StoreSource { reader: &reader })?;
         drop(priority);
