@@ -631,6 +631,10 @@ fn shares(total: u64, weights: &[u64], lo: &[u64], hi: &[u64]) -> Vec<u64> {
     out
 }
 
+/// What the pass keeps of a cell's reduction: its report, whether it reached its share, and the weight
+/// it collapsed onto pinned copies ([`CellResult::guest_weight`]).
+type CellOutcome = (crate::decimate::Report, bool, Vec<(u32, u32)>);
+
 /// A cell's reduction.
 struct CellResult {
     vertices: Vec<CellVertex>,
@@ -801,7 +805,7 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
         let out_v = Mutex::new(Spill::create(job.scratch, &format!("pass{pass}-out-vertices"), k, 1)?);
         let out_t = Mutex::new(Spill::create(job.scratch, &format!("pass{pass}-out-triangles"), k, 1)?);
         let out_p = Mutex::new(Spill::create(job.scratch, &format!("pass{pass}-pairs"), k, 1)?);
-        let outcome: Vec<Result<(crate::decimate::Report, bool, Vec<(u32, u32)>)>> = (0..k)
+        let outcome: Vec<Result<CellOutcome>> = (0..k)
             .into_par_iter()
             .map(|c| {
                 let (nv, nt) = (part.vertices.count(c), part.triangles.count(c));
