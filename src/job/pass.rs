@@ -183,7 +183,7 @@ impl MeshPass<'_> {
                 let shown = AtomicU64::new(0);
                 let (entry, history_bytes) = match work {
                     Work::Reduce { target, memory } => {
-                        match self.reduce(i, e, target, memory, stage, &mut report, &shown) {
+                        match self.reduce((i, e), (target, memory), stage, &mut report, &shown) {
                             Ok(x) => x,
                             Err(err) => drop(
                                 format!("failed: {err}"),
@@ -230,13 +230,11 @@ impl MeshPass<'_> {
             .collect()
     }
 
-    /// Simplify mesh `i` to `target` vertices and write it with its history.
+    /// Simplify mesh `i` to `target` vertices within `memory` bytes and write it with its history.
     fn reduce(
         &self,
-        i: usize,
-        e: &MeshEntry,
-        target: u64,
-        memory: u64,
+        (i, e): (usize, &MeshEntry),
+        (target, memory): (u64, u64),
         stage: &impl MeshStage,
         report: &mut MeshReport,
         shown: &AtomicU64,
