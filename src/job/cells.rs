@@ -137,7 +137,6 @@ pub struct CellReport {
     pub reached: bool,
     /// Vertices no collapse could remove in the last pass (locked, complex, unused or pinned).
     pub floor: u64,
-    pub kinds: [usize; 5],
 }
 
 /// The result: sorted outputs to stream into the store, the history's pairs in order, and the report.
@@ -340,14 +339,18 @@ pub fn least_bytes(vertices: u64, importance: bool) -> u64 {
 
 /// A bit per original vertex.
 #[derive(Clone)]
-struct Bits(Vec<u64>);
+pub struct Bits(Vec<u64>);
 
 impl Bits {
-    fn new(n: u32) -> Bits {
+    /// All clear, for `n` vertices.
+    pub fn new(n: u32) -> Bits {
         Bits(vec![0; (n as usize).div_ceil(64)])
     }
-    fn set(&mut self, i: u32) {
-        self.0[(i >> 6) as usize] |= 1 << (i & 63);
+    /// Set bit `i` (ignored past the end).
+    pub fn set(&mut self, i: u32) {
+        if let Some(w) = self.0.get_mut((i >> 6) as usize) {
+            *w |= 1 << (i & 63);
+        }
     }
     fn get(&self, i: u32) -> bool {
         self.0.get((i >> 6) as usize).is_some_and(|w| w >> (i & 63) & 1 == 1)
@@ -834,7 +837,6 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
         if last {
             report.reached = true;
             report.floor = 0;
-            report.kinds = [0; 5];
         }
         let mut gained: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
         for o in outcome {
@@ -847,9 +849,6 @@ pub fn reduce(job: &CellJob, source: &dyn CellSource) -> Result<CellOutput> {
             if last {
                 report.reached &= reached;
                 report.floor += r.floor as u64;
-                for (a, b) in report.kinds.iter_mut().zip(r.kinds) {
-                    *a += b;
-                }
             }
         }
         let Partition {
@@ -992,22 +991,15 @@ pub struct Rank {
 }
 
 impl Rank {
-    /// From the survivors' ids.
-    pub fn new(n: u32, output: &CellOutput) -> Result<Rank> {
-        let mut bits = Bits::new(n);
-        output.vertices.for_each(&mut |vs| {
-            for v in vs {
-                bits.set(v.id);
-            }
-            Ok(())
-        })?;
+    /// From a bit per survivor.
+    pub fn new(bits: Bits) -> Rank {
         let mut before = Vec::with_capacity(bits.0.len());
         let mut sum = 0u32;
         for w in &bits.0 {
             before.push(sum);
             sum += w.count_ones();
         }
-        Ok(Rank { bits, before })
+        Rank { bits, before }
     }
 
     /// The output index of survivor `id`.
@@ -1158,7 +1150,9 @@ mod tests {
         })
         .unwrap();
         assert!(ids.windows(2).all(|w| w[0] < w[1]));
-        let rank = Rank::new(m.vertex_count() as u32, &out).unwrap();
+        let mut bits = Bits::new(m.vertex_count() as u32);
+        ids.iter().for_each(|&id| bits.set(id));
+        let rank = Rank::new(bits);
         let mut tris = Vec::new();
         let mut sources = Vec::new();
         out.triangles(&mut |ts| {

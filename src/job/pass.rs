@@ -340,6 +340,8 @@ impl MeshPass<'_> {
         let mut w = self.gw.mesh_writer(e.mesh, &meta.name)?;
         w.set_uv_origin(meta.uv_origin);
         let (mut p, mut nr, mut t, mut ids) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        // The survivors' output indices for the triangles, marked as they stream past (a bit each).
+        let mut survivors = cells::Bits::new(n);
         out.vertices(&mut |vs: &[CellVertex]| {
             p.clear();
             p.extend(vs.iter().map(|v| v.position));
@@ -356,9 +358,10 @@ impl MeshPass<'_> {
             }
             ids.clear();
             ids.extend(vs.iter().map(|v| v.id));
+            ids.iter().for_each(|&id| survivors.set(id));
             w.push_sources(&ids)
         })?;
-        let rank = cells::Rank::new(n, &out)?;
+        let rank = cells::Rank::new(survivors);
         let prims = &meta.primitives;
         let mut at = 0usize;
         let mut begun = false;
