@@ -258,6 +258,13 @@ impl WeightArgs {
     }
 }
 
+/// Where a job's tasks run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Executor {
+    Local,
+    External,
+}
+
 #[derive(Subcommand)]
 pub enum Command {
     /// The main job: import SCENE, pre-decimate, gather importance, reduce (and refine), export to OUT.
@@ -303,8 +310,28 @@ pub enum Command {
         /// (meshoptimizer's codecs, as gltfpack -c does), required by the file.
         #[arg(long, value_enum, default_value = "none")]
         compress: meshlight::export::Compression,
+        /// Where the job's tasks run: `local` (in this process), or `external`: write the job's plan and
+        /// stop, for an engine (Ray, a Kubernetes indexed job, a render-farm manager) to run its tasks
+        /// with `meshlight task JOB ...` (README, "Running a job on many machines").
+        #[arg(long, value_enum, default_value = "local")]
+        executor: Executor,
         #[command(flatten)]
         input: InputArgs,
+    },
+    /// One task of a job an engine drives (after `meshlight run ... --job JOB --executor external`):
+    /// `next` commits what the tasks finished and prints the task to run next (`NAME`, `NAME shards`
+    /// for a per-mesh task to run as `--shard K/N` for every K, or `done`); any other name runs that
+    /// task (`import`, `predecimate`, `importance-gN`, `reduce`, `refine-N`, `export`). Idempotent: a
+    /// task whose results are committed or recorded does nothing.
+    Task {
+        /// The job folder.
+        job: PathBuf,
+        /// `next`, or the task to run.
+        task: String,
+        /// Do shard K of N of a per-mesh task (K from 0): the meshes assigned to K, balanced by vertex
+        /// count, the same for every K of one N.
+        #[arg(long, value_name = "K/N")]
+        shard: Option<meshlight::job::tasks::Shard>,
     },
     /// Import a scene file (.glb, .gltf, .obj, .ply) into a new store.
     Import {

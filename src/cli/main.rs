@@ -355,6 +355,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             report_spp,
             quantize,
             compress,
+            executor,
             input,
         } => {
             let w = reduce.weights.weights()?;
@@ -403,6 +404,17 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 quantize: *quantize,
                 compress: *compress,
             };
+            if *executor == args::Executor::External {
+                let (job, _lock, _) = meshlight::job::run::plan_job(&opts)?;
+                if !g.quiet {
+                    eprintln!(
+                        "meshlight: planned job {}: run `meshlight task {} next` for its first task",
+                        job.display(),
+                        job.display()
+                    );
+                }
+                return Ok(0);
+            }
             let r = meshlight::job::run::run(&opts)?;
             if to_stdout {
                 let mut f = std::fs::File::open(&out).map_err(|e| Error::io(&out, e))?;
@@ -427,6 +439,40 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             }
             let failed = r.reduce.iter().chain(&r.refine).map(|x| list_failed(&x.meshes)).max();
             Ok(skipped.max(failed.unwrap_or(0)))
+        }
+        Command::Task { job, task, shard } => {
+            use meshlight::job::run::{drive, Drive, Driven};
+            let opts = meshlight::job::run::Options::of_job(job, memory_limit, g.quiet)?;
+            let how = match (task.as_str(), shard) {
+                ("next", None) => Drive::Next,
+                ("next", Some(_)) => return Err(Error::usage("`next` takes no --shard")),
+                (t, None) => Drive::Task(t.to_string()),
+                (t, Some(k)) => Drive::Shard(t.to_string(), *k),
+            };
+            match drive(&opts, how)? {
+                Driven::Next(n) => {
+                    if g.json {
+                        println!("{}", serde_json::to_string_pretty(&n).unwrap_or_default());
+                    } else {
+                        match (&n.task, n.sharded) {
+                            (None, _) => println!("done"),
+                            (Some(t), false) => println!("{t}"),
+                            (Some(t), true) => println!("{t} shards"),
+                        }
+                    }
+                    Ok(0)
+                }
+                Driven::Ran(r) => {
+                    if g.json {
+                        println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+                    }
+                    for x in r.reduce.iter().chain(&r.refine) {
+                        warn_short(&x.meshes, g.quiet);
+                        list_failed(&x.meshes);
+                    }
+                    Ok(0)
+                }
+            }
         }
         Command::Gc { job } => {
             let r = meshlight::job::gc::gc(job)?;

@@ -7,6 +7,9 @@
 //! A batch is a sixteenth of the stage's meshes, so a stage makes at most sixteen progress commits (each
 //! a manifest write and the fsync of the batch's files) and a resumed one redoes at most a sixteenth of
 //! the work beside the meshes in flight at the kill.
+//!
+//! A task of many ([`super::tasks`]) commits nothing: its batches replace its task record instead, which
+//! lists every mesh the attempt has finished, and the last one says it finished its shard.
 
 use std::sync::Mutex;
 
@@ -29,6 +32,8 @@ pub(crate) struct Batches<'a> {
     per_batch: usize,
     /// The parameters to record with the meshes marked so far (a proxy's exact meshes and floors).
     params: Record<'a>,
+    /// A task attempt's batches: its record, not the manifest.
+    task: Option<super::tasks::Shard>,
     state: Mutex<State>,
 }
 
@@ -39,6 +44,9 @@ struct State {
     unsynced: Vec<String>,
     since: usize,
     commits: u64,
+    /// What this task attempt finished (in a task's batches).
+    mine: Vec<MeshEntry>,
+    mine_files: Vec<String>,
 }
 
 impl<'a> Batches<'a> {
@@ -58,14 +66,66 @@ impl<'a> Batches<'a> {
             stage,
             per_batch: work.div_ceil(BATCHES).max(1),
             params: Box::new(params),
+            task: None,
             state: Mutex::new(State {
                 done: gw.generation().meshes.clone(),
                 marked,
                 unsynced: Vec::new(),
                 since: 0,
                 commits: 0,
+                mine: Vec::new(),
+                mine_files: Vec::new(),
             }),
         }
+    }
+
+    /// Batches of shard `shard`, whose attempt `gw` ([`Store::attempt_writer`]) has `work` meshes to do:
+    /// each batch replaces the attempt's task record.
+    pub fn for_task(
+        store: &'a Store,
+        gw: &'a GenerationWriter,
+        stage: &'a str,
+        shard: super::tasks::Shard,
+        work: usize,
+    ) -> Batches<'a> {
+        let mut b = Batches::new(store, gw, stage, Vec::new(), |_| String::new());
+        b.per_batch = work.div_ceil(BATCHES).max(1);
+        b.task = Some(shard);
+        b
+    }
+
+    /// Write the task's record with everything it finished; `complete` when its shard is done.
+    pub fn write_record(&self, complete: bool) -> Result<()> {
+        let mut s = self.state.lock().unwrap_or_else(|p| p.into_inner());
+        self.record(&mut s, complete)
+    }
+
+    fn record(&self, s: &mut State, complete: bool) -> Result<()> {
+        let Some(shard) = self.task else {
+            return Ok(());
+        };
+        let g = self.gw.generation();
+        s.mine.sort_unstable_by_key(|e| e.mesh);
+        // A task's batches start with no marks: every mark is of a mesh this attempt finished.
+        let notes = s
+            .marked
+            .iter()
+            .map(|(m, mark)| (*m, serde_json::to_string(mark).unwrap_or_default()))
+            .collect();
+        let record = crate::store::task::TaskRecord {
+            version: crate::store::task::RECORD_VERSION,
+            generation: g.id,
+            stage: g.stage.clone(),
+            parent: g.parent,
+            shard: shard.index,
+            shards: shard.count,
+            complete,
+            entries: s.mine.clone(),
+            notes,
+        };
+        self.store.write_record(self.gw, &record, &s.mine_files)?;
+        s.mine_files.clear();
+        Ok(())
     }
 
     /// Record a finished mesh (with what the parameters list of it, if anything), and commit the batch
@@ -80,7 +140,20 @@ impl<'a> Batches<'a> {
             s.marked.push((entry.mesh, m));
         }
         s.since += 1;
+        if self.task.is_some() {
+            s.mine.push(entry.clone());
+            let own = format!("{}/", self.gw.rel());
+            let files: Vec<String> = entry.files().filter(|f| f.starts_with(&own)).cloned().collect();
+            s.mine_files.extend(files);
+        }
         if s.since < self.per_batch {
+            return Ok(());
+        }
+        if self.task.is_some() {
+            s.since = 0;
+            s.commits += 1;
+            self.record(&mut s, false)?;
+            super::checkpoint(&format!("{}-batch", self.stage));
             return Ok(());
         }
         s.marked.sort_unstable_by_key(|m| m.0);

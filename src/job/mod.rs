@@ -13,6 +13,7 @@ pub mod reduce;
 pub mod refine;
 mod report;
 pub mod run;
+pub mod tasks;
 
 /// Name of the environment variable that makes the job stop at a task boundary and wait there, so that
 /// the crash tests can kill it at exactly that moment. Boundaries are named after the task just finished:

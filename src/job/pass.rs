@@ -76,7 +76,7 @@ pub(super) enum Priority {
 
 /// What a stage's parameters record of a finished mesh, when it records anything (the pre-decimation:
 /// an exact proxy, and the floor of a mesh that legal collapses cannot take down to 4 vertices).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
 pub(crate) struct Mark {
     pub exact: bool,
     pub floor: Option<u64>,
@@ -133,6 +133,29 @@ pub(super) struct MeshPass<'a> {
     /// The entries an interrupted run committed, by mesh.
     pub before: &'a [Option<MeshEntry>],
     pub progress: &'a Progress,
+    /// The meshes this pass does ([`super::tasks`]); the others are left out of its outcomes.
+    pub select: Select<'a>,
+}
+
+/// Which meshes a pass does.
+#[derive(Clone, Copy)]
+pub(super) enum Select<'a> {
+    All,
+    /// Only those that need no decimation, and those done before (the committer, [`super::tasks::Scope`]).
+    Cheap,
+    /// Only those marked (one task's shard).
+    Only(&'a [bool]),
+}
+
+impl Select<'_> {
+    /// What a pass selecting by `scope` does, where `shard` marks the shard's meshes.
+    pub fn of<'a>(scope: &super::tasks::Scope, shard: &'a [bool]) -> Select<'a> {
+        match scope {
+            super::tasks::Scope::All => Select::All,
+            super::tasks::Scope::Prepare => Select::Cheap,
+            super::tasks::Scope::Shard(_) => Select::Only(shard),
+        }
+    }
 }
 
 /// The outcome of one mesh: its entry, its row, and the bytes of the history written.
@@ -142,10 +165,15 @@ impl MeshPass<'_> {
     /// Run `stage` over `source` (the entries of the originals, or of the generation the stage reads).
     pub fn run(&self, source: &[MeshEntry], stage: &impl MeshStage) -> Result<Vec<Outcome>> {
         let names = &self.store.scene().meshes;
-        source
+        let outcomes: Vec<Option<Outcome>> = source
             .par_iter()
             .enumerate()
             .map(|(i, e)| {
+                if let Select::Only(only) = self.select {
+                    if !only.get(i).copied().unwrap_or(false) {
+                        return Ok(None);
+                    }
+                }
                 let t0 = Instant::now();
                 let name = names.get(e.mesh as usize).map_or("", |m| m.name.as_str());
                 let mut report = MeshReport {
@@ -171,7 +199,10 @@ impl MeshPass<'_> {
                     report.triangles_after = done.triangle_count;
                     report.stop = RESUMED.into();
                     self.progress.inc(e.vertex_count);
-                    return Ok((done.clone(), report, 0));
+                    return Ok(Some((done.clone(), report, 0)));
+                }
+                if matches!((self.select, &work), (Select::Cheap, Work::Reduce { .. })) {
+                    return Ok(None);
                 }
                 let drop = |stop: String, status: MeshStatus, report: &mut MeshReport| {
                     report.stop = stop;
@@ -225,9 +256,10 @@ impl MeshPass<'_> {
                     .inc(e.vertex_count.saturating_sub(shown.load(Ordering::Relaxed)));
                 report.seconds = t0.elapsed().as_secs_f64();
                 self.batches.finished(&entry, stage.mark(&entry, &report))?;
-                Ok((entry, report, history_bytes))
+                Ok(Some((entry, report, history_bytes)))
             })
-            .collect()
+            .collect::<Result<_>>()?;
+        Ok(outcomes.into_iter().flatten().collect())
     }
 
     /// Simplify mesh `i` to `target` vertices within `memory` bytes and write it with its history.

@@ -23,6 +23,24 @@ pub struct Plan {
     pub scene_modified_ns: u128,
     #[serde(flatten)]
     pub settings: Settings,
+    /// What the job writes, for the tasks an engine runs ([`super::tasks`]): not part of any key.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub output: Option<Output>,
+}
+
+/// The options of a run beyond its settings: where its output and report go and how they are written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Output {
+    pub out: PathBuf,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub report: Option<PathBuf>,
+    pub report_spp: u32,
+    #[serde(default)]
+    pub quantize: bool,
+    #[serde(default)]
+    pub compress: crate::export::Compression,
+    #[serde(default)]
+    pub allow_outside_paths: bool,
 }
 
 /// The options of a run that its results depend on: every task's key is made from them

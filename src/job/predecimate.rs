@@ -13,8 +13,9 @@ use serde::Serialize;
 
 use super::batch::{committed_before, Batches};
 use super::params::{PredecimateParams, StageParams};
-use super::pass::{collect, table, Mark, MeshPass, MeshStage, Priority, Work};
+use super::pass::{collect, table, Mark, MeshPass, MeshStage, Priority, Select, Work};
 pub use super::pass::{MeshReport, Totals, RESUMED};
+use super::tasks::{fold, not_prepared, selected, Scope};
 use crate::budget::MemoryBudget;
 use crate::error::{Error, Result, Setting};
 use crate::store::{Generation, MeshEntry, Store};
@@ -190,7 +191,14 @@ pub struct Report {
     #[serde(flatten)]
     pub totals: Totals,
     pub meshes: Vec<MeshReport>,
+    /// Meshes left to the tasks ([`super::tasks::Scope::Prepare`]); the stage is finished when none are.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub pending: u64,
     pub seconds: f64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// The record of the proxy `opts` asks for (its key: the outcome is not known yet).
@@ -210,34 +218,87 @@ pub fn params(store: &Store, opts: &Options) -> Result<PredecimateParams> {
 
 /// Pre-decimate generation 0 of `store` into a new generation.
 pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
+    run_in(store, opts, &Scope::All)
+}
+
+/// [`run`] in `scope` ([`super::tasks`]): the whole stage, its committer, or one shard. The report of a
+/// stage left unfinished counts its `pending` meshes.
+pub fn run_in(store: &mut Store, opts: &Options, scope: &Scope) -> Result<Report> {
     let started = Instant::now();
     let key = params(store, opts)?;
     let source = store.generation(Some(0))?.clone();
     let reduction = key.reduction;
     // A pre-decimation with this key that was interrupted goes on with the meshes it had not committed.
     let same = |g: &Generation| matches!(StageParams::of(g), Ok(StageParams::Predecimate(p)) if p.same_key(&key));
-    let (gw, marks_before) = match store.resume_generation("predecimate", Some(source.id), same)? {
-        Some(gw) => {
-            let marks = marks_of(gw.generation());
-            (gw, marks)
+    let (mut gw, mut marks_before, recorded) = match scope {
+        Scope::Shard(_) => {
+            let g = store
+                .in_progress("predecimate", Some(source.id), same)
+                .ok_or_else(|| not_prepared("predecimate"))?;
+            (store.attempt_writer(g)?, Vec::new(), super::tasks::recorded(store, g)?)
         }
-        None => (
-            store.begin_generation(
-                "predecimate",
-                Some(source.id),
-                &StageParams::Predecimate(key.clone()).json(),
-            )?,
-            Vec::new(),
-        ),
+        _ => match store.resume_generation("predecimate", Some(source.id), same)? {
+            Some(gw) => {
+                let marks = marks_of(gw.generation());
+                (gw, marks, Vec::new())
+            }
+            None => (
+                store.begin_generation(
+                    "predecimate",
+                    Some(source.id),
+                    &StageParams::Predecimate(key.clone()).json(),
+                )?,
+                Vec::new(),
+                Vec::new(),
+            ),
+        },
     };
-    let before = committed_before(&gw, source.meshes.len());
+    // The committer (and a local run after tasks) folds what the tasks recorded.
+    if !matches!(scope, Scope::Shard(_)) {
+        for (mesh, note) in fold(store, &mut gw, opts.quiet)? {
+            if let Ok(m) = serde_json::from_str::<Mark>(&note) {
+                marks_before.push((mesh, m));
+            }
+        }
+        marks_before.sort_unstable_by_key(|m| m.0);
+    }
+    let mut before = committed_before(&gw, source.meshes.len());
+    // A retried task takes what earlier attempts recorded as done.
+    for e in recorded {
+        if let Some(b) = before.get_mut(e.mesh as usize) {
+            b.get_or_insert(e);
+        }
+    }
+    let shard = match scope {
+        Scope::Shard(k) => selected(&source.meshes, *k),
+        _ => Vec::new(),
+    };
     let budget = MemoryBudget::new(opts.memory_limit);
-    let total: u64 = source.meshes.iter().map(|e| e.vertex_count).sum();
-    let progress = Progress::new("predecimate", total, false, opts.quiet);
+    let total: u64 = match scope {
+        Scope::Shard(_) => source
+            .meshes
+            .iter()
+            .zip(&shard)
+            .filter(|(_, s)| **s)
+            .map(|(e, _)| e.vertex_count)
+            .sum(),
+        _ => source.meshes.iter().map(|e| e.vertex_count).sum(),
+    };
+    let title = match scope {
+        Scope::Shard(k) => format!("predecimate {k}"),
+        _ => "predecimate".into(),
+    };
+    let progress = Progress::new(&title, total, false, opts.quiet);
 
     let shared: &Store = store;
     let record = |marks: &[(u32, Mark)]| with_marks(&key, marks);
-    let batches = Batches::new(shared, &gw, "predecimate", marks_before.clone(), record);
+    let batches = match scope {
+        Scope::Shard(k) => {
+            let work = shard.iter().zip(&before).filter(|(s, b)| **s && b.is_none()).count();
+            Batches::for_task(shared, &gw, "predecimate", *k, work)
+        }
+        _ => Batches::new(shared, &gw, "predecimate", marks_before.clone(), record),
+    };
     let pass = MeshPass {
         store: shared,
         gw: &gw,
@@ -245,6 +306,7 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         batches: &batches,
         before: &before,
         progress: &progress,
+        select: Select::of(scope, &shard),
     };
     let results = pass.run(
         &source.meshes,
@@ -255,6 +317,7 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         },
     )?;
     progress.finish();
+    batches.write_record(true)?;
     let commits = batches.commits();
     drop(batches);
 
@@ -275,16 +338,28 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
         })
         .collect();
     marks.sort_unstable_by_key(|m| m.0);
-    gw.set_params(&with_marks(&key, &marks));
-    let (totals, meshes) = collect(&mut gw, results);
+    let pending = (source.meshes.len() - results.len()) as u64;
     let generation = gw.id();
-    store.commit(gw)?;
+    let (totals, meshes) = if matches!(scope, Scope::Shard(_)) {
+        collect(&mut gw, results)
+    } else if pending > 0 {
+        // The committer leaves the meshes that need decimation to the tasks.
+        let done: Vec<MeshEntry> = results.iter().map(|(e, _, _)| e.clone()).collect();
+        store.commit_progress(&gw, with_marks(&key, &marks), &done, &[], commits)?;
+        collect(&mut gw, results)
+    } else {
+        gw.set_params(&with_marks(&key, &marks));
+        let c = collect(&mut gw, results);
+        store.commit(gw)?;
+        c
+    };
     Ok(Report {
         generation,
         parent: source.id,
         reduction,
         totals,
         meshes,
+        pending,
         seconds: started.elapsed().as_secs_f64(),
     })
 }

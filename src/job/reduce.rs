@@ -27,8 +27,9 @@ use serde::{Deserialize, Serialize};
 
 use super::batch::{committed_before, Batches};
 use super::params::{same_key, ReduceParams, StageParams};
-use super::pass::{collect, table, MeshPass, MeshReport, MeshStage, Priority, Totals, Work};
+use super::pass::{collect, table, MeshPass, MeshReport, MeshStage, Priority, Select, Totals, Work};
 use super::predecimate::{is_reducible, reducible_vertices, Target};
+use super::tasks::{fold, not_prepared, selected, Scope};
 use crate::budget::memory::estimate;
 use crate::budget::{split, BudgetOptions, MemoryBudget, MeshDemand};
 use crate::error::{Error, Hint, Result};
@@ -160,10 +161,17 @@ pub struct Report {
     pub meshes: Vec<MeshReport>,
     /// The meshes this generation reduced; in a later round, the others are the round before's.
     pub reduced: u64,
+    /// Meshes left to the tasks ([`super::tasks::Scope::Prepare`]); the reduction is finished when none are.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub pending: u64,
     /// Every round, when there were more than one ([`run`]): the last is this generation.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub rounds: Vec<Round>,
     pub seconds: f64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// The latest generation that has importance attached.
@@ -724,6 +732,13 @@ pub struct Round {
 /// generation whose key adds the floors found so far, so an interrupted job resumes in the round it was
 /// in; the last round is the reduction.
 pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
+    run_in(store, opts, &Scope::All)
+}
+
+/// [`run`] in `scope` ([`super::tasks`]): the whole reduction, its committer, or one shard of the round
+/// in progress. A committer's report of a round left to the tasks counts its `pending` meshes; a round
+/// it finishes that calls for another is followed by the next round, prepared for the tasks.
+pub fn run_in(store: &mut Store, opts: &Options, scope: &Scope) -> Result<Report> {
     let started = Instant::now();
     let mut key = key(store, opts)?;
     let memory = MemoryBudget::new(opts.memory_limit);
@@ -756,7 +771,21 @@ pub fn run(store: &mut Store, opts: &Options) -> Result<Report> {
             key = next_round(&key, &rebalance);
             continue;
         }
-        let mut report = one_round(store, opts, &inputs, &key, &split, previous.as_ref(), &memory, last)?;
+        let mut report = one_round(
+            store,
+            opts,
+            &inputs,
+            &key,
+            &split,
+            previous.as_ref(),
+            &memory,
+            last,
+            scope,
+        )?;
+        if report.pending > 0 || matches!(scope, Scope::Shard(_)) {
+            report.seconds = started.elapsed().as_secs_f64();
+            return Ok(report);
+        }
         let params = StageParams::reduction(store.generation(Some(report.generation))?)?;
         rounds.push(Round {
             generation: report.generation,
@@ -843,17 +872,43 @@ fn one_round(
     previous: Option<&Previous>,
     memory: &MemoryBudget,
     last: bool,
+    scope: &Scope,
 ) -> Result<Report> {
     let started = Instant::now();
     let params = record(opts, key.clone());
     let originals = &inputs.originals;
     // A reduction with this key that was interrupted goes on with the meshes it had not committed.
     let same = |g: &Generation| StageParams::of(g).is_ok_and(|p| same_key(&p, &params));
-    let gw = match store.resume_generation(params.stage(), Some(0), same)? {
-        Some(gw) => gw,
-        None => store.begin_generation(params.stage(), Some(0), &params.json())?,
+    let (mut gw, recorded) = match scope {
+        Scope::Shard(_) => {
+            let g = store
+                .in_progress(params.stage(), Some(0), same)
+                .ok_or_else(|| not_prepared(&opts.stage))?;
+            (store.attempt_writer(g)?, super::tasks::recorded(store, g)?)
+        }
+        _ => match store.resume_generation(params.stage(), Some(0), same)? {
+            Some(gw) => (gw, Vec::new()),
+            None => (
+                store.begin_generation(params.stage(), Some(0), &params.json())?,
+                Vec::new(),
+            ),
+        },
     };
-    let before = committed_before(&gw, originals.meshes.len());
+    // The committer (and a local run after tasks) folds what the tasks recorded.
+    if !matches!(scope, Scope::Shard(_)) {
+        fold(store, &mut gw, opts.quiet)?;
+    }
+    let mut before = committed_before(&gw, originals.meshes.len());
+    // A retried task takes what earlier attempts recorded as done.
+    for e in recorded {
+        if let Some(b) = before.get_mut(e.mesh as usize) {
+            b.get_or_insert(e);
+        }
+    }
+    let shard = match scope {
+        Scope::Shard(k) => selected(&originals.meshes, *k),
+        _ => Vec::new(),
+    };
     let stage = Budgeted {
         store,
         inputs,
@@ -864,15 +919,33 @@ fn one_round(
         previous,
     };
     // Every mesh advances the bar, those taken from the round before at once.
-    let total: u64 = originals.meshes.iter().map(|e| e.vertex_count).sum();
-    let title = match previous {
+    let total: u64 = match scope {
+        Scope::Shard(_) => originals
+            .meshes
+            .iter()
+            .zip(&shard)
+            .filter(|(_, s)| **s)
+            .map(|(e, _)| e.vertex_count)
+            .sum(),
+        _ => originals.meshes.iter().map(|e| e.vertex_count).sum(),
+    };
+    let mut title = match previous {
         None => opts.stage.clone(),
         Some(p) => format!("{} (round after generation {})", opts.stage, p.generation),
     };
+    if let Scope::Shard(k) = scope {
+        title = format!("{title} {k}");
+    }
     let progress = Progress::new(&title, total, false, opts.quiet);
     let shared: &Store = store;
     let record = params.json();
-    let batches = Batches::new(shared, &gw, &opts.stage, Vec::new(), |_| record.clone());
+    let batches = match scope {
+        Scope::Shard(k) => {
+            let work = shard.iter().zip(&before).filter(|(s, b)| **s && b.is_none()).count();
+            Batches::for_task(shared, &gw, &opts.stage, *k, work)
+        }
+        _ => Batches::new(shared, &gw, &opts.stage, Vec::new(), |_| record.clone()),
+    };
     let pass = MeshPass {
         store: shared,
         gw: &gw,
@@ -880,11 +953,41 @@ fn one_round(
         batches: &batches,
         before: &before,
         progress: &progress,
+        select: Select::of(scope, &shard),
     };
     let results = pass.run(&originals.meshes, &stage)?;
     progress.finish();
+    batches.write_record(true)?;
     let commits = batches.commits();
     drop(batches);
+    let pending = (originals.meshes.len() - results.len()) as u64;
+    if pending > 0 || matches!(scope, Scope::Shard(_)) {
+        if pending > 0 && *scope == Scope::Prepare {
+            // The committer leaves the meshes that need decimation to the tasks.
+            let done: Vec<MeshEntry> = results.iter().map(|(e, _, _)| e.clone()).collect();
+            store.commit_progress(&gw, params.json(), &done, &[], commits)?;
+        }
+        let reduced = written_by(gw.id(), results.iter().map(|(e, _, _)| e));
+        let generation = gw.id();
+        let (totals, meshes) = collect(&mut gw, results);
+        return Ok(Report {
+            generation,
+            stage: opts.stage.clone(),
+            source: inputs.source.as_ref().map(|g| g.id),
+            mode: opts.mode,
+            reduction: key.reduction,
+            target: key.target,
+            budget_total: split.total,
+            budget_note: split.note.clone(),
+            budget_exponent: inputs.source.as_ref().map(|_| key.weights.budget_exponent),
+            totals,
+            meshes,
+            reduced,
+            pending: if matches!(scope, Scope::Shard(_)) { 0 } else { pending },
+            rounds: Vec::new(),
+            seconds: started.elapsed().as_secs_f64(),
+        });
+    }
 
     // The meshes left above their budget: their counts are their floors. Another round is made only when
     // it would change some other mesh's budget (there is somewhere else to take the vertices from).
@@ -937,6 +1040,7 @@ fn one_round(
         totals,
         meshes,
         reduced,
+        pending: 0,
         rounds: Vec::new(),
         seconds: started.elapsed().as_secs_f64(),
     })

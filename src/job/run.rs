@@ -28,6 +28,7 @@ pub use super::plan::{Plan, Settings};
 use super::predecimate::{self, Target};
 use super::reduce::{self, Mode};
 use super::refine;
+use super::tasks::Scope;
 use crate::budget::memory::estimate;
 use crate::error::{Error, IoContext, Result, Setting};
 use crate::export::{export, ExportOptions, ExportReport};
@@ -120,6 +121,52 @@ impl Options {
             scene_bytes,
             scene_modified_ns,
             settings: self.settings.clone(),
+            output: Some(super::plan::Output {
+                out: std::path::absolute(&self.out).at(&self.out)?,
+                report: match &self.report {
+                    Some(r) => Some(std::path::absolute(r).at(r)?),
+                    None => None,
+                },
+                report_spp: self.report_spp,
+                quantize: self.quantize,
+                compress: self.compress,
+                allow_outside_paths: self.allow_outside_paths,
+            }),
+        })
+    }
+
+    /// The options of the job in `job` as its plan has them, for one of its tasks: the plan must have
+    /// been written by `meshlight run --executor ...` (or any run of this meshlight).
+    pub fn of_job(job: &Path, memory_limit: u64, quiet: bool) -> Result<Options> {
+        let path = job.join("plan.json");
+        if std::fs::symlink_metadata(&path).is_err() {
+            return Err(Error::usage(format!(
+                "{}: not a meshlight job (it has no plan.json); start one with `meshlight run SCENE OUT --job \
+                 {} --executor external`",
+                job.display(),
+                job.display()
+            )));
+        }
+        let plan = Plan::read(&path)?;
+        let Some(o) = plan.output else {
+            return Err(Error::usage(format!(
+                "{}: the job's plan names no output (written by an older meshlight); run `meshlight run` \
+                 on it again",
+                path.display()
+            )));
+        };
+        Ok(Options {
+            scene: plan.scene,
+            out: o.out,
+            job: Some(job.to_path_buf()),
+            settings: plan.settings,
+            report: o.report,
+            report_spp: o.report_spp,
+            memory_limit,
+            quiet,
+            allow_outside_paths: o.allow_outside_paths,
+            quantize: o.quantize,
+            compress: o.compress,
         })
     }
 
@@ -243,7 +290,58 @@ pub struct Ctx<'a> {
     pub job: PathBuf,
     pub pictures: PathBuf,
     pub report: JobReport,
+    /// How the script is driven, and whether the one task it was asked for is behind it.
+    drive: Drive,
+    past: bool,
 }
+
+/// How the job's script of tasks is driven ([`drive`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Drive {
+    /// Every task here, in order: the local job.
+    Local,
+    /// The committer of a job run by an engine ([`super::tasks`]): commit what the tasks recorded, do
+    /// what needs no decimation, prepare the next stage, and say which task is next.
+    Next,
+    /// The one task of this name here; every task before it must be done.
+    Task(String),
+    /// Shard K of N of the per-mesh task of this name (its stage prepared by [`Drive::Next`]).
+    Shard(String, super::tasks::Shard),
+}
+
+/// The job's next task, as [`Drive::Next`] finds it: its name, and whether its meshes are for shards
+/// (`meshlight task JOB NAME --shard K/N` for every K) or it is one task (`meshlight task JOB NAME`).
+/// None: the job is done.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct NextTask {
+    pub task: Option<String>,
+    pub sharded: bool,
+    /// Meshes left for the shards.
+    pub pending: u64,
+}
+
+/// How a driven script ended.
+#[derive(Debug)]
+pub enum Driven {
+    /// It ran what it was asked to (or found it done): the job's report so far.
+    Ran(Box<JobReport>),
+    /// [`Drive::Next`]: the task to run next.
+    Next(NextTask),
+}
+
+/// A script stopped before its end: by the drive, or by an error.
+enum Halt {
+    Stop(Driven),
+    Failed(Error),
+}
+
+impl From<Error> for Halt {
+    fn from(e: Error) -> Halt {
+        Halt::Failed(e)
+    }
+}
+
+type Flow<T> = std::result::Result<T, Halt>;
 
 /// A task of the job: a step whose result is one generation of the store (or, for the export and the
 /// report, made from one).
@@ -254,21 +352,77 @@ trait Task {
     fn done(&self, ctx: &Ctx) -> Option<u32>;
     /// Do the task: commit its generation, record its report, return the generation.
     fn run(&self, ctx: &mut Ctx) -> Result<u32>;
+    /// A per-mesh task ([`super::tasks`]): do it in `scope`, returning its generation and the meshes it
+    /// left pending (none unless the scope is the committer's).
+    fn run_in(&self, ctx: &mut Ctx, _scope: &Scope) -> Result<(u32, u64)> {
+        self.run(ctx).map(|id| (id, 0))
+    }
+    /// Whether its meshes can go to shards.
+    fn sharded(&self) -> bool {
+        false
+    }
 }
 
 impl Ctx<'_> {
-    /// The task's result: found in the store, or made now.
-    fn step(&mut self, task: &dyn Task) -> Result<u32> {
+    /// The task's result: found in the store, or made now (as the drive says).
+    fn step(&mut self, task: &dyn Task) -> Flow<u32> {
+        let name = task.name();
+        if self.past && !(name == "report" && matches!(&self.drive, Drive::Task(t) if t == "export")) {
+            // The task asked for is done; the report belongs to the export.
+            return Err(Halt::Stop(Driven::Ran(Box::new(self.report.clone()))));
+        }
+        let asked = match &self.drive {
+            Drive::Task(t) | Drive::Shard(t, _) => *t == name,
+            _ => false,
+        };
         let id = match task.done(self) {
             Some(id) => {
-                self.report.resumed.push(task.name());
+                self.report.resumed.push(name.clone());
+                self.past |= asked;
                 id
             }
-            None => task.run(self)?,
+            None => match self.drive.clone() {
+                Drive::Local => task.run(self)?,
+                Drive::Next if task.sharded() => match task.run_in(self, &Scope::Prepare)? {
+                    (id, 0) => id,
+                    (_, pending) => {
+                        return Err(Halt::Stop(Driven::Next(NextTask {
+                            task: Some(name),
+                            sharded: true,
+                            pending,
+                        })))
+                    }
+                },
+                Drive::Next => {
+                    return Err(Halt::Stop(Driven::Next(NextTask {
+                        task: Some(name),
+                        sharded: false,
+                        pending: 0,
+                    })))
+                }
+                Drive::Task(_) if asked => {
+                    self.past = true;
+                    task.run(self)?
+                }
+                Drive::Shard(_, k) if asked && task.sharded() => {
+                    task.run_in(self, &Scope::Shard(k))?;
+                    return Err(Halt::Stop(Driven::Ran(Box::new(self.report.clone()))));
+                }
+                Drive::Shard(t, _) if asked => {
+                    return Err(Error::usage(format!("task '{t}' is one task: run it without --shard")).into())
+                }
+                Drive::Task(t) | Drive::Shard(t, _) => {
+                    return Err(Error::state(format!(
+                        "task '{t}' cannot run yet: task '{name}' before it is not done (run `meshlight task \
+                         JOB next`, which says what to run)"
+                    ))
+                    .into())
+                }
+            },
         };
         // What the task freed is not left resident under the next one.
         crate::util::mmap::trim_heap();
-        checkpoint(&task.name());
+        checkpoint(&name);
         Ok(id)
     }
 }
@@ -286,10 +440,16 @@ impl Task for Predecimate {
         params::find(store, Some(0), &key, params::same_key)
     }
     fn run(&self, ctx: &mut Ctx) -> Result<u32> {
-        let r = predecimate::run(&mut ctx.store, &self.0)?;
-        let id = r.generation;
+        self.run_in(ctx, &Scope::All).map(|(id, _)| id)
+    }
+    fn run_in(&self, ctx: &mut Ctx, scope: &Scope) -> Result<(u32, u64)> {
+        let r = predecimate::run_in(&mut ctx.store, &self.0, scope)?;
+        let done = (r.generation, r.pending);
         ctx.report.predecimate = Some(r);
-        Ok(id)
+        Ok(done)
+    }
+    fn sharded(&self) -> bool {
+        true
     }
 }
 
@@ -337,24 +497,66 @@ impl Task for Reduce {
         reduce::finished(&ctx.store, &self.opts)
     }
     fn run(&self, ctx: &mut Ctx) -> Result<u32> {
-        let r = reduce::run(&mut ctx.store, &self.opts)?;
-        let id = r.generation;
+        self.run_in(ctx, &Scope::All).map(|(id, _)| id)
+    }
+    fn run_in(&self, ctx: &mut Ctx, scope: &Scope) -> Result<(u32, u64)> {
+        let r = reduce::run_in(&mut ctx.store, &self.opts, scope)?;
+        let done = (r.generation, r.pending);
         match self.pass {
             0 => ctx.report.reduce = Some(r),
             _ => ctx.report.refine.push(r),
         }
-        Ok(id)
+        Ok(done)
+    }
+    fn sharded(&self) -> bool {
+        true
     }
 }
 
-/// Run (or resume) the job: the script of its tasks.
+/// Run (or resume) the job: the script of its tasks, all here.
 pub fn run(opts: &Options) -> Result<JobReport> {
+    match drive(opts, Drive::Local)? {
+        Driven::Ran(r) => Ok(*r),
+        Driven::Next(_) => Err(Error::internal("the local job stopped before its end")),
+    }
+}
+
+/// Drive the job's script as `how` says ([`Drive`]).
+pub fn drive(opts: &Options, how: Drive) -> Result<Driven> {
     let started = Instant::now();
     // The job folder, its lock and plan, and the import: the store every later task works on.
-    let (mut ctx, _lock) = open(opts)?;
+    let (ctx, _lock) = match open_driven(opts, &how)? {
+        Ok(x) => x,
+        Err(stop) => return Ok(stop),
+    };
+    let mut ctx = ctx;
+    ctx.drive = how.clone();
+    match script(&mut ctx, started) {
+        Ok(()) => {}
+        Err(Halt::Failed(e)) => return Err(e),
+        Err(Halt::Stop(d)) => return Ok(d),
+    }
+    Ok(match how {
+        Drive::Next => Driven::Next(NextTask {
+            task: None,
+            sharded: false,
+            pending: 0,
+        }),
+        Drive::Task(t) | Drive::Shard(t, _) if !ctx.past => {
+            return Err(Error::usage(format!(
+                "this job has no task '{t}' (`meshlight task JOB next` names the next one)"
+            )))
+        }
+        _ => Driven::Ran(Box::new(ctx.report)),
+    })
+}
+
+/// The tasks of the job, in order, each found done or run as the context's drive says.
+fn script(ctx: &mut Ctx, started: Instant) -> Flow<()> {
+    let opts = ctx.opts;
     // Every mesh must fit the memory limit in every stage before any is run: a stage that failed a mesh
     // for memory would leave a generation the job cannot build on, and the limit would decide results.
-    check_meshes_fit(&ctx)?;
+    check_meshes_fit(ctx)?;
     // The proxy: the scene reduced by quadric error alone, small enough to path trace in memory.
     let proxy = ctx.step(&Predecimate(predecimate::Options {
         target: proxy_target(&ctx.store, opts, &predecimate::emitters(&ctx.store)?)?,
@@ -408,25 +610,88 @@ pub fn run(opts: &Options) -> Result<JobReport> {
     // The output, and the report's pictures of what was kept and why.
     ctx.step(&Export(latest))?;
     if let Some(dir) = &opts.report {
-        ctx.step(&Report { shows: latest, dir })?;
+        // Drawn by the export's task; the committer does not wait for it.
+        if ctx.drive != Drive::Next {
+            ctx.step(&Report { shows: latest, dir })?;
+        }
     }
-    let mut report = ctx.report;
-    report.generation = latest;
     let count = |g: &crate::store::Generation| {
         (
             g.meshes.iter().map(|m| m.vertex_count).sum(),
             g.meshes.iter().map(|m| m.triangle_count).sum(),
         )
     };
-    (report.vertices_before, report.triangles_before) = count(ctx.store.generation(Some(0))?);
-    (report.vertices_after, report.triangles_after) = count(ctx.store.generation(Some(latest))?);
+    let before = count(ctx.store.generation(Some(0))?);
+    let after = count(ctx.store.generation(Some(latest))?);
+    let report = &mut ctx.report;
+    report.generation = latest;
+    (report.vertices_before, report.triangles_before) = before;
+    (report.vertices_after, report.triangles_after) = after;
     report.seconds = started.elapsed().as_secs_f64();
-    Ok(report)
+    Ok(())
 }
 
-/// Open the job: check the options, take the job's lock, check or write the plan, and import the scene
-/// (or find it imported). Returns the context and the lock, held until the job ends.
-fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
+/// The job opened as `how` drives it: the context and the job's lock (a shard takes none: many run at
+/// once), or where the drive stops at once (the import is the next task, or it was the one asked for).
+#[allow(clippy::type_complexity)]
+fn open_driven<'a>(
+    opts: &'a Options,
+    how: &Drive,
+) -> Result<std::result::Result<(Ctx<'a>, Option<std::fs::File>), Driven>> {
+    let store_dir = opts.job_dir().join("store");
+    let imported = || {
+        crate::store::place::recover(&store_dir, false)?;
+        Ok::<bool, Error>(store_dir.join(MANIFEST).exists())
+    };
+    match how {
+        Drive::Local => {}
+        Drive::Task(t) if t == "import" => {
+            let (ctx, _lock) = open(opts)?;
+            return Ok(Err(Driven::Ran(Box::new(ctx.report))));
+        }
+        Drive::Next if !imported()? => {
+            return Ok(Err(Driven::Next(NextTask {
+                task: Some("import".into()),
+                sharded: false,
+                pending: 0,
+            })))
+        }
+        Drive::Next => {}
+        Drive::Task(t) | Drive::Shard(t, _) if !imported()? => {
+            return Err(Error::state(format!(
+                "task '{t}' cannot run yet: the scene is not imported (run `meshlight task JOB import`)"
+            )))
+        }
+        Drive::Task(_) => {}
+        Drive::Shard(..) => return open_shard(opts).map(|ctx| Ok((ctx, None))),
+    }
+    let (ctx, lock) = open(opts)?;
+    Ok(Ok((ctx, Some(lock))))
+}
+
+/// The job as one shard of a per-mesh task sees it: its plan as it is, and the store read-only (shards
+/// write only their own attempts' files, [`crate::store::task`]).
+fn open_shard(opts: &Options) -> Result<Ctx<'_>> {
+    opts.check()?;
+    let job = opts.job_dir();
+    let plan = Plan::read(&job.join("plan.json"))?;
+    let store = Store::open(&job.join("store"))?;
+    Ok(Ctx {
+        opts,
+        plan,
+        store,
+        pictures: job.join("pictures"),
+        report: JobReport::empty(&job, opts),
+        job,
+        drive: Drive::Local,
+        past: false,
+    })
+}
+
+/// Plan the job without running anything: check the options, take the job's lock, and check or write
+/// the plan. Returns the job folder, its lock and the plan. `meshlight run --executor external` stops
+/// here; an engine then drives the job with `meshlight task` ([`drive`]).
+pub fn plan_job(opts: &Options) -> Result<(PathBuf, std::fs::File, Plan)> {
     opts.check()?;
     let job = opts.job_dir();
     let plan_path = job.join("plan.json");
@@ -443,7 +708,6 @@ fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
     // One process at a time runs a job: a second one would remove the first one's scratch files.
     let lock = take_job_lock(&job)?;
     let plan = opts.plan()?;
-    let store_dir = job.join("store");
     if plan_path.exists() {
         let old = Plan::read(&plan_path)?;
         let diff = old.scene_differences(&plan);
@@ -461,6 +725,14 @@ fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
     if !plan_path.exists() || Plan::read(&plan_path).ok().as_ref() != Some(&plan) {
         write_atomic(&plan_path, plan.json().as_bytes())?;
     }
+    Ok((job, lock, plan))
+}
+
+/// Open the job: check the options, take the job's lock, check or write the plan, and import the scene
+/// (or find it imported). Returns the context and the lock, held until the job ends.
+fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
+    let (job, lock, plan) = plan_job(opts)?;
+    let store_dir = job.join("store");
     let pictures = job.join("pictures");
     std::fs::create_dir_all(&pictures).at(&pictures)?;
     crate::util::scratch::remove_stale_files(&Done::path(&job));
@@ -470,25 +742,7 @@ fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
             crate::util::scratch::remove_stale_files(&dir.join(name));
         }
     }
-    let mut report = JobReport {
-        job: job.clone(),
-        store: store_dir.clone(),
-        out: opts.out.clone(),
-        resumed: Vec::new(),
-        import: None,
-        predecimate: None,
-        importance: Vec::new(),
-        reduce: None,
-        refine: Vec::new(),
-        export: None,
-        report: None,
-        generation: 0,
-        vertices_before: 0,
-        vertices_after: 0,
-        triangles_before: 0,
-        triangles_after: 0,
-        seconds: 0.0,
-    };
+    let mut report = JobReport::empty(&job, opts);
     // A store that an interrupted replacement left aside is put back first, so that the job's progress
     // is found.
     crate::store::place::recover(&store_dir, true)?;
@@ -522,6 +776,8 @@ fn open(opts: &Options) -> Result<(Ctx<'_>, std::fs::File)> {
         job,
         pictures,
         report,
+        drive: Drive::Local,
+        past: false,
     };
     Ok((ctx, lock))
 }
@@ -719,6 +975,29 @@ fn check_meshes_fit(ctx: &Ctx) -> Result<()> {
 }
 
 impl JobReport {
+    /// The report of a job in `job` before any task.
+    fn empty(job: &Path, opts: &Options) -> JobReport {
+        JobReport {
+            job: job.to_path_buf(),
+            store: job.join("store"),
+            out: opts.out.clone(),
+            resumed: Vec::new(),
+            import: None,
+            predecimate: None,
+            importance: Vec::new(),
+            reduce: None,
+            refine: Vec::new(),
+            export: None,
+            report: None,
+            generation: 0,
+            vertices_before: 0,
+            vertices_after: 0,
+            triangles_before: 0,
+            triangles_after: 0,
+            seconds: 0.0,
+        }
+    }
+
     /// The report as text.
     pub fn text(&self) -> String {
         use std::fmt::Write;

@@ -54,6 +54,8 @@ pub enum FileKind {
     SceneData = 7,
     /// Importance of store version 3 (`M_T` weighted, f64; `D_mean`).
     Importance2 = 8,
+    /// A task's record of the meshes it finished (`format/tasks.md`).
+    TaskRecord = 9,
 }
 
 impl FileKind {
@@ -67,6 +69,7 @@ impl FileKind {
             6 => FileKind::Geometry2,
             7 => FileKind::SceneData,
             8 => FileKind::Importance2,
+            9 => FileKind::TaskRecord,
             _ => return None,
         })
     }

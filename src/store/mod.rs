@@ -25,6 +25,7 @@ pub mod meta;
 pub mod pack;
 pub mod place;
 pub mod safefs;
+pub mod task;
 
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
@@ -272,6 +273,7 @@ impl Store {
             dir,
             commits: 0,
             at: Default::default(),
+            attempt: None,
         })
     }
 
@@ -310,6 +312,7 @@ impl Store {
             dir,
             commits: 0,
             at,
+            attempt: None,
         }))
     }
 
@@ -474,6 +477,11 @@ impl Store {
                     .collect::<std::io::Result<_>>()
                     .at(&path)?;
                 inner.sort();
+                // Task attempts and their records stay while their generation is in progress: the tasks
+                // may still be writing, and the committer folds the records ([`task`]).
+                let tasks_open = name[1..]
+                    .parse::<u32>()
+                    .is_ok_and(|id| self.manifest.generations.iter().any(|g| g.id == id && g.in_progress()));
                 for f in inner {
                     let fp = path.join(&f);
                     let ft = safefs::kind(&fp)?;
@@ -481,8 +489,18 @@ impl Store {
                         return Err(safefs::link_error(&fp));
                     }
                     let fname = f.to_str().unwrap_or("");
-                    let ours = ft.is_some_and(|t| t.is_file()) && place::is_generation_file(fname);
-                    if ours && !listed.contains(&format!("{name}/{fname}")) {
+                    let is_file = ft.is_some_and(|t| t.is_file());
+                    if task::is_attempt_name(fname) && ft.is_some_and(|t| t.is_dir()) {
+                        if tasks_open || !self.remove_unlisted_in(&listed, &format!("{name}/{fname}"))? {
+                            keep = true;
+                        } else {
+                            d.remove(&f, true)?;
+                        }
+                        continue;
+                    }
+                    let ours = is_file && (place::is_generation_file(fname) || task::is_record_name(fname));
+                    let open_record = tasks_open && task::is_record_name(fname);
+                    if ours && !open_record && !listed.contains(&format!("{name}/{fname}")) {
                         d.remove(&f, false)?;
                     } else {
                         keep = true;
@@ -499,6 +517,32 @@ impl Store {
     }
 }
 
+impl Store {
+    /// Remove the unlisted store files in the folder `rel` (an attempt's folder in a generation folder,
+    /// [`task`]); returns whether it is empty now. A link in it is an error; anything else stays.
+    fn remove_unlisted_in(&self, listed: &std::collections::HashSet<String>, rel: &str) -> Result<bool> {
+        let path = self.dir.join(rel);
+        let d = safefs::Dir::open(&path)?;
+        let mut empty = true;
+        for e in fs::read_dir(&path).at(&path)? {
+            let f = e.at(&path)?.file_name();
+            let fp = path.join(&f);
+            let ft = safefs::kind(&fp)?;
+            if ft.is_some_and(|t| t.is_symlink()) {
+                return Err(safefs::link_error(&fp));
+            }
+            let fname = f.to_str().unwrap_or("");
+            let ours = ft.is_some_and(|t| t.is_file()) && place::is_generation_file(fname);
+            if ours && !listed.contains(&format!("{rel}/{fname}")) {
+                d.remove(&f, false)?;
+            } else {
+                empty = false;
+            }
+        }
+        Ok(empty)
+    }
+}
+
 /// A generation being written: its files go to `dir`, its entries are added as meshes finish.
 pub struct GenerationWriter {
     generation: Generation,
@@ -511,6 +555,8 @@ pub struct GenerationWriter {
     at: std::collections::HashMap<u32, usize>,
     /// The generation's packs of small files.
     packs: pack::Packer,
+    /// The task attempt writing (its folder is `dir`), for a writer of one task of many ([`task`]).
+    attempt: Option<String>,
 }
 
 impl GenerationWriter {
@@ -528,6 +574,11 @@ impl GenerationWriter {
     /// The generation's id.
     pub fn id(&self) -> u32 {
         self.generation.id
+    }
+
+    /// The folder its files go to, relative to the store (`gNNNN`, or a task attempt's `gNNNN/wTOKEN`).
+    pub fn rel(&self) -> &str {
+        &self.rel
     }
 
     /// Path (absolute, relative to the store) of a new file for `mesh` with extension `ext`.

@@ -168,9 +168,24 @@ pub fn physical_memory() -> Option<u64> {
     Some(kib * 1024)
 }
 
-/// The default `--memory-limit`: half the physical memory (2 GiB where it cannot be read).
+/// The default `--memory-limit`: inside a Slurm allocation, what it grants ([`slurm_memory`]); else half
+/// the physical memory (2 GiB where it cannot be read).
 pub fn default_memory_limit() -> u64 {
-    physical_memory().map_or(2 << 30, |m| m / 2)
+    slurm_memory(|k| std::env::var(k).ok()).unwrap_or_else(|| physical_memory().map_or(2 << 30, |m| m / 2))
+}
+
+/// The memory a Slurm job step may use, from its environment (`var` reads it): `SLURM_MEM_PER_NODE`, or
+/// `SLURM_MEM_PER_CPU` times the CPUs on the node (`SLURM_CPUS_ON_NODE`), both in MiB as Slurm writes
+/// them (`--mem`, `--mem-per-cpu`). Slurm kills a step over its allocation (cgroup), and meshlight's
+/// estimates keep its peak near its limit, so the limit is 15/16 of the allocation: room for the
+/// binary, the thread stacks and the estimates' error.
+pub fn slurm_memory(var: impl Fn(&str) -> Option<String>) -> Option<u64> {
+    let mib = |k: &str| var(k).and_then(|v| v.trim().parse::<u64>().ok()).filter(|&v| v > 0);
+    let total = match mib("SLURM_MEM_PER_NODE") {
+        Some(m) => m,
+        None => mib("SLURM_MEM_PER_CPU")? * mib("SLURM_CPUS_ON_NODE").unwrap_or(1),
+    };
+    Some((total << 20) / 16 * 15)
 }
 
 /// Human-readable bytes.
@@ -192,6 +207,30 @@ pub fn human_bytes(n: u64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_memory_limit_comes_from_a_slurm_allocation() {
+        let env = |pairs: &'static [(&'static str, &'static str)]| {
+            move |k: &str| pairs.iter().find(|(n, _)| *n == k).map(|(_, v)| v.to_string())
+        };
+        assert_eq!(slurm_memory(env(&[("SLURM_MEM_PER_NODE", "1024")])), Some(960 << 20));
+        assert_eq!(
+            slurm_memory(env(&[("SLURM_MEM_PER_CPU", "512"), ("SLURM_CPUS_ON_NODE", "4")])),
+            Some(1920 << 20)
+        );
+        // The node's figure wins; nothing, zero or junk is no allocation.
+        assert_eq!(
+            slurm_memory(env(&[("SLURM_MEM_PER_NODE", "16"), ("SLURM_MEM_PER_CPU", "512")])),
+            Some(15 << 20)
+        );
+        for none in [
+            &[][..],
+            &[("SLURM_MEM_PER_NODE", "0")],
+            &[("SLURM_MEM_PER_NODE", "lots")],
+        ] {
+            assert_eq!(slurm_memory(env(none)), None);
+        }
+    }
 
     #[test]
     fn sizes() {
