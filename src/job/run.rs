@@ -404,6 +404,8 @@ impl Ctx<'_> {
                     self.past = true;
                     task.run(self)?
                 }
+                // The report belongs to the export's task.
+                Drive::Task(t) if t == "export" && name == "report" && self.past => task.run(self)?,
                 Drive::Shard(_, k) if asked && task.sharded() => {
                     task.run_in(self, &Scope::Shard(k))?;
                     return Err(Halt::Stop(Driven::Ran(Box::new(self.report.clone()))));

@@ -232,3 +232,179 @@ impl Store {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{Mesh, Scene};
+    use std::path::Path;
+
+    /// A store of two one-triangle meshes and a pre-decimation in progress (both meshes pending).
+    fn store_in_progress(dir: &Path) -> u32 {
+        let scene = Scene {
+            meshes: vec![Mesh { name: "a".into() }, Mesh { name: "b".into() }],
+            ..Default::default()
+        };
+        let mut s = Store::create(dir, scene, false).unwrap();
+        let mut g = s.begin_generation("import", None, "{}").unwrap();
+        for i in 0..2 {
+            let mut w = g.mesh_writer(i, "m").unwrap();
+            w.push_positions(&[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]).unwrap();
+            w.push_triangles(&[[0, 1, 2]]).unwrap();
+            g.add_geometry(i, w).unwrap();
+        }
+        s.commit(g).unwrap();
+        let g = s.begin_generation("predecimate", Some(0), "{}").unwrap();
+        s.commit_progress(&g, "{}".into(), &[], &[], 0).unwrap();
+        g.id()
+    }
+
+    /// One attempt of a task that writes mesh `mesh` and records it; returns the attempt's folder name.
+    fn attempt(dir: &Path, id: u32, mesh: u32, tweak: impl Fn(&mut TaskRecord)) -> String {
+        let s = Store::open(dir).unwrap();
+        let g = s.generation(Some(id)).unwrap().clone();
+        let gw = s.attempt_writer(&g).unwrap();
+        let mut w = gw.mesh_writer(mesh, "m").unwrap();
+        w.push_positions(&[[0.0; 3], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]]).unwrap();
+        w.push_triangles(&[[0, 1, 2]]).unwrap();
+        let (entry, _, _) = gw.finish_geometry(mesh, w, None).unwrap();
+        let mut rec = TaskRecord {
+            version: RECORD_VERSION,
+            generation: id,
+            stage: "predecimate".into(),
+            parent: Some(0),
+            shard: mesh,
+            shards: 2,
+            complete: true,
+            entries: vec![entry.clone()],
+            notes: Vec::new(),
+        };
+        tweak(&mut rec);
+        let files: Vec<String> = entry.files().cloned().collect();
+        s.write_record(&gw, &rec, &files).unwrap();
+        gw.attempt.clone().unwrap()
+    }
+
+    fn refused(dir: &Path, id: u32) -> Vec<String> {
+        let s = Store::open(dir).unwrap();
+        let (_, refused) = s.task_records(s.generation(Some(id)).unwrap()).unwrap();
+        refused.into_iter().map(|r| r.reason).collect()
+    }
+
+    #[test]
+    fn a_record_is_folded_only_whole_for_its_generation_and_naming_its_own_files() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
+        let id = store_in_progress(dir);
+        let good = attempt(dir, id, 0, |_| {});
+        let s = Store::open(dir).unwrap();
+        let (ok, no) = s.task_records(s.generation(Some(id)).unwrap()).unwrap();
+        assert_eq!((ok.len(), no.len()), (1, 0));
+        assert!(ok[0].entries[0]
+            .geometry
+            .as_ref()
+            .unwrap()
+            .starts_with(&format!("g{id:04}/{good}/p")));
+
+        // Truncated, or a byte flipped: the container's checks refuse it.
+        let gdir = dir.join(format!("g{id:04}"));
+        let bytes = fs::read(gdir.join(format!("{good}.task"))).unwrap();
+        fs::write(gdir.join("w00000000000000a1.task"), &bytes[..bytes.len() - 3]).unwrap();
+        let mut flipped = bytes.clone();
+        flipped[bytes.len() / 2] ^= 0x40;
+        fs::write(gdir.join("w00000000000000a2.task"), &flipped).unwrap();
+        let why = refused(dir, id);
+        assert_eq!(why.len(), 2, "{why:?}");
+        fs::remove_file(gdir.join("w00000000000000a1.task")).unwrap();
+        fs::remove_file(gdir.join("w00000000000000a2.task")).unwrap();
+
+        // Written for another generation or stage.
+        attempt(dir, id, 1, |r| r.generation = id + 1);
+        attempt(dir, id, 1, |r| r.stage = "reduce".into());
+        // Naming a file outside its attempt: unlisted, another attempt's, or leaving the folder.
+        attempt(dir, id, 1, |r| {
+            r.entries[0].geometry = Some(format!("g{id:04}/m000001.geom"))
+        });
+        let other = good.clone();
+        attempt(dir, id, 1, move |r| {
+            let g = r.entries[0].geometry.clone().unwrap();
+            let name = g.rsplit('/').next().unwrap().to_string();
+            r.entries[0].geometry = Some(format!("g{id:04}/{other}/{name}"));
+        });
+        attempt(dir, id, 1, |r| {
+            r.entries[0].geometry = Some(format!("g{id:04}/../g0000/m000000.geom"))
+        });
+        // A file it does not have, or shorter than it says, or a mesh of no scene, or pending.
+        attempt(dir, id, 1, |r| {
+            let g = r.entries[0].geometry.clone().unwrap();
+            let (file, _) = g.split_once('#').unwrap();
+            r.entries[0].geometry = Some(format!("{}#0+100000", file));
+        });
+        attempt(dir, id, 1, |r| r.entries[0].mesh = 9);
+        attempt(dir, id, 1, |r| r.entries[0].status = MeshStatus::Pending);
+        let why = refused(dir, id);
+        assert_eq!(why.len(), 8, "{why:#?}");
+        for (says, n) in [
+            ("written for generation", 2),
+            ("neither listed nor a file of this attempt", 3),
+            ("shorter than the record says", 1),
+            ("not a finished mesh of the scene", 2),
+        ] {
+            assert_eq!(why.iter().filter(|w| w.contains(says)).count(), n, "{says}: {why:#?}");
+        }
+    }
+
+    #[test]
+    fn attempts_stay_while_their_generation_is_in_progress_and_only_what_no_one_lists_goes_after() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
+        let id = store_in_progress(dir);
+        let folded = attempt(dir, id, 0, |_| {});
+        let orphan = attempt(dir, id, 1, |_| {});
+        let gdir = dir.join(format!("g{id:04}"));
+        // A killed attempt: its record never written.
+        fs::remove_file(gdir.join(format!("{orphan}.task"))).unwrap();
+        fs::write(gdir.join(&folded).join("notes.txt"), "a user's").unwrap();
+        let listing = |d: &Path| {
+            let mut v: Vec<String> = fs::read_dir(d)
+                .unwrap()
+                .map(|e| e.unwrap().file_name().into_string().unwrap())
+                .collect();
+            v.sort();
+            v
+        };
+        let before = listing(&gdir);
+        // A writer opening the store leaves a generation in progress's attempts and records alone.
+        drop(Store::open_for_write(dir).unwrap());
+        assert_eq!(listing(&gdir), before);
+
+        // The committer folds the record and finishes the generation.
+        let mut s = Store::open_for_write(dir).unwrap();
+        let mut gw = s.resume_generation("predecimate", Some(0), |_| true).unwrap().unwrap();
+        crate::job::tasks::fold(&s, &mut gw, true).unwrap();
+        let e0 = gw.generation().meshes.clone();
+        assert_eq!(e0.len(), 1);
+        let keep = s.generation(Some(0)).unwrap().meshes[1].clone();
+        gw.add(keep);
+        s.commit(gw).unwrap();
+        drop(s);
+        drop(Store::open_for_write(dir).unwrap());
+        // The record and the orphan attempt went; the folded attempt keeps its listed file and the
+        // user's file.
+        assert_eq!(listing(&gdir), vec![folded.clone()]);
+        let inside = listing(&gdir.join(&folded));
+        assert_eq!(inside.len(), 2, "{inside:?}");
+        assert!(inside.contains(&"notes.txt".to_string()));
+        let s = Store::open(dir).unwrap();
+        let g = s.generation(Some(id)).unwrap();
+        assert_eq!(g.meshes[0], e0[0]);
+        assert!(!g.in_progress());
+        drop(s);
+
+        // A link in an attempt folder is an error naming it, and nothing is removed.
+        fs::remove_file(gdir.join(&folded).join("notes.txt")).unwrap();
+        std::os::unix::fs::symlink("/etc/hostname", gdir.join(&folded).join("m000005.geom")).unwrap();
+        let err = Store::open_for_write(dir).err().unwrap().to_string();
+        assert!(err.contains("m000005.geom"), "{err}");
+    }
+}

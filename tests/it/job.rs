@@ -18,12 +18,12 @@ pub(crate) fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-fn meshlight() -> Command {
+pub(crate) fn meshlight() -> Command {
     Command::new(env!("CARGO_BIN_EXE_meshlight"))
 }
 
 /// A small figure-1 scene as GLB in `dir`.
-fn small_scene(dir: &Path, detail: u32) -> PathBuf {
+pub(crate) fn small_scene(dir: &Path, detail: u32) -> PathBuf {
     let staging = dir.join("gen.store");
     write_scene(
         &Recipe::Figure1 {
@@ -62,7 +62,7 @@ pub(crate) fn glb_of(staging: &Path, dir: &Path) -> PathBuf {
 }
 
 /// The job's command line: small enough to run many times, with one refinement pass and a report.
-fn job_args(scene: &Path, out: &Path, job: &Path, report: &Path) -> Vec<String> {
+pub(crate) fn job_args(scene: &Path, out: &Path, job: &Path, report: &Path) -> Vec<String> {
     let s = |p: &Path| p.to_string_lossy().into_owned();
     vec![
         "run".into(),
@@ -89,13 +89,13 @@ fn job_args(scene: &Path, out: &Path, job: &Path, report: &Path) -> Vec<String> 
 }
 
 /// Output, job and report of one run, in a directory of its own, under the same names in every run.
-fn paths(dir: &Path, run: &str) -> (PathBuf, PathBuf, PathBuf) {
+pub(crate) fn paths(dir: &Path, run: &str) -> (PathBuf, PathBuf, PathBuf) {
     let d = dir.join(run);
     std::fs::create_dir_all(&d).unwrap();
     (d.join("out.glb"), d.join("out.job"), d.join("report"))
 }
 
-fn spawn(args: &[String], pause_at: Option<&str>) -> Child {
+pub(crate) fn spawn(args: &[String], pause_at: Option<&str>) -> Child {
     let mut c = meshlight();
     c.args(args).stdout(Stdio::null()).stderr(Stdio::piped());
     if let Some(p) = pause_at {
@@ -104,7 +104,7 @@ fn spawn(args: &[String], pause_at: Option<&str>) -> Child {
     c.spawn().unwrap()
 }
 
-fn kill9(child: &mut Child) {
+pub(crate) fn kill9(child: &mut Child) {
     // SIGKILL: no destructor, no flush, no cleanup runs.
     unsafe {
         libc::kill(child.id() as i32, libc::SIGKILL);
@@ -113,7 +113,7 @@ fn kill9(child: &mut Child) {
 }
 
 /// Every file under `dir`, relative.
-fn files_under(dir: &Path) -> BTreeSet<String> {
+pub(crate) fn files_under(dir: &Path) -> BTreeSet<String> {
     let mut out = BTreeSet::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
@@ -131,7 +131,7 @@ fn files_under(dir: &Path) -> BTreeSet<String> {
 }
 
 /// The store lists every file it holds (beside its manifest, lock and scene file).
-fn assert_no_unlisted_files(store: &Path) {
+pub(crate) fn assert_no_unlisted_files(store: &Path) {
     let s = Store::open(store).unwrap();
     let listed = s.manifest().listed_files();
     for f in files_under(store) {
@@ -140,7 +140,7 @@ fn assert_no_unlisted_files(store: &Path) {
     }
 }
 
-fn assert_no_temporaries(dirs: &[&Path]) {
+pub(crate) fn assert_no_temporaries(dirs: &[&Path]) {
     for d in dirs {
         for f in files_under(d) {
             assert!(
@@ -153,7 +153,7 @@ fn assert_no_temporaries(dirs: &[&Path]) {
 }
 
 /// Run the job to the end from whatever state `job` is in.
-fn finish(args: &[String]) {
+pub(crate) fn finish(args: &[String]) {
     let out = meshlight().args(args).output().unwrap();
     assert!(
         out.status.success(),
@@ -162,12 +162,12 @@ fn finish(args: &[String]) {
     );
 }
 
-struct Outcome {
+pub(crate) struct Outcome {
     out: Vec<u8>,
     report: Vec<(String, Vec<u8>)>,
 }
 
-fn outcome(out: &Path, report: &Path) -> Outcome {
+pub(crate) fn outcome(out: &Path, report: &Path) -> Outcome {
     Outcome {
         out: std::fs::read(out).unwrap(),
         report: files_under(report)
@@ -180,7 +180,7 @@ fn outcome(out: &Path, report: &Path) -> Outcome {
     }
 }
 
-fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
+pub(crate) fn assert_same(a: &Outcome, b: &Outcome, what: &str) {
     assert!(a.out == b.out, "{what}: the output differs from the uninterrupted run");
     assert_eq!(
         a.report.iter().map(|x| &x.0).collect::<Vec<_>>(),
@@ -537,7 +537,7 @@ fn reduce_splits_the_target_by_importance_and_refine_reduces_again() {
 }
 
 /// An OBJ of `n` small spheres in a row (each above the default vertex threshold).
-fn many_spheres(dir: &Path, n: usize) -> PathBuf {
+pub(crate) fn many_spheres(dir: &Path, n: usize) -> PathBuf {
     use std::fmt::Write;
     let (rings, segments) = (10, 14);
     // Runs of four spheres share a material, so that an export resumed inside a run must know the

@@ -13,3 +13,4 @@ mod safety_ingest;
 mod safety_store;
 mod safety_trace;
 mod store;
+mod tasks;
