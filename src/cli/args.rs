@@ -262,6 +262,7 @@ impl WeightArgs {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Executor {
     Local,
+    Slurm,
     External,
 }
 
@@ -310,11 +311,21 @@ pub enum Command {
         /// (meshoptimizer's codecs, as gltfpack -c does), required by the file.
         #[arg(long, value_enum, default_value = "none")]
         compress: meshlight::export::Compression,
-        /// Where the job's tasks run: `local` (in this process), or `external`: write the job's plan and
-        /// stop, for an engine (Ray, a Kubernetes indexed job, a render-farm manager) to run its tasks
-        /// with `meshlight task JOB ...` (README, "Running a job on many machines").
+        /// Where the job's tasks run: `local` (in this process); `slurm` (Slurm jobs and job arrays
+        /// submitted with sbatch, the job folder on storage every node sees); or `external`: write the
+        /// job's plan and stop, for an engine (Ray, a Kubernetes indexed job, a render-farm manager) to
+        /// run its tasks with `meshlight task JOB ...` (README, "Running a job on many machines").
         #[arg(long, value_enum, default_value = "local")]
         executor: Executor,
+        /// Shards of each per-mesh stage with --executor slurm (the elements of its job arrays).
+        #[arg(long, value_name = "N", default_value_t = 8)]
+        tasks: u32,
+        /// Slurm partition to submit to (default: the cluster's default).
+        #[arg(long, value_name = "P")]
+        slurm_partition: Option<String>,
+        /// More sbatch options for every task, as one string: --slurm-args "--time=2:00:00 --qos=low".
+        #[arg(long, value_name = "ARGS", allow_hyphen_values = true, default_value = "")]
+        slurm_args: String,
         #[command(flatten)]
         input: InputArgs,
     },

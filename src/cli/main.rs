@@ -356,6 +356,9 @@ fn run(cli: &Cli) -> Result<u8, Error> {
             quantize,
             compress,
             executor,
+            tasks,
+            slurm_partition,
+            slurm_args,
             input,
         } => {
             let w = reduce.weights.weights()?;
@@ -415,7 +418,17 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 }
                 return Ok(0);
             }
-            let r = meshlight::job::run::run(&opts)?;
+            let r = match executor {
+                args::Executor::Slurm => meshlight::job::slurm::run(
+                    &opts,
+                    &meshlight::job::slurm::SlurmOptions {
+                        tasks: *tasks,
+                        partition: slurm_partition.clone(),
+                        args: slurm_args.clone(),
+                    },
+                )?,
+                _ => meshlight::job::run::run(&opts)?,
+            };
             if to_stdout {
                 let mut f = std::fs::File::open(&out).map_err(|e| Error::io(&out, e))?;
                 let mut stdout = std::io::stdout().lock();
@@ -442,7 +455,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
         }
         Command::Task { job, task, shard } => {
             use meshlight::job::run::{drive, Drive, Driven};
-            let opts = meshlight::job::run::Options::of_job(job, memory_limit, g.quiet)?;
+            let opts = meshlight::job::run::Options::of_job(job, g.memory_limit, g.quiet)?;
             let how = match (task.as_str(), shard) {
                 ("next", None) => Drive::Next,
                 ("next", Some(_)) => return Err(Error::usage("`next` takes no --shard")),

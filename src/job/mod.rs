@@ -13,6 +13,7 @@ pub mod reduce;
 pub mod refine;
 mod report;
 pub mod run;
+pub mod slurm;
 pub mod tasks;
 
 /// Name of the environment variable that makes the job stop at a task boundary and wait there, so that
@@ -22,10 +23,24 @@ pub mod tasks;
 /// reduction of several rounds, `STAGE-round-K` after round K ([`reduce::run`]).
 pub const PAUSE_AT: &str = "MESHLIGHT_TEST_PAUSE_AT";
 
+/// With [`PAUSE_AT`], only the first process to create the file this variable names pauses: one task of
+/// many that an engine runs, for the tests that kill one.
+pub const PAUSE_ONCE: &str = "MESHLIGHT_TEST_PAUSE_ONCE";
+
 /// A task boundary: with [`PAUSE_AT`] naming it, say so on stderr and wait to be killed.
 pub fn checkpoint(name: &str) {
     if std::env::var(PAUSE_AT).is_ok_and(|v| v == name) {
-        eprintln!("meshlight: paused at {name}");
+        if let Some(marker) = std::env::var_os(PAUSE_ONCE) {
+            let first = std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(marker)
+                .is_ok();
+            if !first {
+                return;
+            }
+        }
+        eprintln!("meshlight: paused at {name} (pid {})", std::process::id());
         loop {
             std::thread::sleep(std::time::Duration::from_secs(3600));
         }

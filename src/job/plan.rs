@@ -41,6 +41,10 @@ pub struct Output {
     pub compress: crate::export::Compression,
     #[serde(default)]
     pub allow_outside_paths: bool,
+    /// `--memory-limit` of the run that planned the job: every task of the job uses it, since the proxy's
+    /// size and the cells of a mesh too large for memory follow it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub memory_limit: Option<u64>,
 }
 
 /// The options of a run that its results depend on: every task's key is made from them

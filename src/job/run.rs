@@ -131,13 +131,18 @@ impl Options {
                 quantize: self.quantize,
                 compress: self.compress,
                 allow_outside_paths: self.allow_outside_paths,
+                memory_limit: Some(self.memory_limit),
             }),
         })
     }
 
     /// The options of the job in `job` as its plan has them, for one of its tasks: the plan must have
     /// been written by `meshlight run --executor ...` (or any run of this meshlight).
-    pub fn of_job(job: &Path, memory_limit: u64, quiet: bool) -> Result<Options> {
+    ///
+    /// The memory limit is `memory_limit` if given, else the plan's: the tasks of one job share it (the
+    /// proxy and the cells of a mesh too large for memory follow it), so inside a Slurm allocation that
+    /// grants less ([`crate::util::slurm_memory`]) the task is refused rather than run with another.
+    pub fn of_job(job: &Path, memory_limit: Option<u64>, quiet: bool) -> Result<Options> {
         let path = job.join("plan.json");
         if std::fs::symlink_metadata(&path).is_err() {
             return Err(Error::usage(format!(
@@ -155,6 +160,20 @@ impl Options {
                 path.display()
             )));
         };
+        let memory_limit = memory_limit
+            .or(o.memory_limit)
+            .unwrap_or_else(crate::util::default_memory_limit);
+        if let Some(granted) = crate::util::slurm_memory(|k| std::env::var(k).ok()) {
+            if granted < memory_limit {
+                return Err(Error::usage(format!(
+                    "the Slurm allocation grants {} of memory to meshlight (15/16 of --mem), less than the job's \
+                     --memory-limit {}: ask for --mem={}M or more",
+                    crate::util::human_bytes(granted),
+                    crate::util::human_bytes(memory_limit),
+                    slurm_mem_mib(memory_limit)
+                )));
+            }
+        }
         Ok(Options {
             scene: plan.scene,
             out: o.out,
@@ -795,7 +814,10 @@ impl Task for Export {
         let opts = ctx.opts;
         let finished = Done::read(&ctx.job)?;
         let out_bytes = std::fs::metadata(&opts.out).map(|m| m.len()).ok();
-        (finished.out == opts.out
+        // The output as an absolute path: the tasks of an engine name it so (the plan's), a local run as
+        // given.
+        let same_out = |a: &Path, b: &Path| a == b || std::path::absolute(a).ok() == std::path::absolute(b).ok();
+        (same_out(&finished.out, &opts.out)
             && finished.generation == self.0
             && finished.quantize == opts.quantize
             && finished.compress == opts.compress
@@ -883,6 +905,12 @@ fn proxy_target(store: &Store, opts: &Options, emitters: &[u32]) -> Result<Targe
     } else {
         Target::Reduction(r_init)
     })
+}
+
+/// The `--mem` (MiB) a Slurm task asks for to run with `memory_limit`: the limit is 15/16 of the
+/// allocation ([`crate::util::slurm_memory`]).
+pub fn slurm_mem_mib(memory_limit: u64) -> u64 {
+    (memory_limit * 16).div_ceil(15).div_ceil(1 << 20)
 }
 
 /// Name of the job's lock file, held (advisory lock) by the one process that runs the job.

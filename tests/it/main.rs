@@ -12,5 +12,6 @@ mod safety_cli;
 mod safety_ingest;
 mod safety_store;
 mod safety_trace;
+mod slurm;
 mod store;
 mod tasks;

@@ -1,0 +1,225 @@
+//! `meshlight run --executor slurm` on a real single-node Slurm cluster of the test's own (munged,
+//! slurmctld and slurmd on localhost, started by `tools/slurm-cluster.sh`; root and Debian's slurm-wlm
+//! and munge, which `tools/test.sh` installs): the figure-1 scene and a 200-mesh scene in 8 shards
+//! give the bytes of a local run, also with one array element cancelled (`scancel`) or its process
+//! killed (`kill -9`) in the middle of the reduction, and nothing of theirs is left in the store.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use super::job::{assert_no_unlisted_files, finish, many_spheres, meshlight, paths, serial, small_scene};
+
+/// A private cluster, stopped when dropped.
+struct Cluster {
+    dir: PathBuf,
+    conf: PathBuf,
+}
+
+impl Cluster {
+    fn start(dir: &Path) -> Cluster {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/slurm-cluster.sh");
+        let dir = dir.join("slurm");
+        let o = Command::new(&script).arg("start").arg(&dir).output().unwrap();
+        assert!(
+            o.status.success(),
+            "the test's Slurm cluster did not start (tools/test.sh installs Slurm; it needs root): {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        Cluster {
+            conf: dir.join("slurm.conf"),
+            dir,
+        }
+    }
+
+    fn command(&self, program: &str) -> Command {
+        let mut c = Command::new(program);
+        c.env("SLURM_CONF", &self.conf);
+        c
+    }
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/slurm-cluster.sh");
+        let _ = Command::new(script).arg("stop").arg(&self.dir).status();
+    }
+}
+
+fn s(p: &Path) -> String {
+    p.to_string_lossy().into_owned()
+}
+
+/// The run command line of a small job on `scene` (geometric for the many-mesh scene: its point is the
+/// sharding, not the importance).
+fn args(scene: &Path, out: &Path, job: &Path, extra: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = [
+        "run",
+        &s(scene),
+        &s(out),
+        "--job",
+        &s(job),
+        "--iterations",
+        "2",
+        "--width",
+        "48",
+    ]
+    .map(String::from)
+    .to_vec();
+    a.extend(["--height", "32", "--memory-limit", "1GiB", "--quiet"].map(String::from));
+    a.extend(extra.iter().map(|x| x.to_string()));
+    a
+}
+
+fn slurm_run(cluster: &Cluster, a: &[String]) -> Child {
+    let mut c = meshlight();
+    c.args(a)
+        .args(["--executor", "slurm", "--tasks", "8"])
+        .env("SLURM_CONF", &cluster.conf)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    c.spawn().unwrap()
+}
+
+fn wait_ok(mut c: Child, what: &str) {
+    let status = c.wait().unwrap();
+    let mut err = String::new();
+    if let Some(mut e) = c.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut e, &mut err);
+    }
+    assert!(status.success(), "{what}: {err}");
+}
+
+/// No task record or empty attempt folder is left (attempts whose meshes were folded hold listed files).
+fn assert_no_task_leftovers(store: &Path) {
+    for g in std::fs::read_dir(store)
+        .unwrap()
+        .flatten()
+        .filter(|g| g.path().is_dir())
+    {
+        for f in std::fs::read_dir(g.path()).unwrap().flatten() {
+            let name = f.file_name().to_string_lossy().into_owned();
+            assert!(!name.contains(".task"), "{}: left {name}", g.path().display());
+            if f.path().is_dir() {
+                assert!(
+                    std::fs::read_dir(f.path()).unwrap().next().is_some(),
+                    "left the empty {name}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn slurm_job_arrays_write_the_bytes_of_a_local_run() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let cluster = Cluster::start(dir.path());
+    let figure1 = small_scene(dir.path(), 1);
+    let spheres = many_spheres(dir.path(), 200);
+    for (scene, extra) in [
+        (&figure1, &["--passes", "1"][..]),
+        (&spheres, &["--mode", "geometric"][..]),
+    ] {
+        let name = scene.file_stem().unwrap().to_string_lossy().into_owned();
+        let (out, job, _) = paths(dir.path(), &format!("{name}-local"));
+        finish(&args(scene, &out, &job, extra));
+        let reference = std::fs::read(&out).unwrap();
+        let (out, job, _) = paths(dir.path(), &format!("{name}-slurm"));
+        wait_ok(slurm_run(&cluster, &args(scene, &out, &job, extra)), &name);
+        assert!(
+            std::fs::read(&out).unwrap() == reference,
+            "{name}: the output differs from the local run's"
+        );
+        assert_no_unlisted_files(&job.join("store"));
+        assert_no_task_leftovers(&job.join("store"));
+        // The per-mesh stages ran as arrays of 8 (fewer elements where a stage has fewer meshes).
+        let logs: Vec<String> = std::fs::read_dir(job.join("slurm"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        let reduce = logs.iter().filter(|l| l.starts_with("reduce-")).count();
+        // The figure-1 scene's floor is under the vertex threshold: kept as it is by the committer, so
+        // two of its three meshes go to shards.
+        let expected = if name == "spheres" { 8 } else { 2 };
+        assert_eq!(reduce, expected, "{name}: {logs:?}");
+    }
+}
+
+#[test]
+fn a_shard_cancelled_or_killed_in_the_reduction_is_run_again_to_the_same_bytes() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let cluster = Cluster::start(dir.path());
+    let scene = many_spheres(dir.path(), 200);
+    let extra = ["--mode", "geometric"];
+    let (out, job, _) = paths(dir.path(), "local");
+    finish(&args(&scene, &out, &job, &extra));
+    let reference = std::fs::read(&out).unwrap();
+
+    for how in ["scancel", "kill -9"] {
+        let run = how.replace(' ', "");
+        let (out, job, _) = paths(dir.path(), &run);
+        let marker = dir.path().join(format!("{run}.paused"));
+        let mut c = meshlight();
+        c.args(args(&scene, &out, &job, &extra))
+            .args(["--executor", "slurm", "--tasks", "8"])
+            .env("SLURM_CONF", &cluster.conf)
+            // One reduce shard stops after its first batch's record, in the middle of the stage.
+            .env(meshlight::job::run::PAUSE_AT, "reduce-batch")
+            .env(meshlight::job::PAUSE_ONCE, &marker)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        let coordinator = c.spawn().unwrap();
+        let (log, pid) = paused(&job.join("slurm"));
+        if how == "scancel" {
+            // The element's job id is in its log's name: reduce-ARRAY_INDEX.out.
+            let id = log.trim_start_matches("reduce-").trim_end_matches(".out").to_string();
+            let o = cluster.command("scancel").arg(&id).output().unwrap();
+            assert!(
+                o.status.success(),
+                "scancel {id}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+        } else {
+            unsafe {
+                libc::kill(pid, libc::SIGKILL);
+            }
+        }
+        wait_ok(coordinator, how);
+        assert!(
+            std::fs::read(&out).unwrap() == reference,
+            "{how}: the output differs from the local run's"
+        );
+        assert_no_unlisted_files(&job.join("store"));
+        assert_no_task_leftovers(&job.join("store"));
+        // The shard ran twice: the element stopped, and the one submitted again.
+        let reduce = std::fs::read_dir(job.join("slurm"))
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("reduce-"))
+            .count();
+        assert_eq!(reduce, 9, "{how}");
+    }
+}
+
+/// The reduce log that says its task paused, and the task's pid.
+fn paused(logs: &Path) -> (String, i32) {
+    let t0 = Instant::now();
+    loop {
+        assert!(t0.elapsed() < Duration::from_secs(180), "no reduce task paused");
+        if let Ok(rd) = std::fs::read_dir(logs) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if !name.starts_with("reduce-") {
+                    continue;
+                }
+                let text = std::fs::read_to_string(e.path()).unwrap_or_default();
+                if let Some(at) = text.find("(pid ") {
+                    let pid: String = text[at + 5..].chars().take_while(|c| c.is_ascii_digit()).collect();
+                    return (name, pid.parse().unwrap());
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
