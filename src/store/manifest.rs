@@ -20,7 +20,9 @@ use crate::scene::Scene;
 /// Version 3: importance files of kind `Importance2` (estimates weighted by sharpness, `D_mean`).
 /// Version 4: small files packed, named `gNNNN/pNNNNNN.pack#OFFSET+LEN` ([`super::pack`]); the manifest's
 /// and the scene file's metadata compressed in a stream, the metadata block holding the version alone.
-pub const STORE_VERSION: u32 = 4;
+/// Version 5: the files of task attempts in their own folders, `gNNNN/wTOKEN/...`, and task records,
+/// `gNNNN/wTOKEN.task` of kind `TaskRecord` ([`super::task`], `format/tasks.md`).
+pub const STORE_VERSION: u32 = 5;
 
 /// The oldest store version this build reads.
 pub const OLDEST_STORE_VERSION: u32 = 1;

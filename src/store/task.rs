@@ -73,6 +73,25 @@ pub fn is_record_name(name: &str) -> bool {
     base.is_some_and(is_attempt_name)
 }
 
+/// Write the task record file `path` (`gNNNN/wTOKEN.task`) whole: under the temporary name
+/// `wTOKEN.task.tmp` beside it, fsynced, then renamed into place and the folder fsynced, so that a
+/// reader finds the old record, the new one, or none, never part of one.
+pub fn write_record_file(path: &std::path::Path, record: &TaskRecord) -> Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    let w = ContainerWriter::create(&tmp, FileKind::TaskRecord)?;
+    w.finish_synced(&meta::encode(record))?;
+    fs::rename(&tmp, path).at(path)?;
+    sync_dir(path.parent().unwrap_or(std::path::Path::new(".")))
+}
+
+/// Read and check a task record file (container kind 9, its metadata the record).
+pub fn read_record_file(path: &std::path::Path) -> Result<TaskRecord> {
+    let r = ContainerReader::open(path, FileKind::TaskRecord)?;
+    meta::decode::<TaskRecord>(path, r.meta())
+}
+
 /// A record the committer could not fold, and why (it is left in place, and goes with its generation).
 #[derive(Clone, Debug)]
 pub struct Refused {
@@ -133,12 +152,7 @@ impl Store {
         };
         self.sync_files(new_files, &gw.dir)?;
         let gen_dir = self.dir.join(format!("g{:04}", gw.generation.id));
-        let tmp = gen_dir.join(format!("{attempt}.task.tmp"));
-        let w = ContainerWriter::create(&tmp, FileKind::TaskRecord)?;
-        w.finish_synced(&meta::encode(record))?;
-        let dst = gen_dir.join(format!("{attempt}.task"));
-        fs::rename(&tmp, &dst).at(&dst)?;
-        sync_dir(&gen_dir)
+        write_record_file(&gen_dir.join(format!("{attempt}.task")), record)
     }
 
     /// The task records of generation `g` that may be folded into it, in name order, and those refused:
@@ -161,13 +175,11 @@ impl Store {
         for name in names {
             let path = gen_dir.join(&name);
             let attempt = name.trim_end_matches(".task");
-            let checked = ContainerReader::open(&path, FileKind::TaskRecord)
-                .and_then(|r| meta::decode::<TaskRecord>(&path, r.meta()))
-                .and_then(|rec| {
-                    self.check_record(g, &rec, &format!("{gen_rel}/{attempt}/"), &listed)
-                        .map_err(|why| Error::corrupt(&path, why))?;
-                    Ok(rec)
-                });
+            let checked = read_record_file(&path).and_then(|rec| {
+                self.check_record(g, &rec, &format!("{gen_rel}/{attempt}/"), &listed)
+                    .map_err(|why| Error::corrupt(&path, why))?;
+                Ok(rec)
+            });
             match checked {
                 Ok(rec) => ok.push(rec),
                 Err(e) => refused.push(Refused {

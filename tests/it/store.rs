@@ -412,18 +412,65 @@ fn the_v3_fixture_still_reads() {
     assert_eq!(imp, fixture_importance());
 }
 
-/// The fixture in tests/data/fixture-store-v4 was written by this format version (small meshes packed,
-/// with an importance file beside the store's files). A change to any byte on disk must come with a
-/// version bump, its spec in format/, and a new fixture (set MESHLIGHT_WRITE_FIXTURE=1 to write it); this
-/// test fails otherwise.
+/// The fixture in tests/data/fixture-store-v4 was written by store version 4 (small meshes packed, with
+/// an importance file beside the store's files); this build still reads it.
 #[test]
-fn the_v4_fixture_reads_and_is_what_this_build_writes() {
+fn the_v4_fixture_still_reads() {
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v4");
-    let files = ["MANIFEST", "scene.mls", "g0000/p000000.pack", "importance.imp"];
+    let s = Store::open(&fixture).unwrap();
+    assert_eq!(s.manifest().store_version, 4);
+    assert_eq!(s.scene(), &tiny_scene());
+    let g = s.generation(Some(0)).unwrap();
+    let r = s.mesh_reader(&g.meshes[1]).unwrap();
+    assert_eq!(r.positions().unwrap()[2], [1.0, 1.0, 1.0]);
+    assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
+    let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
+    assert_eq!(imp, fixture_importance());
+}
+
+/// A task record of known contents, for the fixture: mesh 1 of generation 0 as an attempt would list it.
+fn fixture_record() -> meshlight::store::task::TaskRecord {
+    meshlight::store::task::TaskRecord {
+        version: meshlight::store::task::RECORD_VERSION,
+        generation: 0,
+        stage: "import".into(),
+        parent: None,
+        shard: 1,
+        shards: 3,
+        complete: true,
+        entries: vec![meshlight::store::MeshEntry {
+            mesh: 1,
+            geometry: Some("g0000/w0123456789abcdef/p000000.pack#0+512".into()),
+            vertex_count: 4,
+            triangle_count: 2,
+            file_bytes: 512,
+            status: meshlight::store::MeshStatus::Ok,
+            history: None,
+            importance: None,
+        }],
+        notes: vec![(1, r#"{"exact":true,"floor":null}"#.into())],
+    }
+}
+
+/// The fixture in tests/data/fixture-store-v5 was written by this format version (version 5 added task
+/// attempts and their records, format/tasks.md; the fixture holds a record beside the store's files). A
+/// change to any byte on disk must come with a version bump, its spec in format/, and a new fixture (set
+/// MESHLIGHT_WRITE_FIXTURE=1 to write it); this test fails otherwise.
+#[test]
+fn the_v5_fixture_reads_and_is_what_this_build_writes() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v5");
+    let files = [
+        "MANIFEST",
+        "scene.mls",
+        "g0000/p000000.pack",
+        "importance.imp",
+        "record.task",
+    ];
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("s");
     drop(make_store(&d));
     meshlight::importance::write(&d.join("importance.imp"), &fixture_importance()).unwrap();
+    meshlight::store::task::write_record_file(&d.join("record.task"), &fixture_record()).unwrap();
     if std::env::var_os("MESHLIGHT_WRITE_FIXTURE").is_some() {
         for f in files {
             let to = fixture.join(f);
@@ -434,11 +481,11 @@ fn the_v4_fixture_reads_and_is_what_this_build_writes() {
     for f in files {
         assert!(
             std::fs::read(d.join(f)).unwrap() == std::fs::read(fixture.join(f)).unwrap(),
-            "{f} is no longer written as format version 4 wrote it"
+            "{f} is no longer written as format version 5 wrote it"
         );
     }
     let s = Store::open(&fixture).unwrap();
-    assert_eq!(s.manifest().store_version, 4);
+    assert_eq!(s.manifest().store_version, 5);
     assert_eq!(s.scene(), &tiny_scene());
     let g = s.generation(Some(0)).unwrap();
     let r = s.mesh_reader(&g.meshes[1]).unwrap();
@@ -446,4 +493,6 @@ fn the_v4_fixture_reads_and_is_what_this_build_writes() {
     assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
     let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
     assert_eq!(imp, fixture_importance());
+    let rec = meshlight::store::task::read_record_file(&fixture.join("record.task")).unwrap();
+    assert_eq!(rec, fixture_record());
 }
