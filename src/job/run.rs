@@ -555,6 +555,10 @@ pub fn drive(opts: &Options, how: Drive) -> Result<Driven> {
     match script(&mut ctx, started) {
         Ok(()) => {}
         Err(Halt::Failed(e)) => return Err(e),
+        Err(Halt::Stop(Driven::Ran(mut r))) => {
+            r.seconds = started.elapsed().as_secs_f64();
+            return Ok(Driven::Ran(r));
+        }
         Err(Halt::Stop(d)) => return Ok(d),
     }
     Ok(match how {

@@ -53,12 +53,20 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
         wait(id.trim(), "the jobs an earlier run submitted", None, opts.quiet)?;
     }
     let mut fruitless = (String::new(), u64::MAX, 0u32);
+    let timing = |what: &str, t: std::time::Instant| {
+        if !opts.quiet {
+            eprintln!("meshlight: slurm: {what} in {:.2} s", t.elapsed().as_secs_f64());
+        }
+    };
     loop {
+        let t_next = std::time::Instant::now();
         let next = match drive(opts, Drive::Next)? {
             Driven::Next(n) => n,
             Driven::Ran(_) => return Err(Error::internal("the committer ran a task")),
         };
+        timing("committed", t_next);
         let Some(name) = next.task else { break };
+        let t_task = std::time::Instant::now();
         let mut sbatch = Command::new("sbatch");
         sbatch
             .arg("--parsable")
@@ -70,7 +78,9 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
         }
         let mut line = vec![
             quote(&exe.to_string_lossy())?,
+            // The log keeps the task's report (its meshes and their times), not its progress bars.
             "--quiet".into(),
+            "--json".into(),
             "--memory-limit".into(),
             opts.memory_limit.to_string(),
             "task".into(),
@@ -133,6 +143,7 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
         if let Some((p, _)) = progress {
             p.finish();
         }
+        timing(&format!("task {name} ran"), t_task);
         std::fs::remove_file(&submitted).at(&submitted)?;
     }
     // Every task is done: the report of a local run that finds them so (the report pictures, if asked
