@@ -366,6 +366,20 @@ fn a_second_round_is_what_a_known_floor_gives_and_resumes_after_the_first() {
         read("one.glb") == read("two.glb"),
         "the rounds' output differs from one round with the floor known"
     );
+    // The same as tasks in three shards: the committer finds the second round needed and prepares it,
+    // and the shards reduce again.
+    let planned = meshlight()
+        .args(args("tasks", "0.8"))
+        .args(["--executor", "external"])
+        .output()
+        .unwrap();
+    assert!(planned.status.success(), "{}", String::from_utf8_lossy(&planned.stderr));
+    let ran = crate::tasks::drive(&tmp.path().join("tasks.glb.job"), 3, None);
+    assert_eq!(ran.iter().filter(|t| *t == "reduce").count(), 2, "{ran:?}");
+    assert!(
+        read("tasks.glb") == read("two.glb"),
+        "the rounds as tasks differ from the local run"
+    );
 }
 
 /// The conventions users of gltfpack and gltf-transform expect: `--keep F` (the fraction kept, as

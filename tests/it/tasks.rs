@@ -20,7 +20,7 @@ fn s(p: &Path) -> String {
 static KILLED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 /// A small xorshift: the kills' moments, reproducible.
-struct Rng(u64);
+pub(crate) struct Rng(u64);
 
 impl Rng {
     fn next(&mut self) -> u64 {
@@ -93,7 +93,7 @@ fn spawn_shard(job: &Path, name: &str, k: u32, n: u32) -> Child {
 /// `shards` shards all at once. With `chaos`, shards (and now and then the committer) are killed at
 /// random moments and run again, as an engine retries them, and the store must verify after each kill.
 /// Returns the tasks run, in order.
-fn drive(job: &Path, shards: u32, mut chaos: Option<&mut Rng>) -> Vec<String> {
+pub(crate) fn drive(job: &Path, shards: u32, mut chaos: Option<&mut Rng>) -> Vec<String> {
     let store = job.join("store");
     let mut done = Vec::new();
     for _ in 0..64 {
