@@ -337,6 +337,9 @@ pub struct NextTask {
     pub sharded: bool,
     /// Meshes left for the shards.
     pub pending: u64,
+    /// The generation in progress the shards write (a reduction's next round is another).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub generation: Option<u32>,
 }
 
 /// How a driven script ended.
@@ -404,11 +407,12 @@ impl Ctx<'_> {
                 Drive::Local => task.run(self)?,
                 Drive::Next if task.sharded() => match task.run_in(self, &Scope::Prepare)? {
                     (id, 0) => id,
-                    (_, pending) => {
+                    (id, pending) => {
                         return Err(Halt::Stop(Driven::Next(NextTask {
                             task: Some(name),
                             sharded: true,
                             pending,
+                            generation: Some(id),
                         })))
                     }
                 },
@@ -417,6 +421,7 @@ impl Ctx<'_> {
                         task: Some(name),
                         sharded: false,
                         pending: 0,
+                        generation: None,
                     })))
                 }
                 Drive::Task(_) if asked => {
@@ -566,6 +571,7 @@ pub fn drive(opts: &Options, how: Drive) -> Result<Driven> {
             task: None,
             sharded: false,
             pending: 0,
+            generation: None,
         }),
         Drive::Task(t) | Drive::Shard(t, _) if !ctx.past => {
             return Err(Error::usage(format!(
@@ -679,6 +685,7 @@ fn open_driven<'a>(
                 task: Some("import".into()),
                 sharded: false,
                 pending: 0,
+                generation: None,
             })))
         }
         Drive::Next => {}

@@ -53,6 +53,7 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
         wait(id.trim(), "the jobs an earlier run submitted", None, opts.quiet)?;
     }
     let mut fruitless = (String::new(), u64::MAX, 0u32);
+    let mut last_log = PathBuf::new();
     let timing = |what: &str, t: std::time::Instant| {
         if !opts.quiet {
             eprintln!("meshlight: slurm: {what} in {:.2} s", t.elapsed().as_secs_f64());
@@ -88,10 +89,11 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
             quote(&name)?,
         ];
         let progress = if next.sharded {
-            if fruitless.0 == name && next.pending >= fruitless.1 {
+            let key = format!("{name} g{}", next.generation.unwrap_or_default());
+            if fruitless.0 == key && next.pending >= fruitless.1 {
                 fruitless.2 += 1;
             } else {
-                fruitless = (name.clone(), next.pending, 0);
+                fruitless = (key, next.pending, 0);
             }
             if fruitless.2 >= MAX_FRUITLESS {
                 return Err(Error::state(format!(
@@ -110,6 +112,20 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
                 next.pending,
             ))
         } else {
+            // A task the committer names again right after it ran failed (a failure for its data, such
+            // as an export refusing a generation with a failed mesh, fails again the same way).
+            if fruitless.0 == name {
+                fruitless.2 += 1;
+            } else {
+                fruitless = (name.clone(), 0, 0);
+            }
+            if fruitless.2 >= MAX_FRUITLESS {
+                return Err(Error::state(format!(
+                    "task '{name}' failed on Slurm {MAX_FRUITLESS} times; its last log, {}:\n{}",
+                    last_log.display(),
+                    tail(&last_log)
+                )));
+            }
             sbatch.arg(format!("--output={}/{name}-%j.out", logs.display()));
             None
         };
@@ -129,6 +145,7 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
             .next()
             .unwrap_or("")
             .to_string();
+        last_log = logs.join(format!("{name}-{id}.out"));
         crate::export::write_atomic(&submitted, id.as_bytes())?;
         if !opts.quiet && progress.is_none() {
             eprintln!("meshlight: task {name}: slurm job {id}");
@@ -210,6 +227,13 @@ fn pending_shards(store: &Path, tasks: u32) -> Result<Vec<u32>> {
         shards = (0..tasks).collect();
     }
     Ok(shards)
+}
+
+/// The last lines of a task's log.
+fn tail(log: &Path) -> String {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(5)..].join("\n")
 }
 
 /// `0-3,5,7-8`: Slurm's `--array` list of sorted shards.

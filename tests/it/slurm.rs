@@ -223,3 +223,51 @@ fn paused(logs: &Path) -> (String, i32) {
         std::thread::sleep(Duration::from_millis(200));
     }
 }
+
+#[test]
+fn a_task_that_fails_for_its_data_is_reported_with_its_mesh_not_retried_forever() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let cluster = Cluster::start(dir.path());
+    let scene = small_scene(dir.path(), 1);
+    let (out, job, _) = paths(dir.path(), "bad");
+    let a = args(&scene, &out, &job, &[]);
+    // Imported, then one original damaged: its pre-decimation fails, and the export refuses the result.
+    let o = meshlight().args(&a).args(["--executor", "external"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = meshlight()
+        .args(["-q", "task"])
+        .arg(&job)
+        .arg("import")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let store = meshlight::store::Store::open(&job.join("store")).unwrap();
+    let rel = store.generation(Some(0)).unwrap().meshes[2].geometry.clone().unwrap();
+    let loc = store.locate(&rel).unwrap();
+    drop(store);
+    let range = loc.range_in_file().unwrap();
+    let mut bytes = std::fs::read(&loc.path).unwrap();
+    bytes[(range.start + range.end) as usize / 2] ^= 0xff;
+    std::fs::write(&loc.path, bytes).unwrap();
+    let c = slurm_run(&cluster, &a);
+    let o = c.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("task 'export' failed on Slurm") && err.contains("'caster'"),
+        "{err}"
+    );
+    // The per-mesh stages ran once each: the failed mesh is a result, not a task to retry.
+    let logs: Vec<String> = std::fs::read_dir(job.join("slurm"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        logs.iter().filter(|l| l.starts_with("predecimate-")).count(),
+        2,
+        "{logs:?}"
+    );
+    assert_eq!(logs.iter().filter(|l| l.starts_with("export-")).count(), 2, "{logs:?}");
+    assert!(!out.exists());
+}

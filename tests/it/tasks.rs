@@ -265,6 +265,10 @@ fn tasks_out_of_order_or_of_no_stage_are_refused_and_a_shard_needs_its_stage_pre
         assert!(!o.status.success() && err.contains(says), "{t}: {err}");
     };
     refused("predecimate", Some("0/2"), "not imported");
+    // Inside a Slurm allocation that grants less than the job's memory limit (1 MiB against the plan's).
+    let o = task(&job).arg("next").env("SLURM_MEM_PER_NODE", "1").output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!o.status.success() && err.contains("ask for --mem="), "{err}");
     assert_eq!(next(&job), Some(("import".into(), false)));
     let o = task(&job).arg("import").output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
