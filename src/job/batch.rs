@@ -104,6 +104,10 @@ impl<'a> Batches<'a> {
         let Some(shard) = self.task else {
             return Ok(());
         };
+        if s.mine.is_empty() {
+            // Nothing finished (its meshes were done by earlier attempts): nothing to publish.
+            return Ok(());
+        }
         let g = self.gw.generation();
         s.mine.sort_unstable_by_key(|e| e.mesh);
         // A task's batches start with no marks: every mark is of a mesh this attempt finished.
