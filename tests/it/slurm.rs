@@ -271,3 +271,60 @@ fn a_task_that_fails_for_its_data_is_reported_with_its_mesh_not_retried_forever(
     assert_eq!(logs.iter().filter(|l| l.starts_with("export-")).count(), 2, "{logs:?}");
     assert!(!out.exists());
 }
+
+#[test]
+fn a_killed_coordinator_run_again_waits_for_its_jobs_and_finishes_the_same() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let cluster = Cluster::start(dir.path());
+    let scene = many_spheres(dir.path(), 64);
+    let extra = ["--mode", "geometric"];
+    let (out, job, _) = paths(dir.path(), "local");
+    finish(&args(&scene, &out, &job, &extra));
+    let reference = std::fs::read(&out).unwrap();
+
+    let (out, job, _) = paths(dir.path(), "killed");
+    let a = args(&scene, &out, &job, &extra);
+    let mut c = meshlight();
+    c.args(&a)
+        .args(["--executor", "slurm", "--tasks", "8"])
+        .env("SLURM_CONF", &cluster.conf)
+        .env(meshlight::job::run::PAUSE_AT, "reduce-batch")
+        .env(meshlight::job::PAUSE_ONCE, dir.path().join("paused"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    let mut first = c.spawn().unwrap();
+    let (log, _) = paused(&job.join("slurm"));
+    super::job::kill9(&mut first);
+    // Run again while the first one's array still runs (one element paused in it): it waits for that
+    // array before committing anything, then goes on when the element is cancelled.
+    let second = slurm_run(&cluster, &a);
+    std::thread::sleep(Duration::from_secs(3));
+    let reduce_logs = || {
+        std::fs::read_dir(job.join("slurm"))
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("reduce-"))
+            .count()
+    };
+    assert_eq!(
+        reduce_logs(),
+        8,
+        "the second coordinator submitted while the first one's array ran"
+    );
+    let id = log.trim_start_matches("reduce-").trim_end_matches(".out").to_string();
+    let o = cluster.command("scancel").arg(&id).output().unwrap();
+    assert!(
+        o.status.success(),
+        "scancel {id}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    wait_ok(second, "the second coordinator");
+    assert!(
+        std::fs::read(&out).unwrap() == reference,
+        "the output differs from the local run's"
+    );
+    assert_no_unlisted_files(&job.join("store"));
+    assert_no_task_leftovers(&job.join("store"));
+    assert!(!job.join("slurm/submitted").exists());
+    assert_eq!(reduce_logs(), 9, "only the cancelled shard ran again");
+}
