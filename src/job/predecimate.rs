@@ -11,11 +11,11 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use super::batch::{committed_before, Batches};
+use super::batch::Batches;
 use super::params::{PredecimateParams, StageParams};
 use super::pass::{collect, table, Mark, MeshPass, MeshStage, Priority, Select, Work};
 pub use super::pass::{MeshReport, Totals, RESUMED};
-use super::tasks::{fold, not_prepared, selected, Scope};
+use super::tasks::{fold, not_prepared, scoped, scoped_vertices, shard_work, Scope};
 use crate::budget::MemoryBudget;
 use crate::error::{Error, Result, Setting};
 use crate::store::{Generation, MeshEntry, Store};
@@ -262,28 +262,9 @@ pub fn run_in(store: &mut Store, opts: &Options, scope: &Scope) -> Result<Report
         }
         marks_before.sort_unstable_by_key(|m| m.0);
     }
-    let mut before = committed_before(&gw, source.meshes.len());
-    // A retried task takes what earlier attempts recorded as done.
-    for e in recorded {
-        if let Some(b) = before.get_mut(e.mesh as usize) {
-            b.get_or_insert(e);
-        }
-    }
-    let shard = match scope {
-        Scope::Shard(k) => selected(&source.meshes, *k),
-        _ => Vec::new(),
-    };
+    let (before, shard) = scoped(&gw, &source.meshes, recorded, scope);
     let budget = MemoryBudget::new(opts.memory_limit);
-    let total: u64 = match scope {
-        Scope::Shard(_) => source
-            .meshes
-            .iter()
-            .zip(&shard)
-            .filter(|(_, s)| **s)
-            .map(|(e, _)| e.vertex_count)
-            .sum(),
-        _ => source.meshes.iter().map(|e| e.vertex_count).sum(),
-    };
+    let total = scoped_vertices(&source.meshes, &shard, scope);
     let title = match scope {
         Scope::Shard(k) => format!("predecimate {k}"),
         _ => "predecimate".into(),
@@ -293,10 +274,7 @@ pub fn run_in(store: &mut Store, opts: &Options, scope: &Scope) -> Result<Report
     let shared: &Store = store;
     let record = |marks: &[(u32, Mark)]| with_marks(&key, marks);
     let batches = match scope {
-        Scope::Shard(k) => {
-            let work = shard.iter().zip(&before).filter(|(s, b)| **s && b.is_none()).count();
-            Batches::for_task(shared, &gw, "predecimate", *k, work)
-        }
+        Scope::Shard(k) => Batches::for_task(shared, &gw, "predecimate", *k, shard_work(&shard, &before)),
         _ => Batches::new(shared, &gw, "predecimate", marks_before.clone(), record),
     };
     let pass = MeshPass {

@@ -25,11 +25,11 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::batch::{committed_before, Batches};
+use super::batch::Batches;
 use super::params::{same_key, ReduceParams, StageParams};
 use super::pass::{collect, table, MeshPass, MeshReport, MeshStage, Priority, Select, Totals, Work};
 use super::predecimate::{is_reducible, reducible_vertices, Target};
-use super::tasks::{fold, not_prepared, selected, Scope};
+use super::tasks::{fold, not_prepared, scoped, scoped_vertices, shard_work, Scope};
 use crate::budget::memory::estimate;
 use crate::budget::{split, BudgetOptions, MemoryBudget, MeshDemand};
 use crate::error::{Error, Hint, Result};
@@ -898,17 +898,7 @@ fn one_round(
     if !matches!(scope, Scope::Shard(_)) {
         fold(store, &mut gw, opts.quiet)?;
     }
-    let mut before = committed_before(&gw, originals.meshes.len());
-    // A retried task takes what earlier attempts recorded as done.
-    for e in recorded {
-        if let Some(b) = before.get_mut(e.mesh as usize) {
-            b.get_or_insert(e);
-        }
-    }
-    let shard = match scope {
-        Scope::Shard(k) => selected(&originals.meshes, *k),
-        _ => Vec::new(),
-    };
+    let (before, shard) = scoped(&gw, &originals.meshes, recorded, scope);
     let stage = Budgeted {
         store,
         inputs,
@@ -919,16 +909,7 @@ fn one_round(
         previous,
     };
     // Every mesh advances the bar, those taken from the round before at once.
-    let total: u64 = match scope {
-        Scope::Shard(_) => originals
-            .meshes
-            .iter()
-            .zip(&shard)
-            .filter(|(_, s)| **s)
-            .map(|(e, _)| e.vertex_count)
-            .sum(),
-        _ => originals.meshes.iter().map(|e| e.vertex_count).sum(),
-    };
+    let total = scoped_vertices(&originals.meshes, &shard, scope);
     let mut title = match previous {
         None => opts.stage.clone(),
         Some(p) => format!("{} (round after generation {})", opts.stage, p.generation),
@@ -940,10 +921,7 @@ fn one_round(
     let shared: &Store = store;
     let record = params.json();
     let batches = match scope {
-        Scope::Shard(k) => {
-            let work = shard.iter().zip(&before).filter(|(s, b)| **s && b.is_none()).count();
-            Batches::for_task(shared, &gw, &opts.stage, *k, work)
-        }
+        Scope::Shard(k) => Batches::for_task(shared, &gw, &opts.stage, *k, shard_work(&shard, &before)),
         _ => Batches::new(shared, &gw, &opts.stage, Vec::new(), |_| record.clone()),
     };
     let pass = MeshPass {
@@ -961,32 +939,12 @@ fn one_round(
     let commits = batches.commits();
     drop(batches);
     let pending = (originals.meshes.len() - results.len()) as u64;
-    if pending > 0 || matches!(scope, Scope::Shard(_)) {
-        if pending > 0 && *scope == Scope::Prepare {
-            // The committer leaves the meshes that need decimation to the tasks.
-            let done: Vec<MeshEntry> = results.iter().map(|(e, _, _)| e.clone()).collect();
-            store.commit_progress(&gw, params.json(), &done, &[], commits)?;
-        }
-        let reduced = written_by(gw.id(), results.iter().map(|(e, _, _)| e));
-        let generation = gw.id();
-        let (totals, meshes) = collect(&mut gw, results);
-        return Ok(Report {
-            generation,
-            stage: opts.stage.clone(),
-            source: inputs.source.as_ref().map(|g| g.id),
-            mode: opts.mode,
-            reduction: key.reduction,
-            target: key.target,
-            budget_total: split.total,
-            budget_note: split.note.clone(),
-            budget_exponent: inputs.source.as_ref().map(|_| key.weights.budget_exponent),
-            totals,
-            meshes,
-            reduced,
-            pending: if matches!(scope, Scope::Shard(_)) { 0 } else { pending },
-            rounds: Vec::new(),
-            seconds: started.elapsed().as_secs_f64(),
-        });
+    // Unfinished: a shard's part, or the committer's with meshes left to the tasks.
+    let unfinished = pending > 0 || matches!(scope, Scope::Shard(_));
+    if pending > 0 && *scope == Scope::Prepare {
+        // The committer leaves the meshes that need decimation to the tasks.
+        let done: Vec<MeshEntry> = results.iter().map(|(e, _, _)| e.clone()).collect();
+        store.commit_progress(&gw, params.json(), &done, &[], commits)?;
     }
 
     // The meshes left above their budget: their counts are their floors. Another round is made only when
@@ -999,7 +957,7 @@ fn one_round(
         })
         .map(|(e, _, _)| [e.mesh as u64, e.vertex_count])
         .collect();
-    let rebalance = (!last && !short.is_empty())
+    let rebalance = (!unfinished && !last && !short.is_empty())
         .then(|| {
             let next = inputs.split(&next_round(key, &short), opts);
             let this = Previous {
@@ -1022,11 +980,12 @@ fn one_round(
         };
         gw.set_params(&record_of(&params, p).json());
     }
-    let entries: Vec<&MeshEntry> = results.iter().map(|(e, _, _)| e).collect();
-    let reduced = written_by(gw.id(), entries.iter().copied());
+    let reduced = written_by(gw.id(), results.iter().map(|(e, _, _)| e));
     let (totals, meshes) = collect(&mut gw, results);
     let generation = gw.id();
-    store.commit(gw)?;
+    if !unfinished {
+        store.commit(gw)?;
+    }
     Ok(Report {
         generation,
         stage: opts.stage.clone(),
@@ -1040,7 +999,7 @@ fn one_round(
         totals,
         meshes,
         reduced,
-        pending: 0,
+        pending: if *scope == Scope::Prepare { pending } else { 0 },
         rounds: Vec::new(),
         seconds: started.elapsed().as_secs_f64(),
     })

@@ -119,6 +119,44 @@ pub fn fold(store: &Store, gw: &mut GenerationWriter, quiet: bool) -> Result<Vec
     Ok(notes)
 }
 
+/// What a per-mesh stage in `scope` takes as done and which meshes it does: the entries of `gw` by mesh,
+/// with those earlier attempts `recorded` (a retried task takes them as done), and for a shard the
+/// meshes of `entries` assigned to it (empty otherwise).
+pub(super) fn scoped(
+    gw: &GenerationWriter,
+    entries: &[MeshEntry],
+    recorded: Vec<MeshEntry>,
+    scope: &Scope,
+) -> (Vec<Option<MeshEntry>>, Vec<bool>) {
+    let mut before = super::batch::committed_before(gw, entries.len());
+    for e in recorded {
+        if let Some(b) = before.get_mut(e.mesh as usize) {
+            b.get_or_insert(e);
+        }
+    }
+    let shard = match scope {
+        Scope::Shard(k) => selected(entries, *k),
+        _ => Vec::new(),
+    };
+    (before, shard)
+}
+
+/// The vertices a stage in `scope` goes through (its progress bar's total): a shard's, or all.
+pub(super) fn scoped_vertices(entries: &[MeshEntry], shard: &[bool], scope: &Scope) -> u64 {
+    let mine = |i: usize| !matches!(scope, Scope::Shard(_)) || shard.get(i).copied().unwrap_or(false);
+    entries
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| mine(*i))
+        .map(|(_, e)| e.vertex_count)
+        .sum()
+}
+
+/// The meshes shard `shard` has to do: its own, less those done `before`.
+pub(super) fn shard_work(shard: &[bool], before: &[Option<MeshEntry>]) -> usize {
+    shard.iter().zip(before).filter(|(s, b)| **s && b.is_none()).count()
+}
+
 /// The meshes an earlier attempt of any shard recorded for the generation in progress `g`, by mesh: a
 /// retried task takes them as done.
 pub fn recorded(store: &Store, g: &crate::store::Generation) -> Result<Vec<MeshEntry>> {

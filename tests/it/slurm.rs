@@ -9,6 +9,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use super::job::{assert_no_unlisted_files, finish, many_spheres, meshlight, paths, serial, small_scene};
+use super::tasks::assert_no_task_files;
 
 /// A private cluster, stopped when dropped.
 struct Cluster {
@@ -90,24 +91,13 @@ fn wait_ok(mut c: Child, what: &str) {
     assert!(status.success(), "{what}: {err}");
 }
 
-/// No task record or empty attempt folder is left (attempts whose meshes were folded hold listed files).
-fn assert_no_task_leftovers(store: &Path) {
-    for g in std::fs::read_dir(store)
+/// The names of the job's Slurm logs that start with `prefix`.
+fn logs_of(job: &Path, prefix: &str) -> Vec<String> {
+    std::fs::read_dir(job.join("slurm"))
         .unwrap()
-        .flatten()
-        .filter(|g| g.path().is_dir())
-    {
-        for f in std::fs::read_dir(g.path()).unwrap().flatten() {
-            let name = f.file_name().to_string_lossy().into_owned();
-            assert!(!name.contains(".task"), "{}: left {name}", g.path().display());
-            if f.path().is_dir() {
-                assert!(
-                    std::fs::read_dir(f.path()).unwrap().next().is_some(),
-                    "left the empty {name}"
-                );
-            }
-        }
-    }
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|l| l.starts_with(prefix))
+        .collect()
 }
 
 #[test]
@@ -132,13 +122,10 @@ fn slurm_job_arrays_write_the_bytes_of_a_local_run() {
             "{name}: the output differs from the local run's"
         );
         assert_no_unlisted_files(&job.join("store"));
-        assert_no_task_leftovers(&job.join("store"));
+        assert_no_task_files(&job.join("store"));
         // The per-mesh stages ran as arrays of 8 (fewer elements where a stage has fewer meshes).
-        let logs: Vec<String> = std::fs::read_dir(job.join("slurm"))
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        let reduce = logs.iter().filter(|l| l.starts_with("reduce-")).count();
+        let logs = logs_of(&job, "");
+        let reduce = logs_of(&job, "reduce-").len();
         // The figure-1 scene's floor is under the vertex threshold: kept as it is by the committer, so
         // two of its three meshes go to shards.
         let expected = if name == "spheres" { 8 } else { 2 };
@@ -192,13 +179,9 @@ fn a_shard_cancelled_or_killed_in_the_reduction_is_run_again_to_the_same_bytes()
             "{how}: the output differs from the local run's"
         );
         assert_no_unlisted_files(&job.join("store"));
-        assert_no_task_leftovers(&job.join("store"));
+        assert_no_task_files(&job.join("store"));
         // The shard ran twice: the element stopped, and the one submitted again.
-        let reduce = std::fs::read_dir(job.join("slurm"))
-            .unwrap()
-            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("reduce-"))
-            .count();
-        assert_eq!(reduce, 9, "{how}");
+        assert_eq!(logs_of(&job, "reduce-").len(), 9, "{how}");
     }
 }
 
@@ -259,10 +242,7 @@ fn a_task_that_fails_for_its_data_is_reported_with_its_mesh_not_retried_forever(
         "{err}"
     );
     // The per-mesh stages ran once each: the failed mesh is a result, not a task to retry.
-    let logs: Vec<String> = std::fs::read_dir(job.join("slurm"))
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
+    let logs = logs_of(&job, "");
     assert_eq!(
         logs.iter().filter(|l| l.starts_with("predecimate-")).count(),
         2,
@@ -300,12 +280,7 @@ fn a_killed_coordinator_run_again_waits_for_its_jobs_and_finishes_the_same() {
     // array before committing anything, then goes on when the element is cancelled.
     let second = slurm_run(&cluster, &a);
     std::thread::sleep(Duration::from_secs(3));
-    let reduce_logs = || {
-        std::fs::read_dir(job.join("slurm"))
-            .unwrap()
-            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("reduce-"))
-            .count()
-    };
+    let reduce_logs = || logs_of(&job, "reduce-").len();
     assert_eq!(
         reduce_logs(),
         8,
@@ -324,7 +299,7 @@ fn a_killed_coordinator_run_again_waits_for_its_jobs_and_finishes_the_same() {
         "the output differs from the local run's"
     );
     assert_no_unlisted_files(&job.join("store"));
-    assert_no_task_leftovers(&job.join("store"));
+    assert_no_task_files(&job.join("store"));
     assert!(!job.join("slurm/submitted").exists());
     assert_eq!(reduce_logs(), 9, "only the cancelled shard ran again");
 }

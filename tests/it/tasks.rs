@@ -59,7 +59,7 @@ fn assert_verifies(store: &Path, when: &str) {
 
 /// No task record is left in the store's generation folders, nor an attempt folder that holds nothing
 /// (the attempts whose meshes were folded hold listed files: [`assert_no_unlisted_files`]).
-fn assert_no_task_files(store: &Path) {
+pub(crate) fn assert_no_task_files(store: &Path) {
     for g in std::fs::read_dir(store).unwrap().flatten() {
         if !g.path().is_dir() {
             continue;
