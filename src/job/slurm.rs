@@ -150,11 +150,20 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
         if !opts.quiet && progress.is_none() {
             eprintln!("meshlight: task {name}: slurm job {id}");
         }
-        let store = job.join("store");
+        // The manifest does not change while the tasks run (only this process commits): opened once, it
+        // names the generation whose records show the progress.
+        let watched = match (&progress, next.generation) {
+            (Some(_), Some(g)) => Store::open(&job.join("store")).ok().map(|s| (s, g)),
+            _ => None,
+        };
+        let watch = watched.as_ref().and_then(|(s, id)| {
+            let g = s.manifest().generations.iter().find(|g| g.id == *id)?;
+            Some((s, g))
+        });
         wait(
             &id,
             &name,
-            progress.as_ref().map(|(p, n)| (p, *n, store.as_path())),
+            progress.as_ref().zip(watch).map(|((p, n), (s, g))| (p, *n, s, g)),
             opts.quiet,
         )?;
         if let Some((p, _)) = progress {
@@ -174,8 +183,14 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
 }
 
 /// Wait until the Slurm job (or array) `id` has left the queue. With `progress`, show the meshes the
-/// tasks have recorded of the `pending` ones of the stage in progress in `store`.
-fn wait(id: &str, what: &str, progress: Option<(&Progress, u64, &Path)>, quiet: bool) -> Result<()> {
+/// tasks have recorded of the `pending` ones of generation `g` in progress in `store` (reading only the
+/// records).
+fn wait(
+    id: &str,
+    what: &str,
+    progress: Option<(&Progress, u64, &Store, &crate::store::Generation)>,
+    quiet: bool,
+) -> Result<()> {
     let mut polls = 0u64;
     loop {
         let out = Command::new("squeue")
@@ -187,23 +202,15 @@ fn wait(id: &str, what: &str, progress: Option<(&Progress, u64, &Path)>, quiet: 
         if !out.status.success() || text.trim().is_empty() {
             return Ok(());
         }
-        if let Some((p, pending, store)) = progress {
-            p.set(recorded(store).unwrap_or(0).min(pending));
+        if let Some((p, pending, store, g)) = progress {
+            let done = super::tasks::recorded(store, g).map_or(0, |r| r.len() as u64);
+            p.set(done.min(pending));
         } else if !quiet && polls % 120 == 119 {
             eprintln!("meshlight: waiting for {what} (slurm job {id})");
         }
         polls += 1;
         std::thread::sleep(Duration::from_millis(500));
     }
-}
-
-/// Meshes the tasks have recorded for the generation in progress in `store`.
-fn recorded(store: &Path) -> Result<u64> {
-    let s = Store::open(store)?;
-    let Some(g) = s.manifest().generations.iter().rev().find(|g| g.in_progress()) else {
-        return Ok(0);
-    };
-    Ok(super::tasks::recorded(&s, g)?.len() as u64)
 }
 
 /// The shards of `tasks` that hold a pending mesh of the generation in progress in `store`.
