@@ -170,7 +170,7 @@ impl Options {
                      --memory-limit {}: ask for --mem={}M or more",
                     crate::util::human_bytes(granted),
                     crate::util::human_bytes(memory_limit),
-                    slurm_mem_mib(memory_limit)
+                    crate::util::slurm_mem_mib(memory_limit)
                 )));
             }
         }
@@ -342,6 +342,18 @@ pub struct NextTask {
     pub generation: Option<u32>,
 }
 
+impl NextTask {
+    /// The next task is `task` (none: the job is done), one task, not for shards.
+    fn one(task: Option<String>) -> NextTask {
+        NextTask {
+            task,
+            sharded: false,
+            pending: 0,
+            generation: None,
+        }
+    }
+}
+
 /// How a driven script ended.
 #[derive(Debug)]
 pub enum Driven {
@@ -389,14 +401,15 @@ impl Ctx<'_> {
     /// The task's result: found in the store, or made now (as the drive says).
     fn step(&mut self, task: &dyn Task) -> Flow<u32> {
         let name = task.name();
-        if self.past && !(name == "report" && matches!(&self.drive, Drive::Task(t) if t == "export")) {
-            // The task asked for is done; the report belongs to the export.
-            return Err(Halt::Stop(Driven::Ran(Box::new(self.report.clone()))));
-        }
+        // The report belongs to the export's task.
         let asked = match &self.drive {
-            Drive::Task(t) | Drive::Shard(t, _) => *t == name,
+            Drive::Task(t) | Drive::Shard(t, _) => *t == name || (t == "export" && name == "report"),
             _ => false,
         };
+        if self.past && !asked {
+            // The task asked for is done.
+            return Err(Halt::Stop(Driven::Ran(Box::new(self.report.clone()))));
+        }
         let id = match task.done(self) {
             Some(id) => {
                 self.report.resumed.push(name.clone());
@@ -416,20 +429,11 @@ impl Ctx<'_> {
                         })))
                     }
                 },
-                Drive::Next => {
-                    return Err(Halt::Stop(Driven::Next(NextTask {
-                        task: Some(name),
-                        sharded: false,
-                        pending: 0,
-                        generation: None,
-                    })))
-                }
+                Drive::Next => return Err(Halt::Stop(Driven::Next(NextTask::one(Some(name))))),
                 Drive::Task(_) if asked => {
                     self.past = true;
                     task.run(self)?
                 }
-                // The report belongs to the export's task.
-                Drive::Task(t) if t == "export" && name == "report" && self.past => task.run(self)?,
                 Drive::Shard(_, k) if asked && task.sharded() => {
                     task.run_in(self, &Scope::Shard(k))?;
                     return Err(Halt::Stop(Driven::Ran(Box::new(self.report.clone()))));
@@ -567,12 +571,7 @@ pub fn drive(opts: &Options, how: Drive) -> Result<Driven> {
         Err(Halt::Stop(d)) => return Ok(d),
     }
     Ok(match how {
-        Drive::Next => Driven::Next(NextTask {
-            task: None,
-            sharded: false,
-            pending: 0,
-            generation: None,
-        }),
+        Drive::Next => Driven::Next(NextTask::one(None)),
         Drive::Task(t) | Drive::Shard(t, _) if !ctx.past => {
             return Err(Error::usage(format!(
                 "this job has no task '{t}' (`meshlight task JOB next` names the next one)"
@@ -680,14 +679,7 @@ fn open_driven<'a>(
             let (ctx, _lock) = open(opts)?;
             return Ok(Err(Driven::Ran(Box::new(ctx.report))));
         }
-        Drive::Next if !imported()? => {
-            return Ok(Err(Driven::Next(NextTask {
-                task: Some("import".into()),
-                sharded: false,
-                pending: 0,
-                generation: None,
-            })))
-        }
+        Drive::Next if !imported()? => return Ok(Err(Driven::Next(NextTask::one(Some("import".into()))))),
         Drive::Next => {}
         Drive::Task(t) | Drive::Shard(t, _) if !imported()? => {
             return Err(Error::state(format!(
@@ -916,12 +908,6 @@ fn proxy_target(store: &Store, opts: &Options, emitters: &[u32]) -> Result<Targe
     } else {
         Target::Reduction(r_init)
     })
-}
-
-/// The `--mem` (MiB) a Slurm task asks for to run with `memory_limit`: the limit is 15/16 of the
-/// allocation ([`crate::util::slurm_memory`]).
-pub fn slurm_mem_mib(memory_limit: u64) -> u64 {
-    (memory_limit * 16).div_ceil(15).div_ceil(1 << 20)
 }
 
 /// Name of the job's lock file, held (advisory lock) by the one process that runs the job.

@@ -17,10 +17,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use super::run::{drive, slurm_mem_mib, Drive, Driven, JobReport, Options};
+use super::run::{drive, Drive, Driven, JobReport, Options};
 use super::tasks::assign;
 use crate::error::{Error, IoContext, Result};
 use crate::store::Store;
+use crate::util::slurm_mem_mib;
 use crate::util::Progress;
 
 /// How the job's tasks are submitted.
@@ -88,46 +89,57 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
             quote(&job.to_string_lossy())?,
             quote(&name)?,
         ];
-        let progress = if next.sharded {
-            let key = format!("{name} g{}", next.generation.unwrap_or_default());
-            if fruitless.0 == key && next.pending >= fruitless.1 {
-                fruitless.2 += 1;
-            } else {
-                fruitless = (key, next.pending, 0);
-            }
-            if fruitless.2 >= MAX_FRUITLESS {
-                return Err(Error::state(format!(
+        // A step the committer names again without fewer pending meshes failed (a task failing for its
+        // data, such as an export refusing a generation with a failed mesh, fails again the same way).
+        let key = format!("{name} g{}", next.generation.unwrap_or_default());
+        if fruitless.0 == key && next.pending >= fruitless.1 {
+            fruitless.2 += 1;
+        } else {
+            fruitless = (key, next.pending, 0);
+        }
+        if fruitless.2 >= MAX_FRUITLESS {
+            return Err(Error::state(match next.sharded {
+                true => format!(
                     "the shards of task '{name}' failed {MAX_FRUITLESS} times without finishing a mesh; their logs \
                      are {}/{name}-*.out",
                     logs.display()
-                )));
-            }
-            let shards = pending_shards(&job.join("store"), tasks)?;
-            sbatch
-                .arg(format!("--array={}", list(&shards)))
-                .arg(format!("--output={}/{name}-%A_%a.out", logs.display()));
-            line.push(format!("--shard \"$SLURM_ARRAY_TASK_ID\"/{tasks}"));
-            Some((
-                Progress::new(&format!("{name} on slurm"), next.pending, false, opts.quiet),
-                next.pending,
-            ))
-        } else {
-            // A task the committer names again right after it ran failed (a failure for its data, such
-            // as an export refusing a generation with a failed mesh, fails again the same way).
-            if fruitless.0 == name {
-                fruitless.2 += 1;
-            } else {
-                fruitless = (name.clone(), 0, 0);
-            }
-            if fruitless.2 >= MAX_FRUITLESS {
-                return Err(Error::state(format!(
+                ),
+                false => format!(
                     "task '{name}' failed on Slurm {MAX_FRUITLESS} times; its last log, {}:\n{}",
                     last_log.display(),
                     tail(&last_log)
-                )));
+                ),
+            }));
+        }
+        // The manifest does not change while the tasks run (only this process commits): opened once, it
+        // names the shards to submit and the generation whose records show the progress.
+        let store = match next.sharded {
+            true => Some(Store::open(&job.join("store"))?),
+            false => None,
+        };
+        let watch =
+            match (&store, next.generation) {
+                (Some(s), Some(id)) => Some((
+                    s,
+                    s.manifest().generations.iter().find(|g| g.id == id).ok_or_else(|| {
+                        Error::internal(format!("the committer named generation {id}, not in the store"))
+                    })?,
+                )),
+                _ => None,
+            };
+        let progress = match watch {
+            Some((s, g)) => {
+                sbatch
+                    .arg(format!("--array={}", list(&pending_shards(s, g, tasks)?)))
+                    .arg(format!("--output={}/{name}-%A_%a.out", logs.display()));
+                line.push(format!("--shard \"$SLURM_ARRAY_TASK_ID\"/{tasks}"));
+                let bar = Progress::new(&format!("{name} on slurm"), next.pending, false, opts.quiet);
+                Some((bar, next.pending, s, g))
             }
-            sbatch.arg(format!("--output={}/{name}-%j.out", logs.display()));
-            None
+            None => {
+                sbatch.arg(format!("--output={}/{name}-%j.out", logs.display()));
+                None
+            }
         };
         sbatch.args(&extra).arg(format!("--wrap=exec {}", line.join(" ")));
         let out = sbatch
@@ -150,23 +162,13 @@ pub fn run(opts: &Options, slurm: &SlurmOptions) -> Result<JobReport> {
         if !opts.quiet && progress.is_none() {
             eprintln!("meshlight: task {name}: slurm job {id}");
         }
-        // The manifest does not change while the tasks run (only this process commits): opened once, it
-        // names the generation whose records show the progress.
-        let watched = match (&progress, next.generation) {
-            (Some(_), Some(g)) => Store::open(&job.join("store")).ok().map(|s| (s, g)),
-            _ => None,
-        };
-        let watch = watched.as_ref().and_then(|(s, id)| {
-            let g = s.manifest().generations.iter().find(|g| g.id == *id)?;
-            Some((s, g))
-        });
         wait(
             &id,
             &name,
-            progress.as_ref().zip(watch).map(|((p, n), (s, g))| (p, *n, s, g)),
+            progress.as_ref().map(|(p, n, s, g)| (p, *n, *s, *g)),
             opts.quiet,
         )?;
-        if let Some((p, _)) = progress {
+        if let Some((p, ..)) = progress {
             p.finish();
         }
         timing(&format!("task {name} ran"), t_task);
@@ -213,19 +215,20 @@ fn wait(
     }
 }
 
-/// The shards of `tasks` that hold a pending mesh of the generation in progress in `store`.
-fn pending_shards(store: &Path, tasks: u32) -> Result<Vec<u32>> {
-    let s = Store::open(store)?;
-    let Some(g) = s.manifest().generations.iter().rev().find(|g| g.in_progress()) else {
-        return Ok((0..tasks).collect());
-    };
-    let recorded: std::collections::HashSet<u32> = super::tasks::recorded(&s, g)?.iter().map(|e| e.mesh).collect();
-    let originals: Vec<u64> = s.generation(Some(0))?.meshes.iter().map(|e| e.vertex_count).collect();
+/// The shards of `tasks` that hold a pending mesh of generation `g` in progress in `store` (the
+/// committer has folded every record into it), or all when none does.
+fn pending_shards(store: &Store, g: &crate::store::Generation, tasks: u32) -> Result<Vec<u32>> {
+    let originals: Vec<u64> = store
+        .generation(Some(0))?
+        .meshes
+        .iter()
+        .map(|e| e.vertex_count)
+        .collect();
     let shard_of = assign(&originals, tasks);
     let mut shards: Vec<u32> = g
         .meshes
         .iter()
-        .filter(|m| m.status == crate::store::MeshStatus::Pending && !recorded.contains(&m.mesh))
+        .filter(|m| m.status == crate::store::MeshStatus::Pending)
         .filter_map(|m| shard_of.get(m.mesh as usize).copied())
         .collect();
     shards.sort_unstable();

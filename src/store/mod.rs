@@ -252,14 +252,7 @@ impl Store {
         self.packs.forget();
         let id = self.manifest.generations.last().map_or(0, |g| g.id + 1);
         let rel = format!("g{id:04}");
-        let dir = self.dir.join(&rel);
-        match fs::create_dir(&dir) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-            Err(e) => return Err(Error::io(&dir, e)),
-        }
-        // Never write through a link (remove_unlisted refuses one at open; this closes the gap after it).
-        safefs::expect_dir(&dir)?;
+        let dir = self.generation_dir(&rel)?;
         Ok(GenerationWriter {
             packs: pack::Packer::new(&dir, &rel, []),
             generation: Generation {
@@ -518,6 +511,19 @@ impl Store {
 }
 
 impl Store {
+    /// The generation folder `rel` (`gNNNN`), made if it is not there, and never a link.
+    fn generation_dir(&self, rel: &str) -> Result<PathBuf> {
+        let dir = self.dir.join(rel);
+        match fs::create_dir(&dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(Error::io(&dir, e)),
+        }
+        // Never write through a link (remove_unlisted refuses one at open; this closes the gap after it).
+        safefs::expect_dir(&dir)?;
+        Ok(dir)
+    }
+
     /// Remove the unlisted store files in the folder `rel` (an attempt's folder in a generation folder,
     /// [`task`]); returns whether it is empty now. A link in it is an error; anything else stays.
     fn remove_unlisted_in(&self, listed: &std::collections::HashSet<String>, rel: &str) -> Result<bool> {

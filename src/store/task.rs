@@ -117,14 +117,8 @@ impl Store {
     /// folder, `gNNNN/wTOKEN/`. Needs no lock: no other writer uses the folder's names.
     pub fn attempt_writer(&self, g: &Generation) -> Result<GenerationWriter> {
         let gen_rel = format!("g{:04}", g.id);
-        let gen_dir = self.dir.join(&gen_rel);
         // A generation prepared with no files yet may have had its empty folder removed by a writer.
-        match fs::create_dir(&gen_dir) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-            Err(e) => return Err(Error::io(&gen_dir, e)),
-        }
-        safefs::expect_dir(&gen_dir)?;
+        self.generation_dir(&gen_rel)?;
         let attempt = new_attempt();
         let rel = format!("{gen_rel}/{attempt}");
         let dir = self.dir.join(&rel);

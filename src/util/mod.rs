@@ -188,6 +188,11 @@ pub fn slurm_memory(var: impl Fn(&str) -> Option<String>) -> Option<u64> {
     Some((total << 20) / 16 * 15)
 }
 
+/// The `--mem` (MiB) a Slurm task asks for to run with `memory_limit`: the inverse of [`slurm_memory`].
+pub fn slurm_mem_mib(memory_limit: u64) -> u64 {
+    (memory_limit * 16).div_ceil(15).div_ceil(1 << 20)
+}
+
 /// Human-readable bytes.
 pub fn human_bytes(n: u64) -> String {
     const UNITS: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
