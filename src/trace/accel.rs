@@ -91,7 +91,7 @@ impl BvhTri {
     }
 }
 
-/// The triangles of one BVH leaf (up to four, [`wide::LEAF_MAX`]) in structure-of-arrays layout, so that
+/// Four triangles of one BVH leaf (a leaf of up to [`wide::LEAF_MAX`] has several) in structure-of-arrays layout, so that
 /// one ray meets all of them in one pass of 4-wide arithmetic: `p[3 j + axis]` holds that coordinate of
 /// vertex `j` of each triangle. Unused lanes are zero and masked off by the leaf's count.
 #[derive(Clone, Copy, Debug, Default)]
@@ -180,8 +180,13 @@ fn build_wide<T: Boundable>(prims: &[T], pad: f32) -> Option<Wide> {
 /// Bins per axis of the binned SAH build.
 const SAH_BINS: usize = 32;
 
+/// Primitives in a leaf block, and the most in a leaf of the binary build: larger leaves (of up to
+/// [`wide::LEAF_MAX`], in several blocks) are the wide collapse's choice, which weighs them against the
+/// nodes they save.
+const BLOCK: usize = 4;
+
 /// A binary BVH built top down by binned SAH (Wald, "On fast Construction of SAH-based Bounding Volume
-/// Hierarchies", 2007), with leaves of up to [`wide::LEAF_MAX`] primitives and the cost of a side
+/// Hierarchies", 2007), with leaves of up to [`BLOCK`] primitives and the cost of a side
 /// counted in leaf blocks (`ceil(n / 4)`), as Embree's builders count it: leaves come out full. Centroids
 /// that coincide along every axis are split in halves by index.
 fn binned_sah<T: Boundable>(prims: &[T]) -> Bvh2 {
@@ -199,7 +204,7 @@ fn binned_sah<T: Boundable>(prims: &[T]) -> Bvh2 {
     while let Some((ni, lo, hi)) = todo.pop() {
         let items = &mut order[lo..hi];
         let b = bound(items);
-        if items.len() <= wide::LEAF_MAX as usize {
+        if items.len() <= BLOCK {
             nodes[ni] = Bvh2Node::new(b, items.len() as u32, lo as u32);
             continue;
         }
@@ -541,6 +546,12 @@ impl LocalRay {
         if !org.is_finite() || !dir.is_finite() {
             return None;
         }
+        LocalRay::with_node(org, dir, NodeRay::new(org.into(), dir.into(), tmin))
+    }
+
+    /// [`Self::new`] with the node test's form of the same ray already made (`node` of `org`, `dir`).
+    #[inline]
+    pub(crate) fn with_node(org: Vec3A, dir: Vec3A, node: NodeRay) -> Option<LocalRay> {
         let a = dir.abs();
         let kz = if a.x >= a.y && a.x >= a.z {
             0
@@ -558,7 +569,6 @@ impl LocalRay {
         if dz < 0.0 {
             std::mem::swap(&mut kx, &mut ky);
         }
-        let node = NodeRay::new(org.into(), dir.into(), tmin);
         // One reciprocal serves both tests: `sz = 1 / dz` is the node test's reciprocal along `kz`.
         let sz = node.inv()[kz];
         Some(LocalRay {
@@ -566,7 +576,7 @@ impl LocalRay {
             node,
             k: [kx, ky, kz],
             s: [dir[kx] * sz, dir[ky] * sz, sz],
-            tmin,
+            tmin: node.tmin,
         })
     }
 
@@ -621,10 +631,16 @@ impl LocalRay {
         let neg = u.cmplt(zero) | v.cmplt(zero) | w.cmplt(zero);
         let pos = u.cmpgt(zero) | v.cmpgt(zero) | w.cmpgt(zero);
         let det = u + v + w;
+        let inside = !(neg & pos) & det.cmpne(zero);
+        let lanes = (1 << count) - 1;
+        // Most rays that enter a leaf's box pass by all of its triangles: they need no division.
+        if inside.bitmask() & lanes == 0 {
+            return (0, zero, zero, zero);
+        }
         let inv_det = Vec4::ONE / det;
         let t = (u * a.2 + v * bb.2 + w * c.2) * inv_det;
-        let ok = !(neg & pos) & det.cmpne(zero) & t.cmpge(Vec4::splat(self.tmin)) & t.cmple(Vec4::splat(tmax));
-        (ok.bitmask() & ((1 << count) - 1), t, v * inv_det, w * inv_det)
+        let ok = inside & t.cmpge(Vec4::splat(self.tmin)) & t.cmple(Vec4::splat(tmax));
+        (ok.bitmask() & lanes, t, v * inv_det, w * inv_det)
     }
 }
 
@@ -667,6 +683,7 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalR
             }
             false
         },
+        |first| blas.blocks.as_ptr().wrapping_add(first as usize).cast::<u8>(),
     )
 }
 
@@ -691,6 +708,7 @@ pub(crate) fn traverse_tlas<N: NodeTest, C: Collector>(
                 .iter()
                 .any(|&inst| visit(inst, c))
         },
+        |_| std::ptr::null(),
     );
 }
 

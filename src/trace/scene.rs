@@ -178,6 +178,9 @@ pub struct Instance {
     pub bounds: (Vec3, Vec3),
     /// Index of the instance's first emissive triangle among [`ProxyScene::lights`].
     emitter_base: u32,
+    /// Whether `to_world` is the identity (a mesh in world space, as after a flattening export): its
+    /// rays need no transform, and the world ray's node test serves its mesh too.
+    identity: bool,
 }
 
 /// What a hit looks like: position and normals in world space, and the material.
@@ -668,6 +671,7 @@ impl ProxyScene {
                 normal_to_world,
                 bounds,
                 emitter_base: 0,
+                identity: to_world == Affine3A::IDENTITY,
             });
         }
         for (i, (&n, &far)) in placed.iter().zip(&too_far).enumerate() {
@@ -1320,11 +1324,16 @@ impl ProxyScene {
             let Some(Some(mesh)) = self.meshes.get(inst.mesh as usize) else {
                 return false;
             };
-            let Some(local) = LocalRay::new(
-                inst.to_object.transform_point3a(o),
-                inst.to_object.transform_vector3a(d),
-                tmin,
-            ) else {
+            let local = if inst.identity {
+                LocalRay::with_node(o, d, world)
+            } else {
+                LocalRay::new(
+                    inst.to_object.transform_point3a(o),
+                    inst.to_object.transform_vector3a(d),
+                    tmin,
+                )
+            };
+            let Some(local) = local else {
                 return false;
             };
             if mesh.cutout {

@@ -2,9 +2,10 @@
 //! against one ray in a few vector instructions (AVX where the CPU has it, two SSE halves elsewhere),
 //! with the hit children visited nearest first and popped entries culled by the current hit distance.
 //! This is the layout of Embree's BVH8 (Wald, Woop, Benthin, Johnson, Ernst, "Embree: A Kernel Framework
-//! for Efficient CPU Ray Tracing", SIGGRAPH 2014) and of tinybvh's `BVH8_CPU`; the tree is made by
-//! collapsing obvhs's binary PLOC tree, opening the child of largest surface area until a node has eight
-//! (as Embree's wide builders do), with leaves of up to [`LEAF_MAX`] primitives chosen by SAH.
+//! for Efficient CPU Ray Tracing", SIGGRAPH 2014) and of tinybvh's `BVH8_CPU`; the tree is the
+//! SAH-optimal collapse of a binary BVH ([`Collapse`], after Ylitie, Karras and Laine 2017), with leaves
+//! of up to [`LEAF_MAX`] primitives in blocks of four. The children a ray will visit later are
+//! prefetched when they are pushed ([`prefetch`]).
 //!
 //! Why not obvhs's CWBVH (Ylitie, Karras, Laine 2017), which the tracer used before: its child boxes are
 //! quantised to bytes (each node test decodes 48 of them) and its traversal, made for GPUs, orders
@@ -20,12 +21,15 @@ use obvhs::bvh2::Bvh2;
 use std::mem::MaybeUninit;
 
 /// Most primitives in a leaf.
-pub(crate) const LEAF_MAX: u32 = 4;
+pub(crate) const LEAF_MAX: u32 = 8;
 
-/// SAH costs of a node test and of a leaf's test (all its primitives at once, one 4-wide pass), used to
-/// decide which subtrees become leaves.
+/// SAH costs of a node test and of a leaf block's test (four primitives at once, one 4-wide pass), which
+/// the collapse ([`Collapse`]) weighs. Measured on the dragon (tools/bench_trace.sh, incoherent rays
+/// against Embree in the same runs): a block at 0.5 of a node gave 0.73-0.80x Embree on closest hits and
+/// 0.74-0.75x on any hit, at 1.0 0.69-0.73x and 0.70-0.73x (33,189 nodes of 7.1 children and leaves of
+/// 4.3 triangles, against 43,404 of 6.4 and 3.8); the node test loads 224 bytes, the block test 160.
 const NODE_COST: f32 = 1.0;
-const BLOCK_COST: f32 = 1.0;
+const BLOCK_COST: f32 = 0.5;
 
 /// Deepest wide tree (root = 1) the traversal stack holds: each level pushes at most seven entries.
 pub(crate) const MAX_DEPTH: u32 = 30;
@@ -101,7 +105,7 @@ impl Wide {
         if bvh.primitive_indices.len() > MAX_PRIMITIVES {
             return None;
         }
-        let as_leaf = leaf_choice(bvh)?;
+        let plan = Collapse::of(bvh)?;
         let mut w = Wide {
             nodes: Vec::new(),
             root: 0,
@@ -128,42 +132,23 @@ impl Wide {
             let count = w.order.len() as u32 - first;
             (1..=LEAF_MAX).contains(&count).then(|| leaf_ref(first, count))
         };
-        if as_leaf[0] {
+        if plan.is_leaf(0) {
             w.root = emit_leaf(&mut w, 0)?;
             return Some(w);
         }
         w.nodes.push(Node8::EMPTY);
         // (binary node, its wide node, depth of that wide node)
         let mut todo = vec![(0usize, 0usize, 1u32)];
-        let mut open: Vec<usize> = Vec::with_capacity(8);
+        let mut open: Vec<usize> = Vec::with_capacity(WIDTH);
+        let mut scratch = Vec::with_capacity(2 * WIDTH);
         while let Some((bi, wi, depth)) = todo.pop() {
             if depth > MAX_DEPTH {
                 return None;
             }
-            // Open the child of largest surface area until there are eight or only leaves.
-            open.clear();
-            let c = nodes2.get(bi)?.first_index as usize;
-            open.extend([c, c + 1]);
-            while open.len() < 8 {
-                let mut best: Option<(usize, f32)> = None;
-                for (k, &j) in open.iter().enumerate() {
-                    if !as_leaf[j] {
-                        let a = nodes2[j].aabb().half_area();
-                        if best.is_none_or(|(_, b)| a > b) {
-                            best = Some((k, a));
-                        }
-                    }
-                }
-                let Some((k, _)) = best else {
-                    break;
-                };
-                let c = nodes2[open[k]].first_index as usize;
-                open[k] = c;
-                open.push(c + 1);
-            }
+            plan.children(bvh, bi, &mut open, &mut scratch);
             for (slot, &j) in open.iter().enumerate() {
                 let n = nodes2.get(j)?;
-                let child = if as_leaf[j] {
+                let child = if plan.is_leaf(j) {
                     emit_leaf(&mut w, j)?
                 } else {
                     let k = w.nodes.len();
@@ -237,55 +222,128 @@ fn padded(b: &Aabb, pad: f32) -> ([f32; 3], [f32; 3]) {
     ((lo - p).into(), (hi + p).into())
 }
 
-/// Which binary nodes become leaves: a subtree of at most [`LEAF_MAX`] primitives whose SAH cost as one
-/// leaf (area times count) is at most its cost as a subtree (the rule of madmann91's leaf collapser, which
-/// obvhs ports). Binary leaves stay leaves. `None` for a malformed tree (a child index out of range, or a
-/// cycle: more visits than nodes).
-fn leaf_choice(bvh: &Bvh2) -> Option<Vec<bool>> {
-    let n = bvh.nodes.len();
-    let mut count = vec![0u32; n];
-    let mut cost = vec![0f32; n];
-    let mut leaf = vec![false; n];
-    // Post order without recursion: (node, children done).
-    let mut stack = vec![(0usize, false)];
-    let mut visits = 0usize;
-    while let Some((i, done)) = stack.pop() {
-        visits += 1;
-        if visits > 2 * n {
-            return None;
-        }
-        let node = bvh.nodes.get(i)?;
-        let area = node.aabb().half_area();
-        if node.is_leaf() {
-            count[i] = node.prim_count;
-            cost[i] = area * BLOCK_COST * node.prim_count.div_ceil(4) as f32;
-            leaf[i] = true;
-            if node.prim_count > LEAF_MAX {
+/// Slots of a wide node.
+const WIDTH: usize = 8;
+
+/// The SAH-optimal collapse of a binary BVH into the wide tree (Ylitie, Karras, Laine, "Efficient
+/// Incoherent Ray Traversal on GPUs Through Compressed Wide BVHs", HPG 2017, section 4.1), by dynamic
+/// programming bottom up: `cost[n][i - 1]` is the least SAH cost of the subtree of binary node `n`
+/// standing in at most `i` slots of a wide node, as one leaf (at most [`LEAF_MAX`] primitives, area
+/// times blocks), as one wide node (area times [`NODE_COST`] plus its children in eight slots), or for
+/// `i > 1` as its two children sharing the `i` slots. Opening the child of largest area until a node has
+/// eight (what the greedy collapse did, and Embree's wide builders do) fills the nodes near the leaves
+/// poorly: on the dragon its nodes had 4.4 children of 8 against Embree's 5.1, and incoherent rays wait on
+/// the memory of each node they enter.
+struct Collapse {
+    cost: Vec<[f32; WIDTH]>,
+    /// Per node and slot count `i`: [`Self::LEAF`] (for `i = 1`: a leaf), `0` (for `i > 1`: as in `i - 1`
+    /// slots), or `k` in `1..8`: the left child takes `k` slots and the right the rest (of eight for `i
+    /// = 1`, a wide node; of `i` otherwise).
+    split: Vec<[u8; WIDTH]>,
+}
+
+impl Collapse {
+    const LEAF: u8 = u8::MAX;
+
+    /// `None` for a malformed tree (a child index out of range, a binary leaf of more than [`LEAF_MAX`]
+    /// primitives, or a cycle: more visits than nodes).
+    fn of(bvh: &Bvh2) -> Option<Collapse> {
+        let n = bvh.nodes.len();
+        let mut count = vec![0u32; n];
+        let mut c = Collapse {
+            cost: vec![[0.0; WIDTH]; n],
+            split: vec![[0; WIDTH]; n],
+        };
+        let blocks = |k: u32| k.div_ceil(4) as f32;
+        // Post order without recursion: (node, children done).
+        let mut stack = vec![(0usize, false)];
+        let mut visits = 0usize;
+        while let Some((i, done)) = stack.pop() {
+            visits += 1;
+            if visits > 2 * n {
                 return None;
             }
-            continue;
+            let node = bvh.nodes.get(i)?;
+            let area = node.aabb().half_area();
+            if node.is_leaf() {
+                if node.prim_count > LEAF_MAX {
+                    return None;
+                }
+                count[i] = node.prim_count;
+                c.cost[i] = [area * BLOCK_COST * blocks(node.prim_count); WIDTH];
+                c.split[i][0] = Self::LEAF;
+                continue;
+            }
+            let (l, r) = (node.first_index as usize, node.first_index as usize + 1);
+            if r >= n {
+                return None;
+            }
+            if !done {
+                stack.push((i, true));
+                stack.push((l, false));
+                stack.push((r, false));
+                continue;
+            }
+            count[i] = count[l] + count[r];
+            // The two children in `slots` slots: the best share of them, and its cost.
+            let (cl, cr) = (c.cost[l], c.cost[r]);
+            let share = |slots: usize| {
+                (1..slots)
+                    .map(|k| (cl[k - 1] + cr[slots - k - 1], k))
+                    .fold((f32::INFINITY, 0), |b, x| if x.0 < b.0 { x } else { b })
+            };
+            let (inner, k8) = share(WIDTH);
+            let as_node = area * NODE_COST + inner;
+            let as_leaf = if count[i] <= LEAF_MAX {
+                area * BLOCK_COST * blocks(count[i])
+            } else {
+                f32::INFINITY
+            };
+            let (cost, split) = (&mut c.cost[i], &mut c.split[i]);
+            if as_leaf <= as_node {
+                (cost[0], split[0]) = (as_leaf, Self::LEAF);
+            } else {
+                (cost[0], split[0]) = (as_node, k8 as u8);
+            }
+            for slots in 2..=WIDTH {
+                let (d, k) = share(slots);
+                if d < cost[slots - 2] {
+                    (cost[slots - 1], split[slots - 1]) = (d, k as u8);
+                } else {
+                    (cost[slots - 1], split[slots - 1]) = (cost[slots - 2], 0);
+                }
+            }
         }
-        let c = node.first_index as usize;
-        if c + 1 >= n {
-            return None;
-        }
-        if !done {
-            stack.push((i, true));
-            stack.push((c, false));
-            stack.push((c + 1, false));
-            continue;
-        }
-        count[i] = count[c] + count[c + 1];
-        let inner = area * NODE_COST + cost[c] + cost[c + 1];
-        let as_leaf = area * BLOCK_COST * count[i].div_ceil(4) as f32;
-        if count[i] <= LEAF_MAX && as_leaf <= inner {
-            leaf[i] = true;
-            cost[i] = as_leaf;
-        } else {
-            cost[i] = inner;
+        Some(c)
+    }
+
+    fn is_leaf(&self, i: usize) -> bool {
+        self.split[i][0] == Self::LEAF
+    }
+
+    /// The binary nodes that become the children of the wide node made of binary node `i` (not a leaf),
+    /// left to right.
+    fn children(&self, bvh: &Bvh2, i: usize, out: &mut Vec<usize>, stack: &mut Vec<(usize, usize)>) {
+        out.clear();
+        stack.clear();
+        let (l, k) = (bvh.nodes[i].first_index as usize, self.split[i][0] as usize);
+        stack.push((l + 1, WIDTH - k));
+        stack.push((l, k));
+        while let Some((m, slots)) = stack.pop() {
+            if slots == 1 {
+                out.push(m);
+                continue;
+            }
+            match self.split[m][slots - 1] as usize {
+                0 => stack.push((m, slots - 1)),
+                k => {
+                    let l = bvh.nodes[m].first_index as usize;
+                    stack.push((l + 1, slots - k));
+                    stack.push((l, k));
+                }
+            }
         }
     }
-    Some(leaf)
 }
 
 /// A ray as the node test reads it.
@@ -460,6 +518,37 @@ unsafe fn run_avx<W: WithNodeTest>(work: W) {
     work.run::<Avx>();
 }
 
+/// Ask for the memory of a pushed child ahead of its visit: a node's four cache lines, or for a leaf what
+/// `leaf_lines` says. Incoherent rays wait on memory for much of their time, the first load of each node
+/// above all; a pushed child is visited only after the nearer subtree, so its lines arrive meanwhile.
+#[inline(always)]
+fn prefetch(w: &Wide, child: u32, leaf_lines: &impl Fn(u32) -> *const u8) {
+    let p = if child & LEAF == 0 {
+        match w.nodes.get(child as usize) {
+            Some(n) => (n as *const Node8).cast::<u8>(),
+            None => return,
+        }
+    } else {
+        leaf_lines(child & ((1 << FIRST_BITS) - 1))
+    };
+    prefetch_lines(p);
+}
+
+/// Prefetch the four cache lines from `p` (null: none).
+#[inline(always)]
+pub(crate) fn prefetch_lines(p: *const u8) {
+    #[cfg(target_arch = "x86_64")]
+    if !p.is_null() {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        for line in 0..4 {
+            // SAFETY: a prefetch is a hint that never faults, whatever the address; `wrapping_add`
+            // computes it without asserting it is in bounds.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(64 * line).cast::<i8>()) };
+        }
+    }
+    let _ = p;
+}
+
 #[derive(Clone, Copy)]
 struct Entry {
     node: u32,
@@ -478,6 +567,7 @@ pub(crate) fn traverse<N: NodeTest, S>(
     state: &mut S,
     tmax: impl Fn(&S) -> f32,
     mut leaf: impl FnMut(&mut S, u32, u32) -> bool,
+    leaf_lines: impl Fn(u32) -> *const u8,
 ) -> bool {
     if w.count == 0 {
         return false;
@@ -505,6 +595,7 @@ pub(crate) fn traverse<N: NodeTest, S>(
                     while mask != 0 {
                         let s = mask.trailing_zeros() as usize;
                         mask &= mask - 1;
+                        prefetch(w, node.child[s], &leaf_lines);
                         stack[sp] = MaybeUninit::new(Entry {
                             node: node.child[s],
                             t: tn[s],
@@ -523,6 +614,7 @@ pub(crate) fn traverse<N: NodeTest, S>(
                     } else {
                         (first, second)
                     };
+                    prefetch(w, node.child[far], &leaf_lines);
                     stack[sp] = MaybeUninit::new(Entry {
                         node: node.child[far],
                         t: tn[far],
@@ -551,6 +643,7 @@ pub(crate) fn traverse<N: NodeTest, S>(
                 }
                 for &(t, c) in hit[1..n].iter().rev() {
                     // The depth bound keeps the stack within STACK (checked when the tree is built).
+                    prefetch(w, c, &leaf_lines);
                     stack[sp] = MaybeUninit::new(Entry { node: c, t });
                     sp += 1;
                 }
@@ -596,6 +689,7 @@ mod tests {
                 seen.push(w.order[first as usize..(first + count) as usize].to_vec());
                 false
             },
+            |_| std::ptr::null(),
         );
         seen
     }
@@ -626,6 +720,133 @@ mod tests {
         let down = leaves(&w, &NodeRay::new([10.5, 5.0, 0.5], [0.0, -1.0, 0.0], 0.0));
         assert_eq!(down.len(), 1, "{down:?}");
         assert!(down[0].contains(&5), "{down:?}");
+    }
+
+    /// The SAH cost of a wide tree as the collapse counts it: every node's area (its box in its parent;
+    /// the root's the union of its children) times [`NODE_COST`], every leaf's area times its blocks
+    /// times [`BLOCK_COST`].
+    fn wide_cost(w: &Wide) -> f64 {
+        let area = |lo: [f32; 3], hi: [f32; 3]| {
+            let d = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+            (d[0] * d[1] + d[1] * d[2] + d[2] * d[0]) as f64
+        };
+        let mut cost = 0.0;
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        let mut stack = vec![0usize];
+        while let Some(i) = stack.pop() {
+            let n = &w.nodes[i];
+            for slot in 0..8 {
+                if n.b[0][slot] == f32::INFINITY {
+                    continue;
+                }
+                let (l, h) = ([0, 1, 2].map(|a| n.b[a][slot]), [3, 4, 5].map(|a| n.b[a][slot]));
+                if i == 0 {
+                    lo = [0, 1, 2].map(|a| lo[a].min(l[a]));
+                    hi = [0, 1, 2].map(|a| hi[a].max(h[a]));
+                }
+                let c = n.child[slot];
+                if c & LEAF != 0 {
+                    cost += area(l, h) * (BLOCK_COST * (((c >> FIRST_BITS) & 7) + 1).div_ceil(4) as f32) as f64;
+                } else {
+                    cost += area(l, h) * NODE_COST as f64;
+                    stack.push(c as usize);
+                }
+            }
+        }
+        cost + area(lo, hi) * NODE_COST as f64
+    }
+
+    /// The least SAH cost over every way to collapse `bvh` into a wide tree, by enumerating each wide
+    /// node's cuts of the binary subtree below it (not the slot recursion the collapse uses).
+    fn brute_force_cost(bvh: &Bvh2) -> f64 {
+        fn count(bvh: &Bvh2, n: usize) -> u32 {
+            let b = &bvh.nodes[n];
+            if b.is_leaf() {
+                b.prim_count
+            } else {
+                count(bvh, b.first_index as usize) + count(bvh, b.first_index as usize + 1)
+            }
+        }
+        // Every set of at most 8 disjoint subtrees covering `n`'s primitives.
+        fn cuts(bvh: &Bvh2, n: usize) -> Vec<Vec<usize>> {
+            let b = &bvh.nodes[n];
+            let mut out = vec![vec![n]];
+            if !b.is_leaf() {
+                let (l, r) = (cuts(bvh, b.first_index as usize), cuts(bvh, b.first_index as usize + 1));
+                for a in &l {
+                    for c in r.iter().filter(|c| a.len() + c.len() <= 8) {
+                        out.push([a.clone(), c.clone()].concat());
+                    }
+                }
+            }
+            out
+        }
+        fn best(bvh: &Bvh2, n: usize) -> f64 {
+            let b = &bvh.nodes[n];
+            let area = b.aabb().half_area() as f64;
+            let k = count(bvh, n);
+            let leaf = if k <= LEAF_MAX {
+                area * (BLOCK_COST * k.div_ceil(4) as f32) as f64
+            } else {
+                f64::INFINITY
+            };
+            if b.is_leaf() {
+                return leaf;
+            }
+            let node = cuts(bvh, n)
+                .into_iter()
+                .filter(|c| c.len() >= 2)
+                .map(|c| area * NODE_COST as f64 + c.iter().map(|&m| best(bvh, m)).sum::<f64>())
+                .fold(f64::INFINITY, f64::min);
+            leaf.min(node)
+        }
+        best(bvh, 0)
+    }
+
+    #[test]
+    fn the_collapse_is_sah_optimal_and_fills_the_nodes() {
+        use crate::trace::sampling::Rng;
+        // Random boxes, some clustered and some apart, so that leaves, full nodes and partly filled ones
+        // all are best somewhere; checked against the enumeration of every collapse.
+        for seed in 0..40u64 {
+            let mut rng = Rng::new(seed);
+            let n = 9 + (seed % 12) as usize;
+            let boxes: Vec<Aabb> = (0..n)
+                .map(|i| {
+                    let c = (i % 3) as f32 * 40.0 * (seed % 2) as f32;
+                    let p = [0, 1, 2].map(|_| c + rng.next_f32() * 10.0);
+                    let e = [0, 1, 2].map(|_| 0.1 + rng.next_f32() * 2.0);
+                    Aabb::new(p.into(), [p[0] + e[0], p[1] + e[1], p[2] + e[2]].into())
+                })
+                .collect();
+            let bvh = super::super::accel::median_split(&boxes);
+            let w = Wide::from_bvh2(&bvh, 0.0).unwrap();
+            let mut order = w.order.clone();
+            order.sort_unstable();
+            assert_eq!(order, (0..n as u32).collect::<Vec<_>>(), "seed {seed}");
+            if w.root & LEAF != 0 {
+                assert!(n as u32 <= LEAF_MAX);
+                continue;
+            }
+            let (got, best) = (wide_cost(&w), brute_force_cost(&bvh));
+            assert!(
+                (got - best).abs() <= 1e-4 * best,
+                "seed {seed}: {got} against the optimum {best}"
+            );
+        }
+        // Sixty-four tiny boxes far apart in groups of eight: every node full.
+        let boxes: Vec<Aabb> = (0..64)
+            .map(|i| {
+                let p = [
+                    (i % 4) as f32 * 100.0,
+                    (i / 4 % 4) as f32 * 100.0,
+                    (i / 16) as f32 * 100.0,
+                ];
+                Aabb::new(p.into(), [p[0] + 0.01, p[1] + 0.01, p[2] + 0.01].into())
+            })
+            .collect();
+        let w = Wide::from_bvh2(&super::super::accel::median_split(&boxes), 0.0).unwrap();
+        assert!(w.nodes.iter().all(|n| n.b[0].iter().all(|&x| x != f32::INFINITY)));
     }
 
     #[test]
