@@ -372,19 +372,37 @@ fn pass(rays: &[R], out: &mut [Out], f: &(dyn Fn(&R) -> Out + Sync)) -> f64 {
     rays.len() as f64 / t.elapsed().as_secs_f64()
 }
 
-/// The best rays per second of each engine over `reps` passes, the engines taking turns within each
+/// Each engine's rays per second in each of `reps` passes, the engines taking turns within each
 /// repetition so that a change of machine load hits all of them alike; and each engine's answers.
-fn time(rays: &[R], reps: usize, engines: &[&(dyn Fn(&R) -> Out + Sync)]) -> Vec<(f64, Vec<Out>)> {
-    let mut res: Vec<(f64, Vec<Out>)> = engines
+fn time(rays: &[R], reps: usize, engines: &[&(dyn Fn(&R) -> Out + Sync)]) -> Vec<(Vec<f64>, Vec<Out>)> {
+    let mut res: Vec<(Vec<f64>, Vec<Out>)> = engines
         .iter()
-        .map(|_| (0.0, vec![Out::default(); rays.len()]))
+        .map(|_| (Vec::with_capacity(reps), vec![Out::default(); rays.len()]))
         .collect();
     for _ in 0..reps {
-        for (f, (best, out)) in engines.iter().zip(res.iter_mut()) {
-            *best = best.max(pass(rays, out, *f));
+        for (f, (rates, out)) in engines.iter().zip(res.iter_mut()) {
+            rates.push(pass(rays, out, *f));
         }
     }
     res
+}
+
+fn best(rates: &[f64]) -> f64 {
+    rates.iter().copied().fold(0.0, f64::max)
+}
+
+/// The median over the repetitions of `a / b` within each: on a shared machine whose speed drifts
+/// between passes, the ratio of passes run one after the other moves less than that of two bests taken
+/// at different moments.
+fn paired_ratio(a: &[f64], b: &[f64]) -> f64 {
+    let mut r: Vec<f64> = a.iter().zip(b).map(|(x, y)| x / y).collect();
+    r.sort_by(f64::total_cmp);
+    let n = r.len();
+    if n % 2 == 1 {
+        r[n / 2]
+    } else {
+        0.5 * (r[n / 2 - 1] + r[n / 2])
+    }
 }
 
 fn same_hit(a: H, b: H) -> bool {
@@ -457,14 +475,15 @@ fn rays_part(a: &Args) -> Res<()> {
     println!(
         "Build (all threads): meshlight load + BVH {ours_build:.2} s (includes reading the store), Embree \
          {em_build:.2} s, Embree robust {emr_build:.2} s. Best of {} runs; Mrays/s counts queries (a \
-         first-two-hits query is one ray for both; Embree traces it twice). Ratio = meshlight / Embree.\n",
+         first-two-hits query is one ray for both; Embree traces it twice). Ratio = meshlight / Embree, of the \
+         bests; paired = the median over the runs of that ratio within each run.\n",
         a.reps
     );
     println!(
-        "| rays | query | threads | meshlight Mrays/s | Embree Mrays/s | ratio | Embree robust Mrays/s | ratio \
-         | agree (Embree) | agree (robust) | same face | hit rate |"
+        "| rays | query | threads | meshlight Mrays/s | Embree Mrays/s | ratio | paired | Embree robust Mrays/s \
+         | ratio | paired | agree (Embree) | agree (robust) | same face | hit rate |"
     );
-    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     let cases = [
         (0usize, Query::Closest),
         (1, Query::Closest),
@@ -481,20 +500,25 @@ fn rays_part(a: &Args) -> Res<()> {
             let f_em = |r: &R| em.query(q, set.coherent, r);
             let f_emr = |r: &R| emr.query(q, set.coherent, r);
             let res = p.install(|| time(&set.rays, a.reps, &[&f_ours, &f_em, &f_emr]));
-            let [(r_ours, o_ours), (r_em, o_em), (r_emr, o_emr)] = <[_; 3]>::try_from(res).map_err(|_| "engines")?;
+            let [(k_ours, o_ours), (k_em, o_em), (k_emr, o_emr)] = <[_; 3]>::try_from(res).map_err(|_| "engines")?;
+            let (r_ours, r_em, r_emr) = (best(&k_ours), best(&k_em), best(&k_emr));
+            let (p_em, p_emr) = (paired_ratio(&k_ours, &k_em), paired_ratio(&k_ours, &k_emr));
             let (ag, face) = agreement(q, &o_ours, &o_em);
             let (agr, _) = agreement(q, &o_ours, &o_emr);
             let hit = o_ours.iter().filter(|o| o.a.is_some() || o.any).count() as f64 / set.rays.len() as f64;
             println!(
-                "| {} ({}) | {} | {th} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.4}% | {:.4}% | {} | {:.1}% |",
+                "| {} ({}) | {} | {th} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.4}% | {:.4}% | {} \
+                 | {:.1}% |",
                 set.name,
                 set.rays.len(),
                 q.name(),
                 r_ours / 1e6,
                 r_em / 1e6,
                 r_ours / r_em,
+                p_em,
                 r_emr / 1e6,
                 r_ours / r_emr,
+                p_emr,
                 100.0 * ag,
                 100.0 * agr,
                 if q == Query::Any {
