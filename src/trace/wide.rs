@@ -287,10 +287,11 @@ impl Collapse {
             count[i] = count[l] + count[r];
             // The two children in `slots` slots: the best share of them, and its cost.
             let (cl, cr) = (c.cost[l], c.cost[r]);
+            // (Starting from `k = 1`, so that a share is named even if every cost overflowed.)
             let share = |slots: usize| {
-                (1..slots)
+                (2..slots)
                     .map(|k| (cl[k - 1] + cr[slots - k - 1], k))
-                    .fold((f32::INFINITY, 0), |b, x| if x.0 < b.0 { x } else { b })
+                    .fold((cl[0] + cr[slots - 2], 1), |b, x| if x.0 < b.0 { x } else { b })
             };
             let (inner, k8) = share(WIDTH);
             let as_node = area * NODE_COST + inner;
@@ -300,7 +301,7 @@ impl Collapse {
                 f32::INFINITY
             };
             let (cost, split) = (&mut c.cost[i], &mut c.split[i]);
-            if as_leaf <= as_node {
+            if count[i] <= LEAF_MAX && as_leaf <= as_node {
                 (cost[0], split[0]) = (as_leaf, Self::LEAF);
             } else {
                 (cost[0], split[0]) = (as_node, k8 as u8);
@@ -536,7 +537,7 @@ fn prefetch(w: &Wide, child: u32, leaf_lines: &impl Fn(u32) -> *const u8) {
 
 /// Prefetch the four cache lines from `p` (null: none).
 #[inline(always)]
-pub(crate) fn prefetch_lines(p: *const u8) {
+fn prefetch_lines(p: *const u8) {
     #[cfg(target_arch = "x86_64")]
     if !p.is_null() {
         use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
