@@ -73,13 +73,56 @@ fn args(scene: &Path, out: &Path, job: &Path, extra: &[&str]) -> Vec<String> {
 }
 
 fn slurm_run(cluster: &Cluster, a: &[String]) -> Child {
+    slurm_command(cluster, a).spawn().unwrap()
+}
+
+/// [`slurm_run`] with one reduce shard stopping after its first batch's record, in the middle of the
+/// stage, once (`marker` remembers that it did).
+fn slurm_run_paused(cluster: &Cluster, a: &[String], marker: &Path) -> Child {
+    slurm_command(cluster, a)
+        .env(meshlight::job::run::PAUSE_AT, "reduce-batch")
+        .env(meshlight::job::PAUSE_ONCE, marker)
+        .spawn()
+        .unwrap()
+}
+
+fn slurm_command(cluster: &Cluster, a: &[String]) -> Command {
     let mut c = meshlight();
     c.args(a)
         .args(["--executor", "slurm", "--tasks", "8"])
         .env("SLURM_CONF", &cluster.conf)
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
-    c.spawn().unwrap()
+    c
+}
+
+/// Cancel the array element that wrote the Slurm log `log` (its job id is in the name:
+/// `reduce-ARRAY_INDEX.out`).
+fn scancel_element(cluster: &Cluster, log: &str) {
+    let id = log.trim_start_matches("reduce-").trim_end_matches(".out");
+    let o = cluster.command("scancel").arg(id).output().unwrap();
+    assert!(
+        o.status.success(),
+        "scancel {id}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// The output of a local run of `scene` with `extra` (the job named `name`).
+fn local_output(dir: &Path, name: &str, scene: &Path, extra: &[&str]) -> Vec<u8> {
+    let (out, job, _) = paths(dir, name);
+    finish(&args(scene, &out, &job, extra));
+    std::fs::read(&out).unwrap()
+}
+
+/// A finished job: its output is `reference`, and its store holds no unlisted file or task record.
+fn assert_finished_as(out: &Path, job: &Path, reference: &[u8], what: &str) {
+    assert!(
+        std::fs::read(out).unwrap() == reference,
+        "{what}: the output differs from the local run's"
+    );
+    assert_no_unlisted_files(&job.join("store"));
+    assert_no_task_files(&job.join("store"));
 }
 
 fn wait_ok(mut c: Child, what: &str) {
@@ -112,17 +155,10 @@ fn slurm_job_arrays_write_the_bytes_of_a_local_run() {
         (&spheres, &["--mode", "geometric"][..]),
     ] {
         let name = scene.file_stem().unwrap().to_string_lossy().into_owned();
-        let (out, job, _) = paths(dir.path(), &format!("{name}-local"));
-        finish(&args(scene, &out, &job, extra));
-        let reference = std::fs::read(&out).unwrap();
+        let reference = local_output(dir.path(), &format!("{name}-local"), scene, extra);
         let (out, job, _) = paths(dir.path(), &format!("{name}-slurm"));
         wait_ok(slurm_run(&cluster, &args(scene, &out, &job, extra)), &name);
-        assert!(
-            std::fs::read(&out).unwrap() == reference,
-            "{name}: the output differs from the local run's"
-        );
-        assert_no_unlisted_files(&job.join("store"));
-        assert_no_task_files(&job.join("store"));
+        assert_finished_as(&out, &job, &reference, &name);
         // The per-mesh stages ran as arrays of 8 (fewer elements where a stage has fewer meshes).
         let logs = logs_of(&job, "");
         let reduce = logs_of(&job, "reduce-").len();
@@ -140,46 +176,23 @@ fn a_shard_cancelled_or_killed_in_the_reduction_is_run_again_to_the_same_bytes()
     let cluster = Cluster::start(dir.path());
     let scene = many_spheres(dir.path(), 200);
     let extra = ["--mode", "geometric"];
-    let (out, job, _) = paths(dir.path(), "local");
-    finish(&args(&scene, &out, &job, &extra));
-    let reference = std::fs::read(&out).unwrap();
+    let reference = local_output(dir.path(), "local", &scene, &extra);
 
     for how in ["scancel", "kill -9"] {
         let run = how.replace(' ', "");
         let (out, job, _) = paths(dir.path(), &run);
         let marker = dir.path().join(format!("{run}.paused"));
-        let mut c = meshlight();
-        c.args(args(&scene, &out, &job, &extra))
-            .args(["--executor", "slurm", "--tasks", "8"])
-            .env("SLURM_CONF", &cluster.conf)
-            // One reduce shard stops after its first batch's record, in the middle of the stage.
-            .env(meshlight::job::run::PAUSE_AT, "reduce-batch")
-            .env(meshlight::job::PAUSE_ONCE, &marker)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        let coordinator = c.spawn().unwrap();
+        let coordinator = slurm_run_paused(&cluster, &args(&scene, &out, &job, &extra), &marker);
         let (log, pid) = paused(&job.join("slurm"));
         if how == "scancel" {
-            // The element's job id is in its log's name: reduce-ARRAY_INDEX.out.
-            let id = log.trim_start_matches("reduce-").trim_end_matches(".out").to_string();
-            let o = cluster.command("scancel").arg(&id).output().unwrap();
-            assert!(
-                o.status.success(),
-                "scancel {id}: {}",
-                String::from_utf8_lossy(&o.stderr)
-            );
+            scancel_element(&cluster, &log);
         } else {
             unsafe {
                 libc::kill(pid, libc::SIGKILL);
             }
         }
         wait_ok(coordinator, how);
-        assert!(
-            std::fs::read(&out).unwrap() == reference,
-            "{how}: the output differs from the local run's"
-        );
-        assert_no_unlisted_files(&job.join("store"));
-        assert_no_task_files(&job.join("store"));
+        assert_finished_as(&out, &job, &reference, how);
         // The shard ran twice: the element stopped, and the one submitted again.
         assert_eq!(logs_of(&job, "reduce-").len(), 9, "{how}");
     }
@@ -259,21 +272,11 @@ fn a_killed_coordinator_run_again_waits_for_its_jobs_and_finishes_the_same() {
     let cluster = Cluster::start(dir.path());
     let scene = many_spheres(dir.path(), 64);
     let extra = ["--mode", "geometric"];
-    let (out, job, _) = paths(dir.path(), "local");
-    finish(&args(&scene, &out, &job, &extra));
-    let reference = std::fs::read(&out).unwrap();
+    let reference = local_output(dir.path(), "local", &scene, &extra);
 
     let (out, job, _) = paths(dir.path(), "killed");
     let a = args(&scene, &out, &job, &extra);
-    let mut c = meshlight();
-    c.args(&a)
-        .args(["--executor", "slurm", "--tasks", "8"])
-        .env("SLURM_CONF", &cluster.conf)
-        .env(meshlight::job::run::PAUSE_AT, "reduce-batch")
-        .env(meshlight::job::PAUSE_ONCE, dir.path().join("paused"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null());
-    let mut first = c.spawn().unwrap();
+    let mut first = slurm_run_paused(&cluster, &a, &dir.path().join("paused"));
     let (log, _) = paused(&job.join("slurm"));
     super::job::kill9(&mut first);
     // Run again while the first one's array still runs (one element paused in it): it waits for that
@@ -286,20 +289,9 @@ fn a_killed_coordinator_run_again_waits_for_its_jobs_and_finishes_the_same() {
         8,
         "the second coordinator submitted while the first one's array ran"
     );
-    let id = log.trim_start_matches("reduce-").trim_end_matches(".out").to_string();
-    let o = cluster.command("scancel").arg(&id).output().unwrap();
-    assert!(
-        o.status.success(),
-        "scancel {id}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    scancel_element(&cluster, &log);
     wait_ok(second, "the second coordinator");
-    assert!(
-        std::fs::read(&out).unwrap() == reference,
-        "the output differs from the local run's"
-    );
-    assert_no_unlisted_files(&job.join("store"));
-    assert_no_task_files(&job.join("store"));
+    assert_finished_as(&out, &job, &reference, "the second coordinator");
     assert!(!job.join("slurm/submitted").exists());
     assert_eq!(reduce_logs(), 9, "only the cancelled shard ran again");
 }
