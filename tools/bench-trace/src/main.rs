@@ -20,7 +20,9 @@
 //! `trace::render` on the same proxy, both with meshlight's defaults otherwise (depth 16), all threads.
 //!
 //! Usage: `bench-trace --store DRAGON.store [--work DIR] [--reps N] [--primary WxH] [--incoherent N]
-//! [--iterations N] [--no-importance] [--embree-config STRING]`.
+//! [--iterations N] [--no-importance] [--incoherent-only] [--embree-config STRING]`.
+//! `--incoherent-only` times just the three incoherent queries on one thread (the quick check
+//! while tuning the traversal).
 //! The markdown tables go to stdout, progress to stderr.
 
 use std::path::{Path, PathBuf};
@@ -49,6 +51,7 @@ struct Args {
     incoherent: usize,
     iterations: u32,
     importance: bool,
+    incoherent_only: bool,
     /// Embree device configuration string (e.g. `verbose=1`, `isa=avx2`).
     embree_config: String,
 }
@@ -63,6 +66,7 @@ fn parse_args() -> Res<Args> {
         incoherent: 1 << 20,
         iterations: 100,
         importance: true,
+        incoherent_only: false,
         embree_config: String::new(),
     };
     let mut it = std::env::args().skip(1);
@@ -81,6 +85,7 @@ fn parse_args() -> Res<Args> {
                 a.height = h.parse()?;
             }
             "--no-importance" => a.importance = false,
+            "--incoherent-only" => a.incoherent_only = true,
             "--embree-config" => a.embree_config = val()?,
             _ => return Err(format!("unknown argument {k}; see the doc comment of tools/bench-trace").into()),
         }
@@ -463,7 +468,7 @@ fn rays_part(a: &Args) -> Res<()> {
     let load0 = load();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut threads = vec![1];
-    if cores > 1 {
+    if cores > 1 && !a.incoherent_only {
         threads.push(cores);
     }
 
@@ -492,6 +497,9 @@ fn rays_part(a: &Args) -> Res<()> {
         (1, Query::Two),
     ];
     for (si, q) in cases {
+        if a.incoherent_only && si == 0 {
+            continue;
+        }
         let set = &sets[si];
         for &th in &threads {
             eprintln!("{} {} on {th} thread(s) ...", set.name, q.name());
