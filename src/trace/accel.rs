@@ -663,7 +663,9 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalR
         &ray.node,
         C::NEAREST_FIRST,
         c,
+        #[inline(always)]
         |c| c.tmax(),
+        #[inline(always)]
         |c, first, count| {
             let mut left = count;
             for b in &blas.blocks[first as usize..(first + count.div_ceil(4)) as usize] {
@@ -683,6 +685,7 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalR
             }
             false
         },
+        #[inline(always)]
         |first| blas.blocks.as_ptr().wrapping_add(first as usize).cast::<u8>(),
     )
 }
@@ -702,12 +705,18 @@ pub(crate) fn traverse_tlas<N: NodeTest, C: Collector>(
         ray,
         C::NEAREST_FIRST,
         c,
+        #[inline(always)]
         |c| c.tmax(),
+        #[inline(always)]
         |c, first, count| {
-            w.order[first as usize..(first + count) as usize]
-                .iter()
-                .any(|&inst| visit(inst, c))
+            for &inst in &w.order[first as usize..(first + count) as usize] {
+                if visit(inst, c) {
+                    return true;
+                }
+            }
+            false
         },
+        #[inline(always)]
         |_| std::ptr::null(),
     );
 }

@@ -1317,37 +1317,46 @@ impl ProxyScene {
             return;
         }
         let world = wide::NodeRay::new(o.into(), d.into(), tmin);
-        traverse_tlas::<N, C>(&self.tlas, &world, c, |ii, c| {
-            let Some(inst) = self.instances.get(ii as usize) else {
-                return false;
-            };
-            let Some(Some(mesh)) = self.meshes.get(inst.mesh as usize) else {
-                return false;
-            };
-            let local = if inst.identity {
-                LocalRay::with_node(o, d, world)
-            } else {
-                LocalRay::new(
-                    inst.to_object.transform_point3a(o),
-                    inst.to_object.transform_vector3a(d),
-                    tmin,
-                )
-            };
-            let Some(local) = local else {
-                return false;
-            };
-            if mesh.cutout {
-                let mut covered = Covered {
-                    inner: c,
-                    scene: self,
-                    mesh,
-                    ray,
+        // Every closure of the traversal is inlined by force: one left a function of its own is compiled
+        // without the AVX of `wide::run_avx`, and the node and leaf tests inside it call their
+        // intrinsics one by one (LLVM decides by size, so growing the leaf test was enough to lose it).
+        traverse_tlas::<N, C>(
+            &self.tlas,
+            &world,
+            c,
+            #[inline(always)]
+            |ii, c| {
+                let Some(inst) = self.instances.get(ii as usize) else {
+                    return false;
                 };
-                traverse_blas::<N, _>(mesh_blas(mesh), &local, ii, &mut covered)
-            } else {
-                traverse_blas::<N, C>(mesh_blas(mesh), &local, ii, c)
-            }
-        });
+                let Some(Some(mesh)) = self.meshes.get(inst.mesh as usize) else {
+                    return false;
+                };
+                let local = if inst.identity {
+                    LocalRay::with_node(o, d, world)
+                } else {
+                    LocalRay::new(
+                        inst.to_object.transform_point3a(o),
+                        inst.to_object.transform_vector3a(d),
+                        tmin,
+                    )
+                };
+                let Some(local) = local else {
+                    return false;
+                };
+                if mesh.cutout {
+                    let mut covered = Covered {
+                        inner: c,
+                        scene: self,
+                        mesh,
+                        ray,
+                    };
+                    traverse_blas::<N, _>(mesh_blas(mesh), &local, ii, &mut covered)
+                } else {
+                    traverse_blas::<N, C>(mesh_blas(mesh), &local, ii, c)
+                }
+            },
+        );
     }
 
     /// The maps of a face's material.
