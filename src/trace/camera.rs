@@ -114,20 +114,56 @@ impl Camera {
     /// The primary ray through image position `(x, y)` (continuous pixel coordinates, `0..width`,
     /// `0..height`, y down) with a unit direction.
     pub fn generate_ray(&self, width: u32, height: u32, x: f32, y: f32) -> Ray {
+        self.pixel_rays(width, height).ray(x, y)
+    }
+
+    /// [`Self::generate_ray`] for the pixels of one `width` x `height` image, with what every pixel
+    /// shares computed once (a tangent, 3% of importance gathering when it was taken per ray).
+    pub fn pixel_rays(&self, width: u32, height: u32) -> PixelRays {
         let w = width.max(1) as f32;
         let h = height.max(1) as f32;
-        let sx = 2.0 * x / w - 1.0;
-        let sy = 1.0 - 2.0 * y / h;
-        let aspect = w / h;
-        match self.projection {
-            CameraProjection::Perspective { yfov } => {
-                let ty = (0.5 * yfov).tan();
-                let d = self.forward + self.right * (sx * ty * aspect) + self.up * (sy * ty);
-                Ray::new(self.position, d.normalize())
+        let half = match self.projection {
+            CameraProjection::Perspective { yfov } => (0.5 * yfov).tan(),
+            CameraProjection::Orthographic { ymag, .. } => ymag,
+        };
+        PixelRays {
+            camera: *self,
+            w,
+            h,
+            aspect: w / h,
+            half,
+        }
+    }
+}
+
+/// A camera's primary rays through one image ([`Camera::pixel_rays`]).
+#[derive(Clone, Copy, Debug)]
+pub struct PixelRays {
+    camera: Camera,
+    w: f32,
+    h: f32,
+    aspect: f32,
+    /// The image's half height at unit distance (perspective, `tan(yfov / 2)`) or in world units
+    /// (orthographic, `ymag`).
+    half: f32,
+}
+
+impl PixelRays {
+    /// The ray through image position `(x, y)`, as [`Camera::generate_ray`] gives it.
+    #[inline]
+    pub fn ray(&self, x: f32, y: f32) -> Ray {
+        let c = &self.camera;
+        let sx = 2.0 * x / self.w - 1.0;
+        let sy = 1.0 - 2.0 * y / self.h;
+        let (aspect, half) = (self.aspect, self.half);
+        match c.projection {
+            CameraProjection::Perspective { .. } => {
+                let d = c.forward + c.right * (sx * half * aspect) + c.up * (sy * half);
+                Ray::new(c.position, d.normalize())
             }
-            CameraProjection::Orthographic { ymag, .. } => {
-                let o = self.position + self.right * (sx * ymag * aspect) + self.up * (sy * ymag);
-                Ray::new(o, self.forward)
+            CameraProjection::Orthographic { .. } => {
+                let o = c.position + c.right * (sx * half * aspect) + c.up * (sy * half);
+                Ray::new(o, c.forward)
             }
         }
     }

@@ -32,7 +32,7 @@ mod tests;
 
 pub use accel::{Hit, Ray, TwoHits, MAX_COORDINATE};
 pub use bsdf::{Bsdf, BsdfSample, Material};
-pub use camera::{Camera, CameraProjection};
+pub use camera::{Camera, CameraProjection, PixelRays};
 pub use environment::{Environment, EnvironmentSpec};
 pub use light::{Light, LightKind, LightPatch, LightSample, LightShape};
 pub use path::{

@@ -197,6 +197,8 @@ pub struct CameraPass<'a> {
     pub height: u32,
     pub seed: u64,
     pub settings: &'a TraceSettings,
+    /// `camera`'s rays through this image.
+    rays: super::camera::PixelRays,
 }
 
 impl<'a> CameraPass<'a> {
@@ -214,6 +216,7 @@ impl<'a> CameraPass<'a> {
             height: opts.height,
             seed: opts.seed,
             settings,
+            rays: camera.pixel_rays(opts.width, opts.height),
         }
     }
 }
@@ -229,15 +232,15 @@ pub fn trace_pixel_sample<O: PathObserver>(
 ) -> Vec3 {
     let &CameraPass {
         scene,
-        camera,
         width,
-        height,
         seed,
         settings,
+        ref rays,
+        ..
     } = pass;
     let mut rng = Rng::for_sample(seed, iteration, y as u64 * width as u64 + x as u64);
     let j = rng.next_2d();
-    let ray = camera.generate_ray(width, height, x as f32 + j.x, y as f32 + j.y);
+    let ray = rays.ray(x as f32 + j.x, y as f32 + j.y);
     record.pixel = (x, y);
     record.iteration = iteration;
     trace_path(scene, ray, settings, &mut rng, record, observer)
