@@ -536,7 +536,6 @@ pub(crate) struct LocalRay {
     node: NodeRay,
     k: [usize; 3],
     s: [f32; 3],
-    tmin: f32,
 }
 
 impl LocalRay {
@@ -576,7 +575,6 @@ impl LocalRay {
             node,
             k: [kx, ky, kz],
             s: [dir[kx] * sz, dir[ky] * sz, sz],
-            tmin: node.tmin,
         })
     }
 
@@ -603,7 +601,7 @@ impl LocalRay {
         }
         let inv_det = 1.0 / det;
         let t = (u * a.2 + v * b.2 + w * c.2) * inv_det;
-        if t >= self.tmin && t <= tmax {
+        if t >= self.node.tmin && t <= tmax {
             Some((t, v * inv_det, w * inv_det))
         } else {
             None
@@ -639,7 +637,7 @@ impl LocalRay {
         }
         let inv_det = Vec4::ONE / det;
         let t = (u * a.2 + v * bb.2 + w * c.2) * inv_det;
-        let ok = inside & t.cmpge(Vec4::splat(self.tmin)) & t.cmple(Vec4::splat(tmax));
+        let ok = inside & t.cmpge(Vec4::splat(self.node.tmin)) & t.cmple(Vec4::splat(tmax));
         (ok.bitmask() & lanes, t, v * inv_det, w * inv_det)
     }
 }
