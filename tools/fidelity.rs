@@ -431,12 +431,14 @@ fn scene(a: &Args, kind: SceneKind) -> meshlight::Result<()> {
         }
         println!();
     }
-    println!("| variant | vertices per mesh | total | RMSE | mean FLIP |\n|---|---|---|---|---|");
+    println!("| variant | vertices per mesh | total | RMSE | mean FLIP | RMSE per gather seed (first render seed) |");
+    println!("|---|---|---|---|---|---|");
     for Row {
         label,
         per_mesh,
         total,
         errors,
+        generations,
         ..
     } in &variants
     {
@@ -447,10 +449,16 @@ fn scene(a: &Args, kind: SceneKind) -> meshlight::Result<()> {
             let hi = xs.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
             format!("{mean:.5} ({:.5})", hi - lo)
         };
+        let per_seed: Vec<String> = errors
+            .iter()
+            .take(generations.len())
+            .map(|e| format!("{:.5}", e.0))
+            .collect();
         println!(
-            "| {label} | {per_mesh} | {total} | {} | {} |",
+            "| {label} | {per_mesh} | {total} | {} | {} | {} |",
             stat(|x| x.0),
-            stat(|x| x.1)
+            stat(|x| x.1),
+            per_seed.join(", ")
         );
     }
     println!();
