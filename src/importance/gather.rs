@@ -118,7 +118,9 @@ pub const AUTO_MAX_ITERATIONS: u32 = 256;
 /// reduction changes with the paths per pixel beyond its noise: a bias both halves share, which their
 /// difference cannot see. Starting from 1, the mirror and panel-lit scenes stopped after 1 and 2
 /// iterations with 8% and 18% more image error than 100 iterations give, their noise under its bounds
-/// (README, "Converged importance"; the cause is not found: it is not the outshining test).
+/// (two importance seeds; README, "Converged importance"). Over four seeds the panel-lit scene's error
+/// at 4 iterations is within the spread of 100, so how much of this is bias and how much the two seeds'
+/// luck is not settled below 4.
 pub const AUTO_MIN_ITERATIONS: u32 = 4;
 
 impl Iterations {

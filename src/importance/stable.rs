@@ -42,9 +42,10 @@ pub const BUDGET_NOISE: f64 = 0.01;
 /// on the figure-1 scenes (tools/fidelity.rs, gathered at 800x600 on the 95% proxy, two seeds): at 0.3
 /// the environment-lit scene stopped at 3 iterations with 15% more image error than 100 iterations give
 /// (RMSE 0.00179 against 0.00156), at 0.2 at 6 with 4% more (0.00162) and the point-lit one at 6 with the
-/// same (0.00253 against 0.00252); at 0.05 the point-lit scene took all 256. Not enough for every scene:
-/// the panel-lit one stops at 4 with 8% more error that the halves do not see (README, "Converged
-/// importance"), which is why `auto` is not the default.
+/// same (0.00253 against 0.00252); at 0.05 the point-lit scene took all 256. The panel-lit one stops
+/// at 4 with 8% more error than 100 iterations over two seeds, but over four that is within the spread of
+/// 100 (README, "Converged importance"). On the demo (four seeds) the bound stops at 13 iterations, where
+/// the image error is that of 100; at 4 its FLIP is 10% higher.
 pub const RANKING_NOISE: f64 = 0.2;
 
 /// The noise after one round of an automatic gathering.
