@@ -259,6 +259,16 @@ pub enum StopReason {
     NoLegalCollapse,
 }
 
+impl StopReason {
+    /// The name a report gives it (`stop` in the tables and in `--json`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StopReason::TargetReached => "target",
+            StopReason::NoLegalCollapse => "no-legal-collapse",
+        }
+    }
+}
+
 /// What a decimation did.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Report {

@@ -303,10 +303,7 @@ impl MeshPass<'_> {
                 entry.vertex_count
             ));
         }
-        report.stop = match out.report.stop {
-            StopReason::TargetReached => "target".into(),
-            StopReason::NoLegalCollapse => "no-legal-collapse".into(),
-        };
+        report.stop = out.report.stop.as_str().into();
         Ok((entry, history_bytes))
     }
 }
@@ -437,10 +434,12 @@ impl MeshPass<'_> {
         report.error = r.max_error;
         report.floor = Some(r.floor);
         report.stop = if r.reached {
-            "target".into()
+            StopReason::TargetReached
         } else {
-            "no-legal-collapse".into()
-        };
+            StopReason::NoLegalCollapse
+        }
+        .as_str()
+        .into();
         report.cells = Some(r.cells.clone());
         if !r.reached && entry.vertex_count > target {
             report.short_of_budget = Some(format!(

@@ -17,6 +17,7 @@ use super::pass::{collect, table, Mark, MeshPass, MeshStage, Priority, Select, W
 pub use super::pass::{MeshReport, Totals, RESUMED};
 use super::tasks::{fold, not_prepared, scoped, scoped_vertices, shard_work, Scope};
 use crate::budget::MemoryBudget;
+use crate::decimate::StopReason;
 use crate::error::{Error, Result, Setting};
 use crate::store::{Generation, MeshEntry, Store};
 use crate::util::Progress;
@@ -96,7 +97,7 @@ fn with_marks(key: &PredecimateParams, marks: &[(u32, Mark)]) -> String {
 /// Whether the proxy of a mesh just reduced is exact: it reached its target and every collapse had zero
 /// quadric error.
 fn is_exact(entry: &MeshEntry, m: &MeshReport) -> bool {
-    entry.history.is_some() && m.stop == "target" && m.error <= EXACT_ERROR
+    entry.history.is_some() && m.stop == StopReason::TargetReached.as_str() && m.error <= EXACT_ERROR
 }
 
 /// How much to reduce.
