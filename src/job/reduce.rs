@@ -32,6 +32,7 @@ use super::predecimate::{is_reducible, reducible_vertices, Target};
 use super::tasks::{fold, not_prepared, scoped, scoped_vertices, shard_work, Scope};
 use crate::budget::memory::estimate;
 use crate::budget::{split, BudgetOptions, MemoryBudget, MeshDemand};
+use crate::decimate::StopReason;
 use crate::error::{Error, Hint, Result};
 use crate::history::{self, History};
 use crate::importance::{face_areas, vertex_densities, MeshImportance, Weights};
@@ -198,24 +199,16 @@ fn load_importance_streamed(store: &Store, g: &MeshEntry, original_vertices: u64
     let i_v = i_v.unwrap_or_default();
     match &g.history {
         None if i_v.len() as u64 == original_vertices => Ok(i_v.iter().map(|&x| x as f32).collect()),
-        None => Err(Error::state(format!(
-            "mesh {} of the source generation has {} vertices and no history, the original {}",
-            g.mesh,
-            i_v.len(),
-            original_vertices
-        ))),
+        None => Err(no_history_mismatch(g, i_v.len(), original_vertices)),
         Some(h) => {
             let loc = store.locate(h)?;
             let (mut map, proxy) = history::proxy_map_located(&loc)?;
             if map.len() as u64 != original_vertices || proxy as usize != i_v.len() {
-                return Err(Error::corrupt(
-                    loc.display_path(),
-                    format!(
-                        "history maps {} to {proxy} vertices, but the original has {original_vertices} and the \
-                         source generation {}",
-                        map.len(),
-                        i_v.len()
-                    ),
+                return Err(history_mismatch(
+                    &loc.display_path(),
+                    (map.len() as u64, proxy as usize),
+                    original_vertices,
+                    i_v.len(),
                 ));
             }
             // In place: each vertex's proxy index becomes its `D`.
@@ -225,6 +218,32 @@ fn load_importance_streamed(store: &Store, g: &MeshEntry, original_vertices: u64
             Ok(bytemuck::cast_vec(map))
         }
     }
+}
+
+/// A source mesh without a history whose vertices are not the original's.
+fn no_history_mismatch(g: &MeshEntry, source_vertices: usize, original_vertices: u64) -> Error {
+    Error::state(format!(
+        "mesh {} of the source generation has {source_vertices} vertices and no history, the original \
+         {original_vertices}",
+        g.mesh
+    ))
+}
+
+/// A history (at `path`) that maps `(from, to)` vertices where the original has `original_vertices`
+/// and the source generation `source_vertices`.
+fn history_mismatch(
+    path: &std::path::Path,
+    (from, to): (u64, usize),
+    original_vertices: u64,
+    source_vertices: usize,
+) -> Error {
+    Error::corrupt(
+        path,
+        format!(
+            "history maps {from} to {to} vertices, but the original has {original_vertices} and the source \
+             generation {source_vertices}"
+        ),
+    )
 }
 
 /// `B(M)` of one mesh of `G` from its importance and geometry, and with `densities` its `I(V)` per
@@ -265,12 +284,7 @@ fn load_importance(
     let d = match &g.history {
         None => {
             if i_v.len() as u64 != original_vertices {
-                return Err(Error::state(format!(
-                    "mesh {} of the source generation has {} vertices and no history, the original {}",
-                    g.mesh,
-                    i_v.len(),
-                    original_vertices
-                )));
+                return Err(no_history_mismatch(g, i_v.len(), original_vertices));
             }
             i_v
         }
@@ -279,15 +293,11 @@ fn load_importance(
             let hist: History = history::read_located(&loc)?;
             let path = loc.display_path();
             if hist.original_vertex_count() as u64 != original_vertices || hist.proxy_vertex_count() != i_v.len() {
-                return Err(Error::corrupt(
+                return Err(history_mismatch(
                     &path,
-                    format!(
-                        "history maps {} to {} vertices, but the original has {} and the source generation {}",
-                        hist.original_vertex_count(),
-                        hist.proxy_vertex_count(),
-                        original_vertices,
-                        i_v.len()
-                    ),
+                    (hist.original_vertex_count() as u64, hist.proxy_vertex_count()),
+                    original_vertices,
+                    i_v.len(),
                 ));
             }
             hist.proxy_map().iter().map(|&p| i_v[p as usize]).collect()
@@ -1063,7 +1073,9 @@ impl MeshStage for Budgeted<'_> {
                 let row = p.rows.as_ref().and_then(|r| r.get(i));
                 let stop = match row {
                     // The same mesh as the round before made, now at (not above) its budget.
-                    Some(r) if entry.vertex_count <= budget && r.stop == "no-legal-collapse" => "target".into(),
+                    Some(r) if entry.vertex_count <= budget && r.stop == StopReason::NoLegalCollapse.as_str() => {
+                        StopReason::TargetReached.as_str().into()
+                    }
                     Some(r) => r.stop.clone(),
                     None => match &entry.status {
                         MeshStatus::Failed(why) => format!("failed: {why}"),
