@@ -9,7 +9,10 @@
 //! generation from the same importance, all at the same vertex total). The original and every reduction
 //! are path-traced from the scene camera at `--spp` samples, once per seed; every render of a reduction is
 //! compared with the original's of the same seed (correlated samples), and the table gives per variant the
-//! mean over the seeds of the RMSE (display values) and of the mean FLIP, with the spread (max - min).
+//! mean over the seeds of the RMSE (display values) and of the mean FLIP, with the spread (max - min),
+//! and each gather seed's RMSE at the first render seed: a reduction's image error moves by 20-30%
+//! between importance seeds even at 100 iterations, and two seeds can agree by chance (README,
+//! "Converged importance"), so compare settings over four seeds or more.
 //!
 //! Usage: `cargo run --release --example fidelity -- [--dir DIR] [--spp 512] [--seeds 0,1] [--depth 16]
 //! [--width 400] [--height 300] [--iterations 32[,auto,4,...]] [--gather-seeds 0[,1,...]] [--gather-size WxH]
