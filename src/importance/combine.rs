@@ -14,6 +14,25 @@
 //! and at the default one (800x600) `n = N` exactly: the weights keep the balance they were set at.
 //! `B(M)`'s terms are all path sums, so the budgets never depended on the resolution but through noise.
 //!
+//! **Few estimates: the irradiance mean borrows from its ring.** `E_T / M_T` is a mean over the
+//! estimates that reached the face. At a few paths per pixel many faces have none or one: a face the
+//! paths missed had irradiance 0 (ALGORITHM.md's `E_T / max(M_T, 1)`), and one reached once by a bright
+//! bounce had the whole of that bounce. Both are so at every seed in expectation, so at few iterations
+//! they bias the reduction rather than add noise to it (the demo scene at 4 iterations: 33% more image
+//! error than at 100, four seeds; README, "Converged importance"). Each face's mean is therefore shrunk
+//! toward the pooled mean of the faces around its corners, in units of estimates:
+//!
+//! ```text
+//! E~_T = (C_T E_T / M_T + k E_ring) / (C_T + k),   E_ring = sum E / sum M over the faces around T's corners
+//! ```
+//! `C_T` the face's estimates counted one each, `k` = [`IRRADIANCE_PRIOR_ESTIMATES`]: the posterior mean
+//! of a face whose irradiance is like its neighbours' until its own estimates say otherwise (an
+//! empirical-Bayes pseudo-count). It fades as the estimates grow: at 100 iterations a face keeps its own
+//! mean. The count has to be `C_T`, not `M_T`: `M_T` weighs each estimate by its sharpness, about 0.01
+//! after a diffuse bounce, so a pseudo-count in `M_T`'s units outweighs a bounce-lit face's own estimates
+//! at any number of paths (measured: figure1-env at 100 iterations 18% worse). A face whose neighbours
+//! saw nothing either stays 0; importance without counts (gathered before them) keeps `E_T / M_T`.
+//!
 //! **`delta` weights `S_T` too**, not only `ISS_M` in the budget: the paper's figure 13(f) raises `delta`
 //! to emphasise "both locally on the shadow silhouettes and also ... a higher vertex budget".
 //!
@@ -39,6 +58,10 @@ use serde::{Deserialize, Serialize};
 
 use super::MeshImportance;
 use crate::error::{Error, Result};
+
+/// `k` of the irradiance means' shrinkage (module docs, "Few estimates"): the ring's pooled mean weighs as
+/// much as this many of the face's own estimates.
+pub const IRRADIANCE_PRIOR_ESTIMATES: f64 = 1.0;
 
 /// Pixels of the reference image, at which `n = N` ([`MeshImportance::paths`]).
 pub const REFERENCE_PIXELS: f64 = 800.0 * 600.0;
@@ -153,20 +176,66 @@ impl MeshImportance {
         w.gamma * v / n + w.lambda * Self::per(e / n, self.e_mean)
     }
 
-    /// `area(T) I(T)` of face `i`, split into the view-and-irradiance part and the silhouette part.
-    fn face_mass(&self, i: usize, w: &Weights) -> (f64, f64) {
+    /// `area(T) I(T)` of face `i`, split into the view-and-irradiance part and the silhouette part;
+    /// `irradiance` is the face's mean irradiance ([`MeshImportance::irradiance_means`]).
+    fn face_mass(&self, i: usize, irradiance: f64, w: &Weights) -> (f64, f64) {
         let n = self.paths();
         let v = self.view.get(i).copied().unwrap_or(0.0);
-        let e = self.irradiance.get(i).copied().unwrap_or(0.0);
-        let m = self.estimates.get(i).copied().unwrap_or(0.0);
         let s = self.silhouette.get(i).copied().unwrap_or(0.0);
-        let base = w.gamma * v / n + w.lambda * Self::per(Self::per(e, m), self.e_mean);
+        let base = w.gamma * v / n + w.lambda * Self::per(irradiance, self.e_mean);
         let sil = if w.shadows {
             w.delta * Self::per(s / n, self.l_mean)
         } else {
             0.0
         };
         (base, sil)
+    }
+
+    /// Per face the mean irradiance `E~_T` of the density (module docs, "Few estimates"): `E_T / M_T`
+    /// shrunk toward `E_ring`, the pooled `sum E / sum M` of the faces around each of the face's three
+    /// corners, by `k` estimates against the face's own `C_T`. `triangles` are the mesh's (face `i` is
+    /// triangle `i`). Without counts (importance gathered before them) it is `E_T / M_T`.
+    pub fn irradiance_means(&self, triangles: &[[u32; 3]]) -> Vec<f64> {
+        let own = |i: usize| {
+            let e = self.irradiance.get(i).copied().unwrap_or(0.0);
+            let m = self.estimates.get(i).copied().unwrap_or(0.0);
+            (e, m)
+        };
+        if self.counts.is_empty() || self.counts.len() != self.face_count() {
+            return (0..self.face_count())
+                .map(|i| {
+                    let (e, m) = own(i);
+                    Self::per(e, m)
+                })
+                .collect();
+        }
+        // Per vertex `(sum E, sum M)` over the faces around it; a face's ring is the sum over its corners
+        // (the face itself in it three times, a neighbour once per corner it shares).
+        let vertices = triangles.iter().flatten().map(|&v| v as usize + 1).max().unwrap_or(0);
+        let mut at = vec![(0.0f64, 0.0f64); vertices];
+        for (i, t) in triangles.iter().enumerate().take(self.face_count()) {
+            let (e, m) = own(i);
+            for &v in t {
+                let a = &mut at[v as usize];
+                a.0 += e;
+                a.1 += m;
+            }
+        }
+        let k = IRRADIANCE_PRIOR_ESTIMATES;
+        (0..self.face_count())
+            .map(|i| {
+                let (e, m) = own(i);
+                let Some(t) = triangles.get(i) else {
+                    return Self::per(e, m);
+                };
+                let (re, rm) = t.iter().fold((0.0, 0.0), |(se, sm), &v| {
+                    let a = at[v as usize];
+                    (se + a.0, sm + a.1)
+                });
+                let c = self.counts[i] as f64;
+                (c * Self::per(e, m) + k * Self::per(re, rm)) / (c + k)
+            })
+            .collect()
     }
 
     fn check_areas(&self, areas: &[f64]) -> Result<()> {
@@ -181,22 +250,31 @@ impl MeshImportance {
         Ok(())
     }
 
-    /// `I(T)` of face `i` with object-space area `area`.
-    pub fn face_density(&self, i: usize, area: f64, w: &Weights) -> f64 {
-        if !(area > 0.0 && area.is_finite()) {
-            return 0.0;
-        }
-        let (base, sil) = self.face_mass(i, w);
-        (base + sil) / area
-    }
-
-    /// `I(T)` of every face, given the faces' object-space areas ([`face_areas`]).
-    pub fn densities(&self, areas: &[f64], w: &Weights) -> Result<Vec<f64>> {
+    /// `I(T)` of every face, given the mesh's triangles (for the irradiance means,
+    /// [`MeshImportance::irradiance_means`]) and the faces' object-space areas ([`face_areas`]). A face
+    /// of zero area has density 0.
+    pub fn densities(&self, triangles: &[[u32; 3]], areas: &[f64], w: &Weights) -> Result<Vec<f64>> {
         self.check_areas(areas)?;
+        if triangles.len() != areas.len() {
+            return Err(Error::state(format!(
+                "importance of mesh {} has {} faces, its geometry {} triangles",
+                self.mesh,
+                self.face_count(),
+                triangles.len()
+            )));
+        }
+        let irradiance = self.irradiance_means(triangles);
         Ok(areas
             .iter()
+            .zip(&irradiance)
             .enumerate()
-            .map(|(i, &a)| self.face_density(i, a, w))
+            .map(|(i, (&a, &e))| {
+                if !(a > 0.0 && a.is_finite()) {
+                    return 0.0;
+                }
+                let (base, sil) = self.face_mass(i, e, w);
+                (base + sil) / a
+            })
             .collect())
     }
 

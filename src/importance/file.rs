@@ -19,6 +19,8 @@ pub const STREAM_IRRADIANCE: u32 = 1;
 pub const STREAM_ESTIMATES: u32 = 2;
 /// Stream of `S_T` (f64 per face).
 pub const STREAM_SILHOUETTE: u32 = 3;
+/// Stream of `C_T` (u64 per face), from store version 6; absent in files of earlier versions.
+pub const STREAM_COUNTS: u32 = 4;
 
 /// The metadata of an importance file (field order is the on-disk order).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -100,6 +102,7 @@ fn write_to(path: &Path, m: &MeshImportance, packable: bool) -> Result<Finished>
     w.write_stream(STREAM_IRRADIANCE, &m.irradiance)?;
     w.write_stream(STREAM_ESTIMATES, &m.estimates)?;
     w.write_stream(STREAM_SILHOUETTE, &m.silhouette)?;
+    w.write_stream(STREAM_COUNTS, &m.counts)?;
     let md = ImportanceMeta {
         mesh: m.mesh,
         face_count: m.face_count() as u64,
@@ -117,7 +120,8 @@ fn write_to(path: &Path, m: &MeshImportance, packable: bool) -> Result<Finished>
 }
 
 /// Read and check an importance file: the container, the metadata, exactly the four streams with
-/// `face_count` elements each, every value finite and not negative, at least one iteration.
+/// `face_count` elements each and the counts with as many or none (files of store version 5 and
+/// earlier), every value finite and not negative, at least one iteration.
 pub fn read(path: &Path) -> Result<MeshImportance> {
     read_located(&Located::file(path))
 }
@@ -133,10 +137,15 @@ pub fn read_located(loc: &Located) -> Result<MeshImportance> {
     } else {
         meta::decode(path, file.meta())?
     };
-    if let Some(e) = file.toc().iter().find(|e| e.stream > STREAM_SILHOUETTE) {
+    let last = if legacy { STREAM_SILHOUETTE } else { STREAM_COUNTS };
+    if let Some(e) = file.toc().iter().find(|e| e.stream > last) {
         return Err(Error::corrupt(path, format!("unknown stream {}", e.stream)));
     }
-    for s in [STREAM_VIEW, STREAM_IRRADIANCE, STREAM_ESTIMATES, STREAM_SILHOUETTE] {
+    let has_counts = file.toc().iter().any(|e| e.stream == STREAM_COUNTS);
+    for s in [STREAM_VIEW, STREAM_IRRADIANCE, STREAM_ESTIMATES, STREAM_SILHOUETTE]
+        .into_iter()
+        .chain(has_counts.then_some(STREAM_COUNTS))
+    {
         let n = file.stream_len(s);
         if n != md.face_count {
             return Err(Error::corrupt(
@@ -168,6 +177,11 @@ pub fn read_located(loc: &Located) -> Result<MeshImportance> {
             stream(&file, STREAM_ESTIMATES)?
         },
         silhouette: stream(&file, STREAM_SILHOUETTE)?,
+        counts: if has_counts {
+            stream(&file, STREAM_COUNTS)?
+        } else {
+            Vec::new()
+        },
     };
     m.check().map_err(|e| Error::corrupt(path, e))?;
     Ok(m)

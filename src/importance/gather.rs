@@ -216,10 +216,11 @@ pub struct GatherOptions {
     pub environment: Option<crate::trace::EnvironmentSpec>,
 }
 
-/// The estimators of [`gather`]: 3 judges outshining against the radiance the pixel's paths found and
+/// The estimators of [`gather`]: 4 counts each face's estimates one each beside their weights (`C_T`,
+/// which the irradiance means are shrunk in; store version 6); 3 judges outshining against the radiance the pixel's paths found and
 /// takes the shadow terms without MIS weights; 2 weighs every estimate by its path's sharpness in `M_T`
 /// and the scene means and records `D_mean` (store version 3); 1 was before.
-pub const GATHER_RULES: u32 = 3;
+pub const GATHER_RULES: u32 = 4;
 
 fn legacy_rules() -> u32 {
     1
@@ -538,6 +539,8 @@ struct FaceAcc {
     irradiance: f64,
     silhouette: f64,
     estimates: f64,
+    /// `C_T`: the estimates counted one each.
+    count: u64,
 }
 
 /// What the path observer of one band gathered: sparse face accumulators in order of first touch, the
@@ -923,6 +926,7 @@ impl PathObserver for BandObserver {
                 let f = self.face(&v.hit);
                 f.irradiance += s * j_ind;
                 f.estimates += weight;
+                f.count += u64::from(weight > 0.0);
             }
         });
         // What each vertex showed: the pixel's vertices reached through mirrors only (the camera's hit
@@ -1008,6 +1012,7 @@ impl Totals {
             m.irradiance[i] += f.irradiance;
             m.silhouette[i] += f.silhouette;
             m.estimates[i] += f.estimates;
+            m.counts[i] += f.count;
         }
         for &(mesh, x) in &band.shadow {
             if let Some(Some(m)) = self.meshes.get_mut(mesh as usize) {
@@ -1048,6 +1053,9 @@ impl Totals {
                 for (x, y) in a.iter_mut().zip(b) {
                     *x += y;
                 }
+            }
+            for (x, y) in m.counts.iter_mut().zip(&o.counts) {
+                *x += y;
             }
             m.shadow += o.shadow;
         }
@@ -1148,6 +1156,15 @@ pub(super) mod testing {
                 .iter()
                 .find(|f| f.mesh == mesh && f.face == face)
                 .map(|f| (f.view, f.irradiance, f.estimates))
+        }
+
+        /// `C_T` of a face.
+        pub fn count(&self, mesh: u32, face: u32) -> Option<u64> {
+            self.0
+                .faces
+                .iter()
+                .find(|f| f.mesh == mesh && f.face == face)
+                .map(|f| f.count)
         }
     }
 }

@@ -29,10 +29,10 @@ pub mod stable;
 #[cfg(test)]
 mod tests;
 
-pub use combine::{face_areas, vertex_densities, Weights};
+pub use combine::{face_areas, vertex_densities, Weights, IRRADIANCE_PRIOR_ESTIMATES};
 pub use file::{
-    read, read_located, write, write_packable, ImportanceMeta, STREAM_ESTIMATES, STREAM_IRRADIANCE, STREAM_SILHOUETTE,
-    STREAM_VIEW,
+    read, read_located, write, write_packable, ImportanceMeta, STREAM_COUNTS, STREAM_ESTIMATES, STREAM_IRRADIANCE,
+    STREAM_SILHOUETTE, STREAM_VIEW,
 };
 pub use gather::{
     gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, Iterations, AUTO_MAX_ITERATIONS,
@@ -73,6 +73,12 @@ pub struct MeshImportance {
     pub estimates: Vec<f64>,
     /// Per face `S_T`: silhouette importance (paper eq. 4).
     pub silhouette: Vec<f64>,
+    /// Per face `C_T`: the same estimates as `M_T`, each counted one. It says how many estimates the
+    /// mean `E_T / M_T` rests on, which the sharpness-weighted `M_T` cannot, and so how far the mean is
+    /// shrunk toward its neighbours' ([`MeshImportance::irradiance_means`]). Empty in importance gathered
+    /// before it was recorded (store versions 1 to 5, [`GATHER_RULES`] 3 and less), whose means are not
+    /// shrunk.
+    pub counts: Vec<u64>,
 }
 
 impl MeshImportance {
@@ -93,6 +99,7 @@ impl MeshImportance {
             irradiance: vec![0.0; faces],
             estimates: vec![0.0; faces],
             silhouette: vec![0.0; faces],
+            counts: vec![0; faces],
         }
     }
 
@@ -121,17 +128,23 @@ impl MeshImportance {
         self.estimates.iter().sum()
     }
 
-    /// Check what a reader or a writer relies on: four streams of one length, every value finite and not
-    /// negative, at least one iteration. The message says what is wrong.
+    /// Check what a reader or a writer relies on: four streams of one length (and the counts of that
+    /// length or none), every value finite and not negative, at least one iteration. The message says
+    /// what is wrong.
     pub fn check(&self) -> std::result::Result<(), String> {
         let n = self.view.len();
-        if self.irradiance.len() != n || self.estimates.len() != n || self.silhouette.len() != n {
+        if self.irradiance.len() != n
+            || self.estimates.len() != n
+            || self.silhouette.len() != n
+            || !(self.counts.is_empty() || self.counts.len() == n)
+        {
             return Err(format!(
-                "per-face streams differ in length: {} view, {} irradiance, {} estimates, {} silhouette",
+                "per-face streams differ in length: {} view, {} irradiance, {} estimates, {} silhouette, {} counts",
                 n,
                 self.irradiance.len(),
                 self.estimates.len(),
-                self.silhouette.len()
+                self.silhouette.len(),
+                self.counts.len()
             ));
         }
         if self.iterations == 0 {

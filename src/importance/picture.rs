@@ -61,7 +61,7 @@ pub fn heatmap_of(
             let (Some(m), Some(Some(imp))) = (m, importance.get(i)) else {
                 return Vec::new();
             };
-            imp.densities(&face_areas(&m.positions, &m.triangles), weights)
+            imp.densities(&m.triangles, &face_areas(&m.positions, &m.triangles), weights)
                 .unwrap_or_default()
         })
         .collect();

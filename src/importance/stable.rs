@@ -187,7 +187,7 @@ fn ring_noise(
 
 /// `R` of every vertex from one half (module docs), or `None` when the half gives the mesh no importance.
 fn ring(triangles: &[[u32; 3]], vertices: usize, areas: &[f64], m: &MeshImportance, w: &Weights) -> Option<Vec<f64>> {
-    let densities = m.densities(areas, w).ok()?;
+    let densities = m.densities(triangles, areas, w).ok()?;
     let mut d = vertex_densities(&densities, triangles, vertices);
     let mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
     if !(mean > 0.0 && mean.is_finite()) {

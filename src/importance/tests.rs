@@ -287,6 +287,7 @@ fn bits(imp: &Importance) -> Vec<u64> {
         v.extend(m.irradiance.iter().map(|x| x.to_bits()));
         v.extend(m.silhouette.iter().map(|x| x.to_bits()));
         v.extend(m.estimates.iter().map(|x| x.to_bits()));
+        v.extend(&m.counts);
     }
     v
 }
@@ -667,12 +668,15 @@ fn walking_back_finds_the_indirect_irradiance_and_roulette_loses_nothing() {
     assert!((e1 - 0.25 * j1).abs() < 1e-6 * j1, "{e1} vs {j1}");
     // The vertex where roulette ended the path made an estimate (its direct light; zero indirect).
     assert_eq!((m0, m1, p.face(0, 2).unwrap().2), (1.0, 0.25, 1.0));
+    // C_T counts each estimate one, whatever its sharpness.
+    assert_eq!([0, 1, 2].map(|f| p.count(0, f)), [Some(1); 3]);
     // A vertex at the depth limit gathers nothing and counts no estimate.
     path.end = PathEnd::MaxDepth;
     let mut q = Probe::new();
     q.end_path(&path);
     assert!(q.face(0, 2).is_none());
     assert_eq!(q.face(0, 1).unwrap().2, 0.25);
+    assert_eq!(q.count(0, 1), Some(1));
 }
 
 /// A proxy of one mesh of these faces (one grey material), and a hit on its face `f`.
@@ -870,6 +874,56 @@ fn hand_made() -> MeshImportance {
     }
 }
 
+/// A face's irradiance mean is shrunk toward the pooled mean of the faces around its corners by one
+/// estimate against its own count `C_T`: a face no path reached between lit faces gets their mean (not
+/// 0), one of many estimates keeps nearly its own, and importance without counts keeps `E_T / M_T`.
+#[test]
+fn irradiance_means_borrow_from_the_ring_by_one_estimate() {
+    let strip = [[0, 1, 2], [1, 2, 3], [2, 3, 4]];
+    let m = MeshImportance {
+        irradiance: vec![4.0, 0.0, 8.0],
+        estimates: vec![2.0, 0.0, 2.0],
+        counts: vec![1, 0, 4],
+        ..MeshImportance::zeroed(0, 3)
+    };
+    // Per vertex (sum E, sum M): v0 (4, 2), v1 (4, 2), v2 (12, 4), v3 (8, 2), v4 (8, 2). Rings: face 0
+    // v0 + v1 + v2 = 20 / 8, face 1 24 / 8, face 2 28 / 8. Face 0 (1 * 4/2 + 2.5) / 2; face 1, no
+    // estimate of its own, its ring; face 2 (4 * 8/2 + 3.5) / 5.
+    assert_eq!(m.irradiance_means(&strip), vec![2.25, 3.0, 19.5 / 5.0]);
+    // A thousand times the estimates: the faces keep their own means (2 and 4) within 1e-3.
+    let many = MeshImportance {
+        counts: vec![1000, 0, 4000],
+        ..m.clone()
+    };
+    let e = many.irradiance_means(&strip);
+    assert!((e[0] - 2.0).abs() < 1e-3 && (e[2] - 4.0).abs() < 1e-3, "{e:?}");
+    assert_eq!(e[1], 3.0);
+    // Importance gathered without counts: the plain means, a missed face 0.
+    let old = MeshImportance {
+        counts: Vec::new(),
+        ..m.clone()
+    };
+    assert_eq!(old.irradiance_means(&strip), vec![2.0, 0.0, 4.0]);
+    // No estimate anywhere around: nothing to borrow.
+    assert_eq!(MeshImportance::zeroed(0, 3).irradiance_means(&strip), vec![0.0; 3]);
+    // The density takes the shrunk mean: with no view or silhouette terms, `lambda E~_T / E_mean` per
+    // unit area, so faces 1 and 0 are as 3 to 2.25; without counts face 1 has none.
+    let lit = MeshImportance {
+        iterations: 1,
+        e_mean: 2.0,
+        ..m.clone()
+    };
+    let d = lit.densities(&strip, &[1.0; 3], &Weights::default()).unwrap();
+    let plain = MeshImportance {
+        counts: Vec::new(),
+        ..lit.clone()
+    };
+    let dp = plain.densities(&strip, &[1.0; 3], &Weights::default()).unwrap();
+    assert_eq!(dp[1], 0.0);
+    assert!(d[1] > 0.0 && (d[1] / d[0] - 3.0 / 2.25).abs() < 1e-12, "{d:?}");
+    assert!(lit.densities(&strip[..2], &[1.0; 3], &Weights::default()).is_err());
+}
+
 #[test]
 fn the_combination_with_equal_weights_and_without_shadow_terms() {
     let m = hand_made();
@@ -877,7 +931,9 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
     let w = Weights::default();
     // Face 0: (8/4 + (6/3)/2 + 1/(4 * 0.5)) / 2 = (2 + 1 + 0.5) / 2.
     // Face 1: nothing; face 2: (2/4 + (1/2)/2 + 4/(4 * 0.5)) / 0.5 = (0.5 + 0.25 + 2) / 0.5.
-    let d = m.densities(&areas, &w).unwrap();
+    // Faces that share no vertex: each face's ring is itself, and its irradiance mean its own.
+    let apart = [[0, 1, 2], [3, 4, 5], [6, 7, 8]];
+    let d = m.densities(&apart, &areas, &w).unwrap();
     assert_eq!(d, vec![1.75, 0.0, 5.5]);
     // I(M) sums view and irradiance estimates, V_T / N + E_T / (N E_mean): (2 + 6/8) + (0.5 + 1/8), and
     // leaves out the silhouette term; B(M) adds delta ISS / (N D_mean) = 3 / 6 (D_mean: no view factor).
@@ -885,7 +941,7 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
     assert_eq!(m.budget(&areas, &w).unwrap(), 3.375 + 0.5);
     // Without shadow terms: no S_T in I(T), and B(M) = I(M).
     let ns = w.without_shadows();
-    assert_eq!(m.densities(&areas, &ns).unwrap(), vec![1.5, 0.0, 1.5]);
+    assert_eq!(m.densities(&apart, &areas, &ns).unwrap(), vec![1.5, 0.0, 1.5]);
     assert_eq!(m.budget(&areas, &ns).unwrap(), m.mass(&areas, &ns).unwrap());
     assert_eq!(m.mass(&areas, &ns).unwrap(), m.mass(&areas, &w).unwrap());
     // The weights scale their terms.
@@ -900,7 +956,7 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
     assert_eq!(m.budget(&areas, &g).unwrap(), 5.0 + 4.0 * 0.5);
     // delta weights the silhouettes inside the mesh too (paper figure 13(f)): face 0 (2 * 2 + 4 * 0.5) / 2,
     // face 2 (2 * 0.5 + 4 * 2) / 0.5.
-    assert_eq!(m.densities(&areas, &g).unwrap(), vec![3.0, 0.0, 18.0]);
+    assert_eq!(m.densities(&apart, &areas, &g).unwrap(), vec![3.0, 0.0, 18.0]);
     // The view and silhouette sums count camera paths, so they are divided by the paths per pixel of the
     // 800x600 reference image: at 400x300, 4 iterations are 1. The irradiance mean is not rescaled.
     let small = MeshImportance {
@@ -919,7 +975,7 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
         4.0
     );
     // Face 0: (8 + 1 + 1 / 0.5) / 2; face 2: (2 + 0.25 + 4 / 0.5) / 0.5.
-    assert_eq!(small.densities(&areas, &w).unwrap(), vec![5.5, 0.0, 20.5]);
+    assert_eq!(small.densities(&apart, &areas, &w).unwrap(), vec![5.5, 0.0, 20.5]);
     assert_eq!(small.budget(&areas, &w).unwrap(), 4.0 * (3.375 + 0.5));
     // Per vertex: the mean over the faces around it.
     let tris = [[0, 1, 2], [1, 2, 3], [3, 4, 5]];
@@ -928,16 +984,16 @@ fn the_combination_with_equal_weights_and_without_shadow_terms() {
         vec![1.75, 0.875, 0.875, 2.75, 5.5, 5.5, 0.0]
     );
     // Faces of zero area and scenes without light do not divide by zero.
-    assert_eq!(m.densities(&[0.0, 1.0, 1.0], &w).unwrap()[0], 0.0);
+    assert_eq!(m.densities(&apart, &[0.0, 1.0, 1.0], &w).unwrap()[0], 0.0);
     let dark = MeshImportance {
         e_mean: 0.0,
         l_mean: 0.0,
         d_mean: 0.0,
         ..hand_made()
     };
-    assert_eq!(dark.densities(&areas, &w).unwrap(), vec![1.0, 0.0, 1.0]);
+    assert_eq!(dark.densities(&apart, &areas, &w).unwrap(), vec![1.0, 0.0, 1.0]);
     assert_eq!(dark.budget(&areas, &w).unwrap(), 2.5);
-    assert!(m.densities(&[1.0], &w).is_err(), "areas of another mesh");
+    assert!(m.densities(&apart, &[1.0], &w).is_err(), "areas of another mesh");
     let sq = face_areas(
         &[[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0]],
         &[[0, 1, 2], [0, 1, 7]],
@@ -958,6 +1014,7 @@ fn importance_files_round_trip_and_reject_bad_values() {
         width: 8,
         height: 6,
         max_depth: 5,
+        counts: vec![5, 0, 2],
         ..hand_made()
     };
     let len = write(&p, &m).unwrap();
@@ -1037,6 +1094,29 @@ fn importance_files_round_trip_and_reject_bad_values() {
         w.write_stream(STREAM_SILHOUETTE, &[0.0f64; 2]).unwrap();
     };
     assert!(forge(&wrong, &md).contains("elements"));
+    // The counts: absent (a file of store version 5 or earlier) reads as none; present, they have a
+    // face's worth of u64 each.
+    let with_counts = |counts: &'static [u64]| {
+        move |w: &mut ContainerWriter| {
+            streams([1.0, 1.0], 2, false)(w);
+            w.write_stream(STREAM_COUNTS, counts).unwrap();
+        }
+    };
+    let mut w = ContainerWriter::create(&p, FileKind::Importance2).unwrap();
+    streams([1.0, 1.0], 2, false)(&mut w);
+    w.finish(&crate::store::meta::encode(&md)).unwrap();
+    let old = read(&p).unwrap();
+    assert!(old.counts.is_empty() && old.view == vec![1.0, 1.0], "{old:?}");
+    let mut w = ContainerWriter::create(&p, FileKind::Importance2).unwrap();
+    with_counts(&[3, 0])(&mut w);
+    w.finish(&crate::store::meta::encode(&md)).unwrap();
+    assert_eq!(read(&p).unwrap().counts, vec![3, 0]);
+    assert!(forge(&with_counts(&[3]), &md).contains("stream 4 has 1 elements"));
+    let narrow = |w: &mut ContainerWriter| {
+        streams([1.0, 1.0], 2, false)(w);
+        w.write_stream(STREAM_COUNTS, &[1u32, 2]).unwrap();
+    };
+    assert!(forge(&narrow, &md).contains("elements"));
     let negative = |w: &mut ContainerWriter| {
         w.write_stream(STREAM_VIEW, &[0.0f64; 2]).unwrap();
         w.write_stream(STREAM_IRRADIANCE, &[0.0f64; 2]).unwrap();
@@ -1093,9 +1173,19 @@ fn an_importance_file_of_an_earlier_store_version_reads_with_its_rules() {
         m,
         MeshImportance {
             d_mean: 2.0,
+            counts: Vec::new(),
             ..hand_made()
         }
     );
+    // Kind 5 never had counts: a stream 4 in one is not read as them.
+    let mut w = ContainerWriter::create(&p, FileKind::Importance).unwrap();
+    w.write_stream(STREAM_VIEW, &[8.0f64, 0.0, 2.0]).unwrap();
+    w.write_stream(STREAM_IRRADIANCE, &[6.0f64, 0.0, 1.0]).unwrap();
+    w.write_stream(STREAM_ESTIMATES, &[3u64, 0, 2]).unwrap();
+    w.write_stream(STREAM_SILHOUETTE, &[1.0f64, 0.0, 4.0]).unwrap();
+    w.write_stream(STREAM_COUNTS, &[1u64, 0, 1]).unwrap();
+    w.finish(&crate::store::meta::encode(&md)).unwrap();
+    assert!(read(&p).unwrap_err().to_string().contains("unknown stream 4"));
     // A kind-5 file with today's metadata is damaged, not read.
     let mut w = ContainerWriter::create(&p, FileKind::Importance).unwrap();
     w.write_stream(STREAM_VIEW, &[0.0f64]).unwrap();
@@ -1717,7 +1807,11 @@ fn the_balance_and_the_budgets_do_not_depend_on_the_resolution() {
     let share = |imp: &Importance, m: u32| {
         let a = areas(m);
         let part = |w: &Weights| -> f64 {
-            let d = imp.mesh(m).unwrap().densities(&a, w).unwrap();
+            let d = imp
+                .mesh(m)
+                .unwrap()
+                .densities(&scene.mesh(m).unwrap().triangles, &a, w)
+                .unwrap();
             d.iter().zip(&a).map(|(d, a)| d * a).sum()
         };
         let irradiance = part(&Weights {

@@ -265,7 +265,7 @@ fn proxy_densities(store: &Store, g: &MeshEntry, w: &Weights, densities: bool) -
     if !densities {
         return Ok((budget, None));
     }
-    let densities = imp.densities(&areas, w)?;
+    let densities = imp.densities(&triangles, &areas, w)?;
     Ok((budget, Some(vertex_densities(&densities, &triangles, positions.len()))))
 }
 

@@ -22,7 +22,9 @@ use crate::scene::Scene;
 /// and the scene file's metadata compressed in a stream, the metadata block holding the version alone.
 /// Version 5: the files of task attempts in their own folders, `gNNNN/wTOKEN/...`, and task records,
 /// `gNNNN/wTOKEN.task` of kind `TaskRecord` ([`super::task`], `format/tasks.md`).
-pub const STORE_VERSION: u32 = 5;
+/// Version 6: importance files with the estimates counted one each, `C_T` (stream 4,
+/// `format/importance.md`).
+pub const STORE_VERSION: u32 = 6;
 
 /// The oldest store version this build reads.
 pub const OLDEST_STORE_VERSION: u32 = 1;

@@ -390,7 +390,16 @@ fn fixture_importance() -> meshlight::importance::MeshImportance {
         irradiance: vec![6.0, 0.0, 1.0],
         estimates: vec![3.0, 0.0, 0.25],
         silhouette: vec![1.0, 0.0, 4.0],
+        counts: vec![2, 0, 1],
         ..meshlight::importance::MeshImportance::zeroed(1, 3)
+    }
+}
+
+/// [`fixture_importance`] as stores before version 6 held it: without the estimate counts `C_T`.
+fn fixture_importance_without_counts() -> meshlight::importance::MeshImportance {
+    meshlight::importance::MeshImportance {
+        counts: Vec::new(),
+        ..fixture_importance()
     }
 }
 
@@ -409,7 +418,7 @@ fn the_v3_fixture_still_reads() {
     assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
     r.verify().unwrap();
     let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
-    assert_eq!(imp, fixture_importance());
+    assert_eq!(imp, fixture_importance_without_counts());
 }
 
 /// The fixture in tests/data/fixture-store-v4 was written by store version 4 (small meshes packed, with
@@ -425,7 +434,7 @@ fn the_v4_fixture_still_reads() {
     assert_eq!(r.positions().unwrap()[2], [1.0, 1.0, 1.0]);
     assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
     let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
-    assert_eq!(imp, fixture_importance());
+    assert_eq!(imp, fixture_importance_without_counts());
 }
 
 /// A task record of known contents, for the fixture: mesh 1 of generation 0 as an attempt would list it.
@@ -452,13 +461,32 @@ fn fixture_record() -> meshlight::store::task::TaskRecord {
     }
 }
 
-/// The fixture in tests/data/fixture-store-v5 was written by this format version (version 5 added task
-/// attempts and their records, format/tasks.md; the fixture holds a record beside the store's files). A
+/// The fixture in tests/data/fixture-store-v5 was written by store version 5 (task attempts and their
+/// records, with an importance file and a record beside the store's files); this build still reads it.
+#[test]
+fn the_v5_fixture_still_reads() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v5");
+    let s = Store::open(&fixture).unwrap();
+    assert_eq!(s.manifest().store_version, 5);
+    assert_eq!(s.scene(), &tiny_scene());
+    let g = s.generation(Some(0)).unwrap();
+    let r = s.mesh_reader(&g.meshes[1]).unwrap();
+    assert_eq!(r.positions().unwrap()[2], [1.0, 1.0, 1.0]);
+    assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
+    let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
+    assert_eq!(imp, fixture_importance_without_counts());
+    let rec = meshlight::store::task::read_record_file(&fixture.join("record.task")).unwrap();
+    assert_eq!(rec, fixture_record());
+}
+
+/// The fixture in tests/data/fixture-store-v6 was written by this format version (version 6 added the
+/// estimate counts to importance files, format/importance.md; the fixture holds an importance file and a
+/// task record beside the store's files). A
 /// change to any byte on disk must come with a version bump, its spec in format/, and a new fixture (set
 /// MESHLIGHT_WRITE_FIXTURE=1 to write it); this test fails otherwise.
 #[test]
-fn the_v5_fixture_reads_and_is_what_this_build_writes() {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v5");
+fn the_v6_fixture_reads_and_is_what_this_build_writes() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v6");
     let files = [
         "MANIFEST",
         "scene.mls",
@@ -481,11 +509,11 @@ fn the_v5_fixture_reads_and_is_what_this_build_writes() {
     for f in files {
         assert!(
             std::fs::read(d.join(f)).unwrap() == std::fs::read(fixture.join(f)).unwrap(),
-            "{f} is no longer written as format version 5 wrote it"
+            "{f} is no longer written as format version 6 wrote it"
         );
     }
     let s = Store::open(&fixture).unwrap();
-    assert_eq!(s.manifest().store_version, 5);
+    assert_eq!(s.manifest().store_version, 6);
     assert_eq!(s.scene(), &tiny_scene());
     let g = s.generation(Some(0)).unwrap();
     let r = s.mesh_reader(&g.meshes[1]).unwrap();
