@@ -856,6 +856,29 @@ fn a_seed_gives_bit_identical_importance_for_any_thread_count() {
     assert_ne!(bits(&one), bits(&other));
 }
 
+/// Every estimate `M_T` weighs is counted once in `C_T`: a face has counts exactly where it has
+/// estimate weight, and at least as many as that weight (a sharpness is at most 1).
+#[test]
+fn every_estimate_is_counted_once() {
+    let (sc, meshes) = figure1(Figure1Light::Area);
+    let scene = proxy(&sc, meshes);
+    let imp = gather(&scene, &opts(40, 30, 3)).unwrap();
+    let mut counted = 0;
+    for m in imp.meshes.iter().flatten() {
+        assert_eq!(m.counts.len(), m.face_count());
+        for (i, (&c, &w)) in m.counts.iter().zip(&m.estimates).enumerate() {
+            assert_eq!(c > 0, w > 0.0, "mesh {} face {i}: {c} estimates of weight {w}", m.mesh);
+            assert!(
+                w <= c as f64 * (1.0 + 1e-9),
+                "mesh {} face {i}: {c} estimates of weight {w}",
+                m.mesh
+            );
+            counted += c;
+        }
+    }
+    assert!(counted > 0);
+}
+
 // ---------------------------------------------------------------------------------------------------
 // Combination
 
@@ -2196,6 +2219,8 @@ fn auto_gathers_what_a_fixed_count_of_its_iterations_gathers() {
                 compared += usize::from(*x > 0.0);
             }
         }
+        // The counts add up exactly across the halves.
+        assert_eq!(a.counts, f.counts, "C_T of mesh {}", a.mesh);
     }
     assert!(compared > 100, "{compared}");
 }
