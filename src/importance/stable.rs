@@ -45,7 +45,10 @@ pub const BUDGET_NOISE: f64 = 0.01;
 /// same (0.00253 against 0.00252); at 0.05 the point-lit scene took all 256. The panel-lit one stops
 /// at 4 with 8% more error than 100 iterations over two seeds, but over four that is within the spread of
 /// 100 (README, "Converged importance"). On the demo (four seeds) the bound stops at 13 iterations, where
-/// the image error is that of 100; at 4 its FLIP is 10% higher.
+/// the image error is that of 100; at 4 its FLIP was 10% higher before the irradiance means were shrunk
+/// in units of estimates (store version 6). With that shrinkage 4 iterations give the demo the error of
+/// 100 while its ranking noise there is 0.36-0.42, so the bound is conservative on it; no scene of the
+/// fidelity set needs more than 4 with the shrinkage, so none can tell where a looser bound would fail.
 pub const RANKING_NOISE: f64 = 0.2;
 
 /// The noise after one round of an automatic gathering.

@@ -320,9 +320,12 @@ fn importance_gathers_until_stable_with_auto_and_a_count_exactly() {
     let fixed = gather(&["--iterations", "3"]);
     assert_eq!(fixed["iterations"], 3);
     assert!(fixed["rounds"].as_array().unwrap().is_empty());
+    // The default is auto: the same rounds as asking for it.
     let default = gather(&[]);
-    assert_eq!(default["iterations"], 100);
-    assert!(default["rounds"].as_array().unwrap().is_empty());
+    assert_eq!(
+        (&default["iterations"], &default["rounds"]),
+        (&auto["iterations"], &auto["rounds"])
+    );
     for bad in ["0", "lots", "-1"] {
         let out = meshlight()
             .args(["importance", &format!("--iterations={bad}")])
