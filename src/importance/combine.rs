@@ -239,12 +239,16 @@ impl MeshImportance {
     }
 
     fn check_areas(&self, areas: &[f64]) -> Result<()> {
-        if areas.len() != self.face_count() {
+        self.check_faces(areas.len(), "")
+    }
+
+    /// That the geometry the importance is combined with has its `faces` (`what` names them).
+    fn check_faces(&self, faces: usize, what: &str) -> Result<()> {
+        if faces != self.face_count() {
             return Err(Error::state(format!(
-                "importance of mesh {} has {} faces, its geometry {}",
+                "importance of mesh {} has {} faces, its geometry {faces}{what}",
                 self.mesh,
                 self.face_count(),
-                areas.len()
             )));
         }
         Ok(())
@@ -255,14 +259,7 @@ impl MeshImportance {
     /// of zero area has density 0.
     pub fn densities(&self, triangles: &[[u32; 3]], areas: &[f64], w: &Weights) -> Result<Vec<f64>> {
         self.check_areas(areas)?;
-        if triangles.len() != areas.len() {
-            return Err(Error::state(format!(
-                "importance of mesh {} has {} faces, its geometry {} triangles",
-                self.mesh,
-                self.face_count(),
-                triangles.len()
-            )));
-        }
+        self.check_faces(triangles.len(), " triangles")?;
         let irradiance = self.irradiance_means(triangles);
         Ok(areas
             .iter()

@@ -421,13 +421,13 @@ fn the_v3_fixture_still_reads() {
     assert_eq!(imp, fixture_importance_without_counts());
 }
 
-/// The fixture in tests/data/fixture-store-v4 was written by store version 4 (small meshes packed, with
-/// an importance file beside the store's files); this build still reads it.
-#[test]
-fn the_v4_fixture_still_reads() {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v4");
+/// Open the fixture of store `version` (written by that version, an importance file beside the store's
+/// files) and check what every fixture since version 3 holds: the scene, mesh 1's geometry, and the
+/// importance as stores before version 6 held it. Returns the fixture's folder.
+fn check_old_fixture(version: u32) -> std::path::PathBuf {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("tests/data/fixture-store-v{version}"));
     let s = Store::open(&fixture).unwrap();
-    assert_eq!(s.manifest().store_version, 4);
+    assert_eq!(s.manifest().store_version, version);
     assert_eq!(s.scene(), &tiny_scene());
     let g = s.generation(Some(0)).unwrap();
     let r = s.mesh_reader(&g.meshes[1]).unwrap();
@@ -435,6 +435,14 @@ fn the_v4_fixture_still_reads() {
     assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
     let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
     assert_eq!(imp, fixture_importance_without_counts());
+    fixture
+}
+
+/// The fixture in tests/data/fixture-store-v4 was written by store version 4 (small meshes packed); this
+/// build still reads it.
+#[test]
+fn the_v4_fixture_still_reads() {
+    check_old_fixture(4);
 }
 
 /// A task record of known contents, for the fixture: mesh 1 of generation 0 as an attempt would list it.
@@ -462,19 +470,10 @@ fn fixture_record() -> meshlight::store::task::TaskRecord {
 }
 
 /// The fixture in tests/data/fixture-store-v5 was written by store version 5 (task attempts and their
-/// records, with an importance file and a record beside the store's files); this build still reads it.
+/// records, a record beside the store's files); this build still reads it.
 #[test]
 fn the_v5_fixture_still_reads() {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v5");
-    let s = Store::open(&fixture).unwrap();
-    assert_eq!(s.manifest().store_version, 5);
-    assert_eq!(s.scene(), &tiny_scene());
-    let g = s.generation(Some(0)).unwrap();
-    let r = s.mesh_reader(&g.meshes[1]).unwrap();
-    assert_eq!(r.positions().unwrap()[2], [1.0, 1.0, 1.0]);
-    assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
-    let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
-    assert_eq!(imp, fixture_importance_without_counts());
+    let fixture = check_old_fixture(5);
     let rec = meshlight::store::task::read_record_file(&fixture.join("record.task")).unwrap();
     assert_eq!(rec, fixture_record());
 }
