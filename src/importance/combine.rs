@@ -17,8 +17,8 @@
 //! **Few estimates: the irradiance mean borrows from its ring.** `E_T / M_T` is a mean over the
 //! estimates that reached the face. At a few paths per pixel many faces have none or one: a face the
 //! paths missed had irradiance 0 (ALGORITHM.md's `E_T / max(M_T, 1)`), and one reached once by a bright
-//! bounce had the whole of that bounce. Both are so at every seed in expectation, so at few iterations
-//! they bias the reduction rather than add noise to it (the demo scene at 4 iterations: 33% more image
+//! bounce had the whole of that bounce. Both happen at every seed alike, so at few iterations they
+//! bias the reduction rather than add noise to it (the demo scene at 4 iterations: 33% more image
 //! error than at 100, four seeds; README, "Converged importance"). Each face's mean is therefore shrunk
 //! toward the pooled mean of the faces around its corners, in units of estimates:
 //!

@@ -217,8 +217,8 @@ pub struct GatherOptions {
 }
 
 /// The estimators of [`gather`]: 4 counts each face's estimates one each beside their weights (`C_T`,
-/// which the irradiance means are shrunk in; store version 6); 3 judges outshining against the radiance the pixel's paths found and
-/// takes the shadow terms without MIS weights; 2 weighs every estimate by its path's sharpness in `M_T`
+/// which the irradiance means are shrunk in; store version 6); 3 judges outshining against the radiance
+/// the pixel's paths found and takes the shadow terms without MIS weights; 2 weighs every estimate by its path's sharpness in `M_T`
 /// and the scene means and records `D_mean` (store version 3); 1 was before.
 pub const GATHER_RULES: u32 = 4;
 
@@ -1012,7 +1012,9 @@ impl Totals {
             m.irradiance[i] += f.irradiance;
             m.silhouette[i] += f.silhouette;
             m.estimates[i] += f.estimates;
-            m.counts[i] += f.count;
+            if let Some(c) = m.counts.get_mut(i) {
+                *c += f.count;
+            }
         }
         for &(mesh, x) in &band.shadow {
             if let Some(Some(m)) = self.meshes.get_mut(mesh as usize) {
