@@ -201,7 +201,7 @@ impl MeshImportance {
             let m = self.estimates.get(i).copied().unwrap_or(0.0);
             (e, m)
         };
-        if self.counts.is_empty() || self.counts.len() != self.face_count() {
+        if self.counts.len() != self.face_count() {
             return (0..self.face_count())
                 .map(|i| {
                     let (e, m) = own(i);

@@ -216,10 +216,10 @@ pub struct GatherOptions {
     pub environment: Option<crate::trace::EnvironmentSpec>,
 }
 
-/// The estimators of [`gather`]: 4 counts each face's estimates one each beside their weights (`C_T`,
-/// which the irradiance means are shrunk in; store version 6); 3 judges outshining against the radiance
-/// the pixel's paths found and takes the shadow terms without MIS weights; 2 weighs every estimate by its path's sharpness in `M_T`
-/// and the scene means and records `D_mean` (store version 3); 1 was before.
+/// The estimators of [`gather`]: 4 counts each face's estimates one each beside their weights (`C_T`, which
+/// the irradiance means are shrunk in; store version 6); 3 judges outshining against the radiance the
+/// pixel's paths found and takes the shadow terms without MIS weights; 2 weighs every estimate by its
+/// path's sharpness in `M_T` and the scene means and records `D_mean` (store version 3); 1 was before.
 pub const GATHER_RULES: u32 = 4;
 
 fn legacy_rules() -> u32 {
@@ -1151,22 +1151,18 @@ pub(super) mod testing {
             self.0.on_path_end(p);
         }
 
+        fn acc(&self, mesh: u32, face: u32) -> Option<&FaceAcc> {
+            self.0.faces.iter().find(|f| f.mesh == mesh && f.face == face)
+        }
+
         /// `(view, irradiance, estimates)` of a face.
         pub fn face(&self, mesh: u32, face: u32) -> Option<(f64, f64, f64)> {
-            self.0
-                .faces
-                .iter()
-                .find(|f| f.mesh == mesh && f.face == face)
-                .map(|f| (f.view, f.irradiance, f.estimates))
+            self.acc(mesh, face).map(|f| (f.view, f.irradiance, f.estimates))
         }
 
         /// `C_T` of a face.
         pub fn count(&self, mesh: u32, face: u32) -> Option<u64> {
-            self.0
-                .faces
-                .iter()
-                .find(|f| f.mesh == mesh && f.face == face)
-                .map(|f| f.count)
+            self.acc(mesh, face).map(|f| f.count)
         }
     }
 }
