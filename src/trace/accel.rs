@@ -12,6 +12,7 @@
 //! Three queries, each in world space: the closest hit, any hit (shadow rays), and the two nearest
 //! distinct faces on a segment in one traversal (the silhouette test of ALGORITHM.md section 3.4).
 
+use super::pages::Paged;
 use super::wide::{self, NodeRay, NodeTest, Wide};
 use glam::{Vec3, Vec3A, Vec4};
 use obvhs::aabb::Aabb;
@@ -104,7 +105,8 @@ pub(crate) struct TriBlock {
 /// The BVH of one mesh (object space); leaf `k` (its `first`) is `blocks[k]`.
 pub(crate) struct Blas {
     wide: Wide,
-    blocks: Vec<TriBlock>,
+    /// On huge pages when large ([`Paged`]).
+    blocks: Paged<TriBlock>,
 }
 
 use wide::MAX_DEPTH;
@@ -431,7 +433,7 @@ impl Blas {
         if triangles.is_empty() {
             return Ok(Blas {
                 wide: Wide::default(),
-                blocks: Vec::new(),
+                blocks: Paged::default(),
             });
         }
         let corners = |t: &[u32; 3]| t.map(|i| positions[i as usize]);
@@ -486,13 +488,14 @@ impl Blas {
             }
             start
         });
-        wide.nodes.shrink_to_fit();
-        blocks.shrink_to_fit();
-        Ok(Blas { wide, blocks })
+        Ok(Blas {
+            wide,
+            blocks: Paged::from_vec(blocks),
+        })
     }
 
     pub(crate) fn memory_bytes(&self) -> u64 {
-        self.wide.memory_bytes() + (self.blocks.capacity() * std::mem::size_of::<TriBlock>()) as u64
+        self.wide.memory_bytes() + self.blocks.memory_bytes()
     }
 
     /// Depth of the tree (root = 1; 0 when empty).
@@ -517,7 +520,6 @@ impl Tlas {
     pub(crate) fn build(bounds: &[(Vec3, Vec3)]) -> Option<Tlas> {
         let aabbs: Vec<Aabb> = bounds.iter().map(|&(lo, hi)| Aabb::new(lo.into(), hi.into())).collect();
         let mut wide = build_wide(&aabbs, INSTANCE_BOX_PAD)?;
-        wide.nodes.shrink_to_fit();
         wide.order.shrink_to_fit();
         Some(Tlas { wide })
     }

@@ -18,6 +18,9 @@ pub mod camera;
 pub mod environment;
 pub mod light;
 pub mod maps;
+// A mapping of its own for huge pages needs `unsafe` (the typed view of the mapping).
+#[allow(unsafe_code)]
+mod pages;
 pub mod path;
 pub mod render;
 pub mod sampling;

@@ -20,6 +20,8 @@ use obvhs::aabb::Aabb;
 use obvhs::bvh2::Bvh2;
 use std::mem::MaybeUninit;
 
+use super::pages::Paged;
+
 /// Most primitives in a leaf.
 pub(crate) const LEAF_MAX: u32 = 8;
 
@@ -81,7 +83,8 @@ impl Node8 {
 /// A wide BVH: its nodes and the order of the primitives its leaves address.
 #[derive(Debug, Default)]
 pub(crate) struct Wide {
-    pub nodes: Vec<Node8>,
+    /// On huge pages when large ([`Paged`]).
+    pub nodes: Paged<Node8>,
     /// The root's reference (a leaf when the tree has at most [`LEAF_MAX`] primitives); unused when
     /// `order` is empty.
     pub root: u32,
@@ -106,8 +109,9 @@ impl Wide {
             return None;
         }
         let plan = Collapse::of(bvh)?;
+        let mut nodes = Vec::new();
         let mut w = Wide {
-            nodes: Vec::new(),
+            nodes: Paged::default(),
             root: 0,
             order: Vec::with_capacity(bvh.primitive_indices.len()),
             count: bvh.primitive_indices.len() as u32,
@@ -136,7 +140,7 @@ impl Wide {
             w.root = emit_leaf(&mut w, 0)?;
             return Some(w);
         }
-        w.nodes.push(Node8::EMPTY);
+        nodes.push(Node8::EMPTY);
         // (binary node, its wide node, depth of that wide node)
         let mut todo = vec![(0usize, 0usize, 1u32)];
         let mut open: Vec<usize> = Vec::with_capacity(WIDTH);
@@ -151,15 +155,16 @@ impl Wide {
                 let child = if plan.is_leaf(j) {
                     emit_leaf(&mut w, j)?
                 } else {
-                    let k = w.nodes.len();
-                    w.nodes.push(Node8::EMPTY);
+                    let k = nodes.len();
+                    nodes.push(Node8::EMPTY);
                     todo.push((j, k, depth + 1));
                     k as u32
                 };
                 let (lo, hi) = padded(n.aabb(), pad);
-                w.nodes[wi].set(slot, lo, hi, child);
+                nodes[wi].set(slot, lo, hi, child);
             }
         }
+        w.nodes = Paged::from_vec(nodes);
         Some(w)
     }
 
@@ -178,7 +183,7 @@ impl Wide {
             self.root = relabel(self.root);
             return;
         }
-        for n in &mut self.nodes {
+        for n in self.nodes.iter_mut() {
             for slot in 0..8 {
                 // Empty slots hold 0, which is not a leaf.
                 if n.child[slot] & LEAF != 0 {
@@ -189,7 +194,7 @@ impl Wide {
     }
 
     pub(crate) fn memory_bytes(&self) -> u64 {
-        (self.nodes.capacity() * std::mem::size_of::<Node8>() + self.order.capacity() * 4) as u64
+        self.nodes.memory_bytes() + (self.order.capacity() * 4) as u64
     }
 
     /// Depth (root = 1; 0 when empty).
