@@ -6,8 +6,9 @@
 //! TLB, and the page walk comes on top of the cache miss; a 2 MiB page covers 512 times as much. Embree
 //! advises its BVH memory the same way (`madvise(MADV_HUGEPAGE)` in its `os_malloc`), so on a system
 //! whose transparent huge pages are `madvise` only (the default of many distributions, and of the CI
-//! machine) it ran on huge pages and meshlight did not. Measured on the dragon, the same rays in the same
-//! runs (tools/bench_trace.sh): see README, "Ray queries".
+//! machine) it ran on huge pages and meshlight did not. On the dragon (tools/bench_trace.sh, one thread,
+//! the same rays, Embree in the same runs) this took incoherent closest hits from 0.72-0.76x Embree to
+//! 0.79-0.88x, any hit from 0.71-0.74x to 0.81-0.88x and first two hits from 0.84-0.90x to 0.93-0.98x.
 //!
 //! An array of at least [`HUGE_PAGE`] bytes is copied into an anonymous mapping, at an offset aligned to
 //! 2 MiB, that is advised `MADV_HUGEPAGE` before anything is written to it, so that its pages are
