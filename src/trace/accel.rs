@@ -503,6 +503,12 @@ impl Blas {
     pub(crate) fn depth(&self) -> u32 {
         self.wide.depth()
     }
+
+    /// Whether its triangle blocks are in a mapping advised for huge pages ([`Paged`]).
+    #[cfg(test)]
+    pub(crate) fn blocks_mapped(&self) -> bool {
+        self.blocks.is_mapped()
+    }
 }
 
 /// The BVH over instances (world space); its leaves address instance indices through `wide.order`.

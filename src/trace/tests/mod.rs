@@ -1555,6 +1555,49 @@ fn coincident_triangles_get_a_bvh_shallow_enough_to_traverse() {
 }
 
 #[test]
+fn a_bvh_on_huge_pages_answers_as_brute_force_does() {
+    // A sphere of 80,000 triangles: its triangle blocks (about 3.5 MB) are past one huge page, so on
+    // Linux they are read from the advised mapping (`trace::pages`), at its 2 MiB aligned offset.
+    let d = sphere(1.0, 200, 200, true, None);
+    assert_eq!(d.triangles.len(), 79_600);
+    let blas = super::accel::Blas::build(&d.positions, &d.triangles).unwrap();
+    assert_eq!(blas.blocks_mapped(), cfg!(target_os = "linux"));
+    let mut ts = TestScene::new();
+    let m = ts.mesh(d);
+    ts.instance(m, Mat4::IDENTITY);
+    ts.instance(
+        m,
+        Mat4::from_scale_rotation_translation(Vec3::splat(0.5), Quat::from_rotation_z(0.3), Vec3::X * 1.2),
+    );
+    let s = ts.in_memory();
+    let mut r = Rng::new(25);
+    let mut hits = 0;
+    for _ in 0..200 {
+        let o = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 6.0 - 3.0;
+        // Aimed at a point among the spheres, so that most rays hit.
+        let target = Vec3::new(
+            r.next_f32() * 2.5 - 1.0,
+            r.next_f32() * 2.0 - 1.0,
+            r.next_f32() * 2.0 - 1.0,
+        );
+        let ray = Ray::new(o, target - o);
+        let want = brute_force(&s, &ray, 0.0, f32::INFINITY);
+        match (s.closest_hit(&ray, 0.0, f32::INFINITY), want.first()) {
+            (Some(h), Some(w)) => {
+                hits += 1;
+                assert!(agrees(&h, w, &want), "{h:?} {w:?}");
+            }
+            (None, None) => {}
+            (h, w) => panic!("{h:?} against {w:?}"),
+        }
+        let two = s.first_two_hits(&ray, 0.0, f32::INFINITY);
+        assert_eq!(two.second.is_some(), want.len() >= 2);
+        assert_eq!(s.any_hit(&ray, 0.0, f32::INFINITY), !want.is_empty());
+    }
+    assert!(hits > 100, "too few hits to test anything: {hits}");
+}
+
+#[test]
 fn many_instances_in_one_place_get_an_instance_bvh_shallow_enough_to_traverse() {
     // The instance BVH had the same chain: "the instance BVH is too deep" ended the whole load.
     let mut ts = TestScene::new();
