@@ -406,6 +406,12 @@ fn brute_force(s: &ProxyScene, ray: &Ray, tmin: f32, tmax: f32) -> Vec<Hit> {
     out
 }
 
+/// A uniform random point of the box from `lo` of extent `size` (x, y, z drawn in that order).
+fn in_box(r: &mut Rng, lo: Vec3, size: Vec3) -> Vec3 {
+    let (x, y, z) = (r.next_f32(), r.next_f32(), r.next_f32());
+    lo + size * Vec3::new(x, y, z)
+}
+
 fn same_t(a: f32, b: f32) -> bool {
     (a - b).abs() <= 1e-4 * a.abs().max(b.abs()).max(1e-6)
 }
@@ -1573,13 +1579,9 @@ fn a_bvh_on_huge_pages_answers_as_brute_force_does() {
     let mut r = Rng::new(25);
     let mut hits = 0;
     for _ in 0..200 {
-        let o = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 6.0 - 3.0;
+        let o = in_box(&mut r, Vec3::splat(-3.0), Vec3::splat(6.0));
         // Aimed at a point among the spheres, so that most rays hit.
-        let target = Vec3::new(
-            r.next_f32() * 2.5 - 1.0,
-            r.next_f32() * 2.0 - 1.0,
-            r.next_f32() * 2.0 - 1.0,
-        );
+        let target = in_box(&mut r, Vec3::splat(-1.0), Vec3::new(2.5, 2.0, 2.0));
         let ray = Ray::new(o, target - o);
         let want = brute_force(&s, &ray, 0.0, f32::INFINITY);
         match (s.closest_hit(&ray, 0.0, f32::INFINITY), want.first()) {
@@ -1812,13 +1814,9 @@ fn the_avx_and_the_baseline_traversal_return_the_same_hits() {
     }
     let (mut hits, mut twos) = (0, 0);
     for k in 0..20_000 {
-        let o = Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 8.0 - 4.0;
+        let o = in_box(&mut r, Vec3::splat(-4.0), Vec3::splat(8.0));
         // Most rays aimed at a point among the meshes, so that many hit.
-        let target = Vec3::new(
-            r.next_f32() * 3.0 - 1.0,
-            r.next_f32() * 2.0 - 1.0,
-            r.next_f32() * 2.0 - 1.0,
-        );
+        let target = in_box(&mut r, Vec3::splat(-1.0), Vec3::new(3.0, 2.0, 2.0));
         let mut d = if k % 4 == 0 {
             Vec3::new(r.next_f32(), r.next_f32(), r.next_f32()) * 2.0 - 1.0
         } else {
