@@ -5,7 +5,8 @@
 //! for Efficient CPU Ray Tracing", SIGGRAPH 2014) and of tinybvh's `BVH8_CPU`; the tree is the
 //! SAH-optimal collapse of a binary BVH ([`Collapse`], after Ylitie, Karras and Laine 2017), with leaves
 //! of up to [`LEAF_MAX`] primitives in blocks of four. The children a ray will visit later are
-//! prefetched when they are pushed ([`prefetch`]).
+//! prefetched when they are pushed ([`prefetch`]), and a large tree's nodes are on huge pages
+//! ([`super::pages`]), as are a mesh BVH's triangle blocks.
 //!
 //! Why not obvhs's CWBVH (Ylitie, Karras, Laine 2017), which the tracer used before: its child boxes are
 //! quantised to bytes (each node test decodes 48 of them) and its traversal, made for GPUs, orders
