@@ -664,6 +664,8 @@ pub(crate) trait Collector {
 /// Traverse one mesh with node test `N`; returns `true` when the collector asked to stop.
 #[inline(always)]
 pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalRay, instance: u32, c: &mut C) -> bool {
+    // The block slice once per query, not through `Paged`'s deref at every leaf.
+    let blocks: &[TriBlock] = &blas.blocks;
     wide::traverse::<N, C>(
         &blas.wide,
         &ray.node,
@@ -674,7 +676,7 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalR
         #[inline(always)]
         |c, first, count| {
             let mut left = count;
-            for b in &blas.blocks[first as usize..(first + count.div_ceil(4)) as usize] {
+            for b in &blocks[first as usize..(first + count.div_ceil(4)) as usize] {
                 let (mut mask, t, u, v) = ray.intersect4(b, left.min(4), c.tmax());
                 // Arrays, not `Vec4` indexing (a jump table per lane).
                 let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
@@ -692,7 +694,7 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalR
             false
         },
         #[inline(always)]
-        |first| blas.blocks.as_ptr().wrapping_add(first as usize).cast::<u8>(),
+        |first| blocks.as_ptr().wrapping_add(first as usize).cast::<u8>(),
     )
 }
 

@@ -529,9 +529,9 @@ unsafe fn run_avx<W: WithNodeTest>(work: W) {
 /// `leaf_lines` says. Incoherent rays wait on memory for much of their time, the first load of each node
 /// above all; a pushed child is visited only after the nearer subtree, so its lines arrive meanwhile.
 #[inline(always)]
-fn prefetch(w: &Wide, child: u32, leaf_lines: &impl Fn(u32) -> *const u8) {
+fn prefetch(nodes: &[Node8], child: u32, leaf_lines: &impl Fn(u32) -> *const u8) {
     let p = if child & LEAF == 0 {
-        match w.nodes.get(child as usize) {
+        match nodes.get(child as usize) {
             Some(n) => (n as *const Node8).cast::<u8>(),
             None => return,
         }
@@ -579,6 +579,8 @@ pub(crate) fn traverse<N: NodeTest, S>(
     if w.count == 0 {
         return false;
     }
+    // The node slice once per query, not through `Paged`'s deref at every visit.
+    let nodes: &[Node8] = &w.nodes;
     let mut stack = [MaybeUninit::<Entry>::uninit(); STACK];
     let mut sp = 0usize;
     let mut cur = w.root;
@@ -588,7 +590,7 @@ pub(crate) fn traverse<N: NodeTest, S>(
                 return true;
             }
         } else {
-            let node = &w.nodes[cur as usize];
+            let node = &nodes[cur as usize];
             let (mut mask, tn) = N::hits(node, r, tmax(state));
             if mask != 0 {
                 let first = mask.trailing_zeros() as usize;
@@ -602,7 +604,7 @@ pub(crate) fn traverse<N: NodeTest, S>(
                     while mask != 0 {
                         let s = mask.trailing_zeros() as usize;
                         mask &= mask - 1;
-                        prefetch(w, node.child[s], &leaf_lines);
+                        prefetch(nodes, node.child[s], &leaf_lines);
                         stack[sp] = MaybeUninit::new(Entry {
                             node: node.child[s],
                             t: tn[s],
@@ -621,7 +623,7 @@ pub(crate) fn traverse<N: NodeTest, S>(
                     } else {
                         (first, second)
                     };
-                    prefetch(w, node.child[far], &leaf_lines);
+                    prefetch(nodes, node.child[far], &leaf_lines);
                     stack[sp] = MaybeUninit::new(Entry {
                         node: node.child[far],
                         t: tn[far],
@@ -650,7 +652,7 @@ pub(crate) fn traverse<N: NodeTest, S>(
                 }
                 for &(t, c) in hit[1..n].iter().rev() {
                     // The depth bound keeps the stack within STACK (checked when the tree is built).
-                    prefetch(w, c, &leaf_lines);
+                    prefetch(nodes, c, &leaf_lines);
                     stack[sp] = MaybeUninit::new(Entry { node: c, t });
                     sp += 1;
                 }

@@ -407,18 +407,12 @@ fn fixture_importance_without_counts() -> meshlight::importance::MeshImportance 
 /// importance file beside the store's files); this build still reads it.
 #[test]
 fn the_v3_fixture_still_reads() {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fixture-store-v3");
+    let fixture = check_old_fixture(3);
+    // Version 3 kept each mesh in a file of its own.
     let s = Store::open(&fixture).unwrap();
-    assert_eq!(s.manifest().store_version, 3);
-    assert_eq!(s.scene(), &tiny_scene());
     let g = s.generation(Some(0)).unwrap();
     assert_eq!(g.meshes[1].geometry.as_deref(), Some("g0000/m000001.geom"));
-    let r = s.mesh_reader(&g.meshes[1]).unwrap();
-    assert_eq!(r.positions().unwrap()[2], [1.0, 1.0, 1.0]);
-    assert_eq!(r.triangles().unwrap(), vec![[0, 1, 2], [0, 2, 3]]);
-    r.verify().unwrap();
-    let imp = meshlight::importance::read(&fixture.join("importance.imp")).unwrap();
-    assert_eq!(imp, fixture_importance_without_counts());
+    s.mesh_reader(&g.meshes[1]).unwrap().verify().unwrap();
 }
 
 /// Open the fixture of store `version` (written by that version, an importance file beside the store's
