@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# What a camera path costs, meshlight beside Mitsuba 3 (issue 15, item 3): see tools/bench_paths.py.
+#
+# usage: tools/bench_paths.sh [--spp 4] [--reps 3] [--threads 2] [WORKDIR]
+# env:   MESHLIGHT_PY_CACHE   where Mitsuba is installed once (default tools/.py, as check_production.sh)
+#
+# Installs Mitsuba 3.9.1 from PyPI into that cache (pip --target). Its LLVM variant needs libLLVM 16 or newer: on Debian 12
+# `apt-get install libllvm19` (the script uses the newest /usr/lib/*/libLLVM-NN.so it finds); without one
+# only the scalar variant runs.
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+(cd "$here/.." && cargo build --release -q)
+py_cache="${MESHLIGHT_PY_CACHE:-$here/.py}"
+mkdir -p "$py_cache"
+export PYTHONPATH="$py_cache"
+if ! python3 -c "import mitsuba" 2>/dev/null; then
+    echo "installing mitsuba into $py_cache" >&2
+    python3 -m pip install --quiet --target "$py_cache" mitsuba==3.9.1 numpy
+fi
+if [ -z "${DRJIT_LIBLLVM_PATH:-}" ]; then
+    for v in 25 24 23 22 21 20 19 18 17 16; do
+        lib=$(ls /usr/lib/*/libLLVM-$v.so 2>/dev/null | head -1 || true)
+        if [ -n "$lib" ]; then export DRJIT_LIBLLVM_PATH="$lib"; break; fi
+    done
+fi
+exec python3 "$here/bench_paths.py" "$@"
