@@ -74,7 +74,7 @@ pub mod estimate {
     const FIXED: u64 = 1 << 20;
 
     /// What a proxy triangle keeps in memory, and the scratch of building its BVH (see [`proxy_scene`]).
-    const PROXY_TRIANGLE: u64 = 88;
+    const PROXY_TRIANGLE: u64 = 96;
     const BVH_BUILDING: u64 = 96;
 
     /// Decimating a mesh of `vertices` and `triangles` (pre-decimation, and each reduction): the mesh as
@@ -106,33 +106,32 @@ pub mod estimate {
     /// Holding generation `g` in memory as the path tracer's [`crate::trace::ProxyScene`], for gathering
     /// importance on it or rendering it. What stays: per vertex its position and normal (24 B), and for
     /// the meshes that have them two texture coordinate sets and a colour (28 B; priced for every vertex,
-    /// since the counts alone do not say which meshes have them), per triangle its indices (12 B) and its
-    /// share of the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks: 52 B on the dragon),
-    /// rounded to 56 B a vertex and 88 B a triangle. What comes and goes:
-    /// building a mesh's BVH takes ~124 B a triangle of scratch at its peak (the triangles, their boxes
-    /// and centres, the order and the binary nodes of the binned SAH build) before the 52 B it keeps
-    /// exist: 96 B priced beside those, for as many meshes at once as there are worker threads; gathering takes
-    /// the scene's totals, four accumulators a face (32 B), twice with `--iterations auto` (its two
-    /// checkerboard halves), with the per-mesh tables and the noise check's face areas (8 B): 80 B a face,
-    /// and for each band of rows in flight only the faces its paths reached (sparse). The larger of the two
-    /// is added.
+    /// since the counts alone do not say which meshes have them), per triangle its indices (12 B), its
+    /// share of the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks: 52 B on the dragon) and,
+    /// in the flat BVH of the meshes placed once, its instance and face (8 B), rounded to 56 B a vertex
+    /// and 96 B a triangle. What comes and goes: building a BVH takes ~124 B a triangle of scratch at
+    /// its peak (the triangles, their boxes and centres, the order and the binary nodes of the binned SAH
+    /// build) before the 52 B it keeps exist: 96 B priced beside those, for every triangle, since the
+    /// flat BVH is built over all the meshes placed once at once and the counts alone do not say which
+    /// those are; gathering takes the scene's totals, four accumulators a face (32 B), twice with
+    /// `--iterations auto` (its two checkerboard halves), with the per-mesh tables and the noise check's
+    /// face areas (8 B): 80 B a face, and for each band of rows in flight only the faces its paths
+    /// reached (sparse). The larger of the two is added.
     pub fn proxy_scene(g: &Generation) -> u64 {
-        let threads = rayon::current_num_threads().max(1);
         let kept: u64 = g
             .meshes
             .iter()
             .map(|m| m.vertex_count * 56 + m.triangle_count * PROXY_TRIANGLE)
             .sum();
-        let mut triangles: Vec<u64> = g.meshes.iter().map(|m| m.triangle_count).collect();
-        triangles.sort_unstable_by(|a, b| b.cmp(a));
-        let building: u64 = triangles.iter().take(threads).map(|t| t * BVH_BUILDING).sum();
-        let gathering = 80 * triangles.iter().sum::<u64>();
+        let triangles: u64 = g.meshes.iter().map(|m| m.triangle_count).sum();
+        let building = triangles * BVH_BUILDING;
+        let gathering = 80 * triangles;
         kept + building.max(gathering) + FIXED
     }
 
     /// Vertices of a proxy that fits in `memory_limit`: importance is gathered on the whole proxy at once.
     /// A proxy vertex is [`proxy_scene`]'s 56 B with the two triangles a closed mesh has per vertex, each
-    /// kept (88 B) and built (96 B, the worst case of one mesh holding them all).
+    /// kept (96 B) and built (96 B).
     pub fn proxy_vertices_fitting(memory_limit: u64) -> u64 {
         memory_limit.saturating_sub(FIXED) / (56 + 2 * (PROXY_TRIANGLE + BVH_BUILDING))
     }

@@ -1,7 +1,15 @@
-//! Two-level ray queries: one 8-wide BVH ([`super::wide`], built from obvhs's PLOC tree) per mesh in
-//! object space, and one over the instances in world space. Instanced geometry is not flattened: a ray is carried into each
-//! instance's object space, with its direction left unnormalised so that the ray parameter `t` is the
-//! same in both spaces and one `tmax` serves the whole traversal.
+//! Ray queries over 8-wide BVHs ([`super::wide`]): one over the triangles of every mesh placed once, in
+//! world space (the flat BVH), and for the meshes placed more than once (and those whose coverage test
+//! needs their mesh) one per mesh in object space under one over their instances in world space. A ray
+//! is carried into each such instance's object space, with its direction left unnormalised so that the
+//! ray parameter `t` is the same in both spaces and one `tmax` serves the whole traversal.
+//!
+//! Why meshes placed once are flattened: a scene's meshes overlap in space (a floor under everything, a
+//! room around it), so a ray meets many instance boxes and traverses a mesh BVH, in its own space,
+//! for each. One tree over all their triangles splits the space they share, as Embree's and pbrt's
+//! scenes do for geometry that is not instanced. It costs no memory (the triangles are in one tree
+//! instead of one each, plus the `(instance, face)` of each, 8 B); instanced meshes keep one tree for
+//! all their placements.
 //!
 //! Triangles are intersected with the watertight test of Woop, Benthin, Wald, "Watertight Ray/Triangle
 //! Intersection" (JCGT 2013): a ray through a shared edge hits at least one of the two faces (both when it
@@ -403,7 +411,7 @@ fn median_node(
 /// differences is nearly exact), and its box has an f32 surface area that is a normal number. A triangle
 /// of zero area is never hit by the watertight test (its edge functions sum to zero), and boxes of zero
 /// area tie every cost of the BVH builder.
-fn traceable(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> bool {
+pub(crate) fn traceable(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> bool {
     let d = |p: [f32; 3], q: [f32; 3]| {
         [
             p[0] as f64 - q[0] as f64,
@@ -425,36 +433,69 @@ fn traceable(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> bool {
     n.iter().any(|&x| x != 0.0) && tri.aabb().half_area() >= f32::MIN_POSITIVE
 }
 
+fn no_traceable(n: usize) -> String {
+    format!(
+        "none of its {n} triangles can be traced: all have zero area (or an extent too small for f32 \
+         arithmetic)"
+    )
+}
+
 impl Blas {
+    /// A BVH of no triangles.
+    pub(crate) fn empty() -> Blas {
+        Blas {
+            wide: Wide::default(),
+            blocks: Paged::default(),
+        }
+    }
+
+    /// Whether it holds no triangle.
+    pub(crate) fn is_empty(&self) -> bool {
+        self.blocks.is_empty()
+    }
+
     /// Build over a mesh's triangles (indices already checked against `positions`, positions finite and
     /// within [`MAX_COORDINATE`]). Triangles the tracer cannot hit (see [`traceable`]) are left out. The
     /// error says why the mesh cannot be traced: no triangle it could hit, or a tree too deep.
     pub(crate) fn build(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<Blas, String> {
-        if triangles.is_empty() {
-            return Ok(Blas {
-                wide: Wide::default(),
-                blocks: Paged::default(),
-            });
+        Blas::build_with(triangles.len(), |f| {
+            triangles[f as usize].map(|i| positions[i as usize])
+        })
+    }
+
+    /// Whether [`Self::build`] would find a triangle to trace: the error it would give, without building.
+    pub(crate) fn check(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<(), String> {
+        let any = triangles.par_iter().any(|t| {
+            let [a, b, c] = t.map(|i| positions[i as usize]);
+            traceable(a, b, c)
+        });
+        if triangles.is_empty() || any {
+            Ok(())
+        } else {
+            Err(no_traceable(triangles.len()))
         }
-        let corners = |t: &[u32; 3]| t.map(|i| positions[i as usize]);
-        let faces: Vec<u32> = (0..triangles.len() as u32)
+    }
+
+    /// Build over `n` triangles whose corners are `corners(k)` for `k` in `0..n` (finite, within
+    /// [`MAX_COORDINATE`]); the blocks name each triangle by its `k`. Errors as [`Self::build`]'s.
+    pub(crate) fn build_with(n: usize, corners: impl Fn(u32) -> [[f32; 3]; 3] + Sync) -> Result<Blas, String> {
+        if n == 0 {
+            return Ok(Blas::empty());
+        }
+        let faces: Vec<u32> = (0..n as u32)
             .into_par_iter()
             .filter(|&f| {
-                let [a, b, c] = corners(&triangles[f as usize]);
+                let [a, b, c] = corners(f);
                 traceable(a, b, c)
             })
             .collect();
         if faces.is_empty() {
-            return Err(format!(
-                "none of its {} triangles can be traced: all have zero area (or an extent too small for \
-                 f32 arithmetic)",
-                triangles.len()
-            ));
+            return Err(no_traceable(n));
         }
         let tris: Vec<Triangle> = faces
-            .iter()
+            .par_iter()
             .map(|&f| {
-                let [a, b, c] = corners(&triangles[f as usize]);
+                let [a, b, c] = corners(f);
                 Triangle {
                     v0: a.into(),
                     v1: b.into(),
@@ -478,7 +519,7 @@ impl Blas {
                 }
                 let b = &mut blocks[start as usize + block];
                 let face = faces[order[first as usize + k] as usize];
-                let v = corners(&triangles[face as usize]);
+                let v = corners(face);
                 for (j, p) in v.iter().enumerate() {
                     for (axis, &x) in p.iter().enumerate() {
                         b.p[3 * j + axis][lane] = x;
@@ -661,9 +702,15 @@ pub(crate) trait Collector {
     fn add(&mut self, t: f32, instance: u32, face: u32, u: f32, v: f32) -> bool;
 }
 
-/// Traverse one mesh with node test `N`; returns `true` when the collector asked to stop.
+/// Traverse one BVH of triangles with node test `N`, `name(k)` giving the `(instance, face)` of its
+/// triangle `k` (one mesh's: `(instance, k)`); returns `true` when the collector asked to stop.
 #[inline(always)]
-pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalRay, instance: u32, c: &mut C) -> bool {
+pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(
+    blas: &Blas,
+    ray: &LocalRay,
+    name: impl Fn(u32) -> (u32, u32),
+    c: &mut C,
+) -> bool {
     // The block slice once per query, not through `Paged`'s deref at every leaf.
     let blocks: &[TriBlock] = &blas.blocks;
     wide::traverse::<N, C>(
@@ -686,8 +733,11 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(blas: &Blas, ray: &LocalR
                 while mask != 0 {
                     let lane = mask.trailing_zeros() as usize;
                     mask &= mask - 1;
-                    if t[lane] <= c.tmax() && c.add(t[lane], instance, b.face[lane], u[lane], v[lane]) {
-                        return true;
+                    if t[lane] <= c.tmax() {
+                        let (instance, face) = name(b.face[lane]);
+                        if c.add(t[lane], instance, face, u[lane], v[lane]) {
+                            return true;
+                        }
                     }
                 }
             }

@@ -13,8 +13,8 @@ use glam::{Affine3A, Mat3A, Vec2, Vec3, Vec3A};
 use rayon::prelude::*;
 
 use super::accel::{
-    traverse_blas, traverse_tlas, AnyHit, Blas, Closest, Collector, Hit, LocalRay, Ray, Tlas, TwoHits, TwoNearest,
-    MAX_COORDINATE,
+    traceable, traverse_blas, traverse_tlas, AnyHit, Blas, Closest, Collector, Hit, LocalRay, Ray, Tlas, TwoHits,
+    TwoNearest, MAX_COORDINATE,
 };
 use super::bsdf::{Bsdf, Material};
 use super::camera::Camera;
@@ -67,7 +67,9 @@ pub struct ProxyMesh {
     cutout: bool,
     /// Object-space bounds.
     pub bounds: (Vec3, Vec3),
-    blas: Blas,
+    /// Its BVH in object space; `None` for a mesh the scene places once, whose triangles are in the
+    /// scene's flat BVH instead (see [`super::accel`]).
+    blas: Option<Blas>,
     /// Per face, its index among the mesh's emissive faces (`u32::MAX` if it does not emit); empty when
     /// no face emits.
     emissive_local: Vec<u32>,
@@ -160,7 +162,7 @@ impl ProxyMesh {
             + self.emissive_local.capacity() * 4
             + self.patch_ends.capacity() * 4
             + self.name.capacity();
-        b as u64 + self.blas.memory_bytes()
+        b as u64 + self.blas.as_ref().map_or(0, Blas::memory_bytes)
     }
 }
 
@@ -284,7 +286,13 @@ pub struct SkippedMesh {
 pub struct ProxyScene {
     meshes: Vec<Option<ProxyMesh>>,
     instances: Vec<Instance>,
+    /// The flat BVH: the triangles of every instance of a mesh placed once, in world space; its triangle
+    /// `k` is face `flat_ids[k][1]` of instance `flat_ids[k][0]` (see [`super::accel`]).
+    flat: Blas,
+    flat_ids: Vec<[u32; 2]>,
+    /// The BVH over the other instances, whose leaves name them through `tlas_instances`.
     tlas: Tlas,
+    tlas_instances: Vec<u32>,
     /// The scene's materials, then the default for primitives without one.
     materials: Vec<Material>,
     /// Their texture maps and coverage, in the same order.
@@ -401,7 +409,15 @@ fn check_mesh(name: &str, d: &MeshData, n_materials: usize) -> Result<()> {
     Ok(())
 }
 
-fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material], maps: &[MaterialMaps]) -> Result<ProxyMesh> {
+/// Prepare a mesh for tracing; `placed_once` when the scene has one instance of it, whose triangles then go
+/// into the flat BVH (unless a coverage test needs the mesh: see [`super::accel`]).
+fn build_mesh(
+    mesh: u32,
+    mut d: MeshData,
+    materials: &[Material],
+    maps: &[MaterialMaps],
+    placed_once: bool,
+) -> Result<ProxyMesh> {
     let name = std::mem::take(&mut d.name);
     check_mesh(&name, &d, materials.len() - 1)?;
     if d.primitives.is_empty() {
@@ -426,7 +442,12 @@ fn build_mesh(mesh: u32, mut d: MeshData, materials: &[Material], maps: &[Materi
         lo = lo.min(Vec3::from(*p));
         hi = hi.max(Vec3::from(*p));
     }
-    let blas = Blas::build(&d.positions, &d.triangles).map_err(|msg| Error::mesh(&name, msg))?;
+    let blas = if placed_once && !cutout {
+        Blas::check(&d.positions, &d.triangles).map_err(|msg| Error::mesh(&name, msg))?;
+        None
+    } else {
+        Some(Blas::build(&d.positions, &d.triangles).map_err(|msg| Error::mesh(&name, msg))?)
+    };
     let default = (materials.len() - 1) as u32;
     let mut emissive_local = Vec::new();
     let mut patch_ends = Vec::new();
@@ -505,6 +526,7 @@ impl ProxyScene {
         let g = store.generation(generation)?;
         let scene = store.scene();
         let (materials, maps, notes) = Self::materials_of(scene);
+        let once = placed_once(scene);
         let loaded: Vec<std::result::Result<ProxyMesh, SkippedMesh>> = g
             .meshes
             .par_iter()
@@ -553,7 +575,7 @@ impl ProxyScene {
                     Ok((d, r.path().to_path_buf()))
                 };
                 let (d, path) = read().map_err(|err| skip(err.to_string()))?;
-                build_mesh(e.mesh, d, &materials, &maps).map_err(|err| {
+                build_mesh(e.mesh, d, &materials, &maps, once[e.mesh as usize]).map_err(|err| {
                     skip(match err {
                         Error::Input(crate::error::InputError::Mesh { msg, .. }) => {
                             format!("{msg} ({})", path.display())
@@ -575,11 +597,12 @@ impl ProxyScene {
         if let Some((i, d)) = meshes.iter().find(|(i, _)| *i as usize >= scene.meshes.len()) {
             return Err(Error::mesh(&d.name, format!("mesh index {i} is not in the scene")));
         }
+        let once = placed_once(scene);
         let built: Vec<std::result::Result<ProxyMesh, SkippedMesh>> = meshes
             .into_par_iter()
             .map(|(i, d)| {
                 let name = d.name.clone();
-                build_mesh(i, d, &materials, &maps).map_err(|err| SkippedMesh {
+                build_mesh(i, d, &materials, &maps, once[i as usize]).map_err(|err| SkippedMesh {
                     mesh: i,
                     name,
                     whole: true,
@@ -702,10 +725,23 @@ impl ProxyScene {
             }
         }
         skipped.sort_by_key(|s| s.mesh);
-        let tlas = Tlas::build(&instances.iter().map(|i| i.bounds).collect::<Vec<_>>()).ok_or_else(|| {
+        let (flat, flat_ids) = flat_bvh(&meshes, &instances)?;
+        let tlas_instances: Vec<u32> = (0..instances.len() as u32)
+            .filter(|&ii| {
+                let inst = &instances[ii as usize];
+                meshes[inst.mesh as usize].as_ref().is_some_and(|m| m.blas.is_some())
+            })
+            .collect();
+        let tlas = Tlas::build(
+            &tlas_instances
+                .iter()
+                .map(|&ii| instances[ii as usize].bounds)
+                .collect::<Vec<_>>(),
+        )
+        .ok_or_else(|| {
             Error::internal(format!(
                 "the BVH over {} instances is too deep to traverse",
-                instances.len()
+                tlas_instances.len()
             ))
         })?;
         let mut bounds = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
@@ -815,7 +851,10 @@ impl ProxyScene {
         Ok(ProxyScene {
             meshes,
             instances,
+            flat,
+            flat_ids,
             tlas,
+            tlas_instances,
             materials,
             maps,
             emissive_maps,
@@ -1269,9 +1308,21 @@ impl ProxyScene {
             + (self.meshes.capacity() * std::mem::size_of::<Option<ProxyMesh>>()) as u64
             + (self.instances.capacity() * std::mem::size_of::<Instance>()) as u64
             + self.tlas.memory_bytes()
+            + self.flat.memory_bytes()
+            + (self.flat_ids.capacity() * 8 + self.tlas_instances.capacity() * 4) as u64
             + (self.materials.capacity() * std::mem::size_of::<Material>()) as u64
             + (self.lights.capacity() * std::mem::size_of::<Light>()) as u64
             + ((self.lights.len() + 1) * 8) as u64
+    }
+
+    /// Whether the instance's triangles are in the flat BVH, intersected in world space (see
+    /// [`super::accel`]).
+    #[cfg(test)]
+    pub(crate) fn in_flat_bvh(&self, instance: u32) -> bool {
+        self.instances
+            .get(instance as usize)
+            .and_then(|i| self.mesh(i.mesh))
+            .is_some_and(|m| m.blas.is_none())
     }
 
     /// World-space vertices of a face of an instance.
@@ -1317,6 +1368,22 @@ impl ProxyScene {
             return;
         }
         let world = wide::NodeRay::new(o.into(), d.into(), tmin);
+        if !self.flat.is_empty() {
+            let ids = &self.flat_ids;
+            if let Some(local) = LocalRay::with_node(o, d, world) {
+                #[inline(always)]
+                fn name(ids: &[[u32; 2]], k: u32) -> (u32, u32) {
+                    let [instance, face] = ids[k as usize];
+                    (instance, face)
+                }
+                if traverse_blas::<N, C>(&self.flat, &local, |k| name(ids, k), c) {
+                    return;
+                }
+            }
+        }
+        if self.tlas_instances.is_empty() {
+            return;
+        }
         // Every closure of the traversal is inlined by force: one left a function of its own is compiled
         // without the AVX of `wide::run_avx`, and the node and leaf tests inside it call their
         // intrinsics one by one (LLVM decides by size, so growing the leaf test was enough to lose it).
@@ -1325,11 +1392,17 @@ impl ProxyScene {
             &world,
             c,
             #[inline(always)]
-            |ii, c| {
+            |k, c| {
+                let Some(&ii) = self.tlas_instances.get(k as usize) else {
+                    return false;
+                };
                 let Some(inst) = self.instances.get(ii as usize) else {
                     return false;
                 };
                 let Some(Some(mesh)) = self.meshes.get(inst.mesh as usize) else {
+                    return false;
+                };
+                let Some(blas) = mesh.blas.as_ref() else {
                     return false;
                 };
                 let local = if inst.identity {
@@ -1344,6 +1417,7 @@ impl ProxyScene {
                 let Some(local) = local else {
                     return false;
                 };
+                let name = |f| (ii, f);
                 if mesh.cutout {
                     let mut covered = Covered {
                         inner: c,
@@ -1351,9 +1425,9 @@ impl ProxyScene {
                         mesh,
                         ray,
                     };
-                    traverse_blas::<N, _>(mesh_blas(mesh), &local, ii, &mut covered)
+                    traverse_blas::<N, _>(blas, &local, name, &mut covered)
                 } else {
-                    traverse_blas::<N, C>(mesh_blas(mesh), &local, ii, c)
+                    traverse_blas::<N, C>(blas, &local, name, c)
                 }
             },
         );
@@ -1681,9 +1755,54 @@ impl ProxyScene {
     }
 }
 
-#[inline(always)]
-fn mesh_blas(m: &ProxyMesh) -> &Blas {
-    &m.blas
+/// Per scene mesh, whether the scene places it exactly once (its triangles then go into the flat BVH).
+fn placed_once(scene: &Scene) -> Vec<bool> {
+    let mut n = vec![0u32; scene.meshes.len()];
+    for (_, mesh, _) in scene.mesh_instances() {
+        if let Some(k) = n.get_mut(mesh as usize) {
+            *k = k.saturating_add(1);
+        }
+    }
+    n.into_iter().map(|k| k == 1).collect()
+}
+
+/// The world-space corners of a face of an instance, as the flat BVH holds them.
+pub(crate) fn world_corners(inst: &Instance, mesh: &ProxyMesh, face: u32) -> [[f32; 3]; 3] {
+    mesh.triangles[face as usize].map(|i| {
+        inst.to_world
+            .transform_point3(Vec3::from(mesh.positions[i as usize]))
+            .to_array()
+    })
+}
+
+/// The flat BVH over the instances of meshes without a BVH of their own, and the `(instance, face)` of
+/// each of its triangles.
+fn flat_bvh(meshes: &[Option<ProxyMesh>], instances: &[Instance]) -> Result<(Blas, Vec<[u32; 2]>)> {
+    let mut ids = Vec::new();
+    for (ii, inst) in instances.iter().enumerate() {
+        if let Some(Some(m)) = meshes.get(inst.mesh as usize) {
+            if m.blas.is_none() {
+                ids.extend((0..m.triangles.len() as u32).map(|f| [ii as u32, f]));
+            }
+        }
+    }
+    let corners = |k: u32| {
+        let [ii, f] = ids[k as usize];
+        let inst = &instances[ii as usize];
+        match &meshes[inst.mesh as usize] {
+            Some(m) => world_corners(inst, m, f),
+            None => [[0.0; 3]; 3],
+        }
+    };
+    // Every triangle degenerate in world space (each was traceable in its own space): nothing to hit.
+    if !(0..ids.len() as u32).into_par_iter().any(|k| {
+        let [a, b, c] = corners(k);
+        traceable(a, b, c)
+    }) {
+        return Ok((Blas::empty(), Vec::new()));
+    }
+    let blas = Blas::build_with(ids.len(), corners).map_err(|msg| Error::internal(format!("the flat BVH: {msg}")))?;
+    Ok((blas, ids))
 }
 
 /// The texture coordinates (set `set`, 0 or 1) of a face's corners.

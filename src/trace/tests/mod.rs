@@ -370,8 +370,9 @@ fn random_transform(r: &mut Rng) -> Mat4 {
 // ---------------------------------------------------------------------------------------------------
 // Ray queries
 
-/// Every hit on the segment, by intersecting every triangle of every instance (same triangle test, so the
-/// traversal is what is being checked), sorted by distance.
+/// Every hit on the segment, by intersecting every triangle of every instance (same triangle test in the
+/// same space, so the traversal is what is being checked: world space for a mesh in the flat BVH, object
+/// space for the others), sorted by distance.
 fn brute_force(s: &ProxyScene, ray: &Ray, tmin: f32, tmax: f32) -> Vec<Hit> {
     let mut out = Vec::new();
     let o = Vec3A::from(ray.origin);
@@ -381,15 +382,25 @@ fn brute_force(s: &ProxyScene, ray: &Ray, tmin: f32, tmax: f32) -> Vec<Hit> {
     }
     for (ii, inst) in s.instances().iter().enumerate() {
         let m = s.mesh(inst.mesh).unwrap();
-        let Some(lr) = LocalRay::new(
-            inst.to_object.transform_point3a(o),
-            inst.to_object.transform_vector3a(d),
-            tmin,
-        ) else {
+        let flat = s.in_flat_bvh(ii as u32);
+        let lr = if flat {
+            LocalRay::new(o, d, tmin)
+        } else {
+            LocalRay::new(
+                inst.to_object.transform_point3a(o),
+                inst.to_object.transform_vector3a(d),
+                tmin,
+            )
+        };
+        let Some(lr) = lr else {
             continue;
         };
         for (f, t) in m.triangles.iter().enumerate() {
-            let tri = BvhTri::new(t.map(|i| m.positions[i as usize]));
+            let tri = BvhTri::new(if flat {
+                super::scene::world_corners(inst, m, f as u32)
+            } else {
+                t.map(|i| m.positions[i as usize])
+            });
             if let Some((t, u, v)) = lr.intersect(&tri, tmax) {
                 out.push(Hit {
                     t,
@@ -443,6 +454,10 @@ fn ray_queries_agree_with_brute_force_on_random_scenes() {
         ts.instance(m_grid, Mat4::IDENTITY);
         let s = ts.in_memory();
         assert_eq!(s.instances().len(), 9);
+        // The box and the single triangle are placed once: their triangles are in the flat BVH, in world
+        // space; the others under the instance BVH. Both kinds of traversal are checked.
+        let flat: Vec<bool> = (0..9).map(|i| s.in_flat_bvh(i)).collect();
+        assert_eq!(flat, [false, false, false, true, false, false, false, true, false]);
         let (lo, hi) = s.bounds();
         let pick = |r: &mut Rng| lo + (hi - lo) * Vec3::new(r.next_f32(), r.next_f32(), r.next_f32());
         let (mut n_hit, mut n_two) = (0, 0);
