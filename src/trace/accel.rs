@@ -149,7 +149,7 @@ const MAX_BINARY_DEPTH: u32 = 8 * MAX_DEPTH;
 /// else a median split (depth `log2 n + 1`). `pad` widens the boxes (see
 /// [`Wide::from_bvh2`]). `None` when even that is too deep to traverse (more than 2^30 primitives) or
 /// there are more than [`wide::MAX_PRIMITIVES`].
-fn build_wide<T: Boundable>(prims: &[T], pad: f32) -> Option<Wide> {
+fn build_wide<T: Boundable + Sync>(prims: &[T], pad: f32) -> Option<Wide> {
     if prims.is_empty() {
         return Some(Wide::default());
     }
@@ -199,97 +199,316 @@ const BLOCK: usize = 4;
 /// Hierarchies", 2007), with leaves of up to [`BLOCK`] primitives and the cost of a side
 /// counted in leaf blocks (`ceil(n / 4)`), as Embree's builders count it: leaves come out full. Centroids
 /// that coincide along every axis are split in halves by index.
-fn binned_sah<T: Boundable>(prims: &[T]) -> Bvh2 {
-    let boxes: Vec<Aabb> = prims.iter().map(Boundable::aabb).collect();
-    let centers: Vec<Vec3A> = boxes.iter().map(Aabb::center).collect();
-    let n = boxes.len();
-    let mut order: Vec<u32> = (0..n as u32).collect();
-    let mut nodes: Vec<Bvh2Node> = Vec::with_capacity(2 * n.div_ceil(2));
-    nodes.push(Bvh2Node::default());
-    let bound = |items: &[u32]| items.iter().fold(Aabb::empty(), |b, &i| b.union(&boxes[i as usize]));
-    // (node index, start, end)
-    let mut todo = vec![(0usize, 0usize, n)];
-    let mut scratch: Vec<u32> = Vec::with_capacity(n);
-    let blocks = |k: usize| k.div_ceil(4) as f32;
-    while let Some((ni, lo, hi)) = todo.pop() {
-        let items = &mut order[lo..hi];
-        let b = bound(items);
-        if items.len() <= BLOCK {
-            nodes[ni] = Bvh2Node::new(b, items.len() as u32, lo as u32);
-            continue;
-        }
-        let mut cl = Vec3A::splat(f32::INFINITY);
-        let mut ch = Vec3A::splat(f32::NEG_INFINITY);
-        for &i in items.iter() {
-            cl = cl.min(centers[i as usize]);
-            ch = ch.max(centers[i as usize]);
-        }
-        let ext = ch - cl;
-        let mut best: Option<(f32, usize, usize)> = None; // (cost, axis, split bin)
-        for axis in 0..3 {
-            if ext[axis] <= 0.0 {
-                continue;
-            }
-            let scale = SAH_BINS as f32 / ext[axis];
-            let bin = |c: Vec3A| (((c[axis] - cl[axis]) * scale) as usize).min(SAH_BINS - 1);
-            let mut count = [0usize; SAH_BINS];
-            let mut bb = [Aabb::empty(); SAH_BINS];
-            for &i in items.iter() {
-                let k = bin(centers[i as usize]);
-                count[k] += 1;
-                bb[k] = bb[k].union(&boxes[i as usize]);
-            }
-            let mut right_area = [0f32; SAH_BINS];
-            let mut acc = Aabb::empty();
-            let mut acc_n = 0;
-            let mut right_n = [0usize; SAH_BINS];
-            for k in (1..SAH_BINS).rev() {
-                acc = acc.union(&bb[k]);
-                acc_n += count[k];
-                right_area[k] = acc.half_area();
-                right_n[k] = acc_n;
-            }
-            let mut left = Aabb::empty();
-            let mut left_n = 0;
-            for k in 1..SAH_BINS {
-                left = left.union(&bb[k - 1]);
-                left_n += count[k - 1];
-                if left_n == 0 || right_n[k] == 0 {
-                    continue;
-                }
-                let cost = left.half_area() * blocks(left_n) + right_area[k] * blocks(right_n[k]);
-                if best.is_none_or(|(c, _, _)| cost < c) {
-                    best = Some((cost, axis, k));
-                }
-            }
-        }
-        let mid = match best {
-            Some((_, axis, k)) => {
-                let scale = SAH_BINS as f32 / ext[axis];
-                let bin = |c: Vec3A| (((c[axis] - cl[axis]) * scale) as usize).min(SAH_BINS - 1);
-                // Stable partition by bin through one reused buffer, so the tree depends on the input
-                // alone.
-                scratch.clear();
-                scratch.extend(items.iter().filter(|&&i| bin(centers[i as usize]) < k));
-                let m = scratch.len();
-                scratch.extend(items.iter().filter(|&&i| bin(centers[i as usize]) >= k));
-                items.copy_from_slice(&scratch);
-                m
-            }
-            None => items.len() / 2,
-        };
-        let c = nodes.len();
-        nodes.push(Bvh2Node::default());
-        nodes.push(Bvh2Node::default());
-        nodes[ni] = Bvh2Node::new(b, 0, c as u32);
-        todo.push((c + 1, lo + mid, hi));
-        todo.push((c, lo, lo + mid));
-    }
+///
+/// The nodes are laid out depth first, each inner node's two children side by side. Near the root,
+/// where both sides of a split hold at least [`PAR_MIN`] primitives, the two subtrees are built on
+/// different threads and then joined into that same layout, so the tree and its layout do not depend on
+/// the number of threads (the flat BVH is one build over the whole scene; see the module docs).
+fn binned_sah<T: Boundable + Sync>(prims: &[T]) -> Bvh2 {
+    let boxes: Vec<Aabb> = prims.par_iter().map(Boundable::aabb).collect();
+    let centers: Vec<Vec3A> = boxes.par_iter().map(Aabb::center).collect();
+    let mut order: Vec<u32> = (0..boxes.len() as u32).collect();
+    let nodes = sah_subtree(&boxes, &centers, &mut order, 0, 0, PAR_MIN);
     Bvh2 {
         nodes,
         primitive_indices: order,
         ..Default::default()
     }
+}
+
+/// Both sides of a split at least this large are built in parallel ([`binned_sah`]).
+const PAR_MIN: usize = 1 << 15;
+
+/// Levels of the tree that may split in parallel: enough for any number of threads, and a bound on the
+/// recursion (below them, and for a side under [`PAR_MIN`], the build loops over a stack of its own).
+const PAR_DEPTH: u32 = 16;
+
+/// What a node's primitives span: the union of their boxes and the bounds of their centres.
+#[derive(Clone, Copy)]
+struct Span {
+    bounds: Aabb,
+    centers: Aabb,
+}
+
+impl Span {
+    const EMPTY: Span = Span {
+        bounds: Aabb::INVALID,
+        centers: Aabb::INVALID,
+    };
+
+    fn of(boxes: &[Aabb], centers: &[Vec3A], items: &[u32]) -> Span {
+        items
+            .iter()
+            .fold(Span::EMPTY, |s, &i| s.with(&boxes[i as usize], centers[i as usize]))
+    }
+
+    #[inline(always)]
+    fn with(self, b: &Aabb, c: Vec3A) -> Span {
+        Span {
+            bounds: self.bounds.union(b),
+            centers: Aabb::new(self.centers.min.min(c), self.centers.max.max(c)),
+        }
+    }
+}
+
+/// The subtree over `items` (the part of the order at `lo`), whose span is `span`: its nodes, root first,
+/// with child indices into them and leaves addressing the order. Sides of at least `par_min` are built in
+/// parallel.
+fn sah_subtree(
+    boxes: &[Aabb],
+    centers: &[Vec3A],
+    items: &mut [u32],
+    lo: usize,
+    depth: u32,
+    par_min: usize,
+) -> Vec<Bvh2Node> {
+    let span = Span::of(boxes, centers, items);
+    sah_subtree_of(boxes, centers, items, span, lo, depth, par_min)
+}
+
+fn sah_subtree_of(
+    boxes: &[Aabb],
+    centers: &[Vec3A],
+    items: &mut [u32],
+    span: Span,
+    lo: usize,
+    depth: u32,
+    par_min: usize,
+) -> Vec<Bvh2Node> {
+    let mut scratch: Vec<u32> = Vec::new();
+    if items.len() <= BLOCK {
+        return vec![Bvh2Node::new(span.bounds, items.len() as u32, lo as u32)];
+    }
+    let n = items.len();
+    let (mid, ls, rs) = sah_split(boxes, centers, items, &span, &mut scratch, par_min);
+    if depth < PAR_DEPTH && mid >= par_min && n - mid >= par_min {
+        let (l_items, r_items) = items.split_at_mut(mid);
+        let (left, right) = rayon::join(
+            || sah_subtree_of(boxes, centers, l_items, ls, lo, depth + 1, par_min),
+            || sah_subtree_of(boxes, centers, r_items, rs, lo + mid, depth + 1, par_min),
+        );
+        // The layout one loop over the whole would give: the root, its two children, the left child's
+        // descendants, the right child's. A child index `k >= 1` of a side moves to `k + 2` (left) or
+        // `k + 1 + left.len()` (right); leaves address the order, which is shared.
+        let mut nodes = Vec::with_capacity(1 + left.len() + right.len());
+        nodes.push(Bvh2Node::new(span.bounds, 0, 1));
+        let moved = |node: &Bvh2Node, by: usize| {
+            let mut m = *node;
+            if !m.is_leaf() {
+                m.first_index += by as u32;
+            }
+            m
+        };
+        let (lb, rb) = (2, 1 + left.len());
+        nodes.push(moved(&left[0], lb));
+        nodes.push(moved(&right[0], rb));
+        nodes.extend(left[1..].iter().map(|x| moved(x, lb)));
+        nodes.extend(right[1..].iter().map(|x| moved(x, rb)));
+        return nodes;
+    }
+    let mut nodes: Vec<Bvh2Node> = Vec::with_capacity(2 * n.div_ceil(2));
+    nodes.push(Bvh2Node::new(span.bounds, 0, 1));
+    nodes.push(Bvh2Node::default());
+    nodes.push(Bvh2Node::default());
+    // (node index, start, end) within `items`, and the span of those
+    let mut todo = vec![(2usize, mid, n, rs), (1usize, 0usize, mid, ls)];
+    while let Some((ni, a, e, sp)) = todo.pop() {
+        let part = &mut items[a..e];
+        if part.len() <= BLOCK {
+            nodes[ni] = Bvh2Node::new(sp.bounds, part.len() as u32, (lo + a) as u32);
+            continue;
+        }
+        let (m, ls, rs) = sah_split(boxes, centers, part, &sp, &mut scratch, usize::MAX);
+        let c = nodes.len();
+        nodes.push(Bvh2Node::default());
+        nodes.push(Bvh2Node::default());
+        nodes[ni] = Bvh2Node::new(sp.bounds, 0, c as u32);
+        todo.push((c + 1, a + m, e, rs));
+        todo.push((c, a, a + m, ls));
+    }
+    nodes
+}
+
+/// Per axis and bin: primitives, and the union of their boxes.
+type Bins = [[(u32, Aabb); SAH_BINS]; 3];
+
+/// Nodes of at most this many primitives choose their split by sorting them by bin instead of filling
+/// the bins: the same candidates and costs, without the fixed cost of 96 bins, which was most of a
+/// build (half the nodes of a tree hold at most 8).
+const SORTED_SPLIT_MAX: usize = 48;
+
+/// Split `items` (more than [`BLOCK`], spanning `span`) where the binned SAH says, partitioning them in
+/// place (stably, so the tree depends on the input alone): the size of the first side and the span of
+/// each side. A node of at least `par_min` primitives bins them in parallel, in chunks merged in order
+/// (counts and unions are exact, so the bins are the serial ones).
+fn sah_split(
+    boxes: &[Aabb],
+    centers: &[Vec3A],
+    items: &mut [u32],
+    span: &Span,
+    scratch: &mut Vec<u32>,
+    par_min: usize,
+) -> (usize, Span, Span) {
+    let (cl, ext) = (span.centers.min, span.centers.max - span.centers.min);
+    let scale = Vec3A::select(ext.cmpgt(Vec3A::ZERO), Vec3A::splat(SAH_BINS as f32) / ext, Vec3A::ZERO);
+    let bin_of = |c: Vec3A, axis: usize| (((c[axis] - cl[axis]) * scale[axis]) as usize).min(SAH_BINS - 1);
+    let best = if items.len() <= SORTED_SPLIT_MAX {
+        sorted_split(boxes, centers, items, ext, &bin_of)
+    } else {
+        binned_split(boxes, centers, items, ext, &bin_of, par_min)
+    };
+    match best {
+        Some((axis, k)) => {
+            // Stable partition by bin through one reused buffer, with each side's span on the way.
+            scratch.clear();
+            let (mut ls, mut rs) = (Span::EMPTY, Span::EMPTY);
+            for &i in items.iter() {
+                let c = centers[i as usize];
+                if bin_of(c, axis) < k {
+                    scratch.push(i);
+                    ls = ls.with(&boxes[i as usize], c);
+                }
+            }
+            let m = scratch.len();
+            for &i in items.iter() {
+                let c = centers[i as usize];
+                if bin_of(c, axis) >= k {
+                    scratch.push(i);
+                    rs = rs.with(&boxes[i as usize], c);
+                }
+            }
+            items.copy_from_slice(scratch);
+            (m, ls, rs)
+        }
+        None => {
+            let m = items.len() / 2;
+            (
+                m,
+                Span::of(boxes, centers, &items[..m]),
+                Span::of(boxes, centers, &items[m..]),
+            )
+        }
+    }
+}
+
+/// The SAH cost of a split: each side's half area times its leaf blocks.
+#[inline(always)]
+fn split_cost(left: &Aabb, left_n: usize, right: &Aabb, right_n: usize) -> f32 {
+    let blocks = |k: usize| k.div_ceil(4) as f32;
+    left.half_area() * blocks(left_n) + right.half_area() * blocks(right_n)
+}
+
+/// The cheapest split `(axis, first bin of the right side)` over every axis and bin boundary with
+/// primitives on both sides, the first of equal costs (axes in order, bins in order); `None` when the
+/// centres coincide. From the bins.
+fn binned_split(
+    boxes: &[Aabb],
+    centers: &[Vec3A],
+    items: &[u32],
+    ext: Vec3A,
+    bin_of: &(impl Fn(Vec3A, usize) -> usize + Sync),
+    par_min: usize,
+) -> Option<(usize, usize)> {
+    let bin_all = |items: &[u32]| {
+        let mut bins: Bins = [[(0, Aabb::INVALID); SAH_BINS]; 3];
+        for &i in items {
+            let (b, c) = (&boxes[i as usize], centers[i as usize]);
+            for (axis, axis_bins) in bins.iter_mut().enumerate() {
+                let slot = &mut axis_bins[bin_of(c, axis)];
+                slot.0 += 1;
+                slot.1 = slot.1.union(b);
+            }
+        }
+        bins
+    };
+    let bins = if items.len() >= par_min {
+        let merge = |mut a: Bins, b: Bins| {
+            for (x, y) in a.iter_mut().flatten().zip(b.iter().flatten()) {
+                x.0 += y.0;
+                x.1 = x.1.union(&y.1);
+            }
+            a
+        };
+        items
+            .par_chunks(par_min.div_ceil(4).max(1024))
+            .map(bin_all)
+            .reduce(|| [[(0, Aabb::INVALID); SAH_BINS]; 3], merge)
+    } else {
+        bin_all(items)
+    };
+    let mut best: Option<(f32, usize, usize)> = None;
+    for (axis, axis_bins) in bins.iter().enumerate() {
+        if ext[axis] <= 0.0 {
+            continue;
+        }
+        let mut right = [Aabb::INVALID; SAH_BINS];
+        let mut right_n = [0usize; SAH_BINS];
+        let (mut acc, mut acc_n) = (Aabb::INVALID, 0);
+        for k in (1..SAH_BINS).rev() {
+            acc = acc.union(&axis_bins[k].1);
+            acc_n += axis_bins[k].0 as usize;
+            right[k] = acc;
+            right_n[k] = acc_n;
+        }
+        let (mut left, mut left_n) = (Aabb::INVALID, 0);
+        for k in 1..SAH_BINS {
+            left = left.union(&axis_bins[k - 1].1);
+            left_n += axis_bins[k - 1].0 as usize;
+            if left_n == 0 || right_n[k] == 0 {
+                continue;
+            }
+            let cost = split_cost(&left, left_n, &right[k], right_n[k]);
+            if best.is_none_or(|b| cost < b.0) {
+                best = Some((cost, axis, k));
+            }
+        }
+    }
+    best.map(|(_, axis, k)| (axis, k))
+}
+
+/// [`binned_split`] for a few primitives (at most [`SORTED_SPLIT_MAX`]): per axis they are sorted by bin,
+/// and the boundaries between occupied bins are the candidates. Between two occupied bins every boundary
+/// has the same sides, so the same cost, and the bins' first such boundary (the occupied bin after the
+/// left one's next) is the one they would choose: the result is theirs.
+fn sorted_split(
+    boxes: &[Aabb],
+    centers: &[Vec3A],
+    items: &[u32],
+    ext: Vec3A,
+    bin_of: &impl Fn(Vec3A, usize) -> usize,
+) -> Option<(usize, usize)> {
+    let n = items.len();
+    let mut keyed = [(0u8, 0u32); SORTED_SPLIT_MAX];
+    let mut suffix = [Aabb::INVALID; SORTED_SPLIT_MAX];
+    let mut best: Option<(f32, usize, usize)> = None;
+    for axis in 0..3 {
+        if ext[axis] <= 0.0 {
+            continue;
+        }
+        let keyed = &mut keyed[..n];
+        for (slot, &i) in keyed.iter_mut().zip(items) {
+            *slot = (bin_of(centers[i as usize], axis) as u8, i);
+        }
+        // Unions do not depend on the order within a bin.
+        keyed.sort_unstable_by_key(|x| x.0);
+        let mut acc = Aabb::INVALID;
+        for j in (0..n).rev() {
+            acc = acc.union(&boxes[keyed[j].1 as usize]);
+            suffix[j] = acc;
+        }
+        let mut left = Aabb::INVALID;
+        for j in 0..n - 1 {
+            left = left.union(&boxes[keyed[j].1 as usize]);
+            if keyed[j].0 == keyed[j + 1].0 {
+                continue;
+            }
+            let cost = split_cost(&left, j + 1, &suffix[j + 1], n - j - 1);
+            if best.is_none_or(|b| cost < b.0) {
+                best = Some((cost, axis, keyed[j].0 as usize + 1));
+            }
+        }
+    }
+    best.map(|(_, axis, k)| (axis, k))
 }
 
 /// The size of the largest group of primitives with bit-identical boxes (by a 64-bit hash of the box, so
@@ -873,6 +1092,92 @@ mod tests {
 
     fn tri(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> BvhTri {
         BvhTri { v: [a, b, c] }
+    }
+
+    #[test]
+    fn a_small_node_sorted_by_bin_splits_where_the_bins_would() {
+        let mut r = Rng::new(11);
+        let mut differ = 0;
+        for case in 0..3000 {
+            let n = 5 + case % (SORTED_SPLIT_MAX - 4);
+            // Few distinct positions in some cases, so that bins are shared and costs tie.
+            let grid = [0.0, 0.25, 1.0][case % 3];
+            let q = |x: f32| if grid > 0.0 { (x / grid).round() * grid } else { x };
+            let boxes: Vec<Aabb> = (0..n)
+                .map(|_| {
+                    let p = Vec3A::new(q(4.0 * r.next_f32()), q(r.next_f32()), q(2.0 * r.next_f32()));
+                    Aabb::new(p, p + Vec3A::splat(0.1 * r.next_f32()))
+                })
+                .collect();
+            let centers: Vec<Vec3A> = boxes.iter().map(Aabb::center).collect();
+            let items: Vec<u32> = (0..n as u32).collect();
+            let span = Span::of(&boxes, &centers, &items);
+            let (cl, ext) = (span.centers.min, span.centers.max - span.centers.min);
+            let scale = Vec3A::select(ext.cmpgt(Vec3A::ZERO), Vec3A::splat(SAH_BINS as f32) / ext, Vec3A::ZERO);
+            let bin_of = |c: Vec3A, axis: usize| (((c[axis] - cl[axis]) * scale[axis]) as usize).min(SAH_BINS - 1);
+            let sorted = sorted_split(&boxes, &centers, &items, ext, &bin_of);
+            let binned = binned_split(&boxes, &centers, &items, ext, &bin_of, usize::MAX);
+            assert_eq!(sorted, binned, "case {case}, {n} boxes");
+            differ += usize::from(sorted.is_some_and(|(a, _)| a != 0));
+        }
+        // Not every split is along the first axis.
+        assert!(differ > 100);
+    }
+
+    #[test]
+    fn the_parallel_sah_build_gives_the_serial_tree_and_layout() {
+        // Clustered boxes (three blobs, so that splits near the root are uneven) over enough primitives
+        // that several levels split in parallel with a small `par_min`.
+        let mut r = Rng::new(5);
+        let n = 20_000;
+        let boxes: Vec<Aabb> = (0..n)
+            .map(|i| {
+                let c = [[0.0, 0.0, 0.0], [5.0, 1.0, 0.0], [0.0, 9.0, 3.0]][i % 3];
+                let p = Vec3A::new(
+                    c[0] + 2.0 * r.next_f32(),
+                    c[1] + r.next_f32() * r.next_f32(),
+                    c[2] + r.next_f32(),
+                );
+                Aabb::new(p, p + Vec3A::splat(0.01 + 0.05 * r.next_f32()))
+            })
+            .collect();
+        let centers: Vec<Vec3A> = boxes.iter().map(Aabb::center).collect();
+        let build = |par_min: usize| {
+            let mut order: Vec<u32> = (0..n as u32).collect();
+            let nodes = sah_subtree(&boxes, &centers, &mut order, 0, 0, par_min);
+            let key: Vec<_> = nodes
+                .iter()
+                .map(|x| {
+                    (
+                        x.aabb.min.to_array(),
+                        x.aabb.max.to_array(),
+                        x.prim_count,
+                        x.first_index,
+                    )
+                })
+                .collect();
+            (key, order)
+        };
+        let serial = build(usize::MAX);
+        for (threads, par_min) in [(1, 64), (2, 64), (2, 1000), (3, 5)] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            assert!(
+                pool.install(|| build(par_min)) == serial,
+                "{threads} threads, par_min {par_min}"
+            );
+        }
+        // Depth first, children side by side: every inner node's children come after it, and every node
+        // but the root is some node's child exactly once.
+        let mut parents = vec![0u32; serial.0.len()];
+        for (i, &(_, _, count, first)) in serial.0.iter().enumerate() {
+            if count == 0 {
+                assert!(first as usize > i);
+                parents[first as usize] += 1;
+                parents[first as usize + 1] += 1;
+            }
+        }
+        assert_eq!(parents[0], 0);
+        assert!(parents[1..].iter().all(|&p| p == 1));
     }
 
     /// f64 Möller-Trumbore reference.
