@@ -106,10 +106,10 @@ pub mod estimate {
     /// Holding generation `g` in memory as the path tracer's [`crate::trace::ProxyScene`], for gathering
     /// importance on it or rendering it. What stays: per vertex its position and normal (24 B), and for
     /// the meshes that have them two texture coordinate sets and a colour (28 B; priced for every vertex,
-    /// since the counts alone do not say which meshes have them), per triangle its indices (12 B), its
-    /// share of the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks: 52 B on the dragon) and,
-    /// in the flat BVH of the meshes placed once, its instance and face (8 B), rounded to 56 B a vertex
-    /// and 96 B a triangle. What comes and goes: building a BVH takes ~124 B a triangle of scratch at
+    /// since the counts alone do not say which meshes have them), per triangle its indices (12 B) and its
+    /// share of the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks, which name each
+    /// triangle's instance and face: 52 B on the dragon before the instance was added, about 56 B now),
+    /// rounded to 56 B a vertex and 96 B a triangle. What comes and goes: building a BVH takes ~124 B a triangle of scratch at
     /// its peak (the triangles, their boxes and centres, the order and the binary nodes of the binned SAH
     /// build) before the 52 B it keeps exist: 96 B priced beside those, for every triangle, since the
     /// flat BVH is built over all the meshes placed once at once and the counts alone do not say which

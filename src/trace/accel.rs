@@ -4,12 +4,15 @@
 //! is carried into each such instance's object space, with its direction left unnormalised so that the
 //! ray parameter `t` is the same in both spaces and one `tmax` serves the whole traversal.
 //!
-//! Why meshes placed once are flattened: a scene's meshes overlap in space (a floor under everything, a
-//! room around it), so a ray meets many instance boxes and traverses a mesh BVH, in its own space,
-//! for each. One tree over all their triangles splits the space they share, as Embree's and pbrt's
-//! scenes do for geometry that is not instanced. It costs no memory (the triangles are in one tree
-//! instead of one each, plus the `(instance, face)` of each, 8 B); instanced meshes keep one tree for
-//! all their placements.
+//! Why meshes placed once are flattened: a ray that meets several instance boxes (a floor under
+//! everything, a room around it, objects side by side) traverses a mesh BVH for each, after carrying
+//! itself into each one's space, and the instance BVH above them. One tree over all their triangles,
+//! as Embree's and pbrt's scenes hold geometry that is not instanced, splits the space they share and
+//! needs one traversal (measured in README, "Ray queries"). It takes about the memory the meshes' own
+//! trees did: the triangle blocks name each triangle's instance beside its face (16 B more a block of
+//! four), and its build is one over all of them, in parallel near the root (see [`binned_sah`]), so its
+//! scratch is the whole scene's at once (the memory model prices it so). Instanced meshes keep one tree
+//! for all their placements.
 //!
 //! Triangles are intersected with the watertight test of Woop, Benthin, Wald, "Watertight Ray/Triangle
 //! Intersection" (JCGT 2013): a ray through a shared edge hits at least one of the two faces (both when it
@@ -102,12 +105,17 @@ impl BvhTri {
 
 /// Four triangles of one BVH leaf (a leaf of up to [`wide::LEAF_MAX`] has several) in structure-of-arrays layout, so that
 /// one ray meets all of them in one pass of 4-wide arithmetic: `p[3 j + axis]` holds that coordinate of
-/// vertex `j` of each triangle. Unused lanes are zero and masked off by the leaf's count.
+/// vertex `j` of each triangle. Unused lanes are zero and masked off by the leaf's count. Each triangle's
+/// name is beside it, `(instance[lane], face[lane])`: in the flat BVH they come from many instances, and a
+/// table of names beside the tree would cost a cache miss per candidate hit (measured: closest hits on the
+/// dragon at 0.71-0.74x Embree with one, 0.78-0.84x without); a mesh's own BVH leaves `instance` 0 and
+/// is told its instance by the traversal.
 #[derive(Clone, Copy, Debug, Default)]
 #[repr(C, align(16))]
 pub(crate) struct TriBlock {
     p: [[f32; 4]; 9],
     face: [u32; 4],
+    instance: [u32; 4],
 }
 
 /// The BVH of one mesh (object space); leaf `k` (its `first`) is `blocks[k]`.
@@ -677,9 +685,11 @@ impl Blas {
     /// within [`MAX_COORDINATE`]). Triangles the tracer cannot hit (see [`traceable`]) are left out. The
     /// error says why the mesh cannot be traced: no triangle it could hit, or a tree too deep.
     pub(crate) fn build(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<Blas, String> {
-        Blas::build_with(triangles.len(), |f| {
-            triangles[f as usize].map(|i| positions[i as usize])
-        })
+        Blas::build_with(
+            triangles.len(),
+            |f| triangles[f as usize].map(|i| positions[i as usize]),
+            |f| (0, f),
+        )
     }
 
     /// Whether [`Self::build`] would find a triangle to trace: the error it would give, without building.
@@ -696,8 +706,13 @@ impl Blas {
     }
 
     /// Build over `n` triangles whose corners are `corners(k)` for `k` in `0..n` (finite, within
-    /// [`MAX_COORDINATE`]); the blocks name each triangle by its `k`. Errors as [`Self::build`]'s.
-    pub(crate) fn build_with(n: usize, corners: impl Fn(u32) -> [[f32; 3]; 3] + Sync) -> Result<Blas, String> {
+    /// [`MAX_COORDINATE`]); the blocks name each triangle `name(k)`, `(instance, face)`. Errors as
+    /// [`Self::build`]'s.
+    pub(crate) fn build_with(
+        n: usize,
+        corners: impl Fn(u32) -> [[f32; 3]; 3] + Sync,
+        name: impl Fn(u32) -> (u32, u32),
+    ) -> Result<Blas, String> {
         if n == 0 {
             return Ok(Blas::empty());
         }
@@ -744,7 +759,7 @@ impl Blas {
                         b.p[3 * j + axis][lane] = x;
                     }
                 }
-                b.face[lane] = face;
+                (b.instance[lane], b.face[lane]) = name(face);
             }
             start
         });
@@ -921,13 +936,13 @@ pub(crate) trait Collector {
     fn add(&mut self, t: f32, instance: u32, face: u32, u: f32, v: f32) -> bool;
 }
 
-/// Traverse one BVH of triangles with node test `N`, `name(k)` giving the `(instance, face)` of its
-/// triangle `k` (one mesh's: `(instance, k)`); returns `true` when the collector asked to stop.
+/// Traverse one BVH of triangles with node test `N`: a mesh's as `instance` (`Some`), or the flat BVH,
+/// whose blocks name their triangles' instances (`None`); returns `true` when the collector asked to stop.
 #[inline(always)]
 pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(
     blas: &Blas,
     ray: &LocalRay,
-    name: impl Fn(u32) -> (u32, u32),
+    instance: Option<u32>,
     c: &mut C,
 ) -> bool {
     // The block slice once per query, not through `Paged`'s deref at every leaf.
@@ -953,8 +968,8 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(
                     let lane = mask.trailing_zeros() as usize;
                     mask &= mask - 1;
                     if t[lane] <= c.tmax() {
-                        let (instance, face) = name(b.face[lane]);
-                        if c.add(t[lane], instance, face, u[lane], v[lane]) {
+                        let instance = instance.unwrap_or(b.instance[lane]);
+                        if c.add(t[lane], instance, b.face[lane], u[lane], v[lane]) {
                             return true;
                         }
                     }

@@ -286,10 +286,9 @@ pub struct SkippedMesh {
 pub struct ProxyScene {
     meshes: Vec<Option<ProxyMesh>>,
     instances: Vec<Instance>,
-    /// The flat BVH: the triangles of every instance of a mesh placed once, in world space; its triangle
-    /// `k` is face `flat_ids[k][1]` of instance `flat_ids[k][0]` (see [`super::accel`]).
+    /// The flat BVH: the triangles of every instance of a mesh placed once, in world space (see
+    /// [`super::accel`]).
     flat: Blas,
-    flat_ids: Vec<[u32; 2]>,
     /// The BVH over the other instances, whose leaves name them through `tlas_instances`.
     tlas: Tlas,
     tlas_instances: Vec<u32>,
@@ -725,7 +724,7 @@ impl ProxyScene {
             }
         }
         skipped.sort_by_key(|s| s.mesh);
-        let (flat, flat_ids) = flat_bvh(&meshes, &instances)?;
+        let flat = flat_bvh(&meshes, &instances)?;
         let tlas_instances: Vec<u32> = (0..instances.len() as u32)
             .filter(|&ii| {
                 let inst = &instances[ii as usize];
@@ -852,7 +851,6 @@ impl ProxyScene {
             meshes,
             instances,
             flat,
-            flat_ids,
             tlas,
             tlas_instances,
             materials,
@@ -1309,7 +1307,7 @@ impl ProxyScene {
             + (self.instances.capacity() * std::mem::size_of::<Instance>()) as u64
             + self.tlas.memory_bytes()
             + self.flat.memory_bytes()
-            + (self.flat_ids.capacity() * 8 + self.tlas_instances.capacity() * 4) as u64
+            + (self.tlas_instances.capacity() * 4) as u64
             + (self.materials.capacity() * std::mem::size_of::<Material>()) as u64
             + (self.lights.capacity() * std::mem::size_of::<Light>()) as u64
             + ((self.lights.len() + 1) * 8) as u64
@@ -1369,14 +1367,8 @@ impl ProxyScene {
         }
         let world = wide::NodeRay::new(o.into(), d.into(), tmin);
         if !self.flat.is_empty() {
-            let ids = &self.flat_ids;
             if let Some(local) = LocalRay::with_node(o, d, world) {
-                #[inline(always)]
-                fn name(ids: &[[u32; 2]], k: u32) -> (u32, u32) {
-                    let [instance, face] = ids[k as usize];
-                    (instance, face)
-                }
-                if traverse_blas::<N, C>(&self.flat, &local, |k| name(ids, k), c) {
+                if traverse_blas::<N, C>(&self.flat, &local, None, c) {
                     return;
                 }
             }
@@ -1417,7 +1409,7 @@ impl ProxyScene {
                 let Some(local) = local else {
                     return false;
                 };
-                let name = |f| (ii, f);
+                let name = Some(ii);
                 if mesh.cutout {
                     let mut covered = Covered {
                         inner: c,
@@ -1775,19 +1767,19 @@ pub(crate) fn world_corners(inst: &Instance, mesh: &ProxyMesh, face: u32) -> [[f
     })
 }
 
-/// The flat BVH over the instances of meshes without a BVH of their own, and the `(instance, face)` of
-/// each of its triangles.
-fn flat_bvh(meshes: &[Option<ProxyMesh>], instances: &[Instance]) -> Result<(Blas, Vec<[u32; 2]>)> {
+/// The flat BVH over the instances of meshes without a BVH of their own.
+fn flat_bvh(meshes: &[Option<ProxyMesh>], instances: &[Instance]) -> Result<Blas> {
+    // Every triangle `k` of those, by instance then face: `(instance, face)`.
     let mut ids = Vec::new();
     for (ii, inst) in instances.iter().enumerate() {
         if let Some(Some(m)) = meshes.get(inst.mesh as usize) {
             if m.blas.is_none() {
-                ids.extend((0..m.triangles.len() as u32).map(|f| [ii as u32, f]));
+                ids.extend((0..m.triangles.len() as u32).map(|f| (ii as u32, f)));
             }
         }
     }
     let corners = |k: u32| {
-        let [ii, f] = ids[k as usize];
+        let (ii, f) = ids[k as usize];
         let inst = &instances[ii as usize];
         match &meshes[inst.mesh as usize] {
             Some(m) => world_corners(inst, m, f),
@@ -1799,10 +1791,10 @@ fn flat_bvh(meshes: &[Option<ProxyMesh>], instances: &[Instance]) -> Result<(Bla
         let [a, b, c] = corners(k);
         traceable(a, b, c)
     }) {
-        return Ok((Blas::empty(), Vec::new()));
+        return Ok(Blas::empty());
     }
-    let blas = Blas::build_with(ids.len(), corners).map_err(|msg| Error::internal(format!("the flat BVH: {msg}")))?;
-    Ok((blas, ids))
+    Blas::build_with(ids.len(), corners, |k| ids[k as usize])
+        .map_err(|msg| Error::internal(format!("the flat BVH: {msg}")))
 }
 
 /// The texture coordinates (set `set`, 0 or 1) of a face's corners.
