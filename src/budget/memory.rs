@@ -104,19 +104,19 @@ pub mod estimate {
     }
 
     /// Holding generation `g` in memory as the path tracer's [`crate::trace::ProxyScene`], for gathering
-    /// importance on it or rendering it. What stays: per vertex its position and normal (24 B), and for
-    /// the meshes that have them two texture coordinate sets and a colour (28 B; priced for every vertex,
-    /// since the counts alone do not say which meshes have them), per triangle its indices (12 B) and its
-    /// share of the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks, which name each
-    /// triangle's instance and face: 52 B on the dragon before the instance was added, about 56 B now),
-    /// rounded to 56 B a vertex and 96 B a triangle. What comes and goes: building a BVH takes ~124 B a triangle of scratch at
-    /// its peak (the triangles, their boxes and centres, the order and the binary nodes of the binned SAH
-    /// build) before the 52 B it keeps exist: 96 B priced beside those, for every triangle, since the
-    /// flat BVH is built over all the meshes placed once at once and the counts alone do not say which
-    /// those are; gathering takes the scene's totals, four accumulators a face (32 B), twice with
-    /// `--iterations auto` (its two checkerboard halves), with the per-mesh tables and the noise check's
-    /// face areas (8 B): 80 B a face, and for each band of rows in flight only the faces its paths
-    /// reached (sparse). The larger of the two is added.
+    /// importance on it or rendering it. What stays: per vertex its position and normal (24 B), and for the
+    /// meshes that have them two texture coordinate sets and a colour (28 B; priced for every vertex, since
+    /// the counts alone do not say which meshes have them), per triangle its indices (12 B) and its share of
+    /// the BVH (the 8-wide nodes and the leaves' 4-wide triangle blocks, which name each triangle's instance
+    /// and face: 52 B on the dragon before the instance was added, about 56 B now), rounded to 56 B a vertex
+    /// and 96 B a triangle. What comes and goes: building a BVH takes ~90 B a triangle of scratch at its peak
+    /// (the triangles' boxes and centres, the order and the binary nodes of the binned SAH build, twice at a
+    /// join of its parallel halves) before the 56 B it keeps exist: 96 B priced beside those, for every
+    /// triangle, since the flat BVH is built over all the meshes placed once at once and the counts alone do
+    /// not say which those are; gathering takes the scene's totals, four accumulators a face (32 B), twice
+    /// with `--iterations auto` (its two checkerboard halves), with the per-mesh tables and the noise check's
+    /// face areas (8 B): 80 B a face, and for each band of rows in flight only the faces its paths reached
+    /// (sparse). The larger of the two is added.
     pub fn proxy_scene(g: &Generation) -> u64 {
         let kept: u64 = g
             .meshes

@@ -157,7 +157,7 @@ const MAX_BINARY_DEPTH: u32 = 8 * MAX_DEPTH;
 /// else a median split (depth `log2 n + 1`). `pad` widens the boxes (see
 /// [`Wide::from_bvh2`]). `None` when even that is too deep to traverse (more than 2^30 primitives) or
 /// there are more than [`wide::MAX_PRIMITIVES`].
-fn build_wide<T: Boundable + Sync>(prims: &[T], pad: f32) -> Option<Wide> {
+fn build_wide(prims: &[Aabb], pad: f32) -> Option<Wide> {
     if prims.is_empty() {
         return Some(Wide::default());
     }
@@ -212,11 +212,10 @@ const BLOCK: usize = 4;
 /// where both sides of a split hold at least [`PAR_MIN`] primitives, the two subtrees are built on
 /// different threads and then joined into that same layout, so the tree and its layout do not depend on
 /// the number of threads (the flat BVH is one build over the whole scene; see the module docs).
-fn binned_sah<T: Boundable + Sync>(prims: &[T]) -> Bvh2 {
-    let boxes: Vec<Aabb> = prims.par_iter().map(Boundable::aabb).collect();
+fn binned_sah(boxes: &[Aabb]) -> Bvh2 {
     let centers: Vec<Vec3A> = boxes.par_iter().map(Aabb::center).collect();
     let mut order: Vec<u32> = (0..boxes.len() as u32).collect();
-    let nodes = sah_subtree(&boxes, &centers, &mut order, 0, 0, PAR_MIN);
+    let nodes = sah_subtree(boxes, &centers, &mut order, 0, 0, PAR_MIN);
     Bvh2 {
         nodes,
         primitive_indices: order,
@@ -726,15 +725,12 @@ impl Blas {
         if faces.is_empty() {
             return Err(no_traceable(n));
         }
-        let tris: Vec<Triangle> = faces
+        // The builders need only each triangle's box (32 B, where the triangle would be 48).
+        let tris: Vec<Aabb> = faces
             .par_iter()
             .map(|&f| {
                 let [a, b, c] = corners(f);
-                Triangle {
-                    v0: a.into(),
-                    v1: b.into(),
-                    v2: c.into(),
-                }
+                Aabb::from_points(&[a.into(), b.into(), c.into()])
             })
             .collect();
         let Some(mut wide) = build_wide(&tris, 0.0) else {
