@@ -108,7 +108,7 @@ impl BvhTri {
 /// vertex `j` of each triangle. Unused lanes are zero and masked off by the leaf's count. Each triangle's
 /// name is beside it, `(instance[lane], face[lane])`: in the flat BVH they come from many instances, and a
 /// table of names beside the tree would cost a cache miss per candidate hit (measured: closest hits on the
-/// dragon at 0.71-0.74x Embree with one, 0.78-0.84x without); a mesh's own BVH leaves `instance` 0 and
+/// dragon at 0.71-0.74x Embree with one, 0.82-0.85x without); a mesh's own BVH leaves `instance` 0 and
 /// is told its instance by the traversal.
 #[derive(Clone, Copy, Debug, Default)]
 #[repr(C, align(16))]
