@@ -60,7 +60,7 @@ def quat_matrix(q, t):
 
 def split_obj(path, outdir):
     """One OBJ per `o` of a meshlight OBJ (whose indices are global): name -> file."""
-    objs, cur, verts, base = {}, None, {"v": [], "vt": [], "vn": []}, {"v": 0, "vt": 0, "vn": 0}
+    objs, cur, base = {}, None, {"v": 0, "vt": 0, "vn": 0}
     body = {}
     for line in open(path):
         k = line.split(" ", 1)[0]

@@ -282,10 +282,10 @@ fn sah_subtree_of(
     depth: u32,
     par_min: usize,
 ) -> Vec<Bvh2Node> {
-    let mut scratch: Vec<u32> = Vec::new();
     if items.len() <= BLOCK {
         return vec![Bvh2Node::new(span.bounds, items.len() as u32, lo as u32)];
     }
+    let mut scratch: Vec<u32> = Vec::new();
     let n = items.len();
     let (mid, ls, rs) = sah_split(boxes, centers, items, &span, &mut scratch, par_min);
     if depth < PAR_DEPTH && mid >= par_min && n - mid >= par_min {
@@ -368,22 +368,20 @@ fn sah_split(
         Some((axis, k)) => {
             // Stable partition by bin through one reused buffer, with each side's span on the way.
             scratch.clear();
-            let (mut ls, mut rs) = (Span::EMPTY, Span::EMPTY);
-            for &i in items.iter() {
-                let c = centers[i as usize];
-                if bin_of(c, axis) < k {
-                    scratch.push(i);
-                    ls = ls.with(&boxes[i as usize], c);
+            let side = |left: bool, scratch: &mut Vec<u32>| {
+                let mut span = Span::EMPTY;
+                for &i in items.iter() {
+                    let c = centers[i as usize];
+                    if (bin_of(c, axis) < k) == left {
+                        scratch.push(i);
+                        span = span.with(&boxes[i as usize], c);
+                    }
                 }
-            }
+                span
+            };
+            let ls = side(true, scratch);
             let m = scratch.len();
-            for &i in items.iter() {
-                let c = centers[i as usize];
-                if bin_of(c, axis) >= k {
-                    scratch.push(i);
-                    rs = rs.with(&boxes[i as usize], c);
-                }
-            }
+            let rs = side(false, scratch);
             items.copy_from_slice(scratch);
             (m, ls, rs)
         }
@@ -637,7 +635,7 @@ fn median_node(
 /// differences is nearly exact), and its box has an f32 surface area that is a normal number. A triangle
 /// of zero area is never hit by the watertight test (its edge functions sum to zero), and boxes of zero
 /// area tie every cost of the BVH builder.
-pub(crate) fn traceable(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> bool {
+fn traceable(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> bool {
     let d = |p: [f32; 3], q: [f32; 3]| {
         [
             p[0] as f64 - q[0] as f64,
@@ -684,11 +682,15 @@ impl Blas {
     /// within [`MAX_COORDINATE`]). Triangles the tracer cannot hit (see [`traceable`]) are left out. The
     /// error says why the mesh cannot be traced: no triangle it could hit, or a tree too deep.
     pub(crate) fn build(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<Blas, String> {
-        Blas::build_with(
+        let blas = Blas::build_with(
             triangles.len(),
             |f| triangles[f as usize].map(|i| positions[i as usize]),
             |f| (0, f),
-        )
+        )?;
+        if blas.is_empty() && !triangles.is_empty() {
+            return Err(no_traceable(triangles.len()));
+        }
+        Ok(blas)
     }
 
     /// Whether [`Self::build`] would find a triangle to trace: the error it would give, without building.
@@ -705,8 +707,8 @@ impl Blas {
     }
 
     /// Build over `n` triangles whose corners are `corners(k)` for `k` in `0..n` (finite, within
-    /// [`MAX_COORDINATE`]); the blocks name each triangle `name(k)`, `(instance, face)`. Errors as
-    /// [`Self::build`]'s.
+    /// [`MAX_COORDINATE`]); the blocks name each triangle `name(k)`, `(instance, face)`. Triangles the
+    /// tracer cannot hit are left out, and with none left the tree is empty; the error is a tree too deep.
     pub(crate) fn build_with(
         n: usize,
         corners: impl Fn(u32) -> [[f32; 3]; 3] + Sync,
@@ -723,7 +725,7 @@ impl Blas {
             })
             .collect();
         if faces.is_empty() {
-            return Err(no_traceable(n));
+            return Ok(Blas::empty());
         }
         // The builders need only each triangle's box (32 B, where the triangle would be 48).
         let tris: Vec<Aabb> = faces

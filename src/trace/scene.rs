@@ -13,8 +13,8 @@ use glam::{Affine3A, Mat3A, Vec2, Vec3, Vec3A};
 use rayon::prelude::*;
 
 use super::accel::{
-    traceable, traverse_blas, traverse_tlas, AnyHit, Blas, Closest, Collector, Hit, LocalRay, Ray, Tlas, TwoHits,
-    TwoNearest, MAX_COORDINATE,
+    traverse_blas, traverse_tlas, AnyHit, Blas, Closest, Collector, Hit, LocalRay, Ray, Tlas, TwoHits, TwoNearest,
+    MAX_COORDINATE,
 };
 use super::bsdf::{Bsdf, Material};
 use super::camera::Camera;
@@ -1786,13 +1786,7 @@ fn flat_bvh(meshes: &[Option<ProxyMesh>], instances: &[Instance]) -> Result<Blas
             None => [[0.0; 3]; 3],
         }
     };
-    // Every triangle degenerate in world space (each was traceable in its own space): nothing to hit.
-    if !(0..ids.len() as u32).into_par_iter().any(|k| {
-        let [a, b, c] = corners(k);
-        traceable(a, b, c)
-    }) {
-        return Ok(Blas::empty());
-    }
+    // A triangle degenerate in world space (traceable in its own) is left out, as the build leaves out any.
     Blas::build_with(ids.len(), corners, |k| ids[k as usize])
         .map_err(|msg| Error::internal(format!("the flat BVH: {msg}")))
 }
