@@ -114,14 +114,25 @@ pub enum Iterations {
 /// The most iterations [`Iterations::Auto`] takes, when the noise never settles under its bounds.
 pub const AUTO_MAX_ITERATIONS: u32 = 256;
 
-/// The iterations (per camera) of [`Iterations::Auto`]'s first round. What importance gives the
-/// reduction changes with the paths per pixel beyond its noise: a bias both halves share, which their
-/// difference cannot see. Starting from 1, the mirror and panel-lit scenes stopped after 1 and 2
-/// iterations with 8% and 18% more image error than 100 iterations give, their noise under its bounds
-/// (two importance seeds; README, "Converged importance"). Over four seeds the panel-lit scene's error
-/// at 4 iterations is within the spread of 100, so how much of this is bias and how much the two seeds'
-/// luck is not settled below 4.
-pub const AUTO_MIN_ITERATIONS: u32 = 4;
+/// The camera paths (per camera) of [`Iterations::Auto`]'s first round: 4 iterations at the default
+/// 800x600, and as many paths at any other image size ([`auto_first_round`]). What importance gives the
+/// reduction changes with the paths beyond its noise: a bias both halves share, which their difference
+/// cannot see (a face's irradiance mean from few estimates, shrunk toward its ring). Starting from 1
+/// iteration at 800x600, the mirror and panel-lit scenes stopped after 1 and 2 with 8% and 18% more
+/// image error than 100 iterations give, their noise under its bounds (two importance seeds; README,
+/// "Converged importance"). The minimum is in paths, not iterations, because that bias is: gathered at
+/// 200x150 with a first round of 4 iterations, the environment-lit scene's noise stayed near 0.5 from 4
+/// to 27 iterations instead of falling with the paths, and auto stopped at 13-39 iterations with 17% more
+/// RMSE and 6% more FLIP than 100 iterations there give; from 64 iterations (this minimum) its noise is
+/// 0.20-0.27 and its error that of 100 (session 27, four seeds; [`super::stable::RANKING_NOISE`]).
+pub const AUTO_MIN_PATHS: u64 = 4 * 800 * 600;
+
+/// The iterations (per camera) of [`Iterations::Auto`]'s first round for a `width x height` image: at
+/// least [`AUTO_MIN_PATHS`] paths, at most `most`.
+pub fn auto_first_round(width: u32, height: u32, most: u32) -> u32 {
+    let pixels = (width as u64 * height as u64).max(1);
+    AUTO_MIN_PATHS.div_ceil(pixels).clamp(1, most.max(1) as u64) as u32
+}
 
 impl Iterations {
     /// `auto` or a count of at least 1 (`--iterations`).
@@ -281,6 +292,17 @@ pub fn gather_with_progress(
     opts: &GatherOptions,
     progress: Option<&(dyn Fn(u64, u64) + Sync)>,
 ) -> Result<Importance> {
+    gather_from(scene, opts, progress, None)
+}
+
+/// [`gather_with_progress`], with `auto`'s first round of `first` iterations instead of
+/// [`auto_first_round`]'s (tests of the rounds on small images).
+fn gather_from(
+    scene: &ProxyScene,
+    opts: &GatherOptions,
+    progress: Option<&(dyn Fn(u64, u64) + Sync)>,
+    first: Option<u32>,
+) -> Result<Importance> {
     opts.check()?;
     let ro = opts.render_options();
     let settings = ro.settings();
@@ -312,7 +334,11 @@ pub fn gather_with_progress(
     };
     let n = match opts.iterations {
         Iterations::Fixed(n) => n,
-        Iterations::Auto => return Ok(gather_until_stable(scene, &tracer, &passes)),
+        Iterations::Auto => {
+            let most = (AUTO_MAX_ITERATIONS / k.max(1)).max(1);
+            let first = first.unwrap_or_else(|| auto_first_round(w, h, most)).clamp(1, most);
+            return Ok(gather_until_stable(scene, &tracer, &passes, first, most));
+        }
     };
     tracer.plan(h as u64 * n as u64);
     let mut totals = [Totals::new(scene, opts)];
@@ -330,20 +356,25 @@ pub fn gather_with_progress(
     Ok(totals.finish(opts, n, exposure, Vec::new()))
 }
 
-/// [`Iterations::Auto`]: rounds of iterations, the first of [`AUTO_MIN_ITERATIONS`], every camera taking
+/// [`Iterations::Auto`]: rounds of iterations, the first of [`AUTO_MIN_PATHS`] paths, every camera taking
 /// the same count (camera `c`'s `j`-th iteration is `c + k j`, so the random streams stay distinct),
 /// until [`super::stable`] finds the budgets and the ranking stable. The noise is estimated from two independent halves of the pixels, a
 /// checkerboard (every pixel has its own random streams, and neighbouring pixels see nearly the same
 /// surfaces, so the halves are two samples of one distribution), and the result is their sum.
-fn gather_until_stable(scene: &ProxyScene, tracer: &Tracer<'_>, passes: &[CameraPass<'_>]) -> Importance {
+fn gather_until_stable(
+    scene: &ProxyScene,
+    tracer: &Tracer<'_>,
+    passes: &[CameraPass<'_>],
+    first: u32,
+    most: u32,
+) -> Importance {
     let opts = tracer.opts;
     let k = passes.len().max(1) as u32;
-    let most = (AUTO_MAX_ITERATIONS / k).max(1);
     let mut halves = [Totals::new(scene, opts), Totals::new(scene, opts)];
     let pixels = checkerboard_pixels(opts.width, opts.height);
     let areas = super::stable::Areas::of(scene);
     let mut rounds = Vec::new();
-    let (mut done, mut next) = (0u32, AUTO_MIN_ITERATIONS.min(most));
+    let (mut done, mut next) = (0u32, first);
     loop {
         tracer.plan(opts.height as u64 * (next - done) as u64 * k as u64);
         for (c, pass) in passes.iter().enumerate() {
@@ -1134,6 +1165,11 @@ impl Totals {
 pub(super) mod testing {
     //! Access to the observer for tests that feed it hand-made events.
     use super::*;
+
+    /// [`gather`] with `auto`'s first round of `first` iterations.
+    pub fn gather_auto_from(scene: &ProxyScene, opts: &GatherOptions, first: u32) -> Result<Importance> {
+        gather_from(scene, opts, None, Some(first))
+    }
 
     pub struct Probe(BandObserver);
 

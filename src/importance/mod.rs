@@ -35,8 +35,8 @@ pub use file::{
     STREAM_SILHOUETTE, STREAM_VIEW,
 };
 pub use gather::{
-    gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, Iterations, AUTO_MAX_ITERATIONS,
-    AUTO_MIN_ITERATIONS, GATHER_RULES, OUTSHINE_RATIO,
+    auto_first_round, gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, Iterations,
+    AUTO_MAX_ITERATIONS, AUTO_MIN_PATHS, GATHER_RULES, OUTSHINE_RATIO,
 };
 pub use picture::{heatmap, heatmap_of, to_display_radiance, write_display_png, HEATMAP_DECADES};
 

@@ -39,17 +39,22 @@ use crate::trace::ProxyScene;
 pub const BUDGET_NOISE: f64 = 0.01;
 
 /// The ranking noise (relative error of the ring importance) under which the ranking is stable. Chosen
-/// on the figure-1 scenes (tools/fidelity.rs, gathered at 800x600 on the 95% proxy, two seeds): at 0.3
-/// the environment-lit scene stopped at 3 iterations with 15% more image error than 100 iterations give
-/// (RMSE 0.00179 against 0.00156), at 0.2 at 6 with 4% more (0.00162) and the point-lit one at 6 with the
-/// same (0.00253 against 0.00252); at 0.05 the point-lit scene took all 256. The panel-lit one stops
-/// at 4 with 8% more error than 100 iterations over two seeds, but over four that is within the spread of
-/// 100 (README, "Converged importance"). On the demo (four seeds) the bound stops at 13 iterations, where
-/// the image error is that of 100; at 4 its FLIP was 10% higher before the irradiance means were shrunk
-/// in units of estimates (store version 6). With that shrinkage 4 iterations give the demo the error of
-/// 100 while its ranking noise there is 0.36-0.42, so the bound is conservative on it; no scene of the
-/// fidelity set needs more than 4 with the shrinkage, so none can tell where a looser bound would fail.
-pub const RANKING_NOISE: f64 = 0.2;
+/// on the curve of image error against paths (tools/fidelity.rs, session 27, four importance seeds,
+/// renders at 320x240 and 256 spp). The demo (figure1-point at 0.9, gathered at 800x600) reaches the
+/// error of 100 iterations (RMSE 0.00140, spread 0.00045; FLIP 0.00154) between 3 and 4 iterations:
+/// RMSE 0.00310, 0.00209, 0.00158, 0.00129 and FLIP 0.00213, 0.00181, 0.00163, 0.00157 at 1 to 4. Its
+/// noise is about 0.6 at 2 iterations' paths, 0.42-0.48 at 3 and 0.36-0.42 at 4, so 0.45 stops it at 4.
+/// Where 4 iterations fall short, the same scenes gathered at 200x150 (a sixteenth of the paths per
+/// iteration; the first round is in paths, [`super::gather::AUTO_MIN_PATHS`]), it stops the demo at
+/// 64-91 iterations (RMSE 0.00149, FLIP 0.00159) and the environment-lit scene at 64 (RMSE 0.00168
+/// against 0.00157 for 100 at 800x600, 0.00170 for 100 at 200x150; FLIP 0.00157, 0.00155, 0.00158); at
+/// 4 iterations there the latter's RMSE is 0.00241. At 800x600 it stops the environment-lit scene at 4
+/// (RMSE 0.00160 against 100's 0.00157, FLIP 0.00156 against 0.00155) and the casters at 4-6 (0.00304
+/// against 0.00289, spread 0.00072; FLIP 0.00277 against 0.00280), and the other fidelity scenes, whose
+/// error at 4 iterations is within the spread of 100 (README, "Converged importance"), at 4. The bound
+/// before, 0.2, was chosen before the irradiance means were shrunk in units of estimates (store version
+/// 6): it held the demo to 13 iterations and the casters to 6-27, where 4 give the error of 100.
+pub const RANKING_NOISE: f64 = 0.45;
 
 /// The noise after one round of an automatic gathering.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]

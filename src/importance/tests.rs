@@ -8,7 +8,7 @@ use std::path::Path;
 
 use glam::{Quat, Vec3};
 
-use super::gather::{shares_edge, silhouette_pair, testing::Probe};
+use super::gather::{shares_edge, silhouette_pair, testing::gather_auto_from, testing::Probe};
 use super::*;
 use crate::generate::{figure1_layout as layout, plan, write_scene, Figure1Light, Recipe, Shape};
 use crate::scene::{
@@ -2155,6 +2155,28 @@ fn the_rounds_grow_by_about_the_square_root_of_two() {
     assert_eq!(stable::next_round(u32::MAX), u32::MAX);
 }
 
+/// Auto's first round gathers as many paths as 4 iterations at 800x600, whatever the image size, within
+/// the most iterations.
+#[test]
+fn the_first_round_gathers_the_paths_of_four_iterations_at_800_by_600() {
+    assert_eq!(auto_first_round(800, 600, 256), 4);
+    assert_eq!(auto_first_round(1600, 1200, 256), 1);
+    assert_eq!(auto_first_round(400, 300, 256), 16);
+    assert_eq!(auto_first_round(200, 150, 256), 64);
+    // Rounded up: 1,920,000 / 1,000,000 pixels.
+    assert_eq!(auto_first_round(1000, 1000, 256), 2);
+    assert_eq!(auto_first_round(40, 30, 256), 256);
+    assert_eq!(auto_first_round(40, 30, 85), 85);
+    assert_eq!(auto_first_round(0, 0, 0), 1);
+    let o = GatherOptions {
+        iterations: Iterations::Auto,
+        ..opts(40, 30, 1)
+    };
+    let (sc, meshes) = figure1(Figure1Light::Point);
+    let g = gather(&proxy(&sc, meshes), &o).unwrap();
+    assert_eq!(g.rounds[0].iterations, AUTO_MAX_ITERATIONS, "{:?}", g.rounds);
+}
+
 /// With one camera, auto's `n` iterations are `0..n` at every pixel, as a fixed count of `n`: the same
 /// paths, summed as two checkerboard halves and then added, so equal to rounding (and the masks, counts,
 /// exactly). Auto stops where its noise is under the bounds, or at the most iterations; a seed gives
@@ -2168,8 +2190,10 @@ fn auto_gathers_what_a_fixed_count_of_its_iterations_gathers() {
         ..opts(40, 30, 1)
     };
     let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
-    let auto = pool(2).install(|| gather(&scene, &o).unwrap());
-    let one = pool(1).install(|| gather(&scene, &o).unwrap());
+    // The first round as at 800x600 (4 iterations), so that this small image takes several rounds.
+    let auto = pool(2).install(|| gather_auto_from(&scene, &o, 4).unwrap());
+    let one = pool(1).install(|| gather_auto_from(&scene, &o, 4).unwrap());
+    assert!(auto.rounds.len() >= 3, "{:?}", auto.rounds);
     assert_eq!(bits(&auto), bits(&one));
     assert_eq!(auto, one);
     let n = auto.iterations;
@@ -2179,7 +2203,7 @@ fn auto_gathers_what_a_fixed_count_of_its_iterations_gathers() {
     assert!(stable || n == AUTO_MAX_ITERATIONS, "{:?}", auto.rounds);
     // The first round takes the least, every round before the last was not yet stable, and the rounds
     // follow `next_round`.
-    assert_eq!(auto.rounds[0].iterations, AUTO_MIN_ITERATIONS);
+    assert_eq!(auto.rounds[0].iterations, 4);
     for w in auto.rounds.windows(2) {
         assert_eq!(
             w[1].iterations,
