@@ -115,7 +115,8 @@ pub enum Iterations {
 pub const AUTO_MAX_ITERATIONS: u32 = 256;
 
 /// The camera paths (per camera) of [`Iterations::Auto`]'s first round: 4 iterations at the default
-/// 800x600, and as many paths at any other image size ([`auto_first_round`]). What importance gives the
+/// 800x600, and as many paths at any other image size, but never fewer than [`AUTO_MIN_ITERATIONS`]
+/// ([`auto_first_round`]). What importance gives the
 /// reduction changes with the paths beyond its noise: a bias both halves share, which their difference
 /// cannot see (a face's irradiance mean from few estimates, shrunk toward its ring). Starting from 1
 /// iteration at 800x600, the mirror and panel-lit scenes stopped after 1 and 2 with 8% and 18% more
@@ -127,11 +128,23 @@ pub const AUTO_MAX_ITERATIONS: u32 = 256;
 /// 0.20-0.27 and its error that of 100 (session 27, four seeds; [`super::stable::RANKING_NOISE`]).
 pub const AUTO_MIN_PATHS: u64 = 4 * 800 * 600;
 
+/// The least iterations of [`Iterations::Auto`]'s first round, however large the image. Importance
+/// depends on the paths per pixel and not only on the paths (the outshining test, for one, judges a
+/// shadow against the radiance of its own pixel's paths): gathered at 1600x1200, the demo's first round
+/// of 1 iteration ([`AUTO_MIN_PATHS`] paths, ranking noise 0.31-0.38) stopped with RMSE 0.00186 (spread
+/// 0.00117) and FLIP 0.00163 against 0.00140 and 0.00154 for 100 iterations at 800x600, where 2
+/// iterations there gave 0.00142 and 0.00157 and 4 gave 0.00125 and 0.00153 (session 27, four
+/// importance seeds).
+pub const AUTO_MIN_ITERATIONS: u32 = 2;
+
 /// The iterations (per camera) of [`Iterations::Auto`]'s first round for a `width x height` image: at
-/// least [`AUTO_MIN_PATHS`] paths, at most `most`.
+/// least [`AUTO_MIN_PATHS`] paths and [`AUTO_MIN_ITERATIONS`], at most `most`.
 pub fn auto_first_round(width: u32, height: u32, most: u32) -> u32 {
     let pixels = (width as u64 * height as u64).max(1);
-    AUTO_MIN_PATHS.div_ceil(pixels).clamp(1, most.max(1) as u64) as u32
+    AUTO_MIN_PATHS
+        .div_ceil(pixels)
+        .max(AUTO_MIN_ITERATIONS as u64)
+        .clamp(1, most.max(1) as u64) as u32
 }
 
 impl Iterations {

@@ -2155,16 +2155,20 @@ fn the_rounds_grow_by_about_the_square_root_of_two() {
     assert_eq!(stable::next_round(u32::MAX), u32::MAX);
 }
 
-/// Auto's first round gathers as many paths as 4 iterations at 800x600, whatever the image size, within
-/// the most iterations.
+/// Auto's first round gathers as many paths as 4 iterations at 800x600, whatever the image size, and at
+/// least 2 iterations, within the most iterations.
 #[test]
 fn the_first_round_gathers_the_paths_of_four_iterations_at_800_by_600() {
     assert_eq!(auto_first_round(800, 600, 256), 4);
-    assert_eq!(auto_first_round(1600, 1200, 256), 1);
     assert_eq!(auto_first_round(400, 300, 256), 16);
     assert_eq!(auto_first_round(200, 150, 256), 64);
-    // Rounded up: 1,920,000 / 1,000,000 pixels.
+    // Rounded up: 1,920,000 / 1,280 x 720 pixels.
+    assert_eq!(auto_first_round(1280, 720, 256), 3);
+    // At least 2 paths per pixel.
     assert_eq!(auto_first_round(1000, 1000, 256), 2);
+    assert_eq!(auto_first_round(1600, 1200, 256), 2);
+    assert_eq!(auto_first_round(3840, 2160, 256), 2);
+    assert_eq!(auto_first_round(3840, 2160, 1), 1);
     assert_eq!(auto_first_round(40, 30, 256), 256);
     assert_eq!(auto_first_round(40, 30, 85), 85);
     assert_eq!(auto_first_round(0, 0, 0), 1);
