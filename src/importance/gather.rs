@@ -235,6 +235,12 @@ pub struct GatherOptions {
     /// made by an earlier build (recorded without it, read as 1) is not taken for one of today's.
     #[serde(default = "legacy_rules")]
     pub rules: u32,
+    /// With `iterations: auto`, which stop rule decided the count ([`AUTO_RULES`]): what a job records
+    /// ([`GatherOptions::keyed`]), so that an automatic gathering of an earlier build, which would stop
+    /// elsewhere today, is not taken for one of today's. None with a fixed count, and in records of
+    /// `auto` from before session 27.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub auto_rules: Option<u32>,
     /// The environment map lighting the scene (`--environment`), if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub environment: Option<crate::trace::EnvironmentSpec>,
@@ -250,6 +256,11 @@ fn legacy_rules() -> u32 {
     1
 }
 
+/// The stop rule of [`Iterations::Auto`]: 2 starts from [`AUTO_MIN_PATHS`] paths and at least
+/// [`AUTO_MIN_ITERATIONS`] and stops at [`super::stable::RANKING_NOISE`] 0.45 (session 27); 1 (recorded
+/// as none) started from 4 iterations and stopped at 0.2.
+pub const AUTO_RULES: u32 = 2;
+
 impl Default for GatherOptions {
     fn default() -> Self {
         GatherOptions {
@@ -263,12 +274,22 @@ impl Default for GatherOptions {
             cameras: Vec::new(),
             exposure: crate::trace::Exposure::Auto,
             rules: GATHER_RULES,
+            auto_rules: None,
             environment: None,
         }
     }
 }
 
 impl GatherOptions {
+    /// These options as a job keys and records them: with [`Iterations::Auto`], the stop rule of this
+    /// build ([`AUTO_RULES`]).
+    pub fn keyed(&self) -> GatherOptions {
+        GatherOptions {
+            auto_rules: (self.iterations == Iterations::Auto).then_some(AUTO_RULES),
+            ..self.clone()
+        }
+    }
+
     pub(crate) fn check(&self) -> Result<()> {
         if self.iterations == Iterations::Fixed(0) {
             return Err(Error::invalid(Setting::Iterations, "must be at least 1"));

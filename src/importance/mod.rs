@@ -36,7 +36,7 @@ pub use file::{
 };
 pub use gather::{
     auto_first_round, gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, Iterations,
-    AUTO_MAX_ITERATIONS, AUTO_MIN_ITERATIONS, AUTO_MIN_PATHS, GATHER_RULES, OUTSHINE_RATIO,
+    AUTO_MAX_ITERATIONS, AUTO_MIN_ITERATIONS, AUTO_MIN_PATHS, AUTO_RULES, GATHER_RULES, OUTSHINE_RATIO,
 };
 pub use picture::{heatmap, heatmap_of, to_display_radiance, write_display_png, HEATMAP_DECADES};
 

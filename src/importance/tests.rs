@@ -33,6 +33,7 @@ fn opts(w: u32, h: u32, n: u32) -> GatherOptions {
         cameras: Vec::new(),
         exposure: Exposure::Auto,
         rules: GATHER_RULES,
+        auto_rules: None,
         environment: None,
     }
 }

@@ -152,7 +152,7 @@ pub fn run_with(
         Some(on.id),
         &StageParams::Importance(GatherOptions {
             rules: crate::importance::GATHER_RULES,
-            ..opts.clone()
+            ..opts.keyed()
         })
         .json(),
     )?;

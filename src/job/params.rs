@@ -257,6 +257,31 @@ mod tests {
         };
         assert_eq!(o.rules, 1);
         assert!(!same_key(&earlier, &g));
+        // A fixed count records no stop rule, so its key is what earlier builds wrote; `auto` records
+        // this build's, and an automatic gathering of a build before the rule was recorded, which
+        // would stop elsewhere today, is not the one today's `auto` asks for.
+        assert_eq!(
+            g.json(),
+            StageParams::Importance(match &g {
+                StageParams::Importance(o) => o.keyed(),
+                _ => unreachable!(),
+            })
+            .json()
+        );
+        assert!(!g.json().contains("auto_rules"), "{}", g.json());
+        let auto = GatherOptions {
+            iterations: crate::importance::Iterations::Auto,
+            ..Default::default()
+        }
+        .keyed();
+        assert_eq!(auto.auto_rules, Some(crate::importance::AUTO_RULES));
+        let auto = StageParams::Importance(auto);
+        assert_eq!(StageParams::of(&generation("importance", &auto.json())).unwrap(), auto);
+        let mut json: serde_json::Value = serde_json::from_str(&auto.json()).unwrap();
+        assert_eq!(json["auto_rules"], crate::importance::AUTO_RULES);
+        json.as_object_mut().unwrap().remove("auto_rules");
+        let earlier = StageParams::of(&generation("importance", &json.to_string())).unwrap();
+        assert!(!same_key(&earlier, &auto));
     }
 
     #[test]

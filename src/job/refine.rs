@@ -77,7 +77,7 @@ pub fn pass(store: &mut Store, opts: &Options) -> Result<Pass> {
             latest.id
         )));
     }
-    let wanted = StageParams::Importance(opts.gather.clone());
+    let wanted = StageParams::Importance(opts.gather.keyed());
     let (source, imp) = match params::find(store, Some(latest.id), &wanted, params::same_key) {
         Some(id) => (id, None),
         None => {

@@ -497,7 +497,7 @@ impl Task for Importance {
         params::find(
             &ctx.store,
             Some(self.on),
-            &StageParams::Importance(self.gather.clone()),
+            &StageParams::Importance(self.gather.keyed()),
             params::same_key,
         )
     }
