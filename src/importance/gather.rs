@@ -281,10 +281,11 @@ impl Default for GatherOptions {
 }
 
 impl GatherOptions {
-    /// These options as a job keys and records them: with [`Iterations::Auto`], the stop rule of this
-    /// build ([`AUTO_RULES`]).
+    /// These options as a job keys and records them: this build's estimators ([`GATHER_RULES`]) and,
+    /// with [`Iterations::Auto`], its stop rule ([`AUTO_RULES`]).
     pub fn keyed(&self) -> GatherOptions {
         GatherOptions {
+            rules: GATHER_RULES,
             auto_rules: (self.iterations == Iterations::Auto).then_some(AUTO_RULES),
             ..self.clone()
         }

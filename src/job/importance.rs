@@ -147,15 +147,7 @@ pub fn run_with(
     let gather_s = t1.elapsed().as_secs_f64();
 
     let t2 = Instant::now();
-    let mut gw = store.begin_generation(
-        "importance",
-        Some(on.id),
-        &StageParams::Importance(GatherOptions {
-            rules: crate::importance::GATHER_RULES,
-            ..opts.keyed()
-        })
-        .json(),
-    )?;
+    let mut gw = store.begin_generation("importance", Some(on.id), &StageParams::Importance(opts.keyed()).json())?;
     let id = gw.id();
     let jobs: Vec<&MeshImportance> = imp.meshes.iter().flatten().collect();
     let written: Vec<(MeshReport, Finished)> = jobs
