@@ -709,9 +709,12 @@ impl BandObserver {
         let d = e.sample;
         let v = e.vertex;
         let (y, z) = (d.light.point, v.position);
-        let (ray, tmax) = segment_ray(y, d.light.normal, z, v.geometric_normal);
-        let two = scene.first_two_hits(&ray, 0.0, tmax);
-        let Some(h1) = two.first else {
+        // The shadow ray's own traversal found them (`SHADOW_BLOCKERS`); an event from elsewhere traces them.
+        let [first, second, third] = d.blockers.unwrap_or_else(|| {
+            let (ray, tmax) = segment_ray(y, d.light.normal, z, v.geometric_normal);
+            scene.first_hits(&ray, 0.0, tmax)
+        });
+        let Some(h1) = first else {
             return;
         };
         // An emitter that hides part of itself (the far side of a lamp) casts no shadow: the estimate is
@@ -719,12 +722,9 @@ impl BandObserver {
         if scene.light_instance(d.light.light) == Some(h1.instance) {
             return;
         }
-        if let Some(h2) = &two.second {
-            // The third check: nothing between the back of the occluder and the receiver.
-            let s2 = scene.surface(h2);
-            if !scene.segment_clear(s2.position, s2.ng, z, v.geometric_normal) {
-                return;
-            }
+        // The third check: nothing between the back of the occluder and the receiver.
+        if second.is_some() && third.is_some() {
+            return;
         }
         let p1 = scene.surface(&h1).position;
         // A light at infinity seen as a cone (an environment map's cluster) is `2 tan(alpha)` wide per
@@ -735,9 +735,7 @@ impl BandObserver {
         };
         let w = penumbra_weight(a, y, p1, z) as f64;
         let s = v.sharpness as f64;
-        let silhouette = two
-            .second
-            .filter(|h2| h1.instance == h2.instance && silhouette_pair(scene, &h1, h2));
+        let silhouette = second.filter(|h2| h1.instance == h2.instance && silhouette_pair(scene, &h1, h2));
         self.pending.push(PendingShadow {
             depth: e.depth,
             h1,
@@ -922,6 +920,8 @@ fn finite_or_zero(x: f64) -> f64 {
 }
 
 impl PathObserver for BandObserver {
+    const SHADOW_BLOCKERS: bool = true;
+
     fn begin_path(&mut self, (x, y): (u32, u32), _iteration: u32) {
         let pixel = (y.saturating_sub(self.y0)) as usize * self.width as usize + x as usize;
         if pixel != self.pixel {

@@ -499,6 +499,60 @@ fn a_shadow_seen_through_a_diffuse_bounce_counts_far_less_than_one_seen_directly
     assert!(e_direct > 0.0);
 }
 
+/// A box under a point light with, when `second`, a smaller one in its shadow between it and the floor;
+/// the camera looks low over the floor at the shadows and sees neither box.
+fn stacked_scene(second: bool) -> (ProxyScene, u32, Option<u32>) {
+    let mut sc = Scene::default();
+    let grey = material(&mut sc, diffuse(0.8));
+    let mut meshes = Vec::new();
+    add_mesh(&mut sc, &mut meshes, floor_sheet(10.0, 4, grey), Transform::IDENTITY);
+    let upper = cuboid("upper", Vec3::new(-0.5, 2.5, -0.5), Vec3::new(0.5, 3.5, 0.5), grey);
+    let upper = add_mesh(&mut sc, &mut meshes, upper, Transform::IDENTITY);
+    let lower = second.then(|| {
+        let b = cuboid("lower", Vec3::new(-0.3, 1.3, -0.3), Vec3::new(0.3, 1.8, 0.3), grey);
+        add_mesh(&mut sc, &mut meshes, b, Transform::IDENTITY)
+    });
+    add_point_light(&mut sc, Vec3::new(0.0, 6.0, 0.0), 60.0);
+    camera_node(
+        &mut sc,
+        crate::generate::look_at(Vec3::new(0.0, 0.6, 6.0), Vec3::ZERO),
+        20.0,
+    );
+    (proxy(&sc, meshes), upper, lower)
+}
+
+#[test]
+fn an_occluder_with_another_behind_it_casts_no_shadow_importance_there() {
+    // The third check (ALGORITHM.md section 3.4): a shadow ray that leaves the upper box's back and meets
+    // the lower box before the floor is no shadow of the upper box's silhouette alone, so it counts for
+    // neither. Direct light only (depth 1), so that the two scenes trace the same camera paths and
+    // differ only in what the shadow rays meet (their bounces end where they land); neither box is in
+    // view.
+    let o = GatherOptions {
+        max_depth: 1,
+        ..opts(64, 48, 4)
+    };
+    let (alone, upper, _) = stacked_scene(false);
+    let (stacked, upper2, lower) = stacked_scene(true);
+    assert_eq!(upper, upper2);
+    let lower = lower.unwrap();
+    let a = gather(&alone, &o).unwrap();
+    let b = gather(&stacked, &o).unwrap();
+    let (ua, ub, lb) = (a.mesh(upper).unwrap(), b.mesh(upper).unwrap(), b.mesh(lower).unwrap());
+    // Every shadow ray through the lower box crosses the upper one first.
+    assert_eq!((lb.shadow, lb.silhouette_sum()), (0.0, 0.0));
+    // The upper box keeps the shadow where nothing lies behind it and loses the part behind which the
+    // lower box lies (without the check it would keep it all: the camera paths are the same). Its
+    // silhouette, at its rim, is outside the lower box's shadow and so exactly as before.
+    assert!(
+        ub.shadow > 0.5 * ua.shadow && ub.shadow < 0.95 * ua.shadow,
+        "{} of {}",
+        ub.shadow,
+        ua.shadow
+    );
+    assert_eq!(ub.silhouette_sum(), ua.silhouette_sum());
+}
+
 // ---------------------------------------------------------------------------------------------------
 // A directional light over a plane: exact irradiance, every estimate counted
 

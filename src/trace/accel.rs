@@ -1062,38 +1062,39 @@ impl Collector for AnyHit {
     }
 }
 
-/// The two nearest distinct (instance, face) hits; the segment shrinks to the second once there are two.
-pub(crate) struct TwoNearest {
+/// The `K` nearest distinct (instance, face) hits, nearest first; the segment shrinks to the `K`-th once
+/// there are `K`.
+pub(crate) struct Nearest<const K: usize> {
     pub tmax: f32,
-    pub hits: [Option<RawHit>; 2],
+    pub hits: [Option<RawHit>; K],
 }
 
-impl Collector for TwoNearest {
+impl<const K: usize> Collector for Nearest<K> {
     #[inline(always)]
     fn tmax(&self) -> f32 {
-        match self.hits[1] {
+        match self.hits[K - 1] {
             Some(h) => h.0.min(self.tmax),
             None => self.tmax,
         }
     }
     #[inline(always)]
     fn add(&mut self, t: f32, instance: u32, face: u32, u: f32, v: f32) -> bool {
-        let same = |h: &Option<RawHit>| h.is_some_and(|h| h.1 == instance && h.2 == face);
-        if same(&self.hits[0]) || same(&self.hits[1]) {
+        if self
+            .hits
+            .iter()
+            .any(|h| h.is_some_and(|h| h.1 == instance && h.2 == face))
+        {
             return false;
         }
-        let cand = Some((t, instance, face, u, v));
-        match self.hits[0] {
-            None => self.hits[0] = cand,
-            Some(h0) if nearer(t, instance, face, &h0) => {
-                self.hits[1] = self.hits[0];
-                self.hits[0] = cand;
-            }
-            _ => match self.hits[1] {
-                Some(h1) if !nearer(t, instance, face, &h1) => {}
-                _ => self.hits[1] = cand,
-            },
-        }
+        let Some(at) = self
+            .hits
+            .iter()
+            .position(|h| h.is_none_or(|h| nearer(t, instance, face, &h)))
+        else {
+            return false;
+        };
+        self.hits.copy_within(at..K - 1, at + 1);
+        self.hits[at] = Some((t, instance, face, u, v));
         false
     }
 }

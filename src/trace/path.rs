@@ -23,7 +23,7 @@ use glam::Vec3;
 use super::accel::{Hit, Ray};
 use super::bsdf::Bsdf;
 use super::sampling::{luminance, power_heuristic, Rng};
-use super::scene::{offset_origin, DirectSample, ProxyScene, Visibility};
+use super::scene::{offset_origin, DirectSample, ProxyScene, ShadowTest, Visibility};
 
 /// What the path loop needs beyond the scene.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -170,6 +170,15 @@ pub struct NeeEvent<'a> {
 pub trait PathObserver {
     /// Whether the loop should fill [`PathRecord::vertices`] (off for plain rendering).
     const RECORD_PATH: bool = true;
+    /// Whether next-event estimates should find their shadow ray's nearest faces from the light
+    /// ([`ShadowTest::Blockers`]) for [`Self::on_nee`], instead of only testing visibility.
+    const SHADOW_BLOCKERS: bool = false;
+    /// The shadow test [`Self::SHADOW_BLOCKERS`] asks for.
+    const SHADOW_TEST: ShadowTest = if Self::SHADOW_BLOCKERS {
+        ShadowTest::Blockers
+    } else {
+        ShadowTest::Any
+    };
     /// A new path starts.
     fn begin_path(&mut self, _pixel: (u32, u32), _iteration: u32) {}
     /// A vertex was reached (its emission known, its next-event estimate and scatter not yet).
@@ -318,7 +327,7 @@ pub fn trace_path<O: PathObserver>(
             break PathEnd::MaxDepth;
         }
         if has_lights && !bsdf.is_delta() {
-            if let Some(ds) = scene.sample_direct(sh.position, &bsdf, wo, rng, None) {
+            if let Some(ds) = scene.sample_direct(sh.position, &bsdf, wo, rng, None, O::SHADOW_TEST) {
                 let event = NeeEvent {
                     scene,
                     depth,

@@ -13,7 +13,7 @@ use glam::{Affine3A, Mat3A, Vec2, Vec3, Vec3A};
 use rayon::prelude::*;
 
 use super::accel::{
-    traverse_blas, traverse_tlas, AnyHit, Blas, Closest, Collector, Hit, LocalRay, Ray, Tlas, TwoHits, TwoNearest,
+    traverse_blas, traverse_tlas, AnyHit, Blas, Closest, Collector, Hit, LocalRay, Nearest, Ray, Tlas, TwoHits,
     MAX_COORDINATE,
 };
 use super::bsdf::{Bsdf, Material};
@@ -226,6 +226,21 @@ pub struct DirectSample {
     /// `f * irradiance`: the radiance this estimate sends back towards `wo` if the light is visible.
     pub radiance: Vec3,
     pub visibility: Visibility,
+    /// With [`ShadowTest::Blockers`], the three nearest faces from the light sample towards the point
+    /// (none: visible), found by the ray that tested visibility.
+    pub blockers: Option<[Option<Hit>; 3]>,
+}
+
+/// How a next-event estimate traces its shadow ray.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ShadowTest {
+    /// From the point, stopping at any hit: all the estimate needs.
+    Any,
+    /// From the light sample, keeping the three nearest faces ([`DirectSample::blockers`]): importance
+    /// gathering judges an occluded estimate by its occluder's front and back and by what lies behind
+    /// them (ALGORITHM.md section 3.4), and one traversal finds those and the visibility together instead
+    /// of three rays after one another.
+    Blockers,
 }
 
 /// What textures the tracer may hold: the image height their footprint is judged at, and the bytes they
@@ -1552,12 +1567,16 @@ impl ProxyScene {
     /// The two nearest distinct faces (by instance and face) with `t` in `[tmin, tmax]`, nearest first, in
     /// one traversal: once two are known the segment ends at the second.
     pub fn first_two_hits(&self, ray: &Ray, tmin: f32, tmax: f32) -> TwoHits {
-        let mut c = TwoNearest { tmax, hits: [None; 2] };
+        let [first, second] = self.first_hits(ray, tmin, tmax);
+        TwoHits { first, second }
+    }
+
+    /// The `K` nearest distinct faces (by instance and face) with `t` in `[tmin, tmax]`, nearest first, in
+    /// one traversal: once `K` are known the segment ends at the `K`-th.
+    pub fn first_hits<const K: usize>(&self, ray: &Ray, tmin: f32, tmax: f32) -> [Option<Hit>; K] {
+        let mut c = Nearest::<K> { tmax, hits: [None; K] };
         self.query(ray, tmin, &mut c);
-        TwoHits {
-            first: c.hits[0].map(|h| self.make_hit(h)),
-            second: c.hits[1].map(|h| self.make_hit(h)),
-        }
+        c.hits.map(|h| h.map(|h| self.make_hit(h)))
     }
 
     /// Position, normals and material at a hit.
@@ -1657,6 +1676,7 @@ impl ProxyScene {
         wo: Vec3,
         rng: &mut Rng,
         exclude: Option<(u32, u32)>,
+        test: ShadowTest,
     ) -> Option<DirectSample> {
         let u_sel = rng.next_f32();
         let u = rng.next_2d();
@@ -1679,7 +1699,7 @@ impl ProxyScene {
                 delta: false,
                 shape: LightShape::Cone(env.clusters[*cluster as usize].half_angle),
             };
-            return Some(self.direct_from(p, bsdf, wo, ls));
+            return Some(self.direct_from(p, bsdf, wo, ls, test));
         }
         let mut ls = light.sample(li, p, u, pmf, self.far(p))?;
         // A triangle of a larger light is sized as that light.
@@ -1699,11 +1719,11 @@ impl ProxyScene {
                 ls.incident *= self.emission_texel(*instance, *face, vertices, ls.point);
             }
         }
-        Some(self.direct_from(p, bsdf, wo, ls))
+        Some(self.direct_from(p, bsdf, wo, ls, test))
     }
 
     /// Evaluate a light sample at `p` (MIS weight, BSDF, shadow ray).
-    fn direct_from(&self, p: Vec3, bsdf: &Bsdf, wo: Vec3, ls: LightSample) -> DirectSample {
+    fn direct_from(&self, p: Vec3, bsdf: &Bsdf, wo: Vec3, ls: LightSample, test: ShadowTest) -> DirectSample {
         let (f, pdf_bsdf) = bsdf.eval(wo, ls.wi);
         let cos = bsdf.normal().dot(ls.wi).abs();
         let mis = if ls.delta {
@@ -1713,8 +1733,15 @@ impl ProxyScene {
         };
         let irradiance = ls.incident * (cos * mis);
         let radiance = f * irradiance;
+        let mut blockers = None;
         let visibility = if radiance.max_element() > 0.0 && radiance.is_finite() {
-            let clear = if ls.dist.is_infinite() {
+            let clear = if test == ShadowTest::Blockers {
+                // A light at infinity is sampled at a point beyond the scene, so one segment serves both.
+                let (ray, tmax) = segment_ray(ls.point, ls.normal, p, bsdf.geometric_normal());
+                let b = self.first_hits::<3>(&ray, 0.0, tmax);
+                blockers = Some(b);
+                b[0].is_none()
+            } else if ls.dist.is_infinite() {
                 let o = offset_origin(p, bsdf.geometric_normal(), ls.wi);
                 !self.any_hit(&Ray::new(o, ls.wi), 0.0, f32::INFINITY)
             } else {
@@ -1736,6 +1763,7 @@ impl ProxyScene {
             f,
             radiance,
             visibility,
+            blockers,
         }
     }
 

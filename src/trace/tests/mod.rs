@@ -460,7 +460,7 @@ fn ray_queries_agree_with_brute_force_on_random_scenes() {
         assert_eq!(flat, [false, false, false, true, false, false, false, true, false]);
         let (lo, hi) = s.bounds();
         let pick = |r: &mut Rng| lo + (hi - lo) * Vec3::new(r.next_f32(), r.next_f32(), r.next_f32());
-        let (mut n_hit, mut n_two) = (0, 0);
+        let (mut n_hit, mut n_two, mut n_three) = (0, 0, 0);
         let n_rays = if cfg!(debug_assertions) { 700 } else { 1500 };
         for k in 0..n_rays {
             let o = (pick(&mut r) - 0.5 * (lo + hi)) * 1.4 + 0.5 * (lo + hi);
@@ -527,10 +527,24 @@ fn ray_queries_agree_with_brute_force_on_random_scenes() {
                 (None, None) => {}
                 (g, w) => panic!("seed {seed} ray {k}: second {g:?}, brute force {w:?}"),
             }
+            // Three nearest: the first two as above, then the third distinct face.
+            let three = s.first_hits::<3>(&ray, tmin, tmax);
+            assert_eq!([three[0], three[1]], [two.first, two.second], "seed {seed} ray {k}");
+            match (three[2], distinct.get(2)) {
+                (Some(g), Some(w)) => {
+                    n_three += 1;
+                    assert!(agrees(&g, w, &all), "seed {seed} ray {k}: third {g:?} vs {w:?}");
+                    assert!(three[..2]
+                        .iter()
+                        .all(|h| h.unwrap().key() != g.key() && h.unwrap().t <= g.t));
+                }
+                (None, None) => {}
+                (g, w) => panic!("seed {seed} ray {k}: third {g:?}, brute force {w:?}"),
+            }
         }
         assert!(
-            n_hit > n_rays / 3 && n_two > n_rays / 5,
-            "too few hits to test anything: {n_hit} {n_two}"
+            n_hit > n_rays / 3 && n_two > n_rays / 5 && n_three > n_rays / 10,
+            "too few hits to test anything: {n_hit} {n_two} {n_three}"
         );
     }
 }
@@ -1151,6 +1165,7 @@ impl PathObserver for Checker {
             e.wo,
             rng,
             Some((d.light.light, d.light.light + 1)),
+            ShadowTest::Any,
         ) {
             assert_ne!(other.light.light, d.light.light);
         }
@@ -1193,6 +1208,62 @@ struct Counter(u64);
 impl PathObserver for Counter {
     fn on_hit(&mut self, _depth: u32, _v: &PathVertex) {
         self.0 += 1;
+    }
+}
+
+/// Asks for the shadow rays' blockers and checks them against rays of its own.
+#[derive(Default)]
+struct BlockerChecker {
+    tested: u64,
+    occluded: u64,
+    /// Estimates where the ray from the point (a render's test) disagrees with the one from the light.
+    disagree: u64,
+}
+
+impl PathObserver for BlockerChecker {
+    const SHADOW_BLOCKERS: bool = true;
+    fn on_nee(&mut self, e: &NeeEvent<'_>, _rng: &mut Rng) {
+        let d = e.sample;
+        let v = e.vertex;
+        if d.visibility == Visibility::NotTested {
+            assert_eq!(d.blockers, None);
+            return;
+        }
+        self.tested += 1;
+        let b = d.blockers.expect("a tested estimate keeps its blockers");
+        let (ray, tmax) = segment_ray(d.light.point, d.light.normal, v.position, v.geometric_normal);
+        let bits =
+            |h: &Option<Hit>| h.map(|h| (h.t.to_bits(), h.instance, h.mesh, h.face, h.u.to_bits(), h.v.to_bits()));
+        assert_eq!(
+            b.map(|h| bits(&h)),
+            e.scene.first_hits::<3>(&ray, 0.0, tmax).map(|h| bits(&h))
+        );
+        assert_eq!(d.visibility == Visibility::Visible, b[0].is_none());
+        self.occluded += b[0].is_some() as u64;
+        let clear = if d.light.dist.is_infinite() {
+            let o = offset_origin(v.position, v.geometric_normal, d.light.wi);
+            !e.scene.any_hit(&Ray::new(o, d.light.wi), 0.0, f32::INFINITY)
+        } else {
+            e.scene
+                .segment_clear(v.position, v.geometric_normal, d.light.point, d.light.normal)
+        };
+        self.disagree += (clear != b[0].is_none()) as u64;
+    }
+}
+
+#[test]
+fn a_shadow_ray_from_the_light_keeps_its_three_nearest_blockers() {
+    // The gathering's shadow test: one traversal from the light sample gives the visibility and the
+    // faces its importance judges, the same as the ray from the point would have found.
+    let s = mixed_scene();
+    let (img, obs) = render_observed(&s, &opts(32, 24, 4, 8), |_| BlockerChecker::default(), None);
+    let sum = |f: fn(&BlockerChecker) -> u64| obs.iter().map(f).sum::<u64>();
+    let (tested, occluded, disagree) = (sum(|o| o.tested), sum(|o| o.occluded), sum(|o| o.disagree));
+    assert!(tested > 2000 && occluded > 100, "{tested} {occluded}");
+    // Either direction decides a segment; only a ray through an edge or a vertex may be judged apart.
+    assert!(disagree * 1000 <= tested, "{disagree} of {tested}");
+    if disagree == 0 {
+        assert_eq!(img, render(&s, &opts(32, 24, 4, 8)));
     }
 }
 
@@ -1796,7 +1867,7 @@ fn an_environment_map_lights_a_plane_as_its_integral_says() {
 /// Every query through the AVX node test and through the baseline one: the same answers, bit for bit.
 #[test]
 fn the_avx_and_the_baseline_traversal_return_the_same_hits() {
-    use super::accel::{AnyHit, Closest, RawHit, TwoNearest};
+    use super::accel::{AnyHit, Closest, Nearest, RawHit};
     #[cfg(target_arch = "x86_64")]
     use super::wide::Avx as Wide;
     #[cfg(not(target_arch = "x86_64"))]
@@ -1823,7 +1894,7 @@ fn the_avx_and_the_baseline_traversal_return_the_same_hits() {
         s.query_with::<N, _>(ray, 0.0, &mut c);
         let mut a = AnyHit { tmax, found: false };
         s.query_with::<N, _>(ray, 0.0, &mut a);
-        let mut t = TwoNearest { tmax, hits: [None; 2] };
+        let mut t = Nearest::<2> { tmax, hits: [None; 2] };
         s.query_with::<N, _>(ray, 0.0, &mut t);
         (c.hit, a.found, t.hits)
     }
