@@ -539,18 +539,21 @@ fn display_luminance(l: Vec3, scale: f32) -> f32 {
     luminance(Vec3::from(tone_map((l * scale).to_array())))
 }
 
-/// The exposure scale of a gathering: `2^EV`, or automatic from a preview of the first camera at a
-/// quarter of the resolution (at least 16 x 12), 4 paths per pixel, the gathering's seed and depth: the
+/// The exposure scale of a gathering: `2^EV`, or automatic from a preview of the first camera at an
+/// eighth of the resolution (at least 16 x 12), 4 paths per pixel, the gathering's seed and depth: the
 /// log-average luminance of the pixels that show anything maps to middle grey, as `meshlight render`
-/// exposes. A few thousandths of the gathering's paths, and deterministic. The automatic value is rounded
-/// to 1/16 stop, so that lights scaled by a power of two (any unit change by one) are judged bit for bit
-/// alike, and the preview's noise does not move it.
+/// exposes. Deterministic, and 1/64 of the paths of one iteration: at 4 iterations (auto's first round)
+/// the quarter-resolution preview used before session 28 was 6% of the gathering, and on the demo and
+/// the five fidelity scenes it gave the same value to the 1/16 stop but for one (the casters, 1/16 stop
+/// apart), while a quarter resolution at 1 path per pixel moved it by up to 0.3 stop. The automatic value
+/// is rounded to 1/16 stop, so that lights scaled by a power of two (any unit change by one) are judged
+/// bit for bit alike, and the preview's noise does not move it.
 pub fn preview_exposure(scene: &ProxyScene, opts: &GatherOptions, camera: &crate::trace::Camera) -> f32 {
     use crate::trace::Exposure;
     match opts.exposure {
         Exposure::Ev(ev) => 2f32.powf(ev),
         Exposure::Auto => {
-            let (w, h) = ((opts.width / 4).max(16), (opts.height / 4).max(12));
+            let (w, h) = ((opts.width / 8).max(16), (opts.height / 8).max(12));
             let img = crate::trace::render(
                 scene,
                 &crate::trace::RenderOptions {
