@@ -246,11 +246,15 @@ pub struct GatherOptions {
     pub environment: Option<crate::trace::EnvironmentSpec>,
 }
 
-/// The estimators of [`gather`]: 4 counts each face's estimates one each beside their weights (`C_T`, which
-/// the irradiance means are shrunk in; store version 6); 3 judges outshining against the radiance the
-/// pixel's paths found and takes the shadow terms without MIS weights; 2 weighs every estimate by its
-/// path's sharpness in `M_T` and the scene means and records `D_mean` (store version 3); 1 was before.
-pub const GATHER_RULES: u32 = 4;
+/// The estimators of [`gather`]: 5 takes the automatic exposure from an eighth-resolution preview
+/// (`preview_exposure`) and traces each shadow ray once, from the light
+/// ([`crate::trace::ShadowTest::Blockers`]), so that a record of an earlier build is gathered again
+/// rather than taken for today's (session 28); 4 counts each face's estimates one each beside their
+/// weights (`C_T`, which the irradiance means are shrunk in; store version 6); 3 judges outshining
+/// against the radiance the pixel's paths found and takes the shadow terms without MIS weights; 2 weighs
+/// every estimate by its path's sharpness in `M_T` and the scene means and records `D_mean` (store
+/// version 3); 1 was before.
+pub const GATHER_RULES: u32 = 5;
 
 fn legacy_rules() -> u32 {
     1
