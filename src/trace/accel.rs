@@ -1070,6 +1070,10 @@ pub(crate) struct Nearest<const K: usize> {
 }
 
 impl<const K: usize> Collector for Nearest<K> {
+    // The `K` nearest are the same in any visiting order (`nearer` decides ties), and most of these
+    // queries are shadow rays that meet nothing, for which sorting the children is wasted: the demo's
+    // gathering takes 2% less time unsorted.
+    const NEAREST_FIRST: bool = false;
     #[inline(always)]
     fn tmax(&self) -> f32 {
         match self.hits[K - 1] {
