@@ -112,7 +112,10 @@ impl Material {
 #[derive(Clone, Copy, Debug)]
 enum Lobe {
     Opaque {
+        /// The diffuse term `(1 - F(n.wo)) (1 - metallic) base / pi`, which depends on `wo` alone.
         diffuse: Vec3,
+        /// Smith's `Lambda(wo)`.
+        lambda_o: f32,
         f0: Vec3,
         f90: f32,
         alpha: f32,
@@ -129,10 +132,15 @@ enum Lobe {
     },
 }
 
-/// A BSDF at one hit, in the frame of the shading normal turned towards `wo`.
+/// A BSDF at one hit, in the frame of the shading normal turned towards `wo`, for that `wo`: what depends on
+/// `wo` alone is computed once, not at every evaluation (each vertex evaluates it for its light sample
+/// and for its own sampled direction).
 #[derive(Clone, Copy, Debug)]
 pub struct Bsdf {
     frame: Frame,
+    /// The direction back along the arriving ray, in world space and in `frame`.
+    wo: Vec3,
+    o: Vec3,
     /// Geometric normal on the side of `wo`.
     ng: Vec3,
     lobe: Lobe,
@@ -231,6 +239,7 @@ impl Bsdf {
             n = ng;
         }
         let frame = Frame::from_normal(n);
+        let o = frame.to_local(wo);
         let p_glass = m.transmission * (1.0 - m.metallic);
         let lobe = if p_glass > 0.0 && u_lobe < p_glass {
             Lobe::Glass {
@@ -244,10 +253,10 @@ impl Bsdf {
                 Lobe::Mirror { f0, f90 }
             } else {
                 let diffuse = m.base * (1.0 - m.metallic);
-                let cos_o = frame.to_local(wo).z;
-                let fo = schlick(f0, f90, cos_o);
+                let fo = schlick(f0, f90, o.z);
                 let ws = luminance(fo);
                 let wd = luminance((Vec3::ONE - fo) * diffuse);
+                let alpha = (m.roughness * m.roughness).max(ALPHA_MIN);
                 let p_spec = if ws <= 0.0 {
                     0.0
                 } else if wd <= 0.0 {
@@ -256,15 +265,16 @@ impl Bsdf {
                     (ws / (ws + wd)).clamp(0.1, 0.9)
                 };
                 Lobe::Opaque {
-                    diffuse,
+                    diffuse: (Vec3::ONE - fo) * diffuse * INV_PI,
+                    lambda_o: smith_lambda(o, alpha),
                     f0,
                     f90,
-                    alpha: (m.roughness * m.roughness).max(ALPHA_MIN),
+                    alpha,
                     p_spec,
                 }
             }
         };
-        Bsdf { frame, ng, lobe }
+        Bsdf { frame, wo, o, ng, lobe }
     }
 
     /// The shading normal in use (turned towards `wo`).
@@ -282,11 +292,13 @@ impl Bsdf {
         !matches!(self.lobe, Lobe::Opaque { .. })
     }
 
-    /// BSDF value (without the cosine) and the density with which [`Self::sample`] picks `wi`.
-    /// Zero for delta lobes and for directions below the surface.
-    pub fn eval(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32) {
+    /// BSDF value (without the cosine) for light arriving along `wi` and leaving along the `wo` it was made
+    /// for, and the density with which [`Self::sample`] picks `wi`. Zero for delta lobes and for directions
+    /// below the surface.
+    pub fn eval(&self, wi: Vec3) -> (Vec3, f32) {
         let Lobe::Opaque {
             diffuse,
+            lambda_o,
             f0,
             f90,
             alpha,
@@ -298,18 +310,18 @@ impl Bsdf {
         if wi.dot(self.ng) <= 0.0 {
             return (Vec3::ZERO, 0.0);
         }
-        let o = self.frame.to_local(wo);
+        let o = self.o;
         let i = self.frame.to_local(wi);
         if o.z <= 0.0 || i.z <= 0.0 {
             return (Vec3::ZERO, 0.0);
         }
-        let mut f = (Vec3::ONE - schlick(f0, f90, o.z)) * diffuse * INV_PI;
+        let mut f = diffuse;
         let mut pdf = (1.0 - p_spec) * i.z * INV_PI;
         if p_spec > 0.0 {
             let h = (o + i).normalize_or_zero();
             if h.z > 0.0 {
                 let d = ggx_d(h, alpha);
-                let lo = smith_lambda(o, alpha);
+                let lo = lambda_o;
                 let li = smith_lambda(i, alpha);
                 let g2 = 1.0 / (1.0 + lo + li);
                 let fr = schlick(f0, f90, o.dot(h));
@@ -324,8 +336,8 @@ impl Bsdf {
     /// Sample a direction. `u` drives the lobe's own warp (its first coordinate is reused to choose
     /// between diffuse and specular, and between reflection and refraction). `None` when the sample is
     /// absorbed (a direction below the surface, or a black lobe); its estimate is zero.
-    pub fn sample(&self, wo: Vec3, u: Vec2) -> Option<BsdfSample> {
-        let o = self.frame.to_local(wo);
+    pub fn sample(&self, u: Vec2) -> Option<BsdfSample> {
+        let (wo, o) = (self.wo, self.o);
         if o.z <= 0.0 {
             return None;
         }
@@ -343,7 +355,7 @@ impl Bsdf {
                     return None;
                 }
                 let wi = self.frame.to_world(i).normalize();
-                let (f, pdf) = self.eval(wo, wi);
+                let (f, pdf) = self.eval(wi);
                 if pdf <= 0.0 || !pdf.is_finite() {
                     return None;
                 }
@@ -437,11 +449,11 @@ mod tests {
     }
 
     /// Directional albedo by sampling (the estimator the path tracer uses).
-    fn albedo(b: &Bsdf, wo: Vec3, n: usize) -> Vec3 {
+    fn albedo(b: &Bsdf, n: usize) -> Vec3 {
         let mut r = Rng::new(9);
         let mut sum = Vec3::ZERO;
         for _ in 0..n {
-            if let Some(s) = b.sample(wo, r.next_2d()) {
+            if let Some(s) = b.sample(r.next_2d()) {
                 sum += s.weight;
             }
         }
@@ -454,10 +466,10 @@ mod tests {
         let wo = Vec3::new(0.3, 0.1, 0.9).normalize();
         let b = Bsdf::new(&m, Vec3::Z, Vec3::Z, wo, 0.5);
         let wi = Vec3::new(-0.5, 0.2, 0.7).normalize();
-        let (f, pdf) = b.eval(wo, wi);
+        let (f, pdf) = b.eval(wi);
         assert!((f - Vec3::splat(0.6 / std::f32::consts::PI)).abs().max_element() < 1e-6);
         assert!((pdf - wi.z / std::f32::consts::PI).abs() < 1e-6);
-        let s = b.sample(wo, Vec2::new(0.3, 0.7)).unwrap();
+        let s = b.sample(Vec2::new(0.3, 0.7)).unwrap();
         assert!((s.weight - Vec3::splat(0.6)).abs().max_element() < 1e-5);
     }
 
@@ -469,10 +481,10 @@ mod tests {
             let wo = Vec3::new(0.4, -0.2, 0.8).normalize();
             let b = Bsdf::new(&m, Vec3::Z, Vec3::Z, wo, 0.5);
             for _ in 0..200 {
-                let Some(s) = b.sample(wo, r.next_2d()) else {
+                let Some(s) = b.sample(r.next_2d()) else {
                     continue;
                 };
-                let (f, pdf) = b.eval(wo, s.wi);
+                let (f, pdf) = b.eval(s.wi);
                 assert!((pdf - s.pdf).abs() <= 1e-4 * pdf.max(1.0));
                 let w = f * s.wi.z / pdf;
                 assert!((w - s.weight).abs().max_element() <= 1e-4 * w.max_element().max(1.0));
@@ -507,13 +519,13 @@ mod tests {
                     let s = (1.0 - z * z).max(0.0).sqrt();
                     let phi = std::f32::consts::TAU * u.y;
                     let wi = Vec3::new(s * phi.cos(), s * phi.sin(), z);
-                    let (f, pdf) = b.eval(wo, wi);
+                    let (f, pdf) = b.eval(wi);
                     ip += pdf as f64;
                     ia += (luminance(f) * z) as f64;
                 }
                 let ip = ip / n as f64 * std::f64::consts::TAU;
                 let ia = ia / n as f64 * std::f64::consts::TAU;
-                let sa = luminance(albedo(&b, wo, 50_000)) as f64;
+                let sa = luminance(albedo(&b, 50_000)) as f64;
                 let case = format!("{base} {metal} {rough} {c}");
                 assert!(sa < 1.01, "sampled albedo {sa} ({case})");
                 if sharp {
@@ -535,10 +547,10 @@ mod tests {
         let wo = Vec3::new(0.6, 0.0, 0.8);
         let b = Bsdf::new(&m, Vec3::Z, Vec3::Z, wo, 0.5);
         assert!(b.is_delta());
-        let s = b.sample(wo, Vec2::new(0.2, 0.3)).unwrap();
+        let s = b.sample(Vec2::new(0.2, 0.3)).unwrap();
         assert!((s.wi - Vec3::new(-0.6, 0.0, 0.8)).length() < 1e-6);
         assert_eq!(s.weight, Vec3::ONE);
-        assert_eq!(b.eval(wo, s.wi).0, Vec3::ZERO);
+        assert_eq!(b.eval(s.wi).0, Vec3::ZERO);
 
         let mut g = mat(1.0, 0.0, 0.0, 1.5);
         g.transmission = 1.0;
@@ -547,15 +559,15 @@ mod tests {
         assert!(b.is_delta());
         let r = fresnel_dielectric(1.0, 1.5);
         assert!((r - 0.04).abs() < 1e-6);
-        let refl = b.sample(wo, Vec2::new(0.01, 0.5)).unwrap();
+        let refl = b.sample(Vec2::new(0.01, 0.5)).unwrap();
         assert!(!refl.transmission && (refl.wi - Vec3::Z).length() < 1e-6);
-        let refr = b.sample(wo, Vec2::new(0.5, 0.5)).unwrap();
+        let refr = b.sample(Vec2::new(0.5, 0.5)).unwrap();
         assert!(refr.transmission && (refr.wi + Vec3::Z).length() < 1e-6);
         assert!((refr.weight - Vec3::splat(1.0 / 2.25)).abs().max_element() < 1e-6);
         // From the back side the relative index is inverted, and grazing light is totally reflected.
         let wo = Vec3::new(0.9, 0.0, -0.435_889_9).normalize();
         let b = Bsdf::new(&g, Vec3::Z, Vec3::Z, wo, 0.5);
-        let s = b.sample(wo, Vec2::new(0.99, 0.5)).unwrap();
+        let s = b.sample(Vec2::new(0.99, 0.5)).unwrap();
         assert!(!s.transmission, "total internal reflection expected");
     }
 

@@ -327,7 +327,7 @@ pub fn trace_path<O: PathObserver>(
             break PathEnd::MaxDepth;
         }
         if has_lights && !bsdf.is_delta() {
-            if let Some(ds) = scene.sample_direct(sh.position, &bsdf, wo, rng, None, O::SHADOW_TEST) {
+            if let Some(ds) = scene.sample_direct(sh.position, &bsdf, rng, None, O::SHADOW_TEST) {
                 let event = NeeEvent {
                     scene,
                     depth,
@@ -343,7 +343,7 @@ pub fn trace_path<O: PathObserver>(
                 }
             }
         }
-        let Some(bs) = bsdf.sample(wo, rng.next_2d()) else {
+        let Some(bs) = bsdf.sample(rng.next_2d()) else {
             push(record, vertex, O::RECORD_PATH);
             break PathEnd::Absorbed;
         };

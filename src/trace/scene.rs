@@ -1665,15 +1665,14 @@ impl ProxyScene {
         !self.any_hit(&ray, 0.0, tmax)
     }
 
-    /// One next-event estimate at `p` (a point on a surface whose BSDF is `bsdf`, seen from `wo`): pick a
-    /// light (leaving out the lights `exclude`, `(first, end)`), sample a point on it, weight it against BSDF sampling with the power
-    /// heuristic (area lights), and trace the shadow ray when the estimate could be non-zero. `None` when
+    /// One next-event estimate at `p` (a point on a surface whose BSDF, for the direction it is seen from,
+    /// is `bsdf`): pick a light (leaving out the lights `exclude`, `(first, end)`), sample a point on it,
+    /// weight it against BSDF sampling with the power heuristic (area lights), and trace the shadow ray when the estimate could be non-zero. `None` when
     /// the scene has no lights (other than `exclude`) or the chosen light gave no sample.
     pub fn sample_direct(
         &self,
         p: Vec3,
         bsdf: &Bsdf,
-        wo: Vec3,
         rng: &mut Rng,
         exclude: Option<(u32, u32)>,
         test: ShadowTest,
@@ -1699,7 +1698,7 @@ impl ProxyScene {
                 delta: false,
                 shape: LightShape::Cone(env.clusters[*cluster as usize].half_angle),
             };
-            return Some(self.direct_from(p, bsdf, wo, ls, test));
+            return Some(self.direct_from(p, bsdf, ls, test));
         }
         let mut ls = light.sample(li, p, u, pmf, self.far(p))?;
         // A triangle of a larger light is sized as that light.
@@ -1719,12 +1718,12 @@ impl ProxyScene {
                 ls.incident *= self.emission_texel(*instance, *face, vertices, ls.point);
             }
         }
-        Some(self.direct_from(p, bsdf, wo, ls, test))
+        Some(self.direct_from(p, bsdf, ls, test))
     }
 
     /// Evaluate a light sample at `p` (MIS weight, BSDF, shadow ray).
-    fn direct_from(&self, p: Vec3, bsdf: &Bsdf, wo: Vec3, ls: LightSample, test: ShadowTest) -> DirectSample {
-        let (f, pdf_bsdf) = bsdf.eval(wo, ls.wi);
+    fn direct_from(&self, p: Vec3, bsdf: &Bsdf, ls: LightSample, test: ShadowTest) -> DirectSample {
+        let (f, pdf_bsdf) = bsdf.eval(ls.wi);
         let cos = bsdf.normal().dot(ls.wi).abs();
         let mis = if ls.delta {
             1.0

@@ -1162,7 +1162,6 @@ impl PathObserver for Checker {
         if let Some(other) = e.scene.sample_direct(
             e.vertex.position,
             e.bsdf,
-            e.wo,
             rng,
             Some((d.light.light, d.light.light + 1)),
             ShadowTest::Any,
