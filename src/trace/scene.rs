@@ -1667,8 +1667,9 @@ impl ProxyScene {
 
     /// One next-event estimate at `p` (a point on a surface whose BSDF, for the direction it is seen from,
     /// is `bsdf`): pick a light (leaving out the lights `exclude`, `(first, end)`), sample a point on it,
-    /// weight it against BSDF sampling with the power heuristic (area lights), and trace the shadow ray when the estimate could be non-zero. `None` when
-    /// the scene has no lights (other than `exclude`) or the chosen light gave no sample.
+    /// weight it against BSDF sampling with the power heuristic (area lights), and trace the shadow ray as
+    /// `test` says when the estimate could be non-zero. `None` when the scene has no lights (other than
+    /// `exclude`) or the chosen light gave no sample.
     pub fn sample_direct(
         &self,
         p: Vec3,
