@@ -1063,17 +1063,17 @@ impl Collector for AnyHit {
 }
 
 /// The `K` nearest distinct (instance, face) hits, nearest first; the segment shrinks to the `K`-th once
-/// there are `K`.
-pub(crate) struct Nearest<const K: usize> {
+/// there are `K`. They are the same in any visiting order (`nearer` decides ties); `SORTED` visits the
+/// nearest children first, which shrinks the segment sooner where most rays meet several faces, and
+/// unsorted suits segments that mostly meet nothing (shadow rays: the demo's gathering takes 2% less
+/// time; incoherent first-two-hits rays on the dragon 6% more).
+pub(crate) struct Nearest<const K: usize, const SORTED: bool = true> {
     pub tmax: f32,
     pub hits: [Option<RawHit>; K],
 }
 
-impl<const K: usize> Collector for Nearest<K> {
-    // The `K` nearest are the same in any visiting order (`nearer` decides ties), and most of these
-    // queries are shadow rays that meet nothing, for which sorting the children is wasted: the demo's
-    // gathering takes 2% less time unsorted.
-    const NEAREST_FIRST: bool = false;
+impl<const K: usize, const SORTED: bool> Collector for Nearest<K, SORTED> {
+    const NEAREST_FIRST: bool = SORTED;
     #[inline(always)]
     fn tmax(&self) -> f32 {
         match self.hits[K - 1] {

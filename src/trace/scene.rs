@@ -1574,7 +1574,13 @@ impl ProxyScene {
     /// The `K` nearest distinct faces (by instance and face) with `t` in `[tmin, tmax]`, nearest first, in
     /// one traversal: once `K` are known the segment ends at the `K`-th.
     pub fn first_hits<const K: usize>(&self, ray: &Ray, tmin: f32, tmax: f32) -> [Option<Hit>; K] {
-        let mut c = Nearest::<K> { tmax, hits: [None; K] };
+        self.nearest::<K, true>(ray, tmin, tmax)
+    }
+
+    /// [`Self::first_hits`], visiting the children nearest first when `SORTED` (for segments that mostly
+    /// meet nothing, such as shadow rays, unsorted is faster and finds the same faces; [`Nearest`]).
+    fn nearest<const K: usize, const SORTED: bool>(&self, ray: &Ray, tmin: f32, tmax: f32) -> [Option<Hit>; K] {
+        let mut c = Nearest::<K, SORTED> { tmax, hits: [None; K] };
         self.query(ray, tmin, &mut c);
         c.hits.map(|h| h.map(|h| self.make_hit(h)))
     }
@@ -1738,7 +1744,7 @@ impl ProxyScene {
             let clear = if test == ShadowTest::Blockers {
                 // A light at infinity is sampled at a point beyond the scene, so one segment serves both.
                 let (ray, tmax) = segment_ray(ls.point, ls.normal, p, bsdf.geometric_normal());
-                let b = self.first_hits::<3>(&ray, 0.0, tmax);
+                let b = self.nearest::<3, false>(&ray, 0.0, tmax);
                 blockers = Some(b);
                 b[0].is_none()
             } else if ls.dist.is_infinite() {
