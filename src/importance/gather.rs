@@ -94,7 +94,7 @@ use crate::trace::render::BAND_ROWS;
 use crate::trace::sampling::{luminance, mix64};
 use crate::trace::{
     segment_ray, tone_map, trace_pixel_sample, CameraPass, Hit, LightShape, NeeEvent, PathEnd, PathObserver,
-    PathRecord, ProxyScene, RenderOptions, Rng, Visibility,
+    PathRecord, ProxyScene, RenderOptions, Rng, ShadowTest, Visibility,
 };
 
 /// Weber-Fechner threshold of the outshining test (paper section 3.3): a shadow whose tone-mapped
@@ -716,7 +716,7 @@ impl BandObserver {
         let d = e.sample;
         let v = e.vertex;
         let (y, z) = (d.light.point, v.position);
-        // The shadow ray's own traversal found them (`SHADOW_BLOCKERS`); an event from elsewhere traces them.
+        // The shadow ray's own traversal found them (`SHADOW_TEST`); an event from elsewhere traces them.
         let [first, second, third] = d.blockers.unwrap_or_else(|| {
             let (ray, tmax) = segment_ray(y, d.light.normal, z, v.geometric_normal);
             scene.first_hits(&ray, 0.0, tmax)
@@ -927,7 +927,7 @@ fn finite_or_zero(x: f64) -> f64 {
 }
 
 impl PathObserver for BandObserver {
-    const SHADOW_BLOCKERS: bool = true;
+    const SHADOW_TEST: ShadowTest = ShadowTest::Blockers;
 
     fn begin_path(&mut self, (x, y): (u32, u32), _iteration: u32) {
         let pixel = (y.saturating_sub(self.y0)) as usize * self.width as usize + x as usize;

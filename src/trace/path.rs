@@ -170,15 +170,9 @@ pub struct NeeEvent<'a> {
 pub trait PathObserver {
     /// Whether the loop should fill [`PathRecord::vertices`] (off for plain rendering).
     const RECORD_PATH: bool = true;
-    /// Whether next-event estimates should find their shadow ray's nearest faces from the light
-    /// ([`ShadowTest::Blockers`]) for [`Self::on_nee`], instead of only testing visibility.
-    const SHADOW_BLOCKERS: bool = false;
-    /// The shadow test [`Self::SHADOW_BLOCKERS`] asks for.
-    const SHADOW_TEST: ShadowTest = if Self::SHADOW_BLOCKERS {
-        ShadowTest::Blockers
-    } else {
-        ShadowTest::Any
-    };
+    /// How next-event estimates trace their shadow rays: [`ShadowTest::Blockers`] to find, for
+    /// [`Self::on_nee`], the shadow ray's nearest faces from the light, instead of only testing visibility.
+    const SHADOW_TEST: ShadowTest = ShadowTest::Any;
     /// A new path starts.
     fn begin_path(&mut self, _pixel: (u32, u32), _iteration: u32) {}
     /// A vertex was reached (its emission known, its next-event estimate and scatter not yet).

@@ -1220,7 +1220,7 @@ struct BlockerChecker {
 }
 
 impl PathObserver for BlockerChecker {
-    const SHADOW_BLOCKERS: bool = true;
+    const SHADOW_TEST: ShadowTest = ShadowTest::Blockers;
     fn on_nee(&mut self, e: &NeeEvent<'_>, _rng: &mut Rng) {
         let d = e.sample;
         let v = e.vertex;
