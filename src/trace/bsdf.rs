@@ -114,8 +114,11 @@ enum Lobe {
     Opaque {
         /// The diffuse term `(1 - F(n.wo)) (1 - metallic) base / pi`, which depends on `wo` alone.
         diffuse: Vec3,
-        /// Smith's `Lambda(wo)`.
+        /// Smith's `Lambda(wo)`, `G1(wo) = 1 / (1 + Lambda(wo))` and `1 / (4 |n.wo|)`: the specular terms that
+        /// depend on `wo` alone, so that an evaluation divides twice instead of five times.
         lambda_o: f32,
+        g1_o: f32,
+        inv_4o: f32,
         f0: Vec3,
         f90: f32,
         alpha: f32,
@@ -264,9 +267,12 @@ impl Bsdf {
                 } else {
                     (ws / (ws + wd)).clamp(0.1, 0.9)
                 };
+                let lambda_o = smith_lambda(o, alpha);
                 Lobe::Opaque {
                     diffuse: (Vec3::ONE - fo) * diffuse * INV_PI,
-                    lambda_o: smith_lambda(o, alpha),
+                    lambda_o,
+                    g1_o: 1.0 / (1.0 + lambda_o),
+                    inv_4o: 0.25 / o.z,
                     f0,
                     f90,
                     alpha,
@@ -299,6 +305,8 @@ impl Bsdf {
         let Lobe::Opaque {
             diffuse,
             lambda_o,
+            g1_o,
+            inv_4o,
             f0,
             f90,
             alpha,
@@ -321,13 +329,11 @@ impl Bsdf {
             let h = (o + i).normalize_or_zero();
             if h.z > 0.0 {
                 let d = ggx_d(h, alpha);
-                let lo = lambda_o;
                 let li = smith_lambda(i, alpha);
-                let g2 = 1.0 / (1.0 + lo + li);
+                // `D G2 / (4 |n.wo| |n.wi|)` with `G2 = 1 / (1 + Lambda(wo) + Lambda(wi))`, in one division.
                 let fr = schlick(f0, f90, o.dot(h));
-                f += fr * (d * g2 / (4.0 * o.z * i.z));
-                let g1 = 1.0 / (1.0 + lo);
-                pdf += p_spec * g1 * d / (4.0 * o.z);
+                f += fr * (d * inv_4o / ((1.0 + lambda_o + li) * i.z));
+                pdf += p_spec * g1_o * d * inv_4o;
             }
         }
         (f, pdf)
