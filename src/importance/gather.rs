@@ -621,6 +621,8 @@ struct FaceAcc {
 struct BandObserver {
     index: KeyMap<u64>,
     faces: Vec<FaceAcc>,
+    /// The face last looked up: its key and its index in `faces` (no key is `u64::MAX`).
+    last: (u64, u32),
     shadow_index: KeyMap<u32>,
     shadow: Vec<(u32, f64)>,
     /// `sum s lum(beta L_NEE)` and `sum s lum(beta dE)` (the scene means' numerators).
@@ -657,6 +659,7 @@ impl BandObserver {
         BandObserver {
             index: KeyMap::default(),
             faces: Vec::new(),
+            last: (u64::MAX, 0),
             shadow_index: KeyMap::default(),
             shadow: Vec::new(),
             l_sum: 0.0,
@@ -679,15 +682,23 @@ impl BandObserver {
 
     fn face(&mut self, hit: &Hit) -> &mut FaceAcc {
         let key = (hit.mesh as u64) << 32 | hit.face as u64;
-        let next = self.faces.len() as u32;
-        let i = *self.index.entry(key).or_insert(next);
-        if i == next {
-            self.faces.push(FaceAcc {
-                mesh: hit.mesh,
-                face: hit.face,
-                ..Default::default()
-            });
-        }
+        // A path's vertex is looked up on its hit, its estimate and its walk back, and the next path of
+        // the pixel mostly meets the same face first: one remembered face spares most of the hashing.
+        let i = if self.last.0 == key {
+            self.last.1
+        } else {
+            let next = self.faces.len() as u32;
+            let i = *self.index.entry(key).or_insert(next);
+            if i == next {
+                self.faces.push(FaceAcc {
+                    mesh: hit.mesh,
+                    face: hit.face,
+                    ..Default::default()
+                });
+            }
+            self.last = (key, i);
+            i
+        };
         &mut self.faces[i as usize]
     }
 
@@ -733,7 +744,7 @@ impl BandObserver {
         if second.is_some() && third.is_some() {
             return;
         }
-        let p1 = scene.surface(&h1).position;
+        let p1 = scene.hit_position(&h1);
         // A light at infinity seen as a cone (an environment map's cluster) is `2 tan(alpha)` wide per
         // unit of distance.
         let a = match d.light.shape {

@@ -1585,6 +1585,23 @@ impl ProxyScene {
         c.hits.map(|h| h.map(|h| self.make_hit(h)))
     }
 
+    /// The world-space point of a hit, as [`Self::surface`] computes it (bit for bit), without its
+    /// normals and maps: what the gathering needs of an occluder. The origin when the hit names nothing.
+    pub fn hit_position(&self, hit: &Hit) -> Vec3 {
+        let Some(inst) = self.instances.get(hit.instance as usize) else {
+            return Vec3::ZERO;
+        };
+        let Some(mesh) = self.mesh(inst.mesh) else {
+            return Vec3::ZERO;
+        };
+        let Some(tri) = mesh.triangles.get(hit.face as usize) else {
+            return Vec3::ZERO;
+        };
+        let [a, b, c] = tri.map(|i| Vec3::from(mesh.positions[i as usize]));
+        let [w0, w1, w2] = hit.barycentrics();
+        inst.to_world.transform_point3(a * w0 + b * w1 + c * w2)
+    }
+
     /// Position, normals and material at a hit.
     pub fn surface(&self, hit: &Hit) -> SurfaceHit {
         let default = (self.materials.len() - 1) as u32;
