@@ -115,7 +115,7 @@ enum Lobe {
         /// The diffuse term `(1 - F(n.wo)) (1 - metallic) base / pi`, which depends on `wo` alone.
         diffuse: Vec3,
         /// Smith's `Lambda(wo)`, `G1(wo) = 1 / (1 + Lambda(wo))` and `1 / (4 |n.wo|)`: the specular terms that
-        /// depend on `wo` alone, so that an evaluation divides twice instead of five times.
+        /// depend on `wo` alone, so that the specular value and density of an evaluation take one division instead of four.
         lambda_o: f32,
         g1_o: f32,
         inv_4o: f32,
