@@ -302,7 +302,7 @@ pub fn trace_path<O: PathObserver>(
             }
         }
         let bsdf = Bsdf::new(material, sh.ng, sh.ns, wo, rng.next_f32());
-        let mut vertex = PathVertex {
+        let reached = PathVertex {
             hit,
             position: sh.position,
             normal: bsdf.normal(),
@@ -315,9 +315,19 @@ pub fn trace_path<O: PathObserver>(
             direct: Vec3::ZERO,
             scatter: None,
         };
-        observer.on_hit(depth, &vertex);
+        // The vertex goes into the record now and is completed there: a path's vertices are not copied
+        // again (a plain render keeps its one vertex on the stack).
+        let mut unrecorded;
+        let vertex: &mut PathVertex = if O::RECORD_PATH {
+            let i = record.vertices.len();
+            record.vertices.push(reached);
+            &mut record.vertices[i]
+        } else {
+            unrecorded = reached;
+            &mut unrecorded
+        };
+        observer.on_hit(depth, vertex);
         if depth >= settings.max_depth {
-            push(record, vertex, O::RECORD_PATH);
             break PathEnd::MaxDepth;
         }
         if has_lights && !bsdf.is_delta() {
@@ -325,7 +335,7 @@ pub fn trace_path<O: PathObserver>(
                 let event = NeeEvent {
                     scene,
                     depth,
-                    vertex: &vertex,
+                    vertex,
                     bsdf: &bsdf,
                     wo,
                     sample: &ds,
@@ -338,7 +348,6 @@ pub fn trace_path<O: PathObserver>(
             }
         }
         let Some(bs) = bsdf.sample(rng.next_2d()) else {
-            push(record, vertex, O::RECORD_PATH);
             break PathEnd::Absorbed;
         };
         let rho = if bs.delta { f32::INFINITY } else { luminance(bs.f_cos) };
@@ -353,7 +362,6 @@ pub fn trace_path<O: PathObserver>(
         if depth >= settings.rr_depth {
             let q = (next_beta * next_eta).max_element().min(1.0);
             if q.is_nan() || q <= 0.0 || rng.next_f32() >= q {
-                push(record, vertex, O::RECORD_PATH);
                 break PathEnd::RussianRoulette;
             }
             survival = q;
@@ -370,7 +378,6 @@ pub fn trace_path<O: PathObserver>(
             survival,
             weight,
         });
-        push(record, vertex, O::RECORD_PATH);
         beta = next_beta;
         eta_scale = next_eta;
         sharpness *= 2.0 / (1.0 + (-0.1 * rho).exp()) - 1.0;
@@ -386,11 +393,4 @@ pub fn trace_path<O: PathObserver>(
     record.radiance = radiance;
     observer.on_path_end(record);
     radiance
-}
-
-#[inline(always)]
-fn push(record: &mut PathRecord, v: PathVertex, on: bool) {
-    if on {
-        record.vertices.push(v);
-    }
 }
