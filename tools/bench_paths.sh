@@ -4,9 +4,9 @@
 # usage: tools/bench_paths.sh [--spp 4] [--reps 3] [--threads 2] [WORKDIR]
 # env:   MESHLIGHT_PY_CACHE   where Mitsuba is installed once (default tools/.py, as check_production.sh)
 #
-# Installs Mitsuba 3.9.1 from PyPI into that cache (pip --target). Its LLVM variant needs libLLVM 16 or newer: on Debian 12
-# `apt-get install libllvm19` (the script uses the newest /usr/lib/*/libLLVM-NN.so it finds); without one
-# only the scalar variant runs.
+# Installs Mitsuba 3.9.1 from PyPI into that cache (pip --target). Its LLVM variant needs libLLVM 16 or newer:
+# the script uses the newest /usr/lib/*/libLLVM-NN.so it finds, and when there is none it installs the newest
+# libllvmNN (16 or newer) that apt offers (Debian 12: libllvm19); without one only the scalar variant runs.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 (cd "$here/.." && cargo build --release -q)
@@ -17,10 +17,23 @@ if ! python3 -c "import mitsuba" 2>/dev/null; then
     echo "installing mitsuba into $py_cache" >&2
     python3 -m pip install --quiet --target "$py_cache" mitsuba==3.9.1 numpy
 fi
-if [ -z "${DRJIT_LIBLLVM_PATH:-}" ]; then
+find_llvm() {
     for v in 25 24 23 22 21 20 19 18 17 16; do
-        lib=$(ls /usr/lib/*/libLLVM-$v.so 2>/dev/null | head -1 || true)
-        if [ -n "$lib" ]; then export DRJIT_LIBLLVM_PATH="$lib"; break; fi
+        lib=$(ls /usr/lib/*/libLLVM-$v.so /usr/lib/*/libLLVM.so.$v* 2>/dev/null | head -1 || true)
+        if [ -n "$lib" ]; then export DRJIT_LIBLLVM_PATH="$lib"; return 0; fi
     done
+    return 1
+}
+if [ -z "${DRJIT_LIBLLVM_PATH:-}" ] && ! find_llvm && command -v apt-get >/dev/null; then
+    sudo=""
+    [ "$(id -u)" -eq 0 ] || sudo=sudo
+    $sudo apt-get update -qq
+    pkg=$(apt-cache search --names-only '^libllvm[0-9]+$' | awk '{print $1}' | sed 's/libllvm//' |
+        awk '$1 >= 16' | sort -n | tail -1)
+    if [ -n "$pkg" ]; then
+        echo "installing libllvm$pkg for Mitsuba's LLVM variant" >&2
+        DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "libllvm$pkg" >/dev/null
+        find_llvm || true
+    fi
 fi
 exec python3 "$here/bench_paths.py" "$@"
