@@ -5,8 +5,9 @@
 # env:   MESHLIGHT_PY_CACHE   where Mitsuba is installed once (default tools/.py, as check_production.sh)
 #
 # Installs Mitsuba 3.9.1 from PyPI into that cache (pip --target). Its LLVM variant needs libLLVM 16 or newer:
-# the script uses the newest /usr/lib/*/libLLVM-NN.so it finds, and when there is none it installs the newest
-# libllvmNN (16 or newer) that apt offers (Debian 12: libllvm19); without one only the scalar variant runs.
+# the script uses the newest /usr/lib/*/libLLVM-NN.so it finds, and when there is none it installs libllvmNN
+# from apt (the newest of 16-19, 19 being what it was measured with; else the oldest newer); without one only
+# the scalar variant runs.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 (cd "$here/.." && cargo build --release -q)
@@ -28,8 +29,10 @@ if [ -z "${DRJIT_LIBLLVM_PATH:-}" ] && ! find_llvm && command -v apt-get >/dev/n
     sudo=""
     [ "$(id -u)" -eq 0 ] || sudo=sudo
     $sudo apt-get update -qq
-    pkg=$(apt-cache search --names-only '^libllvm[0-9]+$' | awk '{print $1}' | sed 's/libllvm//' |
-        awk '$1 >= 16' | sort -n | tail -1)
+    # 19 is the version Mitsuba 3.9.1 was measured with (README); the newest of 16-19, else the oldest above.
+    versions=$(apt-cache search --names-only '^libllvm[0-9]+$' | awk '{print $1}' | sed 's/libllvm//' | sort -n)
+    pkg=$(echo "$versions" | awk '$1 >= 16 && $1 <= 19' | tail -1)
+    [ -n "$pkg" ] || pkg=$(echo "$versions" | awk '$1 > 19' | head -1)
     if [ -n "$pkg" ]; then
         echo "installing libllvm$pkg for Mitsuba's LLVM variant" >&2
         DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "libllvm$pkg" >/dev/null
