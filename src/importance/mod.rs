@@ -38,7 +38,7 @@ pub use gather::{
     auto_first_round, gather, gather_with_progress, light_extent, penumbra_weight, GatherOptions, Iterations,
     AUTO_MAX_ITERATIONS, AUTO_MIN_ITERATIONS, AUTO_MIN_PATHS, AUTO_RULES, GATHER_RULES, OUTSHINE_RATIO,
 };
-pub use picture::{heatmap, heatmap_of, to_display_radiance, write_display_png, HEATMAP_DECADES};
+pub use picture::{display_bytes, heatmap, heatmap_of, to_display_radiance, write_display_png, HEATMAP_DECADES};
 
 /// The raw accumulators of one mesh (ALGORITHM.md section 3), with the gathering's parameters and the
 /// scene means that the combination (section 4) divides by. This is what an importance file holds.

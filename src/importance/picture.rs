@@ -148,12 +148,29 @@ pub fn to_display_radiance(c: f32) -> f32 {
     (u / 0.6) as f32
 }
 
-/// Write an image of display colours as an 8-bit sRGB PNG through [`Image::write_png`].
+/// The 8-bit sRGB bytes of an image of display colours, as [`Image::write_png`] writes the radiance
+/// [`to_display_radiance`] gives them. A run of equal pixels is converted once: a shadow mask has four
+/// colours, and each pixel's round trip through the tone map is two `powf` per channel, which at
+/// 800x600 was 2% of the demo's `run`.
+pub fn display_bytes(img: &Image) -> Vec<u8> {
+    let mut out = Vec::with_capacity(img.pixels.len() * 3);
+    let mut last: Option<([u32; 3], [u8; 3])> = None;
+    for p in &img.pixels {
+        let key = p.map(f32::to_bits);
+        let bytes = match last {
+            Some((k, b)) if k == key => b,
+            _ => {
+                let b = crate::trace::srgb8(p.map(to_display_radiance), 1.0);
+                last = Some((key, b));
+                b
+            }
+        };
+        out.extend(bytes);
+    }
+    out
+}
+
+/// Write an image of display colours as an 8-bit sRGB PNG ([`display_bytes`]).
 pub fn write_display_png(img: &Image, path: &Path) -> Result<()> {
-    let radiance = Image {
-        width: img.width,
-        height: img.height,
-        pixels: img.pixels.iter().map(|p| p.map(to_display_radiance)).collect(),
-    };
-    radiance.write_png(path, 1.0)
+    crate::trace::write_rgb8_png(path, img.width, img.height, &display_bytes(img))
 }

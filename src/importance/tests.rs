@@ -1424,6 +1424,17 @@ fn pictures_of_importance_and_of_the_shadow_masks() {
     }
     write_display_png(&mask, &dir.path().join("mask.png")).unwrap();
     assert!(write_display_png(&mask, Path::new("/nonexistent/dir/mask.png")).is_err());
+    // The bytes, converted once per run of equal pixels, are each pixel's own round trip through the
+    // radiance and the tone map, in the mask's runs as in the heat map's changing colours.
+    for picture in [&img, &mask] {
+        let each: Vec<u8> = picture
+            .pixels
+            .iter()
+            .flat_map(|p| crate::trace::srgb8(p.map(to_display_radiance), 1.0))
+            .collect();
+        assert_eq!(display_bytes(picture), each);
+    }
+    assert!(mask.pixels.windows(2).any(|w| w[0] == w[1]) && mask.pixels.windows(2).any(|w| w[0] != w[1]));
 }
 
 #[test]

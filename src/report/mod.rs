@@ -29,7 +29,6 @@ use serde::Serialize;
 
 use crate::error::{Error, IoContext, Result};
 use crate::export::OutFile;
-use crate::importance::to_display_radiance;
 use crate::trace::{tone_map, Image};
 
 pub use html::escape;
@@ -220,16 +219,6 @@ fn write_png(dst: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<PathBuf>
     out.commit()
 }
 
-/// Bytes of a display image exactly as [`crate::importance::write_display_png`] writes them.
-fn display_bytes(img: &Image) -> Vec<u8> {
-    Image {
-        width: img.width,
-        height: img.height,
-        pixels: img.pixels.iter().map(|p| p.map(to_display_radiance)).collect(),
-    }
-    .to_srgb8(1.0)
-}
-
 /// Write the report into `dir` (created if missing): the pictures, then `index.html`.
 pub fn write(dir: &Path, input: &ReportInput) -> Result<ReportFiles> {
     let (error, map) = compare(input.original, input.reduced, input.exposure)?;
@@ -252,11 +241,18 @@ pub fn write(dir: &Path, input: &ReportInput) -> Result<ReportFiles> {
         &dir.join(DIFFERENCE_FILE),
         w,
         h,
-        &display_bytes(&magma_image(w, h, &map)),
+        &crate::importance::display_bytes(&magma_image(w, h, &map)),
     )?;
     let optional = |img: Option<&Image>, name: &str| -> Result<Option<PathBuf>> {
-        img.map(|img| write_png(&dir.join(name), img.width, img.height, &display_bytes(img)))
-            .transpose()
+        img.map(|img| {
+            write_png(
+                &dir.join(name),
+                img.width,
+                img.height,
+                &crate::importance::display_bytes(img),
+            )
+        })
+        .transpose()
     };
     let heatmap = optional(input.heatmap, HEATMAP_FILE)?;
     let shadow_mask = optional(input.shadow_mask, SHADOW_MASK_FILE)?;

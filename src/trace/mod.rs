@@ -43,8 +43,8 @@ pub use path::{
     Scatter, TraceSettings,
 };
 pub use render::{
-    render, render_observed, render_with_progress, srgb_oetf, tone_map, tone_map_exposure, Exposure, Image,
-    RenderOptions,
+    render, render_observed, render_with_progress, srgb8, srgb_oetf, tone_map, tone_map_exposure, write_rgb8_png,
+    Exposure, Image, RenderOptions,
 };
 pub use sampling::Rng;
 pub use scene::{

@@ -119,27 +119,14 @@ impl Image {
     pub fn to_srgb8(&self, exposure: f32) -> Vec<u8> {
         let mut out = Vec::with_capacity(self.pixels.len() * 3);
         for p in &self.pixels {
-            let t = tone_map_exposure(*p, exposure);
-            out.extend(t.iter().map(|c| (c * 255.0 + 0.5).clamp(0.0, 255.0) as u8));
+            out.extend(srgb8(*p, exposure));
         }
         out
     }
 
     /// Write a tone-mapped 8-bit sRGB PNG.
     pub fn write_png(&self, path: &Path, exposure: f32) -> Result<()> {
-        let bytes = self.to_srgb8(exposure);
-        image::save_buffer_with_format(
-            path,
-            &bytes,
-            self.width,
-            self.height,
-            image::ExtendedColorType::Rgb8,
-            image::ImageFormat::Png,
-        )
-        .map_err(|e| match e {
-            image::ImageError::IoError(io) => Error::io(path, io),
-            other => Error::io(path, std::io::Error::other(other.to_string())),
-        })
+        write_rgb8_png(path, self.width, self.height, &self.to_srgb8(exposure))
     }
 
     /// Write the linear radiance as a 32-bit float RGB OpenEXR file.
@@ -240,6 +227,27 @@ impl Exposure {
 
 /// The display tone mapping: `srgb(clamp(aces(0.6 * exposure * c)))` per channel; NaN and negative
 /// values map to 0.
+/// One pixel of [`Image::to_srgb8`]: linear radiance tone-mapped at `exposure` to 8-bit sRGB.
+pub fn srgb8(rgb: [f32; 3], exposure: f32) -> [u8; 3] {
+    tone_map_exposure(rgb, exposure).map(|c| (c * 255.0 + 0.5).clamp(0.0, 255.0) as u8)
+}
+
+/// Write 8-bit RGB bytes (row-major, `width x height`) as a PNG.
+pub fn write_rgb8_png(path: &Path, width: u32, height: u32, bytes: &[u8]) -> Result<()> {
+    image::save_buffer_with_format(
+        path,
+        bytes,
+        width,
+        height,
+        image::ExtendedColorType::Rgb8,
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| match e {
+        image::ImageError::IoError(io) => Error::io(path, io),
+        other => Error::io(path, std::io::Error::other(other.to_string())),
+    })
+}
+
 pub fn tone_map_exposure(rgb: [f32; 3], exposure: f32) -> [f32; 3] {
     rgb.map(|c| {
         let x = c * exposure * 0.6;
