@@ -144,6 +144,8 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
 
     let mut job = None;
     let mut modes = Vec::new();
+    // Every mode's report shows the same original render: made once, by the first.
+    let original = std::sync::Arc::new(std::sync::OnceLock::new());
     for mode in [Mode::Full, Mode::Rgg15, Mode::Illumination, Mode::Geometric] {
         let name = mode.name();
         let out = dir.join(format!("reduced-{name}.glb"));
@@ -182,6 +184,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             },
             report: Some(report_dir.clone()),
             report_spp: 64,
+            report_original: Some(original.clone()),
             memory_limit,
             quiet,
             allow_outside_paths: false,

@@ -401,6 +401,7 @@ fn run(cli: &Cli) -> Result<u8, Error> {
                 },
                 report: report.clone(),
                 report_spp: *report_spp,
+                report_original: None,
                 memory_limit,
                 quiet: g.quiet,
                 allow_outside_paths: input.allow_outside_paths,

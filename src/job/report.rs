@@ -28,6 +28,8 @@ pub struct ReportOptions<'a> {
     pub memory_limit: u64,
     /// The job's pictures folder (the importance's shadow masks).
     pub pictures: &'a Path,
+    /// The original's render, when jobs share it ([`crate::job::run::Options::report_original`]).
+    pub original: Option<&'a std::sync::OnceLock<Image>>,
 }
 
 /// A display PNG read back as an image in [0, 1].
@@ -84,7 +86,16 @@ pub(crate) fn write_job_report(dir: &Path, store: &Store, latest: u32, opts: &Re
             opts.memory_limit,
         ));
     }
-    let original = render_generation(store, 0, opts)?;
+    let original = match opts.original {
+        Some(slot) => match slot.get() {
+            Some(img) => img.clone(),
+            None => {
+                let img = render_generation(store, 0, opts)?;
+                slot.get_or_init(|| img).clone()
+            }
+        },
+        None => render_generation(store, 0, opts)?,
+    };
     let reduced = render_generation(store, latest, opts)?;
 
     // The importance that drove the final reduction, and its pictures.

@@ -52,6 +52,10 @@ pub struct Options {
     pub report: Option<PathBuf>,
     /// Samples per pixel of the report's renders.
     pub report_spp: u32,
+    /// The report's render of the original scene, shared by jobs that render the same one (the same scene
+    /// file imported alike, the same image settings and seed; the demo's four modes): the first report
+    /// renders it into the slot and the others take it from there. `None`: every report renders its own.
+    pub report_original: Option<std::sync::Arc<std::sync::OnceLock<crate::trace::Image>>>,
     pub memory_limit: u64,
     pub quiet: bool,
     /// Read files the scene names outside its own folder (see [`crate::ingest::ImportOptions`]).
@@ -181,6 +185,7 @@ impl Options {
             settings: plan.settings,
             report: o.report,
             report_spp: o.report_spp,
+            report_original: None,
             memory_limit,
             quiet,
             allow_outside_paths: o.allow_outside_paths,
@@ -886,6 +891,7 @@ impl Task for Report<'_> {
                 spp: opts.report_spp,
                 memory_limit: opts.memory_limit,
                 pictures: &ctx.pictures,
+                original: opts.report_original.as_deref(),
             },
         )?;
         ctx.report.report = Some(files);
