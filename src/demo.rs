@@ -169,7 +169,7 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
                 delta: w.delta,
                 budget_exponent: w.budget_exponent,
                 budget_rule: w.budget_rule,
-                iterations: crate::importance::Iterations::Fixed(32),
+                iterations: crate::importance::Iterations::Auto,
                 passes: 0,
                 width: 400,
                 height: 300,
