@@ -111,6 +111,58 @@ fn claim_dir(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// What differs between the demo's jobs (and the tests' smaller ones).
+struct ModeJob<'a> {
+    scene: &'a Path,
+    out: &'a Path,
+    job: &'a Path,
+    report: &'a Path,
+    mode: Mode,
+    size: (u32, u32),
+    report_spp: u32,
+    original: Option<std::sync::Arc<std::sync::OnceLock<crate::trace::Image>>>,
+}
+
+/// The options of one of the demo's jobs: the main job's defaults at [`DEMO_REDUCTION`], with a report.
+fn mode_job(j: ModeJob<'_>, memory_limit: u64, quiet: bool) -> Options {
+    let w = Weights::default();
+    Options {
+        scene: j.scene.to_path_buf(),
+        out: j.out.to_path_buf(),
+        job: Some(j.job.to_path_buf()),
+        settings: Settings {
+            reduction: DEMO_REDUCTION,
+            proxy_reduction: None,
+            mode: j.mode,
+            gamma: w.gamma,
+            lambda: w.lambda,
+            delta: w.delta,
+            budget_exponent: w.budget_exponent,
+            budget_rule: w.budget_rule,
+            iterations: crate::importance::Iterations::Auto,
+            passes: 0,
+            width: j.size.0,
+            height: j.size.1,
+            seed: 0,
+            max_depth: 16,
+            vertex_threshold: crate::job::predecimate::DEFAULT_VERTEX_THRESHOLD,
+            cull_invisible: false,
+            reduce_emitters: false,
+            cameras: Vec::new(),
+            exposure: crate::trace::Exposure::Auto,
+            environment: None,
+        },
+        report: Some(j.report.to_path_buf()),
+        report_spp: j.report_spp,
+        report_original: j.original,
+        memory_limit,
+        quiet,
+        allow_outside_paths: false,
+        quantize: false,
+        compress: Default::default(),
+    }
+}
+
 /// Run the demo into `dir` (created if needed; earlier demo files in it are replaced).
 pub fn run(dir: &Path, memory_limit: u64, quiet: bool) -> Result<DemoReport> {
     run_with(dir, Figure1Light::Point, memory_limit, quiet)
@@ -155,42 +207,20 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             std::fs::remove_dir_all(&job_dir).at(&job_dir)?;
         }
         let report_dir = dir.join(format!("report-{name}"));
-        let w = Weights::default();
-        let r = crate::job::run::run(&Options {
-            scene: scene.clone(),
-            out: out.clone(),
-            job: Some(job_dir),
-            settings: Settings {
-                reduction: DEMO_REDUCTION,
-                proxy_reduction: None,
+        let r = crate::job::run::run(&mode_job(
+            ModeJob {
+                scene: &scene,
+                out: &out,
+                job: &job_dir,
+                report: &report_dir,
                 mode,
-                gamma: w.gamma,
-                lambda: w.lambda,
-                delta: w.delta,
-                budget_exponent: w.budget_exponent,
-                budget_rule: w.budget_rule,
-                iterations: crate::importance::Iterations::Auto,
-                passes: 0,
-                width: 400,
-                height: 300,
-                seed: 0,
-                max_depth: 16,
-                vertex_threshold: crate::job::predecimate::DEFAULT_VERTEX_THRESHOLD,
-                cull_invisible: false,
-                reduce_emitters: false,
-                cameras: Vec::new(),
-                exposure: crate::trace::Exposure::Auto,
-                environment: None,
+                size: (400, 300),
+                report_spp: 64,
+                original: Some(original.clone()),
             },
-            report: Some(report_dir.clone()),
-            report_spp: 64,
-            report_original: Some(original.clone()),
             memory_limit,
             quiet,
-            allow_outside_paths: false,
-            quantize: false,
-            compress: Default::default(),
-        })?;
+        ))?;
         let store = Store::open(&r.store)?;
         let caster = store.scene().meshes.iter().position(|m| m.name == "caster");
         let g = store.generation(Some(r.generation))?;
@@ -221,6 +251,77 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Jobs sharing the report's original render report what each would alone, and the shared render is
+    /// what the report compares with (a wrong one in the slot changes the report).
+    #[test]
+    fn jobs_sharing_the_original_render_report_what_each_would_alone() {
+        use std::sync::{Arc, OnceLock};
+        let d = tempfile::tempdir().unwrap();
+        let staging = d.path().join("generated.store");
+        let recipe = Recipe::Figure1 {
+            light: Figure1Light::Point,
+            detail: 8,
+        };
+        write_scene(
+            &recipe,
+            &staging,
+            &GenOptions {
+                overwrite: true,
+                quiet: true,
+            },
+        )
+        .unwrap();
+        let scene = d.path().join("scene.glb");
+        export(
+            &Store::open(&staging).unwrap(),
+            &scene,
+            &ExportOptions {
+                generation: None,
+                quiet: true,
+                force: false,
+                resume: None,
+                up: Default::default(),
+                quantize: false,
+                compress: Default::default(),
+            },
+        )
+        .unwrap();
+        let job = |name: &str, mode: Mode, original: Option<Arc<OnceLock<crate::trace::Image>>>| {
+            let (out, job, report) = (
+                d.path().join(format!("{name}.glb")),
+                d.path().join(format!("job-{name}")),
+                d.path().join(format!("report-{name}")),
+            );
+            let j = ModeJob {
+                scene: &scene,
+                out: &out,
+                job: &job,
+                report: &report,
+                mode,
+                size: (48, 36),
+                report_spp: 4,
+                original,
+            };
+            let r = crate::job::run::run(&mode_job(j, 1 << 30, true)).unwrap();
+            r.report.unwrap().error
+        };
+        let slot = Arc::new(OnceLock::new());
+        let full = job("full", Mode::Full, Some(slot.clone()));
+        let shared = job("shared", Mode::Geometric, Some(slot.clone()));
+        let alone = job("alone", Mode::Geometric, None);
+        let first = slot.get().unwrap();
+        assert_eq!((first.width, first.height), (48, 36));
+        assert_eq!((shared.rmse, shared.flip_mean), (alone.rmse, alone.flip_mean));
+        assert!(full.rmse > 0.0 && alone.rmse > 0.0);
+        let black = crate::trace::Image {
+            width: 48,
+            height: 36,
+            pixels: vec![[0.0; 3]; 48 * 36],
+        };
+        let wrong = job("wrong", Mode::Geometric, Some(Arc::new(OnceLock::from(black))));
+        assert_ne!(wrong.rmse, alone.rmse);
+    }
 
     #[test]
     fn the_demo_claims_new_empty_and_its_own_folders_only() {
