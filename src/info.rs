@@ -2,9 +2,9 @@
 //! manifest lists (geometry, collapse histories, importance) still checks.
 //!
 //! For a generation with importance attached (the manifest's `MeshEntry::importance`, written by
-//! [`crate::importance::run`]; `format/importance.md`), each mesh's importance sums are read back from its
+//! [`crate::job::importance::run`]; `format/importance.md`), each mesh's importance sums are read back from its
 //! importance file: the same sums, under the same names, as `meshlight importance` reports
-//! ([`crate::importance::MeshReport`]), apart from `mass` and `budget`, which need the geometry.
+//! ([`crate::job::importance::MeshReport`]), apart from `mass` and `budget`, which need the geometry.
 
 use std::fmt::Write;
 
@@ -81,7 +81,7 @@ pub struct MeshInfo {
 }
 
 /// The importance of one mesh: the sums of its raw accumulators (ALGORITHM.md section 3), named as in
-/// [`crate::importance::MeshReport`], with the gathering's parameters.
+/// [`crate::job::importance::MeshReport`], with the gathering's parameters.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ImportanceSums {
     /// The importance file, relative to the store.

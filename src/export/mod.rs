@@ -41,7 +41,7 @@ pub struct ExportOptions {
     /// scene is turned by +90 degrees about X). glTF is +Y by definition.
     pub up: Up,
     /// glTF only: write positions, normals and texture coordinates as integers (`KHR_mesh_quantization`,
-    /// [`quantize`]) for delivery; floats otherwise.
+    /// `quantize`) for delivery; floats otherwise.
     pub quantize: bool,
     /// glTF only: compress the mesh data (`EXT_meshopt_compression`) for delivery.
     pub compress: Compression,
@@ -472,7 +472,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// A file written under a temporary name in the same directory and renamed into place by `commit`.
 /// Dropped without `commit`, or on SIGINT/SIGTERM, the temporary file is removed ([`scratch`]); a
-/// resumable one ([`OutFile::resumable`]) is kept, with its progress, for the next export to go on.
+/// resumable one (`OutFile::resumable`) is kept, with its progress, for the next export to go on.
 pub struct OutFile {
     guard: Option<scratch::Guard>,
     dst: PathBuf,

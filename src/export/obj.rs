@@ -21,7 +21,7 @@
 //! for byte, as `OUT_<n>.<ext>` (`OUT_<n>_<name>.<ext>` when the image has a name), and the MTL names it in
 //! `map_Kd`, `map_Bump -bm <scale>` (Blender reads it as a normal map) and `map_Ke`, with a
 //! `KHR_texture_transform` offset and scale as `-o` and `-s`. Such a file is replaced only when it does not
-//! exist or the MTL beside it is meshlight's and names it ([`check_images`]). Vertex colours (`COLOR_0`)
+//! exist or the MTL beside it is meshlight's and names it (`check_images`). Vertex colours (`COLOR_0`)
 //! are written as `v x y z r g b`.
 //!
 //! Everything is streamed chunk by chunk from the store; every file is written under a temporary name and

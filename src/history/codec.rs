@@ -159,7 +159,7 @@ pub fn write(path: &Path, h: &History) -> Result<u64> {
     write_to(ContainerWriter::create(path, FileKind::History)?, h).map(|f| f.len())
 }
 
-/// [`write`], in memory while the container is small ([`crate::store::pack`]): it becomes `path`, or
+/// [`write()`], in memory while the container is small ([`crate::store::pack`]): it becomes `path`, or
 /// bytes for a pack.
 pub fn write_packable(path: &Path, h: &History) -> Result<Finished> {
     write_to(ContainerWriter::create_packable(path, FileKind::History)?, h)
@@ -176,7 +176,7 @@ fn write_to(mut w: ContainerWriter, h: &History) -> Result<Finished> {
 }
 
 /// A history written pair by pair, for one too large to hold ([`crate::job::cells`]): the same bytes as
-/// [`write`] of the same pairs, one chunk of the pair stream in memory at a time. The pairs are not
+/// [`write()`] of the same pairs, one chunk of the pair stream in memory at a time. The pairs are not
 /// validated here; reading the file back does that.
 pub struct PairWriter {
     w: ContainerWriter,

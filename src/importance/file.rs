@@ -79,7 +79,7 @@ pub fn write(path: &Path, m: &MeshImportance) -> Result<u64> {
     write_to(path, m, false).map(|f| f.len())
 }
 
-/// [`write`], in memory while the container is small ([`crate::store::pack`]): it becomes `path`, or
+/// [`write()`], in memory while the container is small ([`crate::store::pack`]): it becomes `path`, or
 /// bytes for a pack.
 pub fn write_packable(path: &Path, m: &MeshImportance) -> Result<Finished> {
     write_to(path, m, true)

@@ -226,7 +226,7 @@ pub struct GatherOptions {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cameras: Vec<String>,
     /// The display exposure the outshining test judges shadows at (`--exposure`): automatic by default,
-    /// from the log-average luminance of a small preview render ([`preview_exposure`]), so the same scene
+    /// from the log-average luminance of a small preview render (`preview_exposure`), so the same scene
     /// lit in other units (Blender's watts as candela) is reduced the same way. Records written before
     /// this setting existed judged at EV 0.
     #[serde(default = "crate::trace::Exposure::legacy")]

@@ -10,7 +10,7 @@
 //!   density `I(T)`, the per-vertex `I(V)`, the mesh mass `I(M)` and the budget importance `B(M)`. The
 //!   weights, and whether the shadow terms count, enter only there.
 //! - [`write()`] / [`read()`]: one importance file per mesh (container kind
-//!   [`crate::store::FileKind::Importance`]); [`run()`]: the whole stage on a store generation.
+//!   [`crate::store::FileKind::Importance`]); [`crate::job::importance::run()`]: the whole stage on a store generation.
 //! - [`heatmap()`] and [`ShadowMasks::image`]: pictures of the importance (paper figures 5 and 10).
 //!
 //! Determinism: the random stream of a camera sample depends only on `(seed, iteration, pixel)`, every

@@ -4,12 +4,12 @@
 //! and the ratified extensions KHR_lights_punctual, KHR_materials_transmission, KHR_materials_ior and
 //! KHR_materials_emissive_strength, KHR_mesh_quantization (integer positions, normals and texture
 //! coordinates; read as the values the file stores, with the node transforms that dequantize them) and
-//! EXT_meshopt_compression ([`meshopt`]) and KHR_draco_mesh_compression ([`draco`]). Any other extension
+//! EXT_meshopt_compression (`meshopt`) and KHR_draco_mesh_compression (`draco`). Any other extension
 //! the file lists in `extensionsRequired` is an unsupported-feature error naming it.
 //!
 //! The JSON is parsed with the `gltf` crate's serde types, but not validated by it: every index and byte
 //! range is checked here, where a bad one gives a message that says what points where. Geometry is
-//! streamed: accessors are decoded in pieces straight from the memory-mapped file ([`accessor`]) into the
+//! streamed: accessors are decoded in pieces straight from the memory-mapped file (`accessor`) into the
 //! store's [`MeshWriter`], and pages already read are released, so a GLB of many GiB imports in bounded
 //! memory.
 //!
@@ -18,7 +18,7 @@
 //! written once; others append their own. Strips and fans are triangulated as the spec's section 3.7.2.1
 //! ("Topology Types") defines; point and line primitives are skipped and counted.
 //!
-//! Everything else passes through ([`residue`]): every other vertex attribute (`COLOR_n`, `TEXCOORD_n`,
+//! Everything else passes through (`residue`): every other vertex attribute (`COLOR_n`, `TEXCOORD_n`,
 //! `TANGENT`, `JOINTS_n`, `WEIGHTS_n`, custom `_NAME`) and every morph target's attributes are kept raw as
 //! the geometry's extra attributes; images (GLB views, data URIs, files beside the asset) go byte for byte
 //! into the store's scene data file, as do the accessors skins and animations read; textures, samplers and

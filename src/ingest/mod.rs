@@ -201,10 +201,10 @@ impl Sink {
         Ok((idx, w))
     }
 
-    /// Finish mesh `idx`. `outcome` is the result of filling the writer: an [`Error::Mesh`] marks the mesh
+    /// Finish mesh `idx`. `outcome` is the result of filling the writer: an [`crate::error::InputError::Mesh`] marks the mesh
     /// as failed (the import goes on and the report lists it); any other error aborts the import. A mesh
     /// is failed too when every triangle it had was degenerate, or when a node places it beyond
-    /// [`MAX_COORDINATE`] ([`Sink::check_placement`]).
+    /// [`MAX_COORDINATE`] (`Sink::check_placement`).
     pub fn end_mesh(&mut self, idx: u32, writer: MeshWriter, outcome: Result<()>) -> Result<()> {
         let finished = outcome.and_then(|()| writer.finish_packed());
         let mut dropped = 0;
@@ -263,7 +263,7 @@ impl Sink {
 
     /// Check where the scene places mesh `idx`: under the world transform of every node that instances
     /// it (or as it is, when no node does yet: OBJ and PLY place their meshes at the origin), its bounds,
-    /// and their extent, must stay within [`MAX_COORDINATE`]. A mesh beyond is an [`Error::Mesh`] naming
+    /// and their extent, must stay within [`MAX_COORDINATE`]. A mesh beyond is an [`crate::error::InputError::Mesh`] naming
     /// the node.
     fn check_placement(&mut self, idx: u32, meta: &GeometryMeta) -> Result<()> {
         if meta.vertex_count == 0 {

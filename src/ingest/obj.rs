@@ -26,7 +26,7 @@
 //! mesh's faces mix corners with and without `vt` (or `vn`), the missing texture coordinates are `[0, 0]`
 //! and the missing normals are repaired by the mesh writer, with one warning for the mesh.
 //!
-//! Errors: an index of 0 or past the arrays fails that mesh ([`Error::Mesh`], the import goes on); a
+//! Errors: an index of 0 or past the arrays fails that mesh ([`crate::error::InputError::Mesh`], the import goes on); a
 //! malformed statement (a bad number) is [`Error::parse_line`] with its line.
 //!
 //! MTL to the scene's metallic-roughness material (MTL has no physically based model; this is the mapping

@@ -18,7 +18,7 @@
 //!    vertices each cell stands for (its own vertices, and in the second pass those collapsed onto
 //!    them), between the pinned vertices the cell must keep and all it has.
 //!
-//! The first pass stops at twice the target ([`FIRST_PASS_SLACK`]); the second partitions its output
+//! The first pass stops at twice the target (`FIRST_PASS_SLACK`); the second partitions its output
 //! on the grid offset by half of the smallest first-pass cell, with no cell smaller than that, so that
 //! every former cut lies inside a cell, at least half a cell from the new cuts (cell faces are on
 //! multiples of the smallest cell, the new ones halfway between), and takes the mesh to the target

@@ -19,7 +19,7 @@ pub mod tasks;
 /// Name of the environment variable that makes the job stop at a task boundary and wait there, so that
 /// the crash tests can kill it at exactly that moment. Boundaries are named after the task just finished:
 /// `import`, `predecimate`, `importance-gN`, `reduce`, `refine-N`, `export`, `report`; inside a stage
-/// over many meshes, `STAGE-batch` after each of its progress commits ([`batch`]); and inside a
+/// over many meshes, `STAGE-batch` after each of its progress commits (`batch`); and inside a
 /// reduction of several rounds, `STAGE-round-K` after round K ([`reduce::run`]).
 pub const PAUSE_AT: &str = "MESHLIGHT_TEST_PAUSE_AT";
 

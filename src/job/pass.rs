@@ -1,11 +1,11 @@
 //! The per-mesh pass that pre-decimation (ALGORITHM.md section 2) and the importance-driven reduction
 //! (sections 5 to 7) share: for every mesh of the originals, in parallel within the memory limit, read
 //! it, simplify it to its target with the stage's priority, write it with its history, and report it in
-//! one table. The two stages differ only in what they decide per mesh ([`MeshStage`]): the target and the
+//! one table. The two stages differ only in what they decide per mesh (`MeshStage`): the target and the
 //! priority (quadric error alone, or `sqrt(error * R(v0))` from the importance mapped to the originals).
 //!
 //! The pass also carries what every stage over many meshes needs: meshes committed by an interrupted run
-//! are taken as they are ([`super::batch`]), finished meshes are committed in batches, a mesh that fails
+//! are taken as they are (`batch`), finished meshes are committed in batches, a mesh that fails
 //! is reported and left without geometry while the others go on.
 
 use std::time::Instant;

@@ -11,7 +11,7 @@
 //!    proportion to `B(M)` ([`crate::budget::split`]); instances already added into one mesh's
 //!    accumulators, so a mesh is budgeted once with the importance of all its instances;
 //! 3. **reduce** (section 7): the original is streamed from the store and decimated to `K_M` with
-//!    [`ImportancePriority`] (`sqrt(error * R(v0))`, the importance floor, mass kept), and written with its
+//!    [`crate::decimate::ImportancePriority`] (`sqrt(error * R(v0))`, the importance floor, mass kept), and written with its
 //!    history (relative to the original) into the new generation;
 //! 4. **rounds**: a mesh that no legal collapse takes down to its budget is budgeted at the count it kept
 //!    in a second round, which takes the rest from the others ([`run`]).

@@ -41,7 +41,7 @@ pub struct Mesh {
 
 impl Mesh {
     /// Check and build a mesh. A bad index, a triangle repeating a vertex, a non-finite position or an
-    /// attribute array of the wrong length is an [`Error::Mesh`] naming `name` and the first culprit.
+    /// attribute array of the wrong length is an [`crate::error::InputError::Mesh`] naming `name` and the first culprit.
     pub fn new(
         name: &str,
         positions: Vec<[f32; 3]>,

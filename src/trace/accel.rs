@@ -1,4 +1,4 @@
-//! Ray queries over 8-wide BVHs ([`super::wide`]): one over the triangles of every mesh placed once, in
+//! Ray queries over 8-wide BVHs (`wide`): one over the triangles of every mesh placed once, in
 //! world space (the flat BVH), and for the meshes placed more than once (and those whose coverage test
 //! needs their mesh) one per mesh in object space under one over their instances in world space. A ray
 //! is carried into each such instance's object space, with its direction left unnormalised so that the
@@ -10,14 +10,14 @@
 //! as Embree's and pbrt's scenes hold geometry that is not instanced, splits the space they share and
 //! needs one traversal (measured in README, "Ray queries"). It takes about the memory the meshes' own
 //! trees did: the triangle blocks name each triangle's instance beside its face (16 B more a block of
-//! four), and its build is one over all of them, in parallel near the root (see [`binned_sah`]), so its
+//! four), and its build is one over all of them, in parallel near the root (see `binned_sah`), so its
 //! scratch is the whole scene's at once (the memory model prices it so). Instanced meshes keep one tree
 //! for all their placements.
 //!
 //! Triangles are intersected with the watertight test of Woop, Benthin, Wald, "Watertight Ray/Triangle
 //! Intersection" (JCGT 2013): a ray through a shared edge hits at least one of the two faces (both when it
 //! passes exactly through the edge), so closed meshes do not leak. The node test
-//! ([`super::wide::NodeTest`]) widens the exit distance by `1 + 2 gamma_3` as pbrt's robust box test
+//! (`wide::NodeTest`) widens the exit distance by `1 + 2 gamma_3` as pbrt's robust box test
 //! does, so a box is never missed by rounding.
 //!
 //! Three queries, each in world space: the closest hit, any hit (shadow rays), and the two nearest
@@ -130,7 +130,7 @@ use wide::MAX_DEPTH;
 /// The largest coordinate magnitude the tracer takes, in object and in world space: 2^39 (about 5.5e11).
 /// A mesh with a vertex beyond it is not traced, nor an instance whose world bounds reach beyond it.
 ///
-/// Why this bound: the watertight triangle test ([`LocalRay::intersect`]) is a cubic in coordinate
+/// Why this bound: the watertight triangle test (`LocalRay::intersect`) is a cubic in coordinate
 /// differences. With every coordinate within `B`, a ray of unit direction starting inside the bounds has
 /// differences `d <= 2B`; the sheared x and y are at most `2d`, the edge functions at most `2 (2d)^2`, the
 /// sheared z at most `sqrt(3) d`, so the numerator of `t` is at most `3 * 32 B^2 * 2 sqrt(3) B < 2^8.4 B^3`,
