@@ -111,6 +111,33 @@ fn claim_dir(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The figure-1 scene lit by `light` at `detail`, generated and written as `dir/scene.glb` (through a
+/// store in `dir` that is removed).
+fn figure1_glb(dir: &Path, light: Figure1Light, detail: u32, quiet: bool) -> Result<PathBuf> {
+    let scene = dir.join("scene.glb");
+    let staging = dir.join("generated.store");
+    write_scene(
+        &Recipe::Figure1 { light, detail },
+        &staging,
+        &GenOptions { overwrite: true, quiet },
+    )?;
+    export(
+        &Store::open(&staging)?,
+        &scene,
+        &ExportOptions {
+            generation: None,
+            quiet,
+            force: false,
+            resume: None,
+            up: Default::default(),
+            quantize: false,
+            compress: Default::default(),
+        },
+    )?;
+    std::fs::remove_dir_all(&staging).at(&staging)?;
+    Ok(scene)
+}
+
 /// What differs between the demo's jobs (and the tests' smaller ones).
 struct ModeJob<'a> {
     scene: &'a Path,
@@ -172,27 +199,7 @@ pub fn run(dir: &Path, memory_limit: u64, quiet: bool) -> Result<DemoReport> {
 /// caster a penumbra).
 pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool) -> Result<DemoReport> {
     claim_dir(dir)?;
-    let scene = dir.join("scene.glb");
-    let staging = dir.join("generated.store");
-    let recipe = Recipe::Figure1 {
-        light,
-        detail: DEFAULT_DETAIL,
-    };
-    write_scene(&recipe, &staging, &GenOptions { overwrite: true, quiet })?;
-    export(
-        &Store::open(&staging)?,
-        &scene,
-        &ExportOptions {
-            generation: None,
-            quiet,
-            force: false,
-            resume: None,
-            up: Default::default(),
-            quantize: false,
-            compress: Default::default(),
-        },
-    )?;
-    std::fs::remove_dir_all(&staging).at(&staging)?;
+    let scene = figure1_glb(dir, light, DEFAULT_DETAIL, quiet)?;
 
     let mut job = None;
     let mut modes = Vec::new();
@@ -258,35 +265,7 @@ mod tests {
     fn jobs_sharing_the_original_render_report_what_each_would_alone() {
         use std::sync::{Arc, OnceLock};
         let d = tempfile::tempdir().unwrap();
-        let staging = d.path().join("generated.store");
-        let recipe = Recipe::Figure1 {
-            light: Figure1Light::Point,
-            detail: 8,
-        };
-        write_scene(
-            &recipe,
-            &staging,
-            &GenOptions {
-                overwrite: true,
-                quiet: true,
-            },
-        )
-        .unwrap();
-        let scene = d.path().join("scene.glb");
-        export(
-            &Store::open(&staging).unwrap(),
-            &scene,
-            &ExportOptions {
-                generation: None,
-                quiet: true,
-                force: false,
-                resume: None,
-                up: Default::default(),
-                quantize: false,
-                compress: Default::default(),
-            },
-        )
-        .unwrap();
+        let scene = figure1_glb(d.path(), Figure1Light::Point, 8, true).unwrap();
         let job = |name: &str, mode: Mode, original: Option<Arc<OnceLock<crate::trace::Image>>>| {
             let (out, job, report) = (
                 d.path().join(format!("{name}.glb")),
