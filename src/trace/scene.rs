@@ -1585,21 +1585,21 @@ impl ProxyScene {
         c.hits.map(|h| h.map(|h| self.make_hit(h)))
     }
 
+    /// The instance, mesh and face a hit names, with the face's object-space corners; `None` when it
+    /// names nothing.
+    fn hit_face(&self, hit: &Hit) -> Option<(&Instance, &ProxyMesh, [u32; 3], [Vec3; 3])> {
+        let inst = self.instances.get(hit.instance as usize)?;
+        let mesh = self.mesh(inst.mesh)?;
+        let tri = *mesh.triangles.get(hit.face as usize)?;
+        Some((inst, mesh, tri, tri.map(|i| Vec3::from(mesh.positions[i as usize]))))
+    }
+
     /// The world-space point of a hit, as [`Self::surface`] computes it (bit for bit), without its
     /// normals and maps: what the gathering needs of an occluder. The origin when the hit names nothing.
     pub fn hit_position(&self, hit: &Hit) -> Vec3 {
-        let Some(inst) = self.instances.get(hit.instance as usize) else {
-            return Vec3::ZERO;
-        };
-        let Some(mesh) = self.mesh(inst.mesh) else {
-            return Vec3::ZERO;
-        };
-        let Some(tri) = mesh.triangles.get(hit.face as usize) else {
-            return Vec3::ZERO;
-        };
-        let [a, b, c] = tri.map(|i| Vec3::from(mesh.positions[i as usize]));
-        let [w0, w1, w2] = hit.barycentrics();
-        inst.to_world.transform_point3(a * w0 + b * w1 + c * w2)
+        self.hit_face(hit).map_or(Vec3::ZERO, |(inst, _, _, corners)| {
+            world_point(inst, corners, hit.barycentrics())
+        })
     }
 
     /// Position, normals and material at a hit.
@@ -1612,19 +1612,11 @@ impl ProxyScene {
             ns: Vec3::Z,
             material: default,
         };
-        let Some(inst) = self.instances.get(hit.instance as usize) else {
+        let Some((inst, mesh, tri, [a, b, c])) = self.hit_face(hit) else {
             return none;
         };
-        let Some(mesh) = self.mesh(inst.mesh) else {
-            return none;
-        };
-        let Some(tri) = mesh.triangles.get(hit.face as usize) else {
-            return none;
-        };
-        let [a, b, c] = tri.map(|i| Vec3::from(mesh.positions[i as usize]));
         let [w0, w1, w2] = hit.barycentrics();
-        let p_obj = a * w0 + b * w1 + c * w2;
-        let position = inst.to_world.transform_point3(p_obj);
+        let position = world_point(inst, [a, b, c], [w0, w1, w2]);
         let n_obj = (b - a).cross(c - a);
         let ng = Vec3::from(inst.normal_to_world * Vec3A::from(n_obj)).normalize_or(Vec3::Z);
         let mut ns = if mesh.normals.is_empty() {
@@ -1796,6 +1788,12 @@ impl ProxyScene {
         let (li, pmf) = self.light_sampler.sample(u_sel, None)?;
         self.lights.get(li as usize)?.sample(li, p, u, pmf, self.far(p))
     }
+}
+
+/// The world-space point of barycentric weights `w` on a face of `inst` with object-space `corners`.
+#[inline]
+fn world_point(inst: &Instance, [a, b, c]: [Vec3; 3], [w0, w1, w2]: [f32; 3]) -> Vec3 {
+    inst.to_world.transform_point3(a * w0 + b * w1 + c * w2)
 }
 
 /// Per scene mesh, whether the scene places it exactly once (its triangles then go into the flat BVH).
