@@ -138,12 +138,12 @@ fn figure1_glb(dir: &Path, light: Figure1Light, detail: u32, quiet: bool) -> Res
     Ok(scene)
 }
 
-/// What differs between the demo's jobs (and the tests' smaller ones).
+/// What differs between the demo's jobs (and the tests' smaller ones). Job `name` writes
+/// `dir/reduced-NAME.glb`, with its job in `dir/job-NAME` and its report in `dir/report-NAME`.
 struct ModeJob<'a> {
     scene: &'a Path,
-    out: &'a Path,
-    job: &'a Path,
-    report: &'a Path,
+    dir: &'a Path,
+    name: &'a str,
     mode: Mode,
     size: (u32, u32),
     report_spp: u32,
@@ -153,10 +153,11 @@ struct ModeJob<'a> {
 /// The options of one of the demo's jobs: the main job's defaults at [`DEMO_REDUCTION`], with a report.
 fn mode_job(j: ModeJob<'_>, memory_limit: u64, quiet: bool) -> Options {
     let w = Weights::default();
+    let name = j.name;
     Options {
         scene: j.scene.to_path_buf(),
-        out: j.out.to_path_buf(),
-        job: Some(j.job.to_path_buf()),
+        out: j.dir.join(format!("reduced-{name}.glb")),
+        job: Some(j.dir.join(format!("job-{name}"))),
         settings: Settings {
             reduction: DEMO_REDUCTION,
             proxy_reduction: None,
@@ -179,7 +180,7 @@ fn mode_job(j: ModeJob<'_>, memory_limit: u64, quiet: bool) -> Options {
             exposure: crate::trace::Exposure::Auto,
             environment: None,
         },
-        report: Some(j.report.to_path_buf()),
+        report: Some(j.dir.join(format!("report-{name}"))),
         report_spp: j.report_spp,
         report_original: j.original,
         memory_limit,
@@ -206,20 +207,11 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
     // Every mode's report shows the same original render: made once, by the first.
     let original = std::sync::Arc::new(std::sync::OnceLock::new());
     for mode in [Mode::Full, Mode::Rgg15, Mode::Illumination, Mode::Geometric] {
-        let name = mode.name();
-        let out = dir.join(format!("reduced-{name}.glb"));
-        let job_dir = dir.join(format!("job-{name}"));
-        // A new scene file: the old job's plan would not fit it.
-        if job_dir.exists() {
-            std::fs::remove_dir_all(&job_dir).at(&job_dir)?;
-        }
-        let report_dir = dir.join(format!("report-{name}"));
-        let r = crate::job::run::run(&mode_job(
+        let opts = mode_job(
             ModeJob {
                 scene: &scene,
-                out: &out,
-                job: &job_dir,
-                report: &report_dir,
+                dir,
+                name: mode.name(),
                 mode,
                 size: (400, 300),
                 report_spp: 64,
@@ -227,16 +219,23 @@ pub fn run_with(dir: &Path, light: Figure1Light, memory_limit: u64, quiet: bool)
             },
             memory_limit,
             quiet,
-        ))?;
+        );
+        // A new scene file: the old job's plan would not fit it.
+        let job_dir = opts.job_dir();
+        if job_dir.exists() {
+            std::fs::remove_dir_all(&job_dir).at(&job_dir)?;
+        }
+        let r = crate::job::run::run(&opts)?;
         let store = Store::open(&r.store)?;
         let caster = store.scene().meshes.iter().position(|m| m.name == "caster");
         let g = store.generation(Some(r.generation))?;
         let caster_vertices = caster.and_then(|i| g.meshes.get(i)).map_or(0, |m| m.vertex_count);
         let error = r.report.as_ref().map(|f| f.error).unwrap_or_default();
+        let report = opts.report.unwrap_or_default().join(crate::report::INDEX_FILE);
         modes.push(ModeResult {
             mode,
-            output: out,
-            report: report_dir.join(crate::report::INDEX_FILE),
+            output: opts.out,
+            report,
             caster_vertices,
             vertices: r.vertices_after,
             rmse: error.rmse,
@@ -267,16 +266,10 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let scene = figure1_glb(d.path(), Figure1Light::Point, 8, true).unwrap();
         let job = |name: &str, mode: Mode, original: Option<Arc<OnceLock<crate::trace::Image>>>| {
-            let (out, job, report) = (
-                d.path().join(format!("{name}.glb")),
-                d.path().join(format!("job-{name}")),
-                d.path().join(format!("report-{name}")),
-            );
             let j = ModeJob {
                 scene: &scene,
-                out: &out,
-                job: &job,
-                report: &report,
+                dir: d.path(),
+                name,
                 mode,
                 size: (48, 36),
                 report_spp: 4,
