@@ -86,7 +86,6 @@ use std::hash::{BuildHasherDefault, Hasher};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use glam::Vec3;
-use rayon::prelude::*;
 
 use super::{Importance, MeshImportance, ShadowMasks};
 use crate::error::{Error, Result, Setting};
@@ -471,48 +470,128 @@ impl Tracer<'_> {
         let opts = self.opts;
         let (w, h) = (opts.width, opts.height);
         let bands = h.div_ceil(BAND_ROWS);
-        let split = totals.len() > 1;
-        // Bands alive at once: enough to keep every thread busy, few enough to bound memory. The merge
-        // order is band order whatever this is, so it may depend on the thread count.
-        let batch = (4 * rayon::current_num_threads()).clamp(1, 1 << 16) as u32;
+        let halves = totals.len();
+        let split = halves > 1;
         let band_opts = GatherOptions {
             masks: opts.masks && first_camera,
             ..opts.clone()
         };
-        let mut start = 0;
-        while start < bands {
-            let end = (start + batch).min(bands);
-            let results: Vec<Vec<BandObserver>> = (start..end)
-                .into_par_iter()
-                .map(|b| {
-                    let mut obs: Vec<BandObserver> = (0..totals.len())
-                        .map(|_| BandObserver::new(b, &band_opts, self.exposure))
-                        .collect();
-                    let mut record = PathRecord::default();
-                    let y0 = b * BAND_ROWS;
-                    for y in y0..(y0 + BAND_ROWS).min(h) {
-                        for x in 0..w {
-                            let o = &mut obs[if split { ((x + y) & 1) as usize } else { 0 }];
-                            for &it in iterations {
-                                trace_pixel_sample(pass, (x, y), it, &mut record, o);
-                            }
-                        }
-                        let d = self.done.fetch_add(iterations.len() as u64, Ordering::Relaxed);
-                        if let Some(p) = self.progress {
-                            p(d + iterations.len() as u64, self.planned.load(Ordering::Relaxed));
-                        }
-                    }
-                    obs.into_iter().map(BandObserver::finish).collect()
-                })
+        let trace_band = |b: u32| -> Vec<BandObserver> {
+            let mut obs: Vec<BandObserver> = (0..halves)
+                .map(|_| BandObserver::new(b, &band_opts, self.exposure))
                 .collect();
-            for r in results {
-                for (t, o) in totals.iter_mut().zip(r) {
-                    t.merge(o);
+            let mut record = PathRecord::default();
+            let y0 = b * BAND_ROWS;
+            for y in y0..(y0 + BAND_ROWS).min(h) {
+                for x in 0..w {
+                    let o = &mut obs[if split { ((x + y) & 1) as usize } else { 0 }];
+                    for &it in iterations {
+                        trace_pixel_sample(pass, (x, y), it, &mut record, o);
+                    }
+                }
+                let d = self.done.fetch_add(iterations.len() as u64, Ordering::Relaxed);
+                if let Some(p) = self.progress {
+                    p(d + iterations.len() as u64, self.planned.load(Ordering::Relaxed));
                 }
             }
-            start = end;
+            obs.into_iter().map(BandObserver::finish).collect()
+        };
+        // Every thread takes the next band, traces it and hands it in; whoever hands in the band the
+        // merge waits for merges it and every later one already in, in band order, so the totals are the
+        // same on any thread count. No thread waits for the others at batch ends: a batch of bands traced
+        // in parallel and then merged on one thread left the other threads idle while its last band
+        // finished and while it was merged (the demo's gathering at 4 iterations took 5-8% longer). A
+        // thread runs at most `window` bands ahead of the merge, which bounds the bands alive at once.
+        let threads = rayon::current_num_threads().max(1);
+        let window = (4 * threads).clamp(1, 1 << 16) as u32;
+        let next = std::sync::atomic::AtomicU32::new(0);
+        let merge = std::sync::Mutex::new(BandMerge {
+            next: 0,
+            ready: std::collections::BTreeMap::new(),
+            merging: false,
+            failed: false,
+        });
+        let merged = std::sync::Condvar::new();
+        let totals = std::sync::Mutex::new(totals);
+        rayon::scope(|s| {
+            for _ in 0..threads {
+                s.spawn(|_| {
+                    let _failing = FailOnUnwind {
+                        merge: &merge,
+                        merged: &merged,
+                    };
+                    loop {
+                        let b = next.fetch_add(1, Ordering::Relaxed);
+                        if b >= bands {
+                            break;
+                        }
+                        // The band the merge waits for is never behind this wait: it was taken first. After
+                        // a thread's panic (a bug) its band never comes, so the others stop.
+                        let mut m = merged
+                            .wait_while(lock(&merge), |m| !m.failed && b >= m.next.saturating_add(window))
+                            .unwrap_or_else(std::sync::PoisonError::into_inner);
+                        if m.failed {
+                            break;
+                        }
+                        drop(m);
+                        let r = trace_band(b);
+                        m = lock(&merge);
+                        m.ready.insert(b, r);
+                        if m.merging {
+                            continue;
+                        }
+                        m.merging = true;
+                        loop {
+                            let n = m.next;
+                            let Some(r) = m.ready.remove(&n) else {
+                                m.merging = false;
+                                break;
+                            };
+                            drop(m);
+                            for (t, o) in lock(&totals).iter_mut().zip(r) {
+                                t.merge(o);
+                            }
+                            m = lock(&merge);
+                            m.next = n + 1;
+                            merged.notify_all();
+                        }
+                    }
+                });
+            }
+        });
+    }
+}
+
+/// The bands traced and not yet merged, and the next band the merge takes.
+struct BandMerge {
+    next: u32,
+    ready: std::collections::BTreeMap<u32, Vec<BandObserver>>,
+    /// A thread is merging: the others hand their bands in and go on.
+    merging: bool,
+    /// A thread panicked tracing its band: the scope ends and re-raises the panic.
+    failed: bool,
+}
+
+/// Marks the merge failed if a thread unwinds (a panic tracing or merging a band), so that no thread waits
+/// for a band that will not come.
+struct FailOnUnwind<'a> {
+    merge: &'a std::sync::Mutex<BandMerge>,
+    merged: &'a std::sync::Condvar,
+}
+
+impl Drop for FailOnUnwind<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            lock(self.merge).failed = true;
+            self.merged.notify_all();
         }
     }
+}
+
+/// A mutex's guard, also after a thread panicked holding it (the gathering's panics are bugs, which
+/// propagate out of the scope anyway).
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// The light's width `a` seen along the unit ray direction `r` ([`LightShape::extent`]): the shortest edge

@@ -911,6 +911,24 @@ fn a_seed_gives_bit_identical_importance_for_any_thread_count() {
     assert_ne!(bits(&one), bits(&other));
 }
 
+/// Threads hand their bands in as they finish them, and whoever hands in the band the merge waits for
+/// merges: on an image of many more bands than run ahead of the merge, every thread count still sums the
+/// bands in band order (floating-point sums in another order would differ in their last bits).
+#[test]
+fn bands_finished_out_of_order_are_merged_in_band_order() {
+    let (sc, meshes) = figure1(Figure1Light::Area);
+    let scene = proxy(&sc, meshes);
+    // 60 bands of 4 rows: more than the 4 per thread a thread may run ahead.
+    let o = opts(16, 240, 2);
+    let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+    let one = pool(1).install(|| gather(&scene, &o).unwrap());
+    for n in [2, 3, 5] {
+        let many = pool(n).install(|| gather(&scene, &o).unwrap());
+        assert_eq!(bits(&one), bits(&many), "{n} threads");
+        assert_eq!(one, many, "{n} threads");
+    }
+}
+
 /// Every estimate `M_T` weighs is counted once in `C_T`: a face has counts exactly where it has
 /// estimate weight, and at least as many as that weight (a sharpness is at most 1).
 #[test]
