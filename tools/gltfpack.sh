@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Print the path of gltfpack 1.3.0 from npm, installing it into NODE_CACHE (default tools/.node) the first
-# time: the peer of the benchmarks that compare the whole job (bench_rounds.sh, bench_small.sh,
+# time: the peer of the benchmarks that compare the whole job (bench_auto.sh, bench_rounds.sh, bench_small.sh,
 # bench_job.sh).
 #
 # usage: gltfpack=$(tools/gltfpack.sh [NODE_CACHE])
