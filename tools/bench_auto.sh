@@ -3,8 +3,8 @@
 # at its defaults (`--iterations auto`) beside `meshlight run --mode geometric` (the same job without
 # importance) and gltfpack 1.3.0 `-si 0.1` (what users would pick instead) on the same GLB, taking turns,
 # each from a fresh job. The target is the default run at most 4x the geometric one. Prints each round's
-# wall times and ratio, then the medians; with --base BIN, the same for another meshlight binary in the
-# same rounds (a build before a change), so that the two are compared in the same hour of the machine.
+# wall times and ratio, then the medians and the best times; --base BIN runs another meshlight binary (a
+# build before a change) in the same rounds, so that the two are compared in the same hour of the machine.
 #
 # usage: tools/bench_auto.sh [--rounds 8] [--base BIN] [WORKDIR]   (default: a new temporary directory)
 # env:   BENCH_NO_BUILD=1        use target/release as it is
@@ -70,7 +70,7 @@ echo
 python3 - "$results" <<'PY'
 import statistics as st, sys
 rows = [l.split() for l in open(sys.argv[1]) if l.strip()]
-print("| build | rounds | geometric (median) | default (median) | default / geometric (median, range) | gltfpack (median) | default / gltfpack |")
+print("| build | rounds | geometric (median, best) | default (median, best) | default / geometric (median of the rounds, range; of the bests) | gltfpack (median) | default / gltfpack |")
 print("|---|---|---|---|---|---|---|")
 for tag in ("head", "base"):
     r = [(float(g), float(d), float(p)) for t, g, d, p in rows if t == tag]
@@ -78,5 +78,6 @@ for tag in ("head", "base"):
         continue
     ratio = [d / g for g, d, _ in r]
     g, d, p = (st.median(x[i] for x in r) for i in range(3))
-    print(f"| {tag} | {len(r)} | {g:.3f} s | {d:.3f} s | {st.median(ratio):.2f}x ({min(ratio):.2f}-{max(ratio):.2f}) | {p:.3f} s | {d / p:.1f}x |")
+    gb, db = min(x[0] for x in r), min(x[1] for x in r)
+    print(f"| {tag} | {len(r)} | {g:.3f} s, {gb:.3f} s | {d:.3f} s, {db:.3f} s | {st.median(ratio):.2f}x ({min(ratio):.2f}-{max(ratio):.2f}); {db / gb:.2f}x | {p:.3f} s | {d / p:.1f}x |")
 PY
