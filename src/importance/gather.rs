@@ -500,7 +500,7 @@ impl Tracer<'_> {
         // merge waits for merges it and every later one already in, in band order, so the totals are the
         // same on any thread count. No thread waits for the others at batch ends: a batch of bands traced
         // in parallel and then merged on one thread left the other threads idle while its last band
-        // finished and while it was merged (the demo's gathering at 4 iterations took 5-8% longer). A
+        // finished and while it was merged (the demo's gathering at 4 iterations took about 5% longer). A
         // thread runs at most `window` bands ahead of the merge, which bounds the bands alive at once.
         let threads = rayon::current_num_threads().max(1);
         let window = (4 * threads).clamp(1, 1 << 16) as u32;
