@@ -16,7 +16,7 @@
 //!
 //! Usage: `cargo run --release --example fidelity -- [--dir DIR] [--spp 512] [--seeds 0,1] [--depth 16]
 //! [--width 400] [--height 300] [--iterations 32[,auto,4,...]] [--gather-seeds 0[,1,...]] [--gather-size WxH]
-//! [--outshining on|off] [--reduction 0.95]
+//! [--outshining on|off] [--reduction 0.95] [--detail 8]
 //! [--scenes objects,room,casters,glass,mirror,figure1-point,figure1-panel,figure1-env]
 //! [--variants full,full@0,full@0.5,full@1,full@fraction,rgg15,illumination,geometric]`.
 //! Several `--iterations` (counts or `auto`) and `--gather-seeds` gather importance once each and reduce
@@ -111,6 +111,8 @@ struct Args {
     /// `--outshining off`: gather without the outshining test (to measure what it does).
     outshining: bool,
     reduction: f64,
+    /// The generated scenes' resolution factor (`meshlight-gen ... --detail`).
+    detail: u32,
     scenes: Vec<SceneKind>,
     variants: Vec<String>,
 }
@@ -128,6 +130,7 @@ fn main() {
         gather_size: None,
         outshining: true,
         reduction: meshlight::demo::DEMO_REDUCTION,
+        detail: 8,
         scenes: Vec::new(),
         variants: "full,full@0,full@0.5,full@1,full@fraction,rgg15,illumination,geometric"
             .split(',')
@@ -154,6 +157,7 @@ fn main() {
                     .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
             }
             "--reduction" => a.reduction = v.parse().unwrap_or(a.reduction),
+            "--detail" => a.detail = v.parse().unwrap_or(a.detail).clamp(1, 64),
             "--scenes" => scenes = v,
             "--variants" => a.variants = v.split(',').map(String::from).collect(),
             _ => {
@@ -176,9 +180,10 @@ fn main() {
         std::process::exit(2);
     }
     println!(
-        "{} reduction, {}x{}, {} spp, depth {}, importance {:?} paths per pixel at {:?} (seeds {:?}), render \
-         seeds {:?}; mean over seeds (spread)\n",
+        "{} reduction, detail {}, {}x{}, {} spp, depth {}, importance {:?} paths per pixel at {:?} (seeds {:?}), \
+         render seeds {:?}; mean over seeds (spread)\n",
         a.reduction,
+        a.detail,
         a.width,
         a.height,
         a.spp,
@@ -198,12 +203,12 @@ fn main() {
 
 /// The figure-1 scene without its point light, and with a 3 m panel of 512 emissive triangles of the same
 /// power in its place when `panel`.
-fn figure1_without_light(panel: bool) -> meshlight::Result<meshlight::generate::Plan> {
+fn figure1_without_light(panel: bool, detail: u32) -> meshlight::Result<meshlight::generate::Plan> {
     use meshlight::generate::{figure1_layout as l, MeshSpec, Shape};
     use meshlight::scene::{Material, Mesh, Node, Transform};
     let mut p = plan(&Recipe::Figure1 {
         light: Figure1Light::Point,
-        detail: 8,
+        detail,
     })?;
     p.scene.lights.clear();
     for n in &mut p.scene.nodes {
@@ -283,23 +288,42 @@ fn scene(a: &Args, kind: SceneKind) -> meshlight::Result<()> {
     let mut environment = None;
     match kind {
         SceneKind::Fidelity(f) => {
-            write_scene(&Recipe::Fidelity { scene: f, detail: 8 }, &store_dir, &gen)?;
+            write_scene(
+                &Recipe::Fidelity {
+                    scene: f,
+                    detail: a.detail,
+                },
+                &store_dir,
+                &gen,
+            )?;
         }
         SceneKind::Figure1Point => {
             write_scene(
                 &Recipe::Figure1 {
                     light: Figure1Light::Point,
-                    detail: 8,
+                    detail: a.detail,
                 },
                 &store_dir,
                 &gen,
             )?;
         }
         SceneKind::Figure1Panel => {
-            write_plan(&figure1_without_light(true)?, "figure1-panel", "{}", &store_dir, &gen)?;
+            write_plan(
+                &figure1_without_light(true, a.detail)?,
+                "figure1-panel",
+                "{}",
+                &store_dir,
+                &gen,
+            )?;
         }
         SceneKind::Figure1Env => {
-            write_plan(&figure1_without_light(false)?, "figure1-env", "{}", &store_dir, &gen)?;
+            write_plan(
+                &figure1_without_light(false, a.detail)?,
+                "figure1-env",
+                "{}",
+                &store_dir,
+                &gen,
+            )?;
             let map = dir.join("sun.exr");
             write_sun_map(&map)?;
             environment = Some(EnvironmentSpec::new(&map, 1.0)?);
