@@ -111,7 +111,8 @@ struct Args {
     /// `--outshining off`: gather without the outshining test (to measure what it does).
     outshining: bool,
     reduction: f64,
-    /// The generated scenes' resolution factor (`meshlight-gen ... --detail`).
+    /// The generated scenes' resolution factor (`meshlight-gen ... --detail`; the generator refuses one
+    /// outside 1 to 64).
     detail: u32,
     scenes: Vec<SceneKind>,
     variants: Vec<String>,
@@ -130,7 +131,7 @@ fn main() {
         gather_size: None,
         outshining: true,
         reduction: meshlight::demo::DEMO_REDUCTION,
-        detail: 8,
+        detail: meshlight::generate::DEFAULT_DETAIL,
         scenes: Vec::new(),
         variants: "full,full@0,full@0.5,full@1,full@fraction,rgg15,illumination,geometric"
             .split(',')
@@ -157,7 +158,7 @@ fn main() {
                     .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
             }
             "--reduction" => a.reduction = v.parse().unwrap_or(a.reduction),
-            "--detail" => a.detail = v.parse().unwrap_or(a.detail).clamp(1, 64),
+            "--detail" => a.detail = v.parse().unwrap_or(a.detail),
             "--scenes" => scenes = v,
             "--variants" => a.variants = v.split(',').map(String::from).collect(),
             _ => {
