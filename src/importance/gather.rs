@@ -359,9 +359,11 @@ fn gather_from(
         Some(c) => preview_exposure(scene, opts, c),
         None => 1.0,
     };
+    // The scratch budget, shared by the cameras.
+    let lists_budget = scene.scratch_budget() / k.max(1) as u64;
     let passes: Vec<CameraPass> = cameras
         .iter()
-        .map(|c| CameraPass::new(scene, c, &ro, &settings))
+        .map(|c| CameraPass::new(scene, c, &ro, &settings).with_lists(lists_budget))
         .collect();
     let tracer = Tracer {
         opts,

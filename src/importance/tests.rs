@@ -911,6 +911,30 @@ fn a_seed_gives_bit_identical_importance_for_any_thread_count() {
     assert_ne!(bits(&one), bits(&other));
 }
 
+/// The camera passes' lists of triangles per pixel (`trace::primary`) change no bit of the importance:
+/// gathered with them and without (no scratch budget for them), on the point-lit figure-1 scene and on it
+/// seen from inside a box (triangles behind and beside the eye), the result is the same.
+#[test]
+fn per_pixel_lists_of_camera_triangles_change_no_bit() {
+    let (sc, meshes) = figure1(Figure1Light::Point);
+    let mut inside = sc.clone();
+    let mut inside_meshes = meshes.clone();
+    let white = material(&mut inside, diffuse(0.6));
+    let room = cuboid("room", Vec3::splat(-40.0), Vec3::splat(40.0), white);
+    add_mesh(&mut inside, &mut inside_meshes, room, Transform::IDENTITY);
+    for (sc, meshes) in [(sc, meshes), (inside, inside_meshes)] {
+        let mut scene = proxy(&sc, meshes);
+        let o = opts(48, 36, 3);
+        let rays = scene.camera(48.0 / 36.0).pixel_rays(48, 36);
+        assert!(crate::trace::primary::PrimaryLists::build(&scene, &rays, scene.scratch_budget()).is_some());
+        let listed = gather(&scene, &o).unwrap();
+        scene.set_scratch_budget(0);
+        let traversed = gather(&scene, &o).unwrap();
+        assert_eq!(bits(&listed), bits(&traversed));
+        assert_eq!(listed, traversed);
+    }
+}
+
 /// Threads hand their bands in as they finish them, and whoever hands in the band the merge waits for
 /// merges: on an image of many more bands than run ahead of the merge, every thread count still sums the
 /// bands in band order (floating-point sums in another order would differ in their last bits).

@@ -140,6 +140,13 @@ pub fn run_with(
             budget: memory_limit.saturating_sub(crate::budget::estimate::proxy_scene(&on)),
         },
     )?;
+    // What only speeds the tracer up takes what the proxy and its textures leave of the limit.
+    let proxy = crate::budget::estimate::proxy_scene(&on);
+    scene.set_scratch_budget(
+        memory_limit
+            .saturating_sub(proxy + scene.texture_bytes())
+            .min(crate::trace::scene::DEFAULT_SCRATCH_BUDGET),
+    );
     let load = t0.elapsed().as_secs_f64();
 
     let t1 = Instant::now();

@@ -771,6 +771,25 @@ impl Blas {
         self.wide.memory_bytes() + self.blocks.memory_bytes()
     }
 
+    /// Every triangle the tree holds, as `(lane, corners)` in lane order: `lane` is `4 * block + lane of the
+    /// block`, what [`intersect_lanes`] takes. Lanes no triangle fills (a leaf's last block is padded
+    /// with zeros) are left out.
+    pub(crate) fn for_each_lane(&self, mut f: impl FnMut(u32, [[f32; 3]; 3])) {
+        for (k, b) in self.blocks.iter().enumerate() {
+            for lane in 0..4 {
+                let v = [0, 1, 2].map(|j| [0, 1, 2].map(|axis| b.p[3 * j + axis][lane]));
+                if traceable(v[0], v[1], v[2]) {
+                    f((4 * k + lane) as u32, v);
+                }
+            }
+        }
+    }
+
+    /// Slots of [`Self::for_each_lane`]'s numbering: four a block.
+    pub(crate) fn lane_slots(&self) -> usize {
+        4 * self.blocks.len()
+    }
+
     /// Depth of the tree (root = 1; 0 when empty).
     #[cfg(test)]
     pub(crate) fn depth(&self) -> u32 {
@@ -978,6 +997,40 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(
         #[inline(always)]
         |first| blocks.as_ptr().wrapping_add(first as usize).cast::<u8>(),
     )
+}
+
+/// Offer `c` the hits of `ray` on the triangles named by `lanes` (as [`Blas::for_each_lane`] numbers
+/// them; each at most once): four at a time in a block of their own, with the leaf test of
+/// [`traverse_blas`] and in the same lane-by-lane way, so each hit found is the traversal's bit for bit.
+/// A collector that decides by `(t, instance, face)` alone, as [`Closest`] and [`Nearest`] do, then ends
+/// with what a traversal of the whole tree gives whenever `lanes` holds every triangle the ray hits.
+/// Returns `true` when the collector asked to stop.
+#[inline(always)]
+pub(crate) fn intersect_lanes<C: Collector>(blas: &Blas, ray: &LocalRay, lanes: &[u32], c: &mut C) -> bool {
+    let blocks: &[TriBlock] = &blas.blocks;
+    for run in lanes.chunks(4) {
+        let mut b = TriBlock::default();
+        for (lane, &id) in run.iter().enumerate() {
+            let Some(from) = blocks.get((id / 4) as usize) else {
+                continue;
+            };
+            let at = (id % 4) as usize;
+            for k in 0..9 {
+                b.p[k][lane] = from.p[k][at];
+            }
+            (b.instance[lane], b.face[lane]) = (from.instance[at], from.face[at]);
+        }
+        let (mut mask, t, u, v) = ray.intersect4(&b, run.len() as u32, c.tmax());
+        let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
+        while mask != 0 {
+            let lane = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            if t[lane] <= c.tmax() && c.add(t[lane], b.instance[lane], b.face[lane], u[lane], v[lane]) {
+                return true;
+            }
+        }
+    }
+    false
 }
 
 /// Traverse the instances with node test `N`: `visit(instance index, collector)` is called for every

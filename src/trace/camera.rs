@@ -149,6 +149,12 @@ pub struct PixelRays {
 }
 
 impl PixelRays {
+    /// The camera, the image's width and height, and its half extents at unit distance (perspective) or in
+    /// world units (orthographic), horizontal then vertical: what [`Self::ray`] maps pixels with.
+    pub(crate) fn frame(&self) -> (&Camera, f32, f32, f32, f32) {
+        (&self.camera, self.w, self.h, self.half * self.aspect, self.half)
+    }
+
     /// The ray through image position `(x, y)`, as [`Camera::generate_ray`] gives it.
     #[inline]
     pub fn ray(&self, x: f32, y: f32) -> Ray {

@@ -22,6 +22,7 @@ pub mod maps;
 #[allow(unsafe_code)]
 mod pages;
 pub mod path;
+pub(crate) mod primary;
 pub mod render;
 pub mod sampling;
 pub mod scene;

@@ -202,6 +202,8 @@ pub struct CameraPass<'a> {
     pub settings: &'a TraceSettings,
     /// `camera`'s rays through this image.
     rays: super::camera::PixelRays,
+    /// Per pixel, the triangles its camera rays can hit, when made ([`Self::with_lists`]).
+    lists: Option<super::primary::PrimaryLists>,
 }
 
 impl<'a> CameraPass<'a> {
@@ -220,7 +222,23 @@ impl<'a> CameraPass<'a> {
             seed: opts.seed,
             settings,
             rays: camera.pixel_rays(opts.width, opts.height),
+            lists: None,
         }
+    }
+
+    /// The pass with its pixels' lists of the triangles their camera rays can hit
+    /// ([`super::primary`]), within `budget` bytes: the camera rays then test those lists instead of
+    /// traversing the flat BVH, and find the same hits. Worth it when the image is traced more than a few
+    /// times (the lists cost about a traversal of every pixel to make).
+    pub fn with_lists(mut self, budget: u64) -> CameraPass<'a> {
+        self.lists = super::primary::PrimaryLists::build(self.scene, &self.rays, budget);
+        self
+    }
+
+    /// Whether the pass has lists ([`Self::with_lists`]; not when they did not fit, or there was nothing
+    /// to list).
+    pub fn has_lists(&self) -> bool {
+        self.lists.is_some()
     }
 }
 
@@ -246,13 +264,29 @@ pub fn trace_pixel_sample<O: PathObserver>(
     let ray = rays.ray(x as f32 + j.x, y as f32 + j.y);
     record.pixel = (x, y);
     record.iteration = iteration;
-    trace_path(scene, ray, settings, &mut rng, record, observer)
+    // The sample is in the pixel's square, so the pixel's list holds every flat triangle it can hit.
+    let lanes = pass.lists.as_ref().and_then(|l| l.of(x, y));
+    trace_from(scene, ray, lanes, settings, &mut rng, record, observer)
 }
 
 /// Trace one path from `ray` (unit direction) and return its radiance estimate.
 pub fn trace_path<O: PathObserver>(
     scene: &ProxyScene,
+    ray: Ray,
+    settings: &TraceSettings,
+    rng: &mut Rng,
+    record: &mut PathRecord,
+    observer: &mut O,
+) -> Vec3 {
+    trace_from(scene, ray, None, settings, rng, record, observer)
+}
+
+/// [`trace_path`], with the flat BVH's triangles that `ray` can hit listed in `lanes` when `Some`
+/// ([`ProxyScene::closest_hit_among`]).
+fn trace_from<O: PathObserver>(
+    scene: &ProxyScene,
     mut ray: Ray,
+    mut lanes: Option<&[u32]>,
     settings: &TraceSettings,
     rng: &mut Rng,
     record: &mut PathRecord,
@@ -271,7 +305,7 @@ pub fn trace_path<O: PathObserver>(
     let has_lights = !scene.light_sampler().is_empty();
     let mut depth = 0u32;
     let end = loop {
-        let Some(hit) = scene.closest_hit(&ray, 0.0, f32::INFINITY) else {
+        let Some(hit) = scene.closest_hit_among(&ray, 0.0, f32::INFINITY, lanes.take()) else {
             // The environment map, MIS-weighted against its next-event estimate after a rough bounce.
             let (le, pl) = scene.environment_radiance(ray.dir.normalize_or_zero());
             let w = match prev {

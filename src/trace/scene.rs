@@ -328,7 +328,13 @@ pub struct ProxyScene {
     cameras: Vec<(String, Camera)>,
     bounds: (Vec3, Vec3),
     skipped: Vec<SkippedMesh>,
+    /// Bytes the tracer may take beyond the scene for what speeds it up and changes no result (the camera
+    /// passes' lists, [`super::primary`]).
+    scratch_budget: u64,
 }
+
+/// [`ProxyScene::scratch_budget`] unless set: the lists of a 1600x1200 image fit.
+pub const DEFAULT_SCRATCH_BUDGET: u64 = 64 << 20;
 
 /// Offset a point leaving a surface so that a ray from it does not hit that surface again (Wächter and
 /// Binder 2019). `n` is the geometric normal; the offset goes to the side of `dir`.
@@ -880,6 +886,7 @@ impl ProxyScene {
             cameras,
             bounds,
             skipped,
+            scratch_budget: DEFAULT_SCRATCH_BUDGET,
         })
     }
 
@@ -1352,28 +1359,44 @@ impl ProxyScene {
     /// One query, with the widest node test this CPU has (the same hits whichever runs).
     #[inline]
     fn query<C: Collector>(&self, ray: &Ray, tmin: f32, c: &mut C) {
+        self.query_among(ray, tmin, None, c)
+    }
+
+    /// [`Self::query`]; with `flat_lanes`, the flat BVH's triangles are not traversed but tested from that
+    /// list (see [`super::accel::intersect_lanes`]), which must hold every one of them the ray can hit.
+    #[inline]
+    fn query_among<C: Collector>(&self, ray: &Ray, tmin: f32, flat_lanes: Option<&[u32]>, c: &mut C) {
         struct Query<'a, C> {
             scene: &'a ProxyScene,
             ray: &'a Ray,
             tmin: f32,
+            flat_lanes: Option<&'a [u32]>,
             c: &'a mut C,
         }
         impl<C: Collector> wide::WithNodeTest for Query<'_, C> {
             #[inline(always)]
             fn run<N: NodeTest>(self) {
-                self.scene.query_with::<N, C>(self.ray, self.tmin, self.c)
+                self.scene
+                    .query_with::<N, C>(self.ray, self.tmin, self.flat_lanes, self.c)
             }
         }
         wide::with_node_test(Query {
             scene: self,
             ray,
             tmin,
+            flat_lanes,
             c,
         });
     }
 
     #[inline(always)]
-    pub(crate) fn query_with<N: NodeTest, C: Collector>(&self, ray: &Ray, tmin: f32, c: &mut C) {
+    pub(crate) fn query_with<N: NodeTest, C: Collector>(
+        &self,
+        ray: &Ray,
+        tmin: f32,
+        flat_lanes: Option<&[u32]>,
+        c: &mut C,
+    ) {
         let o = Vec3A::from(ray.origin);
         let d = Vec3A::from(ray.dir);
         // The instances need only the node test's form of the ray (no shear).
@@ -1383,7 +1406,11 @@ impl ProxyScene {
         let world = wide::NodeRay::new(o.into(), d.into(), tmin);
         if !self.flat.is_empty() {
             if let Some(local) = LocalRay::with_node(o, d, world) {
-                if traverse_blas::<N, C>(&self.flat, &local, None, c) {
+                let stop = match flat_lanes {
+                    Some(lanes) => super::accel::intersect_lanes(&self.flat, &local, lanes, c),
+                    None => traverse_blas::<N, C>(&self.flat, &local, None, c),
+                };
+                if stop {
                     return;
                 }
             }
@@ -1555,6 +1582,31 @@ impl ProxyScene {
         let mut c = Closest { tmax, hit: None };
         self.query(ray, tmin, &mut c);
         c.hit.map(|h| self.make_hit(h))
+    }
+
+    /// [`Self::closest_hit`]; with `lanes`, of a ray whose every hit among the flat BVH's triangles is
+    /// named there (a camera ray and its pixel's list, [`super::primary`]): the same hit, bit for bit.
+    #[inline]
+    pub(crate) fn closest_hit_among(&self, ray: &Ray, tmin: f32, tmax: f32, lanes: Option<&[u32]>) -> Option<Hit> {
+        let mut c = Closest { tmax, hit: None };
+        self.query_among(ray, tmin, lanes, &mut c);
+        c.hit.map(|h| self.make_hit(h))
+    }
+
+    /// Bytes the tracer may take beyond the scene for what only speeds it up (see [`Self::set_scratch_budget`]).
+    pub fn scratch_budget(&self) -> u64 {
+        self.scratch_budget
+    }
+
+    /// Bound what the tracer takes beyond the scene for what only speeds it up: the lists of a camera
+    /// pass ([`super::CameraPass::with_lists`]) are made only within it. No result depends on it.
+    pub fn set_scratch_budget(&mut self, bytes: u64) {
+        self.scratch_budget = bytes;
+    }
+
+    /// The flat BVH (for [`super::primary`]'s lists of its triangles).
+    pub(crate) fn flat(&self) -> &Blas {
+        &self.flat
     }
 
     /// Whether anything is hit with `t` in `[tmin, tmax]` (stops at the first hit found).

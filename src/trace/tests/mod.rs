@@ -549,6 +549,98 @@ fn ray_queries_agree_with_brute_force_on_random_scenes() {
     }
 }
 
+/// A camera ray's closest hit from its pixel's list of the flat BVH's triangles (`primary`) is the
+/// traversal's, bit for bit: on a soup of overlapping triangles, a grid, a quad through one camera's eye
+/// and a mesh placed twice (in the instance BVH, traversed after the list), seen from outside, from
+/// inside (triangles behind, beside and through the eye), orthographically from far off the origin, and
+/// straight down the grid with the pixels' corners on its vertices (jitter 0 goes through a vertex, 0.5
+/// along an edge). Most pixels have a list, so the lists are what is checked.
+#[test]
+fn camera_rays_find_the_traversals_hits_in_their_pixels_lists() {
+    let mut r = Rng::new(31);
+    let mut ts = TestScene::new();
+    let soup = ts.mesh(soup(&mut r, 150));
+    let grid = ts.mesh(grid(16, 4.0));
+    let through = ts.mesh(quad(Vec3::new(-0.7, -0.7, 0.0), Vec3::X * 1.4, Vec3::Y * 1.4, None));
+    let twice = ts.mesh(sphere(0.3, 6, 8, true, None));
+    ts.instance(soup, Mat4::IDENTITY);
+    ts.instance(grid, Mat4::from_translation(Vec3::new(0.0, 0.0, -1.2)));
+    ts.instance(through, Mat4::IDENTITY);
+    ts.instance(twice, Mat4::from_translation(Vec3::new(1.5, 0.0, 0.0)));
+    ts.instance(twice, Mat4::from_translation(Vec3::new(-1.5, 0.5, 0.3)));
+    let scene = ts.in_memory();
+    let perspective = |eye: Vec3, target: Vec3, yfov: f32| {
+        let p = Projection::Perspective {
+            yfov: yfov.to_radians(),
+            aspect_ratio: None,
+            znear: 0.01,
+            zfar: None,
+        };
+        Camera::from_node(look_at(eye, target, Vec3::Z), &p, None).unwrap()
+    };
+    let orthographic = |eye: Vec3, target: Vec3, up: Vec3, mag: f32| {
+        let p = Projection::Orthographic {
+            xmag: mag,
+            ymag: mag,
+            znear: 0.01,
+            zfar: 100.0,
+        };
+        Camera::from_node(look_at(eye, target, up), &p, None).unwrap()
+    };
+    let cameras = [
+        (perspective(Vec3::new(0.3, -5.0, 1.5), Vec3::ZERO, 50.0), 40, 30),
+        (perspective(Vec3::ZERO, Vec3::new(1.0, 0.3, 0.2), 100.0), 40, 30),
+        (
+            perspective(Vec3::new(0.2, 0.1, 0.4), Vec3::new(-1.0, 0.2, -0.9), 70.0),
+            33,
+            47,
+        ),
+        (
+            orthographic(Vec3::new(3.0, -1000.0, 0.5), Vec3::new(3.0, 0.0, 0.5), Vec3::Z, 4.0),
+            40,
+            40,
+        ),
+        (
+            orthographic(Vec3::new(0.0, 0.0, 5.0), Vec3::new(0.0, 0.0, 0.0), Vec3::Y, 2.0),
+            16,
+            16,
+        ),
+    ];
+    let mut jitters = vec![[0.0, 0.0], [0.5, 0.0], [0.0, 0.5], [0.5, 0.5], [0.99999994, 0.99999994]];
+    jitters.extend((0..6).map(|_| [r.next_f32(), r.next_f32()]));
+    let bits = |h: Option<Hit>| h.map(|h| (h.t.to_bits(), h.instance, h.face, h.u.to_bits(), h.v.to_bits()));
+    for (k, (camera, w, h)) in cameras.iter().enumerate() {
+        let rays = camera.pixel_rays(*w, *h);
+        let lists = super::primary::PrimaryLists::build(&scene, &rays, 1 << 24).unwrap();
+        let (listed, _) = lists.counts();
+        assert!(
+            listed * 2 > (w * h) as usize,
+            "camera {k}: {listed} of {} pixels listed",
+            w * h
+        );
+        let mut hits = 0;
+        for y in 0..*h {
+            for x in 0..*w {
+                let Some(lanes) = lists.of(x, y) else {
+                    continue;
+                };
+                for j in &jitters {
+                    let ray = rays.ray(x as f32 + j[0], y as f32 + j[1]);
+                    let traversed = scene.closest_hit(&ray, 0.0, f32::INFINITY);
+                    let among = scene.closest_hit_among(&ray, 0.0, f32::INFINITY, Some(lanes));
+                    assert_eq!(
+                        bits(among),
+                        bits(traversed),
+                        "camera {k}, pixel ({x}, {y}), jitter {j:?}"
+                    );
+                    hits += usize::from(traversed.is_some());
+                }
+            }
+        }
+        assert!(hits > 0, "camera {k} sees nothing");
+    }
+}
+
 #[test]
 fn rays_along_an_axis_through_vertices_are_not_lost() {
     // A ray with zero direction components lying on a box face was culled: obvhs's quantized boxes can
@@ -1890,11 +1982,11 @@ fn the_avx_and_the_baseline_traversal_return_the_same_hits() {
     let bits = |h: Option<RawHit>| h.map(|h| (h.0.to_bits(), h.1, h.2, h.3.to_bits(), h.4.to_bits()));
     fn all<N: NodeTest>(s: &ProxyScene, ray: &Ray, tmax: f32) -> (Option<RawHit>, bool, [Option<RawHit>; 2]) {
         let mut c = Closest { tmax, hit: None };
-        s.query_with::<N, _>(ray, 0.0, &mut c);
+        s.query_with::<N, _>(ray, 0.0, None, &mut c);
         let mut a = AnyHit { tmax, found: false };
-        s.query_with::<N, _>(ray, 0.0, &mut a);
+        s.query_with::<N, _>(ray, 0.0, None, &mut a);
         let mut t = Nearest::<2> { tmax, hits: [None; 2] };
-        s.query_with::<N, _>(ray, 0.0, &mut t);
+        s.query_with::<N, _>(ray, 0.0, None, &mut t);
         (c.hit, a.found, t.hits)
     }
     let (mut hits, mut twos) = (0, 0);
