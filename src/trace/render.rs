@@ -270,6 +270,10 @@ pub fn render_with_progress(scene: &ProxyScene, opts: &RenderOptions, progress: 
     render_observed(scene, opts, |_| NoObserver, Some(progress)).0
 }
 
+/// Samples a pixel from which a render's camera rays test per-pixel lists of triangles
+/// ([`CameraPass::with_lists`]; the same image).
+const LISTS_FROM_SPP: u32 = 8;
+
 /// Render while observers watch the paths: `make(band)` creates the observer of one band of
 /// [`BAND_ROWS`] rows; the observers come back in band order, so whatever they gathered can be merged in
 /// a fixed order.
@@ -287,6 +291,12 @@ where
     let camera = opts.camera_for(scene);
     let settings = opts.settings();
     let pass = CameraPass::new(scene, &camera, opts, &settings);
+    // The lists cost about one traversal of every pixel to make: worth it from a few samples a pixel.
+    let pass = if opts.spp >= LISTS_FROM_SPP {
+        pass.with_lists(scene.scratch_budget())
+    } else {
+        pass
+    };
     let bands = h.div_ceil(BAND_ROWS);
     let done = AtomicU64::new(0);
     let results: Vec<(Vec<[f32; 3]>, O)> = (0..bands)

@@ -1209,6 +1209,13 @@ fn renders_are_bit_identical_across_thread_counts() {
     let mut o2 = o.clone();
     o2.seed += 1;
     assert_ne!(bits(&render(&s, &o2)), bits(&one));
+    // From 8 samples a pixel the camera rays test per-pixel lists of triangles: the same image as with
+    // no budget for them.
+    let mut s = s;
+    let o8 = opts(24, 17, 8, 8);
+    let listed = render(&s, &o8);
+    s.set_scratch_budget(0);
+    assert_eq!(bits(&listed), bits(&render(&s, &o8)));
 }
 
 /// Checks, at every event, what the importance gathering relies on.
