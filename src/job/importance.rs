@@ -140,7 +140,8 @@ pub fn run_with(
             budget: memory_limit.saturating_sub(crate::budget::estimate::proxy_scene(&on)),
         },
     )?;
-    // What only speeds the tracer up takes what the proxy and its textures leave of the limit.
+    // What only speeds the tracer up takes what the proxy (as the memory model prices it, the
+    // gathering's accumulators included) and its textures leave of the limit.
     let proxy = crate::budget::estimate::proxy_scene(&on);
     scene.set_scratch_budget(
         memory_limit

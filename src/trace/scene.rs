@@ -1604,6 +1604,14 @@ impl ProxyScene {
         self.scratch_budget = bytes;
     }
 
+    /// [`Self::set_scratch_budget`] to what the scene (its textures loaded) leaves of `memory_limit`, at most
+    /// [`DEFAULT_SCRATCH_BUDGET`].
+    pub fn fit_scratch_budget(&mut self, memory_limit: u64) {
+        self.scratch_budget = memory_limit
+            .saturating_sub(self.memory_bytes())
+            .min(DEFAULT_SCRATCH_BUDGET);
+    }
+
     /// The flat BVH (for [`super::primary`]'s lists of its triangles).
     pub(crate) fn flat(&self) -> &Blas {
         &self.flat
