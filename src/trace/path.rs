@@ -227,18 +227,12 @@ impl<'a> CameraPass<'a> {
     }
 
     /// The pass with its pixels' lists of the triangles their camera rays can hit
-    /// ([`super::primary`]), within `budget` bytes: the camera rays then test those lists instead of
+    /// (`trace::primary`), within `budget` bytes: the camera rays then test those lists instead of
     /// traversing the flat BVH, and find the same hits. Worth it when the image is traced more than a few
     /// times (the lists cost about a traversal of every pixel to make).
     pub fn with_lists(mut self, budget: u64) -> CameraPass<'a> {
         self.lists = super::primary::PrimaryLists::build(self.scene, &self.rays, budget);
         self
-    }
-
-    /// Whether the pass has lists ([`Self::with_lists`]; not when they did not fit, or there was nothing
-    /// to list).
-    pub fn has_lists(&self) -> bool {
-        self.lists.is_some()
     }
 }
 
