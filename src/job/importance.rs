@@ -133,16 +133,16 @@ pub fn run_with(
     if let Some(env) = &opts.environment {
         scene.set_environment(env.load()?);
     }
+    // The proxy as the memory model prices it, the gathering's accumulators included.
+    let proxy = crate::budget::estimate::proxy_scene(&on);
     let textures = scene.load_textures(
         store,
         TextureView {
             height: opts.height,
-            budget: memory_limit.saturating_sub(crate::budget::estimate::proxy_scene(&on)),
+            budget: memory_limit.saturating_sub(proxy),
         },
     )?;
-    // What only speeds the tracer up takes what the proxy (as the memory model prices it, the
-    // gathering's accumulators included) and its textures leave of the limit.
-    let proxy = crate::budget::estimate::proxy_scene(&on);
+    // What only speeds the tracer up takes what the proxy and its textures leave of the limit.
     scene.set_scratch_budget(
         memory_limit
             .saturating_sub(proxy + scene.texture_bytes())

@@ -228,8 +228,10 @@ impl<'a> CameraPass<'a> {
 
     /// The pass with its pixels' lists of the triangles their camera rays can hit
     /// (`trace::primary`), within `budget` bytes: the camera rays then test those lists instead of
-    /// traversing the flat BVH, and find the same hits. Worth it when the image is traced more than a few
-    /// times (the lists cost about a traversal of every pixel to make).
+    /// traversing the flat BVH, and find the same hits. Making them projects every flat triangle and
+    /// rasters each into its pixels (the demo's: 25M instructions, about 50 a pixel, where a camera ray's
+    /// traversal took about 450 more than its list's test), so they pay when every pixel is traced a
+    /// few times.
     pub fn with_lists(mut self, budget: u64) -> CameraPass<'a> {
         self.lists = super::primary::PrimaryLists::build(self.scene, &self.rays, budget);
         self

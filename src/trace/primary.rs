@@ -2,8 +2,9 @@
 //! can hit, from a conservative raster of the triangles into the image.
 //!
 //! Why: on a small proxy (the demo's 16k triangles) a camera ray's traversal of the flat BVH costs about
-//! 780 instructions, most of them the triangles of the leaves it enters (README, "What a path costs"),
-//! and every iteration of the gathering traces the same pixels again. The triangles a pixel's rays can
+//! 450 instructions more than testing its pixel's list (a camera path, `--max-depth 0`, took 1,848
+//! instructions before the lists and 1,391 with them), and every iteration of the gathering traces the
+//! same pixels again. The triangles a pixel's rays can
 //! meet are known before any ray is traced: those whose projection meets the pixel's square. Raster
 //! each triangle once per gathering into the pixels it covers, widened by a margin beyond the rounding of
 //! the camera's rays and of the watertight test, and a camera ray then tests only its pixel's list, with
@@ -43,7 +44,7 @@ use super::scene::ProxyScene;
 
 /// Longest list a pixel keeps: beyond it the BVH's traversal, which skips the leaves behind the hit
 /// already found, tests fewer triangles.
-pub(crate) const MAX_LISTED: u32 = 16;
+const MAX_LISTED: u32 = 16;
 
 /// Marks a pixel whose rays go through the BVH ([`PrimaryLists::start`]).
 const TRAVERSED: u32 = 1 << 31;
@@ -123,13 +124,14 @@ impl PrimaryLists {
                 footprints.push(f);
             }
         });
-        let band_len = (width * BAND_ROWS) as usize;
+        let band_len = width as usize * BAND_ROWS as usize;
         let mut counts = vec![0u32; pixels as usize];
         counts.par_chunks_mut(band_len).enumerate().for_each(|(b, band)| {
             raster_band(&footprints, b as u32, width, |p, _| band[p] += 1);
         });
         // The longest list kept: at most MAX_LISTED, and shorter while the lists do not fit the budget.
-        let room = budget.saturating_sub(start_bytes + footprint_bytes + pixels * 4) / 4;
+        // (Entries are counted in u32, as the starts are.)
+        let room = (budget.saturating_sub(start_bytes + footprint_bytes + pixels * 4) / 4).min(TRAVERSED as u64 - 1);
         let mut histogram = [0u64; MAX_LISTED as usize + 1];
         for &c in &counts {
             if c <= MAX_LISTED {
@@ -169,7 +171,7 @@ impl PrimaryLists {
         }
         let start_ref = &start;
         runs.into_par_iter().for_each(|(b, base, run)| {
-            let first = (b * BAND_ROWS * width) as usize;
+            let first = (b * BAND_ROWS) as usize * width as usize;
             let mut next: Vec<u32> = start_ref[first..(first + band_len).min(pixels as usize)]
                 .iter()
                 .map(|&s| (s & !TRAVERSED) - base)
@@ -219,7 +221,7 @@ fn raster_band(footprints: &[Footprint], b: u32, width: u32, mut f: impl FnMut(u
             let Some((x0, x1)) = fp.span(y) else {
                 continue;
             };
-            let row = ((y - r0) * width) as usize;
+            let row = (y - r0) as usize * width as usize;
             for x in x0..=x1 {
                 f(row + x as usize, fp.lane);
             }

@@ -291,7 +291,7 @@ where
     let camera = opts.camera_for(scene);
     let settings = opts.settings();
     let pass = CameraPass::new(scene, &camera, opts, &settings);
-    // The lists cost about one traversal of every pixel to make: worth it from a few samples a pixel.
+    // The lists' making (every flat triangle projected) pays from a few samples a pixel.
     let pass = if opts.spp >= LISTS_FROM_SPP {
         pass.with_lists(scene.scratch_budget())
     } else {

@@ -333,7 +333,8 @@ pub struct ProxyScene {
     scratch_budget: u64,
 }
 
-/// [`ProxyScene::scratch_budget`] unless set: the lists of a 1600x1200 image fit.
+/// [`ProxyScene::scratch_budget`] unless set: room for the lists of a 1600x1200 image at a few triangles a
+/// pixel (the demo's 800x600 take 3.6 MB).
 pub const DEFAULT_SCRATCH_BUDGET: u64 = 64 << 20;
 
 /// Offset a point leaving a surface so that a ray from it does not hit that surface again (Wächter and
