@@ -2,7 +2,8 @@
 //! by area on both surfaces (plus the first mesh's vertices), with nearest-point queries through a uniform
 //! grid of triangles. Shared by the benchmarks (`#[path]` module of `bench_decimate` and `bench_cells`).
 
-use meshlight::mesh::Mesh;
+use glam::DVec3;
+use meshlight::mesh::{closest_point_on_triangle, Mesh};
 
 type V3 = [f64; 3];
 
@@ -26,50 +27,10 @@ fn madd(a: V3, b: V3, s: f64) -> V3 {
     [a[0] + b[0] * s, a[1] + b[1] * s, a[2] + b[2] * s]
 }
 
-/// Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection, 5.1.5).
+/// Squared distance from p to triangle abc.
 fn dist2_triangle(p: V3, a: V3, b: V3, c: V3) -> f64 {
-    let ab = sub(b, a);
-    let ac = sub(c, a);
-    let ap = sub(p, a);
-    let d1 = dot(ab, ap);
-    let d2 = dot(ac, ap);
-    let q = if d1 <= 0.0 && d2 <= 0.0 {
-        a
-    } else {
-        let bp = sub(p, b);
-        let d3 = dot(ab, bp);
-        let d4 = dot(ac, bp);
-        if d3 >= 0.0 && d4 <= d3 {
-            b
-        } else {
-            let vc = d1 * d4 - d3 * d2;
-            if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-                madd(a, ab, d1 / (d1 - d3))
-            } else {
-                let cp = sub(p, c);
-                let d5 = dot(ab, cp);
-                let d6 = dot(ac, cp);
-                if d6 >= 0.0 && d5 <= d6 {
-                    c
-                } else {
-                    let vb = d5 * d2 - d1 * d6;
-                    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-                        madd(a, ac, d2 / (d2 - d6))
-                    } else {
-                        let va = d3 * d6 - d5 * d4;
-                        if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-                            madd(b, sub(c, b), (d4 - d3) / ((d4 - d3) + (d5 - d6)))
-                        } else {
-                            let denom = 1.0 / (va + vb + vc);
-                            madd(madd(a, ab, vb * denom), ac, vc * denom)
-                        }
-                    }
-                }
-            }
-        }
-    };
-    let d = sub(p, q);
-    dot(d, d)
+    let d = DVec3::from(p) - closest_point_on_triangle(DVec3::from(p), [a, b, c].map(DVec3::from));
+    d.dot(d)
 }
 
 /// A uniform grid of triangles for nearest-triangle queries.

@@ -302,6 +302,41 @@ impl Mesh {
 /// taken for flat.
 pub const FLAT_NORMAL_COS: f32 = 0.999;
 
+/// The point of triangle `[a, b, c]` nearest to `p` (Ericson, "Real-Time Collision Detection", 5.1.5:
+/// by the Voronoi regions of its corners and edges). Used for a triangle's distance from the eye
+/// (`trace::primary`) and by the benchmarks' Hausdorff distance (`tools/hausdorff.rs`).
+pub fn closest_point_on_triangle(p: glam::DVec3, [a, b, c]: [glam::DVec3; 3]) -> glam::DVec3 {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let denom = 1.0 / (va + vb + vc);
+    a + ab * (vb * denom) + ac * (vc * denom)
+}
+
 /// The primitives (material ranges) of a mesh after some of its triangles were dropped with the order of
 /// the rest kept: `triangle_source[i]` is the original index of output triangle `i` (increasing).
 /// Primitives left without triangles are dropped, as [`crate::store::MeshWriter`] does.
@@ -328,6 +363,21 @@ pub fn surviving_primitives(primitives: &[Primitive], triangle_source: &[u32]) -
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The nearest point of a right triangle in each Voronoi region: its corners, its edges and inside.
+    #[test]
+    fn closest_points_on_a_triangle_by_region() {
+        use glam::DVec3;
+        let t = [DVec3::ZERO, DVec3::new(2.0, 0.0, 0.0), DVec3::new(0.0, 2.0, 0.0)];
+        let at = |x: f64, y: f64, z: f64| closest_point_on_triangle(DVec3::new(x, y, z), t);
+        assert_eq!(at(-1.0, -1.0, 3.0), t[0]);
+        assert_eq!(at(3.0, -1.0, 0.0), t[1]);
+        assert_eq!(at(-0.5, 4.0, 1.0), t[2]);
+        assert_eq!(at(1.0, -2.0, 0.5), DVec3::new(1.0, 0.0, 0.0));
+        assert_eq!(at(-3.0, 1.5, 0.0), DVec3::new(0.0, 1.5, 0.0));
+        assert_eq!(at(2.0, 2.0, -1.0), DVec3::new(1.0, 1.0, 0.0));
+        assert_eq!(at(0.5, 0.25, 7.0), DVec3::new(0.5, 0.25, 0.0));
+    }
 
     #[test]
     fn new_checks_everything() {

@@ -404,44 +404,7 @@ fn clip(q: [DVec3; 3], s_min: f64) -> Option<([DVec3; 4], usize)> {
     (n >= 3).then_some((out, n))
 }
 
-/// Distance from the origin to triangle `t` (Ericson, "Real-Time Collision Detection", 5.1.5: the
-/// closest point by the Voronoi regions of its corners and edges).
-fn distance_to_origin([a, b, c]: [DVec3; 3]) -> f64 {
-    let p = DVec3::ZERO;
-    let (ab, ac, ap) = (b - a, c - a, p - a);
-    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
-    let closest = if d1 <= 0.0 && d2 <= 0.0 {
-        a
-    } else {
-        let bp = p - b;
-        let (d3, d4) = (ab.dot(bp), ac.dot(bp));
-        if d3 >= 0.0 && d4 <= d3 {
-            b
-        } else {
-            let vc = d1 * d4 - d3 * d2;
-            if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-                a + ab * (d1 / (d1 - d3))
-            } else {
-                let cp = p - c;
-                let (d5, d6) = (ab.dot(cp), ac.dot(cp));
-                if d6 >= 0.0 && d5 <= d6 {
-                    c
-                } else {
-                    let vb = d5 * d2 - d1 * d6;
-                    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-                        a + ac * (d2 / (d2 - d6))
-                    } else {
-                        let va = d3 * d6 - d5 * d4;
-                        if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-                            b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))
-                        } else {
-                            let denom = 1.0 / (va + vb + vc);
-                            a + ab * (vb * denom) + ac * (vc * denom)
-                        }
-                    }
-                }
-            }
-        }
-    };
-    closest.length()
+/// Distance from the origin to triangle `t`.
+fn distance_to_origin(t: [DVec3; 3]) -> f64 {
+    crate::mesh::closest_point_on_triangle(DVec3::ZERO, t).length()
 }
