@@ -143,11 +143,7 @@ pub fn run_with(
         },
     )?;
     // What only speeds the tracer up takes what the proxy and its textures leave of the limit.
-    scene.set_scratch_budget(
-        memory_limit
-            .saturating_sub(proxy + scene.texture_bytes())
-            .min(crate::trace::scene::DEFAULT_SCRATCH_BUDGET),
-    );
+    scene.set_scratch_budget(memory_limit.saturating_sub(proxy + scene.texture_bytes()));
     let load = t0.elapsed().as_secs_f64();
 
     let t1 = Instant::now();

@@ -55,7 +55,7 @@ fn load_textured(store: &Store, g: u32, opts: &ReportOptions) -> Result<ProxySce
             budget: opts.memory_limit.saturating_sub(scene.memory_bytes()),
         },
     )?;
-    scene.fit_scratch_budget(opts.memory_limit);
+    scene.set_scratch_budget(opts.memory_limit.saturating_sub(scene.memory_bytes()));
     Ok(scene)
 }
 

@@ -975,22 +975,10 @@ pub(crate) fn traverse_blas<N: NodeTest, C: Collector>(
         |c, first, count| {
             let mut left = count;
             for b in &blocks[first as usize..(first + count.div_ceil(4)) as usize] {
-                let (mut mask, t, u, v) = ray.intersect4(b, left.min(4), c.tmax());
-                // Arrays, not `Vec4` indexing (a jump table per lane).
-                let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
-                left = left.saturating_sub(4);
-                // In lane order, each against the segment as the hits before it left it, as one at a time
-                // would.
-                while mask != 0 {
-                    let lane = mask.trailing_zeros() as usize;
-                    mask &= mask - 1;
-                    if t[lane] <= c.tmax() {
-                        let instance = instance.unwrap_or(b.instance[lane]);
-                        if c.add(t[lane], instance, b.face[lane], u[lane], v[lane]) {
-                            return true;
-                        }
-                    }
+                if offer_block(ray, b, left.min(4), instance, c) {
+                    return true;
                 }
+                left = left.saturating_sub(4);
             }
             false
         },
@@ -1020,12 +1008,28 @@ pub(crate) fn intersect_lanes<C: Collector>(blas: &Blas, ray: &LocalRay, lanes: 
             }
             (b.instance[lane], b.face[lane]) = (from.instance[at], from.face[at]);
         }
-        let (mut mask, t, u, v) = ray.intersect4(&b, run.len() as u32, c.tmax());
-        let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
-        while mask != 0 {
-            let lane = mask.trailing_zeros() as usize;
-            mask &= mask - 1;
-            if t[lane] <= c.tmax() && c.add(t[lane], b.instance[lane], b.face[lane], u[lane], v[lane]) {
+        if offer_block(ray, &b, run.len() as u32, None, c) {
+            return true;
+        }
+    }
+    false
+}
+
+/// The leaf test of one block: intersect its first `count` triangles and offer `c` each hit, named
+/// `instance` (a mesh's own BVH) or by the block's lanes (`None`). Returns `true` when the collector asked
+/// to stop.
+#[inline(always)]
+fn offer_block<C: Collector>(ray: &LocalRay, b: &TriBlock, count: u32, instance: Option<u32>, c: &mut C) -> bool {
+    let (mut mask, t, u, v) = ray.intersect4(b, count, c.tmax());
+    // Arrays, not `Vec4` indexing (a jump table per lane).
+    let (t, u, v) = (t.to_array(), u.to_array(), v.to_array());
+    // In lane order, each against the segment as the hits before it left it, as one at a time would.
+    while mask != 0 {
+        let lane = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        if t[lane] <= c.tmax() {
+            let instance = instance.unwrap_or(b.instance[lane]);
+            if c.add(t[lane], instance, b.face[lane], u[lane], v[lane]) {
                 return true;
             }
         }

@@ -4,10 +4,10 @@
 //! Why: on a small proxy (the demo's 16k triangles) a camera ray's traversal of the flat BVH costs about
 //! 450 instructions more than testing its pixel's list (a camera path, `--max-depth 0`, took 1,848
 //! instructions before the lists and 1,391 with them), and every iteration of the gathering traces the
-//! same pixels again. The triangles a pixel's rays can
-//! meet are known before any ray is traced: those whose projection meets the pixel's square. Raster
-//! each triangle once per gathering into the pixels it covers, widened by a margin beyond the rounding of
-//! the camera's rays and of the watertight test, and a camera ray then tests only its pixel's list, with
+//! same pixels again. The triangles a pixel's rays can meet are known before any ray is traced: those
+//! whose projection meets the pixel's square. Raster each triangle once per gathering into the pixels it
+//! covers, widened by a margin beyond the rounding of the camera's rays and of the watertight test, and a
+//! camera ray then tests only its pixel's list, with
 //! the traversal's own leaf test and tie rule ([`super::accel::intersect_lanes`]). The closest hit is
 //! the traversal's, bit for bit: the list holds every triangle the traversal could report (a superset),
 //! and the closest of them by `(t, instance, face)` does not depend on the order they are offered in.

@@ -480,7 +480,7 @@ pub fn render_file(
             budget: memory_limit.saturating_sub(scene.memory_bytes()),
         },
     )?;
-    scene.fit_scratch_budget(memory_limit);
+    scene.set_scratch_budget(memory_limit.saturating_sub(scene.memory_bytes()));
     let opts = &RenderOptions {
         camera: match opts.camera {
             Some(c) => Some(c),

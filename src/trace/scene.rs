@@ -1599,18 +1599,11 @@ impl ProxyScene {
         self.scratch_budget
     }
 
-    /// Bound what the tracer takes beyond the scene for what only speeds it up: the lists of a camera
-    /// pass ([`super::CameraPass::with_lists`]) are made only within it. No result depends on it.
+    /// Bound what the tracer takes beyond the scene for what only speeds it up to `bytes` (what the
+    /// memory limit leaves), at most [`DEFAULT_SCRATCH_BUDGET`]: the lists of a camera pass
+    /// ([`super::CameraPass::with_lists`]) are made only within it. No result depends on it.
     pub fn set_scratch_budget(&mut self, bytes: u64) {
-        self.scratch_budget = bytes;
-    }
-
-    /// [`Self::set_scratch_budget`] to what the scene (its textures loaded) leaves of `memory_limit`, at most
-    /// [`DEFAULT_SCRATCH_BUDGET`].
-    pub fn fit_scratch_budget(&mut self, memory_limit: u64) {
-        self.scratch_budget = memory_limit
-            .saturating_sub(self.memory_bytes())
-            .min(DEFAULT_SCRATCH_BUDGET);
+        self.scratch_budget = bytes.min(DEFAULT_SCRATCH_BUDGET);
     }
 
     /// The flat BVH (for [`super::primary`]'s lists of its triangles).
