@@ -331,9 +331,9 @@ pub fn spot_falloff(cd: f32, cos_inner: f32, cos_outer: f32) -> f32 {
 
 impl Light {
     /// Sample a point of this light as seen from `p` (`u` for the position on an area light), with
-    /// selection probability `pmf`. `far` is a distance beyond which nothing in the scene lies (for the
-    /// point of a directional light).
-    pub fn sample(&self, index: u32, p: Vec3, u: Vec2, pmf: f32, far: f32) -> Option<LightSample> {
+    /// selection probability `pmf`. `far` gives a distance beyond which nothing in the scene lies (for the
+    /// point of a directional light; the other kinds do not ask, so it is not computed per sample).
+    pub fn sample(&self, index: u32, p: Vec3, u: Vec2, pmf: f32, far: impl FnOnce() -> f32) -> Option<LightSample> {
         if pmf <= 0.0 {
             return None;
         }
@@ -393,7 +393,7 @@ impl Light {
                 let wi = -direction;
                 Some(LightSample {
                     light: index,
-                    point: p + wi * far,
+                    point: p + wi * far(),
                     normal: Vec3::ZERO,
                     wi,
                     dist: f32::INFINITY,
@@ -625,7 +625,7 @@ mod tests {
         let mut e = 0.0f64;
         let n = 10_000;
         for _ in 0..n {
-            let s = l.sample(0, Vec3::ZERO, r.next_2d(), 1.0, 100.0).unwrap();
+            let s = l.sample(0, Vec3::ZERO, r.next_2d(), 1.0, || 100.0).unwrap();
             e += (s.incident.x * s.wi.z) as f64;
             let back = l.pdf_area_point(Vec3::ZERO, s.point);
             assert!((back - s.pdf).abs() <= 1e-3 * s.pdf);
@@ -634,7 +634,7 @@ mod tests {
         assert!(((e / n as f64) as f32 - want).abs() < 0.01 * want);
         // Seen from behind, a one-sided emitter gives nothing.
         let s = l
-            .sample(0, Vec3::new(0.0, 0.0, 5.0), Vec2::splat(0.3), 1.0, 100.0)
+            .sample(0, Vec3::new(0.0, 0.0, 5.0), Vec2::splat(0.3), 1.0, || 100.0)
             .unwrap();
         assert_eq!(s.incident, Vec3::ZERO);
     }

@@ -295,6 +295,9 @@ fn trace_from<O: PathObserver>(
     let mut beta = Vec3::ONE;
     let mut eta_scale = 1.0f32;
     let mut sharpness = 1.0f32;
+    // `rho` of the bounce that produced `ray`: the sharpness update waits for the vertex it is for, since
+    // most bounces leave the scene (and its `exp` is then not needed).
+    let mut rho_before: Option<f32> = None;
     // Density and delta-ness of the bounce that produced `ray` (None: the camera).
     let mut prev: Option<(f32, bool)> = None;
     let mut prev_pos = ray.origin;
@@ -313,6 +316,9 @@ fn trace_from<O: PathObserver>(
             record.escaped = arriving;
             break PathEnd::Escaped;
         };
+        if let Some(rho) = rho_before.take() {
+            sharpness *= 2.0 / (1.0 + (-0.1 * rho).exp()) - 1.0;
+        }
         let sh = scene.surface(&hit);
         let material = &*scene.material_at(&sh);
         let wo = -ray.dir.normalize();
@@ -410,7 +416,7 @@ fn trace_from<O: PathObserver>(
         });
         beta = next_beta;
         eta_scale = next_eta;
-        sharpness *= 2.0 / (1.0 + (-0.1 * rho).exp()) - 1.0;
+        rho_before = Some(rho);
         prev = Some((bs.pdf, bs.delta));
         prev_pos = sh.position;
         ray = Ray::new(offset_origin(sh.position, bsdf.geometric_normal(), bs.wi), bs.wi);

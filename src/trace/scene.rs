@@ -1470,8 +1470,13 @@ impl ProxyScene {
 
     /// The maps of a face's material.
     fn maps_of(&self, mesh: &ProxyMesh, face: u32) -> &MaterialMaps {
+        self.maps_of_material(mesh.face_material(face))
+    }
+
+    /// The maps of a face's material, `face_material` ([`ProxyMesh::face_material`]).
+    fn maps_of_material(&self, face_material: Option<u32>) -> &MaterialMaps {
         let default = self.maps.len() - 1;
-        &self.maps[mesh.face_material(face).map_or(default, |m| (m as usize).min(default))]
+        &self.maps[face_material.map_or(default, |m| (m as usize).min(default))]
     }
 
     /// A map's value at barycentrics `w` of a face, or `None` when its image is not loaded or the mesh has
@@ -1589,6 +1594,10 @@ impl ProxyScene {
     /// named there (a camera ray and its pixel's list, [`super::primary`]): the same hit, bit for bit.
     #[inline]
     pub(crate) fn closest_hit_among(&self, ray: &Ray, tmin: f32, tmax: f32, lanes: Option<&[u32]>) -> Option<Hit> {
+        // An empty list (a pixel of sky) and no instances: nothing to test, and no ray to set up.
+        if lanes.is_some_and(|l| l.is_empty()) && self.tlas_instances.is_empty() {
+            return None;
+        }
         let mut c = Closest { tmax, hit: None };
         self.query_among(ray, tmin, lanes, &mut c);
         c.hit.map(|h| self.make_hit(h))
@@ -1680,7 +1689,9 @@ impl ProxyScene {
             let n = n0 * w0 + n1 * w1 + n2 * w2;
             Vec3::from(inst.normal_to_world * Vec3A::from(n)).normalize_or(ng)
         };
-        if let Some(map) = self.maps_of(mesh, hit.face).normal {
+        // The face's material once, for its maps and for the hit (a search of the mesh's primitives).
+        let face_material = mesh.face_material(hit.face);
+        if let Some(map) = self.maps_of_material(face_material).normal {
             if let (Some(t), Some(uvs)) = (
                 self.sample_map(&map, mesh, hit.face, [w0, w1, w2], Encoding::Linear),
                 tri_uvs(mesh, map.set, hit.face),
@@ -1695,7 +1706,7 @@ impl ProxyScene {
             position,
             ng,
             ns,
-            material: mesh.face_material(hit.face).unwrap_or(default),
+            material: face_material.unwrap_or(default),
         }
     }
 
@@ -1770,7 +1781,7 @@ impl ProxyScene {
             };
             return Some(self.direct_from(p, bsdf, ls, test));
         }
-        let mut ls = light.sample(li, p, u, pmf, self.far(p))?;
+        let mut ls = light.sample(li, p, u, pmf, || self.far(p))?;
         // A triangle of a larger light is sized as that light.
         if let LightKind::Triangle { patch, .. } = light.kind {
             if let Some(lp) = self.patches.get(patch as usize).filter(|lp| lp.end - lp.first > 1) {
@@ -1840,7 +1851,7 @@ impl ProxyScene {
     #[cfg(test)]
     pub(crate) fn sample_light_point(&self, p: Vec3, u_sel: f32, u: glam::Vec2) -> Option<LightSample> {
         let (li, pmf) = self.light_sampler.sample(u_sel, None)?;
-        self.lights.get(li as usize)?.sample(li, p, u, pmf, self.far(p))
+        self.lights.get(li as usize)?.sample(li, p, u, pmf, || self.far(p))
     }
 }
 
