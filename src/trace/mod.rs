@@ -49,6 +49,6 @@ pub use render::{
 };
 pub use sampling::Rng;
 pub use scene::{
-    offset_origin, segment_ray, DirectSample, Instance, MeshData, ProxyMesh, ProxyScene, ShadowTest, SkippedMesh,
-    SurfaceHit, TextureLevel, TextureReport, TextureView, Visibility,
+    offset_origin, segment_ray, DirectSample, FaceMemo, Instance, MeshData, ProxyMesh, ProxyScene, ShadowTest,
+    SkippedMesh, SurfaceHit, TextureLevel, TextureReport, TextureView, Visibility,
 };

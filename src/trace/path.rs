@@ -23,7 +23,7 @@ use glam::Vec3;
 use super::accel::{Hit, Ray};
 use super::bsdf::Bsdf;
 use super::sampling::{luminance, power_heuristic, Rng};
-use super::scene::{offset_origin, DirectSample, ProxyScene, ShadowTest, Visibility};
+use super::scene::{offset_origin, DirectSample, FaceMemo, ProxyScene, ShadowTest, Visibility};
 
 /// What the path loop needs beyond the scene.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -112,6 +112,8 @@ pub struct PathRecord {
     /// The sample's radiance estimate.
     pub radiance: Vec3,
     pub end: PathEnd,
+    /// The face the last hit met, as [`ProxyScene::shade`] keeps it (for the next path's first hit).
+    pub memo: FaceMemo,
 }
 
 impl Default for PathRecord {
@@ -123,6 +125,7 @@ impl Default for PathRecord {
             escaped: Vec3::ZERO,
             radiance: Vec3::ZERO,
             end: PathEnd::Absorbed,
+            memo: FaceMemo::default(),
         }
     }
 }
@@ -319,8 +322,8 @@ fn trace_from<O: PathObserver>(
         if let Some(rho) = rho_before.take() {
             sharpness *= 2.0 / (1.0 + (-0.1 * rho).exp()) - 1.0;
         }
-        let sh = scene.surface(&hit);
-        let material = &*scene.material_at(&sh);
+        let (sh, material) = scene.shade(&hit, &mut record.memo);
+        let material = &*material;
         let wo = -ray.dir.normalize();
         let mut emitted = Vec3::ZERO;
         if material.is_emissive() {

@@ -331,6 +331,29 @@ pub struct ProxyScene {
     /// Bytes the tracer may take beyond the scene for what speeds it up and changes no result (the camera
     /// passes' lists, [`super::primary`]).
     scratch_budget: u64,
+    /// This scene's own number among those made by the process ([`FaceMemo`] holds it).
+    id: u64,
+}
+
+/// The next [`ProxyScene::id`]; 0 is no scene's.
+static SCENE_IDS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+
+/// What [`ProxyScene::shade`] finds of a face that does not depend on where in it a ray hits, kept from one
+/// hit to the next: a pixel's paths, and its neighbours', mostly meet the same face first. Valid for the
+/// scene that filled it (its faces, normals and materials do not change once it is made).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FaceMemo {
+    /// The scene's id (0: empty) and the face, `instance << 32 | face`.
+    scene: u64,
+    key: u64,
+    /// Object-space corners and vertex normals (`None`: the mesh has none).
+    corners: [Vec3; 3],
+    normals: Option<[Vec3; 3]>,
+    /// The world-space unit geometric normal.
+    ng: Vec3,
+    material: u32,
+    /// Whether [`ProxyScene::material_at`] gives the material itself (no textures, no vertex colours).
+    plain: bool,
 }
 
 /// [`ProxyScene::scratch_budget`] unless set: room for the lists of a 1600x1200 image at a few triangles a
@@ -870,6 +893,7 @@ impl ProxyScene {
         let light_sampler = LightSampler::new(&lights);
         let emissive_maps = maps.iter().any(|m| m.emissive.is_some());
         Ok(ProxyScene {
+            id: SCENE_IDS.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             meshes,
             instances,
             flat,
@@ -1708,6 +1732,74 @@ impl ProxyScene {
             ns,
             material: face_material.unwrap_or(default),
         }
+    }
+
+    /// [`Self::surface`] and [`Self::material_at`] of a hit, bit for bit, with what depends on its face
+    /// alone read from `memo` when it holds that face, and put there when not (a face with a normal map is
+    /// shaded as by those two, and not kept).
+    pub fn shade(&self, hit: &Hit, memo: &mut FaceMemo) -> (SurfaceHit, std::borrow::Cow<'_, Material>) {
+        let key = (hit.instance as u64) << 32 | hit.face as u64;
+        let inst = match self.instances.get(hit.instance as usize) {
+            Some(inst) if memo.scene == self.id && memo.key == key => inst,
+            _ => match self.memoize(hit, key, memo) {
+                Some(inst) => inst,
+                None => {
+                    let sh = self.surface(hit);
+                    let material = self.material_at(&sh);
+                    return (sh, material);
+                }
+            },
+        };
+        // The arithmetic of `surface`, on the remembered corners and normals.
+        let [w0, w1, w2] = hit.barycentrics();
+        let ng = memo.ng;
+        let ns = match memo.normals {
+            None => ng,
+            Some([n0, n1, n2]) => {
+                let n = n0 * w0 + n1 * w1 + n2 * w2;
+                Vec3::from(inst.normal_to_world * Vec3A::from(n)).normalize_or(ng)
+            }
+        };
+        let sh = SurfaceHit {
+            hit: *hit,
+            position: world_point(inst, memo.corners, [w0, w1, w2]),
+            ng,
+            ns,
+            material: memo.material,
+        };
+        let material = if memo.plain {
+            std::borrow::Cow::Borrowed(&self.materials[(memo.material as usize).min(self.materials.len() - 1)])
+        } else {
+            self.material_at(&sh)
+        };
+        (sh, material)
+    }
+
+    /// Fill `memo` with the face of `hit` (`key`), as [`Self::surface`] and [`Self::material_at`] find
+    /// it; `None` (and `memo` left empty) for a face they treat otherwise (none, or a normal map).
+    fn memoize(&self, hit: &Hit, key: u64, memo: &mut FaceMemo) -> Option<&Instance> {
+        memo.scene = 0;
+        let (inst, mesh, tri, [a, b, c]) = self.hit_face(hit)?;
+        let face_material = mesh.face_material(hit.face);
+        if self.maps_of_material(face_material).normal.is_some() {
+            return None;
+        }
+        let n_obj = (b - a).cross(c - a);
+        let material = face_material.unwrap_or((self.materials.len() - 1) as u32);
+        let maps = &self.maps[(material as usize).min(self.maps.len() - 1)];
+        *memo = FaceMemo {
+            scene: self.id,
+            key,
+            corners: [a, b, c],
+            normals: (!mesh.normals.is_empty()).then(|| tri.map(|i| Vec3::from(mesh.normals[i as usize]))),
+            ng: Vec3::from(inst.normal_to_world * Vec3A::from(n_obj)).normalize_or(Vec3::Z),
+            material,
+            plain: maps.base_color.is_none()
+                && maps.emissive.is_none()
+                && maps.metallic_roughness.is_none()
+                && mesh.colors.is_empty(),
+        };
+        Some(inst)
     }
 
     /// The light index of an emissive face of an instance.

@@ -336,3 +336,77 @@ fn a_metallic_roughness_texture_scales_roughness_by_green_and_metalness_by_blue(
         "{mat:?}"
     );
 }
+
+/// `ProxyScene::shade` keeps what the hits of one face share in a memo: its answers are those of
+/// `surface` and `material_at`, bit for bit, whether the memo holds the hit's face, another face, or the
+/// same face number of another scene (instanced spheres with vertex normals, plain and glossy quads, a
+/// base-colour and emissive texture, a normal map, vertex colours).
+#[test]
+fn shading_through_the_face_memo_is_the_surface_and_the_material_bit_for_bit() {
+    let coloured = {
+        let mut ts = TestScene::new();
+        let m = ts.material(diffuse(0.8));
+        let mut plane = quad(
+            Vec3::new(-100.0, -100.0, 0.0),
+            Vec3::X * 200.0,
+            Vec3::Y * 200.0,
+            Some(m),
+        );
+        plane.colors = vec![[0.5, 0.25, 1.0], [1.0, 0.5, 0.25], [0.25, 1.0, 0.5], [0.5, 0.5, 0.5]];
+        let plane = ts.mesh(plane);
+        ts.instance(plane, Mat4::IDENTITY);
+        ts.in_memory()
+    };
+    let scenes = [
+        (super::mixed_scene(), Vec3::new(0.0, -5.0, 2.0)),
+        (
+            textured_plane([200, 100, 50, 255], 0.8, true, None),
+            Vec3::new(0.0, 0.0, 3.0),
+        ),
+        (
+            textured_plane([90, 180, 40, 255], 0.5, false, Some([160, 90, 230, 255])),
+            Vec3::new(0.0, 0.0, 3.0),
+        ),
+        (coloured, Vec3::new(0.0, 0.0, 3.0)),
+    ];
+    // Per scene, the hits of a fan of rays from its eye, each twice in a row (the memo holds its face).
+    let mut rng = Rng::new(5);
+    let hits: Vec<Vec<Hit>> = scenes
+        .iter()
+        .map(|(s, eye)| {
+            let mut hits = Vec::new();
+            for _ in 0..400 {
+                let target = in_box(&mut rng, Vec3::new(-2.5, -2.5, 0.0), Vec3::new(5.0, 5.0, 1.5));
+                if let Some(h) = s.closest_hit(&Ray::new(*eye, (target - *eye).normalize()), 0.0, f32::INFINITY) {
+                    hits.extend([h, h]);
+                }
+            }
+            assert!(hits.len() >= 400, "the rays meet the scene");
+            hits
+        })
+        .collect();
+    let mut memo = FaceMemo::default();
+    let check = |s: &ProxyScene, h: &Hit, memo: &mut FaceMemo| {
+        let want = s.surface(h);
+        let (got, material) = s.shade(h, memo);
+        assert_eq!(format!("{got:?}"), format!("{want:?}"), "the surface of {h:?}");
+        assert_eq!(*material, *s.material_at(&want), "the material of {h:?}");
+    };
+    for (k, (s, _)) in scenes.iter().enumerate() {
+        for h in &hits[k] {
+            check(s, h, &mut memo);
+        }
+        if k != 2 {
+            // Every face met here has its material as it is or textures without a normal map: kept.
+            assert_ne!(memo, FaceMemo::default(), "scene {k} fills the memo");
+        }
+    }
+    // Scenes taking turns, their hits interleaved: the same face numbers in other scenes.
+    for i in 0..hits.iter().map(Vec::len).max().unwrap_or(0) {
+        for (k, (s, _)) in scenes.iter().enumerate() {
+            if let Some(h) = hits[k].get(i) {
+                check(s, h, &mut memo);
+            }
+        }
+    }
+}
