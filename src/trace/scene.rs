@@ -1543,11 +1543,7 @@ impl ProxyScene {
         else {
             return std::borrow::Cow::Borrowed(m);
         };
-        if maps.base_color.is_none()
-            && maps.emissive.is_none()
-            && maps.metallic_roughness.is_none()
-            && mesh.colors.is_empty()
-        {
+        if is_plain(maps, mesh) {
             return std::borrow::Cow::Borrowed(m);
         }
         let w = sh.hit.barycentrics();
@@ -1704,15 +1700,8 @@ impl ProxyScene {
         };
         let [w0, w1, w2] = hit.barycentrics();
         let position = world_point(inst, [a, b, c], [w0, w1, w2]);
-        let n_obj = (b - a).cross(c - a);
-        let ng = Vec3::from(inst.normal_to_world * Vec3A::from(n_obj)).normalize_or(Vec3::Z);
-        let mut ns = if mesh.normals.is_empty() {
-            ng
-        } else {
-            let [n0, n1, n2] = tri.map(|i| Vec3::from(mesh.normals[i as usize]));
-            let n = n0 * w0 + n1 * w1 + n2 * w2;
-            Vec3::from(inst.normal_to_world * Vec3A::from(n)).normalize_or(ng)
-        };
+        let ng = face_normal(inst, [a, b, c]);
+        let mut ns = shading_normal(inst, vertex_normals(mesh, tri), [w0, w1, w2], ng);
         // The face's material once, for its maps and for the hit (a search of the mesh's primitives).
         let face_material = mesh.face_material(hit.face);
         if let Some(map) = self.maps_of_material(face_material).normal {
@@ -1751,20 +1740,12 @@ impl ProxyScene {
             },
         };
         // The arithmetic of `surface`, on the remembered corners and normals.
-        let [w0, w1, w2] = hit.barycentrics();
-        let ng = memo.ng;
-        let ns = match memo.normals {
-            None => ng,
-            Some([n0, n1, n2]) => {
-                let n = n0 * w0 + n1 * w1 + n2 * w2;
-                Vec3::from(inst.normal_to_world * Vec3A::from(n)).normalize_or(ng)
-            }
-        };
+        let w = hit.barycentrics();
         let sh = SurfaceHit {
             hit: *hit,
-            position: world_point(inst, memo.corners, [w0, w1, w2]),
-            ng,
-            ns,
+            position: world_point(inst, memo.corners, w),
+            ng: memo.ng,
+            ns: shading_normal(inst, memo.normals, w, memo.ng),
             material: memo.material,
         };
         let material = if memo.plain {
@@ -1784,20 +1765,16 @@ impl ProxyScene {
         if self.maps_of_material(face_material).normal.is_some() {
             return None;
         }
-        let n_obj = (b - a).cross(c - a);
         let material = face_material.unwrap_or((self.materials.len() - 1) as u32);
-        let maps = &self.maps[(material as usize).min(self.maps.len() - 1)];
         *memo = FaceMemo {
             scene: self.id,
             key,
             corners: [a, b, c],
-            normals: (!mesh.normals.is_empty()).then(|| tri.map(|i| Vec3::from(mesh.normals[i as usize]))),
-            ng: Vec3::from(inst.normal_to_world * Vec3A::from(n_obj)).normalize_or(Vec3::Z),
+            normals: vertex_normals(mesh, tri),
+            ng: face_normal(inst, [a, b, c]),
             material,
-            plain: maps.base_color.is_none()
-                && maps.emissive.is_none()
-                && maps.metallic_roughness.is_none()
-                && mesh.colors.is_empty(),
+            // `material_at`'s test, on the maps it reads.
+            plain: is_plain(&self.maps[(material as usize).min(self.maps.len() - 1)], mesh),
         };
         Some(inst)
     }
@@ -1951,6 +1928,40 @@ impl ProxyScene {
 #[inline]
 fn world_point(inst: &Instance, [a, b, c]: [Vec3; 3], [w0, w1, w2]: [f32; 3]) -> Vec3 {
     inst.to_world.transform_point3(a * w0 + b * w1 + c * w2)
+}
+
+/// The world-space unit geometric normal of a face of `inst` with object-space `corners` (the
+/// counter-clockwise side).
+#[inline]
+fn face_normal(inst: &Instance, [a, b, c]: [Vec3; 3]) -> Vec3 {
+    let n_obj = (b - a).cross(c - a);
+    Vec3::from(inst.normal_to_world * Vec3A::from(n_obj)).normalize_or(Vec3::Z)
+}
+
+/// The object-space vertex normals of triangle `tri` of `mesh`; `None` when it has none.
+#[inline]
+fn vertex_normals(mesh: &ProxyMesh, tri: [u32; 3]) -> Option<[Vec3; 3]> {
+    (!mesh.normals.is_empty()).then(|| tri.map(|i| Vec3::from(mesh.normals[i as usize])))
+}
+
+/// The unit shading normal at barycentric weights `w`, interpolated from the vertex `normals` (the face's
+/// geometric normal `ng` without them), before any normal map.
+#[inline]
+fn shading_normal(inst: &Instance, normals: Option<[Vec3; 3]>, [w0, w1, w2]: [f32; 3], ng: Vec3) -> Vec3 {
+    match normals {
+        None => ng,
+        Some([n0, n1, n2]) => {
+            let n = n0 * w0 + n1 * w1 + n2 * w2;
+            Vec3::from(inst.normal_to_world * Vec3A::from(n)).normalize_or(ng)
+        }
+    }
+}
+
+/// Whether a face of `mesh` with material maps `maps` shades with its material as it is: no texture
+/// changes it, and no vertex colour.
+#[inline]
+fn is_plain(maps: &MaterialMaps, mesh: &ProxyMesh) -> bool {
+    maps.base_color.is_none() && maps.emissive.is_none() && maps.metallic_roughness.is_none() && mesh.colors.is_empty()
 }
 
 /// Per scene mesh, whether the scene places it exactly once (its triangles then go into the flat BVH).
