@@ -354,6 +354,8 @@ pub struct FaceMemo {
     material: u32,
     /// Whether [`ProxyScene::material_at`] gives the material itself (no textures, no vertex colours).
     plain: bool,
+    /// Whether the face's material has a normal map (then [`ProxyScene::surface`] shades it).
+    normal_map: bool,
 }
 
 /// [`ProxyScene::scratch_budget`] unless set: room for the lists of a 1600x1200 image at a few triangles a
@@ -1534,8 +1536,7 @@ impl ProxyScene {
     /// and its texture there, and its emission times its texture (the material itself when it has none of
     /// these).
     pub fn material_at(&self, sh: &SurfaceHit) -> std::borrow::Cow<'_, Material> {
-        let m = &self.materials[(sh.material as usize).min(self.materials.len() - 1)];
-        let maps = &self.maps[(sh.material as usize).min(self.maps.len() - 1)];
+        let (m, maps) = self.material_and_maps(sh.material);
         let Some(mesh) = self
             .instances
             .get(sh.hit.instance as usize)
@@ -1685,15 +1686,28 @@ impl ProxyScene {
         })
     }
 
+    /// A [`SurfaceHit::material`] and its maps (the default material's for an index beyond them).
+    fn material_and_maps(&self, material: u32) -> (&Material, &MaterialMaps) {
+        (
+            &self.materials[(material as usize).min(self.materials.len() - 1)],
+            &self.maps[(material as usize).min(self.maps.len() - 1)],
+        )
+    }
+
+    /// The [`SurfaceHit::material`] of a face whose primitive has material `face_material`
+    /// ([`ProxyMesh::face_material`]): the default material when it has none.
+    fn hit_material(&self, face_material: Option<u32>) -> u32 {
+        face_material.unwrap_or((self.materials.len() - 1) as u32)
+    }
+
     /// Position, normals and material at a hit.
     pub fn surface(&self, hit: &Hit) -> SurfaceHit {
-        let default = (self.materials.len() - 1) as u32;
         let none = SurfaceHit {
             hit: *hit,
             position: Vec3::ZERO,
             ng: Vec3::Z,
             ns: Vec3::Z,
-            material: default,
+            material: self.hit_material(None),
         };
         let Some((inst, mesh, tri, [a, b, c])) = self.hit_face(hit) else {
             return none;
@@ -1719,25 +1733,23 @@ impl ProxyScene {
             position,
             ng,
             ns,
-            material: face_material.unwrap_or(default),
+            material: self.hit_material(face_material),
         }
     }
 
     /// [`Self::surface`] and [`Self::material_at`] of a hit, bit for bit, with what depends on its face
     /// alone read from `memo` when it holds that face, and put there when not (a face with a normal map is
-    /// shaded as by those two, and not kept).
+    /// shaded by those two: the memo only remembers that it has one).
     pub fn shade(&self, hit: &Hit, memo: &mut FaceMemo) -> (SurfaceHit, std::borrow::Cow<'_, Material>) {
         let key = (hit.instance as u64) << 32 | hit.face as u64;
         let inst = match self.instances.get(hit.instance as usize) {
-            Some(inst) if memo.scene == self.id && memo.key == key => inst,
-            _ => match self.memoize(hit, key, memo) {
-                Some(inst) => inst,
-                None => {
-                    let sh = self.surface(hit);
-                    let material = self.material_at(&sh);
-                    return (sh, material);
-                }
-            },
+            Some(inst) if memo.scene == self.id && memo.key == key => Some(inst),
+            _ => self.memoize(hit, key, memo),
+        };
+        let Some(inst) = inst.filter(|_| !memo.normal_map) else {
+            let sh = self.surface(hit);
+            let material = self.material_at(&sh);
+            return (sh, material);
         };
         // The arithmetic of `surface`, on the remembered corners and normals.
         let w = hit.barycentrics();
@@ -1749,7 +1761,7 @@ impl ProxyScene {
             material: memo.material,
         };
         let material = if memo.plain {
-            std::borrow::Cow::Borrowed(&self.materials[(memo.material as usize).min(self.materials.len() - 1)])
+            std::borrow::Cow::Borrowed(self.material_and_maps(memo.material).0)
         } else {
             self.material_at(&sh)
         };
@@ -1757,15 +1769,12 @@ impl ProxyScene {
     }
 
     /// Fill `memo` with the face of `hit` (`key`), as [`Self::surface`] and [`Self::material_at`] find
-    /// it; `None` (and `memo` left empty) for a face they treat otherwise (none, or a normal map).
+    /// it; `None` (and `memo` left empty) for a hit that names no face.
     fn memoize(&self, hit: &Hit, key: u64, memo: &mut FaceMemo) -> Option<&Instance> {
         memo.scene = 0;
         let (inst, mesh, tri, [a, b, c]) = self.hit_face(hit)?;
         let face_material = mesh.face_material(hit.face);
-        if self.maps_of_material(face_material).normal.is_some() {
-            return None;
-        }
-        let material = face_material.unwrap_or((self.materials.len() - 1) as u32);
+        let material = self.hit_material(face_material);
         *memo = FaceMemo {
             scene: self.id,
             key,
@@ -1774,7 +1783,8 @@ impl ProxyScene {
             ng: face_normal(inst, [a, b, c]),
             material,
             // `material_at`'s test, on the maps it reads.
-            plain: is_plain(&self.maps[(material as usize).min(self.maps.len() - 1)], mesh),
+            plain: is_plain(self.material_and_maps(material).1, mesh),
+            normal_map: self.maps_of_material(face_material).normal.is_some(),
         };
         Some(inst)
     }
