@@ -128,15 +128,23 @@ pub(crate) fn drive(job: &Path, shards: u32, mut chaos: Option<&mut Rng>) -> Vec
             let mut running: Vec<(u32, Child)> =
                 todo.iter().map(|&k| (k, spawn_shard(job, &name, k, shards))).collect();
             if let Some(rng) = chaos.as_deref_mut() {
-                // A reader beside the writers sees a whole store.
-                let reader = meshlight().arg("info").arg(&store).arg("--verify").output();
+                // A reader beside the writers sees a whole store. It runs beside them while they are
+                // killed: waiting for it first let the shards finish before the kills (a run where only
+                // two of them landed).
+                let reader = meshlight()
+                    .arg("info")
+                    .arg(&store)
+                    .arg("--verify")
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::piped())
+                    .spawn();
                 std::thread::sleep(Duration::from_millis(rng.next() % 20));
                 for (_, c) in running.iter_mut() {
                     if rng.next() % 2 == 0 {
                         kill9(c);
                     }
                 }
-                let o = reader.unwrap();
+                let o = reader.and_then(Child::wait_with_output).unwrap();
                 assert!(
                     o.status.success(),
                     "while shards of {name} ran: the store does not verify: {}",
