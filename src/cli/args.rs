@@ -78,7 +78,7 @@ impl ImageArgs {
 #[derive(Args, Clone)]
 pub struct GatherArgs {
     /// Camera paths per pixel (the paper's importance iterations), shared by the cameras; or `auto` (the
-    /// default): in rounds, from 4 at 800x600 (as many paths at other sizes), until the vertex budgets
+    /// default): in rounds, from 2 at 800x600 (as many paths at other sizes), until the vertex budgets
     /// and the collapse ranking are stable within their noise (at most 256).
     #[arg(long, default_value = "auto", value_name = "N|auto", value_parser = meshlight::importance::Iterations::parse)]
     pub iterations: meshlight::importance::Iterations,

@@ -15,9 +15,10 @@
 //!    traversal), the third check (`h2 -> z_i` free, else nothing), the penumbra weight
 //!    `W = (1 / (1 + d_pen))^2` with `d_pen = a |h1 - z_i| / |y - h1|`, the outshining test (when the
 //!    pixel's paths are done), then `ISS_M(h1) += s lum(beta dE) W` and, when `h1` and `h2` are
-//!    adjacent faces of one instance that fold at their common edge ([`silhouette_pair`]: not a face and
-//!    its coplanar double, as in a double-sided sheet, nor coplanar neighbours), `S_T += s lum(beta
-//!    L_NEE) W` on both; here `dE` and `L_NEE` are without the estimate's MIS weight.
+//!    faces of one instance that share a corner or an edge and fold ([`silhouette_pair`]: not a face and
+//!    its coplanar double, as in a double-sided sheet, nor coplanar neighbours; the paper asks for an
+//!    edge, and a corner finds the same silhouettes more often), `S_T += s lum(beta L_NEE) W` on both;
+//!    here `dE` and `L_NEE` are without the estimate's MIS weight.
 //!
 //! **Every estimate weighs its path's sharpness `s`, in the sums and in the counts.** `E_T / M_T` is the
 //! mean of `J` over the face's estimates, each weighted by `s`: `E_T += s J`, `M_T += s`. Counting every
@@ -113,9 +114,11 @@ pub enum Iterations {
 /// The most iterations [`Iterations::Auto`] takes, when the noise never settles under its bounds.
 pub const AUTO_MAX_ITERATIONS: u32 = 256;
 
-/// The camera paths (per camera) of [`Iterations::Auto`]'s first round: 4 iterations at the default
+/// The camera paths (per camera) of [`Iterations::Auto`]'s first round: 2 iterations at the default
 /// 800x600, and as many paths at any other image size, but never fewer than [`AUTO_MIN_ITERATIONS`]
-/// ([`auto_first_round`]). What importance gives the
+/// ([`auto_first_round`]). It was 4 until the silhouettes were found at a shared corner (session 34):
+/// with them the demo's ranking noise after 2 iterations is under the bound, and its image error at 2
+/// iterations within the spread of 100 (README, "What holds the first round"). What importance gives the
 /// reduction changes with the paths beyond its noise: a bias both halves share, which their difference
 /// cannot see (a face's irradiance mean from few estimates, shrunk toward its ring). Starting from 1
 /// iteration at 800x600, the mirror and panel-lit scenes stopped after 1 and 2 with 8% and 18% more
@@ -123,9 +126,10 @@ pub const AUTO_MAX_ITERATIONS: u32 = 256;
 /// "Converged importance"). The minimum is in paths, not iterations, because that bias is: gathered at
 /// 200x150 with a first round of 4 iterations, the environment-lit scene's noise stayed near 0.5 from 4
 /// to 27 iterations instead of falling with the paths, and auto stopped at 13-39 iterations with 17% more
-/// RMSE and 6% more FLIP than 100 iterations there give; from 64 iterations (this minimum) its noise is
-/// 0.20-0.27 and its error that of 100 (session 27, four seeds; [`super::stable::RANKING_NOISE`]).
-pub const AUTO_MIN_PATHS: u64 = 4 * 800 * 600;
+/// RMSE and 6% more FLIP than 100 iterations there give; from 64 iterations (this minimum until session
+/// 34, 32 now) its noise is 0.20-0.27 and its error that of 100 (session 27, four seeds;
+/// [`super::stable::RANKING_NOISE`]).
+pub const AUTO_MIN_PATHS: u64 = 2 * 800 * 600;
 
 /// The least iterations of [`Iterations::Auto`]'s first round, however large the image. Importance
 /// depends on the paths per pixel and not only on the paths (the outshining test, for one, judges a
@@ -245,7 +249,8 @@ pub struct GatherOptions {
     pub environment: Option<crate::trace::EnvironmentSpec>,
 }
 
-/// The estimators of [`gather`]: 5 takes the automatic exposure from an eighth-resolution preview
+/// The estimators of [`gather`]: 6 finds a silhouette where the first two faces a shadow ray meets share
+/// a corner and fold ([`silhouette_pair`]; session 34), not only an edge; 5 takes the automatic exposure from an eighth-resolution preview
 /// (`preview_exposure`) and traces each shadow ray once, from the light
 /// ([`crate::trace::ShadowTest::Blockers`]), so that a record of an earlier build is gathered again
 /// rather than taken for today's (session 28); 4 counts each face's estimates one each beside their
@@ -253,16 +258,17 @@ pub struct GatherOptions {
 /// against the radiance the pixel's paths found and takes the shadow terms without MIS weights; 2 weighs
 /// every estimate by its path's sharpness in `M_T` and the scene means and records `D_mean` (store
 /// version 3); 1 was before.
-pub const GATHER_RULES: u32 = 5;
+pub const GATHER_RULES: u32 = 6;
 
 fn legacy_rules() -> u32 {
     1
 }
 
-/// The stop rule of [`Iterations::Auto`]: 2 starts from [`AUTO_MIN_PATHS`] paths and at least
-/// [`AUTO_MIN_ITERATIONS`] and stops at [`super::stable::RANKING_NOISE`] 0.45 (session 27); 1 (recorded
-/// as none) started from 4 iterations and stopped at 0.2.
-pub const AUTO_RULES: u32 = 2;
+/// The stop rule of [`Iterations::Auto`]: 3 starts from [`AUTO_MIN_PATHS`] paths, 2 iterations at
+/// 800x600 (session 34, with the silhouettes of [`GATHER_RULES`] 6); 2 started from 4 iterations' paths
+/// and at least [`AUTO_MIN_ITERATIONS`], and stopped at [`super::stable::RANKING_NOISE`] 0.45 (session
+/// 27), as 3 does; 1 (recorded as none) started from 4 iterations and stopped at 0.2.
+pub const AUTO_RULES: u32 = 3;
 
 impl Default for GatherOptions {
     fn default() -> Self {
@@ -971,11 +977,19 @@ pub(super) fn shares_edge(scene: &ProxyScene, h1: &Hit, h2: &Hit) -> bool {
 }
 
 /// Whether the first two faces a shadow ray meets are a silhouette (paper section 3.2, figure 4): two
-/// distinct faces that share exactly one edge and fold there. A face and its coplanar double (a
-/// double-sided sheet: both hit at the same distance, all three corners shared) and two coplanar
+/// distinct faces that share a corner or an edge (one or two corners) and fold. A face and its coplanar
+/// double (a double-sided sheet: both hit at the same distance, all three corners shared) and two coplanar
 /// neighbours (a ray through their common edge) are not: every ray through such a sheet would count.
+///
+/// The paper asks for a shared edge. A ray that enters and leaves a mesh through faces around one corner
+/// grazes it as closely, within a face of where its surface turns away from the light, so the corner
+/// finds the same silhouettes, and more of the shadow rays near them (session 34, the demo's first round
+/// of 4 iterations: the caster's `S_T` 2.4 times as large, the ranking noise 0.26-0.28 instead of
+/// 0.39-0.42 over three seeds, for nothing more traced). The image error at 2 iterations is then that of
+/// 100 with the edge (RMSE 0.00143, FLIP 0.00158 against 0.00140 and 0.00154, spread 0.00046 and
+/// 0.00010; four importance seeds), and at 100 iterations its FLIP is lower (0.00147).
 pub(super) fn silhouette_pair(scene: &ProxyScene, h1: &Hit, h2: &Hit) -> bool {
-    if h1.face == h2.face || shared_corners(scene, h1, h2) != 2 {
+    if h1.face == h2.face || !matches!(shared_corners(scene, h1, h2), 1 | 2) {
         return false;
     }
     let Some(m) = scene.mesh(h1.mesh) else {

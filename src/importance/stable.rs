@@ -54,6 +54,13 @@ pub const BUDGET_NOISE: f64 = 0.01;
 /// error at 4 iterations is within the spread of 100 (README, "Converged importance"), at 4. The bound
 /// before, 0.2, was chosen before the irradiance means were shrunk in units of estimates (store version
 /// 6): it held the demo to 13 iterations and the casters to 6-27, where 4 give the error of 100.
+///
+/// Since silhouettes are found at a shared corner (session 34, [`super::GATHER_RULES`] 6) and the first
+/// round is 2 iterations at 800x600, the demo's noise is 0.449-0.480 after 2 iterations and 0.32-0.39
+/// after 3 over four seeds, so seed 0 stops at 2 and the others at 3; its image error is within the
+/// spread of 100 iterations with the edge at both (RMSE 0.00143 and 0.00138, FLIP 0.00158 and 0.00153,
+/// against 0.00140 and 0.00154). The casters, objects and mirror scenes stop at 2 (README, "Silhouettes
+/// at a shared corner").
 pub const RANKING_NOISE: f64 = 0.45;
 
 /// The noise after one round of an automatic gathering.

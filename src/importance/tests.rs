@@ -763,7 +763,7 @@ fn hand_made_faces(positions: Vec<[f32; 3]>, triangles: Vec<[u32; 3]>) -> (Proxy
 }
 
 #[test]
-fn silhouettes_need_a_shared_edge_by_index_or_by_position() {
+fn faces_share_an_edge_by_index_or_by_position() {
     // Faces 0 and 1 share the edge 1-2 by index; face 2 shares an edge with face 1 only through split
     // vertices 4, 5 (copies of 2 and 3); face 3 touches face 0 at one corner.
     let (s, hit) = hand_made_faces(
@@ -816,6 +816,39 @@ fn a_silhouette_needs_a_fold_not_a_double_sided_sheet() {
     assert!(!silhouette_pair(&s, &hit(0), &hit(0)), "one face");
     assert!(silhouette_pair(&s, &hit(0), &hit(2)));
     assert!(silhouette_pair(&s, &hit(1), &hit(3)));
+}
+
+/// The silhouette test takes faces that share one corner or an edge, by index or by position, and fold
+/// (GATHER_RULES 6; the paper asks for an edge): a ray that enters and leaves through faces around one
+/// corner grazes the surface as closely. Faces apart, coplanar ones and a face's double are not.
+#[test]
+fn a_silhouette_is_found_at_a_shared_corner_where_the_faces_fold() {
+    // 0 lies in z = 0; 1 folds up from it at corner 0 alone; 2 the same fold through a copy (5) of
+    // corner 0; 3 shares corner 0 and lies in z = 0 too; 4 is apart; 5 is 0's reversed double.
+    let (s, hit) = hand_made_faces(
+        vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [-1.0, 0.0, 1.0],
+            [0.0, -1.0, 1.0],
+            [0.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [5.0, 5.0, 0.0],
+            [6.0, 5.0, 1.0],
+            [5.0, 6.0, 0.0],
+        ],
+        vec![[0, 1, 2], [0, 3, 4], [5, 3, 4], [0, 6, 7], [8, 9, 10], [0, 2, 1]],
+    );
+    assert!(!shares_edge(&s, &hit(0), &hit(1)), "one corner");
+    assert!(silhouette_pair(&s, &hit(0), &hit(1)), "a fold at one corner");
+    assert!(silhouette_pair(&s, &hit(1), &hit(0)), "either order");
+    assert!(silhouette_pair(&s, &hit(0), &hit(2)), "a fold at a corner's copy");
+    assert!(!silhouette_pair(&s, &hit(0), &hit(3)), "coplanar at one corner");
+    assert!(!silhouette_pair(&s, &hit(0), &hit(4)), "apart");
+    assert!(!silhouette_pair(&s, &hit(0), &hit(5)), "a face's double");
+    assert!(!silhouette_pair(&s, &hit(0), &hit(9)), "a face that does not exist");
 }
 
 /// End to end: a double-sided sheet between a point light and the floor the camera sees casts a shadow
@@ -2263,15 +2296,15 @@ fn the_rounds_grow_by_about_the_square_root_of_two() {
     assert_eq!(stable::next_round(u32::MAX), u32::MAX);
 }
 
-/// Auto's first round gathers as many paths as 4 iterations at 800x600, whatever the image size, and at
+/// Auto's first round gathers as many paths as 2 iterations at 800x600, whatever the image size, and at
 /// least 2 iterations, within the most iterations.
 #[test]
-fn the_first_round_gathers_the_paths_of_four_iterations_at_800_by_600() {
-    assert_eq!(auto_first_round(800, 600, 256), 4);
-    assert_eq!(auto_first_round(400, 300, 256), 16);
-    assert_eq!(auto_first_round(200, 150, 256), 64);
-    // Rounded up: 1,920,000 / 1,280 x 720 pixels.
-    assert_eq!(auto_first_round(1280, 720, 256), 3);
+fn the_first_round_gathers_the_paths_of_two_iterations_at_800_by_600() {
+    assert_eq!(auto_first_round(800, 600, 256), 2);
+    assert_eq!(auto_first_round(400, 300, 256), 8);
+    assert_eq!(auto_first_round(200, 150, 256), 32);
+    // Rounded up: 960,000 / 640 x 360 pixels.
+    assert_eq!(auto_first_round(640, 360, 256), 5);
     // At least 2 paths per pixel.
     assert_eq!(auto_first_round(1000, 1000, 256), 2);
     assert_eq!(auto_first_round(1600, 1200, 256), 2);
