@@ -250,7 +250,7 @@ pub struct GatherOptions {
 }
 
 /// The estimators of [`gather`]: 6 finds a silhouette where the first two faces a shadow ray meets share
-/// a corner and fold ([`silhouette_pair`]; session 34), not only an edge; 5 takes the automatic exposure from an eighth-resolution preview
+/// a corner and fold (`silhouette_pair`; session 34), not only an edge; 5 takes the automatic exposure from an eighth-resolution preview
 /// (`preview_exposure`) and traces each shadow ray once, from the light
 /// ([`crate::trace::ShadowTest::Blockers`]), so that a record of an earlier build is gathered again
 /// rather than taken for today's (session 28); 4 counts each face's estimates one each beside their
