@@ -118,7 +118,7 @@ pub const AUTO_MAX_ITERATIONS: u32 = 256;
 /// 800x600, and as many paths at any other image size, but never fewer than [`AUTO_MIN_ITERATIONS`]
 /// ([`auto_first_round`]). It was 4 until the silhouettes were found at a shared corner (session 34):
 /// with them the demo's ranking noise after 2 iterations is under the bound, and its image error at 2
-/// iterations within the spread of 100 (README, "What holds the first round"). What importance gives the
+/// iterations within the spread of 100 (README, "Silhouettes at a shared corner"). What importance gives the
 /// reduction changes with the paths beyond its noise: a bias both halves share, which their difference
 /// cannot see (a face's irradiance mean from few estimates, shrunk toward its ring). Starting from 1
 /// iteration at 800x600, the mirror and panel-lit scenes stopped after 1 and 2 with 8% and 18% more
@@ -250,8 +250,8 @@ pub struct GatherOptions {
 }
 
 /// The estimators of [`gather`]: 6 finds a silhouette where the first two faces a shadow ray meets share
-/// a corner and fold (`silhouette_pair`; session 34), not only an edge; 5 takes the automatic exposure from an eighth-resolution preview
-/// (`preview_exposure`) and traces each shadow ray once, from the light
+/// a corner and fold (`silhouette_pair`; session 34), not only an edge; 5 takes the automatic exposure
+/// from an eighth-resolution preview (`preview_exposure`) and traces each shadow ray once, from the light
 /// ([`crate::trace::ShadowTest::Blockers`]), so that a record of an earlier build is gathered again
 /// rather than taken for today's (session 28); 4 counts each face's estimates one each beside their
 /// weights (`C_T`, which the irradiance means are shrunk in; store version 6); 3 judges outshining
