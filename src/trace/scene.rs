@@ -1501,8 +1501,7 @@ impl ProxyScene {
 
     /// The maps of a face's material, `face_material` ([`ProxyMesh::face_material`]).
     fn maps_of_material(&self, face_material: Option<u32>) -> &MaterialMaps {
-        let default = self.maps.len() - 1;
-        &self.maps[face_material.map_or(default, |m| (m as usize).min(default))]
+        self.material_and_maps(self.hit_material(face_material)).1
     }
 
     /// A map's value at barycentrics `w` of a face, or `None` when its image is not loaded or the mesh has
@@ -1775,6 +1774,7 @@ impl ProxyScene {
         let (inst, mesh, tri, [a, b, c]) = self.hit_face(hit)?;
         let face_material = mesh.face_material(hit.face);
         let material = self.hit_material(face_material);
+        let maps = self.material_and_maps(material).1;
         *memo = FaceMemo {
             scene: self.id,
             key,
@@ -1783,8 +1783,8 @@ impl ProxyScene {
             ng: face_normal(inst, [a, b, c]),
             material,
             // `material_at`'s test, on the maps it reads.
-            plain: is_plain(self.material_and_maps(material).1, mesh),
-            normal_map: self.maps_of_material(face_material).normal.is_some(),
+            plain: is_plain(maps, mesh),
+            normal_map: maps.normal.is_some(),
         };
         Some(inst)
     }
